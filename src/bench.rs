@@ -1,0 +1,251 @@
+//! `gcls bench decode`: decoding throughput and end-to-end time, GPU against the CPU twin on
+//! the same stack in one run, with the Python peers (a vectorised numpy GCLS decoder and
+//! OpenCV's GrayCodePattern, `bench/peers.py`) when python3 is present.
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::decode::{DecodeConfig, Timings};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::pattern::{Axis, PatternSet, Projector};
+use crate::stack::{CameraInfo, Stack};
+use crate::synthetic::AnalyticScene;
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct DecodeBenchOptions {
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// Kernel repetitions; the best is kept.
+    pub repeat: u32,
+    /// Run the Python peers.
+    pub peers: bool,
+}
+
+/// One path's figures.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PathFigures {
+    pub kernel_s: f64,
+    pub kernel_mpix_per_s: f64,
+    pub upload_s: f64,
+    pub readback_s: f64,
+    pub end_to_end_s: f64,
+    pub end_to_end_timings: Timings,
+}
+
+/// The benchmark's report (written as JSON).
+#[derive(Clone, Debug, Serialize)]
+pub struct DecodeBenchReport {
+    pub camera: [u32; 2],
+    pub frames: usize,
+    pub stack_mb: f64,
+    pub adapter: String,
+    pub cpu: String,
+    pub cores: usize,
+    pub read_files_once_s: f64,
+    pub cpu_path: PathFigures,
+    pub gpu_path: Option<PathFigures>,
+    pub gpu_over_cpu_kernel: Option<f64>,
+    pub rms_error_px: f64,
+    pub peers: Option<serde_json::Value>,
+}
+
+fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The benchmark stack: the default GCLS column sequence of a 1920×1080 projector with inverse
+/// frames (26 frames), seen by a `width × height` 8-bit camera.
+pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
+    let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 2, true)?;
+    let scene = AnalyticScene {
+        camera: CameraInfo { width, height, bit_depth: 8 },
+        u: [20.0, 1850.0 / width as f64, 0.02, 0.0],
+        v: [0.0, 0.0, 1.0, 0.0],
+        black: 0.15,
+        white: 0.75,
+        blur_px: 0.6,
+        noise_lsb: 1.0,
+        seed: 1,
+        shadows: vec![],
+    };
+    let (stack, tu, _) = crate::synthetic::generate(&set, &scene);
+    Ok((stack, tu))
+}
+
+fn best<T>(repeat: u32, mut f: impl FnMut() -> Result<(f64, T)>) -> Result<(f64, T)> {
+    let mut best: Option<(f64, T)> = None;
+    for _ in 0..repeat.max(1) {
+        let (t, v) = f()?;
+        if best.as_ref().is_none_or(|(b, _)| t < *b) {
+            best = Some((t, v));
+        }
+    }
+    Ok(best.unwrap())
+}
+
+/// Runs the decode benchmark.
+pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<DecodeBenchReport> {
+    let (w, h) = (opts.width, opts.height);
+    let mpix = (w as f64 * h as f64) / 1e6;
+    eprintln!("gcls bench: synthesizing a {w}x{h} stack ...");
+    let (stack, truth) = bench_stack(w, h)?;
+    let config = DecodeConfig::default();
+
+    eprintln!("gcls bench: CPU kernel ...");
+    let (cpu_k, cpu_out) = best(opts.repeat, || {
+        let mut t = Timings::default();
+        let out = crate::decode::decode(&stack, &config, None, &mut t)?;
+        Ok((t.kernel_s, out))
+    })?;
+    let rms = {
+        let m = &cpu_out.axes[0];
+        let (mut n, mut se) = (0f64, 0f64);
+        for i in 0..cpu_out.mask.len() {
+            if cpu_out.mask[i] == 0 {
+                n += 1.0;
+                se += ((m.coord_px[i] - truth[i]) as f64).powi(2);
+            }
+        }
+        (se / n.max(1.0)).sqrt()
+    };
+    drop(cpu_out);
+
+    let mut gpu_fig = None;
+    if let Some(ctx) = gpu {
+        eprintln!("gcls bench: GPU kernel on {} ...", ctx.info.name);
+        let mut warm = Timings::default();
+        crate::decode::decode(&stack, &config, Some(ctx), &mut warm)?;
+        let (_, t) = best(opts.repeat, || {
+            let mut t = Timings::default();
+            crate::decode::decode(&stack, &config, Some(ctx), &mut t)?;
+            Ok((t.kernel_s, t))
+        })?;
+        gpu_fig = Some(PathFigures {
+            kernel_s: t.kernel_s,
+            kernel_mpix_per_s: mpix / t.kernel_s,
+            upload_s: t.upload_s,
+            readback_s: t.readback_s,
+            ..Default::default()
+        });
+    }
+
+    let scratch = tempfile::tempdir().map_err(|e| Error::io(std::env::temp_dir(), e))?;
+    let stack_dir = scratch.path().join("stack");
+    eprintln!("gcls bench: writing the stack to {} ...", stack_dir.display());
+    stack.write(&stack_dir)?;
+    let frames = stack.frames.len();
+    let stack_mb = stack.frames.iter().map(|f| f.as_bytes().len()).sum::<usize>() as f64 / 1e6;
+    drop(stack);
+
+    eprintln!("gcls bench: end to end ...");
+    let (read_once, _) = best(1, || {
+        let t = Instant::now();
+        let s = Stack::read(&stack_dir)?;
+        Ok((t.elapsed().as_secs_f64(), s.frames.len()))
+    })?;
+    let e2e = |g: Option<&GpuContext>, name: &str| -> Result<(f64, Timings)> {
+        let t = Instant::now();
+        let (s, _) = crate::decode::run(&stack_dir, &scratch.path().join(name), &config, g)?;
+        Ok((t.elapsed().as_secs_f64(), s.timings_s))
+    };
+    let (cpu_e2e, cpu_t) = e2e(None, "out-cpu")?;
+    let cpu_fig = PathFigures { kernel_s: cpu_k, kernel_mpix_per_s: mpix / cpu_k, end_to_end_s: cpu_e2e, end_to_end_timings: cpu_t, ..Default::default() };
+    if let (Some(ctx), Some(fig)) = (gpu, gpu_fig.as_mut()) {
+        let (t, tt) = e2e(Some(ctx), "out-gpu")?;
+        fig.end_to_end_s = t;
+        fig.end_to_end_timings = tt;
+    }
+
+    let peers = if opts.peers { run_peers(&stack_dir, &scratch.path().join("out-cpu").join("columns_coord.npy"), scratch.path()) } else { None };
+    Ok(DecodeBenchReport {
+        camera: [w, h],
+        frames,
+        stack_mb,
+        adapter: gpu.map(|g| g.describe()).unwrap_or_else(|| "none".into()),
+        cpu: cpu_name(),
+        cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        read_files_once_s: read_once,
+        gpu_over_cpu_kernel: gpu_fig.as_ref().map(|g| cpu_k / g.kernel_s),
+        cpu_path: cpu_fig,
+        gpu_path: gpu_fig,
+        rms_error_px: rms,
+        peers,
+    })
+}
+
+fn run_peers(stack_dir: &Path, coord: &Path, scratch: &Path) -> Option<serde_json::Value> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/peers.py");
+    if !script.exists() {
+        eprintln!("gcls bench: {} not found; skipping peers", script.display());
+        return None;
+    }
+    let json = scratch.join("peers.json");
+    eprintln!("gcls bench: Python peers (numpy, OpenCV) ...");
+    let status = std::process::Command::new("python3")
+        .arg(&script)
+        .arg("--stack")
+        .arg(stack_dir)
+        .arg("--json")
+        .arg(&json)
+        .arg("--gcls-coord")
+        .arg(coord)
+        .status();
+    match status {
+        Ok(s) if s.success() => std::fs::read_to_string(&json).ok().and_then(|t| serde_json::from_str(&t).ok()),
+        Ok(s) => {
+            eprintln!("gcls bench: peers.py exited with {s}");
+            None
+        }
+        Err(e) => {
+            eprintln!("gcls bench: cannot run python3: {e}");
+            None
+        }
+    }
+}
+
+impl DecodeBenchReport {
+    /// A plain-text table of the figures and ratios.
+    pub fn table(&self) -> String {
+        let mpix = self.camera[0] as f64 * self.camera[1] as f64 / 1e6;
+        let mut s = String::new();
+        let _ = writeln!(s, "decode benchmark: {}x{} px, {} frames ({:.0} MB), CPU {} ({} cores), adapter {}", self.camera[0], self.camera[1], self.frames, self.stack_mb, self.cpu, self.cores, self.adapter);
+        let _ = writeln!(s, "{:<34} {:>10} {:>10}", "", "seconds", "Mpix/s");
+        let row = |s: &mut String, name: &str, t: f64| {
+            let _ = writeln!(s, "{name:<34} {t:>10.3} {:>10.1}", mpix / t);
+        };
+        row(&mut s, "CPU kernel (rayon)", self.cpu_path.kernel_s);
+        if let Some(g) = &self.gpu_path {
+            row(&mut s, "GPU kernel", g.kernel_s);
+            let _ = writeln!(s, "{:<34} {:>10.3}", "GPU upload", g.upload_s);
+            let _ = writeln!(s, "{:<34} {:>10.3}", "GPU readback", g.readback_s);
+        }
+        row(&mut s, "read the files once", self.read_files_once_s);
+        row(&mut s, "end to end, CPU", self.cpu_path.end_to_end_s);
+        if let Some(g) = &self.gpu_path {
+            row(&mut s, "end to end, GPU", g.end_to_end_s);
+        }
+        let peer = |key: &str| self.peers.as_ref().and_then(|p| p.get(key)).and_then(|p| p.get("mpix_per_s")).and_then(|v| v.as_f64());
+        let best_gcls = self.gpu_path.as_ref().map(|g| g.kernel_mpix_per_s).unwrap_or(0.0).max(self.cpu_path.kernel_mpix_per_s);
+        if let Some(np) = peer("numpy_gcls") {
+            let _ = writeln!(s, "{:<34} {:>10} {:>10.1}   gcls/numpy {:.1}x", "numpy GCLS decoder", "", np, best_gcls / np);
+        }
+        if let Some(cv) = peer("opencv_graycode") {
+            let _ = writeln!(s, "{:<34} {:>10} {:>10.2}   gcls/OpenCV {:.0}x", "OpenCV GrayCodePattern (per cam px)", "", cv, best_gcls / cv);
+        }
+        if let Some(r) = self.gpu_over_cpu_kernel {
+            let _ = writeln!(s, "GPU/CPU kernel speed: {r:.2}x");
+        }
+        let _ = writeln!(s, "RMS error against truth (CPU path): {:.4} px", self.rms_error_px);
+        s
+    }
+}

@@ -1,0 +1,5 @@
+//! CPU twins of the WGSL kernels, one module per shader stem, multi-threaded with rayon.
+//! They are the reference in tests and the fallback when no adapter exists.
+
+pub mod decode;
+pub mod pattern_render;

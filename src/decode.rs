@@ -1,0 +1,313 @@
+//! Per-pixel decoding of GCLS stacks: the projector coordinate of every camera pixel along
+//! each coded axis, its standard uncertainty, the modulation, and a mask saying why a pixel
+//! is invalid. The math runs in the `decode` kernel (shaders/decode.wgsl) or its CPU twin
+//! (src/cpu/decode.rs); this module holds the thresholds, the outputs and their files.
+//!
+//! # The estimator
+//! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> (white + black) / 2` without
+//! inverses); Gray → binary gives the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
+//! with `|I_b − I_ref| < min_bit_margin` is `AMBIGUOUS`, except the two *boundary bits* of `s`
+//! (the bits that flip at its lower and upper edge) when the axis has line shifts: near an edge
+//! those are legitimately ambiguous, and the line shift settles the stripe.
+//!
+//! **Line shift.** With `n` frames the line of frame `k` covers `[k p/n, k p/n + w)` mod `p`.
+//! A pixel at projector coordinate `u` sees `s_k = B + A f(v − k p/n)` with `v = u − w/2` and
+//! `f` the line profile: a box of width `w` blurred by the optics. Writing `f`'s Fourier
+//! coefficients `F_j = sinc_w(j) exp(−β j²)` (`sinc_w(j) = sin(π j w/p)/(π j)`, `β = 2π²σ²/p²`
+//! for a Gaussian blur σ px), bin `m` of the n-point DFT of the samples is
+//! `X_m = nA e^{−i2πmv/p} [F_m + F_{n−m} e^{iψ} + F_{n+m} e^{−iψ}]`, `ψ = 2πnv/p`:
+//! the phase of each harmonic gives `v` modulo `p/m`, biased by aliasing of harmonics `n ∓ m`.
+//! gcls takes harmonics `m = 1..3` (below Nyquist), estimates β per pixel from `|X_2|/|X_1|`
+//! (or `|X_3|/|X_1|` when the second vanishes, as for `w = p/2`), removes each harmonic's alias
+//! phase `arg[...]` exactly, unwraps each harmonic next to the current estimate and averages them
+//! with inverse-variance weights `m²|X_m|²`; two fixed-point passes. A plain first-harmonic
+//! estimator uses only `m = 1`: for thin lines (`w = 1`, `p = 8`) it wastes most of the signal
+//! and its noise is about twice as large (see `tests/decode_accuracy.rs`).
+//!
+//! **Uncertainty.** `σ_u² = Σ_k σ_k² (∂v/∂s_k)²`, the linearised propagation of the grey-level
+//! noise through the estimator (Gühring), with `σ_k² = read² + 1/12 + gain·s_k` in LSB².
+//!
+//! **Stripe boundaries.** The Gray stripe and the line period share edges. When `u mod p` lies
+//! in the first quarter of the period and the upper boundary bit is weak
+//! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
+//! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
+//! `INCONSISTENT`.
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::error::Result;
+use crate::gpu::decode::DecodeParams;
+use crate::gpu::GpuContext;
+use crate::pattern::Axis;
+use crate::stack::{CameraInfo, Manifest, Stack};
+
+/// Mask reason codes, as written in `mask.png` and counted in `summary.json`.
+pub const MASK_REASONS: [(u8, &str); 7] = [
+    (0, "valid"),
+    (1, "no_signal"),
+    (2, "saturated"),
+    (3, "out_of_range"),
+    (4, "ambiguous_bit"),
+    (5, "line_weak"),
+    (6, "inconsistent"),
+];
+
+/// Decoding thresholds and the noise model. `None` thresholds default relative to the bit depth.
+#[derive(Clone, Debug, Serialize)]
+pub struct DecodeConfig {
+    /// White − black below this (LSB) is `no_signal` (shadow). Default: 3 % of full scale.
+    pub min_contrast_lsb: Option<f32>,
+    /// White at or above this (LSB) is `saturated`. Default: full scale.
+    pub saturation_lsb: Option<f32>,
+    /// `|I − I_ref|` below this (LSB) makes a Gray bit ambiguous. Default: 1 % of full scale.
+    pub min_bit_margin_lsb: Option<f32>,
+    /// Read noise (LSB, standard deviation) for the uncertainty. Default: 1 LSB of an 8-bit
+    /// scale (`full_scale / 255`).
+    pub read_noise_lsb: Option<f32>,
+    /// Shot-noise variance per unit signal (LSB² per LSB); 0 ignores shot noise.
+    pub shot_noise_lsb_per_lsb: f32,
+    /// Boundary-bit strength (fraction of full) below which the line shift may move the stripe.
+    pub switch_ratio: f32,
+    /// Boundary-bit strength below which a mid-period pixel is `inconsistent`.
+    pub consistency_ratio: f32,
+    /// First-harmonic amplitude / contrast below which the line is `line_weak`.
+    pub min_line_ratio: f32,
+    /// Blur (px, Gaussian σ) assumed when it cannot be estimated (fewer than 5 shifts).
+    pub assumed_blur_px: f32,
+}
+
+impl Default for DecodeConfig {
+    fn default() -> Self {
+        DecodeConfig {
+            min_contrast_lsb: None,
+            saturation_lsb: None,
+            min_bit_margin_lsb: None,
+            read_noise_lsb: None,
+            shot_noise_lsb_per_lsb: 0.0,
+            switch_ratio: 0.5,
+            consistency_ratio: 0.25,
+            min_line_ratio: 0.05,
+            assumed_blur_px: 0.5,
+        }
+    }
+}
+
+/// The thresholds in force for one camera (LSB).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Thresholds {
+    pub min_contrast_lsb: f32,
+    pub saturation_lsb: f32,
+    pub min_bit_margin_lsb: f32,
+    pub read_noise_lsb: f32,
+}
+
+impl DecodeConfig {
+    /// Resolves the defaults against `camera`'s bit depth.
+    pub fn thresholds(&self, camera: CameraInfo) -> Thresholds {
+        let fs = camera.full_scale();
+        Thresholds {
+            min_contrast_lsb: self.min_contrast_lsb.unwrap_or(0.03 * fs),
+            saturation_lsb: self.saturation_lsb.unwrap_or(fs),
+            min_bit_margin_lsb: self.min_bit_margin_lsb.unwrap_or(0.01 * fs),
+            read_noise_lsb: self.read_noise_lsb.unwrap_or(fs / 255.0),
+        }
+    }
+}
+
+/// The maps of one coded axis.
+#[derive(Clone, Debug)]
+pub struct AxisMaps {
+    /// The axis.
+    pub axis: Axis,
+    /// Projector coordinate (px; column c covers [c, c+1)); NaN where masked.
+    pub coord_px: Vec<f32>,
+    /// Its standard uncertainty (px); NaN where masked.
+    pub sigma_px: Vec<f32>,
+    /// The Gray stripe index after the boundary rule; `u32::MAX` where not decoded.
+    pub stripe: Vec<u32>,
+}
+
+/// Wall-clock time per phase (s).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    pub read_s: f64,
+    pub setup_s: f64,
+    pub upload_s: f64,
+    pub kernel_s: f64,
+    pub readback_s: f64,
+    pub write_s: f64,
+    pub bands: u32,
+}
+
+/// Everything decoded from one stack.
+#[derive(Clone, Debug)]
+pub struct DecodeOutput {
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// One entry per coded axis, in the manifest's order.
+    pub axes: Vec<AxisMaps>,
+    /// Mask reason per pixel (see [`MASK_REASONS`]).
+    pub mask: Vec<u8>,
+    /// White − black per pixel (LSB).
+    pub modulation_lsb: Vec<f32>,
+}
+
+impl DecodeOutput {
+    /// Zeroed outputs for `manifest`.
+    pub fn empty(manifest: &Manifest) -> Self {
+        let n = (manifest.camera.width * manifest.camera.height) as usize;
+        DecodeOutput {
+            width: manifest.camera.width,
+            height: manifest.camera.height,
+            axes: manifest
+                .pattern
+                .axes
+                .iter()
+                .map(|c| AxisMaps { axis: c.axis, coord_px: vec![0.0; n], sigma_px: vec![0.0; n], stripe: vec![0; n] })
+                .collect(),
+            mask: vec![0; n],
+            modulation_lsb: vec![0.0; n],
+        }
+    }
+
+    /// The maps of `axis`, if coded.
+    pub fn axis(&self, axis: Axis) -> Option<&AxisMaps> {
+        self.axes.iter().find(|m| m.axis == axis)
+    }
+
+    /// Pixel counts per mask reason, in [`MASK_REASONS`] order.
+    pub fn counts(&self) -> [u64; 7] {
+        let mut c = [0u64; 7];
+        for &m in &self.mask {
+            c[(m as usize).min(6)] += 1;
+        }
+        c
+    }
+}
+
+/// Decodes `stack` on `gpu`, or on the CPU when `gpu` is `None`; adds to `timings`.
+pub fn decode(stack: &Stack, config: &DecodeConfig, gpu: Option<&GpuContext>, timings: &mut Timings) -> Result<DecodeOutput> {
+    match gpu {
+        Some(ctx) => crate::gpu::decode::decode(ctx, stack, config, timings),
+        None => {
+            let t = Instant::now();
+            let params = DecodeParams::new(&stack.manifest, config);
+            let mut out = DecodeOutput::empty(&stack.manifest);
+            crate::cpu::decode::decode(stack, &params, &mut out);
+            timings.kernel_s += t.elapsed().as_secs_f64();
+            timings.bands = 1;
+            Ok(out)
+        }
+    }
+}
+
+/// The JSON summary written beside the maps.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub stack: String,
+    pub device: String,
+    pub width: u32,
+    pub height: u32,
+    pub valid_fraction: f64,
+    pub counts: std::collections::BTreeMap<String, u64>,
+    pub axes: Vec<AxisSummary>,
+    pub thresholds: Thresholds,
+    pub config: DecodeConfig,
+    pub timings_s: Timings,
+    pub total_s: f64,
+}
+
+/// Statistics of one axis over valid pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct AxisSummary {
+    pub axis: Axis,
+    pub coord_min_px: f32,
+    pub coord_max_px: f32,
+    pub sigma_median_px: f32,
+}
+
+impl Summary {
+    /// Summarises `out`.
+    pub fn new(out: &DecodeOutput, manifest: &Manifest, stack: &str, device: &str, config: &DecodeConfig, timings: &Timings, total_s: f64) -> Self {
+        let counts = out.counts();
+        let n = out.mask.len().max(1) as f64;
+        let axes = out
+            .axes
+            .iter()
+            .map(|m| {
+                let valid: Vec<usize> = (0..out.mask.len()).filter(|&i| out.mask[i] == 0).collect();
+                let mut sig: Vec<f32> = valid.iter().map(|&i| m.sigma_px[i]).collect();
+                sig.sort_by(f32::total_cmp);
+                AxisSummary {
+                    axis: m.axis,
+                    coord_min_px: valid.iter().map(|&i| m.coord_px[i]).fold(f32::INFINITY, f32::min),
+                    coord_max_px: valid.iter().map(|&i| m.coord_px[i]).fold(f32::NEG_INFINITY, f32::max),
+                    sigma_median_px: sig.get(sig.len() / 2).copied().unwrap_or(f32::NAN),
+                }
+            })
+            .collect();
+        Summary {
+            stack: stack.into(),
+            device: device.into(),
+            width: out.width,
+            height: out.height,
+            valid_fraction: counts[0] as f64 / n,
+            counts: MASK_REASONS.iter().map(|&(i, name)| (name.to_string(), counts[i as usize])).collect(),
+            axes,
+            thresholds: config.thresholds(manifest.camera),
+            config: config.clone(),
+            timings_s: timings.clone(),
+            total_s,
+        }
+    }
+}
+
+/// Writes the maps of `out` into the output directory `dir` (already being assembled):
+/// `<axis>_coord.tiff/.npy`, `<axis>_sigma.tiff/.npy`, `<axis>_stripe.npy`, `mask.png`,
+/// `modulation.tiff`, `preview.png`.
+pub fn write_maps(dir: &crate::io::OutputDir, out: &DecodeOutput) -> Result<()> {
+    use crate::io::*;
+    let (w, h) = (out.width, out.height);
+    let mut jobs: Vec<Box<dyn Fn() -> Result<()> + Sync + '_>> = Vec::new();
+    for maps in &out.axes {
+        let name = maps.axis.name();
+        jobs.push(Box::new(move || write_tiff_f32(&dir.path(&format!("{name}_coord.tiff")), w, h, &maps.coord_px)));
+        jobs.push(Box::new(move || write_npy(&dir.path(&format!("{name}_coord.npy")), w, h, &maps.coord_px)));
+        jobs.push(Box::new(move || write_tiff_f32(&dir.path(&format!("{name}_sigma.tiff")), w, h, &maps.sigma_px)));
+        jobs.push(Box::new(move || write_npy(&dir.path(&format!("{name}_sigma.npy")), w, h, &maps.sigma_px)));
+        jobs.push(Box::new(move || write_npy(&dir.path(&format!("{name}_stripe.npy")), w, h, &maps.stripe)));
+    }
+    jobs.push(Box::new(move || write_png_gray8(&dir.path("mask.png"), w, h, &out.mask)));
+    jobs.push(Box::new(move || write_tiff_f32(&dir.path("modulation.tiff"), w, h, &out.modulation_lsb)));
+    jobs.push(Box::new(move || {
+        let (pw, ph, rgb) = crate::preview::decode_preview(out);
+        write_png_rgb8(&dir.path("preview.png"), pw, ph, &rgb)
+    }));
+    use rayon::prelude::*;
+    jobs.par_iter().try_for_each(|job| job())
+}
+
+/// Reads, decodes and writes one stack: the whole `gcls decode` command.
+pub fn run(stack_path: &Path, out_dir: &Path, config: &DecodeConfig, gpu: Option<&GpuContext>) -> Result<(Summary, DecodeOutput)> {
+    let t_all = Instant::now();
+    let mut timings = Timings::default();
+    let t = Instant::now();
+    let stack = Stack::read(stack_path)?;
+    timings.read_s = t.elapsed().as_secs_f64();
+    let dir = crate::io::OutputDir::create(out_dir)?;
+    let out = decode(&stack, config, gpu, &mut timings)?;
+    let t = Instant::now();
+    write_maps(&dir, &out)?;
+    timings.write_s = t.elapsed().as_secs_f64();
+    let device = gpu.map(|g| g.describe()).unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
+    let summary = Summary::new(&out, &stack.manifest, &stack_path.display().to_string(), &device, config, &timings, t_all.elapsed().as_secs_f64());
+    crate::io::write_json(&dir.path("summary.json"), &summary)?;
+    crate::interrupt::check()?;
+    dir.commit()?;
+    Ok((summary, out))
+}

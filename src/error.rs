@@ -1,0 +1,121 @@
+//! The one error type of gcls. Every variant names the file, frame, pixel or field that went
+//! wrong and what was expected, so a CLI user can act on the message alone.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in gcls.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file could not be opened, read, written or renamed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file concerned.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// A manifest or config file is malformed: bad JSON/TOML, an unknown role, a missing field.
+    #[error("{path}: {message}")]
+    Manifest {
+        /// The manifest or config file.
+        path: PathBuf,
+        /// What is wrong and what was expected.
+        message: String,
+    },
+    /// The manifest is well-formed but describes an impossible stack (a bit listed twice, a
+    /// missing inverse, a line shift outside the period...).
+    #[error("{path}: invalid stack: {message}")]
+    Stack {
+        /// The manifest file.
+        path: PathBuf,
+        /// What is inconsistent.
+        message: String,
+    },
+    /// A frame listed in the manifest does not exist.
+    #[error("{path}: missing frame {index} (role {role}) listed in the manifest")]
+    MissingFrame {
+        /// The expected frame file.
+        path: PathBuf,
+        /// Its position in the manifest's frame list.
+        index: usize,
+        /// Its role, as written in the manifest.
+        role: String,
+    },
+    /// An image file is unreadable, truncated or in an unsupported encoding.
+    #[error("{path}: cannot decode image: {message}")]
+    Image {
+        /// The image file.
+        path: PathBuf,
+        /// The decoder's complaint.
+        message: String,
+    },
+    /// A frame's size differs from the manifest's camera size.
+    #[error("{path}: frame is {got_width}x{got_height} px, the manifest's camera is {width}x{height} px")]
+    SizeMismatch {
+        /// The frame file.
+        path: PathBuf,
+        /// Expected width (px).
+        width: u32,
+        /// Expected height (px).
+        height: u32,
+        /// Width found (px).
+        got_width: u32,
+        /// Height found (px).
+        got_height: u32,
+    },
+    /// A frame's bit depth is not the manifest's, or not one gcls supports (8 or 16).
+    #[error("{path}: frame has {got} bits per sample, expected {expected}")]
+    BitDepth {
+        /// The frame file.
+        path: PathBuf,
+        /// Expected bits per sample.
+        expected: String,
+        /// Found bits per sample, or the colour type found.
+        got: String,
+    },
+    /// A parameter given by the user is out of range.
+    #[error("invalid parameter {name}: {message}")]
+    Param {
+        /// The parameter or CLI flag.
+        name: String,
+        /// What is wrong and what was expected.
+        message: String,
+    },
+    /// No GPU adapter could be found or created where one was required.
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// A WGSL kernel failed to compile or validate, or a GPU operation failed validation.
+    #[error("GPU kernel {kernel}: {message}")]
+    Kernel {
+        /// The kernel (shader stem) concerned.
+        kernel: String,
+        /// The validation message.
+        message: String,
+    },
+    /// The GPU device was lost or a readback failed; the work was abandoned.
+    #[error("GPU device lost or failed during {during}: {message}")]
+    DeviceLost {
+        /// What gcls was doing.
+        during: String,
+        /// The driver's reason.
+        message: String,
+    },
+    /// The operation was interrupted (Ctrl-C); nothing partial was left behind.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// Short form of `std::result::Result<T, gcls::Error>`.
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl Error {
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io { path: path.into(), source }
+    }
+
+    /// A parameter error.
+    pub fn param(name: &str, message: impl Into<String>) -> Self {
+        Error::Param { name: name.to_string(), message: message.into() }
+    }
+}

@@ -1,0 +1,274 @@
+//! GPU host of the `decode` kernel, and the parameter block it shares with its CPU twin.
+//! The stack is processed in bands of rows so that the frames of one band fit one storage
+//! binding (128 MiB on lavapipe); buffers are allocated once for the largest band and reused.
+
+use std::time::Instant;
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::decode::{DecodeConfig, DecodeOutput, Timings};
+use crate::error::{Error, Result};
+use crate::gpu::{dispatch_grid, GpuContext};
+use crate::pattern::MAX_LINE_SHIFTS;
+use crate::shaders;
+use crate::stack::{Manifest, Stack};
+
+/// Per-axis parameters. Must be kept in sync with `AxisParams` in shaders/decode.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct AxisParams {
+    pub bits: u32,
+    pub unit_px: u32,
+    pub stripes: u32,
+    pub shifts: u32,
+    pub period_px: f32,
+    pub line_width_px: f32,
+    pub harmonics: u32,
+    pub beta_harmonic: u32,
+    pub beta_default: f32,
+    pub beta_max: f32,
+    pub gray_frame0: u32,
+    pub line_frame0: u32,
+    pub box_coef: [[f32; 4]; 3],
+}
+
+/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/decode.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct DecodeParams {
+    pub band_pixels: u32,
+    pub frame_words: u32,
+    pub bits_per_sample: u32,
+    pub white: u32,
+    pub black: u32,
+    pub has_inverse: u32,
+    pub grid_width: u32,
+    pub axes_mask: u32,
+    pub min_contrast: f32,
+    pub saturation: f32,
+    pub min_bit_margin: f32,
+    pub read_noise_var: f32,
+    pub shot_noise_gain: f32,
+    pub switch_ratio: f32,
+    pub consistency_ratio: f32,
+    pub min_line_ratio: f32,
+    pub axis: [AxisParams; 2],
+    pub dft: [[f32; 4]; 32],
+}
+
+const _: () = assert!(std::mem::size_of::<AxisParams>() == 96, "WGSL AxisParams is 96 bytes");
+const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 48);
+const _: () = assert!(std::mem::size_of::<DecodeParams>() == 768, "WGSL Params is 768 bytes");
+const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 64);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 256);
+
+/// The order in which frames are handed to the kernel (indices into the manifest's frames):
+/// white, black, then per coded axis the gray bits 0.., their inverses 0.., the line shifts 0...
+/// The kernel then finds every frame by arithmetic, with no lookup table.
+pub fn canonical_order(manifest: &Manifest) -> Vec<usize> {
+    let roles = manifest.roles();
+    let mut order = vec![roles.white, roles.black];
+    for code in &manifest.pattern.axes {
+        let a = code.axis.index();
+        order.extend(&roles.gray[a]);
+        order.extend(&roles.gray_inverse[a]);
+        order.extend(&roles.line[a]);
+    }
+    order
+}
+
+/// Highest harmonic the line-shift estimator may use for `n` shifts: up to 3, below Nyquist
+/// (2m < n), so that the harmonics are orthogonal over the period.
+pub fn harmonics_for(n: u32) -> u32 {
+    ((n.saturating_sub(1)) / 2).clamp(1, 3)
+}
+
+impl DecodeParams {
+    /// The parameters of `manifest` under `config`; band fields (`band_pixels`, `frame_words`,
+    /// `grid_width`) are left for the caller.
+    pub fn new(manifest: &Manifest, config: &DecodeConfig) -> Self {
+        let t = config.thresholds(manifest.camera);
+        let mut p = DecodeParams {
+            bits_per_sample: if manifest.camera.bit_depth > 8 { 16 } else { 8 },
+            white: 0,
+            black: 1,
+            has_inverse: manifest.pattern.inverse as u32,
+            min_contrast: t.min_contrast_lsb,
+            saturation: t.saturation_lsb,
+            min_bit_margin: t.min_bit_margin_lsb,
+            read_noise_var: t.read_noise_lsb * t.read_noise_lsb + 1.0 / 12.0,
+            shot_noise_gain: config.shot_noise_lsb_per_lsb,
+            switch_ratio: config.switch_ratio,
+            consistency_ratio: config.consistency_ratio,
+            min_line_ratio: config.min_line_ratio,
+            ..Zeroable::zeroed()
+        };
+        let mut next_frame = 2u32;
+        for code in &manifest.pattern.axes {
+            let a = code.axis.index();
+            p.axes_mask |= 1 << a;
+            let n = code.line_shifts;
+            let period = code.line_period_px.max(1) as f32;
+            let w = code.line_width_px as f32;
+            let boxc = |j: u32| -> f32 {
+                let j = j as f32;
+                (std::f32::consts::PI * j * w / period).sin() / (std::f32::consts::PI * j)
+            };
+            let k = harmonics_for(n);
+            let box1 = boxc(1);
+            let mut box_coef = [[0f32; 4]; 3];
+            let mut harmonics = 0u32;
+            for m in 1..=k {
+                let bm = boxc(m);
+                // A harmonic whose box coefficient nearly vanishes (m = 2 for w = p/2) carries
+                // no position and is left out.
+                if bm.abs() >= 0.2 * box1 {
+                    harmonics |= 1 << (m - 1);
+                    let flip = if bm < 0.0 { -1.0 } else { 1.0 };
+                    box_coef[m as usize - 1] = [bm, boxc(n - m) / bm, boxc(n + m) / bm, flip];
+                }
+            }
+            // The harmonic compared with the first to estimate blur: the strongest of 2..=K.
+            let beta_harmonic = (2..=k)
+                .filter(|&m| harmonics & (1 << (m - 1)) != 0)
+                .max_by(|&x, &y| box_coef[x as usize - 1][0].abs().total_cmp(&box_coef[y as usize - 1][0].abs()))
+                .unwrap_or(0);
+            let beta_of = |sigma_px: f32| 2.0 * std::f32::consts::PI.powi(2) * sigma_px * sigma_px / (period * period);
+            p.axis[a] = AxisParams {
+                bits: code.gray_bits,
+                unit_px: code.gray_unit_px,
+                stripes: manifest.pattern.stripes(code),
+                shifts: n,
+                period_px: period,
+                line_width_px: w,
+                harmonics,
+                beta_harmonic,
+                beta_default: beta_of(config.assumed_blur_px),
+                beta_max: beta_of(period / 4.0),
+                gray_frame0: next_frame,
+                line_frame0: next_frame + code.gray_bits * (1 + manifest.pattern.inverse as u32),
+                box_coef,
+            };
+            next_frame = p.axis[a].line_frame0 + n;
+            for s in 0..n.min(MAX_LINE_SHIFTS) {
+                let angle = std::f64::consts::TAU * s as f64 / n as f64;
+                let e = 32 * a + s as usize;
+                p.dft[e / 2][2 * (e % 2)] = angle.cos() as f32;
+                p.dft[e / 2][2 * (e % 2) + 1] = angle.sin() as f32;
+            }
+        }
+        p
+    }
+}
+
+/// Decodes `stack` on the GPU, band by band.
+pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &mut Timings) -> Result<DecodeOutput> {
+    let kernel = shaders::DECODE;
+    let t0 = Instant::now();
+    let pipeline = ctx.pipeline(&kernel)?;
+    let cam = stack.manifest.camera;
+    let (w, h) = (cam.width as u64, cam.height as u64);
+    let n_frames = stack.frames.len() as u64;
+    let bps: u64 = if cam.bit_depth > 8 { 2 } else { 1 };
+    let n_axes = 2u64;
+    // Largest band: frames and every output must fit one binding.
+    let limit = ctx.max_binding_bytes();
+    let row_frames = n_frames * w * bps;
+    let row_out = n_axes * w * 4;
+    let max_rows = (limit / row_frames.max(row_out)).min(h).max(1);
+    if limit < row_frames {
+        return Err(Error::param("stack", format!("one row of {n_frames} frames ({row_frames} bytes) exceeds the {limit}-byte binding limit")));
+    }
+    let band_px_max = max_rows * w;
+    let frame_words_max = (band_px_max * bps).div_ceil(4);
+    let frames_buf = ctx.pooled_storage("gcls.decode.frames", n_frames * frame_words_max * 4);
+    let coord_buf = ctx.pooled_storage("gcls.decode.coord", n_axes * band_px_max * 4);
+    let sigma_buf = ctx.pooled_storage("gcls.decode.sigma", n_axes * band_px_max * 4);
+    let stripe_buf = ctx.pooled_storage("gcls.decode.stripe", n_axes * band_px_max * 4);
+    let mask_buf = ctx.pooled_storage("gcls.decode.mask", band_px_max * 4);
+    let modulation_buf = ctx.pooled_storage("gcls.decode.modulation", band_px_max * 4);
+    let base = DecodeParams::new(&stack.manifest, config);
+    let order = canonical_order(&stack.manifest);
+    let uniform = ctx.uniform("gcls.decode.params", &base);
+    let bind = ctx.bind(
+        "gcls.decode.bind",
+        &pipeline,
+        &[&uniform, &frames_buf, &coord_buf, &sigma_buf, &stripe_buf, &mask_buf, &modulation_buf],
+    );
+    timings.setup_s += t0.elapsed().as_secs_f64();
+
+    let mut out = DecodeOutput::empty(&stack.manifest);
+    let mut row0 = 0u64;
+    while row0 < h {
+        let rows = max_rows.min(h - row0);
+        let band_px = rows * w;
+        let frame_words = (band_px * bps).div_ceil(4);
+        let (gx, gy) = dispatch_grid((band_px as u32).div_ceil(shaders::DECODE_PIXELS_PER_INVOCATION), kernel.workgroup_size);
+
+        let t_up = Instant::now();
+        let mut params = base;
+        params.band_pixels = band_px as u32;
+        params.frame_words = frame_words as u32;
+        params.grid_width = gx * kernel.workgroup_size;
+        ctx.queue.write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
+        let upload_bytes = n_frames * frame_words * 4;
+        {
+            let mut view = ctx
+                .queue
+                .write_buffer_with(&frames_buf, 0, wgpu::BufferSize::new(upload_bytes).expect("non-empty band"))
+                .ok_or_else(|| Error::DeviceLost { during: "decode upload".into(), message: "staging allocation failed".into() })?;
+            let (lo, hi) = ((row0 * w * bps) as usize, ((row0 + rows) * w * bps) as usize);
+            for (f, &m) in order.iter().enumerate() {
+                let src = &stack.frames[m].as_bytes()[lo..hi];
+                let at = f * (frame_words * 4) as usize;
+                view.slice(at..at + src.len()).copy_from_slice(src);
+            }
+        }
+        ctx.queue.submit([]);
+        ctx.wait("decode upload")?;
+        timings.upload_s += t_up.elapsed().as_secs_f64();
+
+        let t_k = Instant::now();
+        let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gcls.decode") });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("gcls.decode"), timestamp_writes: None });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(gx, gy, 1);
+        }
+        ctx.queue.submit([encoder.finish()]);
+        ctx.wait("decode kernel")?;
+        timings.kernel_s += t_k.elapsed().as_secs_f64();
+
+        let t_r = Instant::now();
+        let axis_bytes = n_axes * band_px * 4;
+        let mut parts = ctx.read_back(
+            "decode readback",
+            &[(&coord_buf, axis_bytes), (&sigma_buf, axis_bytes), (&stripe_buf, axis_bytes), (&mask_buf, band_px * 4), (&modulation_buf, band_px * 4)],
+        )?;
+        let modulation = parts.pop().unwrap();
+        let mask = parts.pop().unwrap();
+        let stripe = parts.pop().unwrap();
+        let sigma = parts.pop().unwrap();
+        let coord = parts.pop().unwrap();
+        let lo = (row0 * w) as usize;
+        let bp = band_px as usize;
+        for maps in out.axes.iter_mut() {
+            let a = maps.axis.index();
+            let r = a * bp * 4..(a + 1) * bp * 4;
+            maps.coord_px[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&coord[r.clone()]));
+            maps.sigma_px[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&sigma[r.clone()]));
+            maps.stripe[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&stripe[r]));
+        }
+        let mask: &[u32] = bytemuck::cast_slice(&mask);
+        for (dst, &m) in out.mask[lo..lo + bp].iter_mut().zip(mask) {
+            *dst = m as u8;
+        }
+        out.modulation_lsb[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&modulation));
+        timings.readback_s += t_r.elapsed().as_secs_f64();
+        row0 += rows;
+    }
+    timings.bands = timings.bands.max(h.div_ceil(max_rows) as u32);
+    Ok(out)
+}

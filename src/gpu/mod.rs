@@ -1,0 +1,332 @@
+//! The GPU context: adapter choice, device limits, error scopes, device loss, and the buffer
+//! helpers every kernel host uses (upload, dispatch over more than 65,535 workgroups, readback).
+//!
+//! Lavapipe caps one storage binding at 128 MiB; kernel hosts split their work into bands whose
+//! largest binding fits [`GpuContext::max_binding_bytes`].
+
+pub mod decode;
+pub mod pattern_render;
+
+use std::sync::{Arc, Mutex};
+
+use crate::error::{Error, Result};
+use crate::shaders::Kernel;
+
+/// Where to run: `auto` prefers a hardware GPU, then a software adapter (lavapipe), then the
+/// CPU path; `gpu` requires an adapter; `cpu` never opens one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    /// Best adapter available, else the CPU path with a one-line notice.
+    Auto,
+    /// A GPU adapter (hardware or software) or an error.
+    Gpu,
+    /// The multi-threaded CPU path only.
+    Cpu,
+}
+
+impl DeviceChoice {
+    /// Reads `GCLS_DEVICE` (auto, gpu or cpu); `auto` when unset.
+    pub fn from_env() -> Result<Self> {
+        match std::env::var("GCLS_DEVICE").ok().as_deref() {
+            None | Some("") | Some("auto") => Ok(DeviceChoice::Auto),
+            Some("gpu") => Ok(DeviceChoice::Gpu),
+            Some("cpu") => Ok(DeviceChoice::Cpu),
+            Some(other) => Err(Error::param("GCLS_DEVICE", format!("'{other}' is not one of auto, gpu, cpu"))),
+        }
+    }
+}
+
+/// True when `GCLS_REQUIRE_GPU=1`: a missing adapter is then an error even under `auto`.
+pub fn gpu_required() -> bool {
+    std::env::var("GCLS_REQUIRE_GPU").map(|v| v == "1").unwrap_or(false)
+}
+
+/// An open device with the limits gcls asked for.
+pub struct GpuContext {
+    /// The adapter's description (name, backend, driver).
+    pub info: wgpu::AdapterInfo,
+    /// The device.
+    pub device: wgpu::Device,
+    /// Its queue.
+    pub queue: wgpu::Queue,
+    /// The limits granted.
+    pub limits: wgpu::Limits,
+    lost: Arc<Mutex<Option<String>>>,
+    pipelines: Mutex<std::collections::HashMap<&'static str, wgpu::ComputePipeline>>,
+    pool: Mutex<std::collections::HashMap<String, wgpu::Buffer>>,
+    binding_cap: Option<u64>,
+}
+
+fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
+    let kind = match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 4,
+        wgpu::DeviceType::IntegratedGpu => 3,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 1,
+        wgpu::DeviceType::Cpu => 0,
+    };
+    let backend = match info.backend {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 1,
+        _ => 0,
+    };
+    (kind, backend)
+}
+
+impl GpuContext {
+    /// Opens the device `choice` asks for. `Ok(None)` means "run the CPU path" (for `cpu`, or
+    /// `auto` without an adapter, which prints a one-line notice). Fails under `gpu`, or under
+    /// `auto` with `GCLS_REQUIRE_GPU=1`, when no adapter can be opened.
+    pub fn open(choice: DeviceChoice) -> Result<Option<GpuContext>> {
+        if choice == DeviceChoice::Cpu {
+            return Ok(None);
+        }
+        match pollster::block_on(Self::open_best()) {
+            Ok(ctx) => Ok(Some(ctx)),
+            Err(e) if choice == DeviceChoice::Auto && !gpu_required() => {
+                eprintln!("gcls: {e}; running the CPU path");
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Opens the best adapter or fails; for tests and `--device gpu`.
+    pub fn open_required() -> Result<GpuContext> {
+        pollster::block_on(Self::open_best())
+    }
+
+    async fn open_best() -> Result<GpuContext> {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        if wgpu::Backends::from_env().is_none() {
+            // Vulkan first: GL compiles workgroup-array shaders very slowly on lavapipe.
+            desc.backends = wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12;
+        }
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
+        if adapters.is_empty() {
+            let gl = wgpu::Instance::new(wgpu::InstanceDescriptor {
+                backends: wgpu::Backends::GL,
+                ..wgpu::InstanceDescriptor::new_without_display_handle()
+            });
+            adapters = gl.enumerate_adapters(wgpu::Backends::GL).await;
+        }
+        adapters.sort_by_key(|a| std::cmp::Reverse(adapter_rank(&a.get_info())));
+        let adapter = adapters
+            .into_iter()
+            .next()
+            .ok_or_else(|| Error::NoAdapter("no Vulkan, Metal, DX12 or GL adapter found (install mesa-vulkan-drivers for lavapipe)".into()))?;
+        let info = adapter.get_info();
+        let have = adapter.limits();
+        let mut limits = wgpu::Limits::default();
+        limits.max_buffer_size = limits.max_buffer_size.max(have.max_buffer_size);
+        limits.max_storage_buffer_binding_size =
+            limits.max_storage_buffer_binding_size.max(have.max_storage_buffer_binding_size);
+        limits.max_storage_buffers_per_shader_stage =
+            limits.max_storage_buffers_per_shader_stage.max(have.max_storage_buffers_per_shader_stage);
+        limits.max_compute_workgroup_storage_size =
+            limits.max_compute_workgroup_storage_size.max(have.max_compute_workgroup_storage_size);
+        limits.max_compute_invocations_per_workgroup =
+            limits.max_compute_invocations_per_workgroup.max(have.max_compute_invocations_per_workgroup);
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("gcls.device"),
+                required_features: wgpu::Features::empty(),
+                required_limits: limits.clone(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| Error::NoAdapter(format!("{} ({:?}): {e}", info.name, info.backend)))?;
+        let lost = Arc::new(Mutex::new(None));
+        let lost_cb = lost.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            *lost_cb.lock().unwrap() = Some(format!("{reason:?}: {msg}"));
+        });
+        let lost_err = lost.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut slot = lost_err.lock().unwrap();
+            if slot.is_none() {
+                *slot = Some(format!("uncaptured GPU error: {e}"));
+            }
+        }));
+        Ok(GpuContext { info, device, queue, limits, lost, pipelines: Default::default(), pool: Default::default(), binding_cap: None })
+    }
+
+    /// A one-line description: name, backend, device type.
+    pub fn describe(&self) -> String {
+        format!("{} ({:?}, {:?}, driver {} {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver, self.info.driver_info)
+    }
+
+    /// The largest storage binding (bytes) a kernel may use: kernel hosts band their data by it.
+    pub fn max_binding_bytes(&self) -> u64 {
+        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        self.binding_cap.map_or(limit, |cap| cap.min(limit))
+    }
+
+    /// Caps the binding size kernel hosts plan for (bytes), e.g. to exercise banding on small
+    /// data in tests; it never raises the device limit.
+    pub fn cap_binding_bytes(&mut self, bytes: u64) {
+        self.binding_cap = Some(bytes.max(256));
+    }
+
+    /// Fails with [`Error::DeviceLost`] if the device was lost or raised an uncaptured error.
+    pub fn check(&self, during: &str) -> Result<()> {
+        match self.lost.lock().unwrap().clone() {
+            Some(message) => Err(Error::DeviceLost { during: during.to_string(), message }),
+            None => Ok(()),
+        }
+    }
+
+    /// The compute pipeline of `kernel`, built once per context (drivers such as lavapipe
+    /// compile at the first dispatch, so rebuilding would pay the compile on every call).
+    pub fn pipeline(&self, kernel: &Kernel) -> Result<wgpu::ComputePipeline> {
+        if let Some(p) = self.pipelines.lock().unwrap().get(kernel.name) {
+            return Ok(p.clone());
+        }
+        let p = self.build_pipeline(kernel)?;
+        self.pipelines.lock().unwrap().insert(kernel.name, p.clone());
+        Ok(p)
+    }
+
+    /// Builds the compute pipeline of `kernel` inside a validation error scope; the error
+    /// names the kernel.
+    pub fn build_pipeline(&self, kernel: &Kernel) -> Result<wgpu::ComputePipeline> {
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(kernel.name),
+            source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
+        });
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(kernel.name),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(err) = pollster::block_on(scope.pop()) {
+            return Err(Error::Kernel { kernel: kernel.name.to_string(), message: err.to_string() });
+        }
+        Ok(pipeline)
+    }
+
+    /// A storage buffer of `size` bytes (rounded up to 4), usable as copy source and target.
+    pub fn storage(&self, label: &str, size: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: size.max(4).next_multiple_of(4),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// A storage buffer of at least `size` bytes kept in the context's pool under `label`, so
+    /// repeated work of the same size reuses memory the driver has already mapped and zeroed
+    /// (first-touch page faults cost more than the kernels on lavapipe).
+    pub fn pooled_storage(&self, label: &str, size: u64) -> wgpu::Buffer {
+        self.pooled(label, size, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC)
+    }
+
+    fn pooled(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        let size = size.max(4).next_multiple_of(4);
+        let mut pool = self.pool.lock().unwrap();
+        if let Some(b) = pool.get(label) {
+            if b.size() >= size {
+                return b.clone();
+            }
+        }
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+        pool.insert(label.to_string(), b.clone());
+        b
+    }
+
+    /// Drops every pooled buffer (their memory returns to the driver).
+    pub fn release_pool(&self) {
+        self.pool.lock().unwrap().clear();
+    }
+
+    /// A uniform buffer holding `data`.
+    pub fn uniform<T: bytemuck::Pod>(&self, label: &str, data: &T) -> wgpu::Buffer {
+        let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: std::mem::size_of::<T>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&buf, 0, bytemuck::bytes_of(data));
+        buf
+    }
+
+    /// Binds `buffers` in order to bindings 0.. of group 0 of `pipeline`.
+    pub fn bind(&self, label: &str, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let layout = pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout: &layout, entries: &entries })
+    }
+
+    /// Waits for all submitted work; a lost device is an error, not a hang.
+    pub fn wait(&self, during: &str) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::DeviceLost { during: during.to_string(), message: e.to_string() })?;
+        self.check(during)
+    }
+
+    /// Copies `size` bytes from each `(buffer, size)` to the host, in one submission.
+    pub fn read_back(&self, during: &str, sources: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>> {
+        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gcls.readback") });
+        let staging: Vec<wgpu::Buffer> = sources
+            .iter()
+            .enumerate()
+            .map(|(k, &(src, size))| {
+                let size = size.next_multiple_of(4);
+                let dst = self.pooled(&format!("gcls.readback.{k}"), size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+                encoder.copy_buffer_to_buffer(src, 0, &dst, 0, size);
+                dst
+            })
+            .collect();
+        self.queue.submit([encoder.finish()]);
+        let failures = Arc::new(Mutex::new(Vec::new()));
+        for buf in &staging {
+            let failures = failures.clone();
+            buf.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                if let Err(e) = r {
+                    failures.lock().unwrap().push(e.to_string());
+                }
+            });
+        }
+        self.wait(during)?;
+        if let Some(message) = failures.lock().unwrap().first().cloned() {
+            return Err(Error::DeviceLost { during: during.to_string(), message });
+        }
+        let mut out = Vec::with_capacity(staging.len());
+        for (buf, &(_, size)) in staging.iter().zip(sources) {
+            let view = buf
+                .get_mapped_range(..size.next_multiple_of(4))
+                .map_err(|e| Error::DeviceLost { during: during.to_string(), message: e.to_string() })?;
+            out.push(view[..size as usize].to_vec());
+            drop(view);
+            buf.unmap();
+        }
+        Ok(out)
+    }
+}
+
+/// Workgroup counts `(x, y)` covering `invocations` with `workgroup_size`-wide groups while
+/// keeping `x` within the 65,535 limit. Shaders rebuild the linear index as
+/// `gid.x + gid.y * x * workgroup_size`.
+pub fn dispatch_grid(invocations: u32, workgroup_size: u32) -> (u32, u32) {
+    let groups = invocations.div_ceil(workgroup_size).max(1);
+    if groups <= 65_535 {
+        (groups, 1)
+    } else {
+        let y = groups.div_ceil(65_535);
+        (groups.div_ceil(y), y)
+    }
+}

@@ -1,0 +1,238 @@
+//! The `gcls` command line: a thin layer over the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use gcls::decode::DecodeConfig;
+use gcls::gpu::{DeviceChoice, GpuContext};
+use gcls::pattern::{Axis, PatternSet, Projector};
+use gcls::{Error, Result};
+
+#[derive(Parser)]
+#[command(name = "gcls", version, about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding")]
+struct Cli {
+    /// Where to run: auto (GPU, then lavapipe, then CPU), gpu, or cpu. Env: GCLS_DEVICE.
+    #[arg(long, global = true, value_enum)]
+    device: Option<DeviceChoice>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Clone)]
+struct PatternArgs {
+    /// Projector resolution, WIDTHxHEIGHT (px).
+    #[arg(long, default_value = "1920x1080", value_parser = parse_size)]
+    projector: (u32, u32),
+    /// Coded axes: columns, rows, or both (comma-separated).
+    #[arg(long, default_value = "columns", value_delimiter = ',')]
+    axes: Vec<Axis>,
+    /// Line period (px); the Gray-code step equals it.
+    #[arg(long, default_value_t = 8)]
+    period: u32,
+    /// Line width (px).
+    #[arg(long, default_value_t = 2)]
+    line_width: u32,
+    /// Leave out the inverse Gray frames.
+    #[arg(long)]
+    no_inverse: bool,
+    /// Plain Gray code without line shift, with this many px per code step.
+    #[arg(long)]
+    gray_only_unit: Option<u32>,
+}
+
+impl PatternArgs {
+    fn pattern_set(&self) -> Result<PatternSet> {
+        let projector = Projector { width: self.projector.0, height: self.projector.1 };
+        match self.gray_only_unit {
+            Some(unit) => PatternSet::gray_only(projector, &self.axes, unit, !self.no_inverse),
+            None => PatternSet::gcls(projector, &self.axes, self.period, self.line_width, !self.no_inverse),
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the adapter, backend and the limits that matter.
+    Info,
+    /// Write the projector images of a pattern set (8-bit PNG) and `patterns.json`.
+    Patterns {
+        #[command(flatten)]
+        pattern: PatternArgs,
+        /// Output directory.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+    /// Decode a camera stack (directory with stack.json) into projector-coordinate maps.
+    Decode {
+        /// The stack directory or its stack.json.
+        stack: PathBuf,
+        /// Output directory.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// White − black below this is no signal (LSB). Default: 3 % of full scale.
+        #[arg(long)]
+        min_contrast: Option<f32>,
+        /// White at or above this is saturated (LSB). Default: full scale.
+        #[arg(long)]
+        saturation: Option<f32>,
+        /// |I − I_ref| below this makes a Gray bit ambiguous (LSB). Default: 1 % of full scale.
+        #[arg(long)]
+        min_bit_margin: Option<f32>,
+        /// Camera read noise for the uncertainty (LSB). Default: full_scale / 255.
+        #[arg(long)]
+        read_noise: Option<f32>,
+        /// Shot-noise variance per unit signal (LSB² per LSB).
+        #[arg(long, default_value_t = 0.0)]
+        shot_gain: f32,
+    },
+    /// Synthesize an analytic scan, decode it on GPU and CPU, and report against the truth.
+    Demo {
+        /// Output directory.
+        #[arg(short, long, default_value = "gcls-demo")]
+        out: PathBuf,
+        /// The scene file.
+        #[arg(long, default_value = "assets/demo_scene.json")]
+        scene: PathBuf,
+    },
+    /// Benchmarks, GPU against CPU (and peers) in one run.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Decoding: kernel throughput and end to end, GPU, CPU, numpy and OpenCV.
+    Decode {
+        /// Camera WIDTHxHEIGHT (px).
+        #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
+        camera: (u32, u32),
+        /// A small, fast run (1024x750) for a quick look.
+        #[arg(long)]
+        quick: bool,
+        /// Skip the Python peers.
+        #[arg(long)]
+        no_peers: bool,
+        /// Kernel repetitions (best of).
+        #[arg(long, default_value_t = 3)]
+        repeat: u32,
+        /// Where to write bench JSON.
+        #[arg(short, long, default_value = "bench-decode.json")]
+        out: PathBuf,
+    },
+}
+
+fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
+    let w = w.trim().parse().map_err(|_| format!("bad width in '{s}'"))?;
+    let h = h.trim().parse().map_err(|_| format!("bad height in '{s}'"))?;
+    if w == 0 || h == 0 {
+        return Err(format!("'{s}' is empty"));
+    }
+    Ok((w, h))
+}
+
+fn open_device(choice: Option<DeviceChoice>) -> Result<Option<GpuContext>> {
+    let choice = match choice {
+        Some(c) => c,
+        None => DeviceChoice::from_env()?,
+    };
+    GpuContext::open(choice)
+}
+
+fn run(cli: Cli) -> Result<()> {
+    gcls::interrupt::install();
+    match cli.command {
+        Command::Info => {
+            match open_device(cli.device)? {
+                Some(ctx) => {
+                    let l = &ctx.limits;
+                    println!("adapter: {}", ctx.info.name);
+                    println!("backend: {:?}", ctx.info.backend);
+                    println!("type: {:?}", ctx.info.device_type);
+                    println!("driver: {} {}", ctx.info.driver, ctx.info.driver_info);
+                    println!("max_buffer_size: {} MiB", l.max_buffer_size >> 20);
+                    println!("max_storage_buffer_binding_size: {} MiB", l.max_storage_buffer_binding_size >> 20);
+                    println!("max_storage_buffers_per_shader_stage: {}", l.max_storage_buffers_per_shader_stage);
+                    println!("max_compute_workgroup_storage_size: {} KiB", l.max_compute_workgroup_storage_size >> 10);
+                    println!("max_compute_invocations_per_workgroup: {}", l.max_compute_invocations_per_workgroup);
+                    println!("max_compute_workgroups_per_dimension: {}", l.max_compute_workgroups_per_dimension);
+                }
+                None => println!("adapter: none (CPU path, {} threads)", rayon::current_num_threads()),
+            }
+            Ok(())
+        }
+        Command::Patterns { pattern, out } => {
+            let set = pattern.pattern_set()?;
+            let gpu = open_device(cli.device)?;
+            let n = gcls::pattern::write_projector_frames(&set, &out, gpu.as_ref())?;
+            println!("wrote {n} frames of {}x{} px and patterns.json to {}", set.projector.width, set.projector.height, out.display());
+            Ok(())
+        }
+        Command::Decode { stack, out, min_contrast, saturation, min_bit_margin, read_noise, shot_gain } => {
+            let config = DecodeConfig {
+                min_contrast_lsb: min_contrast,
+                saturation_lsb: saturation,
+                min_bit_margin_lsb: min_bit_margin,
+                read_noise_lsb: read_noise,
+                shot_noise_lsb_per_lsb: shot_gain,
+                ..Default::default()
+            };
+            let gpu = open_device(cli.device)?;
+            let spinner = indicatif::ProgressBar::new_spinner();
+            spinner.set_message(format!("decoding {}", stack.display()));
+            spinner.enable_steady_tick(std::time::Duration::from_millis(120));
+            let summary = gcls::decode::run(&stack, &out, &config, gpu.as_ref());
+            spinner.finish_and_clear();
+            let (summary, _) = summary?;
+            println!(
+                "decoded {}x{} px on {}: {:.1} % valid, {:.3} s (read {:.3}, upload {:.3}, kernel {:.3}, readback {:.3}, write {:.3}) -> {}",
+                summary.width,
+                summary.height,
+                summary.device,
+                100.0 * summary.valid_fraction,
+                summary.total_s,
+                summary.timings_s.read_s,
+                summary.timings_s.upload_s,
+                summary.timings_s.kernel_s,
+                summary.timings_s.readback_s,
+                summary.timings_s.write_s,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Demo { out, scene } => {
+            let gpu = open_device(cli.device)?;
+            let report = gcls::demo::run(&scene, &out, gpu.as_ref())?;
+            println!("{report}");
+            Ok(())
+        }
+        Command::Bench { what: BenchWhat::Decode { camera, quick, no_peers, repeat, out } } => {
+            let gpu = open_device(cli.device)?;
+            let camera = if quick { (1024, 750) } else { camera };
+            let opts = gcls::bench::DecodeBenchOptions { width: camera.0, height: camera.1, repeat, peers: !no_peers };
+            let report = gcls::bench::decode(&opts, gpu.as_ref())?;
+            gcls::io::write_json(&out, &report)?;
+            println!("{}", report.table());
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("gcls: error: {e}");
+            match e {
+                Error::Interrupted => ExitCode::from(130),
+                _ => ExitCode::FAILURE,
+            }
+        }
+    }
+}

@@ -1,0 +1,26 @@
+//! Every WGSL kernel of gcls, loaded in one place. Each kernel `shaders/<stem>.wgsl` has a CPU
+//! twin `src/cpu/<stem>.rs` with the same math, and a GPU host `src/gpu/<stem>.rs`.
+
+/// One compute kernel: its stem, WGSL source and workgroup width.
+#[derive(Clone, Copy, Debug)]
+pub struct Kernel {
+    /// The stem shared by the WGSL file, the CPU twin and the GPU host (`"decode"`).
+    pub name: &'static str,
+    /// The WGSL source.
+    pub source: &'static str,
+    /// The `@workgroup_size` x of its entry point `main` (checked by a naga test).
+    pub workgroup_size: u32,
+}
+
+/// Renders one projector pattern frame, packed four 8-bit pixels per u32.
+pub const PATTERN_RENDER: Kernel =
+    Kernel { name: "pattern_render", source: include_str!("../shaders/pattern_render.wgsl"), workgroup_size: 64 };
+
+/// Decodes a GCLS camera stack per pixel: Gray code, line shift, masks, uncertainty.
+pub const DECODE: Kernel = Kernel { name: "decode", source: include_str!("../shaders/decode.wgsl"), workgroup_size: 64 };
+
+/// Pixels each `decode` invocation handles (`PIXELS_PER_INVOCATION` in the shader).
+pub const DECODE_PIXELS_PER_INVOCATION: u32 = 4;
+
+/// All kernels, for validation and warm-up.
+pub const ALL: &[Kernel] = &[PATTERN_RENDER, DECODE];

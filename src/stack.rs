@@ -1,0 +1,310 @@
+//! Image stacks: a directory of frames plus a manifest, `stack.json`, that says what every
+//! frame is. The manifest can describe stacks in any frame order (ours, OpenCV's, a camera
+//! vendor's) because each file is listed with its role. Frames are read in parallel.
+//!
+//! RGB frames are converted to luminance with the Rec. 709 weights
+//! `Y = 0.2126 R + 0.7152 G + 0.0722 B`, in integers rounded to nearest
+//! (8-bit: `(54 R + 183 G + 19 B + 128) >> 8`; 16-bit: `(13933 R + 46871 G + 4732 B + 32768) >> 16`).
+//! Alpha is ignored.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::pattern::{Axis, FrameRole, PatternSet};
+
+/// The manifest's file name inside a stack directory.
+pub const MANIFEST_NAME: &str = "stack.json";
+/// The value of the manifest's `format` field.
+pub const FORMAT: &str = "gcls-stack";
+
+/// The camera that recorded a stack.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CameraInfo {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Significant bits per sample: 8 (8-bit files), or 10, 12 or 16 (16-bit files).
+    pub bit_depth: u32,
+}
+
+impl CameraInfo {
+    /// The largest sample value, `2^bit_depth - 1`.
+    pub fn full_scale(&self) -> f32 {
+        ((1u64 << self.bit_depth) - 1) as f32
+    }
+}
+
+/// One frame file and its role.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameEntry {
+    /// File name, relative to the manifest's directory.
+    pub file: String,
+    /// What the frame shows.
+    #[serde(flatten)]
+    pub role: FrameRole,
+}
+
+/// The manifest of a stack (`stack.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always `"gcls-stack"`.
+    pub format: String,
+    /// Format version, 1.
+    pub version: u32,
+    /// The camera.
+    pub camera: CameraInfo,
+    /// The projected pattern set.
+    pub pattern: PatternSet,
+    /// Every frame, in any order.
+    pub frames: Vec<FrameEntry>,
+}
+
+/// Frame indices by role: what the decoder needs to find each frame.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RoleTable {
+    /// Index of the white frame.
+    pub white: usize,
+    /// Index of the black frame.
+    pub black: usize,
+    /// Per axis index (0 columns, 1 rows): gray frame of bit b, or None when the axis is not coded.
+    pub gray: [Vec<usize>; 2],
+    /// Per axis: inverse gray frame of bit b (empty without inverses).
+    pub gray_inverse: [Vec<usize>; 2],
+    /// Per axis: line-shift frame of shift k.
+    pub line: [Vec<usize>; 2],
+}
+
+impl Manifest {
+    /// A manifest for `pattern` recorded by `camera`, frames in the default order, named
+    /// `f000_white.png`, `f001_black.png`, ...
+    pub fn for_pattern(pattern: &PatternSet, camera: CameraInfo) -> Self {
+        let frames = pattern
+            .frames()
+            .into_iter()
+            .enumerate()
+            .map(|(i, role)| FrameEntry { file: format!("f{i:03}_{}.png", role.file_stem()), role })
+            .collect();
+        Manifest { format: FORMAT.into(), version: 1, camera, pattern: pattern.clone(), frames }
+    }
+
+    /// Reads and validates the manifest at `path` (a stack directory or its `stack.json`).
+    pub fn load(path: &Path) -> Result<(Manifest, PathBuf)> {
+        let file = if path.is_dir() { path.join(MANIFEST_NAME) } else { path.to_path_buf() };
+        let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|e| Error::Manifest { path: file.clone(), message: e.to_string() })?;
+        manifest.validate(&file)?;
+        Ok((manifest, file))
+    }
+
+    /// Checks the manifest against itself: format, bit depth, pattern, and that every role
+    /// the pattern needs is listed exactly once.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let bad = |message: String| Err(Error::Stack { path: path.to_path_buf(), message });
+        if self.format != FORMAT {
+            return Err(Error::Manifest { path: path.into(), message: format!("format is '{}', expected '{FORMAT}'", self.format) });
+        }
+        if self.version != 1 {
+            return Err(Error::Manifest { path: path.into(), message: format!("version {} is not supported (expected 1)", self.version) });
+        }
+        if ![8, 10, 12, 16].contains(&self.camera.bit_depth) {
+            return Err(Error::BitDepth {
+                path: path.into(),
+                expected: "camera.bit_depth of 8, 10, 12 or 16".into(),
+                got: self.camera.bit_depth.to_string(),
+            });
+        }
+        if self.camera.width == 0 || self.camera.height == 0 {
+            return bad(format!("camera size {}x{} px is empty", self.camera.width, self.camera.height));
+        }
+        self.pattern.validate().map_err(|e| Error::Stack { path: path.into(), message: e.to_string() })?;
+        let mut seen = HashSet::new();
+        for (i, f) in self.frames.iter().enumerate() {
+            if !seen.insert(f.role) {
+                return bad(format!("frame {i} ({}) repeats role {:?}", f.file, f.role));
+            }
+            let check_axis = |axis: Axis| {
+                self.pattern.axis(axis).ok_or_else(|| Error::Stack {
+                    path: path.into(),
+                    message: format!("frame {i} ({}) codes axis {} which the pattern does not code", f.file, axis.name()),
+                })
+            };
+            match f.role {
+                FrameRole::Gray { axis, bit, inverse } => {
+                    let code = check_axis(axis)?;
+                    if bit >= code.gray_bits {
+                        return bad(format!("frame {i} ({}): gray bit {bit} is beyond the {} bits of axis {}", f.file, code.gray_bits, axis.name()));
+                    }
+                    if inverse && !self.pattern.inverse {
+                        return bad(format!("frame {i} ({}) is an inverse frame but pattern.inverse is false", f.file));
+                    }
+                }
+                FrameRole::Line { axis, shift } => {
+                    let code = check_axis(axis)?;
+                    if shift >= code.line_shifts {
+                        return bad(format!("frame {i} ({}): line shift {shift} is beyond the {} shifts of axis {}", f.file, code.line_shifts, axis.name()));
+                    }
+                }
+                _ => {}
+            }
+        }
+        for role in self.pattern.frames() {
+            if !seen.contains(&role) {
+                return bad(format!("no frame has role {role:?}, which the pattern set needs"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Frame indices by role (the manifest must be valid).
+    pub fn roles(&self) -> RoleTable {
+        let find = |role: FrameRole| self.frames.iter().position(|f| f.role == role).expect("validated manifest");
+        let mut t = RoleTable { white: find(FrameRole::White), black: find(FrameRole::Black), ..Default::default() };
+        for code in &self.pattern.axes {
+            let a = code.axis.index();
+            let axis = code.axis;
+            t.gray[a] = (0..code.gray_bits).map(|bit| find(FrameRole::Gray { axis, bit, inverse: false })).collect();
+            if self.pattern.inverse {
+                t.gray_inverse[a] = (0..code.gray_bits).map(|bit| find(FrameRole::Gray { axis, bit, inverse: true })).collect();
+            }
+            t.line[a] = (0..code.line_shifts).map(|shift| find(FrameRole::Line { axis, shift })).collect();
+        }
+        t
+    }
+}
+
+/// The samples of one frame, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Samples {
+    /// 8-bit samples.
+    U8(Vec<u8>),
+    /// 16-bit samples (10-, 12- or 16-bit cameras).
+    U16(Vec<u16>),
+}
+
+impl Samples {
+    /// Sample `i` as f32.
+    pub fn get(&self, i: usize) -> f32 {
+        match self {
+            Samples::U8(v) => v[i] as f32,
+            Samples::U16(v) => v[i] as f32,
+        }
+    }
+
+    /// The raw bytes (little-endian for 16-bit).
+    pub fn as_bytes(&self) -> &[u8] {
+        match self {
+            Samples::U8(v) => v,
+            Samples::U16(v) => bytemuck::cast_slice(v),
+        }
+    }
+}
+
+/// A stack in memory: its manifest and every frame at its own bit depth (never as f32).
+#[derive(Clone, Debug)]
+pub struct Stack {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// The frames, in manifest order.
+    pub frames: Vec<Samples>,
+}
+
+impl Stack {
+    /// Reads the stack at `path` (directory or manifest), frames in parallel.
+    pub fn read(path: &Path) -> Result<Stack> {
+        let (manifest, file) = Manifest::load(path)?;
+        let dir = file.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let frames = manifest
+            .frames
+            .par_iter()
+            .enumerate()
+            .map(|(i, entry)| read_frame(&dir.join(&entry.file), i, entry, manifest.camera))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Stack { manifest, frames })
+    }
+
+    /// Number of camera pixels.
+    pub fn pixels(&self) -> usize {
+        (self.manifest.camera.width * self.manifest.camera.height) as usize
+    }
+
+    /// Writes the stack into directory `out` (PNG frames, then the manifest), atomically.
+    pub fn write(&self, out: &Path) -> Result<PathBuf> {
+        let dir = crate::io::OutputDir::create(out)?;
+        let cam = self.manifest.camera;
+        self.manifest.frames.par_iter().zip(&self.frames).try_for_each(|(entry, samples)| match samples {
+            Samples::U8(v) => crate::io::write_png_gray8(&dir.path(&entry.file), cam.width, cam.height, v),
+            Samples::U16(v) => crate::io::write_png_gray16(&dir.path(&entry.file), cam.width, cam.height, v),
+        })?;
+        crate::io::write_json(&dir.path(MANIFEST_NAME), &self.manifest)?;
+        dir.commit()
+    }
+}
+
+fn luma8(r: u8, g: u8, b: u8) -> u8 {
+    ((54 * r as u32 + 183 * g as u32 + 19 * b as u32 + 128) >> 8) as u8
+}
+
+fn luma16(r: u16, g: u16, b: u16) -> u16 {
+    ((13933 * r as u64 + 46871 * g as u64 + 4732 * b as u64 + 32768) >> 16) as u16
+}
+
+/// Reads one frame and converts it to the manifest's bit depth (gray or RGB in).
+pub fn read_frame(path: &Path, index: usize, entry: &FrameEntry, camera: CameraInfo) -> Result<Samples> {
+    if !path.exists() {
+        return Err(Error::MissingFrame { path: path.into(), index, role: format!("{:?}", entry.role) });
+    }
+    let img_err = |message: String| Error::Image { path: path.into(), message };
+    let img = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .decode()
+        .map_err(|e| img_err(e.to_string()))?;
+    if (img.width(), img.height()) != (camera.width, camera.height) {
+        return Err(Error::SizeMismatch {
+            path: path.into(),
+            width: camera.width,
+            height: camera.height,
+            got_width: img.width(),
+            got_height: img.height(),
+        });
+    }
+    let wide = camera.bit_depth > 8;
+    let depth_err = |got: &str| Error::BitDepth {
+        path: path.into(),
+        expected: format!("{} (camera.bit_depth {})", if wide { "16-bit gray or RGB" } else { "8-bit gray or RGB" }, camera.bit_depth),
+        got: got.into(),
+    };
+    use image::DynamicImage as D;
+    let samples = match (img, wide) {
+        (D::ImageLuma8(b), false) => Samples::U8(b.into_raw()),
+        (D::ImageLumaA8(b), false) => Samples::U8(b.pixels().map(|p| p[0]).collect()),
+        (D::ImageRgb8(b), false) => Samples::U8(b.pixels().map(|p| luma8(p[0], p[1], p[2])).collect()),
+        (D::ImageRgba8(b), false) => Samples::U8(b.pixels().map(|p| luma8(p[0], p[1], p[2])).collect()),
+        (D::ImageLuma16(b), true) => Samples::U16(b.into_raw()),
+        (D::ImageLumaA16(b), true) => Samples::U16(b.pixels().map(|p| p[0]).collect()),
+        (D::ImageRgb16(b), true) => Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect()),
+        (D::ImageRgba16(b), true) => Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect()),
+        (other, _) => return Err(depth_err(&format!("{:?}", other.color()))),
+    };
+    if wide && camera.bit_depth < 16 {
+        let max = (1u32 << camera.bit_depth) - 1;
+        if let Samples::U16(v) = &samples {
+            if let Some(i) = v.iter().position(|&s| s as u32 > max) {
+                let (w, _) = (camera.width as usize, 0);
+                return Err(Error::BitDepth {
+                    path: path.into(),
+                    expected: format!("samples ≤ {max} (camera.bit_depth {})", camera.bit_depth),
+                    got: format!("{} at pixel ({}, {})", v[i], i % w, i / w),
+                });
+            }
+        }
+    }
+    Ok(samples)
+}

@@ -1,0 +1,27 @@
+//! Shared test helpers: one GPU context per test binary, which must exist when
+//! `GCLS_REQUIRE_GPU=1` (the README's test command sets it), and small stack builders.
+#![allow(dead_code, reason = "each test binary uses a different subset")]
+
+use std::sync::OnceLock;
+
+use gcls::gpu::GpuContext;
+
+/// The shared GPU context. Panics when `GCLS_REQUIRE_GPU=1` and no adapter opens; otherwise
+/// `None` means "no adapter here" and GPU comparisons are skipped with a notice.
+pub fn gpu() -> Option<&'static GpuContext> {
+    static CTX: OnceLock<Option<GpuContext>> = OnceLock::new();
+    CTX.get_or_init(|| match GpuContext::open_required() {
+        Ok(ctx) => Some(ctx),
+        Err(e) if gcls::gpu::gpu_required() => panic!("GCLS_REQUIRE_GPU=1 but no GPU adapter: {e}"),
+        Err(e) => {
+            eprintln!("note: no GPU adapter ({e}); GPU half of the comparison skipped");
+            None
+        }
+    })
+    .as_ref()
+}
+
+/// A fresh directory under the system temp dir.
+pub fn tempdir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
+}
