@@ -165,6 +165,7 @@ impl DecodeParams {
 /// Decodes `stack` on the GPU, band by band.
 pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &mut Timings) -> Result<DecodeOutput> {
     let kernel = shaders::DECODE;
+    let _guard = ctx.exclusive();
     let t0 = Instant::now();
     let pipeline = ctx.pipeline(&kernel)?;
     let cam = stack.manifest.camera;

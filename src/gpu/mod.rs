@@ -56,6 +56,7 @@ pub struct GpuContext {
     pipelines: Mutex<std::collections::HashMap<&'static str, wgpu::ComputePipeline>>,
     pool: Mutex<std::collections::HashMap<String, wgpu::Buffer>>,
     binding_cap: Option<u64>,
+    work: Mutex<()>,
 }
 
 fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
@@ -151,7 +152,13 @@ impl GpuContext {
                 *slot = Some(format!("uncaptured GPU error: {e}"));
             }
         }));
-        Ok(GpuContext { info, device, queue, limits, lost, pipelines: Default::default(), pool: Default::default(), binding_cap: None })
+        Ok(GpuContext { info, device, queue, limits, lost, pipelines: Default::default(), pool: Default::default(), binding_cap: None, work: Mutex::new(()) })
+    }
+
+    /// Serialises work on this context: kernel hosts hold the guard while they use pooled
+    /// buffers, so threads sharing one context never map or overwrite each other's buffers.
+    pub fn exclusive(&self) -> std::sync::MutexGuard<'_, ()> {
+        self.work.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// A one-line description: name, backend, device type.
