@@ -69,7 +69,7 @@ pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
     let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 2, true)?;
     let scene = AnalyticScene {
         camera: CameraInfo { width, height, bit_depth: 8 },
-        u: [20.0, 1850.0 / width as f64, 0.02, 0.0],
+        u: [20.0, 1850.0 / width as f64, 30.0 / height as f64, 0.0],
         v: [0.0, 0.0, 1.0, 0.0],
         black: 0.15,
         white: 0.75,

@@ -118,7 +118,16 @@ pub fn generate(set: &PatternSet, scene: &AnalyticScene) -> (Stack, Vec<f32>, Ve
                     });
                     let light = match entry.role {
                         _ if shadowed => 0.0,
-                        FrameRole::White => 1.0,
+                        // White lights the projector's extent only (blurred at its edges).
+                        FrameRole::White => set
+                            .axes
+                            .iter()
+                            .map(|c| {
+                                let (coord, extent) =
+                                    if c.axis == Axis::Columns { (u, set.projector.width) } else { (v, set.projector.height) };
+                                blurred(set, FrameRole::White, c.axis, coord, scene.blur_px, extent)
+                            })
+                            .product(),
                         FrameRole::Black => 0.0,
                         FrameRole::Gray { axis, .. } | FrameRole::Line { axis, .. } => {
                             let (coord, extent) =

@@ -221,3 +221,94 @@ fn cli_refuses_to_overwrite_a_foreign_directory() {
     assert!(!r.status.success());
     assert_eq!(std::fs::read_to_string(out.join("thesis.tex")).unwrap(), "precious");
 }
+
+/// A third-party stack in OpenCV GrayCodePattern's order: column bits MSB first as
+/// pattern/inverse pairs, then row bits, then white and black, with OpenCV-like file names.
+#[test]
+fn opencv_ordered_stack_decodes_by_roles() {
+    let projector = Projector { width: 64, height: 48 };
+    let set = PatternSet::gray_only(projector, &[Axis::Columns, Axis::Rows], 1, true).unwrap();
+    let mut roles = Vec::new();
+    for axis in [Axis::Columns, Axis::Rows] {
+        let bits = set.axis(axis).unwrap().gray_bits;
+        for bit in (0..bits).rev() {
+            roles.push(FrameRole::Gray { axis, bit, inverse: false });
+            roles.push(FrameRole::Gray { axis, bit, inverse: true });
+        }
+    }
+    roles.push(FrameRole::White);
+    roles.push(FrameRole::Black);
+    let d = common::tempdir();
+    // The camera sees the projector 1:1 (camera pixel = projector pixel).
+    let cam = CameraInfo { width: 64, height: 48, bit_depth: 8 };
+    let mut frames = Vec::new();
+    for (i, &role) in roles.iter().enumerate() {
+        let file = format!("pattern_{i:02}.png");
+        let img = image::GrayImage::from_fn(64, 48, |x, y| image::Luma([if set.is_lit(role, x, y) { 230 } else { 25 }]));
+        img.save(d.path().join(&file)).unwrap();
+        frames.push(FrameEntry { file, role });
+    }
+    let m = Manifest { format: FORMAT.into(), version: 1, camera: cam, pattern: set, frames };
+    std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let stack = Stack::read(d.path()).unwrap();
+    assert_eq!(stack.manifest.roles().white, roles.len() - 2);
+    let out = gcls::decode::decode(&stack, &Default::default(), None, &mut Default::default()).unwrap();
+    for y in 0..48u32 {
+        for x in 0..64u32 {
+            let i = (y * 64 + x) as usize;
+            assert_eq!(out.mask[i], 0);
+            assert_eq!(out.axis(Axis::Columns).unwrap().stripe[i], x);
+            assert_eq!(out.axis(Axis::Rows).unwrap().stripe[i], y);
+        }
+    }
+}
+
+/// Another vendor order: white and black first, then 10 column bits MSB first, no inverses.
+#[test]
+fn white_black_then_msb_first_without_inverse() {
+    let set = PatternSet::gray_only(Projector { width: 1024, height: 8 }, &[Axis::Columns], 1, false).unwrap();
+    assert_eq!(set.axes[0].gray_bits, 10);
+    let mut roles = vec![FrameRole::White, FrameRole::Black];
+    roles.extend((0..10).rev().map(|bit| FrameRole::Gray { axis: Axis::Columns, bit, inverse: false }));
+    let d = common::tempdir();
+    let cam = CameraInfo { width: 1024, height: 2, bit_depth: 8 };
+    let mut frames = Vec::new();
+    for (i, &role) in roles.iter().enumerate() {
+        let file = format!("img{i}.bmp");
+        let img = image::GrayImage::from_fn(1024, 2, |x, y| image::Luma([if set.is_lit(role, x, y) { 200 } else { 10 }]));
+        image::DynamicImage::ImageLuma8(img).to_rgb8().save(d.path().join(&file)).unwrap();
+        frames.push(FrameEntry { file, role });
+    }
+    let m = Manifest { format: FORMAT.into(), version: 1, camera: cam, pattern: set, frames };
+    std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string(&m).unwrap()).unwrap();
+    let out = gcls::decode::decode(&Stack::read(d.path()).unwrap(), &Default::default(), None, &mut Default::default()).unwrap();
+    assert!((0..1024).all(|x| out.axes[0].stripe[x] == x as u32 && out.mask[x] == 0));
+}
+
+/// With no Vulkan driver visible, `--device gpu` and `GCLS_REQUIRE_GPU=1` fail loudly, and
+/// `auto` falls back to the CPU with a one-line notice.
+#[test]
+fn missing_adapter_fails_loudly_when_required() {
+    let d = common::tempdir();
+    write_stack(d.path());
+    let run = |device: &str, require: bool| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"));
+        c.args(["--device", device, "decode"]).arg(d.path()).arg("-o").arg(d.path().join(format!("out-{device}-{require}")));
+        c.env("VK_ICD_FILENAMES", "/nonexistent.json").env("VK_DRIVER_FILES", "/nonexistent.json").env("WGPU_BACKEND", "vulkan");
+        if require {
+            c.env("GCLS_REQUIRE_GPU", "1");
+        } else {
+            c.env_remove("GCLS_REQUIRE_GPU");
+        }
+        c.output().unwrap()
+    };
+    let r = run("gpu", false);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("no GPU adapter"), "{}", String::from_utf8_lossy(&r.stderr));
+    let r = run("auto", true);
+    assert!(!r.status.success());
+    let r = run("auto", false);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("running the CPU path"));
+    assert!(String::from_utf8_lossy(&r.stdout).contains("cpu"));
+}

@@ -99,13 +99,14 @@ impl GpuContext {
 
     async fn open_best() -> Result<GpuContext> {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
-        if wgpu::Backends::from_env().is_none() {
+        let backends_from_env = wgpu::Backends::from_env().is_some();
+        if !backends_from_env {
             // Vulkan first: GL compiles workgroup-array shaders very slowly on lavapipe.
             desc.backends = wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12;
         }
         let instance = wgpu::Instance::new(desc);
         let mut adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
-        if adapters.is_empty() {
+        if adapters.is_empty() && !backends_from_env {
             let gl = wgpu::Instance::new(wgpu::InstanceDescriptor {
                 backends: wgpu::Backends::GL,
                 ..wgpu::InstanceDescriptor::new_without_display_handle()
