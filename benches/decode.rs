@@ -9,7 +9,10 @@ use gcls::gpu::{DeviceChoice, GpuContext};
 
 fn bench(c: &mut Criterion) {
     let size = std::env::var("GCLS_BENCH_SIZE").unwrap_or_else(|_| "1024x750".into());
-    let (w, h) = size.split_once('x').map(|(w, h)| (w.parse().unwrap(), h.parse().unwrap())).expect("WIDTHxHEIGHT");
+    let (w, h) = size
+        .split_once('x')
+        .map(|(w, h)| (w.parse().unwrap(), h.parse().unwrap()))
+        .expect("WIDTHxHEIGHT");
     let (stack, _) = gcls::bench::bench_stack(w, h).expect("bench stack");
     let config = DecodeConfig::default();
     let mut group = c.benchmark_group("decode");

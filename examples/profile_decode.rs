@@ -12,14 +12,21 @@ fn time(label: &str, stack: &gcls::stack::Stack, gpu: Option<&gcls::gpu::GpuCont
         decode(stack, &config, gpu, &mut t).unwrap();
         best = best.min(t.kernel_s);
     }
-    println!("{label}: {:.1} ms, {:.1} Mpix/s", best * 1e3, stack.pixels() as f64 / best / 1e6);
+    println!(
+        "{label}: {:.1} ms, {:.1} Mpix/s",
+        best * 1e3,
+        stack.pixels() as f64 / best / 1e6
+    );
 }
 
 fn main() {
     let (stack, _) = gcls::bench::bench_stack(1024, 750).unwrap();
     let mut g = stack.clone();
-    g.manifest.pattern = PatternSet::gray_only(g.manifest.pattern.projector, &[Axis::Columns], 8, true).unwrap();
-    g.manifest.frames.retain(|f| !matches!(f.role, FrameRole::Line { .. }));
+    g.manifest.pattern =
+        PatternSet::gray_only(g.manifest.pattern.projector, &[Axis::Columns], 8, true).unwrap();
+    g.manifest
+        .frames
+        .retain(|f| !matches!(f.role, FrameRole::Line { .. }));
     g.frames.truncate(18);
     let ctx = gcls::gpu::GpuContext::open_required().ok();
     time("cpu gcls", &stack, None);
@@ -29,4 +36,3 @@ fn main() {
         time("gpu gray", &g, Some(ctx));
     }
 }
-

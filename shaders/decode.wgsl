@@ -58,11 +58,10 @@ const TAU: f32 = 6.283185307179586;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> frames: array<u32>;
-@group(0) @binding(2) var<storage, read_write> out_coord: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out_sigma: array<f32>;
-@group(0) @binding(4) var<storage, read_write> out_stripe: array<u32>;
-@group(0) @binding(5) var<storage, read_write> out_mask: array<u32>;
-@group(0) @binding(6) var<storage, read_write> out_modulation: array<f32>;
+// Per pixel two vec4: (coord_0, sigma_0, stripe_0, mask) and (coord_1, sigma_1, stripe_1,
+// modulation); axis 0 columns, 1 rows; integers bit-cast. One interleaved buffer keeps the
+// stores of an invocation together (separate arrays cost lavapipe several times more).
+@group(0) @binding(2) var<storage, read_write> out_pixels: array<vec4<f32>>;
 
 struct AxisResult {
     coord: f32,
@@ -259,9 +258,15 @@ fn decode_axis(a: u32, i: u32, white: f32, black: f32) -> AxisResult {
     for (var it = 0u; it < 2u; it = it + 1u) {
         let z2 = cmul(z, z);
         let z3 = cmul(z2, z);
-        var zn = z;
-        for (var k = 1u; k < n; k = k + 1u) {
-            zn = cmul(zn, z);
+        // z^n by binary powering.
+        var zn = vec2<f32>(1.0, 0.0);
+        var base = z;
+        var e = n;
+        loop {
+            if (e == 0u) { break; }
+            if ((e & 1u) == 1u) { zn = cmul(zn, base); }
+            base = cmul(base, base);
+            e = e >> 1u;
         }
         // exp(i psi) = conj(z^n): cos psi = zn.x, sin psi = -zn.y.
         let dv1 = harmonic_dv(x1, z, ra1, rb1, ax.box_coef[0].w, zn, 1.0, p);
@@ -320,35 +325,32 @@ fn decode_pixel(i: u32) {
     let white = sample(params.white, i);
     let black = sample(params.black, i);
     let contrast = white - black;
-    out_modulation[i] = contrast;
     var reason = VALID;
     if (contrast < params.min_contrast) {
         reason = NO_SIGNAL;
     } else if (white >= params.saturation) {
         reason = SATURATED;
     }
-    for (var a = 0u; a < 2u; a = a + 1u) {
-        if ((params.axes_mask & (1u << a)) == 0u) {
-            continue;
-        }
-        let o = a * params.band_pixels + i;
-        if (reason != VALID) {
-            out_coord[o] = nan();
-            out_sigma[o] = nan();
-            out_stripe[o] = NO_STRIPE;
-            continue;
-        }
-        let r = decode_axis(a, i, white, black);
-        out_coord[o] = r.coord;
-        out_sigma[o] = r.sigma;
-        out_stripe[o] = r.stripe;
-        reason = r.reason;
-        if (reason != VALID) {
-            out_coord[o] = nan();
-            out_sigma[o] = nan();
-        }
+    var r0 = AxisResult(nan(), nan(), NO_STRIPE, VALID);
+    var r1 = AxisResult(nan(), nan(), NO_STRIPE, VALID);
+    if (reason == VALID && (params.axes_mask & 1u) != 0u) {
+        r0 = decode_axis(0u, i, white, black);
+        reason = r0.reason;
     }
-    out_mask[i] = reason;
+    if (reason == VALID && (params.axes_mask & 2u) != 0u) {
+        r1 = decode_axis(1u, i, white, black);
+        reason = r1.reason;
+    }
+    if (r0.reason != VALID) {
+        r0.coord = nan();
+        r0.sigma = nan();
+    }
+    if (r1.reason != VALID) {
+        r1.coord = nan();
+        r1.sigma = nan();
+    }
+    out_pixels[2u * i] = vec4<f32>(r0.coord, r0.sigma, bitcast<f32>(r0.stripe), bitcast<f32>(reason));
+    out_pixels[2u * i + 1u] = vec4<f32>(r1.coord, r1.sigma, bitcast<f32>(r1.stripe), contrast);
 }
 
 // Each invocation decodes PIXELS_PER_INVOCATION consecutive pixels: lavapipe's cost per

@@ -59,16 +59,33 @@ pub struct DecodeBenchReport {
 fn cpu_name() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
         .unwrap_or_else(|| "unknown".into())
 }
 
 /// The benchmark stack: the default GCLS column sequence of a 1920×1080 projector with inverse
 /// frames (26 frames), seen by a `width × height` 8-bit camera.
 pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
-    let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 2, true)?;
+    let set = PatternSet::gcls(
+        Projector {
+            width: 1920,
+            height: 1080,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        true,
+    )?;
     let scene = AnalyticScene {
-        camera: CameraInfo { width, height, bit_depth: 8 },
+        camera: CameraInfo {
+            width,
+            height,
+            bit_depth: 8,
+        },
         u: [20.0, 1850.0 / width as f64, 30.0 / height as f64, 0.0],
         v: [0.0, 0.0, 1.0, 0.0],
         black: 0.15,
@@ -141,10 +158,18 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
 
     let scratch = tempfile::tempdir().map_err(|e| Error::io(std::env::temp_dir(), e))?;
     let stack_dir = scratch.path().join("stack");
-    eprintln!("gcls bench: writing the stack to {} ...", stack_dir.display());
+    eprintln!(
+        "gcls bench: writing the stack to {} ...",
+        stack_dir.display()
+    );
     stack.write(&stack_dir)?;
     let frames = stack.frames.len();
-    let stack_mb = stack.frames.iter().map(|f| f.as_bytes().len()).sum::<usize>() as f64 / 1e6;
+    let stack_mb = stack
+        .frames
+        .iter()
+        .map(|f| f.as_bytes().len())
+        .sum::<usize>() as f64
+        / 1e6;
     drop(stack);
 
     eprintln!("gcls bench: end to end ...");
@@ -159,21 +184,37 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         Ok((t.elapsed().as_secs_f64(), s.timings_s))
     };
     let (cpu_e2e, cpu_t) = e2e(None, "out-cpu")?;
-    let cpu_fig = PathFigures { kernel_s: cpu_k, kernel_mpix_per_s: mpix / cpu_k, end_to_end_s: cpu_e2e, end_to_end_timings: cpu_t, ..Default::default() };
+    let cpu_fig = PathFigures {
+        kernel_s: cpu_k,
+        kernel_mpix_per_s: mpix / cpu_k,
+        end_to_end_s: cpu_e2e,
+        end_to_end_timings: cpu_t,
+        ..Default::default()
+    };
     if let (Some(ctx), Some(fig)) = (gpu, gpu_fig.as_mut()) {
         let (t, tt) = e2e(Some(ctx), "out-gpu")?;
         fig.end_to_end_s = t;
         fig.end_to_end_timings = tt;
     }
 
-    let peers = if opts.peers { run_peers(&stack_dir, &scratch.path().join("out-cpu").join("columns_coord.npy"), scratch.path()) } else { None };
+    let peers = if opts.peers {
+        run_peers(
+            &stack_dir,
+            &scratch.path().join("out-cpu").join("columns_coord.npy"),
+            scratch.path(),
+        )
+    } else {
+        None
+    };
     Ok(DecodeBenchReport {
         camera: [w, h],
         frames,
         stack_mb,
         adapter: gpu.map(|g| g.describe()).unwrap_or_else(|| "none".into()),
         cpu: cpu_name(),
-        cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        cores: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
         read_files_once_s: read_once,
         gpu_over_cpu_kernel: gpu_fig.as_ref().map(|g| cpu_k / g.kernel_s),
         cpu_path: cpu_fig,
@@ -201,7 +242,9 @@ fn run_peers(stack_dir: &Path, coord: &Path, scratch: &Path) -> Option<serde_jso
         .arg(coord)
         .status();
     match status {
-        Ok(s) if s.success() => std::fs::read_to_string(&json).ok().and_then(|t| serde_json::from_str(&t).ok()),
+        Ok(s) if s.success() => std::fs::read_to_string(&json)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok()),
         Ok(s) => {
             eprintln!("gcls bench: peers.py exited with {s}");
             None
@@ -218,7 +261,17 @@ impl DecodeBenchReport {
     pub fn table(&self) -> String {
         let mpix = self.camera[0] as f64 * self.camera[1] as f64 / 1e6;
         let mut s = String::new();
-        let _ = writeln!(s, "decode benchmark: {}x{} px, {} frames ({:.0} MB), CPU {} ({} cores), adapter {}", self.camera[0], self.camera[1], self.frames, self.stack_mb, self.cpu, self.cores, self.adapter);
+        let _ = writeln!(
+            s,
+            "decode benchmark: {}x{} px, {} frames ({:.0} MB), CPU {} ({} cores), adapter {}",
+            self.camera[0],
+            self.camera[1],
+            self.frames,
+            self.stack_mb,
+            self.cpu,
+            self.cores,
+            self.adapter
+        );
         let _ = writeln!(s, "{:<34} {:>10} {:>10}", "", "seconds", "Mpix/s");
         let row = |s: &mut String, name: &str, t: f64| {
             let _ = writeln!(s, "{name:<34} {t:>10.3} {:>10.1}", mpix / t);
@@ -234,18 +287,47 @@ impl DecodeBenchReport {
         if let Some(g) = &self.gpu_path {
             row(&mut s, "end to end, GPU", g.end_to_end_s);
         }
-        let peer = |key: &str| self.peers.as_ref().and_then(|p| p.get(key)).and_then(|p| p.get("mpix_per_s")).and_then(|v| v.as_f64());
-        let best_gcls = self.gpu_path.as_ref().map(|g| g.kernel_mpix_per_s).unwrap_or(0.0).max(self.cpu_path.kernel_mpix_per_s);
+        let peer = |key: &str| {
+            self.peers
+                .as_ref()
+                .and_then(|p| p.get(key))
+                .and_then(|p| p.get("mpix_per_s"))
+                .and_then(|v| v.as_f64())
+        };
+        let best_gcls = self
+            .gpu_path
+            .as_ref()
+            .map(|g| g.kernel_mpix_per_s)
+            .unwrap_or(0.0)
+            .max(self.cpu_path.kernel_mpix_per_s);
         if let Some(np) = peer("numpy_gcls") {
-            let _ = writeln!(s, "{:<34} {:>10} {:>10.1}   gcls/numpy {:.1}x", "numpy GCLS decoder", "", np, best_gcls / np);
+            let _ = writeln!(
+                s,
+                "{:<34} {:>10} {:>10.1}   gcls/numpy {:.1}x",
+                "numpy GCLS decoder",
+                "",
+                np,
+                best_gcls / np
+            );
         }
         if let Some(cv) = peer("opencv_graycode") {
-            let _ = writeln!(s, "{:<34} {:>10} {:>10.2}   gcls/OpenCV {:.0}x", "OpenCV GrayCodePattern (per cam px)", "", cv, best_gcls / cv);
+            let _ = writeln!(
+                s,
+                "{:<34} {:>10} {:>10.2}   gcls/OpenCV {:.0}x",
+                "OpenCV GrayCodePattern (per cam px)",
+                "",
+                cv,
+                best_gcls / cv
+            );
         }
         if let Some(r) = self.gpu_over_cpu_kernel {
             let _ = writeln!(s, "GPU/CPU kernel speed: {r:.2}x");
         }
-        let _ = writeln!(s, "RMS error against truth (CPU path): {:.4} px", self.rms_error_px);
+        let _ = writeln!(
+            s,
+            "RMS error against truth (CPU path): {:.4} px",
+            self.rms_error_px
+        );
         s
     }
 }

@@ -168,7 +168,12 @@ impl DecodeOutput {
                 .pattern
                 .axes
                 .iter()
-                .map(|c| AxisMaps { axis: c.axis, coord_px: vec![0.0; n], sigma_px: vec![0.0; n], stripe: vec![0; n] })
+                .map(|c| AxisMaps {
+                    axis: c.axis,
+                    coord_px: vec![0.0; n],
+                    sigma_px: vec![0.0; n],
+                    stripe: vec![0; n],
+                })
                 .collect(),
             mask: vec![0; n],
             modulation_lsb: vec![0.0; n],
@@ -191,7 +196,12 @@ impl DecodeOutput {
 }
 
 /// Decodes `stack` on `gpu`, or on the CPU when `gpu` is `None`; adds to `timings`.
-pub fn decode(stack: &Stack, config: &DecodeConfig, gpu: Option<&GpuContext>, timings: &mut Timings) -> Result<DecodeOutput> {
+pub fn decode(
+    stack: &Stack,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<DecodeOutput> {
     match gpu {
         Some(ctx) => crate::gpu::decode::decode(ctx, stack, config, timings),
         None => {
@@ -233,7 +243,15 @@ pub struct AxisSummary {
 
 impl Summary {
     /// Summarises `out`.
-    pub fn new(out: &DecodeOutput, manifest: &Manifest, stack: &str, device: &str, config: &DecodeConfig, timings: &Timings, total_s: f64) -> Self {
+    pub fn new(
+        out: &DecodeOutput,
+        manifest: &Manifest,
+        stack: &str,
+        device: &str,
+        config: &DecodeConfig,
+        timings: &Timings,
+        total_s: f64,
+    ) -> Self {
         let counts = out.counts();
         let n = out.mask.len().max(1) as f64;
         let axes = out
@@ -245,8 +263,14 @@ impl Summary {
                 sig.sort_by(f32::total_cmp);
                 AxisSummary {
                     axis: m.axis,
-                    coord_min_px: valid.iter().map(|&i| m.coord_px[i]).fold(f32::INFINITY, f32::min),
-                    coord_max_px: valid.iter().map(|&i| m.coord_px[i]).fold(f32::NEG_INFINITY, f32::max),
+                    coord_min_px: valid
+                        .iter()
+                        .map(|&i| m.coord_px[i])
+                        .fold(f32::INFINITY, f32::min),
+                    coord_max_px: valid
+                        .iter()
+                        .map(|&i| m.coord_px[i])
+                        .fold(f32::NEG_INFINITY, f32::max),
                     sigma_median_px: sig.get(sig.len() / 2).copied().unwrap_or(f32::NAN),
                 }
             })
@@ -257,7 +281,10 @@ impl Summary {
             width: out.width,
             height: out.height,
             valid_fraction: counts[0] as f64 / n,
-            counts: MASK_REASONS.iter().map(|&(i, name)| (name.to_string(), counts[i as usize])).collect(),
+            counts: MASK_REASONS
+                .iter()
+                .map(|&(i, name)| (name.to_string(), counts[i as usize]))
+                .collect(),
             axes,
             thresholds: config.thresholds(manifest.camera),
             config: config.clone(),
@@ -276,14 +303,48 @@ pub fn write_maps(dir: &crate::io::OutputDir, out: &DecodeOutput) -> Result<()> 
     let mut jobs: Vec<Box<dyn Fn() -> Result<()> + Sync + '_>> = Vec::new();
     for maps in &out.axes {
         let name = maps.axis.name();
-        jobs.push(Box::new(move || write_tiff_f32(&dir.path(&format!("{name}_coord.tiff")), w, h, &maps.coord_px)));
-        jobs.push(Box::new(move || write_npy(&dir.path(&format!("{name}_coord.npy")), w, h, &maps.coord_px)));
-        jobs.push(Box::new(move || write_tiff_f32(&dir.path(&format!("{name}_sigma.tiff")), w, h, &maps.sigma_px)));
-        jobs.push(Box::new(move || write_npy(&dir.path(&format!("{name}_sigma.npy")), w, h, &maps.sigma_px)));
-        jobs.push(Box::new(move || write_npy(&dir.path(&format!("{name}_stripe.npy")), w, h, &maps.stripe)));
+        jobs.push(Box::new(move || {
+            write_tiff_f32(
+                &dir.path(&format!("{name}_coord.tiff")),
+                w,
+                h,
+                &maps.coord_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_npy(
+                &dir.path(&format!("{name}_coord.npy")),
+                w,
+                h,
+                &maps.coord_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_tiff_f32(
+                &dir.path(&format!("{name}_sigma.tiff")),
+                w,
+                h,
+                &maps.sigma_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_npy(
+                &dir.path(&format!("{name}_sigma.npy")),
+                w,
+                h,
+                &maps.sigma_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_npy(&dir.path(&format!("{name}_stripe.npy")), w, h, &maps.stripe)
+        }));
     }
-    jobs.push(Box::new(move || write_png_gray8(&dir.path("mask.png"), w, h, &out.mask)));
-    jobs.push(Box::new(move || write_tiff_f32(&dir.path("modulation.tiff"), w, h, &out.modulation_lsb)));
+    jobs.push(Box::new(move || {
+        write_png_gray8(&dir.path("mask.png"), w, h, &out.mask)
+    }));
+    jobs.push(Box::new(move || {
+        write_tiff_f32(&dir.path("modulation.tiff"), w, h, &out.modulation_lsb)
+    }));
     jobs.push(Box::new(move || {
         let (pw, ph, rgb) = crate::preview::decode_preview(out);
         write_png_rgb8(&dir.path("preview.png"), pw, ph, &rgb)
@@ -293,7 +354,12 @@ pub fn write_maps(dir: &crate::io::OutputDir, out: &DecodeOutput) -> Result<()> 
 }
 
 /// Reads, decodes and writes one stack: the whole `gcls decode` command.
-pub fn run(stack_path: &Path, out_dir: &Path, config: &DecodeConfig, gpu: Option<&GpuContext>) -> Result<(Summary, DecodeOutput)> {
+pub fn run(
+    stack_path: &Path,
+    out_dir: &Path,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+) -> Result<(Summary, DecodeOutput)> {
     let t_all = Instant::now();
     let mut timings = Timings::default();
     let t = Instant::now();
@@ -304,8 +370,18 @@ pub fn run(stack_path: &Path, out_dir: &Path, config: &DecodeConfig, gpu: Option
     let t = Instant::now();
     write_maps(&dir, &out)?;
     timings.write_s = t.elapsed().as_secs_f64();
-    let device = gpu.map(|g| g.describe()).unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
-    let summary = Summary::new(&out, &stack.manifest, &stack_path.display().to_string(), &device, config, &timings, t_all.elapsed().as_secs_f64());
+    let device = gpu
+        .map(|g| g.describe())
+        .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
+    let summary = Summary::new(
+        &out,
+        &stack.manifest,
+        &stack_path.display().to_string(),
+        &device,
+        config,
+        &timings,
+        t_all.elapsed().as_secs_f64(),
+    );
     crate::io::write_json(&dir.path("summary.json"), &summary)?;
     crate::interrupt::check()?;
     dir.commit()?;

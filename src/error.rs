@@ -111,11 +111,17 @@ pub type Result<T> = std::result::Result<T, Error>;
 impl Error {
     /// Wraps an I/O error with the path it concerns.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     /// A parameter error.
     pub fn param(name: &str, message: impl Into<String>) -> Self {
-        Error::Param { name: name.to_string(), message: message.into() }
+        Error::Param {
+            name: name.to_string(),
+            message: message.into(),
+        }
     }
 }

@@ -9,10 +9,19 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 
 /// Writes `path` through `fill`, atomically: a temporary sibling is written, flushed and renamed.
-pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut BufWriter<fs::File>) -> Result<()>) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+pub fn write_atomic(
+    path: &Path,
+    fill: impl FnOnce(&mut BufWriter<fs::File>) -> Result<()>,
+) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let tmp = tempfile::Builder::new()
-        .prefix(&format!(".{}.", path.file_name().and_then(|n| n.to_str()).unwrap_or("out")))
+        .prefix(&format!(
+            ".{}.",
+            path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
+        ))
         .suffix(".partial")
         .tempfile_in(dir)
         .map_err(|e| Error::io(path, e))?;
@@ -39,19 +48,31 @@ impl OutputDir {
     /// not write (without the [`MARKER`] file every committed output carries).
     pub fn create(target: &Path) -> Result<Self> {
         if target.is_file() {
-            return Err(Error::param("output", format!("{} is a file, expected a directory", target.display())));
+            return Err(Error::param(
+                "output",
+                format!("{} is a file, expected a directory", target.display()),
+            ));
         }
         if target.is_dir() {
             let ours = target.join(MARKER).exists();
-            let empty = fs::read_dir(target).map_err(|e| Error::io(target, e))?.next().is_none();
+            let empty = fs::read_dir(target)
+                .map_err(|e| Error::io(target, e))?
+                .next()
+                .is_none();
             if !ours && !empty {
                 return Err(Error::param(
                     "output",
-                    format!("{} exists and is not a gcls output; choose another directory", target.display()),
+                    format!(
+                        "{} exists and is not a gcls output; choose another directory",
+                        target.display()
+                    ),
                 ));
             }
         }
-        let parent = target.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let parent = target
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         let name = target.file_name().and_then(|n| n.to_str()).unwrap_or("out");
         let tmp = tempfile::Builder::new()
@@ -59,7 +80,10 @@ impl OutputDir {
             .suffix(".partial")
             .tempdir_in(parent)
             .map_err(|e| Error::io(parent, e))?;
-        Ok(OutputDir { target: target.to_path_buf(), tmp: Some(tmp) })
+        Ok(OutputDir {
+            target: target.to_path_buf(),
+            tmp: Some(tmp),
+        })
     }
 
     /// The path of `name` inside the directory being assembled.
@@ -70,7 +94,8 @@ impl OutputDir {
     /// Renames the assembled directory into place.
     pub fn commit(mut self) -> Result<PathBuf> {
         let tmp = self.tmp.take().expect("committed twice").keep();
-        fs::write(tmp.join(MARKER), b"written by gcls; safe to replace\n").map_err(|e| Error::io(tmp.join(MARKER), e))?;
+        fs::write(tmp.join(MARKER), b"written by gcls; safe to replace\n")
+            .map_err(|e| Error::io(tmp.join(MARKER), e))?;
         if self.target.is_dir() {
             fs::remove_dir_all(&self.target).map_err(|e| Error::io(&self.target, e))?;
         }
@@ -86,7 +111,13 @@ pub fn write_png_gray8(path: &Path, width: u32, height: u32, data: &[u8]) -> Res
 
 /// Writes a 16-bit grayscale PNG.
 pub fn write_png_gray16(path: &Path, width: u32, height: u32, data: &[u16]) -> Result<()> {
-    write_image(path, width, height, bytemuck::cast_slice(data), image::ExtendedColorType::L16)
+    write_image(
+        path,
+        width,
+        height,
+        bytemuck::cast_slice(data),
+        image::ExtendedColorType::L16,
+    )
 }
 
 /// Writes an 8-bit RGB PNG.
@@ -94,29 +125,50 @@ pub fn write_png_rgb8(path: &Path, width: u32, height: u32, data: &[u8]) -> Resu
     write_image(path, width, height, data, image::ExtendedColorType::Rgb8)
 }
 
-fn write_image(path: &Path, width: u32, height: u32, data: &[u8], color: image::ExtendedColorType) -> Result<()> {
+fn write_image(
+    path: &Path,
+    width: u32,
+    height: u32,
+    data: &[u8],
+    color: image::ExtendedColorType,
+) -> Result<()> {
     write_atomic(path, |w| {
         let encoder = image::codecs::png::PngEncoder::new_with_quality(
             w,
             image::codecs::png::CompressionType::Fast,
             image::codecs::png::FilterType::Adaptive,
         );
-        image::ImageEncoder::write_image(encoder, data, width, height, color)
-            .map_err(|e| Error::Image { path: path.to_path_buf(), message: e.to_string() })
+        image::ImageEncoder::write_image(encoder, data, width, height, color).map_err(|e| {
+            Error::Image {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            }
+        })
     })
 }
 
 /// Writes a 32-bit float grayscale TIFF (NaN allowed).
 pub fn write_tiff_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
     write_atomic(path, |w| {
-        let mut enc = tiff::encoder::TiffEncoder::new(w).map_err(|e| Error::Image { path: path.to_path_buf(), message: e.to_string() })?;
+        let mut enc = tiff::encoder::TiffEncoder::new(w).map_err(|e| Error::Image {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
         enc.write_image::<tiff::encoder::colortype::Gray32Float>(width, height, data)
-            .map_err(|e| Error::Image { path: path.to_path_buf(), message: e.to_string() })
+            .map_err(|e| Error::Image {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })
     })
 }
 
 /// Writes a `.npy` array of shape `(height, width)`.
-pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(path: &Path, width: u32, height: u32, data: &[T]) -> Result<()> {
+pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
+    path: &Path,
+    width: u32,
+    height: u32,
+    data: &[T],
+) -> Result<()> {
     write_atomic(path, |w| {
         use npyz::WriterBuilder;
         let mut writer = npyz::WriteOptions::new()
@@ -125,7 +177,9 @@ pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(path: &Path, w
             .writer(w)
             .begin_nd()
             .map_err(|e| Error::io(path, e))?;
-        writer.extend(data.iter().copied()).map_err(|e| Error::io(path, e))?;
+        writer
+            .extend(data.iter().copied())
+            .map_err(|e| Error::io(path, e))?;
         writer.finish().map_err(|e| Error::io(path, e))
     })
 }

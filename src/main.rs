@@ -11,7 +11,11 @@ use gcls::pattern::{Axis, PatternSet, Projector};
 use gcls::{Error, Result};
 
 #[derive(Parser)]
-#[command(name = "gcls", version, about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding")]
+#[command(
+    name = "gcls",
+    version,
+    about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding"
+)]
 struct Cli {
     /// Where to run: auto (GPU, then lavapipe, then CPU), gpu, or cpu. Env: GCLS_DEVICE.
     #[arg(long, global = true, value_enum)]
@@ -44,10 +48,19 @@ struct PatternArgs {
 
 impl PatternArgs {
     fn pattern_set(&self) -> Result<PatternSet> {
-        let projector = Projector { width: self.projector.0, height: self.projector.1 };
+        let projector = Projector {
+            width: self.projector.0,
+            height: self.projector.1,
+        };
         match self.gray_only_unit {
             Some(unit) => PatternSet::gray_only(projector, &self.axes, unit, !self.no_inverse),
-            None => PatternSet::gcls(projector, &self.axes, self.period, self.line_width, !self.no_inverse),
+            None => PatternSet::gcls(
+                projector,
+                &self.axes,
+                self.period,
+                self.line_width,
+                !self.no_inverse,
+            ),
         }
     }
 }
@@ -126,9 +139,17 @@ enum BenchWhat {
 }
 
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
-    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
-    let w = w.trim().parse().map_err(|_| format!("bad width in '{s}'"))?;
-    let h = h.trim().parse().map_err(|_| format!("bad height in '{s}'"))?;
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
+    let w = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad width in '{s}'"))?;
+    let h = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad height in '{s}'"))?;
     if w == 0 || h == 0 {
         return Err(format!("'{s}' is empty"));
     }
@@ -155,13 +176,31 @@ fn run(cli: Cli) -> Result<()> {
                     println!("type: {:?}", ctx.info.device_type);
                     println!("driver: {} {}", ctx.info.driver, ctx.info.driver_info);
                     println!("max_buffer_size: {} MiB", l.max_buffer_size >> 20);
-                    println!("max_storage_buffer_binding_size: {} MiB", l.max_storage_buffer_binding_size >> 20);
-                    println!("max_storage_buffers_per_shader_stage: {}", l.max_storage_buffers_per_shader_stage);
-                    println!("max_compute_workgroup_storage_size: {} KiB", l.max_compute_workgroup_storage_size >> 10);
-                    println!("max_compute_invocations_per_workgroup: {}", l.max_compute_invocations_per_workgroup);
-                    println!("max_compute_workgroups_per_dimension: {}", l.max_compute_workgroups_per_dimension);
+                    println!(
+                        "max_storage_buffer_binding_size: {} MiB",
+                        l.max_storage_buffer_binding_size >> 20
+                    );
+                    println!(
+                        "max_storage_buffers_per_shader_stage: {}",
+                        l.max_storage_buffers_per_shader_stage
+                    );
+                    println!(
+                        "max_compute_workgroup_storage_size: {} KiB",
+                        l.max_compute_workgroup_storage_size >> 10
+                    );
+                    println!(
+                        "max_compute_invocations_per_workgroup: {}",
+                        l.max_compute_invocations_per_workgroup
+                    );
+                    println!(
+                        "max_compute_workgroups_per_dimension: {}",
+                        l.max_compute_workgroups_per_dimension
+                    );
                 }
-                None => println!("adapter: none (CPU path, {} threads)", rayon::current_num_threads()),
+                None => println!(
+                    "adapter: none (CPU path, {} threads)",
+                    rayon::current_num_threads()
+                ),
             }
             Ok(())
         }
@@ -169,10 +208,23 @@ fn run(cli: Cli) -> Result<()> {
             let set = pattern.pattern_set()?;
             let gpu = open_device(cli.device)?;
             let n = gcls::pattern::write_projector_frames(&set, &out, gpu.as_ref())?;
-            println!("wrote {n} frames of {}x{} px and patterns.json to {}", set.projector.width, set.projector.height, out.display());
+            println!(
+                "wrote {n} frames of {}x{} px and patterns.json to {}",
+                set.projector.width,
+                set.projector.height,
+                out.display()
+            );
             Ok(())
         }
-        Command::Decode { stack, out, min_contrast, saturation, min_bit_margin, read_noise, shot_gain } => {
+        Command::Decode {
+            stack,
+            out,
+            min_contrast,
+            saturation,
+            min_bit_margin,
+            read_noise,
+            shot_gain,
+        } => {
             let config = DecodeConfig {
                 min_contrast_lsb: min_contrast,
                 saturation_lsb: saturation,
@@ -210,10 +262,24 @@ fn run(cli: Cli) -> Result<()> {
             println!("{report}");
             Ok(())
         }
-        Command::Bench { what: BenchWhat::Decode { camera, quick, no_peers, repeat, out } } => {
+        Command::Bench {
+            what:
+                BenchWhat::Decode {
+                    camera,
+                    quick,
+                    no_peers,
+                    repeat,
+                    out,
+                },
+        } => {
             let gpu = open_device(cli.device)?;
             let camera = if quick { (1024, 750) } else { camera };
-            let opts = gcls::bench::DecodeBenchOptions { width: camera.0, height: camera.1, repeat, peers: !no_peers };
+            let opts = gcls::bench::DecodeBenchOptions {
+                width: camera.0,
+                height: camera.1,
+                repeat,
+                peers: !no_peers,
+            };
             let report = gcls::bench::decode(&opts, gpu.as_ref())?;
             gcls::io::write_json(&out, &report)?;
             println!("{}", report.table());

@@ -128,7 +128,12 @@ impl FrameRole {
             FrameRole::White => "white".into(),
             FrameRole::Black => "black".into(),
             FrameRole::Gray { axis, bit, inverse } => {
-                format!("{}_gray{}{}", axis.name(), bit, if inverse { "_inv" } else { "" })
+                format!(
+                    "{}_gray{}{}",
+                    axis.name(),
+                    bit,
+                    if inverse { "_inv" } else { "" }
+                )
             }
             FrameRole::Line { axis, shift } => format!("{}_line{}", axis.name(), shift),
         }
@@ -191,13 +196,22 @@ impl PatternSet {
                 }
             })
             .collect();
-        let set = PatternSet { projector, inverse, axes };
+        let set = PatternSet {
+            projector,
+            inverse,
+            axes,
+        };
         set.validate()?;
         Ok(set)
     }
 
     /// A plain Gray-code set (no line shift) with `unit_px` projector pixels per code step.
-    pub fn gray_only(projector: Projector, axes: &[Axis], unit_px: u32, inverse: bool) -> Result<Self> {
+    pub fn gray_only(
+        projector: Projector,
+        axes: &[Axis],
+        unit_px: u32,
+        inverse: bool,
+    ) -> Result<Self> {
         let axes = axes
             .iter()
             .map(|&axis| AxisCode {
@@ -209,7 +223,11 @@ impl PatternSet {
                 line_shifts: 0,
             })
             .collect();
-        let set = PatternSet { projector, inverse, axes };
+        let set = PatternSet {
+            projector,
+            inverse,
+            axes,
+        };
         set.validate()?;
         Ok(set)
     }
@@ -228,10 +246,19 @@ impl PatternSet {
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, msg: String| Err(Error::param(field, msg));
         if self.projector.width == 0 || self.projector.height == 0 {
-            return bad("projector", format!("{}x{} px is empty", self.projector.width, self.projector.height));
+            return bad(
+                "projector",
+                format!(
+                    "{}x{} px is empty",
+                    self.projector.width, self.projector.height
+                ),
+            );
         }
         if self.axes.is_empty() {
-            return bad("axes", "at least one axis (columns or rows) must be coded".into());
+            return bad(
+                "axes",
+                "at least one axis (columns or rows) must be coded".into(),
+            );
         }
         for (i, a) in self.axes.iter().enumerate() {
             if self.axes[..i].iter().any(|b| b.axis == a.axis) {
@@ -242,30 +269,52 @@ impl PatternSet {
                 return bad(&format!("{name}.gray_unit_px"), "must be at least 1".into());
             }
             if a.gray_bits == 0 || a.gray_bits > MAX_GRAY_BITS {
-                return bad(&format!("{name}.gray_bits"), format!("{} is outside 1..={MAX_GRAY_BITS}", a.gray_bits));
+                return bad(
+                    &format!("{name}.gray_bits"),
+                    format!("{} is outside 1..={MAX_GRAY_BITS}", a.gray_bits),
+                );
             }
             let stripes = self.stripes(a);
             if (stripes as u64) > (1u64 << a.gray_bits) {
                 return bad(
                     &format!("{name}.gray_bits"),
-                    format!("{} bits number {} stripes, the projector needs {stripes}", a.gray_bits, 1u64 << a.gray_bits),
+                    format!(
+                        "{} bits number {} stripes, the projector needs {stripes}",
+                        a.gray_bits,
+                        1u64 << a.gray_bits
+                    ),
                 );
             }
             if a.has_line_shift() {
                 let p = a.line_period_px;
                 if a.line_shifts > MAX_LINE_SHIFTS || a.line_shifts < 3 {
-                    return bad(&format!("{name}.line_shifts"), format!("{} is outside 3..={MAX_LINE_SHIFTS}", a.line_shifts));
+                    return bad(
+                        &format!("{name}.line_shifts"),
+                        format!("{} is outside 3..={MAX_LINE_SHIFTS}", a.line_shifts),
+                    );
                 }
                 if p % a.line_shifts != 0 {
-                    return bad(&format!("{name}.line_period_px"), format!("period {p} px is not a multiple of {} shifts", a.line_shifts));
+                    return bad(
+                        &format!("{name}.line_period_px"),
+                        format!(
+                            "period {p} px is not a multiple of {} shifts",
+                            a.line_shifts
+                        ),
+                    );
                 }
                 if a.line_width_px == 0 || a.line_width_px >= p {
-                    return bad(&format!("{name}.line_width_px"), format!("{} px must be in 1..{p} (the period)", a.line_width_px));
+                    return bad(
+                        &format!("{name}.line_width_px"),
+                        format!("{} px must be in 1..{p} (the period)", a.line_width_px),
+                    );
                 }
                 if a.gray_unit_px != p {
                     return bad(
                         &format!("{name}.gray_unit_px"),
-                        format!("{} px must equal the line period {p} px in a GCLS set", a.gray_unit_px),
+                        format!(
+                            "{} px must equal the line period {p} px in a GCLS set",
+                            a.gray_unit_px
+                        ),
                     );
                 }
             }
@@ -278,13 +327,24 @@ impl PatternSet {
         let mut roles = vec![FrameRole::White, FrameRole::Black];
         for a in &self.axes {
             for bit in (0..a.gray_bits).rev() {
-                roles.push(FrameRole::Gray { axis: a.axis, bit, inverse: false });
+                roles.push(FrameRole::Gray {
+                    axis: a.axis,
+                    bit,
+                    inverse: false,
+                });
                 if self.inverse {
-                    roles.push(FrameRole::Gray { axis: a.axis, bit, inverse: true });
+                    roles.push(FrameRole::Gray {
+                        axis: a.axis,
+                        bit,
+                        inverse: true,
+                    });
                 }
             }
             for shift in 0..a.line_shifts {
-                roles.push(FrameRole::Line { axis: a.axis, shift });
+                roles.push(FrameRole::Line {
+                    axis: a.axis,
+                    shift,
+                });
             }
         }
         roles
@@ -336,7 +396,11 @@ pub struct PatternManifest {
 
 /// Renders every frame of `set` (on `gpu` when given, else on the CPU twin) and writes them as
 /// 8-bit PNGs plus `patterns.json` into `out`, atomically. Returns the number of frames.
-pub fn write_projector_frames(set: &PatternSet, out: &std::path::Path, gpu: Option<&crate::gpu::GpuContext>) -> Result<usize> {
+pub fn write_projector_frames(
+    set: &PatternSet,
+    out: &std::path::Path,
+    gpu: Option<&crate::gpu::GpuContext>,
+) -> Result<usize> {
     use rayon::prelude::*;
     set.validate()?;
     let dir = crate::io::OutputDir::create(out)?;
@@ -344,7 +408,10 @@ pub fn write_projector_frames(set: &PatternSet, out: &std::path::Path, gpu: Opti
     let entries: Vec<crate::stack::FrameEntry> = roles
         .iter()
         .enumerate()
-        .map(|(i, role)| crate::stack::FrameEntry { file: format!("p{i:03}_{}.png", role.file_stem()), role: *role })
+        .map(|(i, role)| crate::stack::FrameEntry {
+            file: format!("p{i:03}_{}.png", role.file_stem()),
+            role: *role,
+        })
         .collect();
     let (w, h) = (set.projector.width, set.projector.height);
     let bar = indicatif::ProgressBar::new(roles.len() as u64);
@@ -365,7 +432,12 @@ pub fn write_projector_frames(set: &PatternSet, out: &std::path::Path, gpu: Opti
         })?,
     }
     bar.finish_and_clear();
-    let manifest = PatternManifest { format: "gcls-patterns".into(), version: 1, pattern: set.clone(), frames: entries };
+    let manifest = PatternManifest {
+        format: "gcls-patterns".into(),
+        version: 1,
+        pattern: set.clone(),
+        frames: entries,
+    };
     crate::io::write_json(&dir.path("patterns.json"), &manifest)?;
     dir.commit()?;
     Ok(roles.len())

@@ -6,16 +6,33 @@ use font8x8::UnicodeFonts;
 use crate::decode::{DecodeOutput, MASK_REASONS};
 
 /// Colours of the mask reasons (index = reason code); valid pixels take the colour map.
-pub const REASON_COLOURS: [[u8; 3]; 7] =
-    [[255, 255, 255], [0, 0, 0], [255, 0, 255], [128, 64, 0], [255, 255, 0], [0, 128, 128], [255, 0, 0]];
+pub const REASON_COLOURS: [[u8; 3]; 7] = [
+    [255, 255, 255],
+    [0, 0, 0],
+    [255, 0, 255],
+    [128, 64, 0],
+    [255, 255, 0],
+    [0, 128, 128],
+    [255, 0, 0],
+];
 
 /// Turbo colour map (Google, polynomial approximation), `t` in [0, 1].
 pub fn turbo(t: f32) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0) as f64;
-    let r = 0.13572138 + t * (4.61539260 + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
-    let g = 0.09140261 + t * (2.19418839 + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
-    let b = 0.10667330 + t * (12.64194608 + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
-    [(r.clamp(0.0, 1.0) * 255.0) as u8, (g.clamp(0.0, 1.0) * 255.0) as u8, (b.clamp(0.0, 1.0) * 255.0) as u8]
+    let r = 0.13572138
+        + t * (4.61539260
+            + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
+    let g = 0.09140261
+        + t * (2.19418839
+            + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
+    let b = 0.10667330
+        + t * (12.64194608
+            + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
+    [
+        (r.clamp(0.0, 1.0) * 255.0) as u8,
+        (g.clamp(0.0, 1.0) * 255.0) as u8,
+        (b.clamp(0.0, 1.0) * 255.0) as u8,
+    ]
 }
 
 /// An RGB canvas.
@@ -71,7 +88,15 @@ impl Canvas {
 /// Renders `values` (row-major `width × height`, NaN = no value) in false colour over
 /// `[lo, hi]`, masked pixels in their reason colour, downscaled to at most 1024 px wide, with
 /// a colour bar labelled `label` and the mask legend below.
-pub fn false_colour(values: &[f32], mask: &[u8], width: u32, height: u32, lo: f32, hi: f32, label: &str) -> Canvas {
+pub fn false_colour(
+    values: &[f32],
+    mask: &[u8],
+    width: u32,
+    height: u32,
+    lo: f32,
+    hi: f32,
+    label: &str,
+) -> Canvas {
     let scale = (width.div_ceil(1024)).max(1);
     let (pw, ph) = (width / scale, height / scale);
     let legend_h = 96;
@@ -127,6 +152,14 @@ pub fn decode_preview(out: &DecodeOutput) -> (u32, u32, Vec<u8>) {
         (lo, hi) = (0.0, 1.0);
     }
     let label = format!("projector {} coordinate (px)", maps.axis.name());
-    let c = false_colour(&maps.coord_px, &out.mask, out.width, out.height, lo, hi, &label);
+    let c = false_colour(
+        &maps.coord_px,
+        &out.mask,
+        out.width,
+        out.height,
+        lo,
+        hi,
+        &label,
+    );
     (c.width, c.height, c.rgb)
 }

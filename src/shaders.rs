@@ -13,11 +13,18 @@ pub struct Kernel {
 }
 
 /// Renders one projector pattern frame, packed four 8-bit pixels per u32.
-pub const PATTERN_RENDER: Kernel =
-    Kernel { name: "pattern_render", source: include_str!("../shaders/pattern_render.wgsl"), workgroup_size: 64 };
+pub const PATTERN_RENDER: Kernel = Kernel {
+    name: "pattern_render",
+    source: include_str!("../shaders/pattern_render.wgsl"),
+    workgroup_size: 64,
+};
 
 /// Decodes a GCLS camera stack per pixel: Gray code, line shift, masks, uncertainty.
-pub const DECODE: Kernel = Kernel { name: "decode", source: include_str!("../shaders/decode.wgsl"), workgroup_size: 64 };
+pub const DECODE: Kernel = Kernel {
+    name: "decode",
+    source: include_str!("../shaders/decode.wgsl"),
+    workgroup_size: 64,
+};
 
 /// Pixels each `decode` invocation handles (`PIXELS_PER_INVOCATION` in the shader).
 pub const DECODE_PIXELS_PER_INVOCATION: u32 = 4;

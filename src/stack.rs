@@ -87,17 +87,32 @@ impl Manifest {
             .frames()
             .into_iter()
             .enumerate()
-            .map(|(i, role)| FrameEntry { file: format!("f{i:03}_{}.png", role.file_stem()), role })
+            .map(|(i, role)| FrameEntry {
+                file: format!("f{i:03}_{}.png", role.file_stem()),
+                role,
+            })
             .collect();
-        Manifest { format: FORMAT.into(), version: 1, camera, pattern: pattern.clone(), frames }
+        Manifest {
+            format: FORMAT.into(),
+            version: 1,
+            camera,
+            pattern: pattern.clone(),
+            frames,
+        }
     }
 
     /// Reads and validates the manifest at `path` (a stack directory or its `stack.json`).
     pub fn load(path: &Path) -> Result<(Manifest, PathBuf)> {
-        let file = if path.is_dir() { path.join(MANIFEST_NAME) } else { path.to_path_buf() };
+        let file = if path.is_dir() {
+            path.join(MANIFEST_NAME)
+        } else {
+            path.to_path_buf()
+        };
         let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
-        let manifest: Manifest = serde_json::from_str(&text)
-            .map_err(|e| Error::Manifest { path: file.clone(), message: e.to_string() })?;
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| Error::Manifest {
+            path: file.clone(),
+            message: e.to_string(),
+        })?;
         manifest.validate(&file)?;
         Ok((manifest, file))
     }
@@ -105,12 +120,23 @@ impl Manifest {
     /// Checks the manifest against itself: format, bit depth, pattern, and that every role
     /// the pattern needs is listed exactly once.
     pub fn validate(&self, path: &Path) -> Result<()> {
-        let bad = |message: String| Err(Error::Stack { path: path.to_path_buf(), message });
+        let bad = |message: String| {
+            Err(Error::Stack {
+                path: path.to_path_buf(),
+                message,
+            })
+        };
         if self.format != FORMAT {
-            return Err(Error::Manifest { path: path.into(), message: format!("format is '{}', expected '{FORMAT}'", self.format) });
+            return Err(Error::Manifest {
+                path: path.into(),
+                message: format!("format is '{}', expected '{FORMAT}'", self.format),
+            });
         }
         if self.version != 1 {
-            return Err(Error::Manifest { path: path.into(), message: format!("version {} is not supported (expected 1)", self.version) });
+            return Err(Error::Manifest {
+                path: path.into(),
+                message: format!("version {} is not supported (expected 1)", self.version),
+            });
         }
         if ![8, 10, 12, 16].contains(&self.camera.bit_depth) {
             return Err(Error::BitDepth {
@@ -120,9 +146,15 @@ impl Manifest {
             });
         }
         if self.camera.width == 0 || self.camera.height == 0 {
-            return bad(format!("camera size {}x{} px is empty", self.camera.width, self.camera.height));
+            return bad(format!(
+                "camera size {}x{} px is empty",
+                self.camera.width, self.camera.height
+            ));
         }
-        self.pattern.validate().map_err(|e| Error::Stack { path: path.into(), message: e.to_string() })?;
+        self.pattern.validate().map_err(|e| Error::Stack {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
         let mut seen = HashSet::new();
         for (i, f) in self.frames.iter().enumerate() {
             if !seen.insert(f.role) {
@@ -131,23 +163,40 @@ impl Manifest {
             let check_axis = |axis: Axis| {
                 self.pattern.axis(axis).ok_or_else(|| Error::Stack {
                     path: path.into(),
-                    message: format!("frame {i} ({}) codes axis {} which the pattern does not code", f.file, axis.name()),
+                    message: format!(
+                        "frame {i} ({}) codes axis {} which the pattern does not code",
+                        f.file,
+                        axis.name()
+                    ),
                 })
             };
             match f.role {
                 FrameRole::Gray { axis, bit, inverse } => {
                     let code = check_axis(axis)?;
                     if bit >= code.gray_bits {
-                        return bad(format!("frame {i} ({}): gray bit {bit} is beyond the {} bits of axis {}", f.file, code.gray_bits, axis.name()));
+                        return bad(format!(
+                            "frame {i} ({}): gray bit {bit} is beyond the {} bits of axis {}",
+                            f.file,
+                            code.gray_bits,
+                            axis.name()
+                        ));
                     }
                     if inverse && !self.pattern.inverse {
-                        return bad(format!("frame {i} ({}) is an inverse frame but pattern.inverse is false", f.file));
+                        return bad(format!(
+                            "frame {i} ({}) is an inverse frame but pattern.inverse is false",
+                            f.file
+                        ));
                     }
                 }
                 FrameRole::Line { axis, shift } => {
                     let code = check_axis(axis)?;
                     if shift >= code.line_shifts {
-                        return bad(format!("frame {i} ({}): line shift {shift} is beyond the {} shifts of axis {}", f.file, code.line_shifts, axis.name()));
+                        return bad(format!(
+                            "frame {i} ({}): line shift {shift} is beyond the {} shifts of axis {}",
+                            f.file,
+                            code.line_shifts,
+                            axis.name()
+                        ));
                     }
                 }
                 _ => {}
@@ -155,7 +204,9 @@ impl Manifest {
         }
         for role in self.pattern.frames() {
             if !seen.contains(&role) {
-                return bad(format!("no frame has role {role:?}, which the pattern set needs"));
+                return bad(format!(
+                    "no frame has role {role:?}, which the pattern set needs"
+                ));
             }
         }
         Ok(())
@@ -163,16 +214,43 @@ impl Manifest {
 
     /// Frame indices by role (the manifest must be valid).
     pub fn roles(&self) -> RoleTable {
-        let find = |role: FrameRole| self.frames.iter().position(|f| f.role == role).expect("validated manifest");
-        let mut t = RoleTable { white: find(FrameRole::White), black: find(FrameRole::Black), ..Default::default() };
+        let find = |role: FrameRole| {
+            self.frames
+                .iter()
+                .position(|f| f.role == role)
+                .expect("validated manifest")
+        };
+        let mut t = RoleTable {
+            white: find(FrameRole::White),
+            black: find(FrameRole::Black),
+            ..Default::default()
+        };
         for code in &self.pattern.axes {
             let a = code.axis.index();
             let axis = code.axis;
-            t.gray[a] = (0..code.gray_bits).map(|bit| find(FrameRole::Gray { axis, bit, inverse: false })).collect();
+            t.gray[a] = (0..code.gray_bits)
+                .map(|bit| {
+                    find(FrameRole::Gray {
+                        axis,
+                        bit,
+                        inverse: false,
+                    })
+                })
+                .collect();
             if self.pattern.inverse {
-                t.gray_inverse[a] = (0..code.gray_bits).map(|bit| find(FrameRole::Gray { axis, bit, inverse: true })).collect();
+                t.gray_inverse[a] = (0..code.gray_bits)
+                    .map(|bit| {
+                        find(FrameRole::Gray {
+                            axis,
+                            bit,
+                            inverse: true,
+                        })
+                    })
+                    .collect();
             }
-            t.line[a] = (0..code.line_shifts).map(|shift| find(FrameRole::Line { axis, shift })).collect();
+            t.line[a] = (0..code.line_shifts)
+                .map(|shift| find(FrameRole::Line { axis, shift }))
+                .collect();
         }
         t
     }
@@ -237,10 +315,18 @@ impl Stack {
     pub fn write(&self, out: &Path) -> Result<PathBuf> {
         let dir = crate::io::OutputDir::create(out)?;
         let cam = self.manifest.camera;
-        self.manifest.frames.par_iter().zip(&self.frames).try_for_each(|(entry, samples)| match samples {
-            Samples::U8(v) => crate::io::write_png_gray8(&dir.path(&entry.file), cam.width, cam.height, v),
-            Samples::U16(v) => crate::io::write_png_gray16(&dir.path(&entry.file), cam.width, cam.height, v),
-        })?;
+        self.manifest
+            .frames
+            .par_iter()
+            .zip(&self.frames)
+            .try_for_each(|(entry, samples)| match samples {
+                Samples::U8(v) => {
+                    crate::io::write_png_gray8(&dir.path(&entry.file), cam.width, cam.height, v)
+                }
+                Samples::U16(v) => {
+                    crate::io::write_png_gray16(&dir.path(&entry.file), cam.width, cam.height, v)
+                }
+            })?;
         crate::io::write_json(&dir.path(MANIFEST_NAME), &self.manifest)?;
         dir.commit()
     }
@@ -255,11 +341,23 @@ fn luma16(r: u16, g: u16, b: u16) -> u16 {
 }
 
 /// Reads one frame and converts it to the manifest's bit depth (gray or RGB in).
-pub fn read_frame(path: &Path, index: usize, entry: &FrameEntry, camera: CameraInfo) -> Result<Samples> {
+pub fn read_frame(
+    path: &Path,
+    index: usize,
+    entry: &FrameEntry,
+    camera: CameraInfo,
+) -> Result<Samples> {
     if !path.exists() {
-        return Err(Error::MissingFrame { path: path.into(), index, role: format!("{:?}", entry.role) });
+        return Err(Error::MissingFrame {
+            path: path.into(),
+            index,
+            role: format!("{:?}", entry.role),
+        });
     }
-    let img_err = |message: String| Error::Image { path: path.into(), message };
+    let img_err = |message: String| Error::Image {
+        path: path.into(),
+        message,
+    };
     let img = image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()
@@ -278,19 +376,35 @@ pub fn read_frame(path: &Path, index: usize, entry: &FrameEntry, camera: CameraI
     let wide = camera.bit_depth > 8;
     let depth_err = |got: &str| Error::BitDepth {
         path: path.into(),
-        expected: format!("{} (camera.bit_depth {})", if wide { "16-bit gray or RGB" } else { "8-bit gray or RGB" }, camera.bit_depth),
+        expected: format!(
+            "{} (camera.bit_depth {})",
+            if wide {
+                "16-bit gray or RGB"
+            } else {
+                "8-bit gray or RGB"
+            },
+            camera.bit_depth
+        ),
         got: got.into(),
     };
     use image::DynamicImage as D;
     let samples = match (img, wide) {
         (D::ImageLuma8(b), false) => Samples::U8(b.into_raw()),
         (D::ImageLumaA8(b), false) => Samples::U8(b.pixels().map(|p| p[0]).collect()),
-        (D::ImageRgb8(b), false) => Samples::U8(b.pixels().map(|p| luma8(p[0], p[1], p[2])).collect()),
-        (D::ImageRgba8(b), false) => Samples::U8(b.pixels().map(|p| luma8(p[0], p[1], p[2])).collect()),
+        (D::ImageRgb8(b), false) => {
+            Samples::U8(b.pixels().map(|p| luma8(p[0], p[1], p[2])).collect())
+        }
+        (D::ImageRgba8(b), false) => {
+            Samples::U8(b.pixels().map(|p| luma8(p[0], p[1], p[2])).collect())
+        }
         (D::ImageLuma16(b), true) => Samples::U16(b.into_raw()),
         (D::ImageLumaA16(b), true) => Samples::U16(b.pixels().map(|p| p[0]).collect()),
-        (D::ImageRgb16(b), true) => Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect()),
-        (D::ImageRgba16(b), true) => Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect()),
+        (D::ImageRgb16(b), true) => {
+            Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect())
+        }
+        (D::ImageRgba16(b), true) => {
+            Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect())
+        }
         (other, _) => return Err(depth_err(&format!("{:?}", other.color()))),
     };
     if wide && camera.bit_depth < 16 {

@@ -46,7 +46,11 @@ impl AnalyticScene {
 pub fn normal_cdf(z: f64) -> f64 {
     let x = z.abs() / std::f64::consts::SQRT_2;
     let t = 1.0 / (1.0 + 0.3275911 * x);
-    let y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * (-x * x).exp();
+    let y = 1.0
+        - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t
+            + 0.254829592)
+            * t
+            * (-x * x).exp();
     if z >= 0.0 {
         0.5 * (1.0 + y)
     } else {
@@ -56,12 +60,23 @@ pub fn normal_cdf(z: f64) -> f64 {
 
 /// The fraction of `role`'s light reaching coordinate `coord` (px) along its axis, through a
 /// Gaussian blur `sigma` (px): Σ over columns c of lit(c)·(Φ((c+1−u)/σ) − Φ((c−u)/σ)).
-fn blurred(set: &PatternSet, role: FrameRole, axis: Axis, coord: f64, sigma: f64, extent: u32) -> f64 {
+fn blurred(
+    set: &PatternSet,
+    role: FrameRole,
+    axis: Axis,
+    coord: f64,
+    sigma: f64,
+    extent: u32,
+) -> f64 {
     let lit = |c: i64| -> bool {
         if c < 0 || c >= extent as i64 {
             return false;
         }
-        let (x, y) = if axis == Axis::Columns { (c as u32, 0) } else { (0, c as u32) };
+        let (x, y) = if axis == Axis::Columns {
+            (c as u32, 0)
+        } else {
+            (0, c as u32)
+        };
         set.is_lit(role, x, y)
     };
     if sigma <= 1e-6 {
@@ -75,7 +90,9 @@ fn blurred(set: &PatternSet, role: FrameRole, axis: Axis, coord: f64, sigma: f64
     }
     (c0 - reach..=c0 + reach)
         .filter(|&c| lit(c))
-        .map(|c| normal_cdf((c as f64 + 1.0 - coord) / sigma) - normal_cdf((c as f64 - coord) / sigma))
+        .map(|c| {
+            normal_cdf((c as f64 + 1.0 - coord) / sigma) - normal_cdf((c as f64 - coord) / sigma)
+        })
         .sum()
 }
 
@@ -123,15 +140,21 @@ pub fn generate(set: &PatternSet, scene: &AnalyticScene) -> (Stack, Vec<f32>, Ve
                             .axes
                             .iter()
                             .map(|c| {
-                                let (coord, extent) =
-                                    if c.axis == Axis::Columns { (u, set.projector.width) } else { (v, set.projector.height) };
+                                let (coord, extent) = if c.axis == Axis::Columns {
+                                    (u, set.projector.width)
+                                } else {
+                                    (v, set.projector.height)
+                                };
                                 blurred(set, FrameRole::White, c.axis, coord, scene.blur_px, extent)
                             })
                             .product(),
                         FrameRole::Black => 0.0,
                         FrameRole::Gray { axis, .. } | FrameRole::Line { axis, .. } => {
-                            let (coord, extent) =
-                                if axis == Axis::Columns { (u, set.projector.width) } else { (v, set.projector.height) };
+                            let (coord, extent) = if axis == Axis::Columns {
+                                (u, set.projector.width)
+                            } else {
+                                (v, set.projector.height)
+                            };
                             blurred(set, entry.role, axis, coord, scene.blur_px, extent)
                         }
                     };

@@ -19,7 +19,10 @@ const COORD_TOLERANCE_PX: f32 = 1e-3;
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
     fn pick<T: Copy>(&mut self, v: &[T]) -> T {
@@ -29,8 +32,15 @@ impl Lcg {
 
 fn random_case(seed: u64) -> Stack {
     let mut r = Lcg(seed * 7919 + 13);
-    let axes = r.pick(&[&[Axis::Columns][..], &[Axis::Rows], &[Axis::Columns, Axis::Rows]]);
-    let projector = Projector { width: r.pick(&[640, 1000, 1920]), height: r.pick(&[480, 333, 1080]) };
+    let axes = r.pick(&[
+        &[Axis::Columns][..],
+        &[Axis::Rows],
+        &[Axis::Columns, Axis::Rows],
+    ]);
+    let projector = Projector {
+        width: r.pick(&[640, 1000, 1920]),
+        height: r.pick(&[480, 333, 1080]),
+    };
     let (period, width) = r.pick(&[(8, 1), (8, 2), (8, 4), (6, 2), (12, 3), (16, 5)]);
     let inverse = r.next() < 0.7;
     let set = if r.next() < 0.15 {
@@ -40,9 +50,23 @@ fn random_case(seed: u64) -> Stack {
     };
     let bit_depth = r.pick(&[8, 8, 12, 16]);
     let scene = AnalyticScene {
-        camera: CameraInfo { width: 61 + (r.next() * 40.0) as u32, height: 17 + (r.next() * 20.0) as u32, bit_depth },
-        u: [r.next() * 50.0, 0.3 + r.next() * 3.0, r.next() * 0.5, r.next() * 1e-3],
-        v: [r.next() * 50.0, r.next() * 0.5, 0.3 + r.next() * 3.0, r.next() * 1e-3],
+        camera: CameraInfo {
+            width: 61 + (r.next() * 40.0) as u32,
+            height: 17 + (r.next() * 20.0) as u32,
+            bit_depth,
+        },
+        u: [
+            r.next() * 50.0,
+            0.3 + r.next() * 3.0,
+            r.next() * 0.5,
+            r.next() * 1e-3,
+        ],
+        v: [
+            r.next() * 50.0,
+            r.next() * 0.5,
+            0.3 + r.next() * 3.0,
+            r.next() * 1e-3,
+        ],
         black: 0.02 + r.next() * 0.2,
         white: 0.3 + r.next() * 0.75,
         blur_px: r.next() * 1.5,
@@ -56,7 +80,9 @@ fn random_case(seed: u64) -> Stack {
         for f in stack.frames.iter_mut().skip(2).step_by(3) {
             match f {
                 Samples::U8(v) => v.iter_mut().for_each(|p| *p = (r.next() * 256.0) as u8),
-                Samples::U16(v) => v.iter_mut().for_each(|p| *p = (r.next() * ((1u64 << bit_depth) as f64)) as u16),
+                Samples::U16(v) => v
+                    .iter_mut()
+                    .for_each(|p| *p = (r.next() * ((1u64 << bit_depth) as f64)) as u16),
             }
         }
     }
@@ -76,7 +102,10 @@ fn compare(a: &DecodeOutput, b: &DecodeOutput, m: &Manifest, what: &str) -> usiz
             for c in [ma.coord_px[i], b.axis(ma.axis).unwrap().coord_px[i]] {
                 if c.is_finite() {
                     let r = c.rem_euclid(p);
-                    let d = [0.0, 0.25 * p, 0.75 * p, p].iter().map(|q| (r - q).abs()).fold(f32::MAX, f32::min);
+                    let d = [0.0, 0.25 * p, 0.75 * p, p]
+                        .iter()
+                        .map(|q| (r - q).abs())
+                        .fold(f32::MAX, f32::min);
                     if d < COORD_TOLERANCE_PX {
                         excused[i] = true;
                     }
@@ -88,15 +117,35 @@ fn compare(a: &DecodeOutput, b: &DecodeOutput, m: &Manifest, what: &str) -> usiz
         if excused[i] {
             continue;
         }
-        assert_eq!(a.mask[i], b.mask[i], "{what}: mask differs at pixel {i} ({}, {})", i as u32 % a.width, i as u32 / a.width);
-        assert_eq!(a.modulation_lsb[i], b.modulation_lsb[i], "{what}: modulation at {i}");
+        assert_eq!(
+            a.mask[i],
+            b.mask[i],
+            "{what}: mask differs at pixel {i} ({}, {})",
+            i as u32 % a.width,
+            i as u32 / a.width
+        );
+        assert_eq!(
+            a.modulation_lsb[i], b.modulation_lsb[i],
+            "{what}: modulation at {i}"
+        );
         for (ma, mb) in a.axes.iter().zip(&b.axes) {
-            assert_eq!(ma.stripe[i], mb.stripe[i], "{what}: {:?} stripe differs at pixel {i}", ma.axis);
+            assert_eq!(
+                ma.stripe[i], mb.stripe[i],
+                "{what}: {:?} stripe differs at pixel {i}",
+                ma.axis
+            );
             let (x, y) = (ma.coord_px[i], mb.coord_px[i]);
             assert_eq!(x.is_nan(), y.is_nan(), "{what}: NaN mismatch at {i}");
             if x.is_finite() {
-                assert!((x - y).abs() <= COORD_TOLERANCE_PX, "{what}: {:?} coord at pixel {i}: gpu {x} cpu {y}", ma.axis);
-                assert!((ma.sigma_px[i] - mb.sigma_px[i]).abs() <= 1e-3 * ma.sigma_px[i].max(1e-3), "{what}: sigma at {i}");
+                assert!(
+                    (x - y).abs() <= COORD_TOLERANCE_PX,
+                    "{what}: {:?} coord at pixel {i}: gpu {x} cpu {y}",
+                    ma.axis
+                );
+                assert!(
+                    (ma.sigma_px[i] - mb.sigma_px[i]).abs() <= 1e-3 * ma.sigma_px[i].max(1e-3),
+                    "{what}: sigma at {i}"
+                );
             }
         }
     }
@@ -124,7 +173,10 @@ fn gpu_matches_cpu_on_many_random_stacks() {
             *r += n;
         }
     }
-    assert!(excused * 1000 < total, "{excused} of {total} pixels at branch points");
+    assert!(
+        excused * 1000 < total,
+        "{excused} of {total} pixels at branch points"
+    );
     // The random set reaches every mask reason but "saturated" at least once.
     for (k, &n) in reasons.iter().enumerate() {
         if k != 2 {
@@ -155,9 +207,23 @@ fn gpu_matches_cpu_on_a_stack_read_from_disk_and_in_bands() {
 /// A 4×1-pixel stack built by hand: each pixel shows one mask reason.
 #[test]
 fn mask_reasons_on_hand_made_pixels() {
-    let set = PatternSet::gcls(Projector { width: 1000, height: 10 }, &[Axis::Columns], 8, 2, true).unwrap();
+    let set = PatternSet::gcls(
+        Projector {
+            width: 1000,
+            height: 10,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        true,
+    )
+    .unwrap();
     assert_eq!(set.stripes(&set.axes[0]), 125);
-    let camera = CameraInfo { width: 4, height: 1, bit_depth: 8 };
+    let camera = CameraInfo {
+        width: 4,
+        height: 1,
+        bit_depth: 8,
+    };
     let manifest = Manifest::for_pattern(&set, camera);
     // Pixel 0: no signal; 1: saturated; 2: gray code of stripe 127 (out of range); 3: bit 4 tied.
     let frames = manifest
@@ -171,21 +237,55 @@ fn mask_reasons_on_hand_made_pixels() {
                     (1, FrameRole::White) => 255,
                     (_, FrameRole::White) => 220,
                     (_, FrameRole::Black) => 20,
-                    (2, FrameRole::Gray { bit, inverse, .. }) => if (bit == 6) != inverse { 200 } else { 40 },
+                    (2, FrameRole::Gray { bit, inverse, .. }) => {
+                        if (bit == 6) != inverse {
+                            200
+                        } else {
+                            40
+                        }
+                    }
                     (3, FrameRole::Gray { bit: 4, .. }) => 120,
-                    (_, FrameRole::Gray { bit, inverse, .. }) => if (bit == 0) != inverse { 200 } else { 40 },
-                    (_, FrameRole::Line { shift, .. }) => if shift == 3 { 200 } else { 30 },
+                    (_, FrameRole::Gray { bit, inverse, .. }) => {
+                        if (bit == 0) != inverse {
+                            200
+                        } else {
+                            40
+                        }
+                    }
+                    (_, FrameRole::Line { shift, .. }) => {
+                        if shift == 3 {
+                            200
+                        } else {
+                            30
+                        }
+                    }
                 }
             };
             Samples::U8((0..4).map(px).collect())
         })
         .collect();
     let stack = Stack { manifest, frames };
-    let out = decode(&stack, &DecodeConfig::default(), None, &mut Timings::default()).unwrap();
-    assert_eq!(out.mask, vec![1, 2, 3, 4], "no_signal, saturated, out_of_range, ambiguous_bit");
+    let out = decode(
+        &stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        out.mask,
+        vec![1, 2, 3, 4],
+        "no_signal, saturated, out_of_range, ambiguous_bit"
+    );
     assert!(out.axes[0].coord_px.iter().all(|c| c.is_nan()));
     if let Some(ctx) = common::gpu() {
-        let g = decode(&stack, &DecodeConfig::default(), Some(ctx), &mut Timings::default()).unwrap();
+        let g = decode(
+            &stack,
+            &DecodeConfig::default(),
+            Some(ctx),
+            &mut Timings::default(),
+        )
+        .unwrap();
         assert_eq!(g.mask, out.mask);
     }
 }
@@ -196,10 +296,23 @@ fn cli_decode_writes_every_output() {
     let d = common::tempdir();
     stack.write(&d.path().join("s")).unwrap();
     let out = d.path().join("out");
-    let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls")).arg("decode").arg(d.path().join("s")).arg("-o").arg(&out).output().unwrap();
+    let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+        .arg("decode")
+        .arg(d.path().join("s"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    for key in ["valid_fraction", "counts", "timings_s", "device", "thresholds"] {
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "valid_fraction",
+        "counts",
+        "timings_s",
+        "device",
+        "thresholds",
+    ] {
         assert!(summary.get(key).is_some(), "summary lacks {key}");
     }
     for key in ["read_s", "upload_s", "kernel_s", "readback_s", "write_s"] {
@@ -208,7 +321,12 @@ fn cli_decode_writes_every_output() {
     let (w, h) = (stack.manifest.camera.width, stack.manifest.camera.height);
     for code in &stack.manifest.pattern.axes {
         let name = code.axis.name();
-        for f in [format!("{name}_coord.tiff"), format!("{name}_coord.npy"), format!("{name}_sigma.tiff"), format!("{name}_stripe.npy")] {
+        for f in [
+            format!("{name}_coord.tiff"),
+            format!("{name}_coord.npy"),
+            format!("{name}_sigma.tiff"),
+            format!("{name}_stripe.npy"),
+        ] {
             assert!(out.join(&f).exists(), "{f} missing");
         }
         let npy = std::fs::read(out.join(format!("{name}_coord.npy"))).unwrap();
@@ -217,7 +335,10 @@ fn cli_decode_writes_every_output() {
         let tiff = image::open(out.join(format!("{name}_coord.tiff")));
         // The image crate reads 32-bit float gray TIFF as Luma32F or refuses; check the header.
         let bytes = std::fs::read(out.join(format!("{name}_coord.tiff"))).unwrap();
-        assert!(bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*"), "not a TIFF");
+        assert!(
+            bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*"),
+            "not a TIFF"
+        );
         let _ = tiff;
     }
     let mask = image::open(out.join("mask.png")).unwrap().to_luma8();

@@ -10,7 +10,11 @@ use gcls::synthetic::{generate, AnalyticScene};
 
 fn scene(bit_depth: u32, blur_px: f64, noise_lsb: f64) -> AnalyticScene {
     AnalyticScene {
-        camera: CameraInfo { width: 400, height: 120, bit_depth },
+        camera: CameraInfo {
+            width: 400,
+            height: 120,
+            bit_depth,
+        },
         // About 0.61 projector px per camera px, slightly curved, so every phase is sampled.
         u: [13.37, 0.6123, 0.0517, 2e-5],
         v: [7.1, 0.013, 0.7071, 1e-4],
@@ -48,23 +52,75 @@ fn stats(out: &DecodeOutput, axis: Axis, truth: &[f32]) -> Stats {
             ge += 1;
         }
     }
-    Stats { rms: (se / n as f64).sqrt(), max: mx, valid: n as f64 / out.mask.len() as f64, gray_errors: ge, rms_sigma: (ss / n as f64).sqrt() }
+    Stats {
+        rms: (se / n as f64).sqrt(),
+        max: mx,
+        valid: n as f64 / out.mask.len() as f64,
+        gray_errors: ge,
+        rms_sigma: (ss / n as f64).sqrt(),
+    }
 }
 
-fn run(set: &PatternSet, sc: &AnalyticScene) -> (DecodeOutput, Vec<f32>, Vec<f32>, gcls::stack::Stack) {
+fn run(
+    set: &PatternSet,
+    sc: &AnalyticScene,
+) -> (DecodeOutput, Vec<f32>, Vec<f32>, gcls::stack::Stack) {
     let (stack, tu, tv) = generate(set, sc);
-    let out = decode(&stack, &DecodeConfig::default(), None, &mut Timings::default()).unwrap();
+    let out = decode(
+        &stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
     if let Some(ctx) = common::gpu() {
-        let g = decode(&stack, &DecodeConfig::default(), Some(ctx), &mut Timings::default()).unwrap();
-        let sg = stats(&g, set.axes[0].axis, if set.axes[0].axis == Axis::Columns { &tu } else { &tv });
-        let sc = stats(&out, set.axes[0].axis, if set.axes[0].axis == Axis::Columns { &tu } else { &tv });
-        assert!((sg.rms - sc.rms).abs() < 1e-4, "GPU rms {} vs CPU {}", sg.rms, sc.rms);
+        let g = decode(
+            &stack,
+            &DecodeConfig::default(),
+            Some(ctx),
+            &mut Timings::default(),
+        )
+        .unwrap();
+        let sg = stats(
+            &g,
+            set.axes[0].axis,
+            if set.axes[0].axis == Axis::Columns {
+                &tu
+            } else {
+                &tv
+            },
+        );
+        let sc = stats(
+            &out,
+            set.axes[0].axis,
+            if set.axes[0].axis == Axis::Columns {
+                &tu
+            } else {
+                &tv
+            },
+        );
+        assert!(
+            (sg.rms - sc.rms).abs() < 1e-4,
+            "GPU rms {} vs CPU {}",
+            sg.rms,
+            sc.rms
+        );
     }
     (out, tu, tv, stack)
 }
 
 fn thin_lines() -> PatternSet {
-    PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 1, true).unwrap()
+    PatternSet::gcls(
+        Projector {
+            width: 1920,
+            height: 1080,
+        },
+        &[Axis::Columns],
+        8,
+        1,
+        true,
+    )
+    .unwrap()
 }
 
 /// The plain first-harmonic line-shift estimator, for comparison: v = -arg(X_1) p / 2 pi,
@@ -86,7 +142,8 @@ fn first_harmonic_rms(stack: &gcls::stack::Stack, truth: &[f32], valid: &[u8]) -
             re += s * a.cos();
             im -= s * a.sin();
         }
-        let u = (-im.atan2(re) * p / std::f64::consts::TAU + code.line_width_px as f64 / 2.0).rem_euclid(p);
+        let u = (-im.atan2(re) * p / std::f64::consts::TAU + code.line_width_px as f64 / 2.0)
+            .rem_euclid(p);
         let e = (u - truth[i] as f64 + p / 2.0).rem_euclid(p) - p / 2.0;
         se += e * e;
         cnt += 1.0;
@@ -97,11 +154,25 @@ fn first_harmonic_rms(stack: &gcls::stack::Stack, truth: &[f32], valid: &[u8]) -
 #[test]
 fn noise_free_rms_below_5_millipixels() {
     for (width, blur) in [(1, 0.5), (2, 0.5), (4, 0.7), (2, 1.0)] {
-        let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, width, true).unwrap();
+        let set = PatternSet::gcls(
+            Projector {
+                width: 1920,
+                height: 1080,
+            },
+            &[Axis::Columns],
+            8,
+            width,
+            true,
+        )
+        .unwrap();
         let (out, tu, _, _) = run(&set, &scene(16, blur, 0.0));
         let s = stats(&out, Axis::Columns, &tu);
         eprintln!("noise-free, 16-bit, line width {width}, blur {blur}: rms {:.5} px, max {:.5} px, valid {:.3}", s.rms, s.max, s.valid);
-        assert!(s.rms <= 0.005, "line width {width} blur {blur}: rms {} px", s.rms);
+        assert!(
+            s.rms <= 0.005,
+            "line width {width} blur {blur}: rms {} px",
+            s.rms
+        );
         assert_eq!(s.gray_errors, 0);
         assert!(s.valid > 0.99);
     }
@@ -119,30 +190,68 @@ fn noisy_thin_lines_beat_the_first_harmonic_and_report_honest_uncertainty() {
         s.rms, fh, s.rms_sigma, s.max, s.valid
     );
     assert!(s.rms <= 0.02, "rms {} px", s.rms);
-    assert!(s.rms < fh, "gcls {} px is not better than the first harmonic {} px", s.rms, fh);
+    assert!(
+        s.rms < fh,
+        "gcls {} px is not better than the first harmonic {} px",
+        s.rms,
+        fh
+    );
     let ratio = s.rms_sigma / s.rms;
-    assert!((1.0 / 1.5..=1.5).contains(&ratio), "reported/observed uncertainty {ratio}");
-    assert_eq!(s.gray_errors, 0, "Gray-code decoding errors on valid pixels");
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&ratio),
+        "reported/observed uncertainty {ratio}"
+    );
+    assert_eq!(
+        s.gray_errors, 0,
+        "Gray-code decoding errors on valid pixels"
+    );
     assert!(s.valid > 0.99, "valid {}", s.valid);
 }
 
 #[test]
 fn ramp_has_no_outliers_at_stripe_boundaries() {
     // A slow ramp crosses every stripe boundary at many sub-pixel phases.
-    let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 2, true).unwrap();
+    let set = PatternSet::gcls(
+        Projector {
+            width: 1920,
+            height: 1080,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        true,
+    )
+    .unwrap();
     let mut sc = scene(8, 0.6, 1.5);
-    sc.camera = CameraInfo { width: 2000, height: 40, bit_depth: 8 };
+    sc.camera = CameraInfo {
+        width: 2000,
+        height: 40,
+        bit_depth: 8,
+    };
     sc.u = [3.0, 0.9, 0.0131, 0.0];
     let (out, tu, _, _) = run(&set, &sc);
     let s = stats(&out, Axis::Columns, &tu);
-    eprintln!("ramp: rms {:.4} px, max {:.4} px, valid {:.4}", s.rms, s.max, s.valid);
+    eprintln!(
+        "ramp: rms {:.4} px, max {:.4} px, valid {:.4}",
+        s.rms, s.max, s.valid
+    );
     assert!(s.max < 0.15, "outlier of {} px", s.max);
     assert!(s.valid > 0.995, "boundary pixels masked: valid {}", s.valid);
 }
 
 #[test]
 fn without_inverse_frames_the_midpoint_threshold_works() {
-    let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 2, false).unwrap();
+    let set = PatternSet::gcls(
+        Projector {
+            width: 1920,
+            height: 1080,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        false,
+    )
+    .unwrap();
     let (out, tu, _, _) = run(&set, &scene(8, 0.6, 1.0));
     let s = stats(&out, Axis::Columns, &tu);
     eprintln!("no inverse: rms {:.4} px, valid {:.4}", s.rms, s.valid);
@@ -151,7 +260,16 @@ fn without_inverse_frames_the_midpoint_threshold_works() {
 
 #[test]
 fn gray_only_stacks_decode_to_integer_columns() {
-    let set = PatternSet::gray_only(Projector { width: 1024, height: 768 }, &[Axis::Columns], 1, true).unwrap();
+    let set = PatternSet::gray_only(
+        Projector {
+            width: 1024,
+            height: 768,
+        },
+        &[Axis::Columns],
+        1,
+        true,
+    )
+    .unwrap();
     let (out, tu, _, _) = run(&set, &scene(8, 0.3, 1.0));
     let m = &out.axes[0];
     let mut valid = 0;
@@ -161,7 +279,12 @@ fn gray_only_stacks_decode_to_integer_columns() {
             // At an edge (within the blur) either neighbour is a fair answer.
             let near_edge = (tu[i] - tu[i].round()).abs() < 0.3;
             let err = m.stripe[i] as i64 - tu[i].floor() as i64;
-            assert!(err == 0 || (near_edge && err.abs() == 1), "pixel {i}: stripe {} truth {}", m.stripe[i], tu[i]);
+            assert!(
+                err == 0 || (near_edge && err.abs() == 1),
+                "pixel {i}: stripe {} truth {}",
+                m.stripe[i],
+                tu[i]
+            );
             assert_eq!(m.coord_px[i], m.stripe[i] as f32 + 0.5);
         }
     }
@@ -170,23 +293,53 @@ fn gray_only_stacks_decode_to_integer_columns() {
 
 #[test]
 fn rows_and_columns_give_both_maps() {
-    let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns, Axis::Rows], 8, 2, true).unwrap();
+    let set = PatternSet::gcls(
+        Projector {
+            width: 1920,
+            height: 1080,
+        },
+        &[Axis::Columns, Axis::Rows],
+        8,
+        2,
+        true,
+    )
+    .unwrap();
     let (out, tu, tv, _) = run(&set, &scene(8, 0.6, 1.0));
     for (axis, t) in [(Axis::Columns, &tu), (Axis::Rows, &tv)] {
         let s = stats(&out, axis, t);
         eprintln!("{axis:?}: rms {:.4} px, valid {:.4}", s.rms, s.valid);
-        assert!(s.rms < 0.02 && s.gray_errors == 0 && s.valid > 0.98, "{axis:?}");
+        assert!(
+            s.rms < 0.02 && s.gray_errors == 0 && s.valid > 0.98,
+            "{axis:?}"
+        );
     }
 }
 
 #[test]
 fn twelve_bit_stacks_use_thresholds_relative_to_the_bit_depth() {
-    let set = PatternSet::gcls(Projector { width: 1920, height: 1080 }, &[Axis::Columns], 8, 2, true).unwrap();
+    let set = PatternSet::gcls(
+        Projector {
+            width: 1920,
+            height: 1080,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        true,
+    )
+    .unwrap();
     let (out, tu, _, _) = run(&set, &scene(12, 0.6, 16.0));
     let s = stats(&out, Axis::Columns, &tu);
-    eprintln!("12-bit: rms {:.4} px, sigma {:.4}, valid {:.4}", s.rms, s.rms_sigma, s.valid);
+    eprintln!(
+        "12-bit: rms {:.4} px, sigma {:.4}, valid {:.4}",
+        s.rms, s.rms_sigma, s.valid
+    );
     assert!(s.rms < 0.02 && s.gray_errors == 0 && s.valid > 0.98);
     // Default thresholds scale: 3 % of 4095 for contrast.
-    let t = DecodeConfig::default().thresholds(CameraInfo { width: 1, height: 1, bit_depth: 12 });
+    let t = DecodeConfig::default().thresholds(CameraInfo {
+        width: 1,
+        height: 1,
+        bit_depth: 12,
+    });
     assert!((t.min_contrast_lsb - 0.03 * 4095.0).abs() < 1e-3);
 }

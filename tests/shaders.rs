@@ -6,9 +6,12 @@ use gcls::shaders::{Kernel, ALL};
 fn module(kernel: &Kernel) -> (naga::Module, naga::valid::ModuleInfo) {
     let module = naga::front::wgsl::parse_str(kernel.source)
         .unwrap_or_else(|e| panic!("{}: {}", kernel.name, e.emit_to_string(kernel.source)));
-    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{}: {}", kernel.name, e.emit_to_string(kernel.source)));
+    let info = naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .unwrap_or_else(|e| panic!("{}: {}", kernel.name, e.emit_to_string(kernel.source)));
     (module, info)
 }
 
@@ -27,8 +30,16 @@ fn struct_size(module: &naga::Module, name: &str) -> u32 {
 fn every_shader_validates_with_naga() {
     for kernel in ALL {
         let (module, _) = module(kernel);
-        let entry = module.entry_points.iter().find(|e| e.name == "main").unwrap_or_else(|| panic!("{}: no main", kernel.name));
-        assert_eq!(entry.workgroup_size[0], kernel.workgroup_size, "{}: workgroup size", kernel.name);
+        let entry = module
+            .entry_points
+            .iter()
+            .find(|e| e.name == "main")
+            .unwrap_or_else(|| panic!("{}: no main", kernel.name));
+        assert_eq!(
+            entry.workgroup_size[0], kernel.workgroup_size,
+            "{}: workgroup size",
+            kernel.name
+        );
     }
 }
 
@@ -38,17 +49,33 @@ fn every_shader_file_is_registered() {
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
         let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
-        assert!(ALL.iter().any(|k| k.name == stem), "shaders/{stem}.wgsl is not in gcls::shaders::ALL");
-        let twin = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("src/cpu/{stem}.rs"));
-        assert!(twin.exists(), "shaders/{stem}.wgsl has no CPU twin src/cpu/{stem}.rs");
+        assert!(
+            ALL.iter().any(|k| k.name == stem),
+            "shaders/{stem}.wgsl is not in gcls::shaders::ALL"
+        );
+        let twin =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("src/cpu/{stem}.rs"));
+        assert!(
+            twin.exists(),
+            "shaders/{stem}.wgsl has no CPU twin src/cpu/{stem}.rs"
+        );
     }
 }
 
 #[test]
 fn shared_structs_match_rust_layout() {
     let (m, _) = module(&gcls::shaders::PATTERN_RENDER);
-    assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<gcls::gpu::pattern_render::PatternRenderParams>());
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::pattern_render::PatternRenderParams>()
+    );
     let (m, _) = module(&gcls::shaders::DECODE);
-    assert_eq!(struct_size(&m, "Params") as usize, std::mem::size_of::<gcls::gpu::decode::DecodeParams>());
-    assert_eq!(struct_size(&m, "AxisParams") as usize, std::mem::size_of::<gcls::gpu::decode::AxisParams>());
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::decode::DecodeParams>()
+    );
+    assert_eq!(
+        struct_size(&m, "AxisParams") as usize,
+        std::mem::size_of::<gcls::gpu::decode::AxisParams>()
+    );
 }

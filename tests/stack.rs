@@ -11,11 +11,25 @@ use gcls::stack::*;
 use gcls::Error;
 
 fn small_set() -> PatternSet {
-    PatternSet::gcls(Projector { width: 64, height: 48 }, &[Axis::Columns], 8, 2, true).unwrap()
+    PatternSet::gcls(
+        Projector {
+            width: 64,
+            height: 48,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        true,
+    )
+    .unwrap()
 }
 
 fn camera(bit_depth: u32) -> CameraInfo {
-    CameraInfo { width: 16, height: 8, bit_depth }
+    CameraInfo {
+        width: 16,
+        height: 8,
+        bit_depth,
+    }
 }
 
 /// Writes a small valid 8-bit stack (constant frames) and returns its directory.
@@ -25,13 +39,18 @@ fn write_stack(dir: &Path) -> Manifest {
         let img = image::GrayImage::from_pixel(16, 8, image::Luma([(i * 7) as u8]));
         img.save(dir.join(&f.file)).unwrap();
     }
-    std::fs::write(dir.join(MANIFEST_NAME), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    std::fs::write(
+        dir.join(MANIFEST_NAME),
+        serde_json::to_string_pretty(&m).unwrap(),
+    )
+    .unwrap();
     m
 }
 
 fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
     let path = dir.join(MANIFEST_NAME);
-    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     f(&mut v);
     std::fs::write(&path, v.to_string()).unwrap();
 }
@@ -59,9 +78,14 @@ fn missing_frame_names_the_file() {
 fn size_mismatch_names_both_sizes() {
     let d = common::tempdir();
     let m = write_stack(d.path());
-    image::GrayImage::new(15, 8).save(d.path().join(&m.frames[2].file)).unwrap();
+    image::GrayImage::new(15, 8)
+        .save(d.path().join(&m.frames[2].file))
+        .unwrap();
     let e = Stack::read(d.path()).unwrap_err().to_string();
-    assert!(e.contains("15x8") && e.contains("16x8") && e.contains(&m.frames[2].file), "{e}");
+    assert!(
+        e.contains("15x8") && e.contains("16x8") && e.contains(&m.frames[2].file),
+        "{e}"
+    );
 }
 
 #[test]
@@ -71,7 +95,10 @@ fn unknown_role_is_a_manifest_error() {
     edit_manifest(d.path(), |v| v["frames"][4]["role"] = "sinusoid".into());
     let e = Stack::read(d.path()).unwrap_err();
     assert!(matches!(e, Error::Manifest { .. }), "{e}");
-    assert!(e.to_string().contains("sinusoid") && e.to_string().contains("stack.json"), "{e}");
+    assert!(
+        e.to_string().contains("sinusoid") && e.to_string().contains("stack.json"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -87,7 +114,9 @@ fn unsupported_bit_depth_in_manifest() {
 fn frame_bit_depth_must_match_manifest() {
     let d = common::tempdir();
     let m = write_stack(d.path());
-    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([300u16])).save(d.path().join(&m.frames[0].file)).unwrap();
+    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([300u16]))
+        .save(d.path().join(&m.frames[0].file))
+        .unwrap();
     let e = Stack::read(d.path()).unwrap_err();
     assert!(matches!(e, Error::BitDepth { .. }), "{e}");
     assert!(e.to_string().contains(&m.frames[0].file), "{e}");
@@ -99,10 +128,18 @@ fn twelve_bit_samples_beyond_range_are_refused() {
     let mut m = write_stack(d.path());
     m.camera.bit_depth = 12;
     for f in &m.frames {
-        image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([4000u16])).save(d.path().join(&f.file)).unwrap();
+        image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([4000u16]))
+            .save(d.path().join(&f.file))
+            .unwrap();
     }
-    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([5000u16])).save(d.path().join(&m.frames[1].file)).unwrap();
-    std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string(&m).unwrap()).unwrap();
+    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([5000u16]))
+        .save(d.path().join(&m.frames[1].file))
+        .unwrap();
+    std::fs::write(
+        d.path().join(MANIFEST_NAME),
+        serde_json::to_string(&m).unwrap(),
+    )
+    .unwrap();
     let e = Stack::read(d.path()).unwrap_err().to_string();
     assert!(e.contains("5000") && e.contains("pixel (0, 0)"), "{e}");
 }
@@ -113,7 +150,10 @@ fn unreadable_and_truncated_files_are_image_errors() {
     let m = write_stack(d.path());
     std::fs::write(d.path().join(&m.frames[1].file), b"this is not a png").unwrap();
     let e = Stack::read(d.path()).unwrap_err();
-    assert!(matches!(e, Error::Image { .. }) && e.to_string().contains(&m.frames[1].file), "{e}");
+    assert!(
+        matches!(e, Error::Image { .. }) && e.to_string().contains(&m.frames[1].file),
+        "{e}"
+    );
 
     let d = common::tempdir();
     let m = write_stack(d.path());
@@ -121,14 +161,21 @@ fn unreadable_and_truncated_files_are_image_errors() {
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     let e = Stack::read(d.path()).unwrap_err();
-    assert!(matches!(e, Error::Image { .. }) && e.to_string().contains(&m.frames[6].file), "{e}");
+    assert!(
+        matches!(e, Error::Image { .. }) && e.to_string().contains(&m.frames[6].file),
+        "{e}"
+    );
 }
 
 #[test]
 fn malformed_json_names_the_manifest_and_the_line() {
     let d = common::tempdir();
     write_stack(d.path());
-    std::fs::write(d.path().join(MANIFEST_NAME), "{\n \"format\": \"gcls-stack\",\n oops }").unwrap();
+    std::fs::write(
+        d.path().join(MANIFEST_NAME),
+        "{\n \"format\": \"gcls-stack\",\n oops }",
+    )
+    .unwrap();
     let e = Stack::read(d.path()).unwrap_err().to_string();
     assert!(e.contains("stack.json") && e.contains("line 3"), "{e}");
 }
@@ -160,17 +207,27 @@ fn missing_and_repeated_roles_are_refused() {
 fn rgb_frames_are_converted_by_the_documented_rule() {
     let d = common::tempdir();
     let m = write_stack(d.path());
-    image::RgbImage::from_pixel(16, 8, image::Rgb([200, 100, 50])).save(d.path().join(&m.frames[0].file)).unwrap();
+    image::RgbImage::from_pixel(16, 8, image::Rgb([200, 100, 50]))
+        .save(d.path().join(&m.frames[0].file))
+        .unwrap();
     let s = Stack::read(d.path()).unwrap();
     // (54*200 + 183*100 + 19*50 + 128) >> 8 = 117; 0.2126*200+0.7152*100+0.0722*50 = 117.66.
     assert_eq!(s.frames[0], Samples::U8(vec![117; 128]));
-    let rgb16 = image::ImageBuffer::<image::Rgb<u16>, _>::from_pixel(16, 8, image::Rgb([60000u16, 30000, 1000]));
+    let rgb16 = image::ImageBuffer::<image::Rgb<u16>, _>::from_pixel(
+        16,
+        8,
+        image::Rgb([60000u16, 30000, 1000]),
+    );
     let mut m16 = m.clone();
     m16.camera.bit_depth = 16;
     for f in &m16.frames {
         rgb16.save(d.path().join(&f.file)).unwrap();
     }
-    std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string(&m16).unwrap()).unwrap();
+    std::fs::write(
+        d.path().join(MANIFEST_NAME),
+        serde_json::to_string(&m16).unwrap(),
+    )
+    .unwrap();
     let s = Stack::read(d.path()).unwrap();
     let expect = ((13933u64 * 60000 + 46871 * 30000 + 4732 * 1000 + 32768) >> 16) as u16;
     assert_eq!(s.frames[0], Samples::U16(vec![expect; 128]));
@@ -184,9 +241,15 @@ fn tiff_bmp_and_jpeg_frames_are_read() {
         for (i, f) in m.frames.iter_mut().enumerate() {
             f.file = format!("frame{i}.{ext}");
             let img = image::RgbImage::from_pixel(16, 8, image::Rgb([100, 100, 100]));
-            image::DynamicImage::ImageRgb8(img).save(d.path().join(&f.file)).unwrap();
+            image::DynamicImage::ImageRgb8(img)
+                .save(d.path().join(&f.file))
+                .unwrap();
         }
-        std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string(&m).unwrap()).unwrap();
+        std::fs::write(
+            d.path().join(MANIFEST_NAME),
+            serde_json::to_string(&m).unwrap(),
+        )
+        .unwrap();
         let s = Stack::read(d.path()).unwrap_or_else(|e| panic!("{ext}: {e}"));
         match &s.frames[0] {
             Samples::U8(v) => assert!(v.iter().all(|&p| (p as i32 - 100).abs() <= 2), "{ext}"),
@@ -201,12 +264,22 @@ fn cli_decode_of_bad_stack_fails_and_leaves_nothing() {
     let m = write_stack(d.path());
     std::fs::remove_file(d.path().join(&m.frames[4].file)).unwrap();
     let out = d.path().join("decoded");
-    let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls")).args(["--device", "cpu", "decode"]).arg(d.path()).arg("-o").arg(&out).output().unwrap();
+    let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+        .args(["--device", "cpu", "decode"])
+        .arg(d.path())
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(!r.status.success());
     let stderr = String::from_utf8_lossy(&r.stderr);
     assert!(stderr.contains(&m.frames[4].file), "{stderr}");
     assert!(!out.exists());
-    let leftovers: Vec<_> = std::fs::read_dir(d.path()).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains("partial")).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(d.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains("partial"))
+        .collect();
     assert!(leftovers.is_empty(), "partial output left: {leftovers:?}");
 }
 
@@ -217,42 +290,79 @@ fn cli_refuses_to_overwrite_a_foreign_directory() {
     let out = d.path().join("mine");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("thesis.tex"), "precious").unwrap();
-    let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls")).args(["--device", "cpu", "decode"]).arg(d.path()).arg("-o").arg(&out).output().unwrap();
+    let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+        .args(["--device", "cpu", "decode"])
+        .arg(d.path())
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(!r.status.success());
-    assert_eq!(std::fs::read_to_string(out.join("thesis.tex")).unwrap(), "precious");
+    assert_eq!(
+        std::fs::read_to_string(out.join("thesis.tex")).unwrap(),
+        "precious"
+    );
 }
 
 /// A third-party stack in OpenCV GrayCodePattern's order: column bits MSB first as
 /// pattern/inverse pairs, then row bits, then white and black, with OpenCV-like file names.
 #[test]
 fn opencv_ordered_stack_decodes_by_roles() {
-    let projector = Projector { width: 64, height: 48 };
+    let projector = Projector {
+        width: 64,
+        height: 48,
+    };
     let set = PatternSet::gray_only(projector, &[Axis::Columns, Axis::Rows], 1, true).unwrap();
     let mut roles = Vec::new();
     for axis in [Axis::Columns, Axis::Rows] {
         let bits = set.axis(axis).unwrap().gray_bits;
         for bit in (0..bits).rev() {
-            roles.push(FrameRole::Gray { axis, bit, inverse: false });
-            roles.push(FrameRole::Gray { axis, bit, inverse: true });
+            roles.push(FrameRole::Gray {
+                axis,
+                bit,
+                inverse: false,
+            });
+            roles.push(FrameRole::Gray {
+                axis,
+                bit,
+                inverse: true,
+            });
         }
     }
     roles.push(FrameRole::White);
     roles.push(FrameRole::Black);
     let d = common::tempdir();
     // The camera sees the projector 1:1 (camera pixel = projector pixel).
-    let cam = CameraInfo { width: 64, height: 48, bit_depth: 8 };
+    let cam = CameraInfo {
+        width: 64,
+        height: 48,
+        bit_depth: 8,
+    };
     let mut frames = Vec::new();
     for (i, &role) in roles.iter().enumerate() {
         let file = format!("pattern_{i:02}.png");
-        let img = image::GrayImage::from_fn(64, 48, |x, y| image::Luma([if set.is_lit(role, x, y) { 230 } else { 25 }]));
+        let img = image::GrayImage::from_fn(64, 48, |x, y| {
+            image::Luma([if set.is_lit(role, x, y) { 230 } else { 25 }])
+        });
         img.save(d.path().join(&file)).unwrap();
         frames.push(FrameEntry { file, role });
     }
-    let m = Manifest { format: FORMAT.into(), version: 1, camera: cam, pattern: set, frames };
-    std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let m = Manifest {
+        format: FORMAT.into(),
+        version: 1,
+        camera: cam,
+        pattern: set,
+        frames,
+    };
+    std::fs::write(
+        d.path().join(MANIFEST_NAME),
+        serde_json::to_string_pretty(&m).unwrap(),
+    )
+    .unwrap();
     let stack = Stack::read(d.path()).unwrap();
     assert_eq!(stack.manifest.roles().white, roles.len() - 2);
-    let out = gcls::decode::decode(&stack, &Default::default(), None, &mut Default::default()).unwrap();
+    let out =
+        gcls::decode::decode(&stack, &Default::default(), None, &mut Default::default()).unwrap();
     for y in 0..48u32 {
         for x in 0..64u32 {
             let i = (y * 64 + x) as usize;
@@ -266,22 +376,60 @@ fn opencv_ordered_stack_decodes_by_roles() {
 /// Another vendor order: white and black first, then 10 column bits MSB first, no inverses.
 #[test]
 fn white_black_then_msb_first_without_inverse() {
-    let set = PatternSet::gray_only(Projector { width: 1024, height: 8 }, &[Axis::Columns], 1, false).unwrap();
+    let set = PatternSet::gray_only(
+        Projector {
+            width: 1024,
+            height: 8,
+        },
+        &[Axis::Columns],
+        1,
+        false,
+    )
+    .unwrap();
     assert_eq!(set.axes[0].gray_bits, 10);
     let mut roles = vec![FrameRole::White, FrameRole::Black];
-    roles.extend((0..10).rev().map(|bit| FrameRole::Gray { axis: Axis::Columns, bit, inverse: false }));
+    roles.extend((0..10).rev().map(|bit| FrameRole::Gray {
+        axis: Axis::Columns,
+        bit,
+        inverse: false,
+    }));
     let d = common::tempdir();
-    let cam = CameraInfo { width: 1024, height: 2, bit_depth: 8 };
+    let cam = CameraInfo {
+        width: 1024,
+        height: 2,
+        bit_depth: 8,
+    };
     let mut frames = Vec::new();
     for (i, &role) in roles.iter().enumerate() {
         let file = format!("img{i}.bmp");
-        let img = image::GrayImage::from_fn(1024, 2, |x, y| image::Luma([if set.is_lit(role, x, y) { 200 } else { 10 }]));
-        image::DynamicImage::ImageLuma8(img).to_rgb8().save(d.path().join(&file)).unwrap();
+        let img = image::GrayImage::from_fn(1024, 2, |x, y| {
+            image::Luma([if set.is_lit(role, x, y) { 200 } else { 10 }])
+        });
+        image::DynamicImage::ImageLuma8(img)
+            .to_rgb8()
+            .save(d.path().join(&file))
+            .unwrap();
         frames.push(FrameEntry { file, role });
     }
-    let m = Manifest { format: FORMAT.into(), version: 1, camera: cam, pattern: set, frames };
-    std::fs::write(d.path().join(MANIFEST_NAME), serde_json::to_string(&m).unwrap()).unwrap();
-    let out = gcls::decode::decode(&Stack::read(d.path()).unwrap(), &Default::default(), None, &mut Default::default()).unwrap();
+    let m = Manifest {
+        format: FORMAT.into(),
+        version: 1,
+        camera: cam,
+        pattern: set,
+        frames,
+    };
+    std::fs::write(
+        d.path().join(MANIFEST_NAME),
+        serde_json::to_string(&m).unwrap(),
+    )
+    .unwrap();
+    let out = gcls::decode::decode(
+        &Stack::read(d.path()).unwrap(),
+        &Default::default(),
+        None,
+        &mut Default::default(),
+    )
+    .unwrap();
     assert!((0..1024).all(|x| out.axes[0].stripe[x] == x as u32 && out.mask[x] == 0));
 }
 
@@ -293,8 +441,13 @@ fn missing_adapter_fails_loudly_when_required() {
     write_stack(d.path());
     let run = |device: &str, require: bool| {
         let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"));
-        c.args(["--device", device, "decode"]).arg(d.path()).arg("-o").arg(d.path().join(format!("out-{device}-{require}")));
-        c.env("VK_ICD_FILENAMES", "/nonexistent.json").env("VK_DRIVER_FILES", "/nonexistent.json").env("WGPU_BACKEND", "vulkan");
+        c.args(["--device", device, "decode"])
+            .arg(d.path())
+            .arg("-o")
+            .arg(d.path().join(format!("out-{device}-{require}")));
+        c.env("VK_ICD_FILENAMES", "/nonexistent.json")
+            .env("VK_DRIVER_FILES", "/nonexistent.json")
+            .env("WGPU_BACKEND", "vulkan");
         if require {
             c.env("GCLS_REQUIRE_GPU", "1");
         } else {
@@ -304,7 +457,11 @@ fn missing_adapter_fails_loudly_when_required() {
     };
     let r = run("gpu", false);
     assert!(!r.status.success());
-    assert!(String::from_utf8_lossy(&r.stderr).contains("no GPU adapter"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("no GPU adapter"),
+        "{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
     let r = run("auto", true);
     assert!(!r.status.success());
     let r = run("auto", false);

@@ -1,6 +1,9 @@
 //! CPU twin of shaders/decode.wgsl: the same per-pixel math, line for line, over pixels in
 //! parallel. Names follow the shader so the two can be read side by side.
-#![allow(clippy::needless_range_loop, reason = "keeps the code comparable to the shader")]
+#![allow(
+    clippy::needless_range_loop,
+    reason = "keeps the code comparable to the shader"
+)]
 
 use rayon::prelude::*;
 
@@ -67,7 +70,11 @@ pub fn fast_atan2(y: f32, x: f32) -> f32 {
         * (1.0
             + s * (-0.333_331_45
                 + s * (0.199_935_51
-                    + s * (-0.142_088_99 + s * (0.106_562_64 + s * (-0.075_289_64 + s * (0.042_909_614 + s * (-0.016_165_737 + s * 0.002_866_225_7))))))));
+                    + s * (-0.142_088_99
+                        + s * (0.106_562_64
+                            + s * (-0.075_289_64
+                                + s * (0.042_909_614
+                                    + s * (-0.016_165_737 + s * 0.002_866_225_7))))))));
     // Branch-free octant fix-up (same arithmetic as the shader).
     let swap = (ay > ax) as u32 as f32;
     let neg_x = (x < 0.0) as u32 as f32;
@@ -88,17 +95,37 @@ fn bit_diff(params: &DecodeParams, sample: &impl Fn(u32) -> f32, a: u32, b: u32,
 }
 
 #[allow(clippy::too_many_arguments, reason = "mirrors the shader's helper")]
-fn harmonic_dv(xm: [f32; 2], zm: [f32; 2], ra: f32, rb: f32, sign: f32, zn: [f32; 2], m: f32, p: f32) -> f32 {
+fn harmonic_dv(
+    xm: [f32; 2],
+    zm: [f32; 2],
+    ra: f32,
+    rb: f32,
+    sign: f32,
+    zn: [f32; 2],
+    m: f32,
+    p: f32,
+) -> f32 {
     let corr = [1.0 + (ra + rb) * zn[0], -(ra - rb) * zn[1]];
     let y = cmul(cmul(xm, [zm[0], -zm[1]]), [corr[0], -corr[1]]);
     let y = [y[0] * sign, y[1] * sign];
     -fast_atan2(y[1], y[0]) * p / (TAU * m)
 }
 
-fn decode_axis(params: &DecodeParams, sample: &impl Fn(u32) -> f32, a: usize, white: f32, black: f32) -> AxisResult {
+fn decode_axis(
+    params: &DecodeParams,
+    sample: &impl Fn(u32) -> f32,
+    a: usize,
+    white: f32,
+    black: f32,
+) -> AxisResult {
     let ax = &params.axis[a];
     let au = a as u32;
-    let mut res = AxisResult { coord: f32::NAN, sigma: f32::NAN, stripe: NO_STRIPE, reason: VALID };
+    let mut res = AxisResult {
+        coord: f32::NAN,
+        sigma: f32::NAN,
+        stripe: NO_STRIPE,
+        reason: VALID,
+    };
     let contrast = white - black;
     let mid = 0.5 * (white + black);
     let mut gray = 0u32;
@@ -123,7 +150,11 @@ fn decode_axis(params: &DecodeParams, sample: &impl Fn(u32) -> f32, a: usize, wh
         res.reason = OUT_OF_RANGE;
         return res;
     }
-    let d_full = if params.has_inverse == 0 { 0.5 * contrast } else { contrast };
+    let d_full = if params.has_inverse == 0 {
+        0.5 * contrast
+    } else {
+        contrast
+    };
     let mut bl = 99u32;
     let mut bu = 99u32;
     let mut exempt = 0u32;
@@ -183,7 +214,8 @@ fn decode_axis(params: &DecodeParams, sample: &impl Fn(u32) -> f32, a: usize, wh
         let m2 = ax.beta_harmonic;
         let pm = if m2 == 3 { p3 } else { p2 };
         let ratio = (pm.max(1e-12) / p1).sqrt();
-        beta = (ax.box_coef[(m2 - 1) as usize][0].abs() / (ax.box_coef[0][0] * ratio)).ln() / (m2 * m2 - 1) as f32;
+        beta = (ax.box_coef[(m2 - 1) as usize][0].abs() / (ax.box_coef[0][0] * ratio)).ln()
+            / (m2 * m2 - 1) as f32;
         beta = beta.clamp(0.0, ax.beta_max);
     }
     let c2 = (-2.0 * beta * fn_).exp();
@@ -209,9 +241,15 @@ fn decode_axis(params: &DecodeParams, sample: &impl Fn(u32) -> f32, a: usize, wh
     for _it in 0..2 {
         let z2 = cmul(z, z);
         let z3 = cmul(z2, z);
-        let mut zn = z;
-        for _k in 1..n {
-            zn = cmul(zn, z);
+        let mut zn = [1.0, 0.0];
+        let mut base = z;
+        let mut e = n;
+        while e != 0 {
+            if e & 1 == 1 {
+                zn = cmul(zn, base);
+            }
+            base = cmul(base, base);
+            e >>= 1;
         }
         let dv1 = harmonic_dv(x1, z, ra1, rb1, ax.box_coef[0][3], zn, 1.0, p);
         let dv2 = harmonic_dv(x2, z2, ra2, rb2, ax.box_coef[1][3], zn, 2.0, p);
@@ -282,7 +320,13 @@ fn decode_pixel(params: &DecodeParams, sample: impl Fn(u32) -> f32) -> PixelOut 
     let white = sample(params.white);
     let black = sample(params.black);
     let contrast = white - black;
-    let mut out = PixelOut { coord: [f32::NAN; 2], sigma: [f32::NAN; 2], stripe: [NO_STRIPE; 2], mask: VALID, modulation: contrast };
+    let mut out = PixelOut {
+        coord: [f32::NAN; 2],
+        sigma: [f32::NAN; 2],
+        stripe: [NO_STRIPE; 2],
+        mask: VALID,
+        modulation: contrast,
+    };
     let mut reason = VALID;
     if contrast < params.min_contrast {
         reason = NO_SIGNAL;
@@ -332,13 +376,28 @@ pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput) {
                 })
             })
             .collect();
-        out.mask[lo..hi].par_iter_mut().zip(&results).for_each(|(m, px)| *m = px.mask as u8);
-        out.modulation_lsb[lo..hi].par_iter_mut().zip(&results).for_each(|(m, px)| *m = px.modulation);
+        out.mask[lo..hi]
+            .par_iter_mut()
+            .zip(&results)
+            .for_each(|(m, px)| *m = px.mask as u8);
+        out.modulation_lsb[lo..hi]
+            .par_iter_mut()
+            .zip(&results)
+            .for_each(|(m, px)| *m = px.modulation);
         for maps in out.axes.iter_mut() {
             let a = maps.axis.index();
-            maps.coord_px[lo..hi].par_iter_mut().zip(&results).for_each(|(c, px)| *c = px.coord[a]);
-            maps.sigma_px[lo..hi].par_iter_mut().zip(&results).for_each(|(c, px)| *c = px.sigma[a]);
-            maps.stripe[lo..hi].par_iter_mut().zip(&results).for_each(|(c, px)| *c = px.stripe[a]);
+            maps.coord_px[lo..hi]
+                .par_iter_mut()
+                .zip(&results)
+                .for_each(|(c, px)| *c = px.coord[a]);
+            maps.sigma_px[lo..hi]
+                .par_iter_mut()
+                .zip(&results)
+                .for_each(|(c, px)| *c = px.sigma[a]);
+            maps.stripe[lo..hi]
+                .par_iter_mut()
+                .zip(&results)
+                .for_each(|(c, px)| *c = px.stripe[a]);
         }
         lo = hi;
     }

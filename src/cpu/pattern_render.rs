@@ -29,7 +29,11 @@ fn render_word(params: &PatternRenderParams, word: u32) -> u32 {
         let pixel = word * 4 + i;
         let x = pixel % params.width;
         let y = params.row0 + pixel / params.width;
-        let level = if is_lit(params, x, y) { params.level_on } else { params.level_off };
+        let level = if is_lit(params, x, y) {
+            params.level_on
+        } else {
+            params.level_off
+        };
         packed |= (level & 0xff) << (8 * i);
     }
     packed
@@ -41,12 +45,15 @@ pub fn render(set: &PatternSet, role: FrameRole, level_on: u8, level_off: u8) ->
     let mut params = PatternRenderParams::new(set, role, level_on, level_off);
     params.words = (w * h).div_ceil(4) as u32;
     let mut image = vec![0u8; params.words as usize * 4];
-    image.par_chunks_mut(4 * 1024).enumerate().for_each(|(chunk, bytes)| {
-        for (j, px) in bytes.chunks_mut(4).enumerate() {
-            let word = (chunk * 1024 + j) as u32;
-            px.copy_from_slice(&render_word(&params, word).to_le_bytes());
-        }
-    });
+    image
+        .par_chunks_mut(4 * 1024)
+        .enumerate()
+        .for_each(|(chunk, bytes)| {
+            for (j, px) in bytes.chunks_mut(4).enumerate() {
+                let word = (chunk * 1024 + j) as u32;
+                px.copy_from_slice(&render_word(&params, word).to_le_bytes());
+            }
+        });
     image.truncate(w * h);
     image
 }

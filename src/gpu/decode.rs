@@ -56,9 +56,15 @@ pub struct DecodeParams {
     pub dft: [[f32; 4]; 32],
 }
 
-const _: () = assert!(std::mem::size_of::<AxisParams>() == 96, "WGSL AxisParams is 96 bytes");
+const _: () = assert!(
+    std::mem::size_of::<AxisParams>() == 96,
+    "WGSL AxisParams is 96 bytes"
+);
 const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 48);
-const _: () = assert!(std::mem::size_of::<DecodeParams>() == 768, "WGSL Params is 768 bytes");
+const _: () = assert!(
+    std::mem::size_of::<DecodeParams>() == 768,
+    "WGSL Params is 768 bytes"
+);
 const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
 const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 64);
 const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 256);
@@ -132,9 +138,15 @@ impl DecodeParams {
             // The harmonic compared with the first to estimate blur: the strongest of 2..=K.
             let beta_harmonic = (2..=k)
                 .filter(|&m| harmonics & (1 << (m - 1)) != 0)
-                .max_by(|&x, &y| box_coef[x as usize - 1][0].abs().total_cmp(&box_coef[y as usize - 1][0].abs()))
+                .max_by(|&x, &y| {
+                    box_coef[x as usize - 1][0]
+                        .abs()
+                        .total_cmp(&box_coef[y as usize - 1][0].abs())
+                })
                 .unwrap_or(0);
-            let beta_of = |sigma_px: f32| 2.0 * std::f32::consts::PI.powi(2) * sigma_px * sigma_px / (period * period);
+            let beta_of = |sigma_px: f32| {
+                2.0 * std::f32::consts::PI.powi(2) * sigma_px * sigma_px / (period * period)
+            };
             p.axis[a] = AxisParams {
                 bits: code.gray_bits,
                 unit_px: code.gray_unit_px,
@@ -163,7 +175,12 @@ impl DecodeParams {
 }
 
 /// Decodes `stack` on the GPU, band by band.
-pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &mut Timings) -> Result<DecodeOutput> {
+pub fn decode(
+    ctx: &GpuContext,
+    stack: &Stack,
+    config: &DecodeConfig,
+    timings: &mut Timings,
+) -> Result<DecodeOutput> {
     let kernel = shaders::DECODE;
     let _guard = ctx.exclusive();
     let t0 = Instant::now();
@@ -172,11 +189,12 @@ pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &
     let (w, h) = (cam.width as u64, cam.height as u64);
     let n_frames = stack.frames.len() as u64;
     let bps: u64 = if cam.bit_depth > 8 { 2 } else { 1 };
-    let n_axes = 2u64;
-    // Largest band: frames and every output must fit one binding.
+    // Largest band: the frames and the interleaved output (32 bytes a pixel) must each fit one
+    // binding.
+    const OUT_BYTES_PER_PIXEL: u64 = 32;
     let limit = ctx.max_binding_bytes();
     let row_frames = n_frames * w * bps;
-    let row_out = n_axes * w * 4;
+    let row_out = OUT_BYTES_PER_PIXEL * w;
     let max_rows = (limit / row_frames.max(row_out)).min(h).max(1);
     if limit < row_frames {
         return Err(Error::param("stack", format!("one row of {n_frames} frames ({row_frames} bytes) exceeds the {limit}-byte binding limit")));
@@ -184,18 +202,14 @@ pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &
     let band_px_max = max_rows * w;
     let frame_words_max = (band_px_max * bps).div_ceil(4);
     let frames_buf = ctx.pooled_storage("gcls.decode.frames", n_frames * frame_words_max * 4);
-    let coord_buf = ctx.pooled_storage("gcls.decode.coord", n_axes * band_px_max * 4);
-    let sigma_buf = ctx.pooled_storage("gcls.decode.sigma", n_axes * band_px_max * 4);
-    let stripe_buf = ctx.pooled_storage("gcls.decode.stripe", n_axes * band_px_max * 4);
-    let mask_buf = ctx.pooled_storage("gcls.decode.mask", band_px_max * 4);
-    let modulation_buf = ctx.pooled_storage("gcls.decode.modulation", band_px_max * 4);
+    let out_buf = ctx.pooled_storage("gcls.decode.pixels", OUT_BYTES_PER_PIXEL * band_px_max);
     let base = DecodeParams::new(&stack.manifest, config);
     let order = canonical_order(&stack.manifest);
     let uniform = ctx.uniform("gcls.decode.params", &base);
     let bind = ctx.bind(
         "gcls.decode.bind",
         &pipeline,
-        &[&uniform, &frames_buf, &coord_buf, &sigma_buf, &stripe_buf, &mask_buf, &modulation_buf],
+        &[&uniform, &frames_buf, &out_buf],
     );
     timings.setup_s += t0.elapsed().as_secs_f64();
 
@@ -205,21 +219,35 @@ pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &
         let rows = max_rows.min(h - row0);
         let band_px = rows * w;
         let frame_words = (band_px * bps).div_ceil(4);
-        let (gx, gy) = dispatch_grid((band_px as u32).div_ceil(shaders::DECODE_PIXELS_PER_INVOCATION), kernel.workgroup_size);
+        let (gx, gy) = dispatch_grid(
+            (band_px as u32).div_ceil(shaders::DECODE_PIXELS_PER_INVOCATION),
+            kernel.workgroup_size,
+        );
 
         let t_up = Instant::now();
         let mut params = base;
         params.band_pixels = band_px as u32;
         params.frame_words = frame_words as u32;
         params.grid_width = gx * kernel.workgroup_size;
-        ctx.queue.write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
+        ctx.queue
+            .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
         let upload_bytes = n_frames * frame_words * 4;
         {
             let mut view = ctx
                 .queue
-                .write_buffer_with(&frames_buf, 0, wgpu::BufferSize::new(upload_bytes).expect("non-empty band"))
-                .ok_or_else(|| Error::DeviceLost { during: "decode upload".into(), message: "staging allocation failed".into() })?;
-            let (lo, hi) = ((row0 * w * bps) as usize, ((row0 + rows) * w * bps) as usize);
+                .write_buffer_with(
+                    &frames_buf,
+                    0,
+                    wgpu::BufferSize::new(upload_bytes).expect("non-empty band"),
+                )
+                .ok_or_else(|| Error::DeviceLost {
+                    during: "decode upload".into(),
+                    message: "staging allocation failed".into(),
+                })?;
+            let (lo, hi) = (
+                (row0 * w * bps) as usize,
+                ((row0 + rows) * w * bps) as usize,
+            );
             for (f, &m) in order.iter().enumerate() {
                 let src = &stack.frames[m].as_bytes()[lo..hi];
                 let at = f * (frame_words * 4) as usize;
@@ -231,9 +259,16 @@ pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &
         timings.upload_s += t_up.elapsed().as_secs_f64();
 
         let t_k = Instant::now();
-        let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gcls.decode") });
+        let mut encoder = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("gcls.decode"),
+            });
         {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("gcls.decode"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("gcls.decode"),
+                timestamp_writes: None,
+            });
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &bind, &[]);
             pass.dispatch_workgroups(gx, gy, 1);
@@ -243,30 +278,39 @@ pub fn decode(ctx: &GpuContext, stack: &Stack, config: &DecodeConfig, timings: &
         timings.kernel_s += t_k.elapsed().as_secs_f64();
 
         let t_r = Instant::now();
-        let axis_bytes = n_axes * band_px * 4;
-        let mut parts = ctx.read_back(
-            "decode readback",
-            &[(&coord_buf, axis_bytes), (&sigma_buf, axis_bytes), (&stripe_buf, axis_bytes), (&mask_buf, band_px * 4), (&modulation_buf, band_px * 4)],
-        )?;
-        let modulation = parts.pop().unwrap();
-        let mask = parts.pop().unwrap();
-        let stripe = parts.pop().unwrap();
-        let sigma = parts.pop().unwrap();
-        let coord = parts.pop().unwrap();
+        let bytes = ctx
+            .read_back(
+                "decode readback",
+                &[(&out_buf, OUT_BYTES_PER_PIXEL * band_px)],
+            )?
+            .remove(0);
+        let words: &[u32] = bytemuck::cast_slice(&bytes);
         let lo = (row0 * w) as usize;
         let bp = band_px as usize;
+        use rayon::prelude::*;
+        out.mask[lo..lo + bp]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(j, m)| *m = words[8 * j + 3] as u8);
+        out.modulation_lsb[lo..lo + bp]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(j, m)| *m = f32::from_bits(words[8 * j + 7]));
         for maps in out.axes.iter_mut() {
-            let a = maps.axis.index();
-            let r = a * bp * 4..(a + 1) * bp * 4;
-            maps.coord_px[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&coord[r.clone()]));
-            maps.sigma_px[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&sigma[r.clone()]));
-            maps.stripe[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&stripe[r]));
+            let o = 4 * maps.axis.index();
+            maps.coord_px[lo..lo + bp]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(j, c)| *c = f32::from_bits(words[8 * j + o]));
+            maps.sigma_px[lo..lo + bp]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(j, c)| *c = f32::from_bits(words[8 * j + o + 1]));
+            maps.stripe[lo..lo + bp]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(j, c)| *c = words[8 * j + o + 2]);
         }
-        let mask: &[u32] = bytemuck::cast_slice(&mask);
-        for (dst, &m) in out.mask[lo..lo + bp].iter_mut().zip(mask) {
-            *dst = m as u8;
-        }
-        out.modulation_lsb[lo..lo + bp].copy_from_slice(bytemuck::cast_slice(&modulation));
         timings.readback_s += t_r.elapsed().as_secs_f64();
         row0 += rows;
     }

@@ -32,14 +32,19 @@ impl DeviceChoice {
             None | Some("") | Some("auto") => Ok(DeviceChoice::Auto),
             Some("gpu") => Ok(DeviceChoice::Gpu),
             Some("cpu") => Ok(DeviceChoice::Cpu),
-            Some(other) => Err(Error::param("GCLS_DEVICE", format!("'{other}' is not one of auto, gpu, cpu"))),
+            Some(other) => Err(Error::param(
+                "GCLS_DEVICE",
+                format!("'{other}' is not one of auto, gpu, cpu"),
+            )),
         }
     }
 }
 
 /// True when `GCLS_REQUIRE_GPU=1`: a missing adapter is then an error even under `auto`.
 pub fn gpu_required() -> bool {
-    std::env::var("GCLS_REQUIRE_GPU").map(|v| v == "1").unwrap_or(false)
+    std::env::var("GCLS_REQUIRE_GPU")
+        .map(|v| v == "1")
+        .unwrap_or(false)
 }
 
 /// An open device with the limits gcls asked for.
@@ -122,14 +127,18 @@ impl GpuContext {
         let have = adapter.limits();
         let mut limits = wgpu::Limits::default();
         limits.max_buffer_size = limits.max_buffer_size.max(have.max_buffer_size);
-        limits.max_storage_buffer_binding_size =
-            limits.max_storage_buffer_binding_size.max(have.max_storage_buffer_binding_size);
-        limits.max_storage_buffers_per_shader_stage =
-            limits.max_storage_buffers_per_shader_stage.max(have.max_storage_buffers_per_shader_stage);
-        limits.max_compute_workgroup_storage_size =
-            limits.max_compute_workgroup_storage_size.max(have.max_compute_workgroup_storage_size);
-        limits.max_compute_invocations_per_workgroup =
-            limits.max_compute_invocations_per_workgroup.max(have.max_compute_invocations_per_workgroup);
+        limits.max_storage_buffer_binding_size = limits
+            .max_storage_buffer_binding_size
+            .max(have.max_storage_buffer_binding_size);
+        limits.max_storage_buffers_per_shader_stage = limits
+            .max_storage_buffers_per_shader_stage
+            .max(have.max_storage_buffers_per_shader_stage);
+        limits.max_compute_workgroup_storage_size = limits
+            .max_compute_workgroup_storage_size
+            .max(have.max_compute_workgroup_storage_size);
+        limits.max_compute_invocations_per_workgroup = limits
+            .max_compute_invocations_per_workgroup
+            .max(have.max_compute_invocations_per_workgroup);
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("gcls.device"),
@@ -153,7 +162,17 @@ impl GpuContext {
                 *slot = Some(format!("uncaptured GPU error: {e}"));
             }
         }));
-        Ok(GpuContext { info, device, queue, limits, lost, pipelines: Default::default(), pool: Default::default(), binding_cap: None, work: Mutex::new(()) })
+        Ok(GpuContext {
+            info,
+            device,
+            queue,
+            limits,
+            lost,
+            pipelines: Default::default(),
+            pool: Default::default(),
+            binding_cap: None,
+            work: Mutex::new(()),
+        })
     }
 
     /// Serialises work on this context: kernel hosts hold the guard while they use pooled
@@ -164,12 +183,22 @@ impl GpuContext {
 
     /// A one-line description: name, backend, device type.
     pub fn describe(&self) -> String {
-        format!("{} ({:?}, {:?}, driver {} {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver, self.info.driver_info)
+        format!(
+            "{} ({:?}, {:?}, driver {} {})",
+            self.info.name,
+            self.info.backend,
+            self.info.device_type,
+            self.info.driver,
+            self.info.driver_info
+        )
     }
 
     /// The largest storage binding (bytes) a kernel may use: kernel hosts band their data by it.
     pub fn max_binding_bytes(&self) -> u64 {
-        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        let limit = self
+            .limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size);
         self.binding_cap.map_or(limit, |cap| cap.min(limit))
     }
 
@@ -182,7 +211,10 @@ impl GpuContext {
     /// Fails with [`Error::DeviceLost`] if the device was lost or raised an uncaptured error.
     pub fn check(&self, during: &str) -> Result<()> {
         match self.lost.lock().unwrap().clone() {
-            Some(message) => Err(Error::DeviceLost { during: during.to_string(), message }),
+            Some(message) => Err(Error::DeviceLost {
+                during: during.to_string(),
+                message,
+            }),
             None => Ok(()),
         }
     }
@@ -194,7 +226,10 @@ impl GpuContext {
             return Ok(p.clone());
         }
         let p = self.build_pipeline(kernel)?;
-        self.pipelines.lock().unwrap().insert(kernel.name, p.clone());
+        self.pipelines
+            .lock()
+            .unwrap()
+            .insert(kernel.name, p.clone());
         Ok(p)
     }
 
@@ -202,20 +237,27 @@ impl GpuContext {
     /// names the kernel.
     pub fn build_pipeline(&self, kernel: &Kernel) -> Result<wgpu::ComputePipeline> {
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(kernel.name),
-            source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
-        });
-        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(kernel.name),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(kernel.name),
+                source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
+            });
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(kernel.name),
+                layout: None,
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            });
         if let Some(err) = pollster::block_on(scope.pop()) {
-            return Err(Error::Kernel { kernel: kernel.name.to_string(), message: err.to_string() });
+            return Err(Error::Kernel {
+                kernel: kernel.name.to_string(),
+                message: err.to_string(),
+            });
         }
         Ok(pipeline)
     }
@@ -225,7 +267,9 @@ impl GpuContext {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: size.max(4).next_multiple_of(4),
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         })
     }
@@ -234,7 +278,13 @@ impl GpuContext {
     /// repeated work of the same size reuses memory the driver has already mapped and zeroed
     /// (first-touch page faults cost more than the kernels on lavapipe).
     pub fn pooled_storage(&self, label: &str, size: u64) -> wgpu::Buffer {
-        self.pooled(label, size, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC)
+        self.pooled(
+            label,
+            size,
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC,
+        )
     }
 
     fn pooled(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
@@ -245,7 +295,12 @@ impl GpuContext {
                 return b.clone();
             }
         }
-        let b = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage,
+            mapped_at_creation: false,
+        });
         pool.insert(label.to_string(), b.clone());
         b
     }
@@ -268,33 +323,60 @@ impl GpuContext {
     }
 
     /// Binds `buffers` in order to bindings 0.. of group 0 of `pipeline`.
-    pub fn bind(&self, label: &str, pipeline: &wgpu::ComputePipeline, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+    pub fn bind(
+        &self,
+        label: &str,
+        pipeline: &wgpu::ComputePipeline,
+        buffers: &[&wgpu::Buffer],
+    ) -> wgpu::BindGroup {
         let layout = pipeline.get_bind_group_layout(0);
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
             .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
             .collect();
-        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout: &layout, entries: &entries })
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &layout,
+            entries: &entries,
+        })
     }
 
     /// Waits for all submitted work; a lost device is an error, not a hang.
     pub fn wait(&self, during: &str) -> Result<()> {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::DeviceLost { during: during.to_string(), message: e.to_string() })?;
+            .map_err(|e| Error::DeviceLost {
+                during: during.to_string(),
+                message: e.to_string(),
+            })?;
         self.check(during)
     }
 
     /// Copies `size` bytes from each `(buffer, size)` to the host, in one submission.
-    pub fn read_back(&self, during: &str, sources: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>> {
-        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gcls.readback") });
+    pub fn read_back(
+        &self,
+        during: &str,
+        sources: &[(&wgpu::Buffer, u64)],
+    ) -> Result<Vec<Vec<u8>>> {
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("gcls.readback"),
+            });
         let staging: Vec<wgpu::Buffer> = sources
             .iter()
             .enumerate()
             .map(|(k, &(src, size))| {
                 let size = size.next_multiple_of(4);
-                let dst = self.pooled(&format!("gcls.readback.{k}"), size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+                let dst = self.pooled(
+                    &format!("gcls.readback.{k}"),
+                    size,
+                    wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                );
                 encoder.copy_buffer_to_buffer(src, 0, &dst, 0, size);
                 dst
             })
@@ -311,13 +393,19 @@ impl GpuContext {
         }
         self.wait(during)?;
         if let Some(message) = failures.lock().unwrap().first().cloned() {
-            return Err(Error::DeviceLost { during: during.to_string(), message });
+            return Err(Error::DeviceLost {
+                during: during.to_string(),
+                message,
+            });
         }
         let mut out = Vec::with_capacity(staging.len());
         for (buf, &(_, size)) in staging.iter().zip(sources) {
             let view = buf
                 .get_mapped_range(..size.next_multiple_of(4))
-                .map_err(|e| Error::DeviceLost { during: during.to_string(), message: e.to_string() })?;
+                .map_err(|e| Error::DeviceLost {
+                    during: during.to_string(),
+                    message: e.to_string(),
+                })?;
             out.push(view[..size as usize].to_vec());
             drop(view);
             buf.unmap();

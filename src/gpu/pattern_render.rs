@@ -29,7 +29,10 @@ pub struct PatternRenderParams {
     pub _pad: u32,
 }
 
-const _: () = assert!(std::mem::size_of::<PatternRenderParams>() == 64, "WGSL Params is 64 bytes");
+const _: () = assert!(
+    std::mem::size_of::<PatternRenderParams>() == 64,
+    "WGSL Params is 64 bytes"
+);
 const _: () = assert!(std::mem::offset_of!(PatternRenderParams, offset_px) == 36);
 const _: () = assert!(std::mem::offset_of!(PatternRenderParams, row0) == 48);
 
@@ -71,7 +74,13 @@ impl PatternRenderParams {
 
 /// Renders `role` on the GPU as `width * height` 8-bit pixels (row-major), in bands of rows
 /// that fit one storage binding.
-pub fn render(ctx: &GpuContext, set: &PatternSet, role: FrameRole, level_on: u8, level_off: u8) -> Result<Vec<u8>> {
+pub fn render(
+    ctx: &GpuContext,
+    set: &PatternSet,
+    role: FrameRole,
+    level_on: u8,
+    level_off: u8,
+) -> Result<Vec<u8>> {
     let kernel = shaders::PATTERN_RENDER;
     let _guard = ctx.exclusive();
     let pipeline = ctx.pipeline(&kernel)?;
@@ -99,7 +108,9 @@ pub fn render(ctx: &GpuContext, set: &PatternSet, role: FrameRole, level_on: u8,
             pass.dispatch_workgroups(gx, gy, 1);
         }
         ctx.queue.submit([encoder.finish()]);
-        let bytes = ctx.read_back("pattern_render", &[(&out, words as u64 * 4)])?.remove(0);
+        let bytes = ctx
+            .read_back("pattern_render", &[(&out, words as u64 * 4)])?
+            .remove(0);
         image.extend_from_slice(&bytes[..(rows * w) as usize]);
         row0 += rows;
     }
