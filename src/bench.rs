@@ -287,11 +287,11 @@ impl DecodeBenchReport {
         if let Some(g) = &self.gpu_path {
             row(&mut s, "end to end, GPU", g.end_to_end_s);
         }
-        let peer = |key: &str| {
+        let peer = |key: &str, field: &str| {
             self.peers
                 .as_ref()
                 .and_then(|p| p.get(key))
-                .and_then(|p| p.get("mpix_per_s"))
+                .and_then(|p| p.get(field))
                 .and_then(|v| v.as_f64())
         };
         let best_gcls = self
@@ -300,7 +300,7 @@ impl DecodeBenchReport {
             .map(|g| g.kernel_mpix_per_s)
             .unwrap_or(0.0)
             .max(self.cpu_path.kernel_mpix_per_s);
-        if let Some(np) = peer("numpy_gcls") {
+        if let Some(np) = peer("numpy_gcls", "mpix_per_s") {
             let _ = writeln!(
                 s,
                 "{:<34} {:>10} {:>10.1}   gcls/numpy {:.1}x",
@@ -310,7 +310,7 @@ impl DecodeBenchReport {
                 best_gcls / np
             );
         }
-        if let Some(cv) = peer("opencv_graycode") {
+        if let Some(cv) = peer("opencv_graycode", "mpix_per_s_per_camera") {
             let _ = writeln!(
                 s,
                 "{:<34} {:>10} {:>10.2}   gcls/OpenCV {:.0}x",

@@ -86,11 +86,9 @@ impl AxisCode {
 
     /// The line's step between consecutive shift frames (px).
     pub fn line_step_px(&self) -> u32 {
-        if self.line_shifts == 0 {
-            0
-        } else {
-            self.line_period_px / self.line_shifts
-        }
+        self.line_period_px
+            .checked_div(self.line_shifts)
+            .unwrap_or(0)
     }
 }
 

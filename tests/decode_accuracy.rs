@@ -17,7 +17,7 @@ fn scene(bit_depth: u32, blur_px: f64, noise_lsb: f64) -> AnalyticScene {
         },
         // About 0.61 projector px per camera px, slightly curved, so every phase is sampled.
         u: [13.37, 0.6123, 0.0517, 2e-5],
-        v: [7.1, 0.013, 0.7071, 1e-4],
+        v: [7.1, 0.013, 0.7083, 1e-4],
         // 50 % modulation: (white - black) / (white + black) = 0.5.
         black: 0.25,
         white: 0.75,

@@ -74,7 +74,7 @@ fn gray_code_round_trips_for_every_column_and_row() {
                         if s != ps {
                             assert_eq!(s, ps + 1);
                             assert_eq!(
-                                (g ^ pg as u32).count_ones(),
+                                (g ^ pg).count_ones(),
                                 1,
                                 "adjacent stripes {ps},{s} differ in one bit"
                             );

@@ -56,6 +56,10 @@ fn wrap(x: f32, p: f32) -> f32 {
 }
 
 /// Same polynomial as the shader's `fast_atan2`.
+#[allow(
+    clippy::excessive_precision,
+    reason = "coefficients as published (Abramowitz & Stegun 4.4.49), as in the shader"
+)]
 pub fn fast_atan2(y: f32, x: f32) -> f32 {
     let ax = x.abs();
     let ay = y.abs();
