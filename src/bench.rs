@@ -124,17 +124,7 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         let out = crate::decode::decode(&stack, &config, None, &mut t)?;
         Ok((t.kernel_s, out))
     })?;
-    let rms = {
-        let m = &cpu_out.axes[0];
-        let (mut n, mut se) = (0f64, 0f64);
-        for i in 0..cpu_out.mask.len() {
-            if cpu_out.mask[i] == 0 {
-                n += 1.0;
-                se += ((m.coord_px[i] - truth[i]) as f64).powi(2);
-            }
-        }
-        (se / n.max(1.0)).sqrt()
-    };
+    let rms = crate::decode::accuracy(&cpu_out, Axis::Columns, &truth).rms_error_px;
     drop(cpu_out);
 
     let mut gpu_fig = None;

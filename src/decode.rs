@@ -195,6 +195,49 @@ impl DecodeOutput {
     }
 }
 
+/// Accuracy of one axis of a decode against the true projector coordinates, over valid pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct Accuracy {
+    pub axis: Axis,
+    pub valid_pixels: u64,
+    pub valid_fraction: f64,
+    pub rms_error_px: f64,
+    pub max_error_px: f64,
+    /// Valid pixels more than 0.5 px off: Gray-code or period errors.
+    pub period_errors: u64,
+    /// RMS of the reported standard uncertainty (px).
+    pub rms_sigma_px: f64,
+}
+
+/// Compares `axis` of `out` with `truth` (projector px per camera pixel).
+pub fn accuracy(out: &DecodeOutput, axis: Axis, truth: &[f32]) -> Accuracy {
+    let m = out.axis(axis).expect("axis decoded");
+    let (mut n, mut se, mut mx, mut big, mut ss) = (0u64, 0f64, 0f64, 0u64, 0f64);
+    for i in 0..out.mask.len() {
+        if out.mask[i] != 0 {
+            continue;
+        }
+        let e = (m.coord_px[i] - truth[i]) as f64;
+        n += 1;
+        se += e * e;
+        ss += (m.sigma_px[i] as f64).powi(2);
+        mx = mx.max(e.abs());
+        if e.abs() > 0.5 {
+            big += 1;
+        }
+    }
+    let nn = n.max(1) as f64;
+    Accuracy {
+        axis,
+        valid_pixels: n,
+        valid_fraction: n as f64 / out.mask.len().max(1) as f64,
+        rms_error_px: (se / nn).sqrt(),
+        max_error_px: mx,
+        period_errors: big,
+        rms_sigma_px: (ss / nn).sqrt(),
+    }
+}
+
 /// Decodes `stack` on `gpu`, or on the CPU when `gpu` is `None`; adds to `timings`.
 pub fn decode(
     stack: &Stack,

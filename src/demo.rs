@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use serde::Deserialize;
 
-use crate::decode::{DecodeConfig, DecodeOutput};
+use crate::decode::{accuracy, DecodeConfig, DecodeOutput};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::pattern::{Axis, PatternSet};
@@ -21,50 +21,6 @@ pub struct DemoScene {
     pub pattern: PatternSet,
     /// What the camera sees.
     pub scene: AnalyticScene,
-}
-
-/// Accuracy of one decode against the truth, per axis.
-#[derive(Clone, Debug, serde::Serialize)]
-pub struct Accuracy {
-    pub axis: Axis,
-    pub valid_pixels: u64,
-    pub rms_error_px: f64,
-    pub max_error_px: f64,
-    pub period_errors: u64,
-    pub rms_sigma_px: f64,
-}
-
-/// Compares `out` with the true projector coordinates (`truth[axis index]`).
-pub fn accuracy(out: &DecodeOutput, truth: [&[f32]; 2]) -> Vec<Accuracy> {
-    out.axes
-        .iter()
-        .map(|m| {
-            let t = truth[m.axis.index()];
-            let (mut n, mut se, mut mx, mut big, mut ss) = (0u64, 0f64, 0f64, 0u64, 0f64);
-            for i in 0..out.mask.len() {
-                if out.mask[i] != 0 {
-                    continue;
-                }
-                let e = (m.coord_px[i] - t[i]) as f64;
-                n += 1;
-                se += e * e;
-                ss += (m.sigma_px[i] as f64).powi(2);
-                mx = mx.max(e.abs());
-                if e.abs() > 0.5 {
-                    big += 1;
-                }
-            }
-            let nn = n.max(1) as f64;
-            Accuracy {
-                axis: m.axis,
-                valid_pixels: n,
-                rms_error_px: (se / nn).sqrt(),
-                max_error_px: mx,
-                period_errors: big,
-                rms_sigma_px: (ss / nn).sqrt(),
-            }
-        })
-        .collect()
 }
 
 /// GPU against CPU on the same input: mask and stripe mismatches, largest coordinate gap.
@@ -168,7 +124,11 @@ pub fn run(scene_path: &Path, out: &Path, gpu: Option<&GpuContext>) -> Result<St
     let _ = writeln!(md, "| device | axis | valid pixels | RMS error (px) | max error (px) | errors > 0.5 px | RMS reported σ (px) |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|");
     for (name, _, o) in &runs {
-        for a in accuracy(o, [&tu, &tv]) {
+        for a in o
+            .axes
+            .iter()
+            .map(|m| accuracy(o, m.axis, if m.axis == Axis::Columns { &tu } else { &tv }))
+        {
             let _ = writeln!(
                 md,
                 "| {name} | {} | {} | {:.4} | {:.4} | {} | {:.4} |",

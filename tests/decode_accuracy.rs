@@ -37,27 +37,13 @@ struct Stats {
 }
 
 fn stats(out: &DecodeOutput, axis: Axis, truth: &[f32]) -> Stats {
-    let m = out.axis(axis).unwrap();
-    let (mut n, mut se, mut mx, mut ge, mut ss) = (0usize, 0f64, 0f64, 0usize, 0f64);
-    for i in 0..out.mask.len() {
-        if out.mask[i] != 0 {
-            continue;
-        }
-        let e = (m.coord_px[i] - truth[i]) as f64;
-        n += 1;
-        se += e * e;
-        ss += (m.sigma_px[i] as f64).powi(2);
-        mx = mx.max(e.abs());
-        if e.abs() > 0.5 {
-            ge += 1;
-        }
-    }
+    let a = gcls::decode::accuracy(out, axis, truth);
     Stats {
-        rms: (se / n as f64).sqrt(),
-        max: mx,
-        valid: n as f64 / out.mask.len() as f64,
-        gray_errors: ge,
-        rms_sigma: (ss / n as f64).sqrt(),
+        rms: a.rms_error_px,
+        max: a.max_error_px,
+        valid: a.valid_fraction,
+        gray_errors: a.period_errors as usize,
+        rms_sigma: a.rms_sigma_px,
     }
 }
 

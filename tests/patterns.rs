@@ -60,7 +60,7 @@ fn gray_code_round_trips_for_every_column_and_row() {
             for code in &set.axes {
                 let extent = extent(projector, code.axis);
                 assert!(set.stripes(code) <= 1 << code.gray_bits);
-                let mut prev = None;
+                let mut prev: Option<(u32, u32)> = None;
                 for c in 0..extent {
                     let s = decode_column(&set, code, c);
                     assert_eq!(
