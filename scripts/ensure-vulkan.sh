@@ -2,8 +2,9 @@
 # Makes sure a Vulkan driver is installed: when none is and we run as root, installs Mesa's
 # lavapipe (Debian package mesa-vulkan-drivers). Prints what it found or did.
 set -euo pipefail
-if ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json >/dev/null 2>&1 && ldconfig -p | grep -q libvulkan.so.1; then
-  echo "ensure-vulkan: Vulkan driver present: $(ls /usr/share/vulkan/icd.d/ /etc/vulkan/icd.d/ 2>/dev/null | grep json | tr '\n' ' ')"
+found=$(ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json 2>/dev/null || true)
+if [ -n "$found" ] && ldconfig -p | grep libvulkan.so.1 >/dev/null; then
+  echo "ensure-vulkan: Vulkan driver present: $(echo $found)"
   exit 0
 fi
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then

@@ -95,18 +95,23 @@ fn run(
     (out, tu, tv, stack)
 }
 
-fn thin_lines() -> PatternSet {
+/// The GCLS set of a 1920×1080 projector with period 8 px.
+fn full_hd(axes: &[Axis], line_width_px: u32, inverse: bool) -> PatternSet {
     PatternSet::gcls(
         Projector {
             width: 1920,
             height: 1080,
         },
-        &[Axis::Columns],
+        axes,
         8,
-        1,
-        true,
+        line_width_px,
+        inverse,
     )
     .unwrap()
+}
+
+fn thin_lines() -> PatternSet {
+    full_hd(&[Axis::Columns], 1, true)
 }
 
 /// The plain first-harmonic line-shift estimator, for comparison: v = -arg(X_1) p / 2 pi,
@@ -140,17 +145,7 @@ fn first_harmonic_rms(stack: &gcls::stack::Stack, truth: &[f32], valid: &[u8]) -
 #[test]
 fn noise_free_rms_below_5_millipixels() {
     for (width, blur) in [(1, 0.5), (2, 0.5), (4, 0.7), (2, 1.0)] {
-        let set = PatternSet::gcls(
-            Projector {
-                width: 1920,
-                height: 1080,
-            },
-            &[Axis::Columns],
-            8,
-            width,
-            true,
-        )
-        .unwrap();
+        let set = full_hd(&[Axis::Columns], width, true);
         let (out, tu, _, _) = run(&set, &scene(16, blur, 0.0));
         let s = stats(&out, Axis::Columns, &tu);
         eprintln!("noise-free, 16-bit, line width {width}, blur {blur}: rms {:.5} px, max {:.5} px, valid {:.3}", s.rms, s.max, s.valid);
@@ -197,17 +192,7 @@ fn noisy_thin_lines_beat_the_first_harmonic_and_report_honest_uncertainty() {
 #[test]
 fn ramp_has_no_outliers_at_stripe_boundaries() {
     // A slow ramp crosses every stripe boundary at many sub-pixel phases.
-    let set = PatternSet::gcls(
-        Projector {
-            width: 1920,
-            height: 1080,
-        },
-        &[Axis::Columns],
-        8,
-        2,
-        true,
-    )
-    .unwrap();
+    let set = full_hd(&[Axis::Columns], 2, true);
     let mut sc = scene(8, 0.6, 1.5);
     sc.camera = CameraInfo {
         width: 2000,
@@ -227,17 +212,7 @@ fn ramp_has_no_outliers_at_stripe_boundaries() {
 
 #[test]
 fn without_inverse_frames_the_midpoint_threshold_works() {
-    let set = PatternSet::gcls(
-        Projector {
-            width: 1920,
-            height: 1080,
-        },
-        &[Axis::Columns],
-        8,
-        2,
-        false,
-    )
-    .unwrap();
+    let set = full_hd(&[Axis::Columns], 2, false);
     let (out, tu, _, _) = run(&set, &scene(8, 0.6, 1.0));
     let s = stats(&out, Axis::Columns, &tu);
     eprintln!("no inverse: rms {:.4} px, valid {:.4}", s.rms, s.valid);
@@ -279,17 +254,7 @@ fn gray_only_stacks_decode_to_integer_columns() {
 
 #[test]
 fn rows_and_columns_give_both_maps() {
-    let set = PatternSet::gcls(
-        Projector {
-            width: 1920,
-            height: 1080,
-        },
-        &[Axis::Columns, Axis::Rows],
-        8,
-        2,
-        true,
-    )
-    .unwrap();
+    let set = full_hd(&[Axis::Columns, Axis::Rows], 2, true);
     let (out, tu, tv, _) = run(&set, &scene(8, 0.6, 1.0));
     for (axis, t) in [(Axis::Columns, &tu), (Axis::Rows, &tv)] {
         let s = stats(&out, axis, t);
@@ -303,17 +268,7 @@ fn rows_and_columns_give_both_maps() {
 
 #[test]
 fn twelve_bit_stacks_use_thresholds_relative_to_the_bit_depth() {
-    let set = PatternSet::gcls(
-        Projector {
-            width: 1920,
-            height: 1080,
-        },
-        &[Axis::Columns],
-        8,
-        2,
-        true,
-    )
-    .unwrap();
+    let set = full_hd(&[Axis::Columns], 2, true);
     let (out, tu, _, _) = run(&set, &scene(12, 0.6, 16.0));
     let s = stats(&out, Axis::Columns, &tu);
     eprintln!(
