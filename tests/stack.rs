@@ -304,6 +304,50 @@ fn cli_refuses_to_overwrite_a_foreign_directory() {
     );
 }
 
+/// Writes a stack whose camera sees the projector 1:1, frames in the order of `roles`, named
+/// by `name`, lit/unlit at `levels`, saved as RGB when `rgb`, plus its manifest.
+fn write_third_party(
+    dir: &Path,
+    set: &PatternSet,
+    roles: &[FrameRole],
+    cam: CameraInfo,
+    name: impl Fn(usize) -> String,
+    levels: (u8, u8),
+    rgb: bool,
+) {
+    let mut frames = Vec::new();
+    for (i, &role) in roles.iter().enumerate() {
+        let file = name(i);
+        let img = image::GrayImage::from_fn(cam.width, cam.height, |x, y| {
+            image::Luma([if set.is_lit(role, x, y) {
+                levels.0
+            } else {
+                levels.1
+            }])
+        });
+        let img = image::DynamicImage::ImageLuma8(img);
+        let img = if rgb {
+            image::DynamicImage::ImageRgb8(img.to_rgb8())
+        } else {
+            img
+        };
+        img.save(dir.join(&file)).unwrap();
+        frames.push(FrameEntry { file, role });
+    }
+    let m = Manifest {
+        format: FORMAT.into(),
+        version: 1,
+        camera: cam,
+        pattern: set.clone(),
+        frames,
+    };
+    std::fs::write(
+        dir.join(MANIFEST_NAME),
+        serde_json::to_string_pretty(&m).unwrap(),
+    )
+    .unwrap();
+}
+
 /// A third-party stack in OpenCV GrayCodePattern's order: column bits MSB first as
 /// pattern/inverse pairs, then row bits, then white and black, with OpenCV-like file names.
 #[test]
@@ -338,27 +382,15 @@ fn opencv_ordered_stack_decodes_by_roles() {
         height: 48,
         bit_depth: 8,
     };
-    let mut frames = Vec::new();
-    for (i, &role) in roles.iter().enumerate() {
-        let file = format!("pattern_{i:02}.png");
-        let img = image::GrayImage::from_fn(64, 48, |x, y| {
-            image::Luma([if set.is_lit(role, x, y) { 230 } else { 25 }])
-        });
-        img.save(d.path().join(&file)).unwrap();
-        frames.push(FrameEntry { file, role });
-    }
-    let m = Manifest {
-        format: FORMAT.into(),
-        version: 1,
-        camera: cam,
-        pattern: set,
-        frames,
-    };
-    std::fs::write(
-        d.path().join(MANIFEST_NAME),
-        serde_json::to_string_pretty(&m).unwrap(),
-    )
-    .unwrap();
+    write_third_party(
+        d.path(),
+        &set,
+        &roles,
+        cam,
+        |i| format!("pattern_{i:02}.png"),
+        (230, 25),
+        false,
+    );
     let stack = Stack::read(d.path()).unwrap();
     assert_eq!(stack.manifest.roles().white, roles.len() - 2);
     let out =
@@ -399,30 +431,15 @@ fn white_black_then_msb_first_without_inverse() {
         height: 2,
         bit_depth: 8,
     };
-    let mut frames = Vec::new();
-    for (i, &role) in roles.iter().enumerate() {
-        let file = format!("img{i}.bmp");
-        let img = image::GrayImage::from_fn(1024, 2, |x, y| {
-            image::Luma([if set.is_lit(role, x, y) { 200 } else { 10 }])
-        });
-        image::DynamicImage::ImageLuma8(img)
-            .to_rgb8()
-            .save(d.path().join(&file))
-            .unwrap();
-        frames.push(FrameEntry { file, role });
-    }
-    let m = Manifest {
-        format: FORMAT.into(),
-        version: 1,
-        camera: cam,
-        pattern: set,
-        frames,
-    };
-    std::fs::write(
-        d.path().join(MANIFEST_NAME),
-        serde_json::to_string(&m).unwrap(),
-    )
-    .unwrap();
+    write_third_party(
+        d.path(),
+        &set,
+        &roles,
+        cam,
+        |i| format!("img{i}.bmp"),
+        (200, 10),
+        true,
+    );
     let out = gcls::decode::decode(
         &Stack::read(d.path()).unwrap(),
         &Default::default(),
