@@ -49,6 +49,14 @@ pub enum Error {
         /// The decoder's complaint.
         message: String,
     },
+    /// A mesh file is unreadable, malformed, empty or indexes a vertex it does not have.
+    #[error("{path}: cannot load mesh: {message}")]
+    Mesh {
+        /// The mesh file.
+        path: PathBuf,
+        /// What is wrong and what was expected.
+        message: String,
+    },
     /// A frame's size differs from the manifest's camera size.
     #[error("{path}: frame is {got_width}x{got_height} px, the manifest's camera is {width}x{height} px")]
     SizeMismatch {

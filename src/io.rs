@@ -91,6 +91,13 @@ impl OutputDir {
         self.tmp.as_ref().expect("committed").path().join(name)
     }
 
+    /// Creates the subdirectory `name` inside the directory being assembled.
+    pub fn subdir(&self, name: &str) -> Result<PathBuf> {
+        let p = self.path(name);
+        fs::create_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+        Ok(p)
+    }
+
     /// Renames the assembled directory into place.
     pub fn commit(mut self) -> Result<PathBuf> {
         let tmp = self.tmp.take().expect("committed twice").keep();
@@ -169,11 +176,21 @@ pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
     height: u32,
     data: &[T],
 ) -> Result<()> {
+    write_npy_nd(path, &[height as u64, width as u64], data)
+}
+
+/// Writes a C-order `.npy` array of any `shape` (e.g. `[height, width, 3]`).
+pub fn write_npy_nd<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
+    path: &Path,
+    shape: &[u64],
+    data: &[T],
+) -> Result<()> {
+    debug_assert_eq!(shape.iter().product::<u64>(), data.len() as u64);
     write_atomic(path, |w| {
         use npyz::WriterBuilder;
         let mut writer = npyz::WriteOptions::new()
             .default_dtype()
-            .shape(&[height as u64, width as u64])
+            .shape(shape)
             .writer(w)
             .begin_nd()
             .map_err(|e| Error::io(path, e))?;

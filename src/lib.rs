@@ -5,8 +5,12 @@
 //! coordinate that lit it ([`decode`]), on the GPU ([`gpu`]) or on its multi-threaded CPU
 //! twin ([`cpu`]). Every WGSL kernel lives in `shaders/` ([`shaders`]) and has a CPU port with
 //! the same stem and math. Outputs are written atomically ([`io`]).
+//!
+//! Scans are synthesized ([`render`]) from scenes ([`scene`]) of triangle meshes ([`mesh`])
+//! traced through a bounding-volume hierarchy ([`bvh`]) by a camera and projector ([`rig`]).
 
 pub mod bench;
+pub mod bvh;
 pub mod cpu;
 pub mod decode;
 pub mod demo;
@@ -14,8 +18,12 @@ pub mod error;
 pub mod gpu;
 pub mod interrupt;
 pub mod io;
+pub mod mesh;
 pub mod pattern;
 pub mod preview;
+pub mod render;
+pub mod rig;
+pub mod scene;
 pub mod shaders;
 pub mod stack;
 pub mod synthetic;

@@ -100,6 +100,32 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         shot_gain: f32,
     },
+    /// Synthesize the image stack a rig records of a scene (TOML), with exact ground truth.
+    Synth {
+        /// The scene file.
+        scene: PathBuf,
+        /// Output stack directory (frames, stack.json, truth/).
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Coded axes, overriding the scene's [patterns] (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        axes: Option<Vec<Axis>>,
+        /// Line period (projector px), overriding the scene's.
+        #[arg(long)]
+        period: Option<u32>,
+        /// Plain Gray code with this many px per step, overriding the scene's.
+        #[arg(long)]
+        gray_only_unit: Option<u32>,
+        /// Leave out the inverse Gray frames.
+        #[arg(long)]
+        no_inverse: bool,
+        /// Samples per pixel along each axis, overriding the scene's.
+        #[arg(long)]
+        supersampling: Option<u32>,
+        /// Noise seed, overriding the scene's.
+        #[arg(long)]
+        seed: Option<u64>,
+    },
     /// Synthesize an analytic scan, decode it on GPU and CPU, and report against the truth.
     Demo {
         /// Output directory.
@@ -252,6 +278,78 @@ fn run(cli: Cli) -> Result<()> {
                 summary.timings_s.kernel_s,
                 summary.timings_s.readback_s,
                 summary.timings_s.write_s,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Synth {
+            scene,
+            out,
+            axes,
+            period,
+            gray_only_unit,
+            no_inverse,
+            supersampling,
+            seed,
+        } => {
+            let mut loaded = gcls::scene::Scene::load(&scene)?;
+            let mut file = loaded.file.clone();
+            if let Some(a) = axes {
+                file.patterns.axes = a;
+            }
+            if let Some(p) = period {
+                file.patterns.period_px = p;
+            }
+            if gray_only_unit.is_some() {
+                file.patterns.gray_only_unit_px = gray_only_unit;
+            }
+            if no_inverse {
+                file.patterns.inverse = false;
+            }
+            if let Some(ss) = supersampling {
+                file.supersampling = ss;
+            }
+            if let Some(seed) = seed {
+                file.seed = seed;
+            }
+            let base = scene.parent().unwrap_or(std::path::Path::new("."));
+            loaded = gcls::scene::Scene::from_file(file, base)?;
+            let gpu = open_device(cli.device)?;
+            let bar = indicatif::ProgressBar::new(1);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{msg} [{bar:30}] {pos}/{len} passes, {elapsed}",
+                )
+                .unwrap(),
+            );
+            bar.set_message(format!(
+                "synthesizing {}x{} px, {} frames, {} triangles",
+                loaded.rig.camera.width,
+                loaded.rig.camera.height,
+                loaded.patterns.frames().len(),
+                loaded.mesh.triangles.len()
+            ));
+            let rendered = gcls::render::render(&loaded, gpu.as_ref(), &mut |done, all| {
+                bar.set_length(all);
+                bar.set_position(done);
+            });
+            bar.finish_and_clear();
+            let rendered = rendered?;
+            bar.set_message("writing");
+            gcls::render::write(&rendered, &loaded, &out)?;
+            let t = &rendered.timings;
+            println!(
+                "synthesized {} frames of {}x{} px on {}: {:.3} s (bvh {:.3}, geometry {:.3}, frames {:.3} = {:.4} per frame, readback {:.3}) -> {}",
+                rendered.stack.frames.len(),
+                loaded.rig.camera.width,
+                loaded.rig.camera.height,
+                rendered.device,
+                t.total_s,
+                t.bvh_s,
+                t.geometry_s,
+                t.frames_s,
+                t.per_frame_s,
+                t.readback_s,
                 out.display()
             );
             Ok(())

@@ -29,5 +29,27 @@ pub const DECODE: Kernel = Kernel {
 /// Pixels each `decode` invocation handles (`PIXELS_PER_INVOCATION` in the shader).
 pub const DECODE_PIXELS_PER_INVOCATION: u32 = 4;
 
+/// Geometry pass of scan synthesis: camera rays through the BVH, projector coordinates,
+/// shadow rays, radiometric weights and ground truth.
+pub const RAYCAST: Kernel = Kernel {
+    name: "raycast",
+    source: include_str!("../shaders/raycast.wgsl"),
+    workgroup_size: 64,
+};
+
+/// Shading pass of scan synthesis: per-frame irradiance from the samples and the pattern.
+pub const SHADE: Kernel = Kernel {
+    name: "shade",
+    source: include_str!("../shaders/shade.wgsl"),
+    workgroup_size: 64,
+};
+
+/// Sensor pass of scan synthesis: camera blur, noise, quantization and packing.
+pub const SENSOR: Kernel = Kernel {
+    name: "sensor",
+    source: include_str!("../shaders/sensor.wgsl"),
+    workgroup_size: 64,
+};
+
 /// All kernels, for validation and warm-up.
-pub const ALL: &[Kernel] = &[PATTERN_RENDER, DECODE];
+pub const ALL: &[Kernel] = &[PATTERN_RENDER, DECODE, RAYCAST, SHADE, SENSOR];

@@ -314,6 +314,12 @@ impl Stack {
     /// Writes the stack into directory `out` (PNG frames, then the manifest), atomically.
     pub fn write(&self, out: &Path) -> Result<PathBuf> {
         let dir = crate::io::OutputDir::create(out)?;
+        self.write_into(&dir)?;
+        dir.commit()
+    }
+
+    /// Writes the frames and the manifest into an output directory being assembled.
+    pub fn write_into(&self, dir: &crate::io::OutputDir) -> Result<()> {
         let cam = self.manifest.camera;
         self.manifest
             .frames
@@ -327,8 +333,7 @@ impl Stack {
                     crate::io::write_png_gray16(&dir.path(&entry.file), cam.width, cam.height, v)
                 }
             })?;
-        crate::io::write_json(&dir.path(MANIFEST_NAME), &self.manifest)?;
-        dir.commit()
+        crate::io::write_json(&dir.path(MANIFEST_NAME), &self.manifest)
     }
 }
 

@@ -3,3 +3,6 @@
 
 pub mod decode;
 pub mod pattern_render;
+pub mod raycast;
+pub mod sensor;
+pub mod shade;

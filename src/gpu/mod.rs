@@ -6,6 +6,9 @@
 
 pub mod decode;
 pub mod pattern_render;
+pub mod raycast;
+pub mod sensor;
+pub mod shade;
 
 use std::sync::{Arc, Mutex};
 

@@ -1,0 +1,334 @@
+// Geometry pass of scan synthesis, once per pose. One invocation per camera pixel of a band:
+// for each of its ss×ss samples it casts the camera ray (through the lens distortion) into the
+// BVH, and for the hit computes the projector coordinates (through the projector's
+// distortion), a shadow ray to the projector centre, and the radiometric weight. It also
+// writes the pixel-centre ground truth. CPU twin: src/cpu/raycast.rs. Conventions: src/rig.rs,
+// src/bvh.rs (node and triangle layout, traversal order), src/render.rs (outputs).
+
+// A pinhole device; must match `DeviceParams` in src/gpu/raycast.rs.
+struct Device {
+    intrinsics: vec4<f32>,  // fx, fy, cx, cy (px)
+    dist0: vec4<f32>,       // k1, k2, k3, p1
+    dist1: vec4<f32>,       // p2, width (px), height (px), 0
+    axis_x: vec4<f32>,      // lens x axis (world)
+    axis_y: vec4<f32>,      // lens y axis (world)
+    axis_z: vec4<f32>,      // lens z axis (world), the viewing direction
+    origin: vec4<f32>,      // centre of projection (mm)
+};
+
+// Must match `RaycastParams` in src/gpu/raycast.rs.
+struct Params {
+    camera: Device,
+    projector: Device,
+    width: u32,           // camera width (px)
+    height: u32,          // camera height (px)
+    row0: u32,            // first camera row of this band
+    rows: u32,            // rows in this band
+    ss: u32,              // samples per pixel along each axis
+    tri_split: u32,       // triangles in the first triangle binding
+    node_split: u32,      // nodes in the first node binding
+    grid_width: u32,      // invocations per dispatch row
+    ref_dist_mm: f32,     // projector distance at which a facing surface gets the nominal white
+    shadow_eps_mm: f32,   // shadow-ray origin offset along the normal (mm)
+    _pad0: u32,
+    _pad1: u32,
+};
+
+struct Node {
+    bmin: vec3<f32>,
+    left_first: u32,
+    bmax: vec3<f32>,
+    count: u32,
+};
+
+struct Tri {
+    v0: vec4<f32>,  // w: original triangle index (bits)
+    e1: vec4<f32>,
+    e2: vec4<f32>,
+};
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> nodes0: array<Node>;
+@group(0) @binding(2) var<storage, read> nodes1: array<Node>;
+@group(0) @binding(3) var<storage, read> tris0: array<Tri>;
+@group(0) @binding(4) var<storage, read> tris1: array<Tri>;
+@group(0) @binding(5) var<storage, read> albedo: array<f32>;   // per original triangle
+// ss*ss per pixel: (u px, v px, direct weight, ambient weight)
+@group(0) @binding(6) var<storage, read_write> samples: array<vec4<f32>>;
+// 3 per pixel: (x, y, z mm, mask bits), (nx, ny, nz, ray t mm), (u px, v px, 0, 0)
+@group(0) @binding(7) var<storage, read_write> truth: array<vec4<f32>>;
+
+const STACK_SIZE: u32 = 64u;
+const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
+const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
+const SLAB_EXIT_SCALE: f32 = 1.0000007152557373;  // bvh::SLAB_EXIT_SCALE, 1 + 2·γ₃
+
+const MASK_HIT: u32 = 1u;
+const MASK_VISIBLE: u32 = 2u;
+const MASK_IN_FRAME: u32 = 4u;
+const MASK_IN_FRONT: u32 = 8u;
+
+fn node(i: u32) -> Node {
+    if (i < params.node_split) {
+        return nodes0[i];
+    }
+    return nodes1[i - params.node_split];
+}
+
+fn tri(i: u32) -> Tri {
+    if (i < params.tri_split) {
+        return tris0[i];
+    }
+    return tris1[i - params.tri_split];
+}
+
+fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
+    let x = p.x;
+    let y = p.y;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
+    let p1 = d.dist0.w;
+    let p2 = d.dist1.x;
+    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+    return vec2<f32>(xd, yd);
+}
+
+fn undistort(d: Device, q: vec2<f32>) -> vec2<f32> {
+    var p = q;
+    let p1 = d.dist0.w;
+    let p2 = d.dist1.x;
+    for (var i = 0u; i < 20u; i++) {
+        let x = p.x;
+        let y = p.y;
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
+        let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        p = vec2<f32>((q.x - dx) / radial, (q.y - dy) / radial);
+    }
+    return p;
+}
+
+// Per-ray constants of the slab test (as `SlabRay` in src/bvh.rs): components with
+// |d| < PARALLEL_EPS are parallel to that slab and never enter or leave it.
+struct Ray {
+    o: vec3<f32>,
+    d: vec3<f32>,
+    inv: vec3<f32>,
+    parallel: vec3<bool>,
+};
+
+fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
+    let parallel = abs(d) < vec3<f32>(PARALLEL_EPS);
+    let inv = vec3<f32>(1.0) / select(d, vec3<f32>(1.0), parallel);
+    return Ray(o, d, inv, parallel);
+}
+
+// Slab test: the entry distance max(t_enter, t_min) if it is <= min(t_exit·SLAB_EXIT_SCALE,
+// t_best), else -1.
+fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
+    let outside = r.parallel & ((r.o < n.bmin) | (r.o > n.bmax));
+    if (any(outside)) {
+        return -1.0;
+    }
+    let t1 = (n.bmin - r.o) * r.inv;
+    let t2 = (n.bmax - r.o) * r.inv;
+    let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
+    let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
+    let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
+    let leave = min(min(min(hi.x, hi.y), hi.z) * SLAB_EXIT_SCALE, t_best);
+    if (enter <= leave) {
+        return enter;
+    }
+    return -1.0;
+}
+
+struct Hit {
+    t: f32,
+    tri: u32,     // leaf-order index
+    found: bool,
+};
+
+// Möller–Trumbore, no culling: t in (t_min, t_max) or -1.
+fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> f32 {
+    let e1 = tr.e1.xyz;
+    let e2 = tr.e2.xyz;
+    let p = cross(d, e2);
+    let det = dot(e1, p);
+    if (abs(det) < DET_EPS) {
+        return -1.0;
+    }
+    let inv_det = 1.0 / det;
+    let s = o - tr.v0.xyz;
+    let u = dot(s, p) * inv_det;
+    if (u < 0.0 || u > 1.0) {
+        return -1.0;
+    }
+    let q = cross(s, e1);
+    let v = dot(d, q) * inv_det;
+    if (v < 0.0 || u + v > 1.0) {
+        return -1.0;
+    }
+    let t = dot(e2, q) * inv_det;
+    if (t > t_min && t < t_max) {
+        return t;
+    }
+    return -1.0;
+}
+
+// Closest hit (any_hit = false) or first hit (any_hit = true) in (t_min, t_max).
+fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
+    var best = Hit(t_max, 0u, false);
+    let r = make_ray(o, d);
+    var stack: array<u32, 64>;
+    var sp = 0u;
+    var current = 0u;
+    if (hit_box(node(0u), r, t_min, best.t) < 0.0) {
+        return best;
+    }
+    loop {
+        let n = node(current);
+        if (n.count > 0u) {
+            for (var k = 0u; k < n.count; k++) {
+                let i = n.left_first + k;
+                let t = hit_tri(tri(i), o, d, t_min, best.t);
+                if (t >= 0.0) {
+                    best = Hit(t, i, true);
+                    if (any_hit) {
+                        return best;
+                    }
+                }
+            }
+        } else {
+            let a = n.left_first;
+            let b = n.left_first + 1u;
+            let ta = hit_box(node(a), r, t_min, best.t);
+            let tb = hit_box(node(b), r, t_min, best.t);
+            if (ta >= 0.0 && tb >= 0.0) {
+                var near = a;
+                var far = b;
+                if (tb < ta) {
+                    near = b;
+                    far = a;
+                }
+                if (sp < STACK_SIZE) {
+                    stack[sp] = far;
+                    sp++;
+                }
+                current = near;
+                continue;
+            }
+            if (ta >= 0.0) {
+                current = a;
+                continue;
+            }
+            if (tb >= 0.0) {
+                current = b;
+                continue;
+            }
+        }
+        if (sp == 0u) {
+            break;
+        }
+        sp--;
+        current = stack[sp];
+    }
+    return best;
+}
+
+struct Sample {
+    uv: vec2<f32>,
+    direct: f32,
+    ambient: f32,
+    position: vec3<f32>,
+    normal: vec3<f32>,
+    t: f32,
+    mask: u32,
+};
+
+fn shade_sample(px: vec2<f32>) -> Sample {
+    var s = Sample(vec2<f32>(0.0), 0.0, 0.0, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0u);
+    let cam = params.camera;
+    let n = undistort(cam, (px - cam.intrinsics.zw) / cam.intrinsics.xy);
+    let dir = normalize(cam.axis_x.xyz * n.x + cam.axis_y.xyz * n.y + cam.axis_z.xyz);
+    let o = cam.origin.xyz;
+    let hit = trace(o, dir, 0.0, 3.0e38, false);
+    if (!hit.found) {
+        return s;
+    }
+    let tr = tri(hit.tri);
+    let p = o + dir * hit.t;
+    var normal = normalize(cross(tr.e1.xyz, tr.e2.xyz));
+    if (dot(normal, dir) > 0.0) {
+        normal = -normal;
+    }
+    let a = albedo[bitcast<u32>(tr.v0.w)];
+    s.position = p;
+    s.normal = normal;
+    s.t = hit.t;
+    s.ambient = a;
+    s.mask = MASK_HIT;
+
+    let pr = params.projector;
+    let rel = p - pr.origin.xyz;
+    let lens = vec3<f32>(dot(rel, pr.axis_x.xyz), dot(rel, pr.axis_y.xyz), dot(rel, pr.axis_z.xyz));
+    if (lens.z <= 0.0) {
+        return s;
+    }
+    s.mask |= MASK_IN_FRONT;
+    let uv = distort(pr, lens.xy / lens.z) * pr.intrinsics.xy + pr.intrinsics.zw;
+    s.uv = uv;
+    if (uv.x >= 0.0 && uv.x < pr.dist1.y && uv.y >= 0.0 && uv.y < pr.dist1.z) {
+        s.mask |= MASK_IN_FRAME;
+    }
+    let to_light = -rel;
+    let dist = length(to_light);
+    let l = to_light / dist;
+    let cos_p = dot(normal, l);
+    if (cos_p <= 0.0) {
+        return s;
+    }
+    let origin = p + normal * params.shadow_eps_mm;
+    let blocker = trace(origin, l, 0.0, dist - params.shadow_eps_mm, true);
+    if (blocker.found) {
+        return s;
+    }
+    s.mask |= MASK_VISIBLE;
+    let fall = params.ref_dist_mm / dist;
+    s.direct = a * cos_p * fall * fall;
+    return s;
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * params.grid_width;
+    if (i >= params.width * params.rows) {
+        return;
+    }
+    let x = i % params.width;
+    let y = params.row0 + i / params.width;
+    let ss = params.ss;
+    let step = 1.0 / f32(ss);
+    let centre_index = (ss * ss - 1u) / 2u;
+    let odd = (ss & 1u) == 1u;
+    for (var j = 0u; j < ss; j++) {
+        for (var k = 0u; k < ss; k++) {
+            let px = vec2<f32>(f32(x) + (f32(k) + 0.5) * step, f32(y) + (f32(j) + 0.5) * step);
+            let s = shade_sample(px);
+            let si = j * ss + k;
+            samples[i * ss * ss + si] = vec4<f32>(s.uv, s.direct, s.ambient);
+            if (odd && si == centre_index) {
+                truth[i * 3u] = vec4<f32>(s.position, bitcast<f32>(s.mask));
+                truth[i * 3u + 1u] = vec4<f32>(s.normal, s.t);
+                truth[i * 3u + 2u] = vec4<f32>(s.uv, 0.0, 0.0);
+            }
+        }
+    }
+    if (!odd) {
+        let s = shade_sample(vec2<f32>(f32(x) + 0.5, f32(y) + 0.5));
+        truth[i * 3u] = vec4<f32>(s.position, bitcast<f32>(s.mask));
+        truth[i * 3u + 1u] = vec4<f32>(s.normal, s.t);
+        truth[i * 3u + 2u] = vec4<f32>(s.uv, 0.0, 0.0);
+    }
+}

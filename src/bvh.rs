@@ -1,0 +1,953 @@
+//! Bounding-volume hierarchy over a [`Mesh`]'s triangles, built on the host (binned SAH,
+//! parallel at the top levels) and traversed with a fixed stack, no recursion. The traversals
+//! here ([`Bvh::intersect`], [`Bvh::occluded`], [`Bvh::closest_point`]) are the reference
+//! for their WGSL ports: keep the two step-for-step alike. Units are millimetres.
+//!
+//! Layout (shared with WGSL, must be kept in sync with the shader structs): [`BvhNode`] 32 B,
+//! [`BvhTriangle`] 48 B, [`TrianglePseudoNormals`] 112 B, all arrays of `vec4`-aligned
+//! fields; node 0 is the root; triangles are stored in leaf order.
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use crate::mesh::Mesh;
+
+/// Size of the traversal stack, in node indices; also the largest depth a [`Bvh`] may have
+/// (the root has depth 1). The WGSL traversal uses `array<u32, 64>`.
+pub const STACK_SIZE: usize = 64;
+
+/// Most triangles in one leaf.
+pub const MAX_LEAF_TRIANGLES: usize = 4;
+
+/// Number of SAH bins per axis.
+pub const SAH_BINS: usize = 16;
+
+/// Möller–Trumbore rejects a ray/triangle pair when |det| = |e1 · (dir × e2)| is below this
+/// (mm² for a unit `dir`): the ray is parallel to the triangle's plane or the triangle is
+/// degenerate. It only drops (near-)exactly parallel grazing rays for triangles with edges
+/// down to ~1e-5 mm; it is not scaled by triangle size.
+pub const DET_EPSILON: f32 = 1e-12;
+
+/// A direction component with |d| below this is treated as exactly zero by the slab test
+/// (the ray is parallel to that slab). Keeps `1 / d` and every slab distance finite.
+pub const PARALLEL_EPSILON: f32 = 1e-20;
+
+/// The slab test widens each box's exit distance by this factor, 1 + 2·γ₃ with
+/// γ₃ = 3ε/(1 - 3ε) (pbrt's robust ray-box bound), so rounding in `(bound - origin) * inv_dir`
+/// never culls a hit lying exactly on a box face.
+pub const SLAB_EXIT_SCALE: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON / (1.0 - 3.0 * f32::EPSILON));
+
+/// Nodes with at least this many triangles are split with both halves built in parallel.
+const PARALLEL_MIN_TRIANGLES: usize = 16 * 1024;
+
+/// Traversal cost of one node relative to one ray/triangle test, for the SAH.
+const SAH_TRAVERSAL_COST: f32 = 1.0;
+
+/// A BVH node. Must be kept in sync with `BvhNode` in the WGSL traversal.
+///
+/// `count == 0`: interior node, its children are nodes `left_first` and `left_first + 1`.
+/// `count > 0`: leaf holding triangles `[left_first, left_first + count)` of
+/// [`Bvh::triangles`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhNode {
+    /// Box minimum corner (mm).
+    pub min: [f32; 3],
+    /// First child (interior) or first triangle (leaf).
+    pub left_first: u32,
+    /// Box maximum corner (mm).
+    pub max: [f32; 3],
+    /// Triangle count; 0 for an interior node.
+    pub count: u32,
+}
+const _: () = assert!(size_of::<BvhNode>() == 32);
+const _: () = assert!(std::mem::offset_of!(BvhNode, max) == 16);
+
+/// A triangle prepared for Möller–Trumbore. Must be kept in sync with `BvhTriangle` in WGSL.
+///
+/// `v0` is the first vertex (mm), `e1 = v1 - v0`, `e2 = v2 - v0` (mm), as computed in f32.
+/// `v0[3]` holds the original triangle index as bits (`f32::from_bits`); `e1[3] = e2[3] = 0`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhTriangle {
+    /// First vertex (mm); w = original triangle index as bits.
+    pub v0: [f32; 4],
+    /// Second vertex minus first (mm); w = 0.
+    pub e1: [f32; 4],
+    /// Third vertex minus first (mm); w = 0.
+    pub e2: [f32; 4],
+}
+const _: () = assert!(size_of::<BvhTriangle>() == 48);
+
+/// Angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of one triangle's features, unit
+/// length (w = 0), in the same (leaf) order as [`Bvh::triangles`]. Used for the sign of
+/// [`ClosestPoint::signed_distance_mm`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct TrianglePseudoNormals {
+    /// The face normal.
+    pub face: [f32; 4],
+    /// Edge k runs from vertex k to vertex (k + 1) % 3: sum of its faces' normals, normalized.
+    pub edges: [[f32; 4]; 3],
+    /// Vertex k: its faces' normals weighted by their angle at the vertex, normalized.
+    pub vertices: [[f32; 4]; 3],
+}
+const _: () = assert!(size_of::<TrianglePseudoNormals>() == 112);
+
+/// The closest ray/triangle intersection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Ray parameter of the hit: `origin + t * dir` (mm if `dir` is a unit vector).
+    pub t: f32,
+    /// Barycentric weight of vertex 1: the hit is `v0 + u * e1 + v * e2`.
+    pub u: f32,
+    /// Barycentric weight of vertex 2.
+    pub v: f32,
+    /// Index of the hit triangle in the original [`Mesh::triangles`].
+    pub triangle: u32,
+    /// Index of the hit triangle in [`Bvh::triangles`] (leaf order).
+    pub leaf: u32,
+}
+
+/// The point of a mesh closest to a query point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClosestPoint {
+    /// Distance from the query point to the mesh (mm); +∞ for an empty mesh.
+    pub distance_mm: f32,
+    /// `distance_mm`, negative when the query point is inside the closed mesh (mm). The sign
+    /// comes from the angle-weighted pseudo-normal of the closest feature.
+    pub signed_distance_mm: f32,
+    /// The closest point on the mesh (mm).
+    pub point: Vec3,
+    /// Index of its triangle in the original [`Mesh::triangles`] (`u32::MAX` if empty).
+    pub triangle: u32,
+}
+
+/// Which feature of a triangle a closest point lies on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TriangleFeature {
+    /// Inside the face.
+    Face,
+    /// On edge k, from vertex k to vertex (k + 1) % 3.
+    Edge(u8),
+    /// On vertex k.
+    Vertex(u8),
+}
+
+/// A bounding-volume hierarchy over a mesh's triangles.
+#[derive(Clone, Debug, Default)]
+pub struct Bvh {
+    /// Nodes; node 0 is the root. Empty for a mesh without triangles.
+    pub nodes: Vec<BvhNode>,
+    /// Triangles in leaf order.
+    pub triangles: Vec<BvhTriangle>,
+    /// Pseudo-normals of [`Bvh::triangles`], same order.
+    pub pseudo_normals: Vec<TrianglePseudoNormals>,
+}
+
+impl BvhTriangle {
+    /// Triangle `tri` of `mesh`, with its index stored in `v0[3]`.
+    pub fn from_mesh(mesh: &Mesh, tri: usize) -> BvhTriangle {
+        let [a, b, c] = mesh.triangles[tri].map(|i| mesh.positions[i as usize]);
+        let (e1, e2) = (b - a, c - a);
+        BvhTriangle {
+            v0: [a.x, a.y, a.z, f32::from_bits(tri as u32)],
+            e1: [e1.x, e1.y, e1.z, 0.0],
+            e2: [e2.x, e2.y, e2.z, 0.0],
+        }
+    }
+
+    /// The original triangle index stored in `v0[3]`.
+    pub fn index(&self) -> u32 {
+        self.v0[3].to_bits()
+    }
+
+    /// The three vertices v0, v0 + e1, v0 + e2 (mm), as the traversals see them.
+    pub fn vertices(&self) -> [Vec3; 3] {
+        let a = Vec3::from_slice(&self.v0[..3]);
+        [
+            a,
+            a + Vec3::from_slice(&self.e1[..3]),
+            a + Vec3::from_slice(&self.e2[..3]),
+        ]
+    }
+
+    /// Möller–Trumbore, no back-face culling, f32: returns `(t, u, v)` if the ray
+    /// `origin + t * dir` hits the triangle (u, v ≥ 0, u + v ≤ 1, edges included) with `t`
+    /// strictly inside `(t_min, t_max)`. Rejects |det| < [`DET_EPSILON`].
+    pub fn intersect(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f32, f32)> {
+        let v0 = Vec3::from_slice(&self.v0[..3]);
+        let e1 = Vec3::from_slice(&self.e1[..3]);
+        let e2 = Vec3::from_slice(&self.e2[..3]);
+        // 1. det = e1 · (dir × e2): zero when dir is parallel to the plane.
+        let p = dir.cross(e2);
+        let det = e1.dot(p);
+        if det.abs() < DET_EPSILON {
+            return None;
+        }
+        let inv_det = 1.0 / det;
+        // 2. First barycentric coordinate.
+        let s = origin - v0;
+        let u = s.dot(p) * inv_det;
+        if !(0.0..=1.0).contains(&u) {
+            return None;
+        }
+        // 3. Second barycentric coordinate.
+        let q = s.cross(e1);
+        let v = dir.dot(q) * inv_det;
+        if v < 0.0 || u + v > 1.0 {
+            return None;
+        }
+        // 4. Ray parameter, strictly inside the open interval.
+        let t = e2.dot(q) * inv_det;
+        if t > t_min && t < t_max {
+            Some((t, u, v))
+        } else {
+            None
+        }
+    }
+}
+
+/// Per-ray constants of the slab test.
+#[derive(Clone, Copy, Debug)]
+struct SlabRay {
+    origin: [f32; 3],
+    /// `1 / dir`, with 1 in place of components treated as zero (see `parallel`).
+    inv_dir: [f32; 3],
+    /// `|dir[a]| < PARALLEL_EPSILON`: the ray never leaves or enters slab `a`.
+    parallel: [bool; 3],
+}
+
+impl SlabRay {
+    fn new(origin: Vec3, dir: Vec3) -> SlabRay {
+        let mut ray = SlabRay {
+            origin: origin.to_array(),
+            inv_dir: [1.0; 3],
+            parallel: [false; 3],
+        };
+        for a in 0..3 {
+            if dir[a].abs() < PARALLEL_EPSILON {
+                ray.parallel[a] = true;
+            } else {
+                ray.inv_dir[a] = 1.0 / dir[a];
+            }
+        }
+        ray
+    }
+
+    /// Slab test: the entry distance `tnear = max(t_enter, t_min)` if the ray meets `node`'s
+    /// box with `tnear <= min(t_exit * SLAB_EXIT_SCALE, t_best)`, else `None`.
+    fn entry(&self, node: &BvhNode, t_min: f32, t_best: f32) -> Option<f32> {
+        let mut t_enter = f32::NEG_INFINITY;
+        let mut t_exit = f32::INFINITY;
+        for a in 0..3 {
+            if self.parallel[a] {
+                // Parallel to this slab: inside it for every t, or never.
+                if self.origin[a] < node.min[a] || self.origin[a] > node.max[a] {
+                    return None;
+                }
+            } else {
+                let t1 = (node.min[a] - self.origin[a]) * self.inv_dir[a];
+                let t2 = (node.max[a] - self.origin[a]) * self.inv_dir[a];
+                t_enter = t_enter.max(t1.min(t2));
+                t_exit = t_exit.min(t1.max(t2));
+            }
+        }
+        let tnear = t_enter.max(t_min);
+        if tnear <= (t_exit * SLAB_EXIT_SCALE).min(t_best) {
+            Some(tnear)
+        } else {
+            None
+        }
+    }
+}
+
+/// Squared distance (mm²) from `p` to the box of `node`; 0 inside.
+fn box_distance2(node: &BvhNode, p: Vec3) -> f32 {
+    let lo = Vec3::from(node.min);
+    let hi = Vec3::from(node.max);
+    let d = (lo - p).max(Vec3::ZERO).max(p - hi);
+    d.length_squared()
+}
+
+/// The point of triangle (a, b, c) closest to `p`, and the feature it lies on (Ericson,
+/// Real-Time Collision Detection, 5.1.5). Degenerate triangles fall back to their edges.
+pub fn closest_point_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> (Vec3, TriangleFeature) {
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = ab.dot(ap);
+    let d2 = ac.dot(ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return (a, TriangleFeature::Vertex(0));
+    }
+    let bp = p - b;
+    let d3 = ab.dot(bp);
+    let d4 = ac.dot(bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return (b, TriangleFeature::Vertex(1));
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 && d1 - d3 > 0.0 {
+        let v = d1 / (d1 - d3);
+        return (a + v * ab, TriangleFeature::Edge(0));
+    }
+    let cp = p - c;
+    let d5 = ab.dot(cp);
+    let d6 = ac.dot(cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return (c, TriangleFeature::Vertex(2));
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 && d2 - d6 > 0.0 {
+        let w = d2 / (d2 - d6);
+        return (a + w * ac, TriangleFeature::Edge(2));
+    }
+    let va = d3 * d6 - d5 * d4;
+    let (e4, e5) = (d4 - d3, d5 - d6);
+    if va <= 0.0 && e4 >= 0.0 && e5 >= 0.0 && e4 + e5 > 0.0 {
+        let w = e4 / (e4 + e5);
+        return (b + w * (c - b), TriangleFeature::Edge(1));
+    }
+    let sum = va + vb + vc;
+    if sum > 0.0 {
+        let v = vb / sum;
+        let w = vc / sum;
+        return (a + ab * v + ac * w, TriangleFeature::Face);
+    }
+    // Degenerate (zero-area) triangle: the closest of its three edges.
+    let mut best = (a, TriangleFeature::Vertex(0));
+    let mut best_d2 = f32::INFINITY;
+    for (k, (s, e)) in [(a, b), (b, c), (c, a)].into_iter().enumerate() {
+        let d = e - s;
+        let len2 = d.length_squared();
+        let t = if len2 > 0.0 {
+            ((p - s).dot(d) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let q = s + t * d;
+        let d2 = (p - q).length_squared();
+        if d2 < best_d2 {
+            best_d2 = d2;
+            best = (q, TriangleFeature::Edge(k as u8));
+        }
+    }
+    best
+}
+
+impl Bvh {
+    /// Builds the hierarchy: binned SAH ([`SAH_BINS`] bins per axis), at most
+    /// [`MAX_LEAF_TRIANGLES`] per leaf, depth at most [`STACK_SIZE`] (object-median splits take
+    /// over where SAH splits would run too deep), subtrees of large nodes built in parallel.
+    /// Also computes the pseudo-normals; for those, vertices at bit-identical positions are
+    /// welded, so OBJ seams do not break the topology.
+    pub fn build(mesh: &Mesh) -> Bvh {
+        let n = mesh.triangles.len();
+        if n == 0 {
+            return Bvh::default();
+        }
+        let prims: Vec<Prim> = (0..n)
+            .into_par_iter()
+            .map(|t| {
+                let [a, b, c] = mesh.triangles[t].map(|i| mesh.positions[i as usize]);
+                let lo = a.min(b).min(c);
+                let hi = a.max(b).max(c);
+                Prim {
+                    lo,
+                    hi,
+                    centre: (lo + hi) * 0.5,
+                }
+            })
+            .collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        let nodes = build_subtree(&prims, &mut order, 0, 1);
+        let triangles = order
+            .par_iter()
+            .map(|&t| BvhTriangle::from_mesh(mesh, t as usize))
+            .collect();
+        let pseudo_normals = pseudo_normals(mesh, &order);
+        Bvh {
+            nodes,
+            triangles,
+            pseudo_normals,
+        }
+    }
+
+    /// Closest hit of the ray `origin + t * dir` with `t` in `(t_min, t_max)`; exact ties keep
+    /// the first triangle found. `dir` need not be unit length (`t` is then in units of
+    /// `|dir|`).
+    ///
+    /// Steps (the WGSL port follows them one by one):
+    /// 1. Empty hierarchy: no hit. Slab constants: `inv_dir = 1 / dir`, components with
+    ///    |dir| < [`PARALLEL_EPSILON`] marked parallel (see the slab test).
+    /// 2. `t_best = t_max`. Test the root box; a miss means no hit.
+    /// 3. Loop on the current node:
+    ///    - leaf: Möller–Trumbore ([`BvhTriangle::intersect`]) against each of its triangles
+    ///      with `(t_min, t_best)`; each accepted hit lowers `t_best`. Then pop the next node
+    ///      from the stack, or stop if it is empty.
+    ///    - interior: slab-test both children against `(t_min, t_best)`. Both hit: push the
+    ///      farther (larger entry distance) and continue with the nearer (ties: left is
+    ///      nearer). One hit: continue with it. None: pop, or stop if the stack is empty.
+    ///
+    /// Slab test per axis a: parallel axes reject the box if `origin[a]` is outside
+    /// `[min[a], max[a]]` and otherwise constrain nothing; other axes give
+    /// `t1 = (min - origin) * inv_dir`, `t2 = (max - origin) * inv_dir`,
+    /// `t_enter = max(t_enter, min(t1, t2))`, `t_exit = min(t_exit, max(t1, t2))`. The box is
+    /// hit if `tnear = max(t_enter, t_min) <= min(t_exit * SLAB_EXIT_SCALE, t_best)`. No
+    /// infinity or NaN ever enters the test. (Replacing a zero component by a tiny one, or
+    /// letting `0 * inf` NaN be ignored by min/max, both miss grazing hits when the origin
+    /// lies exactly in a box face plane, as axis-parallel rays on a part's grid do.)
+    pub fn intersect(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
+        if self.nodes.is_empty() {
+            return None;
+        }
+        let ray = SlabRay::new(origin, dir);
+        let mut t_best = t_max;
+        let mut hit = None;
+        ray.entry(&self.nodes[0], t_min, t_best)?;
+        let mut stack = [0u32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut node = 0usize;
+        loop {
+            let n = self.nodes[node];
+            if n.count > 0 {
+                for i in n.left_first..n.left_first + n.count {
+                    let tri = &self.triangles[i as usize];
+                    if let Some((t, u, v)) = tri.intersect(origin, dir, t_min, t_best) {
+                        t_best = t;
+                        hit = Some(Hit {
+                            t,
+                            u,
+                            v,
+                            triangle: tri.index(),
+                            leaf: i,
+                        });
+                    }
+                }
+            } else {
+                let left = n.left_first as usize;
+                let right = left + 1;
+                let t_left = ray.entry(&self.nodes[left], t_min, t_best);
+                let t_right = ray.entry(&self.nodes[right], t_min, t_best);
+                match (t_left, t_right) {
+                    (Some(tl), Some(tr)) => {
+                        let (near, far) = if tl <= tr { (left, right) } else { (right, left) };
+                        stack[sp] = far as u32;
+                        sp += 1;
+                        node = near;
+                        continue;
+                    }
+                    (Some(_), None) => {
+                        node = left;
+                        continue;
+                    }
+                    (None, Some(_)) => {
+                        node = right;
+                        continue;
+                    }
+                    (None, None) => {}
+                }
+            }
+            if sp == 0 {
+                return hit;
+            }
+            sp -= 1;
+            node = stack[sp] as usize;
+        }
+    }
+
+    /// Whether any triangle is hit by `origin + t * dir` with `t` in `(t_min, t_max)`; stops at
+    /// the first hit found. Same traversal as [`Bvh::intersect`] with `t_best` fixed at `t_max`.
+    pub fn occluded(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> bool {
+        if self.nodes.is_empty() {
+            return false;
+        }
+        let ray = SlabRay::new(origin, dir);
+        if ray.entry(&self.nodes[0], t_min, t_max).is_none() {
+            return false;
+        }
+        let mut stack = [0u32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut node = 0usize;
+        loop {
+            let n = self.nodes[node];
+            if n.count > 0 {
+                for i in n.left_first..n.left_first + n.count {
+                    let tri = &self.triangles[i as usize];
+                    if tri.intersect(origin, dir, t_min, t_max).is_some() {
+                        return true;
+                    }
+                }
+            } else {
+                let left = n.left_first as usize;
+                let right = left + 1;
+                let t_left = ray.entry(&self.nodes[left], t_min, t_max);
+                let t_right = ray.entry(&self.nodes[right], t_min, t_max);
+                match (t_left, t_right) {
+                    (Some(tl), Some(tr)) => {
+                        let (near, far) = if tl <= tr { (left, right) } else { (right, left) };
+                        stack[sp] = far as u32;
+                        sp += 1;
+                        node = near;
+                        continue;
+                    }
+                    (Some(_), None) => {
+                        node = left;
+                        continue;
+                    }
+                    (None, Some(_)) => {
+                        node = right;
+                        continue;
+                    }
+                    (None, None) => {}
+                }
+            }
+            if sp == 0 {
+                return false;
+            }
+            sp -= 1;
+            node = stack[sp] as usize;
+        }
+    }
+
+    /// The mesh point closest to `p`, with unsigned and signed distance (mm).
+    ///
+    /// Steps: `best_d2 = +∞`; start at the root. Leaf: closest point on each triangle
+    /// ([`closest_point_on_triangle`]), keep it if strictly closer. Interior: squared box
+    /// distance of both children; push the farther if it is `< best_d2`, continue with the
+    /// nearer if it is `< best_d2` (ties: left is nearer), else pop. Popping skips nodes whose
+    /// box distance is no longer `< best_d2`. The sign is that of
+    /// `(p - point) · pseudo-normal` of the feature (face, edge or vertex) the point lies on;
+    /// positive (outside) on ties.
+    pub fn closest_point(&self, p: Vec3) -> ClosestPoint {
+        let mut best = ClosestPoint {
+            distance_mm: f32::INFINITY,
+            signed_distance_mm: f32::INFINITY,
+            point: Vec3::splat(f32::NAN),
+            triangle: u32::MAX,
+        };
+        if self.nodes.is_empty() {
+            return best;
+        }
+        let mut best_d2 = f32::INFINITY;
+        let mut best_slot = (0usize, TriangleFeature::Face);
+        let mut stack = [0u32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut node = 0usize;
+        loop {
+            let n = self.nodes[node];
+            if n.count > 0 {
+                for i in n.left_first..n.left_first + n.count {
+                    let [a, b, c] = self.triangles[i as usize].vertices();
+                    let (q, feature) = closest_point_on_triangle(p, a, b, c);
+                    let d2 = (p - q).length_squared();
+                    if d2 < best_d2 {
+                        best_d2 = d2;
+                        best.point = q;
+                        best_slot = (i as usize, feature);
+                    }
+                }
+            } else {
+                let left = n.left_first as usize;
+                let right = left + 1;
+                let d_left = box_distance2(&self.nodes[left], p);
+                let d_right = box_distance2(&self.nodes[right], p);
+                let (near, d_near, far, d_far) = if d_left <= d_right {
+                    (left, d_left, right, d_right)
+                } else {
+                    (right, d_right, left, d_left)
+                };
+                if d_far < best_d2 {
+                    stack[sp] = far as u32;
+                    sp += 1;
+                }
+                if d_near < best_d2 {
+                    node = near;
+                    continue;
+                }
+            }
+            // Pop the next node still worth visiting.
+            let mut next = None;
+            while sp > 0 {
+                sp -= 1;
+                let candidate = stack[sp] as usize;
+                if box_distance2(&self.nodes[candidate], p) < best_d2 {
+                    next = Some(candidate);
+                    break;
+                }
+            }
+            match next {
+                Some(c) => node = c,
+                None => break,
+            }
+        }
+        let (slot, feature) = best_slot;
+        let pn = &self.pseudo_normals[slot];
+        let normal = match feature {
+            TriangleFeature::Face => pn.face,
+            TriangleFeature::Edge(k) => pn.edges[k as usize],
+            TriangleFeature::Vertex(k) => pn.vertices[k as usize],
+        };
+        let distance = best_d2.sqrt();
+        let outside = (p - best.point).dot(Vec3::from_slice(&normal[..3])) >= 0.0;
+        best.distance_mm = distance;
+        best.signed_distance_mm = if outside { distance } else { -distance };
+        best.triangle = self.triangles[slot].index();
+        best
+    }
+
+    /// Depth of the deepest leaf (the root alone has depth 1); at most [`STACK_SIZE`].
+    pub fn depth(&self) -> u32 {
+        if self.nodes.is_empty() {
+            return 0;
+        }
+        let mut max_depth = 0;
+        let mut stack = vec![(0usize, 1u32)];
+        while let Some((i, d)) = stack.pop() {
+            let n = self.nodes[i];
+            if n.count > 0 {
+                max_depth = max_depth.max(d);
+            } else {
+                stack.push((n.left_first as usize, d + 1));
+                stack.push((n.left_first as usize + 1, d + 1));
+            }
+        }
+        max_depth
+    }
+}
+
+/// A triangle's bounds and the centre of its bounds (mm), for the build.
+#[derive(Clone, Copy, Debug)]
+struct Prim {
+    lo: Vec3,
+    hi: Vec3,
+    centre: Vec3,
+}
+
+/// An axis-aligned box under construction.
+#[derive(Clone, Copy, Debug)]
+struct Aabb {
+    lo: Vec3,
+    hi: Vec3,
+}
+
+impl Aabb {
+    const EMPTY: Aabb = Aabb {
+        lo: Vec3::splat(f32::INFINITY),
+        hi: Vec3::splat(f32::NEG_INFINITY),
+    };
+
+    fn grow(&mut self, lo: Vec3, hi: Vec3) {
+        self.lo = self.lo.min(lo);
+        self.hi = self.hi.max(hi);
+    }
+
+    /// Half the surface area (mm²); 0 for an empty box.
+    fn half_area(&self) -> f32 {
+        let d = (self.hi - self.lo).max(Vec3::ZERO);
+        d.x * d.y + d.y * d.z + d.z * d.x
+    }
+}
+
+/// How a node's triangles are split, or that they form a leaf.
+enum Split {
+    Leaf,
+    /// The first `mid` triangles of the (reordered) range go left.
+    At(usize),
+}
+
+/// Number of levels object-median splits need to bring `n` triangles down to leaves.
+fn median_levels(n: usize) -> u32 {
+    let leaves = n.div_ceil(MAX_LEAF_TRIANGLES);
+    usize::BITS - (leaves.max(1) - 1).leading_zeros()
+}
+
+/// Chooses and performs the split of `order` (triangles of a node at `depth`, root = 1).
+fn split(prims: &[Prim], order: &mut [u32], depth: u32, bounds: &Aabb) -> Split {
+    let n = order.len();
+    if n <= 1 {
+        return Split::Leaf;
+    }
+    let mut centres = Aabb::EMPTY;
+    for &t in order.iter() {
+        let c = prims[t as usize].centre;
+        centres.grow(c, c);
+    }
+    let extent = centres.hi - centres.lo;
+    let axis = if extent.x >= extent.y && extent.x >= extent.z {
+        0
+    } else if extent.y >= extent.z {
+        1
+    } else {
+        2
+    };
+    // Too close to the depth limit for SAH's possibly lopsided splits: object median.
+    if depth + median_levels(n) + 2 >= STACK_SIZE as u32 {
+        if n <= MAX_LEAF_TRIANGLES {
+            return Split::Leaf;
+        }
+        let mid = n / 2;
+        order.select_nth_unstable_by(mid, |&a, &b| {
+            prims[a as usize].centre[axis].total_cmp(&prims[b as usize].centre[axis])
+        });
+        return Split::At(mid);
+    }
+    // Binned SAH over all three axes.
+    let mut best_cost = f32::INFINITY;
+    let mut best = None;
+    for a in 0..3 {
+        if !(extent[a] > 0.0) {
+            continue;
+        }
+        let scale = SAH_BINS as f32 / extent[a];
+        let lo = centres.lo[a];
+        let mut counts = [0u32; SAH_BINS];
+        let mut boxes = [Aabb::EMPTY; SAH_BINS];
+        for &t in order.iter() {
+            let p = &prims[t as usize];
+            let b = bin_of(p.centre[a], lo, scale);
+            counts[b] += 1;
+            boxes[b].grow(p.lo, p.hi);
+        }
+        // Sweep from the right: cost of everything in bins [i, SAH_BINS).
+        let mut right_cost = [0f32; SAH_BINS];
+        let mut acc = Aabb::EMPTY;
+        let mut count = 0;
+        for i in (1..SAH_BINS).rev() {
+            acc.grow(boxes[i].lo, boxes[i].hi);
+            count += counts[i];
+            right_cost[i] = if count > 0 {
+                acc.half_area() * count as f32
+            } else {
+                f32::INFINITY
+            };
+        }
+        let mut acc = Aabb::EMPTY;
+        let mut count = 0;
+        for i in 0..SAH_BINS - 1 {
+            acc.grow(boxes[i].lo, boxes[i].hi);
+            count += counts[i];
+            if count == 0 {
+                continue;
+            }
+            let cost = acc.half_area() * count as f32 + right_cost[i + 1];
+            if cost < best_cost {
+                best_cost = cost;
+                best = Some((a, i + 1));
+            }
+        }
+    }
+    let node_area = bounds.half_area();
+    let split_cost = if node_area > 0.0 {
+        SAH_TRAVERSAL_COST + best_cost / node_area
+    } else {
+        SAH_TRAVERSAL_COST + n as f32
+    };
+    if n <= MAX_LEAF_TRIANGLES && (best.is_none() || n as f32 <= split_cost) {
+        return Split::Leaf;
+    }
+    let Some((a, first_right_bin)) = best else {
+        // All centres coincide: split the range in halves.
+        return Split::At(n / 2);
+    };
+    let scale = SAH_BINS as f32 / extent[a];
+    let lo = centres.lo[a];
+    let goes_left = |t: u32| bin_of(prims[t as usize].centre[a], lo, scale) < first_right_bin;
+    let (mut i, mut j) = (0, n);
+    while i < j {
+        if goes_left(order[i]) {
+            i += 1;
+        } else {
+            j -= 1;
+            order.swap(i, j);
+        }
+    }
+    debug_assert!(i > 0 && i < n);
+    Split::At(i)
+}
+
+/// SAH bin of centre coordinate `c`.
+fn bin_of(c: f32, lo: f32, scale: f32) -> usize {
+    (((c - lo) * scale) as usize).min(SAH_BINS - 1)
+}
+
+/// Bounds of the triangles in `order`.
+fn bounds_of(prims: &[Prim], order: &[u32]) -> Aabb {
+    let mut b = Aabb::EMPTY;
+    for &t in order {
+        let p = &prims[t as usize];
+        b.grow(p.lo, p.hi);
+    }
+    b
+}
+
+fn node_with_bounds(b: &Aabb) -> BvhNode {
+    BvhNode {
+        min: b.lo.to_array(),
+        max: b.hi.to_array(),
+        ..BvhNode::default()
+    }
+}
+
+/// Builds the subtree over `order` (which starts at triangle `first` in leaf order) and returns
+/// its nodes, root first, child indices local to the returned vector. Large nodes build their
+/// two halves in parallel and are stitched together.
+fn build_subtree(prims: &[Prim], order: &mut [u32], first: u32, depth: u32) -> Vec<BvhNode> {
+    if order.len() < PARALLEL_MIN_TRIANGLES {
+        let mut nodes = Vec::with_capacity(order.len() / 2 + 1);
+        nodes.push(BvhNode::default());
+        build_sequential(prims, order, first, depth, &mut nodes, 0);
+        return nodes;
+    }
+    let bounds = bounds_of(prims, order);
+    let mut root = node_with_bounds(&bounds);
+    let mid = match split(prims, order, depth, &bounds) {
+        Split::At(mid) => mid,
+        Split::Leaf => unreachable!("a node this large is always split"),
+    };
+    let (lo, hi) = order.split_at_mut(mid);
+    let (left, right) = rayon::join(
+        || build_subtree(prims, lo, first, depth + 1),
+        || build_subtree(prims, hi, first + mid as u32, depth + 1),
+    );
+    // Layout: root, left root, right root, left's other nodes, right's other nodes.
+    let (nl, nr) = (left.len(), right.len());
+    let map_left = |j: u32| if j == 0 { 1 } else { 2 + j };
+    let map_right = |j: u32| if j == 0 { 2 } else { nl as u32 + 1 + j };
+    let remap = |node: &BvhNode, map: &dyn Fn(u32) -> u32| {
+        let mut n = *node;
+        if n.count == 0 {
+            n.left_first = map(n.left_first);
+        }
+        n
+    };
+    let mut nodes = Vec::with_capacity(1 + nl + nr);
+    root.left_first = 1;
+    nodes.push(root);
+    nodes.push(remap(&left[0], &map_left));
+    nodes.push(remap(&right[0], &map_right));
+    nodes.extend(left[1..].iter().map(|n| remap(n, &map_left)));
+    nodes.extend(right[1..].iter().map(|n| remap(n, &map_right)));
+    nodes
+}
+
+/// Fills `nodes[index]` for the triangles in `order` (starting at `first` in leaf order),
+/// appending its descendants, children pairwise adjacent.
+fn build_sequential(
+    prims: &[Prim],
+    order: &mut [u32],
+    first: u32,
+    depth: u32,
+    nodes: &mut Vec<BvhNode>,
+    index: usize,
+) {
+    let bounds = bounds_of(prims, order);
+    let mut node = node_with_bounds(&bounds);
+    match split(prims, order, depth, &bounds) {
+        Split::Leaf => {
+            node.left_first = first;
+            node.count = order.len() as u32;
+            nodes[index] = node;
+        }
+        Split::At(mid) => {
+            let child = nodes.len();
+            node.left_first = child as u32;
+            nodes[index] = node;
+            nodes.push(BvhNode::default());
+            nodes.push(BvhNode::default());
+            let (lo, hi) = order.split_at_mut(mid);
+            build_sequential(prims, lo, first, depth + 1, nodes, child);
+            build_sequential(prims, hi, first + mid as u32, depth + 1, nodes, child + 1);
+        }
+    }
+}
+
+/// Pseudo-normals of every triangle, in leaf `order`. Vertices with bit-identical positions
+/// are welded first so that the topology is that of the surface, not of the index buffer.
+fn pseudo_normals(mesh: &Mesh, order: &[u32]) -> Vec<TrianglePseudoNormals> {
+    // Weld: canonical vertex of each vertex.
+    let mut keyed: Vec<([u32; 3], u32)> = mesh
+        .positions
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| (p.to_array().map(|c| (c + 0.0).to_bits()), i as u32))
+        .collect();
+    keyed.par_sort_unstable();
+    let mut canon = vec![0u32; mesh.positions.len()];
+    let mut start = 0;
+    for i in 0..keyed.len() {
+        if keyed[i].0 != keyed[start].0 {
+            start = i;
+        }
+        canon[keyed[i].1 as usize] = keyed[start].1;
+    }
+    let tris: Vec<[u32; 3]> = mesh
+        .triangles
+        .iter()
+        .map(|t| t.map(|i| canon[i as usize]))
+        .collect();
+    let face: Vec<Vec3> = (0..tris.len())
+        .into_par_iter()
+        .map(|t| mesh.face_normal(t))
+        .collect();
+
+    // Vertices: face normals weighted by the corner angle.
+    let mut vertex = vec![Vec3::ZERO; mesh.positions.len()];
+    for (t, tri) in tris.iter().enumerate() {
+        let p = tri.map(|i| mesh.positions[i as usize]);
+        for k in 0..3 {
+            let e1 = p[(k + 1) % 3] - p[k];
+            let e2 = p[(k + 2) % 3] - p[k];
+            let angle = e1.angle_between(e2);
+            if angle.is_finite() {
+                vertex[tri[k] as usize] += angle * face[t];
+            }
+        }
+    }
+
+    // Edges: sum of the normals of the faces sharing the (undirected) edge.
+    let mut half_edges: Vec<(u64, u32)> = tris
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(t, tri)| {
+            (0..3).map(move |k| {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                let key = (u64::from(a.min(b)) << 32) | u64::from(a.max(b));
+                (key, (t * 3 + k) as u32)
+            })
+        })
+        .collect();
+    half_edges.par_sort_unstable();
+    let mut edge = vec![Vec3::ZERO; tris.len() * 3];
+    let mut i = 0;
+    while i < half_edges.len() {
+        let mut j = i;
+        let mut sum = Vec3::ZERO;
+        while j < half_edges.len() && half_edges[j].0 == half_edges[i].0 {
+            sum += face[half_edges[j].1 as usize / 3];
+            j += 1;
+        }
+        for &(_, slot) in &half_edges[i..j] {
+            edge[slot as usize] = sum;
+        }
+        i = j;
+    }
+
+    let v4 = |v: Vec3| {
+        let n = v.normalize_or_zero();
+        [n.x, n.y, n.z, 0.0]
+    };
+    order
+        .par_iter()
+        .map(|&t| {
+            let t = t as usize;
+            let tri = tris[t];
+            TrianglePseudoNormals {
+                face: v4(face[t]),
+                edges: [0, 1, 2].map(|k| v4(edge[t * 3 + k])),
+                vertices: [0, 1, 2].map(|k| v4(vertex[tri[k] as usize])),
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,539 @@
+//! Scan synthesis: renders the image stack a rig records of a scene, with exact ground truth.
+//!
+//! Two passes, on the GPU (`raycast`, `shade`, `sensor` kernels) or their CPU twins:
+//! - the **geometry pass** ([`crate::cpu::raycast`]) runs once per pose: every camera sample's
+//!   ray is cast through the lens distortion into the BVH; the hit's projector coordinates,
+//!   shadow ray and radiometric weight `albedo · cos θ_p · (d_ref/d)²` are kept on the device;
+//! - per pattern frame, the **shading pass** ([`crate::cpu::shade`]) samples the blurred
+//!   pattern at every sample's projector coordinates, and the **sensor pass**
+//!   ([`crate::cpu::sensor`]) applies camera defocus, shot and read noise, saturation and
+//!   quantization.
+//!
+//! The camera is processed in bands of rows (with a halo for the camera blur) sized so that no
+//! buffer exceeds one storage binding; frames of a band are read back together.
+//!
+//! Radiometry, in electrons `e`: a sample sees `W·(b + (1−b)·P(u,v))·w_direct + A·albedo`,
+//! with `W = white_level · full_well`, `A = ambient_level · full_well`, `b` the projector black
+//! level and `P` the pattern blurred by the projector defocus (Gaussian, zero outside the
+//! frame). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
+//! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller; the digital
+//! number is `round(e / full_well · (2^bits − 1))`, clamped.
+
+use std::time::Instant;
+
+use glam::Vec4;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::bvh::Bvh;
+use crate::cpu;
+use crate::error::Result;
+use crate::gpu::raycast::{GpuMesh, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE};
+use crate::gpu::sensor::{blur_taps, SensorParams};
+use crate::gpu::shade::ShadeParams;
+use crate::gpu::GpuContext;
+use crate::pattern::{FrameRole, PatternSet};
+use crate::scene::Scene;
+use crate::stack::{CameraInfo, FrameEntry, Manifest, Samples, Stack};
+
+/// Exact ground truth of the pixel centres, row-major.
+#[derive(Clone, Debug, Default)]
+pub struct Truth {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// World position of the hit (mm), NaN without a hit.
+    pub xyz: Vec<[f32; 3]>,
+    /// Geometric normal facing the camera, NaN without a hit.
+    pub normal: Vec<[f32; 3]>,
+    /// Projector coordinates of the hit (px), NaN without a hit or behind the projector.
+    pub projector_uv: Vec<[f32; 2]>,
+    /// Mask bits: 1 hit, 2 sees the projector (not shadowed, facing it), 4 inside the projector
+    /// frame, 8 in front of the projector.
+    pub mask: Vec<u8>,
+}
+
+impl Truth {
+    /// Height above the reference plane (mm): the hit's Z, NaN without a hit.
+    pub fn height_mm(&self) -> Vec<f32> {
+        self.xyz.iter().map(|p| p[2]).collect()
+    }
+
+    /// Whether pixel `i` is hit and lit (visible and inside the frame).
+    pub fn lit(&self, i: usize) -> bool {
+        self.mask[i] as u32 & (MASK_HIT | MASK_VISIBLE | MASK_IN_FRAME)
+            == MASK_HIT | MASK_VISIBLE | MASK_IN_FRAME
+    }
+}
+
+/// Where the time went (s).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RenderTimings {
+    /// BVH build on the host.
+    pub bvh_s: f64,
+    /// Blurred pattern frames on the host (and upload).
+    pub patterns_s: f64,
+    /// Geometry pass, all bands.
+    pub geometry_s: f64,
+    /// Shading and sensor passes, all frames and bands.
+    pub frames_s: f64,
+    /// Shading and sensor passes per frame.
+    pub per_frame_s: f64,
+    /// Readback of frames and truth.
+    pub readback_s: f64,
+    /// Everything.
+    pub total_s: f64,
+}
+
+/// A rendered scan.
+#[derive(Clone, Debug)]
+pub struct Rendered {
+    /// The stack, frames in the pattern set's order.
+    pub stack: Stack,
+    /// Ground truth.
+    pub truth: Truth,
+    /// Timings.
+    pub timings: RenderTimings,
+    /// The device that ran it.
+    pub device: String,
+    /// Rays cast (camera samples + truth rays, each with its shadow ray).
+    pub camera_rays: u64,
+}
+
+/// A projector frame as the shading pass samples it: 0..1 per projector px, blurred by the
+/// projector defocus (Gaussian σ `blur_px`, zero outside the frame), row-major.
+pub fn blurred_pattern(set: &PatternSet, role: FrameRole, blur_px: f32) -> Vec<f32> {
+    let (w, h) = (set.projector.width as usize, set.projector.height as usize);
+    let mut img: Vec<f32> = (0..w * h)
+        .into_par_iter()
+        .map(|i| set.is_lit(role, (i % w) as u32, (i / w) as u32) as u8 as f32)
+        .collect();
+    if blur_px <= 0.0 {
+        return img;
+    }
+    let r = (3.0 * blur_px).ceil() as i64;
+    let taps: Vec<f32> = {
+        let raw: Vec<f64> = (-r..=r)
+            .map(|k| (-(k * k) as f64 / (2.0 * (blur_px as f64).powi(2))).exp())
+            .collect();
+        let sum: f64 = raw.iter().sum();
+        raw.iter().map(|v| (v / sum) as f32).collect()
+    };
+    let mut tmp = vec![0.0f32; w * h];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate() {
+            let mut s = 0.0;
+            for (k, t) in taps.iter().enumerate() {
+                let xx = x as i64 + k as i64 - r;
+                if (0..w as i64).contains(&xx) {
+                    s += t * img[y * w + xx as usize];
+                }
+            }
+            *out = s;
+        }
+    });
+    img.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate() {
+            let mut s = 0.0;
+            for (k, t) in taps.iter().enumerate() {
+                let yy = y as i64 + k as i64 - r;
+                if (0..h as i64).contains(&yy) {
+                    s += t * tmp[yy as usize * w + x];
+                }
+            }
+            *out = s;
+        }
+    });
+    img
+}
+
+/// One band of camera rows and the rows it casts (with the blur halo).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Band {
+    /// First row written.
+    pub row0: u32,
+    /// Rows written.
+    pub rows: u32,
+    /// First row cast (halo included).
+    pub cast_row0: u32,
+    /// Rows cast.
+    pub cast_rows: u32,
+}
+
+/// Splits `height` rows into bands whose buffers stay within `max_binding` bytes: samples
+/// (`ss²` × 16 B per pixel), truth (48 B), irradiance (4 B, halo included) and every frame's
+/// packed output. Bands are a multiple of 4 rows, so packed words never straddle bands.
+pub fn plan_bands(
+    width: u32,
+    height: u32,
+    ss: u32,
+    frames: u32,
+    bits: u32,
+    radius: u32,
+    max_binding: u64,
+) -> Vec<Band> {
+    let w = width as u64;
+    let per_pixel = [
+        (ss * ss) as u64 * 16,
+        48,
+        4,
+        frames as u64 * if bits == 8 { 1 } else { 2 },
+    ];
+    let worst = *per_pixel.iter().max().unwrap();
+    // Cast rows include 2·radius halo rows.
+    let cast_rows_max = (max_binding / (worst * w)).max(1);
+    let rows_max = (cast_rows_max.saturating_sub(2 * radius as u64) / 4 * 4).max(4) as u32;
+    let mut bands = Vec::new();
+    let mut row0 = 0;
+    while row0 < height {
+        let rows = rows_max.min(height - row0);
+        let cast_row0 = row0.saturating_sub(radius);
+        let cast_end = (row0 + rows + radius).min(height);
+        bands.push(Band {
+            row0,
+            rows,
+            cast_row0,
+            cast_rows: cast_end - cast_row0,
+        });
+        row0 += rows;
+    }
+    bands
+}
+
+/// Renders `scene` (its pattern set, in canonical order) on `gpu`, or on the CPU twins when
+/// `gpu` is `None`. `progress` is called with (steps done, steps in all).
+pub fn render(
+    scene: &Scene,
+    gpu: Option<&GpuContext>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<Rendered> {
+    let t_start = Instant::now();
+    let mut timings = RenderTimings::default();
+    let t = Instant::now();
+    let bvh = Bvh::build(&scene.mesh);
+    timings.bvh_s = t.elapsed().as_secs_f64();
+    let mut out = render_with_bvh(scene, &bvh, gpu, progress)?;
+    out.timings.bvh_s = timings.bvh_s;
+    out.timings.total_s = t_start.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// [`render`] with a BVH built beforehand (benchmarks reuse one).
+pub fn render_with_bvh(
+    scene: &Scene,
+    bvh: &Bvh,
+    gpu: Option<&GpuContext>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<Rendered> {
+    let t_start = Instant::now();
+    let mut timings = RenderTimings::default();
+    let rig = &scene.rig;
+    let (w, h) = (rig.camera.width, rig.camera.height);
+    let ss = scene.file.supersampling;
+    let sensor = &scene.file.sensor;
+    let light = &scene.file.light;
+    let roles = scene.patterns.frames();
+    let bits = sensor.bit_depth;
+    let (radius, weights) = blur_taps(sensor.blur_px);
+    let max_binding = gpu.map_or(128 << 20, |g| g.max_binding_bytes());
+    let bands = plan_bands(w, h, ss, roles.len() as u32, bits, radius, max_binding);
+    let steps = bands.len() as u64 * (1 + roles.len() as u64);
+    let mut done = 0u64;
+
+    let t = Instant::now();
+    let patterns: Vec<Vec<f32>> = roles
+        .iter()
+        .map(|&r| blurred_pattern(&scene.patterns, r, light.projector_blur_px))
+        .collect();
+    let shade_params = ShadeParams {
+        width: w,
+        rows: 0,
+        samples: ss * ss,
+        grid_width: 0,
+        proj_width: rig.projector.width,
+        proj_height: rig.projector.height,
+        white_e: light.white_level * sensor.full_well_e,
+        ambient_e: light.ambient_level * sensor.full_well_e,
+        black_level: light.projector_black_level,
+        _pad: [0; 3],
+    };
+    let seed32 = (scene.file.seed as u32) ^ cpu::sensor::pcg((scene.file.seed >> 32) as u32);
+    let sensor_params = |band: &Band, frame: usize, per: u32| SensorParams {
+        width: w,
+        height: h,
+        row0: band.row0,
+        rows: band.rows,
+        irr_row0: band.cast_row0,
+        irr_rows: band.cast_rows,
+        radius,
+        bits,
+        seed: seed32,
+        frame: frame as u32,
+        noise: sensor.noise as u32,
+        out_offset: frame as u32 * (band.rows * w).div_ceil(per),
+        words: (band.rows * w).div_ceil(per),
+        grid_width: 0,
+        full_well_e: sensor.full_well_e,
+        read_noise_e: sensor.read_noise_e,
+        weights,
+    };
+    let per = if bits == 8 { 4 } else { 2 };
+    let gpu_state = match gpu {
+        Some(ctx) => {
+            let mesh = GpuMesh::upload(ctx, bvh, &scene.albedo)?;
+            let pattern_bufs: Vec<wgpu::Buffer> = patterns
+                .iter()
+                .enumerate()
+                .map(|(k, p)| {
+                    let b = ctx.storage(&format!("gcls.shade.pattern{k}"), p.len() as u64 * 4);
+                    ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(p));
+                    b
+                })
+                .collect();
+            ctx.wait("pattern upload")?;
+            Some((ctx, mesh, pattern_bufs))
+        }
+        None => None,
+    };
+    timings.patterns_s = t.elapsed().as_secs_f64();
+
+    let npx = (w * h) as usize;
+    let mut frames: Vec<Vec<u16>> = vec![Vec::with_capacity(npx); roles.len()];
+    let mut truth = Truth {
+        width: w,
+        height: h,
+        xyz: Vec::with_capacity(npx),
+        normal: Vec::with_capacity(npx),
+        projector_uv: Vec::with_capacity(npx),
+        mask: Vec::with_capacity(npx),
+    };
+    for band in &bands {
+        crate::interrupt::check()?;
+        let cast = RaycastParams::new(rig, ss, band.cast_row0, band.cast_rows);
+        let mut sp = shade_params;
+        sp.rows = band.cast_rows;
+        // Offset of the written rows inside the cast rows (truth vectors).
+        let core = ((band.row0 - band.cast_row0) * w) as usize..((band.row0 - band.cast_row0 + band.rows) * w) as usize;
+        let (truth_band, words): (Vec<Vec4>, Vec<u32>) = match &gpu_state {
+            Some((ctx, mesh, pattern_bufs)) => {
+                let _guard = ctx.exclusive();
+                let t = Instant::now();
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                let geo = crate::gpu::raycast::raycast_band(ctx, mesh, cast, &mut enc)?;
+                ctx.queue.submit([enc.finish()]);
+                ctx.wait("raycast")?;
+                timings.geometry_s += t.elapsed().as_secs_f64();
+                done += 1;
+                progress(done, steps);
+                let t = Instant::now();
+                let irr = ctx.pooled_storage("gcls.shade.irradiance", geo.pixels * 4);
+                let words_per_frame = (band.rows * w).div_ceil(per) as u64;
+                let out = ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);
+                for (k, pattern) in pattern_bufs.iter().enumerate() {
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    crate::gpu::shade::shade(ctx, sp, &geo.samples, pattern, &irr, &mut enc)?;
+                    crate::gpu::sensor::sensor(ctx, sensor_params(band, k, per), &irr, &out, &mut enc)?;
+                    ctx.queue.submit([enc.finish()]);
+                    done += 1;
+                    progress(done, steps);
+                }
+                ctx.wait("shade")?;
+                timings.frames_s += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let mut back = ctx.read_back(
+                    "synthesis readback",
+                    &[
+                        (&out, words_per_frame * 4 * roles.len() as u64),
+                        (&geo.truth, geo.pixels * 48),
+                    ],
+                )?;
+                timings.readback_s += t.elapsed().as_secs_f64();
+                let truth_bytes = back.pop().unwrap();
+                let words: Vec<u32> = bytemuck::pod_collect_to_vec(&back[0]);
+                (bytemuck::pod_collect_to_vec(&truth_bytes), words)
+            }
+            None => {
+                let t = Instant::now();
+                let (samples, truth_band) = cpu::raycast::raycast_band(&cast, bvh, &scene.albedo);
+                timings.geometry_s += t.elapsed().as_secs_f64();
+                done += 1;
+                progress(done, steps);
+                let t = Instant::now();
+                let mut words = Vec::new();
+                for (k, pattern) in patterns.iter().enumerate() {
+                    let irr = cpu::shade::shade(&sp, &samples, pattern);
+                    words.extend(cpu::sensor::sensor(&sensor_params(band, k, per), &irr));
+                    done += 1;
+                    progress(done, steps);
+                }
+                timings.frames_s += t.elapsed().as_secs_f64();
+                (truth_band, words)
+            }
+        };
+        let words_per_frame = (band.rows * w).div_ceil(per) as usize;
+        let count = (band.rows * w) as usize;
+        for (k, frame) in frames.iter_mut().enumerate() {
+            let part = &words[k * words_per_frame..(k + 1) * words_per_frame];
+            unpack(part, bits, count, frame);
+        }
+        append_truth(&mut truth, &truth_band[core.start * 3..core.end * 3]);
+    }
+    timings.per_frame_s = timings.frames_s / roles.len().max(1) as f64;
+    let camera = CameraInfo {
+        width: w,
+        height: h,
+        bit_depth: bits,
+    };
+    let stack = Stack {
+        manifest: Manifest {
+            format: crate::stack::FORMAT.to_string(),
+            version: 1,
+            camera,
+            pattern: scene.patterns.clone(),
+            frames: roles
+                .iter()
+                .enumerate()
+                .map(|(k, &role)| FrameEntry {
+                    file: format!("{k:02}_{}.png", role_stem(role)),
+                    role,
+                })
+                .collect(),
+        },
+        frames: frames
+            .into_iter()
+            .map(|f| {
+                if bits == 8 {
+                    Samples::U8(f.into_iter().map(|v| v as u8).collect())
+                } else {
+                    Samples::U16(f)
+                }
+            })
+            .collect(),
+    };
+    let truth_rays = if ss % 2 == 1 { 0 } else { 1 };
+    let camera_rays = bands
+        .iter()
+        .map(|b| (b.cast_rows * w) as u64 * (ss as u64 * ss as u64 + truth_rays))
+        .sum();
+    timings.total_s = t_start.elapsed().as_secs_f64();
+    Ok(Rendered {
+        stack,
+        truth,
+        timings,
+        device: gpu.map_or_else(|| "cpu".to_string(), |g| g.describe()),
+        camera_rays,
+    })
+}
+
+fn role_stem(role: FrameRole) -> String {
+    match role {
+        FrameRole::White => "white".into(),
+        FrameRole::Black => "black".into(),
+        FrameRole::Gray { axis, bit, inverse } => {
+            format!("{}_gray{bit:02}{}", axis.name(), if inverse { "_inv" } else { "" })
+        }
+        FrameRole::Line { axis, shift } => format!("{}_line{shift:02}", axis.name()),
+    }
+}
+
+fn unpack(words: &[u32], bits: u32, count: usize, out: &mut Vec<u16>) {
+    let start = out.len();
+    if bits == 8 {
+        out.extend(words.iter().flat_map(|w| w.to_le_bytes().map(u16::from)));
+    } else {
+        out.extend(words.iter().flat_map(|w| [(*w & 0xffff) as u16, (*w >> 16) as u16]));
+    }
+    out.truncate(start + count);
+}
+
+fn append_truth(truth: &mut Truth, vectors: &[Vec4]) {
+    for v in vectors.chunks_exact(3) {
+        let mask = v[0].w.to_bits();
+        let hit = mask & MASK_HIT != 0;
+        let nan = f32::NAN;
+        truth.mask.push(mask as u8);
+        if hit {
+            truth.xyz.push([v[0].x, v[0].y, v[0].z]);
+            truth.normal.push([v[1].x, v[1].y, v[1].z]);
+        } else {
+            truth.xyz.push([nan; 3]);
+            truth.normal.push([nan; 3]);
+        }
+        let in_front = hit && mask & MASK_IN_FRONT != 0;
+        truth
+            .projector_uv
+            .push(if in_front { [v[2].x, v[2].y] } else { [nan; 2] });
+    }
+}
+
+/// What `truth/truth.json` says about a rendered scan.
+#[derive(Clone, Debug, Serialize)]
+pub struct TruthManifest<'a> {
+    /// Always `"gcls-truth"`.
+    pub format: &'static str,
+    /// Format version, 1.
+    pub version: u32,
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// Files and what they hold.
+    pub files: Vec<(&'static str, &'static str)>,
+    /// Valid (hit and lit) pixels.
+    pub lit_pixels: u64,
+    /// The scene file as rendered (preset expanded).
+    pub scene: &'a crate::scene::SceneFile,
+    /// Device and timings.
+    pub device: &'a str,
+    /// Timings (s).
+    pub timings: &'a RenderTimings,
+}
+
+/// Writes the stack (PNG frames, `stack.json`) and its ground truth under `truth/` into
+/// directory `out`, atomically (assembled under a temporary name, then renamed).
+pub fn write(rendered: &Rendered, scene: &Scene, out: &std::path::Path) -> Result<std::path::PathBuf> {
+    use crate::io;
+    let dir = io::OutputDir::create(out)?;
+    rendered.stack.write_into(&dir)?;
+    let t = &rendered.truth;
+    let truth_dir = dir.subdir("truth")?;
+    let (w, h) = (t.width, t.height);
+    let (wu, hu) = (w as u64, h as u64);
+    let height = t.height_mm();
+    let u: Vec<f32> = t.projector_uv.iter().map(|p| p[0]).collect();
+    let v: Vec<f32> = t.projector_uv.iter().map(|p| p[1]).collect();
+    let flat3 = |a: &[[f32; 3]]| a.iter().flatten().copied().collect::<Vec<f32>>();
+    io::write_npy_nd(&truth_dir.join("xyz.npy"), &[hu, wu, 3], &flat3(&t.xyz))?;
+    io::write_npy_nd(&truth_dir.join("normal.npy"), &[hu, wu, 3], &flat3(&t.normal))?;
+    io::write_npy(&truth_dir.join("height.npy"), w, h, &height)?;
+    io::write_tiff_f32(&truth_dir.join("height.tiff"), w, h, &height)?;
+    io::write_npy(&truth_dir.join("projector_u.npy"), w, h, &u)?;
+    io::write_tiff_f32(&truth_dir.join("projector_u.tiff"), w, h, &u)?;
+    io::write_npy(&truth_dir.join("projector_v.npy"), w, h, &v)?;
+    io::write_tiff_f32(&truth_dir.join("projector_v.tiff"), w, h, &v)?;
+    io::write_png_gray8(&truth_dir.join("mask.png"), w, h, &t.mask)?;
+    let lit = (0..t.mask.len()).filter(|&i| t.lit(i)).count() as u64;
+    io::write_json(
+        &truth_dir.join("truth.json"),
+        &TruthManifest {
+            format: "gcls-truth",
+            version: 1,
+            width: w,
+            height: h,
+            files: vec![
+                ("xyz.npy", "world position of the pixel-centre hit, H×W×3 f32, mm, NaN without a hit"),
+                ("normal.npy", "geometric normal facing the camera, H×W×3 f32, NaN without a hit"),
+                ("height.npy / height.tiff", "height above the reference plane Z = 0, f32, mm, NaN without a hit"),
+                ("projector_u.npy / .tiff", "projector column coordinate of the hit, f32, projector px (column c spans [c, c+1)), NaN without a hit or behind the projector"),
+                ("projector_v.npy / .tiff", "projector row coordinate of the hit, f32, projector px, NaN likewise"),
+                ("mask.png", "8-bit mask bits: 1 hit, 2 sees the projector (not shadowed, facing it), 4 inside the projector frame, 8 in front of the projector; lit = 1|2|4"),
+            ],
+            lit_pixels: lit,
+            scene: &scene.file,
+            device: &rendered.device,
+            timings: &rendered.timings,
+        },
+    )?;
+    dir.commit()
+}

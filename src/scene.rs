@@ -1,0 +1,433 @@
+//! Scene files (TOML) for scan synthesis: the rig (a preset and/or explicit camera and
+//! projector), the meshes with their transforms and albedo, the light, the sensor, and the
+//! projected patterns. Paths inside a scene file are relative to it.
+//!
+//! ```toml
+//! seed = 7                 # noise seed: the same seed gives the same bytes
+//! supersampling = 2        # samples per pixel along each axis (anti-aliased edges)
+//!
+//! [rig]
+//! preset = "paper"         # paper | paper-12mp; tables below override single fields
+//! [rig.camera.distortion]
+//! k1 = -0.2
+//! [rig.camera.pose]
+//! roll_deg = 5.0
+//!
+//! [patterns]               # GCLS along the projector columns (the defaults)
+//! axes = ["columns"]
+//! period_px = 8
+//! line_width_px = 2
+//! inverse = true
+//!
+//! [light]
+//! white_level = 0.75       # fraction of full scale: albedo 1, facing the projector, full white
+//! ambient_level = 0.02     # fraction of full scale for albedo 1
+//! projector_black_level = 0.03
+//! projector_blur_px = 0.5  # projector defocus, Gaussian σ (projector px)
+//!
+//! [sensor]
+//! bit_depth = 8
+//! full_well_e = 10000.0
+//! read_noise_e = 8.0
+//! blur_px = 0.0            # camera defocus, Gaussian σ (camera px)
+//! noise = true
+//!
+//! [[mesh]]
+//! part = "gauge"           # plane | gauge | stepped | sphere | obj
+//! translate_mm = [0.0, 0.0, 0.0]
+//! rotate_deg = [0.0, 0.0, 0.0]   # about X, then Y, then Z
+//! albedo = 0.8
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use glam::{Mat4, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::mesh::{GaugeSpec, Mesh, SteppedSpec};
+use crate::pattern::{Axis, PatternSet, Projector};
+use crate::rig::{Preset, Rig, RigSpec};
+
+/// The whole scene file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    /// Noise seed.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Samples per pixel along each axis (1..=8).
+    #[serde(default = "default_ss")]
+    pub supersampling: u32,
+    /// The rig.
+    pub rig: RigSpec,
+    /// The projected patterns.
+    #[serde(default)]
+    pub patterns: PatternSpec,
+    /// Light.
+    #[serde(default)]
+    pub light: LightSpec,
+    /// Camera sensor.
+    #[serde(default)]
+    pub sensor: SensorSpec,
+    /// The meshes.
+    #[serde(default)]
+    pub mesh: Vec<MeshSpec>,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+fn default_ss() -> u32 {
+    2
+}
+
+/// Which pattern set the projector throws.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PatternSpec {
+    /// Coded axes.
+    pub axes: Vec<Axis>,
+    /// Line period (projector px); the Gray step equals it.
+    pub period_px: u32,
+    /// Line width (projector px).
+    pub line_width_px: u32,
+    /// Inverse Gray frames.
+    pub inverse: bool,
+    /// Plain Gray code without line shift, this many px per code step.
+    pub gray_only_unit_px: Option<u32>,
+}
+
+impl Default for PatternSpec {
+    fn default() -> Self {
+        PatternSpec {
+            axes: vec![Axis::Columns],
+            period_px: 8,
+            line_width_px: 2,
+            inverse: true,
+            gray_only_unit_px: None,
+        }
+    }
+}
+
+impl PatternSpec {
+    /// The pattern set for a projector of `width × height` px.
+    pub fn pattern_set(&self, width: u32, height: u32) -> Result<PatternSet> {
+        let projector = Projector { width, height };
+        match self.gray_only_unit_px {
+            Some(unit) => PatternSet::gray_only(projector, &self.axes, unit, self.inverse),
+            None => PatternSet::gcls(
+                projector,
+                &self.axes,
+                self.period_px,
+                self.line_width_px,
+                self.inverse,
+            ),
+        }
+    }
+}
+
+/// Light levels.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LightSpec {
+    /// Signal (fraction of full scale) of albedo 1 facing the projector at its reference
+    /// distance (where its axis meets Z = 0) under full white.
+    pub white_level: f32,
+    /// Signal (fraction of full scale) of albedo 1 from ambient light alone.
+    pub ambient_level: f32,
+    /// The projector's black as a fraction of its white.
+    pub projector_black_level: f32,
+    /// Projector defocus, Gaussian σ (projector px).
+    pub projector_blur_px: f32,
+}
+
+impl Default for LightSpec {
+    fn default() -> Self {
+        LightSpec {
+            white_level: 0.75,
+            ambient_level: 0.02,
+            projector_black_level: 0.03,
+            projector_blur_px: 0.5,
+        }
+    }
+}
+
+/// The camera sensor.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorSpec {
+    /// Bits per sample: 8, 10, 12 or 16.
+    pub bit_depth: u32,
+    /// Electrons at full scale.
+    pub full_well_e: f32,
+    /// Read noise (electrons, σ).
+    pub read_noise_e: f32,
+    /// Camera defocus, Gaussian σ (camera px), at most 5.
+    pub blur_px: f32,
+    /// Shot and read noise on (off gives the noise-free image).
+    pub noise: bool,
+}
+
+impl Default for SensorSpec {
+    fn default() -> Self {
+        SensorSpec {
+            bit_depth: 8,
+            full_well_e: 10_000.0,
+            read_noise_e: 8.0,
+            blur_px: 0.0,
+            noise: true,
+        }
+    }
+}
+
+/// Which part a mesh entry is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Part {
+    /// A flat rectangle at Z = 0 (`size_mm`).
+    Plane,
+    /// The paper's gauge block with four shallow slots (`gauge`).
+    Gauge,
+    /// A base with two steps and two slots (`stepped`).
+    Stepped,
+    /// An icosphere (`radius_mm`, `subdivisions`).
+    Sphere,
+    /// A Wavefront OBJ file (`path`).
+    Obj,
+}
+
+/// One mesh of the scene.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSpec {
+    /// The part.
+    pub part: Part,
+    /// OBJ file, relative to the scene file.
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+    /// Plane size `[x, y]` (mm).
+    #[serde(default = "default_plane")]
+    pub size_mm: [f32; 2],
+    /// Sphere radius (mm).
+    #[serde(default = "default_radius")]
+    pub radius_mm: f32,
+    /// Sphere subdivisions (20·4ⁿ triangles).
+    #[serde(default = "default_subdivisions")]
+    pub subdivisions: u32,
+    /// Gauge block geometry.
+    #[serde(default)]
+    pub gauge: GaugeSpec,
+    /// Stepped part geometry.
+    #[serde(default)]
+    pub stepped: SteppedSpec,
+    /// Uniform scale applied first.
+    #[serde(default = "default_scale")]
+    pub scale: f32,
+    /// Rotations about X, then Y, then Z (degrees), after the scale.
+    #[serde(default)]
+    pub rotate_deg: [f32; 3],
+    /// Translation (mm), last.
+    #[serde(default)]
+    pub translate_mm: [f32; 3],
+    /// Lambertian albedo (0..1).
+    #[serde(default = "default_albedo")]
+    pub albedo: f32,
+}
+
+fn default_plane() -> [f32; 2] {
+    [400.0, 300.0]
+}
+fn default_radius() -> f32 {
+    25.0
+}
+fn default_subdivisions() -> u32 {
+    5
+}
+fn default_scale() -> f32 {
+    1.0
+}
+fn default_albedo() -> f32 {
+    0.8
+}
+
+impl MeshSpec {
+    /// The transform of this entry.
+    pub fn transform(&self) -> Mat4 {
+        let [rx, ry, rz] = self.rotate_deg.map(f32::to_radians);
+        Mat4::from_translation(Vec3::from(self.translate_mm))
+            * Mat4::from_rotation_z(rz)
+            * Mat4::from_rotation_y(ry)
+            * Mat4::from_rotation_x(rx)
+            * Mat4::from_scale(Vec3::splat(self.scale))
+    }
+
+    /// Builds the mesh in world coordinates; `base` resolves relative paths; `field` names the
+    /// entry in errors.
+    pub fn build(&self, base: &Path, field: &str) -> Result<Mesh> {
+        if !(0.0..=1.0).contains(&self.albedo) {
+            return Err(Error::param(
+                &format!("{field}.albedo"),
+                format!("must be within 0..1, got {}", self.albedo),
+            ));
+        }
+        if !(self.scale > 0.0) {
+            return Err(Error::param(&format!("{field}.scale"), "must be positive"));
+        }
+        let mesh = match self.part {
+            Part::Plane => {
+                if !(self.size_mm[0] > 0.0 && self.size_mm[1] > 0.0) {
+                    return Err(Error::param(&format!("{field}.size_mm"), "must be positive"));
+                }
+                Mesh::plane(self.size_mm[0], self.size_mm[1])
+            }
+            Part::Gauge => Mesh::gauge_block(&self.gauge)?,
+            Part::Stepped => Mesh::stepped_part(&self.stepped)?,
+            Part::Sphere => {
+                if !(self.radius_mm > 0.0) || self.subdivisions > 9 {
+                    return Err(Error::param(
+                        &format!("{field}.radius_mm/subdivisions"),
+                        "radius must be positive and subdivisions at most 9",
+                    ));
+                }
+                Mesh::sphere(self.radius_mm, self.subdivisions)
+            }
+            Part::Obj => {
+                let path = self.path.as_ref().ok_or_else(|| {
+                    Error::param(&format!("{field}.path"), "an obj part needs a path")
+                })?;
+                Mesh::load_obj(&base.join(path))?
+            }
+        };
+        Ok(mesh.transformed(self.transform()))
+    }
+}
+
+/// A loaded scene: the validated rig and pattern set, the meshes merged in world coordinates
+/// with an albedo per triangle, and the settings.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// The scene file as read (with the preset expanded).
+    pub file: SceneFile,
+    /// The rig.
+    pub rig: Rig,
+    /// The pattern set, for the rig's projector.
+    pub patterns: PatternSet,
+    /// All meshes merged (world, mm).
+    pub mesh: Mesh,
+    /// Albedo of every triangle of `mesh`.
+    pub albedo: Vec<f32>,
+}
+
+/// Deep-merges `over` into `base` (tables recursively, everything else replaced).
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                // An explicit pose matrix replaces a preset's look-at instead of merging with it.
+                let replaces = k == "pose" && v.get("matrix").is_some();
+                match b.get_mut(&k).filter(|_| !replaces) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+impl Scene {
+    /// Reads and validates a scene file.
+    pub fn load(path: &Path) -> Result<Scene> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Scene::parse(&text, path, base)
+    }
+
+    /// Parses scene `text`; `path` names it in errors and `base` resolves its relative paths.
+    pub fn parse(text: &str, path: &Path, base: &Path) -> Result<Scene> {
+        let manifest = |message: String| Error::Manifest {
+            path: path.to_path_buf(),
+            message,
+        };
+        let mut value: toml::Value =
+            toml::from_str(text).map_err(|e| manifest(e.to_string()))?;
+        // Expand `rig.preset` into a full rig, then lay the file's own rig fields over it.
+        if let Some(rig) = value.get_mut("rig").and_then(|r| r.as_table_mut()) {
+            if let Some(preset) = rig.remove("preset") {
+                let preset: Preset = preset
+                    .try_into()
+                    .map_err(|e: toml::de::Error| manifest(format!("rig.preset: {e}")))?;
+                let mut expanded = toml::Value::try_from(preset.rig())
+                    .map_err(|e| manifest(format!("rig.preset: {e}")))?;
+                merge(&mut expanded, toml::Value::Table(std::mem::take(rig)));
+                *rig = expanded.as_table().cloned().unwrap_or_default();
+            }
+        }
+        let file: SceneFile = value.try_into().map_err(|e: toml::de::Error| manifest(e.to_string()))?;
+        Scene::from_file(file, base)
+    }
+
+    /// Validates a parsed scene file and builds its meshes.
+    pub fn from_file(file: SceneFile, base: &Path) -> Result<Scene> {
+        if !(1..=8).contains(&file.supersampling) {
+            return Err(Error::param("supersampling", "must be 1..=8"));
+        }
+        let s = &file.sensor;
+        if ![8, 10, 12, 16].contains(&s.bit_depth) {
+            return Err(Error::param(
+                "sensor.bit_depth",
+                format!("must be 8, 10, 12 or 16, got {}", s.bit_depth),
+            ));
+        }
+        if !(s.full_well_e > 0.0) || !(s.read_noise_e >= 0.0) {
+            return Err(Error::param(
+                "sensor.full_well_e/read_noise_e",
+                "full well must be positive and read noise non-negative",
+            ));
+        }
+        if !(0.0..=5.0).contains(&s.blur_px) {
+            return Err(Error::param("sensor.blur_px", "must be within 0..=5 px"));
+        }
+        let l = &file.light;
+        if !(l.white_level > 0.0) || !(l.ambient_level >= 0.0) {
+            return Err(Error::param(
+                "light.white_level/ambient_level",
+                "white must be positive and ambient non-negative",
+            ));
+        }
+        if !(0.0..1.0).contains(&l.projector_black_level) {
+            return Err(Error::param("light.projector_black_level", "must be within 0..1"));
+        }
+        if !(0.0..=8.0).contains(&l.projector_blur_px) {
+            return Err(Error::param("light.projector_blur_px", "must be within 0..=8 px"));
+        }
+        let rig = Rig::new(&file.rig)?;
+        let patterns = file
+            .patterns
+            .pattern_set(rig.projector.width, rig.projector.height)?;
+        if file.mesh.is_empty() {
+            return Err(Error::param("mesh", "the scene has no [[mesh]] entry"));
+        }
+        let mut mesh = Mesh {
+            positions: Vec::new(),
+            triangles: Vec::new(),
+            uvs: None,
+        };
+        let mut albedo = Vec::new();
+        for (k, spec) in file.mesh.iter().enumerate() {
+            let m = spec.build(base, &format!("mesh[{k}]"))?;
+            albedo.extend(std::iter::repeat_n(spec.albedo, m.triangles.len()));
+            mesh.append(&m);
+        }
+        Ok(Scene {
+            file,
+            rig,
+            patterns,
+            mesh,
+            albedo,
+        })
+    }
+}

@@ -1,0 +1,459 @@
+//! Scan synthesis: ground truth against analytic geometry (a plane's projector coordinates, a
+//! box's shadow, lens distortion), decode(synth) against the truth, GPU against the CPU twins,
+//! determinism of the noise, bands, scene-file errors and the CLI.
+//!
+//! Tolerances, GPU against CPU (raycast, shade, sensor kernels):
+//! - truth masks exact except where a ray grazes a silhouette or shadow edge, where f32
+//!   rounding in the two drivers' `sqrt`/division may tip the hit (≤ 0.1 % of pixels);
+//! - truth projector coordinates within [`UV_TOLERANCE_PX`] and positions within
+//!   [`XYZ_TOLERANCE_MM`] elsewhere (f32 ray arithmetic ~1e-7 relative at 500 mm);
+//! - frames within 1 LSB, and equal on ≥ 99.5 % of pixels: the images are the same math in f32,
+//!   but `log`, `sin`, `cos` and `sqrt` of the noise may differ in their last bits, which
+//!   moves a digital number by one where the value sits within ~1e-4 LSB of a rounding edge,
+//!   and a tipped edge ray changes a pixel's mean by one sample.
+
+mod common;
+
+use std::path::Path;
+
+use glam::{DVec3, Vec2};
+use gcls::render::{render, Rendered, Truth};
+use gcls::scene::Scene;
+use gcls::stack::Samples;
+
+const UV_TOLERANCE_PX: f32 = 2e-3;
+const XYZ_TOLERANCE_MM: f32 = 1e-3;
+
+/// A small version of the paper's rig (160×120 camera, 1.32 mm per px at Z = 0) and `extra`.
+fn scene(extra: &str) -> Scene {
+    let text = format!(
+        r#"
+seed = 3
+supersampling = 1
+[rig]
+preset = "paper"
+[rig.camera]
+width = 160
+height = 120
+focal_px = [371.35, 371.35]
+{extra}
+"#
+    );
+    Scene::parse(&text, Path::new("test.toml"), Path::new(env!("CARGO_MANIFEST_DIR")))
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn render_cpu(s: &Scene) -> Rendered {
+    render(s, None, &mut |_, _| {}).unwrap()
+}
+
+fn dv(v: glam::Vec3) -> DVec3 {
+    v.as_dvec3()
+}
+
+/// Ray of camera pixel centre (x, y) of the undistorted rig, in f64.
+fn camera_ray(s: &Scene, x: u32, y: u32) -> (DVec3, DVec3) {
+    let c = &s.rig.camera;
+    let n = (Vec2::new(x as f32 + 0.5, y as f32 + 0.5) - c.principal_px) / c.focal_px;
+    let n = c.distortion.remove(n).as_dvec2();
+    let f = c.frame;
+    let d = (dv(f.x) * n.x + dv(f.y) * n.y + dv(f.z)).normalize();
+    (dv(f.origin), d)
+}
+
+/// f64 projection through the projector (distortion included).
+fn project_projector(s: &Scene, p: DVec3) -> (f64, f64) {
+    let pr = &s.rig.projector;
+    let f = pr.frame;
+    let d = p - dv(f.origin);
+    let l = DVec3::new(d.dot(dv(f.x)), d.dot(dv(f.y)), d.dot(dv(f.z)));
+    let (x, y) = (l.x / l.z, l.y / l.z);
+    let k = pr.distortion;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (k.k1 as f64 + r2 * (k.k2 as f64 + r2 * k.k3 as f64));
+    let xd = x * radial + 2.0 * k.p1 as f64 * x * y + k.p2 as f64 * (r2 + 2.0 * x * x);
+    let yd = y * radial + k.p1 as f64 * (r2 + 2.0 * y * y) + 2.0 * k.p2 as f64 * x * y;
+    (
+        xd * pr.focal_px.x as f64 + pr.principal_px.x as f64,
+        yd * pr.focal_px.y as f64 + pr.principal_px.y as f64,
+    )
+}
+
+const PLANE_AT_30: &str = r#"
+[[mesh]]
+part = "plane"
+size_mm = [600.0, 500.0]
+translate_mm = [0.0, 0.0, 30.0]
+"#;
+
+#[test]
+fn plane_truth_matches_the_analytic_projection() {
+    let s = scene(&format!("[sensor]\nnoise = false\n{PLANE_AT_30}"));
+    let out = render_cpu(&s);
+    let t = &out.truth;
+    let mut worst = 0.0f64;
+    let mut lit = 0;
+    for y in 0..t.height {
+        for x in 0..t.width {
+            let i = (y * t.width + x) as usize;
+            let (o, d) = camera_ray(&s, x, y);
+            let hit = o + d * ((30.0 - o.z) / d.z);
+            let (u, v) = project_projector(&s, hit);
+            assert!((t.xyz[i][2] - 30.0).abs() < XYZ_TOLERANCE_MM);
+            assert!((dv(t.xyz[i].into()) - hit).length() < 0.01, "pixel {x},{y}");
+            if t.lit(i) {
+                lit += 1;
+                worst = worst
+                    .max((t.projector_uv[i][0] as f64 - u).abs())
+                    .max((t.projector_uv[i][1] as f64 - v).abs());
+            }
+        }
+    }
+    assert!(lit > t.mask.len() * 9 / 10, "most of the plane is lit: {lit}");
+    assert!(worst < 1e-2, "worst projector coordinate error {worst} px");
+}
+
+#[test]
+fn a_box_casts_its_shadow_where_geometry_says() {
+    // A 40 × 40 × 60 mm block on the floor; the projector sits at +X, so the shadow falls to −X.
+    let s = scene(
+        r#"
+[sensor]
+noise = false
+[[mesh]]
+part = "plane"
+size_mm = [600.0, 500.0]
+[[mesh]]
+part = "gauge"
+gauge = { size_mm = [40.0, 40.0, 60.0], slot_centres_mm = [], slot_widths_mm = [], slot_depths_mm = [] }
+"#,
+    );
+    let out = render_cpu(&s);
+    let t = &out.truth;
+    let proj = dv(s.rig.projector.frame.origin);
+    let (lo, hi) = (DVec3::new(-20.0, -20.0, 0.0), DVec3::new(20.0, 20.0, 60.0));
+    let mut shadowed = 0;
+    let mut disagree = 0;
+    for y in 0..t.height {
+        for x in 0..t.width {
+            let i = (y * t.width + x) as usize;
+            if t.xyz[i][2].abs() > 1e-3 {
+                continue; // not on the floor
+            }
+            let p = dv(t.xyz[i].into());
+            // Segment p → projector against the box (slab test in f64).
+            let d = proj - p;
+            let (mut t0, mut t1) = (0.0f64, 1.0f64);
+            for a in 0..3 {
+                let (ta, tb) = ((lo[a] - p[a]) / d[a], (hi[a] - p[a]) / d[a]);
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
+            }
+            let expect_shadow = t0 <= t1;
+            let got_shadow = t.mask[i] & 2 == 0;
+            if expect_shadow {
+                shadowed += 1;
+            }
+            if expect_shadow != got_shadow {
+                disagree += 1;
+            }
+        }
+    }
+    assert!(shadowed > 100, "the shadow is visible: {shadowed} px");
+    assert_eq!(disagree, 0, "shadow pixels that disagree with geometry");
+}
+
+#[test]
+fn distortion_moves_pixels_as_the_model_says() {
+    let plain = scene(&format!("[sensor]\nnoise = false\n{PLANE_AT_30}"));
+    let bent = scene(&format!(
+        "[rig.camera.distortion]\nk1 = -0.2\nk2 = 0.05\np1 = 0.001\np2 = -0.002\n[sensor]\nnoise = false\n{PLANE_AT_30}"
+    ));
+    let a = render_cpu(&plain);
+    let b = render_cpu(&bent);
+    let cam = &bent.rig.camera;
+    let (w, h) = (a.truth.width, a.truth.height);
+    let mut moved = 0.0f32;
+    for y in (0..h).step_by(7) {
+        for x in (0..w).step_by(7) {
+            let i = (y * w + x) as usize;
+            // The point seen by the distorted camera projects back to this pixel's centre.
+            let px = cam.project(b.truth.xyz[i].into()).unwrap();
+            let centre = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+            assert!((px - centre).length() < 1e-3, "pixel {x},{y}: {px}");
+            // And it lands where the Brown–Conrady formula moves the undistorted image point.
+            let undistorted = plain.rig.camera.project(b.truth.xyz[i].into()).unwrap();
+            let n = (undistorted - cam.principal_px) / cam.focal_px;
+            let (nx, ny) = (n.x, n.y);
+            let r2 = nx * nx + ny * ny;
+            let radial = 1.0 - 0.2 * r2 + 0.05 * r2 * r2;
+            let xd = nx * radial + 2.0 * 0.001 * nx * ny - 0.002 * (r2 + 2.0 * nx * nx);
+            let yd = ny * radial + 0.001 * (r2 + 2.0 * ny * ny) + 2.0 * -0.002 * nx * ny;
+            let expected = Vec2::new(xd, yd) * cam.focal_px + cam.principal_px;
+            assert!((expected - centre).length() < 2e-3, "pixel {x},{y}");
+            moved = moved.max((undistorted - centre).length());
+        }
+    }
+    assert!(moved > 1.0, "k1 = -0.2 moves the corners by pixels, got {moved}");
+}
+
+fn frame_values(s: &Samples) -> Vec<u16> {
+    match s {
+        Samples::U8(v) => v.iter().map(|&x| x as u16).collect(),
+        Samples::U16(v) => v.clone(),
+    }
+}
+
+/// Counts pixels whose truth maps differ beyond tolerance, and frame samples that differ.
+fn compare(a: &Rendered, b: &Rendered, what: &str) {
+    let (ta, tb): (&Truth, &Truth) = (&a.truth, &b.truth);
+    let n = ta.mask.len();
+    let mut mask_diff = 0;
+    for i in 0..n {
+        if ta.mask[i] != tb.mask[i] {
+            mask_diff += 1;
+            continue;
+        }
+        if ta.mask[i] & 1 == 1 {
+            for k in 0..3 {
+                assert!(
+                    (ta.xyz[i][k] - tb.xyz[i][k]).abs() < XYZ_TOLERANCE_MM,
+                    "{what}: xyz of pixel {i}"
+                );
+            }
+        }
+        if ta.mask[i] & 8 == 8 {
+            for k in 0..2 {
+                assert!(
+                    (ta.projector_uv[i][k] - tb.projector_uv[i][k]).abs() < UV_TOLERANCE_PX,
+                    "{what}: uv of pixel {i}: {:?} vs {:?}",
+                    ta.projector_uv[i],
+                    tb.projector_uv[i]
+                );
+            }
+        }
+    }
+    assert!(mask_diff * 1000 <= n, "{what}: {mask_diff} truth masks differ");
+    let mut differ = 0usize;
+    let mut total = 0usize;
+    for (fa, fb) in a.stack.frames.iter().zip(&b.stack.frames) {
+        for (x, y) in frame_values(fa).iter().zip(frame_values(fb)) {
+            let d = (*x as i32 - y as i32).abs();
+            assert!(d <= 1, "{what}: a sample differs by {d} LSB");
+            differ += (d > 0) as usize;
+            total += 1;
+        }
+    }
+    assert!(differ * 200 <= total, "{what}: {differ} of {total} samples differ by 1 LSB");
+}
+
+const PARTS: &str = r#"
+[sensor]
+blur_px = 0.8
+[[mesh]]
+part = "plane"
+size_mm = [600.0, 500.0]
+albedo = 0.4
+[[mesh]]
+part = "sphere"
+radius_mm = 30.0
+subdivisions = 3
+translate_mm = [-40.0, 10.0, 0.0]
+[[mesh]]
+part = "gauge"
+translate_mm = [30.0, -20.0, 0.0]
+rotate_deg = [0.0, 0.0, 20.0]
+"#;
+
+#[test]
+fn gpu_matches_cpu_twins_in_bands_and_with_noise() {
+    let Some(gpu) = common::gpu() else { return };
+    let mut s = scene(PARTS);
+    s.file.supersampling = 2;
+    let cpu = render_cpu(&s);
+    let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+    compare(&cpu, &g, "gpu vs cpu");
+    // Many bands with a blur halo must give the same bytes as one band.
+    let mut small = gcls::gpu::GpuContext::open_required().unwrap();
+    small.cap_binding_bytes(64 * 1024);
+    let banded = render(&s, Some(&small), &mut |_, _| {}).unwrap();
+    assert_eq!(banded.truth.mask, g.truth.mask);
+    for (a, b) in banded.stack.frames.iter().zip(&g.stack.frames) {
+        assert_eq!(frame_values(a), frame_values(b), "banded frames differ");
+    }
+    // 16-bit, odd supersampling.
+    s.file.sensor.bit_depth = 12;
+    s.file.supersampling = 3;
+    let s = Scene::from_file(s.file.clone(), Path::new(".")).unwrap();
+    let cpu = render_cpu(&s);
+    let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+    compare(&cpu, &g, "12-bit, 3x3 samples");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_bytes() {
+    let s = scene(PARTS);
+    let a = render_cpu(&s);
+    let b = render_cpu(&s);
+    for (x, y) in a.stack.frames.iter().zip(&b.stack.frames) {
+        assert_eq!(frame_values(x), frame_values(y));
+    }
+    let mut file = s.file.clone();
+    file.seed = 4;
+    let c = render_cpu(&Scene::from_file(file, Path::new(".")).unwrap());
+    assert_ne!(frame_values(&a.stack.frames[0]), frame_values(&c.stack.frames[0]));
+}
+
+#[test]
+fn decode_of_synth_recovers_the_truth() {
+    // Noise-free: a sphere and a tilted plate over the floor, seen at the paper's resolution
+    // (0.165 mm per camera px, ~1.2 projector px), on a 320×240 crop of its field.
+    let s = scene(
+        r#"
+[light]
+projector_blur_px = 0.5
+[sensor]
+noise = false
+[[mesh]]
+part = "plane"
+size_mm = [600.0, 500.0]
+[[mesh]]
+part = "sphere"
+radius_mm = 12.0
+subdivisions = 5
+translate_mm = [-10.0, 0.0, 0.0]
+[[mesh]]
+part = "plane"
+size_mm = [15.0, 30.0]
+rotate_deg = [0.0, 15.0, 0.0]
+translate_mm = [15.0, 0.0, 10.0]
+"#,
+    );
+    let mut file = s.file.clone();
+    file.rig.camera.width = 320;
+    file.rig.camera.height = 240;
+    file.rig.camera.focal_px = [2970.85, 2970.85];
+    file.rig.camera.principal_px = None;
+    file.supersampling = 3;
+    let s = Scene::from_file(file, Path::new(".")).unwrap();
+    let out = match common::gpu() {
+        Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
+        None => render_cpu(&s),
+    };
+    let mut t = gcls::decode::Timings::default();
+    let dec = gcls::decode::decode(
+        &out.stack,
+        &gcls::decode::DecodeConfig::default(),
+        common::gpu(),
+        &mut t,
+    )
+    .unwrap();
+    let coord = &dec.axis(gcls::pattern::Axis::Columns).unwrap().coord_px;
+    let tr = &out.truth;
+    let (w, h) = (tr.width as i64, tr.height as i64);
+    let (mut sum2, mut n, mut gray_errors) = (0.0f64, 0usize, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) as usize;
+            // Skip pixels next to a depth or shadow edge: their samples mix two surfaces.
+            let edge = (-1..=1).any(|dy| {
+                (-1..=1).any(|dx| {
+                    let (xx, yy) = (x + dx, y + dy);
+                    if xx < 0 || yy < 0 || xx >= w || yy >= h {
+                        return true;
+                    }
+                    let j = (yy * w + xx) as usize;
+                    !tr.lit(j) || (tr.xyz[j][2] - tr.xyz[i][2]).abs() > 0.5
+                })
+            });
+            if edge || dec.mask[i] != 0 {
+                continue;
+            }
+            let e = (coord[i] - tr.projector_uv[i][0]) as f64;
+            gray_errors += (e.abs() > 4.0) as usize;
+            sum2 += e * e;
+            n += 1;
+        }
+    }
+    let rms = (sum2 / n as f64).sqrt();
+    assert!(n as i64 > w * h / 2, "most pixels compared: {n}");
+    assert_eq!(gray_errors, 0, "Gray-code errors on valid interior pixels");
+    assert!(rms <= 0.05, "decode(synth) RMS {rms} px over {n} px");
+}
+
+#[test]
+fn scene_errors_name_the_field_or_file() {
+    let bad = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new("."))
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(bad("[[mesh]]\npart = \"plane\"\n[sensor]\nbit_depth = 9").contains("sensor.bit_depth"));
+    assert!(bad("[[mesh]]\npart = \"plane\"\nalbedo = 2.0").contains("mesh[0].albedo"));
+    assert!(bad("[[mesh]]\npart = \"plane\"\nbogus = 1").contains("bad.toml"));
+    assert!(bad("").contains("no [[mesh]]"));
+    let e = bad("[[mesh]]\npart = \"obj\"\npath = \"missing.obj\"");
+    assert!(e.contains("missing.obj"), "{e}");
+    assert!(bad("[rig.camera]\nfocal_px = [0.0, 1.0]\n[[mesh]]\npart = \"plane\"").contains("focal_px"));
+    let e = Scene::parse("[rig]\npreset = \"nope\"", Path::new("bad.toml"), Path::new("."))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("rig.preset"), "{e}");
+}
+
+#[test]
+fn cli_synth_writes_a_stack_that_decodes() {
+    let dir = common::tempdir();
+    let scene_path = dir.path().join("scene.toml");
+    std::fs::write(
+        &scene_path,
+        format!(
+            "seed = 1\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 96\nheight = 64\nfocal_px = [222.8, 222.8]\n{PLANE_AT_30}"
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("stack");
+    let bin = env!("CARGO_BIN_EXE_gcls");
+    let run = std::process::Command::new(bin)
+        .args(["--device", "cpu", "synth"])
+        .arg(&scene_path)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    for f in ["stack.json", "truth/xyz.npy", "truth/height.tiff", "truth/projector_u.npy", "truth/mask.png"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let stack = gcls::stack::Stack::read(&out).unwrap();
+    assert_eq!(stack.frames.len(), 26);
+    let dec = dir.path().join("decoded");
+    let run = std::process::Command::new(bin)
+        .args(["--device", "cpu", "decode"])
+        .arg(&out)
+        .arg("-o")
+        .arg(&dec)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    // A bad scene exits non-zero, names the file and leaves nothing behind.
+    std::fs::write(&scene_path, "[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"cube\"\n").unwrap();
+    let out2 = dir.path().join("stack2");
+    let run = std::process::Command::new(bin)
+        .args(["--device", "cpu", "synth"])
+        .arg(&scene_path)
+        .arg("-o")
+        .arg(&out2)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("scene.toml"));
+    assert!(!out2.exists());
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains("partial"))
+        .collect();
+    assert!(leftovers.is_empty());
+}
