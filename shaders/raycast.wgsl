@@ -61,7 +61,7 @@ struct Tri {
 const STACK_SIZE: u32 = 64u;
 const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
 const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
-const SLAB_EXIT_SCALE: f32 = 1.0000007152557373;  // bvh::SLAB_EXIT_SCALE, 1 + 2·γ₃
+const SLAB_SLACK: f32 = 7.152560215217818e-07;  // bvh::SLAB_SLACK, 2·γ₃
 
 const MASK_HIT: u32 = 1u;
 const MASK_VISIBLE: u32 = 2u;
@@ -96,6 +96,9 @@ fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
 
 fn undistort(d: Device, q: vec2<f32>) -> vec2<f32> {
     var p = q;
+    if (all(d.dist0 == vec4<f32>(0.0)) && d.dist1.x == 0.0) {
+        return p;
+    }
     let p1 = d.dist0.w;
     let p2 = d.dist1.x;
     for (var i = 0u; i < 20u; i++) {
@@ -125,8 +128,8 @@ fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
     return Ray(o, d, inv, parallel);
 }
 
-// Slab test: the entry distance max(t_enter, t_min) if it is <= min(t_exit·SLAB_EXIT_SCALE,
-// t_best), else -1.
+// Slab test: the entry distance max(t_enter, t_min) if it is <= limit + |limit|·SLAB_SLACK
+// with limit = min(t_exit, t_best), else -1.
 fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
     let outside = r.parallel & ((r.o < n.bmin) | (r.o > n.bmax));
     if (any(outside)) {
@@ -137,8 +140,8 @@ fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
     let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
     let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
     let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
-    let leave = min(min(min(hi.x, hi.y), hi.z) * SLAB_EXIT_SCALE, t_best);
-    if (enter <= leave) {
+    let limit = min(min(min(hi.x, hi.y), hi.z), t_best);
+    if (enter <= limit + abs(limit) * SLAB_SLACK) {
         return enter;
     }
     return -1.0;

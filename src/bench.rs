@@ -2,6 +2,8 @@
 //! the same stack in one run, with the Python peers (a vectorised numpy GCLS decoder and
 //! OpenCV's GrayCodePattern, `bench/peers.py`) when python3 is present.
 
+pub mod synth;
+
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;

@@ -32,10 +32,11 @@ pub const DET_EPSILON: f32 = 1e-12;
 /// (the ray is parallel to that slab). Keeps `1 / d` and every slab distance finite.
 pub const PARALLEL_EPSILON: f32 = 1e-20;
 
-/// The slab test widens each box's exit distance by this factor, 1 + 2·γ₃ with
-/// γ₃ = 3ε/(1 - 3ε) (pbrt's robust ray-box bound), so rounding in `(bound - origin) * inv_dir`
-/// never culls a hit lying exactly on a box face.
-pub const SLAB_EXIT_SCALE: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON / (1.0 - 3.0 * f32::EPSILON));
+/// Relative slack of the slab test, 2·γ₃ with γ₃ = 3ε/(1 - 3ε) (pbrt's robust ray-box
+/// bound): a box is kept if `tnear <= limit + |limit| * SLAB_SLACK`, `limit = min(t_exit,
+/// t_best)`, so rounding in `(bound - origin) * inv_dir` never culls a hit lying exactly on a
+/// box face, nor a triangle whose Möller–Trumbore `t` rounds a few ulps below `t_best`.
+pub const SLAB_SLACK: f32 = 2.0 * (3.0 * f32::EPSILON / (1.0 - 3.0 * f32::EPSILON));
 
 /// Nodes with at least this many triangles are split with both halves built in parallel.
 const PARALLEL_MIN_TRIANGLES: usize = 16 * 1024;
@@ -175,7 +176,13 @@ impl BvhTriangle {
     /// Möller–Trumbore, no back-face culling, f32: returns `(t, u, v)` if the ray
     /// `origin + t * dir` hits the triangle (u, v ≥ 0, u + v ≤ 1, edges included) with `t`
     /// strictly inside `(t_min, t_max)`. Rejects |det| < [`DET_EPSILON`].
-    pub fn intersect(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<(f32, f32, f32)> {
+    pub fn intersect(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        t_min: f32,
+        t_max: f32,
+    ) -> Option<(f32, f32, f32)> {
         let v0 = Vec3::from_slice(&self.v0[..3]);
         let e1 = Vec3::from_slice(&self.e1[..3]);
         let e2 = Vec3::from_slice(&self.e2[..3]);
@@ -236,7 +243,8 @@ impl SlabRay {
     }
 
     /// Slab test: the entry distance `tnear = max(t_enter, t_min)` if the ray meets `node`'s
-    /// box with `tnear <= min(t_exit * SLAB_EXIT_SCALE, t_best)`, else `None`.
+    /// box with `tnear <= limit + |limit| * SLAB_SLACK`, `limit = min(t_exit, t_best)`, else
+    /// `None`.
     fn entry(&self, node: &BvhNode, t_min: f32, t_best: f32) -> Option<f32> {
         let mut t_enter = f32::NEG_INFINITY;
         let mut t_exit = f32::INFINITY;
@@ -254,7 +262,8 @@ impl SlabRay {
             }
         }
         let tnear = t_enter.max(t_min);
-        if tnear <= (t_exit * SLAB_EXIT_SCALE).min(t_best) {
+        let limit = t_exit.min(t_best);
+        if tnear <= limit + limit.abs() * SLAB_SLACK {
             Some(tnear)
         } else {
             None
@@ -340,8 +349,7 @@ impl Bvh {
     /// Builds the hierarchy: binned SAH ([`SAH_BINS`] bins per axis), at most
     /// [`MAX_LEAF_TRIANGLES`] per leaf, depth at most [`STACK_SIZE`] (object-median splits take
     /// over where SAH splits would run too deep), subtrees of large nodes built in parallel.
-    /// Also computes the pseudo-normals; for those, vertices at bit-identical positions are
-    /// welded, so OBJ seams do not break the topology.
+    /// Ray queries only: [`Bvh::closest_point`] also needs [`Bvh::with_pseudo_normals`].
     pub fn build(mesh: &Mesh) -> Bvh {
         let n = mesh.triangles.len();
         if n == 0 {
@@ -366,12 +374,20 @@ impl Bvh {
             .par_iter()
             .map(|&t| BvhTriangle::from_mesh(mesh, t as usize))
             .collect();
-        let pseudo_normals = pseudo_normals(mesh, &order);
         Bvh {
             nodes,
             triangles,
-            pseudo_normals,
+            pseudo_normals: Vec::new(),
         }
+    }
+
+    /// Adds the angle-weighted pseudo-normals that [`Bvh::closest_point`] signs distances with
+    /// (112 B per triangle); `mesh` must be the mesh this BVH was built from. Vertices at
+    /// bit-identical positions are welded, so OBJ seams do not break the topology.
+    pub fn with_pseudo_normals(mut self, mesh: &Mesh) -> Bvh {
+        let order: Vec<u32> = self.triangles.iter().map(BvhTriangle::index).collect();
+        self.pseudo_normals = pseudo_normals(mesh, &order);
+        self
     }
 
     /// Closest hit of the ray `origin + t * dir` with `t` in `(t_min, t_max)`; exact ties keep
@@ -394,8 +410,9 @@ impl Bvh {
     /// `[min[a], max[a]]` and otherwise constrain nothing; other axes give
     /// `t1 = (min - origin) * inv_dir`, `t2 = (max - origin) * inv_dir`,
     /// `t_enter = max(t_enter, min(t1, t2))`, `t_exit = min(t_exit, max(t1, t2))`. The box is
-    /// hit if `tnear = max(t_enter, t_min) <= min(t_exit * SLAB_EXIT_SCALE, t_best)`. No
-    /// infinity or NaN ever enters the test. (Replacing a zero component by a tiny one, or
+    /// hit if `tnear = max(t_enter, t_min) <= limit + |limit| * SLAB_SLACK` with
+    /// `limit = min(t_exit, t_best)` ([`SLAB_SLACK`]). No infinity or NaN ever enters the
+    /// test (t_exit stays +∞ only if all three axes are parallel, i.e. `dir` is zero). (Replacing a zero component by a tiny one, or
     /// letting `0 * inf` NaN be ignored by min/max, both miss grazing hits when the origin
     /// lies exactly in a box face plane, as axis-parallel rays on a part's grid do.)
     pub fn intersect(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
@@ -432,7 +449,11 @@ impl Bvh {
                 let t_right = ray.entry(&self.nodes[right], t_min, t_best);
                 match (t_left, t_right) {
                     (Some(tl), Some(tr)) => {
-                        let (near, far) = if tl <= tr { (left, right) } else { (right, left) };
+                        let (near, far) = if tl <= tr {
+                            (left, right)
+                        } else {
+                            (right, left)
+                        };
                         stack[sp] = far as u32;
                         sp += 1;
                         node = near;
@@ -486,7 +507,11 @@ impl Bvh {
                 let t_right = ray.entry(&self.nodes[right], t_min, t_max);
                 match (t_left, t_right) {
                     (Some(tl), Some(tr)) => {
-                        let (near, far) = if tl <= tr { (left, right) } else { (right, left) };
+                        let (near, far) = if tl <= tr {
+                            (left, right)
+                        } else {
+                            (right, left)
+                        };
                         stack[sp] = far as u32;
                         sp += 1;
                         node = near;
@@ -520,7 +545,13 @@ impl Bvh {
     /// box distance is no longer `< best_d2`. The sign is that of
     /// `(p - point) · pseudo-normal` of the feature (face, edge or vertex) the point lies on;
     /// positive (outside) on ties.
+    ///
+    /// Panics unless the BVH carries its pseudo-normals ([`Bvh::with_pseudo_normals`]).
     pub fn closest_point(&self, p: Vec3) -> ClosestPoint {
+        assert!(
+            self.nodes.is_empty() || self.pseudo_normals.len() == self.triangles.len(),
+            "Bvh::closest_point needs Bvh::with_pseudo_normals"
+        );
         let mut best = ClosestPoint {
             distance_mm: f32::INFINITY,
             signed_distance_mm: f32::INFINITY,
@@ -697,7 +728,7 @@ fn split(prims: &[Prim], order: &mut [u32], depth: u32, bounds: &Aabb) -> Split 
     let mut best_cost = f32::INFINITY;
     let mut best = None;
     for a in 0..3 {
-        if !(extent[a] > 0.0) {
+        if extent[a].is_nan() || extent[a] <= 0.0 {
             continue;
         }
         let scale = SAH_BINS as f32 / extent[a];

@@ -144,6 +144,33 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// Synthesis: geometry pass and per-frame cost, GPU and CPU, with Mitsuba 3 and Embree.
+    Synth {
+        /// Camera WIDTHxHEIGHT (px).
+        #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
+        camera: (u32, u32),
+        /// A small, fast run (1024x750, small meshes).
+        #[arg(long)]
+        quick: bool,
+        /// Skip the CPU twins.
+        #[arg(long)]
+        no_cpu: bool,
+        /// Skip the Python peers.
+        #[arg(long)]
+        no_peers: bool,
+        /// Time budget of the peers (s).
+        #[arg(long, default_value_t = 300.0)]
+        peers_budget: f64,
+        /// Icosphere subdivisions of the small and large mesh (about 2 k and 1.3 M triangles).
+        #[arg(long, default_value = "3,8", value_delimiter = ',')]
+        subdivisions: Vec<u32>,
+        /// Write the small-mesh scene for the peers into this directory and stop.
+        #[arg(long)]
+        export: Option<PathBuf>,
+        /// Where to write bench JSON.
+        #[arg(short, long, default_value = "bench-synth.json")]
+        out: PathBuf,
+    },
     /// Decoding: kernel throughput and end to end, GPU, CPU, numpy and OpenCV.
     Decode {
         /// Camera WIDTHxHEIGHT (px).
@@ -358,6 +385,49 @@ fn run(cli: Cli) -> Result<()> {
             let gpu = open_device(cli.device)?;
             let report = gcls::demo::run(&scene, &out, gpu.as_ref())?;
             println!("{report}");
+            Ok(())
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Synth {
+                    camera,
+                    quick,
+                    no_cpu,
+                    no_peers,
+                    peers_budget,
+                    subdivisions,
+                    export,
+                    out,
+                },
+        } => {
+            let camera = if quick { (1024, 750) } else { camera };
+            if let Some(dir) = export {
+                let sub = subdivisions.first().copied().unwrap_or(3);
+                let scene = gcls::bench::synth::bench_scene(camera.0, camera.1, sub)?;
+                gcls::bench::synth::export(&scene, &dir)?;
+                println!(
+                    "wrote the bench scene ({} triangles) to {}",
+                    scene.mesh.triangles.len(),
+                    dir.display()
+                );
+                return Ok(());
+            }
+            let gpu = open_device(cli.device)?;
+            let subdivisions = if quick { vec![3, 6] } else { subdivisions };
+            let opts = gcls::bench::synth::SynthBenchOptions {
+                width: camera.0,
+                height: camera.1,
+                subdivisions: subdivisions.try_into().map_err(|_| {
+                    Error::param("--subdivisions", "give two values, small and large mesh")
+                })?,
+                cpu: !no_cpu,
+                peers: !no_peers,
+                peers_budget_s: peers_budget,
+            };
+            let report = gcls::bench::synth::synth(&opts, gpu.as_ref())?;
+            gcls::io::write_json(&out, &report)?;
+            println!("{}", report.table());
+            println!("wrote {}", out.display());
             Ok(())
         }
         Command::Bench {

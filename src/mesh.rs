@@ -345,7 +345,11 @@ impl Mesh {
     /// A copy with every position transformed by the affine matrix `m` (mm → mm). A mirroring
     /// matrix (negative determinant) also reverses the winding, so faces stay CCW from outside.
     pub fn transformed(&self, m: Mat4) -> Mesh {
-        let positions = self.positions.iter().map(|&p| m.transform_point3(p)).collect();
+        let positions = self
+            .positions
+            .iter()
+            .map(|&p| m.transform_point3(p))
+            .collect();
         let triangles = if m.determinant() < 0.0 {
             self.triangles.iter().map(|&[a, b, c]| [a, c, b]).collect()
         } else {
@@ -529,7 +533,7 @@ fn extruded_profile(sx: f32, sy: f32, base_h: f32, intervals: &[(f32, f32, f32)]
     let (x0, x1) = (-sx / 2.0, sx / 2.0);
     let mut xs = vec![x0];
     let mut hs: Vec<f32> = Vec::new();
-    let mut push = |xs: &mut Vec<f32>, hs: &mut Vec<f32>, to: f32, h: f32| {
+    let push = |xs: &mut Vec<f32>, hs: &mut Vec<f32>, to: f32, h: f32| {
         let from = *xs.last().unwrap();
         if to <= from {
             return;

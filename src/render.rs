@@ -28,7 +28,9 @@ use serde::Serialize;
 use crate::bvh::Bvh;
 use crate::cpu;
 use crate::error::Result;
-use crate::gpu::raycast::{GpuMesh, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE};
+use crate::gpu::raycast::{
+    GpuMesh, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
+};
 use crate::gpu::sensor::{blur_taps, SensorParams};
 use crate::gpu::shade::ShadeParams;
 use crate::gpu::GpuContext;
@@ -314,7 +316,8 @@ pub fn render_with_bvh(
         let mut sp = shade_params;
         sp.rows = band.cast_rows;
         // Offset of the written rows inside the cast rows (truth vectors).
-        let core = ((band.row0 - band.cast_row0) * w) as usize..((band.row0 - band.cast_row0 + band.rows) * w) as usize;
+        let core = ((band.row0 - band.cast_row0) * w) as usize
+            ..((band.row0 - band.cast_row0 + band.rows) * w) as usize;
         let (truth_band, words): (Vec<Vec4>, Vec<u32>) = match &gpu_state {
             Some((ctx, mesh, pattern_bufs)) => {
                 let _guard = ctx.exclusive();
@@ -329,11 +332,18 @@ pub fn render_with_bvh(
                 let t = Instant::now();
                 let irr = ctx.pooled_storage("gcls.shade.irradiance", geo.pixels * 4);
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
-                let out = ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);
+                let out =
+                    ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);
                 for (k, pattern) in pattern_bufs.iter().enumerate() {
                     let mut enc = ctx.device.create_command_encoder(&Default::default());
                     crate::gpu::shade::shade(ctx, sp, &geo.samples, pattern, &irr, &mut enc)?;
-                    crate::gpu::sensor::sensor(ctx, sensor_params(band, k, per), &irr, &out, &mut enc)?;
+                    crate::gpu::sensor::sensor(
+                        ctx,
+                        sensor_params(band, k, per),
+                        &irr,
+                        &out,
+                        &mut enc,
+                    )?;
                     ctx.queue.submit([enc.finish()]);
                     done += 1;
                     progress(done, steps);
@@ -431,7 +441,11 @@ fn role_stem(role: FrameRole) -> String {
         FrameRole::White => "white".into(),
         FrameRole::Black => "black".into(),
         FrameRole::Gray { axis, bit, inverse } => {
-            format!("{}_gray{bit:02}{}", axis.name(), if inverse { "_inv" } else { "" })
+            format!(
+                "{}_gray{bit:02}{}",
+                axis.name(),
+                if inverse { "_inv" } else { "" }
+            )
         }
         FrameRole::Line { axis, shift } => format!("{}_line{shift:02}", axis.name()),
     }
@@ -442,7 +456,11 @@ fn unpack(words: &[u32], bits: u32, count: usize, out: &mut Vec<u16>) {
     if bits == 8 {
         out.extend(words.iter().flat_map(|w| w.to_le_bytes().map(u16::from)));
     } else {
-        out.extend(words.iter().flat_map(|w| [(*w & 0xffff) as u16, (*w >> 16) as u16]));
+        out.extend(
+            words
+                .iter()
+                .flat_map(|w| [(*w & 0xffff) as u16, (*w >> 16) as u16]),
+        );
     }
     out.truncate(start + count);
 }
@@ -492,7 +510,11 @@ pub struct TruthManifest<'a> {
 
 /// Writes the stack (PNG frames, `stack.json`) and its ground truth under `truth/` into
 /// directory `out`, atomically (assembled under a temporary name, then renamed).
-pub fn write(rendered: &Rendered, scene: &Scene, out: &std::path::Path) -> Result<std::path::PathBuf> {
+pub fn write(
+    rendered: &Rendered,
+    scene: &Scene,
+    out: &std::path::Path,
+) -> Result<std::path::PathBuf> {
     use crate::io;
     let dir = io::OutputDir::create(out)?;
     rendered.stack.write_into(&dir)?;
@@ -505,7 +527,11 @@ pub fn write(rendered: &Rendered, scene: &Scene, out: &std::path::Path) -> Resul
     let v: Vec<f32> = t.projector_uv.iter().map(|p| p[1]).collect();
     let flat3 = |a: &[[f32; 3]]| a.iter().flatten().copied().collect::<Vec<f32>>();
     io::write_npy_nd(&truth_dir.join("xyz.npy"), &[hu, wu, 3], &flat3(&t.xyz))?;
-    io::write_npy_nd(&truth_dir.join("normal.npy"), &[hu, wu, 3], &flat3(&t.normal))?;
+    io::write_npy_nd(
+        &truth_dir.join("normal.npy"),
+        &[hu, wu, 3],
+        &flat3(&t.normal),
+    )?;
     io::write_npy(&truth_dir.join("height.npy"), w, h, &height)?;
     io::write_tiff_f32(&truth_dir.join("height.tiff"), w, h, &height)?;
     io::write_npy(&truth_dir.join("projector_u.npy"), w, h, &u)?;

@@ -51,6 +51,9 @@ impl Distortion {
     /// Inverts [`Distortion::apply`] by [`UNDISTORT_ITERATIONS`] fixed-point steps.
     pub fn remove(&self, d: Vec2) -> Vec2 {
         let mut p = d;
+        if self.is_zero() {
+            return p;
+        }
         for _ in 0..UNDISTORT_ITERATIONS {
             let (x, y) = (p.x, p.y);
             let r2 = x * x + y * y;
@@ -241,7 +244,11 @@ impl Pinhole {
     /// World point → lens frame (mm).
     pub fn to_lens(&self, p: Vec3) -> Vec3 {
         let d = p - self.frame.origin;
-        Vec3::new(d.dot(self.frame.x), d.dot(self.frame.y), d.dot(self.frame.z))
+        Vec3::new(
+            d.dot(self.frame.x),
+            d.dot(self.frame.y),
+            d.dot(self.frame.z),
+        )
     }
 
     /// Projects a world point to continuous pixel coordinates through the distortion; `None`

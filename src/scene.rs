@@ -277,7 +277,10 @@ impl MeshSpec {
         let mesh = match self.part {
             Part::Plane => {
                 if !(self.size_mm[0] > 0.0 && self.size_mm[1] > 0.0) {
-                    return Err(Error::param(&format!("{field}.size_mm"), "must be positive"));
+                    return Err(Error::param(
+                        &format!("{field}.size_mm"),
+                        "must be positive",
+                    ));
                 }
                 Mesh::plane(self.size_mm[0], self.size_mm[1])
             }
@@ -352,8 +355,7 @@ impl Scene {
             path: path.to_path_buf(),
             message,
         };
-        let mut value: toml::Value =
-            toml::from_str(text).map_err(|e| manifest(e.to_string()))?;
+        let mut value: toml::Value = toml::from_str(text).map_err(|e| manifest(e.to_string()))?;
         // Expand `rig.preset` into a full rig, then lay the file's own rig fields over it.
         if let Some(rig) = value.get_mut("rig").and_then(|r| r.as_table_mut()) {
             if let Some(preset) = rig.remove("preset") {
@@ -366,7 +368,9 @@ impl Scene {
                 *rig = expanded.as_table().cloned().unwrap_or_default();
             }
         }
-        let file: SceneFile = value.try_into().map_err(|e: toml::de::Error| manifest(e.to_string()))?;
+        let file: SceneFile = value
+            .try_into()
+            .map_err(|e: toml::de::Error| manifest(e.to_string()))?;
         Scene::from_file(file, base)
     }
 
@@ -399,10 +403,16 @@ impl Scene {
             ));
         }
         if !(0.0..1.0).contains(&l.projector_black_level) {
-            return Err(Error::param("light.projector_black_level", "must be within 0..1"));
+            return Err(Error::param(
+                "light.projector_black_level",
+                "must be within 0..1",
+            ));
         }
         if !(0.0..=8.0).contains(&l.projector_blur_px) {
-            return Err(Error::param("light.projector_blur_px", "must be within 0..=8 px"));
+            return Err(Error::param(
+                "light.projector_blur_px",
+                "must be within 0..=8 px",
+            ));
         }
         let rig = Rig::new(&file.rig)?;
         let patterns = file

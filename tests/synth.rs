@@ -16,10 +16,10 @@ mod common;
 
 use std::path::Path;
 
-use glam::{DVec3, Vec2};
 use gcls::render::{render, Rendered, Truth};
 use gcls::scene::Scene;
 use gcls::stack::Samples;
+use glam::{DVec3, Vec2};
 
 const UV_TOLERANCE_PX: f32 = 2e-3;
 const XYZ_TOLERANCE_MM: f32 = 1e-3;
@@ -39,8 +39,12 @@ focal_px = [371.35, 371.35]
 {extra}
 "#
     );
-    Scene::parse(&text, Path::new("test.toml"), Path::new(env!("CARGO_MANIFEST_DIR")))
-        .unwrap_or_else(|e| panic!("{e}"))
+    Scene::parse(
+        &text,
+        Path::new("test.toml"),
+        Path::new(env!("CARGO_MANIFEST_DIR")),
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn render_cpu(s: &Scene) -> Rendered {
@@ -109,7 +113,10 @@ fn plane_truth_matches_the_analytic_projection() {
             }
         }
     }
-    assert!(lit > t.mask.len() * 9 / 10, "most of the plane is lit: {lit}");
+    assert!(
+        lit > t.mask.len() * 9 / 10,
+        "most of the plane is lit: {lit}"
+    );
     assert!(worst < 1e-2, "worst projector coordinate error {worst} px");
 }
 
@@ -194,7 +201,10 @@ fn distortion_moves_pixels_as_the_model_says() {
             moved = moved.max((undistorted - centre).length());
         }
     }
-    assert!(moved > 1.0, "k1 = -0.2 moves the corners by pixels, got {moved}");
+    assert!(
+        moved > 1.0,
+        "k1 = -0.2 moves the corners by pixels, got {moved}"
+    );
 }
 
 fn frame_values(s: &Samples) -> Vec<u16> {
@@ -233,7 +243,10 @@ fn compare(a: &Rendered, b: &Rendered, what: &str) {
             }
         }
     }
-    assert!(mask_diff * 1000 <= n, "{what}: {mask_diff} truth masks differ");
+    assert!(
+        mask_diff * 1000 <= n,
+        "{what}: {mask_diff} truth masks differ"
+    );
     let mut differ = 0usize;
     let mut total = 0usize;
     for (fa, fb) in a.stack.frames.iter().zip(&b.stack.frames) {
@@ -244,7 +257,10 @@ fn compare(a: &Rendered, b: &Rendered, what: &str) {
             total += 1;
         }
     }
-    assert!(differ * 200 <= total, "{what}: {differ} of {total} samples differ by 1 LSB");
+    assert!(
+        differ * 200 <= total,
+        "{what}: {differ} of {total} samples differ by 1 LSB"
+    );
 }
 
 const PARTS: &str = r#"
@@ -301,7 +317,10 @@ fn the_same_seed_gives_the_same_bytes() {
     let mut file = s.file.clone();
     file.seed = 4;
     let c = render_cpu(&Scene::from_file(file, Path::new(".")).unwrap());
-    assert_ne!(frame_values(&a.stack.frames[0]), frame_values(&c.stack.frames[0]));
+    assert_ne!(
+        frame_values(&a.stack.frames[0]),
+        frame_values(&c.stack.frames[0])
+    );
 }
 
 #[test]
@@ -395,10 +414,16 @@ fn scene_errors_name_the_field_or_file() {
     assert!(bad("").contains("no [[mesh]]"));
     let e = bad("[[mesh]]\npart = \"obj\"\npath = \"missing.obj\"");
     assert!(e.contains("missing.obj"), "{e}");
-    assert!(bad("[rig.camera]\nfocal_px = [0.0, 1.0]\n[[mesh]]\npart = \"plane\"").contains("focal_px"));
-    let e = Scene::parse("[rig]\npreset = \"nope\"", Path::new("bad.toml"), Path::new("."))
-        .unwrap_err()
-        .to_string();
+    assert!(
+        bad("[rig.camera]\nfocal_px = [0.0, 1.0]\n[[mesh]]\npart = \"plane\"").contains("focal_px")
+    );
+    let e = Scene::parse(
+        "[rig]\npreset = \"nope\"",
+        Path::new("bad.toml"),
+        Path::new("."),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("rig.preset"), "{e}");
 }
 
@@ -422,8 +447,18 @@ fn cli_synth_writes_a_stack_that_decodes() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    for f in ["stack.json", "truth/xyz.npy", "truth/height.tiff", "truth/projector_u.npy", "truth/mask.png"] {
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    for f in [
+        "stack.json",
+        "truth/xyz.npy",
+        "truth/height.tiff",
+        "truth/projector_u.npy",
+        "truth/mask.png",
+    ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
     let stack = gcls::stack::Stack::read(&out).unwrap();
@@ -436,9 +471,17 @@ fn cli_synth_writes_a_stack_that_decodes() {
         .arg(&dec)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     // A bad scene exits non-zero, names the file and leaves nothing behind.
-    std::fs::write(&scene_path, "[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"cube\"\n").unwrap();
+    std::fs::write(
+        &scene_path,
+        "[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"cube\"\n",
+    )
+    .unwrap();
     let out2 = dir.path().join("stack2");
     let run = std::process::Command::new(bin)
         .args(["--device", "cpu", "synth"])

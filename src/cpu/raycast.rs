@@ -6,7 +6,9 @@ use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use crate::bvh::Bvh;
-use crate::gpu::raycast::{DeviceParams, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE};
+use crate::gpu::raycast::{
+    DeviceParams, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
+};
 
 /// One camera sample's geometry, as the shader's `Sample`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -39,6 +41,9 @@ fn distort(d: &DeviceParams, p: Vec2) -> Vec2 {
 
 fn undistort(d: &DeviceParams, q: Vec2) -> Vec2 {
     let mut p = q;
+    if d.dist0 == [0.0; 4] && d.dist1[0] == 0.0 {
+        return p;
+    }
     let (p1, p2) = (d.dist0[3], d.dist1[0]);
     for _ in 0..crate::rig::UNDISTORT_ITERATIONS {
         let (x, y) = (p.x, p.y);
@@ -82,7 +87,11 @@ pub fn shade_sample(params: &RaycastParams, bvh: &Bvh, albedo: &[f32], px: Vec2)
 
     let pr = &params.projector;
     let rel = p - v3(pr.origin);
-    let lens = Vec3::new(rel.dot(v3(pr.axis_x)), rel.dot(v3(pr.axis_y)), rel.dot(v3(pr.axis_z)));
+    let lens = Vec3::new(
+        rel.dot(v3(pr.axis_x)),
+        rel.dot(v3(pr.axis_y)),
+        rel.dot(v3(pr.axis_z)),
+    );
     if lens.z <= 0.0 {
         return s;
     }
@@ -138,10 +147,7 @@ pub fn raycast_band(params: &RaycastParams, bvh: &Bvh, albedo: &[f32]) -> (Vec<V
             let y = (params.row0 + i as u32 / params.width) as f32;
             for j in 0..ss {
                 for k in 0..ss {
-                    let px = Vec2::new(
-                        x + (k as f32 + 0.5) * step,
-                        y + (j as f32 + 0.5) * step,
-                    );
+                    let px = Vec2::new(x + (k as f32 + 0.5) * step, y + (j as f32 + 0.5) * step);
                     let s = shade_sample(params, bvh, albedo, px);
                     let si = j * ss + k;
                     out[si] = Vec4::new(s.uv.x, s.uv.y, s.direct, s.ambient);

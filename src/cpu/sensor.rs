@@ -50,6 +50,8 @@ pub fn sample_value(p: &SensorParams, irr: &[f32], i: u32) -> u32 {
         let h1 = pcg(index ^ pcg(p.frame ^ pcg(p.seed)));
         let h2 = pcg(h1);
         let r = (-2.0 * unit(h1).ln()).sqrt();
+        // The shader's literals, in (-π, π) where Vulkan bounds the error of sin and cos.
+        #[allow(clippy::approx_constant)]
         let a = 6.2831853 * unit(h2) - 3.1415927;
         let (g1, g2) = (r * a.cos(), r * a.sin());
         e = e + e.max(0.0).sqrt() * g1 + p.read_noise_e * g2;

@@ -26,7 +26,11 @@ pub fn pattern_at(p: &ShadeParams, pattern: &[f32], u: f32, v: f32) -> f32 {
     let (tx, ty) = (px - fx, py - fy);
     let (x, y) = (fx as i32, fy as i32);
     let top = mix(texel(p, pattern, x, y), texel(p, pattern, x + 1, y), tx);
-    let bottom = mix(texel(p, pattern, x, y + 1), texel(p, pattern, x + 1, y + 1), tx);
+    let bottom = mix(
+        texel(p, pattern, x, y + 1),
+        texel(p, pattern, x + 1, y + 1),
+        tx,
+    );
     mix(top, bottom, ty)
 }
 
@@ -40,8 +44,8 @@ pub fn shade(p: &ShadeParams, samples: &[Vec4], pattern: &[f32]) -> Vec<f32> {
             let mut ambient = 0.0f32;
             for s in px {
                 if s.z > 0.0 {
-                    let light = p.black_level
-                        + (1.0 - p.black_level) * pattern_at(p, pattern, s.x, s.y);
+                    let light =
+                        p.black_level + (1.0 - p.black_level) * pattern_at(p, pattern, s.x, s.y);
                     direct += s.z * light;
                 }
                 ambient += s.w;

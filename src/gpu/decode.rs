@@ -90,6 +90,23 @@ pub fn harmonics_for(n: u32) -> u32 {
     ((n.saturating_sub(1)) / 2).clamp(1, 3)
 }
 
+/// The kernel's pipeline-overridable constants for `params`: the stack's structure, so that
+/// the paths it does not use are compiled out (lavapipe runs both sides of every branch).
+pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 4] {
+    let line_axes = (0..2)
+        .filter(|&a| params.axes_mask & (1 << a) != 0 && params.axis[a].shifts > 0)
+        .fold(0u32, |m, a| m | (1 << a));
+    [
+        ("AXES_MASK", params.axes_mask as f64),
+        ("LINE_AXES", line_axes as f64),
+        (
+            "HAS_INVERSE",
+            if params.has_inverse == 1 { 1.0 } else { 0.0 },
+        ),
+        ("BITS_PER_SAMPLE", params.bits_per_sample as f64),
+    ]
+}
+
 impl DecodeParams {
     /// The parameters of `manifest` under `config`; band fields (`band_pixels`, `frame_words`,
     /// `grid_width`) are left for the caller.
@@ -181,36 +198,56 @@ pub fn decode(
     config: &DecodeConfig,
     timings: &mut Timings,
 ) -> Result<DecodeOutput> {
+    use rayon::prelude::*;
     let kernel = shaders::DECODE;
     let _guard = ctx.exclusive();
     let t0 = Instant::now();
-    let pipeline = ctx.pipeline(&kernel)?;
+    let base = DecodeParams::new(&stack.manifest, config);
+    let pipeline = ctx.pipeline_with(&kernel, &kernel_constants(&base))?;
     let cam = stack.manifest.camera;
     let (w, h) = (cam.width as u64, cam.height as u64);
     let n_frames = stack.frames.len() as u64;
+    let n_axes = stack.manifest.pattern.axes.len() as u64;
     let bps: u64 = if cam.bit_depth > 8 { 2 } else { 1 };
-    // Largest band: the frames and the interleaved output (32 bytes a pixel) must each fit one
-    // binding.
-    const OUT_BYTES_PER_PIXEL: u64 = 32;
+    // Largest band: the frames and the output planes (coord, sigma, stripe: 12 bytes a pixel
+    // per axis) must each fit one binding; 4 pixels of padding per plane.
     let limit = ctx.max_binding_bytes();
     let row_frames = n_frames * w * bps;
-    let row_out = OUT_BYTES_PER_PIXEL * w;
-    let max_rows = (limit / row_frames.max(row_out)).min(h).max(1);
+    let row_out = 12 * n_axes * w;
+    let max_rows = (limit.saturating_sub(64 * n_axes) / row_frames.max(row_out))
+        .min(h)
+        .max(1);
     if limit < row_frames {
         return Err(Error::param("stack", format!("one row of {n_frames} frames ({row_frames} bytes) exceeds the {limit}-byte binding limit")));
     }
     let band_px_max = max_rows * w;
     let frame_words_max = (band_px_max * bps).div_ceil(4);
+    let quads_max = band_px_max.div_ceil(4);
     let frames_buf = ctx.pooled_storage("gcls.decode.frames", n_frames * frame_words_max * 4);
-    let out_buf = ctx.pooled_storage("gcls.decode.pixels", OUT_BYTES_PER_PIXEL * band_px_max);
-    let base = DecodeParams::new(&stack.manifest, config);
+    let planes_buf = ctx.pooled_storage("gcls.decode.planes", 3 * n_axes * quads_max * 16);
+    let mask_buf = ctx.pooled_storage("gcls.decode.mask", quads_max * 4);
     let order = canonical_order(&stack.manifest);
     let uniform = ctx.uniform("gcls.decode.params", &base);
     let bind = ctx.bind(
         "gcls.decode.bind",
         &pipeline,
-        &[&uniform, &frames_buf, &out_buf],
+        &[&uniform, &frames_buf, &planes_buf, &mask_buf],
     );
+    // Output slot of each map: coded axes in axis order (as the kernel writes them).
+    let slots: Vec<usize> = stack
+        .manifest
+        .pattern
+        .axes
+        .iter()
+        .map(|c| {
+            let a = c.axis.index();
+            if a == 1 && base.axes_mask & 1 != 0 {
+                1
+            } else {
+                0
+            }
+        })
+        .collect();
     timings.setup_s += t0.elapsed().as_secs_f64();
 
     let mut out = DecodeOutput::empty(&stack.manifest);
@@ -219,10 +256,8 @@ pub fn decode(
         let rows = max_rows.min(h - row0);
         let band_px = rows * w;
         let frame_words = (band_px * bps).div_ceil(4);
-        let (gx, gy) = dispatch_grid(
-            (band_px as u32).div_ceil(shaders::DECODE_PIXELS_PER_INVOCATION),
-            kernel.workgroup_size,
-        );
+        let quads = band_px.div_ceil(4);
+        let (gx, gy) = dispatch_grid(quads as u32, kernel.workgroup_size);
 
         let t_up = Instant::now();
         let mut params = base;
@@ -278,39 +313,34 @@ pub fn decode(
         timings.kernel_s += t_k.elapsed().as_secs_f64();
 
         let t_r = Instant::now();
-        let bytes = ctx
-            .read_back(
-                "decode readback",
-                &[(&out_buf, OUT_BYTES_PER_PIXEL * band_px)],
-            )?
-            .remove(0);
-        let words: &[u32] = bytemuck::cast_slice(&bytes);
+        let plane_bytes = quads * 16;
+        let mut back = ctx.read_back(
+            "decode readback",
+            &[
+                (&planes_buf, 3 * n_axes * plane_bytes),
+                (&mask_buf, quads * 4),
+            ],
+        )?;
+        let planes = back.remove(0);
+        let mask = back.remove(0);
         let lo = (row0 * w) as usize;
         let bp = band_px as usize;
-        use rayon::prelude::*;
-        out.mask[lo..lo + bp]
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(j, m)| *m = words[8 * j + 3] as u8);
+        out.mask[lo..lo + bp].copy_from_slice(&mask[..bp]);
+        let plane = |k: usize| &planes[k * plane_bytes as usize..][..4 * bp];
+        for (maps, &s) in out.axes.iter_mut().zip(&slots) {
+            bytemuck::cast_slice_mut::<f32, u8>(&mut maps.coord_px[lo..lo + bp])
+                .copy_from_slice(plane(3 * s));
+            bytemuck::cast_slice_mut::<f32, u8>(&mut maps.sigma_px[lo..lo + bp])
+                .copy_from_slice(plane(3 * s + 1));
+            bytemuck::cast_slice_mut::<u32, u8>(&mut maps.stripe[lo..lo + bp])
+                .copy_from_slice(plane(3 * s + 2));
+        }
+        // White - black, exactly as the kernel forms it.
+        let (white, black) = (&stack.frames[order[0]], &stack.frames[order[1]]);
         out.modulation_lsb[lo..lo + bp]
             .par_iter_mut()
             .enumerate()
-            .for_each(|(j, m)| *m = f32::from_bits(words[8 * j + 7]));
-        for maps in out.axes.iter_mut() {
-            let o = 4 * maps.axis.index();
-            maps.coord_px[lo..lo + bp]
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(j, c)| *c = f32::from_bits(words[8 * j + o]));
-            maps.sigma_px[lo..lo + bp]
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(j, c)| *c = f32::from_bits(words[8 * j + o + 1]));
-            maps.stripe[lo..lo + bp]
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(j, c)| *c = words[8 * j + o + 2]);
-        }
+            .for_each(|(j, m)| *m = white.get(lo + j) - black.get(lo + j));
         timings.readback_s += t_r.elapsed().as_secs_f64();
         row0 += rows;
     }

@@ -61,7 +61,7 @@ pub struct GpuContext {
     /// The limits granted.
     pub limits: wgpu::Limits,
     lost: Arc<Mutex<Option<String>>>,
-    pipelines: Mutex<std::collections::HashMap<&'static str, wgpu::ComputePipeline>>,
+    pipelines: Mutex<std::collections::HashMap<String, wgpu::ComputePipeline>>,
     pool: Mutex<std::collections::HashMap<String, wgpu::Buffer>>,
     binding_cap: Option<u64>,
     work: Mutex<()>,
@@ -225,20 +225,37 @@ impl GpuContext {
     /// The compute pipeline of `kernel`, built once per context (drivers such as lavapipe
     /// compile at the first dispatch, so rebuilding would pay the compile on every call).
     pub fn pipeline(&self, kernel: &Kernel) -> Result<wgpu::ComputePipeline> {
-        if let Some(p) = self.pipelines.lock().unwrap().get(kernel.name) {
+        self.pipeline_with(kernel, &[])
+    }
+
+    /// The compute pipeline of `kernel` with its pipeline-overridable constants set to
+    /// `constants` (name, value), built once per distinct set and cached.
+    pub fn pipeline_with(
+        &self,
+        kernel: &Kernel,
+        constants: &[(&str, f64)],
+    ) -> Result<wgpu::ComputePipeline> {
+        let key = format!("{}{constants:?}", kernel.name);
+        if let Some(p) = self.pipelines.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
-        let p = self.build_pipeline(kernel)?;
-        self.pipelines
-            .lock()
-            .unwrap()
-            .insert(kernel.name, p.clone());
+        let p = self.build_pipeline_with(kernel, constants)?;
+        self.pipelines.lock().unwrap().insert(key, p.clone());
         Ok(p)
     }
 
     /// Builds the compute pipeline of `kernel` inside a validation error scope; the error
     /// names the kernel.
     pub fn build_pipeline(&self, kernel: &Kernel) -> Result<wgpu::ComputePipeline> {
+        self.build_pipeline_with(kernel, &[])
+    }
+
+    /// [`Self::build_pipeline`] with pipeline-overridable constants.
+    pub fn build_pipeline_with(
+        &self,
+        kernel: &Kernel,
+        constants: &[(&str, f64)],
+    ) -> Result<wgpu::ComputePipeline> {
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = self
             .device
@@ -253,7 +270,10 @@ impl GpuContext {
                 layout: None,
                 module: &module,
                 entry_point: Some("main"),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
                 cache: None,
             });
         if let Some(err) = pollster::block_on(scope.pop()) {
@@ -265,7 +285,6 @@ impl GpuContext {
         Ok(pipeline)
     }
 
-    /// A storage buffer of `size` bytes (rounded up to 4), usable as copy source and target.
     pub fn storage(&self, label: &str, size: u64) -> wgpu::Buffer {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),

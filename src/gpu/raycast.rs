@@ -48,7 +48,12 @@ impl DeviceParams {
         let d = p.distortion;
         let f = p.frame;
         DeviceParams {
-            intrinsics: [p.focal_px.x, p.focal_px.y, p.principal_px.x, p.principal_px.y],
+            intrinsics: [
+                p.focal_px.x,
+                p.focal_px.y,
+                p.principal_px.x,
+                p.principal_px.y,
+            ],
             dist0: [d.k1, d.k2, d.k3, d.p1],
             dist1: [d.p2, p.width as f32, p.height as f32, 0.0],
             axis_x: f.x.extend(0.0).into(),
@@ -139,20 +144,26 @@ fn split_upload<T: Pod>(
             format!(
                 "{} {label} need {} MiB, more than two storage bindings of {} MiB on this adapter; use --device cpu",
                 items.len(),
-                items.len() as u64 * size >> 20,
+                (items.len() as u64 * size) >> 20,
                 ctx.max_binding_bytes() >> 20
             ),
         ));
     }
     let split = items.len().min(cap);
     let make = |part: &[T], k: usize| {
-        let b = ctx.storage(&format!("gcls.raycast.{label}{k}"), (part.len() as u64 * size).max(size));
+        let b = ctx.storage(
+            &format!("gcls.raycast.{label}{k}"),
+            (part.len() as u64 * size).max(size),
+        );
         if !part.is_empty() {
             ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(part));
         }
         b
     };
-    Ok(([make(&items[..split], 0), make(&items[split..], 1)], split as u32))
+    Ok((
+        [make(&items[..split], 0), make(&items[split..], 1)],
+        split as u32,
+    ))
 }
 
 impl GpuMesh {
@@ -161,10 +172,14 @@ impl GpuMesh {
         let (nodes, node_split) = split_upload::<BvhNode>(ctx, "nodes", &bvh.nodes)?;
         let (tris, tri_split) = split_upload::<BvhTriangle>(ctx, "triangles", &bvh.triangles)?;
         if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
-            return Err(Error::param("mesh", "too many triangles for one albedo binding"));
+            return Err(Error::param(
+                "mesh",
+                "too many triangles for one albedo binding",
+            ));
         }
         let albedo_buf = ctx.storage("gcls.raycast.albedo", albedo.len() as u64 * 4);
-        ctx.queue.write_buffer(&albedo_buf, 0, bytemuck::cast_slice(albedo));
+        ctx.queue
+            .write_buffer(&albedo_buf, 0, bytemuck::cast_slice(albedo));
         Ok(GpuMesh {
             nodes,
             tris,
