@@ -108,6 +108,15 @@ pub enum Error {
         /// The driver's reason.
         message: String,
     },
+    /// A calibration file (`.gcal`) is unreadable, corrupt, of another version, or does not
+    /// fit the data it is applied to.
+    #[error("{path}: calibration: {message}")]
+    Calibration {
+        /// The calibration file (or config) concerned.
+        path: PathBuf,
+        /// What is wrong and what was expected.
+        message: String,
+    },
     /// The operation was interrupted (Ctrl-C); nothing partial was left behind.
     #[error("interrupted")]
     Interrupted,

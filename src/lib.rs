@@ -11,6 +11,7 @@
 
 pub mod bench;
 pub mod bvh;
+pub mod calibrate;
 pub mod cpu;
 pub mod decode;
 pub mod demo;
@@ -19,6 +20,7 @@ pub mod gpu;
 pub mod interrupt;
 pub mod io;
 pub mod mesh;
+pub mod measure;
 pub mod pattern;
 pub mod preview;
 pub mod render;

@@ -14,7 +14,7 @@ use gcls::{Error, Result};
 #[command(
     name = "gcls",
     version,
-    about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding"
+    about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding, pixel-to-pixel calibration, height measurement"
 )]
 struct Cli {
     /// Where to run: auto (GPU, then lavapipe, then CPU), gpu, or cpu. Env: GCLS_DEVICE.
@@ -135,6 +135,25 @@ enum Command {
         #[arg(long, default_value = "assets/demo_scene.json")]
         scene: PathBuf,
     },
+    /// Pixel-to-pixel calibration from plane scans at known heights (TOML config).
+    Calibrate {
+        /// The calibration config (TOML): axis, [[plane]] stack / height_mm / xyz.
+        config: PathBuf,
+        /// The calibration file to write (.gcal); a JSON summary goes to <out>.json.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+    /// Measure a stack with a calibration: height map, point cloud, preview, statistics.
+    Measure {
+        /// The stack directory or its stack.json.
+        stack: PathBuf,
+        /// The calibration file (.gcal) written by `gcls calibrate`.
+        #[arg(long)]
+        calib: PathBuf,
+        /// Output directory.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
     /// Benchmarks, GPU against CPU (and peers) in one run.
     Bench {
         #[command(subcommand)]
@@ -169,6 +188,18 @@ enum BenchWhat {
         export: Option<PathBuf>,
         /// Where to write bench JSON.
         #[arg(short, long, default_value = "bench-synth.json")]
+        out: PathBuf,
+    },
+    /// Height + point cloud from a calibration, GPU and CPU side by side (Mpix/s).
+    Height {
+        /// Camera WIDTHxHEIGHT (px).
+        #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
+        camera: (u32, u32),
+        /// Repetitions (best of).
+        #[arg(long, default_value_t = 3)]
+        repeat: u32,
+        /// Where to write bench JSON.
+        #[arg(short, long, default_value = "bench-height.json")]
         out: PathBuf,
     },
     /// Decoding: kernel throughput and end to end, GPU, CPU, numpy and OpenCV.
@@ -385,6 +416,59 @@ fn run(cli: Cli) -> Result<()> {
             let gpu = open_device(cli.device)?;
             let report = gcls::demo::run(&scene, &out, gpu.as_ref())?;
             println!("{report}");
+            Ok(())
+        }
+        Command::Calibrate { config, out } => {
+            let gpu = open_device(cli.device)?;
+            let (summary, _) = gcls::calibrate::run(&config, &out, gpu.as_ref())?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&summary).unwrap_or_default()
+            );
+            println!(
+                "calibrated {}x{} px from {} planes on {}: {:.1} % valid, residual RMS {:.2e} mm, {:.3} s -> {}",
+                summary.width,
+                summary.height,
+                summary.planes.len(),
+                summary.device,
+                100.0 * summary.valid_fraction,
+                summary.residual_rms_mm,
+                summary.timings_s.total_s,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Measure { stack, calib, out } => {
+            let gpu = open_device(cli.device)?;
+            let (s, _) = gcls::measure::run(&stack, &calib, &out, gpu.as_ref())?;
+            println!(
+                "measured {}x{} px on {}: {:.1} % valid, height {:.3}..{:.3} mm (mean {:.3}), {} points, {:.3} s -> {}",
+                s.width,
+                s.height,
+                s.device,
+                100.0 * s.valid_fraction,
+                s.height_min_mm,
+                s.height_max_mm,
+                s.height_mean_mm,
+                s.points,
+                s.timings_s.total_s,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Height {
+                    camera,
+                    repeat,
+                    out,
+                },
+        } => {
+            let gpu = open_device(cli.device)?;
+            let report = gcls::measure::bench(camera.0, camera.1, repeat, gpu.as_ref())?;
+            gcls::io::write_json(&out, &report)?;
+            println!("{}", report.table());
+            println!("wrote {}", out.display());
             Ok(())
         }
         Command::Bench {

@@ -97,6 +97,25 @@ pub fn false_colour(
     hi: f32,
     label: &str,
 ) -> Canvas {
+    false_colour_with(values, mask, width, height, lo, hi, label, &MASK_REASONS)
+}
+
+/// [`false_colour`] with another stage's mask reasons (code, name) in the legend; codes index
+/// [`REASON_COLOURS`] (at most 7).
+#[allow(
+    clippy::too_many_arguments,
+    reason = "a map, its mask, its size, its range and two labels"
+)]
+pub fn false_colour_with(
+    values: &[f32],
+    mask: &[u8],
+    width: u32,
+    height: u32,
+    lo: f32,
+    hi: f32,
+    label: &str,
+    reasons: &[(u8, &str)],
+) -> Canvas {
     let scale = (width.div_ceil(1024)).max(1);
     let (pw, ph) = (width / scale, height / scale);
     let legend_h = 96;
@@ -125,13 +144,13 @@ pub fn false_colour(
     canvas.text(80, ph + 26, label, white);
     let mut x = 4;
     let mut y = ph + 46;
-    for &(code, name) in MASK_REASONS.iter().skip(1) {
+    for &(code, name) in reasons.iter().skip(1) {
         let w = 20 + 8 * name.len() as u32 + 12;
         if x + w > cw {
             x = 4;
             y += 20;
         }
-        canvas.rect(x, y, 14, 14, REASON_COLOURS[code as usize]);
+        canvas.rect(x, y, 14, 14, REASON_COLOURS[(code as usize).min(6)]);
         canvas.text(x + 18, y + 3, name, white);
         x += w;
     }

@@ -51,5 +51,27 @@ pub const SENSOR: Kernel = Kernel {
     workgroup_size: 64,
 };
 
+/// Fits the pixel-to-pixel calibration d(x,y), S(x,y) and the exploding vectors per pixel.
+pub const CALIBRATE: Kernel = Kernel {
+    name: "calibrate",
+    source: include_str!("../shaders/calibrate.wgsl"),
+    workgroup_size: 64,
+};
+
+/// Measures height h = L·S/(d + L) and the point X0 + h·V per pixel.
+pub const HEIGHT: Kernel = Kernel {
+    name: "height",
+    source: include_str!("../shaders/height.wgsl"),
+    workgroup_size: 64,
+};
+
 /// All kernels, for validation and warm-up.
-pub const ALL: &[Kernel] = &[PATTERN_RENDER, DECODE, RAYCAST, SHADE, SENSOR];
+pub const ALL: &[Kernel] = &[
+    PATTERN_RENDER,
+    DECODE,
+    RAYCAST,
+    SHADE,
+    SENSOR,
+    CALIBRATE,
+    HEIGHT,
+];

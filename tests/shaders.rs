@@ -78,4 +78,14 @@ fn shared_structs_match_rust_layout() {
         struct_size(&m, "AxisParams") as usize,
         std::mem::size_of::<gcls::gpu::decode::AxisParams>()
     );
+    let (m, _) = module(&gcls::shaders::CALIBRATE);
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::calibrate::CalibrateParams>()
+    );
+    let (m, _) = module(&gcls::shaders::HEIGHT);
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::height::HeightParams>()
+    );
 }

@@ -1,0 +1,1193 @@
+//! Pixel-to-pixel calibration (paper 002, §II-B, eq. 3; Figs. 3, 4 and 6).
+//!
+//! Inputs are n decoded scans of a flat reference plane at known heights h_k (mm), one of them
+//! at h = 0 (the reference). Per camera pixel, `L_k = code_k − code_ref` is the displacement of
+//! the decoded projector coordinate along the coded axis (projector px), and
+//! `[h_k, −L_k]·[d, S]ᵀ = −h_k·L_k` is solved in the least-squares sense (the `calibrate` kernel,
+//! shaders/calibrate.wgsl, or its CPU twin). In this code form `d` is in projector px (it
+//! carries the sign of the code direction) and `S` in mm; the form is exact for any pinhole
+//! projector and camera: along one camera ray the projector coordinate is a linear-fractional
+//! function of h.
+//!
+//! Where the planes come with known world XYZ (`<stack>/truth/xyz.npy`), the exploding vectors
+//! `X(h) = X0 + h·V` are fitted per pixel (Z = h on a plane, so X and Y are fitted and
+//! `X0_z = 0`, `V_z = 1`).
+//!
+//! **The pixel-distance form and the offset angle θ** (Fig. 4). The paper measures L in camera
+//! pixels: the distance from a pixel to its correspondent on the reference plane, the reference
+//! pixel with the same code. With one coded axis the correspondent lies anywhere along a stripe;
+//! it is looked for along a per-pixel direction θ(x,y). gcls calibrates θ from plane stacks coded
+//! along both axes: the correspondent of pixel p on plane k is the sub-pixel point q of the
+//! reference where `(u_ref, v_ref)(q) = (u_k, v_k)(p)` (2-D Newton on bilinear code maps), and
+//! θ is the angle of the summed vectors `q − p` over the planes. It then fits the pixel-distance
+//! form (d in camera px, S in mm) to `L = (q − p)·(cos θ, sin θ)`, and reports what an
+//! uncalibrated θ costs: the same search along the image row instead of θ
+//! ([`offset_angle_table`] gives the paper's Tables I–II).
+//!
+//! Reason codes ([`CAL_REASONS`]): 0 valid; 1 the reference plane did not decode the pixel; 2
+//! fewer than 2 non-reference planes decoded it; 3 singular system (L proportional to h);
+//! 4 a non-finite d, S or residual. Exploding vectors ([`XYZ_REASONS`]): 0 valid, 1 fewer than 2
+//! planes with a known XYZ. θ ([`THETA_REASONS`]): 0 valid, 1 no correspondent on any plane.
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::decode::{DecodeConfig, DecodeOutput, Timings};
+use crate::error::{Error, Result};
+use crate::gpu::calibrate::{RawFit, MAX_PLANES};
+use crate::gpu::GpuContext;
+use crate::pattern::Axis;
+use crate::stack::Stack;
+
+/// Calibration reason codes (the `reason` plane). Must be kept in sync with shaders/calibrate.wgsl.
+pub const CAL_REASONS: [(u8, &str); 5] = [
+    (0, "valid"),
+    (1, "reference_invalid"),
+    (2, "too_few_planes"),
+    (3, "singular"),
+    (4, "non_finite"),
+];
+
+/// Exploding-vector reason codes (the `xyz_reason` plane).
+pub const XYZ_REASONS: [(u8, &str); 2] = [(0, "valid"), (1, "too_few_planes")];
+
+/// Offset-angle reason codes (the `theta_reason` plane).
+pub const THETA_REASONS: [(u8, &str); 2] = [(0, "valid"), (1, "no_correspondent")];
+
+/// The magic bytes opening a calibration file.
+pub const MAGIC: &[u8; 8] = b"GCLSCAL\0";
+/// The calibration file format version this build reads and writes.
+pub const VERSION: u32 = 1;
+
+// ---------------------------------------------------------------------------------------------
+// The config file.
+
+/// One plane of a calibration config.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlaneEntry {
+    /// Stack directory (with stack.json), relative to the config file.
+    pub stack: PathBuf,
+    /// Height of the plane above the reference (mm).
+    pub height_mm: f64,
+    /// Optional known world XYZ per pixel: H×W×3 f32 `.npy` (mm, NaN where unknown), relative to
+    /// the config file.
+    #[serde(default)]
+    pub xyz: Option<PathBuf>,
+}
+
+/// A calibration config (TOML).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibConfig {
+    /// The decoded axis whose coordinate gives L.
+    pub axis: Axis,
+    /// Camera pixel size on the reference plane, R (mm/px), for the pixel-distance form; optional.
+    #[serde(default)]
+    pub mm_per_px: Option<f64>,
+    /// The planes, in any order.
+    #[serde(rename = "plane")]
+    pub planes: Vec<PlaneEntry>,
+}
+
+impl CalibConfig {
+    /// Parses and validates the TOML at `path`; relative paths are resolved against its folder.
+    pub fn load(path: &Path) -> Result<CalibConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut cfg: CalibConfig = toml::from_str(&text).map_err(|e| Error::Manifest {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in &mut cfg.planes {
+            p.stack = base.join(&p.stack);
+            p.xyz = p.xyz.as_ref().map(|x| base.join(x));
+        }
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// Checks the plane list: at least 3 planes (the reference and two more, the fewest that
+    /// determine d and S), at most [`MAX_PLANES`], exactly one at 0 mm, finite and distinct heights.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let err = |message: String| Error::Manifest {
+            path: path.to_path_buf(),
+            message,
+        };
+        let n = self.planes.len();
+        if n < 3 {
+            return Err(err(format!(
+                "{n} [[plane]] entries; at least 3 are needed (the reference at height_mm = 0 and two others: each pixel fits two unknowns, d and S, from the non-reference planes)"
+            )));
+        }
+        if n > MAX_PLANES {
+            return Err(err(format!(
+                "{n} [[plane]] entries; at most {MAX_PLANES} are supported"
+            )));
+        }
+        for (k, p) in self.planes.iter().enumerate() {
+            if !p.height_mm.is_finite() {
+                return Err(err(format!(
+                    "plane {} ({}): height_mm is not finite",
+                    k + 1,
+                    p.stack.display()
+                )));
+            }
+            for (j, q) in self.planes.iter().enumerate().take(k) {
+                if q.height_mm == p.height_mm {
+                    return Err(err(format!(
+                        "planes {} ({}) and {} ({}) have the same height_mm = {}; every plane needs its own height",
+                        j + 1,
+                        q.stack.display(),
+                        k + 1,
+                        p.stack.display(),
+                        p.height_mm
+                    )));
+                }
+            }
+        }
+        let zeros = self.planes.iter().filter(|p| p.height_mm == 0.0).count();
+        if zeros != 1 {
+            return Err(err(format!(
+                "{zeros} planes at height_mm = 0; exactly one (the reference plane) is needed"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Index of the reference plane (height 0).
+    pub fn reference(&self) -> usize {
+        self.planes
+            .iter()
+            .position(|p| p.height_mm == 0.0)
+            .expect("validated")
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// In-memory calibration.
+
+/// One source plane, as recorded in the calibration file.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct SourcePlane {
+    pub stack: String,
+    pub height_mm: f64,
+    pub xyz: Option<String>,
+}
+
+/// A per-pixel calibration: the planes of a `.gcal` file.
+#[derive(Clone, Debug, Default)]
+pub struct Calibration {
+    pub width: u32,
+    pub height: u32,
+    /// The decoded axis L is taken along.
+    pub axis: Option<Axis>,
+    /// d (projector px, signed), NaN where `reason != 0`.
+    pub d_px: Vec<f32>,
+    /// S (mm), NaN where `reason != 0`.
+    pub s_mm: Vec<f32>,
+    /// The reference plane's code (projector px), NaN where it did not decode.
+    pub code_ref_px: Vec<f32>,
+    /// RMS of the fit's height residual over the planes used (mm), NaN where `reason != 0`.
+    pub residual_mm: Vec<f32>,
+    /// Non-reference planes used in the fit.
+    pub planes_used: Vec<u8>,
+    /// See [`CAL_REASONS`].
+    pub reason: Vec<u8>,
+    /// Exploding vectors: X0 (mm, 3 per pixel) and V (mm per mm of height, 3 per pixel), NaN
+    /// where `xyz_reason != 0`.
+    pub x0_mm: Option<Vec<f32>>,
+    pub v: Option<Vec<f32>>,
+    /// See [`XYZ_REASONS`].
+    pub xyz_reason: Option<Vec<u8>>,
+    /// Offset angle θ (rad, image x towards image y) of the correspondent direction.
+    pub theta_rad: Option<Vec<f32>>,
+    /// See [`THETA_REASONS`].
+    pub theta_reason: Option<Vec<u8>>,
+    /// Pixel-distance form: d (camera px), S (mm), residual (mm), reason ([`CAL_REASONS`]).
+    pub pd_d_px: Option<Vec<f32>>,
+    pub pd_s_mm: Option<Vec<f32>>,
+    pub pd_residual_mm: Option<Vec<f32>>,
+    pub pd_reason: Option<Vec<u8>>,
+    /// Free-form metadata stored in the header (sources, creation info, summary).
+    pub meta: serde_json::Value,
+}
+
+/// Plane k's inputs to a fit.
+pub struct FitPlane<'a> {
+    /// Height (mm).
+    pub height_mm: f32,
+    /// Code map along the calibration axis (projector px), NaN where invalid.
+    pub code: &'a [f32],
+    /// Known world XYZ (mm, 3 per pixel, NaN unknown), if any.
+    pub xyz: Option<&'a [f32]>,
+}
+
+/// Fits d, S per pixel on `gpu` or the CPU, and the exploding vectors when any plane has XYZ
+/// (planes without it count as unknown there).
+/// Returns the calibration and the number of GPU bands (0 on the CPU).
+pub fn fit_planes(
+    width: u32,
+    height: u32,
+    planes: &[FitPlane],
+    ref_plane: usize,
+    gpu: Option<&GpuContext>,
+) -> Result<(Calibration, u32)> {
+    let n = (width * height) as usize;
+    for (k, p) in planes.iter().enumerate() {
+        assert_eq!(p.code.len(), n, "plane {k} code size");
+        if let Some(x) = p.xyz {
+            assert_eq!(x.len(), 3 * n, "plane {k} xyz size");
+        }
+    }
+    let heights: Vec<f32> = planes.iter().map(|p| p.height_mm).collect();
+    let codes: Vec<&[f32]> = planes.iter().map(|p| p.code).collect();
+    let has_xyz = planes.iter().any(|p| p.xyz.is_some());
+    let xy_store: Vec<Vec<f32>> = if has_xyz {
+        planes
+            .iter()
+            .map(|p| match p.xyz {
+                Some(x) => x.par_chunks(3).flat_map_iter(|c| [c[0], c[1]]).collect(),
+                None => vec![f32::NAN; 2 * n],
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let xy: Vec<&[f32]> = xy_store.iter().map(|v| v.as_slice()).collect();
+    let xy = has_xyz.then_some(xy.as_slice());
+    let (raw, bands) = match gpu {
+        Some(ctx) => {
+            crate::gpu::calibrate::fit(ctx, n, width as usize, &heights, ref_plane, &codes, xy)?
+        }
+        None => (
+            crate::cpu::calibrate::fit(n, &heights, ref_plane, &codes, xy),
+            0,
+        ),
+    };
+    Ok((Calibration::from_raw(width, height, &raw, has_xyz), bands))
+}
+
+impl Calibration {
+    /// Unpacks the kernel's raw outputs.
+    pub fn from_raw(width: u32, height: u32, raw: &RawFit, has_xyz: bool) -> Calibration {
+        let n = raw.fit.len();
+        let mut c = Calibration {
+            width,
+            height,
+            d_px: raw.fit.iter().map(|f| f[0]).collect(),
+            s_mm: raw.fit.iter().map(|f| f[1]).collect(),
+            code_ref_px: raw.fit.iter().map(|f| f[2]).collect(),
+            residual_mm: raw.fit.iter().map(|f| f[3]).collect(),
+            planes_used: raw.info.iter().map(|i| ((i >> 8) & 0xff) as u8).collect(),
+            reason: raw.info.iter().map(|i| (i & 0xff) as u8).collect(),
+            ..Default::default()
+        };
+        if has_xyz {
+            let mut x0 = vec![0f32; 3 * n];
+            let mut v = vec![0f32; 3 * n];
+            let mut r = vec![0u8; n];
+            for i in 0..n {
+                let e = raw.ev[i];
+                r[i] = ((raw.info[i] >> 16) & 0xff) as u8;
+                let ok = r[i] == 0;
+                let nan = f32::NAN;
+                x0[3 * i..3 * i + 3].copy_from_slice(&if ok {
+                    [e[0], e[1], 0.0]
+                } else {
+                    [nan; 3]
+                });
+                v[3 * i..3 * i + 3].copy_from_slice(&if ok { [e[2], e[3], 1.0] } else { [nan; 3] });
+            }
+            c.x0_mm = Some(x0);
+            c.v = Some(v);
+            c.xyz_reason = Some(r);
+        }
+        c
+    }
+
+    /// Number of pixels.
+    pub fn pixels(&self) -> usize {
+        (self.width * self.height) as usize
+    }
+
+    /// Fraction of pixels with a valid fit.
+    pub fn valid_fraction(&self) -> f64 {
+        self.reason.iter().filter(|&&r| r == 0).count() as f64 / self.pixels().max(1) as f64
+    }
+
+    /// The height (mm) this calibration gives pixel `i` for code `code` (projector px).
+    pub fn height_of(&self, i: usize, code: f32) -> f32 {
+        let l = code - self.code_ref_px[i];
+        l * self.s_mm[i] / (self.d_px[i] + l)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Correspondent search and the offset angle.
+
+/// Bilinear sample of `map` (row-major, `w` wide, pixel i's centre at i + 0.5) at (x, y);
+/// `None` outside or where a neighbour is not finite.
+pub fn bilinear(map: &[f32], w: u32, h: u32, x: f64, y: f64) -> Option<f64> {
+    let (fx, fy) = (x - 0.5, y - 0.5);
+    let (x0, y0) = (fx.floor(), fy.floor());
+    if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= w as f64 || y0 + 1.0 >= h as f64 {
+        return None;
+    }
+    let (tx, ty) = (fx - x0, fy - y0);
+    let i = y0 as usize * w as usize + x0 as usize;
+    let (a, b, c, d) = (
+        map[i] as f64,
+        map[i + 1] as f64,
+        map[i + w as usize] as f64,
+        map[i + w as usize + 1] as f64,
+    );
+    let v = (a * (1.0 - tx) + b * tx) * (1.0 - ty) + (c * (1.0 - tx) + d * tx) * ty;
+    v.is_finite().then_some(v)
+}
+
+const SEARCH_TOL_PX: f64 = 1e-5;
+const SEARCH_ITERATIONS: usize = 40;
+const SEARCH_MAX_STEP_PX: f64 = 64.0;
+
+/// The signed distance t (camera px) from (x, y) along the unit direction (dx, dy) at which
+/// `map` takes the value `target`, by Newton's method on bilinear samples (derivative from
+/// central differences ±0.5 px). `None` when the search leaves the image or stalls.
+pub fn search_along(
+    map: &[f32],
+    w: u32,
+    h: u32,
+    (x, y): (f64, f64),
+    (dx, dy): (f64, f64),
+    target: f64,
+) -> Option<f64> {
+    let at = |t: f64| bilinear(map, w, h, x + t * dx, y + t * dy);
+    let mut t = 0.0;
+    for _ in 0..SEARCH_ITERATIONS {
+        let g = at(t)? - target;
+        let slope = at(t + 0.5)? - at(t - 0.5)?;
+        if slope.abs() < 1e-9 {
+            return None;
+        }
+        let step = (-g / slope).clamp(-SEARCH_MAX_STEP_PX, SEARCH_MAX_STEP_PX);
+        t += step;
+        if step.abs() < SEARCH_TOL_PX {
+            return Some(t);
+        }
+    }
+    None
+}
+
+/// The sub-pixel point q where `(u_ref, v_ref)(q) = target`, by 2-D Newton from `start`.
+pub fn correspondent(
+    u_ref: &[f32],
+    v_ref: &[f32],
+    w: u32,
+    h: u32,
+    start: (f64, f64),
+    target: (f64, f64),
+) -> Option<(f64, f64)> {
+    let (mut x, mut y) = start;
+    for _ in 0..SEARCH_ITERATIONS {
+        let fu = bilinear(u_ref, w, h, x, y)? - target.0;
+        let fv = bilinear(v_ref, w, h, x, y)? - target.1;
+        let ux = bilinear(u_ref, w, h, x + 0.5, y)? - bilinear(u_ref, w, h, x - 0.5, y)?;
+        let uy = bilinear(u_ref, w, h, x, y + 0.5)? - bilinear(u_ref, w, h, x, y - 0.5)?;
+        let vx = bilinear(v_ref, w, h, x + 0.5, y)? - bilinear(v_ref, w, h, x - 0.5, y)?;
+        let vy = bilinear(v_ref, w, h, x, y + 0.5)? - bilinear(v_ref, w, h, x, y - 0.5)?;
+        let det = ux * vy - uy * vx;
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        let sx = (-(vy * fu - uy * fv) / det).clamp(-SEARCH_MAX_STEP_PX, SEARCH_MAX_STEP_PX);
+        let sy = (-(-vx * fu + ux * fv) / det).clamp(-SEARCH_MAX_STEP_PX, SEARCH_MAX_STEP_PX);
+        x += sx;
+        y += sy;
+        if sx.abs() < SEARCH_TOL_PX && sy.abs() < SEARCH_TOL_PX {
+            return Some((x, y));
+        }
+    }
+    None
+}
+
+/// Codes of one plane along both axes (projector px, NaN where invalid).
+pub struct TwoAxisPlane<'a> {
+    pub height_mm: f32,
+    pub u: &'a [f32],
+    pub v: &'a [f32],
+}
+
+/// θ per pixel and the pixel distances `L_k = (q_k − p)·(cos θ, sin θ)` (camera px, NaN where
+/// no correspondent) of every plane (the reference's are 0).
+pub struct ThetaMaps {
+    pub theta_rad: Vec<f32>,
+    pub theta_reason: Vec<u8>,
+    pub distance_px: Vec<Vec<f32>>,
+}
+
+/// Calibrates θ from two-axis plane codes: per pixel the correspondent of every non-reference
+/// plane on the reference, θ the angle of their summed displacement.
+pub fn calibrate_theta(w: u32, h: u32, planes: &[TwoAxisPlane], ref_plane: usize) -> ThetaMaps {
+    let n = (w * h) as usize;
+    let r = &planes[ref_plane];
+    let per_pixel: Vec<(f32, u8, Vec<f32>)> = (0..n)
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|i| {
+            let p = ((i as u32 % w) as f64 + 0.5, (i as u32 / w) as f64 + 0.5);
+            let q: Vec<Option<(f64, f64)>> = planes
+                .iter()
+                .enumerate()
+                .map(|(k, pl)| {
+                    if k == ref_plane || !(pl.u[i].is_finite() && pl.v[i].is_finite()) {
+                        return None;
+                    }
+                    correspondent(r.u, r.v, w, h, p, (pl.u[i] as f64, pl.v[i] as f64))
+                })
+                .collect();
+            let (sx, sy) = q
+                .iter()
+                .flatten()
+                .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x - p.0, b + y - p.1));
+            let mut dist = vec![f32::NAN; planes.len()];
+            dist[ref_plane] = 0.0;
+            if q.iter().flatten().count() == 0 || (sx == 0.0 && sy == 0.0) {
+                return (f32::NAN, 1u8, dist);
+            }
+            let theta = sy.atan2(sx);
+            let (s, c) = theta.sin_cos();
+            for (k, qk) in q.iter().enumerate() {
+                if let Some((x, y)) = qk {
+                    dist[k] = ((x - p.0) * c + (y - p.1) * s) as f32;
+                }
+            }
+            (theta as f32, 0u8, dist)
+        })
+        .collect();
+    let mut maps = ThetaMaps {
+        theta_rad: Vec::with_capacity(n),
+        theta_reason: Vec::with_capacity(n),
+        distance_px: vec![Vec::with_capacity(n); planes.len()],
+    };
+    for (t, r, d) in per_pixel {
+        maps.theta_rad.push(t);
+        maps.theta_reason.push(r);
+        for (k, v) in d.into_iter().enumerate() {
+            maps.distance_px[k].push(v);
+        }
+    }
+    maps
+}
+
+/// What reading L along image rows instead of θ costs on one plane (per-pixel version of
+/// Tables I–II), over pixels where both searches succeed and the pixel-distance fit is valid.
+#[derive(Clone, Debug, Serialize)]
+pub struct ThetaCost {
+    pub height_mm: f64,
+    pub pixels: u64,
+    /// RMS and largest |L_row| − |L_θ| (camera px).
+    pub l_error_rms_px: f64,
+    pub l_error_max_px: f64,
+    /// RMS and largest |h(L_row) − h(L_θ)| (mm) under the pixel-distance fit.
+    pub h_error_rms_mm: f64,
+    pub h_error_max_mm: f64,
+}
+
+/// The per-pixel cost of an uncalibrated θ on every non-reference plane. `u_ref` and `u` are
+/// the reference and plane codes along the calibration axis.
+pub fn theta_cost(cal: &Calibration, u_ref: &[f32], planes: &[(f64, &[f32])]) -> Vec<ThetaCost> {
+    let (w, h) = (cal.width, cal.height);
+    let (Some(theta), Some(d), Some(s), Some(reason)) =
+        (&cal.theta_rad, &cal.pd_d_px, &cal.pd_s_mm, &cal.pd_reason)
+    else {
+        return Vec::new();
+    };
+    planes
+        .iter()
+        .filter(|(hk, _)| *hk != 0.0)
+        .map(|&(hk, u)| {
+            let per: Vec<Option<(f64, f64)>> = (0..cal.pixels())
+                .into_par_iter()
+                .with_min_len(256)
+                .map(|i| {
+                    if reason[i] != 0 || !u[i].is_finite() {
+                        return None;
+                    }
+                    let p = ((i as u32 % w) as f64 + 0.5, (i as u32 / w) as f64 + 0.5);
+                    let (st, ct) = (theta[i] as f64).sin_cos();
+                    let t_theta = search_along(u_ref, w, h, p, (ct, st), u[i] as f64)?;
+                    let t_row = search_along(u_ref, w, h, p, (1.0, 0.0), u[i] as f64)?;
+                    let hh = |l: f64| l * s[i] as f64 / (d[i] as f64 + l);
+                    let (lt, lr) = (t_theta.abs(), t_row.abs());
+                    Some((lr - lt, hh(lr) - hh(lt)))
+                })
+                .collect();
+            let ok: Vec<(f64, f64)> = per.into_iter().flatten().collect();
+            let m = ok.len().max(1) as f64;
+            ThetaCost {
+                height_mm: hk,
+                pixels: ok.len() as u64,
+                l_error_rms_px: (ok.iter().map(|e| e.0 * e.0).sum::<f64>() / m).sqrt(),
+                l_error_max_px: ok.iter().map(|e| e.0.abs()).fold(0.0, f64::max),
+                h_error_rms_mm: (ok.iter().map(|e| e.1 * e.1).sum::<f64>() / m).sqrt(),
+                h_error_max_mm: ok.iter().map(|e| e.1.abs()).fold(0.0, f64::max),
+            }
+        })
+        .collect()
+}
+
+/// One entry of the paper's Tables I–II.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct OffsetAngleError {
+    pub height_mm: f64,
+    pub theta_deg: f64,
+    /// The true pixel distance L = h·d / ((S − h)·R) (camera px).
+    pub distance_px: f64,
+    /// Error of L read along the image row: L / cos θ − L (camera px); Table I.
+    pub l_error_px: f64,
+    /// The resulting height error h(L / cos θ) − h (mm); Table II.
+    pub h_error_mm: f64,
+}
+
+/// The cost of an uncalibrated offset angle θ for a sensor with standoff `s_mm`, baseline
+/// `d_mm` and `r_mm_per_px` on the reference plane (paper 002, Tables I–II: S = 490.19 mm,
+/// d = 160.91 mm, R = 0.165 mm/px, h = 20/50/80 mm, θ = 2..8°): at height h the true distance
+/// is `L = h·d/(S − h)` (mm), read along the row it becomes `L/cos θ`, and
+/// `h' = L'·S/(d + L')`.
+pub fn offset_angle_table(
+    s_mm: f64,
+    d_mm: f64,
+    r_mm_per_px: f64,
+    heights_mm: &[f64],
+    thetas_deg: &[f64],
+) -> Vec<OffsetAngleError> {
+    let mut out = Vec::new();
+    for &h in heights_mm {
+        for &t in thetas_deg {
+            let l_mm = h * d_mm / (s_mm - h);
+            let read_mm = l_mm / t.to_radians().cos();
+            out.push(OffsetAngleError {
+                height_mm: h,
+                theta_deg: t,
+                distance_px: l_mm / r_mm_per_px,
+                l_error_px: (read_mm - l_mm) / r_mm_per_px,
+                h_error_mm: read_mm * s_mm / (d_mm + read_mm) - h,
+            });
+        }
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// The calibration file.
+
+/// Description of one raw plane in a calibration file.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct PlaneSpec {
+    /// Plane name (`d`, `S`, `code_ref`, ...).
+    pub name: String,
+    /// `f32` or `u8`, little-endian.
+    pub dtype: String,
+    /// Values per pixel (3 for X0 and V).
+    pub components: u32,
+    /// Units of the values.
+    pub units: String,
+    /// Offset of the plane from the start of the data section (bytes).
+    pub offset: u64,
+    /// Length (bytes) = width × height × components × size of dtype.
+    pub bytes: u64,
+}
+
+/// The JSON header of a calibration file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Header {
+    pub format: String,
+    pub version: u32,
+    pub width: u32,
+    pub height: u32,
+    pub axis: Option<Axis>,
+    pub planes: Vec<PlaneSpec>,
+    /// FNV-1a 64 of the data section, hex.
+    pub data_fnv1a64: String,
+    /// Sources, creation info, summary.
+    pub meta: serde_json::Value,
+}
+
+fn fnv1a64(data: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf29ce484222325;
+    let mut chunks = data.chunks_exact(8);
+    for c in &mut chunks {
+        h ^= u64::from_le_bytes(c.try_into().expect("8 bytes"));
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    for &b in chunks.remainder() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    h
+}
+
+enum PlaneData<'a> {
+    F32(&'a [f32]),
+    U8(&'a [u8]),
+}
+
+impl Calibration {
+    fn named_planes(&self) -> Vec<(&'static str, &'static str, u32, PlaneData<'_>)> {
+        use PlaneData::*;
+        let mut v = vec![
+            (
+                "d",
+                "projector px (signed, along the axis)",
+                1,
+                F32(&self.d_px),
+            ),
+            ("S", "mm", 1, F32(&self.s_mm)),
+            ("code_ref", "projector px", 1, F32(&self.code_ref_px)),
+            ("residual", "mm", 1, F32(&self.residual_mm)),
+            ("planes_used", "count", 1, U8(&self.planes_used)),
+            (
+                "reason",
+                "code (see header meta.reasons)",
+                1,
+                U8(&self.reason),
+            ),
+        ];
+        if let (Some(x0), Some(vv), Some(r)) = (&self.x0_mm, &self.v, &self.xyz_reason) {
+            v.push(("X0", "mm", 3, F32(x0)));
+            v.push(("V", "mm per mm of height", 3, F32(vv)));
+            v.push(("xyz_reason", "code", 1, U8(r)));
+        }
+        if let (Some(t), Some(r)) = (&self.theta_rad, &self.theta_reason) {
+            v.push(("theta", "rad", 1, F32(t)));
+            v.push(("theta_reason", "code", 1, U8(r)));
+        }
+        if let (Some(d), Some(s), Some(res), Some(r)) = (
+            &self.pd_d_px,
+            &self.pd_s_mm,
+            &self.pd_residual_mm,
+            &self.pd_reason,
+        ) {
+            v.push(("pd_d", "camera px", 1, F32(d)));
+            v.push(("pd_S", "mm", 1, F32(s)));
+            v.push(("pd_residual", "mm", 1, F32(res)));
+            v.push(("pd_reason", "code", 1, U8(r)));
+        }
+        v
+    }
+
+    /// Serialises the calibration: magic, version (u32 LE), header length (u64 LE), the JSON
+    /// header, zero padding to a multiple of 8, then the planes at their header offsets.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut data: Vec<u8> = Vec::new();
+        let mut specs = Vec::new();
+        for (name, units, components, plane) in self.named_planes() {
+            let offset = data.len() as u64;
+            let (dtype, bytes): (&str, &[u8]) = match plane {
+                PlaneData::F32(v) => ("f32", bytemuck::cast_slice(v)),
+                PlaneData::U8(v) => ("u8", v),
+            };
+            data.extend_from_slice(bytes);
+            while data.len() % 8 != 0 {
+                data.push(0);
+            }
+            specs.push(PlaneSpec {
+                name: name.into(),
+                dtype: dtype.into(),
+                components,
+                units: units.into(),
+                offset,
+                bytes: bytes.len() as u64,
+            });
+        }
+        let header = Header {
+            format: "gcls-calibration".into(),
+            version: VERSION,
+            width: self.width,
+            height: self.height,
+            axis: self.axis,
+            planes: specs,
+            data_fnv1a64: format!("{:016x}", fnv1a64(&data)),
+            meta: self.meta.clone(),
+        };
+        let mut json = serde_json::to_vec_pretty(&header).expect("header serialises");
+        while (20 + json.len()) % 8 != 0 {
+            json.push(b' ');
+        }
+        let mut out = Vec::with_capacity(20 + json.len() + data.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        out.extend_from_slice(&json);
+        out.extend_from_slice(&data);
+        out
+    }
+
+    /// Writes the calibration file atomically.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_bytes();
+        crate::io::write_atomic(path, |w| {
+            w.write_all(&bytes).map_err(|e| Error::io(path, e))
+        })
+    }
+
+    /// Reads and validates a calibration file; every error names it.
+    pub fn read(path: &Path) -> Result<Calibration> {
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|e| Error::io(path, e))?;
+        Self::from_bytes(&bytes).map_err(|message| Error::Calibration {
+            path: path.to_path_buf(),
+            message,
+        })
+    }
+
+    /// Parses a calibration file's bytes.
+    pub fn from_bytes(bytes: &[u8]) -> std::result::Result<Calibration, String> {
+        if bytes.len() < 20 || &bytes[..8] != MAGIC {
+            return Err("not a gcls calibration file (bad magic; expected GCLSCAL)".into());
+        }
+        let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+        if version != VERSION {
+            return Err(format!(
+                "format version {version}; this gcls reads version {VERSION}"
+            ));
+        }
+        let hlen = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
+        if hlen > (bytes.len() - 20) as u64 {
+            return Err(format!(
+                "truncated: header of {hlen} bytes, file of {} bytes",
+                bytes.len()
+            ));
+        }
+        let data = &bytes[20 + hlen as usize..];
+        let header: Header = serde_json::from_slice(&bytes[20..20 + hlen as usize])
+            .map_err(|e| format!("malformed header: {e}"))?;
+        if header.format != "gcls-calibration" || header.version != VERSION {
+            return Err(format!(
+                "header says format {:?} version {}, expected gcls-calibration version {VERSION}",
+                header.format, header.version
+            ));
+        }
+        let n = header.width as u64 * header.height as u64;
+        if n == 0 {
+            return Err("empty calibration (0 pixels)".into());
+        }
+        let mut f32s: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+        let mut u8s: BTreeMap<String, Vec<u8>> = BTreeMap::new();
+        for p in &header.planes {
+            let size = match p.dtype.as_str() {
+                "f32" => 4,
+                "u8" => 1,
+                other => return Err(format!("plane {}: unknown dtype {other}", p.name)),
+            };
+            let want = n * p.components as u64 * size;
+            if p.bytes != want {
+                return Err(format!(
+                    "plane {}: {} bytes, expected {want} for {}x{} px x {}",
+                    p.name, p.bytes, header.width, header.height, p.components
+                ));
+            }
+            if p.offset
+                .checked_add(p.bytes)
+                .is_none_or(|end| end > data.len() as u64)
+            {
+                return Err(format!(
+                    "truncated: plane {} needs bytes {}..{} of the data section, which has {}",
+                    p.name,
+                    p.offset,
+                    p.offset + p.bytes,
+                    data.len()
+                ));
+            }
+            let raw = &data[p.offset as usize..(p.offset + p.bytes) as usize];
+            if size == 4 {
+                let v: Vec<f32> = raw
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                    .collect();
+                f32s.insert(p.name.clone(), v);
+            } else {
+                u8s.insert(p.name.clone(), raw.to_vec());
+            }
+        }
+        let sum = format!("{:016x}", fnv1a64(data));
+        if sum != header.data_fnv1a64 {
+            return Err(format!(
+                "data checksum {sum} does not match the header's {} (corrupt file)",
+                header.data_fnv1a64
+            ));
+        }
+        let mut take_f = |name: &str| f32s.remove(name);
+        let need =
+            |v: Option<Vec<f32>>, name: &str| v.ok_or_else(|| format!("plane {name} missing"));
+        let d = need(take_f("d"), "d")?;
+        let s = need(take_f("S"), "S")?;
+        let code_ref = need(take_f("code_ref"), "code_ref")?;
+        let residual = need(take_f("residual"), "residual")?;
+        let c = Calibration {
+            width: header.width,
+            height: header.height,
+            axis: header.axis,
+            d_px: d,
+            s_mm: s,
+            code_ref_px: code_ref,
+            residual_mm: residual,
+            x0_mm: take_f("X0"),
+            v: take_f("V"),
+            theta_rad: take_f("theta"),
+            pd_d_px: take_f("pd_d"),
+            pd_s_mm: take_f("pd_S"),
+            pd_residual_mm: take_f("pd_residual"),
+            planes_used: u8s
+                .remove("planes_used")
+                .ok_or("plane planes_used missing")?,
+            reason: u8s.remove("reason").ok_or("plane reason missing")?,
+            xyz_reason: u8s.remove("xyz_reason"),
+            theta_reason: u8s.remove("theta_reason"),
+            pd_reason: u8s.remove("pd_reason"),
+            meta: header.meta,
+        };
+        if c.x0_mm.is_some() != c.xyz_reason.is_some() || c.v.is_some() != c.x0_mm.is_some() {
+            return Err("exploding-vector planes X0, V, xyz_reason must come together".into());
+        }
+        Ok(c)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The whole `gcls calibrate` command.
+
+/// Reads an H×W×3 f32 `.npy` of world XYZ (mm).
+pub fn read_xyz(path: &Path, width: u32, height: u32) -> Result<Vec<f32>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bad = |message: String| Error::Manifest {
+        path: path.to_path_buf(),
+        message,
+    };
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| bad(format!("not a .npy file: {e}")))?;
+    let shape = npy.shape().to_vec();
+    if shape != [height as u64, width as u64, 3] {
+        return Err(bad(format!(
+            "shape {shape:?}, expected [{height}, {width}, 3] (H×W×3 world XYZ in mm)"
+        )));
+    }
+    npy.into_vec::<f32>()
+        .map_err(|e| bad(format!("expected f32 values: {e}")))
+}
+
+/// Per-plane decode statistics in the summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct PlaneSummary {
+    pub stack: String,
+    pub height_mm: f64,
+    pub decoded_fraction: f64,
+    pub xyz: Option<String>,
+}
+
+/// The JSON summary of `gcls calibrate`.
+#[derive(Clone, Debug, Serialize)]
+pub struct CalibSummary {
+    pub output: String,
+    pub device: String,
+    pub width: u32,
+    pub height: u32,
+    pub axis: Axis,
+    pub planes: Vec<PlaneSummary>,
+    pub valid_fraction: f64,
+    pub counts: BTreeMap<String, u64>,
+    /// RMS over valid pixels of the per-pixel fit residual (mm).
+    pub residual_rms_mm: f64,
+    pub residual_max_mm: f64,
+    pub exploding_vectors: bool,
+    pub xyz_valid_fraction: Option<f64>,
+    pub theta: Option<ThetaSummary>,
+    pub timings_s: CalibTimings,
+}
+
+/// θ statistics and the per-pixel cost of an uncalibrated θ.
+#[derive(Clone, Debug, Serialize)]
+pub struct ThetaSummary {
+    pub valid_fraction: f64,
+    pub theta_min_deg: f64,
+    pub theta_mean_deg: f64,
+    pub theta_max_deg: f64,
+    pub pd_valid_fraction: f64,
+    pub pd_residual_rms_mm: f64,
+    /// Per plane: what reading L along image rows instead of θ costs.
+    pub uncalibrated_cost: Vec<ThetaCost>,
+}
+
+/// Wall-clock seconds per phase.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CalibTimings {
+    pub read_s: f64,
+    pub decode_s: f64,
+    pub fit_s: f64,
+    pub theta_s: f64,
+    pub write_s: f64,
+    pub total_s: f64,
+    pub bands: u32,
+}
+
+fn rms_max(values: impl Iterator<Item = f32>) -> (f64, f64) {
+    let (mut n, mut s, mut m) = (0u64, 0f64, 0f64);
+    for v in values {
+        n += 1;
+        s += (v as f64).powi(2);
+        m = m.max((v as f64).abs());
+    }
+    ((s / n.max(1) as f64).sqrt(), m)
+}
+
+fn code_map(out: &DecodeOutput, axis: Axis, stack: &Path) -> Result<Vec<f32>> {
+    let m = out.axis(axis).ok_or_else(|| Error::Param {
+        name: "axis".into(),
+        message: format!("{} is not coded along {}", stack.display(), axis.name()),
+    })?;
+    Ok((0..out.mask.len())
+        .map(|i| {
+            if out.mask[i] == 0 {
+                m.coord_px[i]
+            } else {
+                f32::NAN
+            }
+        })
+        .collect())
+}
+
+/// Decodes every plane of `config_path`, fits, writes the calibration file `out` and returns
+/// the summary (also written beside it as `<out>.json`).
+pub fn run(
+    config_path: &Path,
+    out: &Path,
+    gpu: Option<&GpuContext>,
+) -> Result<(CalibSummary, Calibration)> {
+    let t_all = Instant::now();
+    let mut timings = CalibTimings::default();
+    let cfg = CalibConfig::load(config_path)?;
+    let ref_plane = cfg.reference();
+    // Read and decode every plane; sizes must agree.
+    let mut decoded: Vec<DecodeOutput> = Vec::new();
+    let mut size: Option<(u32, u32, PathBuf)> = None;
+    let config = DecodeConfig::default();
+    for p in &cfg.planes {
+        let t = Instant::now();
+        let stack = Stack::read(&p.stack)?;
+        timings.read_s += t.elapsed().as_secs_f64();
+        let (w, h) = (stack.manifest.camera.width, stack.manifest.camera.height);
+        match &size {
+            None => size = Some((w, h, p.stack.clone())),
+            Some((w0, h0, first)) if (*w0, *h0) != (w, h) => {
+                return Err(Error::Param {
+                    name: "plane".into(),
+                    message: format!(
+                        "{} is {w}x{h} px but {} is {w0}x{h0} px; every plane must have the same camera size",
+                        p.stack.display(),
+                        first.display()
+                    ),
+                });
+            }
+            _ => {}
+        }
+        let t = Instant::now();
+        let out = crate::decode::decode(&stack, &config, gpu, &mut Timings::default())?;
+        timings.decode_s += t.elapsed().as_secs_f64();
+        crate::interrupt::check()?;
+        decoded.push(out);
+    }
+    let (w, h, _) = size.expect("at least 3 planes");
+    let n = (w * h) as usize;
+    let codes: Vec<Vec<f32>> = decoded
+        .iter()
+        .zip(&cfg.planes)
+        .map(|(o, p)| code_map(o, cfg.axis, &p.stack))
+        .collect::<Result<_>>()?;
+    let t = Instant::now();
+    let xyz: Vec<Option<Vec<f32>>> = cfg
+        .planes
+        .iter()
+        .map(|p| p.xyz.as_ref().map(|x| read_xyz(x, w, h)).transpose())
+        .collect::<Result<_>>()?;
+    timings.read_s += t.elapsed().as_secs_f64();
+    let fit_in: Vec<FitPlane> = cfg
+        .planes
+        .iter()
+        .enumerate()
+        .map(|(k, p)| FitPlane {
+            height_mm: p.height_mm as f32,
+            code: &codes[k],
+            xyz: xyz[k].as_deref(),
+        })
+        .collect();
+    let t = Instant::now();
+    let (mut cal, bands) = fit_planes(w, h, &fit_in, ref_plane, gpu)?;
+    timings.fit_s = t.elapsed().as_secs_f64();
+    timings.bands = bands;
+    cal.axis = Some(cfg.axis);
+
+    // θ and the pixel-distance form, where every plane is coded along both axes.
+    let t = Instant::now();
+    let both = decoded
+        .iter()
+        .all(|o| o.axis(Axis::Columns).is_some() && o.axis(Axis::Rows).is_some());
+    let mut theta_summary = None;
+    if both {
+        let uv: Vec<(Vec<f32>, Vec<f32>)> = decoded
+            .iter()
+            .zip(&cfg.planes)
+            .map(|(o, p)| {
+                Ok((
+                    code_map(o, Axis::Columns, &p.stack)?,
+                    code_map(o, Axis::Rows, &p.stack)?,
+                ))
+            })
+            .collect::<Result<_>>()?;
+        let two: Vec<TwoAxisPlane> = uv
+            .iter()
+            .zip(&cfg.planes)
+            .map(|((u, v), p)| TwoAxisPlane {
+                height_mm: p.height_mm as f32,
+                u,
+                v,
+            })
+            .collect();
+        attach_theta(&mut cal, &two, ref_plane);
+        let axis_codes: Vec<(f64, &[f32])> = cfg
+            .planes
+            .iter()
+            .zip(&codes)
+            .map(|(p, c)| (p.height_mm, c.as_slice()))
+            .collect();
+        theta_summary = Some(summarise_theta(&cal, &codes[ref_plane], &axis_codes));
+    }
+    timings.theta_s = t.elapsed().as_secs_f64();
+
+    let counts: BTreeMap<String, u64> = CAL_REASONS
+        .iter()
+        .map(|&(c, name)| {
+            (
+                name.to_string(),
+                cal.reason.iter().filter(|&&r| r == c).count() as u64,
+            )
+        })
+        .collect();
+    let (res_rms, res_max) = rms_max(
+        (0..n)
+            .filter(|&i| cal.reason[i] == 0)
+            .map(|i| cal.residual_mm[i]),
+    );
+    let device = gpu
+        .map(|g| g.describe())
+        .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
+    let mut summary = CalibSummary {
+        output: out.display().to_string(),
+        device,
+        width: w,
+        height: h,
+        axis: cfg.axis,
+        planes: cfg
+            .planes
+            .iter()
+            .zip(&decoded)
+            .map(|(p, o)| PlaneSummary {
+                stack: p.stack.display().to_string(),
+                height_mm: p.height_mm,
+                decoded_fraction: o.counts()[0] as f64 / n as f64,
+                xyz: p.xyz.as_ref().map(|x| x.display().to_string()),
+            })
+            .collect(),
+        valid_fraction: cal.valid_fraction(),
+        counts,
+        residual_rms_mm: res_rms,
+        residual_max_mm: res_max,
+        exploding_vectors: cal.x0_mm.is_some(),
+        xyz_valid_fraction: cal
+            .xyz_reason
+            .as_ref()
+            .map(|r| r.iter().filter(|&&x| x == 0).count() as f64 / n as f64),
+        theta: theta_summary,
+        timings_s: timings,
+    };
+    cal.meta = serde_json::json!({
+        "created_by": format!("gcls {}", env!("CARGO_PKG_VERSION")),
+        "created_unix_s": std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
+        "config": config_path.display().to_string(),
+        "mm_per_px": cfg.mm_per_px,
+        "reference_plane": ref_plane,
+        "sources": cfg.planes.iter().map(|p| SourcePlane {
+            stack: p.stack.display().to_string(),
+            height_mm: p.height_mm,
+            xyz: p.xyz.as_ref().map(|x| x.display().to_string()),
+        }).collect::<Vec<_>>(),
+        "reasons": {
+            "reason": CAL_REASONS, "xyz_reason": XYZ_REASONS,
+            "theta_reason": THETA_REASONS, "pd_reason": CAL_REASONS,
+        },
+        "model": "h = L*S/(d+L), L = code - code_ref (projector px); X = X0 + h*V",
+        "pixel_distance_model": "h = L*S/(pd_d+L), L = camera px from the pixel to its reference correspondent along theta",
+        "valid_fraction": summary.valid_fraction,
+        "residual_rms_mm": summary.residual_rms_mm,
+    });
+    let t = Instant::now();
+    cal.write(out)?;
+    summary.timings_s.write_s = t.elapsed().as_secs_f64();
+    summary.timings_s.total_s = t_all.elapsed().as_secs_f64();
+    let mut json_path = out.as_os_str().to_owned();
+    json_path.push(".json");
+    crate::io::write_json(Path::new(&json_path), &summary)?;
+    Ok((summary, cal))
+}
+
+/// Calibrates θ from two-axis plane codes and fits the pixel-distance form; stores both in `cal`.
+pub fn attach_theta(cal: &mut Calibration, planes: &[TwoAxisPlane], ref_plane: usize) {
+    let (w, h) = (cal.width, cal.height);
+    let maps = calibrate_theta(w, h, planes, ref_plane);
+    let heights: Vec<f32> = planes.iter().map(|p| p.height_mm).collect();
+    let dist: Vec<&[f32]> = maps.distance_px.iter().map(|d| d.as_slice()).collect();
+    // The pixel-distance fit on the CPU twin: L_k = distance, reference 0.
+    let raw = crate::cpu::calibrate::fit(cal.pixels(), &heights, ref_plane, &dist, None);
+    let pd = Calibration::from_raw(w, h, &raw, false);
+    cal.theta_rad = Some(maps.theta_rad);
+    cal.theta_reason = Some(maps.theta_reason);
+    cal.pd_d_px = Some(pd.d_px);
+    cal.pd_s_mm = Some(pd.s_mm);
+    cal.pd_residual_mm = Some(pd.residual_mm);
+    cal.pd_reason = Some(pd.reason);
+}
+
+/// θ statistics and the cost of an uncalibrated θ, for the summary.
+pub fn summarise_theta(cal: &Calibration, u_ref: &[f32], planes: &[(f64, &[f32])]) -> ThetaSummary {
+    let theta = cal.theta_rad.as_ref().expect("theta calibrated");
+    let tr = cal.theta_reason.as_ref().expect("theta calibrated");
+    let pr = cal.pd_reason.as_ref().expect("pd fitted");
+    let n = cal.pixels();
+    let valid: Vec<f64> = (0..n)
+        .filter(|&i| tr[i] == 0)
+        .map(|i| (theta[i] as f64).to_degrees())
+        .collect();
+    let m = valid.len().max(1) as f64;
+    let (pd_rms, _) = rms_max(
+        (0..n)
+            .filter(|&i| pr[i] == 0)
+            .map(|i| cal.pd_residual_mm.as_ref().expect("pd")[i]),
+    );
+    ThetaSummary {
+        valid_fraction: valid.len() as f64 / n.max(1) as f64,
+        theta_min_deg: valid.iter().copied().fold(f64::INFINITY, f64::min),
+        theta_mean_deg: valid.iter().sum::<f64>() / m,
+        theta_max_deg: valid.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        pd_valid_fraction: pr.iter().filter(|&&r| r == 0).count() as f64 / n.max(1) as f64,
+        pd_residual_rms_mm: pd_rms,
+        uncalibrated_cost: theta_cost(cal, u_ref, planes),
+    }
+}

@@ -1,0 +1,181 @@
+//! GPU host of the `calibrate` kernel (per-pixel least-squares fit of d, S and the exploding
+//! vectors), and the parameter block it shares with its CPU twin. Work goes in bands of whole
+//! rows whose largest binding (the per-plane X, Y input) fits [`GpuContext::max_binding_bytes`].
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{Error, Result};
+use crate::gpu::{dispatch_grid, GpuContext};
+use crate::shaders;
+
+/// Most planes one calibration may hold (the kernel's `heights` table).
+pub const MAX_PLANES: usize = 16;
+
+/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/calibrate.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct CalibrateParams {
+    pub band_pixels: u32,
+    pub planes: u32,
+    pub ref_plane: u32,
+    pub has_xyz: u32,
+    pub grid_width: u32,
+    pub min_planes: u32,
+    pub singular_ratio: f32,
+    pub _pad: u32,
+    /// h_k (mm) at `heights[k / 4][k % 4]`.
+    pub heights: [[f32; 4]; 4],
+}
+
+const _: () = assert!(
+    std::mem::size_of::<CalibrateParams>() == 96,
+    "WGSL Params is 96 bytes"
+);
+const _: () = assert!(std::mem::offset_of!(CalibrateParams, singular_ratio) == 24);
+const _: () = assert!(std::mem::offset_of!(CalibrateParams, heights) == 32);
+
+impl CalibrateParams {
+    /// Parameters for planes at `heights_mm` with the reference at `ref_plane`; band fields are
+    /// left for the caller.
+    pub fn new(heights_mm: &[f32], ref_plane: usize, has_xyz: bool) -> Self {
+        assert!(
+            heights_mm.len() <= MAX_PLANES,
+            "at most {MAX_PLANES} planes"
+        );
+        let mut p = CalibrateParams {
+            planes: heights_mm.len() as u32,
+            ref_plane: ref_plane as u32,
+            has_xyz: has_xyz as u32,
+            min_planes: 2,
+            // |b⊥|²/|b|²: the part of L not proportional to h. Noise-free planes give about
+            // (Δ(L/h)/(L/h))² ~ 1e-3 and more; below 1e-9 the fit is f32 round-off.
+            singular_ratio: 1e-9,
+            ..Zeroable::zeroed()
+        };
+        for (k, &h) in heights_mm.iter().enumerate() {
+            p.heights[k / 4][k % 4] = h;
+        }
+        p
+    }
+}
+
+/// The raw per-pixel outputs of the kernel (or its twin), as laid out in the shader.
+#[derive(Clone, Debug, Default)]
+pub struct RawFit {
+    /// (d (projector px), S (mm), code_ref (projector px), residual RMS (mm)).
+    pub fit: Vec<[f32; 4]>,
+    /// (X0_x, X0_y, V_x, V_y).
+    pub ev: Vec<[f32; 4]>,
+    /// reason | planes used << 8 | xyz reason << 16 | xyz planes << 24.
+    pub info: Vec<u32>,
+}
+
+/// Fits every pixel on the GPU. `codes[k]` is plane k's code map (projector px, NaN where the
+/// decode is invalid), `xy[k]` its known world X, Y interleaved (mm, NaN where unknown).
+/// Returns the raw outputs and the number of bands.
+pub fn fit(
+    ctx: &GpuContext,
+    pixels: usize,
+    width: usize,
+    heights_mm: &[f32],
+    ref_plane: usize,
+    codes: &[&[f32]],
+    xy: Option<&[&[f32]]>,
+) -> Result<(RawFit, u32)> {
+    let kernel = shaders::CALIBRATE;
+    let _guard = ctx.exclusive();
+    let pipeline = ctx.pipeline(&kernel)?;
+    let planes = codes.len() as u64;
+    let w = width.max(1) as u64;
+    let h = (pixels as u64).div_ceil(w);
+    // Bytes per pixel of the largest binding: the X, Y input (8 per plane), the output (16).
+    let per_px = (8 * planes).max(16);
+    let limit = ctx.max_binding_bytes();
+    if limit < per_px * w {
+        return Err(Error::param(
+            "calibration",
+            format!("one row of {planes} planes exceeds the {limit}-byte binding limit"),
+        ));
+    }
+    let max_rows = (limit / (per_px * w)).clamp(1, h.max(1));
+    let band_max = (max_rows * w) as usize;
+    let codes_buf = ctx.pooled_storage("gcls.calibrate.codes", planes * band_max as u64 * 4);
+    let xyz_len = if xy.is_some() {
+        planes * band_max as u64 * 8
+    } else {
+        4
+    };
+    let xyz_buf = ctx.pooled_storage("gcls.calibrate.xyz", xyz_len);
+    let fit_buf = ctx.pooled_storage("gcls.calibrate.fit", band_max as u64 * 16);
+    let ev_buf = ctx.pooled_storage("gcls.calibrate.ev", band_max as u64 * 16);
+    let info_buf = ctx.pooled_storage("gcls.calibrate.info", band_max as u64 * 4);
+    let base = CalibrateParams::new(heights_mm, ref_plane, xy.is_some());
+    let uniform = ctx.uniform("gcls.calibrate.params", &base);
+    let bind = ctx.bind(
+        "gcls.calibrate.bind",
+        &pipeline,
+        &[&uniform, &codes_buf, &xyz_buf, &fit_buf, &ev_buf, &info_buf],
+    );
+    let mut raw = RawFit {
+        fit: Vec::with_capacity(pixels),
+        ev: Vec::with_capacity(pixels),
+        info: Vec::with_capacity(pixels),
+    };
+    let mut bands = 0;
+    let mut lo = 0usize;
+    while lo < pixels {
+        let n = band_max.min(pixels - lo);
+        let (gx, gy) = dispatch_grid(n as u32, kernel.workgroup_size);
+        let mut params = base;
+        params.band_pixels = n as u32;
+        params.grid_width = gx * kernel.workgroup_size;
+        ctx.queue
+            .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
+        for (k, c) in codes.iter().enumerate() {
+            ctx.queue.write_buffer(
+                &codes_buf,
+                (k * n * 4) as u64,
+                bytemuck::cast_slice(&c[lo..lo + n]),
+            );
+        }
+        if let Some(xy) = xy {
+            for (k, c) in xy.iter().enumerate() {
+                ctx.queue.write_buffer(
+                    &xyz_buf,
+                    (k * n * 8) as u64,
+                    bytemuck::cast_slice(&c[2 * lo..2 * (lo + n)]),
+                );
+            }
+        }
+        let mut encoder = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("gcls.calibrate"),
+            });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("gcls.calibrate"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(gx, gy, 1);
+        }
+        ctx.queue.submit([encoder.finish()]);
+        let n64 = n as u64;
+        let out = ctx.read_back(
+            "calibrate readback",
+            &[
+                (&fit_buf, 16 * n64),
+                (&ev_buf, 16 * n64),
+                (&info_buf, 4 * n64),
+            ],
+        )?;
+        raw.fit.extend_from_slice(bytemuck::cast_slice(&out[0]));
+        raw.ev.extend_from_slice(bytemuck::cast_slice(&out[1]));
+        raw.info.extend_from_slice(bytemuck::cast_slice(&out[2]));
+        bands += 1;
+        lo += n;
+    }
+    Ok((raw, bands))
+}
