@@ -2,6 +2,7 @@
 //! the same stack in one run, with the Python peers (a vectorised numpy GCLS decoder and
 //! OpenCV's GrayCodePattern, `bench/peers.py`) when python3 is present.
 
+pub mod suite;
 pub mod synth;
 
 use std::fmt::Write as _;

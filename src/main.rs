@@ -154,10 +154,20 @@ enum Command {
         #[arg(short, long)]
         out: PathBuf,
     },
-    /// Benchmarks, GPU against CPU (and peers) in one run.
+    /// Benchmarks, GPU against CPU (and peers) in one run. Without a subcommand: all of them,
+    /// with plots, into a directory.
     Bench {
         #[command(subcommand)]
-        what: BenchWhat,
+        what: Option<BenchWhat>,
+        /// Small sizes (about a few minutes on 2 cores).
+        #[arg(long)]
+        quick: bool,
+        /// Also run the Python peers (numpy, OpenCV, Mitsuba 3, Embree) at one size.
+        #[arg(long)]
+        peers: bool,
+        /// Output directory of the whole suite.
+        #[arg(short, long, default_value = "gcls-bench")]
+        out: PathBuf,
     },
 }
 
@@ -457,12 +467,30 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench {
+            what: None,
+            quick,
+            peers,
+            out,
+        } => {
+            let gpu = open_device(cli.device)?;
+            let opts = gcls::bench::suite::SuiteOptions {
+                quick,
+                peers,
+                out: out.clone(),
+            };
+            let report = gcls::bench::suite::run(&opts, gpu.as_ref())?;
+            println!("{}", report.markdown());
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Bench {
             what:
-                BenchWhat::Height {
+                Some(BenchWhat::Height {
                     camera,
                     repeat,
                     out,
-                },
+                }),
+            ..
         } => {
             let gpu = open_device(cli.device)?;
             let report = gcls::measure::bench(camera.0, camera.1, repeat, gpu.as_ref())?;
@@ -473,7 +501,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench {
             what:
-                BenchWhat::Synth {
+                Some(BenchWhat::Synth {
                     camera,
                     quick,
                     no_cpu,
@@ -482,7 +510,8 @@ fn run(cli: Cli) -> Result<()> {
                     subdivisions,
                     export,
                     out,
-                },
+                }),
+            ..
         } => {
             let camera = if quick { (1024, 750) } else { camera };
             if let Some(dir) = export {
@@ -516,13 +545,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench {
             what:
-                BenchWhat::Decode {
+                Some(BenchWhat::Decode {
                     camera,
                     quick,
                     no_peers,
                     repeat,
                     out,
-                },
+                }),
+            ..
         } => {
             let gpu = open_device(cli.device)?;
             let camera = if quick { (1024, 750) } else { camera };
