@@ -115,6 +115,7 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
         cores: rayon::current_num_threads(),
         ..Default::default()
     };
+    super::synth::warm_up(gpu)?;
     for &mp in sizes {
         let (w, h) = size_for(mp);
         let x = (w * h) as f64 / 1e6;

@@ -187,8 +187,19 @@ fn run_peers(dir: &Path, budget_s: f64) -> Option<serde_json::Value> {
     }
 }
 
+/// Renders a tiny scene once, so that the timed runs do not include the driver's shader
+/// compilation (lavapipe compiles a pipeline at its first dispatch).
+pub fn warm_up(gpu: Option<&GpuContext>) -> Result<()> {
+    if let Some(ctx) = gpu {
+        let scene = bench_scene(64, 48, 1)?;
+        render_with_bvh(&scene, &Bvh::build(&scene.mesh), Some(ctx), &mut |_, _| {})?;
+    }
+    Ok(())
+}
+
 /// Runs the synthesis benchmark.
 pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<SynthBenchReport> {
+    warm_up(gpu)?;
     let mut meshes = Vec::new();
     let mut frames = 0;
     for &sub in &opts.subdivisions {
