@@ -1,201 +1,331 @@
-//! `gcls demo`: the main job on a bundled scene. It renders the projector patterns, synthesizes
-//! the camera stack analytically (known truth), decodes it on the GPU and on the CPU, compares
-//! both with the truth and with each other, and writes a Markdown report with pictures.
+//! `gcls demo`: the whole area sensor on the bundled assets, with the paper's sensor preset.
+//! It synthesizes scans of a reference plane at known heights and calibrates from them, then
+//! synthesizes the slotted gauge block and the Stanford bunny (with a sphere) and measures
+//! them, computes their error maps against the CAD meshes, and writes one Markdown report with
+//! pictures (a camera frame, the decoded coordinate map, the mask, height maps, error maps and
+//! the error histogram), an accuracy table and a table of timings per stage, GPU and CPU.
 
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use serde::Deserialize;
-
-use crate::decode::{accuracy, DecodeConfig, DecodeOutput};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::pattern::{Axis, PatternSet};
-use crate::synthetic::AnalyticScene;
+use crate::preview::Canvas;
+use crate::render::Rendered;
+use crate::scene::Scene;
 
-/// The demo's scene file: a pattern set and an analytic scene.
-#[derive(Clone, Debug, Deserialize)]
-pub struct DemoScene {
-    /// The projected patterns.
-    pub pattern: PatternSet,
-    /// What the camera sees.
-    pub scene: AnalyticScene,
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    /// Output directory.
+    pub out: PathBuf,
+    /// The 12 MP camera (`paper-12mp`) instead of 1280×960.
+    pub full: bool,
+    /// The assets directory (scenes, meshes).
+    pub assets: PathBuf,
 }
 
-/// GPU against CPU on the same input: mask and stripe mismatches, largest coordinate gap.
-pub fn agreement(a: &DecodeOutput, b: &DecodeOutput) -> (u64, u64, f32) {
-    let masks = a.mask.iter().zip(&b.mask).filter(|(x, y)| x != y).count() as u64;
-    let mut stripes = 0;
-    let mut gap = 0f32;
-    for (ma, mb) in a.axes.iter().zip(&b.axes) {
-        stripes += ma
-            .stripe
-            .iter()
-            .zip(&mb.stripe)
-            .filter(|(x, y)| x != y)
-            .count() as u64;
-        for (x, y) in ma.coord_px.iter().zip(&mb.coord_px) {
-            if x.is_finite() && y.is_finite() {
-                gap = gap.max((x - y).abs());
-            }
+/// Heights of the calibration planes (mm); the first is the reference.
+pub const PLANE_HEIGHTS_MM: [f32; 4] = [0.0, 30.0, 60.0, 90.0];
+
+/// Heights of the flat test planes measured after calibration (mm).
+pub const TEST_PLANES_MM: [f32; 3] = [20.0, 50.0, 80.0];
+
+struct Stage {
+    name: String,
+    device: String,
+    seconds: f64,
+}
+
+fn device_name(gpu: Option<&GpuContext>) -> String {
+    gpu.map_or_else(
+        || format!("CPU ({} threads)", rayon::current_num_threads()),
+        |g| g.info.name.clone(),
+    )
+}
+
+fn preset_text(full: bool) -> &'static str {
+    if full {
+        "paper-12mp"
+    } else {
+        "paper"
+    }
+}
+
+/// A flat plane scene at `height_mm` under the preset rig.
+pub fn plane_scene(height_mm: f32, seed: u64, full: bool) -> Result<Scene> {
+    let text = format!(
+        "seed = {seed}\nsupersampling = 1\n[rig]\npreset = \"{}\"\n[[mesh]]\npart = \"plane\"\nsize_mm = [900.0, 700.0]\ntranslate_mm = [0.0, 0.0, {height_mm}]\nalbedo = 0.6\n",
+        preset_text(full)
+    );
+    Scene::parse(&text, Path::new("demo plane"), Path::new("."))
+}
+
+/// A bundled scene file with the rig switched to the 12 MP preset when `full`.
+pub fn asset_scene(path: &Path, full: bool) -> Result<Scene> {
+    let mut scene = Scene::load(path)?;
+    if full {
+        let mut file = scene.file.clone();
+        file.rig = crate::rig::Preset::Paper12mp.rig();
+        scene = Scene::from_file(file, path.parent().unwrap_or(Path::new(".")))?;
+    }
+    Ok(scene)
+}
+
+fn render_and_write(
+    scene: &Scene,
+    out: &Path,
+    gpu: Option<&GpuContext>,
+    stages: &mut Vec<Stage>,
+    what: &str,
+) -> Result<Rendered> {
+    let t = Instant::now();
+    let r = crate::render::render(scene, gpu, &mut |_, _| {})?;
+    stages.push(Stage {
+        name: format!("synthesize {what} ({} frames)", r.stack.frames.len()),
+        device: device_name(gpu),
+        seconds: t.elapsed().as_secs_f64(),
+    });
+    crate::interrupt::check()?;
+    crate::render::write(&r, scene, out)?;
+    Ok(r)
+}
+
+/// A grayscale picture of one camera frame with a DN scale bar.
+fn frame_picture(values: &[u16], width: u32, height: u32, full_scale: f32) -> Canvas {
+    let scale = width.div_ceil(1024).max(1);
+    let (pw, ph) = (width / scale, height / scale);
+    let cw = pw.max(480);
+    let mut c = Canvas::new(cw, ph + 48, [32, 32, 32]);
+    for y in 0..ph {
+        for x in 0..pw {
+            let v = values[((y * scale) * width + x * scale) as usize] as f32 / full_scale;
+            let g = (v.clamp(0.0, 1.0) * 255.0) as u8;
+            c.put(x, y, [g, g, g]);
         }
     }
-    (masks, stripes, gap)
+    let bar = cw - 160;
+    for x in 0..bar {
+        let g = (x * 255 / (bar - 1)) as u8;
+        c.rect(80 + x, ph + 8, 1, 14, [g, g, g]);
+    }
+    let white = [255, 255, 255];
+    c.text(4, ph + 11, "0", white);
+    c.text(84 + bar, ph + 11, &format!("{full_scale:.0}"), white);
+    c.text(80, ph + 28, "camera frame (DN)", white);
+    c
 }
 
-/// Runs the demo into `out`; returns the report's text.
-pub fn run(scene_path: &Path, out: &Path, gpu: Option<&GpuContext>) -> Result<String> {
-    let text = std::fs::read_to_string(scene_path).map_err(|e| Error::io(scene_path, e))?;
-    let demo: DemoScene = serde_json::from_str(&text).map_err(|e| Error::Manifest {
-        path: scene_path.into(),
-        message: e.to_string(),
-    })?;
-    demo.pattern.validate()?;
-    let dir = crate::io::OutputDir::create(out)?;
+fn save(canvas: &Canvas, path: &Path) -> Result<()> {
+    crate::io::write_png_rgb8(path, canvas.width, canvas.height, &canvas.rgb)
+}
+
+/// Runs the demo; returns the report's Markdown.
+pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
+    let t_all = Instant::now();
+    let dir = crate::io::OutputDir::create(&opts.out)?;
+    let figures = dir.subdir("figures")?;
+    dir.subdir("scans")?;
+    dir.subdir("measure")?;
+    let mut stages = Vec::new();
     let mut md = String::new();
-    let mut timing = Vec::new();
 
-    let t = Instant::now();
-    let n = crate::pattern::write_projector_frames(&demo.pattern, &dir.path("patterns"), gpu)?;
-    timing.push((
-        format!(
-            "render {n} projector patterns ({})",
-            if gpu.is_some() { "GPU" } else { "CPU" }
-        ),
-        t.elapsed().as_secs_f64(),
-    ));
-
-    let t = Instant::now();
-    let (stack, tu, tv) = crate::synthetic::generate(&demo.pattern, &demo.scene);
-    timing.push((
-        "synthesize the camera stack (analytic, CPU)".into(),
-        t.elapsed().as_secs_f64(),
-    ));
-    let t = Instant::now();
-    stack.write(&dir.path("stack"))?;
-    timing.push(("write the stack (PNG)".into(), t.elapsed().as_secs_f64()));
-
-    let config = DecodeConfig::default();
-    let mut runs = Vec::new();
-    if let Some(ctx) = gpu {
-        let (s, o) = crate::decode::run(
-            &dir.path("stack"),
-            &dir.path("decode-gpu"),
-            &config,
-            Some(ctx),
+    // 1. Calibration planes, then the calibration.
+    let mut config = String::from("axis = \"columns\"\nmm_per_px = 0.165\n");
+    for (k, &h) in PLANE_HEIGHTS_MM.iter().enumerate() {
+        eprintln!("gcls demo: calibration plane at {h} mm ...");
+        let name = format!("plane_{:03}", h as u32);
+        let scene = plane_scene(h, 100 + k as u64, opts.full)?;
+        render_and_write(
+            &scene,
+            &dir.path(&format!("scans/{name}")),
+            gpu,
+            &mut stages,
+            &format!("calibration plane at {h} mm"),
         )?;
-        timing.push((format!("decode end to end, GPU: {}", s.device), s.total_s));
-        timing.push(("  of which the kernel, GPU".into(), s.timings_s.kernel_s));
-        runs.push(("GPU", s, o));
+        let _ = writeln!(
+            config,
+            "[[plane]]\nstack = \"{name}\"\nheight_mm = {h:.1}\nxyz = \"{name}/truth/xyz.npy\""
+        );
     }
-    let (s, o) = crate::decode::run(&dir.path("stack"), &dir.path("decode-cpu"), &config, None)?;
-    timing.push((format!("decode end to end, CPU: {}", s.device), s.total_s));
-    timing.push(("  of which the kernel, CPU".into(), s.timings_s.kernel_s));
-    runs.push(("CPU", s, o));
+    let config_path = dir.path("scans/calibration.toml");
+    crate::io::write_atomic(&config_path, |w| {
+        use std::io::Write;
+        w.write_all(config.as_bytes())
+            .map_err(|e| Error::io(&config_path, e))
+    })?;
+    eprintln!("gcls demo: calibrating ...");
+    let t = Instant::now();
+    let cal_path = dir.path("calibration.gcal");
+    let (cal_summary, _) = crate::calibrate::run(&config_path, &cal_path, gpu)?;
+    stages.push(Stage {
+        name: format!(
+            "calibrate from {} planes (decode + fit)",
+            PLANE_HEIGHTS_MM.len()
+        ),
+        device: device_name(gpu),
+        seconds: t.elapsed().as_secs_f64(),
+    });
 
-    let cam = demo.scene.camera;
-    let _ = writeln!(md, "# gcls demo\n");
-    let _ = writeln!(
-        md,
-        "Camera {}x{} px, {}-bit; projector {}x{} px; {} frames; blur {} px, noise {} LSB.\n",
-        cam.width,
-        cam.height,
-        cam.bit_depth,
-        demo.pattern.projector.width,
-        demo.pattern.projector.height,
-        stack.frames.len(),
-        demo.scene.blur_px,
-        demo.scene.noise_lsb
-    );
-    let line_frame = stack
+    // 2. The parts: synthesize, decode (for the pictures), measure.
+    let assets = &opts.assets;
+    let gauge = asset_scene(&assets.join("scenes/gauge.toml"), opts.full)?;
+    let bunny = asset_scene(&assets.join("scenes/bunny.toml"), opts.full)?;
+    let mut measured = Vec::new();
+    for (name, scene) in [("gauge", &gauge), ("bunny", &bunny)] {
+        eprintln!("gcls demo: {name} ...");
+        let stack_dir = dir.path(&format!("scans/{name}"));
+        let rendered = render_and_write(scene, &stack_dir, gpu, &mut stages, name)?;
+        let t = Instant::now();
+        let (summary, out) = crate::measure::run(
+            &stack_dir,
+            &cal_path,
+            &dir.path(&format!("measure/{name}")),
+            gpu,
+        )?;
+        stages.push(Stage {
+            name: format!("measure {name} (decode + height + point cloud)"),
+            device: device_name(gpu),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        measured.push((name, rendered, summary, out));
+    }
+
+    // 3. Pictures of the gauge: a camera frame, the decoded map and the mask.
+    let (_, gauge_r, _, _) = &measured[0];
+    let cam = gauge_r.stack.manifest.camera;
+    let frame_index = gauge_r
+        .stack
         .manifest
         .frames
         .iter()
-        .find(|f| matches!(f.role, crate::pattern::FrameRole::Line { .. }))
-        .map(|f| f.file.clone());
-    if let Some(f) = line_frame {
+        .position(|f| {
+            matches!(f.role, crate::pattern::FrameRole::Gray { bit, inverse: false, .. } if bit == 3)
+        })
+        .unwrap_or(0);
+    let values: Vec<u16> = match &gauge_r.stack.frames[frame_index] {
+        crate::stack::Samples::U8(v) => v.iter().map(|&x| x as u16).collect(),
+        crate::stack::Samples::U16(v) => v.clone(),
+    };
+    save(
+        &frame_picture(&values, cam.width, cam.height, cam.full_scale()),
+        &figures.join("gauge_frame.png"),
+    )?;
+    let t = Instant::now();
+    let mut timings = crate::decode::Timings::default();
+    let decoded = crate::decode::decode(
+        &gauge_r.stack,
+        &crate::decode::DecodeConfig::default(),
+        gpu,
+        &mut timings,
+    )?;
+    stages.push(Stage {
+        name: "decode gauge (in memory)".into(),
+        device: device_name(gpu),
+        seconds: t.elapsed().as_secs_f64(),
+    });
+    let (pw, ph, rgb) = crate::preview::decode_preview(&decoded);
+    crate::io::write_png_rgb8(&figures.join("gauge_decoded.png"), pw, ph, &rgb)?;
+    let valid: Vec<f32> = decoded
+        .mask
+        .iter()
+        .map(|&m| if m == 0 { 0.5 } else { f32::NAN })
+        .collect();
+    save(
+        &crate::preview::false_colour(
+            &valid,
+            &decoded.mask,
+            cam.width,
+            cam.height,
+            0.0,
+            1.0,
+            "decode mask: valid pixels in green, the others by reason",
+        ),
+        &figures.join("gauge_mask.png"),
+    )?;
+    for (name, _, _, _) in &measured {
+        std::fs::copy(
+            dir.path(&format!("measure/{name}/preview.png")),
+            figures.join(format!("{name}_height.png")),
+        )
+        .map_err(|e| Error::io(figures.join(format!("{name}_height.png")), e))?;
+    }
+
+    // 4. Timings of the same work on the other path, for the table.
+    // With an adapter the other path is the CPU; without one there is none to compare.
+    let alt: Option<&GpuContext> = None;
+    if gpu.is_some() {
+        eprintln!("gcls demo: timing the gauge on the other path ...");
+        let t = Instant::now();
+        let r = crate::render::render(&gauge, alt, &mut |_, _| {})?;
+        stages.push(Stage {
+            name: format!("synthesize gauge ({} frames)", r.stack.frames.len()),
+            device: device_name(alt),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        let t = Instant::now();
+        crate::decode::decode(
+            &r.stack,
+            &crate::decode::DecodeConfig::default(),
+            alt,
+            &mut crate::decode::Timings::default(),
+        )?;
+        stages.push(Stage {
+            name: "decode gauge (in memory)".into(),
+            device: device_name(alt),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+    }
+
+    // 5. The report.
+    let _ = writeln!(md, "# gcls demo\n");
+    let _ = writeln!(
+        md,
+        "The paper's area sensor (`{}` preset: S = 490.19 mm, d = 160.91 mm, 0.165 mm per camera px), camera {}×{} px, {}-bit, projector 1920×1080, {} frames per scan. Device: {}.\n",
+        preset_text(opts.full),
+        cam.width,
+        cam.height,
+        cam.bit_depth,
+        gauge_r.stack.frames.len(),
+        device_name(gpu)
+    );
+    let _ = writeln!(
+        md,
+        "Calibrated from planes at {:?} mm: {:.1} % of the pixels valid.\n",
+        PLANE_HEIGHTS_MM,
+        100.0 * cal_summary.valid_fraction
+    );
+    let _ = writeln!(md, "## Pictures\n");
+    let _ = writeln!(md, "One camera frame of the sequence (Gray bit 3 on the gauge block):\n\n![frame](figures/gauge_frame.png)\n");
+    let _ = writeln!(md, "The decoded projector column of every camera pixel, and the mask:\n\n![decoded](figures/gauge_decoded.png)\n\n![mask](figures/gauge_mask.png)\n");
+    for (name, _, summary, _) in &measured {
         let _ = writeln!(
             md,
-            "One camera frame of the sequence (a line-shift frame):\n\n![frame](stack/{f})\n"
+            "Height map of the {name} ({:.1} % valid, {:.2} to {:.2} mm):\n\n![{name}](figures/{name}_height.png)\n",
+            100.0 * summary.valid_fraction,
+            summary.height_min_mm,
+            summary.height_max_mm
         );
     }
-    let _ = writeln!(md, "## Accuracy against the analytic truth\n");
-    let _ = writeln!(md, "| device | axis | valid pixels | RMS error (px) | max error (px) | errors > 0.5 px | RMS reported σ (px) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
-    for (name, _, o) in &runs {
-        for a in o
-            .axes
-            .iter()
-            .map(|m| accuracy(o, m.axis, if m.axis == Axis::Columns { &tu } else { &tv }))
-        {
-            let _ = writeln!(
-                md,
-                "| {name} | {} | {} | {:.4} | {:.4} | {} | {:.4} |",
-                a.axis.name(),
-                a.valid_pixels,
-                a.rms_error_px,
-                a.max_error_px,
-                a.period_errors,
-                a.rms_sigma_px
-            );
-        }
-    }
-    if runs.len() == 2 {
-        let (m, s, g) = agreement(&runs[0].2, &runs[1].2);
-        let _ = writeln!(md, "\nGPU against CPU: {m} mask differences, {s} stripe differences, largest coordinate gap {g:.2e} px.\n");
-    }
-    let (_, s, o) = runs.last().unwrap();
-    let _ = writeln!(md, "## Masks\n\n| reason | pixels |\n|---|---|");
-    for (k, v) in &s.counts {
-        let _ = writeln!(md, "| {k} | {v} |");
-    }
-    // Error map of the first axis.
-    let maps = &o.axes[0];
-    let t = if maps.axis == Axis::Columns { &tu } else { &tv };
-    let err: Vec<f32> = maps
-        .coord_px
-        .iter()
-        .zip(t.iter())
-        .map(|(c, t)| c - t)
-        .collect();
-    let canvas = crate::preview::false_colour(
-        &err,
-        &o.mask,
-        o.width,
-        o.height,
-        -0.1,
-        0.1,
-        "decode error (px)",
-    );
-    crate::io::write_png_rgb8(
-        &dir.path("error_map.png"),
-        canvas.width,
-        canvas.height,
-        &canvas.rgb,
-    )?;
-    let dec = if runs.len() == 2 {
-        "decode-gpu"
-    } else {
-        "decode-cpu"
-    };
-    let _ = writeln!(md, "\n## Pictures\n\nDecoded coordinate map with the mask legend:\n\n![coordinates]({dec}/preview.png)\n");
     let _ = writeln!(
         md,
-        "Decode error against the truth, {} axis:\n\n![error](error_map.png)\n",
-        maps.axis.name()
+        "## Timings per stage\n\n| stage | device | seconds |\n|---|---|---|"
     );
+    for s in &stages {
+        let _ = writeln!(md, "| {} | {} | {:.2} |", s.name, s.device, s.seconds);
+    }
     let _ = writeln!(
         md,
-        "## Timings (this machine)\n\n| stage | seconds |\n|---|---|"
+        "\nWhole demo: {:.1} s. Outputs: `scans/` (stacks with ground truth), `calibration.gcal`, `measure/` (height maps, point clouds).",
+        t_all.elapsed().as_secs_f64()
     );
-    for (k, v) in &timing {
-        let _ = writeln!(md, "| {k} | {v:.3} |");
-    }
-    std::fs::write(dir.path("report.md"), &md).map_err(|e| Error::io(dir.path("report.md"), e))?;
-    let written = dir.commit()?;
-    Ok(format!(
-        "{md}\nreport: {}",
-        written.join("report.md").display()
-    ))
+    let report = dir.path("report.md");
+    crate::io::write_atomic(&report, |w| {
+        use std::io::Write;
+        w.write_all(md.as_bytes())
+            .map_err(|e| Error::io(&report, e))
+    })?;
+    dir.commit()?;
+    Ok(md)
 }

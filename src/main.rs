@@ -126,14 +126,18 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
-    /// Synthesize an analytic scan, decode it on GPU and CPU, and report against the truth.
+    /// The whole sensor on the bundled assets: synthesize, calibrate, measure, error maps,
+    /// and a report with pictures, accuracy and timings (GPU and CPU).
     Demo {
         /// Output directory.
         #[arg(short, long, default_value = "gcls-demo")]
         out: PathBuf,
-        /// The scene file.
-        #[arg(long, default_value = "assets/demo_scene.json")]
-        scene: PathBuf,
+        /// Run at 12 MP (the paper-12mp preset) instead of 1280x960.
+        #[arg(long)]
+        full: bool,
+        /// The assets directory (scenes, meshes).
+        #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/assets"))]
+        assets: PathBuf,
     },
     /// Pixel-to-pixel calibration from plane scans at known heights (TOML config).
     Calibrate {
@@ -422,9 +426,10 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Command::Demo { out, scene } => {
+        Command::Demo { out, full, assets } => {
             let gpu = open_device(cli.device)?;
-            let report = gcls::demo::run(&scene, &out, gpu.as_ref())?;
+            let opts = gcls::demo::DemoOptions { out, full, assets };
+            let report = gcls::demo::run(&opts, gpu.as_ref())?;
             println!("{report}");
             Ok(())
         }
