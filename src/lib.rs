@@ -9,6 +9,7 @@
 //! Scans are synthesized ([`render`]) from scenes ([`scene`]) of triangle meshes ([`mesh`])
 //! traced through a bounding-volume hierarchy ([`bvh`]) by a camera and projector ([`rig`]).
 
+pub mod accuracy;
 pub mod bench;
 pub mod bvh;
 pub mod calibrate;
@@ -16,6 +17,7 @@ pub mod cpu;
 pub mod decode;
 pub mod demo;
 pub mod error;
+pub mod errormap;
 pub mod gpu;
 pub mod interrupt;
 pub mod io;

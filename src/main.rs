@@ -158,6 +158,42 @@ enum Command {
         #[arg(short, long)]
         out: PathBuf,
     },
+    /// Error map: signed distance of every measured point to the nominal mesh.
+    Errormap {
+        /// A PLY point cloud (world mm), or a `gcls measure` output directory (per-pixel map).
+        points: PathBuf,
+        /// The nominal mesh: a scene file (.toml, all meshes merged) or a Wavefront OBJ (.obj).
+        #[arg(long)]
+        mesh: PathBuf,
+        /// Output directory.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Half range of the colour bar and histogram (mm). Default: the 99th percentile of
+        /// |error|, rounded up to 1, 2 or 5 x 10^k.
+        #[arg(long)]
+        range: Option<f64>,
+    },
+    /// Accuracy study on synthesized scans of the paper's rig: planes, a sphere, the gauge.
+    Accuracy {
+        /// Camera WIDTHxHEIGHT (px), a centred crop of the paper's 1280x960 camera.
+        #[arg(long, default_value = "1280x960", value_parser = parse_size)]
+        camera: (u32, u32),
+        /// Samples per pixel along each axis.
+        #[arg(long, default_value_t = 1)]
+        supersampling: u32,
+        /// The small configuration of tests/accuracy.rs (320x240, 3 calibration planes).
+        #[arg(long)]
+        quick: bool,
+        /// Only the nominal rig (no distorted, rolled case).
+        #[arg(long)]
+        nominal_only: bool,
+        /// Base noise seed.
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Where to write the report JSON (the Markdown table goes beside it as .md).
+        #[arg(short, long, default_value = "accuracy.json")]
+        out: PathBuf,
+    },
     /// Benchmarks, GPU against CPU (and peers) in one run. Without a subcommand: all of them,
     /// with plots, into a directory.
     Bench {
@@ -469,6 +505,64 @@ fn run(cli: Cli) -> Result<()> {
                 s.timings_s.total_s,
                 out.display()
             );
+            Ok(())
+        }
+        Command::Errormap {
+            points,
+            mesh,
+            out,
+            range,
+        } => {
+            let opts = gcls::errormap::ErrorMapOptions { range_mm: range };
+            let s = gcls::errormap::run(&points, &mesh, &out, &opts)?;
+            let p = |n: &str| s.stats.abs_percentile(n).unwrap_or(f64::NAN) * 1e3;
+            println!(
+                "{} points vs {} triangles: bias {:+.2} um, std {:.2} um, RMS {:.2} um, max |e| {:.2} um, |e| p95 {:.2} um, p99 {:.2} um, {:.3} s -> {}",
+                s.stats.count,
+                s.triangles,
+                s.stats.mean_mm * 1e3,
+                s.stats.std_mm * 1e3,
+                s.stats.rms_mm * 1e3,
+                s.stats.max_abs_mm * 1e3,
+                p("p95"),
+                p("p99"),
+                s.timings_s.total_s,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Accuracy {
+            camera,
+            supersampling,
+            quick,
+            nominal_only,
+            seed,
+            out,
+        } => {
+            let mut opts = if quick {
+                gcls::accuracy::AccuracyOptions::quick()
+            } else {
+                let mut o = gcls::accuracy::AccuracyOptions::paper();
+                (o.width, o.height) = camera;
+                o.supersampling = supersampling;
+                o
+            };
+            if nominal_only {
+                opts.cases.truncate(1);
+            }
+            opts.seed = seed;
+            opts.verbose = true;
+            let gpu = open_device(cli.device)?;
+            let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
+            gcls::io::write_json(&out, &report)?;
+            let table = report.table();
+            let md = out.with_extension("md");
+            gcls::io::write_atomic(&md, |w| {
+                use std::io::Write;
+                w.write_all(table.as_bytes()).map_err(|e| Error::io(&md, e))
+            })?;
+            println!("{table}");
+            println!("wrote {} and {}", out.display(), md.display());
             Ok(())
         }
         Command::Bench {

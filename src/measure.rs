@@ -9,7 +9,8 @@
 //!
 //! `gcls measure` writes `height.tiff` / `height.npy` (f32 mm, NaN where masked), `height.png`
 //! (16-bit: 0 masked, else `h = offset_mm + (value − 1)·scale_mm`, both in `summary.json`),
-//! `mask.png`, `points.ply` (binary little-endian; x, y, z float mm, intensity float = the
+//! `mask.png`, `xyz.npy` (H×W×3 f32 world mm, NaN where no point; with exploding vectors),
+//! `points.ply` (binary little-endian; x, y, z float mm, intensity float = the
 //! white frame in LSB; without exploding vectors x, y are camera pixel centres in px, as its
 //! header comment says), `preview.png` and `summary.json`.
 
@@ -335,6 +336,20 @@ pub fn run(
     write_png_gray16(&dir.path("height.png"), w, h, &png)?;
     write_png_gray8(&dir.path("mask.png"), w, h, &out.mask)?;
     write_ply(&dir.path("points.ply"), &points, units)?;
+    if let Some(xyz) = &out.xyz_mm {
+        // The pixel grid of the point cloud (gcls errormap reads it): H×W×3, NaN where no point.
+        let grid: Vec<f32> = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|i| {
+                if out.mask[i] == 0 && xyz[3 * i].is_finite() && xyz[3 * i + 1].is_finite() {
+                    [xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2]]
+                } else {
+                    [f32::NAN; 3]
+                }
+            })
+            .collect();
+        write_npy_nd(&dir.path("xyz.npy"), &[h as u64, w as u64, 3], &grid)?;
+    }
     let c = crate::preview::false_colour_with(
         &out.height_mm,
         &out.mask,
