@@ -73,6 +73,10 @@ pub struct AccuracyOptions {
     pub land_mm: f32,
     /// Print a line per scan to stderr.
     pub verbose: bool,
+    /// Keep each case's calibration (`calibration_<case>.gcal`) and its gauge and sphere stacks
+    /// (`gauge_<case>/`, `sphere_<case>/`, with truth) in this directory.
+    #[serde(skip)]
+    pub save_dir: Option<std::path::PathBuf>,
 }
 
 impl AccuracyOptions {
@@ -104,6 +108,7 @@ impl AccuracyOptions {
             margin_mm: 1.5,
             land_mm: 4.0,
             verbose: false,
+            save_dir: None,
         }
     }
 
@@ -456,11 +461,33 @@ fn plane_mesh(z: f64, albedo: f32) -> String {
     )
 }
 
-fn scan(text: &str, what: &str, verbose: bool, gpu: Option<&GpuContext>) -> Result<Scan> {
+fn scan(
+    text: &str,
+    what: &str,
+    verbose: bool,
+    gpu: Option<&GpuContext>,
+    save: Option<std::path::PathBuf>,
+) -> Result<Scan> {
     let t = Instant::now();
     let scene = Scene::parse(text, Path::new("accuracy-study.toml"), Path::new("."))?;
     let rendered = crate::render::render(&scene, gpu, &mut |_, _| {})?;
     crate::interrupt::check()?;
+    if let Some(dir) = save {
+        crate::render::write(&rendered, &scene, &dir)?;
+        // The scene beside its stack, so `gcls errormap --mesh` can read the nominal mesh.
+        let toml_path = dir.join("scene.toml");
+        let text = toml::to_string(&scene.file).map_err(|e| {
+            Error::param(
+                "scene",
+                format!("cannot write {}: {e}", toml_path.display()),
+            )
+        })?;
+        crate::io::write_atomic(&toml_path, |w| {
+            use std::io::Write;
+            w.write_all(text.as_bytes())
+                .map_err(|e| Error::io(&toml_path, e))
+        })?;
+    }
     let dec = crate::decode::decode(
         &rendered.stack,
         &DecodeConfig::default(),
@@ -522,6 +549,7 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
                     &format!("calibration plane {h} mm"),
                     opts.verbose,
                     gpu,
+                    None,
                 )
             })
             .collect::<Result<_>>()?;
@@ -544,6 +572,9 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
         let ref_plane = heights.iter().position(|&h| h == 0.0).expect("checked");
         let (mut cal, _) = fit_planes(w, h, &fit, ref_plane, gpu)?;
         cal.axis = Some(Axis::Columns);
+        if let Some(dir) = &opts.save_dir {
+            cal.write(&dir.join(format!("calibration_{ci}.gcal")))?;
+        }
         drop(cal_scans);
         let (res, _, _) = mean_std(
             (0..n)
@@ -568,6 +599,7 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
                 &format!("plane {ph} mm"),
                 opts.verbose,
                 gpu,
+                None,
             )?;
             let m = measure(&s)?;
             let t = &s.rendered.truth;
@@ -602,7 +634,15 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
                 opts.sphere_subdivisions
             );
             let sc_text = text(&meshes, next_seed());
-            let s = scan(&sc_text, "sphere", opts.verbose, gpu)?;
+            let s = scan(
+                &sc_text,
+                "sphere",
+                opts.verbose,
+                gpu,
+                opts.save_dir
+                    .as_ref()
+                    .map(|d| d.join(format!("sphere_{ci}"))),
+            )?;
             let m = measure(&s)?;
             let t = &s.rendered.truth;
             let xyz = m.xyz_mm.as_ref().expect("exploding vectors");
@@ -648,7 +688,15 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
                 "{}[[mesh]]\npart = \"gauge\"\nalbedo = 0.8\n",
                 plane_mesh(0.0, 0.5)
             );
-            let s = scan(&text(&meshes, next_seed()), "gauge", opts.verbose, gpu)?;
+            let s = scan(
+                &text(&meshes, next_seed()),
+                "gauge",
+                opts.verbose,
+                gpu,
+                opts.save_dir
+                    .as_ref()
+                    .map(|d| d.join(format!("gauge_{ci}"))),
+            )?;
             let m = measure(&s)?;
             let t = &s.rendered.truth;
             let top = g.size_mm[2] as f64;

@@ -1,9 +1,10 @@
 //! `gcls demo`: the whole area sensor on the bundled assets, with the paper's sensor preset.
-//! It synthesizes scans of a reference plane at known heights and calibrates from them, then
-//! synthesizes the slotted gauge block and the Stanford bunny (with a sphere) and measures
-//! them, computes their error maps against the CAD meshes, and writes one Markdown report with
-//! pictures (a camera frame, the decoded coordinate map, the mask, height maps, error maps and
-//! the error histogram), an accuracy table and a table of timings per stage, GPU and CPU.
+//! It runs the accuracy study of the nominal rig ([`crate::accuracy`]: scans of a reference
+//! plane at 0/30/60/90 mm, calibration, flat planes at 20/50/80 mm, a sphere, the slotted gauge
+//! block), synthesizes the Stanford bunny, measures the gauge and the bunny with the study's
+//! calibration, computes their error maps against the CAD meshes, and writes one Markdown
+//! report with pictures (a camera frame, the decoded coordinate map, the mask, height maps,
+//! error maps and histograms), the accuracy table and timings per stage, GPU and CPU.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -26,12 +27,6 @@ pub struct DemoOptions {
     pub assets: PathBuf,
 }
 
-/// Heights of the calibration planes (mm); the first is the reference.
-pub const PLANE_HEIGHTS_MM: [f32; 4] = [0.0, 30.0, 60.0, 90.0];
-
-/// Heights of the flat test planes measured after calibration (mm).
-pub const TEST_PLANES_MM: [f32; 3] = [20.0, 50.0, 80.0];
-
 struct Stage {
     name: String,
     device: String,
@@ -43,23 +38,6 @@ fn device_name(gpu: Option<&GpuContext>) -> String {
         || format!("CPU ({} threads)", rayon::current_num_threads()),
         |g| g.info.name.clone(),
     )
-}
-
-fn preset_text(full: bool) -> &'static str {
-    if full {
-        "paper-12mp"
-    } else {
-        "paper"
-    }
-}
-
-/// A flat plane scene at `height_mm` under the preset rig.
-pub fn plane_scene(height_mm: f32, seed: u64, full: bool) -> Result<Scene> {
-    let text = format!(
-        "seed = {seed}\nsupersampling = 1\n[rig]\npreset = \"{}\"\n[[mesh]]\npart = \"plane\"\nsize_mm = [900.0, 700.0]\ntranslate_mm = [0.0, 0.0, {height_mm}]\nalbedo = 0.6\n",
-        preset_text(full)
-    );
-    Scene::parse(&text, Path::new("demo plane"), Path::new("."))
 }
 
 /// A bundled scene file with the rig switched to the 12 MP preset when `full`.
@@ -121,82 +99,100 @@ fn save(canvas: &Canvas, path: &Path) -> Result<()> {
     crate::io::write_png_rgb8(path, canvas.width, canvas.height, &canvas.rgb)
 }
 
+fn errormap_into(
+    measure_dir: &Path,
+    mesh: &Path,
+    out: &Path,
+    stages: &mut Vec<Stage>,
+    name: &str,
+) -> Result<crate::errormap::ErrorMapSummary> {
+    let t = Instant::now();
+    let e = crate::errormap::run(
+        measure_dir,
+        mesh,
+        out,
+        &crate::errormap::ErrorMapOptions::default(),
+    )?;
+    stages.push(Stage {
+        name: format!(
+            "error map of the {name} ({} points, BVH closest point)",
+            e.stats.count
+        ),
+        device: device_name(None),
+        seconds: t.elapsed().as_secs_f64(),
+    });
+    Ok(e)
+}
+
 /// Runs the demo; returns the report's Markdown.
 pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
     let t_all = Instant::now();
     let dir = crate::io::OutputDir::create(&opts.out)?;
     let figures = dir.subdir("figures")?;
-    dir.subdir("scans")?;
+    let scans = dir.subdir("scans")?;
     dir.subdir("measure")?;
+    dir.subdir("errormap")?;
     let mut stages = Vec::new();
     let mut md = String::new();
 
-    // 1. Calibration planes, then the calibration.
-    let mut config = String::from("axis = \"columns\"\nmm_per_px = 0.165\n");
-    for (k, &h) in PLANE_HEIGHTS_MM.iter().enumerate() {
-        eprintln!("gcls demo: calibration plane at {h} mm ...");
-        let name = format!("plane_{:03}", h as u32);
-        let scene = plane_scene(h, 100 + k as u64, opts.full)?;
-        render_and_write(
-            &scene,
-            &dir.path(&format!("scans/{name}")),
-            gpu,
-            &mut stages,
-            &format!("calibration plane at {h} mm"),
-        )?;
-        let _ = writeln!(
-            config,
-            "[[plane]]\nstack = \"{name}\"\nheight_mm = {h:.1}\nxyz = \"{name}/truth/xyz.npy\""
-        );
+    // 1. The accuracy study of the nominal rig: calibration planes at 0/30/60/90 mm, flat planes
+    //    at 20/50/80 mm, a sphere and the gauge block; it keeps the calibration and the gauge.
+    let mut study = crate::accuracy::AccuracyOptions::paper();
+    study.cases.truncate(1);
+    study.verbose = true;
+    study.save_dir = Some(scans.clone());
+    if opts.full {
+        (study.width, study.height) = (4096, 3000);
     }
-    let config_path = dir.path("scans/calibration.toml");
-    crate::io::write_atomic(&config_path, |w| {
-        use std::io::Write;
-        w.write_all(config.as_bytes())
-            .map_err(|e| Error::io(&config_path, e))
-    })?;
-    eprintln!("gcls demo: calibrating ...");
+    eprintln!("gcls demo: calibration and accuracy scans ...");
     let t = Instant::now();
-    let cal_path = dir.path("calibration.gcal");
-    let (cal_summary, _) = crate::calibrate::run(&config_path, &cal_path, gpu)?;
+    let report = crate::accuracy::run_study(&study, gpu)?;
     stages.push(Stage {
         name: format!(
-            "calibrate from {} planes (decode + fit)",
-            PLANE_HEIGHTS_MM.len()
+            "accuracy study: synthesize, decode and measure {} scans, calibrate",
+            study.calibration_heights_mm.len() + study.plane_heights_mm.len() + 2
         ),
         device: device_name(gpu),
         seconds: t.elapsed().as_secs_f64(),
     });
+    let cal_path = scans.join("calibration_0.gcal");
 
-    // 2. The parts: synthesize, decode (for the pictures), measure.
-    let assets = &opts.assets;
-    let gauge = asset_scene(&assets.join("scenes/gauge.toml"), opts.full)?;
-    let bunny = asset_scene(&assets.join("scenes/bunny.toml"), opts.full)?;
+    // 2. The gauge (kept by the study) and the bunny: measure, then the error maps.
+    let bunny = asset_scene(&opts.assets.join("scenes/bunny.toml"), opts.full)?;
+    let bunny_mesh = opts.assets.join("scenes/bunny.toml");
+    eprintln!("gcls demo: the bunny ...");
+    render_and_write(&bunny, &scans.join("bunny"), gpu, &mut stages, "bunny")?;
     let mut measured = Vec::new();
-    for (name, scene) in [("gauge", &gauge), ("bunny", &bunny)] {
-        eprintln!("gcls demo: {name} ...");
-        let stack_dir = dir.path(&format!("scans/{name}"));
-        let rendered = render_and_write(scene, &stack_dir, gpu, &mut stages, name)?;
+    for (name, stack_dir, mesh) in [
+        (
+            "gauge",
+            scans.join("gauge_0"),
+            scans.join("gauge_0/scene.toml"),
+        ),
+        ("bunny", scans.join("bunny"), bunny_mesh.clone()),
+    ] {
         let t = Instant::now();
-        let (summary, out) = crate::measure::run(
-            &stack_dir,
-            &cal_path,
-            &dir.path(&format!("measure/{name}")),
-            gpu,
-        )?;
+        let measure_dir = dir.path(&format!("measure/{name}"));
+        let (summary, _) = crate::measure::run(&stack_dir, &cal_path, &measure_dir, gpu)?;
         stages.push(Stage {
-            name: format!("measure {name} (decode + height + point cloud)"),
+            name: format!("measure the {name} (decode + height + point cloud)"),
             device: device_name(gpu),
             seconds: t.elapsed().as_secs_f64(),
         });
-        measured.push((name, rendered, summary, out));
+        let e = errormap_into(
+            &measure_dir,
+            &mesh,
+            &dir.path(&format!("errormap/{name}")),
+            &mut stages,
+            name,
+        )?;
+        measured.push((name, stack_dir, summary, e));
     }
 
-    // 3. Pictures of the gauge: a camera frame, the decoded map and the mask.
-    let (_, gauge_r, _, _) = &measured[0];
-    let cam = gauge_r.stack.manifest.camera;
-    let frame_index = gauge_r
-        .stack
+    // 3. Pictures: a camera frame of the gauge, its decoded map and mask, heights, errors.
+    let gauge_stack = crate::stack::Stack::read(&measured[0].1)?;
+    let cam = gauge_stack.manifest.camera;
+    let frame_index = gauge_stack
         .manifest
         .frames
         .iter()
@@ -204,7 +200,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
             matches!(f.role, crate::pattern::FrameRole::Gray { bit, inverse: false, .. } if bit == 3)
         })
         .unwrap_or(0);
-    let values: Vec<u16> = match &gauge_r.stack.frames[frame_index] {
+    let values: Vec<u16> = match &gauge_stack.frames[frame_index] {
         crate::stack::Samples::U8(v) => v.iter().map(|&x| x as u16).collect(),
         crate::stack::Samples::U16(v) => v.clone(),
     };
@@ -213,15 +209,14 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
         &figures.join("gauge_frame.png"),
     )?;
     let t = Instant::now();
-    let mut timings = crate::decode::Timings::default();
     let decoded = crate::decode::decode(
-        &gauge_r.stack,
+        &gauge_stack,
         &crate::decode::DecodeConfig::default(),
         gpu,
-        &mut timings,
+        &mut crate::decode::Timings::default(),
     )?;
     stages.push(Stage {
-        name: "decode gauge (in memory)".into(),
+        name: "decode the gauge (in memory)".into(),
         device: device_name(gpu),
         seconds: t.elapsed().as_secs_f64(),
     });
@@ -244,36 +239,54 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
         ),
         &figures.join("gauge_mask.png"),
     )?;
+    let copy = |from: PathBuf, to: &str| -> Result<()> {
+        std::fs::copy(&from, figures.join(to))
+            .map(|_| ())
+            .map_err(|e| Error::io(&from, e))
+    };
     for (name, _, _, _) in &measured {
-        std::fs::copy(
+        copy(
             dir.path(&format!("measure/{name}/preview.png")),
-            figures.join(format!("{name}_height.png")),
-        )
-        .map_err(|e| Error::io(figures.join(format!("{name}_height.png")), e))?;
+            &format!("{name}_height.png"),
+        )?;
+        copy(
+            dir.path(&format!("errormap/{name}/errormap.png")),
+            &format!("{name}_errormap.png"),
+        )?;
+        copy(
+            dir.path(&format!("errormap/{name}/histogram.png")),
+            &format!("{name}_histogram.png"),
+        )?;
     }
 
-    // 4. Timings of the same work on the other path, for the table.
-    // With an adapter the other path is the CPU; without one there is none to compare.
-    let alt: Option<&GpuContext> = None;
+    // 4. The same gauge work on the CPU twins, for the timing table.
     if gpu.is_some() {
-        eprintln!("gcls demo: timing the gauge on the other path ...");
+        eprintln!("gcls demo: timing the gauge on the CPU twins ...");
+        let scene = Scene::load(&measured[0].1.join("scene.toml"))?;
         let t = Instant::now();
-        let r = crate::render::render(&gauge, alt, &mut |_, _| {})?;
+        let r = crate::render::render(&scene, None, &mut |_, _| {})?;
         stages.push(Stage {
-            name: format!("synthesize gauge ({} frames)", r.stack.frames.len()),
-            device: device_name(alt),
+            name: format!("synthesize the gauge ({} frames)", r.stack.frames.len()),
+            device: device_name(None),
             seconds: t.elapsed().as_secs_f64(),
         });
         let t = Instant::now();
         crate::decode::decode(
             &r.stack,
             &crate::decode::DecodeConfig::default(),
-            alt,
+            None,
             &mut crate::decode::Timings::default(),
         )?;
         stages.push(Stage {
-            name: "decode gauge (in memory)".into(),
-            device: device_name(alt),
+            name: "decode the gauge (in memory)".into(),
+            device: device_name(None),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        let t = Instant::now();
+        crate::render::render(&scene, gpu, &mut |_, _| {})?;
+        stages.push(Stage {
+            name: format!("synthesize the gauge ({} frames)", r.stack.frames.len()),
+            device: device_name(gpu),
             seconds: t.elapsed().as_secs_f64(),
         });
     }
@@ -282,49 +295,46 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
     let _ = writeln!(md, "# gcls demo\n");
     let _ = writeln!(
         md,
-        "The paper's area sensor (`{}` preset: S = 490.19 mm, d = 160.91 mm, 0.165 mm per camera px), camera {}×{} px, {}-bit, projector 1920×1080, {} frames per scan. Device: {}.\n",
-        preset_text(opts.full),
+        "The paper's area sensor (S = 490.19 mm, d = 160.91 mm, 0.165 mm per camera px), camera {}×{} px, {}-bit with shot and read noise, projector 1920×1080, {} frames per scan (GCLS columns with inverses). Device: {}.\n",
         cam.width,
         cam.height,
         cam.bit_depth,
-        gauge_r.stack.frames.len(),
+        gauge_stack.frames.len(),
         device_name(gpu)
-    );
-    let _ = writeln!(
-        md,
-        "Calibrated from planes at {:?} mm: {:.1} % of the pixels valid.\n",
-        PLANE_HEIGHTS_MM,
-        100.0 * cal_summary.valid_fraction
     );
     let _ = writeln!(md, "## Pictures\n");
     let _ = writeln!(md, "One camera frame of the sequence (Gray bit 3 on the gauge block):\n\n![frame](figures/gauge_frame.png)\n");
     let _ = writeln!(md, "The decoded projector column of every camera pixel, and the mask:\n\n![decoded](figures/gauge_decoded.png)\n\n![mask](figures/gauge_mask.png)\n");
-    for (name, _, summary, _) in &measured {
+    for (name, _, summary, e) in &measured {
         let _ = writeln!(
             md,
-            "Height map of the {name} ({:.1} % valid, {:.2} to {:.2} mm):\n\n![{name}](figures/{name}_height.png)\n",
+            "The {name}: height map ({:.1} % valid, {:.2} to {:.2} mm), error map against the CAD mesh and its histogram (signed point-to-mesh distance, + outside: mean {:.1} µm, RMS {:.1} µm, 99th percentile of |e| {:.1} µm):\n\n![{name}](figures/{name}_height.png)\n\n![{name} errors](figures/{name}_errormap.png)\n\n![{name} histogram](figures/{name}_histogram.png)\n",
             100.0 * summary.valid_fraction,
             summary.height_min_mm,
-            summary.height_max_mm
+            summary.height_max_mm,
+            1e3 * e.stats.mean_mm,
+            1e3 * e.stats.rms_mm,
+            1e3 * e.stats.abs_percentile("p99").unwrap_or(f64::NAN),
         );
     }
+    let _ = writeln!(md, "## Accuracy\n\n{}", report.table());
     let _ = writeln!(
         md,
-        "## Timings per stage\n\n| stage | device | seconds |\n|---|---|---|"
+        "\n## Timings per stage\n\n| stage | device | seconds |\n|---|---|---|"
     );
     for s in &stages {
         let _ = writeln!(md, "| {} | {} | {:.2} |", s.name, s.device, s.seconds);
     }
     let _ = writeln!(
         md,
-        "\nWhole demo: {:.1} s. Outputs: `scans/` (stacks with ground truth), `calibration.gcal`, `measure/` (height maps, point clouds).",
+        "\nWhole demo: {:.1} s. Outputs: `scans/` (stacks with ground truth and the calibration), `measure/` (height maps, point clouds), `errormap/`.",
         t_all.elapsed().as_secs_f64()
     );
-    let report = dir.path("report.md");
-    crate::io::write_atomic(&report, |w| {
+    let report_path = dir.path("report.md");
+    crate::io::write_atomic(&report_path, |w| {
         use std::io::Write;
         w.write_all(md.as_bytes())
-            .map_err(|e| Error::io(&report, e))
+            .map_err(|e| Error::io(&report_path, e))
     })?;
     dir.commit()?;
     Ok(md)
