@@ -9,7 +9,7 @@ use gcls::gpu::sensor::{blur_taps, SensorParams};
 use gcls::gpu::shade::ShadeParams;
 use gcls::gpu::GpuContext;
 use gcls::pattern::FrameRole;
-use gcls::render::blurred_pattern;
+use gcls::render::pattern_profiles;
 use gcls::scene::Scene;
 
 fn main() {
@@ -31,7 +31,7 @@ fn main() {
     let t = Instant::now();
     let (samples, _) = gcls::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo);
     let cpu_cast = t.elapsed().as_secs_f64();
-    let pattern = blurred_pattern(
+    let pattern = pattern_profiles(
         &scene.patterns,
         FrameRole::Line {
             axis: gcls::pattern::Axis::Columns,
@@ -81,7 +81,7 @@ fn main() {
 
     let ctx = GpuContext::open_required().unwrap();
     let mesh = GpuMesh::upload(&ctx, &bvh, &scene.albedo).unwrap();
-    let pat = ctx.storage("p", pattern.len() as u64 * 4);
+    let pat = ctx.storage("p", pattern.len() as u64 * 8);
     ctx.queue
         .write_buffer(&pat, 0, bytemuck::cast_slice(&pattern));
     for rep in 0..2 {
@@ -91,7 +91,7 @@ fn main() {
         ctx.queue.submit([enc.finish()]);
         ctx.wait("x").unwrap();
         let g_cast = t.elapsed().as_secs_f64();
-        let irr = ctx.pooled_storage("irr", geo.pixels * 4);
+        let irr = ctx.pooled_storage("irr", gcls::gpu::sensor::irradiance_bytes(geo.pixels));
         let out = ctx.pooled_storage("out", geo.pixels);
         let t = Instant::now();
         for _ in 0..5 {

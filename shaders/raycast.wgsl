@@ -34,11 +34,12 @@ struct Params {
     _pad1: u32,
 };
 
+// A node as two vec4 loads (the layout of `BvhNode` in src/bvh.rs, 32 B): lo = (min, bits of
+// left_first), hi = (max, bits of count). Lavapipe pays per load instruction (a loop over the
+// lanes), so a node is two loads and a triangle three.
 struct Node {
-    bmin: vec3<f32>,
-    left_first: u32,
-    bmax: vec3<f32>,
-    count: u32,
+    lo: vec4<f32>,
+    hi: vec4<f32>,
 };
 
 struct Tri {
@@ -47,9 +48,14 @@ struct Tri {
     e2: vec4<f32>,
 };
 
+// Whether the node / triangle arrays span two bindings (the mesh exceeds one); false compiles
+// the second binding's loads out.
+override SPLIT_NODES: bool = true;
+override SPLIT_TRIS: bool = true;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> nodes0: array<Node>;
-@group(0) @binding(2) var<storage, read> nodes1: array<Node>;
+@group(0) @binding(1) var<storage, read> nodes0: array<vec4<f32>>;   // 2 per node
+@group(0) @binding(2) var<storage, read> nodes1: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> tris0: array<Tri>;
 @group(0) @binding(4) var<storage, read> tris1: array<Tri>;
 @group(0) @binding(5) var<storage, read> albedo: array<f32>;   // per original triangle
@@ -59,6 +65,12 @@ struct Tri {
 @group(0) @binding(7) var<storage, read_write> truth: array<vec4<f32>>;
 
 const STACK_SIZE: u32 = 64u;
+
+// The traversal stacks, STACK_SIZE entries per invocation (64 per workgroup), in workgroup
+// memory: on lavapipe a dynamically indexed private array is far slower.
+var<workgroup> stacks: array<u32, 4096>;
+var<private> stack_base: u32;   // local_invocation_index · STACK_SIZE
+
 const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
 const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
 const SLAB_SLACK: f32 = 7.152560215217818e-07;  // bvh::SLAB_SLACK, 2·γ₃
@@ -69,17 +81,26 @@ const MASK_IN_FRAME: u32 = 4u;
 const MASK_IN_FRONT: u32 = 8u;
 
 fn node(i: u32) -> Node {
-    if (i < params.node_split) {
-        return nodes0[i];
+    if (SPLIT_NODES && i >= params.node_split) {
+        let j = 2u * (i - params.node_split);
+        return Node(nodes1[j], nodes1[j + 1u]);
     }
-    return nodes1[i - params.node_split];
+    return Node(nodes0[2u * i], nodes0[2u * i + 1u]);
+}
+
+fn left_first(n: Node) -> u32 {
+    return bitcast<u32>(n.lo.w);
+}
+
+fn count(n: Node) -> u32 {
+    return bitcast<u32>(n.hi.w);
 }
 
 fn tri(i: u32) -> Tri {
-    if (i < params.tri_split) {
-        return tris0[i];
+    if (SPLIT_TRIS && i >= params.tri_split) {
+        return tris1[i - params.tri_split];
     }
-    return tris1[i - params.tri_split];
+    return tris0[i];
 }
 
 fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
@@ -129,22 +150,16 @@ fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
 }
 
 // Slab test: the entry distance max(t_enter, t_min) if it is <= limit + |limit|·SLAB_SLACK
-// with limit = min(t_exit, t_best), else -1.
+// with limit = min(t_exit, t_best), else -1. Branch-free (lavapipe runs both sides of an `if`).
 fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
-    let outside = r.parallel & ((r.o < n.bmin) | (r.o > n.bmax));
-    if (any(outside)) {
-        return -1.0;
-    }
-    let t1 = (n.bmin - r.o) * r.inv;
-    let t2 = (n.bmax - r.o) * r.inv;
+    let outside = r.parallel & ((r.o < n.lo.xyz) | (r.o > n.hi.xyz));
+    let t1 = (n.lo.xyz - r.o) * r.inv;
+    let t2 = (n.hi.xyz - r.o) * r.inv;
     let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
     let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
     let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
     let limit = min(min(min(hi.x, hi.y), hi.z), t_best);
-    if (enter <= limit + abs(limit) * SLAB_SLACK) {
-        return enter;
-    }
-    return -1.0;
+    return select(-1.0, enter, !any(outside) && enter <= limit + abs(limit) * SLAB_SLACK);
 }
 
 struct Hit {
@@ -153,89 +168,86 @@ struct Hit {
     found: bool,
 };
 
-// Möller–Trumbore, no culling: t in (t_min, t_max) or -1.
+// Möller–Trumbore, no culling: t in (t_min, t_max) or -1 (the tests of
+// `BvhTriangle::intersect`, combined without branches).
 fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> f32 {
     let e1 = tr.e1.xyz;
     let e2 = tr.e2.xyz;
     let p = cross(d, e2);
     let det = dot(e1, p);
-    if (abs(det) < DET_EPS) {
-        return -1.0;
-    }
     let inv_det = 1.0 / det;
     let s = o - tr.v0.xyz;
     let u = dot(s, p) * inv_det;
-    if (u < 0.0 || u > 1.0) {
-        return -1.0;
-    }
     let q = cross(s, e1);
     let v = dot(d, q) * inv_det;
-    if (v < 0.0 || u + v > 1.0) {
-        return -1.0;
-    }
     let t = dot(e2, q) * inv_det;
-    if (t > t_min && t < t_max) {
-        return t;
-    }
-    return -1.0;
+    let ok = !(abs(det) < DET_EPS) && !(u < 0.0 || u > 1.0) && !(v < 0.0 || u + v > 1.0)
+        && t > t_min && t < t_max;
+    return select(-1.0, t, ok);
 }
 
-// Closest hit (any_hit = false) or first hit (any_hit = true) in (t_min, t_max).
+// Closest hit (any_hit = false) or first hit (any_hit = true) in (t_min, t_max). The visit
+// order of `Bvh::intersect` / `Bvh::occluded` (near child first, ties to the left, the far
+// one pushed and visited, without a new box test, when popped), arranged as while-while (Aila & Laine 2009): the inner loop descends interior
+// nodes until every lane holds a leaf (or is done), so leaves are tested by all lanes together;
+// a child's node is loaded once, when its box is tested.
 fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
     var best = Hit(t_max, 0u, false);
     let r = make_ray(o, d);
-    var stack: array<u32, 64>;
     var sp = 0u;
-    var current = 0u;
-    if (hit_box(node(0u), r, t_min, best.t) < 0.0) {
+    var n = node(0u);
+    if (hit_box(n, r, t_min, best.t) < 0.0) {
         return best;
     }
     loop {
-        let n = node(current);
-        if (n.count > 0u) {
-            for (var k = 0u; k < n.count; k++) {
-                let i = n.left_first + k;
-                let t = hit_tri(tri(i), o, d, t_min, best.t);
-                if (t >= 0.0) {
-                    best = Hit(t, i, true);
-                    if (any_hit) {
-                        return best;
-                    }
-                }
-            }
-        } else {
-            let a = n.left_first;
-            let b = n.left_first + 1u;
-            let ta = hit_box(node(a), r, t_min, best.t);
-            let tb = hit_box(node(b), r, t_min, best.t);
+        // Interior nodes: down to a leaf, or done.
+        var done = false;
+        while (count(n) == 0u) {
+            let a = left_first(n);
+            let na = node(a);
+            let nb = node(a + 1u);
+            let ta = hit_box(na, r, t_min, best.t);
+            let tb = hit_box(nb, r, t_min, best.t);
             if (ta >= 0.0 && tb >= 0.0) {
-                var near = a;
-                var far = b;
-                if (tb < ta) {
-                    near = b;
-                    far = a;
-                }
+                let b_near = tb < ta;
                 if (sp < STACK_SIZE) {
-                    stack[sp] = far;
+                    stacks[stack_base + sp] = select(a + 1u, a, b_near);
                     sp++;
                 }
-                current = near;
-                continue;
+                n = Node(select(na.lo, nb.lo, b_near), select(na.hi, nb.hi, b_near));
+            } else if (ta >= 0.0) {
+                n = na;
+            } else if (tb >= 0.0) {
+                n = nb;
+            } else {
+                if (sp == 0u) {
+                    done = true;
+                    break;
+                }
+                sp--;
+                n = node(stacks[stack_base + sp]);
             }
-            if (ta >= 0.0) {
-                current = a;
-                continue;
-            }
-            if (tb >= 0.0) {
-                current = b;
-                continue;
+        }
+        if (done) {
+            break;
+        }
+        // A leaf.
+        let first = left_first(n);
+        let end = first + count(n);
+        for (var i = first; i < end; i++) {
+            let t = hit_tri(tri(i), o, d, t_min, best.t);
+            if (t >= 0.0) {
+                best = Hit(t, i, true);
+                if (any_hit) {
+                    return best;
+                }
             }
         }
         if (sp == 0u) {
             break;
         }
         sp--;
-        current = stack[sp];
+        n = node(stacks[stack_base + sp]);
     }
     return best;
 }
@@ -304,7 +316,8 @@ fn shade_sample(px: vec2<f32>) -> Sample {
 }
 
 @compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    stack_base = lid * STACK_SIZE;
     let i = gid.x + gid.y * params.grid_width;
     if (i >= params.width * params.rows) {
         return;

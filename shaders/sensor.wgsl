@@ -26,7 +26,20 @@ struct Params {
 };
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> irradiance: array<f32>;
+// Padded to a multiple of 4 values (16 B).
+@group(0) @binding(1) var<storage, read> irradiance: array<vec4<f32>>;
+
+// Compiled-in copies of params.radius, params.noise == 1 and params.bits == 8; QUAD: no blur,
+// 8 bits and the band's first pixel at a multiple of 4 in `irradiance`, so a word's four
+// pixels are one vec4 load.
+override RADIUS: u32 = 0u;
+override NOISE: bool = true;
+override BITS8: bool = true;
+override QUAD: bool = false;
+
+fn irr(i: u32) -> f32 {
+    return irradiance[i / 4u][i % 4u];
+}
 @group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
 
 fn tap(k: u32) -> f32 {
@@ -45,9 +58,9 @@ fn unit(h: u32) -> f32 {
 }
 
 fn blurred(x: u32, y: u32) -> f32 {
-    let r = i32(params.radius);
+    let r = i32(RADIUS);
     if (r == 0) {
-        return irradiance[(y - params.irr_row0) * params.width + x];
+        return irr((y - params.irr_row0) * params.width + x);
     }
     var sum = 0.0;
     for (var dy = -r; dy <= r; dy++) {
@@ -55,18 +68,17 @@ fn blurred(x: u32, y: u32) -> f32 {
         var row = 0.0;
         for (var dx = -r; dx <= r; dx++) {
             let xx = u32(clamp(i32(x) + dx, 0, i32(params.width) - 1));
-            row += tap(u32(abs(dx))) * irradiance[yy * params.width + xx];
+            row += tap(u32(abs(dx))) * irr(yy * params.width + xx);
         }
         sum += tap(u32(abs(dy))) * row;
     }
     return sum;
 }
 
-fn sample_value(p: u32) -> u32 {
-    let x = p % params.width;
-    let y = params.row0 + p / params.width;
-    var e = blurred(x, y);
-    if (params.noise == 1u) {
+// The digital number of irradiance `e` (electrons) at camera pixel (x, y).
+fn quantize(e_in: f32, x: u32, y: u32) -> u32 {
+    var e = e_in;
+    if (NOISE) {
         let index = y * params.width + x;
         let h1 = pcg(index ^ pcg(params.frame ^ pcg(params.seed)));
         let h2 = pcg(h1);
@@ -81,6 +93,12 @@ fn sample_value(p: u32) -> u32 {
     return u32(dn);
 }
 
+fn sample_value(p: u32) -> u32 {
+    let x = p % params.width;
+    let y = params.row0 + p / params.width;
+    return quantize(blurred(x, y), x, y);
+}
+
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let w = gid.x + gid.y * params.grid_width;
@@ -89,7 +107,17 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let count = params.width * params.rows;
     var word = 0u;
-    if (params.bits == 8u) {
+    if (QUAD) {
+        let p0 = w * 4u;
+        let e = irradiance[((params.row0 - params.irr_row0) * params.width + p0) / 4u];
+        for (var k = 0u; k < 4u; k++) {
+            let p = p0 + k;
+            let x = p % params.width;
+            let y = params.row0 + p / params.width;
+            let v = quantize(e[k], x, y);
+            word |= select(0u, v << (8u * k), p < count);
+        }
+    } else if (BITS8) {
         for (var k = 0u; k < 4u; k++) {
             let p = w * 4u + k;
             if (p < count) {

@@ -1,7 +1,14 @@
 // Shading pass of scan synthesis, once per pattern frame and cheap: per camera pixel, the
-// mean over its samples of the projector irradiance (the blurred pattern, sampled bilinearly
-// at the sample's projector coordinates) times the sample's direct weight, plus ambient light.
-// Output in electrons, before camera blur and noise. CPU twin: src/cpu/shade.rs.
+// mean over its samples of the projector irradiance (the blurred pattern at the sample's
+// projector coordinates) times the sample's direct weight, plus ambient light. Output in
+// electrons, before camera blur and noise. CPU twin: src/cpu/shade.rs.
+//
+// Every GCLS frame is separable, P(x, y) = a(x)·b(y) (a column code has b = 1, a row code
+// a = 1), and so is its Gaussian blur, so the blurred frame is held as two 1-D profiles
+// (`render::pattern_profiles`): A = blur(a) over the projector columns, B = blur(b) over its
+// rows. The lookup is the bilinear interpolation between texel centres (i + 0.5) of A(x)·B(y),
+// i.e. lerp(A, u)·lerp(B, v), zero outside the frame. Each profile entry is the pair of texels
+// (i − 1, i) (clamped at the ends), so one lookup is two vec2 loads.
 
 // Must match `ShadeParams` in src/gpu/shade.rs.
 struct Params {
@@ -21,30 +28,23 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> samples: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> pattern: array<f32>;   // blurred frame, 0..1, row-major
+// proj_width + 1 column pairs, then proj_height + 1 row pairs (see the header).
+@group(0) @binding(2) var<storage, read> profiles: array<vec2<f32>>;
 @group(0) @binding(3) var<storage, read_write> irradiance: array<f32>;
 
-fn texel(x: i32, y: i32) -> f32 {
-    let w = i32(params.proj_width);
-    let h = i32(params.proj_height);
-    let cx = clamp(x, 0, w - 1);
-    let cy = clamp(y, 0, h - 1);
-    return pattern[u32(cy) * params.proj_width + u32(cx)];
-}
-
-// Bilinear between texel centres (i + 0.5); no light outside the projector frame.
 fn pattern_at(uv: vec2<f32>) -> f32 {
-    if (uv.x < 0.0 || uv.y < 0.0 || uv.x >= f32(params.proj_width) || uv.y >= f32(params.proj_height)) {
-        return 0.0;
-    }
+    let w = f32(params.proj_width);
+    let h = f32(params.proj_height);
+    let inside = uv.x >= 0.0 && uv.y >= 0.0 && uv.x < w && uv.y < h;
     let p = uv - vec2<f32>(0.5);
     let f = floor(p);
     let t = p - f;
-    let x = i32(f.x);
-    let y = i32(f.y);
-    let top = mix(texel(x, y), texel(x + 1, y), t.x);
-    let bottom = mix(texel(x, y + 1), texel(x + 1, y + 1), t.x);
-    return mix(top, bottom, t.y);
+    // Pair index floor(p) + 1 in 0..=size; clamped so that samples outside stay in bounds.
+    let ix = u32(clamp(f.x + 1.0, 0.0, w));
+    let iy = u32(clamp(f.y + 1.0, 0.0, h));
+    let a = profiles[ix];
+    let b = profiles[params.proj_width + 1u + iy];
+    return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
 }
 
 @compute @workgroup_size(64)
@@ -55,12 +55,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     var direct = 0.0;
     var ambient = 0.0;
+    let dark = params.black_level;
+    let span = 1.0 - params.black_level;
     for (var k = 0u; k < params.samples; k++) {
         let s = samples[i * params.samples + k];
-        if (s.z > 0.0) {
-            let light = params.black_level + (1.0 - params.black_level) * pattern_at(s.xy);
-            direct += s.z * light;
-        }
+        let light = dark + span * pattern_at(s.xy);
+        direct += select(0.0, s.z * light, s.z > 0.0);
         ambient += s.w;
     }
     let n = f32(params.samples);

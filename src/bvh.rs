@@ -7,7 +7,7 @@
 //! [`BvhTriangle`] 48 B, [`TrianglePseudoNormals`] 112 B, all arrays of `vec4`-aligned
 //! fields; node 0 is the root; triangles are stored in leaf order.
 
-use glam::Vec3;
+use glam::{BVec3A, Vec3, Vec3A};
 use rayon::prelude::*;
 
 use crate::mesh::Mesh;
@@ -218,49 +218,46 @@ impl BvhTriangle {
 /// Per-ray constants of the slab test.
 #[derive(Clone, Copy, Debug)]
 struct SlabRay {
-    origin: [f32; 3],
+    origin: Vec3A,
     /// `1 / dir`, with 1 in place of components treated as zero (see `parallel`).
-    inv_dir: [f32; 3],
+    inv_dir: Vec3A,
     /// `|dir[a]| < PARALLEL_EPSILON`: the ray never leaves or enters slab `a`.
-    parallel: [bool; 3],
+    parallel: BVec3A,
+    /// No component is parallel (the usual case: the slab test needs no origin check).
+    none_parallel: bool,
 }
 
 impl SlabRay {
     fn new(origin: Vec3, dir: Vec3) -> SlabRay {
-        let mut ray = SlabRay {
-            origin: origin.to_array(),
-            inv_dir: [1.0; 3],
-            parallel: [false; 3],
-        };
-        for a in 0..3 {
-            if dir[a].abs() < PARALLEL_EPSILON {
-                ray.parallel[a] = true;
-            } else {
-                ray.inv_dir[a] = 1.0 / dir[a];
-            }
+        let dir = Vec3A::from(dir);
+        let parallel = dir.abs().cmplt(Vec3A::splat(PARALLEL_EPSILON));
+        SlabRay {
+            origin: Vec3A::from(origin),
+            inv_dir: Vec3A::select(parallel, Vec3A::ONE, Vec3A::ONE / dir),
+            parallel,
+            none_parallel: !parallel.any(),
         }
-        ray
     }
 
     /// Slab test: the entry distance `tnear = max(t_enter, t_min)` if the ray meets `node`'s
     /// box with `tnear <= limit + |limit| * SLAB_SLACK`, `limit = min(t_exit, t_best)`, else
-    /// `None`.
+    /// `None`. Per axis a: parallel axes reject the box if `origin[a]` is outside
+    /// `[min[a], max[a]]` and otherwise constrain nothing; others give `t1`, `t2` (see
+    /// [`Bvh::intersect`]). All three axes at once (SIMD); the same values as axis by axis.
+    #[inline(always)]
     fn entry(&self, node: &BvhNode, t_min: f32, t_best: f32) -> Option<f32> {
-        let mut t_enter = f32::NEG_INFINITY;
-        let mut t_exit = f32::INFINITY;
-        for a in 0..3 {
-            if self.parallel[a] {
-                // Parallel to this slab: inside it for every t, or never.
-                if self.origin[a] < node.min[a] || self.origin[a] > node.max[a] {
-                    return None;
-                }
-            } else {
-                let t1 = (node.min[a] - self.origin[a]) * self.inv_dir[a];
-                let t2 = (node.max[a] - self.origin[a]) * self.inv_dir[a];
-                t_enter = t_enter.max(t1.min(t2));
-                t_exit = t_exit.min(t1.max(t2));
+        let lo = Vec3A::from(node.min);
+        let hi = Vec3A::from(node.max);
+        if !self.none_parallel {
+            let outside = self.origin.cmplt(lo) | self.origin.cmpgt(hi);
+            if (self.parallel & outside).any() {
+                return None;
             }
         }
+        let t1 = (lo - self.origin) * self.inv_dir;
+        let t2 = (hi - self.origin) * self.inv_dir;
+        let t_enter = Vec3A::select(self.parallel, Vec3A::NEG_INFINITY, t1.min(t2)).max_element();
+        let t_exit = Vec3A::select(self.parallel, Vec3A::INFINITY, t1.max(t2)).min_element();
         let tnear = t_enter.max(t_min);
         let limit = t_exit.min(t_best);
         if tnear <= limit + limit.abs() * SLAB_SLACK {

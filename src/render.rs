@@ -15,14 +15,17 @@
 //! Radiometry, in electrons `e`: a sample sees `W·(b + (1−b)·P(u,v))·w_direct + A·albedo`,
 //! with `W = white_level · full_well`, `A = ambient_level · full_well`, `b` the projector black
 //! level and `P` the pattern blurred by the projector defocus (Gaussian, zero outside the
-//! frame). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
+//! frame). Every GCLS frame is separable, `a(x)·b(y)`, so `P = A(u)·B(v)` with `A`, `B` the 1-D
+//! blurred profiles ([`pattern_profiles`]); `P` at a sample is the bilinear interpolation of
+//! `A·B` between texel centres, computed as the product of the two linear interpolations
+//! (mathematically the same as blurring and sampling the 2-D frame; only the f32 rounding
+//! differs). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller; the digital
 //! number is `round(e / full_well · (2^bits − 1))`, clamped.
 
 use std::time::Instant;
 
 use glam::Vec4;
-use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::bvh::Bvh;
@@ -103,51 +106,80 @@ pub struct Rendered {
     pub camera_rays: u64,
 }
 
-/// A projector frame as the shading pass samples it: 0..1 per projector px, blurred by the
-/// projector defocus (Gaussian σ `blur_px`, zero outside the frame), row-major.
-pub fn blurred_pattern(set: &PatternSet, role: FrameRole, blur_px: f32) -> Vec<f32> {
-    let (w, h) = (set.projector.width as usize, set.projector.height as usize);
-    let mut img: Vec<f32> = (0..w * h)
-        .into_par_iter()
-        .map(|i| set.is_lit(role, (i % w) as u32, (i / w) as u32) as u8 as f32)
-        .collect();
-    if blur_px <= 0.0 {
-        return img;
-    }
+/// Gaussian taps of σ `blur_px` (projector px), radius ⌈3σ⌉, normalised to sum 1.
+fn projector_taps(blur_px: f32) -> Vec<f32> {
     let r = (3.0 * blur_px).ceil() as i64;
-    let taps: Vec<f32> = {
-        let raw: Vec<f64> = (-r..=r)
-            .map(|k| (-(k * k) as f64 / (2.0 * (blur_px as f64).powi(2))).exp())
-            .collect();
-        let sum: f64 = raw.iter().sum();
-        raw.iter().map(|v| (v / sum) as f32).collect()
+    let raw: Vec<f64> = (-r..=r)
+        .map(|k| (-(k * k) as f64 / (2.0 * (blur_px as f64).powi(2))).exp())
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    raw.iter().map(|v| (v / sum) as f32).collect()
+}
+
+/// `line` blurred by `taps` (centred), zero outside.
+fn blur_line(line: &[f32], taps: &[f32]) -> Vec<f32> {
+    if taps.len() <= 1 {
+        return line.to_vec();
+    }
+    let r = (taps.len() / 2) as i64;
+    let n = line.len() as i64;
+    (0..n)
+        .map(|x| {
+            let mut s = 0.0f32;
+            for (k, t) in taps.iter().enumerate() {
+                let xx = x + k as i64 - r;
+                if (0..n).contains(&xx) {
+                    s += t * line[xx as usize];
+                }
+            }
+            s
+        })
+        .collect()
+}
+
+/// Texel pairs `(f[i − 1], f[i])`, `i` in `0..=len`, indices clamped to the profile.
+fn pairs(f: &[f32]) -> impl Iterator<Item = [f32; 2]> + '_ {
+    let last = f.len() as i64 - 1;
+    (0..=f.len() as i64).map(move |i| {
+        let at = |j: i64| f[j.clamp(0, last) as usize];
+        [at(i - 1), at(i)]
+    })
+}
+
+/// A projector frame as the shading pass samples it, blurred by the projector defocus
+/// (Gaussian σ `blur_px`, zero outside the frame). Every GCLS frame is separable,
+/// `P(x, y) = a(x)·b(y)` (a column code has `b = 1`, a row code `a = 1`, white both, black
+/// `a = 0`), and so is the blur: the blurred frame is `A(x)·B(y)` with `A`, `B` the 1-D blurs
+/// of `a`, `b`. Returned as texel pairs for the shader's two-load lookup: `width + 1` pairs
+/// `(A[i − 1], A[i])` then `height + 1` pairs `(B[j − 1], B[j])`, indices clamped; the shading
+/// pass interpolates each linearly between texel centres and multiplies them (the bilinear
+/// interpolation of `A·B`).
+pub fn pattern_profiles(set: &PatternSet, role: FrameRole, blur_px: f32) -> Vec<[f32; 2]> {
+    let (w, h) = (set.projector.width, set.projector.height);
+    let lit = |b: bool| b as u8 as f32;
+    let (a, b): (Vec<f32>, Vec<f32>) = match role {
+        FrameRole::White | FrameRole::Black => (
+            vec![lit(set.is_lit(role, 0, 0)); w as usize],
+            vec![1.0; h as usize],
+        ),
+        FrameRole::Gray { axis, .. } | FrameRole::Line { axis, .. } => match axis {
+            crate::pattern::Axis::Columns => (
+                (0..w).map(|x| lit(set.is_lit(role, x, 0))).collect(),
+                vec![1.0; h as usize],
+            ),
+            crate::pattern::Axis::Rows => (
+                vec![1.0; w as usize],
+                (0..h).map(|y| lit(set.is_lit(role, 0, y))).collect(),
+            ),
+        },
     };
-    let mut tmp = vec![0.0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for (k, t) in taps.iter().enumerate() {
-                let xx = x as i64 + k as i64 - r;
-                if (0..w as i64).contains(&xx) {
-                    s += t * img[y * w + xx as usize];
-                }
-            }
-            *out = s;
-        }
-    });
-    img.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for (k, t) in taps.iter().enumerate() {
-                let yy = y as i64 + k as i64 - r;
-                if (0..h as i64).contains(&yy) {
-                    s += t * tmp[yy as usize * w + x];
-                }
-            }
-            *out = s;
-        }
-    });
-    img
+    let taps = if blur_px > 0.0 {
+        projector_taps(blur_px)
+    } else {
+        vec![1.0]
+    };
+    let (a, b) = (blur_line(&a, &taps), blur_line(&b, &taps));
+    pairs(&a).chain(pairs(&b)).collect()
 }
 
 /// One band of camera rows and the rows it casts (with the blur halo).
@@ -244,9 +276,9 @@ pub fn render_with_bvh(
     let mut done = 0u64;
 
     let t = Instant::now();
-    let patterns: Vec<Vec<f32>> = roles
+    let patterns: Vec<Vec<[f32; 2]>> = roles
         .iter()
-        .map(|&r| blurred_pattern(&scene.patterns, r, light.projector_blur_px))
+        .map(|&r| pattern_profiles(&scene.patterns, r, light.projector_blur_px))
         .collect();
     let shade_params = ShadeParams {
         width: w,
@@ -288,7 +320,7 @@ pub fn render_with_bvh(
                 .iter()
                 .enumerate()
                 .map(|(k, p)| {
-                    let b = ctx.storage(&format!("gcls.shade.pattern{k}"), p.len() as u64 * 4);
+                    let b = ctx.storage(&format!("gcls.shade.pattern{k}"), p.len() as u64 * 8);
                     ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(p));
                     b
                 })
@@ -330,7 +362,10 @@ pub fn render_with_bvh(
                 done += 1;
                 progress(done, steps);
                 let t = Instant::now();
-                let irr = ctx.pooled_storage("gcls.shade.irradiance", geo.pixels * 4);
+                let irr = ctx.pooled_storage(
+                    "gcls.shade.irradiance",
+                    crate::gpu::sensor::irradiance_bytes(geo.pixels),
+                );
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
                 let out =
                     ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);

@@ -298,8 +298,8 @@ pub enum Preset {
     /// centre, 0.14 mm per projector px, so the 8 px GCLS period is about 1.1 mm.
     Paper,
     /// The same geometry with a 4096×3000 camera (12 MP) at the same 0.165 mm per px.
-    #[serde(rename = "paper-12mp")]
-    #[value(name = "paper-12mp")]
+    #[serde(rename = "paper-12mp", alias = "paper12mp")]
+    #[value(name = "paper-12mp", alias = "paper12mp")]
     Paper12mp,
 }
 

@@ -129,6 +129,8 @@ pub struct GpuMesh {
     albedo: wgpu::Buffer,
     node_split: u32,
     tri_split: u32,
+    node_count: usize,
+    tri_count: usize,
 }
 
 fn split_upload<T: Pod>(
@@ -186,6 +188,8 @@ impl GpuMesh {
             albedo: albedo_buf,
             node_split,
             tri_split,
+            node_count: bvh.nodes.len(),
+            tri_count: bvh.triangles.len(),
         })
     }
 }
@@ -208,7 +212,16 @@ pub fn raycast_band(
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<BandGeometry> {
     let kernel = shaders::RAYCAST;
-    let pipeline = ctx.pipeline(&kernel)?;
+    // Meshes that fit one binding compile the second binding's loads out.
+    let split_nodes = (mesh.node_split as usize) < mesh.node_count;
+    let split_tris = (mesh.tri_split as usize) < mesh.tri_count;
+    let pipeline = ctx.pipeline_with(
+        &kernel,
+        &[
+            ("SPLIT_NODES", f64::from(u8::from(split_nodes))),
+            ("SPLIT_TRIS", f64::from(u8::from(split_tris))),
+        ],
+    )?;
     let pixels = params.width as u64 * params.rows as u64;
     let ss2 = (params.ss * params.ss) as u64;
     let samples = ctx.pooled_storage("gcls.raycast.samples", pixels * ss2 * 16);

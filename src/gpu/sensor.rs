@@ -82,7 +82,14 @@ pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
     (radius, w)
 }
 
-/// Encodes the sensor pass of one frame's band into `out` at `params.out_offset`.
+/// Bytes of an irradiance buffer of `pixels` values: padded to whole vec4s, as the kernel
+/// reads it.
+pub fn irradiance_bytes(pixels: u64) -> u64 {
+    (pixels * 4).next_multiple_of(16)
+}
+
+/// Encodes the sensor pass of one frame's band into `out` at `params.out_offset`;
+/// `irradiance` holds [`irradiance_bytes`] for its pixels.
 pub fn sensor(
     ctx: &GpuContext,
     mut params: SensorParams,
@@ -91,7 +98,18 @@ pub fn sensor(
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<()> {
     let kernel = shaders::SENSOR;
-    let pipeline = ctx.pipeline(&kernel)?;
+    let bits8 = params.bits == 8;
+    let quad =
+        params.radius == 0 && bits8 && ((params.row0 - params.irr_row0) * params.width) % 4 == 0;
+    let pipeline = ctx.pipeline_with(
+        &kernel,
+        &[
+            ("RADIUS", f64::from(params.radius)),
+            ("NOISE", f64::from(u8::from(params.noise == 1))),
+            ("BITS8", f64::from(u8::from(bits8))),
+            ("QUAD", f64::from(u8::from(quad))),
+        ],
+    )?;
     let (gx, gy) = dispatch_grid(params.words, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     let uniform = ctx.uniform("gcls.sensor.params", &params);

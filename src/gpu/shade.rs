@@ -35,8 +35,9 @@ pub struct ShadeParams {
 
 const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
 
-/// Encodes the shading of one frame: `samples` (ss² per pixel) and the blurred `pattern`
-/// (projector px, 0..1) into `irradiance` (electrons per pixel).
+/// Encodes the shading of one frame: `samples` (ss² per pixel) and the blurred frame's
+/// `pattern` profiles ([`crate::render::pattern_profiles`], `[f32; 2]` pairs) into
+/// `irradiance` (electrons per pixel).
 pub fn shade(
     ctx: &GpuContext,
     mut params: ShadeParams,
