@@ -5,12 +5,14 @@
 //
 // Shaped for lavapipe (llvmpipe), where every invocation is one SIMD lane and control flow is
 // linearised: both sides of every `if` run under a mask, so early returns save nothing and
-// dead code costs its full price, and every storage access is a per-lane scalar loop.
-// Hence: one invocation decodes 4 consecutive pixels (one packed u32 per 8-bit frame, each
-// word read once), all per-pixel math is vec4 and branch-free (`select`), the stripe's boundary
-// bits are picked up in the single pass over the Gray bits instead of being re-read, and the
-// stack's structure (coded axes, line shift per axis, inverses, sample width) comes in as
-// pipeline-overridable constants so that the paths a stack does not use are compiled out.
+// dead code costs its full price, and every storage-buffer access is a per-lane scalar loop
+// with a branch per lane, while a texel fetch is a vector gather. Hence: the frames are layers
+// of an integer texture array with one texel per 4 pixels (Rgba8Uint / Rgba16Uint) and one
+// invocation decodes those 4 pixels, all per-pixel math is vec4 and branch-free (`select`),
+// the stripe's boundary bits are picked up in the single pass over the Gray bits instead of
+// being re-read, and the stack's structure (coded axes, line shift per axis, inverses, Gray
+// bits and shifts per axis) comes in as pipeline-overridable constants so that the paths a
+// stack does not use are compiled out and the loops over frames unroll.
 
 // Must be kept in sync with `AxisParams` in src/gpu/decode.rs.
 struct AxisParams {
@@ -34,8 +36,8 @@ struct AxisParams {
 // Must be kept in sync with `DecodeParams` in src/gpu/decode.rs.
 struct Params {
     band_pixels: u32,       // pixels in this band
-    frame_words: u32,       // u32 words per frame in the frames buffer
-    bits_per_sample: u32,   // 8 or 16 (packing of the frames buffer)
+    frame_words: u32,       // texels per frame layer (grid_width x band rows of texels)
+    bits_per_sample: u32,   // 8 or 16 (Rgba8Uint or Rgba16Uint frames)
     white: u32,             // frame index of white (frames are uploaded in canonical order)
     black: u32,             // frame index of black
     has_inverse: u32,       // 1 when gray bits have inverse frames
@@ -59,7 +61,20 @@ struct Params {
 override AXES_MASK: u32 = 1u;       // params.axes_mask
 override LINE_AXES: u32 = 1u;       // bit a set when axis a has line shifts (params.axis[a].shifts > 0)
 override HAS_INVERSE: bool = true;  // params.has_inverse == 1
-override BITS_PER_SAMPLE: u32 = 8u; // params.bits_per_sample
+// Gray bits and line shifts of axis 0 and 1 (params.axis[a].bits, .shifts): constant trip
+// counts, so the driver unrolls the loops over frames and the binary powering of z^n.
+override BITS0: u32 = 8u;
+override BITS1: u32 = 8u;
+override SHIFTS0: u32 = 8u;
+override SHIFTS1: u32 = 8u;
+
+fn axis_bits(a: u32) -> u32 {
+    return select(BITS1, BITS0, a == 0u);
+}
+
+fn axis_shifts(a: u32) -> u32 {
+    return select(SHIFTS1, SHIFTS0, a == 0u);
+}
 
 const VALID: u32 = 0u;
 const NO_SIGNAL: u32 = 1u;
@@ -72,7 +87,8 @@ const NO_STRIPE: u32 = 0xffffffffu;
 const TAU: f32 = 6.283185307179586;
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> frames: array<u32>;
+// The band's frames in canonical order, one layer each (see `sample4`).
+@group(0) @binding(1) var frames: texture_2d_array<u32>;
 // Planes of `plane_quads()` vec4 (4 pixels each): per coded axis, in axis order, coord,
 // sigma and stripe (bit-cast u32).
 @group(0) @binding(2) var<storage, read_write> out_planes: array<vec4<u32>>;
@@ -108,16 +124,12 @@ fn dft_entry(e: u32) -> vec2<f32> {
     return v.zw;
 }
 
-// Pixels 4q .. 4q + 3 of `frame`.
-fn sample4(frame: u32, q: u32) -> vec4<f32> {
-    let base = frame * params.frame_words;
-    if (BITS_PER_SAMPLE == 8u) {
-        let w = frames[base + q];
-        return vec4<f32>((vec4<u32>(w) >> vec4<u32>(0u, 8u, 16u, 24u)) & vec4<u32>(0xffu));
-    }
-    let w0 = frames[base + 2u * q];
-    let w1 = frames[base + 2u * q + 1u];
-    return vec4<f32>(vec4<u32>(w0 & 0xffffu, w0 >> 16u, w1 & 0xffffu, w1 >> 16u));
+// The 4 pixels of texel `t` of `frame` (pixels 4q .. 4q + 3 of the band, q = t.x + t.y *
+// grid_width). Frames are layers of an Rgba8Uint / Rgba16Uint texture array, one texel per 4
+// pixels: lavapipe fetches texels with vector gathers, where a storage-buffer load is a
+// per-lane scalar loop with a branch per lane.
+fn sample4(frame: u32, t: vec2<u32>) -> vec4<f32> {
+    return vec4<f32>(textureLoad(frames, t, frame, 0));
 }
 
 fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
@@ -163,11 +175,11 @@ fn fast_atan2(y: vec4<f32>, x: vec4<f32>) -> vec4<f32> {
 }
 
 // Gray difference of bit b: I_b - I_ref.
-fn bit_diff(a: u32, b: u32, q: u32, mid: vec4<f32>) -> vec4<f32> {
+fn bit_diff(a: u32, b: u32, t: vec2<u32>, mid: vec4<f32>) -> vec4<f32> {
     let f = params.axis[a].gray_frame0 + b;
-    let v = sample4(f, q);
+    let v = sample4(f, t);
     if (HAS_INVERSE) {
-        return v - sample4(f + params.axis[a].bits, q);
+        return v - sample4(f + axis_bits(a), t);
     }
     return v - mid;
 }
@@ -183,8 +195,8 @@ fn harmonic_dv(xm: C4, zm: C4, ra: vec4<f32>, rb: vec4<f32>, sign: f32, zn: C4, 
 
 // Decodes axis a of pixels 4q .. 4q + 3. Every reason is evaluated and the first that applies
 // wins, in the order of the checks of the CPU twin.
-fn decode_axis(a: u32, q: u32, white: vec4<f32>, black: vec4<f32>) -> AxisResult {
-    let bits = params.axis[a].bits;
+fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> AxisResult {
+    let bits = axis_bits(a);
     let stripes = params.axis[a].stripes;
     let contrast = white - black;
     let mid = 0.5 * (white + black);
@@ -197,7 +209,7 @@ fn decode_axis(a: u32, q: u32, white: vec4<f32>, black: vec4<f32>) -> AxisResult
     var d_hi = vec4<f32>(0.0);
     for (var j = 0u; j < bits; j = j + 1u) {
         let b = bits - 1u - j;
-        let d = bit_diff(a, b, q, mid);
+        let d = bit_diff(a, b, t, mid);
         binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
         stripe = stripe | (binary << vec4<u32>(b));
         weak = weak | select(vec4<u32>(0u), vec4<u32>(1u << b), abs(d) < vec4<f32>(params.min_bit_margin));
@@ -228,7 +240,7 @@ fn decode_axis(a: u32, q: u32, white: vec4<f32>, black: vec4<f32>) -> AxisResult
 
     // Line shift: the mean and the first three DFT bins of the n samples.
     let ax = &params.axis[a];
-    let n = (*ax).shifts;
+    let n = axis_shifts(a);
     let fn_ = f32(n);
     let p = (*ax).period_px;
     var sum = vec4<f32>(0.0);
@@ -236,7 +248,7 @@ fn decode_axis(a: u32, q: u32, white: vec4<f32>, black: vec4<f32>) -> AxisResult
     var x2 = x1;
     var x3 = x1;
     for (var k = 0u; k < n; k = k + 1u) {
-        let v = sample4((*ax).line_frame0 + k, q);
+        let v = sample4((*ax).line_frame0 + k, t);
         let cs = dft_entry(32u * a + k);
         let e1 = vec2<f32>(cs.x, -cs.y);
         let e2 = cmul(e1, e1);
@@ -351,22 +363,22 @@ fn store_axis(s: u32, q: u32, r: AxisResult, decoded: vec4<bool>) {
     out_planes[(3u * s + 2u) * plane + q] = select(vec4<u32>(NO_STRIPE), r.stripe, decoded);
 }
 
-fn decode_quad(q: u32) {
-    let white = sample4(params.white, q);
-    let black = sample4(params.black, q);
+fn decode_quad(q: u32, t: vec2<u32>) {
+    let white = sample4(params.white, t);
+    let black = sample4(params.black, t);
     let contrast = white - black;
     var reason = select(vec4<u32>(VALID), vec4<u32>(SATURATED), white >= vec4<f32>(params.saturation));
     reason = select(reason, vec4<u32>(NO_SIGNAL), contrast < vec4<f32>(params.min_contrast));
     // An axis is decoded where every earlier check passed; its reason is then the pixel's.
     if ((AXES_MASK & 1u) != 0u) {
         let decoded = reason == vec4<u32>(VALID);
-        let r = decode_axis(0u, q, white, black);
+        let r = decode_axis(0u, t, white, black);
         reason = select(reason, r.reason, decoded);
         store_axis(0u, q, r, decoded);
     }
     if ((AXES_MASK & 2u) != 0u) {
         let decoded = reason == vec4<u32>(VALID);
-        let r = decode_axis(1u, q, white, black);
+        let r = decode_axis(1u, t, white, black);
         reason = select(reason, r.reason, decoded);
         store_axis(AXES_MASK & 1u, q, r, decoded);
     }
@@ -382,5 +394,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (q >= plane_quads()) {
         return;
     }
-    decode_quad(q);
+    decode_quad(q, gid.xy);
 }

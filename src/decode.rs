@@ -303,7 +303,11 @@ impl Summary {
             .map(|m| {
                 let valid: Vec<usize> = (0..out.mask.len()).filter(|&i| out.mask[i] == 0).collect();
                 let mut sig: Vec<f32> = valid.iter().map(|&i| m.sigma_px[i]).collect();
-                sig.sort_by(f32::total_cmp);
+                // The median without a full sort (the same element a sort would put there).
+                let mid = sig.len() / 2;
+                if mid < sig.len() {
+                    sig.select_nth_unstable_by(mid, f32::total_cmp);
+                }
                 AxisSummary {
                     axis: m.axis,
                     coord_min_px: valid
@@ -314,7 +318,7 @@ impl Summary {
                         .iter()
                         .map(|&i| m.coord_px[i])
                         .fold(f32::NEG_INFINITY, f32::max),
-                    sigma_median_px: sig.get(sig.len() / 2).copied().unwrap_or(f32::NAN),
+                    sigma_median_px: sig.get(mid).copied().unwrap_or(f32::NAN),
                 }
             })
             .collect();

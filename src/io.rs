@@ -170,7 +170,7 @@ pub fn write_tiff_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Res
 }
 
 /// Writes a `.npy` array of shape `(height, width)`.
-pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
+pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + bytemuck::NoUninit>(
     path: &Path,
     width: u32,
     height: u32,
@@ -179,14 +179,34 @@ pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
     write_npy_nd(path, &[height as u64, width as u64], data)
 }
 
-/// Writes a C-order `.npy` array of any `shape` (e.g. `[height, width, 3]`).
-pub fn write_npy_nd<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
+/// Writes a C-order `.npy` array of any `shape` (e.g. `[height, width, 3]`): format 1.0, the
+/// header padded to 64 bytes as numpy writes it, then the samples as they lie in memory
+/// (little-endian; npyz's per-item writer elsewhere).
+pub fn write_npy_nd<T: npyz::Serialize + npyz::AutoSerialize + bytemuck::NoUninit>(
     path: &Path,
     shape: &[u64],
     data: &[T],
 ) -> Result<()> {
     debug_assert_eq!(shape.iter().product::<u64>(), data.len() as u64);
     write_atomic(path, |w| {
+        if cfg!(target_endian = "little") {
+            let dims: String = shape.iter().map(|d| format!("{d}, ")).collect();
+            let mut header = format!(
+                "{{'descr': {}, 'fortran_order': False, 'shape': ({dims}), }}",
+                T::default_dtype().descr()
+            );
+            // magic (6) + version (2) + length (2) + header, ending in '\n', a multiple of 64.
+            let total = (10 + header.len() + 1).next_multiple_of(64);
+            header.extend(std::iter::repeat_n(' ', total - 10 - header.len() - 1));
+            header.push('\n');
+            let mut head = b"\x93NUMPY\x01\x00".to_vec();
+            head.extend((header.len() as u16).to_le_bytes());
+            head.extend(header.as_bytes());
+            w.write_all(&head).map_err(|e| Error::io(path, e))?;
+            return w
+                .write_all(bytemuck::cast_slice(data))
+                .map_err(|e| Error::io(path, e));
+        }
         use npyz::WriterBuilder;
         let mut writer = npyz::WriteOptions::new()
             .default_dtype()

@@ -1,6 +1,8 @@
 //! GPU host of the `decode` kernel, and the parameter block it shares with its CPU twin.
-//! The stack is processed in bands of rows so that the frames of one band fit one storage
-//! binding (128 MiB on lavapipe); buffers are allocated once for the largest band and reused.
+//! The stack is processed in bands of rows so that the outputs of one band fit one storage
+//! binding (128 MiB on lavapipe) and its frames stay within the same size; the frames go up as
+//! the layers of an integer texture array (one texel per 4 pixels), which lavapipe reads with
+//! vector gathers. Buffers and the texture are pooled in the context and reused.
 
 use std::time::Instant;
 
@@ -8,7 +10,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::decode::{DecodeConfig, DecodeOutput, Timings};
 use crate::error::{Error, Result};
-use crate::gpu::{dispatch_grid, GpuContext};
+use crate::gpu::GpuContext;
 use crate::pattern::MAX_LINE_SHIFTS;
 use crate::shaders;
 use crate::stack::{Manifest, Stack};
@@ -92,7 +94,7 @@ pub fn harmonics_for(n: u32) -> u32 {
 
 /// The kernel's pipeline-overridable constants for `params`: the stack's structure, so that
 /// the paths it does not use are compiled out (lavapipe runs both sides of every branch).
-pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 4] {
+pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 7] {
     let line_axes = (0..2)
         .filter(|&a| params.axes_mask & (1 << a) != 0 && params.axis[a].shifts > 0)
         .fold(0u32, |m, a| m | (1 << a));
@@ -103,7 +105,10 @@ pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 4] {
             "HAS_INVERSE",
             if params.has_inverse == 1 { 1.0 } else { 0.0 },
         ),
-        ("BITS_PER_SAMPLE", params.bits_per_sample as f64),
+        ("BITS0", params.axis[0].bits as f64),
+        ("BITS1", params.axis[1].bits as f64),
+        ("SHIFTS0", params.axis[0].shifts as f64),
+        ("SHIFTS1", params.axis[1].shifts as f64),
     ]
 }
 
@@ -221,18 +226,68 @@ pub fn decode(
         return Err(Error::param("stack", format!("one row of {n_frames} frames ({row_frames} bytes) exceeds the {limit}-byte binding limit")));
     }
     let band_px_max = max_rows * w;
-    let frame_words_max = (band_px_max * bps).div_ceil(4);
     let quads_max = band_px_max.div_ceil(4);
-    let frames_buf = ctx.pooled_storage("gcls.decode.frames", n_frames * frame_words_max * 4);
+    // Frames: one layer per frame of a texture array, one texel per 4 pixels, rows of
+    // `grid_width` texels so that invocation (x, y) of the dispatch reads texel (x, y).
+    let wg = kernel.workgroup_size as u64;
+    let max_dim = ctx.limits.max_texture_dimension_2d as u64;
+    let tex_w = quads_max.div_ceil(wg).min(max_dim / wg).max(1) * wg;
+    let tex_h_max = quads_max.div_ceil(tex_w);
+    if tex_h_max > max_dim || n_frames > ctx.limits.max_texture_array_layers as u64 {
+        return Err(Error::param(
+            "stack",
+            format!("{n_frames} frames of {tex_w}x{tex_h_max} texels exceed the texture limits"),
+        ));
+    }
+    let texel_bytes = 4 * bps;
+    let frames_tex = ctx.pooled_texture(&wgpu::TextureDescriptor {
+        label: Some("gcls.decode.frames"),
+        size: wgpu::Extent3d {
+            width: tex_w as u32,
+            height: tex_h_max as u32,
+            depth_or_array_layers: n_frames as u32,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: if bps == 2 {
+            wgpu::TextureFormat::Rgba16Uint
+        } else {
+            wgpu::TextureFormat::Rgba8Uint
+        },
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    let frames_view = frames_tex.create_view(&wgpu::TextureViewDescriptor {
+        dimension: Some(wgpu::TextureViewDimension::D2Array),
+        ..Default::default()
+    });
     let planes_buf = ctx.pooled_storage("gcls.decode.planes", 3 * n_axes * quads_max * 16);
     let mask_buf = ctx.pooled_storage("gcls.decode.mask", quads_max * 4);
     let order = canonical_order(&stack.manifest);
     let uniform = ctx.uniform("gcls.decode.params", &base);
-    let bind = ctx.bind(
-        "gcls.decode.bind",
-        &pipeline,
-        &[&uniform, &frames_buf, &planes_buf, &mask_buf],
-    );
+    let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("gcls.decode.bind"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniform.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: wgpu::BindingResource::TextureView(&frames_view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 2,
+                resource: planes_buf.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 3,
+                resource: mask_buf.as_entire_binding(),
+            },
+        ],
+    });
     // Output slot of each map: coded axes in axis order (as the kernel writes them).
     let slots: Vec<usize> = stack
         .manifest
@@ -255,38 +310,60 @@ pub fn decode(
     while row0 < h {
         let rows = max_rows.min(h - row0);
         let band_px = rows * w;
-        let frame_words = (band_px * bps).div_ceil(4);
         let quads = band_px.div_ceil(4);
-        let (gx, gy) = dispatch_grid(quads as u32, kernel.workgroup_size);
+        let tex_h = quads.div_ceil(tex_w);
+        let (gx, gy) = ((tex_w / wg) as u32, tex_h as u32);
 
         let t_up = Instant::now();
         let mut params = base;
         params.band_pixels = band_px as u32;
-        params.frame_words = frame_words as u32;
-        params.grid_width = gx * kernel.workgroup_size;
+        params.frame_words = (tex_w * tex_h) as u32;
+        params.grid_width = tex_w as u32;
         ctx.queue
             .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
-        let upload_bytes = n_frames * frame_words * 4;
-        {
-            let mut view = ctx
-                .queue
-                .write_buffer_with(
-                    &frames_buf,
-                    0,
-                    wgpu::BufferSize::new(upload_bytes).expect("non-empty band"),
-                )
-                .ok_or_else(|| Error::DeviceLost {
-                    during: "decode upload".into(),
-                    message: "staging allocation failed".into(),
-                })?;
-            let (lo, hi) = (
-                (row0 * w * bps) as usize,
-                ((row0 + rows) * w * bps) as usize,
-            );
-            for (f, &m) in order.iter().enumerate() {
-                let src = &stack.frames[m].as_bytes()[lo..hi];
-                let at = f * (frame_words * 4) as usize;
-                view.slice(at..at + src.len()).copy_from_slice(src);
+        let (lo, hi) = (
+            (row0 * w * bps) as usize,
+            ((row0 + rows) * w * bps) as usize,
+        );
+        let row_bytes = (tex_w * texel_bytes) as usize;
+        for (f, &m) in order.iter().enumerate() {
+            let src = &stack.frames[m].as_bytes()[lo..hi];
+            // Whole texel rows straight from the frame, then the last row zero-padded.
+            let full = src.len() / row_bytes;
+            let copy = |data: &[u8], y: usize, width: u64, height: usize| {
+                ctx.queue.write_texture(
+                    wgpu::TexelCopyTextureInfo {
+                        texture: &frames_tex,
+                        mip_level: 0,
+                        origin: wgpu::Origin3d {
+                            x: 0,
+                            y: y as u32,
+                            z: f as u32,
+                        },
+                        aspect: wgpu::TextureAspect::All,
+                    },
+                    data,
+                    wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(row_bytes as u32),
+                        rows_per_image: Some(height as u32),
+                    },
+                    wgpu::Extent3d {
+                        width: width as u32,
+                        height: height as u32,
+                        depth_or_array_layers: 1,
+                    },
+                );
+            };
+            if full > 0 {
+                copy(&src[..full * row_bytes], 0, tex_w, full);
+            }
+            let rest = &src[full * row_bytes..];
+            if !rest.is_empty() {
+                let texels = (rest.len() as u64).div_ceil(texel_bytes);
+                let mut tail = vec![0u8; (texels * texel_bytes) as usize];
+                tail[..rest.len()].copy_from_slice(rest);
+                copy(&tail, full, texels, 1);
             }
         }
         ctx.queue.submit([]);
@@ -314,27 +391,40 @@ pub fn decode(
 
         let t_r = Instant::now();
         let plane_bytes = quads * 16;
-        let mut back = ctx.read_back(
+        let lo = (row0 * w) as usize;
+        let bp = band_px as usize;
+        // Straight from the mapped staging memory into the maps, planes in parallel.
+        ctx.read_back_with(
             "decode readback",
             &[
                 (&planes_buf, 3 * n_axes * plane_bytes),
                 (&mask_buf, quads * 4),
             ],
+            |k, bytes| {
+                if k == 1 {
+                    out.mask[lo..lo + bp].copy_from_slice(&bytes[..bp]);
+                    return;
+                }
+                let plane = |k: usize| &bytes[k * plane_bytes as usize..][..4 * bp];
+                let mut jobs: Vec<(&mut [u8], &[u8])> = Vec::new();
+                for (maps, &s) in out.axes.iter_mut().zip(&slots) {
+                    jobs.push((
+                        bytemuck::cast_slice_mut(&mut maps.coord_px[lo..lo + bp]),
+                        plane(3 * s),
+                    ));
+                    jobs.push((
+                        bytemuck::cast_slice_mut(&mut maps.sigma_px[lo..lo + bp]),
+                        plane(3 * s + 1),
+                    ));
+                    jobs.push((
+                        bytemuck::cast_slice_mut(&mut maps.stripe[lo..lo + bp]),
+                        plane(3 * s + 2),
+                    ));
+                }
+                jobs.into_par_iter()
+                    .for_each(|(dst, src)| dst.copy_from_slice(src));
+            },
         )?;
-        let planes = back.remove(0);
-        let mask = back.remove(0);
-        let lo = (row0 * w) as usize;
-        let bp = band_px as usize;
-        out.mask[lo..lo + bp].copy_from_slice(&mask[..bp]);
-        let plane = |k: usize| &planes[k * plane_bytes as usize..][..4 * bp];
-        for (maps, &s) in out.axes.iter_mut().zip(&slots) {
-            bytemuck::cast_slice_mut::<f32, u8>(&mut maps.coord_px[lo..lo + bp])
-                .copy_from_slice(plane(3 * s));
-            bytemuck::cast_slice_mut::<f32, u8>(&mut maps.sigma_px[lo..lo + bp])
-                .copy_from_slice(plane(3 * s + 1));
-            bytemuck::cast_slice_mut::<u32, u8>(&mut maps.stripe[lo..lo + bp])
-                .copy_from_slice(plane(3 * s + 2));
-        }
         // White - black, exactly as the kernel forms it.
         let (white, black) = (&stack.frames[order[0]], &stack.frames[order[1]]);
         out.modulation_lsb[lo..lo + bp]

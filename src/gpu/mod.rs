@@ -65,6 +65,7 @@ pub struct GpuContext {
     lost: Arc<Mutex<Option<String>>>,
     pipelines: Mutex<std::collections::HashMap<String, wgpu::ComputePipeline>>,
     pool: Mutex<std::collections::HashMap<String, wgpu::Buffer>>,
+    texture_pool: Mutex<std::collections::HashMap<String, wgpu::Texture>>,
     binding_cap: Option<u64>,
     work: Mutex<()>,
 }
@@ -175,6 +176,7 @@ impl GpuContext {
             lost,
             pipelines: Default::default(),
             pool: Default::default(),
+            texture_pool: Default::default(),
             binding_cap: None,
             work: Mutex::new(()),
         })
@@ -329,9 +331,30 @@ impl GpuContext {
         b
     }
 
-    /// Drops every pooled buffer (their memory returns to the driver).
+    /// A texture matching `desc` kept in the context's pool under its label (as
+    /// [`Self::pooled_storage`]): reused while size, format and usage stay the same.
+    pub fn pooled_texture(&self, desc: &wgpu::TextureDescriptor) -> wgpu::Texture {
+        let label = desc.label.unwrap_or("gcls.texture");
+        let mut pool = self.texture_pool.lock().unwrap();
+        if let Some(t) = pool.get(label) {
+            if t.size() == desc.size
+                && t.format() == desc.format
+                && t.usage() == desc.usage
+                && t.dimension() == desc.dimension
+                && t.mip_level_count() == desc.mip_level_count
+            {
+                return t.clone();
+            }
+        }
+        let t = self.device.create_texture(desc);
+        pool.insert(label.to_string(), t.clone());
+        t
+    }
+
+    /// Drops every pooled buffer and texture (their memory returns to the driver).
     pub fn release_pool(&self) {
         self.pool.lock().unwrap().clear();
+        self.texture_pool.lock().unwrap().clear();
     }
 
     /// A uniform buffer holding `data`.
@@ -386,6 +409,19 @@ impl GpuContext {
         during: &str,
         sources: &[(&wgpu::Buffer, u64)],
     ) -> Result<Vec<Vec<u8>>> {
+        let mut out = Vec::with_capacity(sources.len());
+        self.read_back_with(during, sources, |_, bytes| out.push(bytes.to_vec()))?;
+        Ok(out)
+    }
+
+    /// [`Self::read_back`] without the intermediate copies: `take(k, bytes)` sees the mapped
+    /// bytes of source `k`, in order.
+    pub fn read_back_with(
+        &self,
+        during: &str,
+        sources: &[(&wgpu::Buffer, u64)],
+        mut take: impl FnMut(usize, &[u8]),
+    ) -> Result<()> {
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -422,19 +458,18 @@ impl GpuContext {
                 message,
             });
         }
-        let mut out = Vec::with_capacity(staging.len());
-        for (buf, &(_, size)) in staging.iter().zip(sources) {
+        for (k, (buf, &(_, size))) in staging.iter().zip(sources).enumerate() {
             let view = buf
                 .get_mapped_range(..size.next_multiple_of(4))
                 .map_err(|e| Error::DeviceLost {
                     during: during.to_string(),
                     message: e.to_string(),
                 })?;
-            out.push(view[..size as usize].to_vec());
+            take(k, &view[..size as usize]);
             drop(view);
             buf.unmap();
         }
-        Ok(out)
+        Ok(())
     }
 }
 
