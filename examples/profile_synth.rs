@@ -29,7 +29,8 @@ fn main() {
     );
     let cast = RaycastParams::new(&scene.rig, ss, 0, h);
     let t = Instant::now();
-    let (samples, _) = gcls::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo);
+    let (samples, _) =
+        gcls::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo, scene.textures.as_ref());
     let cpu_cast = t.elapsed().as_secs_f64();
     let pattern = pattern_profiles(
         &scene.patterns,
@@ -80,7 +81,7 @@ fn main() {
     println!("cpu: raycast {cpu_cast:.3} s, shade {cpu_shade:.4} s, sensor {cpu_sensor:.4} s");
 
     let ctx = GpuContext::open_required().unwrap();
-    let mesh = GpuMesh::upload(&ctx, &bvh, &scene.albedo).unwrap();
+    let mesh = GpuMesh::upload(&ctx, &bvh, &scene.albedo, scene.textures.as_ref()).unwrap();
     let pat = ctx.storage("p", pattern.len() as u64 * 8);
     ctx.queue
         .write_buffer(&pat, 0, bytemuck::cast_slice(&pattern));

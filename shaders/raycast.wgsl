@@ -30,7 +30,7 @@ struct Params {
     grid_width: u32,      // invocations per dispatch row
     ref_dist_mm: f32,     // projector distance at which a facing surface gets the nominal white
     shadow_eps_mm: f32,   // shadow-ray origin offset along the normal (mm)
-    _pad0: u32,
+    tex_base: u32,        // first texel entry of `texdata` (2 · triangles)
     _pad1: u32,
 };
 
@@ -52,6 +52,8 @@ struct Tri {
 // the second binding's loads out.
 override SPLIT_NODES: bool = true;
 override SPLIT_TRIS: bool = true;
+// Whether any mesh has an albedo texture; false compiles the lookup out.
+override TEXTURED: bool = false;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> nodes0: array<vec4<f32>>;   // 2 per node
@@ -63,6 +65,9 @@ override SPLIT_TRIS: bool = true;
 @group(0) @binding(6) var<storage, read_write> samples: array<vec4<f32>>;
 // 3 per pixel: (x, y, z mm, mask bits), (nx, ny, nz, ray t mm), (u px, v px, 0, 0)
 @group(0) @binding(7) var<storage, read_write> truth: array<vec4<f32>>;
+// Albedo textures (layout: `Textures` in src/scene.rs): 2 per triangle (uvs, texel offset and
+// size), then the gray texels, four per entry.
+@group(0) @binding(8) var<storage, read> texdata: array<vec4<f32>>;
 
 const STACK_SIZE: u32 = 64u;
 
@@ -262,6 +267,39 @@ struct Sample {
     mask: u32,
 };
 
+// The texture factor of original triangle `ti` at hit point `p`: barycentric uv, repeat,
+// nearest texel (v up, row 0 at the top); 1 for an untextured triangle.
+fn texture_factor(ti: u32, p: vec3<f32>, tr: Tri) -> f32 {
+    let a = texdata[2u * ti];
+    let b = texdata[2u * ti + 1u];
+    let offset = bitcast<u32>(b.z);
+    if (offset == 0xffffffffu) {
+        return 1.0;
+    }
+    let wh = bitcast<u32>(b.w);
+    let w = wh & 0xffffu;
+    let h = wh >> 16u;
+    let e1 = tr.e1.xyz;
+    let e2 = tr.e2.xyz;
+    let q = p - tr.v0.xyz;
+    let d00 = dot(e1, e1);
+    let d01 = dot(e1, e2);
+    let d11 = dot(e2, e2);
+    let d20 = dot(q, e1);
+    let d21 = dot(q, e2);
+    let denom = d00 * d11 - d01 * d01;
+    let b1 = (d11 * d20 - d01 * d21) / denom;
+    let b2 = (d00 * d21 - d01 * d20) / denom;
+    let uv = a.xy + b1 * (a.zw - a.xy) + b2 * (b.xy - a.xy);
+    let fu = uv.x - floor(uv.x);
+    let fv = uv.y - floor(uv.y);
+    let tx = min(u32(fu * f32(w)), w - 1u);
+    let ty = min(u32((1.0 - fv) * f32(h)), h - 1u);
+    let k = offset + ty * w + tx;
+    let e = texdata[params.tex_base + k / 4u];
+    return e[k % 4u];
+}
+
 fn shade_sample(px: vec2<f32>) -> Sample {
     var s = Sample(vec2<f32>(0.0), 0.0, 0.0, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0u);
     let cam = params.camera;
@@ -278,7 +316,10 @@ fn shade_sample(px: vec2<f32>) -> Sample {
     if (dot(normal, dir) > 0.0) {
         normal = -normal;
     }
-    let a = albedo[bitcast<u32>(tr.v0.w)];
+    var a = albedo[bitcast<u32>(tr.v0.w)];
+    if (TEXTURED) {
+        a *= texture_factor(bitcast<u32>(tr.v0.w), p, tr);
+    }
     s.position = p;
     s.normal = normal;
     s.t = hit.t;

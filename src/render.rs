@@ -315,7 +315,7 @@ pub fn render_with_bvh(
     let per = if bits == 8 { 4 } else { 2 };
     let gpu_state = match gpu {
         Some(ctx) => {
-            let mesh = GpuMesh::upload(ctx, bvh, &scene.albedo)?;
+            let mesh = GpuMesh::upload(ctx, bvh, &scene.albedo, scene.textures.as_ref())?;
             let pattern_bufs: Vec<wgpu::Buffer> = patterns
                 .iter()
                 .enumerate()
@@ -400,7 +400,8 @@ pub fn render_with_bvh(
             }
             None => {
                 let t = Instant::now();
-                let (samples, truth_band) = cpu::raycast::raycast_band(&cast, bvh, &scene.albedo);
+                let (samples, truth_band) =
+                    cpu::raycast::raycast_band(&cast, bvh, &scene.albedo, scene.textures.as_ref());
                 timings.geometry_s += t.elapsed().as_secs_f64();
                 done += 1;
                 progress(done, steps);

@@ -233,6 +233,11 @@ pub struct MeshSpec {
     /// Lambertian albedo (0..1).
     #[serde(default = "default_albedo")]
     pub albedo: f32,
+    /// An albedo texture (PNG/TIFF/..., gray or RGB as Rec. 709 luma, 0..1), relative to the
+    /// scene file, multiplying `albedo` through the mesh's texture coordinates (u right, v up,
+    /// repeating; nearest texel). The part needs uvs: plane, gauge, stepped, or an OBJ with them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texture: Option<PathBuf>,
 }
 
 fn default_plane() -> [f32; 2] {
@@ -320,6 +325,37 @@ pub struct Scene {
     pub mesh: Mesh,
     /// Albedo of every triangle of `mesh`.
     pub albedo: Vec<f32>,
+    /// Albedo textures, when a mesh has one.
+    pub textures: Option<Textures>,
+}
+
+/// Albedo textures in the layout the `raycast` kernel reads, one `vec4` array: for every
+/// triangle t, entries `2t` = (u0, v0, u1, v1) and `2t+1` = (u2, v2, texel offset bits, width |
+/// height << 16 bits), offset `u32::MAX` for an untextured triangle; then from entry
+/// `2 · triangles` the gray texels (0..1), four per entry, row-major with row 0 at the top.
+#[derive(Clone, Debug, Default)]
+pub struct Textures {
+    /// The packed array.
+    pub data: Vec<[f32; 4]>,
+    /// Index of the first texel entry (`2 · triangles`).
+    pub texel_base: u32,
+}
+
+/// Loads a texture as gray values 0..1 (Rec. 709 luma for colour), row-major.
+fn load_texture(path: &Path, field: &str) -> Result<(u32, u32, Vec<f32>)> {
+    let img = image::open(path).map_err(|e| Error::Image {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let g = img.to_luma32f();
+    let (w, h) = g.dimensions();
+    if w == 0 || h == 0 || w > 0xffff || h > 0xffff {
+        return Err(Error::param(
+            field,
+            format!("{}: texture must be 1..65535 px a side", path.display()),
+        ));
+    }
+    Ok((w, h, g.into_raw()))
 }
 
 /// Deep-merges `over` into `base` (tables recursively, everything else replaced).
@@ -427,17 +463,62 @@ impl Scene {
             uvs: None,
         };
         let mut albedo = Vec::new();
+        let mut tex_uv: Vec<[f32; 4]> = Vec::new();
+        let mut texels: Vec<f32> = Vec::new();
+        let mut textured = false;
         for (k, spec) in file.mesh.iter().enumerate() {
-            let m = spec.build(base, &format!("mesh[{k}]"))?;
+            let field = format!("mesh[{k}]");
+            let m = spec.build(base, &field)?;
             albedo.extend(std::iter::repeat_n(spec.albedo, m.triangles.len()));
+            match &spec.texture {
+                Some(path) => {
+                    let uvs = m.uvs.as_ref().ok_or_else(|| {
+                        Error::param(
+                            &format!("{field}.texture"),
+                            "this part has no texture coordinates",
+                        )
+                    })?;
+                    let (w, h, t) = load_texture(&base.join(path), &format!("{field}.texture"))?;
+                    let offset = texels.len() as u32;
+                    texels.extend(t);
+                    for tri in &m.triangles {
+                        let [a, b, c] = tri.map(|i| uvs[i as usize]);
+                        tex_uv.push([a.x, a.y, b.x, b.y]);
+                        tex_uv.push([
+                            c.x,
+                            c.y,
+                            f32::from_bits(offset),
+                            f32::from_bits(w | h << 16),
+                        ]);
+                    }
+                    textured = true;
+                }
+                None => {
+                    for _ in &m.triangles {
+                        tex_uv.push([0.0; 4]);
+                        tex_uv.push([0.0, 0.0, f32::from_bits(u32::MAX), 0.0]);
+                    }
+                }
+            }
             mesh.append(&m);
         }
+        let textures = textured.then(|| {
+            let texel_base = tex_uv.len() as u32;
+            let mut data = tex_uv;
+            data.extend(texels.chunks(4).map(|c| {
+                let mut e = [0.0; 4];
+                e[..c.len()].copy_from_slice(c);
+                e
+            }));
+            Textures { data, texel_base }
+        });
         Ok(Scene {
             file,
             rig,
             patterns,
             mesh,
             albedo,
+            textures,
         })
     }
 }

@@ -500,3 +500,73 @@ fn cli_synth_writes_a_stack_that_decodes() {
         .collect();
     assert!(leftovers.is_empty());
 }
+
+#[test]
+fn albedo_textures_multiply_the_albedo() {
+    // A 2×1 texture, dark (0.25) over u < 0.5 and white over u ≥ 0.5, on a plane whose u runs
+    // along +X: the white frame is 4× darker left of X = 0 (direct and ambient alike).
+    let dir = common::tempdir();
+    gcls::io::write_png_gray8(&dir.path().join("tex.png"), 2, 1, &[64, 255]).unwrap();
+    let text = r#"
+seed = 3
+supersampling = 1
+[rig]
+preset = "paper"
+[rig.camera]
+width = 160
+height = 120
+focal_px = [371.35, 371.35]
+[sensor]
+noise = false
+bit_depth = 12
+[[mesh]]
+part = "plane"
+size_mm = [600.0, 500.0]
+texture = "tex.png"
+"#;
+    let s = Scene::parse(text, &dir.path().join("scene.toml"), dir.path()).unwrap();
+    let out = render_cpu(&s);
+    let plain = Scene::parse(
+        &text.replace("texture = \"tex.png\"", ""),
+        Path::new("p.toml"),
+        dir.path(),
+    )
+    .unwrap();
+    let plain = render_cpu(&plain);
+    let (white, reference) = (
+        frame_values(&out.stack.frames[0]),
+        frame_values(&plain.stack.frames[0]),
+    );
+    let t = &out.truth;
+    let (mut left, mut right) = (0.0f64, 0.0f64);
+    let mut n = 0;
+    for i in 0..t.mask.len() {
+        if t.lit(i) && t.xyz[i][0].abs() > 5.0 && reference[i] > 500 {
+            let r = white[i] as f64 / reference[i] as f64;
+            if t.xyz[i][0] < 0.0 {
+                left = left.max((r - 64.0 / 255.0).abs());
+            } else {
+                right = right.max((r - 1.0).abs());
+            }
+            n += 1;
+        }
+    }
+    assert!(n > 10_000, "{n} pixels compared");
+    // Per pixel, textured / plain is the texel value, up to 12-bit rounding.
+    assert!(
+        left < 2e-3 && right < 1e-3,
+        "texture ratio off by {left} (dark) / {right} (white)"
+    );
+    let e = Scene::parse(
+        &text.replace("part = \"plane\"", "part = \"sphere\""),
+        &dir.path().join("scene.toml"),
+        dir.path(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("mesh[0].texture"), "{e}");
+    if let Some(gpu) = common::gpu() {
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(&out, &g, "textured plane");
+    }
+}

@@ -60,8 +60,46 @@ fn v3(a: [f32; 4]) -> Vec3 {
     Vec3::new(a[0], a[1], a[2])
 }
 
+/// The texture factor of original triangle `ti` at hit point `p` (the shader's
+/// `texture_factor`): barycentric uv, repeat, nearest texel, 1 when untextured.
+fn texture_factor(
+    tex: &crate::scene::Textures,
+    ti: u32,
+    p: Vec3,
+    tr: &crate::bvh::BvhTriangle,
+) -> f32 {
+    let a = tex.data[2 * ti as usize];
+    let b = tex.data[2 * ti as usize + 1];
+    let offset = b[2].to_bits();
+    if offset == u32::MAX {
+        return 1.0;
+    }
+    let wh = b[3].to_bits();
+    let (w, h) = (wh & 0xffff, wh >> 16);
+    let (e1, e2) = (v3(tr.e1), v3(tr.e2));
+    let q = p - v3(tr.v0);
+    let (d00, d01, d11) = (e1.dot(e1), e1.dot(e2), e2.dot(e2));
+    let (d20, d21) = (q.dot(e1), q.dot(e2));
+    let denom = d00 * d11 - d01 * d01;
+    let b1 = (d11 * d20 - d01 * d21) / denom;
+    let b2 = (d00 * d21 - d01 * d20) / denom;
+    let u = a[0] + b1 * (a[2] - a[0]) + b2 * (b[0] - a[0]);
+    let v = a[1] + b1 * (a[3] - a[1]) + b2 * (b[1] - a[1]);
+    let (fu, fv) = (u - u.floor(), v - v.floor());
+    let tx = ((fu * w as f32) as u32).min(w - 1);
+    let ty = (((1.0 - fv) * h as f32) as u32).min(h - 1);
+    let k = offset + ty * w + tx;
+    tex.data[(tex.texel_base + k / 4) as usize][(k % 4) as usize]
+}
+
 /// The geometry of the camera sample at continuous pixel `px`.
-pub fn shade_sample(params: &RaycastParams, bvh: &Bvh, albedo: &[f32], px: Vec2) -> Sample {
+pub fn shade_sample(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+    px: Vec2,
+) -> Sample {
     let mut s = Sample::default();
     let cam = &params.camera;
     let focal = Vec2::new(cam.intrinsics[0], cam.intrinsics[1]);
@@ -78,7 +116,10 @@ pub fn shade_sample(params: &RaycastParams, bvh: &Bvh, albedo: &[f32], px: Vec2)
     if normal.dot(dir) > 0.0 {
         normal = -normal;
     }
-    let a = albedo[tr.v0[3].to_bits() as usize];
+    let mut a = albedo[tr.v0[3].to_bits() as usize];
+    if let Some(tex) = textures {
+        a *= texture_factor(tex, tr.v0[3].to_bits(), p, tr);
+    }
     s.position = p;
     s.normal = normal;
     s.t = hit.t;
@@ -130,7 +171,12 @@ fn truth_of(s: &Sample) -> [Vec4; 3] {
 
 /// Casts the band `params.row0 .. row0 + rows`: `ss²` samples per pixel as
 /// `(u px, v px, direct, ambient)` and three truth vectors per pixel, as the shader writes them.
-pub fn raycast_band(params: &RaycastParams, bvh: &Bvh, albedo: &[f32]) -> (Vec<Vec4>, Vec<Vec4>) {
+pub fn raycast_band(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+) -> (Vec<Vec4>, Vec<Vec4>) {
     let ss = params.ss as usize;
     let n = (params.width * params.rows) as usize;
     let mut samples = vec![Vec4::ZERO; n * ss * ss];
@@ -148,7 +194,7 @@ pub fn raycast_band(params: &RaycastParams, bvh: &Bvh, albedo: &[f32]) -> (Vec<V
             for j in 0..ss {
                 for k in 0..ss {
                     let px = Vec2::new(x + (k as f32 + 0.5) * step, y + (j as f32 + 0.5) * step);
-                    let s = shade_sample(params, bvh, albedo, px);
+                    let s = shade_sample(params, bvh, albedo, textures, px);
                     let si = j * ss + k;
                     out[si] = Vec4::new(s.uv.x, s.uv.y, s.direct, s.ambient);
                     if odd && si == centre_index {
@@ -157,7 +203,7 @@ pub fn raycast_band(params: &RaycastParams, bvh: &Bvh, albedo: &[f32]) -> (Vec<V
                 }
             }
             if !odd {
-                let s = shade_sample(params, bvh, albedo, Vec2::new(x + 0.5, y + 0.5));
+                let s = shade_sample(params, bvh, albedo, textures, Vec2::new(x + 0.5, y + 0.5));
                 t.copy_from_slice(&truth_of(&s));
             }
         });

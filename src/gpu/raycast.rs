@@ -92,8 +92,10 @@ pub struct RaycastParams {
     pub ref_dist_mm: f32,
     /// Shadow-ray offset (mm).
     pub shadow_eps_mm: f32,
+    /// First texel entry of the texture array (2 · triangles).
+    pub tex_base: u32,
     /// Padding.
-    pub _pad: [u32; 2],
+    pub _pad: u32,
 }
 
 const _: () = assert!(std::mem::size_of::<DeviceParams>() == 112);
@@ -116,7 +118,8 @@ impl RaycastParams {
             grid_width: 0,
             ref_dist_mm: rig.projector_reference_distance_mm(),
             shadow_eps_mm: SHADOW_EPS_MM,
-            _pad: [0; 2],
+            tex_base: 0,
+            _pad: 0,
         }
     }
 }
@@ -127,6 +130,8 @@ pub struct GpuMesh {
     nodes: [wgpu::Buffer; 2],
     tris: [wgpu::Buffer; 2],
     albedo: wgpu::Buffer,
+    textures: wgpu::Buffer,
+    tex_base: Option<u32>,
     node_split: u32,
     tri_split: u32,
     node_count: usize,
@@ -169,8 +174,13 @@ fn split_upload<T: Pod>(
 }
 
 impl GpuMesh {
-    /// Uploads `bvh` and `albedo` (one value per original triangle).
-    pub fn upload(ctx: &GpuContext, bvh: &Bvh, albedo: &[f32]) -> Result<GpuMesh> {
+    /// Uploads `bvh`, `albedo` (one value per original triangle) and the albedo textures.
+    pub fn upload(
+        ctx: &GpuContext,
+        bvh: &Bvh,
+        albedo: &[f32],
+        textures: Option<&crate::scene::Textures>,
+    ) -> Result<GpuMesh> {
         let (nodes, node_split) = split_upload::<BvhNode>(ctx, "nodes", &bvh.nodes)?;
         let (tris, tri_split) = split_upload::<BvhTriangle>(ctx, "triangles", &bvh.triangles)?;
         if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
@@ -182,10 +192,22 @@ impl GpuMesh {
         let albedo_buf = ctx.storage("gcls.raycast.albedo", albedo.len() as u64 * 4);
         ctx.queue
             .write_buffer(&albedo_buf, 0, bytemuck::cast_slice(albedo));
+        let tex_data: &[[f32; 4]] = textures.map_or(&[[0.0; 4]], |t| &t.data);
+        if tex_data.len() as u64 * 16 > ctx.max_binding_bytes() {
+            return Err(Error::param(
+                "mesh.texture",
+                "the textures and texture coordinates exceed one storage binding",
+            ));
+        }
+        let tex_buf = ctx.storage("gcls.raycast.textures", tex_data.len() as u64 * 16);
+        ctx.queue
+            .write_buffer(&tex_buf, 0, bytemuck::cast_slice(tex_data));
         Ok(GpuMesh {
             nodes,
             tris,
             albedo: albedo_buf,
+            textures: tex_buf,
+            tex_base: textures.map(|t| t.texel_base),
             node_split,
             tri_split,
             node_count: bvh.nodes.len(),
@@ -220,6 +242,7 @@ pub fn raycast_band(
         &[
             ("SPLIT_NODES", f64::from(u8::from(split_nodes))),
             ("SPLIT_TRIS", f64::from(u8::from(split_tris))),
+            ("TEXTURED", f64::from(u8::from(mesh.tex_base.is_some()))),
         ],
     )?;
     let pixels = params.width as u64 * params.rows as u64;
@@ -230,6 +253,7 @@ pub fn raycast_band(
     params.grid_width = gx * kernel.workgroup_size;
     params.node_split = mesh.node_split;
     params.tri_split = mesh.tri_split;
+    params.tex_base = mesh.tex_base.unwrap_or(0);
     let uniform = ctx.uniform("gcls.raycast.params", &params);
     let bind = ctx.bind(
         "gcls.raycast.bind",
@@ -243,6 +267,7 @@ pub fn raycast_band(
             &mesh.albedo,
             &samples,
             &truth,
+            &mesh.textures,
         ],
     );
     let mut pass = encoder.begin_compute_pass(&Default::default());
