@@ -230,6 +230,57 @@ fn series(points: &[Point], name: &str) -> Vec<Series> {
     out
 }
 
+/// The peers as single points on the throughput chart, at the size they ran at.
+fn peer_points(r: &SuiteReport) -> Vec<Series> {
+    let Some(cam) = r.peers.get("camera").and_then(|c| c.as_array()) else {
+        return Vec::new();
+    };
+    let mpix = cam.iter().filter_map(|v| v.as_f64()).product::<f64>() / 1e6;
+    let get = |path: &[&str]| {
+        path.iter()
+            .try_fold(&r.peers, |v, k| v.get(*k))
+            .and_then(|v| v.as_f64())
+    };
+    let mut out = Vec::new();
+    let mut point = |name: &str, v: Option<f64>| {
+        if let Some(v) = v.filter(|v| v.is_finite() && *v > 0.0) {
+            out.push(Series {
+                name: name.into(),
+                points: vec![(mpix, v)],
+            });
+        }
+    };
+    point(
+        "numpy GCLS decoder",
+        get(&["decode", "numpy_gcls", "mpix_per_s"]),
+    );
+    point(
+        "OpenCV GrayCodePattern (per camera px)",
+        get(&["decode", "opencv_graycode", "mpix_per_s_per_camera"]),
+    );
+    let synth = r
+        .peers
+        .get("synth")
+        .and_then(|s| s.get(0))
+        .and_then(|m| m.get("peers"));
+    if let Some(p) = synth {
+        point(
+            "Embree (Mrays/s)",
+            p.get("embree")
+                .and_then(|e| e.get("mrays_per_s"))
+                .and_then(|v| v.as_f64()),
+        );
+        point(
+            "Mitsuba 3 per frame",
+            p.get("mitsuba")
+                .and_then(|m| m.get("per_frame_s"))
+                .and_then(|v| v.as_f64())
+                .map(|t| mpix / t),
+        );
+    }
+    out
+}
+
 fn write(r: &SuiteReport, out: &Path) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| crate::Error::io(out, e))?;
     crate::io::write_json(&out.join("bench.json"), r)?;
@@ -240,6 +291,7 @@ fn write(r: &SuiteReport, out: &Path) -> Result<()> {
         "synth geometry (Mrays/s)",
     ));
     thr.extend(series(&r.synth_frame_mpix_per_s, "synth per frame"));
+    thr.extend(peer_points(r));
     line_chart(
         &out.join("throughput_vs_size.png"),
         &format!("Throughput against image size ({} cores)", r.cores),
