@@ -413,6 +413,19 @@ impl Bvh {
     /// letting `0 * inf` NaN be ignored by min/max, both miss grazing hits when the origin
     /// lies exactly in a box face plane, as axis-parallel rays on a part's grid do.)
     pub fn intersect(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
+        self.trace(origin, dir, t_min, t_max, false)
+    }
+
+    /// Whether any triangle is hit by `origin + t * dir` with `t` in `(t_min, t_max)`; stops at
+    /// the first hit found. Same traversal as [`Bvh::intersect`], which never lowers `t_best`
+    /// before that first hit.
+    pub fn occluded(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> bool {
+        self.trace(origin, dir, t_min, t_max, true).is_some()
+    }
+
+    /// The traversal of [`Bvh::intersect`] (closest hit) and [`Bvh::occluded`] (`any_hit`:
+    /// the first hit found), as the shader's `trace`.
+    fn trace(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32, any_hit: bool) -> Option<Hit> {
         if self.nodes.is_empty() {
             return None;
         }
@@ -437,6 +450,9 @@ impl Bvh {
                             triangle: tri.index(),
                             leaf: i,
                         });
+                        if any_hit {
+                            return hit;
+                        }
                     }
                 }
             } else {
@@ -469,64 +485,6 @@ impl Bvh {
             }
             if sp == 0 {
                 return hit;
-            }
-            sp -= 1;
-            node = stack[sp] as usize;
-        }
-    }
-
-    /// Whether any triangle is hit by `origin + t * dir` with `t` in `(t_min, t_max)`; stops at
-    /// the first hit found. Same traversal as [`Bvh::intersect`] with `t_best` fixed at `t_max`.
-    pub fn occluded(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> bool {
-        if self.nodes.is_empty() {
-            return false;
-        }
-        let ray = SlabRay::new(origin, dir);
-        if ray.entry(&self.nodes[0], t_min, t_max).is_none() {
-            return false;
-        }
-        let mut stack = [0u32; STACK_SIZE];
-        let mut sp = 0usize;
-        let mut node = 0usize;
-        loop {
-            let n = self.nodes[node];
-            if n.count > 0 {
-                for i in n.left_first..n.left_first + n.count {
-                    let tri = &self.triangles[i as usize];
-                    if tri.intersect(origin, dir, t_min, t_max).is_some() {
-                        return true;
-                    }
-                }
-            } else {
-                let left = n.left_first as usize;
-                let right = left + 1;
-                let t_left = ray.entry(&self.nodes[left], t_min, t_max);
-                let t_right = ray.entry(&self.nodes[right], t_min, t_max);
-                match (t_left, t_right) {
-                    (Some(tl), Some(tr)) => {
-                        let (near, far) = if tl <= tr {
-                            (left, right)
-                        } else {
-                            (right, left)
-                        };
-                        stack[sp] = far as u32;
-                        sp += 1;
-                        node = near;
-                        continue;
-                    }
-                    (Some(_), None) => {
-                        node = left;
-                        continue;
-                    }
-                    (None, Some(_)) => {
-                        node = right;
-                        continue;
-                    }
-                    (None, None) => {}
-                }
-            }
-            if sp == 0 {
-                return false;
             }
             sp -= 1;
             node = stack[sp] as usize;
