@@ -218,28 +218,42 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
 }
 
 fn run_peers(stack_dir: &Path, coord: &Path, scratch: &Path) -> Option<serde_json::Value> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/peers.py");
+    let json = scratch.join("peers.json");
+    eprintln!("gcls bench: Python peers (numpy, OpenCV) ...");
+    run_python(
+        "peers.py",
+        &[
+            "--stack".as_ref(),
+            stack_dir.as_os_str(),
+            "--json".as_ref(),
+            json.as_os_str(),
+            "--gcls-coord".as_ref(),
+            coord.as_os_str(),
+        ],
+        &json,
+    )
+}
+
+/// Runs `bench/<script>` with `args` under python3 and reads the JSON it writes to `json`;
+/// `None` (with a message) when python3, the script or its result is missing.
+fn run_python(script: &str, args: &[&std::ffi::OsStr], json: &Path) -> Option<serde_json::Value> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("bench")
+        .join(script);
     if !script.exists() {
         eprintln!("gcls bench: {} not found; skipping peers", script.display());
         return None;
     }
-    let json = scratch.join("peers.json");
-    eprintln!("gcls bench: Python peers (numpy, OpenCV) ...");
-    let status = std::process::Command::new("python3")
+    match std::process::Command::new("python3")
         .arg(&script)
-        .arg("--stack")
-        .arg(stack_dir)
-        .arg("--json")
-        .arg(&json)
-        .arg("--gcls-coord")
-        .arg(coord)
-        .status();
-    match status {
-        Ok(s) if s.success() => std::fs::read_to_string(&json)
+        .args(args)
+        .status()
+    {
+        Ok(s) if s.success() => std::fs::read_to_string(json)
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok()),
         Ok(s) => {
-            eprintln!("gcls bench: peers.py exited with {s}");
+            eprintln!("gcls bench: {} exited with {s}", script.display());
             None
         }
         Err(e) => {

@@ -439,14 +439,17 @@ fn cli_synth_writes_a_stack_that_decodes() {
     )
     .unwrap();
     let out = dir.path().join("stack");
-    let bin = env!("CARGO_BIN_EXE_gcls");
-    let run = std::process::Command::new(bin)
-        .args(["--device", "cpu", "synth"])
-        .arg(&scene_path)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    // `gcls --device cpu COMMAND INPUT -o OUTPUT`.
+    let gcls = |command: &str, input: &Path, output: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+            .args(["--device", "cpu", command])
+            .arg(input)
+            .arg("-o")
+            .arg(output)
+            .output()
+            .unwrap()
+    };
+    let run = gcls("synth", &scene_path, &out);
     assert!(
         run.status.success(),
         "{}",
@@ -464,13 +467,7 @@ fn cli_synth_writes_a_stack_that_decodes() {
     let stack = gcls::stack::Stack::read(&out).unwrap();
     assert_eq!(stack.frames.len(), 26);
     let dec = dir.path().join("decoded");
-    let run = std::process::Command::new(bin)
-        .args(["--device", "cpu", "decode"])
-        .arg(&out)
-        .arg("-o")
-        .arg(&dec)
-        .output()
-        .unwrap();
+    let run = gcls("decode", &out, &dec);
     assert!(
         run.status.success(),
         "{}",
@@ -483,13 +480,7 @@ fn cli_synth_writes_a_stack_that_decodes() {
     )
     .unwrap();
     let out2 = dir.path().join("stack2");
-    let run = std::process::Command::new(bin)
-        .args(["--device", "cpu", "synth"])
-        .arg(&scene_path)
-        .arg("-o")
-        .arg(&out2)
-        .output()
-        .unwrap();
+    let run = gcls("synth", &scene_path, &out2);
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("scene.toml"));
     assert!(!out2.exists());

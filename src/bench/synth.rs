@@ -157,34 +157,21 @@ pub fn export(scene: &Scene, dir: &Path) -> Result<()> {
 }
 
 fn run_peers(dir: &Path, budget_s: f64) -> Option<serde_json::Value> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/peers_synth.py");
     let out = dir.join("peers.json");
-    eprintln!(
-        "gcls bench: running {} (budget {budget_s:.0} s) ...",
-        script.display()
-    );
-    let status = std::process::Command::new("python3")
-        .arg(&script)
-        .arg("--scene-dir")
-        .arg(dir)
-        .arg("--out")
-        .arg(&out)
-        .arg("--budget-s")
-        .arg(format!("{budget_s}"))
-        .status();
-    match status {
-        Ok(s) if s.success() => std::fs::read_to_string(&out)
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok()),
-        Ok(s) => {
-            eprintln!("gcls bench: peers script failed ({s})");
-            None
-        }
-        Err(e) => {
-            eprintln!("gcls bench: cannot run python3: {e}");
-            None
-        }
-    }
+    eprintln!("gcls bench: Mitsuba 3 and Embree peers (budget {budget_s:.0} s) ...");
+    let budget = format!("{budget_s}");
+    super::run_python(
+        "peers_synth.py",
+        &[
+            "--scene-dir".as_ref(),
+            dir.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--budget-s".as_ref(),
+            budget.as_ref(),
+        ],
+        &out,
+    )
 }
 
 /// Renders a tiny scene once, so that the timed runs do not include the driver's shader
