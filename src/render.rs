@@ -333,7 +333,16 @@ pub fn render_with_bvh(
     timings.patterns_s = t.elapsed().as_secs_f64();
 
     let npx = (w * h) as usize;
-    let mut frames: Vec<Vec<u16>> = vec![Vec::with_capacity(npx); roles.len()];
+    // Frames at the stack's own sample type (8-bit stacks never pass through u16).
+    let mut frames: Vec<Samples> = (0..roles.len())
+        .map(|_| {
+            if bits == 8 {
+                Samples::U8(Vec::with_capacity(npx))
+            } else {
+                Samples::U16(Vec::with_capacity(npx))
+            }
+        })
+        .collect();
     let mut truth = Truth {
         width: w,
         height: h,
@@ -421,7 +430,7 @@ pub fn render_with_bvh(
         let count = (band.rows * w) as usize;
         for (k, frame) in frames.iter_mut().enumerate() {
             let part = &words[k * words_per_frame..(k + 1) * words_per_frame];
-            unpack(part, bits, count, frame);
+            unpack(part, count, frame);
         }
         append_truth(&mut truth, &truth_band[core.start * 3..core.end * 3]);
     }
@@ -446,16 +455,7 @@ pub fn render_with_bvh(
                 })
                 .collect(),
         },
-        frames: frames
-            .into_iter()
-            .map(|f| {
-                if bits == 8 {
-                    Samples::U8(f.into_iter().map(|v| v as u8).collect())
-                } else {
-                    Samples::U16(f)
-                }
-            })
-            .collect(),
+        frames,
     };
     let truth_rays = if ss % 2 == 1 { 0 } else { 1 };
     let camera_rays = bands
@@ -487,18 +487,24 @@ fn role_stem(role: FrameRole) -> String {
     }
 }
 
-fn unpack(words: &[u32], bits: u32, count: usize, out: &mut Vec<u16>) {
-    let start = out.len();
-    if bits == 8 {
-        out.extend(words.iter().flat_map(|w| w.to_le_bytes().map(u16::from)));
-    } else {
-        out.extend(
-            words
-                .iter()
-                .flat_map(|w| [(*w & 0xffff) as u16, (*w >> 16) as u16]),
-        );
+/// Appends `count` samples of packed `words` (4 per word at 8 bits, 2 otherwise) to `out`.
+fn unpack(words: &[u32], count: usize, out: &mut Samples) {
+    match out {
+        Samples::U8(v) => {
+            let start = v.len();
+            v.extend(words.iter().flat_map(|w| w.to_le_bytes()));
+            v.truncate(start + count);
+        }
+        Samples::U16(v) => {
+            let start = v.len();
+            v.extend(
+                words
+                    .iter()
+                    .flat_map(|w| [(*w & 0xffff) as u16, (*w >> 16) as u16]),
+            );
+            v.truncate(start + count);
+        }
     }
-    out.truncate(start + count);
 }
 
 fn append_truth(truth: &mut Truth, vectors: &[Vec4]) {
