@@ -42,7 +42,7 @@ use crate::error::Result;
 use crate::gpu::decode::DecodeParams;
 use crate::gpu::GpuContext;
 use crate::pattern::Axis;
-use crate::stack::{CameraInfo, Manifest, Stack};
+use crate::stack::{BandReader, CameraInfo, Manifest, Stack};
 
 /// Mask reason codes, as written in `mask.png` and counted in `summary.json`.
 pub const MASK_REASONS: [(u8, &str); 7] = [
@@ -133,7 +133,12 @@ pub struct AxisMaps {
 /// Wall-clock time per phase (s).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Timings {
+    /// Reading and decoding the frame files. When the stack is streamed, this runs beside the
+    /// other phases (see `read_wait_s`).
     pub read_s: f64,
+    /// Time the decoder waited for the next band of frames: the part of `read_s` that did not
+    /// overlap decoding.
+    pub read_wait_s: f64,
     pub setup_s: f64,
     pub upload_s: f64,
     pub kernel_s: f64,
@@ -251,7 +256,7 @@ pub fn decode(
             let t = Instant::now();
             let params = DecodeParams::new(&stack.manifest, config);
             let mut out = DecodeOutput::empty(&stack.manifest);
-            crate::cpu::decode::decode(stack, &params, &mut out);
+            crate::cpu::decode::decode(stack, &params, &mut out, 0);
             timings.kernel_s += t.elapsed().as_secs_f64();
             timings.bands = 1;
             Ok(out)
@@ -400,7 +405,87 @@ pub fn write_maps(dir: &crate::io::OutputDir, out: &DecodeOutput) -> Result<()> 
     jobs.par_iter().try_for_each(|job| job())
 }
 
-/// Reads, decodes and writes one stack: the whole `gcls decode` command.
+/// Reads and decodes an opened stack band by band: a reader thread reads band k + 1 (every
+/// frame in parallel) while band k is decoded on `gpu` or the CPU, so reading overlaps
+/// decoding and at most two bands of frames are held in memory. Adds to `timings`.
+pub fn decode_streamed(
+    reader: BandReader,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<(Manifest, DecodeOutput)> {
+    let (w, h) = (reader.manifest.camera.width, reader.manifest.camera.height);
+    // About eight bands, so that only the first band's read and the last one's decode are not
+    // overlapped; no band smaller than 64 rows (nor than 256 Kpix).
+    let min_rows = 64.max((1u32 << 18).div_ceil(w));
+    let rows = h.div_ceil(8).max(min_rows).min(h);
+    decode_bands(reader, rows, config, gpu, timings)
+}
+
+/// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands).
+pub fn decode_bands(
+    mut reader: BandReader,
+    band_rows: u32,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<(Manifest, DecodeOutput)> {
+    let manifest = reader.manifest.clone();
+    let mut out = DecodeOutput::empty(&manifest);
+    let mut on_gpu = match gpu {
+        Some(ctx) => Some(crate::gpu::decode::BandDecoder::new(
+            ctx, &manifest, config, timings,
+        )?),
+        None => None,
+    };
+    let params = DecodeParams::new(&manifest, config);
+    let w = manifest.camera.width;
+    let mut rows = band_rows.max(1);
+    if let Some(d) = &on_gpu {
+        rows = rows.min(d.max_rows);
+    }
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(u32, Stack, f64)>>(1);
+    std::thread::scope(|scope| {
+        scope.spawn(move || loop {
+            let t = Instant::now();
+            let row0 = reader.next_row();
+            let band = match reader.next_band(rows) {
+                Ok(Some(band)) => Ok((row0, band, t.elapsed().as_secs_f64())),
+                Ok(None) => break,
+                Err(e) => Err(e),
+            };
+            let failed = band.is_err();
+            if tx.send(band).is_err() || failed {
+                break;
+            }
+        });
+        let mut bands = 0;
+        loop {
+            let t = Instant::now();
+            let Ok(msg) = rx.recv() else { break };
+            timings.read_wait_s += t.elapsed().as_secs_f64();
+            let (row0, band, read_s) = msg?;
+            timings.read_s += read_s;
+            let band_rows = band.manifest.camera.height;
+            match &mut on_gpu {
+                Some(d) => d.decode_rows(&band, 0, band_rows, &mut out, row0, timings)?,
+                None => {
+                    let t = Instant::now();
+                    crate::cpu::decode::decode(&band, &params, &mut out, (row0 * w) as usize);
+                    timings.kernel_s += t.elapsed().as_secs_f64();
+                }
+            }
+            bands += 1;
+            crate::interrupt::check()?;
+        }
+        timings.bands = timings.bands.max(bands);
+        Ok::<_, crate::error::Error>(())
+    })?;
+    Ok((manifest, out))
+}
+
+/// Reads, decodes and writes one stack: the whole `gcls decode` command. Frames are streamed
+/// band by band (see [`decode_streamed`]).
 pub fn run(
     stack_path: &Path,
     out_dir: &Path,
@@ -410,10 +495,10 @@ pub fn run(
     let t_all = Instant::now();
     let mut timings = Timings::default();
     let t = Instant::now();
-    let stack = Stack::read(stack_path)?;
-    timings.read_s = t.elapsed().as_secs_f64();
+    let reader = BandReader::open(stack_path)?;
+    timings.read_s += t.elapsed().as_secs_f64();
     let dir = crate::io::OutputDir::create(out_dir)?;
-    let out = decode(&stack, config, gpu, &mut timings)?;
+    let (manifest, out) = decode_streamed(reader, config, gpu, &mut timings)?;
     let t = Instant::now();
     write_maps(&dir, &out)?;
     timings.write_s = t.elapsed().as_secs_f64();
@@ -422,7 +507,7 @@ pub fn run(
         .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
     let summary = Summary::new(
         &out,
-        &stack.manifest,
+        &manifest,
         &stack_path.display().to_string(),
         &device,
         config,

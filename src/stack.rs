@@ -16,6 +16,9 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::pattern::{Axis, FrameRole, PatternSet};
 
+mod band;
+pub use band::{BandReader, FrameReader};
+
 /// The manifest's file name inside a stack directory.
 pub const MANIFEST_NAME: &str = "stack.json";
 /// The value of the manifest's `format` field.
@@ -352,13 +355,43 @@ pub fn read_frame(
     entry: &FrameEntry,
     camera: CameraInfo,
 ) -> Result<Samples> {
-    if !path.exists() {
-        return Err(Error::MissingFrame {
-            path: path.into(),
-            index,
-            role: format!("{:?}", entry.role),
-        });
+    FrameReader::open(path, index, entry, camera)?.read_all()
+}
+
+/// What a frame of `camera` must be, for error messages.
+fn depth_expected(camera: CameraInfo) -> String {
+    format!(
+        "{} (camera.bit_depth {})",
+        if camera.bit_depth > 8 {
+            "16-bit gray or RGB"
+        } else {
+            "8-bit gray or RGB"
+        },
+        camera.bit_depth
+    )
+}
+
+/// Checks that 16-bit samples stay within `camera.bit_depth`; `row0` is the first row of `v`.
+fn check_range(path: &Path, camera: CameraInfo, v: &[u16], row0: u32) -> Result<()> {
+    if camera.bit_depth >= 16 {
+        return Ok(());
     }
+    let max = (1u32 << camera.bit_depth) - 1;
+    match v.iter().position(|&s| s as u32 > max) {
+        None => Ok(()),
+        Some(i) => {
+            let w = camera.width as usize;
+            Err(Error::BitDepth {
+                path: path.into(),
+                expected: format!("samples ≤ {max} (camera.bit_depth {})", camera.bit_depth),
+                got: format!("{} at pixel ({}, {})", v[i], i % w, row0 as usize + i / w),
+            })
+        }
+    }
+}
+
+/// Decodes a whole frame through the `image` crate (formats other than PNG, interlaced PNG).
+fn read_whole(path: &Path, camera: CameraInfo) -> Result<Samples> {
     let img_err = |message: String| Error::Image {
         path: path.into(),
         message,
@@ -379,19 +412,6 @@ pub fn read_frame(
         });
     }
     let wide = camera.bit_depth > 8;
-    let depth_err = |got: &str| Error::BitDepth {
-        path: path.into(),
-        expected: format!(
-            "{} (camera.bit_depth {})",
-            if wide {
-                "16-bit gray or RGB"
-            } else {
-                "8-bit gray or RGB"
-            },
-            camera.bit_depth
-        ),
-        got: got.into(),
-    };
     use image::DynamicImage as D;
     let samples = match (img, wide) {
         (D::ImageLuma8(b), false) => Samples::U8(b.into_raw()),
@@ -410,20 +430,16 @@ pub fn read_frame(
         (D::ImageRgba16(b), true) => {
             Samples::U16(b.pixels().map(|p| luma16(p[0], p[1], p[2])).collect())
         }
-        (other, _) => return Err(depth_err(&format!("{:?}", other.color()))),
-    };
-    if wide && camera.bit_depth < 16 {
-        let max = (1u32 << camera.bit_depth) - 1;
-        if let Samples::U16(v) = &samples {
-            if let Some(i) = v.iter().position(|&s| s as u32 > max) {
-                let (w, _) = (camera.width as usize, 0);
-                return Err(Error::BitDepth {
-                    path: path.into(),
-                    expected: format!("samples ≤ {max} (camera.bit_depth {})", camera.bit_depth),
-                    got: format!("{} at pixel ({}, {})", v[i], i % w, i / w),
-                });
-            }
+        (other, _) => {
+            return Err(Error::BitDepth {
+                path: path.into(),
+                expected: depth_expected(camera),
+                got: format!("{:?}", other.color()),
+            })
         }
+    };
+    if let Samples::U16(v) = &samples {
+        check_range(path, camera, v, 0)?;
     }
     Ok(samples)
 }

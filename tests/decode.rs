@@ -204,6 +204,38 @@ fn gpu_matches_cpu_on_a_stack_read_from_disk_and_in_bands() {
     compare(&banded, &c, &read.manifest, "banded");
 }
 
+#[test]
+fn streamed_decode_equals_in_memory_decode_band_for_band() {
+    // Frames read a few rows at a time from disk, decoded band by band, reading overlapping
+    // decoding: exactly the in-memory result, on the CPU and on the GPU.
+    let stack = random_case(7);
+    let d = common::tempdir();
+    stack.write(&d.path().join("s")).unwrap();
+    let config = DecodeConfig::default();
+    for gpu in &[None, common::gpu()] {
+        let whole = decode(&stack, &config, *gpu, &mut Timings::default()).unwrap();
+        for rows in [1, 5, 1000] {
+            let reader = gcls::stack::BandReader::open(&d.path().join("s")).unwrap();
+            let mut t = Timings::default();
+            let (m, banded) =
+                gcls::decode::decode_bands(reader, rows, &config, *gpu, &mut t).unwrap();
+            assert_eq!(m, stack.manifest);
+            let h = stack.manifest.camera.height;
+            assert_eq!(t.bands, h.div_ceil(rows), "bands of {rows} rows");
+            let what = format!("gpu {} rows {rows}", gpu.is_some());
+            assert_eq!(banded.mask, whole.mask, "{what}: mask");
+            assert_eq!(banded.modulation_lsb, whole.modulation_lsb, "{what}");
+            for (a, b) in banded.axes.iter().zip(&whole.axes) {
+                assert_eq!(a.stripe, b.stripe, "{what}: stripes");
+                let same =
+                    |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+                assert!(same(&a.coord_px, &b.coord_px), "{what}: coordinates");
+                assert!(same(&a.sigma_px, &b.sigma_px), "{what}: sigma");
+            }
+        }
+    }
+}
+
 /// A 4×1-pixel stack built by hand: each pixel shows one mask reason.
 #[test]
 fn mask_reasons_on_hand_made_pixels() {

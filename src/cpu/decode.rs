@@ -798,8 +798,11 @@ fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
     frames: Vec<&[T]>,
     params: &DecodeParams,
     out: &mut DecodeOutput,
+    pixel0: usize,
 ) {
     const CHUNK: usize = 16 * 1024;
+    let n = frames[0].len();
+    let px = pixel0..pixel0 + n;
     let fr = Frames { frames };
     let mut axes: Vec<_> = out
         .axes
@@ -807,16 +810,15 @@ fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
         .map(|m| {
             (
                 m.axis.index(),
-                m.coord_px.chunks_mut(CHUNK),
-                m.sigma_px.chunks_mut(CHUNK),
-                m.stripe.chunks_mut(CHUNK),
+                m.coord_px[px.clone()].chunks_mut(CHUNK),
+                m.sigma_px[px.clone()].chunks_mut(CHUNK),
+                m.stripe[px.clone()].chunks_mut(CHUNK),
             )
         })
         .collect();
-    let chunks: Vec<Chunk> = out
-        .mask
+    let chunks: Vec<Chunk> = out.mask[px.clone()]
         .chunks_mut(CHUNK)
-        .zip(out.modulation_lsb.chunks_mut(CHUNK))
+        .zip(out.modulation_lsb[px].chunks_mut(CHUNK))
         .enumerate()
         .map(|(c, (mask, modulation))| Chunk {
             start: c * CHUNK,
@@ -839,8 +841,9 @@ fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
 }
 
 /// Decodes the whole stack on the CPU: chunks of pixels in parallel, L pixels at a time,
-/// written straight into the output maps.
-pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput) {
+/// written straight into the output maps from pixel `pixel0` on (`out` may be taller than the
+/// stack, which is then one band of it).
+pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput, pixel0: usize) {
     let order = crate::gpu::decode::canonical_order(&stack.manifest);
     match &stack.frames[order[0]] {
         Samples::U8(_) => {
@@ -851,7 +854,7 @@ pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput) {
                     Samples::U16(_) => panic!("mixed sample types"),
                 })
                 .collect();
-            decode_typed::<u8>(frames, params, out)
+            decode_typed::<u8>(frames, params, out, pixel0)
         }
         Samples::U16(_) => {
             let frames = order
@@ -861,7 +864,7 @@ pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput) {
                     Samples::U8(_) => panic!("mixed sample types"),
                 })
                 .collect();
-            decode_typed::<u16>(frames, params, out)
+            decode_typed::<u16>(frames, params, out, pixel0)
         }
     }
 }
