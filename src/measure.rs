@@ -27,7 +27,7 @@ use crate::error::{Error, Result};
 use crate::gpu::height::HeightTimings;
 use crate::gpu::GpuContext;
 use crate::pattern::FrameRole;
-use crate::stack::Stack;
+use crate::stack::{BandReader, Manifest};
 
 /// Measurement mask reasons. Must be kept in sync with shaders/height.wgsl.
 pub const MEASURE_REASONS: [(u8, &str); 4] = [
@@ -190,15 +190,20 @@ pub fn write_ply(path: &Path, points: &[[f32; 4]], comment: &str) -> Result<()> 
     })
 }
 
-/// Reads the white frame of `stack` as f32 LSB.
-fn white_frame(stack: &Stack) -> Option<Vec<f32>> {
-    let k = stack
-        .manifest
+/// Reads the white frame of the stack at `manifest_path` as f32 LSB.
+fn white_frame(manifest: &Manifest, manifest_path: &Path) -> Result<Option<Vec<f32>>> {
+    let Some(k) = manifest
         .frames
         .iter()
-        .position(|f| f.role == FrameRole::White)?;
-    let s = &stack.frames[k];
-    Some((0..stack.pixels()).map(|i| s.get(i)).collect())
+        .position(|f| f.role == FrameRole::White)
+    else {
+        return Ok(None);
+    };
+    let entry = &manifest.frames[k];
+    let dir = manifest_path.parent().unwrap_or(Path::new("."));
+    let s = crate::stack::read_frame(&dir.join(&entry.file), k, entry, manifest.camera)?;
+    let n = (manifest.camera.width * manifest.camera.height) as usize;
+    Ok(Some((0..n).map(|i| s.get(i)).collect()))
 }
 
 /// Decodes `stack_path`, measures it with the calibration file `calib_path` and writes the
@@ -213,9 +218,11 @@ pub fn run(
     let mut timings = MeasureTimings::default();
     let t = Instant::now();
     let cal = Calibration::read(calib_path)?;
-    let stack = Stack::read(stack_path)?;
+    let reader = BandReader::open(stack_path)?;
     timings.read_s = t.elapsed().as_secs_f64();
-    let cam = stack.manifest.camera;
+    let manifest = reader.manifest.clone();
+    let manifest_path = reader.manifest_path.clone();
+    let cam = manifest.camera;
     if (cam.width, cam.height) != (cal.width, cal.height) {
         return Err(Error::Calibration {
             path: calib_path.to_path_buf(),
@@ -233,7 +240,7 @@ pub fn run(
         path: calib_path.to_path_buf(),
         message: "the header names no axis".into(),
     })?;
-    if stack.manifest.pattern.axis(axis).is_none() {
+    if manifest.pattern.axis(axis).is_none() {
         return Err(Error::Calibration {
             path: calib_path.to_path_buf(),
             message: format!(
@@ -245,8 +252,9 @@ pub fn run(
     }
     let dir = crate::io::OutputDir::create(out_dir)?;
     let t = Instant::now();
-    let dec = crate::decode::decode(
-        &stack,
+    // Streamed: reading the frames overlaps decoding them (its time is in `decode_s`).
+    let (_, dec) = crate::decode::decode_streamed(
+        reader,
         &DecodeConfig::default(),
         gpu,
         &mut Timings::default(),
@@ -298,7 +306,7 @@ pub fn run(
             }
         })
         .collect();
-    let white = white_frame(&stack);
+    let white = white_frame(&manifest, &manifest_path)?;
     let (units, points): (&str, Vec<[f32; 4]>) = match &out.xyz_mm {
         Some(xyz) => (
             "x y z in mm (world, Z up, reference plane Z = 0)",
