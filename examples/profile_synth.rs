@@ -1,11 +1,13 @@
-//! Times the synthesis kernels one by one, GPU against the CPU twins, on a scene file:
-//! `cargo run --release --example profile_synth -- assets/scenes/gauge.toml`.
+//! Times the per-frame synthesis kernels one by one, GPU against the CPU twins:
+//! `cargo run --release --example profile_synth -- assets/scenes/gauge.toml`, or
+//! `-- bench 2048x1500` for the `gcls bench synth` scene (small mesh) at that camera size.
+//! Set `GCLS_PROFILE_CPU_ONLY=1` to skip the GPU.
 
 use std::time::Instant;
 
 use gcls::bvh::Bvh;
 use gcls::gpu::raycast::{raycast_band, GpuMesh, RaycastParams};
-use gcls::gpu::sensor::{blur_taps, SensorParams};
+use gcls::gpu::sensor::{blur_taps, Input, SensorParams, ShadeIn};
 use gcls::gpu::shade::ShadeParams;
 use gcls::gpu::GpuContext;
 use gcls::pattern::FrameRole;
@@ -13,16 +15,24 @@ use gcls::render::pattern_profiles;
 use gcls::scene::Scene;
 
 fn main() {
-    let path = std::env::args()
-        .nth(1)
-        .unwrap_or("assets/scenes/gauge.toml".into());
-    let scene = Scene::load(std::path::Path::new(&path)).unwrap();
+    let args: Vec<String> = std::env::args().collect();
+    let scene = match args.get(1).map(String::as_str) {
+        Some("bench") => {
+            let size = args.get(2).map_or("2048x1500", String::as_str);
+            let (w, h) = size.split_once('x').expect("WxH");
+            gcls::bench::synth::bench_scene(w.parse().unwrap(), h.parse().unwrap(), 3).unwrap()
+        }
+        path => Scene::load(std::path::Path::new(
+            path.unwrap_or("assets/scenes/gauge.toml"),
+        ))
+        .unwrap(),
+    };
     let (w, h) = (scene.rig.camera.width, scene.rig.camera.height);
     let ss = scene.file.supersampling;
     let t = Instant::now();
     let bvh = Bvh::build(&scene.mesh);
     println!(
-        "{} triangles, bvh {:.3} s, depth {}",
+        "{w}x{h}, {} triangles, bvh {:.3} s, depth {}",
         scene.mesh.triangles.len(),
         t.elapsed().as_secs_f64(),
         bvh.depth()
@@ -65,20 +75,39 @@ fn main() {
         irr_rows: h,
         radius,
         bits: 8,
-        seed: 1,
-        frame: 0,
+        key: gcls::cpu::sensor::frame_key(1, 0),
         noise: 1,
         out_offset: 0,
         words: (w * h).div_ceil(4),
         grid_width: 0,
-        full_well_e: 10000.0,
+        full_dn: 255.0,
+        dn_per_e: 255.0 / 10000.0,
         read_noise_e: 8.0,
         weights,
     };
+    let mut frame = vec![0u8; (w * h) as usize];
     let t = Instant::now();
-    let _ = gcls::cpu::sensor::sensor(&sens, &irr);
+    gcls::cpu::sensor::sensor(&sens, &irr, &mut frame);
     let cpu_sensor = t.elapsed().as_secs_f64();
     println!("cpu: raycast {cpu_cast:.3} s, shade {cpu_shade:.4} s, sensor {cpu_sensor:.4} s");
+    if radius == 0 {
+        for n in [1usize, 10] {
+            let frames: Vec<_> = (0..n).map(|_| (sens, pattern.as_slice())).collect();
+            let mut outs: Vec<Vec<u8>> = (0..n).map(|_| vec![0u8; (w * h) as usize]).collect();
+            let t = Instant::now();
+            gcls::cpu::sensor::sensor_shaded(
+                &frames,
+                &sp,
+                &samples,
+                outs.iter_mut().map(|o| o.as_mut_slice()).collect(),
+            );
+            let s = t.elapsed().as_secs_f64() / n as f64;
+            println!("cpu: shade + sensor in one pass, {n} frames: {s:.4} s per frame");
+        }
+    }
+    if std::env::var("GCLS_PROFILE_CPU_ONLY").is_ok_and(|v| v == "1") {
+        return;
+    }
 
     let ctx = GpuContext::open_required().unwrap();
     let mesh = GpuMesh::upload(&ctx, &bvh, &scene.albedo, scene.textures.as_ref()).unwrap();
@@ -94,24 +123,41 @@ fn main() {
         let g_cast = t.elapsed().as_secs_f64();
         let irr = ctx.pooled_storage("irr", gcls::gpu::sensor::irradiance_bytes(geo.pixels));
         let out = ctx.pooled_storage("out", geo.pixels);
+        let time = |f: &dyn Fn(&mut wgpu::CommandEncoder)| {
+            let t = Instant::now();
+            for _ in 0..5 {
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                f(&mut enc);
+                ctx.queue.submit([enc.finish()]);
+            }
+            ctx.wait("x").unwrap();
+            t.elapsed().as_secs_f64() / 5.0
+        };
+        let g_shade =
+            time(&|enc| gcls::gpu::shade::shade(&ctx, sp, &geo.samples, &pat, &irr, enc).unwrap());
+        let g_sensor = time(&|enc| {
+            gcls::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()
+        });
+        let g_fused = if radius == 0 {
+            time(&|enc| {
+                let input = Input::Shaded(ShadeIn {
+                    params: sp,
+                    samples: &geo.samples,
+                    pattern: &pat,
+                });
+                gcls::gpu::sensor::sensor(&ctx, sens, input, &out, enc).unwrap()
+            })
+        } else {
+            f64::NAN
+        };
         let t = Instant::now();
-        for _ in 0..5 {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            gcls::gpu::shade::shade(&ctx, sp, &geo.samples, &pat, &irr, &mut enc).unwrap();
-            ctx.queue.submit([enc.finish()]);
-        }
-        ctx.wait("x").unwrap();
-        let g_shade = t.elapsed().as_secs_f64() / 5.0;
-        let t = Instant::now();
-        for _ in 0..5 {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            gcls::gpu::sensor::sensor(&ctx, sens, &irr, &out, &mut enc).unwrap();
-            ctx.queue.submit([enc.finish()]);
-        }
-        ctx.wait("x").unwrap();
-        let g_sensor = t.elapsed().as_secs_f64() / 5.0;
+        let mut bytes = 0;
+        ctx.read_back_with("x", &[(&out, geo.pixels)], |_, b| bytes += b.len())
+            .unwrap();
+        let g_read = t.elapsed().as_secs_f64();
         println!(
-            "gpu rep {rep}: raycast {g_cast:.3} s, shade {g_shade:.4} s, sensor {g_sensor:.4} s"
+            "gpu rep {rep}: raycast {g_cast:.3} s, shade {g_shade:.4} s, sensor {g_sensor:.4} s, \
+             shade + sensor in one pass {g_fused:.4} s, readback of a frame {g_read:.4} s ({bytes} B)"
         );
     }
 }

@@ -2,7 +2,9 @@
 // over the irradiance, clamped at the image border), photon shot noise and read noise from a
 // counter-based RNG keyed by (seed, frame, pixel), saturation and quantization. Each
 // invocation writes one u32 word: four 8-bit samples or two 16-bit samples, little-endian.
-// CPU twin: src/cpu/sensor.rs.
+// Without camera blur (`SHADE_IN`) it also does the shading pass (the code of
+// shaders/shade.wgsl, repeated below) for its pixels, with no irradiance buffer in between.
+// CPU twin: src/cpu/sensor.rs (and src/cpu/shade.rs for the shading).
 
 // Must match `SensorParams` in src/gpu/sensor.rs.
 struct Params {
@@ -10,37 +12,58 @@ struct Params {
     height: u32,          // camera height (px)
     row0: u32,            // first camera row written by this band
     rows: u32,            // rows written by this band
-    irr_row0: u32,        // first camera row held in `irradiance`
+    irr_row0: u32,        // first camera row held in `irradiance` (and `samples`)
     irr_rows: u32,        // rows held in `irradiance`
     radius: u32,          // blur radius (px), taps -radius..radius
     bits: u32,            // bit depth (8 packs 4 per word; more pack 2)
-    seed: u32,            // noise seed (folded to 32 bits)
-    frame: u32,           // frame index in the stack
+    key: u32,             // noise key of the frame, pcg(frame ^ pcg(seed))
     noise: u32,           // 1: shot and read noise; 0: none
     out_offset: u32,      // first output word of this frame
     words: u32,           // output words of this band
     grid_width: u32,      // invocations per dispatch row
-    full_well_e: f32,     // electrons at full scale
+    full_dn: f32,         // largest digital number, 2^bits − 1
+    dn_per_e: f32,        // full_dn / full well (electrons)
     read_noise_e: f32,    // read noise (electrons, σ)
     weights: array<vec4<f32>, 4>,   // normalised 1-D blur taps 0..radius (max 15)
 };
 
-@group(0) @binding(0) var<uniform> params: Params;
-// Padded to a multiple of 4 values (16 B).
-@group(0) @binding(1) var<storage, read> irradiance: array<vec4<f32>>;
+// Must match `ShadeParams` in src/gpu/shade.rs (as shaders/shade.wgsl).
+struct ShadeParams {
+    width: u32,
+    rows: u32,
+    samples: u32,
+    grid_width: u32,
+    proj_width: u32,
+    proj_height: u32,
+    white_e: f32,
+    ambient_e: f32,
+    black_level: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+};
 
-// Compiled-in copies of params.radius, params.noise == 1 and params.bits == 8; QUAD: no blur,
-// 8 bits and the band's first pixel at a multiple of 4 in `irradiance`, so a word's four
-// pixels are one vec4 load.
+@group(0) @binding(0) var<uniform> params: Params;
+// Padded to a multiple of 4 values (16 B). Unused (a placeholder is bound) under SHADE_IN.
+@group(0) @binding(1) var<storage, read> irradiance: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
+// The shading pass's inputs, used under SHADE_IN only (placeholders are bound otherwise).
+@group(0) @binding(3) var<uniform> shade_params: ShadeParams;
+@group(0) @binding(4) var<storage, read> samples: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> profiles: array<vec2<f32>>;
+
+// Compiled-in copies of params.radius, params.noise == 1 and params.bits == 8; SHADE_IN:
+// radius 0, and the irradiance of each pixel is shaded here from `samples` and `profiles`.
 override RADIUS: u32 = 0u;
 override NOISE: bool = true;
 override BITS8: bool = true;
-override QUAD: bool = false;
+override SHADE_IN: bool = false;
+// Compiled-in copy of shade_params.samples (SHADE_IN).
+override SAMPLES: u32 = 1u;
 
 fn irr(i: u32) -> f32 {
     return irradiance[i / 4u][i % 4u];
 }
-@group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
 
 fn tap(k: u32) -> f32 {
     return params.weights[k / 4u][k % 4u];
@@ -52,9 +75,53 @@ fn pcg(v: u32) -> u32 {
     return (word >> 22u) ^ word;
 }
 
-// Uniform in (0, 1) from the top 24 bits.
+// Uniform in (0, 1] from the top 24 bits.
 fn unit(h: u32) -> f32 {
     return (f32(h >> 8u) + 0.5) * (1.0 / 16777216.0);
+}
+
+// ln x for positive normal x: x = 2^e·m, m in [√½, √2), ln m = 2·atanh(s) with
+// s = (m − 1)/(m + 1), by its series to s⁹. Same operations as `ln_unit` in the CPU twin.
+fn ln_unit(x: f32) -> f32 {
+    let t = bitcast<u32>(x) - 0x3f3504f3u;
+    let e = f32(bitcast<i32>(t) >> 23u);
+    let m = bitcast<f32>((t & 0x007fffffu) + 0x3f3504f3u);
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let series = s * (2.0 + z * (0.666666687 + z * (0.400000006 + z * (0.285714298 + z * 0.222222224))));
+    return e * 0.693147182 + series;
+}
+
+// (cos θ, sin θ), θ = q·π/2 + φ: quadrant q from the top two bits of h, φ uniform in
+// (−π/4, π/4) from the next 22; Taylor series of cos φ and sin φ, then the quadrant's swap
+// and signs. Same operations as `cos_sin_quadrant` in the CPU twin.
+fn cos_sin_quadrant(h: u32) -> vec2<f32> {
+    let q = h >> 30u;
+    let f = (f32((h >> 8u) & 0x003fffffu) + 0.5) * (1.0 / 4194304.0);
+    let phi = f * 1.57079637 - 0.785398185;
+    let z = phi * phi;
+    let s = phi
+        * (1.0 + z * (-0.166666672 + z * (0.00833333377 + z * (-0.000198412701 + z * 2.75573188e-6))));
+    let c = 1.0 + z * (-0.5 + z * (0.0416666679 + z * (-0.00138888892 + z * 2.48015876e-5)));
+    let swap = (q & 1u) == 1u;
+    let cs = select(vec2<f32>(c, s), vec2<f32>(s, c), swap);
+    let neg_c = ((q + 1u) >> 1u) & 1u;
+    let neg_s = q >> 1u;
+    return bitcast<vec2<f32>>(bitcast<vec2<u32>>(cs) ^ (vec2<u32>(neg_c, neg_s) << vec2<u32>(31u)));
+}
+
+// The digital number of irradiance `e` (electrons) at camera pixel `index` (row-major).
+fn quantize(e_in: f32, index: u32) -> u32 {
+    var e = e_in;
+    if (NOISE) {
+        let h1 = pcg(index ^ params.key);
+        let h2 = pcg(h1);
+        let r = sqrt(max(-2.0 * ln_unit(unit(h1)), 0.0));
+        let g = r * cos_sin_quadrant(h2);
+        e = e + sqrt(max(e, 0.0)) * g.x + params.read_noise_e * g.y;
+    }
+    let dn = clamp(floor(e * params.dn_per_e + 0.5), 0.0, params.full_dn);
+    return u32(dn);
 }
 
 fn blurred(x: u32, y: u32) -> f32 {
@@ -75,28 +142,45 @@ fn blurred(x: u32, y: u32) -> f32 {
     return sum;
 }
 
-// The digital number of irradiance `e` (electrons) at camera pixel (x, y).
-fn quantize(e_in: f32, x: u32, y: u32) -> u32 {
-    var e = e_in;
-    if (NOISE) {
-        let index = y * params.width + x;
-        let h1 = pcg(index ^ pcg(params.frame ^ pcg(params.seed)));
-        let h2 = pcg(h1);
-        let r = sqrt(-2.0 * log(unit(h1)));
-        let a = 6.2831853 * unit(h2) - 3.1415927;   // in (-π, π), where Vulkan bounds sin/cos error
-        let g1 = r * cos(a);
-        let g2 = r * sin(a);
-        e = e + sqrt(max(e, 0.0)) * g1 + params.read_noise_e * g2;
-    }
-    let full = f32((1u << params.bits) - 1u);
-    let dn = clamp(floor(e / params.full_well_e * full + 0.5), 0.0, full);
-    return u32(dn);
+// --- The shading pass (shaders/shade.wgsl, `pattern_at` and its loop), for SHADE_IN. ---
+
+fn pattern_at(uv: vec2<f32>) -> f32 {
+    let w = f32(shade_params.proj_width);
+    let h = f32(shade_params.proj_height);
+    let inside = uv.x >= 0.0 && uv.y >= 0.0 && uv.x < w && uv.y < h;
+    let p = uv - vec2<f32>(0.5);
+    let f = floor(p);
+    let t = p - f;
+    let ix = u32(clamp(f.x + 1.0, 0.0, w));
+    let iy = u32(clamp(f.y + 1.0, 0.0, h));
+    let a = profiles[ix];
+    let b = profiles[shade_params.proj_width + 1u + iy];
+    return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
 }
 
-fn sample_value(p: u32) -> u32 {
-    let x = p % params.width;
-    let y = params.row0 + p / params.width;
-    return quantize(blurred(x, y), x, y);
+// Irradiance (electrons) of band pixel i, as the shade kernel's `main`.
+fn shaded(i: u32) -> f32 {
+    var direct = 0.0;
+    var ambient = 0.0;
+    let dark = shade_params.black_level;
+    let span = 1.0 - shade_params.black_level;
+    for (var k = 0u; k < SAMPLES; k++) {
+        let s = samples[i * SAMPLES + k];
+        let light = dark + span * pattern_at(s.xy);
+        direct += select(0.0, s.z * light, s.z > 0.0);
+        ambient += s.w;
+    }
+    let n = f32(SAMPLES);
+    return (direct * shade_params.white_e + ambient * shade_params.ambient_e) / n;
+}
+
+// The digital number of band pixel p (row-major from row0) at camera column x, row y.
+fn sample_value(p: u32, x: u32, y: u32) -> u32 {
+    let index = params.row0 * params.width + p;
+    if (SHADE_IN) {
+        return quantize(shaded(p), index);
+    }
+    return quantize(blurred(x, y), index);
 }
 
 @compute @workgroup_size(64)
@@ -106,31 +190,22 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let count = params.width * params.rows;
+    let per = select(2u, 4u, BITS8);
+    let shift = 32u / per;
+    let p0 = w * per;
+    // One division per word: the column and row of its first pixel, then step.
+    var x = p0 % params.width;
+    var y = params.row0 + p0 / params.width;
     var word = 0u;
-    if (QUAD) {
-        let p0 = w * 4u;
-        let e = irradiance[((params.row0 - params.irr_row0) * params.width + p0) / 4u];
-        for (var k = 0u; k < 4u; k++) {
-            let p = p0 + k;
-            let x = p % params.width;
-            let y = params.row0 + p / params.width;
-            let v = quantize(e[k], x, y);
-            word |= select(0u, v << (8u * k), p < count);
+    for (var k = 0u; k < per; k++) {
+        let p = p0 + k;
+        if (p < count) {
+            word |= sample_value(p, x, y) << (shift * k);
         }
-    } else if (BITS8) {
-        for (var k = 0u; k < 4u; k++) {
-            let p = w * 4u + k;
-            if (p < count) {
-                word |= sample_value(p) << (8u * k);
-            }
-        }
-    } else {
-        for (var k = 0u; k < 2u; k++) {
-            let p = w * 2u + k;
-            if (p < count) {
-                word |= sample_value(p) << (16u * k);
-            }
-        }
+        x += 1u;
+        let wrap = x == params.width;
+        x = select(x, 0u, wrap);
+        y = select(y, y + 1u, wrap);
     }
     out_words[params.out_offset + w] = word;
 }

@@ -293,6 +293,7 @@ pub fn render_with_bvh(
         _pad: [0; 3],
     };
     let seed32 = (scene.file.seed as u32) ^ cpu::sensor::pcg((scene.file.seed >> 32) as u32);
+    let full_dn = ((1u32 << bits) - 1) as f32;
     let sensor_params = |band: &Band, frame: usize, per: u32| SensorParams {
         width: w,
         height: h,
@@ -302,13 +303,13 @@ pub fn render_with_bvh(
         irr_rows: band.cast_rows,
         radius,
         bits,
-        seed: seed32,
-        frame: frame as u32,
+        key: cpu::sensor::frame_key(seed32, frame as u32),
         noise: sensor.noise as u32,
         out_offset: frame as u32 * (band.rows * w).div_ceil(per),
         words: (band.rows * w).div_ceil(per),
         grid_width: 0,
-        full_well_e: sensor.full_well_e,
+        full_dn,
+        dn_per_e: full_dn / sensor.full_well_e,
         read_noise_e: sensor.read_noise_e,
         weights,
     };
@@ -359,7 +360,16 @@ pub fn render_with_bvh(
         // Offset of the written rows inside the cast rows (truth vectors).
         let core = ((band.row0 - band.cast_row0) * w) as usize
             ..((band.row0 - band.cast_row0 + band.rows) * w) as usize;
-        let (truth_band, words): (Vec<Vec4>, Vec<u32>) = match &gpu_state {
+        // The band's rows of every frame, written in place.
+        let pixels = (band.rows * w) as usize;
+        let first = (band.row0 * w) as usize;
+        for f in frames.iter_mut() {
+            match f {
+                Samples::U8(v) => v.resize(first + pixels, 0),
+                Samples::U16(v) => v.resize(first + pixels, 0),
+            }
+        }
+        match &gpu_state {
             Some((ctx, mesh, pattern_bufs)) => {
                 let _guard = ctx.exclusive();
                 let t = Instant::now();
@@ -371,23 +381,38 @@ pub fn render_with_bvh(
                 done += 1;
                 progress(done, steps);
                 let t = Instant::now();
-                let irr = ctx.pooled_storage(
-                    "gcls.shade.irradiance",
-                    crate::gpu::sensor::irradiance_bytes(geo.pixels),
-                );
+                // Without camera blur the sensor pass shades its own pixels.
+                let irr = (radius > 0).then(|| {
+                    ctx.pooled_storage(
+                        "gcls.shade.irradiance",
+                        crate::gpu::sensor::irradiance_bytes(geo.pixels),
+                    )
+                });
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
                 let out =
                     ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);
                 for (k, pattern) in pattern_bufs.iter().enumerate() {
                     let mut enc = ctx.device.create_command_encoder(&Default::default());
-                    crate::gpu::shade::shade(ctx, sp, &geo.samples, pattern, &irr, &mut enc)?;
-                    crate::gpu::sensor::sensor(
-                        ctx,
-                        sensor_params(band, k, per),
-                        &irr,
-                        &out,
-                        &mut enc,
-                    )?;
+                    let params = sensor_params(band, k, per);
+                    let input = match &irr {
+                        Some(irr) => {
+                            crate::gpu::shade::shade(
+                                ctx,
+                                sp,
+                                &geo.samples,
+                                pattern,
+                                irr,
+                                &mut enc,
+                            )?;
+                            crate::gpu::sensor::Input::Irradiance(irr)
+                        }
+                        None => crate::gpu::sensor::Input::Shaded(crate::gpu::sensor::ShadeIn {
+                            params: sp,
+                            samples: &geo.samples,
+                            pattern,
+                        }),
+                    };
+                    crate::gpu::sensor::sensor(ctx, params, input, &out, &mut enc)?;
                     ctx.queue.submit([enc.finish()]);
                     done += 1;
                     progress(done, steps);
@@ -395,17 +420,29 @@ pub fn render_with_bvh(
                 ctx.wait("shade")?;
                 timings.frames_s += t.elapsed().as_secs_f64();
                 let t = Instant::now();
-                let mut back = ctx.read_back(
+                // Unpacked straight from the mapped readback into the frames and the truth.
+                let frame_bytes = words_per_frame as usize * 4;
+                ctx.read_back_with(
                     "synthesis readback",
                     &[
-                        (&out, words_per_frame * 4 * roles.len() as u64),
+                        (&out, frame_bytes as u64 * roles.len() as u64),
                         (&geo.truth, geo.pixels * 48),
                     ],
+                    |source, bytes| {
+                        if source == 0 {
+                            for (frame, packed) in frames.iter_mut().zip(bytes.chunks(frame_bytes))
+                            {
+                                unpack(packed, &mut *frame, first..first + pixels);
+                            }
+                        } else {
+                            let vectors: Vec<Vec4> = bytemuck::pod_collect_to_vec(
+                                &bytes[core.start * 48..core.end * 48],
+                            );
+                            append_truth(&mut truth, &vectors);
+                        }
+                    },
                 )?;
                 timings.readback_s += t.elapsed().as_secs_f64();
-                let truth_bytes = back.pop().unwrap();
-                let words: Vec<u32> = bytemuck::pod_collect_to_vec(&back[0]);
-                (bytemuck::pod_collect_to_vec(&truth_bytes), words)
             }
             None => {
                 let t = Instant::now();
@@ -415,24 +452,19 @@ pub fn render_with_bvh(
                 done += 1;
                 progress(done, steps);
                 let t = Instant::now();
-                let mut words = Vec::new();
-                for (k, pattern) in patterns.iter().enumerate() {
-                    let irr = cpu::shade::shade(&sp, &samples, pattern);
-                    words.extend(cpu::sensor::sensor(&sensor_params(band, k, per), &irr));
-                    done += 1;
-                    progress(done, steps);
+                let params: Vec<SensorParams> = (0..roles.len())
+                    .map(|k| sensor_params(band, k, per))
+                    .collect();
+                match band_frames(&mut frames, first..first + pixels) {
+                    BandFrames::U8(outs) => cpu_frames(&params, &sp, &samples, &patterns, outs),
+                    BandFrames::U16(outs) => cpu_frames(&params, &sp, &samples, &patterns, outs),
                 }
+                done += roles.len() as u64;
+                progress(done, steps);
                 timings.frames_s += t.elapsed().as_secs_f64();
-                (truth_band, words)
+                append_truth(&mut truth, &truth_band[core.start * 3..core.end * 3]);
             }
-        };
-        let words_per_frame = (band.rows * w).div_ceil(per) as usize;
-        let count = (band.rows * w) as usize;
-        for (k, frame) in frames.iter_mut().enumerate() {
-            let part = &words[k * words_per_frame..(k + 1) * words_per_frame];
-            unpack(part, count, frame);
         }
-        append_truth(&mut truth, &truth_band[core.start * 3..core.end * 3]);
     }
     timings.per_frame_s = timings.frames_s / roles.len().max(1) as f64;
     let camera = CameraInfo {
@@ -487,22 +519,71 @@ fn role_stem(role: FrameRole) -> String {
     }
 }
 
-/// Appends `count` samples of packed `words` (4 per word at 8 bits, 2 otherwise) to `out`.
-fn unpack(words: &[u32], count: usize, out: &mut Samples) {
-    match out {
-        Samples::U8(v) => {
-            let start = v.len();
-            v.extend(words.iter().flat_map(|w| w.to_le_bytes()));
-            v.truncate(start + count);
-        }
+/// Unpacks the little-endian packed words `bytes` (4 samples per word at 8 bits, 2 otherwise)
+/// into samples `range` of `frame`.
+fn unpack(bytes: &[u8], frame: &mut Samples, range: std::ops::Range<usize>) {
+    let n = range.len();
+    match frame {
+        Samples::U8(v) => v[range].copy_from_slice(&bytes[..n]),
         Samples::U16(v) => {
-            let start = v.len();
-            v.extend(
-                words
-                    .iter()
-                    .flat_map(|w| [(*w & 0xffff) as u16, (*w >> 16) as u16]),
-            );
-            v.truncate(start + count);
+            for (o, b) in v[range].iter_mut().zip(bytes[..2 * n].chunks_exact(2)) {
+                *o = u16::from_le_bytes([b[0], b[1]]);
+            }
+        }
+    }
+}
+
+/// Samples `range` of every frame, all of one sample type.
+enum BandFrames<'a> {
+    U8(Vec<&'a mut [u8]>),
+    U16(Vec<&'a mut [u16]>),
+}
+
+fn band_frames(frames: &mut [Samples], range: std::ops::Range<usize>) -> BandFrames<'_> {
+    if matches!(frames.first(), Some(Samples::U16(_))) {
+        BandFrames::U16(
+            frames
+                .iter_mut()
+                .map(|f| match f {
+                    Samples::U16(v) => &mut v[range.clone()],
+                    Samples::U8(_) => unreachable!("one sample type"),
+                })
+                .collect(),
+        )
+    } else {
+        BandFrames::U8(
+            frames
+                .iter_mut()
+                .map(|f| match f {
+                    Samples::U8(v) => &mut v[range.clone()],
+                    Samples::U16(_) => unreachable!("one sample type"),
+                })
+                .collect(),
+        )
+    }
+}
+
+/// The shading and sensor passes of every frame of a band on the CPU twins, into `outs`: in
+/// one sweep over the samples without camera blur, else frame by frame through the
+/// irradiance.
+fn cpu_frames<T: cpu::sensor::Dn>(
+    params: &[SensorParams],
+    sp: &ShadeParams,
+    samples: &[Vec4],
+    patterns: &[Vec<[f32; 2]>],
+    outs: Vec<&mut [T]>,
+) {
+    if params.first().is_some_and(|p| p.radius == 0) {
+        let frames: Vec<(SensorParams, &[[f32; 2]])> = params
+            .iter()
+            .zip(patterns)
+            .map(|(p, pattern)| (*p, pattern.as_slice()))
+            .collect();
+        cpu::sensor::sensor_shaded(&frames, sp, samples, outs);
+    } else {
+        for ((p, pattern), out) in params.iter().zip(patterns).zip(outs) {
+            let irr = cpu::shade::shade(sp, samples, pattern);
+            cpu::sensor::sensor(p, &irr, out);
         }
     }
 }

@@ -83,6 +83,20 @@ fn shared_structs_match_rust_layout() {
         struct_size(&m, "Params") as usize,
         std::mem::size_of::<gcls::gpu::calibrate::CalibrateParams>()
     );
+    let (m, _) = module(&gcls::shaders::SHADE);
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::shade::ShadeParams>()
+    );
+    let (m, _) = module(&gcls::shaders::SENSOR);
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::sensor::SensorParams>()
+    );
+    assert_eq!(
+        struct_size(&m, "ShadeParams") as usize,
+        std::mem::size_of::<gcls::gpu::shade::ShadeParams>()
+    );
     let (m, _) = module(&gcls::shaders::HEIGHT);
     assert_eq!(
         struct_size(&m, "Params") as usize,

@@ -257,6 +257,7 @@ fn compare(a: &Rendered, b: &Rendered, what: &str) {
             total += 1;
         }
     }
+    eprintln!("{what}: {differ} of {total} samples differ by 1 LSB");
     assert!(
         differ * 200 <= total,
         "{what}: {differ} of {total} samples differ by 1 LSB"
@@ -304,6 +305,117 @@ fn gpu_matches_cpu_twins_in_bands_and_with_noise() {
     let cpu = render_cpu(&s);
     let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
     compare(&cpu, &g, "12-bit, 3x3 samples");
+    // No camera blur: the sensor pass shades its own pixels (SHADE_IN), 8 and 12 bits.
+    for bits in [8, 12] {
+        let mut file = s.file.clone();
+        file.sensor.blur_px = 0.0;
+        file.sensor.bit_depth = bits;
+        file.supersampling = 2;
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(&cpu, &g, &format!("no camera blur, {bits} bits"));
+        let banded = render(&s, Some(&small), &mut |_, _| {}).unwrap();
+        for (a, b) in banded.stack.frames.iter().zip(&g.stack.frames) {
+            assert_eq!(frame_values(a), frame_values(b), "banded frames differ");
+        }
+    }
+}
+
+/// Mean and variance of `values`.
+fn moments(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut n, mut sum, mut sum2) = (0.0, 0.0, 0.0);
+    for v in values {
+        n += 1.0;
+        sum += v;
+        sum2 += v * v;
+    }
+    let mean = sum / n;
+    (mean, sum2 / n - mean * mean)
+}
+
+#[test]
+fn the_noise_generator_is_standard_normal() {
+    use gcls::cpu::sensor::{cos_sin_quadrant, frame_key, gaussians, ln_unit};
+    // The polynomial ln, cos and sin the shader shares with the twin, against libm.
+    for k in 0..(1u32 << 16) {
+        let x = ((k << 8) as f32 + 0.5) / 16777216.0;
+        assert!(
+            (ln_unit(x) - x.ln()).abs() <= 2e-6,
+            "ln {x}: {} vs {}",
+            ln_unit(x),
+            x.ln()
+        );
+        let h = k.wrapping_mul(2654435761);
+        let (c, s) = cos_sin_quadrant(h);
+        let theta = (h >> 30) as f32 * std::f32::consts::FRAC_PI_2
+            + ((((h >> 8) & 0x3f_ffff) as f32 + 0.5) / 4194304.0 - 0.5)
+                * std::f32::consts::FRAC_PI_2;
+        assert!((c - theta.cos()).abs() < 1e-6 && (s - theta.sin()).abs() < 1e-6);
+    }
+    // Moments of the pairs over 2²⁰ pixels: mean 0, variance 1, no correlation, kurtosis 3
+    // (standard errors ~1e-3, ~1.4e-3, ~1e-3 and ~5e-3).
+    let key = frame_key(7, 3);
+    let g: Vec<(f64, f64)> = (0..1u32 << 20)
+        .map(|i| {
+            let (a, b) = gaussians(i, key);
+            (a as f64, b as f64)
+        })
+        .collect();
+    for (name, v) in [
+        ("g1", g.iter().map(|p| p.0).collect::<Vec<_>>()),
+        ("g2", g.iter().map(|p| p.1).collect()),
+    ] {
+        let (mean, var) = moments(v.iter().copied());
+        let kurtosis = v.iter().map(|x| x.powi(4)).sum::<f64>() / v.len() as f64 / (var * var);
+        assert!(mean.abs() < 5e-3, "{name} mean {mean}");
+        assert!((var - 1.0).abs() < 7e-3, "{name} variance {var}");
+        assert!((kurtosis - 3.0).abs() < 0.04, "{name} kurtosis {kurtosis}");
+        let tail = v.iter().filter(|x| x.abs() > 3.0).count() as f64 / v.len() as f64;
+        assert!((tail - 2.7e-3).abs() < 3e-4, "{name} P(|g| > 3) {tail}");
+    }
+    let corr = g.iter().map(|p| p.0 * p.1).sum::<f64>() / g.len() as f64;
+    assert!(corr.abs() < 5e-3, "correlation {corr}");
+}
+
+#[test]
+fn shot_and_read_noise_have_the_sensor_statistics() {
+    // A flat 1000 e⁻ field on a 16-bit sensor with one digital number per electron: the
+    // samples have mean 1000 and variance 1000 (shot) + σ_read² + 1/12 (quantization).
+    use gcls::gpu::sensor::SensorParams;
+    let (w, h) = (1024u32, 1024u32);
+    let irr = vec![1000.0f32; (w * h) as usize];
+    let params = |read_noise_e: f32, frame: u32| SensorParams {
+        width: w,
+        height: h,
+        row0: 0,
+        rows: h,
+        irr_row0: 0,
+        irr_rows: h,
+        radius: 0,
+        bits: 16,
+        key: gcls::cpu::sensor::frame_key(11, frame),
+        noise: 1,
+        out_offset: 0,
+        words: w * h / 2,
+        grid_width: 0,
+        full_dn: 65535.0,
+        dn_per_e: 1.0,
+        read_noise_e,
+        weights: [[1.0, 0.0, 0.0, 0.0], [0.0; 4], [0.0; 4], [0.0; 4]],
+    };
+    let mut out = vec![0u16; (w * h) as usize];
+    for (read, frame) in [(0.0f32, 0), (30.0, 1), (8.0, 2)] {
+        gcls::cpu::sensor::sensor(&params(read, frame), &irr, &mut out);
+        let (mean, var) = moments(out.iter().map(|&v| v as f64));
+        let expect = 1000.0 + (read as f64).powi(2) + 1.0 / 12.0;
+        // Standard errors: mean ~0.04, variance ~0.14 %.
+        assert!((mean - 1000.0).abs() < 0.2, "read {read}: mean {mean}");
+        assert!(
+            (var / expect - 1.0).abs() < 0.01,
+            "read {read}: variance {var}, expected {expect}"
+        );
+    }
 }
 
 #[test]

@@ -1,26 +1,148 @@
 //! CPU twin of shaders/sensor.wgsl: camera blur, shot and read noise from the same
-//! counter-based RNG, saturation and quantization, packed four 8-bit or two 16-bit samples per
-//! u32 word, words in parallel.
+//! counter-based RNG, saturation and quantization, written as samples of the frame (the
+//! shader's packed words, unpacked: four 8-bit or two 16-bit samples per little-endian word).
+//!
+//! Without camera blur the shader's `SHADE_IN` variant shades and quantizes in one pass, with
+//! no irradiance buffer between them; here [`sensor_shaded`] does the same, for every frame
+//! of a band in one sweep over its samples (a chunk of samples stays in cache for all frames).
+//!
+//! The per-pixel math is written once on scalars, in the shader's order, with the shader's
+//! polynomial `ln`, `cos` and `sin` ([`ln_unit`], [`cos_sin_quadrant`]) so that both sides do
+//! the same operations; lane loops of [`L`] pixels let LLVM emit SIMD (AVX2 where present).
 
+use glam::Vec4;
 use rayon::prelude::*;
 
+use crate::cpu::shade::{self, L};
 use crate::gpu::sensor::SensorParams;
+use crate::gpu::shade::ShadeParams;
 
 /// The PCG hash (Jarzynski & Olano 2020), as in the shader.
+#[inline(always)]
 pub fn pcg(v: u32) -> u32 {
     let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
     let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
     (word >> 22) ^ word
 }
 
+/// The noise key of frame `frame` under `seed`, hashed once per frame (the shader reads it
+/// from its parameters): pixel `i`'s first hash is `pcg(i ^ key)`.
+pub fn frame_key(seed: u32, frame: u32) -> u32 {
+    pcg(frame ^ pcg(seed))
+}
+
+/// Uniform in (0, 1] from the top 24 bits.
+#[inline(always)]
 fn unit(h: u32) -> f32 {
     ((h >> 8) as f32 + 0.5) * (1.0 / 16777216.0)
+}
+
+/// ln x for positive normal `x` (the shader's `ln_unit`): x = 2^e · m with m in [√½, √2),
+/// ln m = 2·atanh(s), s = (m − 1)/(m + 1), |s| ≤ 0.172, by its series to s⁹ (truncation
+/// below 1e-9; the result is within 1e-6 absolute, a few f32 ulps, of ln x on (0, 1]).
+#[inline(always)]
+pub fn ln_unit(x: f32) -> f32 {
+    let t = x.to_bits().wrapping_sub(0x3f35_04f3);
+    let e = ((t as i32) >> 23) as f32;
+    let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let series =
+        s * (2.0 + z * (0.666666687 + z * (0.400000006 + z * (0.285714298 + z * 0.222222224))));
+    e * 0.693147182 + series
+}
+
+/// (cos θ, sin θ) of the angle θ = q·π/2 + φ taken from hash `h`: quadrant q from its top two
+/// bits, φ uniform in (−π/4, π/4) from the next 22, so θ is uniform over the turn. cos φ and
+/// sin φ by their Taylor series to φ⁸ and φ⁹ (error below 1e-7), then the quadrant's exact
+/// swap and signs.
+#[inline(always)]
+pub fn cos_sin_quadrant(h: u32) -> (f32, f32) {
+    let q = h >> 30;
+    let f = (((h >> 8) & 0x003f_ffff) as f32 + 0.5) * (1.0 / 4194304.0);
+    let phi = f * 1.57079637 - 0.785398185;
+    let z = phi * phi;
+    let s = phi
+        * (1.0
+            + z * (-0.166666672 + z * (0.00833333377 + z * (-0.000198412701 + z * 2.75573188e-6))));
+    let c = 1.0 + z * (-0.5 + z * (0.0416666679 + z * (-0.00138888892 + z * 2.48015876e-5)));
+    let swap = q & 1 == 1;
+    let (c, s) = if swap { (s, c) } else { (c, s) };
+    // cos θ is negative in quadrants 1 and 2, sin θ in 2 and 3.
+    let neg_c = ((q + 1) >> 1) & 1;
+    let neg_s = q >> 1;
+    (
+        f32::from_bits(c.to_bits() ^ (neg_c << 31)),
+        f32::from_bits(s.to_bits() ^ (neg_s << 31)),
+    )
+}
+
+/// Two independent standard normal values for pixel `index` (row-major over the camera) of
+/// the frame with noise key `key`: Box–Muller on two chained PCG hashes.
+#[inline(always)]
+pub fn gaussians(index: u32, key: u32) -> (f32, f32) {
+    let h1 = pcg(index ^ key);
+    let h2 = pcg(h1);
+    let r = (-2.0 * ln_unit(unit(h1))).max(0.0).sqrt();
+    let (c, s) = cos_sin_quadrant(h2);
+    (r * c, r * s)
+}
+
+/// The digital number of irradiance `e` (electrons) at camera pixel `index`, with shot and
+/// read noise when `NOISE` (the shader's `quantize`).
+#[inline(always)]
+pub fn digital_number<const NOISE: bool>(p: &SensorParams, e: f32, index: u32) -> u32 {
+    let mut e = e;
+    if NOISE {
+        let (g1, g2) = gaussians(index, p.key);
+        e = e + e.max(0.0).sqrt() * g1 + p.read_noise_e * g2;
+    }
+    shade::to_index((e * p.dn_per_e + 0.5).floor().min(p.full_dn))
+}
+
+/// A sample type of a frame (the shader's 8- or 16-bit field of a packed word).
+pub trait Dn: Copy + Default + Send + Sync {
+    /// The digital number, already within the bit depth.
+    fn from_dn(v: u32) -> Self;
+}
+
+impl Dn for u8 {
+    #[inline(always)]
+    fn from_dn(v: u32) -> Self {
+        v as u8
+    }
+}
+
+impl Dn for u16 {
+    #[inline(always)]
+    fn from_dn(v: u32) -> Self {
+        v as u16
+    }
+}
+
+/// Quantizes `L` irradiance values of consecutive pixels from camera pixel `index` into `out`
+/// (up to `L` of them).
+#[inline(always)]
+fn quantize_lanes<const NOISE: bool, T: Dn>(
+    p: &SensorParams,
+    e: &[f32; L],
+    index: u32,
+    out: &mut [T],
+) {
+    let mut v = [0u32; L];
+    for l in 0..L {
+        v[l] = digital_number::<NOISE>(p, e[l], index.wrapping_add(l as u32));
+    }
+    for (o, v) in out.iter_mut().zip(v) {
+        *o = T::from_dn(v);
+    }
 }
 
 fn tap(p: &SensorParams, k: u32) -> f32 {
     p.weights[(k / 4) as usize][(k % 4) as usize]
 }
 
+/// The camera blur of `irr` at camera pixel (x, y), as the shader's `blurred`.
 fn blurred(p: &SensorParams, irr: &[f32], x: u32, y: u32) -> f32 {
     let r = p.radius as i32;
     let w = p.width as usize;
@@ -40,42 +162,139 @@ fn blurred(p: &SensorParams, irr: &[f32], x: u32, y: u32) -> f32 {
     sum
 }
 
-/// The digital number of band pixel `i` (row-major from `row0`).
-pub fn sample_value(p: &SensorParams, irr: &[f32], i: u32) -> u32 {
-    let x = i % p.width;
-    let y = p.row0 + i / p.width;
-    let mut e = blurred(p, irr, x, y);
-    if p.noise == 1 {
-        let index = y.wrapping_mul(p.width).wrapping_add(x);
-        let h1 = pcg(index ^ pcg(p.frame ^ pcg(p.seed)));
-        let h2 = pcg(h1);
-        let r = (-2.0 * unit(h1).ln()).sqrt();
-        // The shader's literals, in (-π, π) where Vulkan bounds the error of sin and cos.
-        #[allow(clippy::approx_constant)]
-        let a = 6.2831853 * unit(h2) - 3.1415927;
-        let (g1, g2) = (r * a.cos(), r * a.sin());
-        e = e + e.max(0.0).sqrt() * g1 + p.read_noise_e * g2;
+#[inline(always)]
+fn sensor_row<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], y: u32, out: &mut [T]) {
+    let index0 = y.wrapping_mul(p.width);
+    for (g, o) in out.chunks_mut(L).enumerate() {
+        let mut e = [0.0f32; L];
+        for (l, e) in e.iter_mut().enumerate().take(o.len()) {
+            *e = blurred(p, irr, (g * L + l) as u32, y);
+        }
+        quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
     }
-    let full = ((1u32 << p.bits) - 1) as f32;
-    (e / p.full_well_e * full + 0.5).floor().clamp(0.0, full) as u32
 }
 
-/// The packed words of one frame's band.
-pub fn sensor(p: &SensorParams, irr: &[f32]) -> Vec<u32> {
-    let count = p.width * p.rows;
-    let per = if p.bits == 8 { 4 } else { 2 };
-    let shift = 32 / per;
-    (0..p.words)
-        .into_par_iter()
-        .map(|w| {
-            let mut word = 0u32;
-            for k in 0..per {
-                let i = w * per + k;
-                if i < count {
-                    word |= sample_value(p, irr, i) << (shift * k);
-                }
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn sensor_row_avx2<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], y: u32, out: &mut [T]) {
+    sensor_row::<NOISE, T>(p, irr, y, out)
+}
+
+fn sensor_typed<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], out: &mut [T]) {
+    out.par_chunks_mut(p.width as usize)
+        .enumerate()
+        .for_each(|(r, row)| {
+            let y = p.row0 + r as u32;
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above); it only widens the lanes.
+                unsafe { sensor_row_avx2::<NOISE, T>(p, irr, y, row) };
+                return;
             }
-            word
-        })
-        .collect()
+            sensor_row::<NOISE, T>(p, irr, y, row)
+        });
+}
+
+/// The sensor pass of one frame's band from its irradiance `irr` (rows `irr_row0..`): writes
+/// the band's `rows × width` samples into `out`, rows in parallel.
+pub fn sensor<T: Dn>(p: &SensorParams, irr: &[f32], out: &mut [T]) {
+    assert_eq!(out.len(), (p.rows * p.width) as usize, "band samples");
+    if p.noise == 1 {
+        sensor_typed::<true, T>(p, irr, out)
+    } else {
+        sensor_typed::<false, T>(p, irr, out)
+    }
+}
+
+/// Pixels per parallel task of [`sensor_shaded`].
+const CHUNK: usize = 4096;
+
+#[inline(always)]
+fn shaded_chunk<const NOISE: bool, T: Dn>(
+    frames: &[(SensorParams, &[[f32; 2]])],
+    sp: &ShadeParams,
+    samples: &[Vec4],
+    index0: u32,
+    outs: &mut [&mut [T]],
+) {
+    let k = sp.samples as usize;
+    for ((p, profiles), out) in frames.iter().zip(outs.iter_mut()) {
+        for (g, (o, s)) in out.chunks_mut(L).zip(samples.chunks(L * k)).enumerate() {
+            let e = shade::irradiance_lanes(sp, profiles, s);
+            quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn shaded_chunk_avx2<const NOISE: bool, T: Dn>(
+    frames: &[(SensorParams, &[[f32; 2]])],
+    sp: &ShadeParams,
+    samples: &[Vec4],
+    index0: u32,
+    outs: &mut [&mut [T]],
+) {
+    shaded_chunk::<NOISE, T>(frames, sp, samples, index0, outs)
+}
+
+fn shaded_typed<const NOISE: bool, T: Dn>(
+    frames: &[(SensorParams, &[[f32; 2]])],
+    sp: &ShadeParams,
+    samples: &[Vec4],
+    outs: Vec<&mut [T]>,
+) {
+    let k = sp.samples as usize;
+    let index0 = frames[0].0.row0.wrapping_mul(frames[0].0.width);
+    // Per chunk of pixels, its slice of every frame.
+    let mut per_frame: Vec<_> = outs.into_iter().map(|o| o.chunks_mut(CHUNK)).collect();
+    let mut tasks = Vec::new();
+    for (c, s) in samples.chunks(CHUNK * k).enumerate() {
+        let o: Vec<&mut [T]> = per_frame
+            .iter_mut()
+            .map(|it| it.next().expect("a slice per chunk"))
+            .collect();
+        tasks.push((c, s, o));
+    }
+    tasks.into_par_iter().for_each(|(c, s, mut o)| {
+        let index0 = index0.wrapping_add((c * CHUNK) as u32);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above); it only widens the lanes.
+            unsafe { shaded_chunk_avx2::<NOISE, T>(frames, sp, s, index0, &mut o) };
+            return;
+        }
+        shaded_chunk::<NOISE, T>(frames, sp, s, index0, &mut o)
+    });
+}
+
+/// Shading and sensor passes in one, without camera blur (the shader's `SHADE_IN` variant),
+/// for several frames of one band: frame `k` has parameters `frames[k].0` (radius 0, rows
+/// `row0..row0 + rows`) and pattern profiles `frames[k].1`, and its `rows × width` samples go
+/// to `outs[k]`. `samples` are the band's (`sp.samples` per pixel).
+pub fn sensor_shaded<T: Dn>(
+    frames: &[(SensorParams, &[[f32; 2]])],
+    sp: &ShadeParams,
+    samples: &[Vec4],
+    outs: Vec<&mut [T]>,
+) {
+    let Some((first, _)) = frames.first() else {
+        return;
+    };
+    let pixels = (first.rows * first.width) as usize;
+    assert_eq!(samples.len(), pixels * sp.samples as usize, "band samples");
+    assert_eq!(outs.len(), frames.len(), "an output per frame");
+    for ((p, profiles), o) in frames.iter().zip(&outs) {
+        assert_eq!(
+            p.radius, 0,
+            "shading in the sensor pass needs no camera blur"
+        );
+        assert_eq!(o.len(), pixels, "band samples");
+        shade::check_profiles(sp, profiles);
+    }
+    if first.noise == 1 {
+        shaded_typed::<true, T>(frames, sp, samples, outs)
+    } else {
+        shaded_typed::<false, T>(frames, sp, samples, outs)
+    }
 }

@@ -1,59 +1,190 @@
 //! CPU twin of shaders/shade.wgsl: per pixel, the mean over its samples of the blurred pattern
 //! (the product of its two 1-D profiles, each interpolated linearly) times the direct weight,
-//! plus ambient light (electrons); rows of pixels in parallel.
+//! plus ambient light (electrons); chunks of pixels in parallel, [`L`] pixels at a time.
+//!
+//! The per-pixel math is written once, on scalars ([`pattern_at`], [`accumulate`],
+//! [`irradiance`]), in the shader's order; [`irradiance_lanes`] runs it over `L` pixels in
+//! branch-free lane loops that LLVM turns into SIMD (AVX2 where the CPU has it). The sensor
+//! twin calls it too when it shades and quantizes in one pass (camera blur radius 0, the
+//! shader's `SHADE_IN` variant of shaders/sensor.wgsl).
 
 use glam::Vec4;
 use rayon::prelude::*;
 
 use crate::gpu::shade::ShadeParams;
 
+/// Pixels computed together (lanes).
+pub const L: usize = 8;
+
+#[inline(always)]
 fn mix(a: f32, b: f32, t: f32) -> f32 {
     a * (1.0 - t) + b * t
 }
 
+/// `v` as an integer, for integral `v` in `[0, 2²³)` (the shader's `u32(v)` there); NaN reads
+/// as 0 (the shader's value for NaN is the driver's). Adding 2²³ leaves the integer in the
+/// mantissa bits, which keeps the conversion in SIMD lanes (a saturating `as` does not).
+#[inline(always)]
+pub fn to_index(v: f32) -> u32 {
+    (v.max(0.0) + 8388608.0).to_bits() - 0x4b00_0000
+}
+
 /// The blurred pattern at projector coordinates `(u, v)` (px), 0 outside the frame, from its
 /// profiles (`render::pattern_profiles`: `proj_width + 1` column pairs, then
-/// `proj_height + 1` row pairs).
+/// `proj_height + 1` row pairs; [`check_profiles`] holds).
 #[inline(always)]
 pub fn pattern_at(p: &ShadeParams, profiles: &[[f32; 2]], u: f32, v: f32) -> f32 {
+    let (cols, rows) = profiles.split_at(p.proj_width as usize + 1);
+    let l = lookup(p, u, v);
+    let a = cols[(l.ix as usize).min(cols.len() - 1)];
+    let b = rows[(l.iy as usize).min(rows.len() - 1)];
+    l.value(a, b)
+}
+
+/// Where [`pattern_at`] reads the profiles, and how it interpolates them.
+#[derive(Clone, Copy, Default)]
+pub struct Lookup {
+    inside: bool,
+    tx: f32,
+    ty: f32,
+    ix: u32,
+    iy: u32,
+}
+
+/// The shader's `pattern_at` up to the two profile loads.
+#[inline(always)]
+pub fn lookup(p: &ShadeParams, u: f32, v: f32) -> Lookup {
     let (w, h) = (p.proj_width as f32, p.proj_height as f32);
     let inside = u >= 0.0 && v >= 0.0 && u < w && v < h;
     let (px, py) = (u - 0.5, v - 0.5);
     let (fx, fy) = (px.floor(), py.floor());
-    let (tx, ty) = (px - fx, py - fy);
-    let ix = (fx + 1.0).clamp(0.0, w) as usize;
-    let iy = (fy + 1.0).clamp(0.0, h) as usize;
-    let a = profiles[ix];
-    let b = profiles[p.proj_width as usize + 1 + iy];
-    if inside {
-        mix(a[0], a[1], tx) * mix(b[0], b[1], ty)
-    } else {
-        0.0
+    Lookup {
+        inside,
+        tx: px - fx,
+        ty: py - fy,
+        // Pair index floor(p) + 1 in 0..=size, as the shader's u32(clamp(..)).
+        ix: to_index((fx + 1.0).min(w)),
+        iy: to_index((fy + 1.0).min(h)),
     }
+}
+
+impl Lookup {
+    /// The pattern from the column pair `a` and the row pair `b`: the shader's `pattern_at`
+    /// after its loads.
+    #[inline(always)]
+    pub fn value(&self, a: [f32; 2], b: [f32; 2]) -> f32 {
+        let value = mix(a[0], a[1], self.tx) * mix(b[0], b[1], self.ty);
+        if self.inside {
+            value
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Panics unless `profiles` holds the pairs [`pattern_at`] indexes.
+pub fn check_profiles(p: &ShadeParams, profiles: &[[f32; 2]]) {
+    assert_eq!(
+        profiles.len(),
+        (p.proj_width + 1 + p.proj_height + 1) as usize,
+        "pattern profiles"
+    );
+}
+
+/// Adds sample `s`, whose pattern value is `pattern`, to a pixel's `(direct, ambient)` sums,
+/// as the shader's loop body.
+#[inline(always)]
+pub fn accumulate(p: &ShadeParams, pattern: f32, s: Vec4, sums: &mut (f32, f32)) {
+    let light = p.black_level + (1.0 - p.black_level) * pattern;
+    sums.0 += if s.z > 0.0 { s.z * light } else { 0.0 };
+    sums.1 += s.w;
+}
+
+/// A pixel's irradiance (electrons) from its `(direct, ambient)` sums.
+#[inline(always)]
+pub fn irradiance(p: &ShadeParams, sums: (f32, f32)) -> f32 {
+    (sums.0 * p.white_e + sums.1 * p.ambient_e) / p.samples as f32
+}
+
+/// The irradiance of the `L` pixels whose samples (`p.samples` each) start `samples`; pixels
+/// past its end read as misses (all zero).
+#[inline(always)]
+pub fn irradiance_lanes(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4]) -> [f32; L] {
+    let k = p.samples as usize;
+    let (cols, rows) = profiles.split_at(p.proj_width as usize + 1);
+    let (w, h) = (p.proj_width as f32, p.proj_height as f32);
+    let mut sums = [(0.0f32, 0.0f32); L];
+    for j in 0..k {
+        // Sample j of every lane, transposed into lane arrays, then shaded in lane loops
+        // (the steps of `lookup`, the profile loads, `Lookup::value` and `accumulate`).
+        let (mut u, mut v, mut direct, mut ambient) = ([0.0f32; L], [0.0; L], [0.0; L], [0.0; L]);
+        for l in 0..L {
+            if let Some(s) = samples.get(l * k + j) {
+                (u[l], v[l], direct[l], ambient[l]) = (s.x, s.y, s.z, s.w);
+            }
+        }
+        let (mut tx, mut ty, mut ix, mut iy) = ([0.0f32; L], [0.0f32; L], [0u32; L], [0u32; L]);
+        for l in 0..L {
+            let (px, py) = (u[l] - 0.5, v[l] - 0.5);
+            let (fx, fy) = (px.floor(), py.floor());
+            (tx[l], ty[l]) = (px - fx, py - fy);
+            ix[l] = to_index((fx + 1.0).min(w));
+            iy[l] = to_index((fy + 1.0).min(h));
+        }
+        let (mut a, mut b) = ([[0.0f32; 2]; L], [[0.0f32; 2]; L]);
+        for l in 0..L {
+            a[l] = cols[(ix[l] as usize).min(cols.len() - 1)];
+            b[l] = rows[(iy[l] as usize).min(rows.len() - 1)];
+        }
+        for l in 0..L {
+            let inside = u[l] >= 0.0 && v[l] >= 0.0 && u[l] < w && v[l] < h;
+            let value = mix(a[l][0], a[l][1], tx[l]) * mix(b[l][0], b[l][1], ty[l]);
+            let pattern = if inside { value } else { 0.0 };
+            let s = Vec4::new(u[l], v[l], direct[l], ambient[l]);
+            accumulate(p, pattern, s, &mut sums[l]);
+        }
+    }
+    let mut out = [0.0f32; L];
+    for l in 0..L {
+        out[l] = irradiance(p, sums[l]);
+    }
+    out
 }
 
 /// Pixels per parallel task.
 const CHUNK: usize = 4096;
 
+#[inline(always)]
+fn shade_chunk(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4], out: &mut [f32]) {
+    let k = p.samples as usize;
+    for (o, s) in out.chunks_mut(L).zip(samples.chunks(L * k)) {
+        let e = irradiance_lanes(p, profiles, s);
+        o.copy_from_slice(&e[..o.len()]);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn shade_chunk_avx2(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4], out: &mut [f32]) {
+    shade_chunk(p, profiles, samples, out)
+}
+
 /// Irradiance (electrons) of every pixel of the band whose samples are `samples`.
 pub fn shade(p: &ShadeParams, samples: &[Vec4], profiles: &[[f32; 2]]) -> Vec<f32> {
+    check_profiles(p, profiles);
     let k = p.samples as usize;
     let mut out = vec![0.0f32; samples.len() / k];
-    let (dark, span) = (p.black_level, 1.0 - p.black_level);
-    let n = k as f32;
     out.par_chunks_mut(CHUNK)
         .zip(samples.par_chunks(CHUNK * k))
         .for_each(|(out, samples)| {
-            for (o, px) in out.iter_mut().zip(samples.chunks_exact(k)) {
-                let mut direct = 0.0f32;
-                let mut ambient = 0.0f32;
-                for s in px {
-                    let light = dark + span * pattern_at(p, profiles, s.x, s.y);
-                    direct += if s.z > 0.0 { s.z * light } else { 0.0 };
-                    ambient += s.w;
-                }
-                *o = (direct * p.white_e + ambient * p.ambient_e) / n;
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above). AVX2 only widens the lanes
+                // (no FMA contraction), so the results are those of `shade_chunk`.
+                unsafe { shade_chunk_avx2(p, profiles, samples, out) };
+                return;
             }
+            shade_chunk(p, profiles, samples, out)
         });
     out
 }

@@ -1,9 +1,11 @@
 //! GPU host of the `sensor` kernel: camera blur, noise and quantization of one frame's band,
-//! written as packed words into a band buffer that holds every frame.
+//! written as packed words into a band buffer that holds every frame; without camera blur it
+//! shades its pixels itself (no irradiance buffer between the passes).
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
+use crate::gpu::shade::ShadeParams;
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
@@ -30,10 +32,8 @@ pub struct SensorParams {
     pub radius: u32,
     /// Bit depth: 8 packs 4 samples per word, more pack 2.
     pub bits: u32,
-    /// Noise seed (32 bits).
-    pub seed: u32,
-    /// Frame index.
-    pub frame: u32,
+    /// Noise key of the frame, [`crate::cpu::sensor::frame_key`] of the seed and the frame.
+    pub key: u32,
     /// 1 adds shot and read noise.
     pub noise: u32,
     /// First output word of this frame in the band buffer.
@@ -42,8 +42,10 @@ pub struct SensorParams {
     pub words: u32,
     /// Invocations per dispatch row.
     pub grid_width: u32,
-    /// Electrons at full scale.
-    pub full_well_e: f32,
+    /// Largest digital number, `2^bits − 1`.
+    pub full_dn: f32,
+    /// Digital numbers per electron, `full_dn / full_well_e`.
+    pub dn_per_e: f32,
     /// Read noise (electrons, σ).
     pub read_noise_e: f32,
     /// Normalised 1-D blur taps for offsets 0..=radius.
@@ -88,32 +90,92 @@ pub fn irradiance_bytes(pixels: u64) -> u64 {
     (pixels * 4).next_multiple_of(16)
 }
 
-/// Encodes the sensor pass of one frame's band into `out` at `params.out_offset`;
-/// `irradiance` holds [`irradiance_bytes`] for its pixels.
+/// The shading pass's inputs when the sensor pass shades its own pixels (no camera blur):
+/// the shade kernel's parameters, the band's samples and the frame's pattern profiles.
+pub struct ShadeIn<'a> {
+    /// As for [`crate::gpu::shade::shade`].
+    pub params: ShadeParams,
+    /// The band's samples (`params.samples` per pixel).
+    pub samples: &'a wgpu::Buffer,
+    /// The frame's profiles ([`crate::render::pattern_profiles`]).
+    pub pattern: &'a wgpu::Buffer,
+}
+
+/// Encodes the sensor pass of one frame's band into `out` at `params.out_offset`: from
+/// `Irradiance` ([`irradiance_bytes`] for its pixels, written by the shade kernel), or, with
+/// `Shaded` and radius 0, shading each pixel itself (the kernel's `SHADE_IN` variant).
+pub enum Input<'a> {
+    /// The shade kernel's output.
+    Irradiance(&'a wgpu::Buffer),
+    /// Shade in the sensor pass.
+    Shaded(ShadeIn<'a>),
+}
+
+/// Encodes the sensor pass of one frame's band (see [`Input`]) into `out` at
+/// `params.out_offset`.
 pub fn sensor(
     ctx: &GpuContext,
     mut params: SensorParams,
-    irradiance: &wgpu::Buffer,
+    input: Input<'_>,
     out: &wgpu::Buffer,
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<()> {
     let kernel = shaders::SENSOR;
     let bits8 = params.bits == 8;
-    let quad =
-        params.radius == 0 && bits8 && ((params.row0 - params.irr_row0) * params.width) % 4 == 0;
+    let shade_in = matches!(input, Input::Shaded(_));
+    assert!(!shade_in || params.radius == 0, "SHADE_IN needs radius 0");
     let pipeline = ctx.pipeline_with(
         &kernel,
         &[
             ("RADIUS", f64::from(params.radius)),
             ("NOISE", f64::from(u8::from(params.noise == 1))),
             ("BITS8", f64::from(u8::from(bits8))),
-            ("QUAD", f64::from(u8::from(quad))),
+            ("SHADE_IN", f64::from(u8::from(shade_in))),
+            (
+                "SAMPLES",
+                f64::from(match &input {
+                    Input::Shaded(s) => s.params.samples,
+                    Input::Irradiance(_) => 1,
+                }),
+            ),
         ],
     )?;
     let (gx, gy) = dispatch_grid(params.words, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     let uniform = ctx.uniform("gcls.sensor.params", &params);
-    let bind = ctx.bind("gcls.sensor.bind", &pipeline, &[&uniform, irradiance, out]);
+    let placeholder = ctx.pooled_storage("gcls.sensor.placeholder", 64);
+    let bind = match &input {
+        Input::Irradiance(irr) => {
+            let shade_uniform = ctx.uniform("gcls.sensor.shade", &ShadeParams::zeroed());
+            ctx.bind(
+                "gcls.sensor.bind",
+                &pipeline,
+                &[
+                    &uniform,
+                    irr,
+                    out,
+                    &shade_uniform,
+                    &placeholder,
+                    &placeholder,
+                ],
+            )
+        }
+        Input::Shaded(s) => {
+            let shade_uniform = ctx.uniform("gcls.sensor.shade", &s.params);
+            ctx.bind(
+                "gcls.sensor.bind",
+                &pipeline,
+                &[
+                    &uniform,
+                    &placeholder,
+                    out,
+                    &shade_uniform,
+                    s.samples,
+                    s.pattern,
+                ],
+            )
+        }
+    };
     let mut pass = encoder.begin_compute_pass(&Default::default());
     pass.set_pipeline(&pipeline);
     pass.set_bind_group(0, &bind, &[]);
