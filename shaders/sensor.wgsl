@@ -88,8 +88,8 @@ fn ln_unit(x: f32) -> f32 {
     let m = bitcast<f32>((t & 0x007fffffu) + 0x3f3504f3u);
     let s = (m - 1.0) / (m + 1.0);
     let z = s * s;
-    let series = s * (2.0 + z * (0.666666687 + z * (0.400000006 + z * (0.285714298 + z * 0.222222224))));
-    return e * 0.693147182 + series;
+    let series = s * (2.0 + z * (0.6666667 + z * (0.4 + z * (0.2857143 + z * 0.22222222))));
+    return e * 0.6931472 + series;
 }
 
 // (cos θ, sin θ), θ = q·π/2 + φ: quadrant q from the top two bits of h, φ uniform in
@@ -98,11 +98,11 @@ fn ln_unit(x: f32) -> f32 {
 fn cos_sin_quadrant(h: u32) -> vec2<f32> {
     let q = h >> 30u;
     let f = (f32((h >> 8u) & 0x003fffffu) + 0.5) * (1.0 / 4194304.0);
-    let phi = f * 1.57079637 - 0.785398185;
+    let phi = f * 1.5707964 - 0.7853982;
     let z = phi * phi;
     let s = phi
-        * (1.0 + z * (-0.166666672 + z * (0.00833333377 + z * (-0.000198412701 + z * 2.75573188e-6))));
-    let c = 1.0 + z * (-0.5 + z * (0.0416666679 + z * (-0.00138888892 + z * 2.48015876e-5)));
+        * (1.0 + z * (-0.16666667 + z * (0.008333334 + z * (-0.0001984127 + z * 2.7557319e-06))));
+    let c = 1.0 + z * (-0.5 + z * (0.041666668 + z * (-0.0013888889 + z * 2.4801588e-05)));
     let swap = (q & 1u) == 1u;
     let cs = select(vec2<f32>(c, s), vec2<f32>(s, c), swap);
     let neg_c = ((q + 1u) >> 1u) & 1u;
@@ -147,7 +147,8 @@ fn blurred(x: u32, y: u32) -> f32 {
 fn pattern_at(uv: vec2<f32>) -> f32 {
     let w = f32(shade_params.proj_width);
     let h = f32(shade_params.proj_height);
-    let inside = uv.x >= 0.0 && uv.y >= 0.0 && uv.x < w && uv.y < h;
+    // `&`, not `&&`: no short-circuit branches (lavapipe runs every branch).
+    let inside = all(uv >= vec2<f32>(0.0)) & all(uv < vec2<f32>(w, h));
     let p = uv - vec2<f32>(0.5);
     let f = floor(p);
     let t = p - f;

@@ -35,7 +35,8 @@ struct Params {
 fn pattern_at(uv: vec2<f32>) -> f32 {
     let w = f32(params.proj_width);
     let h = f32(params.proj_height);
-    let inside = uv.x >= 0.0 && uv.y >= 0.0 && uv.x < w && uv.y < h;
+    // `&`, not `&&`: no short-circuit branches (lavapipe runs every branch).
+    let inside = all(uv >= vec2<f32>(0.0)) & all(uv < vec2<f32>(w, h));
     let p = uv - vec2<f32>(0.5);
     let f = floor(p);
     let t = p - f;

@@ -47,9 +47,10 @@ pub fn ln_unit(x: f32) -> f32 {
     let m = f32::from_bits((t & 0x007f_ffff).wrapping_add(0x3f35_04f3));
     let s = (m - 1.0) / (m + 1.0);
     let z = s * s;
-    let series =
-        s * (2.0 + z * (0.666666687 + z * (0.400000006 + z * (0.285714298 + z * 0.222222224))));
-    e * 0.693147182 + series
+    let series = s * (2.0 + z * (0.6666667 + z * (0.4 + z * (0.2857143 + z * 0.22222222))));
+    // LN_2, FRAC_PI_2 and FRAC_PI_4 as f32 are the shader's literals 0.6931472, 1.5707964
+    // and 0.7853982.
+    e * std::f32::consts::LN_2 + series
 }
 
 /// (cos θ, sin θ) of the angle θ = q·π/2 + φ taken from hash `h`: quadrant q from its top two
@@ -60,12 +61,11 @@ pub fn ln_unit(x: f32) -> f32 {
 pub fn cos_sin_quadrant(h: u32) -> (f32, f32) {
     let q = h >> 30;
     let f = (((h >> 8) & 0x003f_ffff) as f32 + 0.5) * (1.0 / 4194304.0);
-    let phi = f * 1.57079637 - 0.785398185;
+    let phi = f * std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4;
     let z = phi * phi;
     let s = phi
-        * (1.0
-            + z * (-0.166666672 + z * (0.00833333377 + z * (-0.000198412701 + z * 2.75573188e-6))));
-    let c = 1.0 + z * (-0.5 + z * (0.0416666679 + z * (-0.00138888892 + z * 2.48015876e-5)));
+        * (1.0 + z * (-0.16666667 + z * (0.008333334 + z * (-0.0001984127 + z * 2.7557319e-06))));
+    let c = 1.0 + z * (-0.5 + z * (0.041666668 + z * (-0.0013888889 + z * 2.4801588e-05)));
     let swap = q & 1 == 1;
     let (c, s) = if swap { (s, c) } else { (c, s) };
     // cos θ is negative in quadrants 1 and 2, sin θ in 2 and 3.

@@ -118,9 +118,17 @@ pub fn irradiance_lanes(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4]
         // Sample j of every lane, transposed into lane arrays, then shaded in lane loops
         // (the steps of `lookup`, the profile loads, `Lookup::value` and `accumulate`).
         let (mut u, mut v, mut direct, mut ambient) = ([0.0f32; L], [0.0; L], [0.0; L], [0.0; L]);
-        for l in 0..L {
-            if let Some(s) = samples.get(l * k + j) {
+        if let (1, Ok(group)) = (k, <&[Vec4; L]>::try_from(samples)) {
+            // One sample per pixel, a whole group: straight loads.
+            for l in 0..L {
+                let s = group[l];
                 (u[l], v[l], direct[l], ambient[l]) = (s.x, s.y, s.z, s.w);
+            }
+        } else {
+            for l in 0..L {
+                if let Some(s) = samples.get(l * k + j) {
+                    (u[l], v[l], direct[l], ambient[l]) = (s.x, s.y, s.z, s.w);
+                }
             }
         }
         let (mut tx, mut ty, mut ix, mut iy) = ([0.0f32; L], [0.0f32; L], [0u32; L], [0u32; L]);
