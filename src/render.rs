@@ -7,7 +7,9 @@
 //! - per pattern frame, the **shading pass** ([`crate::cpu::shade`]) samples the blurred
 //!   pattern at every sample's projector coordinates, and the **sensor pass**
 //!   ([`crate::cpu::sensor`]) applies camera defocus, shot and read noise, saturation and
-//!   quantization.
+//!   quantization. Without camera blur the sensor pass shades its own pixels (no irradiance
+//!   buffer between the two), and the CPU twins run every frame of a band in one sweep over
+//!   its samples.
 //!
 //! The camera is processed in bands of rows (with a halo for the camera blur) sized so that no
 //! buffer exceeds one storage binding; frames of a band are read back together.
@@ -20,8 +22,9 @@
 //! `A·B` between texel centres, computed as the product of the two linear interpolations
 //! (mathematically the same as blurring and sampling the 2-D frame; only the f32 rounding
 //! differs). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
-//! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller; the digital
-//! number is `round(e / full_well · (2^bits − 1))`, clamped.
+//! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
+//! polynomial `ln`, `cos` and `sin` of [`crate::cpu::sensor`], the same in the shader); the
+//! digital number is `round(e · (2^bits − 1) / full_well)`, clamped.
 
 use std::time::Instant;
 
