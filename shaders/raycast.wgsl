@@ -25,8 +25,8 @@ struct Params {
     row0: u32,            // first camera row of this band
     rows: u32,            // rows in this band
     ss: u32,              // samples per pixel along each axis
-    tri_split: u32,       // triangles in the first triangle binding
-    node_split: u32,      // nodes in the first node binding
+    _pad0: u32,
+    _pad2: u32,
     grid_width: u32,      // invocations per dispatch row
     ref_dist_mm: f32,     // projector distance at which a facing surface gets the nominal white
     shadow_eps_mm: f32,   // shadow-ray origin offset along the normal (mm)
@@ -34,9 +34,12 @@ struct Params {
     _pad1: u32,
 };
 
-// A node as two vec4 loads (the layout of `BvhNode` in src/bvh.rs, 32 B): lo = (min, bits of
-// left_first), hi = (max, bits of count). Lavapipe pays per load instruction (a loop over the
-// lanes), so a node is two loads and a triangle three.
+// The BVH lives in rgba32uint textures of TEX_WIDTH texels a row, entry i at texel
+// (i % TEX_WIDTH, i / TEX_WIDTH): on lavapipe a textureLoad is one vector gather where a
+// storage-buffer load is a loop over the lanes. A node is texel i of `node_lo` (min, bits of
+// left_first) and of `node_hi` (max, bits of count), the layout of `BvhNode` in src/bvh.rs;
+// triangle i is texel i of `tri_v0`, `tri_e1`, `tri_e2` (`BvhTriangle`). One address for the
+// two or three loads.
 struct Node {
     lo: vec4<f32>,
     hi: vec4<f32>,
@@ -48,26 +51,27 @@ struct Tri {
     e2: vec4<f32>,
 };
 
-// Whether the node / triangle arrays span two bindings (the mesh exceeds one); false compiles
-// the second binding's loads out.
-override SPLIT_NODES: bool = true;
-override SPLIT_TRIS: bool = true;
+// Must match `TEX_WIDTH` in src/gpu/raycast.rs.
+const TEX_SHIFT: u32 = 12u;
+const TEX_MASK: u32 = 4095u;
+
 // Whether any mesh has an albedo texture; false compiles the lookup out.
 override TEXTURED: bool = false;
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> nodes0: array<vec4<f32>>;   // 2 per node
-@group(0) @binding(2) var<storage, read> nodes1: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> tris0: array<Tri>;
-@group(0) @binding(4) var<storage, read> tris1: array<Tri>;
-@group(0) @binding(5) var<storage, read> albedo: array<f32>;   // per original triangle
+@group(0) @binding(1) var node_lo: texture_2d<u32>;
+@group(0) @binding(2) var node_hi: texture_2d<u32>;
+@group(0) @binding(3) var tri_v0: texture_2d<u32>;
+@group(0) @binding(4) var tri_e1: texture_2d<u32>;
+@group(0) @binding(5) var tri_e2: texture_2d<u32>;
+@group(0) @binding(6) var<storage, read> albedo: array<f32>;   // per original triangle
 // ss*ss per pixel: (u px, v px, direct weight, ambient weight)
-@group(0) @binding(6) var<storage, read_write> samples: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> samples: array<vec4<f32>>;
 // 3 per pixel: (x, y, z mm, mask bits), (nx, ny, nz, ray t mm), (u px, v px, 0, 0)
-@group(0) @binding(7) var<storage, read_write> truth: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read_write> truth: array<vec4<f32>>;
 // Albedo textures (layout: `Textures` in src/scene.rs): 2 per triangle (uvs, texel offset and
 // size), then the gray texels, four per entry.
-@group(0) @binding(8) var<storage, read> texdata: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read> texdata: array<vec4<f32>>;
 
 const STACK_SIZE: u32 = 64u;
 
@@ -85,12 +89,14 @@ const MASK_VISIBLE: u32 = 2u;
 const MASK_IN_FRAME: u32 = 4u;
 const MASK_IN_FRONT: u32 = 8u;
 
+fn texel(i: u32) -> vec2<u32> {
+    return vec2<u32>(i & TEX_MASK, i >> TEX_SHIFT);
+}
+
 fn node(i: u32) -> Node {
-    if (SPLIT_NODES && i >= params.node_split) {
-        let j = 2u * (i - params.node_split);
-        return Node(nodes1[j], nodes1[j + 1u]);
-    }
-    return Node(nodes0[2u * i], nodes0[2u * i + 1u]);
+    let c = texel(i);
+    return Node(bitcast<vec4<f32>>(textureLoad(node_lo, c, 0)),
+                bitcast<vec4<f32>>(textureLoad(node_hi, c, 0)));
 }
 
 fn left_first(n: Node) -> u32 {
@@ -102,10 +108,10 @@ fn count(n: Node) -> u32 {
 }
 
 fn tri(i: u32) -> Tri {
-    if (SPLIT_TRIS && i >= params.tri_split) {
-        return tris1[i - params.tri_split];
-    }
-    return tris0[i];
+    let c = texel(i);
+    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, c, 0)),
+               bitcast<vec4<f32>>(textureLoad(tri_e1, c, 0)),
+               bitcast<vec4<f32>>(textureLoad(tri_e2, c, 0)));
 }
 
 fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
@@ -305,54 +311,66 @@ fn shade_sample(px: vec2<f32>) -> Sample {
     let cam = params.camera;
     let n = undistort(cam, (px - cam.intrinsics.zw) / cam.intrinsics.xy);
     let dir = normalize(cam.axis_x.xyz * n.x + cam.axis_y.xyz * n.y + cam.axis_z.xyz);
-    let o = cam.origin.xyz;
-    let hit = trace(o, dir, 0.0, 3.0e38, false);
-    if (!hit.found) {
-        return s;
-    }
-    let tr = tri(hit.tri);
-    let p = o + dir * hit.t;
-    var normal = normalize(cross(tr.e1.xyz, tr.e2.xyz));
-    if (dot(normal, dir) > 0.0) {
-        normal = -normal;
-    }
-    var a = albedo[bitcast<u32>(tr.v0.w)];
-    if (TEXTURED) {
-        a *= texture_factor(bitcast<u32>(tr.v0.w), p, tr);
-    }
-    s.position = p;
-    s.normal = normal;
-    s.t = hit.t;
-    s.ambient = a;
-    s.mask = MASK_HIT;
+    // One `trace` call site for the camera ray (leg 0) and the shadow ray (leg 1): on
+    // lavapipe every inlined traversal costs even when no lane runs it.
+    var o = cam.origin.xyz;
+    var d = dir;
+    var t_max = 3.0e38;
+    var a = 0.0;
+    var cos_p = 0.0;
+    var dist = 0.0;
+    for (var leg = 0u; leg < 2u; leg++) {
+        let hit = trace(o, d, 0.0, t_max, leg == 1u);
+        if (leg == 1u) {
+            if (!hit.found) {
+                s.mask |= MASK_VISIBLE;
+                let fall = params.ref_dist_mm / dist;
+                s.direct = a * cos_p * fall * fall;
+            }
+            break;
+        }
+        if (!hit.found) {
+            break;
+        }
+        let tr = tri(hit.tri);
+        let p = o + dir * hit.t;
+        var normal = normalize(cross(tr.e1.xyz, tr.e2.xyz));
+        if (dot(normal, dir) > 0.0) {
+            normal = -normal;
+        }
+        a = albedo[bitcast<u32>(tr.v0.w)];
+        if (TEXTURED) {
+            a *= texture_factor(bitcast<u32>(tr.v0.w), p, tr);
+        }
+        s.position = p;
+        s.normal = normal;
+        s.t = hit.t;
+        s.ambient = a;
+        s.mask = MASK_HIT;
 
-    let pr = params.projector;
-    let rel = p - pr.origin.xyz;
-    let lens = vec3<f32>(dot(rel, pr.axis_x.xyz), dot(rel, pr.axis_y.xyz), dot(rel, pr.axis_z.xyz));
-    if (lens.z <= 0.0) {
-        return s;
+        let pr = params.projector;
+        let rel = p - pr.origin.xyz;
+        let lens = vec3<f32>(dot(rel, pr.axis_x.xyz), dot(rel, pr.axis_y.xyz), dot(rel, pr.axis_z.xyz));
+        if (lens.z <= 0.0) {
+            break;
+        }
+        s.mask |= MASK_IN_FRONT;
+        let uv = distort(pr, lens.xy / lens.z) * pr.intrinsics.xy + pr.intrinsics.zw;
+        s.uv = uv;
+        if (uv.x >= 0.0 && uv.x < pr.dist1.y && uv.y >= 0.0 && uv.y < pr.dist1.z) {
+            s.mask |= MASK_IN_FRAME;
+        }
+        let to_light = -rel;
+        dist = length(to_light);
+        let l = to_light / dist;
+        cos_p = dot(normal, l);
+        if (cos_p <= 0.0) {
+            break;
+        }
+        o = p + normal * params.shadow_eps_mm;
+        d = l;
+        t_max = dist - params.shadow_eps_mm;
     }
-    s.mask |= MASK_IN_FRONT;
-    let uv = distort(pr, lens.xy / lens.z) * pr.intrinsics.xy + pr.intrinsics.zw;
-    s.uv = uv;
-    if (uv.x >= 0.0 && uv.x < pr.dist1.y && uv.y >= 0.0 && uv.y < pr.dist1.z) {
-        s.mask |= MASK_IN_FRAME;
-    }
-    let to_light = -rel;
-    let dist = length(to_light);
-    let l = to_light / dist;
-    let cos_p = dot(normal, l);
-    if (cos_p <= 0.0) {
-        return s;
-    }
-    let origin = p + normal * params.shadow_eps_mm;
-    let blocker = trace(origin, l, 0.0, dist - params.shadow_eps_mm, true);
-    if (blocker.found) {
-        return s;
-    }
-    s.mask |= MASK_VISIBLE;
-    let fall = params.ref_dist_mm / dist;
-    s.direct = a * cos_p * fall * fall;
     return s;
 }
 

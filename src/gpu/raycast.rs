@@ -82,10 +82,10 @@ pub struct RaycastParams {
     pub rows: u32,
     /// Samples per pixel along each axis.
     pub ss: u32,
-    /// Triangles in the first triangle binding.
-    pub tri_split: u32,
-    /// Nodes in the first node binding.
-    pub node_split: u32,
+    /// Padding.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad2: u32,
     /// Invocations per dispatch row.
     pub grid_width: u32,
     /// Projector distance of the nominal white level (mm).
@@ -113,8 +113,8 @@ impl RaycastParams {
             row0,
             rows,
             ss,
-            tri_split: u32::MAX,
-            node_split: u32::MAX,
+            _pad0: 0,
+            _pad2: 0,
             grid_width: 0,
             ref_dist_mm: rig.projector_reference_distance_mm(),
             shadow_eps_mm: SHADOW_EPS_MM,
@@ -124,53 +124,71 @@ impl RaycastParams {
     }
 }
 
-/// A mesh's BVH and per-triangle albedo on the device, each array split over two bindings
-/// when it exceeds one.
+/// Texels a row of the BVH textures; must match `TEX_SHIFT` / `TEX_MASK` in
+/// shaders/raycast.wgsl. Within WebGPU's default `max_texture_dimension_2d` (8192).
+pub const TEX_WIDTH: u32 = 4096;
+
+/// A mesh's BVH and per-triangle albedo on the device. Nodes and triangles are split by
+/// 16-byte field over rgba32uint textures of [`TEX_WIDTH`] texels a row (entry i at texel
+/// `(i % TEX_WIDTH, i / TEX_WIDTH)`): node lo/hi, triangle v0/e1/e2.
 pub struct GpuMesh {
-    nodes: [wgpu::Buffer; 2],
-    tris: [wgpu::Buffer; 2],
+    node_lo: wgpu::TextureView,
+    node_hi: wgpu::TextureView,
+    tri_v0: wgpu::TextureView,
+    tri_e1: wgpu::TextureView,
+    tri_e2: wgpu::TextureView,
     albedo: wgpu::Buffer,
     textures: wgpu::Buffer,
     tex_base: Option<u32>,
-    node_split: u32,
-    tri_split: u32,
-    node_count: usize,
-    tri_count: usize,
 }
 
-fn split_upload<T: Pod>(
-    ctx: &GpuContext,
-    label: &str,
-    items: &[T],
-) -> Result<([wgpu::Buffer; 2], u32)> {
-    let size = std::mem::size_of::<T>() as u64;
-    let cap = (ctx.max_binding_bytes() / size) as usize;
-    if items.len() > 2 * cap {
+/// An rgba32uint texture holding `texels` in rows of [`TEX_WIDTH`], the last row padded.
+fn texel_texture(ctx: &GpuContext, label: &str, texels: &[[u32; 4]]) -> Result<wgpu::TextureView> {
+    let rows = (texels.len() as u32).div_ceil(TEX_WIDTH).max(1);
+    let max_dim = ctx.limits.max_texture_dimension_2d;
+    if TEX_WIDTH > max_dim || rows > max_dim {
         return Err(Error::param(
             "mesh",
             format!(
-                "{} {label} need {} MiB, more than two storage bindings of {} MiB on this adapter; use --device cpu",
-                items.len(),
-                (items.len() as u64 * size) >> 20,
-                ctx.max_binding_bytes() >> 20
+                "{} BVH {label} need {TEX_WIDTH}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu",
+                texels.len()
             ),
         ));
     }
-    let split = items.len().min(cap);
-    let make = |part: &[T], k: usize| {
-        let b = ctx.storage(
-            &format!("gcls.raycast.{label}{k}"),
-            (part.len() as u64 * size).max(size),
-        );
-        if !part.is_empty() {
-            ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(part));
-        }
-        b
+    let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize);
+    data.extend_from_slice(texels);
+    data.resize((rows * TEX_WIDTH) as usize, [0; 4]);
+    let size = wgpu::Extent3d {
+        width: TEX_WIDTH,
+        height: rows,
+        depth_or_array_layers: 1,
     };
-    Ok((
-        [make(&items[..split], 0), make(&items[split..], 1)],
-        split as u32,
-    ))
+    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(&format!("gcls.raycast.{label}")),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Uint,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    ctx.queue.write_texture(
+        wgpu::TexelCopyTextureInfo {
+            texture: &texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        bytemuck::cast_slice(&data),
+        wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some(TEX_WIDTH * 16),
+            rows_per_image: Some(rows),
+        },
+        size,
+    );
+    Ok(texture.create_view(&Default::default()))
 }
 
 impl GpuMesh {
@@ -181,8 +199,23 @@ impl GpuMesh {
         albedo: &[f32],
         textures: Option<&crate::scene::Textures>,
     ) -> Result<GpuMesh> {
-        let (nodes, node_split) = split_upload::<BvhNode>(ctx, "nodes", &bvh.nodes)?;
-        let (tris, tri_split) = split_upload::<BvhTriangle>(ctx, "triangles", &bvh.triangles)?;
+        let node_field = |k: usize| -> Vec<[u32; 4]> {
+            bvh.nodes
+                .iter()
+                .map(|n| bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n)[k])
+                .collect()
+        };
+        let tri_field = |k: usize| -> Vec<[u32; 4]> {
+            bvh.triangles
+                .iter()
+                .map(|t| bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t)[k])
+                .collect()
+        };
+        let node_lo = texel_texture(ctx, "node_lo", &node_field(0))?;
+        let node_hi = texel_texture(ctx, "node_hi", &node_field(1))?;
+        let tri_v0 = texel_texture(ctx, "tri_v0", &tri_field(0))?;
+        let tri_e1 = texel_texture(ctx, "tri_e1", &tri_field(1))?;
+        let tri_e2 = texel_texture(ctx, "tri_e2", &tri_field(2))?;
         if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
             return Err(Error::param(
                 "mesh",
@@ -203,15 +236,14 @@ impl GpuMesh {
         ctx.queue
             .write_buffer(&tex_buf, 0, bytemuck::cast_slice(tex_data));
         Ok(GpuMesh {
-            nodes,
-            tris,
+            node_lo,
+            node_hi,
+            tri_v0,
+            tri_e1,
+            tri_e2,
             albedo: albedo_buf,
             textures: tex_buf,
             tex_base: textures.map(|t| t.texel_base),
-            node_split,
-            tri_split,
-            node_count: bvh.nodes.len(),
-            tri_count: bvh.triangles.len(),
         })
     }
 }
@@ -234,16 +266,9 @@ pub fn raycast_band(
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<BandGeometry> {
     let kernel = shaders::RAYCAST;
-    // Meshes that fit one binding compile the second binding's loads out.
-    let split_nodes = (mesh.node_split as usize) < mesh.node_count;
-    let split_tris = (mesh.tri_split as usize) < mesh.tri_count;
     let pipeline = ctx.pipeline_with(
         &kernel,
-        &[
-            ("SPLIT_NODES", f64::from(u8::from(split_nodes))),
-            ("SPLIT_TRIS", f64::from(u8::from(split_tris))),
-            ("TEXTURED", f64::from(u8::from(mesh.tex_base.is_some()))),
-        ],
+        &[("TEXTURED", f64::from(u8::from(mesh.tex_base.is_some())))],
     )?;
     let pixels = params.width as u64 * params.rows as u64;
     let ss2 = (params.ss * params.ss) as u64;
@@ -251,25 +276,36 @@ pub fn raycast_band(
     let truth = ctx.pooled_storage("gcls.raycast.truth", pixels * 48);
     let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
-    params.node_split = mesh.node_split;
-    params.tri_split = mesh.tri_split;
     params.tex_base = mesh.tex_base.unwrap_or(0);
     let uniform = ctx.uniform("gcls.raycast.params", &params);
-    let bind = ctx.bind(
-        "gcls.raycast.bind",
-        &pipeline,
-        &[
-            &uniform,
-            &mesh.nodes[0],
-            &mesh.nodes[1],
-            &mesh.tris[0],
-            &mesh.tris[1],
-            &mesh.albedo,
-            &samples,
-            &truth,
-            &mesh.textures,
+    fn buffer(binding: u32, b: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
+        wgpu::BindGroupEntry {
+            binding,
+            resource: b.as_entire_binding(),
+        }
+    }
+    fn view(binding: u32, v: &wgpu::TextureView) -> wgpu::BindGroupEntry<'_> {
+        wgpu::BindGroupEntry {
+            binding,
+            resource: wgpu::BindingResource::TextureView(v),
+        }
+    }
+    let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("gcls.raycast.bind"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            buffer(0, &uniform),
+            view(1, &mesh.node_lo),
+            view(2, &mesh.node_hi),
+            view(3, &mesh.tri_v0),
+            view(4, &mesh.tri_e1),
+            view(5, &mesh.tri_e2),
+            buffer(6, &mesh.albedo),
+            buffer(7, &samples),
+            buffer(8, &truth),
+            buffer(9, &mesh.textures),
         ],
-    );
+    });
     let mut pass = encoder.begin_compute_pass(&Default::default());
     pass.set_pipeline(&pipeline);
     pass.set_bind_group(0, &bind, &[]);
