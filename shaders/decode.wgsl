@@ -137,20 +137,56 @@ fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
 }
 
 fn cmul4(a: C4, b: C4) -> C4 {
-    return C4(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re);
+    return C4(fma(a.re, b.re, -(a.im * b.im)), fma(a.re, b.im, a.im * b.re));
 }
 
-fn conj4(a: C4) -> C4 {
-    return C4(a.re, -a.im);
+// a * conj(b).
+fn cmul_conj4(a: C4, b: C4) -> C4 {
+    return C4(fma(a.re, b.re, a.im * b.im), fma(a.im, b.re, -(a.re * b.im)));
 }
 
 fn dot4(a: C4) -> vec4<f32> {
-    return a.re * a.re + a.im * a.im;
+    return fma(a.re, a.re, a.im * a.im);
 }
 
-fn wrap(x: vec4<f32>, p: f32) -> vec4<f32> {
-    let r = x - floor(x / p) * p;
+// x wrapped into [0, p); inv_p = 1 / p.
+fn wrap(x: vec4<f32>, p: f32, inv_p: f32) -> vec4<f32> {
+    let r = x - floor(x * inv_p) * p;
     return select(r, vec4<f32>(0.0), r >= vec4<f32>(p));
+}
+
+// Natural log of positive x by exponent and mantissa: the mantissa is centred on
+// [sqrt(1/2), sqrt(2)) and ln(1 + f) = f P(f) with a degree-6 least-squares P (|error| < 5e-7).
+// 0 gives about -88, +inf about 89. The CPU twin uses the same polynomial.
+fn ln_poly(x: vec4<f32>) -> vec4<f32> {
+    let bits = bitcast<vec4<u32>>(x);
+    var e = vec4<f32>(vec4<i32>(bits >> vec4<u32>(23u))) - 127.0;
+    var m = bitcast<vec4<f32>>((bits & vec4<u32>(0x007fffffu)) | vec4<u32>(0x3f800000u));
+    let big = m > vec4<f32>(1.4142135);
+    m = select(m, m * 0.5, big);
+    e = select(e, e + 1.0, big);
+    let f = m - 1.0;
+    var q = fma(f, vec4<f32>(0.11931054), vec4<f32>(-0.18680751));
+    q = fma(f, q, vec4<f32>(0.20491759));
+    q = fma(f, q, vec4<f32>(-0.24908289));
+    q = fma(f, q, vec4<f32>(0.33314675));
+    q = fma(f, q, vec4<f32>(-0.50001144));
+    q = fma(f, q, vec4<f32>(1.000001));
+    return fma(e, vec4<f32>(0.6931472), f * q);
+}
+
+// e^x: 2^(x log2 e) split into 2^i (exponent bits) and 2^f, f in [0, 1), by a degree-5
+// least-squares polynomial (relative error < 2e-7); the exponent is clamped to [-126, 126].
+fn exp_poly(x: vec4<f32>) -> vec4<f32> {
+    let y = clamp(x * 1.442695, vec4<f32>(-126.0), vec4<f32>(126.0));
+    let i = floor(y);
+    let f = y - i;
+    var q = fma(f, vec4<f32>(0.0018951073), vec4<f32>(0.008946215));
+    q = fma(f, q, vec4<f32>(0.055863284));
+    q = fma(f, q, vec4<f32>(0.24014077));
+    q = fma(f, q, vec4<f32>(0.69315463));
+    q = fma(f, q, vec4<f32>(0.9999999));
+    return q * bitcast<vec4<f32>>((vec4<i32>(i) + 127) << vec4<u32>(23u));
 }
 
 // atan2 by octant reduction and the Abramowitz & Stegun 4.4.49 polynomial (|error| < 1e-7 rad
@@ -162,15 +198,19 @@ fn fast_atan2(y: vec4<f32>, x: vec4<f32>) -> vec4<f32> {
     let mn = min(ax, ay);
     let t = mn / mx;
     let s = t * t;
-    var r = t * (1.0 + s * (-0.3333314528 + s * (0.1999355085 + s * (-0.1420889944 + s * (0.1065626393
-        + s * (-0.0752896400 + s * (0.0429096138 + s * (-0.0161657367 + s * 0.0028662257))))))));
+    var q = fma(s, vec4<f32>(0.0028662257), vec4<f32>(-0.0161657367));
+    q = fma(s, q, vec4<f32>(0.0429096138));
+    q = fma(s, q, vec4<f32>(-0.0752896400));
+    q = fma(s, q, vec4<f32>(0.1065626393));
+    q = fma(s, q, vec4<f32>(-0.1420889944));
+    q = fma(s, q, vec4<f32>(0.1999355085));
+    q = fma(s, q, vec4<f32>(-0.3333314528));
+    q = fma(s, q, vec4<f32>(1.0));
+    var r = t * q;
     // Branch-free octant fix-up (same arithmetic as the CPU twin).
-    let swap = select(vec4<f32>(0.0), vec4<f32>(1.0), ay > ax);
-    let neg_x = select(vec4<f32>(0.0), vec4<f32>(1.0), x < vec4<f32>(0.0));
-    let neg_y = select(vec4<f32>(0.0), vec4<f32>(1.0), y < vec4<f32>(0.0));
-    r = r + swap * (1.5707963267948966 - 2.0 * r);
-    r = r + neg_x * (3.141592653589793 - 2.0 * r);
-    r = r * (1.0 - 2.0 * neg_y);
+    r = select(r, 1.5707963267948966 - r, ay > ax);
+    r = select(r, 3.141592653589793 - r, x < vec4<f32>(0.0));
+    r = select(r, -r, y < vec4<f32>(0.0));
     return select(r, vec4<f32>(0.0), mx == vec4<f32>(0.0));
 }
 
@@ -184,13 +224,14 @@ fn bit_diff(a: u32, b: u32, t: vec2<u32>, mid: vec4<f32>) -> vec4<f32> {
     return v - mid;
 }
 
-// Harmonic m's correction of v (px): the residual phase of X_m once the current estimate
-// (z^m = exp(-i 2 pi m v / p)) and its alias factor 1 + ra e^{i psi} + rb e^{-i psi} are divided
-// out; `sign` is the sign of F_m and `zn` = z^n gives e^{i psi} = conj(zn).
-fn harmonic_dv(xm: C4, zm: C4, ra: vec4<f32>, rb: vec4<f32>, sign: f32, zn: C4, m: f32, p: f32) -> vec4<f32> {
-    let corr = C4(1.0 + (ra + rb) * zn.re, -(ra - rb) * zn.im);
-    let y = cmul4(cmul4(xm, conj4(zm)), conj4(corr));
-    return -fast_atan2(y.im * sign, y.re * sign) * p / (TAU * m);
+// Harmonic m's share of the rotation of z: the sine of the residual phase of X_m once the
+// current estimate (z^m = exp(-i 2 pi m v / p)) and its alias factor
+// 1 + ra e^{i psi} + rb e^{-i psi} are divided out; `zn` = z^n gives e^{i psi} = conj(zn).
+// The sign of F_m is applied by the caller.
+fn harmonic_sin(xm: C4, zm: C4, ra: vec4<f32>, rb: vec4<f32>, zn: C4) -> vec4<f32> {
+    let corr = C4(fma(ra + rb, zn.re, vec4<f32>(1.0)), -((ra - rb) * zn.im));
+    let y = cmul_conj4(cmul_conj4(xm, zm), corr);
+    return y.im * inverseSqrt(max(dot4(y), vec4<f32>(1e-30)));
 }
 
 // Decodes axis a of pixels 4q .. 4q + 3. Every reason is evaluated and the first that applies
@@ -225,13 +266,15 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     if ((LINE_AXES & (1u << a)) == 0u) {
         let ambiguous = weak != vec4<u32>(0u);
         res.reason = select(select(vec4<u32>(VALID), vec4<u32>(AMBIGUOUS), ambiguous), vec4<u32>(OUT_OF_RANGE), out_of_range);
-        res.coord = vec4<f32>(stripe) * unit + 0.5 * unit;
+        res.coord = fma(vec4<f32>(stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit));
         res.sigma = vec4<f32>(unit * 0.28867513);
         return res;
     }
     // Boundary bits are exempt from the ambiguity check (the line shift settles them).
-    let exempt = select(vec4<u32>(0u), vec4<u32>(1u) << countTrailingZeros(stripe), has_lo)
-        | select(vec4<u32>(0u), vec4<u32>(1u) << countTrailingZeros(stripe + 1u), has_hi);
+    // (The lowest set bit of the stripe and of stripe + 1: x & (0 - x).)
+    let next = stripe + 1u;
+    let exempt = select(vec4<u32>(0u), stripe & (vec4<u32>(0u) - stripe), has_lo)
+        | select(vec4<u32>(0u), next & (vec4<u32>(0u) - next), has_hi);
     let ambiguous = (weak & ~exempt) != vec4<u32>(0u);
     var d_full = contrast;
     if (!HAS_INVERSE) {
@@ -247,88 +290,110 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     var x1 = C4(vec4<f32>(0.0), vec4<f32>(0.0));
     var x2 = x1;
     var x3 = x1;
-    for (var k = 0u; k < n; k = k + 1u) {
-        let v = sample4((*ax).line_frame0 + k, t);
-        let cs = dft_entry(32u * a + k);
-        let e1 = vec2<f32>(cs.x, -cs.y);
-        let e2 = cmul(e1, e1);
-        let e3 = cmul(e2, e1);
-        sum = sum + v;
-        x1 = C4(x1.re + v * e1.x, x1.im + v * e1.y);
-        x2 = C4(x2.re + v * e2.x, x2.im + v * e2.y);
-        x3 = C4(x3.re + v * e3.x, x3.im + v * e3.y);
+    if ((n & 1u) == 0u) {
+        // e_m(k + n/2) = (-1)^m e_m(k): odd harmonics see v_k - v_{k+n/2}, even ones the sum.
+        let h = n / 2u;
+        for (var k = 0u; k < h; k = k + 1u) {
+            let va = sample4((*ax).line_frame0 + k, t);
+            let vb = sample4((*ax).line_frame0 + k + h, t);
+            let cs = dft_entry(32u * a + k);
+            let e1 = vec2<f32>(cs.x, -cs.y);
+            let e2 = cmul(e1, e1);
+            let e3 = cmul(e2, e1);
+            let d = va - vb;
+            let sm = va + vb;
+            sum = sum + sm;
+            x1 = C4(fma(d, vec4<f32>(e1.x), x1.re), fma(d, vec4<f32>(e1.y), x1.im));
+            x2 = C4(fma(sm, vec4<f32>(e2.x), x2.re), fma(sm, vec4<f32>(e2.y), x2.im));
+            x3 = C4(fma(d, vec4<f32>(e3.x), x3.re), fma(d, vec4<f32>(e3.y), x3.im));
+        }
+    } else {
+        for (var k = 0u; k < n; k = k + 1u) {
+            let v = sample4((*ax).line_frame0 + k, t);
+            let cs = dft_entry(32u * a + k);
+            let e1 = vec2<f32>(cs.x, -cs.y);
+            let e2 = cmul(e1, e1);
+            let e3 = cmul(e2, e1);
+            sum = sum + v;
+            x1 = C4(fma(v, vec4<f32>(e1.x), x1.re), fma(v, vec4<f32>(e1.y), x1.im));
+            x2 = C4(fma(v, vec4<f32>(e2.x), x2.re), fma(v, vec4<f32>(e2.y), x2.im));
+            x3 = C4(fma(v, vec4<f32>(e3.x), x3.re), fma(v, vec4<f32>(e3.y), x3.im));
+        }
     }
     let p1 = dot4(x1);
-    let amp1 = sqrt(p1);
-    let line_weak = 2.0 * amp1 / fn_ < params.min_line_ratio * contrast;
     let p2 = dot4(x2);
     let p3 = dot4(x3);
-    // Blur factor beta: harmonic j is damped by exp(-beta j^2).
+    // 2 |X_1| / n < ratio * contrast, squared (contrast >= 0 where it matters).
+    let lim = params.min_line_ratio * contrast;
+    let line_weak = (4.0 / (fn_ * fn_)) * p1 < lim * lim;
+    // Blur factor beta: harmonic j is damped by exp(-beta j^2), so
+    // beta = ln(|F_m2| |X_1| / (F_1 |X_m2|)) / (m2^2 - 1).
     var beta = vec4<f32>((*ax).beta_default);
     let m2 = (*ax).beta_harmonic;
     if (m2 > 0u) {
         var pm = p2;
         if (m2 == 3u) { pm = p3; }
-        let ratio = sqrt(max(pm, vec4<f32>(1e-12)) / p1);
-        beta = log(abs((*ax).box_coef[m2 - 1u].x) / ((*ax).box_coef[0].x * ratio)) / f32(m2 * m2 - 1u);
+        let bm = (*ax).box_coef[m2 - 1u].x / (*ax).box_coef[0].x;
+        let q = (bm * bm) * p1 / max(pm, vec4<f32>(1e-12));
+        beta = ln_poly(q) * (0.5 / f32(m2 * m2 - 1u));
         beta = clamp(beta, vec4<f32>(0.0), vec4<f32>((*ax).beta_max));
     }
     // Alias ratios F_{n-m}/F_m = ra0 exp(-beta n (n - 2m)), F_{n+m}/F_m = rb0 exp(-beta n (n + 2m)).
-    let c2 = exp(-2.0 * beta * fn_);
-    let c1 = exp(-beta * fn_ * (fn_ - 6.0));
+    let c2 = exp_poly(beta * (-2.0 * fn_));
+    let c1 = exp_poly(beta * (-fn_ * (fn_ - 6.0)));
+    let c22 = c2 * c2;
     let ra3 = (*ax).box_coef[2].y * c1;
     let ra2 = (*ax).box_coef[1].y * c1 * c2;
-    let ra1 = (*ax).box_coef[0].y * c1 * c2 * c2;
-    let cb = c1 * c2 * c2 * c2 * c2;
+    let ra1 = (*ax).box_coef[0].y * c1 * c22;
+    let cb = c1 * c22 * c22;
     let rb1 = (*ax).box_coef[0].z * cb;
     let rb2 = (*ax).box_coef[1].z * cb * c2;
-    let rb3 = (*ax).box_coef[2].z * cb * c2 * c2;
-    // Inverse-variance weights m^2 |X_m|^2 (zero for harmonics not used).
-    let w1 = p1;
+    let rb3 = (*ax).box_coef[2].z * cb * c22;
+    // Inverse-variance weights w_m = m^2 |X_m|^2 (zero for harmonics not used); harmonic m
+    // turns z by k_m sin(phi_m), k_m = sign(F_m) w_m / (m W): the weighted mean of the
+    // harmonics' corrections of v, with sin(phi) for the small residual phase phi.
     var w2 = vec4<f32>(0.0);
     var w3 = vec4<f32>(0.0);
     if (((*ax).harmonics & 2u) != 0u) { w2 = 4.0 * p2; }
     if (((*ax).harmonics & 4u) != 0u) { w3 = 9.0 * p3; }
-    let wsum = w1 + w2 + w3;
-    // z = exp(-i 2 pi v / p), first from the first harmonic, then refined: each harmonic's
-    // residual phase after removing z^m and its alias factor gives a correction of v.
-    var z = C4(x1.re / amp1, x1.im / amp1);
+    let inv_w = 1.0 / (p1 + w2 + w3);
+    let k1 = ((*ax).box_coef[0].w * p1) * inv_w;
+    let k2 = (0.5 * (*ax).box_coef[1].w * w2) * inv_w;
+    let k3 = ((*ax).box_coef[2].w / 3.0 * w3) * inv_w;
+    // z = exp(-i 2 pi v / p), first from the first harmonic, then refined twice.
+    let inv_amp1 = inverseSqrt(p1);
+    var z = C4(x1.re * inv_amp1, x1.im * inv_amp1);
     for (var it = 0u; it < 2u; it = it + 1u) {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
-        // z^n by binary powering.
-        var zn = C4(vec4<f32>(1.0), vec4<f32>(0.0));
-        var base = z;
-        var e = n;
-        loop {
-            if (e == 0u) { break; }
-            if ((e & 1u) == 1u) { zn = cmul4(zn, base); }
-            base = cmul4(base, base);
-            e = e >> 1u;
+        // z^n by binary powering from the top bit.
+        var zn = z;
+        let top = 31u - countLeadingZeros(n);
+        for (var bit = top; bit > 0u; bit = bit - 1u) {
+            zn = cmul4(zn, zn);
+            if (((n >> (bit - 1u)) & 1u) == 1u) { zn = cmul4(zn, z); }
         }
-        // exp(i psi) = conj(z^n): cos psi = zn.re, sin psi = -zn.im.
-        let dv1 = harmonic_dv(x1, z, ra1, rb1, (*ax).box_coef[0].w, zn, 1.0, p);
-        let dv2 = harmonic_dv(x2, z2, ra2, rb2, (*ax).box_coef[1].w, zn, 2.0, p);
-        let dv3 = harmonic_dv(x3, z3, ra3, rb3, (*ax).box_coef[2].w, zn, 3.0, p);
-        let dv = (w1 * dv1 + w2 * dv2 + w3 * dv3) / wsum;
-        // Rotate z by -2 pi dv / p (third-order series, then renormalised).
-        let th = -TAU * dv / p;
-        let rot = C4(1.0 - 0.5 * th * th, th - th * th * th / 6.0);
+        let s1 = harmonic_sin(x1, z, ra1, rb1, zn);
+        let s2 = harmonic_sin(x2, z2, ra2, rb2, zn);
+        let s3 = harmonic_sin(x3, z3, ra3, rb3, zn);
+        // Rotate z by th (third-order series), then back onto the unit circle (one Newton step).
+        let th = fma(k1, s1, fma(k2, s2, k3 * s3));
+        let th2 = th * th;
+        let rot = C4(fma(th2, vec4<f32>(-0.5), vec4<f32>(1.0)), th * fma(th2, vec4<f32>(-1.0 / 6.0), vec4<f32>(1.0)));
         z = cmul4(z, rot);
-        let len = sqrt(dot4(z));
-        z = C4(z.re / len, z.im / len);
+        let g = fma(dot4(z), vec4<f32>(-0.5), vec4<f32>(1.5));
+        z = C4(z.re * g, z.im * g);
     }
-    let v = wrap(-fast_atan2(z.im, z.re) * p / TAU, p);
-    let u_ls = wrap(v + 0.5 * (*ax).line_width_px, p);
+    let inv_p = 1.0 / p;
+    let v = wrap(fast_atan2(z.im, z.re) * (-p / TAU), p, inv_p);
+    let u_ls = wrap(v + 0.5 * (*ax).line_width_px, p, inv_p);
 
     // Error propagation in closed form: harmonics below Nyquist are orthogonal over the
-    // period, so sigma_v^2 = var (n/2) sum_m (w_m/W)^2 (p/(2 pi m))^2 / |X_m|^2.
-    let var_s = params.read_noise_var + params.shot_noise_gain * max(sum / fn_, vec4<f32>(0.0));
+    // period, so sigma_v^2 = var (n/2) sum_m (w_m/W)^2 (p/(2 pi m))^2 / |X_m|^2, which with
+    // w_m = m^2 |X_m|^2 is var (n/2) (p/(2 pi))^2 / W.
+    let var_s = fma(max(sum * (1.0 / fn_), vec4<f32>(0.0)), vec4<f32>(params.shot_noise_gain), vec4<f32>(params.read_noise_var));
     let qq = p / TAU;
-    var g2 = (w1 / wsum) * (w1 / wsum) * qq * qq / p1;
-    g2 = g2 + select(vec4<f32>(0.0), (w2 / wsum) * (w2 / wsum) * (qq * qq / 4.0) / p2, w2 > vec4<f32>(0.0));
-    g2 = g2 + select(vec4<f32>(0.0), (w3 / wsum) * (w3 / wsum) * (qq * qq / 9.0) / p3, w3 > vec4<f32>(0.0));
-    let var_v = var_s * 0.5 * fn_ * g2;
+    let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
 
     // Boundary rule: near the period's wrap the Gray code may be one stripe off; the boundary
     // bit of the neighbouring stripe is then weak, and the line shift decides.
@@ -340,7 +405,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let inconsistent = !first_quarter & !last_quarter
         & ((has_lo & (d_lo < params.consistency_ratio * d_full))
             | (has_hi & (d_hi < params.consistency_ratio * d_full)));
-    let final_stripe = select(select(stripe, stripe - 1u, down), stripe + 1u, up);
+    let final_stripe = select(select(stripe, stripe - 1u, down), next, up);
 
     var reason = select(vec4<u32>(VALID), vec4<u32>(INCONSISTENT), inconsistent);
     reason = select(reason, vec4<u32>(LINE_WEAK), line_weak);
@@ -349,7 +414,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let valid = reason == vec4<u32>(VALID);
     res.reason = reason;
     res.stripe = select(stripe, final_stripe, valid);
-    res.coord = vec4<f32>(final_stripe) * unit + u_ls;
+    res.coord = fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls);
     res.sigma = sqrt(var_v);
     return res;
 }

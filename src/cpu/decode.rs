@@ -2,15 +2,15 @@
 //! parallel. Names follow the shader so the two can be read side by side.
 //!
 //! The shader decodes 4 pixels per invocation as `vec4` lanes with `select` instead of
-//! branches; the twin does the same over [`L`] pixels at a time ([`F`], [`U`], [`B`] are
-//! lane vectors whose element-wise loops LLVM turns into SIMD), so both evaluate every lane
-//! with the same operations in the same order.
+//! branches; the twin does the same over [`L`] = 8 pixels at a time. The math lives in
+//! src/cpu/decode_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
+//! AVX2 and FMA (picked at run time where the CPU has them), and in [`portable`] over arrays
+//! (any other CPU). Both evaluate every lane with the same operations in the same order as the
+//! shader (`mul_add` is the shader's `fma`).
 #![allow(
     clippy::needless_range_loop,
     reason = "keeps the code comparable to the shader"
 )]
-
-use std::ops::{Add, BitAnd, BitOr, BitXor, Div, Mul, Neg, Not, Shl, Sub};
 
 use rayon::prelude::*;
 
@@ -31,655 +31,39 @@ const TAU: f32 = std::f32::consts::TAU;
 /// Pixels decoded together (the shader's vec4, wider).
 pub const L: usize = 8;
 
-/// L lanes of f32 (the shader's `vec4<f32>`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct F(pub [f32; L]);
-/// L lanes of u32 (`vec4<u32>`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct U(pub [u32; L]);
-/// L lanes of bool (`vec4<bool>`), as all-ones / all-zeros words (SIMD masks).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct B(pub [u32; L]);
+/// A sample type of the frames (u8 or u16).
+pub trait Sample: Copy + Default + Send + Sync + Into<f32> {
+    /// Lanes `0..L` at `s` as i32 (AVX2; `s` holds at least L samples).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and `s` must point at L readable samples.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load_avx2(s: *const Self) -> std::arch::x86_64::__m256i;
+}
 
-macro_rules! lanes {
-    ($t:ident, $e:ty) => {
-        impl $t {
-            #[inline(always)]
-            pub fn splat(x: $e) -> Self {
-                $t([x; L])
-            }
-            #[inline(always)]
-            fn map(self, f: impl Fn($e) -> $e) -> Self {
-                let mut r = self.0;
-                for l in 0..L {
-                    r[l] = f(self.0[l]);
-                }
-                $t(r)
-            }
-            #[inline(always)]
-            fn zip(self, o: Self, f: impl Fn($e, $e) -> $e) -> Self {
-                let mut r = self.0;
-                for l in 0..L {
-                    r[l] = f(self.0[l], o.0[l]);
-                }
-                $t(r)
-            }
-            #[inline(always)]
-            fn cmp(self, o: Self, f: impl Fn($e, $e) -> bool) -> B {
-                let mut r = [0u32; L];
-                for l in 0..L {
-                    r[l] = if f(self.0[l], o.0[l]) { u32::MAX } else { 0 };
-                }
-                B(r)
-            }
-            #[inline(always)]
-            fn lt(self, o: Self) -> B {
-                self.cmp(o, |a, b| a < b)
-            }
-            #[inline(always)]
-            fn ge(self, o: Self) -> B {
-                self.cmp(o, |a, b| a >= b)
-            }
-            #[inline(always)]
-            fn gt(self, o: Self) -> B {
-                self.cmp(o, |a, b| a > b)
-            }
-            #[inline(always)]
-            fn eq(self, o: Self) -> B {
-                self.cmp(o, |a, b| a == b)
-            }
-        }
-        impl Add for $t {
-            type Output = Self;
-            #[inline(always)]
-            fn add(self, o: Self) -> Self {
-                self.zip(o, |a, b| a + b)
-            }
-        }
-        impl Sub for $t {
-            type Output = Self;
-            #[inline(always)]
-            fn sub(self, o: Self) -> Self {
-                self.zip(o, |a, b| a - b)
-            }
-        }
-        impl Mul for $t {
-            type Output = Self;
-            #[inline(always)]
-            fn mul(self, o: Self) -> Self {
-                self.zip(o, |a, b| a * b)
-            }
-        }
-        impl Add<$e> for $t {
-            type Output = Self;
-            #[inline(always)]
-            fn add(self, o: $e) -> Self {
-                self.map(|a| a + o)
-            }
-        }
-        impl Sub<$e> for $t {
-            type Output = Self;
-            #[inline(always)]
-            fn sub(self, o: $e) -> Self {
-                self.map(|a| a - o)
-            }
-        }
-        impl Mul<$e> for $t {
-            type Output = Self;
-            #[inline(always)]
-            fn mul(self, o: $e) -> Self {
-                self.map(|a| a * o)
-            }
-        }
-    };
-}
-lanes!(F, f32);
-lanes!(U, u32);
-
-impl Div for F {
-    type Output = F;
+impl Sample for u8 {
+    #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    fn div(self, o: F) -> F {
-        self.zip(o, |a, b| a / b)
-    }
-}
-impl Div<f32> for F {
-    type Output = F;
-    #[inline(always)]
-    fn div(self, o: f32) -> F {
-        self.map(|a| a / o)
-    }
-}
-impl Neg for F {
-    type Output = F;
-    #[inline(always)]
-    fn neg(self) -> F {
-        self.map(|a| -a)
-    }
-}
-/// `s + v`, `s - v`, `s * v` with the scalar first, as the shader writes them.
-impl Add<F> for f32 {
-    type Output = F;
-    #[inline(always)]
-    fn add(self, o: F) -> F {
-        o.map(|b| self + b)
-    }
-}
-impl Sub<F> for f32 {
-    type Output = F;
-    #[inline(always)]
-    fn sub(self, o: F) -> F {
-        o.map(|b| self - b)
-    }
-}
-impl Mul<F> for f32 {
-    type Output = F;
-    #[inline(always)]
-    fn mul(self, o: F) -> F {
-        o.map(|b| self * b)
-    }
-}
-impl BitAnd for U {
-    type Output = U;
-    #[inline(always)]
-    fn bitand(self, o: U) -> U {
-        self.zip(o, |a, b| a & b)
-    }
-}
-impl BitOr for U {
-    type Output = U;
-    #[inline(always)]
-    fn bitor(self, o: U) -> U {
-        self.zip(o, |a, b| a | b)
-    }
-}
-impl BitXor for U {
-    type Output = U;
-    #[inline(always)]
-    fn bitxor(self, o: U) -> U {
-        self.zip(o, |a, b| a ^ b)
-    }
-}
-impl Not for U {
-    type Output = U;
-    #[inline(always)]
-    fn not(self) -> U {
-        self.map(|a| !a)
-    }
-}
-impl Shl<u32> for U {
-    type Output = U;
-    #[inline(always)]
-    fn shl(self, b: u32) -> U {
-        self.map(|a| a << b)
-    }
-}
-impl BitAnd for B {
-    type Output = B;
-    #[inline(always)]
-    fn bitand(self, o: B) -> B {
-        let mut r = self.0;
-        for l in 0..L {
-            r[l] = self.0[l] & o.0[l];
-        }
-        B(r)
-    }
-}
-impl BitOr for B {
-    type Output = B;
-    #[inline(always)]
-    fn bitor(self, o: B) -> B {
-        let mut r = self.0;
-        for l in 0..L {
-            r[l] = self.0[l] | o.0[l];
-        }
-        B(r)
-    }
-}
-impl Not for B {
-    type Output = B;
-    #[inline(always)]
-    fn not(self) -> B {
-        let mut r = self.0;
-        for l in 0..L {
-            r[l] = !self.0[l];
-        }
-        B(r)
+    unsafe fn load_avx2(s: *const u8) -> std::arch::x86_64::__m256i {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller guarantees AVX2 and 8 readable bytes at `s`.
+        unsafe { _mm256_cvtepu8_epi32(_mm_loadl_epi64(s as *const __m128i)) }
     }
 }
 
-/// WGSL `select(f, t, c)`: `t` where `c`, else `f`.
-trait Select: Sized {
-    fn select(f: Self, t: Self, c: B) -> Self;
-}
-impl Select for F {
+impl Sample for u16 {
+    #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    fn select(f: F, t: F, c: B) -> F {
-        let mut r = f.0;
-        for l in 0..L {
-            r[l] = f32::from_bits((t.0[l].to_bits() & c.0[l]) | (f.0[l].to_bits() & !c.0[l]));
-        }
-        F(r)
+    unsafe fn load_avx2(s: *const u16) -> std::arch::x86_64::__m256i {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller guarantees AVX2 and 16 readable bytes at `s`.
+        unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(s as *const __m128i)) }
     }
-}
-impl Select for U {
-    #[inline(always)]
-    fn select(f: U, t: U, c: B) -> U {
-        let mut r = f.0;
-        for l in 0..L {
-            r[l] = (t.0[l] & c.0[l]) | (f.0[l] & !c.0[l]);
-        }
-        U(r)
-    }
-}
-#[inline(always)]
-fn select<T: Select>(f: T, t: T, c: B) -> T {
-    T::select(f, t, c)
-}
-
-impl F {
-    #[inline(always)]
-    fn abs(self) -> F {
-        self.map(f32::abs)
-    }
-    #[inline(always)]
-    fn sqrt(self) -> F {
-        self.map(f32::sqrt)
-    }
-    #[inline(always)]
-    fn floor(self) -> F {
-        self.map(f32::floor)
-    }
-    #[inline(always)]
-    fn max(self, o: F) -> F {
-        self.zip(o, f32::max)
-    }
-    #[inline(always)]
-    fn min(self, o: F) -> F {
-        self.zip(o, f32::min)
-    }
-    #[inline(always)]
-    fn ln(self) -> F {
-        self.map(f32::ln)
-    }
-    #[inline(always)]
-    fn exp(self) -> F {
-        self.map(f32::exp)
-    }
-    #[inline(always)]
-    fn clamp(self, lo: f32, hi: f32) -> F {
-        self.map(|a| a.clamp(lo, hi))
-    }
-    #[inline(always)]
-    fn from_u(u: U) -> F {
-        let mut r = [0f32; L];
-        for l in 0..L {
-            r[l] = u.0[l] as f32;
-        }
-        F(r)
-    }
-}
-
-impl U {
-    #[inline(always)]
-    fn trailing_zeros(self) -> U {
-        self.map(u32::trailing_zeros)
-    }
-    /// `1u << self` per lane (shift taken modulo 32, as the shader's).
-    #[inline(always)]
-    fn one_shl(self) -> U {
-        self.map(|a| 1u32.wrapping_shl(a))
-    }
-}
-
-/// Four pixels' complex values in the shader; L here.
-#[derive(Clone, Copy)]
-struct C {
-    re: F,
-    im: F,
-}
-
-#[derive(Clone, Copy)]
-struct AxisResult {
-    coord: F,
-    sigma: F,
-    stripe: U,
-    reason: U,
-}
-
-fn dft_entry(params: &DecodeParams, e: u32) -> [f32; 2] {
-    let v = params.dft[(e >> 1) as usize];
-    if e & 1 == 0 {
-        [v[0], v[1]]
-    } else {
-        [v[2], v[3]]
-    }
-}
-
-fn cmul(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
-    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
-}
-
-#[inline(always)]
-fn cmul4(a: C, b: C) -> C {
-    C {
-        re: a.re * b.re - a.im * b.im,
-        im: a.re * b.im + a.im * b.re,
-    }
-}
-
-#[inline(always)]
-fn conj4(a: C) -> C {
-    C {
-        re: a.re,
-        im: -a.im,
-    }
-}
-
-#[inline(always)]
-fn dot4(a: C) -> F {
-    a.re * a.re + a.im * a.im
-}
-
-#[inline(always)]
-fn wrap(x: F, p: f32) -> F {
-    let r = x - (x / p).floor() * p;
-    select(r, F::splat(0.0), r.ge(F::splat(p)))
-}
-
-/// Same polynomial as the shader's `fast_atan2`, per lane.
-#[allow(
-    clippy::excessive_precision,
-    reason = "coefficients as published (Abramowitz & Stegun 4.4.49), as in the shader"
-)]
-#[inline(always)]
-fn fast_atan2(y: F, x: F) -> F {
-    let ax = x.abs();
-    let ay = y.abs();
-    let mx = ax.max(ay);
-    let mn = ax.min(ay);
-    let t = mn / mx;
-    let s = t * t;
-    let mut r = t
-        * (1.0
-            + s * (-0.333_331_45
-                + s * (0.199_935_51
-                    + s * (-0.142_088_99
-                        + s * (0.106_562_64
-                            + s * (-0.075_289_64
-                                + s * (0.042_909_614
-                                    + s * (-0.016_165_737 + s * 0.002_866_225_7))))))));
-    // Branch-free octant fix-up (same arithmetic as the shader).
-    let zero = F::splat(0.0);
-    let one = F::splat(1.0);
-    let swap = select(zero, one, ay.gt(ax));
-    let neg_x = select(zero, one, x.lt(zero));
-    let neg_y = select(zero, one, y.lt(zero));
-    r = r + swap * (std::f32::consts::FRAC_PI_2 - 2.0 * r);
-    r = r + neg_x * (std::f32::consts::PI - 2.0 * r);
-    r = r * (1.0 - 2.0 * neg_y);
-    select(r, zero, mx.eq(zero))
-}
-
-/// Scalar atan2 of the shader's polynomial (one lane of [`fast_atan2`]).
-pub fn fast_atan2_scalar(y: f32, x: f32) -> f32 {
-    fast_atan2(F::splat(y), F::splat(x)).0[0]
 }
 
 /// The frames of a band, in canonical order, at their sample type.
 struct Frames<'a, T> {
     frames: Vec<&'a [T]>,
-}
-
-impl<T: Copy + Into<f32> + Default> Frames<'_, T> {
-    /// Pixels i .. i + L of `frame` (zero past the end).
-    #[inline(always)]
-    fn sample(&self, frame: u32, i: usize) -> F {
-        let f = self.frames[frame as usize];
-        let mut r = [0f32; L];
-        if let Some(s) = f.get(i..i + L) {
-            for l in 0..L {
-                r[l] = s[l].into();
-            }
-        } else {
-            for l in 0..L {
-                r[l] = f.get(i + l).copied().unwrap_or_default().into();
-            }
-        }
-        F(r)
-    }
-}
-
-#[inline(always)]
-fn bit_diff<T: Copy + Into<f32> + Default>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    a: usize,
-    b: u32,
-    i: usize,
-    mid: F,
-) -> F {
-    let f = params.axis[a].gray_frame0 + b;
-    let v = fr.sample(f, i);
-    if params.has_inverse == 1 {
-        return v - fr.sample(f + params.axis[a].bits, i);
-    }
-    v - mid
-}
-
-#[allow(clippy::too_many_arguments, reason = "mirrors the shader's helper")]
-#[inline(always)]
-fn harmonic_dv(xm: C, zm: C, ra: F, rb: F, sign: f32, zn: C, m: f32, p: f32) -> F {
-    let corr = C {
-        re: 1.0 + (ra + rb) * zn.re,
-        im: -(ra - rb) * zn.im,
-    };
-    let y = cmul4(cmul4(xm, conj4(zm)), conj4(corr));
-    -fast_atan2(y.im * sign, y.re * sign) * p / (TAU * m)
-}
-
-#[inline(always)]
-fn decode_axis<T: Copy + Into<f32> + Default>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    a: usize,
-    i: usize,
-    white: F,
-    black: F,
-) -> AxisResult {
-    let ax = &params.axis[a];
-    let bits = ax.bits;
-    let stripes = ax.stripes;
-    let contrast = white - black;
-    let mid = 0.5 * (white + black);
-    let zero = F::splat(0.0);
-    let mut stripe = U::splat(0);
-    let mut binary = U::splat(0);
-    let mut weak = U::splat(0);
-    let mut d_lo = zero;
-    let mut d_hi = zero;
-    for j in 0..bits {
-        let b = bits - 1 - j;
-        let d = bit_diff(params, fr, a, b, i, mid);
-        binary = binary ^ select(U::splat(0), U::splat(1), d.gt(zero));
-        stripe = stripe | (binary << b);
-        weak = weak
-            | select(
-                U::splat(0),
-                U::splat(1 << b),
-                d.abs().lt(F::splat(params.min_bit_margin)),
-            );
-        let one = binary.eq(U::splat(1));
-        d_lo = select(d_lo, d.abs(), one);
-        d_hi = select(d.abs(), d_hi, one);
-    }
-    let has_lo = stripe.gt(U::splat(0));
-    let has_hi = (stripe + 1).lt(U::splat(stripes));
-    let out_of_range = stripe.ge(U::splat(stripes));
-    let unit = ax.unit_px as f32;
-    let mut res = AxisResult {
-        coord: F::splat(f32::NAN),
-        sigma: F::splat(f32::NAN),
-        stripe,
-        reason: U::splat(VALID),
-    };
-    if ax.shifts == 0 {
-        let ambiguous = !weak.eq(U::splat(0));
-        res.reason = select(
-            select(U::splat(VALID), U::splat(AMBIGUOUS), ambiguous),
-            U::splat(OUT_OF_RANGE),
-            out_of_range,
-        );
-        res.coord = F::from_u(stripe) * unit + 0.5 * unit;
-        res.sigma = F::splat(unit * 0.288_675_13);
-        return res;
-    }
-    let exempt = select(U::splat(0), stripe.trailing_zeros().one_shl(), has_lo)
-        | select(U::splat(0), (stripe + 1).trailing_zeros().one_shl(), has_hi);
-    let ambiguous = !(weak & !exempt).eq(U::splat(0));
-    let mut d_full = contrast;
-    if params.has_inverse == 0 {
-        d_full = 0.5 * contrast;
-    }
-
-    let n = ax.shifts;
-    let fn_ = n as f32;
-    let p = ax.period_px;
-    let mut sum = zero;
-    let mut x1 = C { re: zero, im: zero };
-    let mut x2 = x1;
-    let mut x3 = x1;
-    for k in 0..n {
-        let v = fr.sample(ax.line_frame0 + k, i);
-        let cs = dft_entry(params, 32 * a as u32 + k);
-        let e1 = [cs[0], -cs[1]];
-        let e2 = cmul(e1, e1);
-        let e3 = cmul(e2, e1);
-        sum = sum + v;
-        x1 = C {
-            re: x1.re + v * e1[0],
-            im: x1.im + v * e1[1],
-        };
-        x2 = C {
-            re: x2.re + v * e2[0],
-            im: x2.im + v * e2[1],
-        };
-        x3 = C {
-            re: x3.re + v * e3[0],
-            im: x3.im + v * e3[1],
-        };
-    }
-    let p1 = dot4(x1);
-    let amp1 = p1.sqrt();
-    let line_weak = (2.0 * amp1 / fn_).lt(params.min_line_ratio * contrast);
-    let p2 = dot4(x2);
-    let p3 = dot4(x3);
-    let mut beta = F::splat(ax.beta_default);
-    let m2 = ax.beta_harmonic;
-    if m2 > 0 {
-        let pm = if m2 == 3 { p3 } else { p2 };
-        let ratio = (pm.max(F::splat(1e-12)) / p1).sqrt();
-        beta = (F::splat(ax.box_coef[(m2 - 1) as usize][0].abs()) / (ax.box_coef[0][0] * ratio))
-            .ln()
-            / (m2 * m2 - 1) as f32;
-        beta = beta.clamp(0.0, ax.beta_max);
-    }
-    let c2 = (-2.0 * beta * fn_).exp();
-    let c1 = (-beta * fn_ * (fn_ - 6.0)).exp();
-    let ra3 = ax.box_coef[2][1] * c1;
-    let ra2 = ax.box_coef[1][1] * c1 * c2;
-    let ra1 = ax.box_coef[0][1] * c1 * c2 * c2;
-    let cb = c1 * c2 * c2 * c2 * c2;
-    let rb1 = ax.box_coef[0][2] * cb;
-    let rb2 = ax.box_coef[1][2] * cb * c2;
-    let rb3 = ax.box_coef[2][2] * cb * c2 * c2;
-    let w1 = p1;
-    let mut w2 = zero;
-    let mut w3 = zero;
-    if ax.harmonics & 2 != 0 {
-        w2 = 4.0 * p2;
-    }
-    if ax.harmonics & 4 != 0 {
-        w3 = 9.0 * p3;
-    }
-    let wsum = w1 + w2 + w3;
-    let mut z = C {
-        re: x1.re / amp1,
-        im: x1.im / amp1,
-    };
-    for _it in 0..2 {
-        let z2 = cmul4(z, z);
-        let z3 = cmul4(z2, z);
-        let mut zn = C {
-            re: F::splat(1.0),
-            im: zero,
-        };
-        let mut base = z;
-        let mut e = n;
-        while e != 0 {
-            if e & 1 == 1 {
-                zn = cmul4(zn, base);
-            }
-            base = cmul4(base, base);
-            e >>= 1;
-        }
-        let dv1 = harmonic_dv(x1, z, ra1, rb1, ax.box_coef[0][3], zn, 1.0, p);
-        let dv2 = harmonic_dv(x2, z2, ra2, rb2, ax.box_coef[1][3], zn, 2.0, p);
-        let dv3 = harmonic_dv(x3, z3, ra3, rb3, ax.box_coef[2][3], zn, 3.0, p);
-        let dv = (w1 * dv1 + w2 * dv2 + w3 * dv3) / wsum;
-        let th = -TAU * dv / p;
-        let rot = C {
-            re: 1.0 - 0.5 * th * th,
-            im: th - th * th * th / 6.0,
-        };
-        z = cmul4(z, rot);
-        let len = dot4(z).sqrt();
-        z = C {
-            re: z.re / len,
-            im: z.im / len,
-        };
-    }
-    let v = wrap(-fast_atan2(z.im, z.re) * p / TAU, p);
-    let u_ls = wrap(v + 0.5 * ax.line_width_px, p);
-
-    let var_s = params.read_noise_var + params.shot_noise_gain * (sum / fn_).max(zero);
-    let qq = p / TAU;
-    let mut g2 = (w1 / wsum) * (w1 / wsum) * qq * qq / p1;
-    g2 = g2
-        + select(
-            zero,
-            (w2 / wsum) * (w2 / wsum) * (qq * qq / 4.0) / p2,
-            w2.gt(zero),
-        );
-    g2 = g2
-        + select(
-            zero,
-            (w3 / wsum) * (w3 / wsum) * (qq * qq / 9.0) / p3,
-            w3.gt(zero),
-        );
-    let var_v = var_s * 0.5 * fn_ * g2;
-
-    let quarter = 0.25 * p;
-    let first_quarter = u_ls.lt(F::splat(quarter));
-    let last_quarter = !first_quarter & u_ls.ge(F::splat(p - quarter));
-    let up = first_quarter & has_hi & d_hi.lt(params.switch_ratio * d_full);
-    let down = last_quarter & has_lo & d_lo.lt(params.switch_ratio * d_full);
-    let inconsistent = !first_quarter
-        & !last_quarter
-        & ((has_lo & d_lo.lt(params.consistency_ratio * d_full))
-            | (has_hi & d_hi.lt(params.consistency_ratio * d_full)));
-    let final_stripe = select(select(stripe, stripe - 1, down), stripe + 1, up);
-
-    let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
-    reason = select(reason, U::splat(LINE_WEAK), line_weak);
-    reason = select(reason, U::splat(AMBIGUOUS), ambiguous);
-    reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);
-    let valid = reason.eq(U::splat(VALID));
-    res.reason = reason;
-    res.stripe = select(stripe, final_stripe, valid);
-    res.coord = F::from_u(final_stripe) * unit + u_ls;
-    res.sigma = var_v.sqrt();
-    res
 }
 
 /// One axis's output slices of a chunk.
@@ -695,110 +79,669 @@ struct Chunk<'a> {
     start: usize,
     mask: &'a mut [u8],
     modulation: &'a mut [f32],
+    /// In axis order.
     axes: Vec<AxisChunk<'a>>,
 }
 
-/// Writes lanes `..len` of `v` into `dst` at `j`.
-#[inline(always)]
-fn put<T: Copy>(dst: &mut [T], j: usize, v: [T; L], len: usize) {
-    dst[j..j + len].copy_from_slice(&v[..len]);
+fn dft_entry(params: &DecodeParams, e: u32) -> [f32; 2] {
+    let v = params.dft[(e >> 1) as usize];
+    if e & 1 == 0 {
+        [v[0], v[1]]
+    } else {
+        [v[2], v[3]]
+    }
 }
 
-/// The shader's `decode_quad` for the L pixels at `chunk.start + j`.
-#[inline(always)]
-fn decode_lanes<T: Copy + Into<f32> + Default>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    chunk: &mut Chunk,
-    j: usize,
-) {
-    let i = chunk.start + j;
-    let len = L.min(chunk.mask.len() - j);
-    let white = fr.sample(params.white, i);
-    let black = fr.sample(params.black, i);
-    let contrast = white - black;
-    let mut reason = select(
-        U::splat(VALID),
-        U::splat(SATURATED),
-        white.ge(F::splat(params.saturation)),
-    );
-    reason = select(
-        reason,
-        U::splat(NO_SIGNAL),
-        contrast.lt(F::splat(params.min_contrast)),
-    );
-    for a in 0..2 {
-        if params.axes_mask & (1 << a) == 0 {
-            continue;
+fn cmul(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
+    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
+}
+
+/// Per axis and shift k, the DFT factors e_m = exp(-i 2 pi m k / n) of harmonics 1..3 as
+/// (re, im) pairs, formed from the parameter table as the shader forms them.
+fn twiddles(params: &DecodeParams) -> [Vec<[f32; 6]>; 2] {
+    std::array::from_fn(|a| {
+        (0..params.axis[a].shifts.min(32))
+            .map(|k| {
+                let cs = dft_entry(params, 32 * a as u32 + k);
+                let e1 = [cs[0], -cs[1]];
+                let e2 = cmul(e1, e1);
+                let e3 = cmul(e2, e1);
+                [e1[0], e1[1], e2[0], e2[1], e3[0], e3[1]]
+            })
+            .collect()
+    })
+}
+
+/// Portable lanes: arrays whose element-wise loops LLVM may turn into SIMD.
+mod portable {
+    use std::ops::{Add, BitAnd, BitOr, BitXor, Div, Mul, Neg, Not, Sub};
+
+    use super::*;
+
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct F(pub [f32; L]);
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct U(pub [u32; L]);
+    /// Masks: all-ones / all-zeros words.
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct B(pub [u32; L]);
+
+    macro_rules! lanes {
+        ($t:ident, $e:ty) => {
+            impl $t {
+                #[inline(always)]
+                pub fn splat(x: $e) -> Self {
+                    $t([x; L])
+                }
+                #[inline(always)]
+                fn map(self, f: impl Fn($e) -> $e) -> Self {
+                    let mut r = self.0;
+                    for l in 0..L {
+                        r[l] = f(self.0[l]);
+                    }
+                    $t(r)
+                }
+                #[inline(always)]
+                fn zip(self, o: Self, f: impl Fn($e, $e) -> $e) -> Self {
+                    let mut r = self.0;
+                    for l in 0..L {
+                        r[l] = f(self.0[l], o.0[l]);
+                    }
+                    $t(r)
+                }
+                #[inline(always)]
+                fn cmp(self, o: Self, f: impl Fn($e, $e) -> bool) -> B {
+                    let mut r = [0u32; L];
+                    for l in 0..L {
+                        r[l] = if f(self.0[l], o.0[l]) { u32::MAX } else { 0 };
+                    }
+                    B(r)
+                }
+                #[inline(always)]
+                fn lt(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a < b)
+                }
+                #[inline(always)]
+                fn ge(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a >= b)
+                }
+                #[inline(always)]
+                fn gt(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a > b)
+                }
+                #[inline(always)]
+                fn eq(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a == b)
+                }
+                #[inline(always)]
+                fn store(self, dst: &mut [$e]) {
+                    let n = dst.len();
+                    dst.copy_from_slice(&self.0[..n]);
+                }
+            }
+        };
+    }
+    lanes!(F, f32);
+    lanes!(U, u32);
+
+    macro_rules! binop {
+        ($tr:ident, $f:ident, $t:ident, $e:ty, $op:tt) => {
+            impl $tr for $t {
+                type Output = $t;
+                #[inline(always)]
+                fn $f(self, o: $t) -> $t {
+                    self.zip(o, |a, b| a $op b)
+                }
+            }
+        };
+    }
+    binop!(Add, add, F, f32, +);
+    binop!(Sub, sub, F, f32, -);
+    binop!(Mul, mul, F, f32, *);
+    binop!(Div, div, F, f32, /);
+    binop!(Add, add, U, u32, +);
+    binop!(Sub, sub, U, u32, -);
+    binop!(BitAnd, bitand, U, u32, &);
+    binop!(BitOr, bitor, U, u32, |);
+    binop!(BitXor, bitxor, U, u32, ^);
+
+    macro_rules! scalar_op {
+        ($tr:ident, $f:ident, $op:tt) => {
+            impl $tr<f32> for F {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: f32) -> F {
+                    self.map(|a| a $op o)
+                }
+            }
+            impl $tr<F> for f32 {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: F) -> F {
+                    o.map(|b| self $op b)
+                }
+            }
+        };
+    }
+    scalar_op!(Add, add, +);
+    scalar_op!(Sub, sub, -);
+    scalar_op!(Mul, mul, *);
+
+    impl Neg for F {
+        type Output = F;
+        #[inline(always)]
+        fn neg(self) -> F {
+            self.map(|a| -a)
         }
-        let decoded = reason.eq(U::splat(VALID));
-        let r = decode_axis(params, fr, a, i, white, black);
-        reason = select(reason, r.reason, decoded);
-        let valid = decoded & r.reason.eq(U::splat(VALID));
-        let nan = F::splat(f32::NAN);
-        let out = chunk
-            .axes
-            .iter_mut()
-            .find(|c| c.axis == a)
-            .expect("coded axis has maps");
-        put(out.coord, j, select(nan, r.coord, valid).0, len);
-        put(out.sigma, j, select(nan, r.sigma, valid).0, len);
-        put(
-            out.stripe,
-            j,
-            select(U::splat(NO_STRIPE), r.stripe, decoded).0,
-            len,
-        );
     }
-    let mut m = [0u8; L];
-    for l in 0..L {
-        m[l] = reason.0[l] as u8;
+    impl Not for U {
+        type Output = U;
+        #[inline(always)]
+        fn not(self) -> U {
+            self.map(|a| !a)
+        }
     }
-    put(chunk.mask, j, m, len);
-    put(chunk.modulation, j, contrast.0, len);
+    impl BitAnd for B {
+        type Output = B;
+        #[inline(always)]
+        fn bitand(self, o: B) -> B {
+            B(U(self.0).bitand(U(o.0)).0)
+        }
+    }
+    impl BitOr for B {
+        type Output = B;
+        #[inline(always)]
+        fn bitor(self, o: B) -> B {
+            B(U(self.0).bitor(U(o.0)).0)
+        }
+    }
+    impl Not for B {
+        type Output = B;
+        #[inline(always)]
+        fn not(self) -> B {
+            B((!U(self.0)).0)
+        }
+    }
+
+    /// WGSL `select(f, t, c)`: `t` where `c`, else `f`.
+    pub trait Select: Sized {
+        fn select(f: Self, t: Self, c: B) -> Self;
+    }
+    impl Select for U {
+        #[inline(always)]
+        fn select(f: U, t: U, c: B) -> U {
+            (t & U(c.0)) | (f & !U(c.0))
+        }
+    }
+    impl Select for F {
+        #[inline(always)]
+        fn select(f: F, t: F, c: B) -> F {
+            F::from_bits(U::select(f.to_bits(), t.to_bits(), c))
+        }
+    }
+    #[inline(always)]
+    fn select<T: Select>(f: T, t: T, c: B) -> T {
+        T::select(f, t, c)
+    }
+
+    impl F {
+        #[inline(always)]
+        fn abs(self) -> F {
+            self.map(f32::abs)
+        }
+        #[inline(always)]
+        fn sqrt(self) -> F {
+            self.map(f32::sqrt)
+        }
+        #[inline(always)]
+        fn rsqrt(self) -> F {
+            self.map(|a| 1.0 / a.sqrt())
+        }
+        #[inline(always)]
+        fn floor(self) -> F {
+            self.map(f32::floor)
+        }
+        #[inline(always)]
+        fn max(self, o: F) -> F {
+            self.zip(o, f32::max)
+        }
+        #[inline(always)]
+        fn min(self, o: F) -> F {
+            self.zip(o, f32::min)
+        }
+        #[inline(always)]
+        fn clamp(self, lo: f32, hi: f32) -> F {
+            self.map(|a| a.max(lo).min(hi))
+        }
+        /// `self * b + c` (fused on the AVX2 path; here rounded twice).
+        #[inline(always)]
+        fn mul_add(self, b: F, c: F) -> F {
+            self * b + c
+        }
+        #[inline(always)]
+        fn from_u(u: U) -> F {
+            let mut r = [0f32; L];
+            for l in 0..L {
+                r[l] = u.0[l] as i32 as f32;
+            }
+            F(r)
+        }
+        /// Truncation towards zero (of integral values here).
+        #[inline(always)]
+        fn to_i(self) -> U {
+            let mut r = [0u32; L];
+            for l in 0..L {
+                r[l] = self.0[l] as i32 as u32;
+            }
+            U(r)
+        }
+        #[inline(always)]
+        fn to_bits(self) -> U {
+            let mut r = [0u32; L];
+            for l in 0..L {
+                r[l] = self.0[l].to_bits();
+            }
+            U(r)
+        }
+        #[inline(always)]
+        fn from_bits(u: U) -> F {
+            let mut r = [0f32; L];
+            for l in 0..L {
+                r[l] = f32::from_bits(u.0[l]);
+            }
+            F(r)
+        }
+    }
+
+    impl U {
+        #[inline(always)]
+        fn shl(self, b: u32) -> U {
+            self.map(|a| a.wrapping_shl(b))
+        }
+        #[inline(always)]
+        fn shr(self, b: u32) -> U {
+            self.map(|a| a.wrapping_shr(b))
+        }
+        /// The lowest set bit (0 for 0).
+        #[inline(always)]
+        fn lowbit(self) -> U {
+            self.map(|a| a & a.wrapping_neg())
+        }
+        #[inline(always)]
+        fn from_mask(b: B) -> U {
+            U(b.0)
+        }
+        #[inline(always)]
+        fn store_bytes(self, dst: &mut [u8]) {
+            for (d, &s) in dst.iter_mut().zip(&self.0) {
+                *d = s as u8;
+            }
+        }
+    }
+
+    /// Pixels i .. i + L of `frame` (zero past the end).
+    #[inline(always)]
+    fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
+        let f = fr.frames[frame as usize];
+        let mut r = [0f32; L];
+        if let Some(s) = f.get(i..i + L) {
+            for l in 0..L {
+                r[l] = s[l].into();
+            }
+        } else {
+            for l in 0..L {
+                r[l] = f.get(i + l).copied().unwrap_or_default().into();
+            }
+        }
+        F(r)
+    }
+
+    include!("decode_kernel.rs");
+
+    pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+        decode_chunk(params, fr, chunk)
+    }
+
+    /// Scalar atan2 of the shader's polynomial (one lane of `fast_atan2`).
+    pub fn fast_atan2_scalar(y: f32, x: f32) -> f32 {
+        fast_atan2(F::splat(y), F::splat(x)).0[0]
+    }
+    /// Scalar `ln_poly` / `exp_poly` (one lane).
+    pub fn ln_exp_scalar(x: f32) -> (f32, f32) {
+        (ln_poly(F::splat(x)).0[0], exp_poly(F::splat(x)).0[0])
+    }
 }
 
-#[inline(always)]
-fn decode_chunk<T: Copy + Into<f32> + Default>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    chunk: &mut Chunk,
-) {
-    for j in (0..chunk.mask.len()).step_by(L) {
-        decode_lanes(params, fr, chunk, j);
-    }
-}
-
+/// AVX2 + FMA lanes (`__m256`). Every operation is an `#[inline(always)]` wrapper of an
+/// intrinsic, inlined into [`avx2::run`], which enables the features.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn decode_chunk_avx2<T: Copy + Into<f32> + Default>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    chunk: &mut Chunk,
-) {
-    decode_chunk(params, fr, chunk)
+mod avx2 {
+    use std::arch::x86_64::*;
+    use std::ops::{Add, BitAnd, BitOr, BitXor, Div, Mul, Neg, Not, Sub};
+
+    use super::*;
+
+    #[derive(Clone, Copy)]
+    pub struct F(__m256);
+    #[derive(Clone, Copy)]
+    pub struct U(__m256i);
+    /// Masks: all-ones / all-zeros words.
+    #[derive(Clone, Copy)]
+    pub struct B(__m256);
+
+    // SAFETY (for every `unsafe` block in this module): these run only inside `run`, which is
+    // entered only where the CPU has AVX2 and FMA.
+    macro_rules! op {
+        ($tr:ident, $f:ident, $t:ident, $intr:ident) => {
+            impl $tr for $t {
+                type Output = $t;
+                #[inline(always)]
+                fn $f(self, o: $t) -> $t {
+                    $t(unsafe { $intr(self.0, o.0) })
+                }
+            }
+        };
+    }
+    op!(Add, add, F, _mm256_add_ps);
+    op!(Sub, sub, F, _mm256_sub_ps);
+    op!(Mul, mul, F, _mm256_mul_ps);
+    op!(Div, div, F, _mm256_div_ps);
+    op!(Add, add, U, _mm256_add_epi32);
+    op!(Sub, sub, U, _mm256_sub_epi32);
+    op!(BitAnd, bitand, U, _mm256_and_si256);
+    op!(BitOr, bitor, U, _mm256_or_si256);
+    op!(BitXor, bitxor, U, _mm256_xor_si256);
+    op!(BitAnd, bitand, B, _mm256_and_ps);
+    op!(BitOr, bitor, B, _mm256_or_ps);
+
+    macro_rules! scalar_op {
+        ($tr:ident, $f:ident) => {
+            impl $tr<f32> for F {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: f32) -> F {
+                    self.$f(F::splat(o))
+                }
+            }
+            impl $tr<F> for f32 {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: F) -> F {
+                    F::splat(self).$f(o)
+                }
+            }
+        };
+    }
+    scalar_op!(Add, add);
+    scalar_op!(Sub, sub);
+    scalar_op!(Mul, mul);
+
+    impl Neg for F {
+        type Output = F;
+        #[inline(always)]
+        fn neg(self) -> F {
+            F(unsafe { _mm256_xor_ps(self.0, _mm256_set1_ps(-0.0)) })
+        }
+    }
+    impl Not for U {
+        type Output = U;
+        #[inline(always)]
+        fn not(self) -> U {
+            U(unsafe { _mm256_xor_si256(self.0, _mm256_set1_epi32(-1)) })
+        }
+    }
+    impl Not for B {
+        type Output = B;
+        #[inline(always)]
+        fn not(self) -> B {
+            B(unsafe { _mm256_xor_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(-1))) })
+        }
+    }
+
+    /// WGSL `select(f, t, c)`: `t` where `c`, else `f`.
+    pub trait Select: Sized {
+        fn select(f: Self, t: Self, c: B) -> Self;
+    }
+    impl Select for F {
+        #[inline(always)]
+        fn select(f: F, t: F, c: B) -> F {
+            F(unsafe { _mm256_blendv_ps(f.0, t.0, c.0) })
+        }
+    }
+    impl Select for U {
+        #[inline(always)]
+        fn select(f: U, t: U, c: B) -> U {
+            U(unsafe {
+                _mm256_castps_si256(_mm256_blendv_ps(
+                    _mm256_castsi256_ps(f.0),
+                    _mm256_castsi256_ps(t.0),
+                    c.0,
+                ))
+            })
+        }
+    }
+    #[inline(always)]
+    fn select<T: Select>(f: T, t: T, c: B) -> T {
+        T::select(f, t, c)
+    }
+
+    impl F {
+        #[inline(always)]
+        pub fn splat(x: f32) -> F {
+            F(unsafe { _mm256_set1_ps(x) })
+        }
+        #[inline(always)]
+        fn cmp<const P: i32>(self, o: F) -> B {
+            B(unsafe { _mm256_cmp_ps::<P>(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn lt(self, o: F) -> B {
+            self.cmp::<_CMP_LT_OQ>(o)
+        }
+        #[inline(always)]
+        fn ge(self, o: F) -> B {
+            self.cmp::<_CMP_GE_OQ>(o)
+        }
+        #[inline(always)]
+        fn gt(self, o: F) -> B {
+            self.cmp::<_CMP_GT_OQ>(o)
+        }
+        #[inline(always)]
+        fn eq(self, o: F) -> B {
+            self.cmp::<_CMP_EQ_OQ>(o)
+        }
+        #[inline(always)]
+        fn abs(self) -> F {
+            F(unsafe { _mm256_andnot_ps(_mm256_set1_ps(-0.0), self.0) })
+        }
+        #[inline(always)]
+        fn sqrt(self) -> F {
+            F(unsafe { _mm256_sqrt_ps(self.0) })
+        }
+        /// 1 / sqrt: the 12-bit estimate and one Newton step.
+        #[inline(always)]
+        fn rsqrt(self) -> F {
+            let y = F(unsafe { _mm256_rsqrt_ps(self.0) });
+            let hx = self * -0.5;
+            y * (hx * y).mul_add(y, F::splat(1.5))
+        }
+        #[inline(always)]
+        fn floor(self) -> F {
+            F(unsafe { _mm256_floor_ps(self.0) })
+        }
+        #[inline(always)]
+        fn max(self, o: F) -> F {
+            F(unsafe { _mm256_max_ps(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn min(self, o: F) -> F {
+            F(unsafe { _mm256_min_ps(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn clamp(self, lo: f32, hi: f32) -> F {
+            self.max(F::splat(lo)).min(F::splat(hi))
+        }
+        #[inline(always)]
+        fn mul_add(self, b: F, c: F) -> F {
+            F(unsafe { _mm256_fmadd_ps(self.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        fn from_u(u: U) -> F {
+            F(unsafe { _mm256_cvtepi32_ps(u.0) })
+        }
+        #[inline(always)]
+        fn to_i(self) -> U {
+            U(unsafe { _mm256_cvttps_epi32(self.0) })
+        }
+        #[inline(always)]
+        fn to_bits(self) -> U {
+            U(unsafe { _mm256_castps_si256(self.0) })
+        }
+        #[inline(always)]
+        fn from_bits(u: U) -> F {
+            F(unsafe { _mm256_castsi256_ps(u.0) })
+        }
+        #[inline(always)]
+        fn store(self, dst: &mut [f32]) {
+            if dst.len() == L {
+                unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), self.0) };
+            } else {
+                let mut a = [0f32; L];
+                unsafe { _mm256_storeu_ps(a.as_mut_ptr(), self.0) };
+                let n = dst.len();
+                dst.copy_from_slice(&a[..n]);
+            }
+        }
+    }
+
+    impl U {
+        #[inline(always)]
+        pub fn splat(x: u32) -> U {
+            U(unsafe { _mm256_set1_epi32(x as i32) })
+        }
+        #[inline(always)]
+        fn eq(self, o: U) -> B {
+            B(unsafe { _mm256_castsi256_ps(_mm256_cmpeq_epi32(self.0, o.0)) })
+        }
+        /// Unsigned `>`.
+        #[inline(always)]
+        fn gt(self, o: U) -> B {
+            unsafe {
+                let s = _mm256_set1_epi32(i32::MIN);
+                B(_mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                    _mm256_xor_si256(self.0, s),
+                    _mm256_xor_si256(o.0, s),
+                )))
+            }
+        }
+        #[inline(always)]
+        fn lt(self, o: U) -> B {
+            o.gt(self)
+        }
+        /// Unsigned `>=`.
+        #[inline(always)]
+        fn ge(self, o: U) -> B {
+            U(unsafe { _mm256_max_epu32(self.0, o.0) }).eq(self)
+        }
+        #[inline(always)]
+        fn shl(self, b: u32) -> U {
+            U(unsafe { _mm256_sll_epi32(self.0, _mm_cvtsi32_si128(b as i32)) })
+        }
+        #[inline(always)]
+        fn shr(self, b: u32) -> U {
+            U(unsafe { _mm256_srl_epi32(self.0, _mm_cvtsi32_si128(b as i32)) })
+        }
+        /// The lowest set bit (0 for 0).
+        #[inline(always)]
+        fn lowbit(self) -> U {
+            U(
+                unsafe {
+                    _mm256_and_si256(self.0, _mm256_sub_epi32(_mm256_setzero_si256(), self.0))
+                },
+            )
+        }
+        #[inline(always)]
+        fn from_mask(b: B) -> U {
+            U(unsafe { _mm256_castps_si256(b.0) })
+        }
+        #[inline(always)]
+        fn to_array(self) -> [u32; L] {
+            let mut a = [0u32; L];
+            unsafe { _mm256_storeu_si256(a.as_mut_ptr() as *mut __m256i, self.0) };
+            a
+        }
+        #[inline(always)]
+        fn store(self, dst: &mut [u32]) {
+            if dst.len() == L {
+                unsafe { _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, self.0) };
+            } else {
+                let n = dst.len();
+                dst.copy_from_slice(&self.to_array()[..n]);
+            }
+        }
+        /// The low byte of each lane.
+        #[inline(always)]
+        fn store_bytes(self, dst: &mut [u8]) {
+            let b = unsafe {
+                let w = _mm256_packus_epi32(self.0, self.0); // words 0-3 | 4-7 per half
+                let w = _mm256_packus_epi16(w, w); // bytes 0-3 | 4-7 per half
+                let lo = _mm256_castsi256_si128(w);
+                let hi = _mm256_extracti128_si256::<1>(w);
+                (_mm_cvtsi128_si32(lo) as u32 as u64)
+                    | ((_mm_cvtsi128_si32(hi) as u32 as u64) << 32)
+            };
+            let n = dst.len();
+            dst.copy_from_slice(&b.to_le_bytes()[..n]);
+        }
+    }
+
+    /// Pixels i .. i + L of `frame` (zero past the end).
+    #[inline(always)]
+    fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
+        let f = fr.frames[frame as usize];
+        let v = if i + L <= f.len() {
+            // SAFETY: AVX2 (see above); L samples from i are in the slice.
+            unsafe { T::load_avx2(f.as_ptr().add(i)) }
+        } else {
+            let mut pad = [T::default(); L];
+            for l in 0..L {
+                pad[l] = f.get(i + l).copied().unwrap_or_default();
+            }
+            // SAFETY: AVX2 (see above); `pad` holds L samples.
+            unsafe { T::load_avx2(pad.as_ptr()) }
+        };
+        F(unsafe { _mm256_cvtepi32_ps(v) })
+    }
+
+    include!("decode_kernel.rs");
+
+    #[target_feature(enable = "avx2,fma")]
+    fn run_avx2<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+        decode_chunk(params, fr, chunk)
+    }
+
+    /// Decodes `chunk` with AVX2 and FMA; false (and nothing done) where the CPU lacks them.
+    pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) -> bool {
+        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+            return false;
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { run_avx2(params, fr, chunk) };
+        true
+    }
 }
 
-fn run_chunk<T: Copy + Into<f32> + Default>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    chunk: &mut Chunk,
-) {
+pub use portable::{fast_atan2_scalar, ln_exp_scalar};
+
+fn run_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above). AVX2 only widens the lanes: no FMA
-        // contraction, so the results are those of `decode_chunk`.
-        unsafe { decode_chunk_avx2(params, fr, chunk) };
+    if std::env::var_os("GCLS_CPU_PORTABLE").is_none() && avx2::run(params, fr, chunk) {
         return;
     }
-    decode_chunk(params, fr, chunk)
+    portable::run(params, fr, chunk)
 }
 
-fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
-    frames: Vec<&[T]>,
-    params: &DecodeParams,
-    out: &mut DecodeOutput,
-) {
+fn decode_typed<T: Sample>(frames: Vec<&[T]>, params: &DecodeParams, out: &mut DecodeOutput) {
     const CHUNK: usize = 16 * 1024;
     let fr = Frames { frames };
     let mut axes: Vec<_> = out
@@ -813,6 +756,8 @@ fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
             )
         })
         .collect();
+    // The kernel decodes the axes in axis order.
+    axes.sort_by_key(|a| a.0);
     let chunks: Vec<Chunk> = out
         .mask
         .chunks_mut(CHUNK)
@@ -824,6 +769,7 @@ fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
             modulation,
             axes: axes
                 .iter_mut()
+                .filter(|(axis, ..)| params.axes_mask & (1 << *axis) != 0)
                 .map(|(axis, co, si, st)| AxisChunk {
                     axis: *axis,
                     coord: co.next().expect("same length"),
@@ -837,7 +783,6 @@ fn decode_typed<T: Copy + Into<f32> + Default + Sync>(
         .into_par_iter()
         .for_each(|mut chunk| run_chunk(params, &fr, &mut chunk));
 }
-
 /// Decodes the whole stack on the CPU: chunks of pixels in parallel, L pixels at a time,
 /// written straight into the output maps.
 pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput) {

@@ -1,0 +1,433 @@
+// The per-pixel math of the CPU twin of shaders/decode.wgsl, line for line with the shader.
+// This file is `include!`d by src/cpu/decode.rs into two modules, each with its own lane types
+// `F` (L x f32, the shader's `vec4<f32>`), `U` (L x u32) and `B` (L x bool masks) and
+// `select`: a portable one (arrays) and an AVX2 + FMA one (`__m256`). Every function here is
+// `#[inline(always)]` so that it lands in the one entry point of its module, which carries the
+// module's target features.
+
+#[inline(always)]
+fn cmul4(a: C, b: C) -> C {
+    C {
+        re: a.re.mul_add(b.re, -(a.im * b.im)),
+        im: a.re.mul_add(b.im, a.im * b.re),
+    }
+}
+
+/// `a * conj(b)`.
+#[inline(always)]
+fn cmul_conj4(a: C, b: C) -> C {
+    C {
+        re: a.re.mul_add(b.re, a.im * b.im),
+        im: a.im.mul_add(b.re, -(a.re * b.im)),
+    }
+}
+
+#[inline(always)]
+fn dot4(a: C) -> F {
+    a.re.mul_add(a.re, a.im * a.im)
+}
+
+/// `x` wrapped into [0, p); `inv_p` = 1 / p.
+#[inline(always)]
+fn wrap(x: F, p: f32, inv_p: f32) -> F {
+    let r = x - (x * inv_p).floor() * p;
+    select(r, F::splat(0.0), r.ge(F::splat(p)))
+}
+
+/// Same polynomial as the shader's `fast_atan2`, per lane.
+#[allow(
+    clippy::excessive_precision,
+    reason = "coefficients as published (Abramowitz & Stegun 4.4.49), as in the shader"
+)]
+#[inline(always)]
+fn fast_atan2(y: F, x: F) -> F {
+    let ax = x.abs();
+    let ay = y.abs();
+    let mx = ax.max(ay);
+    let mn = ax.min(ay);
+    let t = mn / mx;
+    let s = t * t;
+    let mut q = s.mul_add(F::splat(0.002_866_225_7), F::splat(-0.016_165_737));
+    q = s.mul_add(q, F::splat(0.042_909_614));
+    q = s.mul_add(q, F::splat(-0.075_289_64));
+    q = s.mul_add(q, F::splat(0.106_562_64));
+    q = s.mul_add(q, F::splat(-0.142_088_99));
+    q = s.mul_add(q, F::splat(0.199_935_51));
+    q = s.mul_add(q, F::splat(-0.333_331_45));
+    q = s.mul_add(q, F::splat(1.0));
+    let mut r = t * q;
+    // Branch-free octant fix-up (same arithmetic as the shader).
+    let zero = F::splat(0.0);
+    r = select(r, std::f32::consts::FRAC_PI_2 - r, ay.gt(ax));
+    r = select(r, std::f32::consts::PI - r, x.lt(zero));
+    r = select(r, -r, y.lt(zero));
+    select(r, zero, mx.eq(zero))
+}
+
+/// Natural log of positive `x` by exponent and mantissa (the shader's `ln_poly`): the mantissa
+/// is centred on [sqrt(1/2), sqrt(2)) and ln(1 + f) = f P(f) with a degree-6 least-squares P
+/// (|error| < 5e-7). 0 gives about -88, +inf about 89.
+#[allow(
+    clippy::excessive_precision,
+    reason = "fitted f32 coefficients, as in the shader"
+)]
+#[inline(always)]
+fn ln_poly(x: F) -> F {
+    let bits = x.to_bits();
+    let mut e = F::from_u(bits.shr(23)) - 127.0;
+    let mut m = F::from_bits((bits & U::splat(0x007f_ffff)) | U::splat(0x3f80_0000));
+    let big = m.gt(F::splat(std::f32::consts::SQRT_2));
+    m = select(m, m * 0.5, big);
+    e = select(e, e + 1.0, big);
+    let f = m - 1.0;
+    let mut q = f.mul_add(F::splat(0.119_310_54), F::splat(-0.186_807_51));
+    q = f.mul_add(q, F::splat(0.204_917_59));
+    q = f.mul_add(q, F::splat(-0.249_082_89));
+    q = f.mul_add(q, F::splat(0.333_146_75));
+    q = f.mul_add(q, F::splat(-0.500_011_44));
+    q = f.mul_add(q, F::splat(1.000_001));
+    e.mul_add(F::splat(std::f32::consts::LN_2), f * q)
+}
+
+/// e^x (the shader's `exp_poly`): 2^(x log2 e) split into 2^i (exponent bits) and 2^f, f in
+/// [0, 1), by a degree-5 least-squares polynomial (relative error < 2e-7); the exponent is
+/// clamped to [-126, 126].
+#[allow(
+    clippy::excessive_precision,
+    reason = "fitted f32 coefficients, as in the shader"
+)]
+#[inline(always)]
+fn exp_poly(x: F) -> F {
+    let y = (x * std::f32::consts::LOG2_E).clamp(-126.0, 126.0);
+    let i = y.floor();
+    let f = y - i;
+    let mut q = f.mul_add(F::splat(0.001_895_107_3), F::splat(0.008_946_215));
+    q = f.mul_add(q, F::splat(0.055_863_284));
+    q = f.mul_add(q, F::splat(0.240_140_77));
+    q = f.mul_add(q, F::splat(0.693_154_63));
+    q = f.mul_add(q, F::splat(0.999_999_9));
+    q * F::from_bits((i.to_i() + U::splat(127)).shl(23))
+}
+
+/// 1 / sqrt(x) (the shader's `inverseSqrt`).
+#[inline(always)]
+fn rsqrt(x: F) -> F {
+    x.rsqrt()
+}
+
+#[inline(always)]
+fn bit_diff<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    a: usize,
+    b: u32,
+    i: usize,
+    mid: F,
+) -> F {
+    let f = params.axis[a].gray_frame0 + b;
+    let v = sample(fr, f, i);
+    if params.has_inverse == 1 {
+        return v - sample(fr, f + params.axis[a].bits, i);
+    }
+    v - mid
+}
+
+/// Harmonic m's share of the rotation of z: the sine of the residual phase of X_m once the
+/// current estimate z^m and its alias factor 1 + ra e^{i psi} + rb e^{-i psi} are divided out
+/// (`zn` = z^n gives e^{i psi} = conj(zn)). The shader's `harmonic_sin`.
+#[inline(always)]
+fn harmonic_sin(xm: C, zm: C, ra: F, rb: F, zn: C) -> F {
+    let corr = C {
+        re: (ra + rb).mul_add(zn.re, F::splat(1.0)),
+        im: -((ra - rb) * zn.im),
+    };
+    let y = cmul_conj4(cmul_conj4(xm, zm), corr);
+    y.im * rsqrt(dot4(y).max(F::splat(1e-30)))
+}
+
+#[inline(always)]
+fn decode_axis<T: Sample>(
+    params: &DecodeParams,
+    tw: &[[f32; 6]],
+    fr: &Frames<T>,
+    a: usize,
+    i: usize,
+    white: F,
+    black: F,
+) -> AxisResult {
+    let ax = &params.axis[a];
+    let bits = ax.bits;
+    let stripes = ax.stripes;
+    let contrast = white - black;
+    let mid = 0.5 * (white + black);
+    let zero = F::splat(0.0);
+    let mut stripe = U::splat(0);
+    let mut binary = U::splat(0);
+    let mut weak = U::splat(0);
+    let mut d_lo = zero;
+    let mut d_hi = zero;
+    let margin = F::splat(params.min_bit_margin);
+    for j in 0..bits {
+        let b = bits - 1 - j;
+        let d = bit_diff(params, fr, a, b, i, mid);
+        binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
+        stripe = stripe | binary.shl(b);
+        let ad = d.abs();
+        weak = weak | (U::splat(1 << b) & U::from_mask(ad.lt(margin)));
+        let one = binary.eq(U::splat(1));
+        d_lo = select(d_lo, ad, one);
+        d_hi = select(ad, d_hi, one);
+    }
+    let has_lo = stripe.gt(U::splat(0));
+    let has_hi = (stripe + U::splat(1)).lt(U::splat(stripes));
+    let out_of_range = stripe.ge(U::splat(stripes));
+    let unit = ax.unit_px as f32;
+    let mut res = AxisResult {
+        coord: F::splat(f32::NAN),
+        sigma: F::splat(f32::NAN),
+        stripe,
+        reason: U::splat(VALID),
+    };
+    if ax.shifts == 0 {
+        let ambiguous = !weak.eq(U::splat(0));
+        res.reason = select(
+            select(U::splat(VALID), U::splat(AMBIGUOUS), ambiguous),
+            U::splat(OUT_OF_RANGE),
+            out_of_range,
+        );
+        res.coord = F::from_u(stripe).mul_add(F::splat(unit), F::splat(0.5 * unit));
+        res.sigma = F::splat(unit * 0.288_675_13);
+        return res;
+    }
+    // Boundary bits (the lowest set bit of the stripe and of stripe + 1) are exempt.
+    let next = stripe + U::splat(1);
+    let exempt = (stripe.lowbit() & U::from_mask(has_lo)) | (next.lowbit() & U::from_mask(has_hi));
+    let ambiguous = !(weak & !exempt).eq(U::splat(0));
+    let mut d_full = contrast;
+    if params.has_inverse == 0 {
+        d_full = 0.5 * contrast;
+    }
+
+    let n = ax.shifts;
+    let fn_ = n as f32;
+    let p = ax.period_px;
+    let mut sum = zero;
+    let mut x1 = C { re: zero, im: zero };
+    let mut x2 = x1;
+    let mut x3 = x1;
+    if n % 2 == 0 {
+        // e_m(k + n/2) = (-1)^m e_m(k): odd harmonics see v_k - v_{k+n/2}, even ones the sum.
+        let h = n / 2;
+        for k in 0..h {
+            let va = sample(fr, ax.line_frame0 + k, i);
+            let vb = sample(fr, ax.line_frame0 + k + h, i);
+            let e = &tw[k as usize];
+            let d = va - vb;
+            let s = va + vb;
+            sum = sum + s;
+            x1 = C {
+                re: d.mul_add(F::splat(e[0]), x1.re),
+                im: d.mul_add(F::splat(e[1]), x1.im),
+            };
+            x2 = C {
+                re: s.mul_add(F::splat(e[2]), x2.re),
+                im: s.mul_add(F::splat(e[3]), x2.im),
+            };
+            x3 = C {
+                re: d.mul_add(F::splat(e[4]), x3.re),
+                im: d.mul_add(F::splat(e[5]), x3.im),
+            };
+        }
+    } else {
+        for k in 0..n {
+            let v = sample(fr, ax.line_frame0 + k, i);
+            let e = &tw[k as usize];
+            sum = sum + v;
+            x1 = C {
+                re: v.mul_add(F::splat(e[0]), x1.re),
+                im: v.mul_add(F::splat(e[1]), x1.im),
+            };
+            x2 = C {
+                re: v.mul_add(F::splat(e[2]), x2.re),
+                im: v.mul_add(F::splat(e[3]), x2.im),
+            };
+            x3 = C {
+                re: v.mul_add(F::splat(e[4]), x3.re),
+                im: v.mul_add(F::splat(e[5]), x3.im),
+            };
+        }
+    }
+    let p1 = dot4(x1);
+    let p2 = dot4(x2);
+    let p3 = dot4(x3);
+    // 2 |X_1| / n < ratio * contrast, squared (contrast >= 0 where it matters).
+    let lim = params.min_line_ratio * contrast;
+    let line_weak = ((4.0 / (fn_ * fn_)) * p1).lt(lim * lim);
+    // Blur factor beta: harmonic j is damped by exp(-beta j^2), so
+    // beta = ln(|F_m2| |X_1| / (F_1 |X_m2|)) / (m2^2 - 1).
+    let mut beta = F::splat(ax.beta_default);
+    let m2 = ax.beta_harmonic;
+    if m2 > 0 {
+        let pm = if m2 == 3 { p3 } else { p2 };
+        let bm = ax.box_coef[(m2 - 1) as usize][0] / ax.box_coef[0][0];
+        let q = (bm * bm) * p1 / pm.max(F::splat(1e-12));
+        beta = ln_poly(q) * (0.5 / (m2 * m2 - 1) as f32);
+        beta = beta.clamp(0.0, ax.beta_max);
+    }
+    // Alias ratios F_{n-m}/F_m = ra0 exp(-beta n (n - 2m)), F_{n+m}/F_m = rb0 exp(-beta n (n + 2m)).
+    let c2 = exp_poly(beta * (-2.0 * fn_));
+    let c1 = exp_poly(beta * (-fn_ * (fn_ - 6.0)));
+    let c22 = c2 * c2;
+    let ra3 = ax.box_coef[2][1] * c1;
+    let ra2 = ax.box_coef[1][1] * c1 * c2;
+    let ra1 = ax.box_coef[0][1] * c1 * c22;
+    let cb = c1 * c22 * c22;
+    let rb1 = ax.box_coef[0][2] * cb;
+    let rb2 = ax.box_coef[1][2] * cb * c2;
+    let rb3 = ax.box_coef[2][2] * cb * c22;
+    // Inverse-variance weights w_m = m^2 |X_m|^2 (zero for harmonics not used); harmonic m
+    // turns z by k_m sin(phi_m), k_m = sign(F_m) w_m / (m W).
+    let mut w2 = zero;
+    let mut w3 = zero;
+    if ax.harmonics & 2 != 0 {
+        w2 = 4.0 * p2;
+    }
+    if ax.harmonics & 4 != 0 {
+        w3 = 9.0 * p3;
+    }
+    let inv_w = F::splat(1.0) / (p1 + w2 + w3);
+    let k1 = (ax.box_coef[0][3] * p1) * inv_w;
+    let k2 = (0.5 * ax.box_coef[1][3] * w2) * inv_w;
+    let k3 = (ax.box_coef[2][3] / 3.0 * w3) * inv_w;
+    let inv_amp1 = rsqrt(p1);
+    let mut z = C {
+        re: x1.re * inv_amp1,
+        im: x1.im * inv_amp1,
+    };
+    for _it in 0..2 {
+        let z2 = cmul4(z, z);
+        let z3 = cmul4(z2, z);
+        // z^n by binary powering from the top bit.
+        let mut zn = z;
+        let top = 31 - n.leading_zeros();
+        for bit in (0..top).rev() {
+            zn = cmul4(zn, zn);
+            if (n >> bit) & 1 == 1 {
+                zn = cmul4(zn, z);
+            }
+        }
+        let s1 = harmonic_sin(x1, z, ra1, rb1, zn);
+        let s2 = harmonic_sin(x2, z2, ra2, rb2, zn);
+        let s3 = harmonic_sin(x3, z3, ra3, rb3, zn);
+        // Rotate z by th (third-order series), then back onto the unit circle (one Newton step).
+        let th = k1.mul_add(s1, k2.mul_add(s2, k3 * s3));
+        let th2 = th * th;
+        let rot = C {
+            re: th2.mul_add(F::splat(-0.5), F::splat(1.0)),
+            im: th * th2.mul_add(F::splat(-1.0 / 6.0), F::splat(1.0)),
+        };
+        z = cmul4(z, rot);
+        let g = dot4(z).mul_add(F::splat(-0.5), F::splat(1.5));
+        z = C {
+            re: z.re * g,
+            im: z.im * g,
+        };
+    }
+    let inv_p = 1.0 / p;
+    let v = wrap(fast_atan2(z.im, z.re) * (-p / TAU), p, inv_p);
+    let u_ls = wrap(v + 0.5 * ax.line_width_px, p, inv_p);
+
+    // sigma_v^2 = var (n/2) sum_m (w_m/W)^2 (p/(2 pi m))^2 / |X_m|^2 = var (n/2) (p/2pi)^2 / W.
+    let var_s = (sum * (1.0 / fn_)).max(zero).mul_add(
+        F::splat(params.shot_noise_gain),
+        F::splat(params.read_noise_var),
+    );
+    let qq = p / TAU;
+    let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
+
+    let quarter = 0.25 * p;
+    let first_quarter = u_ls.lt(F::splat(quarter));
+    let last_quarter = !first_quarter & u_ls.ge(F::splat(p - quarter));
+    let up = first_quarter & has_hi & d_hi.lt(params.switch_ratio * d_full);
+    let down = last_quarter & has_lo & d_lo.lt(params.switch_ratio * d_full);
+    let inconsistent = !first_quarter
+        & !last_quarter
+        & ((has_lo & d_lo.lt(params.consistency_ratio * d_full))
+            | (has_hi & d_hi.lt(params.consistency_ratio * d_full)));
+    let final_stripe = select(select(stripe, stripe - U::splat(1), down), next, up);
+
+    let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
+    reason = select(reason, U::splat(LINE_WEAK), line_weak);
+    reason = select(reason, U::splat(AMBIGUOUS), ambiguous);
+    reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);
+    let valid = reason.eq(U::splat(VALID));
+    res.reason = reason;
+    res.stripe = select(stripe, final_stripe, valid);
+    res.coord = F::from_u(final_stripe).mul_add(F::splat(unit), u_ls);
+    res.sigma = var_v.sqrt();
+    res
+}
+
+/// L pixels' complex values (the shader's `C4`).
+#[derive(Clone, Copy)]
+struct C {
+    re: F,
+    im: F,
+}
+
+#[derive(Clone, Copy)]
+struct AxisResult {
+    coord: F,
+    sigma: F,
+    stripe: U,
+    reason: U,
+}
+
+/// The shader's `decode_quad` for the L pixels at `chunk.start + j`.
+#[inline(always)]
+fn decode_lanes<T: Sample>(
+    params: &DecodeParams,
+    tw: &[Vec<[f32; 6]>; 2],
+    fr: &Frames<T>,
+    chunk: &mut Chunk,
+    j: usize,
+) {
+    let i = chunk.start + j;
+    let len = L.min(chunk.mask.len() - j);
+    let white = sample(fr, params.white, i);
+    let black = sample(fr, params.black, i);
+    let contrast = white - black;
+    let mut reason = select(
+        U::splat(VALID),
+        U::splat(SATURATED),
+        white.ge(F::splat(params.saturation)),
+    );
+    reason = select(
+        reason,
+        U::splat(NO_SIGNAL),
+        contrast.lt(F::splat(params.min_contrast)),
+    );
+    // Axes in axis order: an axis is decoded where every earlier check passed.
+    for out in chunk.axes.iter_mut() {
+        let a = out.axis;
+        let decoded = reason.eq(U::splat(VALID));
+        let r = decode_axis(params, &tw[a], fr, a, i, white, black);
+        reason = select(reason, r.reason, decoded);
+        let valid = decoded & r.reason.eq(U::splat(VALID));
+        let nan = F::splat(f32::NAN);
+        select(nan, r.coord, valid).store(&mut out.coord[j..j + len]);
+        select(nan, r.sigma, valid).store(&mut out.sigma[j..j + len]);
+        select(U::splat(NO_STRIPE), r.stripe, decoded).store(&mut out.stripe[j..j + len]);
+    }
+    reason.store_bytes(&mut chunk.mask[j..j + len]);
+    contrast.store(&mut chunk.modulation[j..j + len]);
+}
+
+/// Decodes one chunk, L pixels at a time.
+#[inline(always)]
+fn decode_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+    let tw = twiddles(params);
+    for j in (0..chunk.mask.len()).step_by(L) {
+        decode_lanes(params, &tw, fr, chunk, j);
+    }
+}
