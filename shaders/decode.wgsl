@@ -234,51 +234,51 @@ fn harmonic_sin(xm: C4, zm: C4, ra: vec4<f32>, rb: vec4<f32>, zn: C4) -> vec4<f3
     return y.im * inverseSqrt(max(dot4(y), vec4<f32>(1e-30)));
 }
 
-// Decodes axis a of pixels 4q .. 4q + 3. Every reason is evaluated and the first that applies
-// wins, in the order of the checks of the CPU twin.
-fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> AxisResult {
+// The Gray code of axis a: the stripe, its weak bits and the differences of its boundary
+// bits (its lowest set bit and its lowest clear bit).
+struct Gray {
+    stripe: vec4<u32>,
+    weak: vec4<u32>,
+    d_lo: vec4<f32>,
+    d_hi: vec4<f32>,
+};
+
+// Gray bits from the highest down: the binary stripe's bit b is the running XOR.
+fn gray(a: u32, t: vec2<u32>, mid: vec4<f32>) -> Gray {
     let bits = axis_bits(a);
-    let stripes = params.axis[a].stripes;
-    let contrast = white - black;
-    let mid = 0.5 * (white + black);
-    // Gray bits from the highest down: the binary stripe's bit b is the running XOR, and the
-    // differences of its boundary bits (its lowest set bit and its lowest clear bit) are kept.
-    var stripe = vec4<u32>(0u);
+    var g = Gray(vec4<u32>(0u), vec4<u32>(0u), vec4<f32>(0.0), vec4<f32>(0.0));
     var binary = vec4<u32>(0u);
-    var weak = vec4<u32>(0u);
-    var d_lo = vec4<f32>(0.0);
-    var d_hi = vec4<f32>(0.0);
     for (var j = 0u; j < bits; j = j + 1u) {
         let b = bits - 1u - j;
         let d = bit_diff(a, b, t, mid);
         binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
-        stripe = stripe | (binary << vec4<u32>(b));
-        weak = weak | select(vec4<u32>(0u), vec4<u32>(1u << b), abs(d) < vec4<f32>(params.min_bit_margin));
+        g.stripe = g.stripe | (binary << vec4<u32>(b));
+        let ad = abs(d);
+        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << b), ad < vec4<f32>(params.min_bit_margin));
         let one = binary == vec4<u32>(1u);
-        d_lo = select(d_lo, abs(d), one);
-        d_hi = select(abs(d), d_hi, one);
+        g.d_lo = select(g.d_lo, ad, one);
+        g.d_hi = select(ad, g.d_hi, one);
     }
-    let has_lo = stripe > vec4<u32>(0u);
-    let has_hi = stripe + 1u < vec4<u32>(stripes);
-    let out_of_range = stripe >= vec4<u32>(stripes);
+    return g;
+}
+
+// Decodes axis a of pixels 4q .. 4q + 3. Every reason is evaluated and the first that applies
+// wins, in the order of the checks of the CPU twin. The line shift is estimated before the
+// Gray code is read, so that the estimator's state and the Gray code's are not live together.
+fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> AxisResult {
+    let stripes = params.axis[a].stripes;
+    let contrast = white - black;
+    let mid = 0.5 * (white + black);
     let unit = f32(params.axis[a].unit_px);
-    var res = AxisResult(nan4(), nan4(), stripe, vec4<u32>(VALID));
     if ((LINE_AXES & (1u << a)) == 0u) {
-        let ambiguous = weak != vec4<u32>(0u);
-        res.reason = select(select(vec4<u32>(VALID), vec4<u32>(AMBIGUOUS), ambiguous), vec4<u32>(OUT_OF_RANGE), out_of_range);
-        res.coord = fma(vec4<f32>(stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit));
-        res.sigma = vec4<f32>(unit * 0.28867513);
-        return res;
-    }
-    // Boundary bits are exempt from the ambiguity check (the line shift settles them).
-    // (The lowest set bit of the stripe and of stripe + 1: x & (0 - x).)
-    let next = stripe + 1u;
-    let exempt = select(vec4<u32>(0u), stripe & (vec4<u32>(0u) - stripe), has_lo)
-        | select(vec4<u32>(0u), next & (vec4<u32>(0u) - next), has_hi);
-    let ambiguous = (weak & ~exempt) != vec4<u32>(0u);
-    var d_full = contrast;
-    if (!HAS_INVERSE) {
-        d_full = 0.5 * contrast;
+        let g = gray(a, t, mid);
+        let out_of_range = g.stripe >= vec4<u32>(stripes);
+        let ambiguous = g.weak != vec4<u32>(0u);
+        return AxisResult(
+            fma(vec4<f32>(g.stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit)),
+            vec4<f32>(unit * 0.28867513),
+            g.stripe,
+            select(select(vec4<u32>(VALID), vec4<u32>(AMBIGUOUS), ambiguous), vec4<u32>(OUT_OF_RANGE), out_of_range));
     }
 
     // Line shift: the mean and the first three DFT bins of the n samples.
@@ -360,10 +360,11 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let k1 = ((*ax).box_coef[0].w * p1) * inv_w;
     let k2 = (0.5 * (*ax).box_coef[1].w * w2) * inv_w;
     let k3 = ((*ax).box_coef[2].w / 3.0 * w3) * inv_w;
-    // z = exp(-i 2 pi v / p), first from the first harmonic, then refined twice.
+    // z = exp(-i 2 pi v / p), first from the first harmonic, then refined once (a second pass
+    // measured no better).
     let inv_amp1 = inverseSqrt(p1);
     var z = C4(x1.re * inv_amp1, x1.im * inv_amp1);
-    for (var it = 0u; it < 2u; it = it + 1u) {
+    for (var it = 0u; it < 1u; it = it + 1u) {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
         // z^n by binary powering from the top bit.
@@ -395,6 +396,24 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
 
+    let g = gray(a, t, mid);
+    let stripe = g.stripe;
+    let has_lo = stripe > vec4<u32>(0u);
+    let next = stripe + 1u;
+    let has_hi = next < vec4<u32>(stripes);
+    let out_of_range = stripe >= vec4<u32>(stripes);
+    // Boundary bits are exempt from the ambiguity check (the line shift settles them).
+    // (The lowest set bit of the stripe and of stripe + 1: x & (0 - x).)
+    let exempt = select(vec4<u32>(0u), stripe & (vec4<u32>(0u) - stripe), has_lo)
+        | select(vec4<u32>(0u), next & (vec4<u32>(0u) - next), has_hi);
+    let ambiguous = (g.weak & ~exempt) != vec4<u32>(0u);
+    var d_full = contrast;
+    if (!HAS_INVERSE) {
+        d_full = 0.5 * contrast;
+    }
+    let d_lo = g.d_lo;
+    let d_hi = g.d_hi;
+
     // Boundary rule: near the period's wrap the Gray code may be one stripe off; the boundary
     // bit of the neighbouring stripe is then weak, and the line shift decides.
     let quarter = 0.25 * p;
@@ -412,11 +431,8 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     reason = select(reason, vec4<u32>(AMBIGUOUS), ambiguous);
     reason = select(reason, vec4<u32>(OUT_OF_RANGE), out_of_range);
     let valid = reason == vec4<u32>(VALID);
-    res.reason = reason;
-    res.stripe = select(stripe, final_stripe, valid);
-    res.coord = fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls);
-    res.sigma = sqrt(var_v);
-    return res;
+    return AxisResult(fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls), sqrt(var_v),
+        select(stripe, final_stripe, valid), reason);
 }
 
 // Writes axis slot s of quad q, NaN where the reason is not VALID.

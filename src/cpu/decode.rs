@@ -734,8 +734,12 @@ mod avx2 {
 pub use portable::{fast_atan2_scalar, ln_exp_scalar};
 
 fn run_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+    // `GCLS_CPU_PORTABLE` set forces the portable lanes (to test them on an AVX2 machine).
+    static PORTABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     #[cfg(target_arch = "x86_64")]
-    if std::env::var_os("GCLS_CPU_PORTABLE").is_none() && avx2::run(params, fr, chunk) {
+    if !*PORTABLE.get_or_init(|| std::env::var_os("GCLS_CPU_PORTABLE").is_some())
+        && avx2::run(params, fr, chunk)
+    {
         return;
     }
     portable::run(params, fr, chunk)

@@ -145,6 +145,45 @@ fn harmonic_sin(xm: C, zm: C, ra: F, rb: F, zn: C) -> F {
     y.im * rsqrt(dot4(y).max(F::splat(1e-30)))
 }
 
+/// The Gray code of axis a: the stripe, its weak bits and the differences of its boundary
+/// bits (its lowest set bit and its lowest clear bit).
+#[derive(Clone, Copy)]
+struct Gray {
+    stripe: U,
+    weak: U,
+    d_lo: F,
+    d_hi: F,
+}
+
+/// Gray bits from the highest down: the binary stripe's bit b is the running XOR.
+#[inline(always)]
+fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mid: F) -> Gray {
+    let bits = params.axis[a].bits;
+    let zero = F::splat(0.0);
+    let mut g = Gray {
+        stripe: U::splat(0),
+        weak: U::splat(0),
+        d_lo: zero,
+        d_hi: zero,
+    };
+    let mut binary = U::splat(0);
+    let margin = F::splat(params.min_bit_margin);
+    for j in 0..bits {
+        let b = bits - 1 - j;
+        let d = bit_diff(params, fr, a, b, i, mid);
+        binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
+        g.stripe = g.stripe | binary.shl(b);
+        let ad = d.abs();
+        g.weak = g.weak | (U::splat(1 << b) & U::from_mask(ad.lt(margin)));
+        let one = binary.eq(U::splat(1));
+        g.d_lo = select(g.d_lo, ad, one);
+        g.d_hi = select(ad, g.d_hi, one);
+    }
+    g
+}
+
+/// Decodes axis a of the L pixels at i. The line shift is estimated before the Gray code is
+/// read, so that the estimator's state and the Gray code's are not live together.
 #[inline(always)]
 fn decode_axis<T: Sample>(
     params: &DecodeParams,
@@ -156,56 +195,25 @@ fn decode_axis<T: Sample>(
     black: F,
 ) -> AxisResult {
     let ax = &params.axis[a];
-    let bits = ax.bits;
     let stripes = ax.stripes;
     let contrast = white - black;
     let mid = 0.5 * (white + black);
     let zero = F::splat(0.0);
-    let mut stripe = U::splat(0);
-    let mut binary = U::splat(0);
-    let mut weak = U::splat(0);
-    let mut d_lo = zero;
-    let mut d_hi = zero;
-    let margin = F::splat(params.min_bit_margin);
-    for j in 0..bits {
-        let b = bits - 1 - j;
-        let d = bit_diff(params, fr, a, b, i, mid);
-        binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
-        stripe = stripe | binary.shl(b);
-        let ad = d.abs();
-        weak = weak | (U::splat(1 << b) & U::from_mask(ad.lt(margin)));
-        let one = binary.eq(U::splat(1));
-        d_lo = select(d_lo, ad, one);
-        d_hi = select(ad, d_hi, one);
-    }
-    let has_lo = stripe.gt(U::splat(0));
-    let has_hi = (stripe + U::splat(1)).lt(U::splat(stripes));
-    let out_of_range = stripe.ge(U::splat(stripes));
     let unit = ax.unit_px as f32;
-    let mut res = AxisResult {
-        coord: F::splat(f32::NAN),
-        sigma: F::splat(f32::NAN),
-        stripe,
-        reason: U::splat(VALID),
-    };
     if ax.shifts == 0 {
-        let ambiguous = !weak.eq(U::splat(0));
-        res.reason = select(
-            select(U::splat(VALID), U::splat(AMBIGUOUS), ambiguous),
-            U::splat(OUT_OF_RANGE),
-            out_of_range,
-        );
-        res.coord = F::from_u(stripe).mul_add(F::splat(unit), F::splat(0.5 * unit));
-        res.sigma = F::splat(unit * 0.288_675_13);
-        return res;
-    }
-    // Boundary bits (the lowest set bit of the stripe and of stripe + 1) are exempt.
-    let next = stripe + U::splat(1);
-    let exempt = (stripe.lowbit() & U::from_mask(has_lo)) | (next.lowbit() & U::from_mask(has_hi));
-    let ambiguous = !(weak & !exempt).eq(U::splat(0));
-    let mut d_full = contrast;
-    if params.has_inverse == 0 {
-        d_full = 0.5 * contrast;
+        let g = gray(params, fr, a, i, mid);
+        let out_of_range = g.stripe.ge(U::splat(stripes));
+        let ambiguous = !g.weak.eq(U::splat(0));
+        return AxisResult {
+            coord: F::from_u(g.stripe).mul_add(F::splat(unit), F::splat(0.5 * unit)),
+            sigma: F::splat(unit * 0.288_675_13),
+            stripe: g.stripe,
+            reason: select(
+                select(U::splat(VALID), U::splat(AMBIGUOUS), ambiguous),
+                U::splat(OUT_OF_RANGE),
+                out_of_range,
+            ),
+        };
     }
 
     let n = ax.shifts;
@@ -304,7 +312,7 @@ fn decode_axis<T: Sample>(
         re: x1.re * inv_amp1,
         im: x1.im * inv_amp1,
     };
-    for _it in 0..2 {
+    for _it in 0..1 {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
         // z^n by binary powering from the top bit.
@@ -345,6 +353,22 @@ fn decode_axis<T: Sample>(
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
 
+    let g = gray(params, fr, a, i, mid);
+    let stripe = g.stripe;
+    let has_lo = stripe.gt(U::splat(0));
+    let next = stripe + U::splat(1);
+    let has_hi = next.lt(U::splat(stripes));
+    let out_of_range = stripe.ge(U::splat(stripes));
+    // Boundary bits (the lowest set bit of the stripe and of stripe + 1) are exempt from the
+    // ambiguity check (the line shift settles them).
+    let exempt = (stripe.lowbit() & U::from_mask(has_lo)) | (next.lowbit() & U::from_mask(has_hi));
+    let ambiguous = !(g.weak & !exempt).eq(U::splat(0));
+    let mut d_full = contrast;
+    if params.has_inverse == 0 {
+        d_full = 0.5 * contrast;
+    }
+    let (d_lo, d_hi) = (g.d_lo, g.d_hi);
+
     let quarter = 0.25 * p;
     let first_quarter = u_ls.lt(F::splat(quarter));
     let last_quarter = !first_quarter & u_ls.ge(F::splat(p - quarter));
@@ -361,11 +385,12 @@ fn decode_axis<T: Sample>(
     reason = select(reason, U::splat(AMBIGUOUS), ambiguous);
     reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);
     let valid = reason.eq(U::splat(VALID));
-    res.reason = reason;
-    res.stripe = select(stripe, final_stripe, valid);
-    res.coord = F::from_u(final_stripe).mul_add(F::splat(unit), u_ls);
-    res.sigma = var_v.sqrt();
-    res
+    AxisResult {
+        coord: F::from_u(final_stripe).mul_add(F::splat(unit), u_ls),
+        sigma: var_v.sqrt(),
+        stripe: select(stripe, final_stripe, valid),
+        reason,
+    }
 }
 
 /// L pixels' complex values (the shader's `C4`).
@@ -383,16 +408,16 @@ struct AxisResult {
     reason: U,
 }
 
-/// The shader's `decode_quad` for the L pixels at `chunk.start + j`.
+/// The shader's `decode_quad` for the L pixels at `chunk.start + j`, sample i of `fr`.
 #[inline(always)]
 fn decode_lanes<T: Sample>(
     params: &DecodeParams,
     tw: &[Vec<[f32; 6]>; 2],
     fr: &Frames<T>,
+    i: usize,
     chunk: &mut Chunk,
     j: usize,
 ) {
-    let i = chunk.start + j;
     let len = L.min(chunk.mask.len() - j);
     let white = sample(fr, params.white, i);
     let black = sample(fr, params.black, i);
@@ -428,6 +453,6 @@ fn decode_lanes<T: Sample>(
 fn decode_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
     let tw = twiddles(params);
     for j in (0..chunk.mask.len()).step_by(L) {
-        decode_lanes(params, &tw, fr, chunk, j);
+        decode_lanes(params, &tw, fr, chunk.start + j, chunk, j);
     }
 }
