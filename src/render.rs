@@ -28,6 +28,8 @@
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use glam::Vec4;
 use serde::Serialize;
 
@@ -337,23 +339,25 @@ pub fn render_with_bvh(
     timings.patterns_s = t.elapsed().as_secs_f64();
 
     let npx = (w * h) as usize;
-    // Frames at the stack's own sample type (8-bit stacks never pass through u16).
+    // Frames at the stack's own sample type (8-bit stacks never pass through u16), zeroed by
+    // the allocator (untouched pages), so that the parallel passes that write them also take
+    // their first-touch page faults in parallel.
     let mut frames: Vec<Samples> = (0..roles.len())
         .map(|_| {
             if bits == 8 {
-                Samples::U8(Vec::with_capacity(npx))
+                Samples::U8(vec![0; npx])
             } else {
-                Samples::U16(Vec::with_capacity(npx))
+                Samples::U16(vec![0; npx])
             }
         })
         .collect();
     let mut truth = Truth {
         width: w,
         height: h,
-        xyz: Vec::with_capacity(npx),
-        normal: Vec::with_capacity(npx),
-        projector_uv: Vec::with_capacity(npx),
-        mask: Vec::with_capacity(npx),
+        xyz: vec![[0.0; 3]; npx],
+        normal: vec![[0.0; 3]; npx],
+        projector_uv: vec![[0.0; 2]; npx],
+        mask: vec![0; npx],
     };
     for band in &bands {
         crate::interrupt::check()?;
@@ -366,12 +370,6 @@ pub fn render_with_bvh(
         // The band's rows of every frame, written in place.
         let pixels = (band.rows * w) as usize;
         let first = (band.row0 * w) as usize;
-        for f in frames.iter_mut() {
-            match f {
-                Samples::U8(v) => v.resize(first + pixels, 0),
-                Samples::U16(v) => v.resize(first + pixels, 0),
-            }
-        }
         match &gpu_state {
             Some((ctx, mesh, pattern_bufs)) => {
                 let _guard = ctx.exclusive();
@@ -441,7 +439,7 @@ pub fn render_with_bvh(
                             let vectors: Vec<Vec4> = bytemuck::pod_collect_to_vec(
                                 &bytes[core.start * 48..core.end * 48],
                             );
-                            append_truth(&mut truth, &vectors);
+                            fill_truth(&mut truth, first, &vectors);
                         }
                     },
                 )?;
@@ -465,7 +463,7 @@ pub fn render_with_bvh(
                 done += roles.len() as u64;
                 progress(done, steps);
                 timings.frames_s += t.elapsed().as_secs_f64();
-                append_truth(&mut truth, &truth_band[core.start * 3..core.end * 3]);
+                fill_truth(&mut truth, first, &truth_band[core.start * 3..core.end * 3]);
             }
         }
     }
@@ -591,24 +589,29 @@ fn cpu_frames<T: cpu::sensor::Dn>(
     }
 }
 
-fn append_truth(truth: &mut Truth, vectors: &[Vec4]) {
-    for v in vectors.chunks_exact(3) {
-        let mask = v[0].w.to_bits();
-        let hit = mask & MASK_HIT != 0;
-        let nan = f32::NAN;
-        truth.mask.push(mask as u8);
-        if hit {
-            truth.xyz.push([v[0].x, v[0].y, v[0].z]);
-            truth.normal.push([v[1].x, v[1].y, v[1].z]);
-        } else {
-            truth.xyz.push([nan; 3]);
-            truth.normal.push([nan; 3]);
-        }
-        let in_front = hit && mask & MASK_IN_FRONT != 0;
-        truth
-            .projector_uv
-            .push(if in_front { [v[2].x, v[2].y] } else { [nan; 2] });
-    }
+/// Writes the truth of the pixels from `first` on (three vectors a pixel), in parallel.
+fn fill_truth(truth: &mut Truth, first: usize, vectors: &[Vec4]) {
+    let n = vectors.len() / 3;
+    let r = first..first + n;
+    truth.mask[r.clone()]
+        .par_iter_mut()
+        .zip(&mut truth.xyz[r.clone()])
+        .zip(&mut truth.normal[r.clone()])
+        .zip(&mut truth.projector_uv[r])
+        .zip(vectors.par_chunks_exact(3))
+        .for_each(|((((m, xyz), normal), uv), v)| {
+            let mask = v[0].w.to_bits();
+            let hit = mask & MASK_HIT != 0;
+            let nan = f32::NAN;
+            *m = mask as u8;
+            (*xyz, *normal) = if hit {
+                ([v[0].x, v[0].y, v[0].z], [v[1].x, v[1].y, v[1].z])
+            } else {
+                ([nan; 3], [nan; 3])
+            };
+            let in_front = hit && mask & MASK_IN_FRONT != 0;
+            *uv = if in_front { [v[2].x, v[2].y] } else { [nan; 2] };
+        });
 }
 
 /// What `truth/truth.json` says about a rendered scan.
