@@ -27,21 +27,7 @@ struct Params {
     weights: array<vec4<f32>, 4>,   // normalised 1-D blur taps 0..radius (max 15)
 };
 
-// Must match `ShadeParams` in src/gpu/shade.rs (as shaders/shade.wgsl).
-struct ShadeParams {
-    width: u32,
-    rows: u32,
-    samples: u32,
-    grid_width: u32,
-    proj_width: u32,
-    proj_height: u32,
-    white_e: f32,
-    ambient_e: f32,
-    black_level: f32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
-};
+// ShadeParams: shaders/shared/pattern_lookup.wgsl.
 
 @group(0) @binding(0) var<uniform> params: Params;
 // Padded to a multiple of 4 values (16 B). Unused (a placeholder is bound) under SHADE_IN.
@@ -142,44 +128,13 @@ fn blurred(x: u32, y: u32) -> f32 {
     return sum;
 }
 
-// --- The shading pass (shaders/shade.wgsl, `pattern_at` and its loop), for SHADE_IN. ---
-
-fn pattern_at(uv: vec2<f32>) -> f32 {
-    let w = f32(shade_params.proj_width);
-    let h = f32(shade_params.proj_height);
-    // `&`, not `&&`: no short-circuit branches (lavapipe runs every branch).
-    let inside = all(uv >= vec2<f32>(0.0)) & all(uv < vec2<f32>(w, h));
-    let p = uv - vec2<f32>(0.5);
-    let f = floor(p);
-    let t = p - f;
-    let ix = u32(clamp(f.x + 1.0, 0.0, w));
-    let iy = u32(clamp(f.y + 1.0, 0.0, h));
-    let a = profiles[ix];
-    let b = profiles[shade_params.proj_width + 1u + iy];
-    return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
-}
-
-// Irradiance (electrons) of band pixel i, as the shade kernel's `main`.
-fn shaded(i: u32) -> f32 {
-    var direct = 0.0;
-    var ambient = 0.0;
-    let dark = shade_params.black_level;
-    let span = 1.0 - shade_params.black_level;
-    for (var k = 0u; k < SAMPLES; k++) {
-        let s = samples[i * SAMPLES + k];
-        let light = dark + span * pattern_at(s.xy);
-        direct += select(0.0, s.z * light, s.z > 0.0);
-        ambient += s.w;
-    }
-    let n = f32(SAMPLES);
-    return (direct * shade_params.white_e + ambient * shade_params.ambient_e) / n;
-}
+// SHADE_IN shades with `shade_pixel` (shaders/shared/pattern_lookup.wgsl), as shade.wgsl.
 
 // The digital number of band pixel p (row-major from row0) at camera column x, row y.
 fn sample_value(p: u32, x: u32, y: u32) -> u32 {
     let index = params.row0 * params.width + p;
     if (SHADE_IN) {
-        return quantize(shaded(p), index);
+        return quantize(shade_pixel(shade_params, p, SAMPLES), index);
     }
     return quantize(blurred(x, y), index);
 }

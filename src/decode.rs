@@ -20,7 +20,8 @@
 //! gcls takes harmonics `m = 1..3` (below Nyquist), estimates β per pixel from `|X_2|/|X_1|`
 //! (or `|X_3|/|X_1|` when the second vanishes, as for `w = p/2`), removes each harmonic's alias
 //! phase `arg[...]` exactly, unwraps each harmonic next to the current estimate and averages them
-//! with inverse-variance weights `m²|X_m|²`; two fixed-point passes. A plain first-harmonic
+//! with inverse-variance weights `m²|X_m|²`: one refinement of the first-harmonic estimate (each
+//! harmonic's residual phase taken as its sine, a second pass measured no better). A plain first-harmonic
 //! estimator uses only `m = 1`: for thin lines (`w = 1`, `p = 8`) it wastes most of the signal
 //! and its noise is about twice as large (see `tests/decode_accuracy.rs`).
 //!

@@ -1,5 +1,6 @@
 //! Every WGSL kernel of gcls, loaded in one place. Each kernel `shaders/<stem>.wgsl` has a CPU
-//! twin `src/cpu/<stem>.rs` with the same math, and a GPU host `src/gpu/<stem>.rs`.
+//! twin `src/cpu/<stem>.rs` with the same math, and a GPU host `src/gpu/<stem>.rs`. Functions
+//! two kernels share live in `shaders/shared/` and are prepended to both sources here.
 
 /// One compute kernel: its stem, WGSL source and workgroup width.
 #[derive(Clone, Copy, Debug)]
@@ -40,14 +41,20 @@ pub const RAYCAST: Kernel = Kernel {
 /// Shading pass of scan synthesis: per-frame irradiance from the samples and the pattern.
 pub const SHADE: Kernel = Kernel {
     name: "shade",
-    source: include_str!("../shaders/shade.wgsl"),
+    source: concat!(
+        include_str!("../shaders/shared/pattern_lookup.wgsl"),
+        include_str!("../shaders/shade.wgsl")
+    ),
     workgroup_size: 64,
 };
 
 /// Sensor pass of scan synthesis: camera blur, noise, quantization and packing.
 pub const SENSOR: Kernel = Kernel {
     name: "sensor",
-    source: include_str!("../shaders/sensor.wgsl"),
+    source: concat!(
+        include_str!("../shaders/shared/pattern_lookup.wgsl"),
+        include_str!("../shaders/sensor.wgsl")
+    ),
     workgroup_size: 64,
 };
 

@@ -298,15 +298,13 @@ pub struct Stack {
 impl Stack {
     /// Reads the stack at `path` (directory or manifest), frames in parallel.
     pub fn read(path: &Path) -> Result<Stack> {
-        let (manifest, file) = Manifest::load(path)?;
-        let dir = file.parent().unwrap_or(Path::new(".")).to_path_buf();
-        let frames = manifest
-            .frames
-            .par_iter()
-            .enumerate()
-            .map(|(i, entry)| read_frame(&dir.join(&entry.file), i, entry, manifest.camera))
-            .collect::<Result<Vec<_>>>()?;
-        Ok(Stack { manifest, frames })
+        let mut reader = BandReader::open(path)?;
+        let rows = reader.manifest.camera.height;
+        let path = reader.manifest_path.clone();
+        reader.next_band(rows)?.ok_or_else(|| Error::Stack {
+            path,
+            message: "the camera has no rows".into(),
+        })
     }
 
     /// Number of camera pixels.

@@ -48,6 +48,9 @@ fn every_shader_file_is_registered() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
+        if path.is_dir() {
+            continue; // shaders/shared/: snippets prepended to kernels, not kernels
+        }
         let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
         assert!(
             ALL.iter().any(|k| k.name == stem),
@@ -85,7 +88,7 @@ fn shared_structs_match_rust_layout() {
     );
     let (m, _) = module(&gcls::shaders::SHADE);
     assert_eq!(
-        struct_size(&m, "Params") as usize,
+        struct_size(&m, "ShadeParams") as usize,
         std::mem::size_of::<gcls::gpu::shade::ShadeParams>()
     );
     let (m, _) = module(&gcls::shaders::SENSOR);

@@ -1,0 +1,55 @@
+// Shared by shaders/shade.wgsl and the fused path of shaders/sensor.wgsl (src/shaders.rs
+// prepends it to both): the shading parameters, the blurred pattern at projector coordinates
+// and the irradiance of one pixel. A kernel that includes it declares `samples` (per sample:
+// projector u, v (px), direct weight (negative: unlit), ambient weight) and `profiles`
+// (proj_width + 1 column pairs, then proj_height + 1 row pairs; see shade.wgsl's header).
+// CPU twin: src/cpu/shade.rs.
+
+// Must match `ShadeParams` in src/gpu/shade.rs.
+struct ShadeParams {
+    width: u32,           // camera width (px)
+    rows: u32,            // camera rows in this band (including blur halo)
+    samples: u32,         // samples per pixel (ss²)
+    grid_width: u32,      // invocations per dispatch row
+    proj_width: u32,      // projector width (px)
+    proj_height: u32,     // projector height (px)
+    white_e: f32,         // electrons for albedo 1 facing the projector at the reference distance, full white
+    ambient_e: f32,       // electrons for albedo 1 from ambient light
+    black_level: f32,     // projector black as a fraction of its white
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+};
+
+// The blurred pattern at projector coordinates `uv` (px), 0 outside the frame.
+fn pattern_at(uv: vec2<f32>, proj_width: u32, proj_height: u32) -> f32 {
+    let w = f32(proj_width);
+    let h = f32(proj_height);
+    // `&`, not `&&`: no short-circuit branches (lavapipe runs every branch).
+    let inside = all(uv >= vec2<f32>(0.0)) & all(uv < vec2<f32>(w, h));
+    let p = uv - vec2<f32>(0.5);
+    let f = floor(p);
+    let t = p - f;
+    // Pair index floor(p) + 1 in 0..=size; clamped so that samples outside stay in bounds.
+    let ix = u32(clamp(f.x + 1.0, 0.0, w));
+    let iy = u32(clamp(f.y + 1.0, 0.0, h));
+    let a = profiles[ix];
+    let b = profiles[proj_width + 1u + iy];
+    return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
+}
+
+// Irradiance (electrons) of band pixel i: the mean over its `n` samples of the pattern times
+// the direct weight, plus ambient light.
+fn shade_pixel(sp: ShadeParams, i: u32, n: u32) -> f32 {
+    var direct = 0.0;
+    var ambient = 0.0;
+    let dark = sp.black_level;
+    let span = 1.0 - sp.black_level;
+    for (var k = 0u; k < n; k++) {
+        let s = samples[i * n + k];
+        let light = dark + span * pattern_at(s.xy, sp.proj_width, sp.proj_height);
+        direct += select(0.0, s.z * light, s.z > 0.0);
+        ambient += s.w;
+    }
+    return (direct * sp.white_e + ambient * sp.ambient_e) / f32(n);
+}
