@@ -15,6 +15,8 @@ use gcls::stack::{CameraInfo, Manifest, Samples, Stack};
 use gcls::synthetic::{generate, AnalyticScene};
 
 const COORD_TOLERANCE_PX: f32 = 1e-3;
+/// AVX2 against portable CPU lanes: same operations, last-bit differences only.
+const LANES_TOLERANCE_PX: f32 = 1e-4;
 
 struct Lcg(u64);
 impl Lcg {
@@ -379,4 +381,73 @@ fn cli_decode_writes_every_output() {
     let counts = summary["counts"].as_object().unwrap();
     let total: u64 = counts.values().map(|v| v.as_u64().unwrap()).sum();
     assert_eq!(total, (w * h) as u64);
+}
+
+#[test]
+fn portable_cpu_lanes_match_the_avx2_lanes() {
+    // The CPU twin has two lane types (AVX2 + FMA, and portable arrays that `GCLS_CPU_PORTABLE`
+    // forces). Masks and stripes must be identical; coordinates and σ may differ in the last
+    // bits (measured: ≤ 8e-6 px), within LANES_TOLERANCE_PX. Run as two
+    // CLI processes, since the choice is made once per process.
+    let d = common::tempdir();
+    for seed in [2, 5] {
+        let stack = random_case(seed);
+        let dir = d.path().join(format!("s{seed}"));
+        stack.write(&dir).unwrap();
+        let run = |portable: bool| {
+            let out = d.path().join(format!("out{seed}{portable}"));
+            let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"));
+            c.args(["--device", "cpu", "decode"])
+                .arg(&dir)
+                .arg("-o")
+                .arg(&out);
+            if portable {
+                c.env("GCLS_CPU_PORTABLE", "1");
+            } else {
+                c.env_remove("GCLS_CPU_PORTABLE");
+            }
+            let r = c.output().unwrap();
+            assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+            out
+        };
+        let (a, b) = (run(false), run(true));
+        let mut files = vec!["mask.png".to_string()];
+        for code in &stack.manifest.pattern.axes {
+            let name = code.axis.name();
+            files.extend([
+                format!("{name}_coord.npy"),
+                format!("{name}_sigma.npy"),
+                format!("{name}_stripe.npy"),
+            ]);
+        }
+        let floats = |p: std::path::PathBuf| -> Vec<f32> {
+            let bytes = std::fs::read(p).unwrap();
+            npyz::NpyFile::new(&bytes[..]).unwrap().into_vec().unwrap()
+        };
+        for f in files {
+            if f.ends_with("_coord.npy") || f.ends_with("_sigma.npy") {
+                let (x, y) = (floats(a.join(&f)), floats(b.join(&f)));
+                let worst = x
+                    .iter()
+                    .zip(&y)
+                    .filter(|(p, q)| !(p.is_nan() && q.is_nan()))
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0.0f32, f32::max);
+                eprintln!("stack {seed}: {f} max |AVX2 - portable| {worst:e}");
+                assert!(
+                    worst <= LANES_TOLERANCE_PX,
+                    "stack {seed}: {f} differs by {worst}"
+                );
+            } else {
+                let (x, y) = (
+                    std::fs::read(a.join(&f)).unwrap(),
+                    std::fs::read(b.join(&f)).unwrap(),
+                );
+                assert!(
+                    x == y,
+                    "stack {seed}: {f} differs between the AVX2 and portable lanes"
+                );
+            }
+        }
+    }
 }

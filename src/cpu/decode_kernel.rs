@@ -22,6 +22,15 @@ fn cmul_conj4(a: C, b: C) -> C {
     }
 }
 
+/// `x + v·(re + i im)`: one DFT term, fused as the shader's `fma`.
+#[inline(always)]
+fn dft_add(x: C, v: F, re: f32, im: f32) -> C {
+    C {
+        re: v.mul_add(F::splat(re), x.re),
+        im: v.mul_add(F::splat(im), x.im),
+    }
+}
+
 #[inline(always)]
 fn dot4(a: C) -> F {
     a.re.mul_add(a.re, a.im * a.im)
@@ -233,36 +242,18 @@ fn decode_axis<T: Sample>(
             let d = va - vb;
             let s = va + vb;
             sum = sum + s;
-            x1 = C {
-                re: d.mul_add(F::splat(e[0]), x1.re),
-                im: d.mul_add(F::splat(e[1]), x1.im),
-            };
-            x2 = C {
-                re: s.mul_add(F::splat(e[2]), x2.re),
-                im: s.mul_add(F::splat(e[3]), x2.im),
-            };
-            x3 = C {
-                re: d.mul_add(F::splat(e[4]), x3.re),
-                im: d.mul_add(F::splat(e[5]), x3.im),
-            };
+            x1 = dft_add(x1, d, e[0], e[1]);
+            x2 = dft_add(x2, s, e[2], e[3]);
+            x3 = dft_add(x3, d, e[4], e[5]);
         }
     } else {
         for k in 0..n {
             let v = sample(fr, ax.line_frame0 + k, i);
             let e = &tw[k as usize];
             sum = sum + v;
-            x1 = C {
-                re: v.mul_add(F::splat(e[0]), x1.re),
-                im: v.mul_add(F::splat(e[1]), x1.im),
-            };
-            x2 = C {
-                re: v.mul_add(F::splat(e[2]), x2.re),
-                im: v.mul_add(F::splat(e[3]), x2.im),
-            };
-            x3 = C {
-                re: v.mul_add(F::splat(e[4]), x3.re),
-                im: v.mul_add(F::splat(e[5]), x3.im),
-            };
+            x1 = dft_add(x1, v, e[0], e[1]);
+            x2 = dft_add(x2, v, e[2], e[3]);
+            x3 = dft_add(x3, v, e[4], e[5]);
         }
     }
     let p1 = dot4(x1);
