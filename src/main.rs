@@ -1,6 +1,6 @@
 //! The `gcls` command line: a thin layer over the library.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -288,6 +288,14 @@ fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
         return Err(format!("'{s}' is empty"));
     }
     Ok((w, h))
+}
+
+/// Prints a benchmark's `table` and writes its `report` as JSON to `out`.
+fn print_and_write<T: serde::Serialize>(out: &Path, report: &T, table: &str) -> Result<()> {
+    gcls::io::write_json(out, report)?;
+    println!("{table}");
+    println!("wrote {}", out.display());
+    Ok(())
 }
 
 fn open_device(choice: Option<DeviceChoice>) -> Result<Option<GpuContext>> {
@@ -593,10 +601,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let gpu = open_device(cli.device)?;
             let report = gcls::measure::bench(camera.0, camera.1, repeat, gpu.as_ref())?;
-            gcls::io::write_json(&out, &report)?;
-            println!("{}", report.table());
-            println!("wrote {}", out.display());
-            Ok(())
+            print_and_write(&out, &report, &report.table())
         }
         Command::Bench {
             what:
@@ -637,10 +642,7 @@ fn run(cli: Cli) -> Result<()> {
                 peers_budget_s: peers_budget,
             };
             let report = gcls::bench::synth::synth(&opts, gpu.as_ref())?;
-            gcls::io::write_json(&out, &report)?;
-            println!("{}", report.table());
-            println!("wrote {}", out.display());
-            Ok(())
+            print_and_write(&out, &report, &report.table())
         }
         Command::Bench {
             what:
@@ -662,10 +664,7 @@ fn run(cli: Cli) -> Result<()> {
                 peers: !no_peers,
             };
             let report = gcls::bench::decode(&opts, gpu.as_ref())?;
-            gcls::io::write_json(&out, &report)?;
-            println!("{}", report.table());
-            println!("wrote {}", out.display());
-            Ok(())
+            print_and_write(&out, &report, &report.table())
         }
     }
 }

@@ -18,19 +18,10 @@ use gcls::gpu::height::HeightTimings;
 use gcls::measure::{measure_codes, HeightInputs};
 use gcls::synthetic::PinholeRig;
 
+use common::Lcg;
+
 const FIT_REL_TOLERANCE: f32 = 1e-3;
 const HEIGHT_TOLERANCE_MM: f32 = 1e-3;
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
 
 /// Calibration inputs from the rig: per plane (h, u code, xyz).
 fn rig_planes(rig: &PinholeRig, heights: &[f64]) -> Vec<(f32, Vec<f32>, Vec<f32>)> {

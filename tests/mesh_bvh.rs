@@ -197,19 +197,22 @@ fn load_obj_errors_name_the_file() {
     assert!(m.triangles.iter().flatten().all(|&i| i < 7));
 }
 
+/// Total volume (mm³) of boxes of widths × depth `sy` × heights (slots cut, steps added).
+fn boxes(widths_mm: &[f32], heights_mm: &[f32], sy: f64) -> f64 {
+    widths_mm
+        .iter()
+        .zip(heights_mm)
+        .map(|(&w, &d)| f64::from(w) * sy * f64::from(d))
+        .sum()
+}
+
 #[test]
 fn procedural_parts_are_closed_with_analytic_volumes() {
     let spec = GaugeSpec::default();
     let g = Mesh::gauge_block(&spec).unwrap();
     assert_watertight(&g, "gauge");
     let [sx, sy, h] = spec.size_mm.map(f64::from);
-    let slots: f64 = spec
-        .slot_widths_mm
-        .iter()
-        .zip(&spec.slot_depths_mm)
-        .map(|(&w, &d)| f64::from(w) * sy * f64::from(d))
-        .sum();
-    let expected = sx * sy * h - slots;
+    let expected = sx * sy * h - boxes(&spec.slot_widths_mm, &spec.slot_depths_mm, sy);
     let v = volume(&g);
     assert!(
         ((v - expected) / expected).abs() < 1e-6,
@@ -223,19 +226,8 @@ fn procedural_parts_are_closed_with_analytic_volumes() {
     let s = Mesh::stepped_part(&spec).unwrap();
     assert_watertight(&s, "stepped");
     let [sx, sy, h] = spec.base_mm.map(f64::from);
-    let steps: f64 = spec
-        .step_widths_mm
-        .iter()
-        .zip(&spec.step_heights_mm)
-        .map(|(&w, &d)| f64::from(w) * sy * f64::from(d))
-        .sum();
-    let slots: f64 = spec
-        .slot_widths_mm
-        .iter()
-        .zip(&spec.slot_depths_mm)
-        .map(|(&w, &d)| f64::from(w) * sy * f64::from(d))
-        .sum();
-    let expected = sx * sy * h + steps - slots;
+    let expected = sx * sy * h + boxes(&spec.step_widths_mm, &spec.step_heights_mm, sy)
+        - boxes(&spec.slot_widths_mm, &spec.slot_depths_mm, sy);
     let v = volume(&s);
     assert!(
         ((v - expected) / expected).abs() < 1e-6,

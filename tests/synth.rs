@@ -24,9 +24,10 @@ use glam::{DVec3, Vec2};
 const UV_TOLERANCE_PX: f32 = 2e-3;
 const XYZ_TOLERANCE_MM: f32 = 1e-3;
 
-/// A small version of the paper's rig (160×120 camera, 1.32 mm per px at Z = 0) and `extra`.
-fn scene(extra: &str) -> Scene {
-    let text = format!(
+/// The TOML of a small version of the paper's rig (160×120 camera, 1.32 mm per px at Z = 0),
+/// `extra` appended after the camera table.
+fn scene_text(extra: &str) -> String {
+    format!(
         r#"
 seed = 3
 supersampling = 1
@@ -38,7 +39,12 @@ height = 120
 focal_px = [371.35, 371.35]
 {extra}
 "#
-    );
+    )
+}
+
+/// [`scene_text`] parsed, paths relative to the crate.
+fn scene(extra: &str) -> Scene {
+    let text = scene_text(extra);
     Scene::parse(
         &text,
         Path::new("test.toml"),
@@ -610,24 +616,16 @@ fn albedo_textures_multiply_the_albedo() {
     // along +X: the white frame is 4× darker left of X = 0 (direct and ambient alike).
     let dir = common::tempdir();
     gcls::io::write_png_gray8(&dir.path().join("tex.png"), 2, 1, &[64, 255]).unwrap();
-    let text = r#"
-seed = 3
-supersampling = 1
-[rig]
-preset = "paper"
-[rig.camera]
-width = 160
-height = 120
-focal_px = [371.35, 371.35]
-[sensor]
+    let text = scene_text(
+        r#"[sensor]
 noise = false
 bit_depth = 12
 [[mesh]]
 part = "plane"
 size_mm = [600.0, 500.0]
-texture = "tex.png"
-"#;
-    let s = Scene::parse(text, &dir.path().join("scene.toml"), dir.path()).unwrap();
+texture = "tex.png""#,
+    );
+    let s = Scene::parse(&text, &dir.path().join("scene.toml"), dir.path()).unwrap();
     let out = render_cpu(&s);
     let plain = Scene::parse(
         &text.replace("texture = \"tex.png\"", ""),

@@ -25,3 +25,22 @@ pub fn gpu() -> Option<&'static GpuContext> {
 pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temp dir")
 }
+
+/// A seeded 64-bit LCG (Knuth's MMIX constants): reproducible random test cases.
+pub struct Lcg(pub u64);
+
+impl Lcg {
+    /// Uniform in [0, 1), from the top 53 bits.
+    pub fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// One element of `v`, uniformly.
+    pub fn pick<T: Copy>(&mut self, v: &[T]) -> T {
+        v[(self.next() * v.len() as f64) as usize % v.len()]
+    }
+}
