@@ -415,21 +415,27 @@ pub fn decode_streamed(
     gpu: Option<&GpuContext>,
     timings: &mut Timings,
 ) -> Result<(Manifest, DecodeOutput)> {
-    let (w, h) = (reader.manifest.camera.width, reader.manifest.camera.height);
-    // About eight bands, so that only the first band's read and the last one's decode are not
-    // overlapped; no band smaller than 64 rows (nor than 256 Kpix).
-    let min_rows = 64.max((1u32 << 18).div_ceil(w));
-    let rows = h.div_ceil(8).max(min_rows).min(h);
-    decode_bands(reader, rows, config, gpu, timings)
+    let rows = stream_band_rows(reader.manifest.camera);
+    decode_bands(reader, rows, config, gpu, timings, &mut |_, _| {})
 }
 
-/// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands).
+/// Rows per streamed band: about eight bands, so that only the first band's read and the last
+/// one's decode are not overlapped; no band smaller than 64 rows (nor than 256 Kpix).
+pub fn stream_band_rows(camera: CameraInfo) -> u32 {
+    let min_rows = 64.max((1u32 << 18).div_ceil(camera.width));
+    camera.height.div_ceil(8).max(min_rows).min(camera.height)
+}
+
+/// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands);
+/// `on_band(band, first_row)` sees every band's frames after it is decoded (to keep some of
+/// them without reading the files again).
 pub fn decode_bands(
     mut reader: BandReader,
     band_rows: u32,
     config: &DecodeConfig,
     gpu: Option<&GpuContext>,
     timings: &mut Timings,
+    on_band: &mut dyn FnMut(&Stack, u32),
 ) -> Result<(Manifest, DecodeOutput)> {
     let manifest = reader.manifest.clone();
     let mut out = DecodeOutput::empty(&manifest);
@@ -476,6 +482,7 @@ pub fn decode_bands(
                     timings.kernel_s += t.elapsed().as_secs_f64();
                 }
             }
+            on_band(&band, row0);
             bands += 1;
             crate::interrupt::check()?;
         }

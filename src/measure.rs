@@ -26,8 +26,7 @@ use crate::decode::{DecodeConfig, Timings};
 use crate::error::{Error, Result};
 use crate::gpu::height::HeightTimings;
 use crate::gpu::GpuContext;
-use crate::pattern::FrameRole;
-use crate::stack::{BandReader, Manifest};
+use crate::stack::BandReader;
 
 /// Measurement mask reasons. Must be kept in sync with shaders/height.wgsl.
 pub const MEASURE_REASONS: [(u8, &str); 4] = [
@@ -190,22 +189,6 @@ pub fn write_ply(path: &Path, points: &[[f32; 4]], comment: &str) -> Result<()> 
     })
 }
 
-/// Reads the white frame of the stack at `manifest_path` as f32 LSB.
-fn white_frame(manifest: &Manifest, manifest_path: &Path) -> Result<Option<Vec<f32>>> {
-    let Some(k) = manifest
-        .frames
-        .iter()
-        .position(|f| f.role == FrameRole::White)
-    else {
-        return Ok(None);
-    };
-    let entry = &manifest.frames[k];
-    let dir = manifest_path.parent().unwrap_or(Path::new("."));
-    let s = crate::stack::read_frame(&dir.join(&entry.file), k, entry, manifest.camera)?;
-    let n = (manifest.camera.width * manifest.camera.height) as usize;
-    Ok(Some((0..n).map(|i| s.get(i)).collect()))
-}
-
 /// Decodes `stack_path`, measures it with the calibration file `calib_path` and writes the
 /// outputs into the directory `out_dir`: the whole `gcls measure` command.
 pub fn run(
@@ -221,7 +204,6 @@ pub fn run(
     let reader = BandReader::open(stack_path)?;
     timings.read_s = t.elapsed().as_secs_f64();
     let manifest = reader.manifest.clone();
-    let manifest_path = reader.manifest_path.clone();
     let cam = manifest.camera;
     if (cam.width, cam.height) != (cal.width, cal.height) {
         return Err(Error::Calibration {
@@ -253,11 +235,22 @@ pub fn run(
     let dir = crate::io::OutputDir::create(out_dir)?;
     let t = Instant::now();
     // Streamed: reading the frames overlaps decoding them (its time is in `decode_s`).
-    let (_, dec) = crate::decode::decode_streamed(
+    // The white frame (for the point colours) is kept from the bands as they pass.
+    let white_index = manifest.roles().white;
+    let mut white = vec![0f32; (cam.width * cam.height) as usize];
+    let (_, dec) = crate::decode::decode_bands(
         reader,
+        crate::decode::stream_band_rows(cam),
         &DecodeConfig::default(),
         gpu,
         &mut Timings::default(),
+        &mut |band, row0| {
+            let first = (row0 * cam.width) as usize;
+            let s = &band.frames[white_index];
+            for (i, v) in white[first..first + band.pixels()].iter_mut().enumerate() {
+                *v = s.get(i);
+            }
+        },
     )?;
     timings.decode_s = t.elapsed().as_secs_f64();
     let maps = dec.axis(axis).expect("axis checked");
@@ -306,21 +299,13 @@ pub fn run(
             }
         })
         .collect();
-    let white = white_frame(&manifest, &manifest_path)?;
     let (units, points): (&str, Vec<[f32; 4]>) = match &out.xyz_mm {
         Some(xyz) => (
             "x y z in mm (world, Z up, reference plane Z = 0)",
             valid
                 .iter()
                 .filter(|&&i| xyz[3 * i].is_finite() && xyz[3 * i + 1].is_finite())
-                .map(|&i| {
-                    [
-                        xyz[3 * i],
-                        xyz[3 * i + 1],
-                        xyz[3 * i + 2],
-                        white.as_ref().map_or(0.0, |v| v[i]),
-                    ]
-                })
+                .map(|&i| [xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], white[i]])
                 .collect(),
         ),
         None => (
@@ -332,7 +317,7 @@ pub fn run(
                         (i as u32 % w) as f32 + 0.5,
                         (i as u32 / w) as f32 + 0.5,
                         out.height_mm[i],
-                        white.as_ref().map_or(0.0, |v| v[i]),
+                        white[i],
                     ]
                 })
                 .collect(),

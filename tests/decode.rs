@@ -14,23 +14,11 @@ use gcls::pattern::*;
 use gcls::stack::{CameraInfo, Manifest, Samples, Stack};
 use gcls::synthetic::{generate, AnalyticScene};
 
+use common::Lcg;
+
 const COORD_TOLERANCE_PX: f32 = 1e-3;
 /// AVX2 against portable CPU lanes: same operations, last-bit differences only.
 const LANES_TOLERANCE_PX: f32 = 1e-4;
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn pick<T: Copy>(&mut self, v: &[T]) -> T {
-        v[(self.next() * v.len() as f64) as usize % v.len()]
-    }
-}
 
 fn random_case(seed: u64) -> Stack {
     let mut r = Lcg(seed * 7919 + 13);
@@ -220,7 +208,8 @@ fn streamed_decode_equals_in_memory_decode_band_for_band() {
             let reader = gcls::stack::BandReader::open(&d.path().join("s")).unwrap();
             let mut t = Timings::default();
             let (m, banded) =
-                gcls::decode::decode_bands(reader, rows, &config, *gpu, &mut t).unwrap();
+                gcls::decode::decode_bands(reader, rows, &config, *gpu, &mut t, &mut |_, _| {})
+                    .unwrap();
             assert_eq!(m, stack.manifest);
             let h = stack.manifest.camera.height;
             assert_eq!(t.bands, h.div_ceil(rows), "bands of {rows} rows");

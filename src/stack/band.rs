@@ -7,7 +7,7 @@
 //! whole on first use (the `image` crate), then handed out band by band.
 
 use std::fs::File;
-use std::io::BufReader;
+use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -51,14 +51,15 @@ impl FrameReader {
                 role: format!("{:?}", entry.role),
             });
         }
-        let is_png = std::fs::File::open(path)
-            .and_then(|mut f| {
-                let mut sig = [0u8; 8];
-                std::io::Read::read_exact(&mut f, &mut sig).map(|_| sig)
-            })
-            .map(|sig| sig == [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a])
-            .unwrap_or(false);
-        let source = match is_png.then(|| Self::open_png(path, camera)).transpose()? {
+        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut sig = [0u8; 8];
+        let is_png = file.read_exact(&mut sig).is_ok()
+            && sig == [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+        file.rewind().map_err(|e| Error::io(path, e))?;
+        let source = match is_png
+            .then(|| Self::open_png(path, file, camera))
+            .transpose()?
+        {
             Some(Some(reader)) => Source::Png(Box::new(reader)),
             // Not a PNG, or an interlaced one: the whole image through the `image` crate.
             _ => Source::Whole(super::read_whole(path, camera)?),
@@ -71,13 +72,16 @@ impl FrameReader {
         })
     }
 
-    /// A row-streaming decoder for the PNG at `path`, or `None` when it is interlaced.
-    fn open_png(path: &Path, camera: CameraInfo) -> Result<Option<png::Reader<BufReader<File>>>> {
+    /// A row-streaming decoder for the PNG `file` (at `path`), or `None` when it is interlaced.
+    fn open_png(
+        path: &Path,
+        file: File,
+        camera: CameraInfo,
+    ) -> Result<Option<png::Reader<BufReader<File>>>> {
         let img_err = |message: String| Error::Image {
             path: path.into(),
             message,
         };
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let mut decoder = png::Decoder::new(BufReader::with_capacity(1 << 20, file));
         decoder.set_transformations(png::Transformations::EXPAND);
         let reader = decoder.read_info().map_err(|e| img_err(e.to_string()))?;
