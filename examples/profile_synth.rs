@@ -111,9 +111,14 @@ fn main() {
 
     let ctx = GpuContext::open_required().unwrap();
     let mesh = GpuMesh::upload(&ctx, &bvh, &scene.albedo, scene.textures.as_ref()).unwrap();
-    let pat = ctx.storage("p", pattern.len() as u64 * 8);
-    ctx.queue
-        .write_buffer(&pat, 0, bytemuck::cast_slice(&pattern));
+    let pat = gcls::gpu::shade::PatternTexture::upload(
+        &ctx,
+        "p",
+        &pattern,
+        scene.rig.projector.width,
+        scene.rig.projector.height,
+    )
+    .unwrap();
     for rep in 0..2 {
         let t = Instant::now();
         let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -133,8 +138,9 @@ fn main() {
             ctx.wait("x").unwrap();
             t.elapsed().as_secs_f64() / 5.0
         };
-        let g_shade =
-            time(&|enc| gcls::gpu::shade::shade(&ctx, sp, &geo.samples, &pat, &irr, enc).unwrap());
+        let g_shade = time(&|enc| {
+            gcls::gpu::shade::shade(&ctx, sp, &geo.samples_tex, &pat, &irr, enc).unwrap()
+        });
         let g_sensor = time(&|enc| {
             gcls::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()
         });
@@ -142,7 +148,7 @@ fn main() {
             time(&|enc| {
                 let input = Input::Shaded(ShadeIn {
                     params: sp,
-                    samples: &geo.samples,
+                    samples: &geo.samples_tex,
                     pattern: &pat,
                 });
                 gcls::gpu::sensor::sensor(&ctx, sens, input, &out, enc).unwrap()

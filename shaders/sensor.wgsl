@@ -35,8 +35,8 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
 // The shading pass's inputs, used under SHADE_IN only (placeholders are bound otherwise).
 @group(0) @binding(3) var<uniform> shade_params: ShadeParams;
-@group(0) @binding(4) var<storage, read> samples: array<vec4<f32>>;
-@group(0) @binding(5) var<storage, read> profiles: array<vec2<f32>>;
+@group(0) @binding(4) var samples: texture_2d<f32>;
+@group(0) @binding(5) var profiles: texture_2d<f32>;
 
 // Compiled-in copies of params.radius, params.noise == 1 and params.bits == 8; SHADE_IN:
 // radius 0, and the irradiance of each pixel is shaded here from `samples` and `profiles`.

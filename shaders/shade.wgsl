@@ -13,9 +13,9 @@
 // ShadeParams, pattern_at and shade_pixel: shaders/shared/pattern_lookup.wgsl.
 
 @group(0) @binding(0) var<uniform> params: ShadeParams;
-@group(0) @binding(1) var<storage, read> samples: array<vec4<f32>>;
-// proj_width + 1 column pairs, then proj_height + 1 row pairs (see the header).
-@group(0) @binding(2) var<storage, read> profiles: array<vec2<f32>>;
+@group(0) @binding(1) var samples: texture_2d<f32>;
+// Row 0: proj_width + 1 column pairs; row 1: proj_height + 1 row pairs (see the header).
+@group(0) @binding(2) var profiles: texture_2d<f32>;
 @group(0) @binding(3) var<storage, read_write> irradiance: array<f32>;
 
 

@@ -201,7 +201,7 @@ pub struct Band {
 }
 
 /// Splits `height` rows into bands whose buffers stay within `max_binding` bytes: samples
-/// (`ss²` × 16 B per pixel), truth (48 B), irradiance (4 B, halo included) and every frame's
+/// (`ss²` × 16 B per pixel, plus padding to a whole texture row), truth (48 B), irradiance (4 B, halo included) and every frame's
 /// packed output. Bands are a multiple of 4 rows, so packed words never straddle bands.
 pub fn plan_bands(
     width: u32,
@@ -220,8 +220,10 @@ pub fn plan_bands(
         frames as u64 * if bits == 8 { 1 } else { 2 },
     ];
     let worst = *per_pixel.iter().max().unwrap();
-    // Cast rows include 2·radius halo rows.
-    let cast_rows_max = (max_binding / (worst * w)).max(1);
+    // Cast rows include 2·radius halo rows. The samples buffer is padded to a whole row of
+    // the samples texture (`gpu::raycast::TEX_WIDTH` samples), which is held back here.
+    let padding = crate::gpu::raycast::TEX_WIDTH as u64 * 16;
+    let cast_rows_max = (max_binding.saturating_sub(padding) / (worst * w)).max(1);
     let rows_max = (cast_rows_max.saturating_sub(2 * radius as u64) / 4 * 4).max(4) as u32;
     let mut bands = Vec::new();
     let mut row0 = 0;
@@ -322,15 +324,19 @@ pub fn render_with_bvh(
     let gpu_state = match gpu {
         Some(ctx) => {
             let mesh = GpuMesh::upload(ctx, bvh, &scene.albedo, scene.textures.as_ref())?;
-            let pattern_bufs: Vec<wgpu::Buffer> = patterns
+            let pattern_bufs = patterns
                 .iter()
                 .enumerate()
                 .map(|(k, p)| {
-                    let b = ctx.storage(&format!("gcls.shade.pattern{k}"), p.len() as u64 * 8);
-                    ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(p));
-                    b
+                    crate::gpu::shade::PatternTexture::upload(
+                        ctx,
+                        &format!("gcls.shade.pattern{k}"),
+                        p,
+                        rig.projector.width,
+                        rig.projector.height,
+                    )
                 })
-                .collect();
+                .collect::<Result<Vec<_>>>()?;
             ctx.wait("pattern upload")?;
             Some((ctx, mesh, pattern_bufs))
         }
@@ -400,7 +406,7 @@ pub fn render_with_bvh(
                             crate::gpu::shade::shade(
                                 ctx,
                                 sp,
-                                &geo.samples,
+                                &geo.samples_tex,
                                 pattern,
                                 irr,
                                 &mut enc,
@@ -409,7 +415,7 @@ pub fn render_with_bvh(
                         }
                         None => crate::gpu::sensor::Input::Shaded(crate::gpu::sensor::ShadeIn {
                             params: sp,
-                            samples: &geo.samples,
+                            samples: &geo.samples_tex,
                             pattern,
                         }),
                     };

@@ -1,9 +1,15 @@
 // Shared by shaders/shade.wgsl and the fused path of shaders/sensor.wgsl (src/shaders.rs
 // prepends it to both): the shading parameters, the blurred pattern at projector coordinates
-// and the irradiance of one pixel. A kernel that includes it declares `samples` (per sample:
-// projector u, v (px), direct weight (negative: unlit), ambient weight) and `profiles`
-// (proj_width + 1 column pairs, then proj_height + 1 row pairs; see shade.wgsl's header).
+// and the irradiance of one pixel. A kernel that includes it declares `samples`, an
+// Rgba32Float texture of SAMPLE_TEX_WIDTH texels a row (per sample: projector u, v (px),
+// direct weight (negative: unlit), ambient weight), and `profiles`, an
+// Rg32Float texture: row 0 holds the proj_width + 1 column pairs, row 1 the proj_height + 1
+// row pairs (see shade.wgsl's header). A texel fetch is a vector gather on lavapipe, where a
+// storage-buffer load at a data-dependent index is a per-lane scalar loop.
 // CPU twin: src/cpu/shade.rs.
+
+// Texels per row of `samples` (`TEX_WIDTH` in src/gpu/raycast.rs).
+const SAMPLE_TEX_WIDTH: u32 = 4096u;
 
 // Must match `ShadeParams` in src/gpu/shade.rs.
 struct ShadeParams {
@@ -33,8 +39,8 @@ fn pattern_at(uv: vec2<f32>, proj_width: u32, proj_height: u32) -> f32 {
     // Pair index floor(p) + 1 in 0..=size; clamped so that samples outside stay in bounds.
     let ix = u32(clamp(f.x + 1.0, 0.0, w));
     let iy = u32(clamp(f.y + 1.0, 0.0, h));
-    let a = profiles[ix];
-    let b = profiles[proj_width + 1u + iy];
+    let a = textureLoad(profiles, vec2<u32>(ix, 0u), 0).xy;
+    let b = textureLoad(profiles, vec2<u32>(iy, 1u), 0).xy;
     return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
 }
 
@@ -46,7 +52,8 @@ fn shade_pixel(sp: ShadeParams, i: u32, n: u32) -> f32 {
     let dark = sp.black_level;
     let span = 1.0 - sp.black_level;
     for (var k = 0u; k < n; k++) {
-        let s = samples[i * n + k];
+        let j = i * n + k;
+        let s = textureLoad(samples, vec2<u32>(j % SAMPLE_TEX_WIDTH, j / SAMPLE_TEX_WIDTH), 0);
         let light = dark + span * pattern_at(s.xy, sp.proj_width, sp.proj_height);
         direct += select(0.0, s.z * light, s.z > 0.0);
         ambient += s.w;

@@ -250,8 +250,12 @@ impl GpuMesh {
 
 /// Device buffers of one cast band: `ss²` sample vectors and 3 truth vectors per pixel.
 pub struct BandGeometry {
-    /// `(u px, v px, direct, ambient)` per sample.
+    /// `(u px, v px, direct, ambient)` per sample, padded to whole rows of [`TEX_WIDTH`].
     pub samples: wgpu::Buffer,
+    /// The samples copied into an Rgba32Float texture of [`TEX_WIDTH`] texels a row (sample j
+    /// at texel `(j % TEX_WIDTH, j / TEX_WIDTH)`), as the shading kernels read them: lavapipe
+    /// fetches texels with vector gathers, where storage-buffer loads go lane by lane.
+    pub samples_tex: wgpu::TextureView,
     /// Truth vectors, 3 per pixel.
     pub truth: wgpu::Buffer,
     /// Pixels in the band.
@@ -272,7 +276,18 @@ pub fn raycast_band(
     )?;
     let pixels = params.width as u64 * params.rows as u64;
     let ss2 = (params.ss * params.ss) as u64;
-    let samples = ctx.pooled_storage("gcls.raycast.samples", pixels * ss2 * 16);
+    let sample_rows = (pixels * ss2).div_ceil(TEX_WIDTH as u64).max(1);
+    if sample_rows > ctx.limits.max_texture_dimension_2d as u64 {
+        return Err(Error::param(
+            "camera",
+            format!(
+                "{} samples in one band need {sample_rows} texture rows, more than this adapter's {}",
+                pixels * ss2,
+                ctx.limits.max_texture_dimension_2d
+            ),
+        ));
+    }
+    let samples = ctx.pooled_storage("gcls.raycast.samples", sample_rows * TEX_WIDTH as u64 * 16);
     let truth = ctx.pooled_storage("gcls.raycast.truth", pixels * 48);
     let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
@@ -311,7 +326,40 @@ pub fn raycast_band(
     pass.set_bind_group(0, &bind, &[]);
     pass.dispatch_workgroups(gx, gy, 1);
     drop(pass);
+    let size = wgpu::Extent3d {
+        width: TEX_WIDTH,
+        height: sample_rows as u32,
+        depth_or_array_layers: 1,
+    };
+    let samples_texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
+        label: Some("gcls.raycast.samples_tex"),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Float,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    encoder.copy_buffer_to_texture(
+        wgpu::TexelCopyBufferInfo {
+            buffer: &samples,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(TEX_WIDTH * 16),
+                rows_per_image: Some(sample_rows as u32),
+            },
+        },
+        wgpu::TexelCopyTextureInfo {
+            texture: &samples_texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        size,
+    );
     Ok(BandGeometry {
+        samples_tex: samples_texture.create_view(&Default::default()),
         samples,
         truth,
         pixels,

@@ -5,7 +5,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
-use crate::gpu::shade::ShadeParams;
+use crate::gpu::shade::{PatternTexture, ShadeParams};
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
@@ -95,10 +95,10 @@ pub fn irradiance_bytes(pixels: u64) -> u64 {
 pub struct ShadeIn<'a> {
     /// As for [`crate::gpu::shade::shade`].
     pub params: ShadeParams,
-    /// The band's samples (`params.samples` per pixel).
-    pub samples: &'a wgpu::Buffer,
-    /// The frame's profiles ([`crate::render::pattern_profiles`]).
-    pub pattern: &'a wgpu::Buffer,
+    /// The band's samples (`params.samples` per pixel): the geometry pass's `samples_tex`.
+    pub samples: &'a wgpu::TextureView,
+    /// The frame's pattern profiles.
+    pub pattern: &'a PatternTexture,
 }
 
 /// Encodes the sensor pass of one frame's band into `out` at `params.out_offset`: from
@@ -147,31 +147,33 @@ pub fn sensor(
     let bind = match &input {
         Input::Irradiance(irr) => {
             let shade_uniform = ctx.uniform("gcls.sensor.shade", &ShadeParams::zeroed());
-            ctx.bind(
+            let no_pattern = PatternTexture::placeholder(ctx);
+            let no_samples = crate::gpu::shade::no_samples(ctx);
+            ctx.bind_resources(
                 "gcls.sensor.bind",
                 &pipeline,
                 &[
-                    &uniform,
-                    irr,
-                    out,
-                    &shade_uniform,
-                    &placeholder,
-                    &placeholder,
+                    uniform.as_entire_binding(),
+                    irr.as_entire_binding(),
+                    out.as_entire_binding(),
+                    shade_uniform.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&no_samples),
+                    wgpu::BindingResource::TextureView(&no_pattern.view),
                 ],
             )
         }
         Input::Shaded(s) => {
             let shade_uniform = ctx.uniform("gcls.sensor.shade", &s.params);
-            ctx.bind(
+            ctx.bind_resources(
                 "gcls.sensor.bind",
                 &pipeline,
                 &[
-                    &uniform,
-                    &placeholder,
-                    out,
-                    &shade_uniform,
-                    s.samples,
-                    s.pattern,
+                    uniform.as_entire_binding(),
+                    placeholder.as_entire_binding(),
+                    out.as_entire_binding(),
+                    shade_uniform.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(s.samples),
+                    wgpu::BindingResource::TextureView(&s.pattern.view),
                 ],
             )
         }

@@ -1,9 +1,10 @@
 //! GPU host of the `shade` kernel: the per-frame irradiance of a band from its samples, left
-//! on the device for the sensor pass.
+//! on the device for the sensor pass; and the frame's pattern profiles as a texture, which
+//! both the shade kernel and the fused sensor kernel read.
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
@@ -35,14 +36,123 @@ pub struct ShadeParams {
 
 const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
 
-/// Encodes the shading of one frame: `samples` (ss² per pixel) and the blurred frame's
-/// `pattern` profiles ([`crate::render::pattern_profiles`], `[f32; 2]` pairs) into
-/// `irradiance` (electrons per pixel).
+/// One frame's blurred pattern profiles ([`crate::render::pattern_profiles`]) on the device:
+/// an Rg32Float texture whose row 0 holds the `proj_width + 1` column pairs and row 1 the
+/// `proj_height + 1` row pairs (lavapipe gathers texels in vector loads, where storage-buffer
+/// loads at data-dependent indices go lane by lane).
+pub struct PatternTexture {
+    /// The texture's view, bound by the shade and sensor kernels.
+    pub view: wgpu::TextureView,
+}
+
+impl PatternTexture {
+    /// Uploads `profiles` (`proj_width + 1` column pairs, then `proj_height + 1` row pairs).
+    pub fn upload(
+        ctx: &GpuContext,
+        label: &str,
+        profiles: &[[f32; 2]],
+        proj_width: u32,
+        proj_height: u32,
+    ) -> Result<PatternTexture> {
+        let (cols, rows) = (proj_width as usize + 1, proj_height as usize + 1);
+        assert_eq!(profiles.len(), cols + rows, "pattern profiles");
+        let width = cols.max(rows) as u32;
+        let max_dim = ctx.limits.max_texture_dimension_2d;
+        if width > max_dim {
+            return Err(Error::param(
+                "projector",
+                format!(
+                    "{proj_width}x{proj_height} px needs pattern textures {width} texels wide, more than this adapter's {max_dim}; use --device cpu"
+                ),
+            ));
+        }
+        let mut data = vec![[0.0f32; 2]; 2 * width as usize];
+        data[..cols].copy_from_slice(&profiles[..cols]);
+        data[width as usize..width as usize + rows].copy_from_slice(&profiles[cols..]);
+        Ok(PatternTexture {
+            view: texture_2d(
+                ctx,
+                label,
+                wgpu::TextureFormat::Rg32Float,
+                (width, 2, 8),
+                bytemuck::cast_slice(&data),
+            ),
+        })
+    }
+
+    /// A 1×2 texture bound where a kernel variant reads no pattern.
+    pub fn placeholder(ctx: &GpuContext) -> PatternTexture {
+        PatternTexture {
+            view: texture_2d(
+                ctx,
+                "gcls.shade.no_pattern",
+                wgpu::TextureFormat::Rg32Float,
+                (1, 2, 8),
+                &[0; 16],
+            ),
+        }
+    }
+}
+
+/// A `format` texture of `width` × `height` texels holding `bytes` (`texel_bytes` each).
+fn texture_2d(
+    ctx: &GpuContext,
+    label: &str,
+    format: wgpu::TextureFormat,
+    (width, height, texel_bytes): (u32, u32, u32),
+    bytes: &[u8],
+) -> wgpu::TextureView {
+    let size = wgpu::Extent3d {
+        width,
+        height,
+        depth_or_array_layers: 1,
+    };
+    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    ctx.queue.write_texture(
+        wgpu::TexelCopyTextureInfo {
+            texture: &texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        bytes,
+        wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some(width * texel_bytes),
+            rows_per_image: Some(height),
+        },
+        size,
+    );
+    texture.create_view(&Default::default())
+}
+
+/// A 1×1 samples texture, bound where a kernel variant reads no samples.
+pub fn no_samples(ctx: &GpuContext) -> wgpu::TextureView {
+    texture_2d(
+        ctx,
+        "gcls.shade.no_samples",
+        wgpu::TextureFormat::Rgba32Float,
+        (1, 1, 16),
+        &[0; 16],
+    )
+}
+
+/// Encodes the shading of one frame: `samples` (ss² per pixel, the geometry pass's
+/// `samples_tex`) and the blurred frame's `pattern` into `irradiance` (electrons per pixel).
 pub fn shade(
     ctx: &GpuContext,
     mut params: ShadeParams,
-    samples: &wgpu::Buffer,
-    pattern: &wgpu::Buffer,
+    samples: &wgpu::TextureView,
+    pattern: &PatternTexture,
     irradiance: &wgpu::Buffer,
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<()> {
@@ -51,10 +161,15 @@ pub fn shade(
     let (gx, gy) = dispatch_grid(params.width * params.rows, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     let uniform = ctx.uniform("gcls.shade.params", &params);
-    let bind = ctx.bind(
+    let bind = ctx.bind_resources(
         "gcls.shade.bind",
         &pipeline,
-        &[&uniform, samples, pattern, irradiance],
+        &[
+            uniform.as_entire_binding(),
+            wgpu::BindingResource::TextureView(samples),
+            wgpu::BindingResource::TextureView(&pattern.view),
+            irradiance.as_entire_binding(),
+        ],
     );
     let mut pass = encoder.begin_compute_pass(&Default::default());
     pass.set_pipeline(&pipeline);
