@@ -51,6 +51,10 @@ struct Params {
     switch_ratio: f32,      // boundary bit |d| / d_full below which line shift may move the stripe
     consistency_ratio: f32, // boundary bit |d| / d_full below which mid-period pixels are inconsistent
     min_line_ratio: f32,    // first-harmonic amplitude / contrast below which the line is weak
+    gray_edge_blur: f32,    // sigma_e (px): edge blur of pure Gray stripes; 0: no refinement
+    gray_erfinv_scale: f32, // sqrt(2) sigma_e: x = gray_erfinv_scale erfinv(t)
+    gray_inv_blur2: f32,    // 1 / sigma_e^2
+    gray_slope2: f32,       // 2 / (pi sigma_e^2): (dt/dx)^2 at the edge
     axis: array<AxisParams, 2>,
     // (cos, sin) of 2 pi k / n for axis a, shift k, at entry 32a + k, two per vec4.
     dft: array<vec4<f32>, 32>,
@@ -61,6 +65,7 @@ struct Params {
 override AXES_MASK: u32 = 1u;       // params.axes_mask
 override LINE_AXES: u32 = 1u;       // bit a set when axis a has line shifts (params.axis[a].shifts > 0)
 override HAS_INVERSE: bool = true;  // params.has_inverse == 1
+override GRAY_REFINE: bool = true;  // params.gray_edge_blur > 0: refine pure Gray stripes
 // Gray bits and line shifts of axis 0 and 1 (params.axis[a].bits, .shifts): constant trip
 // counts, so the driver unrolls the loops over frames and the binary powering of z^n.
 override BITS0: u32 = 8u;
@@ -189,6 +194,33 @@ fn exp_poly(x: vec4<f32>) -> vec4<f32> {
     return q * bitcast<vec4<f32>>((vec4<i32>(i) + 127) << vec4<u32>(23u));
 }
 
+// erfinv(x) for x in [0, 1) (Giles 2010, "Approximating the erfinv function", single
+// precision): w = -ln(1 - x^2), erfinv(x) = x P(w - 2.5) for w < 5, else x Q(sqrt(w) - 3). Both
+// branches are evaluated and one selected (no branch); ln is `ln_poly`. The CPU twin uses the
+// same polynomials.
+fn erfinv_poly(x: vec4<f32>) -> vec4<f32> {
+    let w = -ln_poly((1.0 - x) * (1.0 + x));
+    let a = w - 2.5;
+    var p = fma(a, vec4<f32>(2.81022636e-08), vec4<f32>(3.43273939e-07));
+    p = fma(a, p, vec4<f32>(-3.5233877e-06));
+    p = fma(a, p, vec4<f32>(-4.39150654e-06));
+    p = fma(a, p, vec4<f32>(0.00021858087));
+    p = fma(a, p, vec4<f32>(-0.00125372503));
+    p = fma(a, p, vec4<f32>(-0.00417768164));
+    p = fma(a, p, vec4<f32>(0.246640727));
+    p = fma(a, p, vec4<f32>(1.50140941));
+    let b = sqrt(w) - 3.0;
+    var q = fma(b, vec4<f32>(-0.000200214257), vec4<f32>(0.000100950558));
+    q = fma(b, q, vec4<f32>(0.00134934322));
+    q = fma(b, q, vec4<f32>(-0.00367342844));
+    q = fma(b, q, vec4<f32>(0.00573950773));
+    q = fma(b, q, vec4<f32>(-0.0076224613));
+    q = fma(b, q, vec4<f32>(0.00943887047));
+    q = fma(b, q, vec4<f32>(1.00167406));
+    q = fma(b, q, vec4<f32>(2.83297682));
+    return select(q, p, w < vec4<f32>(5.0)) * x;
+}
+
 // atan2 by octant reduction and the Abramowitz & Stegun 4.4.49 polynomial (|error| < 1e-7 rad
 // on [0, 1]); the CPU twin uses the same polynomial, so both sides round alike.
 fn fast_atan2(y: vec4<f32>, x: vec4<f32>) -> vec4<f32> {
@@ -262,6 +294,59 @@ fn gray(a: u32, t: vec2<u32>, mid: vec4<f32>) -> Gray {
     return g;
 }
 
+// The position inside a pure Gray stripe (no line shift) from its two boundary bits; see
+// src/decode.rs, "Pure Gray code". Across an edge a boundary bit's strength t = |d| / d_full
+// follows erf(x / (sqrt(2) sigma_e)) at distance x into the stripe, so
+// x = sqrt(2) sigma_e erfinv(t) (t clamped to [0, 1 - 1e-6], x capped at the unit). The lower
+// edge, the upper edge and the stripe centre are averaged with inverse-variance weights, and
+// sigma^2 = 1 / (sum of the weights), at most unit^2 / 12.
+struct Refined {
+    coord: vec4<f32>,
+    sigma: vec4<f32>,
+};
+
+// One edge: the distance x (px, uncapped) of the pixel from it and the inverse variance of x,
+// the linearised (dt/dx)^2 / var_t with (dt/dx)^2 = (2 / (pi sigma_e^2)) exp(-x^2 / sigma_e^2)
+// and var_t = (var_d + t^2 var_full) / d_full^2. Near saturation (t -> 1, far from the edge)
+// the weight vanishes, so the stripe centre takes over.
+struct Edge {
+    x: vec4<f32>,
+    w: vec4<f32>,
+};
+
+fn gray_edge(d: vec4<f32>, inv_full: vec4<f32>, var_d: vec4<f32>, var_full: vec4<f32>) -> Edge {
+    let t = clamp(d * inv_full, vec4<f32>(0.0), vec4<f32>(0.999999));
+    let var_t = fma(t * t, var_full, var_d) * (inv_full * inv_full);
+    let x = erfinv_poly(t) * params.gray_erfinv_scale;
+    return Edge(x, params.gray_slope2 * exp_poly(-(x * x) * params.gray_inv_blur2) / var_t);
+}
+
+fn gray_refine(g: Gray, stripes: u32, unit: f32, d_full: vec4<f32>, var_s: vec4<f32>) -> Refined {
+    // With inverses d = I - I_inv and d_full = white - black (two samples each); without,
+    // d = I - (white + black) / 2 and d_full = (white - black) / 2.
+    var var_d = 2.0 * var_s;
+    var var_full = 2.0 * var_s;
+    if (!HAS_INVERSE) {
+        var_d = 1.5 * var_s;
+        var_full = 0.5 * var_s;
+    }
+    let inv_full = 1.0 / max(d_full, vec4<f32>(1e-6));
+    let lo = gray_edge(g.d_lo, inv_full, var_d, var_full);
+    let hi = gray_edge(g.d_hi, inv_full, var_d, var_full);
+    // Zero weight where the stripe has no such edge (the first and the last stripe).
+    let w_lo = select(vec4<f32>(0.0), lo.w, g.stripe > vec4<u32>(0u));
+    let w_hi = select(vec4<f32>(0.0), hi.w, (g.stripe + 1u) < vec4<u32>(stripes));
+    // The centre: a uniform prior over the stripe, variance unit^2 / 12.
+    let w_c = 12.0 / (unit * unit);
+    let inv_w = 1.0 / (w_lo + w_hi + w_c);
+    let x_lo = min(lo.x, vec4<f32>(unit));
+    let x_hi = min(hi.x, vec4<f32>(unit));
+    let r = fma(w_lo, x_lo, fma(w_hi, unit - x_hi, vec4<f32>(0.5 * unit * w_c))) * inv_w;
+    return Refined(
+        fma(vec4<f32>(g.stripe), vec4<f32>(unit), clamp(r, vec4<f32>(0.0), vec4<f32>(unit))),
+        min(sqrt(inv_w), vec4<f32>(unit * 0.28867513)));
+}
+
 // Decodes axis a of pixels 4q .. 4q + 3. Every reason is evaluated and the first that applies
 // wins, in the order of the checks of the CPU twin. The line shift is estimated before the
 // Gray code is read, so that the estimator's state and the Gray code's are not live together.
@@ -274,9 +359,22 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         let g = gray(a, t, mid);
         let out_of_range = g.stripe >= vec4<u32>(stripes);
         let ambiguous = g.weak != vec4<u32>(0u);
+        // The stripe centre, or (GRAY_REFINE) the position from the boundary bits.
+        var coord = fma(vec4<f32>(g.stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit));
+        var sigma = vec4<f32>(unit * 0.28867513);
+        if (GRAY_REFINE) {
+            var d_full = contrast;
+            if (!HAS_INVERSE) {
+                d_full = 0.5 * contrast;
+            }
+            let var_s = fma(max(mid, vec4<f32>(0.0)), vec4<f32>(params.shot_noise_gain), vec4<f32>(params.read_noise_var));
+            let r = gray_refine(g, stripes, unit, d_full, var_s);
+            coord = r.coord;
+            sigma = r.sigma;
+        }
         return AxisResult(
-            fma(vec4<f32>(g.stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit)),
-            vec4<f32>(unit * 0.28867513),
+            coord,
+            sigma,
             g.stripe,
             select(select(vec4<u32>(VALID), vec4<u32>(AMBIGUOUS), ambiguous), vec4<u32>(OUT_OF_RANGE), out_of_range));
     }

@@ -33,6 +33,29 @@
 //! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
 //! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
 //! `INCONSISTENT`.
+//!
+//! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
+//! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
+//! blurred by a Gaussian of σ_e (`gray_edge_blur_px`: projector defocus and the camera pixel's
+//! footprint combined, `σ_e² ≈ σ_defocus² + a²/12` for a footprint of `a` projector px), so the
+//! normalised strength `t = |d| / d_full` (`d_full = white − black` with inverse frames,
+//! `(white − black)/2` without, as for the line shift's boundary rule) at distance `x ≥ 0` into
+//! the stripe is `t = erf(x / (√2 σ_e))`, and `x = √2 σ_e erfinv(t)` (`t ≤ 1 − 10⁻⁶`, `x ≤ U`;
+//! erfinv by Giles' single-precision polynomials). The lower edge gives `u_lo = sU + x_lo`, the
+//! upper one `u_hi = (s+1)U − x_hi`; they and the centre `(s + ½)U` are averaged with
+//! inverse-variance weights: `(dt/dx)² / σ_t² = 2 e^{−x²/σ_e²} / (π σ_e² σ_t²)` per edge (none for
+//! the first and last stripe's outer edge), with `σ_t² = (σ_d² + t² σ_full²) / d_full²` from the
+//! grey-level noise model below, and `12/U²` for the centre (a uniform prior over the stripe). The
+//! result is clamped into the stripe, and `σ_u² = 1 / Σ w ≤ U²/12`. Within about 3 σ_e of an edge
+//! its bit carries the position; farther from both (the middle of a stripe wider than about
+//! 6 σ_e), both bits saturate and the pixel falls back smoothly to the centre. Limits: the model
+//! assumes the lit level equals the white frame's (no interreflection, a linear projector and
+//! camera) and a symmetric blur of the known width (a σ_e 30–40 % off scales `x` by as much: at
+//! `U = 1` the error grows from 0.004 to 0.03–0.09 px, see `tests/decode_accuracy.rs`); it ignores
+//! the boundary bit's next edge (at least one stripe beyond, so `U ≥ 1` px keeps it ≥ 2 σ_e away
+//! at the default σ_e); and the linearised `σ_u` cannot describe a noisy pixel in the middle of a
+//! wide stripe whose two saturated bits disagree (rare errors of up to half a stripe with a small
+//! `σ_u`). `gray_edge_blur_px = 0` turns the refinement off: stripe centres, `σ = U/√12`.
 
 use std::path::Path;
 use std::time::Instant;
@@ -78,6 +101,14 @@ pub struct DecodeConfig {
     pub min_line_ratio: f32,
     /// Blur (px, Gaussian σ) assumed when it cannot be estimated (fewer than 5 shifts).
     pub assumed_blur_px: f32,
+    /// Pure Gray-code axes (no line shift): the blur σ_e (projector px, Gaussian σ) of a stripe
+    /// edge as one camera pixel sees it (projector defocus and the pixel's footprint combined),
+    /// from which the boundary bits place the pixel inside its stripe (module docs, "Pure Gray
+    /// code"). 0 disables the refinement: stripe centres, σ = unit/√12. Default 0.5 px, the
+    /// line shift's `assumed_blur_px`: a projector focused to about a third of a pixel seen by
+    /// camera pixels of about one projector px (`√(0.33² + 1/12) ≈ 0.44`); a σ_e 30 % off
+    /// still leaves the error 3–9 times below the stripe centre's at unit 1 px.
+    pub gray_edge_blur_px: f32,
 }
 
 impl Default for DecodeConfig {
@@ -92,6 +123,7 @@ impl Default for DecodeConfig {
             consistency_ratio: 0.25,
             min_line_ratio: 0.05,
             assumed_blur_px: 0.5,
+            gray_edge_blur_px: 0.5,
         }
     }
 }

@@ -99,6 +99,11 @@ enum Command {
         /// Shot-noise variance per unit signal (LSB² per LSB).
         #[arg(long, default_value_t = 0.0)]
         shot_gain: f32,
+        /// Pure Gray-code axes: edge blur σ_e (projector px, Gaussian σ, defocus and camera
+        /// pixel footprint combined) that places a pixel inside its stripe; 0: stripe centres.
+        /// Default: 0.5.
+        #[arg(long)]
+        gray_edge_blur: Option<f32>,
     },
     /// Synthesize the image stack a rig records of a scene (TOML), with exact ground truth.
     Synth {
@@ -366,14 +371,17 @@ fn run(cli: Cli) -> Result<()> {
             min_bit_margin,
             read_noise,
             shot_gain,
+            gray_edge_blur,
         } => {
+            let defaults = DecodeConfig::default();
             let config = DecodeConfig {
                 min_contrast_lsb: min_contrast,
                 saturation_lsb: saturation,
                 min_bit_margin_lsb: min_bit_margin,
                 read_noise_lsb: read_noise,
                 shot_noise_lsb_per_lsb: shot_gain,
-                ..Default::default()
+                gray_edge_blur_px: gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
+                ..defaults
             };
             let gpu = open_device(cli.device)?;
             let spinner = indicatif::ProgressBar::new_spinner();

@@ -153,11 +153,27 @@ fn both(stack: &Stack, ctx: &gcls::gpu::GpuContext) -> (DecodeOutput, DecodeOutp
 fn gpu_matches_cpu_on_many_random_stacks() {
     let Some(ctx) = common::gpu() else { return };
     let (mut excused, mut total) = (0, 0);
+    let (mut gray_only, mut gray_valid, mut gray_refined) = (0, 0, 0);
     let mut reasons = [0u64; 7];
     for seed in 0..60 {
         let stack = random_case(seed);
         let (g, c) = both(&stack, ctx);
         excused += compare(&g, &c, &stack.manifest, &format!("random stack {seed}"));
+        if !stack.manifest.pattern.axes[0].has_line_shift() {
+            gray_only += 1;
+            let unit = stack.manifest.pattern.axes[0].gray_unit_px as f32;
+            let m = &c.axes[0];
+            let valid = c.mask.iter().filter(|&&r| r == 0).count();
+            let refined = (0..c.mask.len())
+                .filter(|&i| {
+                    c.mask[i] == 0
+                        && (m.coord_px[i] - (m.stripe[i] as f32 + 0.5) * unit).abs() > 1e-3
+                })
+                .count();
+            eprintln!("random stack {seed}: pure Gray, unit {unit}, {refined} of {valid} valid pixels off the stripe centres");
+            gray_refined += refined;
+            gray_valid += valid;
+        }
         total += stack.pixels();
         for (r, n) in reasons.iter_mut().zip(c.counts()) {
             *r += n;
@@ -166,6 +182,12 @@ fn gpu_matches_cpu_on_many_random_stacks() {
     assert!(
         excused * 1000 < total,
         "{excused} of {total} pixels at branch points"
+    );
+    // The default config refines pure Gray stripes (most pixels off the stripe centres).
+    assert!(gray_only >= 3, "{gray_only} pure Gray stacks");
+    assert!(
+        2 * gray_refined > gray_valid,
+        "{gray_refined} of {gray_valid} pure Gray pixels refined"
     );
     // The random set reaches every mask reason but "saturated" at least once.
     for (k, &n) in reasons.iter().enumerate() {
@@ -379,7 +401,9 @@ fn portable_cpu_lanes_match_the_avx2_lanes() {
     // bits (measured: ≤ 8e-6 px), within LANES_TOLERANCE_PX. Run as two
     // CLI processes, since the choice is made once per process.
     let d = common::tempdir();
-    for seed in [2, 5] {
+    // Stack 13 is pure Gray code (unit 1): the sub-pixel refinement.
+    assert!(!random_case(13).manifest.pattern.axes[0].has_line_shift());
+    for seed in [2, 5, 13] {
         let stack = random_case(seed);
         let dir = d.path().join(format!("s{seed}"));
         stack.write(&dir).unwrap();
@@ -437,6 +461,61 @@ fn portable_cpu_lanes_match_the_avx2_lanes() {
                     "stack {seed}: {f} differs between the AVX2 and portable lanes"
                 );
             }
+        }
+    }
+}
+
+#[test]
+fn cli_gray_edge_blur_flag_reaches_the_kernel() {
+    // Stack 13 is pure Gray code (unit 1): by default its coordinates are refined and
+    // summary.json records the edge blur; `--gray-edge-blur 0` gives the stripe centres.
+    let stack = random_case(13);
+    let code = &stack.manifest.pattern.axes[0];
+    assert!(!code.has_line_shift());
+    let unit = code.gray_unit_px as f32;
+    let d = common::tempdir();
+    stack.write(&d.path().join("s")).unwrap();
+    let run = |extra: &[&str], name: &str| {
+        let out = d.path().join(name);
+        let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+            .args(["--device", "cpu", "decode"])
+            .arg(d.path().join("s"))
+            .arg("-o")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        let bytes = std::fs::read(out.join(format!("{}_coord.npy", code.axis.name()))).unwrap();
+        let coord: Vec<f32> = npyz::NpyFile::new(&bytes[..]).unwrap().into_vec().unwrap();
+        let stripe_bytes =
+            std::fs::read(out.join(format!("{}_stripe.npy", code.axis.name()))).unwrap();
+        let stripe: Vec<u32> = npyz::NpyFile::new(&stripe_bytes[..])
+            .unwrap()
+            .into_vec()
+            .unwrap();
+        (
+            summary["config"]["gray_edge_blur_px"].as_f64().unwrap(),
+            coord,
+            stripe,
+        )
+    };
+    let (blur, refined, stripes) = run(&[], "default");
+    assert_eq!(blur, 0.5);
+    let off_centre = refined
+        .iter()
+        .zip(&stripes)
+        .filter(|(c, &s)| c.is_finite() && (**c - (s as f32 + 0.5) * unit).abs() > 1e-3)
+        .count();
+    assert!(off_centre > 100, "{off_centre} refined pixels");
+    let (blur, centres, stripes) = run(&["--gray-edge-blur", "0"], "off");
+    assert_eq!(blur, 0.0);
+    for (c, &s) in centres.iter().zip(&stripes) {
+        if c.is_finite() {
+            assert_eq!(*c, (s as f32 + 0.5) * unit);
         }
     }
 }

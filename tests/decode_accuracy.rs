@@ -51,22 +51,20 @@ fn run(
     set: &PatternSet,
     sc: &AnalyticScene,
 ) -> (DecodeOutput, Vec<f32>, Vec<f32>, gcls::stack::Stack) {
+    run_with(set, sc, &DecodeConfig::default())
+}
+
+/// Decodes the analytic stack of `set` in `sc` under `config` on the CPU (and on the GPU, which
+/// must give the same RMS error, where there is one).
+fn run_with(
+    set: &PatternSet,
+    sc: &AnalyticScene,
+    config: &DecodeConfig,
+) -> (DecodeOutput, Vec<f32>, Vec<f32>, gcls::stack::Stack) {
     let (stack, tu, tv) = generate(set, sc);
-    let out = decode(
-        &stack,
-        &DecodeConfig::default(),
-        None,
-        &mut Timings::default(),
-    )
-    .unwrap();
+    let out = decode(&stack, config, None, &mut Timings::default()).unwrap();
     if let Some(ctx) = common::gpu() {
-        let g = decode(
-            &stack,
-            &DecodeConfig::default(),
-            Some(ctx),
-            &mut Timings::default(),
-        )
-        .unwrap();
+        let g = decode(&stack, config, Some(ctx), &mut Timings::default()).unwrap();
         let sg = stats(
             &g,
             set.axes[0].axis,
@@ -231,7 +229,12 @@ fn gray_only_stacks_decode_to_integer_columns() {
         true,
     )
     .unwrap();
-    let (out, tu, _, _) = run(&set, &scene(8, 0.3, 1.0));
+    // With the refinement disabled, the stripe centres of before.
+    let config = DecodeConfig {
+        gray_edge_blur_px: 0.0,
+        ..Default::default()
+    };
+    let (out, tu, _, _) = run_with(&set, &scene(8, 0.3, 1.0), &config);
     let m = &out.axes[0];
     let mut valid = 0;
     for i in 0..out.mask.len() {
@@ -247,6 +250,7 @@ fn gray_only_stacks_decode_to_integer_columns() {
                 tu[i]
             );
             assert_eq!(m.coord_px[i], m.stripe[i] as f32 + 0.5);
+            assert_eq!(m.sigma_px[i], 0.288_675_13);
         }
     }
     assert!(valid as f64 > 0.5 * out.mask.len() as f64, "valid {valid}");
@@ -283,4 +287,142 @@ fn twelve_bit_stacks_use_thresholds_relative_to_the_bit_depth() {
         bit_depth: 12,
     });
     assert!((t.min_contrast_lsb - 0.03 * 4095.0).abs() < 1e-3);
+}
+
+/// A pure Gray-code set of a 1024×768 projector, columns, `unit` px a stripe.
+fn gray_set(unit: u32, inverse: bool) -> PatternSet {
+    PatternSet::gray_only(
+        Projector {
+            width: 1024,
+            height: 768,
+        },
+        &[Axis::Columns],
+        unit,
+        inverse,
+    )
+    .unwrap()
+}
+
+/// A pure Gray decode, refined (`gray_edge_blur_px` = `assumed`) and at the stripe centres
+/// (refinement off), of the 8-bit analytic scene (50 % modulation) with projector blur `blur`
+/// and noise `noise` LSB: their statistics, the valid pixels whose stripe is not the truth's,
+/// and of those the ones more than `near` px from the nearest edge.
+struct GrayCase {
+    refined: Stats,
+    centres: Stats,
+    stripe_errors: usize,
+    far_stripe_errors: usize,
+}
+
+fn gray_case(unit: u32, inverse: bool, blur: f64, noise: f64, assumed: f32, near: f32) -> GrayCase {
+    let set = gray_set(unit, inverse);
+    let sc = scene(8, blur, noise);
+    let config = DecodeConfig {
+        gray_edge_blur_px: assumed,
+        ..Default::default()
+    };
+    let (out, tu, _, _) = run_with(&set, &sc, &config);
+    let off = DecodeConfig {
+        gray_edge_blur_px: 0.0,
+        ..Default::default()
+    };
+    let (plain, _, _, _) = run_with(&set, &sc, &off);
+    assert_eq!(out.mask, plain.mask, "the refinement changes no mask");
+    assert_eq!(out.axes[0].stripe, plain.axes[0].stripe);
+    let u = unit as f32;
+    let (mut stripe_errors, mut far_stripe_errors) = (0, 0);
+    for i in 0..out.mask.len() {
+        if out.mask[i] == 0 && out.axes[0].stripe[i] != (tu[i] / u).floor() as u32 {
+            stripe_errors += 1;
+            let r = tu[i] / u;
+            if (r - r.round()).abs() * u > near {
+                far_stripe_errors += 1;
+            }
+        }
+    }
+    GrayCase {
+        refined: stats(&out, Axis::Columns, &tu),
+        centres: stats(&plain, Axis::Columns, &tu),
+        stripe_errors,
+        far_stripe_errors,
+    }
+}
+
+#[test]
+fn gray_only_refinement_noise_free() {
+    // Noise-free 8-bit, projector blur 0.5 px (the default assumed blur), inverse frames.
+    // Measured: unit 1: RMS 0.0037 px (max 0.010) against 0.283 px at the stripe centres;
+    // unit 4: 0.262 px (max 0.74) against 1.149 px. With unit 4 the middle of a stripe lies
+    // farther than ~3 σ_e from both edges, where both boundary bits saturate: it falls back to
+    // the centre.
+    for (unit, bound, ratio) in [(1, 0.01, 0.05), (4, 0.35, 0.35)] {
+        let c = gray_case(unit, true, 0.5, 0.0, 0.5, 0.0);
+        eprintln!(
+            "gray-only noise-free, unit {unit}: refined rms {:.4} px (max {:.4}, sigma rms {:.4}), centres rms {:.4} px, valid {:.4}",
+            c.refined.rms, c.refined.max, c.refined.rms_sigma, c.centres.rms, c.refined.valid
+        );
+        assert_eq!(c.stripe_errors, 0, "unit {unit}: Gray decoding errors");
+        assert!(
+            c.refined.valid > 0.97,
+            "unit {unit}: valid {}",
+            c.refined.valid
+        );
+        assert!(c.refined.rms < bound, "unit {unit}: rms {}", c.refined.rms);
+        assert!(
+            c.refined.rms < ratio * c.centres.rms,
+            "unit {unit}: rms {} against {} at the centres",
+            c.refined.rms,
+            c.centres.rms
+        );
+    }
+}
+
+#[test]
+fn gray_only_refinement_noisy_reports_honest_uncertainty() {
+    // σ = 1 LSB at 8 bits, 50 % modulation, projector blur 0.5 px. Measured: unit 1 RMS
+    // 0.0082 px, reported σ RMS 0.0086 px (centres 0.282 px); unit 4 0.394 px, σ 0.486 px
+    // (centres 1.148 px); unit 1 without inverse frames 0.0140 px, σ 0.0140 px.
+    for (unit, inverse, bound) in [(1, true, 0.015), (4, true, 0.5), (1, false, 0.025)] {
+        let c = gray_case(unit, inverse, 0.5, 1.0, 0.5, 0.3);
+        eprintln!(
+            "gray-only noisy, unit {unit}, inverse {inverse}: refined rms {:.4} px (max {:.4}), reported sigma rms {:.4} px, centres rms {:.4} px, valid {:.4}, stripe errors {} ({} far from an edge)",
+            c.refined.rms, c.refined.max, c.refined.rms_sigma, c.centres.rms, c.refined.valid, c.stripe_errors, c.far_stripe_errors
+        );
+        // Noise may flip a pixel within a few hundredths of a px of an edge to the neighbour.
+        assert_eq!(c.far_stripe_errors, 0, "unit {unit}: Gray decoding errors");
+        if unit == 1 {
+            assert_eq!(c.refined.gray_errors, 0, "unit {unit}: errors over 0.5 px");
+        }
+        assert!(c.refined.rms < bound, "unit {unit}: rms {}", c.refined.rms);
+        let ratio = c.refined.rms_sigma / c.refined.rms;
+        assert!(
+            (0.5..=2.0).contains(&ratio),
+            "unit {unit}: reported/observed uncertainty {ratio}"
+        );
+    }
+}
+
+#[test]
+fn gray_only_refinement_with_a_mismatched_blur() {
+    // The true projector blur 0.35 or 0.7 px, the assumed one 0.5 px (noise-free, 8-bit).
+    // Measured: unit 1: 0.087 px (true 0.35), 0.031 px (0.7); unit 4: 0.508 px, 0.264 px.
+    for (unit, bound) in [(1, 0.15), (4, 0.75)] {
+        for blur in [0.35, 0.7] {
+            let c = gray_case(unit, true, blur, 0.0, 0.5, 0.0);
+            eprintln!(
+                "gray-only, true blur {blur}, assumed 0.5, unit {unit}: refined rms {:.4} px (max {:.4}), centres rms {:.4} px",
+                c.refined.rms, c.refined.max, c.centres.rms
+            );
+            assert_eq!(c.stripe_errors, 0);
+            assert!(
+                c.refined.rms < bound,
+                "unit {unit} blur {blur}: rms {}",
+                c.refined.rms
+            );
+            assert!(
+                c.refined.rms < 0.5 * c.centres.rms,
+                "unit {unit} blur {blur}"
+            );
+        }
+    }
 }

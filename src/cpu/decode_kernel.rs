@@ -118,6 +118,37 @@ fn exp_poly(x: F) -> F {
     q * F::from_bits((i.to_i() + U::splat(127)).shl(23))
 }
 
+/// erfinv(x) for x in [0, 1) (the shader's `erfinv_poly`; Giles 2010, "Approximating the erfinv
+/// function", single precision): w = -ln(1 - x²), erfinv(x) = x P(w - 2.5) for w < 5, else
+/// x Q(sqrt(w) - 3); both branches evaluated and one selected.
+#[allow(
+    clippy::excessive_precision,
+    reason = "coefficients as published (Giles 2010), as in the shader"
+)]
+#[inline(always)]
+fn erfinv_poly(x: F) -> F {
+    let w = -ln_poly((1.0 - x) * (1.0 + x));
+    let a = w - 2.5;
+    let mut p = a.mul_add(F::splat(2.810_226_36e-8), F::splat(3.432_739_39e-7));
+    p = a.mul_add(p, F::splat(-3.523_387_7e-6));
+    p = a.mul_add(p, F::splat(-4.391_506_54e-6));
+    p = a.mul_add(p, F::splat(0.000_218_580_87));
+    p = a.mul_add(p, F::splat(-0.001_253_725_03));
+    p = a.mul_add(p, F::splat(-0.004_177_681_64));
+    p = a.mul_add(p, F::splat(0.246_640_727));
+    p = a.mul_add(p, F::splat(1.501_409_41));
+    let b = w.sqrt() - 3.0;
+    let mut q = b.mul_add(F::splat(-0.000_200_214_257), F::splat(0.000_100_950_558));
+    q = b.mul_add(q, F::splat(0.001_349_343_22));
+    q = b.mul_add(q, F::splat(-0.003_673_428_44));
+    q = b.mul_add(q, F::splat(0.005_739_507_73));
+    q = b.mul_add(q, F::splat(-0.007_622_461_3));
+    q = b.mul_add(q, F::splat(0.009_438_870_47));
+    q = b.mul_add(q, F::splat(1.001_674_06));
+    q = b.mul_add(q, F::splat(2.832_976_82));
+    select(q, p, w.lt(F::splat(5.0))) * x
+}
+
 /// 1 / sqrt(x) (the shader's `inverseSqrt`).
 #[inline(always)]
 fn rsqrt(x: F) -> F {
@@ -191,6 +222,60 @@ fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mi
     g
 }
 
+/// One edge of a pure Gray stripe (the shader's `gray_edge`): the distance x (px, uncapped) of
+/// the pixel from it, x = sqrt(2) σ_e erfinv(t), and the inverse variance of x, the linearised
+/// (dt/dx)² / var_t. Returns (x, weight).
+#[inline(always)]
+fn gray_edge(params: &DecodeParams, d: F, inv_full: F, var_d: F, var_full: F) -> (F, F) {
+    let t = (d * inv_full).clamp(0.0, 0.999_999);
+    let var_t = (t * t).mul_add(var_full, var_d) * (inv_full * inv_full);
+    let x = erfinv_poly(t) * params.gray_erfinv_scale;
+    (
+        x,
+        params.gray_slope2 * exp_poly(-(x * x) * params.gray_inv_blur2) / var_t,
+    )
+}
+
+/// The position inside a pure Gray stripe from its two boundary bits (the shader's
+/// `gray_refine`; src/decode.rs, "Pure Gray code"): the two edges' distances (capped at the
+/// unit) and the stripe centre averaged with inverse-variance weights, the centre's 12 / unit²;
+/// σ² = 1 / Σ weights. Returns (coord, sigma).
+#[inline(always)]
+fn gray_refine(
+    params: &DecodeParams,
+    g: &Gray,
+    stripes: u32,
+    unit: f32,
+    d_full: F,
+    var_s: F,
+) -> (F, F) {
+    // With inverses d = I - I_inv and d_full = white - black (two samples each); without,
+    // d = I - (white + black) / 2 and d_full = (white - black) / 2.
+    let (var_d, var_full) = if params.has_inverse == 1 {
+        (2.0 * var_s, 2.0 * var_s)
+    } else {
+        (1.5 * var_s, 0.5 * var_s)
+    };
+    let inv_full = F::splat(1.0) / d_full.max(F::splat(1e-6));
+    let (x_lo, w_lo) = gray_edge(params, g.d_lo, inv_full, var_d, var_full);
+    let (x_hi, w_hi) = gray_edge(params, g.d_hi, inv_full, var_d, var_full);
+    // Zero weight where the stripe has no such edge (the first and the last stripe).
+    let zero = F::splat(0.0);
+    let w_lo = select(zero, w_lo, g.stripe.gt(U::splat(0)));
+    let w_hi = select(zero, w_hi, (g.stripe + U::splat(1)).lt(U::splat(stripes)));
+    // The centre: a uniform prior over the stripe, variance unit² / 12.
+    let w_c = 12.0 / (unit * unit);
+    let inv_w = F::splat(1.0) / (w_lo + w_hi + F::splat(w_c));
+    let unit_v = F::splat(unit);
+    let x_lo = x_lo.min(unit_v);
+    let x_hi = x_hi.min(unit_v);
+    let r = w_lo.mul_add(x_lo, w_hi.mul_add(unit - x_hi, F::splat(0.5 * unit * w_c))) * inv_w;
+    (
+        F::from_u(g.stripe).mul_add(unit_v, r.clamp(0.0, unit)),
+        inv_w.sqrt().min(F::splat(unit * 0.288_675_13)),
+    )
+}
+
 /// Decodes axis a of the L pixels at i. The line shift is estimated before the Gray code is
 /// read, so that the estimator's state and the Gray code's are not live together.
 #[inline(always)]
@@ -213,9 +298,27 @@ fn decode_axis<T: Sample>(
         let g = gray(params, fr, a, i, mid);
         let out_of_range = g.stripe.ge(U::splat(stripes));
         let ambiguous = !g.weak.eq(U::splat(0));
+        // The stripe centre, or (gray_edge_blur > 0) the position from the boundary bits.
+        let (coord, sigma) = if params.gray_edge_blur > 0.0 {
+            let d_full = if params.has_inverse == 1 {
+                contrast
+            } else {
+                0.5 * contrast
+            };
+            let var_s = mid.max(zero).mul_add(
+                F::splat(params.shot_noise_gain),
+                F::splat(params.read_noise_var),
+            );
+            gray_refine(params, &g, stripes, unit, d_full, var_s)
+        } else {
+            (
+                F::from_u(g.stripe).mul_add(F::splat(unit), F::splat(0.5 * unit)),
+                F::splat(unit * 0.288_675_13),
+            )
+        };
         return AxisResult {
-            coord: F::from_u(g.stripe).mul_add(F::splat(unit), F::splat(0.5 * unit)),
-            sigma: F::splat(unit * 0.288_675_13),
+            coord,
+            sigma,
             stripe: g.stripe,
             reason: select(
                 select(U::splat(VALID), U::splat(AMBIGUOUS), ambiguous),

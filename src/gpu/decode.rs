@@ -54,6 +54,14 @@ pub struct DecodeParams {
     pub switch_ratio: f32,
     pub consistency_ratio: f32,
     pub min_line_ratio: f32,
+    /// σ_e (px), the edge blur of pure Gray stripes; 0: no refinement (stripe centres).
+    pub gray_edge_blur: f32,
+    /// √2 σ_e: the distance from an edge is `gray_erfinv_scale · erfinv(t)`.
+    pub gray_erfinv_scale: f32,
+    /// 1 / σ_e².
+    pub gray_inv_blur2: f32,
+    /// 2 / (π σ_e²): (dt/dx)² at the edge.
+    pub gray_slope2: f32,
     pub axis: [AxisParams; 2],
     pub dft: [[f32; 4]; 32],
 }
@@ -64,12 +72,13 @@ const _: () = assert!(
 );
 const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 48);
 const _: () = assert!(
-    std::mem::size_of::<DecodeParams>() == 768,
-    "WGSL Params is 768 bytes"
+    std::mem::size_of::<DecodeParams>() == 784,
+    "WGSL Params is 784 bytes"
 );
 const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 64);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 256);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, gray_edge_blur) == 64);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 80);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 272);
 
 /// The order in which frames are handed to the kernel (indices into the manifest's frames):
 /// white, black, then per coded axis the gray bits 0.., their inverses 0.., the line shifts 0...
@@ -94,7 +103,7 @@ pub fn harmonics_for(n: u32) -> u32 {
 
 /// The kernel's pipeline-overridable constants for `params`: the stack's structure, so that
 /// the paths it does not use are compiled out (lavapipe runs both sides of every branch).
-pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 7] {
+pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 8] {
     let line_axes = (0..2)
         .filter(|&a| params.axes_mask & (1 << a) != 0 && params.axis[a].shifts > 0)
         .fold(0u32, |m, a| m | (1 << a));
@@ -109,6 +118,14 @@ pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 7] {
         ("BITS1", params.axis[1].bits as f64),
         ("SHIFTS0", params.axis[0].shifts as f64),
         ("SHIFTS1", params.axis[1].shifts as f64),
+        (
+            "GRAY_REFINE",
+            if params.gray_edge_blur > 0.0 {
+                1.0
+            } else {
+                0.0
+            },
+        ),
     ]
 }
 
@@ -132,6 +149,13 @@ impl DecodeParams {
             min_line_ratio: config.min_line_ratio,
             ..Zeroable::zeroed()
         };
+        let blur = config.gray_edge_blur_px.max(0.0);
+        if blur > 0.0 {
+            p.gray_edge_blur = blur;
+            p.gray_erfinv_scale = std::f32::consts::SQRT_2 * blur;
+            p.gray_inv_blur2 = 1.0 / (blur * blur);
+            p.gray_slope2 = 2.0 / (std::f32::consts::PI * blur * blur);
+        }
         let mut next_frame = 2u32;
         for code in &manifest.pattern.axes {
             let a = code.axis.index();
