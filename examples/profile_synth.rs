@@ -126,7 +126,7 @@ fn main() {
         ctx.queue.submit([enc.finish()]);
         ctx.wait("x").unwrap();
         let g_cast = t.elapsed().as_secs_f64();
-        let irr = ctx.pooled_storage("irr", gcls::gpu::sensor::irradiance_bytes(geo.pixels));
+        let irr = gcls::gpu::sensor::Irradiance::new(&ctx, geo.pixels).unwrap();
         let out = ctx.pooled_storage("out", geo.pixels);
         let time = |f: &dyn Fn(&mut wgpu::CommandEncoder)| {
             let t = Instant::now();
@@ -139,7 +139,7 @@ fn main() {
             t.elapsed().as_secs_f64() / 5.0
         };
         let g_shade = time(&|enc| {
-            gcls::gpu::shade::shade(&ctx, sp, &geo.samples_tex, &pat, &irr, enc).unwrap()
+            gcls::gpu::shade::shade(&ctx, sp, &geo.samples_tex, &pat, &irr.buffer, enc).unwrap()
         });
         let g_sensor = time(&|enc| {
             gcls::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()

@@ -27,11 +27,13 @@ struct Params {
     weights: array<vec4<f32>, 4>,   // normalised 1-D blur taps 0..radius (max 15)
 };
 
-// ShadeParams: shaders/shared/pattern_lookup.wgsl.
+// ShadeParams and TEX_WIDTH: shaders/shared/pattern_lookup.wgsl.
 
 @group(0) @binding(0) var<uniform> params: Params;
-// Padded to a multiple of 4 values (16 B). Unused (a placeholder is bound) under SHADE_IN.
-@group(0) @binding(1) var<storage, read> irradiance: array<vec4<f32>>;
+// The shade pass's output (electrons), an R32Float texture of TEX_WIDTH texels a row: the
+// blur taps are texel gathers on lavapipe, not per-lane storage loads. Unused (a placeholder
+// is bound) under SHADE_IN.
+@group(0) @binding(1) var irradiance: texture_2d<f32>;
 @group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
 // The shading pass's inputs, used under SHADE_IN only (placeholders are bound otherwise).
 @group(0) @binding(3) var<uniform> shade_params: ShadeParams;
@@ -48,7 +50,7 @@ override SHADE_IN: bool = false;
 override SAMPLES: u32 = 1u;
 
 fn irr(i: u32) -> f32 {
-    return irradiance[i / 4u][i % 4u];
+    return textureLoad(irradiance, vec2<u32>(i % TEX_WIDTH, i / TEX_WIDTH), 0).x;
 }
 
 fn tap(k: u32) -> f32 {

@@ -389,12 +389,11 @@ pub fn render_with_bvh(
                 progress(done, steps);
                 let t = Instant::now();
                 // Without camera blur the sensor pass shades its own pixels.
-                let irr = (radius > 0).then(|| {
-                    ctx.pooled_storage(
-                        "gcls.shade.irradiance",
-                        crate::gpu::sensor::irradiance_bytes(geo.pixels),
-                    )
-                });
+                let irr = if radius > 0 {
+                    Some(crate::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
+                } else {
+                    None
+                };
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
                 let out =
                     ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);
@@ -408,7 +407,7 @@ pub fn render_with_bvh(
                                 sp,
                                 &geo.samples_tex,
                                 pattern,
-                                irr,
+                                &irr.buffer,
                                 &mut enc,
                             )?;
                             crate::gpu::sensor::Input::Irradiance(irr)

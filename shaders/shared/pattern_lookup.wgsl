@@ -1,15 +1,16 @@
 // Shared by shaders/shade.wgsl and the fused path of shaders/sensor.wgsl (src/shaders.rs
 // prepends it to both): the shading parameters, the blurred pattern at projector coordinates
 // and the irradiance of one pixel. A kernel that includes it declares `samples`, an
-// Rgba32Float texture of SAMPLE_TEX_WIDTH texels a row (per sample: projector u, v (px),
+// Rgba32Float texture of TEX_WIDTH texels a row (per sample: projector u, v (px),
 // direct weight (negative: unlit), ambient weight), and `profiles`, an
 // Rg32Float texture: row 0 holds the proj_width + 1 column pairs, row 1 the proj_height + 1
 // row pairs (see shade.wgsl's header). A texel fetch is a vector gather on lavapipe, where a
 // storage-buffer load at a data-dependent index is a per-lane scalar loop.
 // CPU twin: src/cpu/shade.rs.
 
-// Texels per row of `samples` (`TEX_WIDTH` in src/gpu/raycast.rs).
-const SAMPLE_TEX_WIDTH: u32 = 4096u;
+// Texels per row of the `samples` texture and of the sensor pass's `irradiance` texture
+// (`TEX_WIDTH` in src/gpu/raycast.rs): value j at texel (j % TEX_WIDTH, j / TEX_WIDTH).
+const TEX_WIDTH: u32 = 4096u;
 
 // Must match `ShadeParams` in src/gpu/shade.rs.
 struct ShadeParams {
@@ -53,7 +54,7 @@ fn shade_pixel(sp: ShadeParams, i: u32, n: u32) -> f32 {
     let span = 1.0 - sp.black_level;
     for (var k = 0u; k < n; k++) {
         let j = i * n + k;
-        let s = textureLoad(samples, vec2<u32>(j % SAMPLE_TEX_WIDTH, j / SAMPLE_TEX_WIDTH), 0);
+        let s = textureLoad(samples, vec2<u32>(j % TEX_WIDTH, j / TEX_WIDTH), 0);
         let light = dark + span * pattern_at(s.xy, sp.proj_width, sp.proj_height);
         direct += select(0.0, s.z * light, s.z > 0.0);
         ambient += s.w;

@@ -4,8 +4,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::Result;
-use crate::gpu::shade::{PatternTexture, ShadeParams};
+use crate::error::{Error, Result};
+use crate::gpu::raycast::TEX_WIDTH;
+use crate::gpu::shade::{unused_texture, PatternTexture, ShadeParams};
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
@@ -84,10 +85,74 @@ pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
     (radius, w)
 }
 
-/// Bytes of an irradiance buffer of `pixels` values: padded to whole vec4s, as the kernel
-/// reads it.
-pub fn irradiance_bytes(pixels: u64) -> u64 {
-    (pixels * 4).next_multiple_of(16)
+/// The shade kernel's output under camera blur, the sensor kernel's input: a storage buffer
+/// of electrons per pixel, which the sensor pass copies into an R32Float texture of
+/// [`TEX_WIDTH`] texels a row (pixel i at `(i % TEX_WIDTH, i / TEX_WIDTH)`) before its blur
+/// taps read it (texel gathers on lavapipe, where storage loads go lane by lane).
+pub struct Irradiance {
+    /// Written by [`crate::gpu::shade::shade`]; padded to whole texture rows.
+    pub buffer: wgpu::Buffer,
+    texture: wgpu::Texture,
+    view: wgpu::TextureView,
+}
+
+impl Irradiance {
+    /// Pooled buffer and texture for `pixels` values.
+    pub fn new(ctx: &GpuContext, pixels: u64) -> Result<Irradiance> {
+        let rows = pixels.div_ceil(TEX_WIDTH as u64).max(1);
+        if rows > ctx.limits.max_texture_dimension_2d as u64 {
+            return Err(Error::param(
+                "camera",
+                format!(
+                    "{pixels} px in one band need {rows} texture rows, more than this adapter's {}",
+                    ctx.limits.max_texture_dimension_2d
+                ),
+            ));
+        }
+        let buffer = ctx.pooled_storage("gcls.shade.irradiance", rows * TEX_WIDTH as u64 * 4);
+        let texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
+            label: Some("gcls.sensor.irradiance_tex"),
+            size: wgpu::Extent3d {
+                width: TEX_WIDTH,
+                height: rows as u32,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::R32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&Default::default());
+        Ok(Irradiance {
+            buffer,
+            texture,
+            view,
+        })
+    }
+
+    /// Encodes the copy of the buffer into the texture.
+    fn copy(&self, encoder: &mut wgpu::CommandEncoder) {
+        let size = self.texture.size();
+        encoder.copy_buffer_to_texture(
+            wgpu::TexelCopyBufferInfo {
+                buffer: &self.buffer,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(TEX_WIDTH * 4),
+                    rows_per_image: Some(size.height),
+                },
+            },
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            size,
+        );
+    }
 }
 
 /// The shading pass's inputs when the sensor pass shades its own pixels (no camera blur):
@@ -102,11 +167,11 @@ pub struct ShadeIn<'a> {
 }
 
 /// Encodes the sensor pass of one frame's band into `out` at `params.out_offset`: from
-/// `Irradiance` ([`irradiance_bytes`] for its pixels, written by the shade kernel), or, with
-/// `Shaded` and radius 0, shading each pixel itself (the kernel's `SHADE_IN` variant).
+/// `Irradiance` (written by the shade kernel), or, with `Shaded` and radius 0, shading each
+/// pixel itself (the kernel's `SHADE_IN` variant).
 pub enum Input<'a> {
     /// The shade kernel's output.
-    Irradiance(&'a wgpu::Buffer),
+    Irradiance(&'a Irradiance),
     /// Shade in the sensor pass.
     Shaded(ShadeIn<'a>),
 }
@@ -143,33 +208,34 @@ pub fn sensor(
     let (gx, gy) = dispatch_grid(params.words, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     let uniform = ctx.uniform("gcls.sensor.params", &params);
-    let placeholder = ctx.pooled_storage("gcls.sensor.placeholder", 64);
     let bind = match &input {
         Input::Irradiance(irr) => {
+            irr.copy(encoder);
             let shade_uniform = ctx.uniform("gcls.sensor.shade", &ShadeParams::zeroed());
-            let no_pattern = PatternTexture::placeholder(ctx);
-            let no_samples = crate::gpu::shade::no_samples(ctx);
+            let no_samples = unused_texture(ctx, wgpu::TextureFormat::Rgba32Float);
+            let no_pattern = unused_texture(ctx, wgpu::TextureFormat::Rg32Float);
             ctx.bind_resources(
                 "gcls.sensor.bind",
                 &pipeline,
                 &[
                     uniform.as_entire_binding(),
-                    irr.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&irr.view),
                     out.as_entire_binding(),
                     shade_uniform.as_entire_binding(),
                     wgpu::BindingResource::TextureView(&no_samples),
-                    wgpu::BindingResource::TextureView(&no_pattern.view),
+                    wgpu::BindingResource::TextureView(&no_pattern),
                 ],
             )
         }
         Input::Shaded(s) => {
+            let no_irradiance = unused_texture(ctx, wgpu::TextureFormat::R32Float);
             let shade_uniform = ctx.uniform("gcls.sensor.shade", &s.params);
             ctx.bind_resources(
                 "gcls.sensor.bind",
                 &pipeline,
                 &[
                     uniform.as_entire_binding(),
-                    placeholder.as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&no_irradiance),
                     out.as_entire_binding(),
                     shade_uniform.as_entire_binding(),
                     wgpu::BindingResource::TextureView(s.samples),

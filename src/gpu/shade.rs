@@ -79,19 +79,6 @@ impl PatternTexture {
             ),
         })
     }
-
-    /// A 1×2 texture bound where a kernel variant reads no pattern.
-    pub fn placeholder(ctx: &GpuContext) -> PatternTexture {
-        PatternTexture {
-            view: texture_2d(
-                ctx,
-                "gcls.shade.no_pattern",
-                wgpu::TextureFormat::Rg32Float,
-                (1, 2, 8),
-                &[0; 16],
-            ),
-        }
-    }
 }
 
 /// A `format` texture of `width` × `height` texels holding `bytes` (`texel_bytes` each).
@@ -135,15 +122,24 @@ fn texture_2d(
     texture.create_view(&Default::default())
 }
 
-/// A 1×1 samples texture, bound where a kernel variant reads no samples.
-pub fn no_samples(ctx: &GpuContext) -> wgpu::TextureView {
-    texture_2d(
-        ctx,
-        "gcls.shade.no_samples",
-        wgpu::TextureFormat::Rgba32Float,
-        (1, 1, 16),
-        &[0; 16],
-    )
+/// A pooled 1×1 texture of `format`, bound where a kernel variant reads nothing from it.
+pub fn unused_texture(ctx: &GpuContext, format: wgpu::TextureFormat) -> wgpu::TextureView {
+    let label = format!("gcls.unused.{format:?}");
+    ctx.pooled_texture(&wgpu::TextureDescriptor {
+        label: Some(&label),
+        size: wgpu::Extent3d {
+            width: 1,
+            height: 1,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING,
+        view_formats: &[],
+    })
+    .create_view(&Default::default())
 }
 
 /// Encodes the shading of one frame: `samples` (ss² per pixel, the geometry pass's
