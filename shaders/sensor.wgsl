@@ -1,6 +1,7 @@
 // Sensor pass of scan synthesis, once per pattern frame: camera defocus (a normalised Gaussian
-// over the irradiance, clamped at the image border), photon shot noise and read noise from a
-// counter-based RNG keyed by (seed, frame, pixel), saturation and quantization. Each
+// over the irradiance, clamped at the image border; separable, with a ROWS_PASS dispatch
+// first), photon shot noise and read noise from a counter-based RNG keyed by (seed, frame,
+// pixel), saturation and quantization. Each
 // invocation writes one u32 word: four 8-bit samples or two 16-bit samples, little-endian.
 // Without camera blur (`SHADE_IN`) it also does the shading pass (the code of
 // shaders/shade.wgsl, repeated below) for its pixels, with no irradiance buffer in between.
@@ -30,15 +31,17 @@ struct Params {
 // ShadeParams and TEX_WIDTH: shaders/shared/pattern_lookup.wgsl.
 
 @group(0) @binding(0) var<uniform> params: Params;
-// The shade pass's output (electrons), an R32Float texture of TEX_WIDTH texels a row: the
-// blur taps are texel gathers on lavapipe, not per-lane storage loads. Unused (a placeholder
-// is bound) under SHADE_IN.
+// An R32Float texture of TEX_WIDTH texels a row (the blur taps are texel gathers on lavapipe,
+// not per-lane storage loads): under ROWS_PASS the shade pass's output (electrons), else that
+// output after ROWS_PASS. Unused (a placeholder is bound) under SHADE_IN.
 @group(0) @binding(1) var irradiance: texture_2d<f32>;
 @group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
 // The shading pass's inputs, used under SHADE_IN only (placeholders are bound otherwise).
 @group(0) @binding(3) var<uniform> shade_params: ShadeParams;
 @group(0) @binding(4) var samples: texture_2d<f32>;
 @group(0) @binding(5) var profiles: texture_2d<f32>;
+// ROWS_PASS's output: the irradiance band blurred along x (a placeholder is bound otherwise).
+@group(0) @binding(6) var<storage, read_write> rows_out: array<f32>;
 
 // Compiled-in copies of params.radius, params.noise == 1 and params.bits == 8; SHADE_IN:
 // radius 0, and the irradiance of each pixel is shaded here from `samples` and `profiles`.
@@ -48,6 +51,10 @@ override BITS8: bool = true;
 override SHADE_IN: bool = false;
 // Compiled-in copy of shade_params.samples (SHADE_IN).
 override SAMPLES: u32 = 1u;
+// The first half of the separable camera blur: each invocation writes one pixel of the
+// irradiance band (irr_rows rows) blurred along x into `rows_out`; the main pass then takes
+// the taps along y. The sums are those of the direct 2-D blur, in its order.
+override ROWS_PASS: bool = false;
 
 fn irr(i: u32) -> f32 {
     return textureLoad(irradiance, vec2<u32>(i % TEX_WIDTH, i / TEX_WIDTH), 0).x;
@@ -112,6 +119,20 @@ fn quantize(e_in: f32, index: u32) -> u32 {
     return u32(dn);
 }
 
+// Band pixel i of the irradiance band blurred along x (ROWS_PASS).
+fn blur_row(i: u32) -> f32 {
+    let r = i32(RADIUS);
+    let x = i % params.width;
+    let row0 = i - x;
+    var row = 0.0;
+    for (var dx = -r; dx <= r; dx++) {
+        let xx = u32(clamp(i32(x) + dx, 0, i32(params.width) - 1));
+        row += tap(u32(abs(dx))) * irr(row0 + xx);
+    }
+    return row;
+}
+
+// The camera blur at (x, y): the taps along y over the ROWS_PASS output.
 fn blurred(x: u32, y: u32) -> f32 {
     let r = i32(RADIUS);
     if (r == 0) {
@@ -120,12 +141,7 @@ fn blurred(x: u32, y: u32) -> f32 {
     var sum = 0.0;
     for (var dy = -r; dy <= r; dy++) {
         let yy = u32(clamp(i32(y) + dy, 0, i32(params.height) - 1)) - params.irr_row0;
-        var row = 0.0;
-        for (var dx = -r; dx <= r; dx++) {
-            let xx = u32(clamp(i32(x) + dx, 0, i32(params.width) - 1));
-            row += tap(u32(abs(dx))) * irr(yy * params.width + xx);
-        }
-        sum += tap(u32(abs(dy))) * row;
+        sum += tap(u32(abs(dy))) * irr(yy * params.width + x);
     }
     return sum;
 }
@@ -143,6 +159,13 @@ fn sample_value(p: u32, x: u32, y: u32) -> u32 {
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (ROWS_PASS) {
+        let i = gid.x + gid.y * params.grid_width;
+        if (i < params.width * params.irr_rows) {
+            rows_out[i] = blur_row(i);
+        }
+        return;
+    }
     let w = gid.x + gid.y * params.grid_width;
     if (w >= params.words) {
         return;

@@ -407,7 +407,7 @@ pub fn render_with_bvh(
                                 sp,
                                 &geo.samples_tex,
                                 pattern,
-                                &irr.buffer,
+                                irr.buffer(),
                                 &mut enc,
                             )?;
                             crate::gpu::sensor::Input::Irradiance(irr)

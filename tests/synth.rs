@@ -425,6 +425,67 @@ fn shot_and_read_noise_have_the_sensor_statistics() {
 }
 
 #[test]
+fn camera_blur_is_the_direct_2d_gaussian() {
+    // The sensor pass blurs separably (rows, then columns); its result must be the direct
+    // 2-D sum of the normalised Gaussian taps over the irradiance, clamped at the image
+    // border, in a band whose irradiance carries halo rows. 16 bits, 1 DN per electron and
+    // no noise: the only difference is the final rounding to an integer (≤ 0.5 DN) and f32
+    // summation (≪ 0.01 DN here).
+    use gcls::gpu::sensor::{blur_taps, SensorParams};
+    let (w, h) = (97u32, 61u32);
+    let mut rng = common::Lcg(5);
+    let irr: Vec<f32> = (0..w * h)
+        .map(|_| (100.0 + 900.0 * rng.next()) as f32)
+        .collect();
+    let (radius, weights) = blur_taps(1.3);
+    assert_eq!(radius, 4);
+    let tap = |k: i32| weights[k.unsigned_abs() as usize / 4][k.unsigned_abs() as usize % 4] as f64;
+    let (row0, rows) = (20u32, 17u32);
+    let irr_row0 = row0 - radius;
+    let irr_rows = rows + 2 * radius;
+    let band = &irr[(irr_row0 * w) as usize..((irr_row0 + irr_rows) * w) as usize];
+    let params = SensorParams {
+        width: w,
+        height: h,
+        row0,
+        rows,
+        irr_row0,
+        irr_rows,
+        radius,
+        bits: 16,
+        key: 0,
+        noise: 0,
+        out_offset: 0,
+        words: (w * rows).div_ceil(2),
+        grid_width: 0,
+        full_dn: 65535.0,
+        dn_per_e: 1.0,
+        read_noise_e: 0.0,
+        weights,
+    };
+    let mut out = vec![0u16; (w * rows) as usize];
+    gcls::cpu::sensor::sensor(&params, band, &mut out);
+    let r = radius as i32;
+    for y in row0..row0 + rows {
+        for x in 0..w {
+            let mut direct = 0.0f64;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let xx = (x as i32 + dx).clamp(0, w as i32 - 1) as u32;
+                    let yy = (y as i32 + dy).clamp(0, h as i32 - 1) as u32;
+                    direct += tap(dx) * tap(dy) * irr[(yy * w + xx) as usize] as f64;
+                }
+            }
+            let got = out[((y - row0) * w + x) as usize] as f64;
+            assert!(
+                (got - direct).abs() <= 0.51,
+                "pixel ({x}, {y}): {got} DN, direct 2-D blur {direct:.3}"
+            );
+        }
+    }
+}
+
+#[test]
 fn the_same_seed_gives_the_same_bytes() {
     let s = scene(PARTS);
     let a = render_cpu(&s);

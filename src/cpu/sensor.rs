@@ -142,22 +142,41 @@ fn tap(p: &SensorParams, k: u32) -> f32 {
     p.weights[(k / 4) as usize][(k % 4) as usize]
 }
 
-/// The camera blur of `irr` at camera pixel (x, y), as the shader's `blurred`.
-fn blurred(p: &SensorParams, irr: &[f32], x: u32, y: u32) -> f32 {
+/// The horizontal half of the camera blur, as the shader's `ROWS_PASS`: every row of the
+/// irradiance band `irr` (`irr_rows` rows from `irr_row0`) convolved with the taps along x,
+/// clamped at the image border. Rows in parallel.
+pub fn blur_rows(p: &SensorParams, irr: &[f32]) -> Vec<f32> {
+    let r = p.radius as i32;
+    let w = p.width as usize;
+    let mut out = vec![0.0f32; irr.len()];
+    out.par_chunks_mut(w)
+        .zip(irr.par_chunks(w))
+        .for_each(|(o, row_in)| {
+            for (x, o) in o.iter_mut().enumerate() {
+                let mut row = 0.0f32;
+                for dx in -r..=r {
+                    let xx = (x as i32 + dx).clamp(0, p.width as i32 - 1) as usize;
+                    row += tap(p, dx.unsigned_abs()) * row_in[xx];
+                }
+                *o = row;
+            }
+        });
+    out
+}
+
+/// The camera blur at camera pixel (x, y), as the shader's `blurred`: the vertical taps over
+/// `rows`, the irradiance after [`blur_rows`] (or the irradiance itself at radius 0). The
+/// operations and their order are those of the direct 2-D sum Σ_dy t_dy (Σ_dx t_dx I).
+fn blurred(p: &SensorParams, rows: &[f32], x: u32, y: u32) -> f32 {
     let r = p.radius as i32;
     let w = p.width as usize;
     if r == 0 {
-        return irr[(y - p.irr_row0) as usize * w + x as usize];
+        return rows[(y - p.irr_row0) as usize * w + x as usize];
     }
     let mut sum = 0.0f32;
     for dy in -r..=r {
         let yy = ((y as i32 + dy).clamp(0, p.height as i32 - 1) as u32 - p.irr_row0) as usize;
-        let mut row = 0.0f32;
-        for dx in -r..=r {
-            let xx = (x as i32 + dx).clamp(0, p.width as i32 - 1) as usize;
-            row += tap(p, dx.unsigned_abs()) * irr[yy * w + xx];
-        }
-        sum += tap(p, dy.unsigned_abs()) * row;
+        sum += tap(p, dy.unsigned_abs()) * rows[yy * w + x as usize];
     }
     sum
 }
@@ -196,13 +215,19 @@ fn sensor_typed<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], out: &m
 }
 
 /// The sensor pass of one frame's band from its irradiance `irr` (rows `irr_row0..`): writes
-/// the band's `rows × width` samples into `out`, rows in parallel.
+/// the band's `rows × width` samples into `out`, rows in parallel. The camera blur is
+/// separable and runs in two passes, [`blur_rows`] then the vertical taps, as on the GPU.
 pub fn sensor<T: Dn>(p: &SensorParams, irr: &[f32], out: &mut [T]) {
     assert_eq!(out.len(), (p.rows * p.width) as usize, "band samples");
-    if p.noise == 1 {
-        sensor_typed::<true, T>(p, irr, out)
+    let rows = if p.radius > 0 {
+        std::borrow::Cow::Owned(blur_rows(p, irr))
     } else {
-        sensor_typed::<false, T>(p, irr, out)
+        std::borrow::Cow::Borrowed(irr)
+    };
+    if p.noise == 1 {
+        sensor_typed::<true, T>(p, &rows, out)
+    } else {
+        sensor_typed::<false, T>(p, &rows, out)
     }
 }
 

@@ -87,31 +87,28 @@ pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
 
 /// The shade kernel's output under camera blur, the sensor kernel's input: a storage buffer
 /// of electrons per pixel, which the sensor pass copies into an R32Float texture of
-/// [`TEX_WIDTH`] texels a row (pixel i at `(i % TEX_WIDTH, i / TEX_WIDTH)`) before its blur
-/// taps read it (texel gathers on lavapipe, where storage loads go lane by lane).
+/// [`TEX_WIDTH`] texels a row (pixel i at `(i % TEX_WIDTH, i / TEX_WIDTH)`), blurs along x into
+/// a second buffer and texture (`ROWS_PASS`), then blurs along y. Texel gathers on lavapipe,
+/// where storage loads go lane by lane.
 pub struct Irradiance {
-    /// Written by [`crate::gpu::shade::shade`]; padded to whole texture rows.
-    pub buffer: wgpu::Buffer,
+    /// Written by [`crate::gpu::shade::shade`].
+    shaded: Plane,
+    /// The `ROWS_PASS` output.
+    rows: Plane,
+}
+
+/// A storage buffer padded to whole texture rows and the texture it is copied into.
+struct Plane {
+    buffer: wgpu::Buffer,
     texture: wgpu::Texture,
     view: wgpu::TextureView,
 }
 
-impl Irradiance {
-    /// Pooled buffer and texture for `pixels` values.
-    pub fn new(ctx: &GpuContext, pixels: u64) -> Result<Irradiance> {
-        let rows = pixels.div_ceil(TEX_WIDTH as u64).max(1);
-        if rows > ctx.limits.max_texture_dimension_2d as u64 {
-            return Err(Error::param(
-                "camera",
-                format!(
-                    "{pixels} px in one band need {rows} texture rows, more than this adapter's {}",
-                    ctx.limits.max_texture_dimension_2d
-                ),
-            ));
-        }
-        let buffer = ctx.pooled_storage("gcls.shade.irradiance", rows * TEX_WIDTH as u64 * 4);
+impl Plane {
+    fn new(ctx: &GpuContext, label: &str, rows: u64) -> Plane {
+        let buffer = ctx.pooled_storage(label, rows * TEX_WIDTH as u64 * 4);
         let texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
-            label: Some("gcls.sensor.irradiance_tex"),
+            label: Some(&format!("{label}_tex")),
             size: wgpu::Extent3d {
                 width: TEX_WIDTH,
                 height: rows as u32,
@@ -125,11 +122,11 @@ impl Irradiance {
             view_formats: &[],
         });
         let view = texture.create_view(&Default::default());
-        Ok(Irradiance {
+        Plane {
             buffer,
             texture,
             view,
-        })
+        }
     }
 
     /// Encodes the copy of the buffer into the texture.
@@ -152,6 +149,31 @@ impl Irradiance {
             },
             size,
         );
+    }
+}
+
+impl Irradiance {
+    /// Pooled buffers and textures for `pixels` values.
+    pub fn new(ctx: &GpuContext, pixels: u64) -> Result<Irradiance> {
+        let rows = pixels.div_ceil(TEX_WIDTH as u64).max(1);
+        if rows > ctx.limits.max_texture_dimension_2d as u64 {
+            return Err(Error::param(
+                "camera",
+                format!(
+                    "{pixels} px in one band need {rows} texture rows, more than this adapter's {}",
+                    ctx.limits.max_texture_dimension_2d
+                ),
+            ));
+        }
+        Ok(Irradiance {
+            shaded: Plane::new(ctx, "gcls.shade.irradiance", rows),
+            rows: Plane::new(ctx, "gcls.sensor.blur_rows", rows),
+        })
+    }
+
+    /// The buffer the shade kernel writes.
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        &self.shaded.buffer
     }
 }
 
@@ -205,48 +227,102 @@ pub fn sensor(
             ),
         ],
     )?;
-    let (gx, gy) = dispatch_grid(params.words, kernel.workgroup_size);
-    params.grid_width = gx * kernel.workgroup_size;
-    let uniform = ctx.uniform("gcls.sensor.params", &params);
-    let bind = match &input {
+    let no_rows_out = ctx.pooled_storage("gcls.sensor.no_rows_out", 64);
+    // Bindings 1, 4, 5 and 6 (the others are the same for every variant).
+    let bind = |params: &SensorParams,
+                irradiance: &wgpu::TextureView,
+                shade_params: &ShadeParams,
+                samples: &wgpu::TextureView,
+                pattern: &wgpu::TextureView,
+                rows_out: &wgpu::Buffer| {
+        let uniform = ctx.uniform("gcls.sensor.params", params);
+        let shade_uniform = ctx.uniform("gcls.sensor.shade", shade_params);
+        ctx.bind_resources(
+            "gcls.sensor.bind",
+            &pipeline,
+            &[
+                uniform.as_entire_binding(),
+                wgpu::BindingResource::TextureView(irradiance),
+                out.as_entire_binding(),
+                shade_uniform.as_entire_binding(),
+                wgpu::BindingResource::TextureView(samples),
+                wgpu::BindingResource::TextureView(pattern),
+                rows_out.as_entire_binding(),
+            ],
+        )
+    };
+    let dispatch = |encoder: &mut wgpu::CommandEncoder,
+                    pipeline: &wgpu::ComputePipeline,
+                    bind: &wgpu::BindGroup,
+                    (gx, gy): (u32, u32)| {
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        pass.dispatch_workgroups(gx, gy, 1);
+    };
+    let grid = dispatch_grid(params.words, kernel.workgroup_size);
+    params.grid_width = grid.0 * kernel.workgroup_size;
+    match &input {
         Input::Irradiance(irr) => {
-            irr.copy(encoder);
-            let shade_uniform = ctx.uniform("gcls.sensor.shade", &ShadeParams::zeroed());
             let no_samples = unused_texture(ctx, wgpu::TextureFormat::Rgba32Float);
             let no_pattern = unused_texture(ctx, wgpu::TextureFormat::Rg32Float);
-            ctx.bind_resources(
-                "gcls.sensor.bind",
-                &pipeline,
-                &[
-                    uniform.as_entire_binding(),
-                    wgpu::BindingResource::TextureView(&irr.view),
-                    out.as_entire_binding(),
-                    shade_uniform.as_entire_binding(),
-                    wgpu::BindingResource::TextureView(&no_samples),
-                    wgpu::BindingResource::TextureView(&no_pattern),
-                ],
-            )
+            let none = ShadeParams::zeroed();
+            irr.shaded.copy(encoder);
+            if params.radius > 0 {
+                // The blur along x, over the whole irradiance band (halo rows included).
+                let rows_pipeline = ctx.pipeline_with(
+                    &kernel,
+                    &[("RADIUS", f64::from(params.radius)), ("ROWS_PASS", 1.0)],
+                )?;
+                let mut rows_params = params;
+                let rows_grid =
+                    dispatch_grid(params.width * params.irr_rows, kernel.workgroup_size);
+                rows_params.grid_width = rows_grid.0 * kernel.workgroup_size;
+                let uniform = ctx.uniform("gcls.sensor.params", &rows_params);
+                let shade_uniform = ctx.uniform("gcls.sensor.shade", &none);
+                let rows_bind = ctx.bind_resources(
+                    "gcls.sensor.rows_bind",
+                    &rows_pipeline,
+                    &[
+                        uniform.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&irr.shaded.view),
+                        out.as_entire_binding(),
+                        shade_uniform.as_entire_binding(),
+                        wgpu::BindingResource::TextureView(&no_samples),
+                        wgpu::BindingResource::TextureView(&no_pattern),
+                        irr.rows.buffer.as_entire_binding(),
+                    ],
+                );
+                dispatch(encoder, &rows_pipeline, &rows_bind, rows_grid);
+                irr.rows.copy(encoder);
+            }
+            let source = if params.radius > 0 {
+                &irr.rows.view
+            } else {
+                &irr.shaded.view
+            };
+            let b = bind(
+                &params,
+                source,
+                &none,
+                &no_samples,
+                &no_pattern,
+                &no_rows_out,
+            );
+            dispatch(encoder, &pipeline, &b, grid);
         }
         Input::Shaded(s) => {
             let no_irradiance = unused_texture(ctx, wgpu::TextureFormat::R32Float);
-            let shade_uniform = ctx.uniform("gcls.sensor.shade", &s.params);
-            ctx.bind_resources(
-                "gcls.sensor.bind",
-                &pipeline,
-                &[
-                    uniform.as_entire_binding(),
-                    wgpu::BindingResource::TextureView(&no_irradiance),
-                    out.as_entire_binding(),
-                    shade_uniform.as_entire_binding(),
-                    wgpu::BindingResource::TextureView(s.samples),
-                    wgpu::BindingResource::TextureView(&s.pattern.view),
-                ],
-            )
+            let b = bind(
+                &params,
+                &no_irradiance,
+                &s.params,
+                s.samples,
+                &s.pattern.view,
+                &no_rows_out,
+            );
+            dispatch(encoder, &pipeline, &b, grid);
         }
-    };
-    let mut pass = encoder.begin_compute_pass(&Default::default());
-    pass.set_pipeline(&pipeline);
-    pass.set_bind_group(0, &bind, &[]);
-    pass.dispatch_workgroups(gx, gy, 1);
+    }
     Ok(())
 }
