@@ -37,6 +37,15 @@ fn main() {
         t.elapsed().as_secs_f64(),
         bvh.depth()
     );
+    // The first band of rows that fits lavapipe's 128 MiB bindings (the whole image when it
+    // fits); the times below are for that band, without camera blur halo.
+    let (image_h, h) = (
+        h,
+        gcls::render::plan_bands(w, h, ss, 1, 8, 0, 128 << 20)[0].rows,
+    );
+    if h < image_h {
+        println!("timing the first band: rows 0..{h} of {image_h}");
+    }
     let cast = RaycastParams::new(&scene.rig, ss, 0, h);
     let t = Instant::now();
     let (samples, _) =
@@ -68,7 +77,7 @@ fn main() {
     let (radius, weights) = blur_taps(scene.file.sensor.blur_px);
     let sens = SensorParams {
         width: w,
-        height: h,
+        height: image_h,
         row0: 0,
         rows: h,
         irr_row0: 0,

@@ -8,7 +8,7 @@
 // (`render::pattern_profiles`): A = blur(a) over the projector columns, B = blur(b) over its
 // rows. The lookup is the bilinear interpolation between texel centres (i + 0.5) of A(x)·B(y),
 // i.e. lerp(A, u)·lerp(B, v), zero outside the frame. Each profile entry is the pair of texels
-// (i − 1, i) (clamped at the ends), so one lookup is two vec2 loads.
+// (i − 1, i) (clamped at the ends), so one lookup is two texel fetches (Rg32Float).
 
 // ShadeParams, pattern_at and shade_pixel: shaders/shared/pattern_lookup.wgsl.
 

@@ -6,8 +6,8 @@
 //!   shadow ray and radiometric weight `albedo · cos θ_p · (d_ref/d)²` are kept on the device;
 //! - per pattern frame, the **shading pass** ([`crate::cpu::shade`]) samples the blurred
 //!   pattern at every sample's projector coordinates, and the **sensor pass**
-//!   ([`crate::cpu::sensor`]) applies camera defocus, shot and read noise, saturation and
-//!   quantization. Without camera blur the sensor pass shades its own pixels (no irradiance
+//!   ([`crate::cpu::sensor`]) applies camera defocus (separable: rows, then columns), shot and
+//!   read noise, saturation and quantization. Without camera blur the sensor pass shades its own pixels (no irradiance
 //!   buffer between the two), and the CPU twins run every frame of a band in one sweep over
 //!   its samples.
 //!
@@ -200,6 +200,15 @@ pub struct Band {
     pub cast_rows: u32,
 }
 
+/// The most bytes one band's buffer may hold on a GPU with storage bindings of `max_binding`
+/// bytes and 2-D textures of `max_texture_dim` texels: a band's samples also fill a texture of
+/// [`crate::gpu::raycast::TEX_WIDTH`] texels a row (16 B each), at most `max_texture_dim`
+/// tall, which is the tighter bound on adapters with large bindings.
+pub fn band_budget_bytes(max_binding: u64, max_texture_dim: u32) -> u64 {
+    let texture_bytes = crate::gpu::raycast::TEX_WIDTH as u64 * max_texture_dim as u64 * 16;
+    max_binding.min(texture_bytes)
+}
+
 /// Splits `height` rows into bands whose buffers stay within `max_binding` bytes: samples
 /// (`ss²` × 16 B per pixel, plus padding to a whole texture row), truth (48 B), irradiance (4 B, halo included) and every frame's
 /// packed output. Bands are a multiple of 4 rows, so packed words never straddle bands.
@@ -277,7 +286,9 @@ pub fn render_with_bvh(
     let roles = scene.patterns.frames();
     let bits = sensor.bit_depth;
     let (radius, weights) = blur_taps(sensor.blur_px);
-    let max_binding = gpu.map_or(128 << 20, |g| g.max_binding_bytes());
+    let max_binding = gpu.map_or(128 << 20, |g| {
+        band_budget_bytes(g.max_binding_bytes(), g.limits.max_texture_dimension_2d)
+    });
     let bands = plan_bands(w, h, ss, roles.len() as u32, bits, radius, max_binding);
     let steps = bands.len() as u64 * (1 + roles.len() as u64);
     let mut done = 0u64;

@@ -732,3 +732,34 @@ texture = "tex.png""#,
         compare(&out, &g, "textured plane");
     }
 }
+
+#[test]
+fn bands_fit_the_bindings_and_the_sample_textures() {
+    // Lavapipe (128 MiB bindings) and a large GPU (4 GiB bindings), both with 8192-texel
+    // textures: every band's samples, padded to whole rows of the samples texture, fit one
+    // binding and one texture, for 1–3 samples per pixel axis and with a camera blur halo.
+    use gcls::gpu::raycast::TEX_WIDTH;
+    use gcls::render::{band_budget_bytes, plan_bands};
+    for max_binding in [128u64 << 20, 4 << 30] {
+        let budget = band_budget_bytes(max_binding, 8192);
+        for ss in 1..=3u32 {
+            for radius in [0u32, 6] {
+                let bands = plan_bands(4096, 3000, ss, 30, 8, radius, budget);
+                assert_eq!(bands.iter().map(|b| b.rows).sum::<u32>(), 3000);
+                for b in &bands {
+                    let samples = b.cast_rows as u64 * 4096 * (ss * ss) as u64;
+                    let rows = samples.div_ceil(TEX_WIDTH as u64);
+                    assert!(rows <= 8192, "ss {ss}: {rows} texture rows");
+                    assert!(
+                        rows * TEX_WIDTH as u64 * 16 <= max_binding,
+                        "ss {ss}: binding"
+                    );
+                    assert!(
+                        b.cast_rows as u64 * 4096 * 48 <= max_binding,
+                        "truth binding"
+                    );
+                }
+            }
+        }
+    }
+}
