@@ -202,7 +202,7 @@ pub enum Input<'a> {
 /// `params.out_offset`.
 pub fn sensor(
     ctx: &GpuContext,
-    mut params: SensorParams,
+    params: SensorParams,
     input: Input<'_>,
     out: &wgpu::Buffer,
     encoder: &mut wgpu::CommandEncoder,
@@ -228,18 +228,27 @@ pub fn sensor(
         ],
     )?;
     let no_rows_out = ctx.pooled_storage("gcls.sensor.no_rows_out", 64);
-    // Bindings 1, 4, 5 and 6 (the others are the same for every variant).
-    let bind = |params: &SensorParams,
-                irradiance: &wgpu::TextureView,
-                shade_params: &ShadeParams,
-                samples: &wgpu::TextureView,
-                pattern: &wgpu::TextureView,
-                rows_out: &wgpu::Buffer| {
-        let uniform = ctx.uniform("gcls.sensor.params", params);
+    // The bindings of every variant (`out` is bound but not written by ROWS_PASS; the inputs a
+    // variant does not read get placeholders) and one dispatch.
+    let run = |encoder: &mut wgpu::CommandEncoder,
+               pipeline: &wgpu::ComputePipeline,
+               params: &SensorParams,
+               invocations: u32,
+               (irradiance, shade_params, samples, pattern, rows_out): (
+        &wgpu::TextureView,
+        &ShadeParams,
+        &wgpu::TextureView,
+        &wgpu::TextureView,
+        &wgpu::Buffer,
+    )| {
+        let (gx, gy) = dispatch_grid(invocations, kernel.workgroup_size);
+        let mut params = *params;
+        params.grid_width = gx * kernel.workgroup_size;
+        let uniform = ctx.uniform("gcls.sensor.params", &params);
         let shade_uniform = ctx.uniform("gcls.sensor.shade", shade_params);
-        ctx.bind_resources(
+        let bind = ctx.bind_resources(
             "gcls.sensor.bind",
-            &pipeline,
+            pipeline,
             &[
                 uniform.as_entire_binding(),
                 wgpu::BindingResource::TextureView(irradiance),
@@ -249,79 +258,65 @@ pub fn sensor(
                 wgpu::BindingResource::TextureView(pattern),
                 rows_out.as_entire_binding(),
             ],
-        )
-    };
-    let dispatch = |encoder: &mut wgpu::CommandEncoder,
-                    pipeline: &wgpu::ComputePipeline,
-                    bind: &wgpu::BindGroup,
-                    (gx, gy): (u32, u32)| {
+        );
         let mut pass = encoder.begin_compute_pass(&Default::default());
         pass.set_pipeline(pipeline);
-        pass.set_bind_group(0, bind, &[]);
+        pass.set_bind_group(0, &bind, &[]);
         pass.dispatch_workgroups(gx, gy, 1);
     };
-    let grid = dispatch_grid(params.words, kernel.workgroup_size);
-    params.grid_width = grid.0 * kernel.workgroup_size;
     match &input {
         Input::Irradiance(irr) => {
             let no_samples = unused_texture(ctx, wgpu::TextureFormat::Rgba32Float);
             let no_pattern = unused_texture(ctx, wgpu::TextureFormat::Rg32Float);
             let none = ShadeParams::zeroed();
             irr.shaded.copy(encoder);
-            if params.radius > 0 {
+            let source = if params.radius > 0 {
                 // The blur along x, over the whole irradiance band (halo rows included).
                 let rows_pipeline = ctx.pipeline_with(
                     &kernel,
                     &[("RADIUS", f64::from(params.radius)), ("ROWS_PASS", 1.0)],
                 )?;
-                let mut rows_params = params;
-                let rows_grid =
-                    dispatch_grid(params.width * params.irr_rows, kernel.workgroup_size);
-                rows_params.grid_width = rows_grid.0 * kernel.workgroup_size;
-                let uniform = ctx.uniform("gcls.sensor.params", &rows_params);
-                let shade_uniform = ctx.uniform("gcls.sensor.shade", &none);
-                let rows_bind = ctx.bind_resources(
-                    "gcls.sensor.rows_bind",
+                run(
+                    encoder,
                     &rows_pipeline,
-                    &[
-                        uniform.as_entire_binding(),
-                        wgpu::BindingResource::TextureView(&irr.shaded.view),
-                        out.as_entire_binding(),
-                        shade_uniform.as_entire_binding(),
-                        wgpu::BindingResource::TextureView(&no_samples),
-                        wgpu::BindingResource::TextureView(&no_pattern),
-                        irr.rows.buffer.as_entire_binding(),
-                    ],
+                    &params,
+                    params.width * params.irr_rows,
+                    (
+                        &irr.shaded.view,
+                        &none,
+                        &no_samples,
+                        &no_pattern,
+                        &irr.rows.buffer,
+                    ),
                 );
-                dispatch(encoder, &rows_pipeline, &rows_bind, rows_grid);
                 irr.rows.copy(encoder);
-            }
-            let source = if params.radius > 0 {
                 &irr.rows.view
             } else {
                 &irr.shaded.view
             };
-            let b = bind(
+            run(
+                encoder,
+                &pipeline,
                 &params,
-                source,
-                &none,
-                &no_samples,
-                &no_pattern,
-                &no_rows_out,
+                params.words,
+                (source, &none, &no_samples, &no_pattern, &no_rows_out),
             );
-            dispatch(encoder, &pipeline, &b, grid);
         }
         Input::Shaded(s) => {
             let no_irradiance = unused_texture(ctx, wgpu::TextureFormat::R32Float);
-            let b = bind(
+            run(
+                encoder,
+                &pipeline,
                 &params,
-                &no_irradiance,
-                &s.params,
-                s.samples,
-                &s.pattern.view,
-                &no_rows_out,
+                params.words,
+                (
+                    &no_irradiance,
+                    &s.params,
+                    s.samples,
+                    &s.pattern.view,
+                    &no_rows_out,
+                ),
             );
-            dispatch(encoder, &pipeline, &b, grid);
         }
     }
     Ok(())
