@@ -77,6 +77,21 @@ enum Command {
         #[arg(short, long)]
         out: PathBuf,
     },
+    /// Write stack.json for a directory of captured frames whose names sort in projection
+    /// order (natural order: frame2 before frame10), so that `gcls decode DIR` reads them.
+    Stack {
+        /// The directory of frames (PNG, TIFF, BMP or JPEG; one per projected frame).
+        dir: PathBuf,
+        /// The projected pattern set: a `gcls patterns` output directory or its patterns.json.
+        #[arg(long)]
+        patterns: PathBuf,
+        /// Camera bit depth (8, 10, 12 or 16). Default: 8 for 8-bit files, 16 for 16-bit ones.
+        #[arg(long)]
+        bit_depth: Option<u32>,
+        /// Replace an existing stack.json.
+        #[arg(long)]
+        force: bool,
+    },
     /// Decode a camera stack (directory with stack.json) into projector-coordinate maps.
     Decode {
         /// The stack directory or its stack.json.
@@ -360,6 +375,34 @@ fn run(cli: Cli) -> Result<()> {
                 set.projector.width,
                 set.projector.height,
                 out.display()
+            );
+            Ok(())
+        }
+        Command::Stack {
+            dir,
+            patterns,
+            bit_depth,
+            force,
+        } => {
+            let set = gcls::pattern::PatternManifest::load(&patterns)?.pattern;
+            let path = dir.join(gcls::stack::MANIFEST_NAME);
+            if path.exists() && !force {
+                return Err(gcls::Error::param(
+                    "--force",
+                    format!("{} exists; pass --force to replace it", path.display()),
+                ));
+            }
+            let manifest = gcls::stack::Manifest::for_directory(&dir, &set, bit_depth)?;
+            gcls::io::write_json(&path, &manifest)?;
+            println!(
+                "wrote {}: {} frames of {}x{} px, {}-bit ({} first, {} last)",
+                path.display(),
+                manifest.frames.len(),
+                manifest.camera.width,
+                manifest.camera.height,
+                manifest.camera.bit_depth,
+                manifest.frames[0].file,
+                manifest.frames[manifest.frames.len() - 1].file
             );
             Ok(())
         }

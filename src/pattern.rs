@@ -392,6 +392,26 @@ pub struct PatternManifest {
     pub frames: Vec<crate::stack::FrameEntry>,
 }
 
+impl PatternManifest {
+    /// Reads `patterns.json` (or the `gcls patterns` directory holding it) and checks its
+    /// pattern set.
+    pub fn load(path: &std::path::Path) -> Result<PatternManifest> {
+        let file = if path.is_dir() {
+            path.join("patterns.json")
+        } else {
+            path.to_path_buf()
+        };
+        let text = std::fs::read_to_string(&file).map_err(|e| crate::Error::io(&file, e))?;
+        let manifest: PatternManifest =
+            serde_json::from_str(&text).map_err(|e| crate::Error::Manifest {
+                path: file.clone(),
+                message: e.to_string(),
+            })?;
+        manifest.pattern.validate()?;
+        Ok(manifest)
+    }
+}
+
 /// Renders every frame of `set` (on `gpu` when given, else on the CPU twin) and writes them as
 /// 8-bit PNGs plus `patterns.json` into `out`, atomically. Returns the number of frames.
 pub fn write_projector_frames(

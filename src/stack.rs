@@ -104,6 +104,112 @@ impl Manifest {
         }
     }
 
+    /// The manifest of a directory of captured frames, for `gcls stack`: the image files in
+    /// `dir` (PNG, TIFF, BMP, JPEG), in natural name order (digit runs compare as numbers, so
+    /// `img2` comes before `img10`), are the frames of `pattern` in its projection order
+    /// ([`PatternSet::frames`], the order `gcls patterns` writes). The camera size comes from
+    /// the files, which must all have it; the bit depth is `bit_depth`, or else 8 for 8-bit
+    /// files and 16 for 16-bit ones.
+    pub fn for_directory(
+        dir: &Path,
+        pattern: &PatternSet,
+        bit_depth: Option<u32>,
+    ) -> Result<Manifest> {
+        pattern.validate()?;
+        let manifest_path = dir.join(MANIFEST_NAME);
+        let stack_err = |message: String| Error::Stack {
+            path: manifest_path.clone(),
+            message,
+        };
+        let mut files: Vec<String> = std::fs::read_dir(dir)
+            .map_err(|e| Error::io(dir, e))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+            .filter_map(|e| e.file_name().into_string().ok())
+            .filter(|name| !name.starts_with('.') && is_image_name(name))
+            .collect();
+        files.sort_by(|a, b| natural_cmp(a, b));
+        let roles = pattern.frames();
+        if files.len() != roles.len() {
+            return Err(stack_err(format!(
+                "{} image files in {}, but the pattern set has {} frames ({}, …): one file per \
+                 frame, named in projection order",
+                files.len(),
+                dir.display(),
+                roles.len(),
+                roles
+                    .iter()
+                    .take(3)
+                    .map(|r| r.file_stem())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+        // Size and sample width from every file's header.
+        let headers: Vec<(u32, u32, bool)> = files
+            .par_iter()
+            .map(|name| {
+                let path = dir.join(name);
+                let img_err = |message: String| Error::Image {
+                    path: path.clone(),
+                    message,
+                };
+                let decoder = image::ImageReader::open(&path)
+                    .map_err(|e| Error::io(&path, e))?
+                    .with_guessed_format()
+                    .map_err(|e| Error::io(&path, e))?
+                    .into_decoder()
+                    .map_err(|e| img_err(e.to_string()))?;
+                use image::ImageDecoder;
+                let (w, h) = decoder.dimensions();
+                let wide =
+                    decoder.color_type().bytes_per_pixel() > decoder.color_type().channel_count();
+                Ok((w, h, wide))
+            })
+            .collect::<Result<_>>()?;
+        let (width, height, wide) = headers[0];
+        for (name, &(w, h, other_wide)) in files.iter().zip(&headers) {
+            if (w, h) != (width, height) {
+                return Err(Error::SizeMismatch {
+                    path: dir.join(name),
+                    width,
+                    height,
+                    got_width: w,
+                    got_height: h,
+                });
+            }
+            if other_wide != wide {
+                return Err(Error::BitDepth {
+                    path: dir.join(name),
+                    expected: format!(
+                        "{} samples, as {}",
+                        if wide { "16-bit" } else { "8-bit" },
+                        files[0]
+                    ),
+                    got: format!("{} samples", if other_wide { "16-bit" } else { "8-bit" }),
+                });
+            }
+        }
+        let camera = CameraInfo {
+            width,
+            height,
+            bit_depth: bit_depth.unwrap_or(if wide { 16 } else { 8 }),
+        };
+        let manifest = Manifest {
+            format: FORMAT.into(),
+            version: 1,
+            camera,
+            pattern: pattern.clone(),
+            frames: files
+                .into_iter()
+                .zip(roles)
+                .map(|(file, role)| FrameEntry { file, role })
+                .collect(),
+        };
+        manifest.validate(&manifest_path)?;
+        Ok(manifest)
+    }
+
     /// Reads and validates the manifest at `path` (a stack directory or its `stack.json`).
     pub fn load(path: &Path) -> Result<(Manifest, PathBuf)> {
         let file = if path.is_dir() {
@@ -344,6 +450,52 @@ fn luma8(r: u8, g: u8, b: u8) -> u8 {
 
 fn luma16(r: u16, g: u16, b: u16) -> u16 {
     ((13933 * r as u64 + 46871 * g as u64 + 4732 * b as u64 + 32768) >> 16) as u16
+}
+
+/// Whether `name` has an extension of an image format gcls reads.
+fn is_image_name(name: &str) -> bool {
+    let ext = name.rsplit_once('.').map(|(_, e)| e.to_ascii_lowercase());
+    matches!(
+        ext.as_deref(),
+        Some("png" | "tif" | "tiff" | "bmp" | "jpg" | "jpeg")
+    )
+}
+
+/// Natural order of file names: runs of digits compare by value, everything else by
+/// character (`frame2.png` < `frame10.png`).
+fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    let (mut a, mut b) = (a.as_bytes(), b.as_bytes());
+    loop {
+        match (a.first(), b.first()) {
+            (None, None) => return std::cmp::Ordering::Equal,
+            (None, Some(_)) => return std::cmp::Ordering::Less,
+            (Some(_), None) => return std::cmp::Ordering::Greater,
+            (Some(x), Some(y)) if x.is_ascii_digit() && y.is_ascii_digit() => {
+                let da = a.iter().take_while(|c| c.is_ascii_digit()).count();
+                let db = b.iter().take_while(|c| c.is_ascii_digit()).count();
+                let (na, nb) = (&a[..da], &b[..db]);
+                // Compare by value: strip leading zeros, then by length, then digit by digit.
+                let strip = |n: &[u8]| {
+                    let z = n.iter().take_while(|&&c| c == b'0').count();
+                    n[z..].to_vec()
+                };
+                let (va, vb) = (strip(na), strip(nb));
+                let ord = va.len().cmp(&vb.len()).then(va.cmp(&vb)).then(da.cmp(&db));
+                if ord != std::cmp::Ordering::Equal {
+                    return ord;
+                }
+                a = &a[da..];
+                b = &b[db..];
+            }
+            (Some(x), Some(y)) => {
+                if x != y {
+                    return x.cmp(y);
+                }
+                a = &a[1..];
+                b = &b[1..];
+            }
+        }
+    }
 }
 
 /// Reads one frame and converts it to the manifest's bit depth (gray or RGB in).

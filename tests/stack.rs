@@ -486,3 +486,92 @@ fn missing_adapter_fails_loudly_when_required() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("running the CPU path"));
     assert!(String::from_utf8_lossy(&r.stdout).contains("cpu"));
 }
+
+/// `gcls stack` on a directory of captured frames named `capture_1.png` … `capture_26.png`
+/// (natural order, not lexicographic: 10 after 9), against the `gcls patterns` output that was
+/// projected: the manifest it writes decodes exactly as the one the frames were made with.
+/// Then the errors: an existing stack.json without `--force`, a file too many, a frame of
+/// another size.
+#[test]
+fn cli_stack_writes_the_manifest_of_captured_frames() {
+    let set = small_set();
+    let patterns = common::tempdir();
+    let pdir = patterns.path().join("patterns");
+    gcls::pattern::write_projector_frames(&set, &pdir, None).unwrap();
+    let d = common::tempdir();
+    let cam = CameraInfo {
+        width: 64,
+        height: 48,
+        bit_depth: 8,
+    };
+    let roles = set.frames();
+    write_third_party(
+        d.path(),
+        &set,
+        &roles,
+        cam,
+        |i| format!("capture_{}.png", i + 1),
+        (220, 30),
+        false,
+    );
+    let reference = Stack::read(d.path()).unwrap();
+    std::fs::remove_file(d.path().join(MANIFEST_NAME)).unwrap();
+    let stack_cli = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+            .arg("stack")
+            .arg(d.path())
+            .arg("--patterns")
+            .arg(&pdir)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let r = stack_cli(&[]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let written = Stack::read(d.path()).unwrap();
+    assert_eq!(written.manifest, reference.manifest);
+    let config = gcls::decode::DecodeConfig::default();
+    let a = gcls::decode::decode(&reference, &config, None, &mut Default::default()).unwrap();
+    let b = gcls::decode::decode(&written, &config, None, &mut Default::default()).unwrap();
+    assert_eq!(a.mask, b.mask);
+    assert_eq!(a.axes[0].stripe, b.axes[0].stripe);
+    assert!(a.mask.iter().filter(|&&m| m == 0).count() > a.mask.len() / 2);
+
+    // An existing manifest is kept without --force.
+    let before = std::fs::read_to_string(d.path().join(MANIFEST_NAME)).unwrap();
+    let r = stack_cli(&[]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--force"));
+    assert_eq!(
+        std::fs::read_to_string(d.path().join(MANIFEST_NAME)).unwrap(),
+        before
+    );
+    // A file too many: both counts in the message.
+    image::GrayImage::new(64, 48)
+        .save(d.path().join("capture_99.png"))
+        .unwrap();
+    let r = stack_cli(&["--force"]);
+    assert!(!r.status.success());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        stderr.contains(&format!("{} image files", roles.len() + 1))
+            && stderr.contains(&format!("{} frames", roles.len())),
+        "{stderr}"
+    );
+    // A frame of another size is named.
+    std::fs::remove_file(d.path().join("capture_99.png")).unwrap();
+    image::GrayImage::new(32, 48)
+        .save(d.path().join("capture_7.png"))
+        .unwrap();
+    let r = stack_cli(&["--force"]);
+    assert!(!r.status.success());
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("capture_7.png"),
+        "{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(d.path().join(MANIFEST_NAME)).unwrap(),
+        before
+    );
+}
