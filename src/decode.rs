@@ -208,13 +208,13 @@ impl DecodeOutput {
                 .iter()
                 .map(|c| AxisMaps {
                     axis: c.axis,
-                    coord_px: vec![0.0; n],
-                    sigma_px: vec![0.0; n],
-                    stripe: vec![0; n],
+                    coord_px: crate::mem::zeroed(n),
+                    sigma_px: crate::mem::zeroed(n),
+                    stripe: crate::mem::zeroed(n),
                 })
                 .collect(),
-            mask: vec![0; n],
-            modulation_lsb: vec![0.0; n],
+            mask: crate::mem::zeroed(n),
+            modulation_lsb: crate::mem::zeroed(n),
         }
     }
 

@@ -22,6 +22,7 @@ pub mod gpu;
 pub mod interrupt;
 pub mod io;
 pub mod measure;
+pub mod mem;
 pub mod mesh;
 pub mod pattern;
 pub mod plot;
