@@ -60,6 +60,7 @@
 use std::path::Path;
 use std::time::Instant;
 
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::error::Result;
@@ -225,11 +226,22 @@ impl DecodeOutput {
 
     /// Pixel counts per mask reason, in [`MASK_REASONS`] order.
     pub fn counts(&self) -> [u64; 7] {
-        let mut c = [0u64; 7];
-        for &m in &self.mask {
-            c[(m as usize).min(6)] += 1;
-        }
-        c
+        self.mask
+            .par_chunks(1 << 16)
+            .map(|chunk| {
+                let mut c = [0u64; 7];
+                for &m in chunk {
+                    c[(m as usize).min(6)] += 1;
+                }
+                c
+            })
+            .reduce(
+                || [0u64; 7],
+                |mut a, b| {
+                    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
     }
 }
 
@@ -335,31 +347,32 @@ impl Summary {
     ) -> Self {
         let counts = out.counts();
         let n = out.mask.len().max(1) as f64;
-        let axes = out
-            .axes
-            .iter()
-            .map(|m| {
-                let valid: Vec<usize> = (0..out.mask.len()).filter(|&i| out.mask[i] == 0).collect();
-                let mut sig: Vec<f32> = valid.iter().map(|&i| m.sigma_px[i]).collect();
-                // The median without a full sort (the same element a sort would put there).
-                let mid = sig.len() / 2;
-                if mid < sig.len() {
-                    sig.select_nth_unstable_by(mid, f32::total_cmp);
-                }
-                AxisSummary {
-                    axis: m.axis,
-                    coord_min_px: valid
-                        .iter()
-                        .map(|&i| m.coord_px[i])
-                        .fold(f32::INFINITY, f32::min),
-                    coord_max_px: valid
-                        .iter()
-                        .map(|&i| m.coord_px[i])
-                        .fold(f32::NEG_INFINITY, f32::max),
-                    sigma_median_px: sig.get(mid).copied().unwrap_or(f32::NAN),
-                }
-            })
-            .collect();
+        let axes =
+            out.axes
+                .iter()
+                .map(|m| {
+                    let (coord_min_px, coord_max_px) =
+                        m.coord_px
+                            .par_chunks(1 << 16)
+                            .zip(out.mask.par_chunks(1 << 16))
+                            .map(|(c, k)| {
+                                c.iter().zip(k).filter(|p| *p.1 == 0).fold(
+                                    (f32::INFINITY, f32::NEG_INFINITY),
+                                    |(lo, hi), (&v, _)| (lo.min(v), hi.max(v)),
+                                )
+                            })
+                            .reduce(
+                                || (f32::INFINITY, f32::NEG_INFINITY),
+                                |a, b| (a.0.min(b.0), a.1.max(b.1)),
+                            );
+                    AxisSummary {
+                        axis: m.axis,
+                        coord_min_px,
+                        coord_max_px,
+                        sigma_median_px: median_where(&m.sigma_px, |i| out.mask[i] == 0),
+                    }
+                })
+                .collect();
         Summary {
             stack: stack.into(),
             device: device.into(),
@@ -377,6 +390,64 @@ impl Summary {
             total_s,
         }
     }
+}
+
+/// The median of the `values[i]` with `keep(i)`: the element a sort by `f32::total_cmp` would
+/// put at rank n/2 (NaN when none is kept). Exact and parallel, without copying or sorting:
+/// the values' order keys (32 bits) are found 16 bits at a time, by a histogram of the top
+/// halves and then one of the bottom halves within the top half that holds rank n/2.
+pub fn median_where(values: &[f32], keep: impl Fn(usize) -> bool + Sync) -> f32 {
+    // total_cmp's order as an unsigned key, and back.
+    let key = |x: f32| {
+        let b = x.to_bits();
+        b ^ if b >> 31 == 1 { u32::MAX } else { 1 << 31 }
+    };
+    let unkey = |k: u32| f32::from_bits(k ^ if k >> 31 == 1 { 1 << 31 } else { u32::MAX });
+    // Histogram of (key >> shift) & 0xffff over the kept values whose key >> 16 is `top` (any
+    // when `top` is None). Chunks of at least 1 M values: each starts a 256 KiB histogram.
+    let histogram = |shift: u32, top: Option<u32>| {
+        (0..values.len())
+            .into_par_iter()
+            .with_min_len(1 << 20)
+            .fold(
+                || vec![0u32; 1 << 16],
+                |mut h, i| {
+                    if keep(i) {
+                        let k = key(values[i]);
+                        if top.is_none_or(|t| k >> 16 == t) {
+                            h[((k >> shift) & 0xffff) as usize] += 1;
+                        }
+                    }
+                    h
+                },
+            )
+            .reduce(
+                || vec![0u32; 1 << 16],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
+    };
+    // The bin holding rank `rank` and the count below it.
+    let find = |h: &[u32], rank: u64| {
+        let mut below = 0u64;
+        let mut bin = 0usize;
+        while below + h[bin] as u64 <= rank {
+            below += h[bin] as u64;
+            bin += 1;
+        }
+        (bin as u32, below)
+    };
+    let high = histogram(16, None);
+    let n: u64 = high.iter().map(|&c| c as u64).sum();
+    if n == 0 {
+        return f32::NAN;
+    }
+    let (top, below) = find(&high, n / 2);
+    let low = histogram(0, Some(top));
+    let (bottom, _) = find(&low, n / 2 - below);
+    unkey((top << 16) | bottom)
 }
 
 /// Writes the maps of `out` into the output directory `dir` (already being assembled):

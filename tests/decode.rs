@@ -519,3 +519,28 @@ fn cli_gray_edge_blur_flag_reaches_the_kernel() {
         }
     }
 }
+
+#[test]
+fn summary_median_is_the_sorted_median() {
+    // `median_where` (parallel histogram + select) against a full sort, on values with
+    // duplicates, negatives, zeros of both signs and a clustered bulk, under a keep mask.
+    let mut rng = common::Lcg(9);
+    for n in [0usize, 1, 2, 3, 10, 1000, 200_001] {
+        let v: Vec<f32> = (0..n)
+            .map(|_| match rng.pick(&[0, 1, 2, 3]) {
+                0 => 0.01 + 1e-6 * (rng.next() * 1000.0).floor() as f32,
+                1 => -(rng.next() as f32) * 5.0,
+                2 => rng.pick(&[0.0f32, -0.0, 1.0]),
+                _ => (rng.next() * 1e6) as f32,
+            })
+            .collect();
+        let keep: Vec<bool> = (0..n).map(|_| rng.next() < 0.7).collect();
+        let mut kept: Vec<f32> = v.iter().zip(&keep).filter(|p| *p.1).map(|p| *p.0).collect();
+        kept.sort_by(f32::total_cmp);
+        let got = gcls::decode::median_where(&v, |i| keep[i]);
+        match kept.get(kept.len() / 2) {
+            Some(&m) => assert_eq!(got.to_bits(), m.to_bits(), "n {n}"),
+            None => assert!(got.is_nan(), "n {n}"),
+        }
+    }
+}
