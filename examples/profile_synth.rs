@@ -148,7 +148,7 @@ fn main() {
             t.elapsed().as_secs_f64() / 5.0
         };
         let g_shade = time(&|enc| {
-            gcls::gpu::shade::shade(&ctx, sp, &geo.samples_tex, &pat, irr.buffer(), enc).unwrap()
+            gcls::gpu::shade::shade(&ctx, sp, &geo.samples.view, &pat, irr.buffer(), enc).unwrap()
         });
         let g_sensor = time(&|enc| {
             gcls::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()
@@ -157,7 +157,7 @@ fn main() {
             time(&|enc| {
                 let input = Input::Shaded(ShadeIn {
                     params: sp,
-                    samples: &geo.samples_tex,
+                    samples: &geo.samples.view,
                     pattern: &pat,
                 });
                 gcls::gpu::sensor::sensor(&ctx, sens, input, &out, enc).unwrap()

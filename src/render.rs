@@ -416,7 +416,7 @@ pub fn render_with_bvh(
                             crate::gpu::shade::shade(
                                 ctx,
                                 sp,
-                                &geo.samples_tex,
+                                &geo.samples.view,
                                 pattern,
                                 irr.buffer(),
                                 &mut enc,
@@ -425,7 +425,7 @@ pub fn render_with_bvh(
                         }
                         None => crate::gpu::sensor::Input::Shaded(crate::gpu::sensor::ShadeIn {
                             params: sp,
-                            samples: &geo.samples_tex,
+                            samples: &geo.samples.view,
                             pattern,
                         }),
                     };

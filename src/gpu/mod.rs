@@ -357,6 +357,48 @@ impl GpuContext {
         self.texture_pool.lock().unwrap().clear();
     }
 
+    /// A `format` texture of `width × height` texels (`texel_bytes` each) holding `bytes`,
+    /// for kernels to fetch from.
+    pub fn texture_with_data(
+        &self,
+        label: &str,
+        format: wgpu::TextureFormat,
+        (width, height, texel_bytes): (u32, u32, u32),
+        bytes: &[u8],
+    ) -> wgpu::TextureView {
+        let size = wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        };
+        let texture = self.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size,
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        self.queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture: &texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            bytes,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(width * texel_bytes),
+                rows_per_image: Some(height),
+            },
+            size,
+        );
+        texture.create_view(&Default::default())
+    }
+
     /// A uniform buffer holding `data`.
     pub fn uniform<T: bytemuck::Pod>(&self, label: &str, data: &T) -> wgpu::Buffer {
         let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -488,6 +530,90 @@ impl GpuContext {
 
 /// Workgroup counts `(x, y)` covering `invocations` with `workgroup_size`-wide groups while
 /// keeping `x` within the 65,535 limit. Shaders rebuild the linear index as
+/// Texels per row of gcls's linearly indexed textures: value i at texel
+/// `(i % TEX_WIDTH, i / TEX_WIDTH)`. A power of two, so the kernels split i with shifts.
+pub const TEX_WIDTH: u32 = 4096;
+
+/// A storage buffer padded to whole rows of [`TEX_WIDTH`] texels and the texture it is copied
+/// into, both pooled under `label`: one kernel writes the buffer, later kernels fetch from the
+/// texture (lavapipe gathers texels in vector loads, where storage loads at per-lane indices
+/// go lane by lane).
+pub struct RowTexture {
+    /// The buffer a kernel writes (`rows × TEX_WIDTH` texels).
+    pub buffer: wgpu::Buffer,
+    texture: wgpu::Texture,
+    texel_bytes: u32,
+    /// The texture's view, for the kernels that read it.
+    pub view: wgpu::TextureView,
+}
+
+impl RowTexture {
+    /// Room for `texels` texels of `format` (`texel_bytes` each); an error when they need more
+    /// rows than the adapter's largest 2-D texture.
+    pub fn new(
+        ctx: &GpuContext,
+        label: &str,
+        format: wgpu::TextureFormat,
+        texel_bytes: u32,
+        texels: u64,
+    ) -> Result<RowTexture> {
+        let rows = texels.div_ceil(TEX_WIDTH as u64).max(1);
+        let max_dim = ctx.limits.max_texture_dimension_2d;
+        if rows > max_dim as u64 {
+            return Err(Error::param(
+                "camera",
+                format!(
+                    "{texels} values in one band need {rows} texture rows, more than this adapter's {max_dim}"
+                ),
+            ));
+        }
+        let buffer = ctx.pooled_storage(label, rows * (TEX_WIDTH * texel_bytes) as u64);
+        let texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
+            label: Some(&format!("{label}_tex")),
+            size: wgpu::Extent3d {
+                width: TEX_WIDTH,
+                height: rows as u32,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&Default::default());
+        Ok(RowTexture {
+            buffer,
+            texture,
+            texel_bytes,
+            view,
+        })
+    }
+
+    /// Encodes the copy of the buffer into the texture.
+    pub fn copy(&self, encoder: &mut wgpu::CommandEncoder) {
+        let size = self.texture.size();
+        encoder.copy_buffer_to_texture(
+            wgpu::TexelCopyBufferInfo {
+                buffer: &self.buffer,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(TEX_WIDTH * self.texel_bytes),
+                    rows_per_image: Some(size.height),
+                },
+            },
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            size,
+        );
+    }
+}
+
 /// `gid.x + gid.y * x * workgroup_size`.
 pub fn dispatch_grid(invocations: u32, workgroup_size: u32) -> (u32, u32) {
     let groups = invocations.div_ceil(workgroup_size).max(1);

@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::bvh::{Bvh, BvhNode, BvhTriangle};
 use crate::error::{Error, Result};
-use crate::gpu::{dispatch_grid, GpuContext};
+use crate::gpu::{dispatch_grid, GpuContext, RowTexture};
 use crate::rig::{Pinhole, Rig};
 use crate::shaders;
 
@@ -126,7 +126,7 @@ impl RaycastParams {
 
 /// Texels a row of the BVH textures; must match `TEX_SHIFT` / `TEX_MASK` in
 /// shaders/raycast.wgsl. Within WebGPU's default `max_texture_dimension_2d` (8192).
-pub const TEX_WIDTH: u32 = 4096;
+pub use crate::gpu::TEX_WIDTH;
 
 /// A mesh's BVH and per-triangle albedo on the device. Nodes and triangles are split by
 /// 16-byte field over rgba32uint textures of [`TEX_WIDTH`] texels a row (entry i at texel
@@ -158,37 +158,12 @@ fn texel_texture(ctx: &GpuContext, label: &str, texels: &[[u32; 4]]) -> Result<w
     let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize);
     data.extend_from_slice(texels);
     data.resize((rows * TEX_WIDTH) as usize, [0; 4]);
-    let size = wgpu::Extent3d {
-        width: TEX_WIDTH,
-        height: rows,
-        depth_or_array_layers: 1,
-    };
-    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
-        label: Some(&format!("gcls.raycast.{label}")),
-        size,
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format: wgpu::TextureFormat::Rgba32Uint,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    });
-    ctx.queue.write_texture(
-        wgpu::TexelCopyTextureInfo {
-            texture: &texture,
-            mip_level: 0,
-            origin: wgpu::Origin3d::ZERO,
-            aspect: wgpu::TextureAspect::All,
-        },
+    Ok(ctx.texture_with_data(
+        &format!("gcls.raycast.{label}"),
+        wgpu::TextureFormat::Rgba32Uint,
+        (TEX_WIDTH, rows, 16),
         bytemuck::cast_slice(&data),
-        wgpu::TexelCopyBufferLayout {
-            offset: 0,
-            bytes_per_row: Some(TEX_WIDTH * 16),
-            rows_per_image: Some(rows),
-        },
-        size,
-    );
-    Ok(texture.create_view(&Default::default()))
+    ))
 }
 
 impl GpuMesh {
@@ -250,12 +225,10 @@ impl GpuMesh {
 
 /// Device buffers of one cast band: `ss²` sample vectors and 3 truth vectors per pixel.
 pub struct BandGeometry {
-    /// `(u px, v px, direct, ambient)` per sample, padded to whole rows of [`TEX_WIDTH`].
-    pub samples: wgpu::Buffer,
-    /// The samples copied into an Rgba32Float texture of [`TEX_WIDTH`] texels a row (sample j
-    /// at texel `(j % TEX_WIDTH, j / TEX_WIDTH)`), as the shading kernels read them: lavapipe
-    /// fetches texels with vector gathers, where storage-buffer loads go lane by lane.
-    pub samples_tex: wgpu::TextureView,
+    /// `(u px, v px, direct, ambient)` per sample: written into the buffer, copied into an
+    /// Rgba32Float texture (sample j at texel `(j % TEX_WIDTH, j / TEX_WIDTH)`), which the
+    /// shading kernels read.
+    pub samples: RowTexture,
     /// Truth vectors, 3 per pixel.
     pub truth: wgpu::Buffer,
     /// Pixels in the band.
@@ -276,18 +249,13 @@ pub fn raycast_band(
     )?;
     let pixels = params.width as u64 * params.rows as u64;
     let ss2 = (params.ss * params.ss) as u64;
-    let sample_rows = (pixels * ss2).div_ceil(TEX_WIDTH as u64).max(1);
-    if sample_rows > ctx.limits.max_texture_dimension_2d as u64 {
-        return Err(Error::param(
-            "camera",
-            format!(
-                "{} samples in one band need {sample_rows} texture rows, more than this adapter's {}",
-                pixels * ss2,
-                ctx.limits.max_texture_dimension_2d
-            ),
-        ));
-    }
-    let samples = ctx.pooled_storage("gcls.raycast.samples", sample_rows * TEX_WIDTH as u64 * 16);
+    let samples = RowTexture::new(
+        ctx,
+        "gcls.raycast.samples",
+        wgpu::TextureFormat::Rgba32Float,
+        16,
+        pixels * ss2,
+    )?;
     let truth = ctx.pooled_storage("gcls.raycast.truth", pixels * 48);
     let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
@@ -316,7 +284,7 @@ pub fn raycast_band(
             view(4, &mesh.tri_e1),
             view(5, &mesh.tri_e2),
             buffer(6, &mesh.albedo),
-            buffer(7, &samples),
+            buffer(7, &samples.buffer),
             buffer(8, &truth),
             buffer(9, &mesh.textures),
         ],
@@ -326,40 +294,8 @@ pub fn raycast_band(
     pass.set_bind_group(0, &bind, &[]);
     pass.dispatch_workgroups(gx, gy, 1);
     drop(pass);
-    let size = wgpu::Extent3d {
-        width: TEX_WIDTH,
-        height: sample_rows as u32,
-        depth_or_array_layers: 1,
-    };
-    let samples_texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
-        label: Some("gcls.raycast.samples_tex"),
-        size,
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format: wgpu::TextureFormat::Rgba32Float,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    });
-    encoder.copy_buffer_to_texture(
-        wgpu::TexelCopyBufferInfo {
-            buffer: &samples,
-            layout: wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some(TEX_WIDTH * 16),
-                rows_per_image: Some(sample_rows as u32),
-            },
-        },
-        wgpu::TexelCopyTextureInfo {
-            texture: &samples_texture,
-            mip_level: 0,
-            origin: wgpu::Origin3d::ZERO,
-            aspect: wgpu::TextureAspect::All,
-        },
-        size,
-    );
+    samples.copy(encoder);
     Ok(BandGeometry {
-        samples_tex: samples_texture.create_view(&Default::default()),
         samples,
         truth,
         pixels,

@@ -4,10 +4,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::{Error, Result};
-use crate::gpu::raycast::TEX_WIDTH;
+use crate::error::Result;
 use crate::gpu::shade::{unused_texture, PatternTexture, ShadeParams};
-use crate::gpu::{dispatch_grid, GpuContext};
+use crate::gpu::{dispatch_grid, GpuContext, RowTexture};
 use crate::shaders;
 
 /// Largest camera blur radius the shader's tap table holds (px).
@@ -85,89 +84,23 @@ pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
     (radius, w)
 }
 
-/// The shade kernel's output under camera blur, the sensor kernel's input: a storage buffer
-/// of electrons per pixel, which the sensor pass copies into an R32Float texture of
-/// [`TEX_WIDTH`] texels a row (pixel i at `(i % TEX_WIDTH, i / TEX_WIDTH)`), blurs along x into
-/// a second buffer and texture (`ROWS_PASS`), then blurs along y. Texel gathers on lavapipe,
-/// where storage loads go lane by lane.
+/// The shade kernel's output under camera blur, the sensor kernel's input: electrons per pixel
+/// in a [`RowTexture`] (R32Float), which the sensor pass copies into its texture, blurs along x
+/// into a second one (`ROWS_PASS`), then blurs along y.
 pub struct Irradiance {
     /// Written by [`crate::gpu::shade::shade`].
-    shaded: Plane,
+    shaded: RowTexture,
     /// The `ROWS_PASS` output.
-    rows: Plane,
-}
-
-/// A storage buffer padded to whole texture rows and the texture it is copied into.
-struct Plane {
-    buffer: wgpu::Buffer,
-    texture: wgpu::Texture,
-    view: wgpu::TextureView,
-}
-
-impl Plane {
-    fn new(ctx: &GpuContext, label: &str, rows: u64) -> Plane {
-        let buffer = ctx.pooled_storage(label, rows * TEX_WIDTH as u64 * 4);
-        let texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
-            label: Some(&format!("{label}_tex")),
-            size: wgpu::Extent3d {
-                width: TEX_WIDTH,
-                height: rows as u32,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::R32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        let view = texture.create_view(&Default::default());
-        Plane {
-            buffer,
-            texture,
-            view,
-        }
-    }
-
-    /// Encodes the copy of the buffer into the texture.
-    fn copy(&self, encoder: &mut wgpu::CommandEncoder) {
-        let size = self.texture.size();
-        encoder.copy_buffer_to_texture(
-            wgpu::TexelCopyBufferInfo {
-                buffer: &self.buffer,
-                layout: wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(TEX_WIDTH * 4),
-                    rows_per_image: Some(size.height),
-                },
-            },
-            wgpu::TexelCopyTextureInfo {
-                texture: &self.texture,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
-            size,
-        );
-    }
+    rows: RowTexture,
 }
 
 impl Irradiance {
     /// Pooled buffers and textures for `pixels` values.
     pub fn new(ctx: &GpuContext, pixels: u64) -> Result<Irradiance> {
-        let rows = pixels.div_ceil(TEX_WIDTH as u64).max(1);
-        if rows > ctx.limits.max_texture_dimension_2d as u64 {
-            return Err(Error::param(
-                "camera",
-                format!(
-                    "{pixels} px in one band need {rows} texture rows, more than this adapter's {}",
-                    ctx.limits.max_texture_dimension_2d
-                ),
-            ));
-        }
+        let plane = |label| RowTexture::new(ctx, label, wgpu::TextureFormat::R32Float, 4, pixels);
         Ok(Irradiance {
-            shaded: Plane::new(ctx, "gcls.shade.irradiance", rows),
-            rows: Plane::new(ctx, "gcls.sensor.blur_rows", rows),
+            shaded: plane("gcls.shade.irradiance")?,
+            rows: plane("gcls.sensor.blur_rows")?,
         })
     }
 
@@ -182,7 +115,7 @@ impl Irradiance {
 pub struct ShadeIn<'a> {
     /// As for [`crate::gpu::shade::shade`].
     pub params: ShadeParams,
-    /// The band's samples (`params.samples` per pixel): the geometry pass's `samples_tex`.
+    /// The band's samples (`params.samples` per pixel): the geometry pass's `samples.view`.
     pub samples: &'a wgpu::TextureView,
     /// The frame's pattern profiles.
     pub pattern: &'a PatternTexture,

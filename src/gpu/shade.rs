@@ -70,8 +70,7 @@ impl PatternTexture {
         data[..cols].copy_from_slice(&profiles[..cols]);
         data[width as usize..width as usize + rows].copy_from_slice(&profiles[cols..]);
         Ok(PatternTexture {
-            view: texture_2d(
-                ctx,
+            view: ctx.texture_with_data(
                 label,
                 wgpu::TextureFormat::Rg32Float,
                 (width, 2, 8),
@@ -79,47 +78,6 @@ impl PatternTexture {
             ),
         })
     }
-}
-
-/// A `format` texture of `width` × `height` texels holding `bytes` (`texel_bytes` each).
-fn texture_2d(
-    ctx: &GpuContext,
-    label: &str,
-    format: wgpu::TextureFormat,
-    (width, height, texel_bytes): (u32, u32, u32),
-    bytes: &[u8],
-) -> wgpu::TextureView {
-    let size = wgpu::Extent3d {
-        width,
-        height,
-        depth_or_array_layers: 1,
-    };
-    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
-        label: Some(label),
-        size,
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    });
-    ctx.queue.write_texture(
-        wgpu::TexelCopyTextureInfo {
-            texture: &texture,
-            mip_level: 0,
-            origin: wgpu::Origin3d::ZERO,
-            aspect: wgpu::TextureAspect::All,
-        },
-        bytes,
-        wgpu::TexelCopyBufferLayout {
-            offset: 0,
-            bytes_per_row: Some(width * texel_bytes),
-            rows_per_image: Some(height),
-        },
-        size,
-    );
-    texture.create_view(&Default::default())
 }
 
 /// A pooled 1×1 texture of `format`, bound where a kernel variant reads nothing from it.
@@ -143,7 +101,7 @@ pub fn unused_texture(ctx: &GpuContext, format: wgpu::TextureFormat) -> wgpu::Te
 }
 
 /// Encodes the shading of one frame: `samples` (ss² per pixel, the geometry pass's
-/// `samples_tex`) and the blurred frame's `pattern` into `irradiance` (electrons per pixel).
+/// `samples.view`) and the blurred frame's `pattern` into `irradiance` (electrons per pixel).
 pub fn shade(
     ctx: &GpuContext,
     mut params: ShadeParams,
