@@ -1,7 +1,8 @@
 //! Times the per-frame synthesis kernels one by one, GPU against the CPU twins:
 //! `cargo run --release --example profile_synth -- assets/scenes/gauge.toml`, or
 //! `-- bench 2048x1500` for the `gcls bench synth` scene (small mesh) at that camera size.
-//! Set `GCLS_PROFILE_CPU_ONLY=1` to skip the GPU.
+//! Set `GCLS_PROFILE_CPU_ONLY=1` to skip the GPU, `GCLS_PROFILE_REPS=N` for N GPU repetitions
+//! (default 2; more to attach a profiler).
 
 use std::time::Instant;
 
@@ -128,7 +129,11 @@ fn main() {
         scene.rig.projector.height,
     )
     .unwrap();
-    for rep in 0..2 {
+    let reps: usize = std::env::var("GCLS_PROFILE_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
+    for rep in 0..reps {
         let t = Instant::now();
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         let geo = raycast_band(&ctx, &mesh, cast, &mut enc).unwrap();

@@ -107,6 +107,14 @@ fn count(n: Node) -> u32 {
     return bitcast<u32>(n.hi.w);
 }
 
+// A stack entry: left_first in the low 29 bits, count (at most bvh::MAX_LEAF_TRIANGLES) above.
+const LINK_COUNT_SHIFT: u32 = 29u;
+const LINK_INDEX_MASK: u32 = 0x1fffffffu;
+
+fn pack_link(n: Node) -> u32 {
+    return left_first(n) | (count(n) << LINK_COUNT_SHIFT);
+}
+
 fn tri(i: u32) -> Tri {
     let c = texel(i);
     return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, c, 0)),
@@ -199,53 +207,62 @@ fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> f32 {
 
 // Closest hit (any_hit = false) or first hit (any_hit = true) in (t_min, t_max). The visit
 // order of `Bvh::intersect` / `Bvh::occluded` (near child first, ties to the left, the far
-// one pushed and visited, without a new box test, when popped), arranged as while-while (Aila & Laine 2009): the inner loop descends interior
-// nodes until every lane holds a leaf (or is done), so leaves are tested by all lanes together;
-// a child's node is loaded once, when its box is tested.
+// one pushed and visited, without a new box test, when popped), arranged as while-while
+// (Aila & Laine 2009): the inner loop descends interior nodes until every lane holds a leaf (or
+// is done), so leaves are tested by all lanes together. A child's node is loaded once, when its
+// box is tested; the stack keeps its (left_first, count), so a pop loads nothing. On lavapipe
+// both sides of every branch run, so a pop that reloaded the node cost two texel fetches per
+// iteration: dropping them made the geometry pass 17 % faster.
 fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
     var best = Hit(t_max, 0u, false);
     let r = make_ray(o, d);
     var sp = 0u;
-    var n = node(0u);
-    if (hit_box(n, r, t_min, best.t) < 0.0) {
+    let root = node(0u);
+    if (hit_box(root, r, t_min, best.t) < 0.0) {
         return best;
     }
+    // The current node as (left_first, count): a node's box is tested when its parent is
+    // visited, so the traversal never needs it again, and the stack holds these two words
+    // packed (`pack_link`), which makes a pop free of texel fetches.
+    var lf = left_first(root);
+    var cnt = count(root);
     loop {
         // Interior nodes: down to a leaf, or done.
         var done = false;
-        while (count(n) == 0u) {
-            let a = left_first(n);
+        while (cnt == 0u) {
+            let a = lf;
             let na = node(a);
             let nb = node(a + 1u);
             let ta = hit_box(na, r, t_min, best.t);
             let tb = hit_box(nb, r, t_min, best.t);
+            let b_near = tb < ta;
             if (ta >= 0.0 && tb >= 0.0) {
-                let b_near = tb < ta;
                 if (sp < STACK_SIZE) {
-                    stacks[stack_base + sp] = select(a + 1u, a, b_near);
+                    stacks[stack_base + sp] = select(pack_link(nb), pack_link(na), b_near);
                     sp++;
                 }
-                n = Node(select(na.lo, nb.lo, b_near), select(na.hi, nb.hi, b_near));
-            } else if (ta >= 0.0) {
-                n = na;
-            } else if (tb >= 0.0) {
-                n = nb;
+                lf = select(left_first(na), left_first(nb), b_near);
+                cnt = select(count(na), count(nb), b_near);
+            } else if (ta >= 0.0 || tb >= 0.0) {
+                lf = select(left_first(nb), left_first(na), ta >= 0.0);
+                cnt = select(count(nb), count(na), ta >= 0.0);
             } else {
                 if (sp == 0u) {
                     done = true;
                     break;
                 }
                 sp--;
-                n = node(stacks[stack_base + sp]);
+                let link = stacks[stack_base + sp];
+                lf = link & LINK_INDEX_MASK;
+                cnt = link >> LINK_COUNT_SHIFT;
             }
         }
         if (done) {
             break;
         }
         // A leaf.
-        let first = left_first(n);
-        let end = first + count(n);
-        for (var i = first; i < end; i++) {
+        let end = lf + cnt;
+        for (var i = lf; i < end; i++) {
             let t = hit_tri(tri(i), o, d, t_min, best.t);
             if (t >= 0.0) {
                 best = Hit(t, i, true);
@@ -258,7 +275,9 @@ fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> H
             break;
         }
         sp--;
-        n = node(stacks[stack_base + sp]);
+        let link = stacks[stack_base + sp];
+        lf = link & LINK_INDEX_MASK;
+        cnt = link >> LINK_COUNT_SHIFT;
     }
     return best;
 }

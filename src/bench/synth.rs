@@ -302,31 +302,103 @@ impl SynthBenchReport {
                     .and_then(|p| p.get(b))
                     .and_then(|v| v.as_f64())
             };
-            let best_total = [m.gpu.as_ref(), m.cpu.as_ref()]
-                .into_iter()
-                .flatten()
-                .map(|t| t.total_s)
-                .fold(f64::INFINITY, f64::min);
-            let best_rate = [m.gpu_mrays_per_s, m.cpu_mrays_per_s]
-                .into_iter()
-                .flatten()
-                .fold(0.0, f64::max);
+            // Each path against the peers, in this run: the aims are per path.
+            let paths = [
+                ("GPU", m.gpu.as_ref().map(|t| t.total_s), m.gpu_mrays_per_s),
+                (
+                    "CPU twins",
+                    m.cpu.as_ref().map(|t| t.total_s),
+                    m.cpu_mrays_per_s,
+                ),
+            ];
+            let ratios = |f: &dyn Fn(f64, f64) -> f64| -> String {
+                paths
+                    .iter()
+                    .filter_map(|&(name, total, rate)| {
+                        Some(format!("{name} {:.2}x", f(total?, rate?)))
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
             if let Some(pf) = peer("mitsuba", "per_frame_s") {
                 let seq = pf * self.frames as f64;
+                // Mitsuba re-traces every camera ray each frame.
+                let mitsuba_rate = m.camera_rays as f64 / pf / 1e6;
                 let _ = writeln!(
                     s,
-                    "Mitsuba 3 projector: {pf:.3} s per frame, {seq:.2} s per sequence; gcls sequence is {:.1}x faster",
-                    seq / best_total
+                    "Mitsuba 3 projector: {pf:.3} s per frame, {seq:.2} s per sequence, {mitsuba_rate:.2} M camera rays/s"
+                );
+                let _ = writeln!(
+                    s,
+                    "  sequence speed-up over Mitsuba: {}",
+                    ratios(&|t, _| seq / t)
+                );
+                let _ = writeln!(
+                    s,
+                    "  geometry ray rate / Mitsuba's: {}",
+                    ratios(&|_, r| r / mitsuba_rate)
                 );
             }
             if let Some(r) = peer("embree", "mrays_per_s") {
                 let _ = writeln!(
                     s,
-                    "Embree: {r:.2} Mrays/s; gcls geometry ray rate / Embree {:.2}x",
-                    best_rate / r
+                    "Embree: {r:.2} Mrays/s; geometry ray rate / Embree: {}",
+                    ratios(&|_, g| g / r)
                 );
             }
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_gives_each_path_its_ratios_to_the_peers() {
+        let timings = |geometry_s: f64, total_s: f64| RenderTimings {
+            geometry_s,
+            total_s,
+            ..Default::default()
+        };
+        let report = SynthBenchReport {
+            camera: [4096, 3000],
+            frames: 30,
+            adapter: "test adapter".into(),
+            cpu: "test cpu".into(),
+            cores: 2,
+            meshes: vec![MeshFigures {
+                triangles: 1390,
+                bvh_s: 0.0,
+                camera_rays: 12_000_000,
+                gpu: Some(timings(6.0, 12.0)),
+                gpu_mrays_per_s: Some(2.0),
+                cpu: Some(timings(2.0, 4.0)),
+                cpu_mrays_per_s: Some(6.0),
+                peers: Some(serde_json::json!({
+                    "mitsuba": {"per_frame_s": 1.6},
+                    "embree": {"mrays_per_s": 16.0},
+                })),
+            }],
+        };
+        let table = report.table();
+        // 30 frames × 1.6 s = 48 s; 12 M rays / 1.6 s = 7.5 M rays/s.
+        assert!(
+            table.contains("48.00 s per sequence, 7.50 M camera rays/s"),
+            "{table}"
+        );
+        assert!(
+            table.contains("sequence speed-up over Mitsuba: GPU 4.00x, CPU twins 12.00x"),
+            "{table}"
+        );
+        assert!(
+            table.contains("geometry ray rate / Mitsuba's: GPU 0.27x, CPU twins 0.80x"),
+            "{table}"
+        );
+        assert!(
+            table.contains("geometry ray rate / Embree: GPU 0.12x, CPU twins 0.38x"),
+            "{table}"
+        );
     }
 }

@@ -124,6 +124,10 @@ impl RaycastParams {
     }
 }
 
+// The traversal stack packs a node's count above its 29-bit left_first (`pack_link` in
+// shaders/raycast.wgsl); the BVH textures hold at most 8192 × 4096 entries, under 2^29.
+const _: () = assert!(crate::bvh::MAX_LEAF_TRIANGLES < 8);
+
 /// Texels a row of the BVH textures; must match `TEX_SHIFT` / `TEX_MASK` in
 /// shaders/raycast.wgsl. Within WebGPU's default `max_texture_dimension_2d` (8192).
 pub use crate::gpu::TEX_WIDTH;
