@@ -32,6 +32,8 @@ struct Params {
     shadow_eps_mm: f32,   // shadow-ray origin offset along the normal (mm)
     tex_base: u32,        // first texel entry of `texdata` (2 · triangles)
     _pad1: u32,
+    // The root node (`node(0)`), read once per ray from here instead of fetched per lane.
+    root: Node,
 };
 
 // The BVH lives in rgba32uint textures of TEX_WIDTH texels a row, entry i at texel
@@ -217,7 +219,7 @@ fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> H
     var best = Hit(t_max, 0u, false);
     let r = make_ray(o, d);
     var sp = 0u;
-    let root = node(0u);
+    let root = params.root;
     if (hit_box(root, r, t_min, best.t) < 0.0) {
         return best;
     }

@@ -100,6 +100,11 @@ fn shared_structs_match_rust_layout() {
         struct_size(&m, "ShadeParams") as usize,
         std::mem::size_of::<gcls::gpu::shade::ShadeParams>()
     );
+    let (m, _) = module(&gcls::shaders::RAYCAST);
+    assert_eq!(
+        struct_size(&m, "Params") as usize,
+        std::mem::size_of::<gcls::gpu::raycast::RaycastParams>()
+    );
     let (m, _) = module(&gcls::shaders::HEIGHT);
     assert_eq!(
         struct_size(&m, "Params") as usize,

@@ -96,10 +96,13 @@ pub struct RaycastParams {
     pub tex_base: u32,
     /// Padding.
     pub _pad: u32,
+    /// The BVH's root node (box min, left_first bits; box max, count bits), the shader's
+    /// `params.root`; set by [`raycast_band`].
+    pub root: [[u32; 4]; 2],
 }
 
 const _: () = assert!(std::mem::size_of::<DeviceParams>() == 112);
-const _: () = assert!(std::mem::size_of::<RaycastParams>() == 272);
+const _: () = assert!(std::mem::size_of::<RaycastParams>() == 304);
 const _: () = assert!(std::mem::offset_of!(RaycastParams, ss) == 240);
 
 impl RaycastParams {
@@ -120,6 +123,7 @@ impl RaycastParams {
             shadow_eps_mm: SHADOW_EPS_MM,
             tex_base: 0,
             _pad: 0,
+            root: [[0; 4]; 2],
         }
     }
 }
@@ -144,6 +148,7 @@ pub struct GpuMesh {
     albedo: wgpu::Buffer,
     textures: wgpu::Buffer,
     tex_base: Option<u32>,
+    root: [[u32; 4]; 2],
 }
 
 /// An rgba32uint texture holding `texels` in rows of [`TEX_WIDTH`], the last row padded.
@@ -214,7 +219,16 @@ impl GpuMesh {
         let tex_buf = ctx.storage("gcls.raycast.textures", tex_data.len() as u64 * 16);
         ctx.queue
             .write_buffer(&tex_buf, 0, bytemuck::cast_slice(tex_data));
+        // An empty BVH gets a root box that no ray enters (min > max).
+        let root = bvh.nodes.first().map_or(
+            [
+                [f32::MAX.to_bits(); 4],
+                [f32::MIN.to_bits(), f32::MIN.to_bits(), f32::MIN.to_bits(), 0],
+            ],
+            |n| bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n),
+        );
         Ok(GpuMesh {
+            root,
             node_lo,
             node_hi,
             tri_v0,
@@ -264,6 +278,7 @@ pub fn raycast_band(
     let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     params.tex_base = mesh.tex_base.unwrap_or(0);
+    params.root = mesh.root;
     let uniform = ctx.uniform("gcls.raycast.params", &params);
     fn buffer(binding: u32, b: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
         wgpu::BindGroupEntry {
