@@ -185,8 +185,10 @@ fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
 
 struct Hit {
     t: f32,
-    tri: u32,     // leaf-order index
+    tri: u32,          // leaf-order index
     found: bool,
+    cross: vec3<f32>,  // cross(e1, e2) of the triangle hit (its normal, unnormalised)
+    original: u32,     // original triangle index (bits of v0.w)
 };
 
 // Möller–Trumbore, no culling: t in (t_min, t_max) or -1 (the tests of
@@ -216,7 +218,7 @@ fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> f32 {
 // both sides of every branch run, so a pop that reloaded the node cost two texel fetches per
 // iteration: dropping them made the geometry pass 17 % faster.
 fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
-    var best = Hit(t_max, 0u, false);
+    var best = Hit(t_max, 0u, false, vec3<f32>(0.0), 0u);
     let r = make_ray(o, d);
     var sp = 0u;
     let root = params.root;
@@ -265,9 +267,10 @@ fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> H
         // A leaf.
         let end = lf + cnt;
         for (var i = lf; i < end; i++) {
-            let t = hit_tri(tri(i), o, d, t_min, best.t);
+            let tr = tri(i);
+            let t = hit_tri(tr, o, d, t_min, best.t);
             if (t >= 0.0) {
-                best = Hit(t, i, true);
+                best = Hit(t, i, true, cross(tr.e1.xyz, tr.e2.xyz), bitcast<u32>(tr.v0.w));
                 if (any_hit) {
                     return best;
                 }
@@ -353,15 +356,16 @@ fn shade_sample(px: vec2<f32>) -> Sample {
         if (!hit.found) {
             break;
         }
-        let tr = tri(hit.tri);
+        // The hit's normal and triangle come with it: code after `trace` also runs (masked)
+        // on the shadow leg, where a texel fetch here would cost its full price again.
         let p = o + dir * hit.t;
-        var normal = normalize(cross(tr.e1.xyz, tr.e2.xyz));
+        var normal = normalize(hit.cross);
         if (dot(normal, dir) > 0.0) {
             normal = -normal;
         }
-        a = albedo[bitcast<u32>(tr.v0.w)];
+        a = albedo[hit.original];
         if (TEXTURED) {
-            a *= texture_factor(bitcast<u32>(tr.v0.w), p, tr);
+            a *= texture_factor(hit.original, p, tri(hit.tri));
         }
         s.position = p;
         s.normal = normal;
