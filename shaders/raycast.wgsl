@@ -410,25 +410,32 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
     let y = params.row0 + i / params.width;
     let ss = params.ss;
     let step = 1.0 / f32(ss);
-    let centre_index = (ss * ss - 1u) / 2u;
+    let n = ss * ss;
     let odd = (ss & 1u) == 1u;
-    for (var j = 0u; j < ss; j++) {
-        for (var k = 0u; k < ss; k++) {
-            let px = vec2<f32>(f32(x) + (f32(k) + 0.5) * step, f32(y) + (f32(j) + 0.5) * step);
-            let s = shade_sample(px);
-            let si = j * ss + k;
-            samples[i * ss * ss + si] = vec4<f32>(s.uv, s.direct, s.ambient);
-            if (odd && si == centre_index) {
-                truth[i * 3u] = vec4<f32>(s.position, bitcast<f32>(s.mask));
-                truth[i * 3u + 1u] = vec4<f32>(s.normal, s.t);
-                truth[i * 3u + 2u] = vec4<f32>(s.uv, 0.0, 0.0);
-            }
+    let centre_index = (n - 1u) / 2u;
+    // One `shade_sample` call site: lavapipe runs every inlined copy, even one that no lane
+    // takes (a second call for the even-ss truth sample cost 14 % of the pass at ss = 1). The
+    // ss × ss samples in rows, then for even ss one more at the pixel centre for the truth.
+    let count = n + select(1u, 0u, odd);
+    var j = 0u;
+    var k = 0u;
+    for (var si = 0u; si < count; si++) {
+        let extra = si == n;
+        let px = select(vec2<f32>(f32(x) + (f32(k) + 0.5) * step, f32(y) + (f32(j) + 0.5) * step),
+                        vec2<f32>(f32(x) + 0.5, f32(y) + 0.5), extra);
+        let s = shade_sample(px);
+        if (!extra) {
+            samples[i * n + si] = vec4<f32>(s.uv, s.direct, s.ambient);
         }
-    }
-    if (!odd) {
-        let s = shade_sample(vec2<f32>(f32(x) + 0.5, f32(y) + 0.5));
-        truth[i * 3u] = vec4<f32>(s.position, bitcast<f32>(s.mask));
-        truth[i * 3u + 1u] = vec4<f32>(s.normal, s.t);
-        truth[i * 3u + 2u] = vec4<f32>(s.uv, 0.0, 0.0);
+        if ((odd && si == centre_index) || extra) {
+            truth[i * 3u] = vec4<f32>(s.position, bitcast<f32>(s.mask));
+            truth[i * 3u + 1u] = vec4<f32>(s.normal, s.t);
+            truth[i * 3u + 2u] = vec4<f32>(s.uv, 0.0, 0.0);
+        }
+        k++;
+        if (k == ss) {
+            k = 0u;
+            j++;
+        }
     }
 }
