@@ -59,6 +59,9 @@ const TEX_MASK: u32 = 4095u;
 
 // Whether any mesh has an albedo texture; false compiles the lookup out.
 override TEXTURED: bool = false;
+// Whether the camera has lens distortion; false compiles `undistort` out (lavapipe would run its
+// 20 unrolled iterations, masked, for every sample).
+override UNDISTORT: bool = true;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var node_lo: texture_2d<u32>;
@@ -333,7 +336,10 @@ fn texture_factor(ti: u32, p: vec3<f32>, tr: Tri) -> f32 {
 fn shade_sample(px: vec2<f32>) -> Sample {
     var s = Sample(vec2<f32>(0.0), 0.0, 0.0, vec3<f32>(0.0), vec3<f32>(0.0), 0.0, 0u);
     let cam = params.camera;
-    let n = undistort(cam, (px - cam.intrinsics.zw) / cam.intrinsics.xy);
+    var n = (px - cam.intrinsics.zw) / cam.intrinsics.xy;
+    if (UNDISTORT) {
+        n = undistort(cam, n);
+    }
     let dir = normalize(cam.axis_x.xyz * n.x + cam.axis_y.xyz * n.y + cam.axis_z.xyz);
     // One `trace` call site for the camera ray (leg 0) and the shadow ray (leg 1): on
     // lavapipe every inlined traversal costs even when no lane runs it.

@@ -223,7 +223,12 @@ impl GpuMesh {
         let root = bvh.nodes.first().map_or(
             [
                 [f32::MAX.to_bits(); 4],
-                [f32::MIN.to_bits(), f32::MIN.to_bits(), f32::MIN.to_bits(), 0],
+                [
+                    f32::MIN.to_bits(),
+                    f32::MIN.to_bits(),
+                    f32::MIN.to_bits(),
+                    0,
+                ],
             ],
             |n| bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n),
         );
@@ -263,7 +268,15 @@ pub fn raycast_band(
     let kernel = shaders::RAYCAST;
     let pipeline = ctx.pipeline_with(
         &kernel,
-        &[("TEXTURED", f64::from(u8::from(mesh.tex_base.is_some())))],
+        &[
+            ("TEXTURED", f64::from(u8::from(mesh.tex_base.is_some()))),
+            (
+                "UNDISTORT",
+                f64::from(u8::from(
+                    params.camera.dist0 != [0.0; 4] || params.camera.dist1[0] != 0.0,
+                )),
+            ),
+        ],
     )?;
     let pixels = params.width as u64 * params.rows as u64;
     let ss2 = (params.ss * params.ss) as u64;
