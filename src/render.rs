@@ -18,10 +18,11 @@
 //! with `W = white_level · full_well`, `A = ambient_level · full_well`, `b` the projector black
 //! level and `P` the pattern blurred by the projector defocus (Gaussian, zero outside the
 //! frame). Every GCLS frame is separable, `a(x)·b(y)`, so `P = A(u)·B(v)` with `A`, `B` the 1-D
-//! blurred profiles ([`pattern_profiles`]); `P` at a sample is the bilinear interpolation of
-//! `A·B` between texel centres, computed as the product of the two linear interpolations
-//! (mathematically the same as blurring and sampling the 2-D frame; only the f32 rounding
-//! differs). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
+//! blurred profiles of the box pixels ([`pattern_profiles`]), tabulated at
+//! [`PROFILE_SUBSAMPLES`] points per projector pixel; `P` at a sample is the bilinear
+//! interpolation of `A·B` between those points, computed as the product of the two linear
+//! interpolations (mathematically the same as blurring and sampling the 2-D frame; only the
+//! f32 rounding differs). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
 //! polynomial `ln`, `cos` and `sin` of [`crate::cpu::sensor`], the same in the shader); the
 //! digital number is `round(e · (2^bits − 1) / full_well)`, clamped.
@@ -112,32 +113,53 @@ pub struct Rendered {
 }
 
 /// Gaussian taps of σ `blur_px` (projector px), radius ⌈3σ⌉, normalised to sum 1.
-fn projector_taps(blur_px: f32) -> Vec<f32> {
-    let r = (3.0 * blur_px).ceil() as i64;
-    let raw: Vec<f64> = (-r..=r)
-        .map(|k| (-(k * k) as f64 / (2.0 * (blur_px as f64).powi(2))).exp())
-        .collect();
-    let sum: f64 = raw.iter().sum();
-    raw.iter().map(|v| (v / sum) as f32).collect()
-}
+/// Profile samples per projector pixel: the blurred profiles are tabulated at
+/// `(m + 0.5) / PROFILE_SUBSAMPLES` px and interpolated linearly between, so the interpolation
+/// error is 1/64 of that of one sample per pixel. With one sample per pixel (before) the
+/// synthesized line positions carried a ±0.015 px error of one projector pixel's period, four
+/// times the decoder's own. Must match `PROFILE_SUBSAMPLES` in
+/// shaders/shared/pattern_lookup.wgsl.
+pub const PROFILE_SUBSAMPLES: u32 = 8;
 
-/// `line` blurred by `taps` (centred), zero outside.
-fn blur_line(line: &[f32], taps: &[f32]) -> Vec<f32> {
-    if taps.len() <= 1 {
-        return line.to_vec();
+/// `line` (one value per projector pixel, each a box [c, c + 1) px, zero outside) blurred by a
+/// Gaussian of σ `blur_px` and sampled at [`PROFILE_SUBSAMPLES`] points per pixel: sample
+/// m at s = (m + 0.5) / K is Σ_c line[c]·(Φ((c + 1 − s)/σ) − Φ((c − s)/σ)) over the pixels
+/// within 4σ + 1 px (the box itself for σ = 0).
+fn blurred_profile(line: &[f32], blur_px: f32) -> Vec<f32> {
+    let k = PROFILE_SUBSAMPLES as usize;
+    let n = line.len();
+    if blur_px <= 0.0 {
+        return line
+            .iter()
+            .flat_map(|&v| std::iter::repeat_n(v, k))
+            .collect();
     }
-    let r = (taps.len() / 2) as i64;
-    let n = line.len() as i64;
-    (0..n)
-        .map(|x| {
-            let mut s = 0.0f32;
-            for (k, t) in taps.iter().enumerate() {
-                let xx = x + k as i64 - r;
-                if (0..n).contains(&xx) {
-                    s += t * line[xx as usize];
+    let sigma = blur_px as f64;
+    let reach = (4.0 * sigma).ceil() as i64 + 1;
+    // weights[j][r]: the share of pixel c0 + r at sub-sample j of pixel c0 (the same for all c0).
+    let weights: Vec<Vec<f64>> = (0..k)
+        .map(|j| {
+            let s = (j as f64 + 0.5) / k as f64;
+            (-reach..=reach)
+                .map(|r| {
+                    let c = r as f64;
+                    crate::synthetic::normal_cdf((c + 1.0 - s) / sigma)
+                        - crate::synthetic::normal_cdf((c - s) / sigma)
+                })
+                .collect()
+        })
+        .collect();
+    (0..n * k)
+        .map(|m| {
+            let (c0, j) = ((m / k) as i64, m % k);
+            let mut sum = 0.0f64;
+            for (i, w) in weights[j].iter().enumerate() {
+                let c = c0 + i as i64 - reach;
+                if (0..n as i64).contains(&c) {
+                    sum += w * line[c as usize] as f64;
                 }
             }
-            s
+            sum as f32
         })
         .collect()
 }
@@ -155,10 +177,11 @@ fn pairs(f: &[f32]) -> impl Iterator<Item = [f32; 2]> + '_ {
 /// (Gaussian σ `blur_px`, zero outside the frame). Every GCLS frame is separable,
 /// `P(x, y) = a(x)·b(y)` (a column code has `b = 1`, a row code `a = 1`, white both, black
 /// `a = 0`), and so is the blur: the blurred frame is `A(x)·B(y)` with `A`, `B` the 1-D blurs
-/// of `a`, `b`. Returned as texel pairs for the shader's two-load lookup: `width + 1` pairs
-/// `(A[i − 1], A[i])` then `height + 1` pairs `(B[j − 1], B[j])`, indices clamped; the shading
-/// pass interpolates each linearly between texel centres and multiplies them (the bilinear
-/// interpolation of `A·B`).
+/// of the box pixels of `a`, `b`, tabulated at [`PROFILE_SUBSAMPLES`] points per pixel
+/// ([`blurred_profile`]). Returned as texel pairs for the shader's two-load lookup:
+/// `width·K + 1` pairs `(A[i − 1], A[i])` then `height·K + 1` pairs `(B[j − 1], B[j])`
+/// (K = [`PROFILE_SUBSAMPLES`]), indices clamped; the shading pass interpolates each linearly
+/// between samples and multiplies them (the bilinear interpolation of `A·B`).
 pub fn pattern_profiles(set: &PatternSet, role: FrameRole, blur_px: f32) -> Vec<[f32; 2]> {
     let (w, h) = (set.projector.width, set.projector.height);
     let lit = |b: bool| b as u8 as f32;
@@ -178,12 +201,7 @@ pub fn pattern_profiles(set: &PatternSet, role: FrameRole, blur_px: f32) -> Vec<
             ),
         },
     };
-    let taps = if blur_px > 0.0 {
-        projector_taps(blur_px)
-    } else {
-        vec![1.0]
-    };
-    let (a, b) = (blur_line(&a, &taps), blur_line(&b, &taps));
+    let (a, b) = (blurred_profile(&a, blur_px), blurred_profile(&b, blur_px));
     pairs(&a).chain(pairs(&b)).collect()
 }
 

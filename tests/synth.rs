@@ -763,3 +763,121 @@ fn bands_fit_the_bindings_and_the_sample_textures() {
         }
     }
 }
+
+#[test]
+fn pattern_profiles_follow_the_blurred_projector_pixels() {
+    // The shading pass's pattern (profiles tabulated at 8 points per projector pixel,
+    // interpolated linearly) against the exact irradiance of box pixels through a Gaussian
+    // blur: Σ_c lit(c)·(Φ((c + 1 − u)/σ) − Φ((c − u)/σ)). Linear interpolation between samples
+    // h = 1/8 px apart errs by at most h²/8·max|A''|; an edge gives |A''| ≤ e^(−1/2)/(σ²√(2π)),
+    // 0.97 per px² for σ = 0.5 px: 1.9e-3 (2.0e-3 is seen), so the tolerance is 2.5e-3 (σ = 1:
+    // 0.24 per px², 4.7e-4, tolerance 1e-3). One sample per pixel, as before, erred by up to
+    // about 0.1.
+    use gcls::gpu::shade::ShadeParams;
+    use gcls::pattern::{FrameRole, PatternSet};
+    use gcls::synthetic::normal_cdf;
+    let s = scene("[[mesh]]\npart = \"plane\"");
+    let set: &PatternSet = &s.patterns;
+    let (w, h) = (set.projector.width, set.projector.height);
+    let p = ShadeParams {
+        width: 1,
+        rows: 1,
+        samples: 1,
+        grid_width: 1,
+        proj_width: w,
+        proj_height: h,
+        white_e: 1.0,
+        ambient_e: 0.0,
+        black_level: 0.0,
+        _pad: [0; 3],
+    };
+    for (sigma, tol) in [(0.5f32, 2.5e-3f64), (1.0, 1e-3)] {
+        for &role in set
+            .frames()
+            .iter()
+            .filter(|r| matches!(r, FrameRole::Line { .. }))
+        {
+            let profiles = gcls::render::pattern_profiles(set, role, sigma);
+            let mut worst = 0.0f64;
+            for i in 0..4000 {
+                let u = 500.0 + i as f64 * 0.00731;
+                let exact: f64 = (u as i64 - 6..=u as i64 + 6)
+                    .filter(|&c| set.is_lit(role, c as u32, 0))
+                    .map(|c| {
+                        let c = c as f64;
+                        normal_cdf((c + 1.0 - u) / sigma as f64)
+                            - normal_cdf((c - u) / sigma as f64)
+                    })
+                    .sum();
+                let got = gcls::cpu::shade::pattern_at(&p, &profiles, u as f32, 300.5) as f64;
+                worst = worst.max((got - exact).abs());
+            }
+            assert!(
+                worst <= tol,
+                "{role:?}, σ {sigma}: max error {worst} > {tol}"
+            );
+        }
+    }
+}
+
+#[test]
+fn synthesized_line_positions_carry_no_projector_pixel_ripple() {
+    // A noise-free plane at the paper's resolution (0.165 mm per camera px, ~1.2 projector px):
+    // the decoded columns against the truth, in four bins of the truth's position within its
+    // projector pixel. Profiles with one sample per projector pixel gave an error of ±0.015 px
+    // alternating between the pixel's halves (RMS 0.018 px on the demo's gauge); the decoder's
+    // own noise-free error is about 0.004 px RMS.
+    let s = scene(
+        r#"
+[light]
+projector_blur_px = 0.5
+[sensor]
+noise = false
+[[mesh]]
+part = "plane"
+size_mm = [600.0, 500.0]
+translate_mm = [0.0, 0.0, 10.0]
+"#,
+    );
+    let mut file = s.file.clone();
+    file.rig.camera.width = 256;
+    file.rig.camera.height = 64;
+    file.rig.camera.focal_px = [2970.85, 2970.85];
+    file.rig.camera.principal_px = None;
+    let s = Scene::from_file(file, Path::new(".")).unwrap();
+    let out = match common::gpu() {
+        Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
+        None => render_cpu(&s),
+    };
+    let dec = gcls::decode::decode(
+        &out.stack,
+        &gcls::decode::DecodeConfig::default(),
+        common::gpu(),
+        &mut gcls::decode::Timings::default(),
+    )
+    .unwrap();
+    let coord = &dec.axis(gcls::pattern::Axis::Columns).unwrap().coord_px;
+    let (mut bins, mut sum2, mut n) = ([(0.0f64, 0usize); 4], 0.0f64, 0usize);
+    for (i, &c) in coord.iter().enumerate() {
+        let u = out.truth.projector_uv[i][0];
+        if dec.mask[i] != 0 || !u.is_finite() {
+            continue;
+        }
+        let e = (c - u) as f64;
+        let b = &mut bins[((u.fract() * 4.0) as usize).min(3)];
+        b.0 += e;
+        b.1 += 1;
+        sum2 += e * e;
+        n += 1;
+    }
+    let rms = (sum2 / n as f64).sqrt();
+    assert!(n > 256 * 64 * 9 / 10, "valid pixels: {n}");
+    assert!(rms <= 0.006, "noise-free RMS {rms} px");
+    for (k, &(sum, count)) in bins.iter().enumerate() {
+        let mean = sum / count as f64;
+        assert!(
+            mean.abs() <= 0.002,
+            "bin {k} of the projector pixel: mean error {mean} px"
+        );
+    }
+}

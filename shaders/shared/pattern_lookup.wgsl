@@ -3,14 +3,20 @@
 // and the irradiance of one pixel. A kernel that includes it declares `samples`, an
 // Rgba32Float texture of TEX_WIDTH texels a row (per sample: projector u, v (px),
 // direct weight (negative: unlit), ambient weight), and `profiles`, an
-// Rg32Float texture: row 0 holds the proj_width + 1 column pairs, row 1 the proj_height + 1
-// row pairs (see shade.wgsl's header). A texel fetch is a vector gather on lavapipe, where a
+// Rg32Float texture of TEX_WIDTH texels a row: the proj_width·K + 1 column pairs from row 0,
+// then the proj_height·K + 1 row pairs from row (proj_width·K + TEX_WIDTH) / TEX_WIDTH, pair i
+// of a table at (i % TEX_WIDTH, its first row + i / TEX_WIDTH); K = PROFILE_SUBSAMPLES samples
+// per projector pixel, sample m at (m + 0.5) / K px (`PatternTexture` in src/gpu/shade.rs). A texel fetch is a vector gather on lavapipe, where a
 // storage-buffer load at a data-dependent index is a per-lane scalar loop.
 // CPU twin: src/cpu/shade.rs.
 
 // Texels per row of the `samples` texture and of the sensor pass's `irradiance` texture
 // (`TEX_WIDTH` in src/gpu/raycast.rs): value j at texel (j % TEX_WIDTH, j / TEX_WIDTH).
 const TEX_WIDTH: u32 = 4096u;
+const TEX_SHIFT: u32 = 12u;   // log2(TEX_WIDTH)
+
+// Profile samples per projector pixel (`render::PROFILE_SUBSAMPLES`).
+const PROFILE_SUBSAMPLES: u32 = 8u;
 
 // Must match `ShadeParams` in src/gpu/shade.rs.
 struct ShadeParams {
@@ -34,14 +40,17 @@ fn pattern_at(uv: vec2<f32>, proj_width: u32, proj_height: u32) -> f32 {
     let h = f32(proj_height);
     // `&`, not `&&`: no short-circuit branches (lavapipe runs every branch).
     let inside = all(uv >= vec2<f32>(0.0)) & all(uv < vec2<f32>(w, h));
-    let p = uv - vec2<f32>(0.5);
+    let k = f32(PROFILE_SUBSAMPLES);
+    // uv·K is exact (K is a power of two), so a fused multiply-add changes nothing.
+    let p = uv * k - vec2<f32>(0.5);
     let f = floor(p);
     let t = p - f;
-    // Pair index floor(p) + 1 in 0..=size; clamped so that samples outside stay in bounds.
-    let ix = u32(clamp(f.x + 1.0, 0.0, w));
-    let iy = u32(clamp(f.y + 1.0, 0.0, h));
-    let a = textureLoad(profiles, vec2<u32>(ix, 0u), 0).xy;
-    let b = textureLoad(profiles, vec2<u32>(iy, 1u), 0).xy;
+    // Pair index floor(p) + 1 in 0..=size·K; clamped so that samples outside stay in bounds.
+    let ix = u32(clamp(f.x + 1.0, 0.0, w * k));
+    let iy = u32(clamp(f.y + 1.0, 0.0, h * k));
+    let row0 = (proj_width * PROFILE_SUBSAMPLES + TEX_WIDTH) >> TEX_SHIFT;
+    let a = textureLoad(profiles, vec2<u32>(ix & (TEX_WIDTH - 1u), ix >> TEX_SHIFT), 0).xy;
+    let b = textureLoad(profiles, vec2<u32>(iy & (TEX_WIDTH - 1u), row0 + (iy >> TEX_SHIFT)), 0).xy;
     return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
 }
 

@@ -29,12 +29,20 @@ pub fn to_index(v: f32) -> u32 {
     (v.max(0.0) + 8388608.0).to_bits() - 0x4b00_0000
 }
 
+/// Profile samples per projector pixel ([`crate::render::PROFILE_SUBSAMPLES`]), as f32.
+const K: f32 = crate::render::PROFILE_SUBSAMPLES as f32;
+
+/// Column pairs of the profiles: `proj_width·K + 1`.
+fn column_pairs(p: &ShadeParams) -> usize {
+    (p.proj_width * crate::render::PROFILE_SUBSAMPLES) as usize + 1
+}
+
 /// The blurred pattern at projector coordinates `(u, v)` (px), 0 outside the frame, from its
-/// profiles (`render::pattern_profiles`: `proj_width + 1` column pairs, then
-/// `proj_height + 1` row pairs; [`check_profiles`] holds).
+/// profiles (`render::pattern_profiles`: `proj_width·K + 1` column pairs, then
+/// `proj_height·K + 1` row pairs; [`check_profiles`] holds).
 #[inline(always)]
 pub fn pattern_at(p: &ShadeParams, profiles: &[[f32; 2]], u: f32, v: f32) -> f32 {
-    let (cols, rows) = profiles.split_at(p.proj_width as usize + 1);
+    let (cols, rows) = profiles.split_at(column_pairs(p));
     let l = lookup(p, u, v);
     let a = cols[(l.ix as usize).min(cols.len() - 1)];
     let b = rows[(l.iy as usize).min(rows.len() - 1)];
@@ -56,15 +64,16 @@ pub struct Lookup {
 pub fn lookup(p: &ShadeParams, u: f32, v: f32) -> Lookup {
     let (w, h) = (p.proj_width as f32, p.proj_height as f32);
     let inside = u >= 0.0 && v >= 0.0 && u < w && v < h;
-    let (px, py) = (u - 0.5, v - 0.5);
+    // Sample m sits at (m + 0.5) / K px; u·K is exact (K is a power of two).
+    let (px, py) = (u * K - 0.5, v * K - 0.5);
     let (fx, fy) = (px.floor(), py.floor());
     Lookup {
         inside,
         tx: px - fx,
         ty: py - fy,
-        // Pair index floor(p) + 1 in 0..=size, as the shader's u32(clamp(..)).
-        ix: to_index((fx + 1.0).min(w)),
-        iy: to_index((fy + 1.0).min(h)),
+        // Pair index floor(p) + 1 in 0..=size·K, as the shader's u32(clamp(..)).
+        ix: to_index((fx + 1.0).min(w * K)),
+        iy: to_index((fy + 1.0).min(h * K)),
     }
 }
 
@@ -86,7 +95,7 @@ impl Lookup {
 pub fn check_profiles(p: &ShadeParams, profiles: &[[f32; 2]]) {
     assert_eq!(
         profiles.len(),
-        (p.proj_width + 1 + p.proj_height + 1) as usize,
+        ((p.proj_width + p.proj_height) * crate::render::PROFILE_SUBSAMPLES + 2) as usize,
         "pattern profiles"
     );
 }
@@ -111,7 +120,7 @@ pub fn irradiance(p: &ShadeParams, sums: (f32, f32)) -> f32 {
 #[inline(always)]
 pub fn irradiance_lanes(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4]) -> [f32; L] {
     let k = p.samples as usize;
-    let (cols, rows) = profiles.split_at(p.proj_width as usize + 1);
+    let (cols, rows) = profiles.split_at(column_pairs(p));
     let (w, h) = (p.proj_width as f32, p.proj_height as f32);
     let mut sums = [(0.0f32, 0.0f32); L];
     for j in 0..k {
@@ -133,11 +142,11 @@ pub fn irradiance_lanes(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4]
         }
         let (mut tx, mut ty, mut ix, mut iy) = ([0.0f32; L], [0.0f32; L], [0u32; L], [0u32; L]);
         for l in 0..L {
-            let (px, py) = (u[l] - 0.5, v[l] - 0.5);
+            let (px, py) = (u[l] * K - 0.5, v[l] * K - 0.5);
             let (fx, fy) = (px.floor(), py.floor());
             (tx[l], ty[l]) = (px - fx, py - fy);
-            ix[l] = to_index((fx + 1.0).min(w));
-            iy[l] = to_index((fy + 1.0).min(h));
+            ix[l] = to_index((fx + 1.0).min(w * K));
+            iy[l] = to_index((fy + 1.0).min(h * K));
         }
         let (mut a, mut b) = ([[0.0f32; 2]; L], [[0.0f32; 2]; L]);
         for l in 0..L {

@@ -37,16 +37,18 @@ pub struct ShadeParams {
 const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
 
 /// One frame's blurred pattern profiles ([`crate::render::pattern_profiles`]) on the device:
-/// an Rg32Float texture whose row 0 holds the `proj_width + 1` column pairs and row 1 the
-/// `proj_height + 1` row pairs (lavapipe gathers texels in vector loads, where storage-buffer
-/// loads at data-dependent indices go lane by lane).
+/// an Rg32Float texture of [`crate::gpu::TEX_WIDTH`] texels a row holding the
+/// `proj_width·K + 1` column pairs from row 0 (pair i at `(i % TEX_WIDTH, i / TEX_WIDTH)`), then
+/// the `proj_height·K + 1` row pairs from the next free row, `row0 = (proj_width·K + TEX_WIDTH)
+/// / TEX_WIDTH` (K = [`crate::render::PROFILE_SUBSAMPLES`]). Lavapipe gathers texels in vector
+/// loads, where storage-buffer loads at data-dependent indices go lane by lane.
 pub struct PatternTexture {
     /// The texture's view, bound by the shade and sensor kernels.
     pub view: wgpu::TextureView,
 }
 
 impl PatternTexture {
-    /// Uploads `profiles` (`proj_width + 1` column pairs, then `proj_height + 1` row pairs).
+    /// Uploads `profiles` (`proj_width·K + 1` column pairs, then `proj_height·K + 1` row pairs).
     pub fn upload(
         ctx: &GpuContext,
         label: &str,
@@ -54,26 +56,33 @@ impl PatternTexture {
         proj_width: u32,
         proj_height: u32,
     ) -> Result<PatternTexture> {
-        let (cols, rows) = (proj_width as usize + 1, proj_height as usize + 1);
+        let k = crate::render::PROFILE_SUBSAMPLES;
+        let tex = crate::gpu::TEX_WIDTH;
+        let (cols, rows) = (
+            (proj_width * k + 1) as usize,
+            (proj_height * k + 1) as usize,
+        );
         assert_eq!(profiles.len(), cols + rows, "pattern profiles");
-        let width = cols.max(rows) as u32;
+        let row0 = (proj_width * k + tex) / tex;
+        let height = row0 + (rows as u32).div_ceil(tex);
         let max_dim = ctx.limits.max_texture_dimension_2d;
-        if width > max_dim {
+        if tex > max_dim || height > max_dim {
             return Err(Error::param(
                 "projector",
                 format!(
-                    "{proj_width}x{proj_height} px needs pattern textures {width} texels wide, more than this adapter's {max_dim}; use --device cpu"
+                    "{proj_width}x{proj_height} px needs pattern textures of {tex}x{height} texels, more than this adapter's {max_dim}; use --device cpu"
                 ),
             ));
         }
-        let mut data = vec![[0.0f32; 2]; 2 * width as usize];
+        let mut data = vec![[0.0f32; 2]; (tex * height) as usize];
         data[..cols].copy_from_slice(&profiles[..cols]);
-        data[width as usize..width as usize + rows].copy_from_slice(&profiles[cols..]);
+        let start = (row0 * tex) as usize;
+        data[start..start + rows].copy_from_slice(&profiles[cols..]);
         Ok(PatternTexture {
             view: ctx.texture_with_data(
                 label,
                 wgpu::TextureFormat::Rg32Float,
-                (width, 2, 8),
+                (tex, height, 8),
                 bytemuck::cast_slice(&data),
             ),
         })
