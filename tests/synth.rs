@@ -57,6 +57,37 @@ fn render_cpu(s: &Scene) -> Rendered {
     render(s, None, &mut |_, _| {}).unwrap()
 }
 
+/// `meshes` under the paper's rig at its resolution (0.165 mm per camera px, ~1.2 projector px)
+/// on a crop of `size` camera px with `ss`² samples, noise-free, projector blur 0.5 px: rendered
+/// on the GPU when there is one, and decoded there too.
+fn paper_crop_decoded(
+    meshes: &str,
+    size: (u32, u32),
+    ss: u32,
+) -> (Rendered, gcls::decode::DecodeOutput) {
+    let s = scene(&format!(
+        "[light]\nprojector_blur_px = 0.5\n[sensor]\nnoise = false\n{meshes}"
+    ));
+    let mut file = s.file.clone();
+    (file.rig.camera.width, file.rig.camera.height) = size;
+    file.rig.camera.focal_px = [2970.85, 2970.85];
+    file.rig.camera.principal_px = None;
+    file.supersampling = ss;
+    let s = Scene::from_file(file, Path::new(".")).unwrap();
+    let out = match common::gpu() {
+        Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
+        None => render_cpu(&s),
+    };
+    let dec = gcls::decode::decode(
+        &out.stack,
+        &gcls::decode::DecodeConfig::default(),
+        common::gpu(),
+        &mut gcls::decode::Timings::default(),
+    )
+    .unwrap();
+    (out, dec)
+}
+
 fn dv(v: glam::Vec3) -> DVec3 {
     v.as_dvec3()
 }
@@ -506,12 +537,8 @@ fn the_same_seed_gives_the_same_bytes() {
 fn decode_of_synth_recovers_the_truth() {
     // Noise-free: a sphere and a tilted plate over the floor, seen at the paper's resolution
     // (0.165 mm per camera px, ~1.2 projector px), on a 320×240 crop of its field.
-    let s = scene(
+    let (out, dec) = paper_crop_decoded(
         r#"
-[light]
-projector_blur_px = 0.5
-[sensor]
-noise = false
 [[mesh]]
 part = "plane"
 size_mm = [600.0, 500.0]
@@ -526,26 +553,9 @@ size_mm = [15.0, 30.0]
 rotate_deg = [0.0, 15.0, 0.0]
 translate_mm = [15.0, 0.0, 10.0]
 "#,
+        (320, 240),
+        3,
     );
-    let mut file = s.file.clone();
-    file.rig.camera.width = 320;
-    file.rig.camera.height = 240;
-    file.rig.camera.focal_px = [2970.85, 2970.85];
-    file.rig.camera.principal_px = None;
-    file.supersampling = 3;
-    let s = Scene::from_file(file, Path::new(".")).unwrap();
-    let out = match common::gpu() {
-        Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
-        None => render_cpu(&s),
-    };
-    let mut t = gcls::decode::Timings::default();
-    let dec = gcls::decode::decode(
-        &out.stack,
-        &gcls::decode::DecodeConfig::default(),
-        common::gpu(),
-        &mut t,
-    )
-    .unwrap();
     let coord = &dec.axis(gcls::pattern::Axis::Columns).unwrap().coord_px;
     let tr = &out.truth;
     let (w, h) = (tr.width as i64, tr.height as i64);
@@ -827,35 +837,11 @@ fn synthesized_line_positions_carry_no_projector_pixel_ripple() {
     // projector pixel. Profiles with one sample per projector pixel gave an error of ±0.015 px
     // alternating between the pixel's halves (RMS 0.018 px on the demo's gauge); the decoder's
     // own noise-free error is about 0.004 px RMS.
-    let s = scene(
-        r#"
-[light]
-projector_blur_px = 0.5
-[sensor]
-noise = false
-[[mesh]]
-part = "plane"
-size_mm = [600.0, 500.0]
-translate_mm = [0.0, 0.0, 10.0]
-"#,
+    let (out, dec) = paper_crop_decoded(
+        "[[mesh]]\npart = \"plane\"\nsize_mm = [600.0, 500.0]\ntranslate_mm = [0.0, 0.0, 10.0]",
+        (256, 64),
+        1,
     );
-    let mut file = s.file.clone();
-    file.rig.camera.width = 256;
-    file.rig.camera.height = 64;
-    file.rig.camera.focal_px = [2970.85, 2970.85];
-    file.rig.camera.principal_px = None;
-    let s = Scene::from_file(file, Path::new(".")).unwrap();
-    let out = match common::gpu() {
-        Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
-        None => render_cpu(&s),
-    };
-    let dec = gcls::decode::decode(
-        &out.stack,
-        &gcls::decode::DecodeConfig::default(),
-        common::gpu(),
-        &mut gcls::decode::Timings::default(),
-    )
-    .unwrap();
     let coord = &dec.axis(gcls::pattern::Axis::Columns).unwrap().coord_px;
     let (mut bins, mut sum2, mut n) = ([(0.0f64, 0usize); 4], 0.0f64, 0usize);
     for (i, &c) in coord.iter().enumerate() {
