@@ -309,24 +309,18 @@ impl<'a> BandDecoder<'a> {
                 ),
             ));
         }
-        let frames_tex = ctx.pooled_texture(&wgpu::TextureDescriptor {
-            label: Some("gcls.decode.frames"),
-            size: wgpu::Extent3d {
-                width: tex_w as u32,
-                height: tex_h_max as u32,
-                depth_or_array_layers: n_frames as u32,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: if bps == 2 {
-                wgpu::TextureFormat::Rgba16Uint
-            } else {
-                wgpu::TextureFormat::Rgba8Uint
-            },
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
+        let format = if bps == 2 {
+            wgpu::TextureFormat::Rgba16Uint
+        } else {
+            wgpu::TextureFormat::Rgba8Uint
+        };
+        let frames_tex = ctx.pooled_texture(&crate::gpu::fetch_texture_desc(
+            "gcls.decode.frames",
+            format,
+            tex_w as u32,
+            tex_h_max as u32,
+            n_frames as u32,
+        ));
         let frames_view = frames_tex.create_view(&wgpu::TextureViewDescriptor {
             dimension: Some(wgpu::TextureViewDimension::D2Array),
             ..Default::default()

@@ -70,6 +70,31 @@ pub struct GpuContext {
     work: Mutex<()>,
 }
 
+/// A 2-D `format` texture (array) of `width × height` texels and `layers` layers that kernels
+/// fetch from and copies fill.
+pub(crate) fn fetch_texture_desc(
+    label: &str,
+    format: wgpu::TextureFormat,
+    width: u32,
+    height: u32,
+    layers: u32,
+) -> wgpu::TextureDescriptor<'_> {
+    wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: layers,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    }
+}
+
 fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
     let kind = match info.device_type {
         wgpu::DeviceType::DiscreteGpu => 4,
@@ -366,21 +391,9 @@ impl GpuContext {
         (width, height, texel_bytes): (u32, u32, u32),
         bytes: &[u8],
     ) -> wgpu::TextureView {
-        let size = wgpu::Extent3d {
-            width,
-            height,
-            depth_or_array_layers: 1,
-        };
-        let texture = self.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some(label),
-            size,
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
+        let desc = fetch_texture_desc(label, format, width, height, 1);
+        let size = desc.size;
+        let texture = self.device.create_texture(&desc);
         self.queue.write_texture(
             wgpu::TexelCopyTextureInfo {
                 texture: &texture,
@@ -568,20 +581,14 @@ impl RowTexture {
             ));
         }
         let buffer = ctx.pooled_storage(label, rows * (TEX_WIDTH * texel_bytes) as u64);
-        let texture = ctx.pooled_texture(&wgpu::TextureDescriptor {
-            label: Some(&format!("{label}_tex")),
-            size: wgpu::Extent3d {
-                width: TEX_WIDTH,
-                height: rows as u32,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
+        let tex_label = format!("{label}_tex");
+        let texture = ctx.pooled_texture(&fetch_texture_desc(
+            &tex_label,
             format,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
+            TEX_WIDTH,
+            rows as u32,
+            1,
+        ));
         let view = texture.create_view(&Default::default());
         Ok(RowTexture {
             buffer,

@@ -92,21 +92,8 @@ impl PatternTexture {
 /// A pooled 1×1 texture of `format`, bound where a kernel variant reads nothing from it.
 pub fn unused_texture(ctx: &GpuContext, format: wgpu::TextureFormat) -> wgpu::TextureView {
     let label = format!("gcls.unused.{format:?}");
-    ctx.pooled_texture(&wgpu::TextureDescriptor {
-        label: Some(&label),
-        size: wgpu::Extent3d {
-            width: 1,
-            height: 1,
-            depth_or_array_layers: 1,
-        },
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING,
-        view_formats: &[],
-    })
-    .create_view(&Default::default())
+    ctx.pooled_texture(&crate::gpu::fetch_texture_desc(&label, format, 1, 1, 1))
+        .create_view(&Default::default())
 }
 
 /// Encodes the shading of one frame: `samples` (ss² per pixel, the geometry pass's
