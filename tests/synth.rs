@@ -867,3 +867,35 @@ fn synthesized_line_positions_carry_no_projector_pixel_ripple() {
         );
     }
 }
+
+#[test]
+fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
+    // An empty hierarchy (no nodes, empty albedo) uploads and casts on the GPU, and every ray
+    // misses, as `Bvh::intersect` of it does on the CPU (tests/mesh_bvh.rs).
+    let Some(ctx) = common::gpu() else {
+        return;
+    };
+    let s = scene("[[mesh]]\npart = \"plane\"");
+    let bvh = gcls::bvh::Bvh::build(&gcls::mesh::Mesh::default());
+    let mesh = gcls::gpu::raycast::GpuMesh::upload(ctx, &bvh, &[], None).unwrap();
+    let (w, h) = (s.rig.camera.width, s.rig.camera.height);
+    let params = gcls::gpu::raycast::RaycastParams::new(&s.rig, 1, 0, h);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let geo = gcls::gpu::raycast::raycast_band(ctx, &mesh, params, &mut enc).unwrap();
+    ctx.queue.submit([enc.finish()]);
+    let mut masks = Vec::new();
+    ctx.read_back_with(
+        "empty mesh",
+        &[(&geo.truth, geo.pixels * 48)],
+        |_, bytes| {
+            let truth: &[[f32; 4]] = bytemuck::cast_slice(bytes);
+            masks.extend(truth.iter().step_by(3).map(|t| t[3].to_bits()));
+        },
+    )
+    .unwrap();
+    assert_eq!(masks.len(), (w * h) as usize);
+    assert!(
+        masks.iter().all(|&m| m == 0),
+        "a pixel of an empty mesh has a hit"
+    );
+}

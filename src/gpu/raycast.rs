@@ -219,19 +219,13 @@ impl GpuMesh {
         let tex_buf = ctx.storage("gcls.raycast.textures", tex_data.len() as u64 * 16);
         ctx.queue
             .write_buffer(&tex_buf, 0, bytemuck::cast_slice(tex_data));
-        // An empty BVH gets a root box that no ray enters (min > max).
-        let root = bvh.nodes.first().map_or(
-            [
-                [f32::MAX.to_bits(); 4],
-                [
-                    f32::MIN.to_bits(),
-                    f32::MIN.to_bits(),
-                    f32::MIN.to_bits(),
-                    0,
-                ],
-            ],
-            |n| bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n),
-        );
+        // An empty BVH gets a root box at +∞ on every axis, which the slab test rejects for
+        // every ray (each axis's entry or exit is ±∞, or the origin lies outside a parallel
+        // slab); a swapped min > max box would not do, as the test orders t1 and t2.
+        let inf = f32::INFINITY.to_bits();
+        let root = bvh.nodes.first().map_or([[inf, inf, inf, 0]; 2], |n| {
+            bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n)
+        });
         Ok(GpuMesh {
             root,
             node_lo,
