@@ -92,8 +92,9 @@ const NO_STRIPE: u32 = 0xffffffffu;
 const TAU: f32 = 6.283185307179586;
 
 @group(0) @binding(0) var<uniform> params: Params;
-// The band's frames in canonical order, one layer each (see `sample4`).
-@group(0) @binding(1) var frames: texture_2d_array<u32>;
+// The band's frames in canonical order, one layer each (see `sample4`): binding 1, `frames`,
+// declared by the snippet src/shaders.rs prepends, shaders/shared/decode_frames8.wgsl or
+// decode_frames16.wgsl (a storage texture's type names its format).
 // Planes of `plane_quads()` vec4 (4 pixels each): per coded axis, in axis order, coord,
 // sigma and stripe (bit-cast u32).
 @group(0) @binding(2) var<storage, read_write> out_planes: array<vec4<u32>>;
@@ -130,11 +131,12 @@ fn dft_entry(e: u32) -> vec2<f32> {
 }
 
 // The 4 pixels of texel `t` of `frame` (pixels 4q .. 4q + 3 of the band, q = t.x + t.y *
-// grid_width). Frames are layers of an Rgba8Uint / Rgba16Uint texture array, one texel per 4
-// pixels: lavapipe fetches texels with vector gathers, where a storage-buffer load is a
-// per-lane scalar loop with a branch per lane.
+// grid_width). Frames are layers of an Rgba8Uint / Rgba16Uint read-only storage texture
+// array, one texel per 4 pixels: lavapipe fetches texels with vector gathers, where a
+// storage-buffer load is a per-lane scalar loop with a branch per lane, and a storage
+// texture skips the per-lane mip-level arithmetic of a sampled texture's load.
 fn sample4(frame: u32, t: vec2<u32>) -> vec4<f32> {
-    return vec4<f32>(textureLoad(frames, t, frame, 0));
+    return vec4<f32>(textureLoad(frames, t, frame));
 }
 
 fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {

@@ -36,12 +36,12 @@ struct Params {
     root: Node,
 };
 
-// The BVH lives in rgba32uint textures of TEX_WIDTH texels a row, entry i at texel
-// (i % TEX_WIDTH, i / TEX_WIDTH): on lavapipe a textureLoad is one vector gather where a
-// storage-buffer load is a loop over the lanes. A node is texel i of `node_lo` (min, bits of
-// left_first) and of `node_hi` (max, bits of count), the layout of `BvhNode` in src/bvh.rs;
-// triangle i is texel i of `tri_v0`, `tri_e1`, `tri_e2` (`BvhTriangle`). One address for the
-// two or three loads.
+// The BVH lives in read-only rgba32uint storage textures, TEX_WIDTH entries a row, entry i in
+// row i / TEX_WIDTH: `nodes` holds a node as two texels, lo (min, bits of left_first) then hi
+// (max, bits of count), the layout of `BvhNode` in src/bvh.rs; triangle i (`BvhTriangle`) is
+// texel i of `tri_v0` and the two texels of entry i of `tri_edges` (e1, e2). On lavapipe a
+// textureLoad is one gather per channel where a storage-buffer load is a loop over the lanes,
+// and a storage texture's load skips the per-lane mip-level arithmetic of a sampled one.
 struct Node {
     lo: vec4<f32>,
     hi: vec4<f32>,
@@ -64,19 +64,17 @@ override TEXTURED: bool = false;
 override UNDISTORT: bool = true;
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var node_lo: texture_2d<u32>;
-@group(0) @binding(2) var node_hi: texture_2d<u32>;
-@group(0) @binding(3) var tri_v0: texture_2d<u32>;
-@group(0) @binding(4) var tri_e1: texture_2d<u32>;
-@group(0) @binding(5) var tri_e2: texture_2d<u32>;
-@group(0) @binding(6) var<storage, read> albedo: array<f32>;   // per original triangle
+@group(0) @binding(1) var nodes: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(2) var tri_v0: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(3) var tri_edges: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(4) var<storage, read> albedo: array<f32>;   // per original triangle
 // ss*ss per pixel: (u px, v px, direct weight, ambient weight)
-@group(0) @binding(7) var<storage, read_write> samples: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> samples: array<vec4<f32>>;
 // 3 per pixel: (x, y, z mm, mask bits), (nx, ny, nz, ray t mm), (u px, v px, 0, 0)
-@group(0) @binding(8) var<storage, read_write> truth: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read_write> truth: array<vec4<f32>>;
 // Albedo textures (layout: `Textures` in src/scene.rs): 2 per triangle (uvs, texel offset and
 // size), then the gray texels, four per entry.
-@group(0) @binding(9) var<storage, read> texdata: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read> texdata: array<vec4<f32>>;
 
 const STACK_SIZE: u32 = 64u;
 
@@ -98,10 +96,15 @@ fn texel(i: u32) -> vec2<u32> {
     return vec2<u32>(i & TEX_MASK, i >> TEX_SHIFT);
 }
 
+// The first of the two texels of entry i.
+fn pair_texel(i: u32) -> vec2<u32> {
+    return vec2<u32>((i & TEX_MASK) << 1u, i >> TEX_SHIFT);
+}
+
 fn node(i: u32) -> Node {
-    let c = texel(i);
-    return Node(bitcast<vec4<f32>>(textureLoad(node_lo, c, 0)),
-                bitcast<vec4<f32>>(textureLoad(node_hi, c, 0)));
+    let c = pair_texel(i);
+    return Node(bitcast<vec4<f32>>(textureLoad(nodes, c)),
+                bitcast<vec4<f32>>(textureLoad(nodes, c + vec2<u32>(1u, 0u))));
 }
 
 fn left_first(n: Node) -> u32 {
@@ -121,10 +124,10 @@ fn pack_link(n: Node) -> u32 {
 }
 
 fn tri(i: u32) -> Tri {
-    let c = texel(i);
-    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, c, 0)),
-               bitcast<vec4<f32>>(textureLoad(tri_e1, c, 0)),
-               bitcast<vec4<f32>>(textureLoad(tri_e2, c, 0)));
+    let e = pair_texel(i);
+    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, texel(i))),
+               bitcast<vec4<f32>>(textureLoad(tri_edges, e)),
+               bitcast<vec4<f32>>(textureLoad(tri_edges, e + vec2<u32>(1u, 0u))));
 }
 
 fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {

@@ -31,15 +31,15 @@ struct Params {
 // ShadeParams and TEX_WIDTH: shaders/shared/pattern_lookup.wgsl.
 
 @group(0) @binding(0) var<uniform> params: Params;
-// An R32Float texture of TEX_WIDTH texels a row (the blur taps are texel gathers on lavapipe,
+// A read-only R32Float storage texture of TEX_WIDTH texels a row (the blur taps are texel gathers on lavapipe,
 // not per-lane storage loads): under ROWS_PASS the shade pass's output (electrons), else that
 // output after ROWS_PASS. Unused (a placeholder is bound) under SHADE_IN.
-@group(0) @binding(1) var irradiance: texture_2d<f32>;
+@group(0) @binding(1) var irradiance: texture_storage_2d<r32float, read>;
 @group(0) @binding(2) var<storage, read_write> out_words: array<u32>;
 // The shading pass's inputs, used under SHADE_IN only (placeholders are bound otherwise).
 @group(0) @binding(3) var<uniform> shade_params: ShadeParams;
-@group(0) @binding(4) var samples: texture_2d<f32>;
-@group(0) @binding(5) var profiles: texture_2d<f32>;
+@group(0) @binding(4) var samples: texture_storage_2d<rgba32float, read>;
+@group(0) @binding(5) var profiles: texture_storage_2d<rg32float, read>;
 // ROWS_PASS's output: the irradiance band blurred along x (a placeholder is bound otherwise).
 @group(0) @binding(6) var<storage, read_write> rows_out: array<f32>;
 
@@ -57,7 +57,7 @@ override SAMPLES: u32 = 1u;
 override ROWS_PASS: bool = false;
 
 fn irr(i: u32) -> f32 {
-    return textureLoad(irradiance, vec2<u32>(i % TEX_WIDTH, i / TEX_WIDTH), 0).x;
+    return textureLoad(irradiance, vec2<u32>(i % TEX_WIDTH, i / TEX_WIDTH)).x;
 }
 
 fn tap(k: u32) -> f32 {

@@ -13,9 +13,9 @@
 // ShadeParams, pattern_at and shade_pixel: shaders/shared/pattern_lookup.wgsl.
 
 @group(0) @binding(0) var<uniform> params: ShadeParams;
-@group(0) @binding(1) var samples: texture_2d<f32>;
+@group(0) @binding(1) var samples: texture_storage_2d<rgba32float, read>;
 // Row 0: proj_width + 1 column pairs; row 1: proj_height + 1 row pairs (see the header).
-@group(0) @binding(2) var profiles: texture_2d<f32>;
+@group(0) @binding(2) var profiles: texture_storage_2d<rg32float, read>;
 @group(0) @binding(3) var<storage, read_write> irradiance: array<f32>;
 
 

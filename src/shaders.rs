@@ -20,10 +20,24 @@ pub const PATTERN_RENDER: Kernel = Kernel {
     workgroup_size: 64,
 };
 
-/// Decodes a GCLS camera stack per pixel: Gray code, line shift, masks, uncertainty.
+/// Decodes a GCLS camera stack per pixel: Gray code, line shift, masks, uncertainty; 8-bit
+/// stacks (frames in an Rgba8Uint storage texture array).
 pub const DECODE: Kernel = Kernel {
     name: "decode",
-    source: include_str!("../shaders/decode.wgsl"),
+    source: concat!(
+        include_str!("../shaders/shared/decode_frames8.wgsl"),
+        include_str!("../shaders/decode.wgsl")
+    ),
+    workgroup_size: 64,
+};
+
+/// [`DECODE`] for stacks of more than 8 bits (frames in an Rgba16Uint storage texture array).
+pub const DECODE_16: Kernel = Kernel {
+    name: "decode",
+    source: concat!(
+        include_str!("../shaders/shared/decode_frames16.wgsl"),
+        include_str!("../shaders/decode.wgsl")
+    ),
     workgroup_size: 64,
 };
 
@@ -76,6 +90,7 @@ pub const HEIGHT: Kernel = Kernel {
 pub const ALL: &[Kernel] = &[
     PATTERN_RENDER,
     DECODE,
+    DECODE_16,
     RAYCAST,
     SHADE,
     SENSOR,

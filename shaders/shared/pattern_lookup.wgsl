@@ -1,13 +1,15 @@
 // Shared by shaders/shade.wgsl and the fused path of shaders/sensor.wgsl (src/shaders.rs
 // prepends it to both): the shading parameters, the blurred pattern at projector coordinates
-// and the irradiance of one pixel. A kernel that includes it declares `samples`, an
-// Rgba32Float texture of TEX_WIDTH texels a row (per sample: projector u, v (px),
-// direct weight (negative: unlit), ambient weight), and `profiles`, an
-// Rg32Float texture of TEX_WIDTH texels a row: the proj_width·K + 1 column pairs from row 0,
+// and the irradiance of one pixel. A kernel that includes it declares `samples`, a read-only
+// Rgba32Float storage texture of TEX_WIDTH texels a row (per sample: projector u, v (px),
+// direct weight (negative: unlit), ambient weight), and `profiles`, a read-only Rg32Float
+// storage texture of TEX_WIDTH texels a row: the proj_width·K + 1 column pairs from row 0,
 // then the proj_height·K + 1 row pairs from row (proj_width·K + TEX_WIDTH) / TEX_WIDTH, pair i
 // of a table at (i % TEX_WIDTH, its first row + i / TEX_WIDTH); K = PROFILE_SUBSAMPLES samples
-// per projector pixel, sample m at (m + 0.5) / K px (`PatternTexture` in src/gpu/shade.rs). A texel fetch is a vector gather on lavapipe, where a
-// storage-buffer load at a data-dependent index is a per-lane scalar loop.
+// per projector pixel, sample m at (m + 0.5) / K px (`PatternTexture` in src/gpu/shade.rs).
+// On lavapipe a texel load gathers per channel, where a storage-buffer load at a
+// data-dependent index is a per-lane scalar loop, and a storage texture's load skips the
+// per-lane mip-level arithmetic of a sampled texture's (the fused pass 1.75× faster).
 // CPU twin: src/cpu/shade.rs.
 
 // Texels per row of the `samples` texture and of the sensor pass's `irradiance` texture
@@ -49,8 +51,8 @@ fn pattern_at(uv: vec2<f32>, proj_width: u32, proj_height: u32) -> f32 {
     let ix = u32(clamp(f.x + 1.0, 0.0, w * k));
     let iy = u32(clamp(f.y + 1.0, 0.0, h * k));
     let row0 = (proj_width * PROFILE_SUBSAMPLES + TEX_WIDTH) >> TEX_SHIFT;
-    let a = textureLoad(profiles, vec2<u32>(ix & (TEX_WIDTH - 1u), ix >> TEX_SHIFT), 0).xy;
-    let b = textureLoad(profiles, vec2<u32>(iy & (TEX_WIDTH - 1u), row0 + (iy >> TEX_SHIFT)), 0).xy;
+    let a = textureLoad(profiles, vec2<u32>(ix & (TEX_WIDTH - 1u), ix >> TEX_SHIFT)).xy;
+    let b = textureLoad(profiles, vec2<u32>(iy & (TEX_WIDTH - 1u), row0 + (iy >> TEX_SHIFT))).xy;
     return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
 }
 
@@ -63,7 +65,7 @@ fn shade_pixel(sp: ShadeParams, i: u32, n: u32) -> f32 {
     let span = 1.0 - sp.black_level;
     for (var k = 0u; k < n; k++) {
         let j = i * n + k;
-        let s = textureLoad(samples, vec2<u32>(j % TEX_WIDTH, j / TEX_WIDTH), 0);
+        let s = textureLoad(samples, vec2<u32>(j % TEX_WIDTH, j / TEX_WIDTH));
         let light = dark + span * pattern_at(s.xy, sp.proj_width, sp.proj_height);
         direct += select(0.0, s.z * light, s.z > 0.0);
         ambient += s.w;

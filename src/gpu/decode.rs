@@ -272,7 +272,11 @@ impl<'a> BandDecoder<'a> {
         config: &DecodeConfig,
         timings: &mut Timings,
     ) -> Result<Self> {
-        let kernel = shaders::DECODE;
+        let kernel = if manifest.camera.bit_depth > 8 {
+            shaders::DECODE_16
+        } else {
+            shaders::DECODE
+        };
         let guard = ctx.exclusive();
         let t0 = Instant::now();
         let base = DecodeParams::new(manifest, config);

@@ -136,41 +136,46 @@ const _: () = assert!(crate::bvh::MAX_LEAF_TRIANGLES < 8);
 /// shaders/raycast.wgsl. Within WebGPU's default `max_texture_dimension_2d` (8192).
 pub use crate::gpu::TEX_WIDTH;
 
-/// A mesh's BVH and per-triangle albedo on the device. Nodes and triangles are split by
-/// 16-byte field over rgba32uint textures of [`TEX_WIDTH`] texels a row (entry i at texel
-/// `(i % TEX_WIDTH, i / TEX_WIDTH)`): node lo/hi, triangle v0/e1/e2.
+/// A mesh's BVH and per-triangle albedo on the device. Nodes and triangles lie in rgba32uint
+/// textures of [`TEX_WIDTH`] entries a row (entry i in row `i / TEX_WIDTH`), bound as read-only
+/// storage textures: `nodes` two texels an entry (lo, hi), `tri_v0` one, `tri_edges` two (e1,
+/// e2); four storage textures are all that WebGPU's default limits allow a kernel.
 pub struct GpuMesh {
-    node_lo: wgpu::TextureView,
-    node_hi: wgpu::TextureView,
+    nodes: wgpu::TextureView,
     tri_v0: wgpu::TextureView,
-    tri_e1: wgpu::TextureView,
-    tri_e2: wgpu::TextureView,
+    tri_edges: wgpu::TextureView,
     albedo: wgpu::Buffer,
     textures: wgpu::Buffer,
     tex_base: Option<u32>,
     root: [[u32; 4]; 2],
 }
 
-/// An rgba32uint texture holding `texels` in rows of [`TEX_WIDTH`], the last row padded.
-fn texel_texture(ctx: &GpuContext, label: &str, texels: &[[u32; 4]]) -> Result<wgpu::TextureView> {
-    let rows = (texels.len() as u32).div_ceil(TEX_WIDTH).max(1);
+/// An rgba32uint texture holding `entries` of `N` texels each in rows of [`TEX_WIDTH`] entries,
+/// the last row padded.
+fn entry_texture<const N: usize>(
+    ctx: &GpuContext,
+    label: &str,
+    entries: &[[[u32; 4]; N]],
+) -> Result<wgpu::TextureView> {
+    let rows = (entries.len() as u32).div_ceil(TEX_WIDTH).max(1);
+    let width = TEX_WIDTH * N as u32;
     let max_dim = ctx.limits.max_texture_dimension_2d;
-    if TEX_WIDTH > max_dim || rows > max_dim {
+    if width > max_dim || rows > max_dim {
         return Err(Error::param(
             "mesh",
             format!(
-                "{} BVH {label} need {TEX_WIDTH}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu",
-                texels.len()
+                "{} BVH {label} need {width}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu",
+                entries.len()
             ),
         ));
     }
     let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize);
-    data.extend_from_slice(texels);
-    data.resize((rows * TEX_WIDTH) as usize, [0; 4]);
+    data.extend_from_slice(entries);
+    data.resize((rows * TEX_WIDTH) as usize, [[0; 4]; N]);
     Ok(ctx.texture_with_data(
         &format!("gcls.raycast.{label}"),
         wgpu::TextureFormat::Rgba32Uint,
-        (TEX_WIDTH, rows, 16),
+        (width, rows, 16),
         bytemuck::cast_slice(&data),
     ))
 }
@@ -183,23 +188,18 @@ impl GpuMesh {
         albedo: &[f32],
         textures: Option<&crate::scene::Textures>,
     ) -> Result<GpuMesh> {
-        let node_field = |k: usize| -> Vec<[u32; 4]> {
-            bvh.nodes
-                .iter()
-                .map(|n| bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n)[k])
-                .collect()
-        };
-        let tri_field = |k: usize| -> Vec<[u32; 4]> {
-            bvh.triangles
-                .iter()
-                .map(|t| bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t)[k])
-                .collect()
-        };
-        let node_lo = texel_texture(ctx, "node_lo", &node_field(0))?;
-        let node_hi = texel_texture(ctx, "node_hi", &node_field(1))?;
-        let tri_v0 = texel_texture(ctx, "tri_v0", &tri_field(0))?;
-        let tri_e1 = texel_texture(ctx, "tri_e1", &tri_field(1))?;
-        let tri_e2 = texel_texture(ctx, "tri_e2", &tri_field(2))?;
+        let nodes: Vec<[[u32; 4]; 2]> = bvh.nodes.iter().map(|n| bytemuck::cast(*n)).collect();
+        let (tri_v0, tri_edges): (Vec<[[u32; 4]; 1]>, Vec<[[u32; 4]; 2]>) = bvh
+            .triangles
+            .iter()
+            .map(|t| {
+                let [v0, e1, e2] = bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t);
+                ([v0], [e1, e2])
+            })
+            .unzip();
+        let nodes = entry_texture(ctx, "nodes", &nodes)?;
+        let tri_v0 = entry_texture(ctx, "tri_v0", &tri_v0)?;
+        let tri_edges = entry_texture(ctx, "tri_edges", &tri_edges)?;
         if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
             return Err(Error::param(
                 "mesh",
@@ -228,11 +228,9 @@ impl GpuMesh {
         });
         Ok(GpuMesh {
             root,
-            node_lo,
-            node_hi,
+            nodes,
             tri_v0,
-            tri_e1,
-            tri_e2,
+            tri_edges,
             albedo: albedo_buf,
             textures: tex_buf,
             tex_base: textures.map(|t| t.texel_base),
@@ -304,15 +302,13 @@ pub fn raycast_band(
         layout: &pipeline.get_bind_group_layout(0),
         entries: &[
             buffer(0, &uniform),
-            view(1, &mesh.node_lo),
-            view(2, &mesh.node_hi),
-            view(3, &mesh.tri_v0),
-            view(4, &mesh.tri_e1),
-            view(5, &mesh.tri_e2),
-            buffer(6, &mesh.albedo),
-            buffer(7, &samples.buffer),
-            buffer(8, &truth),
-            buffer(9, &mesh.textures),
+            view(1, &mesh.nodes),
+            view(2, &mesh.tri_v0),
+            view(3, &mesh.tri_edges),
+            buffer(4, &mesh.albedo),
+            buffer(5, &samples.buffer),
+            buffer(6, &truth),
+            buffer(7, &mesh.textures),
         ],
     });
     let mut pass = encoder.begin_compute_pass(&Default::default());
