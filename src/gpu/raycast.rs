@@ -189,14 +189,15 @@ impl GpuMesh {
         textures: Option<&crate::scene::Textures>,
     ) -> Result<GpuMesh> {
         let nodes: Vec<[[u32; 4]; 2]> = bvh.nodes.iter().map(|n| bytemuck::cast(*n)).collect();
-        let (tri_v0, tri_edges): (Vec<[[u32; 4]; 1]>, Vec<[[u32; 4]; 2]>) = bvh
+        // Field k of a triangle: v0, e1, e2.
+        let tri_field =
+            |t: &BvhTriangle, k: usize| bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t)[k];
+        let tri_v0: Vec<[[u32; 4]; 1]> = bvh.triangles.iter().map(|t| [tri_field(t, 0)]).collect();
+        let tri_edges: Vec<[[u32; 4]; 2]> = bvh
             .triangles
             .iter()
-            .map(|t| {
-                let [v0, e1, e2] = bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t);
-                ([v0], [e1, e2])
-            })
-            .unzip();
+            .map(|t| [tri_field(t, 1), tri_field(t, 2)])
+            .collect();
         let nodes = entry_texture(ctx, "nodes", &nodes)?;
         let tri_v0 = entry_texture(ctx, "tri_v0", &tri_v0)?;
         let tri_edges = entry_texture(ctx, "tri_edges", &tri_edges)?;
