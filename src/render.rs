@@ -465,15 +465,24 @@ pub fn render_with_bvh(
                     ],
                     |source, bytes| {
                         if source == 0 {
-                            for (frame, packed) in frames.iter_mut().zip(bytes.chunks(frame_bytes))
-                            {
-                                unpack(packed, &mut *frame, first..first + pixels);
-                            }
+                            frames
+                                .par_iter_mut()
+                                .zip(bytes.par_chunks(frame_bytes))
+                                .for_each(|(frame, packed)| {
+                                    unpack(packed, frame, first..first + pixels)
+                                });
                         } else {
-                            let vectors: Vec<Vec4> = bytemuck::pod_collect_to_vec(
-                                &bytes[core.start * 48..core.end * 48],
-                            );
-                            fill_truth(&mut truth, first, &vectors);
+                            let bytes = &bytes[core.start * 48..core.end * 48];
+                            // Mapped ranges are 4-byte aligned, so this casts in place (the
+                            // copy is a fallback, never taken).
+                            match bytemuck::try_cast_slice::<u8, [f32; 4]>(bytes) {
+                                Ok(vectors) => fill_truth(&mut truth, first, vectors),
+                                Err(_) => fill_truth(
+                                    &mut truth,
+                                    first,
+                                    &bytemuck::pod_collect_to_vec::<u8, [f32; 4]>(bytes),
+                                ),
+                            }
                         }
                     },
                 )?;
@@ -497,7 +506,11 @@ pub fn render_with_bvh(
                 done += roles.len() as u64;
                 progress(done, steps);
                 timings.frames_s += t.elapsed().as_secs_f64();
-                fill_truth(&mut truth, first, &truth_band[core.start * 3..core.end * 3]);
+                fill_truth(
+                    &mut truth,
+                    first,
+                    bytemuck::cast_slice(&truth_band[core.start * 3..core.end * 3]),
+                );
             }
         }
     }
@@ -624,7 +637,7 @@ fn cpu_frames<T: cpu::sensor::Dn>(
 }
 
 /// Writes the truth of the pixels from `first` on (three vectors a pixel), in parallel.
-fn fill_truth(truth: &mut Truth, first: usize, vectors: &[Vec4]) {
+fn fill_truth(truth: &mut Truth, first: usize, vectors: &[[f32; 4]]) {
     let n = vectors.len() / 3;
     let r = first..first + n;
     truth.mask[r.clone()]
@@ -634,17 +647,21 @@ fn fill_truth(truth: &mut Truth, first: usize, vectors: &[Vec4]) {
         .zip(&mut truth.projector_uv[r])
         .zip(vectors.par_chunks_exact(3))
         .for_each(|((((m, xyz), normal), uv), v)| {
-            let mask = v[0].w.to_bits();
+            let mask = v[0][3].to_bits();
             let hit = mask & MASK_HIT != 0;
             let nan = f32::NAN;
             *m = mask as u8;
             (*xyz, *normal) = if hit {
-                ([v[0].x, v[0].y, v[0].z], [v[1].x, v[1].y, v[1].z])
+                ([v[0][0], v[0][1], v[0][2]], [v[1][0], v[1][1], v[1][2]])
             } else {
                 ([nan; 3], [nan; 3])
             };
             let in_front = hit && mask & MASK_IN_FRONT != 0;
-            *uv = if in_front { [v[2].x, v[2].y] } else { [nan; 2] };
+            *uv = if in_front {
+                [v[2][0], v[2][1]]
+            } else {
+                [nan; 2]
+            };
         });
 }
 
