@@ -350,7 +350,13 @@ impl SuiteReport {
                         format!("{:.2}", p.cpu / g)
                     }
                 });
-                let _ = writeln!(s, "| {:.2} | {g} | {:.3} | {ratio} |", p.x, p.cpu);
+                // Counts (frames, triangles) print whole; sizes with two decimals.
+                let at = if matches!(x, "frames" | "triangles") {
+                    format!("{}", p.x)
+                } else {
+                    format!("{:.2}", p.x)
+                };
+                let _ = writeln!(s, "| {at} | {g} | {:.3} | {ratio} |", p.cpu);
             }
             let _ = writeln!(s);
         };
@@ -384,14 +390,14 @@ impl SuiteReport {
         );
         table(
             &mut s,
-            "Synthesis, whole sequence",
+            "Synthesis, whole sequence against frame count",
             "s",
             "frames",
             &self.synth_seconds_vs_frames,
         );
         table(
             &mut s,
-            "Synthesis geometry pass",
+            "Synthesis geometry pass against triangle count",
             "s",
             "triangles",
             &self.synth_geometry_seconds_vs_triangles,
@@ -412,5 +418,30 @@ impl SuiteReport {
             );
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn markdown_prints_counts_whole_and_sizes_with_decimals() {
+        let report = SuiteReport {
+            decode_mpix_per_s: vec![Point {
+                x: 1.0,
+                gpu: Some(30.0),
+                cpu: 40.0,
+            }],
+            synth_geometry_seconds_vs_triangles: vec![Point {
+                x: 1310830.0,
+                gpu: None,
+                cpu: 0.5,
+            }],
+            ..Default::default()
+        };
+        let md = report.markdown();
+        assert!(md.contains("| 1.00 | 30.000 | 40.000 | 0.75 |"), "{md}");
+        assert!(md.contains("| 1310830 | – | 0.500 | – |"), "{md}");
     }
 }
