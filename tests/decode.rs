@@ -155,8 +155,10 @@ fn gpu_matches_cpu_on_many_random_stacks() {
     let (mut excused, mut total) = (0, 0);
     let (mut gray_only, mut gray_valid, mut gray_refined) = (0, 0, 0);
     let mut reasons = [0u64; 7];
+    let mut wide = 0;
     for seed in 0..60 {
         let stack = random_case(seed);
+        wide += (stack.manifest.camera.bit_depth > 8) as usize;
         let (g, c) = both(&stack, ctx);
         excused += compare(&g, &c, &stack.manifest, &format!("random stack {seed}"));
         if !stack.manifest.pattern.axes[0].has_line_shift() {
@@ -182,6 +184,11 @@ fn gpu_matches_cpu_on_many_random_stacks() {
     assert!(
         excused * 1000 < total,
         "{excused} of {total} pixels at branch points"
+    );
+    // Both decode kernels ran: 8-bit frames (`DECODE`) and wider ones (`DECODE_16`).
+    assert!(
+        0 < wide && wide < 60,
+        "{wide} of 60 stacks wider than 8 bits"
     );
     // The default config refines pure Gray stripes (most pixels off the stripe centres).
     assert!(gray_only >= 3, "{gray_only} pure Gray stacks");
