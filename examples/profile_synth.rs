@@ -2,7 +2,8 @@
 //! `cargo run --release --example profile_synth -- assets/scenes/gauge.toml`, or
 //! `-- bench 2048x1500` for the `gcls bench synth` scene (small mesh) at that camera size.
 //! Set `GCLS_PROFILE_CPU_ONLY=1` to skip the GPU, `GCLS_PROFILE_REPS=N` for N GPU repetitions
-//! (default 2; more to attach a profiler).
+//! (default 2; more to attach a profiler), `GCLS_PROFILE_RAYCAST_ONLY=1` to time the geometry pass
+//! alone.
 
 use std::time::Instant;
 
@@ -133,6 +134,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(2);
+    let raycast_only = std::env::var("GCLS_PROFILE_RAYCAST_ONLY").is_ok_and(|v| v == "1");
     for rep in 0..reps {
         let t = Instant::now();
         let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -140,6 +142,10 @@ fn main() {
         ctx.queue.submit([enc.finish()]);
         ctx.wait("x").unwrap();
         let g_cast = t.elapsed().as_secs_f64();
+        if raycast_only {
+            println!("gpu rep {rep}: raycast {g_cast:.3} s");
+            continue;
+        }
         let irr = gcls::gpu::sensor::Irradiance::new(&ctx, geo.pixels).unwrap();
         let out = ctx.pooled_storage("out", geo.pixels);
         let time = |f: &dyn Fn(&mut wgpu::CommandEncoder)| {
