@@ -5,9 +5,9 @@
 // Must be kept in sync with `HeightParams` in src/gpu/height.rs.
 struct Params {
     band_pixels: u32,  // pixels in this band
-    has_xyz: u32,      // 1 when the calibration has exploding vectors
     grid_width: u32,   // invocations per dispatch row (workgroups.x * 64)
-    _pad: u32,
+    _pad0: u32,
+    _pad1: u32,
 };
 
 // Reason codes: must be kept in sync with `MEASURE_REASONS` in src/measure.rs.
@@ -16,13 +16,23 @@ const DECODE_INVALID: u32 = 1u;
 const CALIB_INVALID: u32 = 2u;
 const NON_FINITE: u32 = 3u;
 
+// Whether the calibration has exploding vectors; false compiles their load out (lavapipe would
+// load them, masked, for every pixel).
+override HAS_XYZ: bool = true;
+
+// The per-pixel inputs are read-only storage textures of TEX_WIDTH texels a row, pixel i at
+// texel (i % TEX_WIDTH, i / TEX_WIDTH): on lavapipe a texel load gathers per channel, where a
+// storage-buffer load at a per-lane index is a loop over the lanes.
+const TEX_WIDTH: u32 = 4096u;   // `gpu::TEX_WIDTH`
+const TEX_SHIFT: u32 = 12u;
+
 @group(0) @binding(0) var<uniform> params: Params;
 // Decoded code (projector px), NaN where the decode is invalid.
-@group(0) @binding(1) var<storage, read> code: array<f32>;
+@group(0) @binding(1) var code: texture_storage_2d<r32float, read>;
 // Calibration per pixel: (d (projector px), S (mm), code_ref (projector px), valid ? 1 : 0).
-@group(0) @binding(2) var<storage, read> calib: array<vec4<f32>>;
-// Exploding vectors per pixel: (X0_x, X0_y, V_x, V_y), NaN where not calibrated.
-@group(0) @binding(3) var<storage, read> ev: array<vec4<f32>>;
+@group(0) @binding(2) var calib: texture_storage_2d<rgba32float, read>;
+// Exploding vectors per pixel: (X0_x, X0_y, V_x, V_y), NaN where not calibrated (HAS_XYZ).
+@group(0) @binding(3) var ev: texture_storage_2d<rgba32float, read>;
 // Per pixel (X, Y, Z = h (mm), reason as bits).
 @group(0) @binding(4) var<storage, read_write> out_points: array<vec4<f32>>;
 
@@ -40,8 +50,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (i >= params.band_pixels) {
         return;
     }
-    let c = code[i];
-    let cal = calib[i];
+    let t = vec2<u32>(i & (TEX_WIDTH - 1u), i >> TEX_SHIFT);
+    let c = textureLoad(code, t).x;
+    let cal = textureLoad(calib, t);
     var reason = VALID;
     var h = nan();
     var x = nan();
@@ -56,8 +67,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (!is_finite(h)) {
             reason = NON_FINITE;
             h = nan();
-        } else if (params.has_xyz == 1u) {
-            let e = ev[i];
+        } else if (HAS_XYZ) {
+            let e = textureLoad(ev, t);
             x = e.x + h * e.z;
             y = e.y + h * e.w;
         }

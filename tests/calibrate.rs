@@ -224,13 +224,21 @@ fn height_gpu_matches_cpu() {
         &mut HeightTimings::default(),
     )
     .unwrap();
-    let mut small = gcls::gpu::GpuContext::open_required().unwrap();
-    small.cap_binding_bytes(16 * 1024);
-    let mut t = HeightTimings::default();
-    let banded = measure_codes(w, h, &inputs, &code, Some(&small), &mut t).unwrap();
-    assert!(t.bands > 3);
+    // Bands of 960 px (partial texture rows only) and of 8,000 px (a whole 4096-texel row and
+    // a partial one), each band written over the last.
+    let banded: Vec<_> = [(16 * 1024, 20), (8000 * 16, 3)]
+        .into_iter()
+        .map(|(cap, bands)| {
+            let mut small = gcls::gpu::GpuContext::open_required().unwrap();
+            small.cap_binding_bytes(cap);
+            let mut t = HeightTimings::default();
+            let m = measure_codes(w, h, &inputs, &code, Some(&small), &mut t).unwrap();
+            assert_eq!(t.bands, bands, "bands at a {cap}-byte binding cap");
+            m
+        })
+        .collect();
     let mut seen = [0usize; 4];
-    for g in [&gpu, &banded] {
+    for g in [&gpu, &banded[0], &banded[1]] {
         for i in 0..cpu.mask.len() {
             assert_eq!(g.mask[i], cpu.mask[i], "mask at {i}");
             let (a, b) = (g.height_mm[i], cpu.height_mm[i]);

@@ -1,6 +1,6 @@
 //! GPU host of the `height` kernel: h = L·S/(d + L) and XYZ = X0 + h·V per pixel, in bands of
-//! whole rows whose bindings fit [`GpuContext::max_binding_bytes`]. The calibration planes are
-//! uploaded once per band size; [`HeightJob`] keeps them resident for repeated measurements.
+//! whole rows whose output binding fits [`GpuContext::max_binding_bytes`]; the inputs go into
+//! read-only storage textures (rows of [`crate::gpu::TEX_WIDTH`] texels), band by band.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -13,16 +13,15 @@ use crate::shaders;
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct HeightParams {
     pub band_pixels: u32,
-    pub has_xyz: u32,
     pub grid_width: u32,
-    pub _pad: u32,
+    pub _pad: [u32; 2],
 }
 
 const _: () = assert!(
     std::mem::size_of::<HeightParams>() == 16,
     "WGSL Params is 16 bytes"
 );
-const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 8);
+const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 4);
 
 /// Timings of one GPU measurement (s).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -47,28 +46,44 @@ pub fn measure(
     use std::time::Instant;
     let kernel = shaders::HEIGHT;
     let _guard = ctx.exclusive();
-    let pipeline = ctx.pipeline(&kernel)?;
+    let pipeline = ctx.pipeline_with(&kernel, &[("HAS_XYZ", f64::from(u8::from(ev.is_some())))])?;
     let pixels = code.len();
     let w = width.max(1) as u64;
-    // Largest binding: 16 bytes a pixel (calibration, exploding vectors, output).
-    let max_rows = (ctx.max_binding_bytes() / (16 * w)).max(1);
-    let band_max = ((max_rows * w) as usize).min(pixels.max(1));
-    let code_buf = ctx.pooled_storage("gcls.height.code", band_max as u64 * 4);
-    let calib_buf = ctx.pooled_storage("gcls.height.calib", band_max as u64 * 16);
-    let ev_buf = ctx.pooled_storage(
+    // Largest binding: the output, 16 bytes a pixel; the inputs are textures of
+    // `TEX_WIDTH`-texel rows, at most the adapter's largest 2-D texture tall.
+    let max_texels = crate::gpu::TEX_WIDTH as u64 * ctx.limits.max_texture_dimension_2d as u64;
+    let max_rows = (ctx.max_binding_bytes() / 16).min(max_texels) / w;
+    let band_max = ((max_rows.max(1) * w) as usize).min(pixels.max(1));
+    let plane =
+        |label: &str, format, texels| ctx.pooled_row_texture(label, "camera", format, texels);
+    let code_tex = plane(
+        "gcls.height.code",
+        wgpu::TextureFormat::R32Float,
+        band_max as u64,
+    )?;
+    let calib_tex = plane(
+        "gcls.height.calib",
+        wgpu::TextureFormat::Rgba32Float,
+        band_max as u64,
+    )?;
+    let ev_tex = plane(
         "gcls.height.ev",
-        if ev.is_some() {
-            band_max as u64 * 16
-        } else {
-            16
-        },
-    );
+        wgpu::TextureFormat::Rgba32Float,
+        if ev.is_some() { band_max as u64 } else { 1 },
+    )?;
     let out_buf = ctx.pooled_storage("gcls.height.points", band_max as u64 * 16);
     let uniform = ctx.uniform("gcls.height.params", &HeightParams::zeroed());
-    let bind = ctx.bind(
+    let views = [&code_tex, &calib_tex, &ev_tex].map(|t| t.create_view(&Default::default()));
+    let bind = ctx.bind_resources(
         "gcls.height.bind",
         &pipeline,
-        &[&uniform, &code_buf, &calib_buf, &ev_buf, &out_buf],
+        &[
+            uniform.as_entire_binding(),
+            wgpu::BindingResource::TextureView(&views[0]),
+            wgpu::BindingResource::TextureView(&views[1]),
+            wgpu::BindingResource::TextureView(&views[2]),
+            out_buf.as_entire_binding(),
+        ],
     );
     let mut out: Vec<[f32; 4]> = Vec::with_capacity(pixels);
     let mut lo = 0usize;
@@ -77,20 +92,16 @@ pub fn measure(
         let (gx, gy) = dispatch_grid(n as u32, kernel.workgroup_size);
         let params = HeightParams {
             band_pixels: n as u32,
-            has_xyz: ev.is_some() as u32,
             grid_width: gx * kernel.workgroup_size,
-            _pad: 0,
+            _pad: [0; 2],
         };
         let t = Instant::now();
         ctx.queue
             .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
-        ctx.queue
-            .write_buffer(&code_buf, 0, bytemuck::cast_slice(&code[lo..lo + n]));
-        ctx.queue
-            .write_buffer(&calib_buf, 0, bytemuck::cast_slice(&calib[lo..lo + n]));
+        ctx.write_rows(&code_tex, 4, bytemuck::cast_slice(&code[lo..lo + n]));
+        ctx.write_rows(&calib_tex, 16, bytemuck::cast_slice(&calib[lo..lo + n]));
         if let Some(ev) = ev {
-            ctx.queue
-                .write_buffer(&ev_buf, 0, bytemuck::cast_slice(&ev[lo..lo + n]));
+            ctx.write_rows(&ev_tex, 16, bytemuck::cast_slice(&ev[lo..lo + n]));
         }
         ctx.queue.submit([]);
         ctx.wait("height upload")?;

@@ -417,6 +417,73 @@ impl GpuContext {
         texture.create_view(&Default::default())
     }
 
+    /// A pooled `format` texture of rows of [`TEX_WIDTH`] texels with room for `texels` values
+    /// (value i at texel `(i % TEX_WIDTH, i / TEX_WIDTH)`), which [`Self::write_rows`] fills; an
+    /// error naming `what` when it needs more rows than the adapter's largest 2-D texture.
+    pub fn pooled_row_texture(
+        &self,
+        label: &str,
+        what: &str,
+        format: wgpu::TextureFormat,
+        texels: u64,
+    ) -> Result<wgpu::Texture> {
+        let rows = texels.div_ceil(TEX_WIDTH as u64).max(1);
+        let max_dim = self.limits.max_texture_dimension_2d;
+        if rows > max_dim as u64 {
+            return Err(Error::param(
+                what,
+                format!("{texels} values in one band need {rows} texture rows, more than this adapter's {max_dim}"),
+            ));
+        }
+        Ok(self.pooled_texture(&fetch_texture_desc(
+            label,
+            format,
+            TEX_WIDTH,
+            rows as u32,
+            1,
+        )))
+    }
+
+    /// Queues the write of `bytes`, consecutive values of `texel_bytes` each, into `texture`
+    /// from value 0, in rows of [`TEX_WIDTH`] texels (the last row partly).
+    pub fn write_rows(&self, texture: &wgpu::Texture, texel_bytes: u32, bytes: &[u8]) {
+        let row_bytes = (TEX_WIDTH * texel_bytes) as usize;
+        let full = bytes.len() / row_bytes;
+        let rest = bytes.len() % row_bytes;
+        let write = |y: usize, width: u32, height: u32, data: &[u8]| {
+            self.queue.write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d {
+                        x: 0,
+                        y: y as u32,
+                        z: 0,
+                    },
+                    aspect: wgpu::TextureAspect::All,
+                },
+                data,
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(width * texel_bytes),
+                    rows_per_image: Some(height),
+                },
+                wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: 1,
+                },
+            );
+        };
+        if full > 0 {
+            write(0, TEX_WIDTH, full as u32, &bytes[..full * row_bytes]);
+        }
+        if rest > 0 {
+            let width = (rest / texel_bytes as usize) as u32;
+            write(full, width, 1, &bytes[full * row_bytes..]);
+        }
+    }
+
     /// A uniform buffer holding `data`.
     pub fn uniform<T: bytemuck::Pod>(&self, label: &str, data: &T) -> wgpu::Buffer {
         let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
