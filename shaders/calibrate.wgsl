@@ -25,11 +25,18 @@ const SINGULAR: u32 = 3u;
 const NON_FINITE: u32 = 4u;
 const XYZ_TOO_FEW: u32 = 1u;
 
+// The per-plane inputs are layers of read-only storage textures, TEX_WIDTH texels a row, pixel i
+// at texel (i % TEX_WIDTH, i / TEX_WIDTH): on lavapipe a texel load gathers per channel, where
+// a storage-buffer load at a per-lane index is a loop over the lanes.
+const TEX_WIDTH: u32 = 4096u;   // `gpu::TEX_WIDTH`
+const TEX_SHIFT: u32 = 12u;
+
 @group(0) @binding(0) var<uniform> params: Params;
-// Decoded code per plane (projector px), NaN where the decode is invalid: [k * band_pixels + i].
-@group(0) @binding(1) var<storage, read> codes: array<f32>;
-// Known world X, Y per plane (mm), NaN where unknown: [2 * (k * band_pixels + i) + c].
-@group(0) @binding(2) var<storage, read> xyz: array<f32>;
+// Decoded code per plane (projector px), NaN where the decode is invalid: plane k in layer k.
+@group(0) @binding(1) var codes: texture_storage_2d_array<r32float, read>;
+// Known world X, Y per plane (mm), NaN where unknown: plane k in layer k (a 1×1 placeholder
+// without them).
+@group(0) @binding(2) var xyz: texture_storage_2d_array<rg32float, read>;
 // Per pixel (d (projector px), S (mm), code_ref (projector px), residual RMS (mm)).
 @group(0) @binding(3) var<storage, read_write> out_fit: array<vec4<f32>>;
 // Per pixel (X0_x, X0_y, V_x, V_y) (mm, mm, mm/mm, mm/mm); X0_z = 0 and V_z = 1.
@@ -50,14 +57,24 @@ fn height(k: u32) -> f32 {
     return params.heights[k / 4u][k % 4u];
 }
 
+// Plane k's code at texel t.
+fn code(t: vec2<u32>, k: u32) -> f32 {
+    return textureLoad(codes, t, k).x;
+}
+
+// Plane k's known X, Y at texel t.
+fn plane_xy(t: vec2<u32>, k: u32) -> vec2<f32> {
+    return textureLoad(xyz, t, k).xy;
+}
+
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * params.grid_width;
     if (i >= params.band_pixels) {
         return;
     }
-    let n = params.band_pixels;
-    let code_ref = codes[params.ref_plane * n + i];
+    let t = vec2<u32>(i & (TEX_WIDTH - 1u), i >> TEX_SHIFT);
+    let code_ref = code(t, params.ref_plane);
     var reason = VALID;
     var used = 0u;
     var d = nan();
@@ -72,7 +89,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         var bb_full = 0.0;
         var ar = 0.0;
         for (var k = 0u; k < params.planes; k = k + 1u) {
-            let c = codes[k * n + i];
+            let c = code(t, k);
             if (k == params.ref_plane || !is_finite(c)) {
                 continue;
             }
@@ -91,7 +108,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             var bb = 0.0;
             var br = 0.0;
             for (var k = 0u; k < params.planes; k = k + 1u) {
-                let c = codes[k * n + i];
+                let c = code(t, k);
                 if (k == params.ref_plane || !is_finite(c)) {
                     continue;
                 }
@@ -108,7 +125,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 d = ar / aa - mu * s;
                 var se = 0.0;
                 for (var k = 0u; k < params.planes; k = k + 1u) {
-                    let c = codes[k * n + i];
+                    let c = code(t, k);
                     if (k == params.ref_plane || !is_finite(c)) {
                         continue;
                     }
@@ -138,8 +155,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         var sx = 0.0;
         var sy = 0.0;
         for (var k = 0u; k < params.planes; k = k + 1u) {
-            let x = xyz[2u * (k * n + i)];
-            let y = xyz[2u * (k * n + i) + 1u];
+            let p = plane_xy(t, k);
+            let x = p.x;
+            let y = p.y;
             if (!(is_finite(x) && is_finite(y))) {
                 continue;
             }
@@ -157,8 +175,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             var shx = 0.0;
             var shy = 0.0;
             for (var k = 0u; k < params.planes; k = k + 1u) {
-                let x = xyz[2u * (k * n + i)];
-                let y = xyz[2u * (k * n + i) + 1u];
+                let p = plane_xy(t, k);
+                let x = p.x;
+                let y = p.y;
                 if (!(is_finite(x) && is_finite(y))) {
                     continue;
                 }

@@ -1,6 +1,7 @@
 //! GPU host of the `calibrate` kernel (per-pixel least-squares fit of d, S and the exploding
 //! vectors), and the parameter block it shares with its CPU twin. Work goes in bands of whole
-//! rows whose largest binding (the per-plane X, Y input) fits [`GpuContext::max_binding_bytes`].
+//! rows whose output bindings fit [`GpuContext::max_binding_bytes`]; the per-plane inputs go
+//! into layers of read-only storage textures (rows of [`crate::gpu::TEX_WIDTH`] texels).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -88,33 +89,74 @@ pub fn fit(
     let planes = codes.len() as u64;
     let w = width.max(1) as u64;
     let h = (pixels as u64).div_ceil(w);
-    // Bytes per pixel of the largest binding: the X, Y input (8 per plane), the output (16).
-    let per_px = (8 * planes).max(16);
+    // Bytes per pixel of the largest binding, the fit and exploding-vector outputs (16); the
+    // per-plane inputs are texture layers of `TEX_WIDTH`-texel rows, at most the adapter's
+    // largest 2-D texture tall.
     let limit = ctx.max_binding_bytes();
-    if limit < per_px * w {
+    if limit < 16 * w {
         return Err(Error::param(
             "calibration",
-            format!("one row of {planes} planes exceeds the {limit}-byte binding limit"),
+            format!("one row exceeds the {limit}-byte binding limit"),
         ));
     }
-    let max_rows = (limit / (per_px * w)).clamp(1, h.max(1));
+    if planes > ctx.limits.max_texture_array_layers as u64 {
+        return Err(Error::param(
+            "calibration",
+            format!(
+                "{planes} planes exceed this adapter's {} texture layers",
+                ctx.limits.max_texture_array_layers
+            ),
+        ));
+    }
+    let max_texels = crate::gpu::TEX_WIDTH as u64 * ctx.limits.max_texture_dimension_2d as u64;
+    let max_rows = ((limit / 16).min(max_texels) / w).clamp(1, h.max(1));
     let band_max = (max_rows * w) as usize;
-    let codes_buf = ctx.pooled_storage("gcls.calibrate.codes", planes * band_max as u64 * 4);
-    let xyz_len = if xy.is_some() {
-        planes * band_max as u64 * 8
-    } else {
-        4
+    let plane_texture = |label: &str, format, texels: u64, layers: u64| {
+        ctx.pooled_row_texture(label, "camera", format, texels, layers as u32)
     };
-    let xyz_buf = ctx.pooled_storage("gcls.calibrate.xyz", xyz_len);
+    let codes_tex = plane_texture(
+        "gcls.calibrate.codes",
+        wgpu::TextureFormat::R32Float,
+        band_max as u64,
+        planes,
+    )?;
+    let xyz_tex = match xy {
+        Some(_) => plane_texture(
+            "gcls.calibrate.xyz",
+            wgpu::TextureFormat::Rg32Float,
+            band_max as u64,
+            planes,
+        )?,
+        None => plane_texture(
+            "gcls.calibrate.no_xyz",
+            wgpu::TextureFormat::Rg32Float,
+            1,
+            1,
+        )?,
+    };
+    let array_view = |t: &wgpu::Texture| {
+        t.create_view(&wgpu::TextureViewDescriptor {
+            dimension: Some(wgpu::TextureViewDimension::D2Array),
+            ..Default::default()
+        })
+    };
+    let (codes_view, xyz_view) = (array_view(&codes_tex), array_view(&xyz_tex));
     let fit_buf = ctx.pooled_storage("gcls.calibrate.fit", band_max as u64 * 16);
     let ev_buf = ctx.pooled_storage("gcls.calibrate.ev", band_max as u64 * 16);
     let info_buf = ctx.pooled_storage("gcls.calibrate.info", band_max as u64 * 4);
     let base = CalibrateParams::new(heights_mm, ref_plane, xy.is_some());
     let uniform = ctx.uniform("gcls.calibrate.params", &base);
-    let bind = ctx.bind(
+    let bind = ctx.bind_resources(
         "gcls.calibrate.bind",
         &pipeline,
-        &[&uniform, &codes_buf, &xyz_buf, &fit_buf, &ev_buf, &info_buf],
+        &[
+            uniform.as_entire_binding(),
+            wgpu::BindingResource::TextureView(&codes_view),
+            wgpu::BindingResource::TextureView(&xyz_view),
+            fit_buf.as_entire_binding(),
+            ev_buf.as_entire_binding(),
+            info_buf.as_entire_binding(),
+        ],
     );
     let mut raw = RawFit {
         fit: Vec::with_capacity(pixels),
@@ -132,19 +174,17 @@ pub fn fit(
         ctx.queue
             .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
         for (k, c) in codes.iter().enumerate() {
-            ctx.queue.write_buffer(
-                &codes_buf,
-                (k * n * 4) as u64,
+            ctx.write_rows(
+                &codes_tex,
+                k as u32,
+                4,
                 bytemuck::cast_slice(&c[lo..lo + n]),
             );
         }
         if let Some(xy) = xy {
             for (k, c) in xy.iter().enumerate() {
-                ctx.queue.write_buffer(
-                    &xyz_buf,
-                    (k * n * 8) as u64,
-                    bytemuck::cast_slice(&c[2 * lo..2 * (lo + n)]),
-                );
+                let values = &c[2 * lo..2 * (lo + n)];
+                ctx.write_rows(&xyz_tex, k as u32, 8, bytemuck::cast_slice(values));
             }
         }
         let mut encoder = ctx

@@ -55,7 +55,7 @@ pub fn measure(
     let max_rows = (ctx.max_binding_bytes() / 16).min(max_texels) / w;
     let band_max = ((max_rows.max(1) * w) as usize).min(pixels.max(1));
     let plane =
-        |label: &str, format, texels| ctx.pooled_row_texture(label, "camera", format, texels);
+        |label: &str, format, texels| ctx.pooled_row_texture(label, "camera", format, texels, 1);
     let code_tex = plane(
         "gcls.height.code",
         wgpu::TextureFormat::R32Float,
@@ -98,10 +98,10 @@ pub fn measure(
         let t = Instant::now();
         ctx.queue
             .write_buffer(&uniform, 0, bytemuck::bytes_of(&params));
-        ctx.write_rows(&code_tex, 4, bytemuck::cast_slice(&code[lo..lo + n]));
-        ctx.write_rows(&calib_tex, 16, bytemuck::cast_slice(&calib[lo..lo + n]));
+        ctx.write_rows(&code_tex, 0, 4, bytemuck::cast_slice(&code[lo..lo + n]));
+        ctx.write_rows(&calib_tex, 0, 16, bytemuck::cast_slice(&calib[lo..lo + n]));
         if let Some(ev) = ev {
-            ctx.write_rows(&ev_tex, 16, bytemuck::cast_slice(&ev[lo..lo + n]));
+            ctx.write_rows(&ev_tex, 0, 16, bytemuck::cast_slice(&ev[lo..lo + n]));
         }
         ctx.queue.submit([]);
         ctx.wait("height upload")?;

@@ -417,15 +417,17 @@ impl GpuContext {
         texture.create_view(&Default::default())
     }
 
-    /// A pooled `format` texture of rows of [`TEX_WIDTH`] texels with room for `texels` values
-    /// (value i at texel `(i % TEX_WIDTH, i / TEX_WIDTH)`), which [`Self::write_rows`] fills; an
-    /// error naming `what` when it needs more rows than the adapter's largest 2-D texture.
+    /// A pooled `format` texture (array of `layers` layers) of rows of [`TEX_WIDTH`] texels with
+    /// room for `texels` values a layer (value i at texel `(i % TEX_WIDTH, i / TEX_WIDTH)`),
+    /// which [`Self::write_rows`] fills; an error naming `what` when it needs more rows than the
+    /// adapter's largest 2-D texture.
     pub fn pooled_row_texture(
         &self,
         label: &str,
         what: &str,
         format: wgpu::TextureFormat,
         texels: u64,
+        layers: u32,
     ) -> Result<wgpu::Texture> {
         let rows = texels.div_ceil(TEX_WIDTH as u64).max(1);
         let max_dim = self.limits.max_texture_dimension_2d;
@@ -440,13 +442,13 @@ impl GpuContext {
             format,
             TEX_WIDTH,
             rows as u32,
-            1,
+            layers,
         )))
     }
 
-    /// Queues the write of `bytes`, consecutive values of `texel_bytes` each, into `texture`
-    /// from value 0, in rows of [`TEX_WIDTH`] texels (the last row partly).
-    pub fn write_rows(&self, texture: &wgpu::Texture, texel_bytes: u32, bytes: &[u8]) {
+    /// Queues the write of `bytes`, consecutive values of `texel_bytes` each, into layer `layer`
+    /// of `texture` from value 0, in rows of [`TEX_WIDTH`] texels (the last row partly).
+    pub fn write_rows(&self, texture: &wgpu::Texture, layer: u32, texel_bytes: u32, bytes: &[u8]) {
         let row_bytes = (TEX_WIDTH * texel_bytes) as usize;
         let full = bytes.len() / row_bytes;
         let rest = bytes.len() % row_bytes;
@@ -458,7 +460,7 @@ impl GpuContext {
                     origin: wgpu::Origin3d {
                         x: 0,
                         y: y as u32,
-                        z: 0,
+                        z: layer,
                     },
                     aspect: wgpu::TextureAspect::All,
                 },
