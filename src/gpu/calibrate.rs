@@ -99,17 +99,8 @@ pub fn fit(
             format!("one row exceeds the {limit}-byte binding limit"),
         ));
     }
-    if planes > ctx.limits.max_texture_array_layers as u64 {
-        return Err(Error::param(
-            "calibration",
-            format!(
-                "{planes} planes exceed this adapter's {} texture layers",
-                ctx.limits.max_texture_array_layers
-            ),
-        ));
-    }
-    let max_texels = crate::gpu::TEX_WIDTH as u64 * ctx.limits.max_texture_dimension_2d as u64;
-    let max_rows = ((limit / 16).min(max_texels) / w).clamp(1, h.max(1));
+    // At most MAX_PLANES (16) layers, within WebGPU's guaranteed 256.
+    let max_rows = ((limit / 16).min(ctx.max_row_texels()) / w).clamp(1, h.max(1));
     let band_max = (max_rows * w) as usize;
     let plane_texture = |label: &str, format, texels: u64, layers: u64| {
         ctx.pooled_row_texture(label, "camera", format, texels, layers as u32)

@@ -51,8 +51,7 @@ pub fn measure(
     let w = width.max(1) as u64;
     // Largest binding: the output, 16 bytes a pixel; the inputs are textures of
     // `TEX_WIDTH`-texel rows, at most the adapter's largest 2-D texture tall.
-    let max_texels = crate::gpu::TEX_WIDTH as u64 * ctx.limits.max_texture_dimension_2d as u64;
-    let max_rows = (ctx.max_binding_bytes() / 16).min(max_texels) / w;
+    let max_rows = (ctx.max_binding_bytes() / 16).min(ctx.max_row_texels()) / w;
     let band_max = ((max_rows.max(1) * w) as usize).min(pixels.max(1));
     let plane =
         |label: &str, format, texels| ctx.pooled_row_texture(label, "camera", format, texels, 1);

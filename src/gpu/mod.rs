@@ -75,7 +75,8 @@ pub struct GpuContext {
 /// (`texture_storage_2d<format, read>`), not a sampled one: lavapipe's sampled `textureLoad`
 /// computes the mip level's size, row stride and offset lane by lane, even at level 0, and a
 /// storage texture has one level and none of that (the geometry pass takes 23 % less time, the
-/// fused shading and sensor pass is 1.75× faster, decode 1.45×). Every format used is a core storage format.
+/// fused shading and sensor pass is 1.75× faster, decode 1.45×). Every format used is a core
+/// storage format.
 pub(crate) fn fetch_texture_desc(
     label: &str,
     format: wgpu::TextureFormat,
@@ -417,6 +418,12 @@ impl GpuContext {
         texture.create_view(&Default::default())
     }
 
+    /// The most values one [`Self::pooled_row_texture`] layer holds: [`TEX_WIDTH`] texels a row,
+    /// as many rows as the adapter's largest 2-D texture.
+    pub fn max_row_texels(&self) -> u64 {
+        TEX_WIDTH as u64 * self.limits.max_texture_dimension_2d as u64
+    }
+
     /// A pooled `format` texture (array of `layers` layers) of rows of [`TEX_WIDTH`] texels with
     /// room for `texels` values a layer (value i at texel `(i % TEX_WIDTH, i / TEX_WIDTH)`),
     /// which [`Self::write_rows`] fills; an error naming `what` when it needs more rows than the
@@ -644,25 +651,10 @@ impl RowTexture {
         texel_bytes: u32,
         texels: u64,
     ) -> Result<RowTexture> {
-        let rows = texels.div_ceil(TEX_WIDTH as u64).max(1);
-        let max_dim = ctx.limits.max_texture_dimension_2d;
-        if rows > max_dim as u64 {
-            return Err(Error::param(
-                "camera",
-                format!(
-                    "{texels} values in one band need {rows} texture rows, more than this adapter's {max_dim}"
-                ),
-            ));
-        }
+        let texture =
+            ctx.pooled_row_texture(&format!("{label}_tex"), "camera", format, texels, 1)?;
+        let rows = texture.height() as u64;
         let buffer = ctx.pooled_storage(label, rows * (TEX_WIDTH * texel_bytes) as u64);
-        let tex_label = format!("{label}_tex");
-        let texture = ctx.pooled_texture(&fetch_texture_desc(
-            &tex_label,
-            format,
-            TEX_WIDTH,
-            rows as u32,
-            1,
-        ));
         let view = texture.create_view(&Default::default());
         Ok(RowTexture {
             buffer,
