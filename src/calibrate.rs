@@ -61,8 +61,11 @@ pub const THETA_REASONS: [(u8, &str); 2] = [(0, "valid"), (1, "no_correspondent"
 
 /// The magic bytes opening a calibration file.
 pub const MAGIC: &[u8; 8] = b"GCLSCAL\0";
-/// The calibration file format version this build reads and writes.
-pub const VERSION: u32 = 1;
+/// The calibration file format version this build reads and writes. Version 2 ends in an
+/// FNV-1a 64 checksum of everything before it, header included; version 1 files (whose
+/// checksum covered the data only, so that a swapped plane name went unnoticed) are refused
+/// with a message to recalibrate.
+pub const VERSION: u32 = 2;
 
 // ---------------------------------------------------------------------------------------------
 // The config file.
@@ -98,7 +101,7 @@ pub struct CalibConfig {
 impl CalibConfig {
     /// Parses and validates the TOML at `path`; relative paths are resolved against its folder.
     pub fn load(path: &Path) -> Result<CalibConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::read_regular_text(path, "the calibration config")?;
         let mut cfg: CalibConfig = toml::from_str(&text).map_err(|e| Error::Manifest {
             path: path.to_path_buf(),
             message: e.to_string(),
@@ -149,6 +152,13 @@ impl CalibConfig {
                         p.height_mm
                     )));
                 }
+            }
+        }
+        if let Some(r) = self.mm_per_px {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(err(format!(
+                    "mm_per_px = {r}: must be a finite, positive camera pixel size (mm/px)"
+                )));
             }
         }
         let zeros = self.planes.iter().filter(|p| p.height_mm == 0.0).count();
@@ -682,7 +692,8 @@ impl Calibration {
     }
 
     /// Serialises the calibration: magic, version (u32 LE), header length (u64 LE), the JSON
-    /// header, zero padding to a multiple of 8, then the planes at their header offsets.
+    /// header, zero padding to a multiple of 8, the planes at their header offsets, and last the
+    /// FNV-1a 64 (u64 LE) of all the bytes before it.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut data: Vec<u8> = Vec::new();
         let mut specs = Vec::new();
@@ -719,12 +730,14 @@ impl Calibration {
         while (20 + json.len()) % 8 != 0 {
             json.push(b' ');
         }
-        let mut out = Vec::with_capacity(20 + json.len() + data.len());
+        let mut out = Vec::with_capacity(20 + json.len() + data.len() + 8);
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(json.len() as u64).to_le_bytes());
         out.extend_from_slice(&json);
         out.extend_from_slice(&data);
+        let sum = fnv1a64(&out);
+        out.extend_from_slice(&sum.to_le_bytes());
         out
     }
 
@@ -738,6 +751,7 @@ impl Calibration {
 
     /// Reads and validates a calibration file; every error names it.
     pub fn read(path: &Path) -> Result<Calibration> {
+        crate::limits::check_regular_file(path, "the calibration file")?;
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
@@ -754,6 +768,13 @@ impl Calibration {
             return Err("not a gcls calibration file (bad magic; expected GCLSCAL)".into());
         }
         let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+        if version == 1 {
+            return Err(
+                "format version 1, whose checksum does not cover the header; this gcls reads \
+                 version 2 only: calibrate again (gcls calibrate) to write it"
+                    .into(),
+            );
+        }
         if version != VERSION {
             return Err(format!(
                 "format version {version}; this gcls reads version {VERSION}"
@@ -766,9 +787,47 @@ impl Calibration {
                 bytes.len()
             ));
         }
-        let data = &bytes[20 + hlen as usize..];
         let header: Header = serde_json::from_slice(&bytes[20..20 + hlen as usize])
             .map_err(|e| format!("malformed header: {e}"))?;
+        // The data section ends where the last plane does (padded to 8 bytes); the checksum
+        // of everything before it follows.
+        let data_start = 20 + hlen;
+        let mut data_len = 0u64;
+        for p in &header.planes {
+            let end = p
+                .offset
+                .checked_add(p.bytes)
+                .map(|e| e.next_multiple_of(8))
+                .ok_or_else(|| format!("plane {}: offset + bytes overflows", p.name))?;
+            data_len = data_len.max(end);
+        }
+        let want_len = data_start
+            .checked_add(data_len)
+            .and_then(|l| l.checked_add(8))
+            .ok_or("plane sizes overflow")?;
+        if (bytes.len() as u64) < want_len {
+            return Err(format!(
+                "truncated: the header's planes need {want_len} bytes, the file has {}",
+                bytes.len()
+            ));
+        }
+        if (bytes.len() as u64) > want_len {
+            return Err(format!(
+                "{} bytes after the checksum (the header's planes need {want_len} bytes)",
+                bytes.len() as u64 - want_len
+            ));
+        }
+        let body = &bytes[..bytes.len() - 8];
+        let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
+        let sum = fnv1a64(body);
+        if sum != stored {
+            return Err(format!(
+                "file checksum {sum:016x} does not match the stored {stored:016x} (corrupt or altered file; the checksum covers the header and the data)"
+            ));
+        }
+        let data = &body[data_start as usize..];
+        crate::limits::check_pixels("calibration width/height", header.width, header.height)
+            .map_err(|e| e.to_string())?;
         if header.format != "gcls-calibration" || header.version != VERSION {
             return Err(format!(
                 "header says format {:?} version {}, expected gcls-calibration version {VERSION}",
@@ -787,7 +846,35 @@ impl Calibration {
                 "u8" => 1,
                 other => return Err(format!("plane {}: unknown dtype {other}", p.name)),
             };
-            let want = n * p.components as u64 * size;
+            let expected = match p.name.as_str() {
+                "X0" | "V" => Some((4, 3)),
+                "d" | "S" | "code_ref" | "residual" | "theta" | "pd_d" | "pd_S"
+                | "pd_residual" => Some((4, 1)),
+                "planes_used" | "reason" | "xyz_reason" | "theta_reason" | "pd_reason" => {
+                    Some((1, 1))
+                }
+                _ => None,
+            };
+            if let Some((sz, comp)) = expected {
+                if (sz, comp) != (size, p.components as u64) {
+                    return Err(format!(
+                        "plane {}: {} with {} components, expected {} with {comp}",
+                        p.name,
+                        p.dtype,
+                        p.components,
+                        if sz == 4 { "f32" } else { "u8" }
+                    ));
+                }
+            }
+            let want = n
+                .checked_mul(p.components as u64)
+                .and_then(|v| v.checked_mul(size))
+                .ok_or_else(|| {
+                    format!(
+                        "plane {}: {}x{} px x {} components overflows",
+                        p.name, header.width, header.height, p.components
+                    )
+                })?;
             if p.bytes != want {
                 return Err(format!(
                     "plane {}: {} bytes, expected {want} for {}x{} px x {}",
@@ -817,7 +904,7 @@ impl Calibration {
                 u8s.insert(p.name.clone(), raw.to_vec());
             }
         }
-        let sum = format!("{:016x}", fnv1a64(data));
+        let sum = format!("{:016x}", fnv1a64(&data[..data_len as usize]));
         if sum != header.data_fnv1a64 {
             return Err(format!(
                 "data checksum {sum} does not match the header's {} (corrupt file)",
@@ -908,6 +995,8 @@ pub struct CalibSummary {
     pub exploding_vectors: bool,
     pub xyz_valid_fraction: Option<f64>,
     pub theta: Option<ThetaSummary>,
+    /// Sanity-check findings that `--force` overrode (empty otherwise).
+    pub warnings: Vec<String>,
     pub timings_s: CalibTimings,
 }
 
@@ -962,17 +1051,285 @@ fn code_map(out: &DecodeOutput, axis: Axis, stack: &Path) -> Result<Vec<f32>> {
         .collect())
 }
 
+/// Options of `gcls calibrate`.
+#[derive(Clone, Debug, Default)]
+pub struct CalibOptions {
+    /// Calibrate even when the sanity checks ([`sanity_checks`]) fail; their findings go to the
+    /// summary's `warnings`.
+    pub force: bool,
+}
+
+/// A plane's decoded surface is "not planar" when more than this fraction of its sampled
+/// pixels lie farther than [`PLANARITY_TOLERANCE_PX`] (or 10 σ of the decode, if larger) from
+/// the best quartic polynomial surface `code(x, y)` over the image. A flat plane, seen through
+/// pinhole lenses with Brown–Conrady distortion of |k1| ≤ 0.2, fits a quartic to a fraction
+/// of a projector px; a step of a few mm (a gauge block, a part on the plane) does not.
+pub const PLANARITY_MAX_OUTLIERS: f64 = 0.02;
+/// See [`PLANARITY_MAX_OUTLIERS`] (projector px).
+pub const PLANARITY_TOLERANCE_PX: f64 = 1.5;
+/// The fit residual (RMS over valid pixels, mm) may be at most this many times the decode σ
+/// propagated to height (RMS over the same pixels), and at least [`RESIDUAL_FLOOR_MM`].
+pub const RESIDUAL_SIGMA_FACTOR: f64 = 20.0;
+/// See [`RESIDUAL_SIGMA_FACTOR`] (mm): residuals below it are never refused.
+pub const RESIDUAL_FLOOR_MM: f64 = 0.1;
+/// Heights contradict the codes when the codes of more than this fraction of pixels decoded on
+/// all planes do not change monotonically with height_mm (by more than 3 σ): swapped heights.
+pub const MONOTONIC_MAX_VIOLATIONS: f64 = 0.2;
+
 /// Decodes every plane of `config_path`, fits, writes the calibration file `out` and returns
-/// the summary (also written beside it as `<out>.json`).
+/// the summary (also written beside it as `<out>.json`). Refuses contradictory plane sets
+/// ([`sanity_checks`]).
 pub fn run(
     config_path: &Path,
     out: &Path,
     gpu: Option<&GpuContext>,
 ) -> Result<(CalibSummary, Calibration)> {
+    run_with(config_path, out, gpu, &CalibOptions::default())
+}
+
+/// The real path of a plane's stack manifest, to tell two listings of one stack apart.
+fn stack_identity(stack: &Path) -> PathBuf {
+    let manifest = if stack.is_dir() {
+        stack.join(crate::stack::MANIFEST_NAME)
+    } else {
+        stack.to_path_buf()
+    };
+    manifest.canonicalize().unwrap_or(manifest)
+}
+
+/// Refuses a config that lists one stack twice (after resolving symlinks and `..`).
+pub fn check_distinct_stacks(cfg: &CalibConfig, config_path: &Path) -> Result<()> {
+    let ids: Vec<PathBuf> = cfg.planes.iter().map(|p| stack_identity(&p.stack)).collect();
+    for k in 0..ids.len() {
+        for j in 0..k {
+            if ids[j] == ids[k] {
+                return Err(Error::Calibration {
+                    path: config_path.to_path_buf(),
+                    message: format!(
+                        "planes {} (height_mm {}) and {} (height_mm {}) are the same stack {}; \
+                         every plane needs its own scan (pass --force to calibrate anyway)",
+                        j + 1,
+                        cfg.planes[j].height_mm,
+                        k + 1,
+                        cfg.planes[k].height_mm,
+                        ids[k].display()
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Fraction of sampled valid pixels of a `w × h` code map farther than `tol_px` from its best
+/// quartic surface, and the number of samples; `None` with fewer than 100 valid samples.
+pub fn planarity_outliers(code: &[f32], w: u32, h: u32, tol_px: f64) -> Option<(f64, usize)> {
+    const TERMS: usize = 15;
+    let n = (w as usize) * (h as usize);
+    let step = ((n as f64 / 40_000.0).sqrt().floor() as usize).max(1);
+    let basis = |x: usize, y: usize| {
+        let a = 2.0 * (x as f64 + 0.5) / w as f64 - 1.0;
+        let b = 2.0 * (y as f64 + 0.5) / h as f64 - 1.0;
+        let mut t = [0f64; TERMS];
+        let mut k = 0;
+        for deg in 0..=4 {
+            for i in 0..=deg {
+                t[k] = a.powi(deg - i) * b.powi(i);
+                k += 1;
+            }
+        }
+        t
+    };
+    let samples: Vec<(usize, usize, f64)> = (0..h as usize)
+        .step_by(step)
+        .flat_map(|y| (0..w as usize).step_by(step).map(move |x| (x, y)))
+        .filter_map(|(x, y)| {
+            let c = code[y * w as usize + x];
+            c.is_finite().then_some((x, y, c as f64))
+        })
+        .collect();
+    if samples.len() < 100 {
+        return None;
+    }
+    let mut ata = [[0f64; TERMS]; TERMS];
+    let mut atb = [0f64; TERMS];
+    for &(x, y, c) in &samples {
+        let t = basis(x, y);
+        for i in 0..TERMS {
+            atb[i] += t[i] * c;
+            for j in 0..TERMS {
+                ata[i][j] += t[i] * t[j];
+            }
+        }
+    }
+    // Gaussian elimination with partial pivoting.
+    for col in 0..TERMS {
+        let piv = (col..TERMS).max_by(|&a, &b| ata[a][col].abs().total_cmp(&ata[b][col].abs()))?;
+        if ata[piv][col].abs() < 1e-12 {
+            return None;
+        }
+        ata.swap(col, piv);
+        atb.swap(col, piv);
+        for r in col + 1..TERMS {
+            let f = ata[r][col] / ata[col][col];
+            for c in col..TERMS {
+                ata[r][c] -= f * ata[col][c];
+            }
+            atb[r] -= f * atb[col];
+        }
+    }
+    let mut coef = [0f64; TERMS];
+    for r in (0..TERMS).rev() {
+        let s: f64 = (r + 1..TERMS).map(|c| ata[r][c] * coef[c]).sum();
+        coef[r] = (atb[r] - s) / ata[r][r];
+    }
+    let far = samples
+        .iter()
+        .filter(|&&(x, y, c)| {
+            let t = basis(x, y);
+            let fit: f64 = t.iter().zip(&coef).map(|(a, b)| a * b).sum();
+            (c - fit).abs() > tol_px
+        })
+        .count();
+    Some((far as f64 / samples.len() as f64, samples.len()))
+}
+
+/// The checks `gcls calibrate` makes before it writes anything, each refusing the plane set
+/// unless `--force` is given (then each finding is returned as a warning):
+/// - every plane's decoded surface is planar ([`planarity_outliers`]);
+/// - the codes change monotonically with the heights (swapped heights break this);
+/// - the fit residual is not far above the decode σ propagated to height
+///   ([`RESIDUAL_SIGMA_FACTOR`]).
+pub fn sanity_checks(
+    cfg: &CalibConfig,
+    codes: &[Vec<f32>],
+    sigmas: &[Vec<f32>],
+    cal: &Calibration,
+    ref_plane: usize,
+) -> Vec<String> {
+    let (w, h) = (cal.width, cal.height);
+    let n = cal.pixels();
+    let mut findings = Vec::new();
+    for (k, p) in cfg.planes.iter().enumerate() {
+        let med_sigma = crate::decode::median_where(&sigmas[k], |i| sigmas[k][i].is_finite());
+        let tol = PLANARITY_TOLERANCE_PX.max(10.0 * med_sigma as f64);
+        if let Some((frac, samples)) = planarity_outliers(&codes[k], w, h, tol) {
+            if frac > PLANARITY_MAX_OUTLIERS {
+                findings.push(format!(
+                    "plane {} ({}, height_mm {}) is not planar: {:.1} % of {samples} sampled pixels lie more than {tol:.2} projector px from a smooth surface (at most {:.0} % may); a part or gauge on the plane, or not a plane scan?",
+                    k + 1,
+                    p.stack.display(),
+                    p.height_mm,
+                    100.0 * frac,
+                    100.0 * PLANARITY_MAX_OUTLIERS
+                ));
+            }
+        }
+    }
+    // Monotonic codes: along every pixel's ray, L = code - code_ref moves one way with h.
+    let mut order: Vec<usize> = (0..cfg.planes.len()).collect();
+    order.sort_by(|&a, &b| cfg.planes[a].height_mm.total_cmp(&cfg.planes[b].height_mm));
+    let (checked, bad, worst) = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let vals: Vec<(f64, f64)> = order
+                .iter()
+                .map(|&k| (codes[k][i] as f64, sigmas[k][i] as f64))
+                .collect();
+            if vals.iter().any(|v| !v.0.is_finite()) {
+                return (0u64, 0u64, [0u64; MAX_PLANES]);
+            }
+            let dir = (vals[vals.len() - 1].0 - vals[0].0).signum();
+            let mut worst = [0u64; MAX_PLANES];
+            let mut broken = false;
+            for j in 1..vals.len() {
+                let step = (vals[j].0 - vals[j - 1].0) * dir;
+                let noise = 3.0 * (vals[j].1.powi(2) + vals[j - 1].1.powi(2)).sqrt();
+                if step < -noise.max(1e-3) {
+                    broken = true;
+                    worst[j] += 1;
+                }
+            }
+            (1, broken as u64, worst)
+        })
+        .reduce(
+            || (0, 0, [0; MAX_PLANES]),
+            |a, b| {
+                let mut w = a.2;
+                for j in 0..MAX_PLANES {
+                    w[j] += b.2[j];
+                }
+                (a.0 + b.0, a.1 + b.1, w)
+            },
+        );
+    if checked > 0 && bad as f64 > MONOTONIC_MAX_VIOLATIONS * checked as f64 {
+        let j = (1..order.len()).max_by_key(|&j| worst[j]).unwrap_or(1);
+        let (a, b) = (order[j - 1], order[j]);
+        findings.push(format!(
+            "the heights contradict the codes: at {:.1} % of {checked} pixels the code does not move one way with height_mm (most often between plane {} at {} mm and plane {} at {} mm); swapped heights?",
+            100.0 * bad as f64 / checked as f64,
+            a + 1,
+            cfg.planes[a].height_mm,
+            b + 1,
+            cfg.planes[b].height_mm
+        ));
+    }
+    // Residual against the decode noise: dh/dL = S d / (d + L)², σ_L² = σ_k² + σ_ref².
+    let (mut res2, mut sig2, mut m) = (0f64, 0f64, 0u64);
+    for i in 0..n {
+        if cal.reason[i] != 0 {
+            continue;
+        }
+        let (d, s_mm) = (cal.d_px[i] as f64, cal.s_mm[i] as f64);
+        let mut local = 0f64;
+        let mut used = 0u32;
+        for k in 0..cfg.planes.len() {
+            if k == ref_plane || !codes[k][i].is_finite() {
+                continue;
+            }
+            let l = codes[k][i] as f64 - codes[ref_plane][i] as f64;
+            let dh = (s_mm * d / (d + l).powi(2)).abs();
+            let sl2 = (sigmas[k][i] as f64).powi(2) + (sigmas[ref_plane][i] as f64).powi(2);
+            local += dh * dh * sl2;
+            used += 1;
+        }
+        if used == 0 || !local.is_finite() {
+            continue;
+        }
+        res2 += (cal.residual_mm[i] as f64).powi(2);
+        sig2 += local / used as f64;
+        m += 1;
+    }
+    if m > 0 {
+        let (res, sig) = ((res2 / m as f64).sqrt(), (sig2 / m as f64).sqrt());
+        let limit = (RESIDUAL_SIGMA_FACTOR * sig).max(RESIDUAL_FLOOR_MM);
+        if res > limit {
+            findings.push(format!(
+                "the planes contradict each other: fit residual RMS {res:.4} mm, but the decode noise gives {sig:.4} mm (at most {limit:.4} mm: {RESIDUAL_SIGMA_FACTOR}× that, or {RESIDUAL_FLOOR_MM} mm); a wrong height_mm, a stack listed twice, or a plane that is not flat?"
+            ));
+        }
+    }
+    findings
+}
+
+/// [`run`] with options (`--force`).
+pub fn run_with(
+    config_path: &Path,
+    out: &Path,
+    gpu: Option<&GpuContext>,
+    options: &CalibOptions,
+) -> Result<(CalibSummary, Calibration)> {
     let t_all = Instant::now();
     let mut timings = CalibTimings::default();
     let cfg = CalibConfig::load(config_path)?;
     let ref_plane = cfg.reference();
+    let mut warnings = Vec::new();
+    if let Err(e) = check_distinct_stacks(&cfg, config_path) {
+        if !options.force {
+            return Err(e);
+        }
+        warnings.push(e.to_string());
+    }
     // Read and decode every plane; sizes must agree.
     let mut decoded: Vec<DecodeOutput> = Vec::new();
     let mut size: Option<(u32, u32, PathBuf)> = None;
@@ -1031,6 +1388,26 @@ pub fn run(
     timings.fit_s = t.elapsed().as_secs_f64();
     timings.bands = bands;
     cal.axis = Some(cfg.axis);
+    let sigmas: Vec<Vec<f32>> = decoded
+        .iter()
+        .map(|o| {
+            let m = o.axis(cfg.axis).expect("axis checked by code_map");
+            (0..o.mask.len())
+                .map(|i| if o.mask[i] == 0 { m.sigma_px[i] } else { f32::NAN })
+                .collect()
+        })
+        .collect();
+    let findings = sanity_checks(&cfg, &codes, &sigmas, &cal, ref_plane);
+    if !findings.is_empty() && !options.force {
+        return Err(Error::Calibration {
+            path: config_path.to_path_buf(),
+            message: format!(
+                "{} (pass --force to calibrate anyway)",
+                findings.join("; ")
+            ),
+        });
+    }
+    warnings.extend(findings);
 
     // θ and the pixel-distance form, where every plane is coded along both axes.
     let t = Instant::now();
@@ -1113,6 +1490,7 @@ pub fn run(
             .as_ref()
             .map(|r| r.iter().filter(|&&x| x == 0).count() as f64 / n as f64),
         theta: theta_summary,
+        warnings: warnings.clone(),
         timings_s: timings,
     };
     cal.meta = serde_json::json!({
@@ -1137,6 +1515,7 @@ pub fn run(
         "pixel_distance_model": "h = L*S/(pd_d+L), L = camera px from the pixel to its reference correspondent along theta",
         "valid_fraction": summary.valid_fraction,
         "residual_rms_mm": summary.residual_rms_mm,
+        "warnings": warnings,
     });
     let t = Instant::now();
     cal.write(out)?;

@@ -81,6 +81,22 @@ pub enum Error {
         /// Found bits per sample, or the colour type found.
         got: String,
     },
+    /// A 16-bit sample exceeds the largest value of the manifest's `camera.bit_depth`.
+    #[error("{path}: sample value {value} at pixel ({x}, {y}) exceeds {max}, the largest value of camera.bit_depth {bit_depth}")]
+    SampleRange {
+        /// The frame file.
+        path: PathBuf,
+        /// The sample found.
+        value: u32,
+        /// Its column (px).
+        x: u32,
+        /// Its row (px).
+        y: u32,
+        /// The largest value allowed, `2^bit_depth - 1`.
+        max: u32,
+        /// The manifest's camera bit depth.
+        bit_depth: u32,
+    },
     /// A parameter given by the user is out of range.
     #[error("invalid parameter {name}: {message}")]
     Param {

@@ -198,6 +198,32 @@ impl PlyType {
             _ => return None,
         })
     }
+    fn name(self) -> &'static str {
+        match self {
+            PlyType::I8 => "char",
+            PlyType::U8 => "uchar",
+            PlyType::I16 => "short",
+            PlyType::U16 => "ushort",
+            PlyType::I32 => "int",
+            PlyType::U32 => "uint",
+            PlyType::F32 => "float",
+            PlyType::F64 => "double",
+        }
+    }
+    /// Whether an ascii value fits the type: integers in range, floats finite in range.
+    fn holds(self, x: f64) -> bool {
+        let int = |lo: f64, hi: f64| x.fract() == 0.0 && (lo..=hi).contains(&x);
+        match self {
+            PlyType::I8 => int(i8::MIN as f64, i8::MAX as f64),
+            PlyType::U8 => int(0.0, u8::MAX as f64),
+            PlyType::I16 => int(i16::MIN as f64, i16::MAX as f64),
+            PlyType::U16 => int(0.0, u16::MAX as f64),
+            PlyType::I32 => int(i32::MIN as f64, i32::MAX as f64),
+            PlyType::U32 => int(0.0, u32::MAX as f64),
+            PlyType::F32 => x.is_finite() && x.abs() <= f32::MAX as f64,
+            PlyType::F64 => x.is_finite(),
+        }
+    }
     fn size(self) -> usize {
         match self {
             PlyType::I8 | PlyType::U8 => 1,
@@ -241,7 +267,9 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
         path: path.to_path_buf(),
         message,
     };
+    crate::limits::check_regular_file(path, "the PLY point cloud")?;
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut r = BufReader::new(file);
     let mut line = String::new();
     let next_line = |r: &mut BufReader<std::fs::File>, line: &mut String| -> Result<bool> {
@@ -324,8 +352,33 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
             .ok_or_else(|| bad(format!("the vertex element has no '{n}' property")))
     };
     let (ix, iy, iz) = (find("x")?, find("y")?, find("z")?);
+    if *count == 0 {
+        return Err(bad(
+            "the header announces 0 vertices: an error map needs at least one point".into(),
+        ));
+    }
+    let stride: u64 = props.iter().map(|p| p.1.expect("scalar").size() as u64).sum();
+    // Every vertex takes at least `stride` bytes (binary) or one character and a separator per
+    // property (ascii): a count beyond what the file can hold is refused before allocating.
+    let per_vertex = if ascii { 2 * props.len() as u64 } else { stride };
+    let need = count.checked_mul(per_vertex).ok_or_else(|| {
+        bad(format!(
+            "element vertex {count}: {count} × {per_vertex} bytes overflows"
+        ))
+    })?;
+    if need > file_len {
+        return Err(bad(format!(
+            "element vertex {count} needs at least {need} bytes, but the file has {file_len} (truncated, or a corrupt count)"
+        )));
+    }
+    crate::limits::check_memory(
+        "element vertex",
+        &format!("{count} PLY vertices"),
+        crate::limits::product("element vertex", &[*count, 12 + if ascii { 0 } else { stride }])?,
+    )?;
     let count = *count as usize;
-    let mut xyz = Vec::with_capacity(count.min(1 << 28));
+    let types: Vec<PlyType> = props.iter().map(|p| p.1.expect("scalar")).collect();
+    let mut xyz = Vec::with_capacity(count);
     if ascii {
         // Skip the lines of elements before the vertices.
         let skip: u64 = elements[..vi].iter().map(|e| e.1).sum();
@@ -341,17 +394,43 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
                 .map(|w| w.parse::<f64>())
                 .collect::<std::result::Result<_, _>>()
                 .map_err(|_| bad(format!("vertex {k}: not a number in '{}'", line.trim())))?;
-            if v.len() < props.len() {
+            if v.len() != props.len() {
                 return Err(bad(format!(
                     "vertex {k}: {} values, {} properties",
                     v.len(),
                     props.len()
                 )));
             }
+            for (j, (&x, t)) in v.iter().zip(&types).enumerate() {
+                if !t.holds(x) {
+                    return Err(bad(format!(
+                        "vertex {k}: {x} is not a {} (property '{}')",
+                        t.name(),
+                        props[j].0
+                    )));
+                }
+            }
             xyz.push([v[ix] as f32, v[iy] as f32, v[iz] as f32]);
         }
+        // Lines of the elements after the vertices, then nothing but blank lines.
+        let after: u64 = elements[vi + 1..].iter().map(|e| e.1).sum();
+        for _ in 0..after {
+            if !next_line(&mut r, &mut line)? {
+                break;
+            }
+        }
+        let mut extra = 0u64;
+        while next_line(&mut r, &mut line)? {
+            if !line.trim().is_empty() {
+                extra += 1;
+            }
+        }
+        if extra > 0 {
+            return Err(bad(format!(
+                "{extra} lines after the {count} vertices and the elements the header announces"
+            )));
+        }
     } else {
-        let types: Vec<PlyType> = props.iter().map(|p| p.1.expect("scalar")).collect();
         let offsets: Vec<usize> = types
             .iter()
             .scan(0, |o, t| {
@@ -360,13 +439,24 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
                 Some(at)
             })
             .collect();
-        let stride: usize = types.iter().map(|t| t.size()).sum();
+        let stride = stride as usize;
         let mut data = vec![0u8; count * stride];
         r.read_exact(&mut data).map_err(|_| {
             bad(format!(
                 "truncated: {count} vertices of {stride} bytes announced"
             ))
         })?;
+        // Without elements after the vertices, the file must end with them.
+        if vi + 1 == elements.len() {
+            let mut rest = Vec::new();
+            r.read_to_end(&mut rest).map_err(|e| Error::io(path, e))?;
+            if !rest.is_empty() {
+                return Err(bad(format!(
+                    "{} bytes after the {count} vertices the header announces",
+                    rest.len()
+                )));
+            }
+        }
         xyz = data
             .par_chunks_exact(stride)
             .map(|c| {
@@ -374,6 +464,12 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
                 [get(ix), get(iy), get(iz)]
             })
             .collect();
+    }
+    if let Some(k) = xyz.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(bad(format!(
+            "vertex {k}: ({}, {}, {}) is not finite",
+            xyz[k][0], xyz[k][1], xyz[k][2]
+        )));
     }
     Ok(PlyPoints { xyz, comments })
 }

@@ -20,6 +20,10 @@ struct Cli {
     /// Where to run: auto (GPU, then lavapipe, then CPU), gpu, or cpu. Env: GCLS_DEVICE.
     #[arg(long, global = true, value_enum)]
     device: Option<DeviceChoice>,
+    /// Read stack frames that lie outside the stack directory (absolute paths, `..`, symlinks
+    /// out), which manifests may not name otherwise.
+    #[arg(long, global = true)]
+    allow_outside: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -48,6 +52,11 @@ struct PatternArgs {
 
 impl PatternArgs {
     fn pattern_set(&self) -> Result<PatternSet> {
+        check_positive("--period", self.period)?;
+        check_positive("--line-width", self.line_width)?;
+        if let Some(u) = self.gray_only_unit {
+            check_positive("--gray-only-unit", u)?;
+        }
         let projector = Projector {
             width: self.projector.0,
             height: self.projector.1,
@@ -166,6 +175,10 @@ enum Command {
         /// The calibration file to write (.gcal); a JSON summary goes to <out>.json.
         #[arg(short, long)]
         out: PathBuf,
+        /// Calibrate even when the sanity checks fail (a stack listed twice, a plane that is not
+        /// planar, heights that contradict the codes, a residual far above the decode noise).
+        #[arg(long)]
+        force: bool,
     },
     /// Measure a stack with a calibration: height map, point cloud, preview, statistics.
     Measure {
@@ -292,6 +305,14 @@ enum BenchWhat {
     },
 }
 
+/// Refuses a zero where a positive count of px is needed, naming the flag.
+fn check_positive(flag: &str, v: u32) -> Result<()> {
+    if v == 0 {
+        return Err(Error::param(flag, "must be at least 1 px"));
+    }
+    Ok(())
+}
+
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
@@ -328,6 +349,8 @@ fn open_device(choice: Option<DeviceChoice>) -> Result<Option<GpuContext>> {
 
 fn run(cli: Cli) -> Result<()> {
     gcls::interrupt::install();
+    gcls::gpu::check_gpu_required_env()?;
+    gcls::stack::set_allow_outside(cli.allow_outside);
     match cli.command {
         Command::Info => {
             match open_device(cli.device)? {
@@ -416,6 +439,18 @@ fn run(cli: Cli) -> Result<()> {
             shot_gain,
             gray_edge_blur,
         } => {
+            for (flag, v) in [
+                ("--min-contrast", min_contrast),
+                ("--saturation", saturation),
+                ("--min-bit-margin", min_bit_margin),
+                ("--read-noise", read_noise),
+                ("--shot-gain", Some(shot_gain)),
+                ("--gray-edge-blur", gray_edge_blur),
+            ] {
+                if let Some(v) = v {
+                    gcls::limits::check_f64(flag, v as f64, 0.0, f32::MAX as f64)?;
+                }
+            }
             let defaults = DecodeConfig::default();
             let config = DecodeConfig {
                 min_contrast_lsb: min_contrast,
@@ -465,7 +500,11 @@ fn run(cli: Cli) -> Result<()> {
                 file.patterns.axes = a;
             }
             if let Some(p) = period {
+                check_positive("--period", p)?;
                 file.patterns.period_px = p;
+            }
+            if let Some(u) = gray_only_unit {
+                check_positive("--gray-only-unit", u)?;
             }
             if gray_only_unit.is_some() {
                 file.patterns.gray_only_unit_px = gray_only_unit;
@@ -528,9 +567,10 @@ fn run(cli: Cli) -> Result<()> {
             println!("{report}");
             Ok(())
         }
-        Command::Calibrate { config, out } => {
+        Command::Calibrate { config, out, force } => {
             let gpu = open_device(cli.device)?;
-            let (summary, _) = gcls::calibrate::run(&config, &out, gpu.as_ref())?;
+            let opts = gcls::calibrate::CalibOptions { force };
+            let (summary, _) = gcls::calibrate::run_with(&config, &out, gpu.as_ref(), &opts)?;
             println!(
                 "{}",
                 serde_json::to_string_pretty(&summary).unwrap_or_default()

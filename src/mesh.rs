@@ -26,7 +26,7 @@ pub struct Mesh {
 /// The slotted gauge block of the paper: a box whose top face has rectangular grooves running
 /// across its full y extent.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct GaugeSpec {
     /// Block size x × y × height (mm); the block is centred on the origin in x and y and
     /// stands on z = 0.
@@ -55,7 +55,7 @@ impl Default for GaugeSpec {
 /// A stepped part: a base block whose top face carries raised steps (plateaus) and slots
 /// (grooves). Steps and slots run across the full y extent.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SteppedSpec {
     /// Base size x × y × height (mm); centred on the origin in x and y, standing on z = 0.
     pub base_mm: [f32; 3],
@@ -94,6 +94,7 @@ impl Mesh {
     /// merged into one mesh, materials are ignored. Texture coordinates are kept if every model
     /// has them for every vertex. Positions are taken as millimetres. Errors name the file.
     pub fn load_obj(path: &Path) -> Result<Mesh> {
+        crate::limits::check_regular_file(path, "the OBJ mesh")?;
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let mut reader = BufReader::new(file);
         let options = tobj::LoadOptions {

@@ -51,6 +51,7 @@ impl Axis {
 
 /// A projector's resolution in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Projector {
     /// Width (px).
     pub width: u32,
@@ -60,6 +61,7 @@ pub struct Projector {
 
 /// The code along one axis: Gray bits and, optionally, line shifts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AxisCode {
     /// Which projector axis this code identifies.
     pub axis: Axis,
@@ -140,6 +142,7 @@ impl FrameRole {
 
 /// A complete pattern sequence for one projector.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PatternSet {
     /// The projector resolution.
     pub projector: Projector,
@@ -252,6 +255,7 @@ impl PatternSet {
                 ),
             );
         }
+        crate::limits::check_pixels("projector", self.projector.width, self.projector.height)?;
         if self.axes.is_empty() {
             return bad(
                 "axes",
@@ -381,6 +385,7 @@ pub fn extent(projector: Projector, axis: Axis) -> u32 {
 
 /// The file written beside projector frames by [`write_projector_frames`].
 #[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PatternManifest {
     /// Always `"gcls-patterns"`.
     pub format: String,
@@ -401,7 +406,7 @@ impl PatternManifest {
         } else {
             path.to_path_buf()
         };
-        let text = std::fs::read_to_string(&file).map_err(|e| crate::Error::io(&file, e))?;
+        let text = crate::limits::read_regular_text(&file, "the pattern manifest")?;
         let manifest: PatternManifest =
             serde_json::from_str(&text).map_err(|e| crate::Error::Manifest {
                 path: file.clone(),
@@ -421,6 +426,14 @@ pub fn write_projector_frames(
 ) -> Result<usize> {
     use rayon::prelude::*;
     set.validate()?;
+    // One 8-bit frame per rendering thread, and its PNG encoding (at most as large).
+    let (w, h) = (set.projector.width as u64, set.projector.height as u64);
+    let threads = if gpu.is_some() { 1 } else { rayon::current_num_threads() as u64 };
+    crate::limits::check_memory(
+        "projector",
+        &format!("rendering {w}x{h} px projector frames on {threads} threads"),
+        crate::limits::product("projector", &[w, h, 2, threads])?,
+    )?;
     let dir = crate::io::OutputDir::create(out)?;
     let roles = set.frames();
     let entries: Vec<crate::stack::FrameEntry> = roles

@@ -341,8 +341,22 @@ pub struct Textures {
     pub texel_base: u32,
 }
 
+/// Peak memory (bytes) of synthesizing `pixels` camera pixels with `frames` frames of
+/// `bit_depth` bits: the frames at their sample width (`F·b` per pixel), the truth (XYZ,
+/// normal, projector uv, mask: 33 bytes per pixel) and the height map written with it (4).
+/// Meshes, the BVH and the per-band geometry come on top; they do not scale with the camera.
+pub fn synth_peak_bytes(pixels: u64, frames: u64, bit_depth: u32) -> Result<u64> {
+    let b = if bit_depth > 8 { 2 } else { 1 };
+    let per_px = frames
+        .checked_mul(b)
+        .and_then(|f| f.checked_add(37))
+        .ok_or_else(|| Error::param("rig.camera.width/height", "frame count overflows"))?;
+    crate::limits::product("rig.camera.width/height", &[pixels, per_px])
+}
+
 /// Loads a texture as gray values 0..1 (Rec. 709 luma for colour), row-major.
 fn load_texture(path: &Path, field: &str) -> Result<(u32, u32, Vec<f32>)> {
+    crate::limits::check_regular_file(path, field)?;
     let img = image::open(path).map_err(|e| Error::Image {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -380,7 +394,7 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
 impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: &Path) -> Result<Scene> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::read_regular_text(path, "the scene file")?;
         let base = path.parent().unwrap_or(Path::new("."));
         Scene::parse(&text, path, base)
     }
@@ -404,6 +418,7 @@ impl Scene {
                 *rig = expanded.as_table().cloned().unwrap_or_default();
             }
         }
+        crate::limits::check_finite_toml(&value, path)?;
         let file: SceneFile = value
             .try_into()
             .map_err(|e: toml::de::Error| manifest(e.to_string()))?;
@@ -412,6 +427,11 @@ impl Scene {
 
     /// Validates a parsed scene file and builds its meshes.
     pub fn from_file(file: SceneFile, base: &Path) -> Result<Scene> {
+        // Every float of the scene (the preset's included) must be finite; the field is named.
+        let value = toml::Value::try_from(&file).map_err(|e| Error::param("scene", e.to_string()))?;
+        if let Some((field, v)) = crate::limits::first_non_finite(&value) {
+            return Err(Error::param(&field, format!("{v} is not finite")));
+        }
         if !(1..=8).contains(&file.supersampling) {
             return Err(Error::param("supersampling", "must be 1..=8"));
         }
@@ -454,6 +474,18 @@ impl Scene {
         let patterns = file
             .patterns
             .pattern_set(rig.projector.width, rig.projector.height)?;
+        let cam = &rig.camera;
+        let px = crate::limits::check_pixels("rig.camera.width/height", cam.width, cam.height)?;
+        crate::limits::check_memory(
+            "rig.camera.width/height",
+            &format!(
+                "synthesizing {}x{} px x {} frames",
+                cam.width,
+                cam.height,
+                patterns.frames().len()
+            ),
+            synth_peak_bytes(px, patterns.frames().len() as u64, s.bit_depth)?,
+        )?;
         if file.mesh.is_empty() {
             return Err(Error::param("mesh", "the scene has no [[mesh]] entry"));
         }

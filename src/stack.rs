@@ -8,7 +8,8 @@
 //! Alpha is ignored.
 
 use std::collections::HashSet;
-use std::path::{Path, PathBuf};
+use std::path::{Component, Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -26,6 +27,7 @@ pub const FORMAT: &str = "gcls-stack";
 
 /// The camera that recorded a stack.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraInfo {
     /// Width (px).
     pub width: u32,
@@ -54,6 +56,7 @@ pub struct FrameEntry {
 
 /// The manifest of a stack (`stack.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     /// Always `"gcls-stack"`.
     pub format: String,
@@ -190,6 +193,28 @@ impl Manifest {
                 });
             }
         }
+        if let Some(b) = bit_depth {
+            if ![8, 10, 12, 16].contains(&b) {
+                return Err(Error::param(
+                    "--bit-depth",
+                    format!("{b} is not one of 8, 10, 12, 16"),
+                ));
+            }
+            if (b > 8) != wide {
+                return Err(Error::param(
+                    "--bit-depth",
+                    format!(
+                        "{b} needs {} files, but the files in {} hold {} samples ({} first); \
+                         give --bit-depth {} or leave it out",
+                        if b > 8 { "16-bit" } else { "8-bit" },
+                        dir.display(),
+                        if wide { "16-bit" } else { "8-bit" },
+                        files[0],
+                        if wide { "10, 12 or 16" } else { "8" }
+                    ),
+                ));
+            }
+        }
         let camera = CameraInfo {
             width,
             height,
@@ -211,19 +236,61 @@ impl Manifest {
     }
 
     /// Reads and validates the manifest at `path` (a stack directory or its `stack.json`).
+    /// Anything else (an image, a FIFO, a file that is not JSON), and unknown keys anywhere in
+    /// the manifest, are errors naming the file.
     pub fn load(path: &Path) -> Result<(Manifest, PathBuf)> {
         let file = if path.is_dir() {
             path.join(MANIFEST_NAME)
         } else {
+            let json = path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+            if path.exists() && !json {
+                return Err(Error::Manifest {
+                    path: path.to_path_buf(),
+                    message: "expected a stack directory or its stack.json manifest, not this \
+                              file (an image frame? give the directory that holds stack.json)"
+                        .into(),
+                });
+            }
             path.to_path_buf()
         };
-        let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| Error::Manifest {
+        let text = crate::limits::read_regular_text(&file, "the stack manifest")?;
+        let manifest_err = |message: String| Error::Manifest {
             path: file.clone(),
-            message: e.to_string(),
-        })?;
+            message,
+        };
+        let value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| manifest_err(e.to_string()))?;
+        check_frame_keys(&value).map_err(manifest_err)?;
+        let manifest: Manifest =
+            serde_json::from_value(value).map_err(|e| manifest_err(e.to_string()))?;
         manifest.validate(&file)?;
         Ok((manifest, file))
+    }
+
+    /// Peak memory (bytes) of decoding this stack with `whole_frames` of its frames decoded
+    /// whole (formats other than non-interlaced PNG): the output maps, `W·H·(12·A + 9)` for A
+    /// coded axes (coordinate, σ and stripe per axis, mask, modulation, and the preview), plus
+    /// up to three bands of every frame in flight (`3·F·W·R·b`, R rows per band, b bytes per
+    /// sample), plus each whole frame (`W·H·b`) and, while it is decoded, its RGB image
+    /// (`3·W·H·b`). Overflow is an error naming `camera`.
+    pub fn decode_peak_bytes(&self, whole_frames: u64) -> Result<u64> {
+        let cam = self.camera;
+        let px = crate::limits::check_pixels("camera", cam.width, cam.height)?;
+        let b = if cam.bit_depth > 8 { 2 } else { 1 };
+        let f = self.frames.len() as u64;
+        let rows = crate::decode::stream_band_rows(cam) as u64;
+        let axes = self.pattern.axes.len() as u64;
+        let p = |factors: &[u64]| crate::limits::product("camera", factors);
+        let maps = p(&[px, 12 * axes + 9])?;
+        let bands = p(&[3, f, cam.width as u64, rows, b])?;
+        let whole = p(&[whole_frames, px, b])?;
+        let rgb = p(&[px, 3 * b])?;
+        [maps, bands, whole, rgb]
+            .iter()
+            .try_fold(0u64, |a, &x| a.checked_add(x))
+            .ok_or_else(|| Error::param("camera", "the decode memory overflows 64 bits"))
     }
 
     /// Checks the manifest against itself: format, bit depth, pattern, and that every role
@@ -260,6 +327,12 @@ impl Manifest {
                 self.camera.width, self.camera.height
             ));
         }
+        crate::limits::check_pixels("camera", self.camera.width, self.camera.height).map_err(
+            |e| Error::Stack {
+                path: path.into(),
+                message: e.to_string(),
+            },
+        )?;
         self.pattern.validate().map_err(|e| Error::Stack {
             path: path.into(),
             message: e.to_string(),
@@ -531,36 +604,163 @@ fn check_range(path: &Path, camera: CameraInfo, v: &[u16], row0: u32) -> Result<
         None => Ok(()),
         Some(i) => {
             let w = camera.width as usize;
-            Err(Error::BitDepth {
+            Err(Error::SampleRange {
                 path: path.into(),
-                expected: format!("samples ≤ {max} (camera.bit_depth {})", camera.bit_depth),
-                got: format!("{} at pixel ({}, {})", v[i], i % w, row0 as usize + i / w),
+                value: v[i] as u32,
+                x: (i % w) as u32,
+                y: row0 + (i / w) as u32,
+                max,
+                bit_depth: camera.bit_depth,
             })
         }
     }
 }
 
+/// Whether frame paths may leave the stack directory (`--allow-outside`); off by default.
+static ALLOW_OUTSIDE: AtomicBool = AtomicBool::new(false);
+
+/// Lets manifests name frames outside their stack directory (absolute paths, `..`, symlinks
+/// out), for the rest of the process (the CLI's `--allow-outside`).
+pub fn set_allow_outside(allow: bool) {
+    ALLOW_OUTSIDE.store(allow, Ordering::SeqCst);
+}
+
+/// The path of frame `index` of the manifest at `manifest_path`. Unless
+/// [`set_allow_outside`] allowed it, the file must lie inside the manifest's directory:
+/// absolute paths and `..` are refused, and so is an existing file whose real path (symlinks
+/// resolved) is outside the directory's real path.
+pub fn frame_path(manifest_path: &Path, index: usize, entry: &FrameEntry) -> Result<PathBuf> {
+    let dir = manifest_path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let path = dir.join(&entry.file);
+    if ALLOW_OUTSIDE.load(Ordering::SeqCst) {
+        return Ok(path);
+    }
+    let outside = |why: &str| Error::Stack {
+        path: manifest_path.to_path_buf(),
+        message: format!(
+            "frame {index} ({}) {why}, outside the stack directory {}; frames must lie inside \
+             it (pass --allow-outside to read it anyway)",
+            entry.file,
+            dir.display()
+        ),
+    };
+    let rel = Path::new(&entry.file);
+    if entry.file.is_empty() {
+        return Err(Error::Stack {
+            path: manifest_path.to_path_buf(),
+            message: format!("frame {index} has an empty file name"),
+        });
+    }
+    if rel.is_absolute() || rel.has_root() {
+        return Err(outside("is an absolute path"));
+    }
+    if rel
+        .components()
+        .any(|c| matches!(c, Component::ParentDir | Component::Prefix(_)))
+    {
+        return Err(outside("climbs out with '..'"));
+    }
+    if let (Ok(real), Ok(real_dir)) = (path.canonicalize(), dir.canonicalize()) {
+        if !real.starts_with(&real_dir) {
+            return Err(outside(&format!(
+                "is a link to {}",
+                real.display()
+            )));
+        }
+    }
+    Ok(path)
+}
+
+/// Refuses keys the manifest's frame entries do not have (`role` picks the allowed set); the
+/// flattened role keeps serde from doing it.
+fn check_frame_keys(value: &serde_json::Value) -> std::result::Result<(), String> {
+    let Some(frames) = value.get("frames").and_then(|f| f.as_array()) else {
+        return Ok(());
+    };
+    for (i, f) in frames.iter().enumerate() {
+        let Some(obj) = f.as_object() else { continue };
+        let allowed: &[&str] = match obj.get("role").and_then(|r| r.as_str()) {
+            Some("gray") => &["file", "role", "axis", "bit", "inverse"],
+            Some("line") => &["file", "role", "axis", "shift"],
+            Some("white" | "black") => &["file", "role"],
+            _ => continue,
+        };
+        if let Some(k) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
+            return Err(format!(
+                "frames[{i}]: unknown field `{k}`, expected one of {}",
+                allowed
+                    .iter()
+                    .map(|a| format!("`{a}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks a JPEG strictly: zune-jpeg in strict mode (the `image` crate decodes leniently and
+/// fills a truncated scan with grey without a word), and the end-of-image marker `FFD9` at the
+/// end of the file (trailing zero padding allowed).
+fn check_jpeg(path: &Path, bytes: &[u8]) -> Result<()> {
+    let img_err = |message: String| Error::Image {
+        path: path.into(),
+        message,
+    };
+    let end = bytes.len() - bytes.iter().rev().take_while(|&&b| b == 0).count();
+    if end < 4 || bytes[end - 2..end] != [0xff, 0xd9] {
+        return Err(img_err(
+            "truncated JPEG: the file does not end with the end-of-image marker (FFD9)".into(),
+        ));
+    }
+    let options = zune_core::options::DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(65535)
+        .set_max_height(65535);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(
+        zune_core::bytestream::ZCursor::new(bytes),
+        options,
+    );
+    decoder
+        .decode()
+        .map_err(|e| img_err(format!("corrupt JPEG: {e:?}")))?;
+    Ok(())
+}
+
 /// Decodes a whole frame through the `image` crate (formats other than PNG, interlaced PNG).
+/// The image header's size is checked against the camera before any pixel is decoded, and a
+/// JPEG is first checked strictly ([`check_jpeg`]).
 fn read_whole(path: &Path, camera: CameraInfo) -> Result<Samples> {
     let img_err = |message: String| Error::Image {
         path: path.into(),
         message,
     };
-    let img = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
+    let bytes = crate::limits::read_regular(path, "the frame")?;
+    if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
+        check_jpeg(path, &bytes)?;
+    }
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes[..]))
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| img_err(e.to_string()))?;
-    if (img.width(), img.height()) != (camera.width, camera.height) {
+        .map_err(|e| Error::io(path, e))?;
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(crate::limits::available_memory_bytes()?);
+    reader.limits(limits);
+    let decoder = reader.into_decoder().map_err(|e| img_err(e.to_string()))?;
+    use image::ImageDecoder;
+    let (w, h) = decoder.dimensions();
+    if (w, h) != (camera.width, camera.height) {
         return Err(Error::SizeMismatch {
             path: path.into(),
             width: camera.width,
             height: camera.height,
-            got_width: img.width(),
-            got_height: img.height(),
+            got_width: w,
+            got_height: h,
         });
     }
+    let img = image::DynamicImage::from_decoder(decoder).map_err(|e| img_err(e.to_string()))?;
     let wide = camera.bit_depth > 8;
     use image::DynamicImage as D;
     let samples = match (img, wide) {

@@ -46,10 +46,26 @@ impl DeviceChoice {
 }
 
 /// True when `GCLS_REQUIRE_GPU=1`: a missing adapter is then an error even under `auto`.
+/// Unset, empty or `0` is false; any other value is refused by [`check_gpu_required_env`].
 pub fn gpu_required() -> bool {
     std::env::var("GCLS_REQUIRE_GPU")
         .map(|v| v == "1")
         .unwrap_or(false)
+}
+
+/// Refuses a `GCLS_REQUIRE_GPU` other than unset, empty, `0` or `1` (a `yes` would otherwise
+/// be read as "not required" without a word).
+pub fn check_gpu_required_env() -> Result<()> {
+    match std::env::var_os("GCLS_REQUIRE_GPU") {
+        None => Ok(()),
+        Some(v) => match v.to_str() {
+            Some("" | "0" | "1") => Ok(()),
+            _ => Err(Error::param(
+                "GCLS_REQUIRE_GPU",
+                format!("{v:?} is not 0, 1 or empty"),
+            )),
+        },
+    }
 }
 
 /// An open device with the limits gcls asked for.

@@ -51,6 +51,7 @@ impl FrameReader {
                 role: format!("{:?}", entry.role),
             });
         }
+        crate::limits::check_regular_file(path, &format!("frame {index}"))?;
         let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
         let mut sig = [0u8; 8];
         let is_png = file.read_exact(&mut sig).is_ok()
@@ -191,12 +192,37 @@ impl BandReader {
     /// checking each one's size and bit depth before any pixel is read.
     pub fn open(path: &Path) -> Result<Self> {
         let (manifest, file) = Manifest::load(path)?;
-        let dir = file.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let paths = manifest
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(i, e)| super::frame_path(&file, i, e))
+            .collect::<Result<Vec<_>>>()?;
+        // Frames other than PNG are decoded whole; PNGs are streamed (an interlaced one is
+        // also decoded whole, but is rare enough to leave out of the estimate).
+        let whole = manifest
+            .frames
+            .iter()
+            .filter(|e| !e.file.to_ascii_lowercase().ends_with(".png"))
+            .count() as u64;
+        let c = manifest.camera;
+        crate::limits::check_memory(
+            "camera",
+            &format!(
+                "decoding {} ({}x{} px, {} frames)",
+                file.display(),
+                c.width,
+                c.height,
+                manifest.frames.len()
+            ),
+            manifest.decode_peak_bytes(whole)?,
+        )?;
         let frames = manifest
             .frames
             .par_iter()
+            .zip(&paths)
             .enumerate()
-            .map(|(i, e)| FrameReader::open(&dir.join(&e.file), i, e, manifest.camera))
+            .map(|(i, (e, p))| FrameReader::open(p, i, e, manifest.camera))
             .collect::<Result<Vec<_>>>()?;
         Ok(BandReader {
             manifest,

@@ -1,0 +1,235 @@
+//! Input limits: every size read from a header, manifest or parameter is checked here before
+//! anything is allocated for it, with overflow-safe arithmetic, against the memory this machine
+//! can give; input files are checked to be regular files before they are opened (a FIFO or a
+//! device would block a read); every float of a config is checked to be finite.
+//!
+//! The limits and the peak-memory formulas of each command are in `docs/limits.md`.
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// The most pixels one image may have: pixel indices are `u32` in the kernels and their twins.
+pub const MAX_PIXELS: u64 = u32::MAX as u64;
+
+/// Memory (bytes) this process may plan to allocate: `GCLS_MEMORY_LIMIT_MB` when set (a
+/// positive integer, MiB), else the kernel's `MemAvailable` plus free swap (Linux), else
+/// `isize::MAX`.
+pub fn available_memory_bytes() -> Result<u64> {
+    if let Ok(v) = std::env::var("GCLS_MEMORY_LIMIT_MB") {
+        return match v.trim().parse::<u64>() {
+            Ok(mb) if mb > 0 => Ok(mb.saturating_mul(1 << 20)),
+            _ => Err(Error::param(
+                "GCLS_MEMORY_LIMIT_MB",
+                format!("'{v}' is not a positive number of MiB"),
+            )),
+        };
+    }
+    Ok(meminfo_available().unwrap_or(isize::MAX as u64))
+}
+
+#[cfg(target_os = "linux")]
+fn meminfo_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let line = text.lines().find(|l| l.starts_with(name))?;
+        let kib: u64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kib.saturating_mul(1024))
+    };
+    Some(field("MemAvailable:")?.saturating_add(field("SwapFree:").unwrap_or(0)))
+}
+
+#[cfg(not(target_os = "linux"))]
+fn meminfo_available() -> Option<u64> {
+    None
+}
+
+/// The product of `factors`, or an error naming `field` when it overflows `u64`.
+pub fn product(field: &str, factors: &[u64]) -> Result<u64> {
+    factors
+        .iter()
+        .try_fold(1u64, |acc, &f| acc.checked_mul(f))
+        .ok_or_else(|| {
+            Error::param(
+                field,
+                format!(
+                    "{} overflows 64 bits",
+                    factors
+                        .iter()
+                        .map(|f| f.to_string())
+                        .collect::<Vec<_>>()
+                        .join(" × ")
+                ),
+            )
+        })
+}
+
+/// Checks that an image of `width × height` px (named `field`) is not empty and has at most
+/// [`MAX_PIXELS`] pixels; returns the pixel count.
+pub fn check_pixels(field: &str, width: u32, height: u32) -> Result<u64> {
+    let n = width as u64 * height as u64;
+    if n == 0 {
+        return Err(Error::param(
+            field,
+            format!("{width}x{height} px is empty"),
+        ));
+    }
+    if n > MAX_PIXELS {
+        return Err(Error::param(
+            field,
+            format!(
+                "{width}x{height} px = {n} pixels, more than the {MAX_PIXELS} gcls indexes (32-bit pixel indices)"
+            ),
+        ));
+    }
+    Ok(n)
+}
+
+/// Checks that `bytes` (what `what` needs, named by `field`) fit the memory available.
+pub fn check_memory(field: &str, what: &str, bytes: u64) -> Result<()> {
+    let avail = available_memory_bytes()?;
+    if bytes > avail {
+        return Err(Error::param(
+            field,
+            format!(
+                "{what} needs {} of memory, but {} is available (MemAvailable + free swap, or GCLS_MEMORY_LIMIT_MB)",
+                human_bytes(bytes),
+                human_bytes(avail)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `bytes` as a short human-readable size (binary units).
+pub fn human_bytes(bytes: u64) -> String {
+    const UNITS: [&str; 6] = ["B", "KiB", "MiB", "GiB", "TiB", "PiB"];
+    let mut v = bytes as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < UNITS.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{bytes} B")
+    } else {
+        format!("{v:.1} {} ({bytes} bytes)", UNITS[u])
+    }
+}
+
+/// Refuses anything at `path` but a regular file (after following symlinks), before it is
+/// opened: a FIFO, socket or device would block or never end, a directory cannot be read.
+/// `what` names the file's role in errors ("frame 3", "scene file").
+pub fn check_regular_file(path: &Path, what: &str) -> Result<()> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_file() {
+        return Ok(());
+    }
+    let kind = file_kind(&meta);
+    Err(Error::io(
+        path,
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{what} is a {kind}, not a regular file"),
+        ),
+    ))
+}
+
+fn file_kind(meta: &std::fs::Metadata) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        let t = meta.file_type();
+        if t.is_fifo() {
+            return "FIFO (named pipe)";
+        }
+        if t.is_socket() {
+            return "socket";
+        }
+        if t.is_block_device() {
+            return "block device";
+        }
+        if t.is_char_device() {
+            return "character device";
+        }
+    }
+    if meta.is_dir() {
+        "directory"
+    } else {
+        "special file"
+    }
+}
+
+/// Reads a whole regular file (refusing FIFOs, devices and directories first).
+pub fn read_regular(path: &Path, what: &str) -> Result<Vec<u8>> {
+    check_regular_file(path, what)?;
+    std::fs::read(path).map_err(|e| Error::io(path, e))
+}
+
+/// Reads a whole regular file as UTF-8 text; invalid UTF-8 is an error naming `what` and the
+/// byte offset.
+pub fn read_regular_text(path: &Path, what: &str) -> Result<String> {
+    let bytes = read_regular(path, what)?;
+    String::from_utf8(bytes).map_err(|e| Error::Manifest {
+        path: path.to_path_buf(),
+        message: format!(
+            "{what} is not UTF-8 text (invalid byte at offset {}); is this the right file?",
+            e.utf8_error().valid_up_to()
+        ),
+    })
+}
+
+/// The dotted path (`rig.camera.pose.eye_mm[0]`) of the first non-finite float in `value`.
+pub fn first_non_finite(value: &toml::Value) -> Option<(String, f64)> {
+    fn walk(v: &toml::Value, path: &mut String) -> Option<(String, f64)> {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => Some((path.clone(), *f)),
+            toml::Value::Array(a) => a.iter().enumerate().find_map(|(i, x)| {
+                let len = path.len();
+                path.push_str(&format!("[{i}]"));
+                let r = walk(x, path);
+                path.truncate(len);
+                r
+            }),
+            toml::Value::Table(t) => t.iter().find_map(|(k, x)| {
+                let len = path.len();
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(k);
+                let r = walk(x, path);
+                path.truncate(len);
+                r
+            }),
+            _ => None,
+        }
+    }
+    walk(value, &mut String::new())
+}
+
+/// Refuses a non-finite float anywhere in a config value, naming its field.
+pub fn check_finite_toml(value: &toml::Value, file: &Path) -> Result<()> {
+    match first_non_finite(value) {
+        None => Ok(()),
+        Some((field, v)) => Err(Error::Manifest {
+            path: file.to_path_buf(),
+            message: format!("{field} = {v}: every number must be finite"),
+        }),
+    }
+}
+
+/// Refuses a non-finite or out-of-range CLI or config number `v` of `field`.
+pub fn check_f64(field: &str, v: f64, min: f64, max: f64) -> Result<()> {
+    if !v.is_finite() || v < min || v > max {
+        return Err(Error::param(
+            field,
+            format!("{v} is not a finite number within {min}..={max}"),
+        ));
+    }
+    Ok(())
+}
