@@ -848,8 +848,9 @@ impl Calibration {
             };
             let expected = match p.name.as_str() {
                 "X0" | "V" => Some((4, 3)),
-                "d" | "S" | "code_ref" | "residual" | "theta" | "pd_d" | "pd_S"
-                | "pd_residual" => Some((4, 1)),
+                "d" | "S" | "code_ref" | "residual" | "theta" | "pd_d" | "pd_S" | "pd_residual" => {
+                    Some((4, 1))
+                }
                 "planes_used" | "reason" | "xyz_reason" | "theta_reason" | "pd_reason" => {
                     Some((1, 1))
                 }
@@ -1099,7 +1100,11 @@ fn stack_identity(stack: &Path) -> PathBuf {
 
 /// Refuses a config that lists one stack twice (after resolving symlinks and `..`).
 pub fn check_distinct_stacks(cfg: &CalibConfig, config_path: &Path) -> Result<()> {
-    let ids: Vec<PathBuf> = cfg.planes.iter().map(|p| stack_identity(&p.stack)).collect();
+    let ids: Vec<PathBuf> = cfg
+        .planes
+        .iter()
+        .map(|p| stack_identity(&p.stack))
+        .collect();
     for k in 0..ids.len() {
         for j in 0..k {
             if ids[j] == ids[k] {
@@ -1393,7 +1398,13 @@ pub fn run_with(
         .map(|o| {
             let m = o.axis(cfg.axis).expect("axis checked by code_map");
             (0..o.mask.len())
-                .map(|i| if o.mask[i] == 0 { m.sigma_px[i] } else { f32::NAN })
+                .map(|i| {
+                    if o.mask[i] == 0 {
+                        m.sigma_px[i]
+                    } else {
+                        f32::NAN
+                    }
+                })
                 .collect()
         })
         .collect();
@@ -1401,10 +1412,7 @@ pub fn run_with(
     if !findings.is_empty() && !options.force {
         return Err(Error::Calibration {
             path: config_path.to_path_buf(),
-            message: format!(
-                "{} (pass --force to calibrate anyway)",
-                findings.join("; ")
-            ),
+            message: format!("{} (pass --force to calibrate anyway)", findings.join("; ")),
         });
     }
     warnings.extend(findings);

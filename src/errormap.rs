@@ -357,10 +357,17 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
             "the header announces 0 vertices: an error map needs at least one point".into(),
         ));
     }
-    let stride: u64 = props.iter().map(|p| p.1.expect("scalar").size() as u64).sum();
+    let stride: u64 = props
+        .iter()
+        .map(|p| p.1.expect("scalar").size() as u64)
+        .sum();
     // Every vertex takes at least `stride` bytes (binary) or one character and a separator per
     // property (ascii): a count beyond what the file can hold is refused before allocating.
-    let per_vertex = if ascii { 2 * props.len() as u64 } else { stride };
+    let per_vertex = if ascii {
+        2 * props.len() as u64
+    } else {
+        stride
+    };
     let need = count.checked_mul(per_vertex).ok_or_else(|| {
         bad(format!(
             "element vertex {count}: {count} × {per_vertex} bytes overflows"
@@ -374,7 +381,10 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints> {
     crate::limits::check_memory(
         "element vertex",
         &format!("{count} PLY vertices"),
-        crate::limits::product("element vertex", &[*count, 12 + if ascii { 0 } else { stride }])?,
+        crate::limits::product(
+            "element vertex",
+            &[*count, 12 + if ascii { 0 } else { stride }],
+        )?,
     )?;
     let count = *count as usize;
     let types: Vec<PlyType> = props.iter().map(|p| p.1.expect("scalar")).collect();

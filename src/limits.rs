@@ -74,10 +74,7 @@ pub fn product(field: &str, factors: &[u64]) -> Result<u64> {
 pub fn check_pixels(field: &str, width: u32, height: u32) -> Result<u64> {
     let n = width as u64 * height as u64;
     if n == 0 {
-        return Err(Error::param(
-            field,
-            format!("{width}x{height} px is empty"),
-        ));
+        return Err(Error::param(field, format!("{width}x{height} px is empty")));
     }
     if n > MAX_PIXELS {
         return Err(Error::param(

@@ -428,7 +428,11 @@ pub fn write_projector_frames(
     set.validate()?;
     // One 8-bit frame per rendering thread, and its PNG encoding (at most as large).
     let (w, h) = (set.projector.width as u64, set.projector.height as u64);
-    let threads = if gpu.is_some() { 1 } else { rayon::current_num_threads() as u64 };
+    let threads = if gpu.is_some() {
+        1
+    } else {
+        rayon::current_num_threads() as u64
+    };
     crate::limits::check_memory(
         "projector",
         &format!("rendering {w}x{h} px projector frames on {threads} threads"),

@@ -428,7 +428,8 @@ impl Scene {
     /// Validates a parsed scene file and builds its meshes.
     pub fn from_file(file: SceneFile, base: &Path) -> Result<Scene> {
         // Every float of the scene (the preset's included) must be finite; the field is named.
-        let value = toml::Value::try_from(&file).map_err(|e| Error::param("scene", e.to_string()))?;
+        let value = toml::Value::try_from(&file)
+            .map_err(|e| Error::param("scene", format!("cannot check the scene's numbers: {e}")))?;
         if let Some((field, v)) = crate::limits::first_non_finite(&value) {
             return Err(Error::param(&field, format!("{v} is not finite")));
         }

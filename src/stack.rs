@@ -665,10 +665,7 @@ pub fn frame_path(manifest_path: &Path, index: usize, entry: &FrameEntry) -> Res
     }
     if let (Ok(real), Ok(real_dir)) = (path.canonicalize(), dir.canonicalize()) {
         if !real.starts_with(&real_dir) {
-            return Err(outside(&format!(
-                "is a link to {}",
-                real.display()
-            )));
+            return Err(outside(&format!("is a link to {}", real.display())));
         }
     }
     Ok(path)

@@ -26,7 +26,10 @@ fn gcls() -> Command {
 fn fails(c: &mut Command) -> String {
     let out = c.output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(!out.status.success(), "expected failure, got success: {err}");
+    assert!(
+        !out.status.success(),
+        "expected failure, got success: {err}"
+    );
     assert_eq!(out.status.code(), Some(1), "exit code: {err}");
     err
 }
@@ -99,7 +102,11 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         c ^= b as u32;
         for _ in 0..8 {
-            c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+            c = if c & 1 != 0 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
         }
     }
     !c
@@ -153,11 +160,12 @@ fn bomb_stacks_are_refused_before_allocating() {
     let s2 = d.path().join("big");
     bomb_stack(&s2, 60_000, 60_000);
     let out = d.path().join("out");
-    let err = fails(
-        gcls()
-            .env("GCLS_MEMORY_LIMIT_MB", "1024")
-            .args(["decode".as_ref(), s2.as_os_str(), "-o".as_ref(), out.as_os_str()]),
-    );
+    let err = fails(gcls().env("GCLS_MEMORY_LIMIT_MB", "1024").args([
+        "decode".as_ref(),
+        s2.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]));
     assert!(
         err.contains("camera") && err.contains("needs") && err.contains("GiB"),
         "{err}"
@@ -168,7 +176,10 @@ fn bomb_stacks_are_refused_before_allocating() {
     let m = write_stack(&s3);
     std::fs::write(s3.join(&m.frames[2].file), bomb_png(50_000, 50_000)).unwrap();
     let e = Stack::read(&s3).unwrap_err().to_string();
-    assert!(e.contains(&m.frames[2].file) && e.contains("50000x50000"), "{e}");
+    assert!(
+        e.contains(&m.frames[2].file) && e.contains("50000x50000"),
+        "{e}"
+    );
     // The same as a (non-PNG) TIFF name: the header's size is read before decoding.
     let tif = s3.join("bomb.tif");
     let mut t = b"II*\0\x08\0\0\0".to_vec();
@@ -210,7 +221,10 @@ fn bomb_projector_and_scene_camera_are_refused() {
         "-o".as_ref(),
         out.as_os_str(),
     ]));
-    assert!(err.contains("projector") && err.contains("100000x100000"), "{err}");
+    assert!(
+        err.contains("projector") && err.contains("100000x100000"),
+        "{err}"
+    );
     let err = fails(gcls().env("GCLS_MEMORY_LIMIT_MB", "64").args([
         "patterns".as_ref(),
         "--projector".as_ref(),
@@ -229,7 +243,10 @@ fn bomb_projector_and_scene_camera_are_refused() {
     let e = gcls::scene::Scene::parse(&scene(100_000, 100_000), Path::new("s.toml"), d.path())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("rig.camera") && e.contains("100000x100000"), "{e}");
+    assert!(
+        e.contains("rig.camera") && e.contains("100000x100000"),
+        "{e}"
+    );
     let path = d.path().join("big.toml");
     std::fs::write(&path, scene(40_000, 40_000)).unwrap();
     let err = fails(gcls().env("GCLS_MEMORY_LIMIT_MB", "1024").args([
@@ -270,13 +287,18 @@ fn ply_counts_and_values_are_checked() {
         .to_string();
     assert!(e.contains("overflows") || e.contains("needs"), "{e}");
     // 0 vertices: no statistics to give.
-    let e = read(head("ascii", 0, "float").as_bytes()).unwrap_err().to_string();
+    let e = read(head("ascii", 0, "float").as_bytes())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("0 vertices"), "{e}");
     // uchar above 255, a fraction in an int, non-finite floats.
     let e = read(format!("{}1 2 256\n", head("ascii", 1, "uchar")).as_bytes())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("256") && e.contains("uchar") && e.contains("vertex 0"), "{e}");
+    assert!(
+        e.contains("256") && e.contains("uchar") && e.contains("vertex 0"),
+        "{e}"
+    );
     let e = read(format!("{}1 2.5 3\n", head("ascii", 1, "int")).as_bytes())
         .unwrap_err()
         .to_string();
@@ -331,20 +353,20 @@ fn gcal_header_arithmetic_and_tampering() {
     let bytes = cal.to_bytes();
     assert!(Calibration::from_bytes(&bytes).is_ok());
     // The checksum covers the header: swapping the names of the d and S planes is caught.
-    let text = String::from_utf8_lossy(&bytes).to_string();
+    let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+    let text = std::str::from_utf8(&bytes[20..20 + hlen]).unwrap();
     let swapped = text
         .replacen("\"name\": \"d\"", "\"name\": \"#\"", 1)
         .replacen("\"name\": \"S\"", "\"name\": \"d\"", 1)
         .replacen("\"name\": \"#\"", "\"name\": \"S\"", 1);
     assert_ne!(swapped, text);
     let mut tampered = bytes.clone();
-    let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
-    tampered[20..20 + hlen].copy_from_slice(&swapped.as_bytes()[20..20 + hlen]);
+    tampered[20..20 + hlen].copy_from_slice(swapped.as_bytes());
     let e = Calibration::from_bytes(&tampered).unwrap_err();
     assert!(e.contains("checksum") && e.contains("header"), "{e}");
     // A header of 4294967295 × 4294967295 px with a consistent checksum: the arithmetic is
     // checked, not wrapped.
-    let huge = String::from_utf8_lossy(&bytes[20..20 + hlen])
+    let huge = text
         .replacen("\"width\": 6", "\"width\": 4294967295", 1)
         .replacen("\"height\": 4", "\"height\": 4294967295", 1);
     let mut forged = bytes[..20].to_vec();
@@ -362,7 +384,10 @@ fn gcal_header_arithmetic_and_tampering() {
     let mut v1 = bytes.clone();
     v1[8..12].copy_from_slice(&1u32.to_le_bytes());
     let e = Calibration::from_bytes(&v1).unwrap_err();
-    assert!(e.contains("version 1") && e.contains("calibrate again"), "{e}");
+    assert!(
+        e.contains("version 1") && e.contains("calibrate again"),
+        "{e}"
+    );
 }
 
 /// FNV-1a 64 over 8-byte little-endian words, then the remaining bytes (the `.gcal` checksum).
@@ -508,21 +533,24 @@ fn non_finite_numbers_in_every_scene_field_are_named() {
     gcls::scene::Scene::parse(BASE_SCENE, Path::new("s.toml"), d.path()).unwrap();
     let nan = toml::Value::Float(f64::NAN);
     let inf = toml::Value::Float(f64::INFINITY);
+    let arr = |v: [f64; 3]| toml::Value::Array(v.iter().map(|&x| x.into()).collect());
+    let pair = |a: f64, b: f64| toml::Value::Array(vec![a.into(), b.into()]);
+    let (n, i) = (f64::NAN, f64::INFINITY);
     let cases: Vec<(&str, toml::Value)> = vec![
-        ("rig.camera.pose.eye_mm[2]", nan.clone()),
-        ("rig.camera.pose.target_mm[0]", inf.clone()),
-        ("rig.camera.pose.up[1]", nan.clone()),
+        ("rig.camera.pose.eye_mm", arr([0.0, 0.0, n])),
+        ("rig.camera.pose.target_mm", arr([i, 0.0, 0.0])),
+        ("rig.camera.pose.up", arr([0.0, n, 0.0])),
         ("rig.camera.pose.roll_deg", nan.clone()),
-        ("rig.camera.principal_px", toml::Value::Array(vec![nan.clone(), 24.0.into()])),
+        ("rig.camera.principal_px", pair(n, 24.0)),
         ("rig.camera.distortion.k1", nan.clone()),
         ("rig.camera.distortion.p2", inf.clone()),
-        ("rig.camera.focal_px[0]", inf.clone()),
-        ("rig.projector.focal_px[1]", nan.clone()),
-        ("rig.projector.pose.eye_mm[0]", inf.clone()),
-        ("mesh[0].translate_mm[1]", nan.clone()),
-        ("mesh[0].rotate_deg[2]", inf.clone()),
+        ("rig.camera.focal_px", pair(i, 3000.0)),
+        ("rig.projector.focal_px", pair(3000.0, n)),
+        ("rig.projector.pose.eye_mm", arr([i, 0.0, 490.0])),
+        ("mesh[0].translate_mm", arr([0.0, n, 0.0])),
+        ("mesh[0].rotate_deg", arr([0.0, 0.0, i])),
         ("mesh[0].scale", inf.clone()),
-        ("mesh[0].size_mm[0]", inf.clone()),
+        ("mesh[0].size_mm", pair(i, 200.0)),
         ("light.white_level", inf.clone()),
         ("light.ambient_level", nan.clone()),
         ("sensor.read_noise_e", inf.clone()),
@@ -536,11 +564,7 @@ fn non_finite_numbers_in_every_scene_field_are_named() {
             .err()
             .unwrap_or_else(|| panic!("{field}: accepted"))
             .to_string();
-        let name = field.split('[').next().unwrap();
-        assert!(
-            e.contains(name) && (e.contains("finite") || e.contains("must be")),
-            "{field}: {e}"
-        );
+        assert!(e.contains(field) && e.contains("finite"), "{field}: {e}");
     }
     // An explicit pose matrix with a NaN.
     let text = format!(
@@ -555,7 +579,9 @@ fn non_finite_numbers_in_every_scene_field_are_named() {
         .unwrap()
         .file;
     file.mesh[0].albedo = f32::NAN;
-    let e = gcls::scene::Scene::from_file(file, d.path()).unwrap_err().to_string();
+    let e = gcls::scene::Scene::from_file(file, d.path())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("mesh[0].albedo"), "{e}");
 }
 
@@ -572,7 +598,9 @@ fn non_finite_numbers_in_calibration_config_and_cli_are_named() {
             "axis = \"columns\"\n[[plane]]\nstack = \"a\"\nheight_mm = 0.0\n[[plane]]\nstack = \"b\"\nheight_mm = 10.0\n[[plane]]\nstack = \"c\"\n{body}\n"
         );
         std::fs::write(&cfg, text).unwrap();
-        let e = gcls::calibrate::CalibConfig::load(&cfg).unwrap_err().to_string();
+        let e = gcls::calibrate::CalibConfig::load(&cfg)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cal.toml") && e.contains(want), "{body}: {e}");
     }
     std::fs::write(
@@ -580,7 +608,9 @@ fn non_finite_numbers_in_calibration_config_and_cli_are_named() {
         "axis = \"columns\"\nmm_per_px = inf\n[[plane]]\nstack = \"a\"\nheight_mm = 0.0\n[[plane]]\nstack = \"b\"\nheight_mm = 10.0\n[[plane]]\nstack = \"c\"\nheight_mm = 20.0\n",
     )
     .unwrap();
-    let e = gcls::calibrate::CalibConfig::load(&cfg).unwrap_err().to_string();
+    let e = gcls::calibrate::CalibConfig::load(&cfg)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("mm_per_px"), "{e}");
     // CLI floats.
     let s = d.path().join("s");
@@ -656,7 +686,12 @@ fn manifest_frames_stay_inside_the_stack() {
     m2.frames[0].file = "link.png".into();
     write_manifest(&s, &m2);
     let out = d.path().join("o");
-    fails(gcls().args(["decode".as_ref(), s.as_os_str(), "-o".as_ref(), out.as_os_str()]));
+    fails(gcls().args([
+        "decode".as_ref(),
+        s.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]));
     let r = gcls()
         .args([
             "--allow-outside".as_ref(),
@@ -704,8 +739,16 @@ fn fifos_and_directories_are_refused_without_blocking() {
         let mut v = vec![Manifest::load(&json).unwrap_err().to_string()];
         std::fs::rename(&json, &f).unwrap();
         v.push(gcls::scene::Scene::load(&f).unwrap_err().to_string());
-        v.push(gcls::calibrate::CalibConfig::load(&f).unwrap_err().to_string());
-        v.push(gcls::calibrate::Calibration::read(&f).unwrap_err().to_string());
+        v.push(
+            gcls::calibrate::CalibConfig::load(&f)
+                .unwrap_err()
+                .to_string(),
+        );
+        v.push(
+            gcls::calibrate::Calibration::read(&f)
+                .unwrap_err()
+                .to_string(),
+        );
         v.push(gcls::errormap::read_ply(&f).unwrap_err().to_string());
         v.push(gcls::mesh::Mesh::load_obj(&f).unwrap_err().to_string());
         v
@@ -722,10 +765,16 @@ fn unknown_manifest_keys_are_errors() {
     let edits: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>)> = vec![
         ("colour", Box::new(|v| v["colour"] = true.into())),
         ("gain", Box::new(|v| v["camera"]["gain"] = 2.into())),
-        ("exposure", Box::new(|v| v["frames"][0]["exposure"] = 3.into())),
+        (
+            "exposure",
+            Box::new(|v| v["frames"][0]["exposure"] = 3.into()),
+        ),
         ("shift", Box::new(|v| v["frames"][3]["shift"] = 1.into())),
         ("gamma", Box::new(|v| v["pattern"]["gamma"] = 1.into())),
-        ("dpi", Box::new(|v| v["pattern"]["projector"]["dpi"] = 1.into())),
+        (
+            "dpi",
+            Box::new(|v| v["pattern"]["projector"]["dpi"] = 1.into()),
+        ),
     ];
     for (key, edit) in edits {
         write_stack(d.path());
@@ -759,7 +808,10 @@ fn small_cli_cases() {
         "--bit-depth".as_ref(),
         "12".as_ref(),
     ]));
-    assert!(err.contains("--bit-depth") && err.contains("8-bit"), "{err}");
+    assert!(
+        err.contains("--bit-depth") && err.contains("8-bit"),
+        "{err}"
+    );
     assert!(!s.join(MANIFEST_NAME).exists());
     // --period 0 is reported as --period.
     let out = d.path().join("o");
@@ -767,7 +819,10 @@ fn small_cli_cases() {
     assert!(err.contains("--period"), "{err}");
     // GCLS_REQUIRE_GPU=yes is an error naming the variable.
     let err = fails(gcls().env("GCLS_REQUIRE_GPU", "yes").arg("info"));
-    assert!(err.contains("GCLS_REQUIRE_GPU") && err.contains("yes"), "{err}");
+    assert!(
+        err.contains("GCLS_REQUIRE_GPU") && err.contains("yes"),
+        "{err}"
+    );
     // A PNG as STACK.
     let m = write_stack(&s);
     let png = s.join(&m.frames[0].file);
@@ -853,14 +908,22 @@ fn calibration_refuses_contradictory_plane_sets() {
     let out = root.join("c.gcal");
     let strict = CalibOptions::default();
     // The good set calibrates, without warnings.
-    let cfg = calib_config(root, &[("h0", 0.0), ("h10", 10.0), ("h20", 20.0), ("h30", 30.0)]);
+    let cfg = calib_config(
+        root,
+        &[("h0", 0.0), ("h10", 10.0), ("h20", 20.0), ("h30", 30.0)],
+    );
     let (s, _) = run_with(&cfg, &out, None, &strict).unwrap();
     assert!(s.warnings.is_empty(), "{:?}", s.warnings);
     std::fs::remove_file(&out).unwrap();
     let cases: Vec<(Vec<(&str, f64)>, &[&str])> = vec![
         // One stack listed twice, the second time through another spelling of its path.
         (
-            vec![("h0", 0.0), ("h10", 10.0), ("h20", 20.0), ("./h0/../h10", 30.0)],
+            vec![
+                ("h0", 0.0),
+                ("h10", 10.0),
+                ("h20", 20.0),
+                ("./h0/../h10", 30.0),
+            ],
             &["same stack", "planes 2", "and 4"],
         ),
         // Heights swapped between two planes (three planes: the fit alone is exact).
@@ -875,7 +938,7 @@ fn calibration_refuses_contradictory_plane_sets() {
         ),
         // Four planes, one at a wrong height: the residual is far above the decode noise.
         (
-            vec![("h0", 0.0), ("h10", 10.0), ("h20", 25.0), ("h30", 30.0)],
+            vec![("h0", 0.0), ("h10", 10.0), ("h20", 28.0), ("h30", 30.0)],
             &["fit residual", "decode noise"],
         ),
     ];

@@ -53,9 +53,23 @@ impl FrameReader {
         }
         crate::limits::check_regular_file(path, &format!("frame {index}"))?;
         let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut sig = [0u8; 8];
-        let is_png = file.read_exact(&mut sig).is_ok()
-            && sig == [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+        let mut head = [0u8; 24];
+        let is_png = file.read_exact(&mut head).is_ok()
+            && head[..8] == [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+        // The size in the IHDR chunk (which must come first) before the decoder sees it.
+        if is_png && &head[12..16] == b"IHDR" {
+            let w = u32::from_be_bytes(head[16..20].try_into().expect("4 bytes"));
+            let h = u32::from_be_bytes(head[20..24].try_into().expect("4 bytes"));
+            if (w, h) != (camera.width, camera.height) {
+                return Err(Error::SizeMismatch {
+                    path: path.into(),
+                    width: camera.width,
+                    height: camera.height,
+                    got_width: w,
+                    got_height: h,
+                });
+            }
+        }
         file.rewind().map_err(|e| Error::io(path, e))?;
         let source = match is_png
             .then(|| Self::open_png(path, file, camera))
@@ -157,6 +171,13 @@ impl FrameReader {
                             ),
                         }
                     }
+                }
+                if rows > 0 && self.row + rows == self.camera.height {
+                    // The rest of the file (checksums, IEND): a truncated file fails here.
+                    reader.finish().map_err(|e| Error::Image {
+                        path: self.path.clone(),
+                        message: format!("after the last row: {e}"),
+                    })?;
                 }
                 if wide {
                     super::check_range(&self.path, self.camera, &out16, self.row)?;
