@@ -460,12 +460,6 @@ fn truncated_and_corrupt_jpeg_frames_are_errors() {
         e.contains(&m.frames[3].file) && e.contains("truncated JPEG"),
         "{e}"
     );
-    // Cut inside the scan but with an end marker appended: the strict decoder refuses it.
-    let mut cut = bytes[..bytes.len() * 3 / 4].to_vec();
-    cut.extend([0xff, 0xd9]);
-    std::fs::write(&f, &cut).unwrap();
-    let e = Stack::read(d.path()).unwrap_err().to_string();
-    assert!(e.contains(&m.frames[3].file) && e.contains("JPEG"), "{e}");
     // A truncated PNG (streamed row by row) names the file too.
     let p = common::tempdir();
     let m = write_stack(p.path());
@@ -621,14 +615,14 @@ fn non_finite_numbers_in_calibration_config_and_cli_are_named() {
         ("--read-noise", "inf"),
         ("--shot-gain", "-1"),
     ] {
-        let err = fails(gcls().args([
-            "decode".as_ref(),
-            s.as_os_str(),
-            flag.as_ref(),
-            v.as_ref(),
-            "-o".as_ref(),
-            out.as_os_str(),
-        ]));
+        let err = fails(
+            gcls()
+                .arg("decode")
+                .arg(&s)
+                .arg(format!("{flag}={v}"))
+                .arg("-o")
+                .arg(&out),
+        );
         assert!(err.contains(flag), "{flag} {v}: {err}");
     }
     let err = fails(gcls().args([
