@@ -954,7 +954,7 @@ impl Calibration {
 
 /// Reads an H×W×3 f32 `.npy` of world XYZ (mm).
 pub fn read_xyz(path: &Path, width: u32, height: u32) -> Result<Vec<f32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::limits::read_regular(path, "the XYZ array")?;
     let bad = |message: String| Error::Manifest {
         path: path.to_path_buf(),
         message,

@@ -496,6 +496,7 @@ pub struct PointSource {
 }
 
 fn read_mask_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    crate::limits::check_regular_file(path, "the mask")?;
     let img = image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .decode()
