@@ -51,10 +51,25 @@ impl FrameReader {
                 role: format!("{:?}", entry.role),
             });
         }
+        crate::limits::check_regular_file(path, &format!("frame {index}"))?;
         let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut sig = [0u8; 8];
-        let is_png = file.read_exact(&mut sig).is_ok()
-            && sig == [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+        let mut head = [0u8; 24];
+        let is_png = file.read_exact(&mut head).is_ok()
+            && head[..8] == [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+        // The size in the IHDR chunk (which must come first) before the decoder sees it.
+        if is_png && &head[12..16] == b"IHDR" {
+            let w = u32::from_be_bytes(head[16..20].try_into().expect("4 bytes"));
+            let h = u32::from_be_bytes(head[20..24].try_into().expect("4 bytes"));
+            if (w, h) != (camera.width, camera.height) {
+                return Err(Error::SizeMismatch {
+                    path: path.into(),
+                    width: camera.width,
+                    height: camera.height,
+                    got_width: w,
+                    got_height: h,
+                });
+            }
+        }
         file.rewind().map_err(|e| Error::io(path, e))?;
         let source = match is_png
             .then(|| Self::open_png(path, file, camera))
@@ -157,6 +172,13 @@ impl FrameReader {
                         }
                     }
                 }
+                if rows > 0 && self.row + rows == self.camera.height {
+                    // The rest of the file (checksums, IEND): a truncated file fails here.
+                    reader.finish().map_err(|e| Error::Image {
+                        path: self.path.clone(),
+                        message: format!("after the last row: {e}"),
+                    })?;
+                }
                 if wide {
                     super::check_range(&self.path, self.camera, &out16, self.row)?;
                     Samples::U16(out16)
@@ -191,12 +213,37 @@ impl BandReader {
     /// checking each one's size and bit depth before any pixel is read.
     pub fn open(path: &Path) -> Result<Self> {
         let (manifest, file) = Manifest::load(path)?;
-        let dir = file.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let paths = manifest
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(i, e)| super::frame_path(&file, i, e))
+            .collect::<Result<Vec<_>>>()?;
+        // Frames other than PNG are decoded whole; PNGs are streamed (an interlaced one is
+        // also decoded whole, but is rare enough to leave out of the estimate).
+        let whole = manifest
+            .frames
+            .iter()
+            .filter(|e| !e.file.to_ascii_lowercase().ends_with(".png"))
+            .count() as u64;
+        let c = manifest.camera;
+        crate::limits::check_memory(
+            "camera",
+            &format!(
+                "decoding {} ({}x{} px, {} frames)",
+                file.display(),
+                c.width,
+                c.height,
+                manifest.frames.len()
+            ),
+            manifest.decode_peak_bytes(whole)?,
+        )?;
         let frames = manifest
             .frames
             .par_iter()
+            .zip(&paths)
             .enumerate()
-            .map(|(i, e)| FrameReader::open(&dir.join(&e.file), i, e, manifest.camera))
+            .map(|(i, (e, p))| FrameReader::open(p, i, e, manifest.camera))
             .collect::<Result<Vec<_>>>()?;
         Ok(BandReader {
             manifest,
