@@ -121,6 +121,56 @@ pub fn measure_codes(
     Ok(unpack(width, height, &points, inputs.ev.is_some()))
 }
 
+/// Measures a stack held in memory with `cal`: decodes it with the default thresholds (as
+/// `gcls measure` does), keeps the codes of valid pixels along the calibration's axis and runs
+/// the height kernel. `calib_name` names the calibration in errors (its file, or how it was
+/// made). The in-memory twin of [`run`], without its files.
+pub fn measure_stack(
+    stack: &crate::stack::Stack,
+    cal: &Calibration,
+    calib_name: &Path,
+    gpu: Option<&GpuContext>,
+) -> Result<(crate::decode::DecodeOutput, MeasureOutput)> {
+    let cam = stack.manifest.camera;
+    if (cam.width, cam.height) != (cal.width, cal.height) {
+        return Err(Error::Calibration {
+            path: calib_name.to_path_buf(),
+            message: format!(
+                "calibrated for {}x{} px, but the stack is {}x{} px",
+                cal.width, cal.height, cam.width, cam.height
+            ),
+        });
+    }
+    let axis = cal.axis.ok_or_else(|| Error::Calibration {
+        path: calib_name.to_path_buf(),
+        message: "the header names no axis".into(),
+    })?;
+    if stack.manifest.pattern.axis(axis).is_none() {
+        return Err(Error::Calibration {
+            path: calib_name.to_path_buf(),
+            message: format!(
+                "calibrated along {}, but the stack does not code that axis",
+                axis.name()
+            ),
+        });
+    }
+    let dec = crate::decode::decode(stack, &DecodeConfig::default(), gpu, &mut Timings::default())?;
+    let maps = dec.axis(axis).expect("axis checked");
+    let code: Vec<f32> = (0..dec.mask.len())
+        .into_par_iter()
+        .map(|i| if dec.mask[i] == 0 { maps.coord_px[i] } else { f32::NAN })
+        .collect();
+    let out = measure_codes(
+        cal.width,
+        cal.height,
+        &HeightInputs::new(cal),
+        &code,
+        gpu,
+        &mut HeightTimings::default(),
+    )?;
+    Ok((dec, out))
+}
+
 /// Splits the kernel's (X, Y, h, reason) output into maps.
 pub fn unpack(width: u32, height: u32, points: &[[f32; 4]], has_xyz: bool) -> MeasureOutput {
     MeasureOutput {

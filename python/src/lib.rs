@@ -1,0 +1,1044 @@
+//! `gcls._gcls`: the Rust half of the Python package `gcls` (pyo3 + numpy).
+//!
+//! Every function here is a thin call into the `gcls` library's in-memory entry points
+//! (`decode::decode`, `render::render`, `calibrate::fit_planes`, `measure::measure_stack`,
+//! `errormap::signed_distances`) or its file-based commands (`decode::run`'s reader,
+//! `calibrate::run`). The pure-Python package (`python/gcls/`) normalises the inputs (manifests,
+//! scene dicts) and wraps the results; the checks whose messages users see are made here or in
+//! the library, so Python and the CLI say the same thing.
+//!
+//! The GIL is released (`Python::detach`) around every kernel and copy. Outputs are moved from
+//! the library's `Vec`s into numpy arrays without a copy; input frames are read in place from
+//! the caller's C-contiguous array and copied once into the library's `Stack` (its frames are
+//! owned `Vec`s), in parallel.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use numpy::ndarray::{Array2, Array3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyKeyboardInterrupt, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use rayon::prelude::*;
+
+use gcls::decode::{DecodeConfig, DecodeOutput};
+use gcls::gpu::{DeviceChoice, GpuContext};
+use gcls::pattern::{Axis, PatternSet, Projector};
+use gcls::stack::{Manifest, Samples, Stack};
+use gcls::Error;
+
+/// The name in-memory manifests carry in error messages.
+const IN_MEMORY: &str = "<in-memory manifest>";
+
+/// Maps a library error to the Python exception its kind calls for, with the library's message:
+/// files that cannot be read are `OSError`; bad shapes, values and manifests are `ValueError`;
+/// device failures are `RuntimeError`.
+fn to_py(e: Error) -> PyErr {
+    let msg = e.to_string();
+    // In-memory documents are named `<...>` in messages; anything else names a file the
+    // caller gave.
+    let on_disk = |p: &Path| !p.to_string_lossy().starts_with('<');
+    match &e {
+        Error::Io { .. } | Error::MissingFrame { .. } | Error::Image { .. } => {
+            PyOSError::new_err(msg)
+        }
+        // A file that exists but does not parse is still a file problem; an in-memory
+        // manifest or scene that does not validate is a bad value.
+        Error::Manifest { path, .. } | Error::Mesh { path, .. } | Error::Calibration { path, .. }
+            if on_disk(path) =>
+        {
+            PyOSError::new_err(msg)
+        }
+        Error::NoAdapter(_) | Error::Kernel { .. } | Error::DeviceLost { .. } => {
+            PyRuntimeError::new_err(msg)
+        }
+        Error::Interrupted => PyKeyboardInterrupt::new_err(msg),
+        _ => PyValueError::new_err(msg),
+    }
+}
+
+fn value_error(msg: impl Into<String>) -> PyErr {
+    PyValueError::new_err(msg.into())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Devices.
+
+/// One context per device choice for the life of the process: adapters and pipelines are
+/// expensive to create, and the contexts are shared by every call (they are `Sync`).
+static DEVICES: Mutex<Vec<(String, Option<&'static GpuContext>)>> = Mutex::new(Vec::new());
+
+fn parse_device(device: &str) -> PyResult<DeviceChoice> {
+    match device {
+        "auto" => Ok(DeviceChoice::Auto),
+        "gpu" => Ok(DeviceChoice::Gpu),
+        "cpu" => Ok(DeviceChoice::Cpu),
+        other => Err(value_error(format!(
+            "invalid parameter device: '{other}' (expected 'auto', 'gpu' or 'cpu')"
+        ))),
+    }
+}
+
+/// The context for `device` ("auto", "gpu", "cpu"); `None` runs the CPU twins.
+fn device_context(py: Python<'_>, device: &str) -> PyResult<Option<&'static GpuContext>> {
+    let choice = parse_device(device)?;
+    let mut devices = DEVICES.lock().expect("device table");
+    if let Some((_, ctx)) = devices.iter().find(|(d, _)| d == device) {
+        return Ok(*ctx);
+    }
+    let ctx = py
+        .detach(|| GpuContext::open(choice))
+        .map_err(to_py)?
+        .map(|c| &*Box::leak(Box::new(c)));
+    devices.push((device.to_string(), ctx));
+    Ok(ctx)
+}
+
+fn describe(ctx: Option<&GpuContext>) -> String {
+    ctx.map(|g| g.describe())
+        .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()))
+}
+
+/// The device `device` resolves to, as the CLI's summaries name it.
+#[pyfunction]
+#[pyo3(signature = (device = "auto"))]
+fn device_name(py: Python<'_>, device: &str) -> PyResult<String> {
+    Ok(describe(device_context(py, device)?))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Arrays.
+
+fn vec2<'py, T: numpy::Element>(
+    py: Python<'py>,
+    h: u32,
+    w: u32,
+    v: Vec<T>,
+) -> Bound<'py, PyArray2<T>> {
+    Array2::from_shape_vec((h as usize, w as usize), v)
+        .expect("map of h*w values")
+        .into_pyarray(py)
+}
+
+fn vec3<'py>(py: Python<'py>, h: u32, w: u32, v: Vec<[f32; 3]>) -> Bound<'py, PyArray3<f32>> {
+    // Array2::from(Vec<[f32; 3]>) reuses the allocation; the reshape is a view of it.
+    Array2::from(v)
+        .into_shape_with_order((h as usize, w as usize, 3))
+        .expect("h*w points")
+        .into_pyarray(py)
+}
+
+fn flat3<'py>(py: Python<'py>, h: u32, w: u32, v: Vec<f32>) -> Bound<'py, PyArray3<f32>> {
+    Array3::from_shape_vec((h as usize, w as usize, 3), v)
+        .expect("3 values a pixel")
+        .into_pyarray(py)
+}
+
+/// The frames of a F×H×W uint8 or uint16 array, as slices of the caller's memory.
+enum FrameView<'a> {
+    U8(&'a [u8]),
+    U16(&'a [u16]),
+}
+
+fn describe_array(obj: &Bound<'_, PyAny>) -> String {
+    match obj.cast::<PyUntypedArray>() {
+        Ok(a) => format!(
+            "a {}-dimensional {} array of shape {:?}",
+            a.ndim(),
+            a.dtype(),
+            a.shape()
+        ),
+        Err(_) => format!(
+            "a {}",
+            obj.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_else(|_| "?".into())
+        ),
+    }
+}
+
+/// Checks that `obj` is a C-contiguous F×H×W array of uint8 or uint16 and returns
+/// (F, H, W) and the kept read-only borrow.
+fn frames_of<'py>(
+    name: &str,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<((usize, usize, usize), FramesBorrow<'py>)> {
+    let borrow = if let Ok(a) = obj.cast::<PyArray3<u8>>() {
+        FramesBorrow::U8(a.readonly())
+    } else if let Ok(a) = obj.cast::<PyArray3<u16>>() {
+        FramesBorrow::U16(a.readonly())
+    } else {
+        return Err(value_error(format!(
+            "{name} must be a 3-dimensional uint8 or uint16 array (frames × height × width), got {}",
+            describe_array(obj)
+        )));
+    };
+    let shape = match &borrow {
+        FramesBorrow::U8(a) => a.shape().to_vec(),
+        FramesBorrow::U16(a) => a.shape().to_vec(),
+    };
+    let contiguous = match &borrow {
+        FramesBorrow::U8(a) => a.is_c_contiguous(),
+        FramesBorrow::U16(a) => a.is_c_contiguous(),
+    };
+    if !contiguous {
+        return Err(value_error(format!(
+            "{name} must be C-contiguous (numpy.ascontiguousarray), got strides of a view"
+        )));
+    }
+    if shape.iter().any(|&s| s == 0) {
+        return Err(value_error(format!(
+            "{name} has shape {shape:?}: no frames or an empty camera"
+        )));
+    }
+    Ok(((shape[0], shape[1], shape[2]), borrow))
+}
+
+enum FramesBorrow<'py> {
+    U8(numpy::PyReadonlyArray3<'py, u8>),
+    U16(numpy::PyReadonlyArray3<'py, u16>),
+}
+
+impl FramesBorrow<'_> {
+    fn view(&self) -> FrameView<'_> {
+        match self {
+            FramesBorrow::U8(a) => FrameView::U8(a.as_slice().expect("checked C-contiguous")),
+            FramesBorrow::U16(a) => FrameView::U16(a.as_slice().expect("checked C-contiguous")),
+        }
+    }
+}
+
+/// Parses `manifest_json` (a `stack.json` document) and checks it against frames of shape
+/// (F, H, W): the camera size, the frame count and the sample type's bit depth.
+fn manifest_for(
+    manifest_json: &str,
+    (f, h, w): (usize, usize, usize),
+    view: &FrameView<'_>,
+) -> PyResult<Manifest> {
+    let manifest: Manifest = serde_json::from_str(manifest_json)
+        .map_err(|e| value_error(format!("{IN_MEMORY}: not a gcls-stack manifest: {e}")))?;
+    manifest.validate(Path::new(IN_MEMORY)).map_err(to_py)?;
+    let cam = manifest.camera;
+    if (cam.width as usize, cam.height as usize) != (w, h) {
+        return Err(value_error(format!(
+            "frames are {w}x{h} px (shape {:?}), the manifest's camera is {}x{} px",
+            (f, h, w),
+            cam.width,
+            cam.height
+        )));
+    }
+    if manifest.frames.len() != f {
+        return Err(value_error(format!(
+            "{f} frames given, the manifest lists {} (one frame per entry, in its order)",
+            manifest.frames.len()
+        )));
+    }
+    let ok = match view {
+        FrameView::U8(_) => cam.bit_depth == 8,
+        FrameView::U16(_) => cam.bit_depth > 8,
+    };
+    if !ok {
+        return Err(value_error(format!(
+            "frames are {}, but the manifest's camera.bit_depth is {} (uint8 for 8 bits, uint16 \
+             for 10, 12 or 16)",
+            match view {
+                FrameView::U8(_) => "uint8",
+                FrameView::U16(_) => "uint16",
+            },
+            cam.bit_depth
+        )));
+    }
+    Ok(manifest)
+}
+
+/// The library's in-memory stack: one owned frame per manifest entry, copied from the view in
+/// parallel (the library's `Stack` owns its frames).
+fn stack_from(manifest: Manifest, view: &FrameView<'_>) -> Stack {
+    let n = (manifest.camera.width * manifest.camera.height) as usize;
+    let frames = match view {
+        FrameView::U8(s) => s.par_chunks(n).map(|c| Samples::U8(c.to_vec())).collect(),
+        FrameView::U16(s) => s.par_chunks(n).map(|c| Samples::U16(c.to_vec())).collect(),
+    };
+    Stack { manifest, frames }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Patterns.
+
+fn parse_axes(axes: Vec<String>) -> PyResult<Vec<Axis>> {
+    axes.iter()
+        .map(|a| match a.as_str() {
+            "columns" => Ok(Axis::Columns),
+            "rows" => Ok(Axis::Rows),
+            other => Err(value_error(format!(
+                "invalid parameter axes: '{other}' (expected 'columns' or 'rows')"
+            ))),
+        })
+        .collect()
+}
+
+/// Renders the projector frames of a pattern set: returns (frames F×H×W uint8, the pattern set
+/// as JSON, the frame roles as JSON).
+#[pyfunction]
+#[pyo3(signature = (projector, axes, period, line_width, inverse, gray_only_unit, device))]
+#[allow(clippy::too_many_arguments)]
+fn patterns<'py>(
+    py: Python<'py>,
+    projector: (u32, u32),
+    axes: Vec<String>,
+    period: u32,
+    line_width: u32,
+    inverse: bool,
+    gray_only_unit: Option<u32>,
+    device: &str,
+) -> PyResult<(Bound<'py, PyArray3<u8>>, String, String)> {
+    let axes = parse_axes(axes)?;
+    let projector = Projector {
+        width: projector.0,
+        height: projector.1,
+    };
+    let set = match gray_only_unit {
+        Some(unit) => PatternSet::gray_only(projector, &axes, unit, inverse),
+        None => PatternSet::gcls(projector, &axes, period, line_width, inverse),
+    }
+    .map_err(to_py)?;
+    let gpu = device_context(py, device)?;
+    let roles = set.frames();
+    let (w, h) = (projector.width as usize, projector.height as usize);
+    let frames = py.detach(|| -> gcls::Result<Vec<u8>> {
+        let mut all = vec![0u8; roles.len() * w * h];
+        match gpu {
+            Some(ctx) => {
+                for (dst, &role) in all.chunks_mut(w * h).zip(&roles) {
+                    let img = gcls::gpu::pattern_render::render(ctx, &set, role, 255, 0)?;
+                    dst.copy_from_slice(&img);
+                }
+            }
+            None => all
+                .par_chunks_mut(w * h)
+                .zip(roles.par_iter())
+                .for_each(|(dst, &role)| {
+                    dst.copy_from_slice(&gcls::cpu::pattern_render::render(&set, role, 255, 0))
+                }),
+        }
+        Ok(all)
+    });
+    let frames = Array3::from_shape_vec((roles.len(), h, w), frames.map_err(to_py)?)
+        .expect("F*H*W samples")
+        .into_pyarray(py);
+    let set_json = serde_json::to_string(&set).expect("pattern set serialises");
+    let roles_json = serde_json::to_string(&roles).expect("roles serialise");
+    Ok((frames, set_json, roles_json))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Decode.
+
+fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
+    const NAMES: [&str; 10] = [
+        "min_contrast_lsb",
+        "saturation_lsb",
+        "min_bit_margin_lsb",
+        "read_noise_lsb",
+        "shot_noise_lsb_per_lsb",
+        "switch_ratio",
+        "consistency_ratio",
+        "min_line_ratio",
+        "assumed_blur_px",
+        "gray_edge_blur_px",
+    ];
+    let mut c = DecodeConfig::default();
+    for (k, v) in t.iter() {
+        let name: String = k.extract()?;
+        if !NAMES.contains(&name.as_str()) {
+            return Err(value_error(format!(
+                "unknown decode threshold '{name}' (expected one of {})",
+                NAMES.join(", ")
+            )));
+        }
+        if v.is_none() {
+            continue;
+        }
+        let x: f64 = v.extract().map_err(|_| {
+            value_error(format!(
+                "invalid parameter {name}: expected a number, got {}",
+                describe_array(&v)
+            ))
+        })?;
+        if !(x.is_finite() && x >= 0.0) {
+            return Err(value_error(format!(
+                "invalid parameter {name}: must be a finite number ≥ 0, got {x}"
+            )));
+        }
+        let x = x as f32;
+        match name.as_str() {
+            "min_contrast_lsb" => c.min_contrast_lsb = Some(x),
+            "saturation_lsb" => c.saturation_lsb = Some(x),
+            "min_bit_margin_lsb" => c.min_bit_margin_lsb = Some(x),
+            "read_noise_lsb" => c.read_noise_lsb = Some(x),
+            "shot_noise_lsb_per_lsb" => c.shot_noise_lsb_per_lsb = x,
+            "switch_ratio" => c.switch_ratio = x,
+            "consistency_ratio" => c.consistency_ratio = x,
+            "min_line_ratio" => c.min_line_ratio = x,
+            "assumed_blur_px" => c.assumed_blur_px = x,
+            _ => c.gray_edge_blur_px = x,
+        }
+    }
+    Ok(c)
+}
+
+/// A decode's maps as a dict of numpy arrays (moved, not copied) plus the summary as JSON.
+fn decode_result<'py>(
+    py: Python<'py>,
+    out: DecodeOutput,
+    summary_json: String,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let (w, h) = (out.width, out.height);
+    let axes = PyDict::new(py);
+    for m in out.axes {
+        let a = PyDict::new(py);
+        a.set_item("coord_px", vec2(py, h, w, m.coord_px))?;
+        a.set_item("sigma_px", vec2(py, h, w, m.sigma_px))?;
+        a.set_item("stripe", vec2(py, h, w, m.stripe))?;
+        axes.set_item(m.axis.name(), a)?;
+    }
+    d.set_item("axes", axes)?;
+    d.set_item("mask", vec2(py, h, w, out.mask))?;
+    d.set_item("modulation_lsb", vec2(py, h, w, out.modulation_lsb))?;
+    d.set_item("summary", summary_json)?;
+    Ok(d)
+}
+
+fn summary_json(
+    out: &DecodeOutput,
+    manifest: &Manifest,
+    stack: &str,
+    gpu: Option<&GpuContext>,
+    config: &DecodeConfig,
+    timings: &gcls::decode::Timings,
+    total_s: f64,
+) -> String {
+    let s = gcls::decode::Summary::new(
+        out,
+        manifest,
+        stack,
+        &describe(gpu),
+        config,
+        timings,
+        total_s,
+    );
+    serde_json::to_string(&s).expect("summary serialises")
+}
+
+/// Decodes frames held in memory (F×H×W uint8/uint16, frame i is the manifest's entry i).
+#[pyfunction]
+#[pyo3(signature = (frames, manifest_json, device, thresholds))]
+fn decode<'py>(
+    py: Python<'py>,
+    frames: &Bound<'py, PyAny>,
+    manifest_json: &str,
+    device: &str,
+    thresholds: &Bound<'py, PyDict>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let t0 = std::time::Instant::now();
+    let config = decode_config(thresholds)?;
+    let (shape, borrow) = frames_of("frames", frames)?;
+    let view = borrow.view();
+    let manifest = manifest_for(manifest_json, shape, &view)?;
+    let gpu = device_context(py, device)?;
+    let (out, json) = py.detach(|| -> gcls::Result<_> {
+        let stack = stack_from(manifest, &view);
+        let mut timings = gcls::decode::Timings::default();
+        let out = gcls::decode::decode(&stack, &config, gpu, &mut timings)?;
+        let json = summary_json(
+            &out,
+            &stack.manifest,
+            IN_MEMORY,
+            gpu,
+            &config,
+            &timings,
+            t0.elapsed().as_secs_f64(),
+        );
+        Ok((out, json))
+    })
+    .map_err(to_py)?;
+    decode_result(py, out, json)
+}
+
+/// Reads and decodes a stack directory (or its `stack.json`) as `gcls decode` does: streamed
+/// band by band, the same maps. With `out`, also writes the CLI's output directory.
+#[pyfunction]
+#[pyo3(signature = (path, device, thresholds, out = None))]
+fn decode_stack<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    device: &str,
+    thresholds: &Bound<'py, PyDict>,
+    out: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let config = decode_config(thresholds)?;
+    let gpu = device_context(py, device)?;
+    let (out, json) = py
+        .detach(|| -> gcls::Result<_> {
+            if let Some(dir) = &out {
+                let (summary, maps) = gcls::decode::run(&path, dir, &config, gpu)?;
+                return Ok((maps, serde_json::to_string(&summary).expect("summary")));
+            }
+            let t0 = std::time::Instant::now();
+            let mut timings = gcls::decode::Timings::default();
+            let reader = gcls::stack::BandReader::open(&path)?;
+            let (manifest, maps) =
+                gcls::decode::decode_streamed(reader, &config, gpu, &mut timings)?;
+            let json = summary_json(
+                &maps,
+                &manifest,
+                &path.display().to_string(),
+                gpu,
+                &config,
+                &timings,
+                t0.elapsed().as_secs_f64(),
+            );
+            Ok((maps, json))
+        })
+        .map_err(to_py)?;
+    decode_result(py, out, json)
+}
+
+/// Times the library's own in-memory decode of the same frames (`decode::decode` on a `Stack`
+/// built once beforehand): the baseline of the binding's overhead. Returns seconds per repeat.
+#[pyfunction]
+#[pyo3(signature = (frames, manifest_json, device, repeats))]
+fn _time_library_decode(
+    py: Python<'_>,
+    frames: &Bound<'_, PyAny>,
+    manifest_json: &str,
+    device: &str,
+    repeats: usize,
+) -> PyResult<Vec<f64>> {
+    let (shape, borrow) = frames_of("frames", frames)?;
+    let view = borrow.view();
+    let manifest = manifest_for(manifest_json, shape, &view)?;
+    let gpu = device_context(py, device)?;
+    let config = DecodeConfig::default();
+    py.detach(|| -> gcls::Result<Vec<f64>> {
+        let stack = stack_from(manifest, &view);
+        (0..repeats)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                let out =
+                    gcls::decode::decode(&stack, &config, gpu, &mut Default::default())?;
+                std::hint::black_box(&out);
+                Ok(t.elapsed().as_secs_f64())
+            })
+            .collect()
+    })
+    .map_err(to_py)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Synthesis.
+
+/// Renders a scene: `scene_toml` (TOML text) or `scene_json` (the same document as JSON, from
+/// a dict); `name` names it in errors and `base` resolves its relative paths. Returns a dict:
+/// frames (F×H×W uint8 or uint16), the stack manifest as JSON, the truth maps. With `out`, also
+/// writes the CLI's stack directory (frames, stack.json, truth/), atomically.
+#[pyfunction]
+#[pyo3(signature = (scene_toml, scene_json, name, base, device, out = None))]
+fn synth<'py>(
+    py: Python<'py>,
+    scene_toml: Option<&str>,
+    scene_json: Option<&str>,
+    name: PathBuf,
+    base: PathBuf,
+    device: &str,
+    out: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let scene = match (scene_toml, scene_json) {
+        (Some(text), None) => gcls::scene::Scene::parse(text, &name, &base).map_err(to_py)?,
+        (None, Some(json)) => {
+            let file: gcls::scene::SceneFile = serde_json::from_str(json)
+                .map_err(|e| value_error(format!("{}: invalid scene: {e}", name.display())))?;
+            gcls::scene::Scene::from_file(file, &base).map_err(to_py)?
+        }
+        _ => return Err(value_error("give exactly one of scene_toml and scene_json")),
+    };
+    let gpu = device_context(py, device)?;
+    let rendered = py
+        .detach(|| -> gcls::Result<_> {
+            let r = gcls::render::render(&scene, gpu, &mut |_, _| {})?;
+            if let Some(dir) = &out {
+                gcls::render::write(&r, &scene, dir)?;
+            }
+            Ok(r)
+        })
+        .map_err(to_py)?;
+    let gcls::render::Rendered {
+        stack,
+        truth,
+        timings,
+        device,
+        ..
+    } = rendered;
+    let cam = stack.manifest.camera;
+    let (w, h) = (cam.width, cam.height);
+    let n = (w * h) as usize;
+    let f = stack.frames.len();
+    let d = PyDict::new(py);
+    // The frames are separate allocations: one parallel copy into the F×H×W array.
+    let frames = if cam.bit_depth == 8 {
+        let mut all = vec![0u8; f * n];
+        py.detach(|| {
+            all.par_chunks_mut(n)
+                .zip(stack.frames.par_iter())
+                .for_each(|(dst, s)| {
+                    if let Samples::U8(v) = s {
+                        dst.copy_from_slice(v)
+                    }
+                })
+        });
+        Array3::from_shape_vec((f, h as usize, w as usize), all)
+            .expect("frames")
+            .into_pyarray(py)
+            .into_any()
+    } else {
+        let mut all = vec![0u16; f * n];
+        py.detach(|| {
+            all.par_chunks_mut(n)
+                .zip(stack.frames.par_iter())
+                .for_each(|(dst, s)| {
+                    if let Samples::U16(v) = s {
+                        dst.copy_from_slice(v)
+                    }
+                })
+        });
+        Array3::from_shape_vec((f, h as usize, w as usize), all)
+            .expect("frames")
+            .into_pyarray(py)
+            .into_any()
+    };
+    d.set_item("frames", frames)?;
+    d.set_item(
+        "manifest",
+        serde_json::to_string(&stack.manifest).expect("manifest serialises"),
+    )?;
+    let t = PyDict::new(py);
+    t.set_item("height_mm", vec2(py, h, w, truth.height_mm()))?;
+    let (u, v): (Vec<f32>, Vec<f32>) = truth.projector_uv.iter().map(|p| (p[0], p[1])).unzip();
+    t.set_item("projector_u_px", vec2(py, h, w, u))?;
+    t.set_item("projector_v_px", vec2(py, h, w, v))?;
+    t.set_item("xyz_mm", vec3(py, h, w, truth.xyz))?;
+    t.set_item("normal", vec3(py, h, w, truth.normal))?;
+    t.set_item("mask", vec2(py, h, w, truth.mask))?;
+    d.set_item("truth", t)?;
+    d.set_item("device", device)?;
+    d.set_item(
+        "timings",
+        serde_json::to_string(&timings).expect("timings serialise"),
+    )?;
+    Ok(d)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Calibration.
+
+/// A pixel-to-pixel calibration (the planes of a `.gcal` file). Arrays are H×W float32 (mm or
+/// projector px as named), NaN where the reason plane is not 0; the properties return copies.
+#[pyclass(module = "gcls._gcls", frozen)]
+struct Calibration {
+    inner: gcls::calibrate::Calibration,
+    /// Where it came from, for error messages.
+    source: PathBuf,
+}
+
+#[pymethods]
+impl Calibration {
+    /// Reads a `.gcal` file.
+    #[staticmethod]
+    fn read(py: Python<'_>, path: PathBuf) -> PyResult<Calibration> {
+        let inner = py
+            .detach(|| gcls::calibrate::Calibration::read(&path))
+            .map_err(to_py)?;
+        Ok(Calibration {
+            inner,
+            source: path,
+        })
+    }
+
+    /// Writes the calibration to a `.gcal` file, atomically.
+    fn write(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        py.detach(|| self.inner.write(&path)).map_err(to_py)
+    }
+
+    /// Camera width (px).
+    #[getter]
+    fn width(&self) -> u32 {
+        self.inner.width
+    }
+
+    /// Camera height (px).
+    #[getter]
+    fn height(&self) -> u32 {
+        self.inner.height
+    }
+
+    /// The decoded axis the code L is taken along ("columns" or "rows").
+    #[getter]
+    fn axis(&self) -> Option<&'static str> {
+        self.inner.axis.map(|a| a.name())
+    }
+
+    /// d per pixel (projector px).
+    #[getter]
+    fn d_px<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        self.map(py, &self.inner.d_px)
+    }
+
+    /// S per pixel (mm).
+    #[getter]
+    fn s_mm<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        self.map(py, &self.inner.s_mm)
+    }
+
+    /// The reference plane's code per pixel (projector px).
+    #[getter]
+    fn code_ref_px<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        self.map(py, &self.inner.code_ref_px)
+    }
+
+    /// RMS of the fit's height residual per pixel (mm).
+    #[getter]
+    fn residual_mm<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        self.map(py, &self.inner.residual_mm)
+    }
+
+    /// Reason per pixel (0 valid; see `gcls.CAL_REASONS`).
+    #[getter]
+    fn reason<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<u8>> {
+        self.map(py, &self.inner.reason)
+    }
+
+    /// Exploding vectors' origins X0 (H×W×3, mm), or None.
+    #[getter]
+    fn x0_mm<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray3<f32>>> {
+        let (w, h) = (self.inner.width, self.inner.height);
+        self.inner.x0_mm.clone().map(|v| flat3(py, h, w, v))
+    }
+
+    /// Exploding vectors' directions V (H×W×3, mm per mm of height), or None.
+    #[getter]
+    fn v<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray3<f32>>> {
+        let (w, h) = (self.inner.width, self.inner.height);
+        self.inner.v.clone().map(|v| flat3(py, h, w, v))
+    }
+
+    /// Fraction of pixels with a valid fit.
+    #[getter]
+    fn valid_fraction(&self) -> f64 {
+        self.inner.valid_fraction()
+    }
+
+    /// The header's metadata (JSON text).
+    #[getter]
+    fn meta_json(&self) -> String {
+        self.inner.meta.to_string()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Calibration({}x{} px, axis {}, {:.1} % valid, from {})",
+            self.inner.width,
+            self.inner.height,
+            self.inner.axis.map(|a| a.name()).unwrap_or("none"),
+            100.0 * self.inner.valid_fraction(),
+            self.source.display()
+        )
+    }
+}
+
+impl Calibration {
+    fn map<'py, T: numpy::Element + Copy>(
+        &self,
+        py: Python<'py>,
+        v: &[T],
+    ) -> Bound<'py, PyArray2<T>> {
+        vec2(py, self.inner.height, self.inner.width, v.to_vec())
+    }
+}
+
+/// `gcls calibrate CONFIG.toml -o OUT`: decodes every plane stack the config lists, fits and
+/// writes the `.gcal` file and its summary. Returns the calibration and the summary as JSON.
+#[pyfunction]
+#[pyo3(signature = (config, out, device))]
+fn calibrate(
+    py: Python<'_>,
+    config: PathBuf,
+    out: PathBuf,
+    device: &str,
+) -> PyResult<(Calibration, String)> {
+    let gpu = device_context(py, device)?;
+    let (summary, inner) = py
+        .detach(|| gcls::calibrate::run(&config, &out, gpu))
+        .map_err(to_py)?;
+    Ok((
+        Calibration { inner, source: out },
+        serde_json::to_string(&summary).expect("summary serialises"),
+    ))
+}
+
+/// Fits a calibration from decoded plane codes held in memory (`calibrate::fit_planes`): one
+/// H×W float32 code map per plane (projector px along `axis`, NaN where invalid), its height
+/// (mm; the plane at 0 mm is the reference) and optionally its known world XYZ (H×W×3 mm).
+#[pyfunction]
+#[pyo3(signature = (codes, heights_mm, axis, xyz, device))]
+fn calibrate_planes(
+    py: Python<'_>,
+    codes: Vec<Bound<'_, PyAny>>,
+    heights_mm: Vec<f64>,
+    axis: String,
+    xyz: Option<Vec<Option<Bound<'_, PyAny>>>>,
+    device: &str,
+) -> PyResult<Calibration> {
+    let axis = parse_axes(vec![axis])?[0];
+    if codes.len() != heights_mm.len() {
+        return Err(value_error(format!(
+            "{} code maps but {} heights: one height (mm) per plane",
+            codes.len(),
+            heights_mm.len()
+        )));
+    }
+    if codes.len() < 3 {
+        return Err(value_error(format!(
+            "{} planes given: the fit needs at least 3 (one at 0 mm)",
+            codes.len()
+        )));
+    }
+    let ref_plane = heights_mm.iter().position(|&h| h == 0.0).ok_or_else(|| {
+        value_error(format!(
+            "no plane at height 0 mm (the reference) among {heights_mm:?}"
+        ))
+    })?;
+    if let Some(h) = heights_mm.iter().find(|h| !h.is_finite()) {
+        return Err(value_error(format!("plane height {h} mm is not finite")));
+    }
+    let mut maps = Vec::new();
+    let mut size = None;
+    for (k, c) in codes.iter().enumerate() {
+        let a = c.cast::<PyArray2<f32>>().map_err(|_| {
+            value_error(format!(
+                "codes[{k}] must be a 2-dimensional float32 array (height × width, projector px), got {}",
+                describe_array(c)
+            ))
+        })?;
+        let shape = (a.shape()[0], a.shape()[1]);
+        match size {
+            None => size = Some(shape),
+            Some(s) if s != shape => {
+                return Err(value_error(format!(
+                    "codes[{k}] has shape {shape:?}, codes[0] has {s:?}: every plane must have the same camera size"
+                )))
+            }
+            _ => {}
+        }
+        maps.push(a.readonly().as_array().iter().copied().collect::<Vec<f32>>());
+    }
+    let (h, w) = size.expect("at least 3 planes");
+    let mut xyz_maps: Vec<Option<Vec<f32>>> = vec![None; codes.len()];
+    if let Some(list) = xyz {
+        if list.len() != codes.len() {
+            return Err(value_error(format!(
+                "{} xyz entries for {} planes (None where unknown)",
+                list.len(),
+                codes.len()
+            )));
+        }
+        for (k, x) in list.into_iter().enumerate() {
+            let Some(x) = x else { continue };
+            let a = x.cast::<PyArray3<f32>>().map_err(|_| {
+                value_error(format!(
+                    "xyz[{k}] must be a float32 array of shape ({h}, {w}, 3) (mm), got {}",
+                    describe_array(&x)
+                ))
+            })?;
+            if a.shape() != [h, w, 3] {
+                return Err(value_error(format!(
+                    "xyz[{k}] has shape {:?}, expected ({h}, {w}, 3) (mm)",
+                    a.shape()
+                )));
+            }
+            xyz_maps[k] = Some(a.readonly().as_array().iter().copied().collect());
+        }
+    }
+    let gpu = device_context(py, device)?;
+    let mut inner = py
+        .detach(|| {
+            let planes: Vec<gcls::calibrate::FitPlane> = maps
+                .iter()
+                .zip(&heights_mm)
+                .zip(&xyz_maps)
+                .map(|((code, &h), x)| gcls::calibrate::FitPlane {
+                    height_mm: h as f32,
+                    code,
+                    xyz: x.as_deref(),
+                })
+                .collect();
+            gcls::calibrate::fit_planes(w as u32, h as u32, &planes, ref_plane, gpu)
+        })
+        .map_err(to_py)?
+        .0;
+    inner.axis = Some(axis);
+    Ok(Calibration {
+        inner,
+        source: PathBuf::from("<calibrate_planes>"),
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Measurement and error maps.
+
+fn measure_result<'py>(
+    py: Python<'py>,
+    dec: DecodeOutput,
+    m: gcls::measure::MeasureOutput,
+    summary: String,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let (w, h) = (m.width, m.height);
+    d.set_item("height_mm", vec2(py, h, w, m.height_mm))?;
+    d.set_item("mask", vec2(py, h, w, m.mask))?;
+    d.set_item("xyz_mm", m.xyz_mm.map(|v| flat3(py, h, w, v)))?;
+    d.set_item("decode", decode_result(py, dec, summary)?)?;
+    Ok(d)
+}
+
+/// Measures frames held in memory with a calibration: height map (mm), mask, world points.
+#[pyfunction]
+#[pyo3(signature = (frames, manifest_json, calibration, device))]
+fn measure<'py>(
+    py: Python<'py>,
+    frames: &Bound<'py, PyAny>,
+    manifest_json: &str,
+    calibration: &Calibration,
+    device: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (shape, borrow) = frames_of("frames", frames)?;
+    let view = borrow.view();
+    let manifest = manifest_for(manifest_json, shape, &view)?;
+    let gpu = device_context(py, device)?;
+    let (dec, m) = py
+        .detach(|| {
+            let stack = stack_from(manifest, &view);
+            gcls::measure::measure_stack(&stack, &calibration.inner, &calibration.source, gpu)
+        })
+        .map_err(to_py)?;
+    measure_result(py, dec, m, "{}".into())
+}
+
+/// `gcls measure STACK --calib CAL -o OUT`: reads the stack and the `.gcal` file, writes the
+/// CLI's outputs and returns the same maps.
+#[pyfunction]
+#[pyo3(signature = (stack, calib, out, device))]
+fn measure_stack<'py>(
+    py: Python<'py>,
+    stack: PathBuf,
+    calib: PathBuf,
+    out: PathBuf,
+    device: &str,
+) -> PyResult<(Bound<'py, PyDict>, String)> {
+    let gpu = device_context(py, device)?;
+    let (summary, m) = py
+        .detach(|| gcls::measure::run(&stack, &calib, &out, gpu))
+        .map_err(to_py)?;
+    let d = PyDict::new(py);
+    let (w, h) = (m.width, m.height);
+    d.set_item("height_mm", vec2(py, h, w, m.height_mm))?;
+    d.set_item("mask", vec2(py, h, w, m.mask))?;
+    d.set_item("xyz_mm", m.xyz_mm.map(|v| flat3(py, h, w, v)))?;
+    Ok((d, serde_json::to_string(&summary).expect("summary")))
+}
+
+/// Signed point-to-mesh distances (mm, + outside) of `points` (float32, shape (..., 3), mm;
+/// NaN points give NaN) to the mesh of a scene (`.toml`) or OBJ file. Returns the distances
+/// in the points' leading shape and the statistics as JSON.
+#[pyfunction]
+#[pyo3(signature = (points, mesh))]
+fn errormap<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    mesh: PathBuf,
+) -> PyResult<(Bound<'py, PyArrayDyn<f32>>, String)> {
+    let a = points.cast::<PyArrayDyn<f32>>().map_err(|_| {
+        value_error(format!(
+            "points must be a float32 array of shape (..., 3) (mm), got {}",
+            describe_array(points)
+        ))
+    })?;
+    let shape = a.shape().to_vec();
+    if shape.last() != Some(&3) {
+        return Err(value_error(format!(
+            "points must have a last dimension of 3 (x, y, z in mm), got shape {shape:?}"
+        )));
+    }
+    let ro = a.readonly();
+    let owned;
+    let flat: &[f32] = match ro.as_slice() {
+        Ok(s) => s,
+        Err(_) => {
+            owned = ro.as_array().iter().copied().collect::<Vec<f32>>();
+            &owned
+        }
+    };
+    let pts: &[[f32; 3]] = bytemuck_cast(flat);
+    let (errors, stats) = py
+        .detach(|| -> gcls::Result<_> {
+            let m = gcls::errormap::load_mesh(&mesh)?;
+            let bvh = gcls::errormap::distance_bvh(&m);
+            let e = gcls::errormap::signed_distances(&bvh, pts);
+            let stats = gcls::errormap::ErrorStats::of(&e);
+            Ok((e, stats))
+        })
+        .map_err(to_py)?;
+    let lead = &shape[..shape.len() - 1];
+    let arr = PyArray1::from_vec(py, errors).reshape(lead.to_vec())?;
+    let mut json = serde_json::to_value(&stats).expect("stats serialise");
+    json["triangles_mesh"] = serde_json::Value::String(mesh.display().to_string());
+    Ok((arr, json.to_string()))
+}
+
+/// `&[f32]` of 3k values as k points (same alignment, no copy).
+fn bytemuck_cast(flat: &[f32]) -> &[[f32; 3]] {
+    bytemuck::cast_slice(flat)
+}
+
+// ---------------------------------------------------------------------------------------------
+
+/// The module's constants: mask reason names, as the CLI writes them.
+fn reasons(pairs: &[(u8, &str)]) -> Vec<(u8, String)> {
+    pairs.iter().map(|&(c, n)| (c, n.to_string())).collect()
+}
+
+#[pymodule]
+fn _gcls(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(device_name, m)?)?;
+    m.add_function(wrap_pyfunction!(patterns, m)?)?;
+    m.add_function(wrap_pyfunction!(decode, m)?)?;
+    m.add_function(wrap_pyfunction!(decode_stack, m)?)?;
+    m.add_function(wrap_pyfunction!(_time_library_decode, m)?)?;
+    m.add_function(wrap_pyfunction!(synth, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate_planes, m)?)?;
+    m.add_function(wrap_pyfunction!(measure, m)?)?;
+    m.add_function(wrap_pyfunction!(measure_stack, m)?)?;
+    m.add_function(wrap_pyfunction!(errormap, m)?)?;
+    m.add_class::<Calibration>()?;
+    m.add("MASK_REASONS", reasons(&gcls::decode::MASK_REASONS))?;
+    m.add("MEASURE_REASONS", reasons(&gcls::measure::MEASURE_REASONS))?;
+    m.add("CAL_REASONS", reasons(&gcls::calibrate::CAL_REASONS))?;
+    m.add("VERSION", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
