@@ -67,7 +67,7 @@ use crate::error::Result;
 use crate::gpu::decode::DecodeParams;
 use crate::gpu::GpuContext;
 use crate::pattern::Axis;
-use crate::stack::{BandReader, CameraInfo, Manifest, Stack};
+use crate::stack::{BandReader, CameraInfo, Manifest, Stack, StackView};
 
 /// Mask reason codes, as written in `mask.png` and counted in `summary.json`.
 pub const MASK_REASONS: [(u8, &str); 7] = [
@@ -295,13 +295,25 @@ pub fn decode(
     gpu: Option<&GpuContext>,
     timings: &mut Timings,
 ) -> Result<DecodeOutput> {
+    decode_view(&stack.view(), config, gpu, timings)
+}
+
+/// [`decode`] of frames borrowed from the caller's memory (a [`StackView`]: a numpy array's
+/// frames, say), without copying them into a [`Stack`]; the manifest must be valid and every
+/// frame `width * height` samples of its bit depth's type.
+pub fn decode_view(
+    stack: &StackView,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<DecodeOutput> {
     match gpu {
-        Some(ctx) => crate::gpu::decode::decode(ctx, stack, config, timings),
+        Some(ctx) => crate::gpu::decode::decode_view(ctx, stack, config, timings),
         None => {
             let t = Instant::now();
-            let params = DecodeParams::new(&stack.manifest, config);
-            let mut out = DecodeOutput::empty(&stack.manifest);
-            crate::cpu::decode::decode(stack, &params, &mut out, 0);
+            let params = DecodeParams::new(stack.manifest, config);
+            let mut out = DecodeOutput::empty(stack.manifest);
+            crate::cpu::decode::decode_view(stack, &params, &mut out, 0);
             timings.kernel_s += t.elapsed().as_secs_f64();
             timings.bands = 1;
             Ok(out)

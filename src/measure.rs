@@ -121,12 +121,12 @@ pub fn measure_codes(
     Ok(unpack(width, height, &points, inputs.ev.is_some()))
 }
 
-/// Measures a stack held in memory with `cal`: decodes it with the default thresholds (as
+/// Measures a stack held in memory (its frames borrowed) with `cal`: decodes it with the default thresholds (as
 /// `gcls measure` does), keeps the codes of valid pixels along the calibration's axis and runs
 /// the height kernel. `calib_name` names the calibration in errors (its file, or how it was
 /// made). The in-memory twin of [`run`], without its files.
 pub fn measure_stack(
-    stack: &crate::stack::Stack,
+    stack: &crate::stack::StackView,
     cal: &Calibration,
     calib_name: &Path,
     gpu: Option<&GpuContext>,
@@ -154,11 +154,22 @@ pub fn measure_stack(
             ),
         });
     }
-    let dec = crate::decode::decode(stack, &DecodeConfig::default(), gpu, &mut Timings::default())?;
+    let dec = crate::decode::decode_view(
+        stack,
+        &DecodeConfig::default(),
+        gpu,
+        &mut Timings::default(),
+    )?;
     let maps = dec.axis(axis).expect("axis checked");
     let code: Vec<f32> = (0..dec.mask.len())
         .into_par_iter()
-        .map(|i| if dec.mask[i] == 0 { maps.coord_px[i] } else { f32::NAN })
+        .map(|i| {
+            if dec.mask[i] == 0 {
+                maps.coord_px[i]
+            } else {
+                f32::NAN
+            }
+        })
         .collect();
     let out = measure_codes(
         cal.width,

@@ -392,6 +392,64 @@ impl Samples {
     }
 }
 
+/// The samples of one frame borrowed from memory someone else owns (a [`Stack`]'s frame, or
+/// a slice of a caller's buffer such as a numpy array), row-major: what the decoders read.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SamplesRef<'a> {
+    /// 8-bit samples.
+    U8(&'a [u8]),
+    /// 16-bit samples.
+    U16(&'a [u16]),
+}
+
+impl<'a> SamplesRef<'a> {
+    /// Sample `i` as f32.
+    pub fn get(&self, i: usize) -> f32 {
+        match self {
+            SamplesRef::U8(v) => v[i] as f32,
+            SamplesRef::U16(v) => v[i] as f32,
+        }
+    }
+
+    /// The raw bytes (native-endian for 16-bit, as [`Samples::as_bytes`]).
+    pub fn as_bytes(&self) -> &'a [u8] {
+        match *self {
+            SamplesRef::U8(v) => v,
+            SamplesRef::U16(v) => bytemuck::cast_slice(v),
+        }
+    }
+}
+
+impl Samples {
+    /// The samples, borrowed.
+    pub fn view(&self) -> SamplesRef<'_> {
+        match self {
+            Samples::U8(v) => SamplesRef::U8(v),
+            Samples::U16(v) => SamplesRef::U16(v),
+        }
+    }
+}
+
+/// A stack whose frames are borrowed (see [`SamplesRef`]): decoding frames that live in a
+/// caller's buffer without copying them into a [`Stack`].
+#[derive(Clone, Debug)]
+pub struct StackView<'a> {
+    /// The manifest.
+    pub manifest: &'a Manifest,
+    /// The frames, in manifest order, each `width * height` samples.
+    pub frames: Vec<SamplesRef<'a>>,
+}
+
+impl Stack {
+    /// The stack with its frames borrowed.
+    pub fn view(&self) -> StackView<'_> {
+        StackView {
+            manifest: &self.manifest,
+            frames: self.frames.iter().map(Samples::view).collect(),
+        }
+    }
+}
+
 /// A stack in memory: its manifest and every frame at its own bit depth (never as f32).
 #[derive(Clone, Debug)]
 pub struct Stack {

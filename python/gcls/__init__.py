@@ -199,13 +199,14 @@ def _manifest_json(spec: Any, frames: np.ndarray, bit_depth: Optional[int]) -> s
             "roles_or_manifest must be a gcls.Patterns, a stack.json or patterns.json dict, "
             f"or the path of one; got {type(spec).__name__}"
         )
-    if spec.get("format") == "gcls-stack":
+    if spec.get("format", "gcls-patterns") == "gcls-patterns" and "pattern" in spec and "frames" in spec:
+        return json.dumps(stack_manifest(spec["pattern"], spec["frames"], shape, depth))
+    if "format" in spec:
+        # A stack manifest: the library validates it (and names what is wrong).
         m = dict(spec)
         if bit_depth is not None:
             m["camera"] = dict(m.get("camera", {}), bit_depth=bit_depth)
         return json.dumps(m)
-    if "pattern" in spec and "frames" in spec:
-        return json.dumps(stack_manifest(spec["pattern"], spec["frames"], shape, depth))
     raise ValueError(
         "roles_or_manifest: expected a gcls-stack manifest (format 'gcls-stack') or a dict "
         f"with 'pattern' and 'frames' (patterns.json); got keys {sorted(spec)}"

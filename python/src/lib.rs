@@ -9,8 +9,7 @@
 //!
 //! The GIL is released (`Python::detach`) around every kernel and copy. Outputs are moved from
 //! the library's `Vec`s into numpy arrays without a copy; input frames are read in place from
-//! the caller's C-contiguous array and copied once into the library's `Stack` (its frames are
-//! owned `Vec`s), in parallel.
+//! the caller's C-contiguous array (a `StackView` of slices of it).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -28,7 +27,7 @@ use rayon::prelude::*;
 use gcls::decode::{DecodeConfig, DecodeOutput};
 use gcls::gpu::{DeviceChoice, GpuContext};
 use gcls::pattern::{Axis, PatternSet, Projector};
-use gcls::stack::{Manifest, Samples, Stack};
+use gcls::stack::{Manifest, Samples, SamplesRef, Stack, StackView};
 use gcls::Error;
 
 /// The name in-memory manifests carry in error messages.
@@ -39,17 +38,16 @@ const IN_MEMORY: &str = "<in-memory manifest>";
 /// device failures are `RuntimeError`.
 fn to_py(e: Error) -> PyErr {
     let msg = e.to_string();
-    // In-memory documents are named `<...>` in messages; anything else names a file the
-    // caller gave.
-    let on_disk = |p: &Path| !p.to_string_lossy().starts_with('<');
+    // A named file that is not there is a file problem; one that is there but does not parse
+    // or validate is a bad value, as for Python's own parsers (json, tomllib). In-memory
+    // documents are named `<...>` in messages.
+    let missing = |p: &Path| !p.to_string_lossy().starts_with('<') && !p.exists();
     match &e {
         Error::Io { .. } | Error::MissingFrame { .. } | Error::Image { .. } => {
             PyOSError::new_err(msg)
         }
-        // A file that exists but does not parse is still a file problem; an in-memory
-        // manifest or scene that does not validate is a bad value.
         Error::Manifest { path, .. } | Error::Mesh { path, .. } | Error::Calibration { path, .. }
-            if on_disk(path) =>
+            if missing(path) =>
         {
             PyOSError::new_err(msg)
         }
@@ -256,8 +254,18 @@ fn manifest_for(
     Ok(manifest)
 }
 
-/// The library's in-memory stack: one owned frame per manifest entry, copied from the view in
-/// parallel (the library's `Stack` owns its frames).
+/// The frames of `view` as the library's borrowed stack: one slice per manifest entry, no copy.
+fn stack_view<'a>(manifest: &'a Manifest, view: &FrameView<'a>) -> StackView<'a> {
+    let n = (manifest.camera.width * manifest.camera.height) as usize;
+    let frames = match *view {
+        FrameView::U8(s) => s.chunks(n).map(SamplesRef::U8).collect(),
+        FrameView::U16(s) => s.chunks(n).map(SamplesRef::U16).collect(),
+    };
+    StackView { manifest, frames }
+}
+
+/// The library's owned stack: one frame per manifest entry, copied from the view in parallel
+/// (the baseline of the overhead benchmark decodes one).
 fn stack_from(manifest: Manifest, view: &FrameView<'_>) -> Stack {
     let n = (manifest.camera.width * manifest.camera.height) as usize;
     let frames = match view {
@@ -453,12 +461,12 @@ fn decode<'py>(
     let manifest = manifest_for(manifest_json, shape, &view)?;
     let gpu = device_context(py, device)?;
     let (out, json) = py.detach(|| -> gcls::Result<_> {
-        let stack = stack_from(manifest, &view);
+        let stack = stack_view(&manifest, &view);
         let mut timings = gcls::decode::Timings::default();
-        let out = gcls::decode::decode(&stack, &config, gpu, &mut timings)?;
+        let out = gcls::decode::decode_view(&stack, &config, gpu, &mut timings)?;
         let json = summary_json(
             &out,
-            &stack.manifest,
+            &manifest,
             IN_MEMORY,
             gpu,
             &config,
@@ -562,9 +570,17 @@ fn synth<'py>(
     let scene = match (scene_toml, scene_json) {
         (Some(text), None) => gcls::scene::Scene::parse(text, &name, &base).map_err(to_py)?,
         (None, Some(json)) => {
-            let file: gcls::scene::SceneFile = serde_json::from_str(json)
-                .map_err(|e| value_error(format!("{}: invalid scene: {e}", name.display())))?;
-            gcls::scene::Scene::from_file(file, &base).map_err(to_py)?
+            // The dict becomes the TOML document it stands for, parsed as a scene file is
+            // (presets expanded, unknown keys refused).
+            let value: serde_json::Value = serde_json::from_str(json)
+                .map_err(|e| value_error(format!("{}: {e}", name.display())))?;
+            let text = toml::to_string(&value).map_err(|e| {
+                value_error(format!(
+                    "{}: not a TOML document (None values have no TOML form): {e}",
+                    name.display()
+                ))
+            })?;
+            gcls::scene::Scene::parse(&text, &name, &base).map_err(to_py)?
         }
         _ => return Err(value_error("give exactly one of scene_toml and scene_json")),
     };
@@ -932,7 +948,7 @@ fn measure<'py>(
     let gpu = device_context(py, device)?;
     let (dec, m) = py
         .detach(|| {
-            let stack = stack_from(manifest, &view);
+            let stack = stack_view(&manifest, &view);
             gcls::measure::measure_stack(&stack, &calibration.inner, &calibration.source, gpu)
         })
         .map_err(to_py)?;

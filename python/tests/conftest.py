@@ -13,8 +13,9 @@ import gcls
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: A small version of the paper's rig (160 x 120 camera, 1.32 mm per px at Z = 0, the
-#: 1920 x 1080 projector) looking at the gauge block on a plane: 26 frames of 19 Kpix.
+#: A 160 x 120 crop of the paper's camera (its focal length: 0.165 mm per px at Z = 0, about
+#: 1.2 projector px) at the centre of the field: 26 frames of 19 Kpix that decode as the
+#: full-size camera's do.
 SMALL_RIG = """
 seed = 3
 supersampling = 1
@@ -23,7 +24,7 @@ preset = "paper"
 [rig.camera]
 width = 160
 height = 120
-focal_px = [371.35, 371.35]
+focal_px = [2970.85, 2970.85]
 """
 
 GAUGE_SCENE = SMALL_RIG + """

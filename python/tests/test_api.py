@@ -121,7 +121,7 @@ def test_round_trip_patterns_synth_decode_truth(device):
     scene = {
         "seed": 5,
         "supersampling": 1,
-        "rig": {"preset": "paper", "camera": {"width": 160, "height": 120, "focal_px": [371.35, 371.35]}},
+        "rig": {"preset": "paper", "camera": {"width": 160, "height": 120, "focal_px": [2970.85, 2970.85]}},
         "patterns": {"axes": ["columns", "rows"], "period_px": 8},
         "mesh": [{"part": "plane", "size_mm": [400.0, 300.0], "albedo": 0.5}, {"part": "stepped", "albedo": 0.8}],
     }
@@ -220,19 +220,19 @@ def test_errormap_of_truth_is_zero(tmp_path, gauge_toml):
 
 def test_gil_released_during_decode():
     """A Python thread keeps running while another decodes: the longest pause of a ticking
-    loop stays far below the decode's duration (it would span all of it with the GIL held)."""
+    loop stays well below one decode's duration (with the GIL held it would span a decode)."""
     s = gcls.synth(GAUGE_SCENE, device="cpu")
-    frames = np.ascontiguousarray(np.tile(s.frames, (1, 4, 4)))  # 640 x 480
-    manifest = dict(s.manifest, camera=dict(s.manifest["camera"], width=640, height=480))
+    frames = np.ascontiguousarray(np.tile(s.frames, (1, 8, 8)))  # 1280 x 960
+    manifest = dict(s.manifest, camera=dict(s.manifest["camera"], width=1280, height=960))
     gcls.decode(frames, manifest, device="cpu")
     done = threading.Event()
     spans = []
 
     def work():
-        t = time.perf_counter()
         for _ in range(3):
+            t = time.perf_counter()
             gcls.decode(frames, manifest, device="cpu")
-        spans.append(time.perf_counter() - t)
+            spans.append(time.perf_counter() - t)
         done.set()
 
     th = threading.Thread(target=work)
@@ -244,7 +244,7 @@ def test_gil_released_during_decode():
         last = now
         time.sleep(0.001)
     th.join()
-    assert longest < 0.5 * spans[0], (longest, spans[0])
+    assert longest < 0.5 * min(spans), (longest, spans)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,10 +328,15 @@ def test_bad_files_raise_oserror(tmp_path, small):
         gcls.Calibration.read(tmp_path / "missing.gcal")
     with pytest.raises(OSError, match="missing.obj"):
         gcls.errormap(np.zeros((3, 3), np.float32), tmp_path / "missing.obj")
+    # A file that is there but does not parse is a bad value, as for json and tomllib.
     bad = tmp_path / "bad.gcal"
     bad.write_bytes(b"not a calibration")
-    with pytest.raises(OSError, match="bad.gcal"):
+    with pytest.raises(ValueError, match="bad.gcal"):
         gcls.Calibration.read(bad)
+    scene = tmp_path / "bad.toml"
+    scene.write_text('[rig]\npreset = "paper"\n[[mesh]]\npart = "cube"\n')
+    with pytest.raises(ValueError, match="bad.toml"):
+        gcls.synth(scene, device="cpu")
 
 
 def test_bad_parameters_elsewhere(small):

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 use crate::decode::DecodeOutput;
 use crate::gpu::decode::DecodeParams;
-use crate::stack::{Samples, Stack};
+use crate::stack::{SamplesRef, Stack, StackView};
 
 pub const VALID: u32 = 0;
 pub const NO_SIGNAL: u32 = 1;
@@ -798,24 +798,34 @@ fn decode_typed<T: Sample>(
 /// written straight into the output maps from pixel `pixel0` on (`out` may be taller than the
 /// stack, which is then one band of it).
 pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput, pixel0: usize) {
-    let order = crate::gpu::decode::canonical_order(&stack.manifest);
-    match &stack.frames[order[0]] {
-        Samples::U8(_) => {
+    decode_view(&stack.view(), params, out, pixel0)
+}
+
+/// [`decode`] of a stack whose frames are borrowed.
+pub fn decode_view(
+    stack: &StackView,
+    params: &DecodeParams,
+    out: &mut DecodeOutput,
+    pixel0: usize,
+) {
+    let order = crate::gpu::decode::canonical_order(stack.manifest);
+    match stack.frames[order[0]] {
+        SamplesRef::U8(_) => {
             let frames = order
                 .iter()
-                .map(|&f| match &stack.frames[f] {
-                    Samples::U8(v) => v.as_slice(),
-                    Samples::U16(_) => panic!("mixed sample types"),
+                .map(|&f| match stack.frames[f] {
+                    SamplesRef::U8(v) => v,
+                    SamplesRef::U16(_) => panic!("mixed sample types"),
                 })
                 .collect();
             decode_typed::<u8>(frames, params, out, pixel0)
         }
-        Samples::U16(_) => {
+        SamplesRef::U16(_) => {
             let frames = order
                 .iter()
-                .map(|&f| match &stack.frames[f] {
-                    Samples::U16(v) => v.as_slice(),
-                    Samples::U8(_) => panic!("mixed sample types"),
+                .map(|&f| match stack.frames[f] {
+                    SamplesRef::U16(v) => v,
+                    SamplesRef::U8(_) => panic!("mixed sample types"),
                 })
                 .collect();
             decode_typed::<u16>(frames, params, out, pixel0)

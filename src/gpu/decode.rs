@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::pattern::MAX_LINE_SHIFTS;
 use crate::shaders;
-use crate::stack::{Manifest, Stack};
+use crate::stack::{Manifest, Stack, StackView};
 
 /// Per-axis parameters. Must be kept in sync with `AxisParams` in shaders/decode.wgsl.
 #[repr(C)]
@@ -227,13 +227,23 @@ pub fn decode(
     config: &DecodeConfig,
     timings: &mut Timings,
 ) -> Result<DecodeOutput> {
-    let mut decoder = BandDecoder::new(ctx, &stack.manifest, config, timings)?;
-    let mut out = DecodeOutput::empty(&stack.manifest);
+    decode_view(ctx, &stack.view(), config, timings)
+}
+
+/// [`decode`] of a stack whose frames are borrowed.
+pub fn decode_view(
+    ctx: &GpuContext,
+    stack: &StackView,
+    config: &DecodeConfig,
+    timings: &mut Timings,
+) -> Result<DecodeOutput> {
+    let mut decoder = BandDecoder::new(ctx, stack.manifest, config, timings)?;
+    let mut out = DecodeOutput::empty(stack.manifest);
     let h = stack.manifest.camera.height;
     let (mut row0, mut bands) = (0, 0);
     while row0 < h {
         let rows = decoder.max_rows.min(h - row0);
-        decoder.decode_rows(stack, row0, rows, &mut out, row0, timings)?;
+        decoder.decode_rows_view(stack, row0, rows, &mut out, row0, timings)?;
         row0 += rows;
         bands += 1;
     }
@@ -394,6 +404,19 @@ impl<'a> BandDecoder<'a> {
     pub fn decode_rows(
         &mut self,
         stack: &Stack,
+        src_row0: u32,
+        rows: u32,
+        out: &mut DecodeOutput,
+        out_row0: u32,
+        timings: &mut Timings,
+    ) -> Result<()> {
+        self.decode_rows_view(&stack.view(), src_row0, rows, out, out_row0, timings)
+    }
+
+    /// [`BandDecoder::decode_rows`] of a stack whose frames are borrowed.
+    pub fn decode_rows_view(
+        &mut self,
+        stack: &StackView,
         src_row0: u32,
         rows: u32,
         out: &mut DecodeOutput,
