@@ -249,15 +249,23 @@ class DecodeResult:
         mask: uint8 H x W reason per pixel (0 valid; names in ``mask_reasons``).
         modulation_lsb: float32 H x W white - black (LSB).
         summary: the CLI's ``summary.json`` (valid fraction, counts per reason, thresholds,
-            timings, device).
+            timings, device), computed on first access.
         mask_reasons: code -> name of the mask reasons.
     """
 
     axes: Dict[str, AxisMaps]
     mask: np.ndarray
     modulation_lsb: np.ndarray
-    summary: Dict[str, Any]
+    _summary: Any = field(default=None, repr=False)
     mask_reasons: Dict[int, str] = field(default_factory=lambda: dict(MASK_REASONS))
+
+    @property
+    def summary(self) -> Dict[str, Any]:
+        """The CLI's ``summary.json`` of this decode, computed on first access (statistics over
+        every map: a good part of a decode's time, so :func:`decode` leaves it until asked)."""
+        if callable(self._summary):
+            self._summary = self._summary()
+        return self._summary
 
     @property
     def valid(self) -> np.ndarray:
@@ -268,12 +276,12 @@ class DecodeResult:
         return self.axes[axis]
 
 
-def _decode_result(d: Dict[str, Any]) -> DecodeResult:
+def _decode_result(d: Dict[str, Any], summary: Any = None) -> DecodeResult:
     return DecodeResult(
         axes={k: AxisMaps(**v) for k, v in d["axes"].items()},
         mask=d["mask"],
         modulation_lsb=d["modulation_lsb"],
-        summary=json.loads(d["summary"]),
+        _summary=json.loads(d["summary"]) if summary is None else summary,
     )
 
 
@@ -311,7 +319,8 @@ def decode(
     """
     frames = _frames(frames)
     manifest = _manifest_json(roles_or_manifest, frames, bit_depth)
-    return _decode_result(_gcls.decode(frames, manifest, device, thresholds))
+    d = _gcls.decode(frames, manifest, device, thresholds)
+    return _decode_result(d, lambda: json.loads(_gcls.decode_summary(d, manifest, thresholds)))
 
 
 def decode_stack(
@@ -519,12 +528,7 @@ def measure(
     manifest = _manifest_json(roles_or_manifest, frames, bit_depth)
     d = _gcls.measure(frames, manifest, _calibration(calib), device)
     dec = d["decode"]
-    dec_result = DecodeResult(
-        axes={k: AxisMaps(**v) for k, v in dec["axes"].items()},
-        mask=dec["mask"],
-        modulation_lsb=dec["modulation_lsb"],
-        summary={},
-    )
+    dec_result = _decode_result(dec, {})
     return MeasureResult(d["height_mm"], d["mask"], d["xyz_mm"], dec_result)
 
 

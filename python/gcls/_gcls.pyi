@@ -27,7 +27,10 @@ def patterns(
 
 def decode(frames: np.ndarray, manifest_json: str, device: str, thresholds: Dict[str, Optional[float]]) -> Dict[str, Any]:
     """Decodes F x H x W uint8/uint16 frames with a stack.json document: dict of axes (coord_px,
-    sigma_px, stripe), mask, modulation_lsb and the summary (JSON text)."""
+    sigma_px, stripe), mask, modulation_lsb, timings (JSON text), total_s, device."""
+
+def decode_summary(result: Dict[str, Any], manifest_json: str, thresholds: Dict[str, Optional[float]]) -> str:
+    """The CLI's summary.json (JSON text) of a ``decode`` result dict."""
 
 def decode_stack(path: str, device: str, thresholds: Dict[str, Optional[float]], out: Optional[str] = None) -> Dict[str, Any]:
     """Reads and decodes a stack directory as ``gcls decode`` does; with ``out`` also writes

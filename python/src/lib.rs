@@ -46,7 +46,9 @@ fn to_py(e: Error) -> PyErr {
         Error::Io { .. } | Error::MissingFrame { .. } | Error::Image { .. } => {
             PyOSError::new_err(msg)
         }
-        Error::Manifest { path, .. } | Error::Mesh { path, .. } | Error::Calibration { path, .. }
+        Error::Manifest { path, .. }
+        | Error::Mesh { path, .. }
+        | Error::Calibration { path, .. }
             if missing(path) =>
         {
             PyOSError::new_err(msg)
@@ -460,23 +462,98 @@ fn decode<'py>(
     let view = borrow.view();
     let manifest = manifest_for(manifest_json, shape, &view)?;
     let gpu = device_context(py, device)?;
-    let (out, json) = py.detach(|| -> gcls::Result<_> {
-        let stack = stack_view(&manifest, &view);
-        let mut timings = gcls::decode::Timings::default();
-        let out = gcls::decode::decode_view(&stack, &config, gpu, &mut timings)?;
-        let json = summary_json(
+    let (out, timings) = py
+        .detach(|| -> gcls::Result<_> {
+            let stack = stack_view(&manifest, &view);
+            let mut timings = gcls::decode::Timings::default();
+            let out = gcls::decode::decode_view(&stack, &config, gpu, &mut timings)?;
+            Ok((out, timings))
+        })
+        .map_err(to_py)?;
+    // The summary (statistics over every map) is left to `decode_summary`, on demand: it
+    // costs a good part of a decode, and most callers of the in-memory decode want the maps.
+    let d = decode_result(py, out, String::new())?;
+    d.del_item("summary")?;
+    d.set_item(
+        "timings",
+        serde_json::to_string(&timings).expect("timings serialise"),
+    )?;
+    d.set_item("total_s", t0.elapsed().as_secs_f64())?;
+    d.set_item("device", describe(gpu))?;
+    Ok(d)
+}
+
+/// The CLI's `summary.json` of a [`decode`] result (the dict it returned, with the manifest
+/// and thresholds it was given): counts per mask reason, coordinate range and median σ per
+/// axis, thresholds, timings. Copies the maps once into the library's `DecodeOutput`.
+#[pyfunction]
+#[pyo3(signature = (result, manifest_json, thresholds))]
+fn decode_summary(
+    py: Python<'_>,
+    result: &Bound<'_, PyDict>,
+    manifest_json: &str,
+    thresholds: &Bound<'_, PyDict>,
+) -> PyResult<String> {
+    let config = decode_config(thresholds)?;
+    let manifest: Manifest = serde_json::from_str(manifest_json)
+        .map_err(|e| value_error(format!("{IN_MEMORY}: not a gcls-stack manifest: {e}")))?;
+    fn item<'py>(d: &Bound<'py, PyDict>, k: &str) -> PyResult<Bound<'py, PyAny>> {
+        d.get_item(k)?
+            .ok_or_else(|| value_error(format!("decode result has no '{k}'")))
+    }
+    fn plane<T: numpy::Element + Copy>(a: &Bound<'_, PyAny>, k: &str) -> PyResult<Vec<T>> {
+        let a = a
+            .cast::<PyArray2<T>>()
+            .map_err(|_| value_error(format!("decode result '{k}' is not the map it returned")))?;
+        Ok(a.readonly().as_array().iter().copied().collect())
+    }
+    let mask = item(result, "mask")?;
+    let (h, w) = {
+        let m = mask
+            .cast::<PyUntypedArray>()
+            .map_err(|_| value_error("decode result 'mask' is not an array"))?;
+        (m.shape()[0] as u32, m.shape()[1] as u32)
+    };
+    let mut out = DecodeOutput {
+        width: w,
+        height: h,
+        axes: Vec::new(),
+        mask: plane(&mask, "mask")?,
+        modulation_lsb: plane(&item(result, "modulation_lsb")?, "modulation_lsb")?,
+    };
+    let axes = item(result, "axes")?;
+    let axes = axes
+        .cast::<PyDict>()
+        .map_err(|_| value_error("decode result 'axes' is not a dict"))?;
+    for code in &manifest.pattern.axes {
+        let a = item(axes, code.axis.name())?;
+        let a = a
+            .cast::<PyDict>()
+            .map_err(|_| value_error("decode result axis is not a dict"))?;
+        out.axes.push(gcls::decode::AxisMaps {
+            axis: code.axis,
+            coord_px: plane(&item(a, "coord_px")?, "coord_px")?,
+            sigma_px: plane(&item(a, "sigma_px")?, "sigma_px")?,
+            stripe: plane(&item(a, "stripe")?, "stripe")?,
+        });
+    }
+    let device: String = item(result, "device")?.extract()?;
+    let total_s: f64 = item(result, "total_s")?.extract()?;
+    let timings: String = item(result, "timings")?.extract()?;
+    py.detach(|| {
+        let s = gcls::decode::Summary::new(
             &out,
             &manifest,
             IN_MEMORY,
-            gpu,
+            &device,
             &config,
-            &timings,
-            t0.elapsed().as_secs_f64(),
+            &Default::default(),
+            total_s,
         );
-        Ok((out, json))
+        let mut v = serde_json::to_value(&s).expect("summary serialises");
+        v["timings_s"] = serde_json::from_str(&timings).expect("timings are JSON");
+        Ok(v.to_string())
     })
-    .map_err(to_py)?;
-    decode_result(py, out, json)
 }
 
 /// Reads and decodes a stack directory (or its `stack.json`) as `gcls decode` does: streamed
@@ -539,8 +616,7 @@ fn _time_library_decode(
         (0..repeats)
             .map(|_| {
                 let t = std::time::Instant::now();
-                let out =
-                    gcls::decode::decode(&stack, &config, gpu, &mut Default::default())?;
+                let out = gcls::decode::decode(&stack, &config, gpu, &mut Default::default())?;
                 std::hint::black_box(&out);
                 Ok(t.elapsed().as_secs_f64())
             })
@@ -861,7 +937,13 @@ fn calibrate_planes(
             }
             _ => {}
         }
-        maps.push(a.readonly().as_array().iter().copied().collect::<Vec<f32>>());
+        maps.push(
+            a.readonly()
+                .as_array()
+                .iter()
+                .copied()
+                .collect::<Vec<f32>>(),
+        );
     }
     let (h, w) = size.expect("at least 3 planes");
     let mut xyz_maps: Vec<Option<Vec<f32>>> = vec![None; codes.len()];
@@ -1043,6 +1125,7 @@ fn _gcls(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(device_name, m)?)?;
     m.add_function(wrap_pyfunction!(patterns, m)?)?;
     m.add_function(wrap_pyfunction!(decode, m)?)?;
+    m.add_function(wrap_pyfunction!(decode_summary, m)?)?;
     m.add_function(wrap_pyfunction!(decode_stack, m)?)?;
     m.add_function(wrap_pyfunction!(_time_library_decode, m)?)?;
     m.add_function(wrap_pyfunction!(synth, m)?)?;
