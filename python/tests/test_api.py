@@ -201,6 +201,14 @@ def test_calibrate_measure_match_cli(tmp_path, gcls_bin, planes, device):
     pts = m_mem.points()
     assert pts.shape[1] == 3 and len(pts) == int((valid & np.isfinite(m_mem.xyz_mm).all(axis=2)).sum())
 
+    # The error map of the measured points against the plane's mesh, as `gcls errormap` of the
+    # measure directory gives it (one value per camera pixel, NaN without a point).
+    scene5 = root / "plane5.toml"
+    run_cli(gcls_bin, "errormap", tmp_path / "m_cli", "--mesh", scene5, "-o", tmp_path / "e_cli")
+    errors, stats = gcls.errormap(m_mem.xyz_mm, scene5)
+    np.testing.assert_array_equal(bits(np.load(tmp_path / "e_cli" / "errors.npy")), bits(errors))
+    assert stats["count"] == json.loads((tmp_path / "e_cli" / "errormap.json").read_text())["count"]
+
 
 def test_errormap_of_truth_is_zero(tmp_path, gauge_toml):
     s = gcls.synth(gauge_toml, device="cpu")

@@ -154,5 +154,9 @@ albedo = [0.5, 0.9]
     assert [p.name for p in _scans(out)] == ["scan_000000", "scan_000001"]
     r = subprocess.run([sys.executable, "-m", "gcls", "dataset", str(spec), "-o", str(out), "--serial", "--quiet"], capture_output=True, text=True)
     assert r.returncode == 0 and "0 made, 2 skipped" in r.stdout, r.stdout + r.stderr
+    # The console script is installed beside the interpreter.
+    script = Path(sys.executable).parent / "gcls-dataset"
+    r = subprocess.run([str(script), "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "--ray ADDRESS" in r.stdout
     bad = subprocess.run([sys.executable, "-m", "gcls", "dataset", str(tmp_path / "none.toml"), "-o", str(out), "--serial"], capture_output=True, text=True)
     assert bad.returncode == 1 and "none.toml" in bad.stderr
