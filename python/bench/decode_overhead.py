@@ -2,8 +2,8 @@
 (`gcls::decode::decode` on a `Stack` built beforehand, timed inside the extension) of the same
 frames: python python/bench/decode_overhead.py [--camera 1280x960] [--repeats 7] [--device cpu,gpu]
 
-Prints, per device, the best and median seconds of both and the ratio of the bests, plus the
-process CPU time (getrusage). The frames are a synthesized scan of the gauge block under the
+Prints, per device, the best and median wall-clock seconds of both and their ratios, and the
+median process CPU time per call (getrusage, all threads). The frames are a synthesized scan of the gauge block under the
 paper's rig (26 frames, 8-bit).
 """
 
@@ -17,6 +17,11 @@ import time
 
 import gcls
 from gcls import _gcls
+
+
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def main() -> None:
@@ -39,21 +44,29 @@ def main() -> None:
         name = gcls.device_name(device)
         gcls.decode(s.frames, s.manifest, device=device)  # warm-up: pipelines, pools
         _gcls._time_library_decode(s.frames, manifest, device, 1)
-        lib, py = [], []
-        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        lib, py, lib_cpu, py_cpu = [], [], [], []
         for _ in range(args.repeats):
-            # Interleaved, so that load from other processes hits both alike.
+            # Interleaved, so that load from other processes hits both alike. The process CPU
+            # time of each call (all its threads: rayon's, lavapipe's) is steadier than the
+            # wall clock on a shared machine; the library's Stack copy is taken out of it.
+            c = cpu_s()
+            _gcls._time_library_decode(s.frames, manifest, device, 0)  # the Stack copy alone
+            copy = cpu_s() - c
+            c = cpu_s()
             lib += _gcls._time_library_decode(s.frames, manifest, device, 1)
+            lib_cpu.append(cpu_s() - c - copy)
+            c = cpu_s()
             t = time.perf_counter()
             gcls.decode(s.frames, s.manifest, device=device)
             py.append(time.perf_counter() - t)
-        r1 = resource.getrusage(resource.RUSAGE_SELF)
-        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            py_cpu.append(cpu_s() - c)
+        med = statistics.median
         print(
-            f"{device} ({name}): library best {min(lib):.4f} s median {statistics.median(lib):.4f} s | "
-            f"gcls.decode best {min(py):.4f} s median {statistics.median(py):.4f} s | "
-            f"ratio of bests {min(py) / min(lib):.3f}, of medians {statistics.median(py) / statistics.median(lib):.3f} | "
-            f"process CPU {cpu:.2f} s for {args.repeats} x 2 decodes"
+            f"{device} ({name}): wall: library best {min(lib):.4f} s median {med(lib):.4f} s, "
+            f"gcls.decode best {min(py):.4f} s median {med(py):.4f} s, ratio of bests "
+            f"{min(py) / min(lib):.3f}, of medians {med(py) / med(lib):.3f} | process CPU per call: "
+            f"library median {med(lib_cpu):.3f} s, gcls.decode median {med(py_cpu):.3f} s, ratio "
+            f"{med(py_cpu) / med(lib_cpu):.3f}"
         )
 
 
