@@ -98,6 +98,7 @@ pub struct CalibConfig {
 impl CalibConfig {
     /// Parses and validates the TOML at `path`; relative paths are resolved against its folder.
     pub fn load(path: &Path) -> Result<CalibConfig> {
+        crate::io::note_input(path);
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let mut cfg: CalibConfig = toml::from_str(&text).map_err(|e| Error::Manifest {
             path: path.to_path_buf(),
@@ -107,6 +108,10 @@ impl CalibConfig {
         for p in &mut cfg.planes {
             p.stack = base.join(&p.stack);
             p.xyz = p.xyz.as_ref().map(|x| base.join(x));
+            crate::io::note_input(&p.stack);
+            if let Some(x) = &p.xyz {
+                crate::io::note_input(x);
+            }
         }
         cfg.validate(path)?;
         Ok(cfg)
@@ -738,6 +743,7 @@ impl Calibration {
 
     /// Reads and validates a calibration file; every error names it.
     pub fn read(path: &Path) -> Result<Calibration> {
+        crate::io::note_input(path);
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
@@ -972,6 +978,13 @@ pub fn run(
     let t_all = Instant::now();
     let mut timings = CalibTimings::default();
     let cfg = CalibConfig::load(config_path)?;
+    let json_path = {
+        let mut p = out.as_os_str().to_owned();
+        p.push(".json");
+        PathBuf::from(p)
+    };
+    crate::io::precheck_file(out, crate::io::FileKind::Magic(MAGIC))?;
+    crate::io::precheck_file(&json_path, crate::io::FileKind::Json)?;
     let ref_plane = cfg.reference();
     // Read and decode every plane; sizes must agree.
     let mut decoded: Vec<DecodeOutput> = Vec::new();
@@ -1138,13 +1151,17 @@ pub fn run(
         "valid_fraction": summary.valid_fraction,
         "residual_rms_mm": summary.residual_rms_mm,
     });
+    // The .gcal and its .json summary commit together: both or neither replace their targets.
     let t = Instant::now();
-    cal.write(out)?;
+    let mut files = crate::io::OutputFiles::new();
+    files.add(out, crate::io::FileKind::Magic(MAGIC), &cal.to_bytes())?;
     summary.timings_s.write_s = t.elapsed().as_secs_f64();
     summary.timings_s.total_s = t_all.elapsed().as_secs_f64();
-    let mut json_path = out.as_os_str().to_owned();
-    json_path.push(".json");
-    crate::io::write_json(Path::new(&json_path), &summary)?;
+    let mut json =
+        serde_json::to_vec_pretty(&summary).map_err(|e| Error::io(&json_path, e.into()))?;
+    json.push(b'\n');
+    files.add(&json_path, crate::io::FileKind::Json, &json)?;
+    files.commit()?;
     Ok((summary, cal))
 }
 

@@ -140,6 +140,7 @@ impl ErrorStats {
 
 /// Loads the nominal mesh: a scene file (`.toml`: all meshes merged, world mm) or an OBJ.
 pub fn load_mesh(path: &Path) -> Result<Mesh> {
+    crate::io::note_input(path);
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -405,6 +406,7 @@ fn read_mask_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 /// grid from `xyz.npy` when present, else `mask.png`: `gcls measure` writes one point per valid
 /// pixel with finite X, Y, in raster order).
 pub fn load_points(path: &Path) -> Result<PointSource> {
+    crate::io::note_input(path);
     if !path.is_dir() {
         let ply = read_ply(path)?;
         check_world(&ply, path)?;

@@ -1,27 +1,225 @@
-//! Ctrl-C handling: the first Ctrl-C sets a flag that long loops poll; the work then stops
-//! with [`Error::Interrupted`] and temporary outputs are removed as their owners drop.
+//! SIGINT and SIGTERM: every command stops within milliseconds, leaves no partial output and
+//! keeps the previous output, or, when the signal comes after its commit point, finishes.
+//!
+//! [`install`] routes both signals to a watcher thread (the handler only writes the signal
+//! number to a pipe, which is async-signal-safe). The watcher sets the flag that long loops
+//! poll ([`check`]) and takes the commit lock ([`commit_lock`]), so it runs either wholly before
+//! or wholly after a commit, never inside one:
+//! - before the commit point, it marks the run stopped (a later commit fails with
+//!   [`Error::Interrupted`]), removes every temporary output this process registered
+//!   ([`register`]) and exits at once with 128 + the signal number (130 for SIGINT, 143 for
+//!   SIGTERM), whatever the other threads are blocked in (a channel send, a GPU wait, a kernel);
+//! - after the commit point ([`mark_committed`]), it prints that the output is complete and
+//!   lets the command finish, which then exits 0.
+//!
+//! Without [`install`] (library use) nothing changes but the flag, which stays unset.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::{Mutex, MutexGuard};
 
 use crate::error::{Error, Result};
 
+static INSTALLED: AtomicBool = AtomicBool::new(false);
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+static COMMITTED: AtomicBool = AtomicBool::new(false);
+static STOPPED: AtomicBool = AtomicBool::new(false);
+static PIPE_WRITE: AtomicI32 = AtomicI32::new(-1);
+/// Held while outputs are renamed into place, and by the watcher while it decides.
+static COMMIT: Mutex<()> = Mutex::new(());
+/// Temporary outputs (partial directories, temporary files) that exist now.
+static PARTIALS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+/// Directories this process created temporary outputs in; swept for its own temporary names
+/// on a signal (catching one created but not yet registered).
+static PARENTS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
 
-/// Installs the Ctrl-C handler (once; later calls are no-ops). A second Ctrl-C exits at once.
-pub fn install() {
-    let _ = ctrlc::set_handler(|| {
-        if INTERRUPTED.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-        eprintln!("gcls: interrupted, cleaning up");
-    });
+/// The exit status for an interrupt by `signal`: 128 + its number (SIGINT 130, SIGTERM 143).
+pub fn exit_status(signal: i32) -> u8 {
+    (128 + signal).clamp(0, 255) as u8
 }
 
-/// Fails with [`Error::Interrupted`] once Ctrl-C was pressed.
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        libc::SIGINT => "SIGINT",
+        libc::SIGTERM => "SIGTERM",
+        _ => "signal",
+    }
+}
+
+extern "C" fn on_signal(signal: libc::c_int) {
+    let fd = PIPE_WRITE.load(Ordering::Relaxed);
+    let byte = signal as u8;
+    // SAFETY: write(2) on a pipe is async-signal-safe; `byte` outlives the call.
+    unsafe {
+        libc::write(fd, (&byte as *const u8).cast(), 1);
+    }
+}
+
+/// Installs the SIGINT and SIGTERM handling described in the module docs (once; later calls
+/// are no-ops). On systems without it, the default actions stay.
+pub fn install() {
+    if INSTALLED.swap(true, Ordering::SeqCst) {
+        return;
+    }
+    let mut fds = [0 as libc::c_int; 2];
+    // SAFETY: `fds` has room for the two descriptors pipe(2) writes.
+    if unsafe { libc::pipe(fds.as_mut_ptr()) } != 0 {
+        INSTALLED.store(false, Ordering::SeqCst);
+        return;
+    }
+    PIPE_WRITE.store(fds[1], Ordering::SeqCst);
+    let read_fd = fds[0];
+    let spawned = std::thread::Builder::new()
+        .name("gcls-signals".into())
+        .spawn(move || loop {
+            let mut byte = 0u8;
+            // SAFETY: reads one byte into `byte` from the pipe this thread owns.
+            let n = unsafe { libc::read(read_fd, (&mut byte as *mut u8).cast(), 1) };
+            if n == 1 {
+                on_interrupt(byte as i32);
+            } else if n < 0
+                && std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted
+            {
+                return;
+            }
+        });
+    if spawned.is_err() {
+        INSTALLED.store(false, Ordering::SeqCst);
+        return;
+    }
+    for signal in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: a zeroed sigaction with a plain handler and an empty mask is valid; the
+        // handler only calls write(2).
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+            action.sa_flags = libc::SA_RESTART;
+            libc::sigemptyset(&mut action.sa_mask);
+            libc::sigaction(signal, &action, std::ptr::null_mut());
+        }
+    }
+}
+
+/// The watcher's work for one signal (see the module docs).
+fn on_interrupt(signal: i32) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+    let _ = SIGNAL.compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst);
+    let guard = COMMIT.lock().unwrap_or_else(|e| e.into_inner());
+    if COMMITTED.load(Ordering::SeqCst) {
+        eprintln!(
+            "gcls: {} after the output was committed; it is complete, finishing",
+            signal_name(signal)
+        );
+        drop(guard);
+        return;
+    }
+    STOPPED.store(true, Ordering::SeqCst);
+    remove_partials();
+    eprintln!(
+        "gcls: interrupted by {}: stopped before the commit point; no output was written, any earlier output is unchanged",
+        signal_name(signal)
+    );
+    // SAFETY: _exit ends the process without running destructors or atexit handlers, which
+    // other threads (a GPU driver, a blocked reader) might be inside.
+    unsafe { libc::_exit(exit_status(signal) as libc::c_int) }
+}
+
+fn remove_partials() {
+    let list = PARTIALS.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let parents = PARENTS.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    // Other threads may still be adding files to a partial directory: retry a few times.
+    for path in list.iter().rev() {
+        for _ in 0..5 {
+            let gone = match std::fs::symlink_metadata(path) {
+                Err(_) => true,
+                Ok(m) if m.is_dir() => std::fs::remove_dir_all(path).is_ok(),
+                Ok(_) => std::fs::remove_file(path).is_ok(),
+            };
+            if gone && std::fs::symlink_metadata(path).is_err() {
+                break;
+            }
+        }
+    }
+    for dir in &parents {
+        crate::io::remove_own_partials(dir);
+    }
+}
+
+/// Records a temporary output, to be removed if a signal stops the run.
+pub fn register(path: &Path) {
+    if let Some(parent) = path.parent() {
+        let mut parents = PARENTS.lock().unwrap_or_else(|e| e.into_inner());
+        if !parents.iter().any(|p| p == parent) {
+            parents.push(parent.to_path_buf());
+        }
+    }
+    PARTIALS
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push(path.to_path_buf());
+}
+
+/// Forgets a temporary output (committed or removed).
+pub fn unregister(path: &Path) {
+    let mut list = PARTIALS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(i) = list.iter().rposition(|p| p == path) {
+        list.remove(i);
+    }
+}
+
+/// The temporary outputs registered now.
+pub fn registered() -> Vec<PathBuf> {
+    PARTIALS.lock().unwrap_or_else(|e| e.into_inner()).clone()
+}
+
+/// Takes the commit lock, so that no signal is handled while outputs are renamed into place.
+/// Fails with [`Error::Interrupted`] once a signal stopped the run.
+pub fn commit_lock() -> Result<MutexGuard<'static, ()>> {
+    let guard = COMMIT.lock().unwrap_or_else(|e| e.into_inner());
+    if STOPPED.load(Ordering::SeqCst) {
+        return Err(Error::Interrupted);
+    }
+    Ok(guard)
+}
+
+/// Marks the command's commit point as passed (call while holding [`commit_lock`]): a signal
+/// from now on lets the command finish.
+pub fn mark_committed() {
+    COMMITTED.store(true, Ordering::SeqCst);
+}
+
+/// Whether the command's outputs are committed.
+pub fn committed() -> bool {
+    COMMITTED.load(Ordering::SeqCst)
+}
+
+/// Fails with [`Error::Interrupted`] once SIGINT or SIGTERM arrived, unless the command already
+/// passed its commit point (then it may finish).
 pub fn check() -> Result<()> {
-    if INTERRUPTED.load(Ordering::SeqCst) {
+    if INTERRUPTED.load(Ordering::SeqCst) && !COMMITTED.load(Ordering::SeqCst) {
         Err(Error::Interrupted)
     } else {
         Ok(())
+    }
+}
+
+/// The exit status for [`Error::Interrupted`]: 128 + the signal that arrived (130 if none did).
+pub fn interrupted_status() -> u8 {
+    match SIGNAL.load(Ordering::SeqCst) {
+        0 => 130,
+        s => exit_status(s),
+    }
+}
+
+/// Called by the CLI when a command ended with [`Error::Interrupted`]: when the watcher thread
+/// handles the signal, waits for it to clean up and exit (it does so within milliseconds);
+/// returns if it is not running.
+pub fn wait_for_watcher() {
+    if !INSTALLED.load(Ordering::SeqCst) || !INTERRUPTED.load(Ordering::SeqCst) {
+        return;
+    }
+    for _ in 0..200 {
+        std::thread::sleep(std::time::Duration::from_millis(10));
     }
 }

@@ -312,10 +312,19 @@ fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
 
 /// Prints a benchmark's `table` and writes its `report` as JSON to `out`.
 fn print_and_write<T: serde::Serialize>(out: &Path, report: &T, table: &str) -> Result<()> {
-    gcls::io::write_json(out, report)?;
+    let mut files = gcls::io::OutputFiles::new();
+    files.add(out, gcls::io::FileKind::Json, &json_bytes(out, report)?)?;
+    files.commit()?;
     println!("{table}");
-    println!("wrote {}", out.display());
+    println!("wrote {}", gcls::io::shown(&out));
     Ok(())
+}
+
+/// `value` as pretty JSON with a final newline; errors name `path`.
+fn json_bytes<T: serde::Serialize>(path: &Path, value: &T) -> Result<Vec<u8>> {
+    let mut bytes = serde_json::to_vec_pretty(value).map_err(|e| Error::io(path, e.into()))?;
+    bytes.push(b'\n');
+    Ok(bytes)
 }
 
 fn open_device(choice: Option<DeviceChoice>) -> Result<Option<GpuContext>> {
@@ -328,6 +337,7 @@ fn open_device(choice: Option<DeviceChoice>) -> Result<Option<GpuContext>> {
 
 fn run(cli: Cli) -> Result<()> {
     gcls::interrupt::install();
+    gcls::io::guard_inputs();
     match cli.command {
         Command::Info => {
             match open_device(cli.device)? {
@@ -374,7 +384,7 @@ fn run(cli: Cli) -> Result<()> {
                 "wrote {n} frames of {}x{} px and patterns.json to {}",
                 set.projector.width,
                 set.projector.height,
-                out.display()
+                gcls::io::shown(&out)
             );
             Ok(())
         }
@@ -389,14 +399,23 @@ fn run(cli: Cli) -> Result<()> {
             if path.exists() && !force {
                 return Err(gcls::Error::param(
                     "--force",
-                    format!("{} exists; pass --force to replace it", path.display()),
+                    format!(
+                        "{} exists; pass --force to replace it",
+                        gcls::io::shown(&path)
+                    ),
                 ));
             }
             let manifest = gcls::stack::Manifest::for_directory(&dir, &set, bit_depth)?;
-            gcls::io::write_json(&path, &manifest)?;
+            let mut files = gcls::io::OutputFiles::new();
+            files.add(
+                &path,
+                gcls::io::FileKind::Forced,
+                &json_bytes(&path, &manifest)?,
+            )?;
+            files.commit()?;
             println!(
                 "wrote {}: {} frames of {}x{} px, {}-bit ({} first, {} last)",
-                path.display(),
+                gcls::io::shown(&path),
                 manifest.frames.len(),
                 manifest.camera.width,
                 manifest.camera.height,
@@ -445,7 +464,7 @@ fn run(cli: Cli) -> Result<()> {
                 summary.timings_s.kernel_s,
                 summary.timings_s.readback_s,
                 summary.timings_s.write_s,
-                out.display()
+                gcls::io::shown(&out)
             );
             Ok(())
         }
@@ -517,7 +536,7 @@ fn run(cli: Cli) -> Result<()> {
                 t.frames_s,
                 t.per_frame_s,
                 t.readback_s,
-                out.display()
+                gcls::io::shown(&out)
             );
             Ok(())
         }
@@ -544,7 +563,7 @@ fn run(cli: Cli) -> Result<()> {
                 100.0 * summary.valid_fraction,
                 summary.residual_rms_mm,
                 summary.timings_s.total_s,
-                out.display()
+                gcls::io::shown(&out)
             );
             Ok(())
         }
@@ -562,7 +581,7 @@ fn run(cli: Cli) -> Result<()> {
                 s.height_mean_mm,
                 s.points,
                 s.timings_s.total_s,
-                out.display()
+                gcls::io::shown(&out)
             );
             Ok(())
         }
@@ -586,7 +605,7 @@ fn run(cli: Cli) -> Result<()> {
                 p("p95"),
                 p("p99"),
                 s.timings_s.total_s,
-                out.display()
+                gcls::io::shown(&out)
             );
             Ok(())
         }
@@ -612,16 +631,22 @@ fn run(cli: Cli) -> Result<()> {
             opts.seed = seed;
             opts.verbose = true;
             let gpu = open_device(cli.device)?;
-            let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
-            gcls::io::write_json(&out, &report)?;
-            let table = report.table();
             let md = out.with_extension("md");
-            gcls::io::write_atomic(&md, |w| {
-                use std::io::Write;
-                w.write_all(table.as_bytes()).map_err(|e| Error::io(&md, e))
-            })?;
+            gcls::io::precheck_file(&out, gcls::io::FileKind::Json)?;
+            gcls::io::precheck_file(&md, gcls::io::FileKind::Text)?;
+            let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
+            let table = report.table();
+            // The report and its table commit together.
+            let mut files = gcls::io::OutputFiles::new();
+            files.add(&out, gcls::io::FileKind::Json, &json_bytes(&out, &report)?)?;
+            files.add(&md, gcls::io::FileKind::Text, table.as_bytes())?;
+            files.commit()?;
             println!("{table}");
-            println!("wrote {} and {}", out.display(), md.display());
+            println!(
+                "wrote {} and {}",
+                gcls::io::shown(&out),
+                gcls::io::shown(&md)
+            );
             Ok(())
         }
         Command::Bench {
@@ -638,7 +663,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             let report = gcls::bench::suite::run(&opts, gpu.as_ref())?;
             println!("{}", report.markdown());
-            println!("wrote {}", out.display());
+            println!("wrote {}", gcls::io::shown(&out));
             Ok(())
         }
         Command::Bench {
@@ -676,7 +701,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!(
                     "wrote the bench scene ({} triangles) to {}",
                     scene.mesh.triangles.len(),
-                    dir.display()
+                    gcls::io::shown(&dir)
                 );
                 return Ok(());
             }
@@ -724,12 +749,15 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(Error::Interrupted) => {
+            // The signal watcher removes the partial outputs and exits with 128 + the signal.
+            gcls::interrupt::wait_for_watcher();
+            eprintln!("gcls: interrupted; no output was written");
+            ExitCode::from(gcls::interrupt::interrupted_status())
+        }
         Err(e) => {
-            eprintln!("gcls: error: {e}");
-            match e {
-                Error::Interrupted => ExitCode::from(130),
-                _ => ExitCode::FAILURE,
-            }
+            eprintln!("gcls: error: {}", gcls::io::escape_controls(&e.to_string()));
+            ExitCode::FAILURE
         }
     }
 }

@@ -94,6 +94,7 @@ impl Mesh {
     /// merged into one mesh, materials are ignored. Texture coordinates are kept if every model
     /// has them for every vertex. Positions are taken as millimetres. Errors name the file.
     pub fn load_obj(path: &Path) -> Result<Mesh> {
+        crate::io::note_input(path);
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let mut reader = BufReader::new(file);
         let options = tobj::LoadOptions {

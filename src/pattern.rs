@@ -396,6 +396,7 @@ impl PatternManifest {
     /// Reads `patterns.json` (or the `gcls patterns` directory holding it) and checks its
     /// pattern set.
     pub fn load(path: &std::path::Path) -> Result<PatternManifest> {
+        crate::io::note_input(path);
         let file = if path.is_dir() {
             path.join("patterns.json")
         } else {

@@ -380,6 +380,7 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
 impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: &Path) -> Result<Scene> {
+        crate::io::note_input(path);
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let base = path.parent().unwrap_or(Path::new("."));
         Scene::parse(&text, path, base)

@@ -115,6 +115,8 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
         cores: rayon::current_num_threads(),
         ..Default::default()
     };
+    // The suite's directory is assembled under a temporary name and committed at the end.
+    let dir = crate::io::OutputDir::create(&opts.out)?;
     super::synth::warm_up(gpu)?;
     for &mp in sizes {
         let (w, h) = size_for(mp);
@@ -206,7 +208,8 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
             "synth": s.meshes.iter().map(|m| serde_json::json!({"triangles": m.triangles, "peers": m.peers})).collect::<Vec<_>>(),
         });
     }
-    write(&r, &opts.out)?;
+    write(&r, &dir.path(""))?;
+    dir.commit()?;
     Ok(r)
 }
 
@@ -282,7 +285,6 @@ fn peer_points(r: &SuiteReport) -> Vec<Series> {
 }
 
 fn write(r: &SuiteReport, out: &Path) -> Result<()> {
-    std::fs::create_dir_all(out).map_err(|e| crate::Error::io(out, e))?;
     crate::io::write_json(&out.join("bench.json"), r)?;
     let mut thr = series(&r.decode_mpix_per_s, "decode");
     thr.extend(series(&r.height_mpix_per_s, "height+points"));
