@@ -532,6 +532,13 @@ fn unique_id() -> String {
 
 // ---- single files --------------------------------------------------------------------------
 
+/// `mode` less the umask, as a plain `create` would give (temporary files are 0600 otherwise,
+/// and would stay so once renamed into place).
+fn default_mode(mode: u32) -> fs::Permissions {
+    use std::os::unix::fs::PermissionsExt;
+    fs::Permissions::from_mode(mode)
+}
+
 /// A temporary file that is removed unless persisted, and removed by a signal too.
 struct TempFile {
     path: Option<PathBuf>,
@@ -548,6 +555,7 @@ impl TempFile {
             .prefix(&temp_prefix(target))
             .suffix(".partial")
             .rand_bytes(6)
+            .permissions(default_mode(0o666))
             .tempfile_in(dir)
             .map_err(|e| Error::io(target, e))?;
         let (file, path) = tmp.keep().map_err(|e| Error::io(target, e.error))?;
@@ -843,6 +851,7 @@ impl OutputDir {
             .prefix(&temp_prefix(&target))
             .suffix(".partial")
             .rand_bytes(6)
+            .permissions(default_mode(0o777))
             .tempdir_in(&parent)
             .map_err(|e| Error::io(&parent, e))?
             .keep();

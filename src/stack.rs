@@ -223,8 +223,8 @@ impl Manifest {
             message: e.to_string(),
         })?;
         manifest.validate(&file)?;
-        crate::io::note_input(&file);
         crate::io::note_input(file.parent().unwrap_or(Path::new(".")));
+        crate::io::note_input(&file);
         Ok((manifest, file))
     }
 

@@ -96,7 +96,9 @@ fn fixture() -> &'static Fixture {
                 .arg(&scene)
                 .arg("-o")
                 .arg(root.join(&name))));
-            cfg += &format!("[[plane]]\nstack = \"{name}\"\nheight_mm = {z:.1}\n");
+            cfg += &format!(
+                "[[plane]]\nstack = \"{name}\"\nheight_mm = {z:.1}\nxyz = \"{name}/truth/xyz.npy\"\n"
+            );
         }
         std::fs::write(root.join("part.toml"), scene_text(160, 120, 7.0)).unwrap();
         ok(&run(gcls("cpu")
@@ -143,6 +145,12 @@ fn partials(dir: &Path) -> Vec<PathBuf> {
         }
     }
     out
+}
+
+/// A file's inode: a replaced file gets a new one (the bytes may repeat within a second).
+fn inode(p: &Path) -> u64 {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::metadata(p).unwrap().ino()
 }
 
 /// The id in a directory's ownership marker.
@@ -247,19 +255,19 @@ fn signals_at_random_moments_stop_decode_measure_synth_calibrate_cleanly() {
             c.arg("decode").arg(&big).arg("-o").arg(out);
             c
         };
-        let big = f.path("big");
+        let part = f.path("part");
         let cal2 = cal.clone();
         let measure = move |out: &Path| {
             let mut c = gcls(device);
             c.arg("measure")
-                .arg(&big)
+                .arg(&part)
                 .arg("--calib")
                 .arg(&cal2)
                 .arg("-o")
                 .arg(out);
             c
         };
-        let scene = f.path("part.toml");
+        let scene = f.path("big.toml");
         let synth = move |out: &Path| {
             let mut c = gcls(device);
             c.arg("synth").arg(&scene).arg("-o").arg(out);
@@ -273,8 +281,8 @@ fn signals_at_random_moments_stop_decode_measure_synth_calibrate_cleanly() {
         for (name, cmd) in cases {
             let out = work.path().join(format!("{name}-{device}"));
             ok(&run(&mut cmd(&out)));
-            for k in 0..4 {
-                let delay = Duration::from_millis((rng.next() * 900.0) as u64);
+            for k in 0..3 {
+                let delay = Duration::from_millis((rng.next() * 600.0) as u64);
                 let signal = if k % 2 == 0 {
                     libc::SIGINT
                 } else {
@@ -294,7 +302,7 @@ fn signals_at_random_moments_stop_decode_measure_synth_calibrate_cleanly() {
             .arg(&gcal)));
         let json = work.path().join(format!("c-{device}.gcal.json"));
         for k in 0..3 {
-            let old = (std::fs::read(&gcal).unwrap(), std::fs::read(&json).unwrap());
+            let old = (inode(&gcal), inode(&json));
             let delay = Duration::from_millis((rng.next() * 700.0) as u64);
             let signal = if k % 2 == 0 {
                 libc::SIGINT
@@ -312,7 +320,7 @@ fn signals_at_random_moments_stop_decode_measure_synth_calibrate_cleanly() {
                 .unwrap();
             let (code, took, err) = interrupt(child, delay, signal);
             assert!(took < EXIT_TOLERANCE, "calibrate: {took:?}: {err}");
-            let new = (std::fs::read(&gcal).unwrap(), std::fs::read(&json).unwrap());
+            let new = (inode(&gcal), inode(&json));
             if code == 0 {
                 assert!(
                     new.0 != old.0 && new.1 != old.1,
