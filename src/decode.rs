@@ -556,6 +556,9 @@ pub fn decode_bands(
     }
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(u32, Stack, f64)>>(1);
     std::thread::scope(|scope| {
+        // Owned by this closure, so that an early return (an error, an interrupt) drops the
+        // receiver and the reader's next send fails instead of blocking the scope forever.
+        let rx = rx;
         scope.spawn(move || loop {
             let t = Instant::now();
             let row0 = reader.next_row();

@@ -287,7 +287,8 @@ fn cli_decode_of_bad_stack_fails_and_leaves_nothing() {
 fn cli_refuses_to_overwrite_a_foreign_directory() {
     let d = common::tempdir();
     write_stack(d.path());
-    let out = d.path().join("mine");
+    let o = common::tempdir();
+    let out = o.path().join("mine");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("thesis.tex"), "precious").unwrap();
     let r = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
@@ -456,12 +457,14 @@ fn white_black_then_msb_first_without_inverse() {
 fn missing_adapter_fails_loudly_when_required() {
     let d = common::tempdir();
     write_stack(d.path());
+    // Outputs beside the stack: one inside it would be refused as lying inside an input.
+    let o = common::tempdir();
     let run = |device: &str, require: bool| {
         let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"));
         c.args(["--device", device, "decode"])
             .arg(d.path())
             .arg("-o")
-            .arg(d.path().join(format!("out-{device}-{require}")));
+            .arg(o.path().join(format!("out-{device}-{require}")));
         c.env("VK_ICD_FILENAMES", "/nonexistent.json")
             .env("VK_DRIVER_FILES", "/nonexistent.json")
             .env("WGPU_BACKEND", "vulkan");
