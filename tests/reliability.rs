@@ -210,6 +210,7 @@ fn check_interrupted(
         .spawn()
         .unwrap();
     let (code, took, err) = interrupt(child, delay, signal);
+    eprintln!("{label}: exit {code}, {took:?} after the signal");
     assert!(
         took < EXIT_TOLERANCE,
         "{label}: exited {took:?} after signal {signal} (tolerance {EXIT_TOLERANCE:?}): {err}"
@@ -423,6 +424,7 @@ fn signals_stop_every_other_command() {
                 .unwrap();
             let (code, took, err) = interrupt(child, delay, signal);
             let label = format!("{name} --device {device} signal {signal} at {delay:?}");
+            eprintln!("{label}: exit {code}, {took:?} after the signal");
             assert!(took < EXIT_TOLERANCE, "{label}: {took:?}: {err}");
             if code == 0 {
                 assert!(out.exists(), "{label}: exit 0 without output: {err}");
