@@ -225,8 +225,13 @@ pub fn resolve(path: &Path) -> PathBuf {
             Err(_) => {
                 return match (p.parent(), p.file_name()) {
                     (Some(parent), Some(name)) if parent != p => resolve(parent).join(name),
+                    // `missing/..`: nothing under `missing` exists to resolve, so `..` cancels
+                    // it lexically.
+                    (Some(parent), None) if p.ends_with("..") => {
+                        resolve(parent.parent().unwrap_or(Path::new("/")))
+                    }
                     _ => p,
-                }
+                };
             }
         }
     }

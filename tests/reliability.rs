@@ -508,6 +508,8 @@ fn an_output_that_aliases_an_input_is_refused() {
     std::os::unix::fs::symlink(&s, w.join("link")).unwrap();
     failed_with(&decode(&w.join("link")), "is the input");
     failed_with(&decode(&s.join("truth/..")), "input");
+    failed_with(&decode(&f.root.join("missing/../part")), "is the input");
+    assert!(!f.root.join("missing").exists());
     failed_with(
         &run(gcls("cpu")
             .arg("measure")
