@@ -394,6 +394,7 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
 impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: &Path) -> Result<Scene> {
+        crate::io::note_input(path);
         let text = crate::limits::read_regular_text(path, "the scene file")?;
         let base = path.parent().unwrap_or(Path::new("."));
         Scene::parse(&text, path, base)

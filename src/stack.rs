@@ -266,6 +266,8 @@ impl Manifest {
         let manifest: Manifest =
             serde_json::from_value(value).map_err(|e| manifest_err(e.to_string()))?;
         manifest.validate(&file)?;
+        crate::io::note_input(file.parent().unwrap_or(Path::new(".")));
+        crate::io::note_input(&file);
         Ok((manifest, file))
     }
 
