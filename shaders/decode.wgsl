@@ -28,6 +28,10 @@ struct AxisParams {
     beta_max: f32,          // upper clamp of the blur factor
     gray_frame0: u32,       // frame of gray bit 0; bit b at +b, its inverse at +bits+b
     line_frame0: u32,       // frame of line shift 0; shift k at +k
+    fine_bits: u32,         // projected Gray bits finer than the line period (bits 0..fine_bits)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     // Per harmonic m = 1..3 at [m-1]: (box_m, box_{n-m}/box_m, box_{n+m}/box_m, sign of box_m),
     // box_j = sin(pi j w / p) / (pi j), the line profile's Fourier coefficient before blur.
     box_coef: array<vec4<f32>, 3>,
@@ -72,9 +76,16 @@ override BITS0: u32 = 8u;
 override BITS1: u32 = 8u;
 override SHIFTS0: u32 = 8u;
 override SHIFTS1: u32 = 8u;
+// Gray bits of axis 0 and 1 finer than the line period (params.axis[a].fine_bits).
+override FINE0: u32 = 0u;
+override FINE1: u32 = 0u;
 
 fn axis_bits(a: u32) -> u32 {
     return select(BITS1, BITS0, a == 0u);
+}
+
+fn axis_fine(a: u32) -> u32 {
+    return select(FINE1, FINE0, a == 0u);
 }
 
 fn axis_shifts(a: u32) -> u32 {
@@ -277,23 +288,48 @@ struct Gray {
     d_hi: vec4<f32>,
 };
 
-// Gray bits from the highest down: the binary stripe's bit b is the running XOR.
+// Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
+// bits above the FINE ones finer than the line period: they are the Gray code of the period.
 fn gray(a: u32, t: vec2<u32>, mid: vec4<f32>) -> Gray {
     let bits = axis_bits(a);
+    let fine = axis_fine(a);
     var g = Gray(vec4<u32>(0u), vec4<u32>(0u), vec4<f32>(0.0), vec4<f32>(0.0));
     var binary = vec4<u32>(0u);
-    for (var j = 0u; j < bits; j = j + 1u) {
+    for (var j = 0u; j < bits - fine; j = j + 1u) {
         let b = bits - 1u - j;
         let d = bit_diff(a, b, t, mid);
         binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
-        g.stripe = g.stripe | (binary << vec4<u32>(b));
+        let s = b - fine;
+        g.stripe = g.stripe | (binary << vec4<u32>(s));
         let ad = abs(d);
-        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << b), ad < vec4<f32>(params.min_bit_margin));
+        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << s), ad < vec4<f32>(params.min_bit_margin));
         let one = binary == vec4<u32>(1u);
         g.d_lo = select(g.d_lo, ad, one);
         g.d_hi = select(ad, g.d_hi, one);
     }
     return g;
+}
+
+// The Gray bits finer than the line period: the full-resolution stripe, the running XOR
+// continued below the period's raw `stripe`, and whether any of these bits is weak.
+struct FineGray {
+    stripe: vec4<u32>,
+    weak: vec4<bool>,
+};
+
+fn fine_gray(a: u32, t: vec2<u32>, mid: vec4<f32>, stripe: vec4<u32>) -> FineGray {
+    let fine = axis_fine(a);
+    var binary = stripe & vec4<u32>(1u);
+    var sf = stripe;
+    var weak = vec4<bool>(false);
+    for (var j = 0u; j < fine; j = j + 1u) {
+        let b = fine - 1u - j;
+        let d = bit_diff(a, b, t, mid);
+        binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
+        sf = (sf << vec4<u32>(1u)) | binary;
+        weak = weak | (abs(d) < vec4<f32>(params.min_bit_margin));
+    }
+    return FineGray(sf, weak);
 }
 
 // The position inside a pure Gray stripe (no line shift) from its two boundary bits; see
@@ -525,13 +561,24 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         & ((has_lo & (d_lo < params.consistency_ratio * d_full))
             | (has_hi & (d_hi < params.consistency_ratio * d_full)));
     let final_stripe = select(select(stripe, stripe - 1u, down), next, up);
+    let coord = fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls);
+    var inconsistent_any = inconsistent;
+    if (axis_fine(a) > 0u) {
+        // Gray bits finer than the period (src/decode.rs, "Finer Gray bits"): where all of
+        // them are strong, the full-resolution stripe must hold the coordinate within one stripe.
+        let fg = fine_gray(a, t, mid, stripe);
+        let fu = unit / f32(1u << axis_fine(a));
+        let lo = vec4<f32>(fg.stripe) * fu;
+        let off = max(lo - coord, coord - (lo + fu));
+        inconsistent_any = inconsistent_any | (!fg.weak & (off > vec4<f32>(fu)));
+    }
 
-    var reason = select(vec4<u32>(VALID), vec4<u32>(INCONSISTENT), inconsistent);
+    var reason = select(vec4<u32>(VALID), vec4<u32>(INCONSISTENT), inconsistent_any);
     reason = select(reason, vec4<u32>(LINE_WEAK), line_weak);
     reason = select(reason, vec4<u32>(AMBIGUOUS), ambiguous);
     reason = select(reason, vec4<u32>(OUT_OF_RANGE), out_of_range);
     let valid = reason == vec4<u32>(VALID);
-    return AxisResult(fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls), sqrt(var_v),
+    return AxisResult(coord, sqrt(var_v),
         select(stripe, final_stripe, valid), reason);
 }
 

@@ -34,6 +34,20 @@
 //! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
 //! `INCONSISTENT`.
 //!
+//! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
+//! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
+//! projected stripe is `p / 2^k`, the Gray bits above the `k` finest are the Gray code of the
+//! period (`gray(s) >> k = gray(s >> k)`) and decode as above; the `k` finer bits continue the
+//! running XOR below the period's raw stripe to the full-resolution stripe `s_f`. They are a
+//! consistency check only, never a reason to move the stripe: where every one of them is strong
+//! (`|d| ≥ min_bit_margin`) and the line-shift coordinate lies more than one fine stripe outside
+//! `s_f`'s interval, the pixel is `INCONSISTENT` (a period bit read wrong at full strength flips
+//! the parity of the fine bits, so the finer code lands on the mirror position in the period);
+//! a weak finer bit, as at every fine edge, skips the check, so the finer bits cannot drop a
+//! pixel the period code keeps for lack of strength. Gray bits that were not projected at all
+//! (`gray_lowest_bit`) just coarsen the unit: bits `L..B` of the Gray code of `floor(c / U)`
+//! are the Gray code of `floor(c / (U << L))`.
+//!
 //! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
 //! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
 //! blurred by a Gaussian of σ_e (`gray_edge_blur_px`: projector defocus and the camera pixel's

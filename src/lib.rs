@@ -21,6 +21,7 @@ pub mod errormap;
 pub mod gpu;
 pub mod interrupt;
 pub mod io;
+pub mod layout;
 pub mod measure;
 pub mod mem;
 pub mod mesh;

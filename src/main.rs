@@ -82,9 +82,20 @@ enum Command {
     Stack {
         /// The directory of frames (PNG, TIFF, BMP or JPEG; one per projected frame).
         dir: PathBuf,
-        /// The projected pattern set: a `gcls patterns` output directory or its patterns.json.
+        /// The projected pattern set: a `gcls patterns` output directory or its patterns.json
+        /// (with `--layout gcls`, the default).
         #[arg(long)]
-        patterns: PathBuf,
+        patterns: Option<PathBuf>,
+        /// The tool whose frame order the files follow (docs/layouts.md): gcls (from
+        /// --patterns), opencv (GrayCodePattern), slstudio (Gray codec), 3dunderworld.
+        #[arg(long, value_enum, default_value = "gcls")]
+        layout: gcls::layout::Layout,
+        /// The projector (WxH px) of an opencv, slstudio or 3dunderworld layout.
+        #[arg(long, value_parser = parse_size)]
+        projector: Option<(u32, u32)>,
+        /// The axes an opencv, slstudio or 3dunderworld layout codes.
+        #[arg(long, value_delimiter = ',', default_value = "columns,rows")]
+        axes: Vec<gcls::pattern::Axis>,
         /// Camera bit depth (8, 10, 12 or 16). Default: 8 for 8-bit files, 16 for 16-bit ones.
         #[arg(long)]
         bit_depth: Option<u32>,
@@ -381,10 +392,44 @@ fn run(cli: Cli) -> Result<()> {
         Command::Stack {
             dir,
             patterns,
+            layout,
+            projector,
+            axes,
             bit_depth,
             force,
         } => {
-            let set = gcls::pattern::PatternManifest::load(&patterns)?.pattern;
+            let set = match (layout, patterns, projector) {
+                (gcls::layout::Layout::Gcls, Some(patterns), _) => {
+                    gcls::pattern::PatternManifest::load(&patterns)?.pattern
+                }
+                (gcls::layout::Layout::Gcls, None, _) => {
+                    return Err(gcls::Error::param(
+                        "--patterns",
+                        "the gcls layout needs the projected pattern set (a `gcls patterns` \
+                         directory); other tools' layouts take --layout NAME --projector WxH",
+                    ))
+                }
+                (other, None, Some((width, height))) => {
+                    other.pattern(gcls::pattern::Projector { width, height }, &axes)?
+                }
+                (other, Some(_), _) => {
+                    return Err(gcls::Error::param(
+                        "--patterns",
+                        format!(
+                            "layout {} defines its own pattern set: give --projector WxH, \
+                             not --patterns",
+                            other.name()
+                        ),
+                    ))
+                }
+                (other, None, None) => {
+                    return Err(gcls::Error::param(
+                        "--projector",
+                        format!("layout {} needs the projector size, WxH px", other.name()),
+                    ))
+                }
+            };
+            let roles = layout.frames(&set);
             let path = dir.join(gcls::stack::MANIFEST_NAME);
             if path.exists() && !force {
                 return Err(gcls::Error::param(
@@ -392,7 +437,13 @@ fn run(cli: Cli) -> Result<()> {
                     format!("{} exists; pass --force to replace it", path.display()),
                 ));
             }
-            let manifest = gcls::stack::Manifest::for_directory(&dir, &set, bit_depth)?;
+            let manifest = gcls::stack::Manifest::for_directory_in_order(
+                &dir,
+                &set,
+                &roles,
+                layout.name(),
+                bit_depth,
+            )?;
             gcls::io::write_json(&path, &manifest)?;
             println!(
                 "wrote {}: {} frames of {}x{} px, {}-bit ({} first, {} last)",

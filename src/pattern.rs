@@ -7,8 +7,11 @@
 //!   The inverse frame is its complement. Stripes at or beyond `stripes()` are not projected codes.
 //! - Line shift: frame `k` of `n` lights column `c` iff `(c - k * period / n) mod period < width`,
 //!   so the line of frame `k` covers `[k * step, k * step + width)` modulo the period.
-//! - In a GCLS set the Gray-code step (one code increment) equals one line period, so the Gray
-//!   code numbers the periods and the line shift places the coordinate inside one.
+//! - In a GCLS set the Gray code numbers the line periods and the line shift places the
+//!   coordinate inside one. `gcls patterns` makes the Gray step one period; stacks of other
+//!   tools may carry a Gray code finer than the period by a power of two (bits below the
+//!   period's, [`AxisCode::fine_bits`]: a consistency check in the decoder) and may lack the
+//!   least significant bits of their code ([`AxisCode::gray_lowest_bit`]).
 //! - Default frame order: white, black, then per axis the Gray bits from the most significant
 //!   down (each followed by its inverse when inverses are on), then the line shifts `0..n`.
 
@@ -76,6 +79,17 @@ pub struct AxisCode {
     /// Number of line-shift frames; the line moves by `line_period_px / line_shifts` px a frame.
     #[serde(default)]
     pub line_shifts: u32,
+    /// The least significant Gray bit that was projected: bits `0..gray_lowest_bit` of the
+    /// code were not (SLStudio projects only the top bits of its code), so the finest stripe
+    /// projected is `gray_unit_px << gray_lowest_bit` px wide. A manifest may omit it: when its
+    /// frames list only Gray bits `L..gray_bits` of an axis, gcls infers `L`
+    /// ([`crate::stack::Manifest::load`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub gray_lowest_bit: u32,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 impl AxisCode {
@@ -89,6 +103,45 @@ impl AxisCode {
         self.line_period_px
             .checked_div(self.line_shifts)
             .unwrap_or(0)
+    }
+
+    /// The Gray bits that were projected, `gray_lowest_bit..gray_bits`.
+    pub fn projected_bits(&self) -> std::ops::Range<u32> {
+        self.gray_lowest_bit..self.gray_bits
+    }
+
+    /// Number of projected Gray bits.
+    pub fn projected_bit_count(&self) -> u32 {
+        self.gray_bits.saturating_sub(self.gray_lowest_bit)
+    }
+
+    /// Width (px) of the finest projected Gray stripe: `gray_unit_px << gray_lowest_bit`, the
+    /// unit the projected bits alone number (bits `L..B` of the Gray code of `floor(c / U)` are
+    /// the Gray code of `floor(c / (U << L))`: `gray(s) >> L = gray(s >> L)`).
+    pub fn projected_unit_px(&self) -> u64 {
+        (self.gray_unit_px as u64) << self.gray_lowest_bit.min(32)
+    }
+
+    /// Projected Gray bits finer than the line period (0 without line shift, or when the
+    /// finest projected stripe is one period wide): `log2(period / projected unit)`. The
+    /// decoder reads the period's Gray code from the bits above them, which are the Gray code
+    /// of `floor(c / period)`, and checks the finer ones against the line shift.
+    pub fn fine_bits(&self) -> u32 {
+        if !self.has_line_shift() {
+            return 0;
+        }
+        let ratio = self.line_period_px as u64 / self.projected_unit_px().max(1);
+        ratio.max(1).trailing_zeros()
+    }
+
+    /// The step (px) one decoded stripe spans: the line period with line shift, else the
+    /// finest projected Gray stripe.
+    pub fn decoded_step_px(&self) -> u32 {
+        if self.has_line_shift() {
+            self.line_period_px
+        } else {
+            self.projected_unit_px().min(u32::MAX as u64) as u32
+        }
     }
 }
 
@@ -191,6 +244,7 @@ impl PatternSet {
                     line_period_px: period_px,
                     line_width_px,
                     line_shifts: period_px,
+                    gray_lowest_bit: 0,
                 }
             })
             .collect();
@@ -219,6 +273,7 @@ impl PatternSet {
                 line_period_px: 0,
                 line_width_px: 0,
                 line_shifts: 0,
+                gray_lowest_bit: 0,
             })
             .collect();
         let set = PatternSet {
@@ -238,6 +293,12 @@ impl PatternSet {
     /// Number of projected stripes along `code.axis`: `ceil(extent / gray_unit_px)`.
     pub fn stripes(&self, code: &AxisCode) -> u32 {
         extent(self.projector, code.axis).div_ceil(code.gray_unit_px)
+    }
+
+    /// Number of stripes the decoder numbers along `code.axis`: `ceil(extent / step)` with
+    /// the step of [`AxisCode::decoded_step_px`] (the period with line shift).
+    pub fn decoded_stripes(&self, code: &AxisCode) -> u32 {
+        extent(self.projector, code.axis).div_ceil(code.decoded_step_px().max(1))
     }
 
     /// Checks that the set can be projected and decoded; the message names the field.
@@ -270,6 +331,15 @@ impl PatternSet {
                 return bad(
                     &format!("{name}.gray_bits"),
                     format!("{} is outside 1..={MAX_GRAY_BITS}", a.gray_bits),
+                );
+            }
+            if a.gray_lowest_bit >= a.gray_bits {
+                return bad(
+                    &format!("{name}.gray_lowest_bit"),
+                    format!(
+                        "{} leaves none of the {} Gray bits projected",
+                        a.gray_lowest_bit, a.gray_bits
+                    ),
                 );
             }
             let stripes = self.stripes(a);
@@ -306,12 +376,28 @@ impl PatternSet {
                         format!("{} px must be in 1..{p} (the period)", a.line_width_px),
                     );
                 }
-                if a.gray_unit_px != p {
+                // The period's Gray code must be the bits above the finer ones: the finest
+                // projected stripe divides the period by a power of two.
+                let unit = a.projected_unit_px();
+                if unit > p as u64 || p as u64 % unit != 0 || !(p as u64 / unit).is_power_of_two()
+                {
                     return bad(
                         &format!("{name}.gray_unit_px"),
                         format!(
-                            "{} px must equal the line period {p} px in a GCLS set",
-                            a.gray_unit_px
+                            "the finest projected Gray stripe ({} px << gray_lowest_bit {} = \
+                             {unit} px) must be the line period {p} px divided by a power of \
+                             two (1, 2, 4, ...) in a GCLS set",
+                            a.gray_unit_px, a.gray_lowest_bit
+                        ),
+                    );
+                }
+                if a.fine_bits() >= a.projected_bit_count() {
+                    return bad(
+                        &format!("{name}.gray_bits"),
+                        format!(
+                            "all {} projected Gray bits are finer than the line period {p} px: \
+                             no bit numbers the periods",
+                            a.projected_bit_count()
                         ),
                     );
                 }
@@ -324,7 +410,7 @@ impl PatternSet {
     pub fn frames(&self) -> Vec<FrameRole> {
         let mut roles = vec![FrameRole::White, FrameRole::Black];
         for a in &self.axes {
-            for bit in (0..a.gray_bits).rev() {
+            for bit in a.projected_bits().rev() {
                 roles.push(FrameRole::Gray {
                     axis: a.axis,
                     bit,

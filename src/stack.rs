@@ -74,9 +74,10 @@ pub struct RoleTable {
     pub white: usize,
     /// Index of the black frame.
     pub black: usize,
-    /// Per axis index (0 columns, 1 rows): gray frame of bit b, or None when the axis is not coded.
+    /// Per axis index (0 columns, 1 rows): the gray frame of projected bit `gray_lowest_bit + b`
+    /// at `b` (empty when the axis is not coded).
     pub gray: [Vec<usize>; 2],
-    /// Per axis: inverse gray frame of bit b (empty without inverses).
+    /// Per axis: the inverse gray frames, indexed as `gray` (empty without inverses).
     pub gray_inverse: [Vec<usize>; 2],
     /// Per axis: line-shift frame of shift k.
     pub line: [Vec<usize>; 2],
@@ -115,6 +116,20 @@ impl Manifest {
         pattern: &PatternSet,
         bit_depth: Option<u32>,
     ) -> Result<Manifest> {
+        Self::for_directory_in_order(dir, pattern, &pattern.frames(), "gcls", bit_depth)
+    }
+
+    /// [`Manifest::for_directory`] for frames projected in the order `roles` (a layout of
+    /// [`crate::layout::Layout`], named `layout` in errors): file `i` in natural name order
+    /// has role `roles[i]`. A wrong number of files is an error that names the expected count
+    /// and the whole order.
+    pub fn for_directory_in_order(
+        dir: &Path,
+        pattern: &PatternSet,
+        roles: &[FrameRole],
+        layout: &str,
+        bit_depth: Option<u32>,
+    ) -> Result<Manifest> {
         pattern.validate()?;
         let manifest_path = dir.join(MANIFEST_NAME);
         let stack_err = |message: String| Error::Stack {
@@ -129,20 +144,14 @@ impl Manifest {
             .filter(|name| !name.starts_with('.') && is_image_name(name))
             .collect();
         files.sort_by(|a, b| natural_cmp(a, b));
-        let roles = pattern.frames();
         if files.len() != roles.len() {
             return Err(stack_err(format!(
-                "{} image files in {}, but the pattern set has {} frames ({}, …): one file per \
-                 frame, named in projection order",
+                "{} image files in {}, but layout {layout} expects {} frames, one file per \
+                 frame, named so that they sort in this projection order: {}",
                 files.len(),
                 dir.display(),
                 roles.len(),
-                roles
-                    .iter()
-                    .take(3)
-                    .map(|r| r.file_stem())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                crate::layout::describe_order(roles)
             )));
         }
         // Size and sample width from every file's header.
@@ -203,7 +212,7 @@ impl Manifest {
             frames: files
                 .into_iter()
                 .zip(roles)
-                .map(|(file, role)| FrameEntry { file, role })
+                .map(|(file, &role)| FrameEntry { file, role })
                 .collect(),
         };
         manifest.validate(&manifest_path)?;
@@ -218,12 +227,44 @@ impl Manifest {
             path.to_path_buf()
         };
         let text = std::fs::read_to_string(&file).map_err(|e| Error::io(&file, e))?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| Error::Manifest {
+        let mut manifest: Manifest = serde_json::from_str(&text).map_err(|e| Error::Manifest {
             path: file.clone(),
             message: e.to_string(),
         })?;
+        manifest.infer_lowest_bits();
         manifest.validate(&file)?;
         Ok((manifest, file))
+    }
+
+    /// Infers each axis' `gray_lowest_bit` where the manifest leaves it 0 but its frames list
+    /// only the Gray bits `L..gray_bits` (every one of them, `L > 0`): those are the bits that
+    /// were projected, so the finest projected stripe is `gray_unit_px << L` px wide. Any
+    /// other set of bits is left for [`Manifest::validate`] to name.
+    pub fn infer_lowest_bits(&mut self) {
+        for code in self.pattern.axes.iter_mut() {
+            if code.gray_lowest_bit != 0 {
+                continue;
+            }
+            let listed: HashSet<u32> = self
+                .frames
+                .iter()
+                .filter_map(|f| match f.role {
+                    FrameRole::Gray {
+                        axis,
+                        bit,
+                        inverse: false,
+                    } if axis == code.axis => Some(bit),
+                    _ => None,
+                })
+                .collect();
+            let Some(&low) = listed.iter().min() else {
+                continue;
+            };
+            if low > 0 && low < code.gray_bits && (low..code.gray_bits).all(|b| listed.contains(&b))
+            {
+                code.gray_lowest_bit = low;
+            }
+        }
     }
 
     /// Checks the manifest against itself: format, bit depth, pattern, and that every role
@@ -290,6 +331,15 @@ impl Manifest {
                             axis.name()
                         ));
                     }
+                    if bit < code.gray_lowest_bit {
+                        return bad(format!(
+                            "frame {i} ({}): gray bit {bit} of axis {} is below its \
+                             gray_lowest_bit {} (the bits that were not projected)",
+                            f.file,
+                            axis.name(),
+                            code.gray_lowest_bit
+                        ));
+                    }
                     if inverse && !self.pattern.inverse {
                         return bad(format!(
                             "frame {i} ({}) is an inverse frame but pattern.inverse is false",
@@ -311,10 +361,16 @@ impl Manifest {
                 _ => {}
             }
         }
-        for role in self.pattern.frames() {
-            if !seen.contains(&role) {
+        let needed = self.pattern.frames();
+        for role in &needed {
+            if !seen.contains(role) {
                 return bad(format!(
-                    "no frame has role {role:?}, which the pattern set needs"
+                    "no frame has role {} ({role:?}), which the pattern set needs: it has {} \
+                     frames, {} listed (in gcls's order: {})",
+                    role.file_stem(),
+                    needed.len(),
+                    self.frames.len(),
+                    crate::layout::describe_order(&needed)
                 ));
             }
         }
@@ -337,7 +393,8 @@ impl Manifest {
         for code in &self.pattern.axes {
             let a = code.axis.index();
             let axis = code.axis;
-            t.gray[a] = (0..code.gray_bits)
+            t.gray[a] = code
+                .projected_bits()
                 .map(|bit| {
                     find(FrameRole::Gray {
                         axis,
@@ -347,7 +404,8 @@ impl Manifest {
                 })
                 .collect();
             if self.pattern.inverse {
-                t.gray_inverse[a] = (0..code.gray_bits)
+                t.gray_inverse[a] = code
+                    .projected_bits()
                     .map(|bit| {
                         find(FrameRole::Gray {
                             axis,

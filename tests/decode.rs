@@ -551,3 +551,86 @@ fn summary_median_is_the_sorted_median() {
         }
     }
 }
+
+/// The layouts other tools project (docs/layouts.md): a Gray code finer than the line period
+/// (bits down to 1 or 2 px with 8- and 16-px periods), Gray codes whose least significant bits
+/// were not projected (SLStudio's), column and row codes of different lengths: GPU == CPU,
+/// masks and stripes exact, coordinates within `COORD_TOLERANCE_PX`, also where frames hold
+/// pure noise (every mask reason, including the finer bits' inconsistency).
+#[test]
+fn gpu_matches_cpu_on_other_tools_layouts() {
+    let Some(ctx) = common::gpu() else { return };
+    let projector = Projector {
+        width: 1000,
+        height: 600,
+    };
+    let mut sets = Vec::new();
+    for (period, width, unit, inverse) in [(8, 2, 1, true), (8, 1, 2, false), (16, 5, 1, true)] {
+        let mut set =
+            PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], period, width, inverse)
+                .unwrap();
+        for a in set.axes.iter_mut() {
+            a.gray_unit_px = unit;
+            a.gray_bits = bits_for(extent(projector, a.axis).div_ceil(unit));
+        }
+        set.validate().unwrap();
+        sets.push(set);
+    }
+    // Gray bits finer than the period, with the least significant one not projected.
+    let mut set = PatternSet::gcls(projector, &[Axis::Columns], 8, 2, true).unwrap();
+    set.axes[0].gray_unit_px = 1;
+    set.axes[0].gray_bits = 10;
+    set.axes[0].gray_lowest_bit = 1;
+    set.validate().unwrap();
+    sets.push(set);
+    for layout in [
+        gcls::layout::Layout::Slstudio,
+        gcls::layout::Layout::Opencv,
+    ] {
+        sets.push(
+            layout
+                .pattern(
+                    Projector {
+                        width: 1824,
+                        height: 1140,
+                    },
+                    &[Axis::Columns, Axis::Rows],
+                )
+                .unwrap(),
+        );
+    }
+    let mut excused = 0;
+    let mut total = 0;
+    for (k, set) in sets.iter().enumerate() {
+        for noisy in [false, true] {
+            let scene = AnalyticScene {
+                camera: CameraInfo {
+                    width: 77,
+                    height: 21,
+                    bit_depth: 8,
+                },
+                u: [17.0, 2.3, 0.4, 1e-3],
+                v: [9.0, 0.2, 3.1, 1e-3],
+                black: 0.05,
+                white: 0.7,
+                blur_px: 0.6,
+                noise_lsb: 1.5,
+                seed: k as u64,
+                shadows: vec![[30.0, 10.0, 4.0]],
+            };
+            let (mut stack, _, _) = generate(set, &scene);
+            if noisy {
+                let mut r = Lcg(k as u64 + 99);
+                for f in stack.frames.iter_mut().skip(2).step_by(3) {
+                    if let Samples::U8(v) = f {
+                        v.iter_mut().for_each(|p| *p = (r.next() * 256.0) as u8);
+                    }
+                }
+            }
+            let (g, c) = both(&stack, ctx);
+            excused += compare(&g, &c, &stack.manifest, &format!("layout {k} noisy {noisy}"));
+            total += g.mask.len();
+        }
+    }
+    assert!(excused * 1000 <= total, "{excused} of {total} excused");
+}

@@ -195,10 +195,12 @@ struct Gray {
     d_hi: F,
 }
 
-/// Gray bits from the highest down: the binary stripe's bit b is the running XOR.
+/// Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
+/// bits above the `fine_bits` finer than the line period: they are the Gray code of the period.
 #[inline(always)]
 fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mid: F) -> Gray {
     let bits = params.axis[a].bits;
+    let fine = params.axis[a].fine_bits;
     let zero = F::splat(0.0);
     let mut g = Gray {
         stripe: U::splat(0),
@@ -208,18 +210,47 @@ fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mi
     };
     let mut binary = U::splat(0);
     let margin = F::splat(params.min_bit_margin);
-    for j in 0..bits {
+    for j in 0..bits - fine {
         let b = bits - 1 - j;
         let d = bit_diff(params, fr, a, b, i, mid);
         binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
-        g.stripe = g.stripe | binary.shl(b);
+        let s = b - fine;
+        g.stripe = g.stripe | binary.shl(s);
         let ad = d.abs();
-        g.weak = g.weak | (U::splat(1 << b) & U::from_mask(ad.lt(margin)));
+        g.weak = g.weak | (U::splat(1 << s) & U::from_mask(ad.lt(margin)));
         let one = binary.eq(U::splat(1));
         g.d_lo = select(g.d_lo, ad, one);
         g.d_hi = select(ad, g.d_hi, one);
     }
     g
+}
+
+/// The Gray bits finer than the line period (the shader's `fine_gray`): the full-resolution
+/// stripe, the running XOR continued below the period's raw `stripe`, and whether any of
+/// these bits is weak (`|d| < min_bit_margin`). Returns (fine stripe, weak).
+#[inline(always)]
+fn fine_gray<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    a: usize,
+    i: usize,
+    mid: F,
+    stripe: U,
+) -> (U, B) {
+    let fine = params.axis[a].fine_bits;
+    let zero = F::splat(0.0);
+    let margin = F::splat(params.min_bit_margin);
+    let mut binary = stripe & U::splat(1);
+    let mut sf = stripe;
+    let mut weak = U::splat(0).eq(U::splat(1));
+    for j in 0..fine {
+        let b = fine - 1 - j;
+        let d = bit_diff(params, fr, a, b, i, mid);
+        binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
+        sf = sf.shl(1) | binary;
+        weak = weak | d.abs().lt(margin);
+    }
+    (sf, weak)
 }
 
 /// One edge of a pure Gray stripe (the shader's `gray_edge`): the distance x (px, uncapped) of
@@ -473,6 +504,17 @@ fn decode_axis<T: Sample>(
         & ((has_lo & d_lo.lt(params.consistency_ratio * d_full))
             | (has_hi & d_hi.lt(params.consistency_ratio * d_full)));
     let final_stripe = select(select(stripe, stripe - U::splat(1), down), next, up);
+    let coord = F::from_u(final_stripe).mul_add(F::splat(unit), u_ls);
+    let mut inconsistent = inconsistent;
+    if ax.fine_bits > 0 {
+        // Gray bits finer than the period (src/decode.rs, "Finer Gray bits"): where all of them
+        // are strong, the full-resolution stripe must hold the coordinate within one stripe.
+        let (sf, fine_weak) = fine_gray(params, fr, a, i, mid, stripe);
+        let fu = unit / (1u32 << ax.fine_bits) as f32;
+        let lo = F::from_u(sf) * fu;
+        let off = (lo - coord).max(coord - (lo + fu));
+        inconsistent = inconsistent | (!fine_weak & off.gt(F::splat(fu)));
+    }
 
     let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
     reason = select(reason, U::splat(LINE_WEAK), line_weak);
@@ -480,7 +522,7 @@ fn decode_axis<T: Sample>(
     reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);
     let valid = reason.eq(U::splat(VALID));
     AxisResult {
-        coord: F::from_u(final_stripe).mul_add(F::splat(unit), u_ls),
+        coord,
         sigma: var_v.sqrt(),
         stripe: select(stripe, final_stripe, valid),
         reason,

@@ -31,6 +31,11 @@ pub struct AxisParams {
     pub beta_max: f32,
     pub gray_frame0: u32,
     pub line_frame0: u32,
+    /// Projected Gray bits finer than the line period (`AxisCode::fine_bits`): bits
+    /// `0..fine_bits` of the `bits` frames, checked against the line shift; the period's Gray
+    /// code is bits `fine_bits..bits`.
+    pub fine_bits: u32,
+    pub _pad: [u32; 3],
     pub box_coef: [[f32; 4]; 3],
 }
 
@@ -67,21 +72,22 @@ pub struct DecodeParams {
 }
 
 const _: () = assert!(
-    std::mem::size_of::<AxisParams>() == 96,
-    "WGSL AxisParams is 96 bytes"
+    std::mem::size_of::<AxisParams>() == 112,
+    "WGSL AxisParams is 112 bytes"
 );
-const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 48);
+const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 64);
 const _: () = assert!(
-    std::mem::size_of::<DecodeParams>() == 784,
-    "WGSL Params is 784 bytes"
+    std::mem::size_of::<DecodeParams>() == 816,
+    "WGSL Params is 816 bytes"
 );
 const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
 const _: () = assert!(std::mem::offset_of!(DecodeParams, gray_edge_blur) == 64);
 const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 80);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 272);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 304);
 
 /// The order in which frames are handed to the kernel (indices into the manifest's frames):
-/// white, black, then per coded axis the gray bits 0.., their inverses 0.., the line shifts 0...
+/// white, black, then per coded axis the projected gray bits from the lowest up, their inverses
+/// alike, the line shifts 0...
 /// The kernel then finds every frame by arithmetic, with no lookup table.
 pub fn canonical_order(manifest: &Manifest) -> Vec<usize> {
     let roles = manifest.roles();
@@ -103,7 +109,7 @@ pub fn harmonics_for(n: u32) -> u32 {
 
 /// The kernel's pipeline-overridable constants for `params`: the stack's structure, so that
 /// the paths it does not use are compiled out (lavapipe runs both sides of every branch).
-pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 8] {
+pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 10] {
     let line_axes = (0..2)
         .filter(|&a| params.axes_mask & (1 << a) != 0 && params.axis[a].shifts > 0)
         .fold(0u32, |m, a| m | (1 << a));
@@ -118,6 +124,8 @@ pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 8] {
         ("BITS1", params.axis[1].bits as f64),
         ("SHIFTS0", params.axis[0].shifts as f64),
         ("SHIFTS1", params.axis[1].shifts as f64),
+        ("FINE0", params.axis[0].fine_bits as f64),
+        ("FINE1", params.axis[1].fine_bits as f64),
         (
             "GRAY_REFINE",
             if params.gray_edge_blur > 0.0 {
@@ -193,10 +201,13 @@ impl DecodeParams {
             let beta_of = |sigma_px: f32| {
                 2.0 * std::f32::consts::PI.powi(2) * sigma_px * sigma_px / (period * period)
             };
+            let bits = code.projected_bit_count();
             p.axis[a] = AxisParams {
-                bits: code.gray_bits,
-                unit_px: code.gray_unit_px,
-                stripes: manifest.pattern.stripes(code),
+                bits,
+                unit_px: code.decoded_step_px(),
+                stripes: manifest.pattern.decoded_stripes(code),
+                fine_bits: code.fine_bits(),
+                _pad: [0; 3],
                 shifts: n,
                 period_px: period,
                 line_width_px: w,
@@ -205,7 +216,7 @@ impl DecodeParams {
                 beta_default: beta_of(config.assumed_blur_px),
                 beta_max: beta_of(period / 4.0),
                 gray_frame0: next_frame,
-                line_frame0: next_frame + code.gray_bits * (1 + manifest.pattern.inverse as u32),
+                line_frame0: next_frame + bits * (1 + manifest.pattern.inverse as u32),
                 box_coef,
             };
             next_frame = p.axis[a].line_frame0 + n;

@@ -1,0 +1,165 @@
+//! Coverage and outliers under effects that wash out the finest stripes: small analytic stacks
+//! (exact truth) decoded on the CPU twin, measured the way issue reports measure real stacks:
+//! the pixels that "agree with their neighbourhood" (a plain per-bit decoder's coordinate
+//! within 2 projector columns of its 7×7 median), the fraction of them gcls keeps, the valid
+//! pixels more than 8 columns from the 7×7 median of valid pixels (outliers), and the RMS
+//! error against the truth. `cargo test --release --test robustness -- --nocapture` prints
+//! the table of docs/robustness.md.
+
+mod common;
+
+use gcls::decode::{decode, DecodeConfig, DecodeOutput, Timings};
+use gcls::pattern::*;
+use gcls::stack::CameraInfo;
+use gcls::synthetic::{generate, AnalyticScene};
+
+/// What one decode keeps, against its neighbourhood and the truth.
+#[derive(Debug)]
+pub struct Coverage {
+    /// Pixels whose plain decode agrees with its 7×7 neighbourhood (within 2 columns).
+    pub agreeing: usize,
+    /// Of those, the fraction gcls keeps (valid).
+    pub kept_fraction: f64,
+    /// Valid pixels / all pixels.
+    pub valid_fraction: f64,
+    /// Valid pixels more than 8 columns from the 7×7 median of valid pixels, / valid.
+    pub outlier_fraction: f64,
+    /// RMS error against the truth over valid pixels (px).
+    pub rms_px: f64,
+}
+
+fn median(v: &mut [f32]) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The 7×7 median of `value` over pixels where `keep` holds (None where none does).
+fn median7(value: &[f32], keep: &[bool], w: usize, h: usize, x: usize, y: usize) -> Option<f32> {
+    let mut v = Vec::with_capacity(49);
+    for yy in y.saturating_sub(3)..(y + 4).min(h) {
+        for xx in x.saturating_sub(3)..(x + 4).min(w) {
+            let j = yy * w + xx;
+            if keep[j] {
+                v.push(value[j]);
+            }
+        }
+    }
+    (!v.is_empty()).then(|| median(&mut v))
+}
+
+/// Coverage of `axis` in `out` (a decode of a pure Gray or GCLS stack) against `truth`. The
+/// plain decoder's coordinate is the raw Gray stripe's centre (`(stripe + ½)·step`), where
+/// the pixel has signal.
+pub fn coverage(out: &DecodeOutput, axis: Axis, step_px: f32, truth: &[f32]) -> Coverage {
+    let (w, h) = (out.width as usize, out.height as usize);
+    let m = out.axis(axis).unwrap();
+    let plain: Vec<f32> = m
+        .stripe
+        .iter()
+        .map(|&s| {
+            if s == u32::MAX {
+                f32::NAN
+            } else {
+                (s as f32 + 0.5) * step_px
+            }
+        })
+        .collect();
+    let has = |i: usize| plain[i].is_finite();
+    let has_v: Vec<bool> = (0..w * h).map(has).collect();
+    let valid: Vec<bool> = out.mask.iter().map(|&r| r == 0).collect();
+    let (mut agreeing, mut kept, mut nvalid, mut outliers, mut se) = (0, 0, 0, 0, 0.0);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if has_v[i] {
+                let med = median7(&plain, &has_v, w, h, x, y).unwrap();
+                if (plain[i] - med).abs() <= 2.0 {
+                    agreeing += 1;
+                    kept += valid[i] as usize;
+                }
+            }
+            if valid[i] {
+                nvalid += 1;
+                let med = median7(&m.coord_px, &valid, w, h, x, y).unwrap();
+                if (m.coord_px[i] - med).abs() > 8.0 {
+                    outliers += 1;
+                }
+                let e = (m.coord_px[i] - truth[i]) as f64;
+                se += e * e;
+            }
+        }
+    }
+    Coverage {
+        agreeing,
+        kept_fraction: kept as f64 / agreeing.max(1) as f64,
+        valid_fraction: nvalid as f64 / (w * h) as f64,
+        outlier_fraction: outliers as f64 / nvalid.max(1) as f64,
+        rms_px: (se / nvalid.max(1) as f64).sqrt(),
+    }
+}
+
+fn scene(blur_px: f64, modulation: f64, noise_lsb: f64) -> AnalyticScene {
+    AnalyticScene {
+        camera: CameraInfo {
+            width: 160,
+            height: 40,
+            bit_depth: 8,
+        },
+        // About 1.1 projector px per camera pixel, slightly rotated.
+        u: [40.0, 1.1, 0.2, 0.0],
+        v: [20.0, 0.0, 1.0, 0.0],
+        black: 0.05,
+        white: 0.05 + modulation,
+        blur_px,
+        noise_lsb,
+        seed: 5,
+        shadows: vec![],
+    }
+}
+
+/// One row of the robustness table.
+fn row(name: &str, set: &PatternSet, sc: &AnalyticScene) -> Coverage {
+    let (stack, tu, _) = generate(set, sc);
+    let out = decode(&stack, &DecodeConfig::default(), None, &mut Timings::default()).unwrap();
+    let code = &set.axes[0];
+    let c = coverage(&out, Axis::Columns, code.decoded_step_px() as f32, &tu);
+    println!(
+        "| {name} | blur {:.1} px, modulation {:.0} %, noise {:.1} LSB | {:.1} % | {:.1} % | {:.3} % | {:.3} |",
+        sc.blur_px,
+        100.0 * (sc.white - sc.black),
+        sc.noise_lsb,
+        100.0 * c.valid_fraction,
+        100.0 * c.kept_fraction,
+        100.0 * c.outlier_fraction,
+        c.rms_px
+    );
+    c
+}
+
+fn projector() -> Projector {
+    Projector {
+        width: 400,
+        height: 100,
+    }
+}
+
+/// Pure Gray code without inverse frames, 1-px and 2-px stripes (the latter: an 11-bit code
+/// whose bit 0 was not projected), as the finest stripes lose contrast: gcls keeps at least
+/// 90 % of the pixels that agree with their neighbourhood, with at most 0.1 % outliers.
+#[test]
+fn pure_gray_without_inverses_keeps_the_agreeing_pixels() {
+    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
+    println!("|---|---|---|---|---|---|");
+    let unit1 = PatternSet::gray_only(projector(), &[Axis::Columns], 1, false).unwrap();
+    let mut unit2 = unit1.clone();
+    unit2.axes[0].gray_lowest_bit = 1;
+    for (name, set) in [("pure Gray 1 px", &unit1), ("pure Gray, bit 0 missing", &unit2)] {
+        for blur in [0.3, 0.6, 1.0] {
+            for noise in [0.5, 2.0] {
+                let c = row(name, set, &scene(blur, 0.5, noise));
+                assert!(c.kept_fraction >= 0.9, "{name}, blur {blur}: {c:?}");
+                assert!(c.outlier_fraction <= 1e-3, "{name}, blur {blur}: {c:?}");
+            }
+        }
+    }
+}
