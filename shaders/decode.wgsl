@@ -396,7 +396,12 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     if ((LINE_AXES & (1u << a)) == 0u) {
         let g = gray(a, t, mid);
         let out_of_range = g.stripe >= vec4<u32>(stripes);
-        let ambiguous = g.weak != vec4<u32>(0u);
+        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode.rs,
+        // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
+        let next = g.stripe + 1u;
+        let exempt = select(vec4<u32>(0u), g.stripe & (vec4<u32>(0u) - g.stripe), g.stripe > vec4<u32>(0u))
+            | select(vec4<u32>(0u), next & (vec4<u32>(0u) - next), next < vec4<u32>(stripes));
+        let ambiguous = (g.weak & ~exempt) != vec4<u32>(0u);
         // The stripe centre, or (GRAY_REFINE) the position from the boundary bits.
         var coord = fma(vec4<f32>(g.stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit));
         var sigma = vec4<f32>(unit * 0.28867513);

@@ -7,8 +7,13 @@
 //! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> (white + black) / 2` without
 //! inverses); Gray → binary gives the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
 //! with `|I_b − I_ref| < min_bit_margin` is `AMBIGUOUS`, except the two *boundary bits* of `s`
-//! (the bits that flip at its lower and upper edge) when the axis has line shifts: near an edge
-//! those are legitimately ambiguous, and the line shift settles the stripe.
+//! (the bits that flip at its lower and upper edge): near an edge those are legitimately
+//! ambiguous. The line shift settles the stripe; on a pure Gray axis the refinement below
+//! places the pixel at the edge that both readings of the bit share (with the refinement off,
+//! at either stripe's centre: within one stripe of the truth). (Measured on pure Gray codes without
+//! inverses, `tests/robustness.rs`: dropping weak boundary bits discarded 5–48 % of pixels
+//! that agree with their neighbourhood as the finest stripes blur; exempting them keeps them
+//! without outliers. docs/robustness.md has the table.)
 //!
 //! **Line shift.** With `n` frames the line of frame `k` covers `[k p/n, k p/n + w)` mod `p`.
 //! A pixel at projector coordinate `u` sees `s_k = B + A f(v − k p/n)` with `v = u − w/2` and

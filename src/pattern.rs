@@ -379,8 +379,7 @@ impl PatternSet {
                 // The period's Gray code must be the bits above the finer ones: the finest
                 // projected stripe divides the period by a power of two.
                 let unit = a.projected_unit_px();
-                if unit > p as u64 || p as u64 % unit != 0 || !(p as u64 / unit).is_power_of_two()
-                {
+                if unit > p as u64 || p as u64 % unit != 0 || !(p as u64 / unit).is_power_of_two() {
                     return bad(
                         &format!("{name}.gray_unit_px"),
                         format!(

@@ -566,9 +566,14 @@ fn gpu_matches_cpu_on_other_tools_layouts() {
     };
     let mut sets = Vec::new();
     for (period, width, unit, inverse) in [(8, 2, 1, true), (8, 1, 2, false), (16, 5, 1, true)] {
-        let mut set =
-            PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], period, width, inverse)
-                .unwrap();
+        let mut set = PatternSet::gcls(
+            projector,
+            &[Axis::Columns, Axis::Rows],
+            period,
+            width,
+            inverse,
+        )
+        .unwrap();
         for a in set.axes.iter_mut() {
             a.gray_unit_px = unit;
             a.gray_bits = bits_for(extent(projector, a.axis).div_ceil(unit));
@@ -583,10 +588,7 @@ fn gpu_matches_cpu_on_other_tools_layouts() {
     set.axes[0].gray_lowest_bit = 1;
     set.validate().unwrap();
     sets.push(set);
-    for layout in [
-        gcls::layout::Layout::Slstudio,
-        gcls::layout::Layout::Opencv,
-    ] {
+    for layout in [gcls::layout::Layout::Slstudio, gcls::layout::Layout::Opencv] {
         sets.push(
             layout
                 .pattern(
@@ -628,7 +630,12 @@ fn gpu_matches_cpu_on_other_tools_layouts() {
                 }
             }
             let (g, c) = both(&stack, ctx);
-            excused += compare(&g, &c, &stack.manifest, &format!("layout {k} noisy {noisy}"));
+            excused += compare(
+                &g,
+                &c,
+                &stack.manifest,
+                &format!("layout {k} noisy {noisy}"),
+            );
             total += g.mask.len();
         }
     }

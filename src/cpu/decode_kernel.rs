@@ -328,7 +328,12 @@ fn decode_axis<T: Sample>(
     if ax.shifts == 0 {
         let g = gray(params, fr, a, i, mid);
         let out_of_range = g.stripe.ge(U::splat(stripes));
-        let ambiguous = !g.weak.eq(U::splat(0));
+        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode.rs,
+        // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
+        let next = g.stripe + U::splat(1);
+        let exempt = (g.stripe.lowbit() & U::from_mask(g.stripe.gt(U::splat(0))))
+            | (next.lowbit() & U::from_mask(next.lt(U::splat(stripes))));
+        let ambiguous = !(g.weak & !exempt).eq(U::splat(0));
         // The stripe centre, or (gray_edge_blur > 0) the position from the boundary bits.
         let (coord, sigma) = if params.gray_edge_blur > 0.0 {
             let d_full = if params.has_inverse == 1 {
