@@ -515,6 +515,16 @@ pub fn render_with_bvh(
         }
     }
     timings.per_frame_s = timings.frames_s / roles.len().max(1) as f64;
+    if let Some(quality) = scene.file.sensor.jpeg_quality {
+        // JPEG artefacts, on the host for the frames of either twin.
+        frames.par_iter_mut().try_for_each(|f| match f {
+            Samples::U8(v) => jpeg_roundtrip(v, w, h, quality),
+            Samples::U16(_) => Err(crate::Error::param(
+                "sensor.jpeg_quality",
+                "JPEG frames need an 8-bit sensor",
+            )),
+        })?;
+    }
     let camera = CameraInfo {
         width: w,
         height: h,
@@ -686,6 +696,23 @@ pub struct TruthManifest<'a> {
     pub device: &'a str,
     /// Timings (s).
     pub timings: &'a RenderTimings,
+}
+
+/// Compresses an 8-bit gray frame (`width`×`height`, row-major) to JPEG at `quality`
+/// (1..=100) and decodes it back in place: the artefacts a JPEG-saving camera adds.
+pub fn jpeg_roundtrip(v: &mut [u8], width: u32, height: u32, quality: u8) -> Result<()> {
+    let err = |e: image::ImageError| {
+        crate::Error::param("sensor.jpeg_quality", format!("JPEG round trip: {e}"))
+    };
+    let mut buf = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, quality)
+        .encode(v, width, height, image::ExtendedColorType::L8)
+        .map_err(err)?;
+    let img = image::load_from_memory_with_format(&buf, image::ImageFormat::Jpeg)
+        .map_err(err)?
+        .to_luma8();
+    v.copy_from_slice(img.as_raw());
+    Ok(())
 }
 
 /// Writes the stack (PNG frames, `stack.json`) and its ground truth under `truth/` into

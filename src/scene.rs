@@ -167,6 +167,12 @@ pub struct SensorSpec {
     pub blur_px: f32,
     /// Shot and read noise on (off gives the noise-free image).
     pub noise: bool,
+    /// JPEG compression of every frame at this quality (1..=100, the `image` crate's
+    /// baseline encoder, 4:4:4 gray), off when absent: the frames carry the codec's artefacts
+    /// (8-bit sensors only) and are stored losslessly as PNG. Applied on the host to the
+    /// frames of either twin.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jpeg_quality: Option<u8>,
 }
 
 impl Default for SensorSpec {
@@ -177,6 +183,7 @@ impl Default for SensorSpec {
             read_noise_e: 8.0,
             blur_px: 0.0,
             noise: true,
+            jpeg_quality: None,
         }
     }
 }
@@ -430,6 +437,17 @@ impl Scene {
         }
         if !(0.0..=5.0).contains(&s.blur_px) {
             return Err(Error::param("sensor.blur_px", "must be within 0..=5 px"));
+        }
+        if let Some(q) = s.jpeg_quality {
+            if !(1..=100).contains(&q) || s.bit_depth != 8 {
+                return Err(Error::param(
+                    "sensor.jpeg_quality",
+                    format!(
+                        "must be 1..=100 with an 8-bit sensor, got quality {q} at {} bits",
+                        s.bit_depth
+                    ),
+                ));
+            }
         }
         let l = &file.light;
         if !(l.white_level > 0.0) || !(l.ambient_level >= 0.0) {

@@ -212,3 +212,129 @@ fn gcls_and_gray_with_inverses_under_blur_and_noise() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// `row`, with every frame compressed to JPEG at `quality` first (`render::jpeg_roundtrip`).
+fn row_jpeg(name: &str, set: &PatternSet, sc: &AnalyticScene, quality: u8) -> Coverage {
+    let (mut stack, tu, _) = generate(set, sc);
+    let (w, h) = (sc.camera.width, sc.camera.height);
+    for f in stack.frames.iter_mut() {
+        let gcls::stack::Samples::U8(v) = f else {
+            panic!("8-bit")
+        };
+        gcls::render::jpeg_roundtrip(v, w, h, quality).unwrap();
+    }
+    let out = decode(
+        &stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    let c = coverage(
+        &out,
+        Axis::Columns,
+        set.axes[0].decoded_step_px() as f32,
+        &tu,
+    );
+    println!(
+        "| {name} | JPEG quality {quality}, blur {:.1} px, modulation {:.0} %, noise {:.1} LSB | {:.1} % | {:.1} % | {:.3} % | {:.3} |",
+        sc.blur_px,
+        100.0 * (sc.white - sc.black),
+        sc.noise_lsb,
+        100.0 * c.valid_fraction,
+        100.0 * c.kept_fraction,
+        100.0 * c.outlier_fraction,
+        c.rms_px
+    );
+    c
+}
+
+/// JPEG-compressed frames (quality 95, 75, 50): printed for the table; GCLS keeps at least
+/// 90 % of the agreeing pixels with at most 0.1 % outliers down to quality 75.
+#[test]
+fn jpeg_compressed_frames() {
+    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
+    println!("|---|---|---|---|---|---|");
+    let p = projector();
+    let mut failures = Vec::new();
+    let sets = [
+        (
+            "GCLS 8 px, inverses",
+            PatternSet::gcls(p, &[Axis::Columns], 8, 2, true).unwrap(),
+        ),
+        (
+            "GCLS 8 px, no inverses",
+            PatternSet::gcls(p, &[Axis::Columns], 8, 2, false).unwrap(),
+        ),
+        (
+            "pure Gray 1 px, no inverses",
+            PatternSet::gray_only(p, &[Axis::Columns], 1, false).unwrap(),
+        ),
+    ];
+    for (name, set) in &sets {
+        for quality in [95, 75, 50] {
+            let c = row_jpeg(name, set, &scene(0.6, 0.5, 1.0), quality);
+            if name.starts_with("GCLS")
+                && quality >= 75
+                && (c.kept_fraction < 0.9 || c.outlier_fraction > 1e-3)
+            {
+                failures.push(format!("{name}, quality {quality}: {c:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// `sensor.jpeg_quality` in a scene: off by default; on, both twins' frames are exactly the
+/// JPEG round trip of the frames they render without it.
+#[test]
+fn synth_jpeg_quality_is_applied_to_both_twins() {
+    let text = |extra: &str| {
+        format!(
+            "seed = 3\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 96\n\
+             height = 64\nfocal_px = [222.8, 222.8]\n{extra}[[mesh]]\npart = \"plane\"\n"
+        )
+    };
+    let parse = |t: &str| {
+        gcls::scene::Scene::parse(
+            t,
+            std::path::Path::new("jpeg.toml"),
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let plain = parse(&text(""));
+    assert_eq!(plain.file.sensor.jpeg_quality, None);
+    let jpeg = parse(&text("[sensor]\njpeg_quality = 80\n"));
+    let e = gcls::scene::Scene::parse(
+        &text("[sensor]\njpeg_quality = 80\nbit_depth = 12\n"),
+        std::path::Path::new("jpeg.toml"),
+        std::path::Path::new("."),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("sensor.jpeg_quality") && e.contains("12 bits"),
+        "{e}"
+    );
+    let mut devices = vec![None];
+    if let Some(ctx) = common::gpu() {
+        devices.push(Some(ctx));
+    }
+    for gpu in devices {
+        let a = gcls::render::render(&plain, gpu, &mut |_, _| {}).unwrap();
+        let b = gcls::render::render(&jpeg, gpu, &mut |_, _| {}).unwrap();
+        let cam = a.stack.manifest.camera;
+        let mut changed = 0usize;
+        for (fa, fb) in a.stack.frames.iter().zip(&b.stack.frames) {
+            let (gcls::stack::Samples::U8(va), gcls::stack::Samples::U8(vb)) = (fa, fb) else {
+                panic!("8-bit")
+            };
+            let mut expect = va.clone();
+            gcls::render::jpeg_roundtrip(&mut expect, cam.width, cam.height, 80).unwrap();
+            assert_eq!(&expect, vb, "gpu {}", gpu.is_some());
+            changed += va.iter().zip(vb).filter(|(x, y)| x != y).count();
+        }
+        assert!(changed > 0, "JPEG changed no sample");
+    }
+}
