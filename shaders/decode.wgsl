@@ -29,7 +29,7 @@ struct AxisParams {
     gray_frame0: u32,       // frame of gray bit 0; bit b at +b, its inverse at +bits+b
     line_frame0: u32,       // frame of line shift 0; shift k at +k
     fine_bits: u32,         // projected Gray bits finer than the line period (bits 0..fine_bits)
-    _pad0: u32,
+    mixed_chi2: f32,        // chi^2 of harmonics 2, 3 against 1 above which a pixel is mixed; 0: off
     _pad1: u32,
     _pad2: u32,
     // Per harmonic m = 1..3 at [m-1]: (box_m, box_{n-m}/box_m, box_{n+m}/box_m, sign of box_m),
@@ -99,6 +99,7 @@ const OUT_OF_RANGE: u32 = 3u;
 const AMBIGUOUS: u32 = 4u;
 const LINE_WEAK: u32 = 5u;
 const INCONSISTENT: u32 = 6u;
+const MIXED: u32 = 7u;
 const NO_STRIPE: u32 = 0xffffffffu;
 const TAU: f32 = 6.283185307179586;
 
@@ -505,6 +506,8 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     // measured no better).
     let inv_amp1 = inverseSqrt(p1);
     var z = C4(x1.re * inv_amp1, x1.im * inv_amp1);
+    var s2o = vec4<f32>(0.0);
+    var s3o = vec4<f32>(0.0);
     for (var it = 0u; it < 1u; it = it + 1u) {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
@@ -518,6 +521,8 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         let s1 = harmonic_sin(x1, z, ra1, rb1, zn);
         let s2 = harmonic_sin(x2, z2, ra2, rb2, zn);
         let s3 = harmonic_sin(x3, z3, ra3, rb3, zn);
+        s2o = s2;
+        s3o = s3;
         // Rotate z by th (third-order series), then back onto the unit circle (one Newton step).
         let th = fma(k1, s1, fma(k2, s2, k3 * s3));
         let th2 = th * th;
@@ -536,6 +541,20 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let var_s = fma(max(sum * (1.0 / fn_), vec4<f32>(0.0)), vec4<f32>(params.shot_noise_gain), vec4<f32>(params.read_noise_var));
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
+    // Mixed pixels (src/decode.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
+    // against the first, in units of their noise, var (n/2) (1/|X_m|^2 + m^2/|X_1|^2).
+    var mixed = vec4<bool>(false);
+    if ((*ax).mixed_chi2 > 0.0) {
+        let c = var_s * (0.5 * fn_);
+        var q = vec4<f32>(0.0);
+        if (((*ax).harmonics & 2u) != 0u) {
+            q = s2o * s2o * p1 * p2 / max(c * fma(vec4<f32>(4.0), p2, p1), vec4<f32>(1e-30));
+        }
+        if (((*ax).harmonics & 4u) != 0u) {
+            q = q + s3o * s3o * p1 * p3 / max(c * fma(vec4<f32>(9.0), p3, p1), vec4<f32>(1e-30));
+        }
+        mixed = q > vec4<f32>((*ax).mixed_chi2);
+    }
 
     let g = gray(a, t, mid);
     let stripe = g.stripe;
@@ -578,7 +597,8 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         inconsistent_any = inconsistent_any | (!fg.weak & (off > vec4<f32>(fu)));
     }
 
-    var reason = select(vec4<u32>(VALID), vec4<u32>(INCONSISTENT), inconsistent_any);
+    var reason = select(vec4<u32>(VALID), vec4<u32>(MIXED), mixed);
+    reason = select(reason, vec4<u32>(INCONSISTENT), inconsistent_any);
     reason = select(reason, vec4<u32>(LINE_WEAK), line_weak);
     reason = select(reason, vec4<u32>(AMBIGUOUS), ambiguous);
     reason = select(reason, vec4<u32>(OUT_OF_RANGE), out_of_range);

@@ -53,6 +53,16 @@
 //! (`gray_lowest_bit`) just coarsen the unit: bits `L..B` of the Gray code of `floor(c / U)`
 //! are the Gray code of `floor(c / (U << L))`.
 //!
+//! **Mixed pixels.** A camera pixel on a depth edge sees two surfaces, and its line profile is
+//! the blend of two lines at different positions. A single surface's harmonics agree: harmonic
+//! `m`'s phase is `m` times the first's (after the alias correction), within noise. The kernel
+//! keeps the residual phase sines `s_2`, `s_3` of harmonics 2 and 3 against the first-harmonic
+//! estimate and forms `χ² = Σ_m s_m² / (σ_s² (n/2) (1/|X_m|² + m²/|X_1|²))` (the variance of
+//! `φ_m − m φ_1` from the grey-level noise); above `mixed_max_chi2` the pixel is `MIXED`. For
+//! one surface `χ²` follows a χ² law with two degrees of freedom (mean 2; above 30 with
+//! probability 3·10⁻⁷). A blend of two lines whose harmonics keep a common phase (an even mix
+//! of two lines less than `p/6` apart) is not detected, and errs by at most half that distance.
+//!
 //! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
 //! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
 //! blurred by a Gaussian of σ_e (`gray_edge_blur_px`: projector defocus and the camera pixel's
@@ -89,7 +99,7 @@ use crate::pattern::Axis;
 use crate::stack::{BandReader, CameraInfo, Manifest, Stack};
 
 /// Mask reason codes, as written in `mask.png` and counted in `summary.json`.
-pub const MASK_REASONS: [(u8, &str); 7] = [
+pub const MASK_REASONS: [(u8, &str); 8] = [
     (0, "valid"),
     (1, "no_signal"),
     (2, "saturated"),
@@ -97,6 +107,7 @@ pub const MASK_REASONS: [(u8, &str); 7] = [
     (4, "ambiguous_bit"),
     (5, "line_weak"),
     (6, "inconsistent"),
+    (7, "mixed"),
 ];
 
 /// Decoding thresholds and the noise model. `None` thresholds default relative to the bit depth.
@@ -129,6 +140,11 @@ pub struct DecodeConfig {
     /// camera pixels of about one projector px (`√(0.33² + 1/12) ≈ 0.44`); a σ_e 30 % off
     /// still leaves the error 3–9 times below the stripe centre's at unit 1 px.
     pub gray_edge_blur_px: f32,
+    /// Mixed ("flying") pixels on line-shift axes, where a camera pixel sees two surfaces at
+    /// a depth edge: the pixel is `mixed` (reason 7) when the residual phases of harmonics 2
+    /// and 3 against the first exceed this χ² in units of their noise (module docs, "Mixed
+    /// pixels"). 0 (the default) turns the test off.
+    pub mixed_max_chi2: f32,
 }
 
 impl Default for DecodeConfig {
@@ -144,6 +160,7 @@ impl Default for DecodeConfig {
             min_line_ratio: 0.05,
             assumed_blur_px: 0.5,
             gray_edge_blur_px: 0.5,
+            mixed_max_chi2: 0.0,
         }
     }
 }
@@ -244,18 +261,18 @@ impl DecodeOutput {
     }
 
     /// Pixel counts per mask reason, in [`MASK_REASONS`] order.
-    pub fn counts(&self) -> [u64; 7] {
+    pub fn counts(&self) -> [u64; 8] {
         self.mask
             .par_chunks(1 << 16)
             .map(|chunk| {
-                let mut c = [0u64; 7];
+                let mut c = [0u64; 8];
                 for &m in chunk {
-                    c[(m as usize).min(6)] += 1;
+                    c[(m as usize).min(7)] += 1;
                 }
                 c
             })
             .reduce(
-                || [0u64; 7],
+                || [0u64; 8],
                 |mut a, b| {
                     a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
                     a

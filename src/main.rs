@@ -130,6 +130,11 @@ enum Command {
         /// Default: 0.5.
         #[arg(long)]
         gray_edge_blur: Option<f32>,
+        /// Line-shift axes: mask mixed (flying) pixels at depth edges, reason 7, where the
+        /// χ² of harmonics 2 and 3 against the first exceeds this (30: one surface passes
+        /// with probability 1 − 3·10⁻⁷). Default 0: off.
+        #[arg(long)]
+        mixed_max_chi2: Option<f32>,
     },
     /// Synthesize the image stack a rig records of a scene (TOML), with exact ground truth.
     Synth {
@@ -466,6 +471,7 @@ fn run(cli: Cli) -> Result<()> {
             read_noise,
             shot_gain,
             gray_edge_blur,
+            mixed_max_chi2,
         } => {
             let defaults = DecodeConfig::default();
             let config = DecodeConfig {
@@ -475,6 +481,7 @@ fn run(cli: Cli) -> Result<()> {
                 read_noise_lsb: read_noise,
                 shot_noise_lsb_per_lsb: shot_gain,
                 gray_edge_blur_px: gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
+                mixed_max_chi2: mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
                 ..defaults
             };
             let gpu = open_device(cli.device)?;

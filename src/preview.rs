@@ -6,7 +6,7 @@ use font8x8::UnicodeFonts;
 use crate::decode::{DecodeOutput, MASK_REASONS};
 
 /// Colours of the mask reasons (index = reason code); valid pixels take the colour map.
-pub const REASON_COLOURS: [[u8; 3]; 7] = [
+pub const REASON_COLOURS: [[u8; 3]; 8] = [
     [255, 255, 255],
     [0, 0, 0],
     [255, 0, 255],
@@ -14,6 +14,7 @@ pub const REASON_COLOURS: [[u8; 3]; 7] = [
     [255, 255, 0],
     [0, 128, 128],
     [255, 0, 0],
+    [0, 64, 255],
 ];
 
 /// Turbo colour map (Google, polynomial approximation), `t` in [0, 1].
@@ -126,7 +127,7 @@ pub fn false_colour_with(
         for x in 0..pw {
             let i = ((y * scale) * width + x * scale) as usize;
             let c = if mask[i] != 0 || !values[i].is_finite() {
-                REASON_COLOURS[(mask[i] as usize).min(6)]
+                REASON_COLOURS[(mask[i] as usize).min(7)]
             } else {
                 turbo((values[i] - lo) / span)
             };
@@ -150,7 +151,7 @@ pub fn false_colour_with(
             x = 4;
             y += 20;
         }
-        canvas.rect(x, y, 14, 14, REASON_COLOURS[(code as usize).min(6)]);
+        canvas.rect(x, y, 14, 14, REASON_COLOURS[(code as usize).min(7)]);
         canvas.text(x + 18, y + 3, name, white);
         x += w;
     }

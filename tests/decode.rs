@@ -154,7 +154,7 @@ fn gpu_matches_cpu_on_many_random_stacks() {
     let Some(ctx) = common::gpu() else { return };
     let (mut excused, mut total) = (0, 0);
     let (mut gray_only, mut gray_valid, mut gray_refined) = (0, 0, 0);
-    let mut reasons = [0u64; 7];
+    let mut reasons = [0u64; 8];
     let mut wide = 0;
     for seed in 0..60 {
         let stack = random_case(seed);
@@ -196,9 +196,10 @@ fn gpu_matches_cpu_on_many_random_stacks() {
         2 * gray_refined > gray_valid,
         "{gray_refined} of {gray_valid} pure Gray pixels refined"
     );
-    // The random set reaches every mask reason but "saturated" at least once.
+    // The random set reaches every mask reason but "saturated" at least once ("mixed" is off
+    // by default: tests/robustness.rs compares GPU and CPU with it on).
     for (k, &n) in reasons.iter().enumerate() {
-        if k != 2 {
+        if k != 2 && k != 7 {
             assert!(n > 0, "mask reason {k} never produced: {reasons:?}");
         }
     }

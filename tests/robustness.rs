@@ -338,3 +338,104 @@ fn synth_jpeg_quality_is_applied_to_both_twins() {
         assert!(changed > 0, "JPEG changed no sample");
     }
 }
+
+/// Mixed ("flying") pixels at synthesized depth edges: a near surface A and a surface B
+/// `jump` projector px further along the code, split by a slanted edge; each edge pixel's
+/// frames are the blend `α·A + (1 − α)·B` of the two surfaces' frames with `α` the pixel's
+/// area on A, so the truth says exactly which pixels mix two surfaces (`0.05 < α < 0.95`).
+/// With `mixed_max_chi2 = 30`: the recall (mixed pixels masked `mixed`) and precision (masked
+/// `mixed` pixels that are mixed), and the mixed pixels kept more than 0.5 px from both
+/// surfaces with and without the test; GPU and CPU masks equal.
+#[test]
+fn mixed_pixels_at_depth_edges() {
+    let set = PatternSet::gcls(projector(), &[Axis::Columns], 8, 2, true).unwrap();
+    let cam = CameraInfo {
+        width: 160,
+        height: 40,
+        bit_depth: 8,
+    };
+    println!("| jump (px) | mixed pixels | masked mixed (recall) | precision | masked by any reason | kept > 0.5 px off: without / with the test | clean pixels masked mixed |");
+    println!("|---|---|---|---|---|---|---|");
+    for jump in [1.5, 2.5, 3.7, 6.2, 12.9] {
+        let mut a = scene(0.6, 0.5, 1.0);
+        a.camera = cam;
+        let mut b = a.clone();
+        b.u[0] += jump;
+        b.seed += 1;
+        let (sa, ua, _) = generate(&set, &a);
+        let (sb, ub, _) = generate(&set, &b);
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        // The edge at x = 80.3 + 0.25 y: A covers the part of pixel [x, x + 1) left of it.
+        let alpha: Vec<f64> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64 + 0.5);
+                (80.3 + 0.25 * y - x).clamp(0.0, 1.0)
+            })
+            .collect();
+        let mut stack = sa.clone();
+        for (f, (fa, fb)) in stack
+            .frames
+            .iter_mut()
+            .zip(sa.frames.iter().zip(&sb.frames))
+        {
+            let gcls::stack::Samples::U8(v) = f else {
+                panic!("8-bit")
+            };
+            for i in 0..w * h {
+                v[i] = (alpha[i] * fa.get(i) as f64 + (1.0 - alpha[i]) * fb.get(i) as f64).round()
+                    as u8;
+            }
+        }
+        let mixed_truth: Vec<bool> = alpha.iter().map(|&x| x > 0.05 && x < 0.95).collect();
+        let off = decode(
+            &stack,
+            &DecodeConfig::default(),
+            None,
+            &mut Timings::default(),
+        )
+        .unwrap();
+        let config = DecodeConfig {
+            mixed_max_chi2: 30.0,
+            ..Default::default()
+        };
+        let on = decode(&stack, &config, None, &mut Timings::default()).unwrap();
+        if let Some(ctx) = common::gpu() {
+            let g = decode(&stack, &config, Some(ctx), &mut Timings::default()).unwrap();
+            assert_eq!(g.mask, on.mask, "jump {jump}: GPU and CPU masks");
+        }
+        let bad_kept = |o: &DecodeOutput| {
+            let c = &o.axis(Axis::Columns).unwrap().coord_px;
+            (0..w * h)
+                .filter(|&i| {
+                    mixed_truth[i]
+                        && o.mask[i] == 0
+                        && (c[i] - ua[i]).abs() > 0.5
+                        && (c[i] - ub[i]).abs() > 0.5
+                })
+                .count()
+        };
+        let n_mixed = mixed_truth.iter().filter(|&&m| m).count();
+        let flagged = |i: usize| on.mask[i] == 7;
+        let tp = (0..w * h).filter(|&i| mixed_truth[i] && flagged(i)).count();
+        let fp = (0..w * h)
+            .filter(|&i| !mixed_truth[i] && flagged(i))
+            .count();
+        let any = (0..w * h)
+            .filter(|&i| mixed_truth[i] && on.mask[i] != 0)
+            .count();
+        let (bad_off, bad_on) = (bad_kept(&off), bad_kept(&on));
+        println!(
+            "| {jump} | {n_mixed} | {tp} ({:.0} %) | {:.0} % | {any} ({:.0} %) | {bad_off} / {bad_on} | {fp} of {} |",
+            100.0 * tp as f64 / n_mixed as f64,
+            100.0 * tp as f64 / (tp + fp).max(1) as f64,
+            100.0 * any as f64 / n_mixed as f64,
+            w * h - n_mixed
+        );
+        // No clean pixel is masked mixed, and the test never keeps more bad pixels.
+        assert!(
+            fp * 1000 <= w * h,
+            "jump {jump}: {fp} clean pixels masked mixed"
+        );
+        assert!(bad_on <= bad_off, "jump {jump}: {bad_on} > {bad_off}");
+    }
+}

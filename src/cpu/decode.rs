@@ -25,6 +25,8 @@ pub const OUT_OF_RANGE: u32 = 3;
 pub const AMBIGUOUS: u32 = 4;
 pub const LINE_WEAK: u32 = 5;
 pub const INCONSISTENT: u32 = 6;
+/// A mixed ("flying") pixel: its line profile's harmonics disagree (`DecodeConfig::mixed_max_chi2`).
+pub const MIXED: u32 = 7;
 pub const NO_STRIPE: u32 = u32::MAX;
 const TAU: f32 = std::f32::consts::TAU;
 

@@ -442,6 +442,7 @@ fn decode_axis<T: Sample>(
         re: x1.re * inv_amp1,
         im: x1.im * inv_amp1,
     };
+    let (mut s2o, mut s3o) = (zero, zero);
     for _it in 0..1 {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
@@ -457,6 +458,8 @@ fn decode_axis<T: Sample>(
         let s1 = harmonic_sin(x1, z, ra1, rb1, zn);
         let s2 = harmonic_sin(x2, z2, ra2, rb2, zn);
         let s3 = harmonic_sin(x3, z3, ra3, rb3, zn);
+        s2o = s2;
+        s3o = s3;
         // Rotate z by th (third-order series), then back onto the unit circle (one Newton step).
         let th = k1.mul_add(s1, k2.mul_add(s2, k3 * s3));
         let th2 = th * th;
@@ -482,6 +485,20 @@ fn decode_axis<T: Sample>(
     );
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
+    // Mixed pixels (src/decode.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
+    // against the first, in units of their noise, var (n/2) (1/|X_m|^2 + m^2/|X_1|^2).
+    let mut mixed = zero.gt(zero);
+    if ax.mixed_chi2 > 0.0 {
+        let c = var_s * (0.5 * fn_);
+        let mut q = zero;
+        if ax.harmonics & 2 != 0 {
+            q = s2o * s2o * p1 * p2 / (c * F::splat(4.0).mul_add(p2, p1)).max(F::splat(1e-30));
+        }
+        if ax.harmonics & 4 != 0 {
+            q = q + s3o * s3o * p1 * p3 / (c * F::splat(9.0).mul_add(p3, p1)).max(F::splat(1e-30));
+        }
+        mixed = q.gt(F::splat(ax.mixed_chi2));
+    }
 
     let g = gray(params, fr, a, i, mid);
     let stripe = g.stripe;
@@ -521,7 +538,8 @@ fn decode_axis<T: Sample>(
         inconsistent = inconsistent | (!fine_weak & off.gt(F::splat(fu)));
     }
 
-    let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
+    let mut reason = select(U::splat(VALID), U::splat(MIXED), mixed);
+    reason = select(reason, U::splat(INCONSISTENT), inconsistent);
     reason = select(reason, U::splat(LINE_WEAK), line_weak);
     reason = select(reason, U::splat(AMBIGUOUS), ambiguous);
     reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);

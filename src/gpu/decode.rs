@@ -35,7 +35,10 @@ pub struct AxisParams {
     /// `0..fine_bits` of the `bits` frames, checked against the line shift; the period's Gray
     /// code is bits `fine_bits..bits`.
     pub fine_bits: u32,
-    pub _pad: [u32; 3],
+    /// Mixed pixels: the χ² of harmonics 2 and 3 against the first above which the line
+    /// profile is not one surface's (`DecodeConfig::mixed_max_chi2`); 0 turns the test off.
+    pub mixed_chi2: f32,
+    pub _pad: [u32; 2],
     pub box_coef: [[f32; 4]; 3],
 }
 
@@ -207,7 +210,8 @@ impl DecodeParams {
                 unit_px: code.decoded_step_px(),
                 stripes: manifest.pattern.decoded_stripes(code),
                 fine_bits: code.fine_bits(),
-                _pad: [0; 3],
+                mixed_chi2: config.mixed_max_chi2.max(0.0),
+                _pad: [0; 2],
                 shifts: n,
                 period_px: period,
                 line_width_px: w,
