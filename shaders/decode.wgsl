@@ -28,6 +28,10 @@ struct AxisParams {
     beta_max: f32,          // upper clamp of the blur factor
     gray_frame0: u32,       // frame of gray bit 0; bit b at +b, its inverse at +bits+b
     line_frame0: u32,       // frame of line shift 0; shift k at +k
+    fine_bits: u32,         // projected Gray bits finer than the line period (bits 0..fine_bits)
+    mixed_chi2: f32,        // chi^2 of harmonics 2, 3 against 1 above which a pixel is mixed; 0: off
+    _pad1: u32,
+    _pad2: u32,
     // Per harmonic m = 1..3 at [m-1]: (box_m, box_{n-m}/box_m, box_{n+m}/box_m, sign of box_m),
     // box_j = sin(pi j w / p) / (pi j), the line profile's Fourier coefficient before blur.
     box_coef: array<vec4<f32>, 3>,
@@ -72,9 +76,16 @@ override BITS0: u32 = 8u;
 override BITS1: u32 = 8u;
 override SHIFTS0: u32 = 8u;
 override SHIFTS1: u32 = 8u;
+// Gray bits of axis 0 and 1 finer than the line period (params.axis[a].fine_bits).
+override FINE0: u32 = 0u;
+override FINE1: u32 = 0u;
 
 fn axis_bits(a: u32) -> u32 {
     return select(BITS1, BITS0, a == 0u);
+}
+
+fn axis_fine(a: u32) -> u32 {
+    return select(FINE1, FINE0, a == 0u);
 }
 
 fn axis_shifts(a: u32) -> u32 {
@@ -88,6 +99,7 @@ const OUT_OF_RANGE: u32 = 3u;
 const AMBIGUOUS: u32 = 4u;
 const LINE_WEAK: u32 = 5u;
 const INCONSISTENT: u32 = 6u;
+const MIXED: u32 = 7u;
 const NO_STRIPE: u32 = 0xffffffffu;
 const TAU: f32 = 6.283185307179586;
 
@@ -277,23 +289,48 @@ struct Gray {
     d_hi: vec4<f32>,
 };
 
-// Gray bits from the highest down: the binary stripe's bit b is the running XOR.
+// Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
+// bits above the FINE ones finer than the line period: they are the Gray code of the period.
 fn gray(a: u32, t: vec2<u32>, mid: vec4<f32>) -> Gray {
     let bits = axis_bits(a);
+    let fine = axis_fine(a);
     var g = Gray(vec4<u32>(0u), vec4<u32>(0u), vec4<f32>(0.0), vec4<f32>(0.0));
     var binary = vec4<u32>(0u);
-    for (var j = 0u; j < bits; j = j + 1u) {
+    for (var j = 0u; j < bits - fine; j = j + 1u) {
         let b = bits - 1u - j;
         let d = bit_diff(a, b, t, mid);
         binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
-        g.stripe = g.stripe | (binary << vec4<u32>(b));
+        let s = b - fine;
+        g.stripe = g.stripe | (binary << vec4<u32>(s));
         let ad = abs(d);
-        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << b), ad < vec4<f32>(params.min_bit_margin));
+        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << s), ad < vec4<f32>(params.min_bit_margin));
         let one = binary == vec4<u32>(1u);
         g.d_lo = select(g.d_lo, ad, one);
         g.d_hi = select(ad, g.d_hi, one);
     }
     return g;
+}
+
+// The Gray bits finer than the line period: the full-resolution stripe, the running XOR
+// continued below the period's raw `stripe`, and whether any of these bits is weak.
+struct FineGray {
+    stripe: vec4<u32>,
+    weak: vec4<bool>,
+};
+
+fn fine_gray(a: u32, t: vec2<u32>, mid: vec4<f32>, stripe: vec4<u32>) -> FineGray {
+    let fine = axis_fine(a);
+    var binary = stripe & vec4<u32>(1u);
+    var sf = stripe;
+    var weak = vec4<bool>(false);
+    for (var j = 0u; j < fine; j = j + 1u) {
+        let b = fine - 1u - j;
+        let d = bit_diff(a, b, t, mid);
+        binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
+        sf = (sf << vec4<u32>(1u)) | binary;
+        weak = weak | (abs(d) < vec4<f32>(params.min_bit_margin));
+    }
+    return FineGray(sf, weak);
 }
 
 // The position inside a pure Gray stripe (no line shift) from its two boundary bits; see
@@ -360,7 +397,12 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     if ((LINE_AXES & (1u << a)) == 0u) {
         let g = gray(a, t, mid);
         let out_of_range = g.stripe >= vec4<u32>(stripes);
-        let ambiguous = g.weak != vec4<u32>(0u);
+        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode.rs,
+        // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
+        let next = g.stripe + 1u;
+        let exempt = select(vec4<u32>(0u), g.stripe & (vec4<u32>(0u) - g.stripe), g.stripe > vec4<u32>(0u))
+            | select(vec4<u32>(0u), next & (vec4<u32>(0u) - next), next < vec4<u32>(stripes));
+        let ambiguous = (g.weak & ~exempt) != vec4<u32>(0u);
         // The stripe centre, or (GRAY_REFINE) the position from the boundary bits.
         var coord = fma(vec4<f32>(g.stripe), vec4<f32>(unit), vec4<f32>(0.5 * unit));
         var sigma = vec4<f32>(unit * 0.28867513);
@@ -464,6 +506,8 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     // measured no better).
     let inv_amp1 = inverseSqrt(p1);
     var z = C4(x1.re * inv_amp1, x1.im * inv_amp1);
+    var s2o = vec4<f32>(0.0);
+    var s3o = vec4<f32>(0.0);
     for (var it = 0u; it < 1u; it = it + 1u) {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
@@ -477,6 +521,8 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         let s1 = harmonic_sin(x1, z, ra1, rb1, zn);
         let s2 = harmonic_sin(x2, z2, ra2, rb2, zn);
         let s3 = harmonic_sin(x3, z3, ra3, rb3, zn);
+        s2o = s2;
+        s3o = s3;
         // Rotate z by th (third-order series), then back onto the unit circle (one Newton step).
         let th = fma(k1, s1, fma(k2, s2, k3 * s3));
         let th2 = th * th;
@@ -495,6 +541,20 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let var_s = fma(max(sum * (1.0 / fn_), vec4<f32>(0.0)), vec4<f32>(params.shot_noise_gain), vec4<f32>(params.read_noise_var));
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
+    // Mixed pixels (src/decode.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
+    // against the first, in units of their noise, var (n/2) (1/|X_m|^2 + m^2/|X_1|^2).
+    var mixed = vec4<bool>(false);
+    if ((*ax).mixed_chi2 > 0.0) {
+        let c = var_s * (0.5 * fn_);
+        var q = vec4<f32>(0.0);
+        if (((*ax).harmonics & 2u) != 0u) {
+            q = s2o * s2o * p1 * p2 / max(c * fma(vec4<f32>(4.0), p2, p1), vec4<f32>(1e-30));
+        }
+        if (((*ax).harmonics & 4u) != 0u) {
+            q = q + s3o * s3o * p1 * p3 / max(c * fma(vec4<f32>(9.0), p3, p1), vec4<f32>(1e-30));
+        }
+        mixed = q > vec4<f32>((*ax).mixed_chi2);
+    }
 
     let g = gray(a, t, mid);
     let stripe = g.stripe;
@@ -525,13 +585,25 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         & ((has_lo & (d_lo < params.consistency_ratio * d_full))
             | (has_hi & (d_hi < params.consistency_ratio * d_full)));
     let final_stripe = select(select(stripe, stripe - 1u, down), next, up);
+    let coord = fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls);
+    var inconsistent_any = inconsistent;
+    if (axis_fine(a) > 0u) {
+        // Gray bits finer than the period (src/decode.rs, "Finer Gray bits"): where all of
+        // them are strong, the full-resolution stripe must hold the coordinate within one stripe.
+        let fg = fine_gray(a, t, mid, stripe);
+        let fu = unit / f32(1u << axis_fine(a));
+        let lo = vec4<f32>(fg.stripe) * fu;
+        let off = max(lo - coord, coord - (lo + fu));
+        inconsistent_any = inconsistent_any | (!fg.weak & (off > vec4<f32>(fu)));
+    }
 
-    var reason = select(vec4<u32>(VALID), vec4<u32>(INCONSISTENT), inconsistent);
+    var reason = select(vec4<u32>(VALID), vec4<u32>(MIXED), mixed);
+    reason = select(reason, vec4<u32>(INCONSISTENT), inconsistent_any);
     reason = select(reason, vec4<u32>(LINE_WEAK), line_weak);
     reason = select(reason, vec4<u32>(AMBIGUOUS), ambiguous);
     reason = select(reason, vec4<u32>(OUT_OF_RANGE), out_of_range);
     let valid = reason == vec4<u32>(VALID);
-    return AxisResult(fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls), sqrt(var_v),
+    return AxisResult(coord, sqrt(var_v),
         select(stripe, final_stripe, valid), reason);
 }
 

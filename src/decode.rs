@@ -7,8 +7,13 @@
 //! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> (white + black) / 2` without
 //! inverses); Gray → binary gives the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
 //! with `|I_b − I_ref| < min_bit_margin` is `AMBIGUOUS`, except the two *boundary bits* of `s`
-//! (the bits that flip at its lower and upper edge) when the axis has line shifts: near an edge
-//! those are legitimately ambiguous, and the line shift settles the stripe.
+//! (the bits that flip at its lower and upper edge): near an edge those are legitimately
+//! ambiguous. The line shift settles the stripe; on a pure Gray axis the refinement below
+//! places the pixel at the edge that both readings of the bit share (with the refinement off,
+//! at either stripe's centre: within one stripe of the truth). (Measured on pure Gray codes without
+//! inverses, `tests/robustness.rs`: dropping weak boundary bits discarded 5–48 % of pixels
+//! that agree with their neighbourhood as the finest stripes blur; exempting them keeps them
+//! without outliers. docs/robustness.md has the table.)
 //!
 //! **Line shift.** With `n` frames the line of frame `k` covers `[k p/n, k p/n + w)` mod `p`.
 //! A pixel at projector coordinate `u` sees `s_k = B + A f(v − k p/n)` with `v = u − w/2` and
@@ -33,6 +38,30 @@
 //! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
 //! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
 //! `INCONSISTENT`.
+//!
+//! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
+//! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
+//! projected stripe is `p / 2^k`, the Gray bits above the `k` finest are the Gray code of the
+//! period (`gray(s) >> k = gray(s >> k)`) and decode as above; the `k` finer bits continue the
+//! running XOR below the period's raw stripe to the full-resolution stripe `s_f`. They are a
+//! consistency check only, never a reason to move the stripe: where every one of them is strong
+//! (`|d| ≥ min_bit_margin`) and the line-shift coordinate lies more than one fine stripe outside
+//! `s_f`'s interval, the pixel is `INCONSISTENT` (a period bit read wrong at full strength flips
+//! the parity of the fine bits, so the finer code lands on the mirror position in the period);
+//! a weak finer bit, as at every fine edge, skips the check, so the finer bits cannot drop a
+//! pixel the period code keeps for lack of strength. Gray bits that were not projected at all
+//! (`gray_lowest_bit`) just coarsen the unit: bits `L..B` of the Gray code of `floor(c / U)`
+//! are the Gray code of `floor(c / (U << L))`.
+//!
+//! **Mixed pixels.** A camera pixel on a depth edge sees two surfaces, and its line profile is
+//! the blend of two lines at different positions. A single surface's harmonics agree: harmonic
+//! `m`'s phase is `m` times the first's (after the alias correction), within noise. The kernel
+//! keeps the residual phase sines `s_2`, `s_3` of harmonics 2 and 3 against the first-harmonic
+//! estimate and forms `χ² = Σ_m s_m² / (σ_s² (n/2) (1/|X_m|² + m²/|X_1|²))` (the variance of
+//! `φ_m − m φ_1` from the grey-level noise); above `mixed_max_chi2` the pixel is `MIXED`. For
+//! one surface `χ²` follows a χ² law with two degrees of freedom (mean 2; above 30 with
+//! probability 3·10⁻⁷). A blend of two lines whose harmonics keep a common phase (an even mix
+//! of two lines less than `p/6` apart) is not detected, and errs by at most half that distance.
 //!
 //! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
 //! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
@@ -70,7 +99,7 @@ use crate::pattern::Axis;
 use crate::stack::{BandReader, CameraInfo, Manifest, Stack, StackView};
 
 /// Mask reason codes, as written in `mask.png` and counted in `summary.json`.
-pub const MASK_REASONS: [(u8, &str); 7] = [
+pub const MASK_REASONS: [(u8, &str); 8] = [
     (0, "valid"),
     (1, "no_signal"),
     (2, "saturated"),
@@ -78,6 +107,7 @@ pub const MASK_REASONS: [(u8, &str); 7] = [
     (4, "ambiguous_bit"),
     (5, "line_weak"),
     (6, "inconsistent"),
+    (7, "mixed"),
 ];
 
 /// Decoding thresholds and the noise model. `None` thresholds default relative to the bit depth.
@@ -110,6 +140,11 @@ pub struct DecodeConfig {
     /// camera pixels of about one projector px (`√(0.33² + 1/12) ≈ 0.44`); a σ_e 30 % off
     /// still leaves the error 3–9 times below the stripe centre's at unit 1 px.
     pub gray_edge_blur_px: f32,
+    /// Mixed ("flying") pixels on line-shift axes, where a camera pixel sees two surfaces at
+    /// a depth edge: the pixel is `mixed` (reason 7) when the residual phases of harmonics 2
+    /// and 3 against the first exceed this χ² in units of their noise (module docs, "Mixed
+    /// pixels"). 0 (the default) turns the test off.
+    pub mixed_max_chi2: f32,
 }
 
 impl Default for DecodeConfig {
@@ -125,6 +160,7 @@ impl Default for DecodeConfig {
             min_line_ratio: 0.05,
             assumed_blur_px: 0.5,
             gray_edge_blur_px: 0.5,
+            mixed_max_chi2: 0.0,
         }
     }
 }
@@ -225,18 +261,18 @@ impl DecodeOutput {
     }
 
     /// Pixel counts per mask reason, in [`MASK_REASONS`] order.
-    pub fn counts(&self) -> [u64; 7] {
+    pub fn counts(&self) -> [u64; 8] {
         self.mask
             .par_chunks(1 << 16)
             .map(|chunk| {
-                let mut c = [0u64; 7];
+                let mut c = [0u64; 8];
                 for &m in chunk {
-                    c[(m as usize).min(6)] += 1;
+                    c[(m as usize).min(7)] += 1;
                 }
                 c
             })
             .reduce(
-                || [0u64; 7],
+                || [0u64; 8],
                 |mut a, b| {
                     a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
                     a

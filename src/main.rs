@@ -91,9 +91,20 @@ enum Command {
     Stack {
         /// The directory of frames (PNG, TIFF, BMP or JPEG; one per projected frame).
         dir: PathBuf,
-        /// The projected pattern set: a `gcls patterns` output directory or its patterns.json.
+        /// The projected pattern set: a `gcls patterns` output directory or its patterns.json
+        /// (with `--layout gcls`, the default).
         #[arg(long)]
-        patterns: PathBuf,
+        patterns: Option<PathBuf>,
+        /// The tool whose frame order the files follow (docs/layouts.md): gcls (from
+        /// --patterns), opencv (GrayCodePattern), slstudio (Gray codec), 3dunderworld.
+        #[arg(long, value_enum, default_value = "gcls")]
+        layout: gcls::layout::Layout,
+        /// The projector (WxH px) of an opencv, slstudio or 3dunderworld layout.
+        #[arg(long, value_parser = parse_size)]
+        projector: Option<(u32, u32)>,
+        /// The axes an opencv, slstudio or 3dunderworld layout codes.
+        #[arg(long, value_delimiter = ',', default_value = "columns,rows")]
+        axes: Vec<gcls::pattern::Axis>,
         /// Camera bit depth (8, 10, 12 or 16). Default: 8 for 8-bit files, 16 for 16-bit ones.
         #[arg(long)]
         bit_depth: Option<u32>,
@@ -128,6 +139,11 @@ enum Command {
         /// Default: 0.5.
         #[arg(long)]
         gray_edge_blur: Option<f32>,
+        /// Line-shift axes: mask mixed (flying) pixels at depth edges, reason 7, where the
+        /// χ² of harmonics 2 and 3 against the first exceeds this (30: one surface passes
+        /// with probability 1 − 3·10⁻⁷). Default 0: off.
+        #[arg(long)]
+        mixed_max_chi2: Option<f32>,
     },
     /// Synthesize the image stack a rig records of a scene (TOML), with exact ground truth.
     Synth {
@@ -414,10 +430,44 @@ fn run(cli: Cli) -> Result<()> {
         Command::Stack {
             dir,
             patterns,
+            layout,
+            projector,
+            axes,
             bit_depth,
             force,
         } => {
-            let set = gcls::pattern::PatternManifest::load(&patterns)?.pattern;
+            let set = match (layout, patterns, projector) {
+                (gcls::layout::Layout::Gcls, Some(patterns), _) => {
+                    gcls::pattern::PatternManifest::load(&patterns)?.pattern
+                }
+                (gcls::layout::Layout::Gcls, None, _) => {
+                    return Err(gcls::Error::param(
+                        "--patterns",
+                        "the gcls layout needs the projected pattern set (a `gcls patterns` \
+                         directory); other tools' layouts take --layout NAME --projector WxH",
+                    ))
+                }
+                (other, None, Some((width, height))) => {
+                    other.pattern(gcls::pattern::Projector { width, height }, &axes)?
+                }
+                (other, Some(_), _) => {
+                    return Err(gcls::Error::param(
+                        "--patterns",
+                        format!(
+                            "layout {} defines its own pattern set: give --projector WxH, \
+                             not --patterns",
+                            other.name()
+                        ),
+                    ))
+                }
+                (other, None, None) => {
+                    return Err(gcls::Error::param(
+                        "--projector",
+                        format!("layout {} needs the projector size, WxH px", other.name()),
+                    ))
+                }
+            };
+            let roles = layout.frames(&set);
             let path = dir.join(gcls::stack::MANIFEST_NAME);
             if path.exists() && !force {
                 return Err(gcls::Error::param(
@@ -428,7 +478,13 @@ fn run(cli: Cli) -> Result<()> {
                     ),
                 ));
             }
-            let manifest = gcls::stack::Manifest::for_directory(&dir, &set, bit_depth)?;
+            let manifest = gcls::stack::Manifest::for_directory_in_order(
+                &dir,
+                &set,
+                &roles,
+                layout.name(),
+                bit_depth,
+            )?;
             let mut files = gcls::io::OutputFiles::new();
             files.add(
                 &path,
@@ -457,6 +513,7 @@ fn run(cli: Cli) -> Result<()> {
             read_noise,
             shot_gain,
             gray_edge_blur,
+            mixed_max_chi2,
         } => {
             for (flag, v) in [
                 ("--min-contrast", min_contrast),
@@ -478,6 +535,7 @@ fn run(cli: Cli) -> Result<()> {
                 read_noise_lsb: read_noise,
                 shot_noise_lsb_per_lsb: shot_gain,
                 gray_edge_blur_px: gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
+                mixed_max_chi2: mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
                 ..defaults
             };
             let gpu = open_device(cli.device)?;

@@ -195,10 +195,12 @@ struct Gray {
     d_hi: F,
 }
 
-/// Gray bits from the highest down: the binary stripe's bit b is the running XOR.
+/// Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
+/// bits above the `fine_bits` finer than the line period: they are the Gray code of the period.
 #[inline(always)]
 fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mid: F) -> Gray {
     let bits = params.axis[a].bits;
+    let fine = params.axis[a].fine_bits;
     let zero = F::splat(0.0);
     let mut g = Gray {
         stripe: U::splat(0),
@@ -208,18 +210,47 @@ fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mi
     };
     let mut binary = U::splat(0);
     let margin = F::splat(params.min_bit_margin);
-    for j in 0..bits {
+    for j in 0..bits - fine {
         let b = bits - 1 - j;
         let d = bit_diff(params, fr, a, b, i, mid);
         binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
-        g.stripe = g.stripe | binary.shl(b);
+        let s = b - fine;
+        g.stripe = g.stripe | binary.shl(s);
         let ad = d.abs();
-        g.weak = g.weak | (U::splat(1 << b) & U::from_mask(ad.lt(margin)));
+        g.weak = g.weak | (U::splat(1 << s) & U::from_mask(ad.lt(margin)));
         let one = binary.eq(U::splat(1));
         g.d_lo = select(g.d_lo, ad, one);
         g.d_hi = select(ad, g.d_hi, one);
     }
     g
+}
+
+/// The Gray bits finer than the line period (the shader's `fine_gray`): the full-resolution
+/// stripe, the running XOR continued below the period's raw `stripe`, and whether any of
+/// these bits is weak (`|d| < min_bit_margin`). Returns (fine stripe, weak).
+#[inline(always)]
+fn fine_gray<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    a: usize,
+    i: usize,
+    mid: F,
+    stripe: U,
+) -> (U, B) {
+    let fine = params.axis[a].fine_bits;
+    let zero = F::splat(0.0);
+    let margin = F::splat(params.min_bit_margin);
+    let mut binary = stripe & U::splat(1);
+    let mut sf = stripe;
+    let mut weak = U::splat(0).eq(U::splat(1));
+    for j in 0..fine {
+        let b = fine - 1 - j;
+        let d = bit_diff(params, fr, a, b, i, mid);
+        binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
+        sf = sf.shl(1) | binary;
+        weak = weak | d.abs().lt(margin);
+    }
+    (sf, weak)
 }
 
 /// One edge of a pure Gray stripe (the shader's `gray_edge`): the distance x (px, uncapped) of
@@ -297,7 +328,12 @@ fn decode_axis<T: Sample>(
     if ax.shifts == 0 {
         let g = gray(params, fr, a, i, mid);
         let out_of_range = g.stripe.ge(U::splat(stripes));
-        let ambiguous = !g.weak.eq(U::splat(0));
+        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode.rs,
+        // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
+        let next = g.stripe + U::splat(1);
+        let exempt = (g.stripe.lowbit() & U::from_mask(g.stripe.gt(U::splat(0))))
+            | (next.lowbit() & U::from_mask(next.lt(U::splat(stripes))));
+        let ambiguous = !(g.weak & !exempt).eq(U::splat(0));
         // The stripe centre, or (gray_edge_blur > 0) the position from the boundary bits.
         let (coord, sigma) = if params.gray_edge_blur > 0.0 {
             let d_full = if params.has_inverse == 1 {
@@ -406,6 +442,7 @@ fn decode_axis<T: Sample>(
         re: x1.re * inv_amp1,
         im: x1.im * inv_amp1,
     };
+    let (mut s2o, mut s3o) = (zero, zero);
     for _it in 0..1 {
         let z2 = cmul4(z, z);
         let z3 = cmul4(z2, z);
@@ -421,6 +458,8 @@ fn decode_axis<T: Sample>(
         let s1 = harmonic_sin(x1, z, ra1, rb1, zn);
         let s2 = harmonic_sin(x2, z2, ra2, rb2, zn);
         let s3 = harmonic_sin(x3, z3, ra3, rb3, zn);
+        s2o = s2;
+        s3o = s3;
         // Rotate z by th (third-order series), then back onto the unit circle (one Newton step).
         let th = k1.mul_add(s1, k2.mul_add(s2, k3 * s3));
         let th2 = th * th;
@@ -446,6 +485,20 @@ fn decode_axis<T: Sample>(
     );
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
+    // Mixed pixels (src/decode.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
+    // against the first, in units of their noise, var (n/2) (1/|X_m|^2 + m^2/|X_1|^2).
+    let mut mixed = zero.gt(zero);
+    if ax.mixed_chi2 > 0.0 {
+        let c = var_s * (0.5 * fn_);
+        let mut q = zero;
+        if ax.harmonics & 2 != 0 {
+            q = s2o * s2o * p1 * p2 / (c * F::splat(4.0).mul_add(p2, p1)).max(F::splat(1e-30));
+        }
+        if ax.harmonics & 4 != 0 {
+            q = q + s3o * s3o * p1 * p3 / (c * F::splat(9.0).mul_add(p3, p1)).max(F::splat(1e-30));
+        }
+        mixed = q.gt(F::splat(ax.mixed_chi2));
+    }
 
     let g = gray(params, fr, a, i, mid);
     let stripe = g.stripe;
@@ -473,14 +526,26 @@ fn decode_axis<T: Sample>(
         & ((has_lo & d_lo.lt(params.consistency_ratio * d_full))
             | (has_hi & d_hi.lt(params.consistency_ratio * d_full)));
     let final_stripe = select(select(stripe, stripe - U::splat(1), down), next, up);
+    let coord = F::from_u(final_stripe).mul_add(F::splat(unit), u_ls);
+    let mut inconsistent = inconsistent;
+    if ax.fine_bits > 0 {
+        // Gray bits finer than the period (src/decode.rs, "Finer Gray bits"): where all of them
+        // are strong, the full-resolution stripe must hold the coordinate within one stripe.
+        let (sf, fine_weak) = fine_gray(params, fr, a, i, mid, stripe);
+        let fu = unit / (1u32 << ax.fine_bits) as f32;
+        let lo = F::from_u(sf) * fu;
+        let off = (lo - coord).max(coord - (lo + fu));
+        inconsistent = inconsistent | (!fine_weak & off.gt(F::splat(fu)));
+    }
 
-    let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
+    let mut reason = select(U::splat(VALID), U::splat(MIXED), mixed);
+    reason = select(reason, U::splat(INCONSISTENT), inconsistent);
     reason = select(reason, U::splat(LINE_WEAK), line_weak);
     reason = select(reason, U::splat(AMBIGUOUS), ambiguous);
     reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);
     let valid = reason.eq(U::splat(VALID));
     AxisResult {
-        coord: F::from_u(final_stripe).mul_add(F::splat(unit), u_ls),
+        coord,
         sigma: var_v.sqrt(),
         stripe: select(stripe, final_stripe, valid),
         reason,

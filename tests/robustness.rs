@@ -1,0 +1,441 @@
+//! Coverage and outliers under effects that wash out the finest stripes: small analytic stacks
+//! (exact truth) decoded on the CPU twin, measured the way issue reports measure real stacks:
+//! the pixels that "agree with their neighbourhood" (a plain per-bit decoder's coordinate
+//! within 2 projector columns of its 7×7 median), the fraction of them gcls keeps, the valid
+//! pixels more than 8 columns from the 7×7 median of valid pixels (outliers), and the RMS
+//! error against the truth. `cargo test --release --test robustness -- --nocapture` prints
+//! the table of docs/robustness.md.
+
+mod common;
+
+use gcls::decode::{decode, DecodeConfig, DecodeOutput, Timings};
+use gcls::pattern::*;
+use gcls::stack::CameraInfo;
+use gcls::synthetic::{generate, AnalyticScene};
+
+/// What one decode keeps, against its neighbourhood and the truth.
+#[derive(Debug)]
+pub struct Coverage {
+    /// Pixels whose plain decode agrees with its 7×7 neighbourhood (within 2 columns).
+    pub agreeing: usize,
+    /// Of those, the fraction gcls keeps (valid).
+    pub kept_fraction: f64,
+    /// Valid pixels / all pixels.
+    pub valid_fraction: f64,
+    /// Valid pixels more than 8 columns from the 7×7 median of valid pixels, / valid.
+    pub outlier_fraction: f64,
+    /// RMS error against the truth over valid pixels (px).
+    pub rms_px: f64,
+}
+
+fn median(v: &mut [f32]) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The 7×7 median of `value` over pixels where `keep` holds (None where none does).
+fn median7(value: &[f32], keep: &[bool], w: usize, h: usize, x: usize, y: usize) -> Option<f32> {
+    let mut v = Vec::with_capacity(49);
+    for yy in y.saturating_sub(3)..(y + 4).min(h) {
+        for xx in x.saturating_sub(3)..(x + 4).min(w) {
+            let j = yy * w + xx;
+            if keep[j] {
+                v.push(value[j]);
+            }
+        }
+    }
+    (!v.is_empty()).then(|| median(&mut v))
+}
+
+/// Coverage of `axis` in `out` (a decode of a pure Gray or GCLS stack) against `truth`. The
+/// plain decoder's coordinate is the raw Gray stripe's centre (`(stripe + ½)·step`), where
+/// the pixel has signal.
+pub fn coverage(out: &DecodeOutput, axis: Axis, step_px: f32, truth: &[f32]) -> Coverage {
+    let (w, h) = (out.width as usize, out.height as usize);
+    let m = out.axis(axis).unwrap();
+    let plain: Vec<f32> = m
+        .stripe
+        .iter()
+        .map(|&s| {
+            if s == u32::MAX {
+                f32::NAN
+            } else {
+                (s as f32 + 0.5) * step_px
+            }
+        })
+        .collect();
+    let has = |i: usize| plain[i].is_finite();
+    let has_v: Vec<bool> = (0..w * h).map(has).collect();
+    let valid: Vec<bool> = out.mask.iter().map(|&r| r == 0).collect();
+    let (mut agreeing, mut kept, mut nvalid, mut outliers, mut se) = (0, 0, 0, 0, 0.0);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if has_v[i] {
+                let med = median7(&plain, &has_v, w, h, x, y).unwrap();
+                if (plain[i] - med).abs() <= 2.0 {
+                    agreeing += 1;
+                    kept += valid[i] as usize;
+                }
+            }
+            if valid[i] {
+                nvalid += 1;
+                let med = median7(&m.coord_px, &valid, w, h, x, y).unwrap();
+                if (m.coord_px[i] - med).abs() > 8.0 {
+                    outliers += 1;
+                }
+                let e = (m.coord_px[i] - truth[i]) as f64;
+                se += e * e;
+            }
+        }
+    }
+    Coverage {
+        agreeing,
+        kept_fraction: kept as f64 / agreeing.max(1) as f64,
+        valid_fraction: nvalid as f64 / (w * h) as f64,
+        outlier_fraction: outliers as f64 / nvalid.max(1) as f64,
+        rms_px: (se / nvalid.max(1) as f64).sqrt(),
+    }
+}
+
+fn scene(blur_px: f64, modulation: f64, noise_lsb: f64) -> AnalyticScene {
+    AnalyticScene {
+        camera: CameraInfo {
+            width: 160,
+            height: 40,
+            bit_depth: 8,
+        },
+        // About 1.1 projector px per camera pixel, slightly rotated.
+        u: [40.0, 1.1, 0.2, 0.0],
+        v: [20.0, 0.0, 1.0, 0.0],
+        black: 0.05,
+        white: 0.05 + modulation,
+        blur_px,
+        noise_lsb,
+        seed: 5,
+        shadows: vec![],
+    }
+}
+
+/// One row of the robustness table.
+fn row(name: &str, set: &PatternSet, sc: &AnalyticScene) -> Coverage {
+    let (stack, tu, _) = generate(set, sc);
+    let out = decode(
+        &stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    let code = &set.axes[0];
+    let c = coverage(&out, Axis::Columns, code.decoded_step_px() as f32, &tu);
+    println!(
+        "| {name} | blur {:.1} px, modulation {:.0} %, noise {:.1} LSB | {:.1} % | {:.1} % | {:.3} % | {:.3} |",
+        sc.blur_px,
+        100.0 * (sc.white - sc.black),
+        sc.noise_lsb,
+        100.0 * c.valid_fraction,
+        100.0 * c.kept_fraction,
+        100.0 * c.outlier_fraction,
+        c.rms_px
+    );
+    c
+}
+
+fn projector() -> Projector {
+    Projector {
+        width: 400,
+        height: 100,
+    }
+}
+
+/// Pure Gray code without inverse frames, 1-px and 2-px stripes (the latter: an 11-bit code
+/// whose bit 0 was not projected), as the finest stripes lose contrast: gcls keeps at least
+/// 90 % of the pixels that agree with their neighbourhood, with at most 0.1 % outliers, up to
+/// a blur of 0.6 px (1-px stripes) or 1 px (2-px stripes). The rows beyond are printed for
+/// the table.
+#[test]
+fn pure_gray_without_inverses_keeps_the_agreeing_pixels() {
+    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
+    println!("|---|---|---|---|---|---|");
+    let unit1 = PatternSet::gray_only(projector(), &[Axis::Columns], 1, false).unwrap();
+    let mut unit2 = unit1.clone();
+    unit2.axes[0].gray_lowest_bit = 1;
+    let mut failures = Vec::new();
+    for (name, set, max_blur) in [
+        ("pure Gray 1 px, no inverses", &unit1, 0.6),
+        (
+            "pure Gray 2 px (bit 0 not projected), no inverses",
+            &unit2,
+            1.0,
+        ),
+    ] {
+        for blur in [0.3, 0.6, 1.0, 1.5] {
+            for noise in [0.5, 2.0] {
+                let c = row(name, set, &scene(blur, 0.5, noise));
+                if blur <= max_blur && (c.kept_fraction < 0.9 || c.outlier_fraction > 1e-3) {
+                    failures.push(format!("{name}, blur {blur}, noise {noise}: {c:?}"));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// GCLS with and without inverses, and pure Gray with inverses, under the same effects: no
+/// outliers above 0.1 % wherever the line survives; printed for the table.
+#[test]
+fn gcls_and_gray_with_inverses_under_blur_and_noise() {
+    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
+    println!("|---|---|---|---|---|---|");
+    let p = projector();
+    let mut failures = Vec::new();
+    for inverse in [true, false] {
+        let set = PatternSet::gcls(p, &[Axis::Columns], 8, 2, inverse).unwrap();
+        let name = if inverse {
+            "GCLS 8 px, inverses"
+        } else {
+            "GCLS 8 px, no inverses"
+        };
+        for blur in [0.5, 1.0, 1.5] {
+            for (modulation, noise) in [(0.5, 1.0), (0.2, 2.0)] {
+                let c = row(name, &set, &scene(blur, modulation, noise));
+                if c.outlier_fraction > 1e-3 {
+                    failures.push(format!("{name}, blur {blur}: {c:?}"));
+                }
+            }
+        }
+    }
+    let gray = PatternSet::gray_only(p, &[Axis::Columns], 1, true).unwrap();
+    for blur in [0.3, 0.6, 1.0, 1.5] {
+        row("pure Gray 1 px, inverses", &gray, &scene(blur, 0.5, 2.0));
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// `row`, with every frame compressed to JPEG at `quality` first (`render::jpeg_roundtrip`).
+fn row_jpeg(name: &str, set: &PatternSet, sc: &AnalyticScene, quality: u8) -> Coverage {
+    let (mut stack, tu, _) = generate(set, sc);
+    let (w, h) = (sc.camera.width, sc.camera.height);
+    for f in stack.frames.iter_mut() {
+        let gcls::stack::Samples::U8(v) = f else {
+            panic!("8-bit")
+        };
+        gcls::render::jpeg_roundtrip(v, w, h, quality).unwrap();
+    }
+    let out = decode(
+        &stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    let c = coverage(
+        &out,
+        Axis::Columns,
+        set.axes[0].decoded_step_px() as f32,
+        &tu,
+    );
+    println!(
+        "| {name} | JPEG quality {quality}, blur {:.1} px, modulation {:.0} %, noise {:.1} LSB | {:.1} % | {:.1} % | {:.3} % | {:.3} |",
+        sc.blur_px,
+        100.0 * (sc.white - sc.black),
+        sc.noise_lsb,
+        100.0 * c.valid_fraction,
+        100.0 * c.kept_fraction,
+        100.0 * c.outlier_fraction,
+        c.rms_px
+    );
+    c
+}
+
+/// JPEG-compressed frames (quality 95, 75, 50): printed for the table; GCLS keeps at least
+/// 90 % of the agreeing pixels with at most 0.1 % outliers down to quality 75.
+#[test]
+fn jpeg_compressed_frames() {
+    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
+    println!("|---|---|---|---|---|---|");
+    let p = projector();
+    let mut failures = Vec::new();
+    let sets = [
+        (
+            "GCLS 8 px, inverses",
+            PatternSet::gcls(p, &[Axis::Columns], 8, 2, true).unwrap(),
+        ),
+        (
+            "GCLS 8 px, no inverses",
+            PatternSet::gcls(p, &[Axis::Columns], 8, 2, false).unwrap(),
+        ),
+        (
+            "pure Gray 1 px, no inverses",
+            PatternSet::gray_only(p, &[Axis::Columns], 1, false).unwrap(),
+        ),
+    ];
+    for (name, set) in &sets {
+        for quality in [95, 75, 50] {
+            let c = row_jpeg(name, set, &scene(0.6, 0.5, 1.0), quality);
+            if name.starts_with("GCLS")
+                && quality >= 75
+                && (c.kept_fraction < 0.9 || c.outlier_fraction > 1e-3)
+            {
+                failures.push(format!("{name}, quality {quality}: {c:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// `sensor.jpeg_quality` in a scene: off by default; on, both twins' frames are exactly the
+/// JPEG round trip of the frames they render without it.
+#[test]
+fn synth_jpeg_quality_is_applied_to_both_twins() {
+    let text = |extra: &str| {
+        format!(
+            "seed = 3\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 96\n\
+             height = 64\nfocal_px = [222.8, 222.8]\n{extra}[[mesh]]\npart = \"plane\"\n"
+        )
+    };
+    let parse = |t: &str| {
+        gcls::scene::Scene::parse(
+            t,
+            std::path::Path::new("jpeg.toml"),
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let plain = parse(&text(""));
+    assert_eq!(plain.file.sensor.jpeg_quality, None);
+    let jpeg = parse(&text("[sensor]\njpeg_quality = 80\n"));
+    let e = gcls::scene::Scene::parse(
+        &text("[sensor]\njpeg_quality = 80\nbit_depth = 12\n"),
+        std::path::Path::new("jpeg.toml"),
+        std::path::Path::new("."),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("sensor.jpeg_quality") && e.contains("12 bits"),
+        "{e}"
+    );
+    let mut devices = vec![None];
+    if let Some(ctx) = common::gpu() {
+        devices.push(Some(ctx));
+    }
+    for gpu in devices {
+        let a = gcls::render::render(&plain, gpu, &mut |_, _| {}).unwrap();
+        let b = gcls::render::render(&jpeg, gpu, &mut |_, _| {}).unwrap();
+        let cam = a.stack.manifest.camera;
+        let mut changed = 0usize;
+        for (fa, fb) in a.stack.frames.iter().zip(&b.stack.frames) {
+            let (gcls::stack::Samples::U8(va), gcls::stack::Samples::U8(vb)) = (fa, fb) else {
+                panic!("8-bit")
+            };
+            let mut expect = va.clone();
+            gcls::render::jpeg_roundtrip(&mut expect, cam.width, cam.height, 80).unwrap();
+            assert_eq!(&expect, vb, "gpu {}", gpu.is_some());
+            changed += va.iter().zip(vb).filter(|(x, y)| x != y).count();
+        }
+        assert!(changed > 0, "JPEG changed no sample");
+    }
+}
+
+/// Mixed ("flying") pixels at synthesized depth edges: a near surface A and a surface B
+/// `jump` projector px further along the code, split by a slanted edge; each edge pixel's
+/// frames are the blend `α·A + (1 − α)·B` of the two surfaces' frames with `α` the pixel's
+/// area on A, so the truth says exactly which pixels mix two surfaces (`0.05 < α < 0.95`).
+/// With `mixed_max_chi2 = 30`: the recall (mixed pixels masked `mixed`) and precision (masked
+/// `mixed` pixels that are mixed), and the mixed pixels kept more than 0.5 px from both
+/// surfaces with and without the test; GPU and CPU masks equal.
+#[test]
+fn mixed_pixels_at_depth_edges() {
+    let set = PatternSet::gcls(projector(), &[Axis::Columns], 8, 2, true).unwrap();
+    let cam = CameraInfo {
+        width: 160,
+        height: 40,
+        bit_depth: 8,
+    };
+    println!("| jump (px) | mixed pixels | masked mixed (recall) | precision | masked by any reason | kept > 0.5 px off: without / with the test | clean pixels masked mixed |");
+    println!("|---|---|---|---|---|---|---|");
+    for jump in [1.5, 2.5, 3.7, 6.2, 12.9] {
+        let mut a = scene(0.6, 0.5, 1.0);
+        a.camera = cam;
+        let mut b = a.clone();
+        b.u[0] += jump;
+        b.seed += 1;
+        let (sa, ua, _) = generate(&set, &a);
+        let (sb, ub, _) = generate(&set, &b);
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        // The edge at x = 80.3 + 0.25 y: A covers the part of pixel [x, x + 1) left of it.
+        let alpha: Vec<f64> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64 + 0.5);
+                (80.3 + 0.25 * y - x).clamp(0.0, 1.0)
+            })
+            .collect();
+        let mut stack = sa.clone();
+        for (f, (fa, fb)) in stack
+            .frames
+            .iter_mut()
+            .zip(sa.frames.iter().zip(&sb.frames))
+        {
+            let gcls::stack::Samples::U8(v) = f else {
+                panic!("8-bit")
+            };
+            for i in 0..w * h {
+                v[i] = (alpha[i] * fa.get(i) as f64 + (1.0 - alpha[i]) * fb.get(i) as f64).round()
+                    as u8;
+            }
+        }
+        let mixed_truth: Vec<bool> = alpha.iter().map(|&x| x > 0.05 && x < 0.95).collect();
+        let off = decode(
+            &stack,
+            &DecodeConfig::default(),
+            None,
+            &mut Timings::default(),
+        )
+        .unwrap();
+        let config = DecodeConfig {
+            mixed_max_chi2: 30.0,
+            ..Default::default()
+        };
+        let on = decode(&stack, &config, None, &mut Timings::default()).unwrap();
+        if let Some(ctx) = common::gpu() {
+            let g = decode(&stack, &config, Some(ctx), &mut Timings::default()).unwrap();
+            assert_eq!(g.mask, on.mask, "jump {jump}: GPU and CPU masks");
+        }
+        let bad_kept = |o: &DecodeOutput| {
+            let c = &o.axis(Axis::Columns).unwrap().coord_px;
+            (0..w * h)
+                .filter(|&i| {
+                    mixed_truth[i]
+                        && o.mask[i] == 0
+                        && (c[i] - ua[i]).abs() > 0.5
+                        && (c[i] - ub[i]).abs() > 0.5
+                })
+                .count()
+        };
+        let n_mixed = mixed_truth.iter().filter(|&&m| m).count();
+        let flagged = |i: usize| on.mask[i] == 7;
+        let tp = (0..w * h).filter(|&i| mixed_truth[i] && flagged(i)).count();
+        let fp = (0..w * h)
+            .filter(|&i| !mixed_truth[i] && flagged(i))
+            .count();
+        let any = (0..w * h)
+            .filter(|&i| mixed_truth[i] && on.mask[i] != 0)
+            .count();
+        let (bad_off, bad_on) = (bad_kept(&off), bad_kept(&on));
+        println!(
+            "| {jump} | {n_mixed} | {tp} ({:.0} %) | {:.0} % | {any} ({:.0} %) | {bad_off} / {bad_on} | {fp} of {} |",
+            100.0 * tp as f64 / n_mixed as f64,
+            100.0 * tp as f64 / (tp + fp).max(1) as f64,
+            100.0 * any as f64 / n_mixed as f64,
+            w * h - n_mixed
+        );
+        // No clean pixel is masked mixed, and the test never keeps more bad pixels.
+        assert!(
+            fp * 1000 <= w * h,
+            "jump {jump}: {fp} clean pixels masked mixed"
+        );
+        assert!(bad_on <= bad_off, "jump {jump}: {bad_on} > {bad_off}");
+    }
+}
