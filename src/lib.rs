@@ -18,6 +18,7 @@ pub mod decode;
 pub mod demo;
 pub mod error;
 pub mod errormap;
+pub mod errormodel;
 pub mod gpu;
 pub mod interrupt;
 pub mod io;

@@ -214,6 +214,9 @@ enum Command {
         #[arg(short, long, default_value = "accuracy.json")]
         out: PathBuf,
     },
+    /// The error model of paper 000: quantization, displacement, total error and the likelihood
+    /// of an accuracy per sensor setting, checked by Monte-Carlo (also through synthesis).
+    Errormodel(gcls::errormodel::ErrormodelArgs),
     /// Benchmarks, GPU against CPU (and peers) in one run. Without a subcommand: all of them,
     /// with plots, into a directory.
     Bench {
@@ -623,6 +626,10 @@ fn run(cli: Cli) -> Result<()> {
             println!("{table}");
             println!("wrote {} and {}", out.display(), md.display());
             Ok(())
+        }
+        Command::Errormodel(args) => {
+            let gpu = open_device(cli.device)?;
+            gcls::errormodel::cli(&args, gpu.as_ref())
         }
         Command::Bench {
             what: None,
