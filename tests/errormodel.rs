@@ -88,7 +88,8 @@ fn two_d_variance_peak_and_eq4() {
         assert!((q.cdf(0.3 * h) - grid.cdf(0.3 * h)).abs() < 1e-5);
     }
     // Fig. 4 (r_x = r_y = 1): triangular peak 1 at 0° and 90°, a bell of peak 2√2/3 = 0.9428
-    // at 45° (the paper reads 0.93 off its plot).
+    // at 45°. The peak is not monotone in γ: it falls to 0.932 near 30° and rises again to
+    // 0.9428 at 45° (the paper's "decreases from 1 to 0.93" reads the lowest curve).
     let p = |deg: f64| {
         Quantization2d::new(deg.to_radians(), 1.0, 1.0)
             .unwrap()
@@ -102,8 +103,9 @@ fn two_d_variance_peak_and_eq4() {
         "45° peak {p45}"
     );
     assert!((0.93..=0.945).contains(&p45));
-    // Monotone from 0° to 45°.
-    assert!(p(15.0) < p(0.0) && p(30.0) < p(15.0) && p45 < p(30.0));
+    let p30 = p(30.0);
+    assert!((0.93..0.935).contains(&p30), "30° peak {p30}");
+    assert!(p(10.0) > p45 && p30 < p45 && (p(15.0) - p45).abs() < 1e-6);
 }
 
 #[test]
@@ -232,7 +234,8 @@ fn eq28_and_likelihood() {
             r.image_length_eq28_mm
         );
     }
-    // The planner's 128-point grid against 1024 points: likelihoods within 1e-4.
+    // The planner's 128-point grid against 1024 points over ±10σ: likelihoods within 5e-4
+    // (the grids' spacings are 0.13σ and 0.02σ of the end-point errors).
     for s in em::paper_settings() {
         let a = total::evaluate(&cam, &pose, &s, &acc, &GridOptions::default()).unwrap();
         let fine = GridOptions {

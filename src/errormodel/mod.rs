@@ -480,10 +480,10 @@ pub struct ErrormodelArgs {
     #[arg(long, value_parser = parse_size)]
     pub camera: Option<(u32, u32)>,
     /// Pose σ: translation (mm) for all three axes.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub sigma_translation_mm: Option<f64>,
     /// Pose σ: rotation (rad) for all three axes.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub sigma_rotation_rad: Option<f64>,
     /// Samples of each quantization Monte-Carlo.
     #[arg(long)]

@@ -74,18 +74,35 @@ impl GridPdf {
         self.dx * (self.p.iter().sum::<f64>() - 0.5 * (self.p[0] + self.p[n - 1]))
     }
 
-    /// Density at `x` (linear interpolation; 0 outside).
+    /// Density at `x` by Catmull–Rom cubic interpolation (0 outside the grid, clamped at 0).
+    /// Linear interpolation would bias a smooth peak down by f''·dx²/8 and so widen every pdf
+    /// resampled through it; the cubic's error is O(dx⁴).
     pub fn pdf(&self, x: f64) -> f64 {
         if self.is_delta() {
             return 0.0;
         }
         let t = (x - self.x0) / self.dx;
-        if !(t >= 0.0) || t > (self.p.len() - 1) as f64 {
+        let n = self.p.len();
+        if !(t >= 0.0) || t > (n - 1) as f64 {
             return 0.0;
         }
-        let k = (t as usize).min(self.p.len() - 2);
+        let k = (t as usize).min(n - 2);
         let f = t - k as f64;
-        self.p[k] * (1.0 - f) + self.p[k + 1] * f
+        let at = |i: isize| -> f64 {
+            if i < 0 || i as usize >= n {
+                0.0
+            } else {
+                self.p[i as usize]
+            }
+        };
+        let k = k as isize;
+        let (p0, p1, p2, p3) = (at(k - 1), at(k), at(k + 1), at(k + 2));
+        let v = p1
+            + 0.5
+                * f
+                * (p2 - p0
+                    + f * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3 + f * (3.0 * (p1 - p2) + p3 - p0)));
+        v.max(0.0)
     }
 
     /// Mean (trapezoid).
