@@ -193,8 +193,13 @@ pub fn summary(r: &ErrorModelReport) -> String {
     let t = &r.throughput;
     let _ = writeln!(
         s,
-        "likelihood evaluation: {:.0} settings/s on {} threads, {:.0} on one ({} evaluations)",
-        t.settings_per_s, t.threads, t.single_thread_settings_per_s, t.evaluations
+        "likelihood evaluation: {:.0} settings/s on {} threads ({:.0} per CPU-s), {:.0}/s on one ({:.0} per CPU-s), {} evaluations",
+        t.settings_per_s,
+        t.threads,
+        t.settings_per_cpu_s,
+        t.single_thread_settings_per_s,
+        t.single_thread_settings_per_cpu_s,
+        t.evaluations
     );
     let _ = writeln!(
         s,
@@ -331,8 +336,17 @@ fn markdown(r: &ErrorModelReport) -> String {
     let t = &r.throughput;
     let _ = writeln!(
         s,
-        "\nLikelihood evaluation: {} evaluations, {:.0} settings/s on {} threads ({:.3} s), {:.0} settings/s on one thread.\n",
-        t.evaluations, t.settings_per_s, t.threads, t.wall_s, t.single_thread_settings_per_s
+        "\nLikelihood evaluation: {} evaluations; {} threads: {:.3} s wall, {:.3} CPU-s ({:.0} settings/s, {:.0} per CPU-s); one thread: {:.3} s wall, {:.3} CPU-s ({:.0} settings/s, {:.0} per CPU-s).\n",
+        t.evaluations,
+        t.threads,
+        t.wall_s,
+        t.cpu_s,
+        t.settings_per_s,
+        t.settings_per_cpu_s,
+        t.single_thread_wall_s,
+        t.single_thread_cpu_s,
+        t.single_thread_settings_per_s,
+        t.single_thread_settings_per_cpu_s
     );
     let _ = writeln!(s, "## Table 1 of the paper, recomputed (§6)\n");
     let tb = &r.table1;

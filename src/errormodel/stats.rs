@@ -229,6 +229,9 @@ impl GridPdf {
         }
         let dx = self.dx.min(other.dx);
         let on = |g: &GridPdf| -> GridPdf {
+            if g.dx == dx {
+                return g.clone();
+            }
             let m = ((g.x1() - g.x0) / dx).ceil() as usize + 1;
             GridPdf::from_fn(g.x0, g.x0 + (m - 1) as f64 * dx, m, |x| g.pdf(x))
         };
@@ -238,8 +241,9 @@ impl GridPdf {
             if va == 0.0 {
                 continue;
             }
-            for (j, &vb) in b.p.iter().enumerate() {
-                c[i + j] += va * vb;
+            // An axpy over a slice, which the compiler vectorizes.
+            for (cj, &vb) in c[i..i + b.p.len()].iter_mut().zip(&b.p) {
+                *cj += va * vb;
             }
         }
         let mut g = GridPdf {

@@ -164,14 +164,38 @@ pub fn normal_within(sigma: f64, a: f64) -> f64 {
 }
 
 /// Throughput of [`evaluate`] over `settings` (repeated to at least `min_evaluations`), on
-/// all rayon threads and on one.
+/// all rayon threads and on one, per second of wall-clock time and per second of CPU time
+/// (`getrusage`: the process for the parallel run, the calling thread for the single one), so
+/// that a figure taken on a shared machine can be read both ways.
 #[derive(Clone, Debug, Serialize)]
 pub struct Throughput {
     pub evaluations: usize,
     pub threads: usize,
     pub wall_s: f64,
+    pub cpu_s: f64,
     pub settings_per_s: f64,
+    pub settings_per_cpu_s: f64,
+    pub single_thread_wall_s: f64,
+    pub single_thread_cpu_s: f64,
     pub single_thread_settings_per_s: f64,
+    pub single_thread_settings_per_cpu_s: f64,
+}
+
+/// CPU seconds (user + system) of the process (`thread = false`) or of the calling thread.
+pub fn cpu_seconds(thread: bool) -> f64 {
+    // SAFETY: getrusage fills the zeroed struct it is given and has no other effect.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    let who = if thread {
+        libc::RUSAGE_THREAD
+    } else {
+        libc::RUSAGE_SELF
+    };
+    // SAFETY: `u` is a valid, writable rusage.
+    if unsafe { libc::getrusage(who, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
+    t(u.ru_utime) + t(u.ru_stime)
 }
 
 /// Times the likelihood evaluation (the planner's inner loop).
@@ -184,41 +208,38 @@ pub fn throughput(
     min_evaluations: usize,
 ) -> Result<Throughput> {
     let n = min_evaluations.max(settings.len());
-    let run = |par: bool| -> Result<f64> {
-        let t = Instant::now();
-        let f = |i: usize| {
-            evaluate(
-                camera,
-                pose,
-                &settings[i % settings.len()],
-                acceptance,
-                grid,
-            )
-        };
-        let sum: f64 = if par {
-            (0..n)
-                .into_par_iter()
-                .map(|i| f(i).map(|r| r.likelihood))
-                .collect::<Result<Vec<f64>>>()?
-                .iter()
-                .sum()
-        } else {
-            (0..n)
-                .map(|i| f(i).map(|r| r.likelihood))
-                .collect::<Result<Vec<f64>>>()?
-                .iter()
-                .sum()
-        };
-        std::hint::black_box(sum);
-        Ok(t.elapsed().as_secs_f64())
+    let f = |i: usize| {
+        evaluate(
+            camera,
+            pose,
+            &settings[i % settings.len()],
+            acceptance,
+            grid,
+        )
+        .map(|r| r.likelihood)
     };
-    let wall = run(true)?;
-    let single = run(false)?;
+    let (t, c) = (Instant::now(), cpu_seconds(false));
+    let sum: f64 = (0..n)
+        .into_par_iter()
+        .map(f)
+        .collect::<Result<Vec<f64>>>()?
+        .iter()
+        .sum();
+    let (wall, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds(false) - c);
+    let (t, c) = (Instant::now(), cpu_seconds(true));
+    let sum1: f64 = (0..n).map(f).collect::<Result<Vec<f64>>>()?.iter().sum();
+    let (wall1, cpu1) = (t.elapsed().as_secs_f64(), cpu_seconds(true) - c);
+    std::hint::black_box(sum + sum1);
     Ok(Throughput {
         evaluations: n,
         threads: rayon::current_num_threads(),
         wall_s: wall,
+        cpu_s: cpu,
         settings_per_s: n as f64 / wall,
-        single_thread_settings_per_s: n as f64 / single,
+        settings_per_cpu_s: n as f64 / cpu,
+        single_thread_wall_s: wall1,
+        single_thread_cpu_s: cpu1,
+        single_thread_settings_per_s: n as f64 / wall1,
+        single_thread_settings_per_cpu_s: n as f64 / cpu1,
     })
 }
