@@ -234,7 +234,7 @@ fn eq28_and_likelihood() {
             r.image_length_eq28_mm
         );
     }
-    // The planner's 128-point grid against 1024 points over ±10σ: likelihoods within 5e-4
+    // The planner's 128-point grid against 1024 points over ±10σ: likelihoods within 1e-4
     // (the grids' spacings are 0.13σ and 0.02σ of the end-point errors).
     for s in em::paper_settings() {
         let a = total::evaluate(&cam, &pose, &s, &acc, &GridOptions::default()).unwrap();

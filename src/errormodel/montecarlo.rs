@@ -203,6 +203,8 @@ pub struct QuantityReport {
     pub ks_p_value: f64,
     /// KS of lengths against the known-length two-point law (lengths only).
     pub ks_two_point: Option<f64>,
+    /// The two-point law's probability of the tolerance (lengths only).
+    pub predicted_within_two_point: Option<f64>,
     /// The paper's chi-square: 9 classes of width σ_predicted/2 about the nominal error.
     pub chi_square: ChiSquareTest,
     /// P-P and Q-Q points.
@@ -383,8 +385,11 @@ struct Measured {
     slot_depth_mm: f64,
     /// Truth points of each region (for the displacement Jacobian) and σ of each region mean.
     regions: [(Vec<[f64; 3]>, f64); 5],
-    /// Left and right edge truth points of the length.
+    /// Left and right edge truth points of the length, and their pixels.
     edge_points: [[f64; 3]; 2],
+    edge_pixels: [usize; 2],
+    /// Pixels counted on the step in the centre row.
+    count: usize,
 }
 
 /// Pixels where `ok` holds on the whole (2r+1)² window.
@@ -504,6 +509,8 @@ fn measure_scan(s: &Scan, w: usize, h: usize, shift: f64, margin: f64) -> Result
             (pts(&lands), 0.0),
         ],
         edge_points: [tp(first), tp(last)],
+        edge_pixels: [first, last],
+        count: on_step.len(),
     })
 }
 
@@ -673,6 +680,8 @@ fn quantity(
         ks_critical_0_05: stats::ks_critical(n, 0.05),
         ks_p_value: stats::ks_p_value(ks, n),
         ks_two_point,
+        predicted_within_two_point: two_point
+            .map(|l| l.cdf(tolerance - bias) - l.cdf(-tolerance - bias)),
         chi_square: chi,
         pp,
         qq,
@@ -780,6 +789,17 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
         // Footprint at the step top from the calibration's exploding vectors.
         let footprint = footprint_mm(&cal, &sc0, w, BASE_TOP_MM + STEP.2);
         let noise_h = m0.regions[0].1.hypot(m0.regions[1].1);
+        // The edge pixels' X = X0 + h·V carry the height noise times V_x; L scales their
+        // difference by count/(count − 1).
+        let noise_len = match &cal.v {
+            Some(v) => {
+                let [a, b] = m0.edge_pixels;
+                let k = m0.count as f64 / (m0.count as f64 - 1.0);
+                k * (sc0.sigma_h[a] * v[3 * a] as f64).hypot(sc0.sigma_h[b] * v[3 * b] as f64)
+            }
+            None => 0.0,
+        };
+        let sigma_len = sd(0).hypot(noise_len);
         let lands_sigma = {
             let (a, b) = (m0.regions[1].1, m0.regions[3].1);
             0.5 * a.hypot(b)
@@ -819,7 +839,7 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
             lo: -frac * footprint,
             hi: (1.0 - frac) * footprint,
             p_hi: frac,
-            sigma: sd(0),
+            sigma: sigma_len,
         };
         let quantities = vec![
             quantity(
@@ -829,10 +849,10 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
                 len,
                 Law::Triangular {
                     r: footprint,
-                    sigma: sd(0),
+                    sigma: sigma_len,
                 },
                 Some(two),
-                (sd(0), 0.0, footprint, frac),
+                (sd(0), noise_len, footprint, frac),
                 o.tolerance_length_mm,
             ),
             quantity(

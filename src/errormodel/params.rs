@@ -239,7 +239,7 @@ pub struct GridOptions {
 
 impl Default for GridOptions {
     /// 128 points over ±8σ: the planner's setting (its likelihoods agree with 1024 points
-    /// over ±10σ within 5e-4, tests/errormodel.rs).
+    /// over ±10σ within 1e-4, tests/errormodel.rs).
     fn default() -> Self {
         GridOptions {
             points: 128,

@@ -389,14 +389,14 @@ fn markdown(r: &ErrorModelReport) -> String {
         }
         let _ = writeln!(
             s,
-            "| setting | quantity | nominal (mm) | nominal-scan error (µm) | measured mean, std (µm) | predicted σ (µm): displacement, noise, quantization r | KS (crit 0.05), p | KS two-point | χ² (dof, crit) | within tol: measured / predicted |"
+            "| setting | quantity | nominal (mm) | nominal-scan error (µm) | measured mean, std (µm) | predicted σ (µm): displacement, noise, quantization r | KS (crit 0.05), p | KS two-point | χ² (dof, crit) | within tol: measured / predicted (two-point) |"
         );
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
         for st in &m.settings {
             for q in &st.quantities {
                 let _ = writeln!(
                     s,
-                    "| {} | {} | {:.3} | {:+.3} | {:+.3}, {:.3} | {:.3}: {:.3}, {:.4}, {:.1} | {:.3} ({:.3}), {:.3} | {} | {:.2} ({}, {:.2}) | {:.2} / {:.2} (±{} µm) |",
+                    "| {} | {} | {:.3} | {:+.3} | {:+.3}, {:.3} | {:.3}: {:.3}, {:.4}, {:.1} | {:.3} ({:.3}), {:.3} | {} | {:.2} ({}, {:.2}) | {:.2} / {:.2}{} (±{} µm) |",
                     st.setting.name,
                     q.name,
                     q.nominal_mm,
@@ -418,6 +418,9 @@ fn markdown(r: &ErrorModelReport) -> String {
                     q.chi_square.critical_0_05,
                     q.measured_within,
                     q.predicted_within,
+                    q.predicted_within_two_point
+                        .map(|v| format!(" ({v:.2})"))
+                        .unwrap_or_default(),
                     q.tolerance_mm * 1e3
                 );
             }
