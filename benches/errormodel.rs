@@ -26,7 +26,7 @@ fn bench(c: &mut Criterion) {
             b.iter(|| {
                 settings
                     .iter()
-                    .map(|s| total::evaluate(&cam, &pose, s, &acc, g).unwrap().likelihood)
+                    .map(|s| total::likelihood(&cam, &pose, s, &acc, g).unwrap())
                     .sum::<f64>()
             })
         });
@@ -37,7 +37,7 @@ fn bench(c: &mut Criterion) {
                     .into_par_iter()
                     .map(|i| {
                         let s = &settings[i % settings.len()];
-                        total::evaluate(&cam, &pose, s, &acc, g).unwrap().likelihood
+                        total::likelihood(&cam, &pose, s, &acc, g).unwrap()
                     })
                     .sum::<f64>()
             })

@@ -251,6 +251,9 @@ fn eq28_and_likelihood() {
             b.likelihood
         );
         assert!((0.0..=1.0).contains(&a.likelihood));
+        // The planner's entry point gives the report's value.
+        let p = total::likelihood(&cam, &pose, &s, &acc, &GridOptions::default()).unwrap();
+        assert_eq!(p, a.likelihood);
     }
     // The likelihood against a Monte-Carlo of the total error under the model's assumptions
     // (independent poses per end point, e_q from the half-covered rule at the segment's

@@ -146,25 +146,40 @@ impl RatioNormal {
     /// Hinkley's exact density of F/S at `w` (eqs. 17–18 for μ_f = 0; ρ clamped to
     /// |ρ| ≤ 1 − 1e-12). A zero σ_s gives the normal law of F/μ_s.
     pub fn pdf(&self, w: f64) -> f64 {
+        self.density()(w)
+    }
+
+    /// [`RatioNormal::pdf`] as a closure with the terms that do not depend on w computed once
+    /// (the planner tabulates it at every grid point).
+    pub fn density(&self) -> impl Fn(f64) -> f64 {
         let (mx, sx, my, sy) = (self.mu_f, self.sigma_f, self.mu_s, self.sigma_s);
-        if sx == 0.0 {
-            return 0.0;
-        }
-        if sy == 0.0 {
-            return super::stats::normal_pdf(w, mx / my, sx / my.abs());
-        }
         let rho = self.rho.clamp(-1.0 + 1e-12, 1.0 - 1e-12);
         let q = 1.0 - rho * rho;
-        let a2 = w * w / (sx * sx) - 2.0 * rho * w / (sx * sy) + 1.0 / (sy * sy);
-        let a = a2.sqrt();
-        let b = mx * w / (sx * sx) - rho * (mx + my * w) / (sx * sy) + my / (sy * sy);
-        let c = mx * mx / (sx * sx) - 2.0 * rho * mx * my / (sx * sy) + my * my / (sy * sy);
-        let d = ((b * b - c * a2) / (2.0 * q * a2)).exp();
-        let z = b / (q.sqrt() * a);
-        let erf_part = libm::erf(z / std::f64::consts::SQRT_2);
         let pi = std::f64::consts::PI;
-        b * d / ((2.0 * pi).sqrt() * sx * sy * a2 * a) * erf_part
-            + q.sqrt() / (pi * sx * sy * a2) * (-c / (2.0 * q)).exp()
+        let (ix2, iy2, ixy) = (1.0 / (sx * sx), 1.0 / (sy * sy), 1.0 / (sx * sy));
+        let c = mx * mx * ix2 - 2.0 * rho * mx * my * ixy + my * my * iy2;
+        let k1 = 1.0 / ((2.0 * pi).sqrt() * sx * sy);
+        let k2 = q.sqrt() / (pi * sx * sy) * (-c / (2.0 * q)).exp();
+        let sq = q.sqrt();
+        let kind = if sx == 0.0 {
+            0
+        } else if sy == 0.0 {
+            1
+        } else {
+            2
+        };
+        move |w: f64| match kind {
+            0 => 0.0,
+            1 => super::stats::normal_pdf(w, mx / my, sx / my.abs()),
+            _ => {
+                let a2 = w * w * ix2 - 2.0 * rho * w * ixy + iy2;
+                let a = a2.sqrt();
+                let b = mx * w * ix2 - rho * (mx + my * w) * ixy + my * iy2;
+                let d = ((b * b - c * a2) / (2.0 * q * a2)).exp();
+                let erf_part = libm::erf(b / (sq * a) / std::f64::consts::SQRT_2);
+                k1 * b * d / (a2 * a) * erf_part + k2 / a2
+            }
+        }
     }
 
     /// The pdf tabulated over μ_f/μ_s ± `grid.half_width_sigmas` first-order σ, or a delta
@@ -176,7 +191,7 @@ impl RatioNormal {
             return GridPdf::delta(m);
         }
         let h = grid.half_width_sigmas * s;
-        GridPdf::from_fn(m - h, m + h, grid.points, |w| self.pdf(w))
+        GridPdf::from_fn(m - h, m + h, grid.points, self.density())
     }
 }
 

@@ -786,8 +786,8 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
                 .sum::<f64>()
                 .sqrt()
         };
-        // Footprint at the step top from the calibration's exploding vectors.
-        let footprint = footprint_mm(&cal, &sc0, w, BASE_TOP_MM + STEP.2);
+        // Footprint at the step top, from the calibration's exploding vectors.
+        let footprint = footprint_mm(&sc0, w);
         let noise_h = m0.regions[0].1.hypot(m0.regions[1].1);
         // The edge pixels' X = X0 + h·V carry the height noise times V_x; L scales their
         // difference by count/(count − 1).
@@ -896,28 +896,26 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
     })
 }
 
-/// Mean x spacing (mm) of neighbouring pixels X0 + h·V at height `h_mm`, over the measured
-/// step-top pixels of the nominal scan.
-fn footprint_mm(cal: &Calibration, s: &Scan, w: usize, h_mm: f64) -> f64 {
-    let (Some(x0), Some(v)) = (&cal.x0_mm, &cal.v) else {
-        return f64::NAN;
+/// Mean world x spacing (mm) of neighbouring measured pixels X0 + h·V (the calibration's
+/// exploding vectors, mapped to the world by the planned pose) on the step top of the nominal
+/// scan: the footprint there, at the height and view of the setting.
+fn footprint_mm(s: &Scan, w: usize) -> f64 {
+    let top = BASE_TOP_MM + STEP.2;
+    let on_top = |i: usize| {
+        let t = s.truth_xyz[i];
+        (t[2] as f64 - top).abs() < 0.5
+            && (t[0] as f64) > STEP.0 + 1.0
+            && (t[0] as f64) < STEP.1 - 1.0
+            && s.xyz[i][0].is_finite()
     };
-    let x_at = |i: usize| x0[3 * i] as f64 + h_mm * v[3 * i] as f64;
     let mut acc = 0.0;
     let mut k = 0usize;
     for i in 0..s.xyz.len() - 1 {
-        if (i + 1) % w == 0 {
+        if (i + 1) % w == 0 || !on_top(i) || !on_top(i + 1) {
             continue;
         }
-        let t = s.truth_xyz[i];
-        let on_top = (t[2] as f64 - h_mm).abs() < 0.5
-            && (t[0] as f64) > STEP.0 + 1.0
-            && (t[0] as f64) < STEP.1 - 1.0;
-        let d = x_at(i + 1) - x_at(i);
-        if on_top && d.is_finite() {
-            acc += d.abs();
-            k += 1;
-        }
+        acc += (s.xyz[i + 1][0] - s.xyz[i][0]).abs();
+        k += 1;
     }
     acc / k.max(1) as f64
 }

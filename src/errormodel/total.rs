@@ -70,6 +70,26 @@ pub fn total_pdf(disp: &GridPdf, quant: &Quantization2d, n: usize) -> GridPdf {
     })
 }
 
+/// The planner's evaluation: P(accuracy ≥ 1 − T) of a setting by the paper's model (eq. 24
+/// ⊛ eq. 4, eq. 27), without the report's other figures. [`evaluate`] gives the same value.
+pub fn likelihood(
+    camera: &CameraModel,
+    pose: &PoseSigma,
+    setting: &SensorSetting,
+    acceptance: &Acceptance,
+    grid: &GridOptions,
+) -> Result<f64> {
+    let [p1, p2] = setting.endpoints();
+    let seg = SegmentDisplacement::new(camera, pose, p1, p2);
+    let quant = Quantization2d::new(seg.gamma_rad, camera.pixel_mm[0], camera.pixel_mm[1])?;
+    let disp = seg.length_pdf(grid);
+    Ok(probability_within(
+        &disp,
+        &quant,
+        acceptance.tolerance * seg.image_length_mm,
+    ))
+}
+
 /// One setting evaluated.
 #[derive(Clone, Debug, Serialize)]
 pub struct SettingResult {
@@ -163,7 +183,7 @@ pub fn normal_within(sigma: f64, a: f64) -> f64 {
     normal_cdf(a / sigma) - normal_cdf(-a / sigma)
 }
 
-/// Throughput of [`evaluate`] over `settings` (repeated to at least `min_evaluations`), on
+/// Throughput of [`likelihood`] over `settings` (repeated to at least `min_evaluations`), on
 /// all rayon threads and on one, per second of wall-clock time and per second of CPU time
 /// (`getrusage`: the process for the parallel run, the calling thread for the single one), so
 /// that a figure taken on a shared machine can be read both ways.
@@ -209,14 +229,13 @@ pub fn throughput(
 ) -> Result<Throughput> {
     let n = min_evaluations.max(settings.len());
     let f = |i: usize| {
-        evaluate(
+        likelihood(
             camera,
             pose,
             &settings[i % settings.len()],
             acceptance,
             grid,
         )
-        .map(|r| r.likelihood)
     };
     let (t, c) = (Instant::now(), cpu_seconds(false));
     let sum: f64 = (0..n)
