@@ -243,6 +243,9 @@ enum Command {
         #[arg(short, long, default_value = "accuracy.json")]
         out: PathBuf,
     },
+    /// The error model of paper 000: quantization, displacement, total error and the likelihood
+    /// of an accuracy per sensor setting, checked by Monte-Carlo (also through synthesis).
+    Errormodel(gcls::errormodel::ErrormodelArgs),
     /// Benchmarks, GPU against CPU (and peers) in one run. Without a subcommand: all of them,
     /// with plots, into a directory.
     Bench {
@@ -746,6 +749,10 @@ fn run(cli: Cli) -> Result<()> {
                 gcls::io::shown(&md)
             );
             Ok(())
+        }
+        Command::Errormodel(args) => {
+            let gpu = open_device(cli.device)?;
+            gcls::errormodel::cli(&args, gpu.as_ref())
         }
         Command::Bench {
             what: None,
