@@ -25,6 +25,7 @@ pub mod measure;
 pub mod mem;
 pub mod mesh;
 pub mod pattern;
+pub mod plan;
 pub mod plot;
 pub mod preview;
 pub mod render;

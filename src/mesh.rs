@@ -635,3 +635,131 @@ fn extruded_profile(sx: f32, sy: f32, base_h: f32, intervals: &[(f32, f32, f32)]
         uvs: Some(uvs),
     }
 }
+
+/// A procedural car-body-like part for sensor planning: a doubly curved panel (a dome,
+/// convex towards +Z, top at Z = 0) with a flange bent down along both long edges, a pocket
+/// with sloped walls and round holes through it. An open shell, normals outward (+Z on the
+/// panel, ±Y on the flanges).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CarPanelSpec {
+    /// Panel size along X and Y (mm).
+    pub size_mm: [f32; 2],
+    /// Radii of curvature along X and Y (mm).
+    pub radius_mm: [f32; 2],
+    /// Flange height, down from the panel's long edges (mm).
+    pub flange_mm: f32,
+    /// Pocket centre (x, y), size (x, y) at its rim, depth and wall width (mm).
+    pub pocket_centre_mm: [f32; 2],
+    pub pocket_size_mm: [f32; 2],
+    pub pocket_depth_mm: f32,
+    pub pocket_wall_mm: f32,
+    /// Hole centres (x, y, mm) and their radius (mm).
+    pub hole_centres_mm: Vec<[f32; 2]>,
+    pub hole_radius_mm: f32,
+    /// Grid cells along X and Y (2 triangles a cell, before the holes).
+    pub cells: [u32; 2],
+}
+
+impl Default for CarPanelSpec {
+    fn default() -> Self {
+        CarPanelSpec {
+            size_mm: [400.0, 250.0],
+            radius_mm: [800.0, 1200.0],
+            flange_mm: 25.0,
+            pocket_centre_mm: [80.0, 0.0],
+            pocket_size_mm: [100.0, 70.0],
+            pocket_depth_mm: 10.0,
+            pocket_wall_mm: 8.0,
+            hole_centres_mm: vec![[-120.0, 60.0], [-120.0, -60.0], [-40.0, 0.0]],
+            hole_radius_mm: 12.0,
+            cells: [200, 125],
+        }
+    }
+}
+
+impl CarPanelSpec {
+    /// Height of the panel's surface at (x, y) (mm).
+    pub fn height_mm(&self, x: f32, y: f32) -> f32 {
+        let [rx, ry] = self.radius_mm;
+        let dome = -(rx - (rx * rx - x * x).max(0.0).sqrt()) - (ry - (ry * ry - y * y).max(0.0).sqrt());
+        // Pocket: a smooth step over the wall width on each side of the rim.
+        let step = |d: f32| {
+            let t = (d / self.pocket_wall_mm.max(1e-3)).clamp(0.0, 1.0);
+            t * t * (3.0 - 2.0 * t)
+        };
+        let dx = self.pocket_size_mm[0] / 2.0 - (x - self.pocket_centre_mm[0]).abs();
+        let dy = self.pocket_size_mm[1] / 2.0 - (y - self.pocket_centre_mm[1]).abs();
+        dome - self.pocket_depth_mm * step(dx) * step(dy)
+    }
+}
+
+impl Mesh {
+    /// The car-body-like panel of `spec` (see [`CarPanelSpec`]).
+    pub fn car_panel(spec: &CarPanelSpec) -> Mesh {
+        let [nx, ny] = spec.cells.map(|c| c.max(2));
+        let [sx, sy] = spec.size_mm;
+        let mut positions = Vec::new();
+        let idx = |i: u32, j: u32| j * (nx + 1) + i;
+        for j in 0..=ny {
+            for i in 0..=nx {
+                let x = -sx / 2.0 + sx * i as f32 / nx as f32;
+                let y = -sy / 2.0 + sy * j as f32 / ny as f32;
+                positions.push(Vec3::new(x, y, spec.height_mm(x, y)));
+            }
+        }
+        let mut triangles = Vec::new();
+        let r2 = spec.hole_radius_mm * spec.hole_radius_mm;
+        for j in 0..ny {
+            for i in 0..nx {
+                let c = (positions[idx(i, j) as usize] + positions[idx(i + 1, j + 1) as usize]) / 2.0;
+                let in_hole = spec.hole_centres_mm.iter().any(|h| {
+                    let (dx, dy) = (c.x - h[0], c.y - h[1]);
+                    dx * dx + dy * dy < r2
+                });
+                if in_hole {
+                    continue;
+                }
+                let (a, b, cc, d) = (idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1));
+                triangles.push([a, b, cc]);
+                triangles.push([a, cc, d]);
+            }
+        }
+        // Flanges along y = ±sy/2, facing ±Y.
+        let rows = (spec.flange_mm / (sy / ny as f32)).ceil().max(1.0) as u32;
+        for side in [1.0f32, -1.0] {
+            let j_edge = if side > 0.0 { ny } else { 0 };
+            let base = positions.len() as u32;
+            for k in 1..=rows {
+                for i in 0..=nx {
+                    let top = positions[idx(i, j_edge) as usize];
+                    positions.push(top - Vec3::Z * spec.flange_mm * k as f32 / rows as f32);
+                }
+            }
+            let at = |i: u32, k: u32| {
+                if k == 0 {
+                    idx(i, j_edge)
+                } else {
+                    base + (k - 1) * (nx + 1) + i
+                }
+            };
+            for k in 0..rows {
+                for i in 0..nx {
+                    let (a, b, c, d) = (at(i, k), at(i, k + 1), at(i + 1, k + 1), at(i + 1, k));
+                    if side > 0.0 {
+                        triangles.push([a, d, c]);
+                        triangles.push([a, c, b]);
+                    } else {
+                        triangles.push([a, b, c]);
+                        triangles.push([a, c, d]);
+                    }
+                }
+            }
+        }
+        Mesh {
+            positions,
+            triangles,
+            uvs: None,
+        }
+    }
+}

@@ -86,6 +86,15 @@ pub const HEIGHT: Kernel = Kernel {
     workgroup_size: 64,
 };
 
+/// Sensor planning: whether each facet meets every constraint (visibility by shadow rays
+/// through the BVH, field of view, resolution, point density, focus, incidence) under a
+/// candidate view. CPU twin: src/plan/cpu.rs.
+pub const PLAN_VISIBILITY: Kernel = Kernel {
+    name: "plan_visibility",
+    source: include_str!("../shaders/plan_visibility.wgsl"),
+    workgroup_size: 64,
+};
+
 /// All kernels, for validation and warm-up.
 pub const ALL: &[Kernel] = &[
     PATTERN_RENDER,
@@ -96,4 +105,5 @@ pub const ALL: &[Kernel] = &[
     SENSOR,
     CALIBRATE,
     HEIGHT,
+    PLAN_VISIBILITY,
 ];

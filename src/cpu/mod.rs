@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod decode;
 pub mod height;
 pub mod pattern_render;
+pub mod plan_visibility;
 pub mod raycast;
 pub mod sensor;
 pub mod shade;

@@ -1,0 +1,315 @@
+// Sensor planning: does a facet meet every constraint of paper 002 §IV under a candidate view?
+// One invocation per job (facet, view): it tests the facet's centroid and normal against the
+// posed camera and projector (backfacing, occlusion by a shadow ray through the BVH, frame,
+// resolution, point density, focus, incidence) and writes the bits of the constraints it
+// fails (0: all met). CPU twin: src/plan/cpu.rs (re-exported as src/cpu/plan_visibility.rs; the
+// same arithmetic in the same order, so the masks are equal); host: src/plan/gpu.rs; conventions: src/plan/params.rs.
+// The BVH layout and the any-hit traversal are those of shaders/raycast.wgsl.
+
+// A pinhole device; must match `DeviceParams` in src/gpu/raycast.rs.
+struct Device {
+    intrinsics: vec4<f32>,  // fx, fy, cx, cy (px)
+    dist0: vec4<f32>,       // k1, k2, k3, p1
+    dist1: vec4<f32>,       // p2, width (px), height (px), 0
+    axis_x: vec4<f32>,      // lens x axis (world)
+    axis_y: vec4<f32>,      // lens y axis (world)
+    axis_z: vec4<f32>,      // lens z axis (world), the viewing direction
+    origin: vec4<f32>,      // centre of projection (mm)
+};
+
+// Must match `ViewDevices` in src/plan/params.rs.
+struct View {
+    camera: Device,
+    projector: Device,
+};
+
+// Must match `Facet` in src/plan/params.rs.
+struct Facet {
+    centroid: vec4<f32>,  // mm, w: area (mm²)
+    normal: vec4<f32>,    // unit, w: 0
+};
+
+struct Node {
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+};
+
+struct Tri {
+    v0: vec4<f32>,
+    e1: vec4<f32>,
+    e2: vec4<f32>,
+};
+
+// Must match `VisParams` in src/plan/params.rs.
+struct Params {
+    jobs: u32,
+    grid_width: u32,
+    shadow_eps_mm: f32,
+    cos_max_incidence: f32,
+    max_footprint_mm: f32,
+    min_density_per_mm2: f32,
+    near_mm: f32,
+    far_mm: f32,
+    margin_px: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+    root: Node,
+};
+
+// Must match `plan::params::fail`.
+const FAIL_CAMERA_BACKFACING: u32 = 1u;
+const FAIL_PROJECTOR_BACKFACING: u32 = 2u;
+const FAIL_CAMERA_OCCLUDED: u32 = 4u;
+const FAIL_PROJECTOR_OCCLUDED: u32 = 8u;
+const FAIL_CAMERA_FOV: u32 = 16u;
+const FAIL_PROJECTOR_FOV: u32 = 32u;
+const FAIL_RESOLUTION: u32 = 64u;
+const FAIL_DENSITY: u32 = 128u;
+const FAIL_FOCUS: u32 = 256u;
+const FAIL_INCIDENCE: u32 = 512u;
+
+// Must match `TEX_WIDTH` in src/gpu/mod.rs.
+const TEX_SHIFT: u32 = 12u;
+const TEX_MASK: u32 = 4095u;
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var nodes: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(2) var tri_v0: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(3) var tri_edges: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(4) var<storage, read> facets: array<Facet>;
+@group(0) @binding(5) var<storage, read> views: array<View>;
+@group(0) @binding(6) var<storage, read> jobs: array<vec2<u32>>;   // (facet, view)
+@group(0) @binding(7) var<storage, read_write> masks: array<u32>;
+
+const STACK_SIZE: u32 = 64u;
+var<workgroup> stacks: array<u32, 4096>;
+var<private> stack_base: u32;
+
+const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
+const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
+const SLAB_SLACK: f32 = 7.152560215217818e-07;  // bvh::SLAB_SLACK
+
+const LINK_COUNT_SHIFT: u32 = 29u;
+const LINK_INDEX_MASK: u32 = 0x1fffffffu;
+
+fn texel(i: u32) -> vec2<u32> {
+    return vec2<u32>(i & TEX_MASK, i >> TEX_SHIFT);
+}
+
+fn pair_texel(i: u32) -> vec2<u32> {
+    return vec2<u32>((i & TEX_MASK) << 1u, i >> TEX_SHIFT);
+}
+
+fn node(i: u32) -> Node {
+    let c = pair_texel(i);
+    return Node(bitcast<vec4<f32>>(textureLoad(nodes, c)),
+                bitcast<vec4<f32>>(textureLoad(nodes, c + vec2<u32>(1u, 0u))));
+}
+
+fn left_first(n: Node) -> u32 {
+    return bitcast<u32>(n.lo.w);
+}
+
+fn count(n: Node) -> u32 {
+    return bitcast<u32>(n.hi.w);
+}
+
+fn pack_link(n: Node) -> u32 {
+    return left_first(n) | (count(n) << LINK_COUNT_SHIFT);
+}
+
+fn tri(i: u32) -> Tri {
+    let e = pair_texel(i);
+    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, texel(i))),
+               bitcast<vec4<f32>>(textureLoad(tri_edges, e)),
+               bitcast<vec4<f32>>(textureLoad(tri_edges, e + vec2<u32>(1u, 0u))));
+}
+
+struct Ray {
+    o: vec3<f32>,
+    d: vec3<f32>,
+    inv: vec3<f32>,
+    parallel: vec3<bool>,
+};
+
+fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
+    let parallel = abs(d) < vec3<f32>(PARALLEL_EPS);
+    let inv = vec3<f32>(1.0) / select(d, vec3<f32>(1.0), parallel);
+    return Ray(o, d, inv, parallel);
+}
+
+fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
+    let outside = r.parallel & ((r.o < n.lo.xyz) | (r.o > n.hi.xyz));
+    let t1 = (n.lo.xyz - r.o) * r.inv;
+    let t2 = (n.hi.xyz - r.o) * r.inv;
+    let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
+    let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
+    let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
+    let limit = min(min(min(hi.x, hi.y), hi.z), t_best);
+    return select(-1.0, enter, !any(outside) && enter <= limit + abs(limit) * SLAB_SLACK);
+}
+
+// Möller–Trumbore as `BvhTriangle::intersect`: whether t lies in (t_min, t_max).
+fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> bool {
+    let e1 = tr.e1.xyz;
+    let e2 = tr.e2.xyz;
+    let p = cross(d, e2);
+    let det = dot(e1, p);
+    let inv_det = 1.0 / det;
+    let s = o - tr.v0.xyz;
+    let u = dot(s, p) * inv_det;
+    let q = cross(s, e1);
+    let v = dot(d, q) * inv_det;
+    let t = dot(e2, q) * inv_det;
+    return !(abs(det) < DET_EPS) && !(u < 0.0 || u > 1.0) && !(v < 0.0 || u + v > 1.0)
+        && t > t_min && t < t_max;
+}
+
+// Whether any triangle is hit in (t_min, t_max): the any-hit traversal of `trace` in
+// shaders/raycast.wgsl (while-while, the stack holding packed (left_first, count) links). Any
+// hit ends it, so the answer does not depend on the visit order.
+fn occluded(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> bool {
+    let r = make_ray(o, d);
+    var sp = 0u;
+    let root = params.root;
+    if (hit_box(root, r, t_min, t_max) < 0.0) {
+        return false;
+    }
+    var lf = left_first(root);
+    var cnt = count(root);
+    loop {
+        var done = false;
+        while (cnt == 0u) {
+            let a = lf;
+            let na = node(a);
+            let nb = node(a + 1u);
+            let ta = hit_box(na, r, t_min, t_max);
+            let tb = hit_box(nb, r, t_min, t_max);
+            let b_near = tb < ta;
+            if (ta >= 0.0 && tb >= 0.0) {
+                if (sp < STACK_SIZE) {
+                    stacks[stack_base + sp] = select(pack_link(nb), pack_link(na), b_near);
+                    sp++;
+                }
+                lf = select(left_first(na), left_first(nb), b_near);
+                cnt = select(count(na), count(nb), b_near);
+            } else if (ta >= 0.0 || tb >= 0.0) {
+                lf = select(left_first(nb), left_first(na), ta >= 0.0);
+                cnt = select(count(nb), count(na), ta >= 0.0);
+            } else {
+                if (sp == 0u) {
+                    done = true;
+                    break;
+                }
+                sp--;
+                let link = stacks[stack_base + sp];
+                lf = link & LINK_INDEX_MASK;
+                cnt = link >> LINK_COUNT_SHIFT;
+            }
+        }
+        if (done) {
+            break;
+        }
+        let end = lf + cnt;
+        for (var i = lf; i < end; i++) {
+            if (hit_tri(tri(i), o, d, t_min, t_max)) {
+                return true;
+            }
+        }
+        if (sp == 0u) {
+            break;
+        }
+        sp--;
+        let link = stacks[stack_base + sp];
+        lf = link & LINK_INDEX_MASK;
+        cnt = link >> LINK_COUNT_SHIFT;
+    }
+    return false;
+}
+
+// Brown–Conrady, as `distort` in shaders/raycast.wgsl.
+fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
+    let x = p.x;
+    let y = p.y;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
+    let p1 = d.dist0.w;
+    let p2 = d.dist1.x;
+    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+    return vec2<f32>(xd, yd);
+}
+
+// What one device sees of the facet at `p` with unit normal `n`.
+struct Look {
+    v: vec3<f32>,     // device centre − p (mm)
+    d2: f32,          // |v|² (mm²)
+    d: f32,           // |v| (mm)
+    c: f32,           // n · v = d · cos θ (mm)
+    depth: f32,       // depth along the optical axis (mm)
+    backfacing: bool,
+    incidence: bool,  // θ above the maximum
+    outside: bool,    // behind the device or outside its frame (with the margin)
+};
+
+fn look(dev: Device, p: vec3<f32>, n: vec3<f32>) -> Look {
+    let r = p - dev.origin.xyz;
+    let v = dev.origin.xyz - p;
+    let d2 = dot(v, v);
+    let d = sqrt(d2);
+    let c = dot(n, v);
+    let lx = dot(r, dev.axis_x.xyz);
+    let ly = dot(r, dev.axis_y.xyz);
+    let lz = dot(r, dev.axis_z.xyz);
+    let z = select(1.0, lz, lz > 0.0);
+    let q = distort(dev, vec2<f32>(lx / z, ly / z));
+    let px = q.x * dev.intrinsics.x + dev.intrinsics.z;
+    let py = q.y * dev.intrinsics.y + dev.intrinsics.w;
+    let m = params.margin_px;
+    let inside = lz > 0.0 && px >= m && py >= m && px <= dev.dist1.y - m && py <= dev.dist1.z - m;
+    return Look(v, d2, d, c, lz, !(c > 0.0), c < params.cos_max_incidence * d, !inside);
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    stack_base = lid * STACK_SIZE;
+    let j = gid.y * params.grid_width + gid.x;
+    if (j >= params.jobs) {
+        return;
+    }
+    let job = jobs[j];
+    let facet = facets[job.x];
+    let view = views[job.y];
+    let p = facet.centroid.xyz;
+    let n = facet.normal.xyz;
+    let cam = look(view.camera, p, n);
+    let prj = look(view.projector, p, n);
+    var mask = 0u;
+    mask |= select(0u, FAIL_CAMERA_BACKFACING, cam.backfacing);
+    mask |= select(0u, FAIL_PROJECTOR_BACKFACING, prj.backfacing);
+    mask |= select(0u, FAIL_CAMERA_FOV, cam.outside);
+    mask |= select(0u, FAIL_PROJECTOR_FOV, prj.outside);
+    mask |= select(0u, FAIL_INCIDENCE, cam.incidence || prj.incidence);
+    mask |= select(0u, FAIL_FOCUS, !(cam.depth >= params.near_mm && cam.depth <= params.far_mm));
+    // Resolution: d / (f · cos θ) <= max, i.e. d² <= max · f · c (c > 0 where it matters).
+    let f_cam = min(view.camera.intrinsics.x, view.camera.intrinsics.y);
+    mask |= select(0u, FAIL_RESOLUTION, !(cam.d2 <= params.max_footprint_mm * f_cam * cam.c));
+    // Density: f² · cos θ / d² >= min, i.e. f² · c >= min · d² · d.
+    let f_prj = min(view.projector.intrinsics.x, view.projector.intrinsics.y);
+    mask |= select(0u, FAIL_DENSITY,
+                   !(f_prj * f_prj * prj.c >= params.min_density_per_mm2 * prj.d2 * prj.d));
+    // Shadow rays from just above the facet to both centres, through one call site (lavapipe
+    // runs every inlined copy).
+    let o = p + n * params.shadow_eps_mm;
+    for (var k = 0u; k < 2u; k++) {
+        let first = k == 0u;
+        let v = select(prj.v, cam.v, first);
+        let d = select(prj.d, cam.d, first);
+        let hit = occluded(o, v / d, 0.0, d);
+        let bit = select(FAIL_PROJECTOR_OCCLUDED, FAIL_CAMERA_OCCLUDED, first);
+        mask |= select(0u, bit, hit && !select(prj.backfacing, cam.backfacing, first));
+    }
+    masks[j] = mask;
+}

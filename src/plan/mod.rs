@@ -1,0 +1,959 @@
+//! Sensor planning (paper 002, §IV, Figs. 7–8): viewpoints of the area sensor (the rig: camera
+//! and projector) over a tessellated CAD part, found by the recursive bounding-box search.
+//!
+//! A box is fitted to a set of facets; a candidate viewpoint puts the sensor at its standoff
+//! along the facets' mean normal, the box's centroid at [`SearchConfig::target_height_mm`]
+//! above the sensor's reference plane. The candidate is accepted when every facet meets every
+//! constraint ([`Constraints`]: visibility from camera and projector with shadow rays through
+//! the BVH, field of view of both, resolution, point density, focus, incidence), tested by the
+//! `plan_visibility` kernel (GPU, [`gpu`]) or its CPU twin ([`cpu`]). Otherwise the box is
+//! split (along its longest side, or by normal direction when the facets face too many ways
+//! for one view) and both halves are searched, level by level so each level's candidates are
+//! one batch of jobs. A box that may not be split further keeps the facets its best candidate
+//! sees; the facets it does not see are tried against every accepted view, and what stays
+//! uncovered is reported with the constraints it fails.
+//!
+//! Frames: the rig's world frame is the sensor frame (reference plane Z = 0, sensor above it
+//! looking down −Z). A view's pose is the rigid map sensor → part ([`PlannedView::sensor_to_part`]).
+
+pub mod cpu;
+pub mod gpu;
+pub mod params;
+
+use std::path::Path;
+use std::time::Instant;
+
+use glam::{Mat4, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::bvh::Bvh;
+use crate::error::{Error, Result};
+use crate::gpu::raycast::DeviceParams;
+use crate::gpu::GpuContext;
+use crate::mesh::Mesh;
+use crate::rig::{Frame, Pinhole, Rig, RigSpec};
+
+pub use params::{
+    fail, Constraints, Facet, SearchConfig, Thresholds, ViewDevices, VisParams, Workspace,
+};
+
+/// Everything the planner needs besides the part.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlanConfig {
+    /// The sensor (default: the `paper` preset).
+    pub rig: RigSpec,
+    /// What every facet must satisfy.
+    pub constraints: Constraints,
+    /// The robot's reach, which must hold the part.
+    pub workspace: Workspace,
+    /// The search.
+    pub search: SearchConfig,
+}
+
+impl Default for PlanConfig {
+    fn default() -> Self {
+        PlanConfig {
+            rig: crate::rig::Preset::Paper.rig(),
+            constraints: Constraints::default(),
+            workspace: Workspace::default(),
+            search: SearchConfig::default(),
+        }
+    }
+}
+
+impl PlanConfig {
+    /// Reads a TOML config (every section optional: `[rig]`, `[constraints]`, `[workspace]`,
+    /// `[search]`); a `rig.preset` is not supported here, the rig is given in full or left out.
+    pub fn load(path: &Path) -> Result<PlanConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        toml::from_str(&text).map_err(|e| Error::Manifest {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+
+    /// The paper rig with a camera of `width × height` px over the same field (focal length
+    /// scaled), and the resolution constraint scaled to match: a cheap sensor for tests.
+    pub fn paper_scaled(width: u32, height: u32) -> PlanConfig {
+        let mut c = PlanConfig::default();
+        let s = width as f32 / c.rig.camera.width as f32;
+        c.rig.camera.width = width;
+        c.rig.camera.height = height;
+        c.rig.camera.focal_px = c.rig.camera.focal_px.map(|f| f * s);
+        c.constraints.max_footprint_mm /= s;
+        c
+    }
+}
+
+/// One accepted view.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PlannedView {
+    /// Sensor → part, column-major 4×4 (columns: sensor X, Y, Z axes and origin in the part
+    /// frame, mm): the pose a robot gives the sensor.
+    pub sensor_to_part: [[f32; 4]; 4],
+    /// Camera centre in the part frame (mm).
+    pub camera_centre_mm: [f32; 3],
+    /// Projector centre in the part frame (mm).
+    pub projector_centre_mm: [f32; 3],
+    /// Camera viewing direction in the part frame (unit).
+    pub camera_axis: [f32; 3],
+    /// Recursion depth of its box (0: the whole part).
+    pub depth: u32,
+    /// The facets assigned to it (each meets every constraint in this view).
+    pub facets: Vec<u32>,
+    /// Their area (mm²).
+    pub area_mm2: f64,
+    /// The least margin of its facets per constraint (positive: met).
+    pub margins: Margins,
+}
+
+/// The least margin over a view's facets, per constraint (positive: met by that much).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Margins {
+    /// Distance inside the camera frame, beyond the required margin (px).
+    pub camera_frame_px: f32,
+    /// Distance inside the projector frame, beyond the required margin (px).
+    pub projector_frame_px: f32,
+    /// Required footprint − camera footprint (mm per px).
+    pub resolution_mm: f32,
+    /// Projector density − required density (px per mm²).
+    pub density_per_mm2: f32,
+    /// Distance of the depth from the nearer end of the focus range (mm).
+    pub focus_mm: f32,
+    /// Largest incidence − the larger of camera and projector incidence (degrees).
+    pub incidence_deg: f32,
+}
+
+/// Coverage of a plan.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Coverage {
+    /// Fraction of the surface area covered by some view.
+    pub area_fraction: f64,
+    /// Facets covered.
+    pub covered_facets: usize,
+    /// Facets in the part (degenerate ones excluded).
+    pub facets: usize,
+    /// Uncovered facets (indices into the mesh's triangles).
+    pub uncovered_facets: Vec<u32>,
+    /// Their failure masks under the candidate view of the box they ended in (bits:
+    /// [`fail`]).
+    pub uncovered_masks: Vec<u32>,
+    /// Uncovered area per failed constraint (mm²; a facet counts under each it fails).
+    pub uncovered_area_by_reason_mm2: Vec<(String, f64)>,
+}
+
+/// The naive comparison: a fixed grid of straight-down views over the part's bounding box.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct NaivePlan {
+    /// Views in the grid (nx × ny).
+    pub views: usize,
+    /// Grid size.
+    pub grid: [u32; 2],
+    /// Views that see at least one facet.
+    pub useful_views: usize,
+    /// Its coverage (uncovered lists left empty).
+    pub coverage: Coverage,
+    /// Area-weighted mean camera footprint over covered facets (mm per px), best view each.
+    pub mean_footprint_mm: f64,
+}
+
+/// Timings of one plan (s).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PlanTimings {
+    pub bvh_s: f64,
+    pub search_s: f64,
+    pub visibility_s: f64,
+    pub naive_s: f64,
+    pub total_s: f64,
+    /// Jobs (facet, view) the visibility kernel evaluated.
+    pub jobs: u64,
+    /// Candidate views evaluated.
+    pub candidates: u64,
+}
+
+/// A sensor plan (`plan.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Plan {
+    pub format: String,
+    pub version: u32,
+    /// The part file, as given.
+    pub part: String,
+    /// Triangles in the part.
+    pub triangles: usize,
+    /// Surface area (mm²).
+    pub area_mm2: f64,
+    pub config: PlanConfig,
+    pub views: Vec<PlannedView>,
+    pub coverage: Coverage,
+    /// Area-weighted mean camera footprint over covered facets (mm per px), in their views.
+    pub mean_footprint_mm: f64,
+    pub naive: NaivePlan,
+    /// Where the visibility kernel ran.
+    pub device: String,
+    pub timings: PlanTimings,
+}
+
+/// The facets of `mesh` with their checks: a facet without a normal (zero area) or a mesh
+/// whose normals point inward is an error naming the facet and the values.
+pub fn facets_of(mesh: &Mesh, what: &str) -> Result<Vec<Facet>> {
+    let mut facets = Vec::with_capacity(mesh.triangles.len());
+    let mut degenerate = Vec::new();
+    for (i, t) in mesh.triangles.iter().enumerate() {
+        let [a, b, c] = t.map(|k| mesh.positions[k as usize]);
+        let cr = (b - a).cross(c - a);
+        let area = 0.5 * cr.length();
+        let n = cr.normalize_or_zero();
+        if n == Vec3::ZERO || !(area > 0.0) {
+            degenerate.push(i);
+        }
+        let ctr = (a + b + c) / 3.0;
+        facets.push(Facet {
+            centroid: [ctr.x, ctr.y, ctr.z, area],
+            normal: [n.x, n.y, n.z, 0.0],
+        });
+    }
+    if degenerate.len() == facets.len() {
+        return Err(Error::param(
+            what,
+            format!(
+                "the mesh has no facet normals: all {} triangles have zero area",
+                facets.len()
+            ),
+        ));
+    }
+    if degenerate.len() * 100 > facets.len() {
+        let i = degenerate[0];
+        return Err(Error::param(
+            what,
+            format!(
+                "{} of {} triangles have no normal (zero area: collinear or repeated vertices), more than 1 %; the first is triangle {i} with vertices {:?}",
+                degenerate.len(),
+                facets.len(),
+                mesh.triangles[i].map(|k| mesh.positions[k as usize].to_array())
+            ),
+        ));
+    }
+    // Outward normals point away from the part: Σ A (c − centre)·n > 0 (3 × the volume of a
+    // closed mesh; positive for an open shell whose normals face its convex side).
+    let (mut sa, mut sc) = (0.0f64, glam::DVec3::ZERO);
+    for f in &facets {
+        sa += f.centroid[3] as f64;
+        sc += Vec3::from_slice(&f.centroid[..3]).as_dvec3() * f.centroid[3] as f64;
+    }
+    let centre = sc / sa.max(f64::MIN_POSITIVE);
+    let flux: f64 = facets
+        .iter()
+        .map(|f| {
+            let c = Vec3::from_slice(&f.centroid[..3]).as_dvec3() - centre;
+            c.dot(Vec3::from_slice(&f.normal[..3]).as_dvec3()) * f.centroid[3] as f64
+        })
+        .sum();
+    let (lo, hi) = mesh.bounds();
+    let size = (hi - lo).length() as f64;
+    if flux < -1e-3 * size * sa {
+        return Err(Error::param(
+            what,
+            format!(
+                "the normals point inward (Σ area·(centroid − centre)·normal = {flux:.4e} mm³ < 0, i.e. a signed volume of {:.4e} mm³): reverse the triangles' winding (counter-clockwise seen from outside)",
+                flux / 3.0
+            ),
+        ));
+    }
+    Ok(facets)
+}
+
+/// The part must fit the robot's workspace; the error names the axis and the excess.
+pub fn check_workspace(mesh: &Mesh, ws: &Workspace) -> Result<()> {
+    let (lo, hi) = mesh.bounds();
+    for k in 0..3 {
+        let axis = ["x", "y", "z"][k];
+        if !(ws.min_mm[k] < ws.max_mm[k]) {
+            return Err(Error::param(
+                "workspace",
+                format!(
+                    "min_mm.{axis} ({}) must be below max_mm.{axis} ({})",
+                    ws.min_mm[k], ws.max_mm[k]
+                ),
+            ));
+        }
+        let below = ws.min_mm[k] - lo[k];
+        let above = hi[k] - ws.max_mm[k];
+        if below > 0.0 || above > 0.0 {
+            return Err(Error::param(
+                "workspace",
+                format!(
+                    "the part spans {axis} = {:.1} .. {:.1} mm, beyond the workspace {axis} = {:.1} .. {:.1} mm by {:.1} mm (part size {:.1} mm, workspace {:.1} mm)",
+                    lo[k], hi[k], ws.min_mm[k], ws.max_mm[k], below.max(above), hi[k] - lo[k], ws.max_mm[k] - ws.min_mm[k]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Constraints no viewpoint can meet, checked on the best case (a facet on the camera axis,
+/// facing the bisector of camera and projector, at the nearest allowed distance); the error
+/// names the constraint and by how much it misses.
+pub fn check_feasible(rig: &Rig, c: &Constraints, search: &SearchConfig) -> Result<()> {
+    let t = c.thresholds()?;
+    let standoff = rig.camera.frame.origin.z - search.target_height_mm;
+    if standoff < t.near_mm || standoff > t.far_mm {
+        return Err(Error::param(
+            "search.target_height_mm",
+            format!(
+                "puts a box's centroid at depth {standoff:.1} mm, outside the focus range {:.1} .. {:.1} mm",
+                t.near_mm, t.far_mm
+            ),
+        ));
+    }
+    // Camera and projector see a point from directions at least `baseline angle` apart, so
+    // the larger incidence is at least half of it.
+    let target = rig.camera.frame.origin + rig.camera.frame.z * standoff;
+    let a = (rig.camera.frame.origin - target).normalize();
+    let b = (rig.projector.frame.origin - target).normalize();
+    let half = 0.5 * a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+    if half > c.max_incidence_deg {
+        return Err(Error::param(
+            "constraints.max_incidence_deg",
+            format!(
+                "{:.1}° cannot be met: camera and projector see a point at the standoff {:.1}° apart, so one of them is at least {half:.1}° off the best normal ({:.1}° short)",
+                c.max_incidence_deg, 2.0 * half, half - c.max_incidence_deg
+            ),
+        ));
+    }
+    let cos_half = half.to_radians().cos();
+    let f_cam = rig.camera.focal_px.min_element();
+    let best_fp = t.near_mm / (f_cam * cos_half);
+    if best_fp > c.max_footprint_mm {
+        return Err(Error::param(
+            "constraints.max_footprint_mm",
+            format!(
+                "{} mm per px cannot be met: the camera's smallest footprint is {best_fp:.4} mm per px (at the near focus {} mm, {half:.1}° incidence), {:.4} mm too large",
+                c.max_footprint_mm, t.near_mm, best_fp - c.max_footprint_mm
+            ),
+        ));
+    }
+    let f_prj = rig.projector.focal_px.min_element();
+    let d_prj = t.near_mm / rig.camera.frame.z.dot(-a).abs().max(1e-6)
+        * (rig.projector.frame.origin - target).length()
+        / (rig.camera.frame.origin - target).length();
+    let best_density = f_prj * f_prj * cos_half / (d_prj * d_prj);
+    if best_density < c.min_density_per_mm2 {
+        return Err(Error::param(
+            "constraints.min_density_per_mm2",
+            format!(
+                "{} projector px per mm² cannot be met: the projector gives at most {best_density:.2} px per mm² (at {d_prj:.1} mm, the near focus), {:.2} short",
+                c.min_density_per_mm2,
+                c.min_density_per_mm2 - best_density
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `p` moved by the rigid map `m` (sensor → part).
+pub fn posed(p: &Pinhole, m: &Mat4) -> Pinhole {
+    let f = p.frame;
+    let mut q = *p;
+    q.frame = Frame {
+        x: m.transform_vector3(f.x),
+        y: m.transform_vector3(f.y),
+        z: m.transform_vector3(f.z),
+        origin: m.transform_point3(f.origin),
+    };
+    q
+}
+
+/// The rig at pose `m` (sensor → part).
+pub fn posed_rig(rig: &Rig, m: &Mat4) -> Rig {
+    Rig {
+        camera: posed(&rig.camera, m),
+        projector: posed(&rig.projector, m),
+    }
+}
+
+/// The kernel's form of the rig at pose `m`.
+pub fn view_devices(rig: &Rig, m: &Mat4) -> ViewDevices {
+    let r = posed_rig(rig, m);
+    ViewDevices {
+        camera: DeviceParams::new(&r.camera),
+        projector: DeviceParams::new(&r.projector),
+    }
+}
+
+/// The candidate pose for a box with centroid `c` and mean unit normal `n`: sensor +Z along
+/// `n`, the centroid `target_height_mm` above the reference plane, the sensor's X axis the
+/// part's X made orthogonal to `n` (its Y where X is parallel), turned by `roll_deg` about `n`.
+pub fn candidate_pose(c: Vec3, n: Vec3, target_height_mm: f32, roll_deg: f32) -> Mat4 {
+    let z = n.normalize();
+    let seed = if z.x.abs() < 0.9 { Vec3::X } else { Vec3::Y };
+    let x0 = (seed - z * seed.dot(z)).normalize();
+    let rot = glam::Quat::from_axis_angle(z, roll_deg.to_radians());
+    let x = rot * x0;
+    let y = z.cross(x);
+    let origin = c - z * target_height_mm;
+    Mat4::from_cols(
+        x.extend(0.0),
+        y.extend(0.0),
+        z.extend(0.0),
+        origin.extend(1.0),
+    )
+}
+
+/// Where the visibility jobs run.
+pub enum Evaluator<'a> {
+    /// The CPU twin.
+    Cpu,
+    /// The GPU kernel with the part uploaded.
+    Gpu(&'a GpuContext, gpu::GpuPlanMesh),
+}
+
+impl Evaluator<'_> {
+    /// Failure masks of `jobs` (facet, view).
+    pub fn eval(
+        &self,
+        bvh: &Bvh,
+        facets: &[Facet],
+        views: &[ViewDevices],
+        jobs: &[[u32; 2]],
+        params: &VisParams,
+    ) -> Result<Vec<u32>> {
+        match self {
+            Evaluator::Cpu => Ok(cpu::plan_visibility(bvh, facets, views, jobs, params)),
+            Evaluator::Gpu(ctx, mesh) => gpu::plan_visibility(ctx, mesh, views, jobs, params),
+        }
+    }
+}
+
+struct BoxNode {
+    facets: Vec<u32>,
+    depth: u32,
+}
+
+fn area(f: &Facet) -> f64 {
+    f.centroid[3] as f64
+}
+
+fn centroid(f: &Facet) -> Vec3 {
+    Vec3::from_slice(&f.centroid[..3])
+}
+
+fn normal(f: &Facet) -> Vec3 {
+    Vec3::from_slice(&f.normal[..3])
+}
+
+/// Splits a box's facets in two: by normal direction when their area-weighted mean normal is
+/// shorter than `cos_max` (no single direction suits them), else at the median along the
+/// longest side of their centroids' box.
+fn split(facets: &[Facet], ids: &[u32], coherence: f32, cos_max: f32) -> (Vec<u32>, Vec<u32>) {
+    let mut ids = ids.to_vec();
+    if coherence < cos_max {
+        // The normal component of largest area-weighted variance.
+        let (mut s, mut s2, mut sa) = ([0f64; 3], [0f64; 3], 0f64);
+        for &i in &ids {
+            let f = &facets[i as usize];
+            let a = area(f);
+            for k in 0..3 {
+                s[k] += a * f.normal[k] as f64;
+                s2[k] += a * (f.normal[k] as f64).powi(2);
+            }
+            sa += a;
+        }
+        let var: Vec<f64> = (0..3).map(|k| s2[k] / sa - (s[k] / sa).powi(2)).collect();
+        let k = (0..3)
+            .max_by(|&a, &b| var[a].total_cmp(&var[b]))
+            .unwrap_or(0);
+        let mean = (s[k] / sa) as f32;
+        let (a, b): (Vec<u32>, Vec<u32>) = ids
+            .iter()
+            .partition(|&&i| facets[i as usize].normal[k] < mean);
+        if !a.is_empty() && !b.is_empty() {
+            return (a, b);
+        }
+    }
+    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+    for &i in &ids {
+        let c = centroid(&facets[i as usize]);
+        lo = lo.min(c);
+        hi = hi.max(c);
+    }
+    let ext = hi - lo;
+    let k = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
+    ids.sort_by(|&a, &b| {
+        facets[a as usize].centroid[k]
+            .total_cmp(&facets[b as usize].centroid[k])
+            .then(a.cmp(&b))
+    });
+    let half = ids.len() / 2;
+    let b = ids.split_off(half);
+    (ids, b)
+}
+
+/// Per-constraint margins of `facet` in the view `v` (positive: met).
+pub fn facet_margins(f: &Facet, v: &ViewDevices, t: &Thresholds) -> Margins {
+    let p = VisParams::new(t, 0);
+    let (c, n) = (centroid(f), normal(f));
+    let cam = cpu::look(&v.camera, c, n, &p);
+    let prj = cpu::look(&v.projector, c, n, &p);
+    let edge = |l: &cpu::Look, d: &DeviceParams| {
+        let m =
+            l.px.x
+                .min(l.px.y)
+                .min(d.dist1[1] - l.px.x)
+                .min(d.dist1[2] - l.px.y);
+        if l.depth > 0.0 {
+            m - t.margin_px
+        } else {
+            f32::NEG_INFINITY
+        }
+    };
+    let f_cam = v.camera.intrinsics[0].min(v.camera.intrinsics[1]);
+    let f_prj = v.projector.intrinsics[0].min(v.projector.intrinsics[1]);
+    let inc = |l: &cpu::Look| (l.c / l.d).clamp(-1.0, 1.0).acos().to_degrees();
+    Margins {
+        camera_frame_px: edge(&cam, &v.camera),
+        projector_frame_px: edge(&prj, &v.projector),
+        resolution_mm: t.max_footprint_mm - cam.d2 / (f_cam * cam.c),
+        density_per_mm2: f_prj * f_prj * prj.c / (prj.d2 * prj.d) - t.min_density_per_mm2,
+        focus_mm: (cam.depth - t.near_mm).min(t.far_mm - cam.depth),
+        incidence_deg: t.cos_max_incidence.acos().to_degrees() - inc(&cam).max(inc(&prj)),
+    }
+}
+
+fn min_margins(a: Margins, b: Margins) -> Margins {
+    Margins {
+        camera_frame_px: a.camera_frame_px.min(b.camera_frame_px),
+        projector_frame_px: a.projector_frame_px.min(b.projector_frame_px),
+        resolution_mm: a.resolution_mm.min(b.resolution_mm),
+        density_per_mm2: a.density_per_mm2.min(b.density_per_mm2),
+        focus_mm: a.focus_mm.min(b.focus_mm),
+        incidence_deg: a.incidence_deg.min(b.incidence_deg),
+    }
+}
+
+fn infinite_margins() -> Margins {
+    let i = f32::INFINITY;
+    Margins {
+        camera_frame_px: i,
+        projector_frame_px: i,
+        resolution_mm: i,
+        density_per_mm2: i,
+        focus_mm: i,
+        incidence_deg: i,
+    }
+}
+
+/// The camera footprint d / (f cos θ) of facet `f` in view `v` (mm per px).
+fn footprint(f: &Facet, v: &ViewDevices, t: &Thresholds) -> f64 {
+    let p = VisParams::new(t, 0);
+    let cam = cpu::look(&v.camera, centroid(f), normal(f), &p);
+    let f_cam = v.camera.intrinsics[0].min(v.camera.intrinsics[1]);
+    (cam.d2 / (f_cam * cam.c)) as f64
+}
+
+/// What [`plan_mesh`] returns besides the plan: the part's BVH and facets, for reuse.
+pub struct PlanContext {
+    pub bvh: Bvh,
+    pub facets: Vec<Facet>,
+    pub rig: Rig,
+    pub thresholds: Thresholds,
+}
+
+/// Plans views over `mesh` (the part frame, mm) with `cfg`, on `gpu` or the CPU twin.
+pub fn plan_mesh(
+    mesh: &Mesh,
+    part_name: &str,
+    cfg: &PlanConfig,
+    gpu_ctx: Option<&GpuContext>,
+) -> Result<(Plan, PlanContext)> {
+    let t_all = Instant::now();
+    let rig = Rig::new(&cfg.rig)?;
+    let t = cfg.constraints.thresholds()?;
+    check_workspace(mesh, &cfg.workspace)?;
+    check_feasible(&rig, &cfg.constraints, &cfg.search)?;
+    if cfg.search.rolls_deg.is_empty() {
+        return Err(Error::param(
+            "search.rolls_deg",
+            "needs at least one roll angle",
+        ));
+    }
+    let facets = facets_of(mesh, "part")?;
+    let t0 = Instant::now();
+    let bvh = Bvh::build(mesh);
+    let bvh_s = t0.elapsed().as_secs_f64();
+    let eval = match gpu_ctx {
+        Some(ctx) => Evaluator::Gpu(ctx, gpu::GpuPlanMesh::upload(ctx, &bvh, &facets)?),
+        None => Evaluator::Cpu,
+    };
+    let params = VisParams::new(&t, 0);
+    let mut timings = PlanTimings {
+        bvh_s,
+        ..Default::default()
+    };
+    let valid: Vec<u32> = (0..facets.len() as u32)
+        .filter(|&i| area(&facets[i as usize]) > 0.0)
+        .collect();
+    let total_area: f64 = valid.iter().map(|&i| area(&facets[i as usize])).sum();
+
+    // The recursive search, a level at a time.
+    let t_search = Instant::now();
+    let rolls = &cfg.search.rolls_deg;
+    let mut level = vec![BoxNode {
+        facets: valid.clone(),
+        depth: 0,
+    }];
+    let mut views: Vec<(Mat4, ViewDevices, u32, Vec<u32>)> = Vec::new();
+    // Facets a leaf's best candidate missed, with that candidate's mask.
+    let mut missed: Vec<(u32, u32)> = Vec::new();
+    while !level.is_empty() {
+        crate::interrupt::check()?;
+        // Candidates: every node × roll whose mean normal exists.
+        let mut cand_views = Vec::new();
+        let mut cand_poses = Vec::new();
+        let mut node_cands: Vec<Option<(usize, f32)>> = Vec::new();
+        let mut jobs = Vec::new();
+        for node in &level {
+            let (mut sa, mut sc, mut sn) = (0f64, glam::DVec3::ZERO, glam::DVec3::ZERO);
+            for &i in &node.facets {
+                let f = &facets[i as usize];
+                sa += area(f);
+                sc += centroid(f).as_dvec3() * area(f);
+                sn += normal(f).as_dvec3() * area(f);
+            }
+            let coherence = (sn.length() / sa) as f32;
+            if sn.length() < 1e-9 * sa {
+                node_cands.push(None);
+                continue;
+            }
+            let (c, n) = ((sc / sa).as_vec3(), sn.normalize().as_vec3());
+            node_cands.push(Some((cand_views.len(), coherence)));
+            for &roll in rolls {
+                let m = candidate_pose(c, n, cfg.search.target_height_mm, roll);
+                let v = cand_views.len() as u32;
+                cand_poses.push(m);
+                cand_views.push(view_devices(&rig, &m));
+                jobs.extend(node.facets.iter().map(|&f| [f, v]));
+            }
+        }
+        let tv = Instant::now();
+        let masks = eval.eval(&bvh, &facets, &cand_views, &jobs, &params)?;
+        timings.visibility_s += tv.elapsed().as_secs_f64();
+        timings.jobs += jobs.len() as u64;
+        timings.candidates += cand_views.len() as u64;
+        let mut next = Vec::new();
+        let mut offset = 0usize;
+        for (node, cand) in level.iter().zip(&node_cands) {
+            let nf = node.facets.len();
+            let leaf = node.depth >= cfg.search.max_depth || nf <= cfg.search.min_facets.max(1);
+            let coherence = cand.map_or(0.0, |c| c.1);
+            if let Some((first, _)) = *cand {
+                // The roll that sees the most area.
+                let mut best = (0usize, -1.0f64);
+                for r in 0..rolls.len() {
+                    let m = &masks[offset + r * nf..offset + (r + 1) * nf];
+                    let seen: f64 = node
+                        .facets
+                        .iter()
+                        .zip(m)
+                        .filter(|(_, &k)| k == 0)
+                        .map(|(&i, _)| area(&facets[i as usize]))
+                        .sum();
+                    if seen > best.1 {
+                        best = (r, seen);
+                    }
+                }
+                let m = &masks[offset + best.0 * nf..offset + (best.0 + 1) * nf];
+                offset += rolls.len() * nf;
+                let all = m.iter().all(|&k| k == 0);
+                if all || leaf {
+                    let seen: Vec<u32> = node
+                        .facets
+                        .iter()
+                        .zip(m)
+                        .filter(|(_, &k)| k == 0)
+                        .map(|(&i, _)| i)
+                        .collect();
+                    missed.extend(
+                        node.facets
+                            .iter()
+                            .zip(m)
+                            .filter(|(_, &k)| k != 0)
+                            .map(|(&i, &k)| (i, k)),
+                    );
+                    if !seen.is_empty() {
+                        let v = first + best.0;
+                        views.push((cand_poses[v], cand_views[v], node.depth, seen));
+                    }
+                    continue;
+                }
+            } else if leaf {
+                // Normals cancel out (e.g. the two faces of a sliver): no candidate.
+                missed.extend(node.facets.iter().map(|&i| (i, fail::CAMERA_BACKFACING)));
+                continue;
+            }
+            let (a, b) = split(&facets, &node.facets, coherence, t.cos_max_incidence);
+            for half in [a, b] {
+                if !half.is_empty() {
+                    next.push(BoxNode {
+                        facets: half,
+                        depth: node.depth + 1,
+                    });
+                }
+            }
+        }
+        level = next;
+    }
+
+    // Facets their own box's view missed, tried against every accepted view.
+    let accepted: Vec<ViewDevices> = views.iter().map(|v| v.1).collect();
+    let mut jobs = Vec::new();
+    for &(i, _) in &missed {
+        jobs.extend((0..accepted.len() as u32).map(|v| [i, v]));
+    }
+    let tv = Instant::now();
+    let masks = eval.eval(&bvh, &facets, &accepted, &jobs, &params)?;
+    timings.visibility_s += tv.elapsed().as_secs_f64();
+    timings.jobs += jobs.len() as u64;
+    let nv = accepted.len();
+    let mut uncovered = Vec::new();
+    let mut uncovered_masks = Vec::new();
+    for (k, &(i, own)) in missed.iter().enumerate() {
+        match (0..nv).find(|&v| masks[k * nv + v] == 0) {
+            Some(v) => views[v].3.push(i),
+            None => {
+                uncovered.push(i);
+                uncovered_masks.push(own);
+            }
+        }
+    }
+    timings.search_s = t_search.elapsed().as_secs_f64();
+
+    let mut planned = Vec::new();
+    let (mut fp_sum, mut fp_area) = (0f64, 0f64);
+    for (m, vd, depth, mut ids) in views {
+        ids.sort_unstable();
+        let mut margins = infinite_margins();
+        let mut a = 0f64;
+        for &i in &ids {
+            let f = &facets[i as usize];
+            margins = min_margins(margins, facet_margins(f, &vd, &t));
+            a += area(f);
+            fp_sum += footprint(f, &vd, &t) * area(f);
+            fp_area += area(f);
+        }
+        let r = posed_rig(&rig, &m);
+        planned.push(PlannedView {
+            sensor_to_part: m.to_cols_array_2d(),
+            camera_centre_mm: r.camera.frame.origin.to_array(),
+            projector_centre_mm: r.projector.frame.origin.to_array(),
+            camera_axis: r.camera.frame.z.to_array(),
+            depth,
+            facets: ids,
+            area_mm2: a,
+            margins,
+        });
+    }
+    let coverage = coverage_of(&facets, &valid, total_area, uncovered, uncovered_masks);
+
+    let tn = Instant::now();
+    let naive = naive_plan(
+        mesh, &rig, cfg, &t, &bvh, &facets, &valid, total_area, &eval,
+    )?;
+    timings.naive_s = tn.elapsed().as_secs_f64();
+    timings.total_s = t_all.elapsed().as_secs_f64();
+    let device = gpu_ctx.map_or_else(
+        || format!("cpu ({} threads)", rayon::current_num_threads()),
+        |g| g.describe(),
+    );
+    let plan = Plan {
+        format: "gcls-plan".into(),
+        version: 1,
+        part: part_name.to_string(),
+        triangles: mesh.triangles.len(),
+        area_mm2: total_area,
+        config: cfg.clone(),
+        views: planned,
+        coverage,
+        mean_footprint_mm: fp_sum / fp_area.max(f64::MIN_POSITIVE),
+        naive,
+        device,
+        timings,
+    };
+    Ok((
+        plan,
+        PlanContext {
+            bvh,
+            facets,
+            rig,
+            thresholds: t,
+        },
+    ))
+}
+
+fn coverage_of(
+    facets: &[Facet],
+    valid: &[u32],
+    total_area: f64,
+    uncovered: Vec<u32>,
+    masks: Vec<u32>,
+) -> Coverage {
+    let un_area: f64 = uncovered.iter().map(|&i| area(&facets[i as usize])).sum();
+    let by_reason = fail::NAMES
+        .iter()
+        .map(|&(b, name)| {
+            let a: f64 = uncovered
+                .iter()
+                .zip(&masks)
+                .filter(|(_, &m)| m & b != 0)
+                .map(|(&i, _)| area(&facets[i as usize]))
+                .sum();
+            (name.to_string(), a)
+        })
+        .filter(|(_, a)| *a > 0.0)
+        .collect();
+    Coverage {
+        area_fraction: 1.0 - un_area / total_area.max(f64::MIN_POSITIVE),
+        covered_facets: valid.len() - uncovered.len(),
+        facets: valid.len(),
+        uncovered_facets: uncovered,
+        uncovered_masks: masks,
+        uncovered_area_by_reason_mm2: by_reason,
+    }
+}
+
+/// The naive plan: straight-down views on a grid over the part's bounding box, spaced by the
+/// camera's field at the target height less the overlap, the box's mid-height at the target
+/// height.
+#[allow(clippy::too_many_arguments)]
+fn naive_plan(
+    mesh: &Mesh,
+    rig: &Rig,
+    cfg: &PlanConfig,
+    t: &Thresholds,
+    bvh: &Bvh,
+    facets: &[Facet],
+    valid: &[u32],
+    total_area: f64,
+    eval: &Evaluator,
+) -> Result<NaivePlan> {
+    let (lo, hi) = mesh.bounds();
+    let depth = rig.camera.frame.origin.z - cfg.search.target_height_mm;
+    let fx = rig.camera.width as f32 * depth / rig.camera.focal_px.x;
+    let fy = rig.camera.height as f32 * depth / rig.camera.focal_px.y;
+    let keep = 1.0 - cfg.search.naive_overlap.clamp(0.0, 0.9);
+    let nx = (((hi.x - lo.x) / (fx * keep)).ceil() as u32).max(1);
+    let ny = (((hi.y - lo.y) / (fy * keep)).ceil() as u32).max(1);
+    let zc = 0.5 * (lo.z + hi.z);
+    let mut views = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            let x = lo.x + (hi.x - lo.x) * (i as f32 + 0.5) / nx as f32;
+            let y = lo.y + (hi.y - lo.y) * (j as f32 + 0.5) / ny as f32;
+            let m = candidate_pose(
+                Vec3::new(x, y, zc),
+                Vec3::Z,
+                cfg.search.target_height_mm,
+                0.0,
+            );
+            views.push(view_devices(rig, &m));
+        }
+    }
+    let nv = views.len();
+    let jobs: Vec<[u32; 2]> = valid
+        .iter()
+        .flat_map(|&f| (0..nv as u32).map(move |v| [f, v]))
+        .collect();
+    let masks = eval.eval(bvh, facets, &views, &jobs, &VisParams::new(t, 0))?;
+    let mut useful = vec![false; nv];
+    let mut uncovered = Vec::new();
+    let (mut fp_sum, mut fp_area) = (0f64, 0f64);
+    for (k, &f) in valid.iter().enumerate() {
+        let m = &masks[k * nv..(k + 1) * nv];
+        let mut best = f64::INFINITY;
+        for v in 0..nv {
+            if m[v] == 0 {
+                useful[v] = true;
+                best = best.min(footprint(&facets[f as usize], &views[v], t));
+            }
+        }
+        if best.is_finite() {
+            fp_sum += best * area(&facets[f as usize]);
+            fp_area += area(&facets[f as usize]);
+        } else {
+            uncovered.push(f);
+        }
+    }
+    let mut coverage = coverage_of(facets, valid, total_area, uncovered, Vec::new());
+    coverage.uncovered_facets.clear();
+    Ok(NaivePlan {
+        views: nv,
+        grid: [nx, ny],
+        useful_views: useful.iter().filter(|&&u| u).count(),
+        coverage,
+        mean_footprint_mm: fp_sum / fp_area.max(f64::MIN_POSITIVE),
+    })
+}
+
+/// Loads a part: an OBJ, a scene file (its meshes merged), or a built-in part name
+/// (`car-panel`).
+pub fn load_part(path: &Path) -> Result<Mesh> {
+    if path.as_os_str() == "car-panel" {
+        return Ok(Mesh::car_panel(&crate::mesh::CarPanelSpec::default()));
+    }
+    crate::errormap::load_mesh(path)
+}
+
+/// `gcls plan PART -o plan.json`: plans, writes the plan atomically and returns it.
+pub fn run(
+    part: &Path,
+    out: &Path,
+    cfg: &PlanConfig,
+    gpu_ctx: Option<&GpuContext>,
+) -> Result<Plan> {
+    let mesh = load_part(part)?;
+    let (plan, _) = plan_mesh(&mesh, &part.display().to_string(), cfg, gpu_ctx)?;
+    crate::io::write_json(out, &plan)?;
+    Ok(plan)
+}
+
+/// One line per view and the coverage, for the terminal.
+pub fn summary(plan: &Plan) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: {} triangles, {:.0} mm²; {} views cover {:.2} % of the area ({} of {} facets); naive grid {}x{}: {} views ({} useful), {:.2} %",
+        plan.part,
+        plan.triangles,
+        plan.area_mm2,
+        plan.views.len(),
+        100.0 * plan.coverage.area_fraction,
+        plan.coverage.covered_facets,
+        plan.coverage.facets,
+        plan.naive.grid[0],
+        plan.naive.grid[1],
+        plan.naive.views,
+        plan.naive.useful_views,
+        100.0 * plan.naive.coverage.area_fraction
+    );
+    for (name, a) in &plan.coverage.uncovered_area_by_reason_mm2 {
+        let _ = writeln!(s, "  uncovered {a:.1} mm²: {name}");
+    }
+    let _ = writeln!(
+        s,
+        "  {:.2} s in all ({} candidates, {} visibility jobs in {:.2} s, on {})",
+        plan.timings.total_s,
+        plan.timings.candidates,
+        plan.timings.jobs,
+        plan.timings.visibility_s,
+        plan.device
+    );
+    s
+}

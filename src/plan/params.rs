@@ -1,0 +1,294 @@
+//! Constraints, workspace and configuration of the sensor planner, and the Pod structs that the
+//! `plan_visibility` kernel (shaders/plan_visibility.wgsl) shares with its CPU twin
+//! (src/cpu/plan_visibility.rs) and its host (src/plan/gpu.rs).
+
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::gpu::raycast::DeviceParams;
+
+/// Failure bits of one facet under one view (0: every constraint met). Must match the
+/// `FAIL_*` constants of shaders/plan_visibility.wgsl.
+pub mod fail {
+    /// The facet faces away from the camera (visibility).
+    pub const CAMERA_BACKFACING: u32 = 1;
+    /// The facet faces away from the projector (visibility).
+    pub const PROJECTOR_BACKFACING: u32 = 2;
+    /// Another facet lies between the facet and the camera centre (visibility).
+    pub const CAMERA_OCCLUDED: u32 = 4;
+    /// Another facet lies between the facet and the projector centre (visibility).
+    pub const PROJECTOR_OCCLUDED: u32 = 8;
+    /// The facet projects outside the camera frame, or lies behind it (field of view).
+    pub const CAMERA_FOV: u32 = 16;
+    /// The facet projects outside the projector frame, or lies behind it (field of view).
+    pub const PROJECTOR_FOV: u32 = 32;
+    /// The camera pixel footprint on the facet exceeds the required size (resolution).
+    pub const RESOLUTION: u32 = 64;
+    /// Fewer projector pixels per mm² on the facet than required (point density).
+    pub const DENSITY: u32 = 128;
+    /// The facet's depth along the camera axis is outside [near, far] (focus).
+    pub const FOCUS: u32 = 256;
+    /// The angle between the facet normal and the camera or projector ray exceeds the
+    /// maximum (incidence).
+    pub const INCIDENCE: u32 = 512;
+
+    /// Every bit with its constraint's name, in report order.
+    pub const NAMES: [(u32, &str); 10] = [
+        (CAMERA_BACKFACING, "visibility: faces away from the camera"),
+        (
+            PROJECTOR_BACKFACING,
+            "visibility: faces away from the projector",
+        ),
+        (CAMERA_OCCLUDED, "visibility: occluded from the camera"),
+        (
+            PROJECTOR_OCCLUDED,
+            "visibility: occluded from the projector",
+        ),
+        (CAMERA_FOV, "field of view: outside the camera frame"),
+        (PROJECTOR_FOV, "field of view: outside the projector frame"),
+        (RESOLUTION, "resolution: camera pixel footprint too large"),
+        (DENSITY, "point density: too few projector pixels per mm²"),
+        (FOCUS, "focus: outside the near-far depth range"),
+        (
+            INCIDENCE,
+            "incidence: angle to camera or projector too large",
+        ),
+    ];
+
+    /// The names of the bits set in `mask`.
+    pub fn names(mask: u32) -> Vec<&'static str> {
+        NAMES
+            .iter()
+            .filter(|(b, _)| mask & b != 0)
+            .map(|(_, n)| *n)
+            .collect()
+    }
+}
+
+/// What every planned facet must satisfy (paper 002, §IV).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Constraints {
+    /// Largest camera pixel footprint on the surface (mm per px): `d / (f · cos θ_c)`, with
+    /// `d` the distance to the camera centre, `f` the smaller focal length (px), `θ_c` the
+    /// incidence angle (resolution).
+    pub max_footprint_mm: f32,
+    /// Least projector pixels per mm² on the surface: `f_p² · cos θ_p / d_p²` (point density).
+    pub min_density_per_mm2: f32,
+    /// Nearest depth along the camera's optical axis (mm) (focus).
+    pub focus_near_mm: f32,
+    /// Farthest depth along the camera's optical axis (mm) (focus).
+    pub focus_far_mm: f32,
+    /// Largest angle between the facet normal and the ray to the camera or the projector
+    /// centre (degrees) (incidence).
+    pub max_incidence_deg: f32,
+    /// Margin kept inside the camera and projector frames (px) (field of view).
+    pub frame_margin_px: f32,
+}
+
+impl Default for Constraints {
+    /// For the `paper` rig: 0.25 mm per camera px (0.15 mm straight on at 445 mm), 20 projector
+    /// px per mm² (about 0.22 mm between coded points), the calibrated volume's depths 395–495 mm
+    /// (heights −5..95 mm above the reference plane at 490.19 mm), 60°, 2 px.
+    fn default() -> Self {
+        Constraints {
+            max_footprint_mm: 0.25,
+            min_density_per_mm2: 20.0,
+            focus_near_mm: 395.0,
+            focus_far_mm: 495.0,
+            max_incidence_deg: 60.0,
+            frame_margin_px: 2.0,
+        }
+    }
+}
+
+/// The robot's reach: an axis-aligned box in the part frame (mm) that must hold the part.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Workspace {
+    /// Lower corner (mm).
+    pub min_mm: [f32; 3],
+    /// Upper corner (mm).
+    pub max_mm: [f32; 3],
+}
+
+impl Default for Workspace {
+    /// A 2 × 2 × 1 m cell centred on the part frame's origin in X and Y.
+    fn default() -> Self {
+        Workspace {
+            min_mm: [-1000.0, -1000.0, -500.0],
+            max_mm: [1000.0, 1000.0, 500.0],
+        }
+    }
+}
+
+/// How the recursive bounding-box search runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SearchConfig {
+    /// Height of a box's centroid above the sensor's reference plane at a candidate viewpoint
+    /// (mm): the standoff along the mean normal is the rig's standoff minus this (the middle of
+    /// the calibrated volume by default).
+    pub target_height_mm: f32,
+    /// Deepest recursion (a box split this often is a leaf).
+    pub max_depth: u32,
+    /// A box with at most this many facets is not split further.
+    pub min_facets: usize,
+    /// Rolls about the mean normal tried per box before it is split (degrees).
+    pub rolls_deg: Vec<f32>,
+    /// Overlap of neighbouring views of the naive grid plan (fraction of the field).
+    pub naive_overlap: f32,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        SearchConfig {
+            target_height_mm: 45.0,
+            max_depth: 12,
+            min_facets: 1,
+            rolls_deg: vec![0.0, 90.0],
+            naive_overlap: 0.1,
+        }
+    }
+}
+
+/// The validated numbers of [`Constraints`] the kernel compares against.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Thresholds {
+    pub cos_max_incidence: f32,
+    pub max_footprint_mm: f32,
+    pub min_density_per_mm2: f32,
+    pub near_mm: f32,
+    pub far_mm: f32,
+    pub margin_px: f32,
+}
+
+impl Constraints {
+    /// Checks every field (errors name it and the value).
+    pub fn thresholds(&self) -> Result<Thresholds> {
+        let positive = |name: &str, v: f32| {
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(Error::param(
+                    &format!("constraints.{name}"),
+                    format!("must be positive and finite, got {v}"),
+                ))
+            }
+        };
+        positive("max_footprint_mm", self.max_footprint_mm)?;
+        positive("min_density_per_mm2", self.min_density_per_mm2)?;
+        positive("focus_near_mm", self.focus_near_mm)?;
+        positive("focus_far_mm", self.focus_far_mm)?;
+        if !(self.focus_far_mm > self.focus_near_mm) {
+            return Err(Error::param(
+                "constraints.focus_far_mm",
+                format!(
+                    "must exceed focus_near_mm ({} mm), got {} mm",
+                    self.focus_near_mm, self.focus_far_mm
+                ),
+            ));
+        }
+        if !(self.max_incidence_deg > 0.0 && self.max_incidence_deg < 90.0) {
+            return Err(Error::param(
+                "constraints.max_incidence_deg",
+                format!(
+                    "must be within (0, 90) degrees, got {}",
+                    self.max_incidence_deg
+                ),
+            ));
+        }
+        if !(self.frame_margin_px >= 0.0) {
+            return Err(Error::param(
+                "constraints.frame_margin_px",
+                format!("must be at least 0 px, got {}", self.frame_margin_px),
+            ));
+        }
+        Ok(Thresholds {
+            cos_max_incidence: self.max_incidence_deg.to_radians().cos(),
+            max_footprint_mm: self.max_footprint_mm,
+            min_density_per_mm2: self.min_density_per_mm2,
+            near_mm: self.focus_near_mm,
+            far_mm: self.focus_far_mm,
+            margin_px: self.frame_margin_px,
+        })
+    }
+}
+
+/// Shadow-ray origin offset along the facet normal (mm), as the synthesis' shadow rays
+/// (`gpu::raycast::SHADOW_EPS_MM`): 20× the f32 error of a point 500 mm away.
+pub const SHADOW_EPS_MM: f32 = 1e-3;
+
+/// One facet as the kernel reads it; must match `Facet` in shaders/plan_visibility.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct Facet {
+    /// Centroid (mm), w: area (mm²).
+    pub centroid: [f32; 4],
+    /// Unit normal (from the winding, counter-clockwise outside), w: 0.
+    pub normal: [f32; 4],
+}
+
+/// One candidate view: the posed camera and projector; must match `View` in
+/// shaders/plan_visibility.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct ViewDevices {
+    /// The camera in the part frame.
+    pub camera: DeviceParams,
+    /// The projector in the part frame.
+    pub projector: DeviceParams,
+}
+
+/// Uniform parameters; must match `Params` in shaders/plan_visibility.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct VisParams {
+    /// Jobs (facet, view pairs) in this dispatch.
+    pub jobs: u32,
+    /// Invocations per dispatch row.
+    pub grid_width: u32,
+    /// Shadow-ray offset (mm).
+    pub shadow_eps_mm: f32,
+    /// cos of the largest incidence angle.
+    pub cos_max_incidence: f32,
+    /// Largest camera footprint (mm per px).
+    pub max_footprint_mm: f32,
+    /// Least projector density (px per mm²).
+    pub min_density_per_mm2: f32,
+    /// Focus range along the camera axis (mm).
+    pub near_mm: f32,
+    /// Focus range along the camera axis (mm).
+    pub far_mm: f32,
+    /// Frame margin (px).
+    pub margin_px: f32,
+    /// Padding.
+    pub _pad: [u32; 3],
+    /// The BVH's root node (box min, left_first bits; box max, count bits).
+    pub root: [[u32; 4]; 2],
+}
+
+const _: () = assert!(std::mem::size_of::<Facet>() == 32);
+const _: () = assert!(std::mem::size_of::<ViewDevices>() == 224);
+const _: () = assert!(std::mem::size_of::<VisParams>() == 80);
+const _: () = assert!(std::mem::offset_of!(VisParams, root) == 48);
+
+impl VisParams {
+    /// The parameters of `t` for `jobs` jobs (grid width and root set by the host).
+    pub fn new(t: &Thresholds, jobs: u32) -> Self {
+        VisParams {
+            jobs,
+            grid_width: 0,
+            shadow_eps_mm: SHADOW_EPS_MM,
+            cos_max_incidence: t.cos_max_incidence,
+            max_footprint_mm: t.max_footprint_mm,
+            min_density_per_mm2: t.min_density_per_mm2,
+            near_mm: t.near_mm,
+            far_mm: t.far_mm,
+            margin_px: t.margin_px,
+            _pad: [0; 3],
+            root: [[0; 4]; 2],
+        }
+    }
+}
