@@ -19,6 +19,7 @@ pub mod demo;
 pub mod error;
 pub mod errormap;
 pub mod gpu;
+pub mod inspect;
 pub mod interrupt;
 pub mod io;
 pub mod measure;

@@ -229,6 +229,44 @@ enum Command {
         #[arg(short, long, default_value = "gcls-bench")]
         out: PathBuf,
     },
+    /// Plan sensor viewpoints over a CAD part (recursive bounding-box search, paper 002 §IV).
+    Plan {
+        /// The part: a Wavefront OBJ, a scene file (its meshes merged) or `car-panel`.
+        part: PathBuf,
+        /// The plan to write.
+        #[arg(short, long, default_value = "plan.json")]
+        out: PathBuf,
+        /// A TOML config: [rig], [constraints], [workspace], [search] (see docs/planning.md).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Camera WIDTHxHEIGHT (px) over the paper rig's field (focal length and resolution
+        /// constraint scaled); ignored with --config.
+        #[arg(long, value_parser = parse_size)]
+        camera: Option<(u32, u32)>,
+    },
+    /// Inspect a part by synthesis: scan every planned view, merge, one error map vs the CAD.
+    Inspect {
+        /// The part, as given to `gcls plan`.
+        part: PathBuf,
+        /// The plan (plan.json).
+        #[arg(long)]
+        plan: PathBuf,
+        /// Output directory.
+        #[arg(short, long, default_value = "gcls-inspect")]
+        out: PathBuf,
+        /// Robot pose error, translation σ per axis (mm).
+        #[arg(long, default_value_t = 0.0)]
+        pose_error_mm: f32,
+        /// Robot pose error, rotation σ per axis (degrees).
+        #[arg(long, default_value_t = 0.0)]
+        pose_error_deg: f32,
+        /// Register each view by ICP against the CAD.
+        #[arg(long)]
+        icp: bool,
+        /// Noise and pose-error seed.
+        #[arg(long, default_value_t = 18)]
+        seed: u64,
+    },
 }
 
 #[derive(Subcommand)]
@@ -716,6 +754,34 @@ fn run(cli: Cli) -> Result<()> {
             };
             let report = gcls::bench::decode(&opts, gpu.as_ref())?;
             print_and_write(&out, &report, &report.table())
+        }
+        Command::Plan {
+            part,
+            out,
+            config,
+            camera,
+        } => {
+            let gpu = open_device(cli.device)?;
+            gcls::plan::run_cli(&part, &out, config.as_deref(), camera, gpu.as_ref())
+        }
+        Command::Inspect {
+            part,
+            plan,
+            out,
+            pose_error_mm,
+            pose_error_deg,
+            icp,
+            seed,
+        } => {
+            let gpu = open_device(cli.device)?;
+            let opts = gcls::inspect::InspectOptions {
+                pose_error_mm,
+                pose_error_deg,
+                icp,
+                seed,
+                ..Default::default()
+            };
+            gcls::inspect::run_cli(&part, &plan, &out, &opts, gpu.as_ref())
         }
     }
 }

@@ -240,3 +240,92 @@ fn bad_input_gets_a_clear_error() {
     assert!(e.contains("focus_far_mm"), "{e}");
     let _ = DVec3::ZERO;
 }
+
+/// A smaller panel for the inspection loop: 200 × 120 mm, one hole, the pocket, flanges.
+fn tiny_panel() -> Mesh {
+    Mesh::car_panel(&CarPanelSpec {
+        size_mm: [200.0, 120.0],
+        flange_mm: 15.0,
+        pocket_centre_mm: [40.0, 0.0],
+        pocket_size_mm: [50.0, 36.0],
+        pocket_depth_mm: 6.0,
+        pocket_wall_mm: 6.0,
+        hole_centres_mm: vec![[-50.0, 0.0]],
+        hole_radius_mm: 10.0,
+        cells: [50, 30],
+        ..CarPanelSpec::default()
+    })
+}
+
+#[test]
+fn inspection_decodes_the_planned_coverage_and_merges_without_bias() {
+    let mesh = tiny_panel();
+    let cfg = small_config();
+    let (p, _) = plan::plan_mesh(&mesh, "tiny panel", &cfg, None).unwrap();
+    let opts = gcls::inspect::InspectOptions::default();
+    let (r, merged, vertex_error) = gcls::inspect::inspect_mesh(&mesh, &p, &opts, None).unwrap();
+    eprintln!("{}", gcls::inspect::report_markdown(&r));
+    // Tolerance 5 percentage points: the plan tests each facet's centroid, the scans decode
+    // pixels, so facets cut by a frame edge, a hole's rim or a flange's fold count in one and
+    // not (fully) in the other; depth edges lose a pixel or two to mixed pixels.
+    assert!(
+        (r.decoded_area_fraction - r.planned_area_fraction).abs() <= 0.05,
+        "planned {:.4}, decoded {:.4}",
+        r.planned_area_fraction,
+        r.decoded_area_fraction
+    );
+    // Bias of the merged map within the single-view noise (the smallest per-view std).
+    let noise = r
+        .views
+        .iter()
+        .filter(|v| v.points > 100)
+        .map(|v| v.errors.std_mm)
+        .fold(f64::INFINITY, f64::min);
+    assert!(noise.is_finite() && noise > 0.0);
+    assert!(
+        r.merged.mean_mm.abs() <= noise,
+        "merged bias {} mm, single-view noise {} mm",
+        r.merged.mean_mm,
+        noise
+    );
+    assert_eq!(merged.len(), r.merged_points);
+    assert!(merged.iter().any(|m| m.views > 1), "no overlap averaged");
+    assert_eq!(vertex_error.len(), mesh.positions.len());
+    let with = vertex_error.iter().filter(|e| e.is_finite()).count();
+    assert!(
+        with * 10 > mesh.positions.len() * 8,
+        "{with} vertices with an error"
+    );
+}
+
+#[test]
+fn icp_removes_a_robot_pose_error() {
+    let mesh = tiny_panel();
+    let cfg = small_config();
+    let (p, _) = plan::plan_mesh(&mesh, "tiny panel", &cfg, None).unwrap();
+    let mut opts = gcls::inspect::InspectOptions {
+        pose_error_mm: 0.5,
+        pose_error_deg: 0.2,
+        ..Default::default()
+    };
+    let (raw, _, _) = gcls::inspect::inspect_mesh(&mesh, &p, &opts, None).unwrap();
+    opts.icp = true;
+    let (fixed, _, _) = gcls::inspect::inspect_mesh(&mesh, &p, &opts, None).unwrap();
+    eprintln!("{}", gcls::inspect::report_markdown(&fixed));
+    for v in &fixed.views {
+        let res = v.icp_residual_pose_mm.unwrap();
+        assert!(
+            res < 0.25 * v.pose_error_mm.max(0.1),
+            "view {}: pose error {} mm left {} mm after ICP",
+            v.view,
+            v.pose_error_mm,
+            res
+        );
+    }
+    assert!(
+        fixed.merged.rms_mm < 0.5 * raw.merged.rms_mm,
+        "ICP: RMS {} mm, without {} mm",
+        fixed.merged.rms_mm,
+        raw.merged.rms_mm
+    );
+}

@@ -20,6 +20,7 @@ pub mod cpu;
 pub mod gpu;
 pub mod params;
 
+use std::collections::HashMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -672,6 +673,29 @@ pub fn plan_mesh(
                 let m = &masks[offset + best.0 * nf..offset + (best.0 + 1) * nf];
                 offset += rolls.len() * nf;
                 let all = m.iter().all(|&k| k == 0);
+                let node_area: f64 = node.facets.iter().map(|&i| area(&facets[i as usize])).sum();
+                if !all && !leaf && best.1 >= cfg.search.accept_fraction as f64 * node_area {
+                    // Most of the box is seen: keep the view for that, and search a box
+                    // fitted to the facets it misses.
+                    let (seen, rest): (Vec<(u32, u32)>, Vec<(u32, u32)>) = node
+                        .facets
+                        .iter()
+                        .zip(m)
+                        .map(|(&i, &k)| (i, k))
+                        .partition(|&(_, k)| k == 0);
+                    let v = first + best.0;
+                    views.push((
+                        cand_poses[v],
+                        cand_views[v],
+                        node.depth,
+                        seen.into_iter().map(|x| x.0).collect(),
+                    ));
+                    next.push(BoxNode {
+                        facets: rest.into_iter().map(|x| x.0).collect(),
+                        depth: node.depth + 1,
+                    });
+                    continue;
+                }
                 if all || leaf {
                     let seen: Vec<u32> = node
                         .facets
@@ -711,28 +735,68 @@ pub fn plan_mesh(
         level = next;
     }
 
-    // Facets their own box's view missed, tried against every accepted view.
+    // Every facet against every accepted view, then a greedy set cover: the view that adds
+    // the most uncovered area first, until no view adds any. Views the search found for small
+    // leftover boxes often see what others see too; they are dropped. Each facet goes to the
+    // first chosen view that sees it.
     let accepted: Vec<ViewDevices> = views.iter().map(|v| v.1).collect();
-    let mut jobs = Vec::new();
-    for &(i, _) in &missed {
-        jobs.extend((0..accepted.len() as u32).map(|v| [i, v]));
-    }
+    let nv = accepted.len();
+    let jobs: Vec<[u32; 2]> = valid
+        .iter()
+        .flat_map(|&f| (0..nv as u32).map(move |v| [f, v]))
+        .collect();
     let tv = Instant::now();
     let masks = eval.eval(&bvh, &facets, &accepted, &jobs, &params)?;
     timings.visibility_s += tv.elapsed().as_secs_f64();
     timings.jobs += jobs.len() as u64;
-    let nv = accepted.len();
-    let mut uncovered = Vec::new();
-    let mut uncovered_masks = Vec::new();
-    for (k, &(i, own)) in missed.iter().enumerate() {
-        match (0..nv).find(|&v| masks[k * nv + v] == 0) {
-            Some(v) => views[v].3.push(i),
-            None => {
-                uncovered.push(i);
-                uncovered_masks.push(own);
+    let sees = |k: usize, v: usize| masks[k * nv + v] == 0;
+    let mut covered = vec![false; valid.len()];
+    let mut chosen: Vec<usize> = Vec::new();
+    let mut assigned: Vec<Vec<u32>> = vec![Vec::new(); nv];
+    loop {
+        let gain = |v: usize| -> f64 {
+            (0..valid.len())
+                .filter(|&k| !covered[k] && sees(k, v))
+                .map(|k| area(&facets[valid[k] as usize]))
+                .sum()
+        };
+        let best = (0..nv)
+            .filter(|v| !chosen.contains(v))
+            .map(|v| (v, gain(v)))
+            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)));
+        match best {
+            Some((v, g)) if g > 0.0 => {
+                for k in 0..valid.len() {
+                    if !covered[k] && sees(k, v) {
+                        covered[k] = true;
+                        assigned[v].push(valid[k]);
+                    }
+                }
+                chosen.push(v);
             }
+            _ => break,
         }
     }
+    let own: HashMap<u32, u32> = missed.iter().copied().collect();
+    let mut uncovered = Vec::new();
+    let mut uncovered_masks = Vec::new();
+    for (k, &f) in valid.iter().enumerate() {
+        if !covered[k] {
+            uncovered.push(f);
+            uncovered_masks.push(own.get(&f).copied().unwrap_or_else(|| {
+                (0..nv)
+                    .map(|v| masks[k * nv + v])
+                    .fold(u32::MAX, |a, m| a & m)
+            }));
+        }
+    }
+    let views: Vec<(Mat4, ViewDevices, u32, Vec<u32>)> = chosen
+        .iter()
+        .map(|&v| {
+            let (m, d, depth, _) = &views[v];
+            (*m, *d, *depth, std::mem::take(&mut assigned[v]))
+        })
+        .collect();
     timings.search_s = t_search.elapsed().as_secs_f64();
 
     let mut planned = Vec::new();
@@ -956,4 +1020,24 @@ pub fn summary(plan: &Plan) -> String {
         plan.device
     );
     s
+}
+
+/// `gcls plan`: the config from `config` (TOML), else the paper rig (with a `camera` of
+/// WIDTH × HEIGHT px over its field); plans, writes `out`, prints the summary.
+pub fn run_cli(
+    part: &Path,
+    out: &Path,
+    config: Option<&Path>,
+    camera: Option<(u32, u32)>,
+    gpu_ctx: Option<&GpuContext>,
+) -> Result<()> {
+    let cfg = match (config, camera) {
+        (Some(p), _) => PlanConfig::load(p)?,
+        (None, Some((w, h))) => PlanConfig::paper_scaled(w, h),
+        (None, None) => PlanConfig::default(),
+    };
+    let plan = run(part, out, &cfg, gpu_ctx)?;
+    print!("{}", summary(&plan));
+    println!("wrote {}", out.display());
+    Ok(())
 }

@@ -139,6 +139,10 @@ pub struct SearchConfig {
     pub rolls_deg: Vec<f32>,
     /// Overlap of neighbouring views of the naive grid plan (fraction of the field).
     pub naive_overlap: f32,
+    /// A candidate that sees at least this fraction of its box's area is kept for what it
+    /// sees, and the search goes on in a box fitted to the facets it misses (1: the paper's
+    /// all-or-split rule).
+    pub accept_fraction: f32,
 }
 
 impl Default for SearchConfig {
@@ -149,6 +153,7 @@ impl Default for SearchConfig {
             min_facets: 1,
             rolls_deg: vec![0.0, 90.0],
             naive_overlap: 0.1,
+            accept_fraction: 0.5,
         }
     }
 }
