@@ -57,6 +57,8 @@ pub struct SuiteReport {
     pub synth_seconds_vs_frames: Vec<Point>,
     /// Synthesis geometry pass (s) against triangles.
     pub synth_geometry_seconds_vs_triangles: Vec<Point>,
+    /// Sensor planning of the car panel (s, whole plan) against triangles.
+    pub plan_seconds_vs_triangles: Vec<Point>,
     /// Peers' figures, when run.
     pub peers: serde_json::Value,
 }
@@ -178,6 +180,10 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
             cpu: c.geometry_s,
         });
     }
+    r.plan_seconds_vs_triangles = crate::plan::bench_points(opts.quick, gpu)?
+        .into_iter()
+        .map(|(x, gpu, cpu)| Point { x, gpu, cpu })
+        .collect();
     if opts.peers {
         let (w, h) = size_for(if opts.quick { 1.0 } else { 12.0 });
         let d = super::decode(
@@ -401,6 +407,13 @@ impl SuiteReport {
             "s",
             "triangles",
             &self.synth_geometry_seconds_vs_triangles,
+        );
+        table(
+            &mut s,
+            "Sensor planning of the car panel (whole plan)",
+            "s",
+            "triangles",
+            &self.plan_seconds_vs_triangles,
         );
         let _ = writeln!(
             s,

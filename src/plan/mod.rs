@@ -1041,3 +1041,29 @@ pub fn run_cli(
     println!("wrote {}", out.display());
     Ok(())
 }
+
+/// `gcls bench`'s planning timings: the default plan of the car panel at grid sizes giving
+/// about 15 k, 60 k and (without `quick`) 100 k and 240 k triangles, on `gpu` and on the CPU
+/// twin; `(triangles, GPU s, CPU s)` per size, best of one run each.
+pub fn bench_points(quick: bool, gpu_ctx: Option<&GpuContext>) -> Result<Vec<(f64, Option<f64>, f64)>> {
+    let cells: &[[u32; 2]] = if quick {
+        &[[100, 62], [200, 125]]
+    } else {
+        &[[100, 62], [200, 125], [260, 162], [400, 250]]
+    };
+    let cfg = PlanConfig::default();
+    let mut out = Vec::new();
+    for &c in cells {
+        let mesh = Mesh::car_panel(&crate::mesh::CarPanelSpec {
+            cells: c,
+            ..Default::default()
+        });
+        let g = match gpu_ctx {
+            Some(ctx) => Some(plan_mesh(&mesh, "car-panel", &cfg, Some(ctx))?.0.timings.total_s),
+            None => None,
+        };
+        let cpu = plan_mesh(&mesh, "car-panel", &cfg, None)?.0.timings.total_s;
+        out.push((mesh.triangles.len() as f64, g, cpu));
+    }
+    Ok(out)
+}
