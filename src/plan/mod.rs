@@ -965,11 +965,30 @@ fn naive_plan(
     })
 }
 
-/// Loads a part: an OBJ, a scene file (its meshes merged), or a built-in part name
-/// (`car-panel`).
+/// Loads a part: an OBJ, a scene file (its meshes merged), or the built-in car panel
+/// (`car-panel`, 59,752 triangles, or `car-panel:NXxNY` with NX × NY grid cells).
 pub fn load_part(path: &Path) -> Result<Mesh> {
-    if path.as_os_str() == "car-panel" {
-        return Ok(Mesh::car_panel(&crate::mesh::CarPanelSpec::default()));
+    let name = path.to_string_lossy();
+    if let Some(rest) = name.strip_prefix("car-panel") {
+        let mut spec = crate::mesh::CarPanelSpec::default();
+        if let Some(cells) = rest.strip_prefix(':') {
+            let bad = || {
+                Error::param(
+                    "part",
+                    format!("'{name}': expected car-panel:NXxNY (grid cells, at least 2 each)"),
+                )
+            };
+            let (a, b) = cells.split_once('x').ok_or_else(bad)?;
+            let nx: u32 = a.parse().map_err(|_| bad())?;
+            let ny: u32 = b.parse().map_err(|_| bad())?;
+            if nx < 2 || ny < 2 {
+                return Err(bad());
+            }
+            spec.cells = [nx, ny];
+        } else if !rest.is_empty() {
+            return crate::errormap::load_mesh(path);
+        }
+        return Ok(Mesh::car_panel(&spec));
     }
     crate::errormap::load_mesh(path)
 }
@@ -1045,7 +1064,10 @@ pub fn run_cli(
 /// `gcls bench`'s planning timings: the default plan of the car panel at grid sizes giving
 /// about 15 k, 60 k and (without `quick`) 100 k and 240 k triangles, on `gpu` and on the CPU
 /// twin; `(triangles, GPU s, CPU s)` per size, best of one run each.
-pub fn bench_points(quick: bool, gpu_ctx: Option<&GpuContext>) -> Result<Vec<(f64, Option<f64>, f64)>> {
+pub fn bench_points(
+    quick: bool,
+    gpu_ctx: Option<&GpuContext>,
+) -> Result<Vec<(f64, Option<f64>, f64)>> {
     let cells: &[[u32; 2]] = if quick {
         &[[100, 62], [200, 125]]
     } else {
@@ -1059,7 +1081,12 @@ pub fn bench_points(quick: bool, gpu_ctx: Option<&GpuContext>) -> Result<Vec<(f6
             ..Default::default()
         });
         let g = match gpu_ctx {
-            Some(ctx) => Some(plan_mesh(&mesh, "car-panel", &cfg, Some(ctx))?.0.timings.total_s),
+            Some(ctx) => Some(
+                plan_mesh(&mesh, "car-panel", &cfg, Some(ctx))?
+                    .0
+                    .timings
+                    .total_s,
+            ),
             None => None,
         };
         let cpu = plan_mesh(&mesh, "car-panel", &cfg, None)?.0.timings.total_s;
