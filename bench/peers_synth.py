@@ -19,9 +19,10 @@ the 8-bit projector frames it lists. Everything is wall-clock (time.perf_counter
            hold the faster of the two ("mode"), both are kept. Ray generation is not timed.
            mrays_per_s = (primary + shadow rays) / (primary_s + shadow_s) / 1e6.
   mitsuba  mitsuba 3, variant llvm_ad_rgb (Dr.Jit's LLVM backend needs a libLLVM it can compile
-           with: each candidate is probed in a subprocess because a bad one aborts the process;
-           LLVM <= 15 dies on `fminimum` with drjit 1.5, so Debian's libllvm19 is apt-installed
-           when we are root and nothing works, unless --no-apt). Fallback scalar_rgb is reported
+           with: each candidate is probed in a subprocess because a bad one aborts the process,
+           by rendering the benchmark's kind of scene on a tiny rig with an empty kernel cache;
+           LLVM <= 15 dies on `fminimum` with drjit 1.5, so as root Debian's libllvm19 is
+           apt-installed first when no libLLVM >= 16 is present, unless --no-apt). Fallback scalar_rgb is reported
            in errors.mitsuba_variant. Scene: the mesh as binary PLY (face normals), diffuse 0.8,
            perspective sensor at the camera pose, projector emitter (nearest-filtered raw
            bitmap) at the projector pose, path integrator max_depth 2 (direct light only),
@@ -48,18 +49,6 @@ import tempfile, time, zlib
 
 T0 = time.perf_counter()
 np = None
-LLVM_PROBE = r"""
-import mitsuba as mi, numpy as np
-mi.set_variant('llvm_ad_rgb')
-s = mi.load_dict({'type': 'scene', 'integrator': {'type': 'path', 'max_depth': 2},
-    'sensor': {'type': 'perspective', 'fov': 40, 'film': {'type': 'hdrfilm', 'width': 8, 'height': 8}},
-    'shape': {'type': 'rectangle', 'to_world': mi.ScalarTransform4f().translate([0, 0, 3])},
-    'light': {'type': 'projector', 'fov': 40, 'irradiance': {'type': 'bitmap', 'raw': True,
-        'bitmap': mi.Bitmap(np.ones((4, 4, 1), np.float32))}}})
-img = np.array(mi.render(s, spp=1))
-assert np.isfinite(img).all()
-print('ok')
-"""
 
 
 def die(msg):
@@ -452,8 +441,61 @@ def llvm_candidates():
     return [None] + c  # None: let Dr.Jit search by itself first
 
 
+def llvm_probe_render():
+    """The probe, run in a subprocess (`--llvm-probe`): the benchmark's kind of scene (PLY mesh
+    with face normals, diffuse BSDF, projector emitter with a nearest-filtered raw bitmap,
+    luminance film, box filter, independent and stratified samplers: build_mitsuba_scene) on a
+    tiny rig, both sensors rendered. Prints 'ok' if some pixel is lit and all are finite."""
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    d = tempfile.mkdtemp(prefix="peers_synth_probe_")
+    ply = os.path.join(d, "mesh.ply")
+    V = np.array([[-200.0, -200.0, 0.0], [200.0, -200.0, 0.0], [200.0, 200.0, 0.0], [-200.0, 200.0, 0.0]])
+    write_ply(ply, V, np.array([[0, 1, 2], [0, 2, 3]], np.int32))
+    cam = Lens({"width": 8, "height": 6, "fx": 10.0, "fy": 10.0, "cx": 4.0, "cy": 3.0,
+                "x": [1, 0, 0], "y": [0, -1, 0], "z": [0, 0, -1], "origin": [0, 0, 490.0]})
+    px, py, pz = look_at_axes(np.array([160.0, 0.0, 490.0]), (0.0, 0.0, 0.0))
+    proj = Lens({"width": 16, "height": 9, "fx": 12.0, "fy": 12.0, "cx": 8.0, "cy": 4.5,
+                 "x": px.tolist(), "y": py.tolist(), "z": pz.tolist(), "origin": [160.0, 0.0, 490.0]})
+    pat = np.ones((proj.H, proj.W), np.float32)
+    scene = build_mitsuba_scene(mi, ply, cam, proj, (0, 0, cam.W, cam.H), 1, pat, cam.scaled(1.0))
+    imgs = [np.array(mi.render(scene, spp=1, seed=0, sensor=k)) for k in (0, 1)]
+    os.remove(ply)
+    os.rmdir(d)
+    assert all(np.isfinite(im).all() for im in imgs), "non-finite pixels"
+    assert all(float(im.max()) > 0 for im in imgs), "no lit pixel"
+    print("ok")
+
+
+def llvm_version(path):
+    m = re.search(r"libLLVM-?(\d+)", os.path.basename(path or ""))
+    return int(m.group(1)) if m else None
+
+
 def probe_llvm(notes, allow_apt):
-    """Find a libLLVM that Dr.Jit can use, in subprocesses (a bad one aborts). -> path/None/False."""
+    """Find a libLLVM that Dr.Jit can use, in subprocesses (a bad one aborts). -> path/None/False.
+
+    Each probe renders the benchmark's kind of scene with a fresh Dr.Jit kernel cache (a temp
+    HOME): kernels cached by an earlier run with another libLLVM would otherwise let a broken
+    one pass the probe and then die in instruction selection on the scene's first new kernel.
+    drjit 1.5 needs LLVM >= 16 in practice (LLVM 15 cannot select `fminimum`), so as root with
+    no such libLLVM on the machine, Debian's libllvm19 is installed before probing."""
+    def apt_install():
+        for pkg in ("libllvm19", "libllvm18", "libllvm17", "libllvm16"):
+            r = subprocess.run(["bash", "-c", "(apt-get install -y -qq %s || (apt-get update -qq && "
+                                "apt-get install -y -qq %s))" % (pkg, pkg)],
+                               env=dict(os.environ, DEBIAN_FRONTEND="noninteractive"),
+                               capture_output=True, text=True, timeout=900)
+            notes.append(f"apt-get install {pkg}: rc {r.returncode}")
+            if r.returncode == 0:
+                return True
+        return False
+
+    may_apt = allow_apt and hasattr(os, "geteuid") and os.geteuid() == 0
+    installed = False
+    if may_apt and not any((llvm_version(c) or 0) >= 16 for c in llvm_candidates() if c):
+        installed = apt_install()
+
     def try_all():
         for cand in llvm_candidates():
             env = dict(os.environ)
@@ -461,9 +503,11 @@ def probe_llvm(notes, allow_apt):
                 env["DRJIT_LIBLLVM_PATH"] = cand
             else:
                 env.pop("DRJIT_LIBLLVM_PATH", None)
+            home = tempfile.mkdtemp(prefix="peers_synth_home_")
+            env["HOME"] = home
             try:
-                r = subprocess.run([sys.executable, "-c", LLVM_PROBE], env=env, capture_output=True,
-                                   text=True, timeout=300)
+                r = subprocess.run([sys.executable, os.path.abspath(__file__), "--llvm-probe"],
+                                   env=env, capture_output=True, text=True, timeout=300)
                 if r.returncode == 0 and "ok" in r.stdout:
                     return cand if cand else ""
                 tail = [ln for ln in (r.stderr + r.stdout).splitlines() if ln.strip() and
@@ -472,18 +516,12 @@ def probe_llvm(notes, allow_apt):
                              f"{' | '.join(tail[-2:])[:200]}")
             except Exception as e:  # noqa: BLE001
                 notes.append(f"llvm probe {cand}: {e!r}")
+            finally:
+                subprocess.run(["rm", "-rf", home])
         return False
     got = try_all()
-    if got is False and allow_apt and hasattr(os, "geteuid") and os.geteuid() == 0:
-        for pkg in ("libllvm19", "libllvm18", "libllvm17", "libllvm16"):
-            r = subprocess.run(["bash", "-c", "(apt-get install -y -qq %s || (apt-get update -qq && "
-                                "apt-get install -y -qq %s))" % (pkg, pkg)],
-                               env=dict(os.environ, DEBIAN_FRONTEND="noninteractive"),
-                               capture_output=True, text=True, timeout=900)
-            notes.append(f"apt-get install {pkg}: rc {r.returncode}")
-            if r.returncode == 0:
-                got = try_all()
-                break
+    if got is False and may_apt and not installed and apt_install():
+        got = try_all()
     return got
 
 
@@ -635,12 +673,16 @@ def main():
     ap.add_argument("--triangles", type=int, default=2000)
     ap.add_argument("--venv", help="create/use this venv for the installs (re-executes in it)")
     ap.add_argument("--no-apt", action="store_true", help="never apt-get install libllvm")
+    ap.add_argument("--llvm-probe", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.venv:
         use_venv(a.venv)
     np, err = ensure("numpy", "numpy")
     if np is None:
         die(err)
+    if a.llvm_probe:
+        llvm_probe_render()
+        return 0
     if a.make_test_scene:
         make_test_scene(a.make_test_scene, a.camera, a.triangles)
         return 0

@@ -197,9 +197,9 @@ struct Hit {
     original: u32,     // original triangle index (bits of v0.w)
 };
 
-// Möller–Trumbore, no culling: t in (t_min, t_max) or -1 (the tests of
-// `BvhTriangle::intersect`, combined without branches).
-fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> f32 {
+// Möller–Trumbore, no culling: t in (t_min, t_max), or in (t_min, t_max] when `tie`, or -1
+// (the tests of `BvhTriangle::intersect_upto`, combined without branches).
+fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, tie: bool) -> f32 {
     let e1 = tr.e1.xyz;
     let e2 = tr.e2.xyz;
     let p = cross(d, e2);
@@ -211,7 +211,7 @@ fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> f32 {
     let v = dot(d, q) * inv_det;
     let t = dot(e2, q) * inv_det;
     let ok = !(abs(det) < DET_EPS) && !(u < 0.0 || u > 1.0) && !(v < 0.0 || u + v > 1.0)
-        && t > t_min && t < t_max;
+        && t > t_min && (t < t_max || (tie && t == t_max));
     return select(-1.0, t, ok);
 }
 
@@ -274,7 +274,9 @@ fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> H
         let end = lf + cnt;
         for (var i = lf; i < end; i++) {
             let tr = tri(i);
-            let t = hit_tri(tr, o, d, t_min, best.t);
+            // Exact ties go to the lower leaf index (as in `Bvh::intersect`), whatever the
+            // visit order: the CPU twin's packet traversal visits in another order.
+            let t = hit_tri(tr, o, d, t_min, best.t, best.found && i < best.tri);
             if (t >= 0.0) {
                 best = Hit(t, i, true, cross(tr.e1.xyz, tr.e2.xyz), bitcast<u32>(tr.v0.w));
                 if (any_hit) {

@@ -183,6 +183,20 @@ impl BvhTriangle {
         t_min: f32,
         t_max: f32,
     ) -> Option<(f32, f32, f32)> {
+        self.intersect_upto(origin, dir, t_min, t_max, false)
+    }
+
+    /// [`BvhTriangle::intersect`], also accepting `t == t_max` when `tie` (the traversals'
+    /// tie rule: an exact tie goes to the lower leaf index).
+    #[inline(always)]
+    pub fn intersect_upto(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        t_min: f32,
+        t_max: f32,
+        tie: bool,
+    ) -> Option<(f32, f32, f32)> {
         let v0 = Vec3::from_slice(&self.v0[..3]);
         let e1 = Vec3::from_slice(&self.e1[..3]);
         let e2 = Vec3::from_slice(&self.e2[..3]);
@@ -207,7 +221,7 @@ impl BvhTriangle {
         }
         // 4. Ray parameter, strictly inside the open interval.
         let t = e2.dot(q) * inv_det;
-        if t > t_min && t < t_max {
+        if t > t_min && (t < t_max || (tie && t == t_max)) {
             Some((t, u, v))
         } else {
             None
@@ -387,8 +401,8 @@ impl Bvh {
         self
     }
 
-    /// Closest hit of the ray `origin + t * dir` with `t` in `(t_min, t_max)`; exact ties keep
-    /// the first triangle found. `dir` need not be unit length (`t` is then in units of
+    /// Closest hit of the ray `origin + t * dir` with `t` in `(t_min, t_max)`; exact ties go to
+    /// the lowest leaf index. `dir` need not be unit length (`t` is then in units of
     /// `|dir|`).
     ///
     /// Steps (the WGSL port follows them one by one):
@@ -397,7 +411,9 @@ impl Bvh {
     /// 2. `t_best = t_max`. Test the root box; a miss means no hit.
     /// 3. Loop on the current node:
     ///    - leaf: Möller–Trumbore ([`BvhTriangle::intersect`]) against each of its triangles
-    ///      with `(t_min, t_best)`; each accepted hit lowers `t_best`. Then pop the next node
+    ///      with `(t_min, t_best)`, or `(t_min, t_best]` for a triangle of lower leaf index
+    ///      than the best hit so far (an exact tie goes to the lower leaf index, so the
+    ///      result does not depend on the visit order); each accepted hit lowers `t_best`. Then pop the next node
     ///      from the stack, or stop if it is empty.
     ///    - interior: slab-test both children against `(t_min, t_best)`. Both hit: push the
     ///      farther (larger entry distance) and continue with the nearer (ties: left is
@@ -441,7 +457,11 @@ impl Bvh {
             if n.count > 0 {
                 for i in n.left_first..n.left_first + n.count {
                     let tri = &self.triangles[i as usize];
-                    if let Some((t, u, v)) = tri.intersect(origin, dir, t_min, t_best) {
+                    // Exact ties go to the lower leaf index, whatever the visit order, so that
+                    // the packet traversal and the shader find the same triangle.
+                    let tie = hit.is_some_and(|h: Hit| i < h.leaf);
+                    if let Some((t, u, v)) = tri.intersect_upto(origin, dir, t_min, t_best, tie)
+                    {
                         t_best = t;
                         hit = Some(Hit {
                             t,
@@ -936,4 +956,391 @@ fn pseudo_normals(mesh: &Mesh, order: &[u32]) -> Vec<TrianglePseudoNormals> {
             }
         })
         .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Packet traversal: eight rays at once, for coherent rays (neighbouring camera samples and
+// their shadow rays). The same slab test and Möller–Trumbore as the single-ray traversal,
+// lane by lane in the same f32 operations (no fused multiply-add), and the same tie rule, so
+// every lane gets the hit [`Bvh::intersect`] gives for its ray: the same triangle, t, u and v
+// (`tests/mesh_bvh.rs` checks it). The packet visits a node when any of its lanes' rays
+// enters the node's box, in the order most of those lanes prefer.
+//
+// The lane loops are plain `[f32; 8]` arithmetic that LLVM vectorises: compiled once with
+// AVX2 (one 8-wide register per lane array, chosen at run time) and once for the baseline
+// target (SSE2 on x86-64: two 4-wide registers), so any CPU runs it.
+
+/// Rays in a packet.
+pub const PACKET_LANES: usize = 8;
+
+/// Eight rays `origin + t * dir`, `t` in `(t_min, t_max)`, structure of arrays (mm).
+#[derive(Clone, Copy, Debug)]
+pub struct RayPacket {
+    /// Origins, per axis then lane (mm).
+    pub origin: [[f32; PACKET_LANES]; 3],
+    /// Directions, per axis then lane.
+    pub dir: [[f32; PACKET_LANES]; 3],
+    /// Lower ends of the open intervals.
+    pub t_min: [f32; PACKET_LANES],
+    /// Upper ends of the open intervals.
+    pub t_max: [f32; PACKET_LANES],
+    /// Lanes that carry a ray: bit `l` for lane `l`.
+    pub active: u32,
+}
+
+impl Default for RayPacket {
+    fn default() -> RayPacket {
+        RayPacket {
+            origin: [[0.0; PACKET_LANES]; 3],
+            dir: [[0.0; PACKET_LANES], [0.0; PACKET_LANES], [1.0; PACKET_LANES]],
+            t_min: [0.0; PACKET_LANES],
+            t_max: [0.0; PACKET_LANES],
+            active: 0,
+        }
+    }
+}
+
+impl RayPacket {
+    /// Puts the ray `origin + t * dir`, `t` in `(t_min, t_max)`, in lane `l`.
+    pub fn set(&mut self, l: usize, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) {
+        for a in 0..3 {
+            self.origin[a][l] = origin[a];
+            self.dir[a][l] = dir[a];
+        }
+        self.t_min[l] = t_min;
+        self.t_max[l] = t_max;
+        self.active |= 1 << l;
+    }
+}
+
+/// The instruction set a packet traversal runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PacketIsa {
+    /// The compilation target's baseline (SSE2 on x86-64): 4-wide vectors.
+    Portable,
+    /// AVX2 (x86-64): 8-wide vectors.
+    Avx2,
+}
+
+impl PacketIsa {
+    /// The best this CPU has.
+    pub fn detect() -> PacketIsa {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return PacketIsa::Avx2;
+        }
+        PacketIsa::Portable
+    }
+}
+
+/// Per-lane results of a packet traversal.
+#[derive(Clone, Copy, Debug)]
+pub struct PacketHits {
+    /// Lanes with a hit: bit `l` for lane `l`.
+    pub found: u32,
+    /// Ray parameters of the hits (mm for unit directions).
+    pub t: [f32; PACKET_LANES],
+    /// Barycentric weights of vertex 1.
+    pub u: [f32; PACKET_LANES],
+    /// Barycentric weights of vertex 2.
+    pub v: [f32; PACKET_LANES],
+    /// Leaf-order triangle indices of the hits.
+    pub leaf: [u32; PACKET_LANES],
+}
+
+impl PacketHits {
+    /// Lane `l`'s hit, as [`Bvh::intersect`] returns it.
+    pub fn hit(&self, bvh: &Bvh, l: usize) -> Option<Hit> {
+        (self.found >> l & 1 == 1).then(|| Hit {
+            t: self.t[l],
+            u: self.u[l],
+            v: self.v[l],
+            triangle: bvh.triangles[self.leaf[l] as usize].index(),
+            leaf: self.leaf[l],
+        })
+    }
+}
+
+type Lanes = [f32; PACKET_LANES];
+
+/// `a < b ? a : b`, `a > b ? a : b`: single instructions (no NaN ever enters the slab test).
+#[inline(always)]
+fn lmin(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+#[inline(always)]
+fn lmax(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The packet's per-ray slab constants, as [`SlabRay`] lane by lane.
+struct PacketSlab {
+    origin: [Lanes; 3],
+    inv_dir: [Lanes; 3],
+    /// Some lane's direction has a component treated as zero (the branch is the same for
+    /// the whole packet, so the common case runs without the parallel-axis selects).
+    any_parallel: bool,
+    parallel: [[bool; PACKET_LANES]; 3],
+}
+
+impl PacketSlab {
+    #[inline(always)]
+    fn new(r: &RayPacket) -> PacketSlab {
+        let mut inv_dir = [[1.0; PACKET_LANES]; 3];
+        let mut parallel = [[false; PACKET_LANES]; 3];
+        let mut any = false;
+        for a in 0..3 {
+            for l in 0..PACKET_LANES {
+                let d = r.dir[a][l];
+                let p = d.abs() < PARALLEL_EPSILON;
+                parallel[a][l] = p;
+                inv_dir[a][l] = if p { 1.0 } else { 1.0 / d };
+                any |= p;
+            }
+        }
+        PacketSlab {
+            origin: r.origin,
+            inv_dir,
+            any_parallel: any,
+            parallel,
+        }
+    }
+
+    /// The slab test of [`SlabRay::entry`] for every lane: the mask of lanes whose ray enters
+    /// `node`'s box, and their entry distances.
+    #[inline(always)]
+    fn entry(&self, node: &BvhNode, t_min: &Lanes, t_best: &Lanes) -> (u32, Lanes) {
+        let mut enter = [f32::NEG_INFINITY; PACKET_LANES];
+        let mut exit = [f32::INFINITY; PACKET_LANES];
+        let mut outside = [false; PACKET_LANES];
+        for a in 0..3 {
+            let (lo, hi) = (node.min[a], node.max[a]);
+            for l in 0..PACKET_LANES {
+                let o = self.origin[a][l];
+                let t1 = (lo - o) * self.inv_dir[a][l];
+                let t2 = (hi - o) * self.inv_dir[a][l];
+                if self.any_parallel {
+                    // A parallel axis rejects the box if the origin is outside its slab and
+                    // constrains nothing otherwise.
+                    let par = self.parallel[a][l];
+                    outside[l] |= par & ((o < lo) | (o > hi));
+                    let (mn, mx) = if par {
+                        (f32::NEG_INFINITY, f32::INFINITY)
+                    } else {
+                        (lmin(t1, t2), lmax(t1, t2))
+                    };
+                    enter[l] = lmax(enter[l], mn);
+                    exit[l] = lmin(exit[l], mx);
+                } else {
+                    enter[l] = lmax(enter[l], lmin(t1, t2));
+                    exit[l] = lmin(exit[l], lmax(t1, t2));
+                }
+            }
+        }
+        let mut tnear = [0.0; PACKET_LANES];
+        let mut mask = 0u32;
+        for l in 0..PACKET_LANES {
+            let near = lmax(enter[l], t_min[l]);
+            let limit = lmin(exit[l], t_best[l]);
+            tnear[l] = near;
+            let hit = !outside[l] && near <= limit + limit.abs() * SLAB_SLACK;
+            mask |= (hit as u32) << l;
+        }
+        (mask, tnear)
+    }
+}
+
+/// Möller–Trumbore of [`BvhTriangle::intersect_upto`] for every lane, the same operations in
+/// the same order: the mask of lanes that hit with `t` in `(t_min, t_best)` (or
+/// `(t_min, t_best]` where `tie`), and their `(t, u, v)`.
+#[inline(always)]
+fn intersect_lanes(
+    tri: &BvhTriangle,
+    r: &RayPacket,
+    t_best: &Lanes,
+    tie: u32,
+) -> (u32, Lanes, Lanes, Lanes) {
+    let (v0, e1, e2) = (tri.v0, tri.e1, tri.e2);
+    let (mut ts, mut us, mut vs) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+    let mut mask = 0u32;
+    for l in 0..PACKET_LANES {
+        let (dx, dy, dz) = (r.dir[0][l], r.dir[1][l], r.dir[2][l]);
+        // p = dir × e2, det = e1 · p
+        let px = dy * e2[2] - e2[1] * dz;
+        let py = dz * e2[0] - e2[2] * dx;
+        let pz = dx * e2[1] - e2[0] * dy;
+        let det = (e1[0] * px) + (e1[1] * py) + (e1[2] * pz);
+        let inv_det = 1.0 / det;
+        // s = origin - v0, u = s · p / det
+        let sx = r.origin[0][l] - v0[0];
+        let sy = r.origin[1][l] - v0[1];
+        let sz = r.origin[2][l] - v0[2];
+        let u = ((sx * px) + (sy * py) + (sz * pz)) * inv_det;
+        // q = s × e1, v = dir · q / det, t = e2 · q / det
+        let qx = sy * e1[2] - e1[1] * sz;
+        let qy = sz * e1[0] - e1[2] * sx;
+        let qz = sx * e1[1] - e1[0] * sy;
+        let v = ((dx * qx) + (dy * qy) + (dz * qz)) * inv_det;
+        let t = ((e2[0] * qx) + (e2[1] * qy) + (e2[2] * qz)) * inv_det;
+        let tie_l = tie >> l & 1 == 1;
+        let ok = !(det.abs() < DET_EPSILON)
+            && (u >= 0.0 && u <= 1.0)
+            && !(v < 0.0 || u + v > 1.0)
+            && t > r.t_min[l]
+            && (t < t_best[l] || (tie_l && t == t_best[l]));
+        mask |= (ok as u32) << l;
+        ts[l] = t;
+        us[l] = u;
+        vs[l] = v;
+    }
+    (mask, ts, us, vs)
+}
+
+impl Bvh {
+    /// [`Bvh::intersect`] for every active lane of `rays` at once, on the best instruction set
+    /// of this CPU ([`PacketIsa::detect`]).
+    pub fn intersect_packet(&self, rays: &RayPacket) -> PacketHits {
+        self.trace_packet_on(PacketIsa::detect(), rays, false)
+    }
+
+    /// [`Bvh::occluded`] for every active lane of `rays`: bit `l` set if lane `l`'s ray hits.
+    pub fn occluded_packet(&self, rays: &RayPacket) -> u32 {
+        self.trace_packet_on(PacketIsa::detect(), rays, true).found
+    }
+
+    /// The packet traversal on instruction set `isa` (which this CPU must have; [`PacketIsa::
+    /// Portable`] always runs): closest hits, or with `any_hit` the lanes that hit anything
+    /// (their `t`, `u`, `v` and `leaf` are those of the first hit found).
+    pub fn trace_packet_on(&self, isa: PacketIsa, rays: &RayPacket, any_hit: bool) -> PacketHits {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            PacketIsa::Avx2 => {
+                assert!(
+                    std::arch::is_x86_feature_detected!("avx2"),
+                    "this CPU has no AVX2"
+                );
+                // SAFETY: the CPU has AVX2 (checked above).
+                unsafe { trace_packet_avx2(self, rays, any_hit) }
+            }
+            _ => trace_packet(self, rays, any_hit),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
+    trace_packet(bvh, rays, any_hit)
+}
+
+/// The packet traversal: depth first from the root, one stack of (node, lane mask). At an
+/// interior node both children's boxes are tested against every lane still in the node's
+/// mask; the packet goes on with the child that most lanes entering both enter first (left on
+/// a draw), and pushes the other with its lanes. Leaves test their triangles against the
+/// lanes in the mask. With `any_hit`, lanes that hit leave the packet.
+#[inline(always)]
+fn trace_packet(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
+    let mut out = PacketHits {
+        found: 0,
+        t: rays.t_max,
+        u: [0.0; PACKET_LANES],
+        v: [0.0; PACKET_LANES],
+        leaf: [0; PACKET_LANES],
+    };
+    if bvh.nodes.is_empty() || rays.active == 0 {
+        return out;
+    }
+    let slab = PacketSlab::new(rays);
+    let (root_mask, _) = slab.entry(&bvh.nodes[0], &rays.t_min, &out.t);
+    let mut mask = root_mask & rays.active;
+    if mask == 0 {
+        return out;
+    }
+    let mut stack = [(0u32, 0u32); STACK_SIZE];
+    let mut sp = 0usize;
+    let mut node = 0usize;
+    loop {
+        let n = &bvh.nodes[node];
+        if n.count > 0 {
+            for i in n.left_first..n.left_first + n.count {
+                let tri = &bvh.triangles[i as usize];
+                let mut tie = 0u32;
+                for l in 0..PACKET_LANES {
+                    tie |= ((i < out.leaf[l]) as u32) << l;
+                }
+                let (hit, t, u, v) = intersect_lanes(tri, rays, &out.t, tie & out.found);
+                let hit = hit & mask;
+                if hit != 0 {
+                    for l in 0..PACKET_LANES {
+                        if hit >> l & 1 == 1 {
+                            out.t[l] = t[l];
+                            out.u[l] = u[l];
+                            out.v[l] = v[l];
+                            out.leaf[l] = i;
+                        }
+                    }
+                    out.found |= hit;
+                    if any_hit {
+                        mask &= !hit;
+                        if mask == 0 {
+                            break;
+                        }
+                    }
+                }
+            }
+        } else {
+            let left = n.left_first as usize;
+            let (ml, tl) = slab.entry(&bvh.nodes[left], &rays.t_min, &out.t);
+            let (mr, tr) = slab.entry(&bvh.nodes[left + 1], &rays.t_min, &out.t);
+            let (ml, mr) = (ml & mask, mr & mask);
+            if ml != 0 && mr != 0 {
+                let both = ml & mr;
+                let mut left_first = 0u32;
+                for l in 0..PACKET_LANES {
+                    left_first |= ((tl[l] <= tr[l]) as u32) << l;
+                }
+                let left_near = 2 * (left_first & both).count_ones() >= both.count_ones();
+                let (near, m_near, far, m_far) = if left_near {
+                    (left, ml, left + 1, mr)
+                } else {
+                    (left + 1, mr, left, ml)
+                };
+                stack[sp] = (far as u32, m_far);
+                sp += 1;
+                node = near;
+                mask = m_near;
+                continue;
+            } else if ml != 0 {
+                node = left;
+                mask = ml;
+                continue;
+            } else if mr != 0 {
+                node = left + 1;
+                mask = mr;
+                continue;
+            }
+        }
+        // Pop the next node that still has lanes (with `any_hit`, lanes that hit are done).
+        let done = if any_hit { out.found } else { 0 };
+        loop {
+            if sp == 0 {
+                return out;
+            }
+            sp -= 1;
+            let (next, m) = stack[sp];
+            mask = m & !done;
+            if mask != 0 {
+                node = next as usize;
+                break;
+            }
+        }
+    }
 }

@@ -6,7 +6,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use gcls::bvh::{closest_point_on_triangle, Bvh, BvhTriangle, Hit, MAX_LEAF_TRIANGLES, STACK_SIZE};
+use gcls::bvh::{
+    closest_point_on_triangle, Bvh, BvhTriangle, Hit, PacketIsa, RayPacket, MAX_LEAF_TRIANGLES,
+    PACKET_LANES, STACK_SIZE,
+};
 use gcls::mesh::{GaugeSpec, Mesh, SteppedSpec};
 use gcls::Error;
 use glam::{Mat4, Vec3};
@@ -568,6 +571,97 @@ fn bvh_rays_match_brute_force() {
     assert!(empty.intersect(Vec3::ZERO, Vec3::X, 0.0, 1.0).is_none());
     assert!(!empty.occluded(Vec3::ZERO, Vec3::X, 0.0, 1.0));
     assert_eq!(empty.depth(), 0);
+}
+
+/// Every lane of [`Bvh::intersect_packet`] and [`Bvh::occluded_packet`] against the
+/// single-ray traversal of the same ray, exactly (the same triangle, t, u and v; bit for bit),
+/// on every instruction set this CPU runs.
+fn check_packets(bvh: &Bvh, mesh: &Mesh, packets: usize, seed: u64, what: &str) {
+    let mut isas = vec![PacketIsa::Portable];
+    if PacketIsa::detect() != PacketIsa::Portable {
+        isas.push(PacketIsa::detect());
+    }
+    let mut rng = Rng(seed);
+    let (lo, hi) = mesh.bounds();
+    let pad = (hi - lo) * 0.3;
+    let axes = [Vec3::X, Vec3::NEG_Y, Vec3::Z, Vec3::NEG_Z];
+    for k in 0..packets {
+        let mut rays = RayPacket::default();
+        // Kinds: coherent (one origin, neighbouring targets, as camera rays), coherent towards
+        // one point (as shadow rays), incoherent, and mixed with axis-parallel rays; some
+        // packets partly filled.
+        let kind = k % 4;
+        let eye = rng.in_box(lo - pad, hi + pad);
+        let target = rng.in_box(lo, hi);
+        let spread = (hi - lo).length() * 0.02;
+        let lanes = if k % 7 == 3 { 1 + rng.index(PACKET_LANES) } else { PACKET_LANES };
+        for l in 0..lanes {
+            let jitter = Vec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 0.0) * spread;
+            let (o, d) = match kind {
+                0 => (eye, (target + jitter - eye).normalize()),
+                1 => {
+                    let o = rng.in_box(lo, hi);
+                    (o, (eye - o).normalize())
+                }
+                2 => {
+                    let o = rng.in_box(lo - pad, hi + pad);
+                    (o, rng.in_box(lo, hi) - o)
+                }
+                _ if l % 2 == 0 => {
+                    let d = axes[rng.index(axes.len())];
+                    let a = mesh.positions[rng.index(mesh.positions.len())];
+                    (a - d * (hi - lo).length(), d)
+                }
+                _ => (eye, target + jitter - eye),
+            };
+            let (t_min, t_max) = match l % 3 {
+                0 => (0.0, f32::INFINITY),
+                1 => (-1e3, 3.0e38),
+                _ => (0.0, rng.range(0.2, 1.2) * (target - o).length() / d.length()),
+            };
+            rays.set(l, o, d, t_min, t_max);
+        }
+        for &isa in &isas {
+            let hits = bvh.trace_packet_on(isa, &rays, false);
+            let any = bvh.trace_packet_on(isa, &rays, true).found;
+            for l in 0..PACKET_LANES {
+                let o = Vec3::new(rays.origin[0][l], rays.origin[1][l], rays.origin[2][l]);
+                let d = Vec3::new(rays.dir[0][l], rays.dir[1][l], rays.dir[2][l]);
+                let (t_min, t_max) = (rays.t_min[l], rays.t_max[l]);
+                if l >= lanes {
+                    assert_eq!(hits.found >> l & 1, 0, "{what}: inactive lane {l} hit");
+                    assert_eq!(any >> l & 1, 0, "{what}: inactive lane {l} occluded");
+                    continue;
+                }
+                let want = bvh.intersect(o, d, t_min, t_max);
+                assert_eq!(
+                    hits.hit(bvh, l),
+                    want,
+                    "{what} ({isa:?}), packet {k} lane {l}: ray {o} + t {d}"
+                );
+                assert_eq!(
+                    any >> l & 1 == 1,
+                    bvh.occluded(o, d, t_min, t_max),
+                    "{what} ({isa:?}), packet {k} lane {l}: occlusion of {o} + t {d}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn packet_traversal_gives_every_lane_the_single_ray_hit() {
+    let bunny = bunny();
+    check_packets(&Bvh::build(&bunny), &bunny, 3_000, 11, "bunny");
+    let gauge = gauge();
+    check_packets(&Bvh::build(&gauge), &gauge, 3_000, 12, "gauge");
+    let sphere = Mesh::sphere(40.0, 4);
+    check_packets(&Bvh::build(&sphere), &sphere, 2_000, 13, "sphere");
+    let empty = Bvh::build(&Mesh::default());
+    let mut rays = RayPacket::default();
+    rays.set(0, Vec3::ZERO, Vec3::X, 0.0, 1.0);
+    assert_eq!(empty.intersect_packet(&rays).found, 0);
+    assert_eq!(empty.occluded_packet(&rays), 0);
 }
 
 #[test]

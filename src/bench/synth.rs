@@ -55,6 +55,85 @@ pub struct MeshFigures {
     pub cpu_mrays_per_s: Option<f64>,
     /// The peers' JSON (Mitsuba, Embree), when run.
     pub peers: Option<serde_json::Value>,
+    /// Shadow rays of the CPU twins' geometry pass (one per camera ray that hits a surface in
+    /// front of the projector and facing it), when the CPU twins ran.
+    pub shadow_rays: Option<u64>,
+    /// The CPU twins' geometry pass alone, on 1 thread and on all of them.
+    pub cpu_scaling: Vec<ThreadRate>,
+}
+
+/// The CPU twins' geometry pass on a number of threads: camera plus shadow rays.
+#[derive(Clone, Debug, Serialize)]
+pub struct ThreadRate {
+    /// Worker threads (a rayon pool of this size).
+    pub threads: usize,
+    /// Wall time (s).
+    pub wall_s: f64,
+    /// Process CPU time, user + system (s).
+    pub cpu_s: f64,
+    /// Camera plus shadow rays per wall second (millions).
+    pub mrays_per_s: f64,
+    /// `mrays_per_s` per thread (millions).
+    pub mrays_per_s_per_thread: f64,
+}
+
+/// User + system CPU seconds of this process so far.
+pub fn process_cpu_s() -> f64 {
+    let mut u = std::mem::MaybeUninit::<libc::rusage>::uninit();
+    // SAFETY: getrusage fills the struct it is given; it cannot fail for RUSAGE_SELF.
+    let r = unsafe { libc::getrusage(libc::RUSAGE_SELF, u.as_mut_ptr()) };
+    if r != 0 {
+        return f64::NAN;
+    }
+    // SAFETY: initialised by the successful call above.
+    let u = unsafe { u.assume_init() };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
+/// Times the CPU twins' geometry pass over the whole camera on `threads` threads; returns the
+/// rate and the rays it cast.
+fn cpu_geometry_on(
+    scene: &Scene,
+    bvh: &Bvh,
+    threads: usize,
+) -> Result<(ThreadRate, crate::cpu::raycast::RayCounts)> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Param {
+            name: "RAYON_NUM_THREADS".into(),
+            message: format!("cannot start a pool of {threads} threads: {e}"),
+        })?;
+    let cast = crate::gpu::raycast::RaycastParams::new(
+        &scene.rig,
+        scene.file.supersampling,
+        0,
+        scene.rig.camera.height,
+    );
+    let (t, c) = (Instant::now(), process_cpu_s());
+    let counts = pool.install(|| {
+        let (samples, truth, counts) = crate::cpu::raycast::raycast_band_counted(
+            &cast,
+            bvh,
+            &scene.albedo,
+            scene.textures.as_ref(),
+        );
+        drop((samples, truth));
+        counts
+    });
+    let (wall_s, cpu_s) = (t.elapsed().as_secs_f64(), process_cpu_s() - c);
+    let mrays_per_s = counts.total() as f64 / wall_s / 1e6;
+    Ok((
+        ThreadRate {
+            threads,
+            wall_s,
+            cpu_s,
+            mrays_per_s,
+            mrays_per_s_per_thread: mrays_per_s / threads as f64,
+        },
+        counts,
+    ))
 }
 
 /// The report.
@@ -217,6 +296,22 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         } else {
             None
         };
+        // The geometry pass alone on 1 thread and on all, counting the shadow rays too.
+        let mut shadow_rays = None;
+        let mut cpu_scaling = Vec::new();
+        if opts.cpu {
+            let all = rayon::current_num_threads();
+            let mut threads = vec![1];
+            if all > 1 {
+                threads.push(all);
+            }
+            for n in threads {
+                eprintln!("gcls bench: the CPU geometry pass alone on {n} thread(s) ...");
+                let (rate, counts) = cpu_geometry_on(&scene, &bvh, n)?;
+                shadow_rays = Some(counts.shadow);
+                cpu_scaling.push(rate);
+            }
+        }
         let rate = |t: &RenderTimings| camera_rays as f64 / t.geometry_s / 1e6;
         let peers = if opts.peers {
             let dir = tempfile::tempdir().map_err(|e| Error::io("temp dir", e))?;
@@ -234,6 +329,8 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
             cpu_mrays_per_s: cpu_t.as_ref().map(rate),
             cpu: cpu_t,
             peers,
+            shadow_rays,
+            cpu_scaling,
         });
     }
     Ok(SynthBenchReport {
@@ -339,11 +436,101 @@ impl SynthBenchReport {
                     ratios(&|_, r| r / mitsuba_rate)
                 );
             }
+            // Camera plus shadow rays on both sides: gcls's geometry pass (camera rays, and a
+            // shadow ray from each hit facing the projector) against Embree's primary rays and
+            // a shadow ray from each hit.
+            let embree = m.peers.as_ref().and_then(|p| p.get("embree"));
+            let embree_on = |threads: usize| {
+                embree
+                    .and_then(|e| e.get("by_threads"))
+                    .and_then(|b| b.get(threads.to_string()))
+                    .and_then(|b| b.get("mrays_per_s"))
+                    .and_then(|v| v.as_f64())
+            };
+            if let Some(shadow) = m.shadow_rays {
+                let rays = m.camera_rays + shadow;
+                let _ = writeln!(
+                    s,
+                    "camera + shadow rays: gcls {:.1} M + {:.1} M{}",
+                    m.camera_rays as f64 / 1e6,
+                    shadow as f64 / 1e6,
+                    match (
+                        peer("embree", "primary_rays"),
+                        peer("embree", "shadow_rays")
+                    ) {
+                        (Some(p), Some(q)) =>
+                            format!(", Embree {:.1} M + {:.1} M", p / 1e6, q / 1e6),
+                        _ => String::new(),
+                    }
+                );
+                let mut rates = Vec::new();
+                if let Some(t) = &m.gpu {
+                    rates.push(("gcls GPU, geometry pass", rays as f64 / t.geometry_s / 1e6));
+                }
+                if let Some(t) = &m.cpu {
+                    rates.push((
+                        "gcls CPU twins, geometry pass",
+                        rays as f64 / t.geometry_s / 1e6,
+                    ));
+                }
+                for (name, r) in rates {
+                    let _ = writeln!(s, "  {name}: {r:.2} M rays/s");
+                }
+                for t in &m.cpu_scaling {
+                    let embree_t = embree_on(t.threads);
+                    let _ = writeln!(
+                        s,
+                        "  CPU geometry pass alone, {} thread(s): {:.2} M rays/s, {:.2} per thread,                          {:.3} s wall, {:.3} CPU-s{}",
+                        t.threads,
+                        t.mrays_per_s,
+                        t.mrays_per_s_per_thread,
+                        t.wall_s,
+                        t.cpu_s,
+                        embree_t.map_or(String::new(), |e| format!(
+                            "; Embree on {} {}: {e:.2} M rays/s, {:.2} per core; gcls / Embree {:.2}x",
+                            t.threads,
+                            if t.threads == 1 { "thread" } else { "processes" },
+                            e / t.threads as f64,
+                            t.mrays_per_s / e
+                        ))
+                    );
+                }
+                if let [one, all, ..] = m.cpu_scaling.as_slice() {
+                    let _ = writeln!(
+                        s,
+                        "  scaling 1 -> {} threads: gcls {:.2}x{}",
+                        all.threads,
+                        all.mrays_per_s / one.mrays_per_s,
+                        match (embree_on(1), embree_on(all.threads)) {
+                            (Some(a), Some(b)) => format!(", Embree {:.2}x", b / a),
+                            _ => String::new(),
+                        }
+                    );
+                }
+            }
             if let Some(r) = peer("embree", "mrays_per_s") {
                 let _ = writeln!(
                     s,
-                    "Embree: {r:.2} Mrays/s; geometry ray rate / Embree: {}",
-                    ratios(&|_, g| g / r)
+                    "Embree (best of 1 and {} workers): {r:.2} M primary + shadow rays/s; \
+                     geometry camera + shadow ray rate / Embree's: {}",
+                    self.cores,
+                    match m.shadow_rays {
+                        Some(shadow) => {
+                            let rays = (m.camera_rays + shadow) as f64;
+                            let mut v = Vec::new();
+                            if let Some(t) = &m.gpu {
+                                v.push(format!("GPU {:.2}x", rays / t.geometry_s / 1e6 / r));
+                            }
+                            if let Some(t) = &m.cpu {
+                                v.push(format!(
+                                    "CPU twins {:.2}x",
+                                    rays / t.geometry_s / 1e6 / r
+                                ));
+                            }
+                            v.join(", ")
+                        }
+                        None => "(shadow rays not counted: the CPU twins did not run)".into(),
+                    }
                 );
             }
         }
@@ -378,8 +565,28 @@ mod tests {
                 cpu_mrays_per_s: Some(6.0),
                 peers: Some(serde_json::json!({
                     "mitsuba": {"per_frame_s": 1.6},
-                    "embree": {"mrays_per_s": 16.0},
+                    "embree": {"mrays_per_s": 16.0, "primary_rays": 12_000_000.0,
+                               "shadow_rays": 11_000_000.0,
+                               "by_threads": {"1": {"mrays_per_s": 9.0},
+                                              "2": {"mrays_per_s": 16.0}}},
                 })),
+                shadow_rays: Some(10_000_000),
+                cpu_scaling: vec![
+                    ThreadRate {
+                        threads: 1,
+                        wall_s: 2.2,
+                        cpu_s: 2.2,
+                        mrays_per_s: 10.0,
+                        mrays_per_s_per_thread: 10.0,
+                    },
+                    ThreadRate {
+                        threads: 2,
+                        wall_s: 1.15,
+                        cpu_s: 2.3,
+                        mrays_per_s: 19.0,
+                        mrays_per_s_per_thread: 9.5,
+                    },
+                ],
             }],
         };
         let table = report.table();
@@ -396,8 +603,18 @@ mod tests {
             table.contains("geometry ray rate / Mitsuba's: GPU 0.27x, CPU twins 0.80x"),
             "{table}"
         );
+        // Camera + shadow rays on both sides: 22 M rays in 6 s / 2 s = 3.67 / 11 M rays/s
+        // against Embree's 16.
         assert!(
-            table.contains("geometry ray rate / Embree: GPU 0.12x, CPU twins 0.38x"),
+            table.contains("camera + shadow ray rate / Embree's: GPU 0.23x, CPU twins 0.69x"),
+            "{table}"
+        );
+        assert!(
+            table.contains("Embree on 1 thread: 9.00 M rays/s, 9.00 per core; gcls / Embree 1.11x"),
+            "{table}"
+        );
+        assert!(
+            table.contains("scaling 1 -> 2 threads: gcls 1.90x, Embree 1.78x"),
             "{table}"
         );
     }

@@ -1,11 +1,13 @@
-//! CPU twin of shaders/raycast.wgsl: the same lens model, BVH traversal ([`Bvh::intersect`] and
-//! [`Bvh::occluded`] follow the shader's order step by step), shadow ray and weights, pixels
-//! in parallel.
+//! CPU twin of shaders/raycast.wgsl: the same lens model, BVH traversal, shadow ray and
+//! weights, rows in parallel. The traversal runs on packets of eight neighbouring samples
+//! ([`Bvh::intersect_packet`], [`Bvh::occluded_packet`]: AVX2 where the CPU has it), which give
+//! every ray the hit of the single-ray [`Bvh::intersect`] / [`Bvh::occluded`] (whose steps the
+//! shader follows) and so the same samples as [`shade_sample`].
 
 use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
-use crate::bvh::Bvh;
+use crate::bvh::{Bvh, RayPacket, PACKET_LANES};
 use crate::gpu::raycast::{
     DeviceParams, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
 };
@@ -27,6 +29,25 @@ pub struct Sample {
     pub t: f32,
     /// Mask bits: hit, visible from the projector, inside the projector frame.
     pub mask: u32,
+    /// Whether the sample cast a shadow ray (hit, in front of the projector, facing it).
+    pub shadow_ray: bool,
+}
+
+/// Rays a geometry pass cast.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RayCounts {
+    /// Camera rays: one per sample, and the pixel-centre truth ray at even supersampling.
+    pub camera: u64,
+    /// Shadow rays towards the projector centre: one per camera ray that hits a surface in
+    /// front of the projector and facing it.
+    pub shadow: u64,
+}
+
+impl RayCounts {
+    /// Camera plus shadow rays.
+    pub fn total(&self) -> u64 {
+        self.camera + self.shadow
+    }
 }
 
 fn distort(d: &DeviceParams, p: Vec2) -> Vec2 {
@@ -92,23 +113,45 @@ fn texture_factor(
     tex.data[(tex.texel_base + k / 4) as usize][(k % 4) as usize]
 }
 
-/// The geometry of the camera sample at continuous pixel `px`.
-pub fn shade_sample(
-    params: &RaycastParams,
-    bvh: &Bvh,
-    albedo: &[f32],
-    textures: Option<&crate::scene::Textures>,
-    px: Vec2,
-) -> Sample {
-    let mut s = Sample::default();
+/// The camera ray (origin mm, unit direction) of continuous pixel `px`.
+#[inline(always)]
+fn camera_ray(params: &RaycastParams, px: Vec2) -> (Vec3, Vec3) {
     let cam = &params.camera;
     let focal = Vec2::new(cam.intrinsics[0], cam.intrinsics[1]);
     let centre = Vec2::new(cam.intrinsics[2], cam.intrinsics[3]);
     let n = undistort(cam, (px - centre) / focal);
     let dir = (v3(cam.axis_x) * n.x + v3(cam.axis_y) * n.y + v3(cam.axis_z)).normalize();
-    let o = v3(cam.origin);
-    let Some(hit) = bvh.intersect(o, dir, 0.0, 3.0e38) else {
-        return s;
+    (v3(cam.origin), dir)
+}
+
+/// A camera ray's far limit (mm): every hit counts.
+const CAMERA_T_MAX: f32 = 3.0e38;
+
+/// A shadow ray still to cast: `origin + t · dir`, `t` in `(0, t_max)`, and the direct
+/// weight the sample gets if nothing blocks it.
+#[derive(Clone, Copy, Debug)]
+struct ShadowRay {
+    origin: Vec3,
+    dir: Vec3,
+    t_max: f32,
+    direct: f32,
+}
+
+/// The sample of camera ray `(o, dir)` given its hit, up to the shadow ray (which the caller
+/// casts; on no occlusion the sample gets [`MASK_VISIBLE`] and the ray's `direct` weight).
+#[inline(always)]
+fn surface(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+    o: Vec3,
+    dir: Vec3,
+    hit: Option<crate::bvh::Hit>,
+) -> (Sample, Option<ShadowRay>) {
+    let mut s = Sample::default();
+    let Some(hit) = hit else {
+        return (s, None);
     };
     let tr = &bvh.triangles[hit.leaf as usize];
     let p = o + dir * hit.t;
@@ -134,7 +177,7 @@ pub fn shade_sample(
         rel.dot(v3(pr.axis_z)),
     );
     if lens.z <= 0.0 {
-        return s;
+        return (s, None);
     }
     s.mask |= MASK_IN_FRONT;
     let uv = distort(pr, Vec2::new(lens.x, lens.y) / lens.z)
@@ -149,16 +192,87 @@ pub fn shade_sample(
     let l = to_light / dist;
     let cos_p = normal.dot(l);
     if cos_p <= 0.0 {
-        return s;
+        return (s, None);
     }
     let origin = p + normal * params.shadow_eps_mm;
-    if bvh.occluded(origin, l, 0.0, dist - params.shadow_eps_mm) {
-        return s;
-    }
-    s.mask |= MASK_VISIBLE;
+    s.shadow_ray = true;
     let fall = params.ref_dist_mm / dist;
-    s.direct = a * cos_p * fall * fall;
+    let shadow = ShadowRay {
+        origin,
+        dir: l,
+        t_max: dist - params.shadow_eps_mm,
+        direct: a * cos_p * fall * fall,
+    };
+    (s, Some(shadow))
+}
+
+/// The sample once its shadow ray is known to be unblocked.
+#[inline(always)]
+fn lit(s: &mut Sample, shadow: &ShadowRay) {
+    s.mask |= MASK_VISIBLE;
+    s.direct = shadow.direct;
+}
+
+/// The geometry of the camera sample at continuous pixel `px`, one ray at a time (the
+/// reference of the packet path that [`raycast_band`] takes; both give the same samples).
+pub fn shade_sample(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+    px: Vec2,
+) -> Sample {
+    let (o, dir) = camera_ray(params, px);
+    let hit = bvh.intersect(o, dir, 0.0, CAMERA_T_MAX);
+    let (mut s, shadow) = surface(params, bvh, albedo, textures, o, dir, hit);
+    if let Some(sh) = shadow {
+        if !bvh.occluded(sh.origin, sh.dir, 0.0, sh.t_max) {
+            lit(&mut s, &sh);
+        }
+    }
     s
+}
+
+/// [`shade_sample`] for up to [`PACKET_LANES`] samples at once (`px.len()` of them): the
+/// camera rays, then the shadow rays, traced as packets.
+pub fn shade_samples(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+    px: &[Vec2],
+    out: &mut [Sample],
+) {
+    assert!(px.len() <= PACKET_LANES && out.len() >= px.len());
+    let mut rays = RayPacket::default();
+    let mut cams = [(Vec3::ZERO, Vec3::Z); PACKET_LANES];
+    for (l, &p) in px.iter().enumerate() {
+        let (o, dir) = camera_ray(params, p);
+        cams[l] = (o, dir);
+        rays.set(l, o, dir, 0.0, CAMERA_T_MAX);
+    }
+    let hits = bvh.intersect_packet(&rays);
+    let mut shadows = RayPacket::default();
+    let mut pending = [None; PACKET_LANES];
+    for l in 0..px.len() {
+        let (o, dir) = cams[l];
+        let (s, shadow) = surface(params, bvh, albedo, textures, o, dir, hits.hit(bvh, l));
+        out[l] = s;
+        if let Some(sh) = shadow {
+            shadows.set(l, sh.origin, sh.dir, 0.0, sh.t_max);
+            pending[l] = Some(sh);
+        }
+    }
+    if shadows.active != 0 {
+        let blocked = bvh.occluded_packet(&shadows);
+        for l in 0..px.len() {
+            if let Some(sh) = &pending[l] {
+                if blocked >> l & 1 == 0 {
+                    lit(&mut out[l], sh);
+                }
+            }
+        }
+    }
 }
 
 fn truth_of(s: &Sample) -> [Vec4; 3] {
@@ -177,35 +291,82 @@ pub fn raycast_band(
     albedo: &[f32],
     textures: Option<&crate::scene::Textures>,
 ) -> (Vec<Vec4>, Vec<Vec4>) {
+    let (samples, truth, _) = raycast_band_counted(params, bvh, albedo, textures);
+    (samples, truth)
+}
+
+/// [`raycast_band`], with the number of rays it cast.
+pub fn raycast_band_counted(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+) -> (Vec<Vec4>, Vec<Vec4>, RayCounts) {
     let ss = params.ss as usize;
-    let n = (params.width * params.rows) as usize;
+    let width = params.width as usize;
+    let n = width * params.rows as usize;
     let mut samples = vec![Vec4::ZERO; n * ss * ss];
     let mut truth = vec![Vec4::ZERO; n * 3];
     let step = 1.0 / params.ss as f32;
     let odd = ss % 2 == 1;
     let centre_index = (ss * ss - 1) / 2;
-    samples
-        .par_chunks_mut(ss * ss)
-        .zip(truth.par_chunks_mut(3))
+    // Per row: every sample of every pixel in order, then the packets of eight.
+    let counts = samples
+        .par_chunks_mut(width * ss * ss)
+        .zip(truth.par_chunks_mut(width * 3))
         .enumerate()
-        .for_each(|(i, (out, t))| {
-            let x = (i as u32 % params.width) as f32;
-            let y = (params.row0 + i as u32 / params.width) as f32;
-            for j in 0..ss {
-                for k in 0..ss {
-                    let px = Vec2::new(x + (k as f32 + 0.5) * step, y + (j as f32 + 0.5) * step);
-                    let s = shade_sample(params, bvh, albedo, textures, px);
-                    let si = j * ss + k;
-                    out[si] = Vec4::new(s.uv.x, s.uv.y, s.direct, s.ambient);
-                    if odd && si == centre_index {
-                        t.copy_from_slice(&truth_of(&s));
+        .map(|(row, (out_row, truth_row))| {
+            let y = (params.row0 + row as u32) as f32;
+            // (pixel position, sample slot in the row or NONE, truth pixel or NONE)
+            const NONE: usize = usize::MAX;
+            let mut jobs: Vec<(Vec2, usize, usize)> =
+                Vec::with_capacity(width * (ss * ss + usize::from(!odd)));
+            for x in 0..width {
+                let xf = x as f32;
+                for j in 0..ss {
+                    for k in 0..ss {
+                        let px =
+                            Vec2::new(xf + (k as f32 + 0.5) * step, y + (j as f32 + 0.5) * step);
+                        let si = j * ss + k;
+                        let t = if odd && si == centre_index { x } else { NONE };
+                        jobs.push((px, x * ss * ss + si, t));
+                    }
+                }
+                if !odd {
+                    jobs.push((Vec2::new(xf + 0.5, y + 0.5), NONE, x));
+                }
+            }
+            let mut counts = RayCounts::default();
+            let mut px = [Vec2::ZERO; PACKET_LANES];
+            let mut got = [Sample::default(); PACKET_LANES];
+            for group in jobs.chunks(PACKET_LANES) {
+                for (l, job) in group.iter().enumerate() {
+                    px[l] = job.0;
+                }
+                shade_samples(
+                    params,
+                    bvh,
+                    albedo,
+                    textures,
+                    &px[..group.len()],
+                    &mut got,
+                );
+                for (s, &(_, slot, t)) in got.iter().zip(group) {
+                    counts.camera += 1;
+                    counts.shadow += s.shadow_ray as u64;
+                    if slot != NONE {
+                        out_row[slot] = Vec4::new(s.uv.x, s.uv.y, s.direct, s.ambient);
+                    }
+                    if t != NONE {
+                        truth_row[3 * t..3 * t + 3].copy_from_slice(&truth_of(s));
                     }
                 }
             }
-            if !odd {
-                let s = shade_sample(params, bvh, albedo, textures, Vec2::new(x + 0.5, y + 0.5));
-                t.copy_from_slice(&truth_of(&s));
-            }
+            counts
+        })
+        .reduce(RayCounts::default, |a, b| RayCounts {
+            camera: a.camera + b.camera,
+            shadow: a.shadow + b.shadow,
         });
-    (samples, truth)
+    (samples, truth, counts)
 }
