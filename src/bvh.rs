@@ -966,9 +966,9 @@ fn pseudo_normals(mesh: &Mesh, order: &[u32]) -> Vec<TrianglePseudoNormals> {
 // (`tests/mesh_bvh.rs` checks it). The packet visits a node when any of its lanes' rays
 // enters the node's box, in the order most of those lanes prefer.
 //
-// The lane loops are plain `[f32; 8]` arithmetic that LLVM vectorises: compiled once with
-// AVX2 (one 8-wide register per lane array, chosen at run time) and once for the baseline
-// target (SSE2 on x86-64: two 4-wide registers), so any CPU runs it.
+// Two sets of lane kernels (slab test, Möller–Trumbore): AVX2 intrinsics, one 8-wide register
+// per lane array, chosen at run time where the CPU has AVX2; and plain `[f32; 8]` loops that
+// the compiler vectorises for the target's baseline (SSE2 on x86-64), so any CPU runs it.
 
 /// Rays in a packet.
 pub const PACKET_LANES: usize = 8;
@@ -1089,6 +1089,9 @@ struct PacketSlab {
     /// the whole packet, so the common case runs without the parallel-axis selects).
     any_parallel: bool,
     parallel: [[bool; PACKET_LANES]; 3],
+    /// `parallel` as all-ones / all-zeros f32 bit patterns (the AVX2 kernel's blend masks).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    parallel_bits: [Lanes; 3],
 }
 
 impl PacketSlab {
@@ -1106,11 +1109,14 @@ impl PacketSlab {
                 any |= p;
             }
         }
+        let parallel_bits =
+            parallel.map(|p| p.map(|b| f32::from_bits(if b { u32::MAX } else { 0 })));
         PacketSlab {
             origin: r.origin,
             inv_dir,
             any_parallel: any,
             parallel,
+            parallel_bits,
         }
     }
 
@@ -1204,6 +1210,165 @@ fn intersect_lanes(
     (mask, ts, us, vs)
 }
 
+/// The two lane kernels of the packet traversal, per instruction set.
+trait PacketKernels {
+    /// [`PacketSlab::entry`].
+    ///
+    /// # Safety
+    /// The CPU must have the kernels' instruction set.
+    unsafe fn entry(slab: &PacketSlab, node: &BvhNode, t_min: &Lanes, t_best: &Lanes)
+        -> (u32, Lanes);
+    /// [`intersect_lanes`].
+    ///
+    /// # Safety
+    /// The CPU must have the kernels' instruction set.
+    unsafe fn intersect(
+        tri: &BvhTriangle,
+        r: &RayPacket,
+        t_best: &Lanes,
+        tie: u32,
+    ) -> (u32, Lanes, Lanes, Lanes);
+}
+
+/// Plain lane loops, vectorised by the compiler for the target's baseline.
+struct PortableKernels;
+
+impl PacketKernels for PortableKernels {
+    #[inline(always)]
+    unsafe fn entry(
+        slab: &PacketSlab,
+        node: &BvhNode,
+        t_min: &Lanes,
+        t_best: &Lanes,
+    ) -> (u32, Lanes) {
+        slab.entry(node, t_min, t_best)
+    }
+    #[inline(always)]
+    unsafe fn intersect(
+        tri: &BvhTriangle,
+        r: &RayPacket,
+        t_best: &Lanes,
+        tie: u32,
+    ) -> (u32, Lanes, Lanes, Lanes) {
+        intersect_lanes(tri, r, t_best, tie)
+    }
+}
+
+/// The same kernels in AVX2 intrinsics: one 8-wide register per lane array, the same
+/// operations in the same order (multiplies and adds apart, as in the scalar code).
+#[cfg(target_arch = "x86_64")]
+struct Avx2Kernels;
+
+#[cfg(target_arch = "x86_64")]
+impl PacketKernels for Avx2Kernels {
+    #[inline(always)]
+    unsafe fn entry(
+        slab: &PacketSlab,
+        node: &BvhNode,
+        t_min: &Lanes,
+        t_best: &Lanes,
+    ) -> (u32, Lanes) {
+        use std::arch::x86_64::*;
+        let mut enter = _mm256_set1_ps(f32::NEG_INFINITY);
+        let mut exit = _mm256_set1_ps(f32::INFINITY);
+        let mut outside = _mm256_setzero_ps();
+        for a in 0..3 {
+            let lo = _mm256_set1_ps(node.min[a]);
+            let hi = _mm256_set1_ps(node.max[a]);
+            let o = _mm256_loadu_ps(slab.origin[a].as_ptr());
+            let inv = _mm256_loadu_ps(slab.inv_dir[a].as_ptr());
+            let t1 = _mm256_mul_ps(_mm256_sub_ps(lo, o), inv);
+            let t2 = _mm256_mul_ps(_mm256_sub_ps(hi, o), inv);
+            let mut mn = _mm256_min_ps(t1, t2);
+            let mut mx = _mm256_max_ps(t1, t2);
+            if slab.any_parallel {
+                let par = _mm256_loadu_ps(slab.parallel_bits[a].as_ptr());
+                let out = _mm256_or_ps(
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(o, lo),
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(o, hi),
+                );
+                outside = _mm256_or_ps(outside, _mm256_and_ps(par, out));
+                mn = _mm256_blendv_ps(mn, _mm256_set1_ps(f32::NEG_INFINITY), par);
+                mx = _mm256_blendv_ps(mx, _mm256_set1_ps(f32::INFINITY), par);
+            }
+            enter = _mm256_max_ps(enter, mn);
+            exit = _mm256_min_ps(exit, mx);
+        }
+        let near = _mm256_max_ps(enter, _mm256_loadu_ps(t_min.as_ptr()));
+        let limit = _mm256_min_ps(exit, _mm256_loadu_ps(t_best.as_ptr()));
+        let abs_limit = _mm256_andnot_ps(_mm256_set1_ps(-0.0), limit);
+        let bound = _mm256_add_ps(limit, _mm256_mul_ps(abs_limit, _mm256_set1_ps(SLAB_SLACK)));
+        let hit = _mm256_andnot_ps(outside, _mm256_cmp_ps::<_CMP_LE_OQ>(near, bound));
+        let mut tnear = [0.0; PACKET_LANES];
+        _mm256_storeu_ps(tnear.as_mut_ptr(), near);
+        (_mm256_movemask_ps(hit) as u32, tnear)
+    }
+
+    #[inline(always)]
+    unsafe fn intersect(
+        tri: &BvhTriangle,
+        r: &RayPacket,
+        t_best: &Lanes,
+        tie: u32,
+    ) -> (u32, Lanes, Lanes, Lanes) {
+        use std::arch::x86_64::*;
+        let ld = |x: &Lanes| _mm256_loadu_ps(x.as_ptr());
+        let s1 = |x: f32| _mm256_set1_ps(x);
+        let (mul, sub, add) = (
+            |a, b| _mm256_mul_ps(a, b),
+            |a, b| _mm256_sub_ps(a, b),
+            |a, b| _mm256_add_ps(a, b),
+        );
+        let (dx, dy, dz) = (ld(&r.dir[0]), ld(&r.dir[1]), ld(&r.dir[2]));
+        let (e1x, e1y, e1z) = (s1(tri.e1[0]), s1(tri.e1[1]), s1(tri.e1[2]));
+        let (e2x, e2y, e2z) = (s1(tri.e2[0]), s1(tri.e2[1]), s1(tri.e2[2]));
+        // p = dir × e2, det = e1 · p
+        let px = sub(mul(dy, e2z), mul(e2y, dz));
+        let py = sub(mul(dz, e2x), mul(e2z, dx));
+        let pz = sub(mul(dx, e2y), mul(e2x, dy));
+        let det = add(add(mul(e1x, px), mul(e1y, py)), mul(e1z, pz));
+        let inv_det = _mm256_div_ps(s1(1.0), det);
+        // s = origin - v0, u = s · p / det
+        let sx = sub(ld(&r.origin[0]), s1(tri.v0[0]));
+        let sy = sub(ld(&r.origin[1]), s1(tri.v0[1]));
+        let sz = sub(ld(&r.origin[2]), s1(tri.v0[2]));
+        let u = mul(add(add(mul(sx, px), mul(sy, py)), mul(sz, pz)), inv_det);
+        // q = s × e1, v = dir · q / det, t = e2 · q / det
+        let qx = sub(mul(sy, e1z), mul(e1y, sz));
+        let qy = sub(mul(sz, e1x), mul(e1z, sx));
+        let qz = sub(mul(sx, e1y), mul(e1x, sy));
+        let v = mul(add(add(mul(dx, qx), mul(dy, qy)), mul(dz, qz)), inv_det);
+        let t = mul(add(add(mul(e2x, qx), mul(e2y, qy)), mul(e2z, qz)), inv_det);
+        let abs_det = _mm256_andnot_ps(s1(-0.0), det);
+        let tb = ld(t_best);
+        let ok = _mm256_and_ps(
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_NLT_UQ>(abs_det, s1(DET_EPSILON)),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(u, s1(0.0)),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(u, s1(1.0)),
+                ),
+            ),
+            _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_NLT_UQ>(v, s1(0.0)),
+                    _mm256_cmp_ps::<_CMP_NGT_UQ>(add(u, v), s1(1.0)),
+                ),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(t, ld(&r.t_min)),
+            ),
+        );
+        let below = _mm256_cmp_ps::<_CMP_LT_OQ>(t, tb);
+        let tied = _mm256_cmp_ps::<_CMP_EQ_OQ>(t, tb);
+        let mask = _mm256_movemask_ps(ok) as u32
+            & (_mm256_movemask_ps(below) as u32 | (tie & _mm256_movemask_ps(tied) as u32));
+        let (mut ts, mut us, mut vs) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+        _mm256_storeu_ps(ts.as_mut_ptr(), t);
+        _mm256_storeu_ps(us.as_mut_ptr(), u);
+        _mm256_storeu_ps(vs.as_mut_ptr(), v);
+        (mask, ts, us, vs)
+    }
+}
+
 impl Bvh {
     /// [`Bvh::intersect`] for every active lane of `rays` at once, on the best instruction set
     /// of this CPU ([`PacketIsa::detect`]).
@@ -1230,7 +1395,8 @@ impl Bvh {
                 // SAFETY: the CPU has AVX2 (checked above).
                 unsafe { trace_packet_avx2(self, rays, any_hit) }
             }
-            _ => trace_packet(self, rays, any_hit),
+            // SAFETY: the portable kernels run on any CPU.
+            _ => unsafe { trace_packet::<PortableKernels>(self, rays, any_hit) },
         }
     }
 }
@@ -1238,7 +1404,7 @@ impl Bvh {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
-    trace_packet(bvh, rays, any_hit)
+    trace_packet::<Avx2Kernels>(bvh, rays, any_hit)
 }
 
 /// The packet traversal: depth first from the root, one stack of (node, lane mask). At an
@@ -1246,8 +1412,15 @@ unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> Packe
 /// mask; the packet goes on with the child that most lanes entering both enter first (left on
 /// a draw), and pushes the other with its lanes. Leaves test their triangles against the
 /// lanes in the mask. With `any_hit`, lanes that hit leave the packet.
+///
+/// # Safety
+/// The CPU must have the instruction set of `K`.
 #[inline(always)]
-fn trace_packet(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
+unsafe fn trace_packet<K: PacketKernels>(
+    bvh: &Bvh,
+    rays: &RayPacket,
+    any_hit: bool,
+) -> PacketHits {
     let mut out = PacketHits {
         found: 0,
         t: rays.t_max,
@@ -1259,7 +1432,7 @@ fn trace_packet(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
         return out;
     }
     let slab = PacketSlab::new(rays);
-    let (root_mask, _) = slab.entry(&bvh.nodes[0], &rays.t_min, &out.t);
+    let (root_mask, _) = K::entry(&slab, &bvh.nodes[0], &rays.t_min, &out.t);
     let mut mask = root_mask & rays.active;
     if mask == 0 {
         return out;
@@ -1276,7 +1449,7 @@ fn trace_packet(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
                 for l in 0..PACKET_LANES {
                     tie |= ((i < out.leaf[l]) as u32) << l;
                 }
-                let (hit, t, u, v) = intersect_lanes(tri, rays, &out.t, tie & out.found);
+                let (hit, t, u, v) = K::intersect(tri, rays, &out.t, tie & out.found);
                 let hit = hit & mask;
                 if hit != 0 {
                     for l in 0..PACKET_LANES {
@@ -1298,8 +1471,8 @@ fn trace_packet(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
             }
         } else {
             let left = n.left_first as usize;
-            let (ml, tl) = slab.entry(&bvh.nodes[left], &rays.t_min, &out.t);
-            let (mr, tr) = slab.entry(&bvh.nodes[left + 1], &rays.t_min, &out.t);
+            let (ml, tl) = K::entry(&slab, &bvh.nodes[left], &rays.t_min, &out.t);
+            let (mr, tr) = K::entry(&slab, &bvh.nodes[left + 1], &rays.t_min, &out.t);
             let (ml, mr) = (ml & mask, mr & mask);
             if ml != 0 && mr != 0 {
                 let both = ml & mr;

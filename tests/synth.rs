@@ -899,3 +899,69 @@ fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
         "a pixel of an empty mesh has a hit"
     );
 }
+
+/// The CPU twin's geometry pass traces packets of eight samples; every sample and truth vector
+/// must be the single-ray reference's (`shade_sample`, whose steps the shader follows), bit for
+/// bit: odd and even supersampling, lens distortion on both devices, a textured part, a band
+/// that does not start at row 0.
+#[test]
+fn packet_geometry_pass_equals_the_single_ray_samples() {
+    use gcls::cpu::raycast::{raycast_band_counted, shade_sample};
+    use gcls::gpu::raycast::RaycastParams;
+    let dir = common::tempdir();
+    gcls::io::write_png_gray8(&dir.path().join("tex.png"), 2, 1, &[64, 255]).unwrap();
+    let extra = format!(
+        "[rig.camera.distortion]\nk1 = -0.15\np2 = 0.002\n[rig.projector.distortion]\nk1 = 0.1\n\
+         {PARTS}\n[[mesh]]\npart = \"plane\"\nsize_mm = [40.0, 30.0]\ntranslate_mm = [0.0, 60.0, 5.0]\n\
+         texture = \"tex.png\""
+    );
+    let text = scene_text(&extra);
+    let s = Scene::parse(&text, &dir.path().join("scene.toml"), dir.path()).unwrap();
+    let bvh = gcls::bvh::Bvh::build(&s.mesh);
+    let tex = s.textures.as_ref();
+    assert!(tex.is_some(), "the scene has a textured part");
+    for ss in [1u32, 2, 3] {
+        let (row0, rows) = (7, 50);
+        let cast = RaycastParams::new(&s.rig, ss, row0, rows);
+        let (samples, truth, counts) = raycast_band_counted(&cast, &bvh, &s.albedo, tex);
+        let ssu = ss as usize;
+        let step = 1.0 / ss as f32;
+        let (mut camera, mut shadow, mut lit) = (0u64, 0u64, 0usize);
+        let width = cast.width as usize;
+        for i in 0..width * rows as usize {
+            let (x, y) = ((i % width) as f32, (row0 as usize + i / width) as f32);
+            let mut centre = None;
+            for j in 0..ssu {
+                for k in 0..ssu {
+                    let px = Vec2::new(x + (k as f32 + 0.5) * step, y + (j as f32 + 0.5) * step);
+                    let r = shade_sample(&cast, &bvh, &s.albedo, tex, px);
+                    camera += 1;
+                    shadow += r.shadow_ray as u64;
+                    lit += (r.direct > 0.0) as usize;
+                    let want = [r.uv.x, r.uv.y, r.direct, r.ambient].map(f32::to_bits);
+                    let got = samples[i * ssu * ssu + j * ssu + k].to_array().map(f32::to_bits);
+                    assert_eq!(got, want, "ss {ss}, pixel {i}, sample {j},{k}");
+                    if ssu % 2 == 1 && j * ssu + k == (ssu * ssu - 1) / 2 {
+                        centre = Some(r);
+                    }
+                }
+            }
+            let r = centre.unwrap_or_else(|| {
+                camera += 1;
+                let r = shade_sample(&cast, &bvh, &s.albedo, tex, Vec2::new(x + 0.5, y + 0.5));
+                shadow += r.shadow_ray as u64;
+                r
+            });
+            let want = [
+                r.position.extend(f32::from_bits(r.mask)),
+                r.normal.extend(r.t),
+                glam::Vec4::new(r.uv.x, r.uv.y, 0.0, 0.0),
+            ]
+            .map(|v| v.to_array().map(f32::to_bits));
+            let got = [0, 1, 2].map(|k| truth[3 * i + k].to_array().map(f32::to_bits));
+            assert_eq!(got, want, "ss {ss}, truth of pixel {i}");
+        }
+        assert_eq!((counts.camera, counts.shadow), (camera, shadow), "ss {ss}: ray counts");
+        assert!(lit > 1000, "ss {ss}: {lit} lit samples compared");
+    }
+}

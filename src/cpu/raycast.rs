@@ -234,7 +234,8 @@ pub fn shade_sample(
 }
 
 /// [`shade_sample`] for up to [`PACKET_LANES`] samples at once (`px.len()` of them): the
-/// camera rays, then the shadow rays, traced as packets.
+/// camera rays, then the shadow rays, traced as packets; the surface arithmetic in lane
+/// arrays (vectorised: AVX2 where the CPU has it), the same operations as [`surface`].
 pub fn shade_samples(
     params: &RaycastParams,
     bvh: &Bvh,
@@ -244,32 +245,163 @@ pub fn shade_samples(
     out: &mut [Sample],
 ) {
     assert!(px.len() <= PACKET_LANES && out.len() >= px.len());
+    #[cfg(target_arch = "x86_64")]
+    if crate::bvh::PacketIsa::detect() == crate::bvh::PacketIsa::Avx2 {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { shade_samples_avx2(params, bvh, albedo, textures, px, out) };
+        return;
+    }
+    shade_samples_lanes(params, bvh, albedo, textures, px, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn shade_samples_avx2(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+    px: &[Vec2],
+    out: &mut [Sample],
+) {
+    shade_samples_lanes(params, bvh, albedo, textures, px, out);
+}
+
+type Lanes = [f32; PACKET_LANES];
+
+#[inline(always)]
+fn shade_samples_lanes(
+    params: &RaycastParams,
+    bvh: &Bvh,
+    albedo: &[f32],
+    textures: Option<&crate::scene::Textures>,
+    px: &[Vec2],
+    out: &mut [Sample],
+) {
+    const N: usize = PACKET_LANES;
+    let n = px.len();
     let mut rays = RayPacket::default();
-    let mut cams = [(Vec3::ZERO, Vec3::Z); PACKET_LANES];
     for (l, &p) in px.iter().enumerate() {
         let (o, dir) = camera_ray(params, p);
-        cams[l] = (o, dir);
         rays.set(l, o, dir, 0.0, CAMERA_T_MAX);
     }
     let hits = bvh.intersect_packet(&rays);
-    let mut shadows = RayPacket::default();
-    let mut pending = [None; PACKET_LANES];
-    for l in 0..px.len() {
-        let (o, dir) = cams[l];
-        let (s, shadow) = surface(params, bvh, albedo, textures, o, dir, hits.hit(bvh, l));
-        out[l] = s;
-        if let Some(sh) = shadow {
-            shadows.set(l, sh.origin, sh.dir, 0.0, sh.t_max);
-            pending[l] = Some(sh);
+    // Gather each lane's triangle (lanes without a hit take triangle 0 and are dropped).
+    let (mut e1, mut e2) = ([[0.0f32; N]; 3], [[0.0f32; N]; 3]);
+    let mut a: Lanes = [0.0; N];
+    for l in 0..n {
+        if hits.found >> l & 1 == 0 {
+            continue;
         }
+        let tr = &bvh.triangles[hits.leaf[l] as usize];
+        for k in 0..3 {
+            e1[k][l] = tr.e1[k];
+            e2[k][l] = tr.e2[k];
+        }
+        a[l] = albedo[tr.v0[3].to_bits() as usize];
+    }
+    let (o, d, t) = (&rays.origin, &rays.dir, &hits.t);
+    // p = o + dir · t; normal = normalize(e1 × e2), facing the camera.
+    let mut p = [[0.0f32; N]; 3];
+    let mut nrm = [[0.0f32; N]; 3];
+    for l in 0..N {
+        for k in 0..3 {
+            p[k][l] = o[k][l] + d[k][l] * t[l];
+        }
+        let cx = e1[1][l] * e2[2][l] - e2[1][l] * e1[2][l];
+        let cy = e1[2][l] * e2[0][l] - e2[2][l] * e1[0][l];
+        let cz = e1[0][l] * e2[1][l] - e2[0][l] * e1[1][l];
+        let recip = 1.0 / ((cx * cx) + (cy * cy) + (cz * cz)).sqrt();
+        let (nx, ny, nz) = (cx * recip, cy * recip, cz * recip);
+        let flip = (nx * d[0][l]) + (ny * d[1][l]) + (nz * d[2][l]) > 0.0;
+        nrm[0][l] = if flip { -nx } else { nx };
+        nrm[1][l] = if flip { -ny } else { ny };
+        nrm[2][l] = if flip { -nz } else { nz };
+    }
+    if let Some(tex) = textures {
+        for l in 0..n {
+            if hits.found >> l & 1 == 1 {
+                let tr = &bvh.triangles[hits.leaf[l] as usize];
+                let pl = Vec3::new(p[0][l], p[1][l], p[2][l]);
+                a[l] *= texture_factor(tex, tr.v0[3].to_bits(), pl, tr);
+            }
+        }
+    }
+    // The projector: lens coordinates, distortion, pixel; the direction and distance to it.
+    let pr = &params.projector;
+    let (po, ax, ay, az) = (pr.origin, pr.axis_x, pr.axis_y, pr.axis_z);
+    let (k1, k2, k3, p1, p2) = (pr.dist0[0], pr.dist0[1], pr.dist0[2], pr.dist0[3], pr.dist1[0]);
+    let (fx, fy, ccx, ccy) = (
+        pr.intrinsics[0],
+        pr.intrinsics[1],
+        pr.intrinsics[2],
+        pr.intrinsics[3],
+    );
+    let (mut u, mut v, mut lz) = ([0.0f32; N], [0.0f32; N], [0.0f32; N]);
+    let (mut lx, mut ly, mut lzl, mut dist, mut cos_p) =
+        ([0.0f32; N], [0.0f32; N], [0.0f32; N], [0.0f32; N], [0.0f32; N]);
+    for l in 0..N {
+        let (rx, ry, rz) = (p[0][l] - po[0], p[1][l] - po[1], p[2][l] - po[2]);
+        let dot = |q: [f32; 4]| (rx * q[0]) + (ry * q[1]) + (rz * q[2]);
+        let (x0, y0, z0) = (dot(ax), dot(ay), dot(az));
+        lz[l] = z0;
+        let (x, y) = (x0 / z0, y0 / z0);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        u[l] = xd * fx + ccx;
+        v[l] = yd * fy + ccy;
+        let (tx, ty, tz) = (-rx, -ry, -rz);
+        let dl = ((tx * tx) + (ty * ty) + (tz * tz)).sqrt();
+        dist[l] = dl;
+        lx[l] = tx / dl;
+        ly[l] = ty / dl;
+        lzl[l] = tz / dl;
+        cos_p[l] = (nrm[0][l] * lx[l]) + (nrm[1][l] * ly[l]) + (nrm[2][l] * lzl[l]);
+    }
+    let (w, h) = (pr.dist1[1], pr.dist1[2]);
+    let mut shadows = RayPacket::default();
+    let mut direct: Lanes = [0.0; N];
+    for l in 0..n {
+        let mut s = Sample::default();
+        if hits.found >> l & 1 == 1 {
+            s.position = Vec3::new(p[0][l], p[1][l], p[2][l]);
+            s.normal = Vec3::new(nrm[0][l], nrm[1][l], nrm[2][l]);
+            s.t = t[l];
+            s.ambient = a[l];
+            s.mask = MASK_HIT;
+            if !(lz[l] <= 0.0) {
+                s.mask |= MASK_IN_FRONT;
+                s.uv = Vec2::new(u[l], v[l]);
+                if u[l] >= 0.0 && u[l] < w && v[l] >= 0.0 && v[l] < h {
+                    s.mask |= MASK_IN_FRAME;
+                }
+                if !(cos_p[l] <= 0.0) {
+                    let eps = params.shadow_eps_mm;
+                    let origin = s.position + s.normal * eps;
+                    s.shadow_ray = true;
+                    let fall = params.ref_dist_mm / dist[l];
+                    direct[l] = a[l] * cos_p[l] * fall * fall;
+                    shadows.set(
+                        l,
+                        origin,
+                        Vec3::new(lx[l], ly[l], lzl[l]),
+                        0.0,
+                        dist[l] - eps,
+                    );
+                }
+            }
+        }
+        out[l] = s;
     }
     if shadows.active != 0 {
         let blocked = bvh.occluded_packet(&shadows);
-        for l in 0..px.len() {
-            if let Some(sh) = &pending[l] {
-                if blocked >> l & 1 == 0 {
-                    lit(&mut out[l], sh);
-                }
+        let lit = shadows.active & !blocked;
+        for l in 0..n {
+            if lit >> l & 1 == 1 {
+                out[l].mask |= MASK_VISIBLE;
+                out[l].direct = direct[l];
             }
         }
     }
