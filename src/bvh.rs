@@ -1023,13 +1023,20 @@ pub enum PacketIsa {
 }
 
 impl PacketIsa {
-    /// The best this CPU has.
+    /// The best this CPU has, or [`PacketIsa::Portable`] when the environment variable
+    /// `GCLS_SIMD` is `portable` (to measure the fallback); read once.
     pub fn detect() -> PacketIsa {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return PacketIsa::Avx2;
-        }
-        PacketIsa::Portable
+        static ISA: std::sync::OnceLock<PacketIsa> = std::sync::OnceLock::new();
+        *ISA.get_or_init(|| {
+            if std::env::var("GCLS_SIMD").is_ok_and(|v| v == "portable") {
+                return PacketIsa::Portable;
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return PacketIsa::Avx2;
+            }
+            PacketIsa::Portable
+        })
     }
 }
 

@@ -269,6 +269,66 @@ unsafe fn shade_samples_avx2(
 
 type Lanes = [f32; PACKET_LANES];
 
+/// [`camera_ray`] of up to eight pixels in lane arrays, the same operations.
+#[inline(always)]
+fn camera_rays(params: &RaycastParams, px: &[Vec2]) -> RayPacket {
+    const N: usize = PACKET_LANES;
+    let cam = &params.camera;
+    let (fx, fy, cx, cy) = (
+        cam.intrinsics[0],
+        cam.intrinsics[1],
+        cam.intrinsics[2],
+        cam.intrinsics[3],
+    );
+    let (mut qx, mut qy): (Lanes, Lanes) = ([0.0; N], [0.0; N]);
+    for (l, p) in px.iter().enumerate() {
+        qx[l] = p.x;
+        qy[l] = p.y;
+    }
+    for l in 0..N {
+        qx[l] = (qx[l] - cx) / fx;
+        qy[l] = (qy[l] - cy) / fy;
+    }
+    let (mut nx, mut ny) = (qx, qy);
+    if !(cam.dist0 == [0.0; 4] && cam.dist1[0] == 0.0) {
+        let (k1, k2, k3, p1, p2) = (
+            cam.dist0[0],
+            cam.dist0[1],
+            cam.dist0[2],
+            cam.dist0[3],
+            cam.dist1[0],
+        );
+        for _ in 0..crate::rig::UNDISTORT_ITERATIONS {
+            for l in 0..N {
+                let (x, y) = (nx[l], ny[l]);
+                let r2 = x * x + y * y;
+                let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+                let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+                let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+                nx[l] = (qx[l] - dx) / radial;
+                ny[l] = (qy[l] - dy) / radial;
+            }
+        }
+    }
+    let (ax, ay, az) = (cam.axis_x, cam.axis_y, cam.axis_z);
+    let mut rays = RayPacket::default();
+    for l in 0..N {
+        let dx = ax[0] * nx[l] + ay[0] * ny[l] + az[0];
+        let dy = ax[1] * nx[l] + ay[1] * ny[l] + az[1];
+        let dz = ax[2] * nx[l] + ay[2] * ny[l] + az[2];
+        let recip = 1.0 / ((dx * dx) + (dy * dy) + (dz * dz)).sqrt();
+        rays.dir[0][l] = dx * recip;
+        rays.dir[1][l] = dy * recip;
+        rays.dir[2][l] = dz * recip;
+        for k in 0..3 {
+            rays.origin[k][l] = cam.origin[k];
+        }
+        rays.t_max[l] = CAMERA_T_MAX;
+    }
+    rays.active = (1u32 << px.len()) - 1;
+    rays
+}
+
 #[inline(always)]
 fn shade_samples_lanes(
     params: &RaycastParams,
@@ -280,11 +340,7 @@ fn shade_samples_lanes(
 ) {
     const N: usize = PACKET_LANES;
     let n = px.len();
-    let mut rays = RayPacket::default();
-    for (l, &p) in px.iter().enumerate() {
-        let (o, dir) = camera_ray(params, p);
-        rays.set(l, o, dir, 0.0, CAMERA_T_MAX);
-    }
+    let rays = camera_rays(params, px);
     let hits = bvh.intersect_packet(&rays);
     // Gather each lane's triangle (lanes without a hit take triangle 0 and are dropped).
     let (mut e1, mut e2) = ([[0.0f32; N]; 3], [[0.0f32; N]; 3]);
