@@ -17,7 +17,10 @@ the 8-bit projector frames it lists. Everything is wall-clock (time.perf_counter
            rtcIntersect1/rtcOccluded1 holding the GIL, so threads do not help: rays are cast
            once in-process (1 thread) and once in os.cpu_count() forked workers; the main keys
            hold the faster of the two ("mode"), both are kept. Ray generation is not timed.
-           mrays_per_s = (primary + shadow rays) / (primary_s + shadow_s) / 1e6.
+           mrays_per_s = (primary + shadow rays) / (primary_s + shadow_s) / 1e6; per thread count
+           (by_threads) also cpu_s, the casting processes' CPU time (time.process_time around
+           each run() call, summed over workers), and mrays_per_cpu_s: a rate that a machine
+           shared with other work does not dilute.
   mitsuba  mitsuba 3, variant llvm_ad_rgb (Dr.Jit's LLVM backend needs a libLLVM it can compile
            with: each candidate is probed in a subprocess because a bad one aborts the process,
            by rendering the benchmark's kind of scene on a tiny rig with an empty kernel cache;
@@ -312,11 +315,15 @@ _MP = {}
 
 
 def _mp_run(args):
+    """-> (result, CPU seconds this process spent casting the span)."""
     kind, lo, hi = args
     g = _MP
+    c = time.process_time()
     if kind == "primary":
-        return g["scene"].run(g["o"][lo:hi], g["d"][lo:hi], query="DISTANCE")
-    return g["scene"].run(g["so"][lo:hi], g["sd"][lo:hi], g["sdist"][lo:hi], query="OCCLUDED")
+        r = g["scene"].run(g["o"][lo:hi], g["d"][lo:hi], query="DISTANCE")
+    else:
+        r = g["scene"].run(g["so"][lo:hi], g["sd"][lo:hi], g["sdist"][lo:hi], query="OCCLUDED")
+    return r, time.process_time() - c
 
 
 def cast(scene, kind, arrays, nproc, chunk=1 << 20):
@@ -343,7 +350,9 @@ def cast(scene, kind, arrays, nproc, chunk=1 << 20):
             t = time.perf_counter()
             res = pool.map(_mp_run, spans, chunksize=1)
             dt = time.perf_counter() - t
-    return (np.concatenate(res) if res else np.zeros(0)), dt
+    cpu = sum(c for _, c in res)
+    res = [r for r, _ in res]
+    return (np.concatenate(res) if res else np.zeros(0)), dt, cpu
 
 
 def shadow_rays(hitp, proj_o):
@@ -373,13 +382,15 @@ def bench_embree(V, F, cam, proj, win, out):
     nprocs = [1] + ([os.cpu_count()] if (os.cpu_count() or 1) > 1 else [])
     for npr in nprocs:
         try:
-            tfar, tp = cast(scene, "primary", (o, d), npr)
+            tfar, tp, cp = cast(scene, "primary", (o, d), npr)
             hit = tfar < 1e30
             hitp = o[hit].astype(np.float64) + tfar[hit, None].astype(np.float64) * d[hit]
             so, sd, sdist = shadow_rays(hitp, proj.o)
-            occ, ts = cast(scene, "shadow", (so, sd, sdist), npr)
+            occ, ts, cs = cast(scene, "shadow", (so, sd, sdist), npr)
             modes[npr] = {"primary_s": tp, "shadow_s": ts, "rays": int(len(d) + len(so)),
-                          "mrays_per_s": (len(d) + len(so)) / (tp + ts) / 1e6}
+                          "mrays_per_s": (len(d) + len(so)) / (tp + ts) / 1e6,
+                          "cpu_s": cp + cs,
+                          "mrays_per_cpu_s": (len(d) + len(so)) / max(cp + cs, 1e-9) / 1e6}
         except Exception as e:  # noqa: BLE001
             modes[npr] = {"error": repr(e)}
     ok = {k: v for k, v in modes.items() if "error" not in v}

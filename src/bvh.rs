@@ -460,8 +460,7 @@ impl Bvh {
                     // Exact ties go to the lower leaf index, whatever the visit order, so that
                     // the packet traversal and the shader find the same triangle.
                     let tie = hit.is_some_and(|h: Hit| i < h.leaf);
-                    if let Some((t, u, v)) = tri.intersect_upto(origin, dir, t_min, t_best, tie)
-                    {
+                    if let Some((t, u, v)) = tri.intersect_upto(origin, dir, t_min, t_best, tie) {
                         t_best = t;
                         hit = Some(Hit {
                             t,
@@ -992,7 +991,11 @@ impl Default for RayPacket {
     fn default() -> RayPacket {
         RayPacket {
             origin: [[0.0; PACKET_LANES]; 3],
-            dir: [[0.0; PACKET_LANES], [0.0; PACKET_LANES], [1.0; PACKET_LANES]],
+            dir: [
+                [0.0; PACKET_LANES],
+                [0.0; PACKET_LANES],
+                [1.0; PACKET_LANES],
+            ],
             t_min: [0.0; PACKET_LANES],
             t_max: [0.0; PACKET_LANES],
             active: 0,
@@ -1223,8 +1226,12 @@ trait PacketKernels {
     ///
     /// # Safety
     /// The CPU must have the kernels' instruction set.
-    unsafe fn entry(slab: &PacketSlab, node: &BvhNode, t_min: &Lanes, t_best: &Lanes)
-        -> (u32, Lanes);
+    unsafe fn entry(
+        slab: &PacketSlab,
+        node: &BvhNode,
+        t_min: &Lanes,
+        t_best: &Lanes,
+    ) -> (u32, Lanes);
     /// [`intersect_lanes`].
     ///
     /// # Safety
@@ -1423,11 +1430,7 @@ unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> Packe
 /// # Safety
 /// The CPU must have the instruction set of `K`.
 #[inline(always)]
-unsafe fn trace_packet<K: PacketKernels>(
-    bvh: &Bvh,
-    rays: &RayPacket,
-    any_hit: bool,
-) -> PacketHits {
+unsafe fn trace_packet<K: PacketKernels>(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
     let mut out = PacketHits {
         found: 0,
         t: rays.t_max,

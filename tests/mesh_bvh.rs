@@ -594,7 +594,11 @@ fn check_packets(bvh: &Bvh, mesh: &Mesh, packets: usize, seed: u64, what: &str) 
         let eye = rng.in_box(lo - pad, hi + pad);
         let target = rng.in_box(lo, hi);
         let spread = (hi - lo).length() * 0.02;
-        let lanes = if k % 7 == 3 { 1 + rng.index(PACKET_LANES) } else { PACKET_LANES };
+        let lanes = if k % 7 == 3 {
+            1 + rng.index(PACKET_LANES)
+        } else {
+            PACKET_LANES
+        };
         for l in 0..lanes {
             let jitter = Vec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 0.0) * spread;
             let (o, d) = match kind {
@@ -617,7 +621,10 @@ fn check_packets(bvh: &Bvh, mesh: &Mesh, packets: usize, seed: u64, what: &str) 
             let (t_min, t_max) = match l % 3 {
                 0 => (0.0, f32::INFINITY),
                 1 => (-1e3, 3.0e38),
-                _ => (0.0, rng.range(0.2, 1.2) * (target - o).length() / d.length()),
+                _ => (
+                    0.0,
+                    rng.range(0.2, 1.2) * (target - o).length() / d.length(),
+                ),
             };
             rays.set(l, o, d, t_min, t_max);
         }

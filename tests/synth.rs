@@ -939,7 +939,9 @@ fn packet_geometry_pass_equals_the_single_ray_samples() {
                     shadow += r.shadow_ray as u64;
                     lit += (r.direct > 0.0) as usize;
                     let want = [r.uv.x, r.uv.y, r.direct, r.ambient].map(f32::to_bits);
-                    let got = samples[i * ssu * ssu + j * ssu + k].to_array().map(f32::to_bits);
+                    let got = samples[i * ssu * ssu + j * ssu + k]
+                        .to_array()
+                        .map(f32::to_bits);
                     assert_eq!(got, want, "ss {ss}, pixel {i}, sample {j},{k}");
                     if ssu % 2 == 1 && j * ssu + k == (ssu * ssu - 1) / 2 {
                         centre = Some(r);
@@ -961,7 +963,11 @@ fn packet_geometry_pass_equals_the_single_ray_samples() {
             let got = [0, 1, 2].map(|k| truth[3 * i + k].to_array().map(f32::to_bits));
             assert_eq!(got, want, "ss {ss}, truth of pixel {i}");
         }
-        assert_eq!((counts.camera, counts.shadow), (camera, shadow), "ss {ss}: ray counts");
+        assert_eq!(
+            (counts.camera, counts.shadow),
+            (camera, shadow),
+            "ss {ss}: ray counts"
+        );
         assert!(lit > 1000, "ss {ss}: {lit} lit samples compared");
     }
 }

@@ -447,6 +447,13 @@ impl SynthBenchReport {
                     .and_then(|b| b.get("mrays_per_s"))
                     .and_then(|v| v.as_f64())
             };
+            let embree_cpu = |threads: usize| {
+                embree
+                    .and_then(|e| e.get("by_threads"))
+                    .and_then(|b| b.get(threads.to_string()))
+                    .and_then(|b| b.get("mrays_per_cpu_s"))
+                    .and_then(|v| v.as_f64())
+            };
             if let Some(shadow) = m.shadow_rays {
                 let rays = m.camera_rays + shadow;
                 let _ = writeln!(
@@ -480,17 +487,22 @@ impl SynthBenchReport {
                     let embree_t = embree_on(t.threads);
                     let _ = writeln!(
                         s,
-                        "  CPU geometry pass alone, {} thread(s): {:.2} M rays/s, {:.2} per thread,                          {:.3} s wall, {:.3} CPU-s{}",
+                        "  CPU geometry pass alone, {} thread(s): {:.2} M rays/s, {:.2} per thread, {:.3} s wall, {:.3} CPU-s ({:.2} M rays per CPU-s){}",
                         t.threads,
                         t.mrays_per_s,
                         t.mrays_per_s_per_thread,
                         t.wall_s,
                         t.cpu_s,
+                        t.mrays_per_s * t.wall_s / t.cpu_s,
                         embree_t.map_or(String::new(), |e| format!(
-                            "; Embree on {} {}: {e:.2} M rays/s, {:.2} per core; gcls / Embree {:.2}x",
+                            "; Embree on {} {}: {e:.2} M rays/s, {:.2} per core{}; gcls / Embree {:.2}x",
                             t.threads,
                             if t.threads == 1 { "thread" } else { "processes" },
                             e / t.threads as f64,
+                            embree_cpu(t.threads).map_or(String::new(), |c| format!(
+                                " ({c:.2} M rays per CPU-s; gcls / Embree per CPU-s {:.2}x)",
+                                t.mrays_per_s * t.wall_s / t.cpu_s / c
+                            )),
                             t.mrays_per_s / e
                         ))
                     );
@@ -522,10 +534,7 @@ impl SynthBenchReport {
                                 v.push(format!("GPU {:.2}x", rays / t.geometry_s / 1e6 / r));
                             }
                             if let Some(t) = &m.cpu {
-                                v.push(format!(
-                                    "CPU twins {:.2}x",
-                                    rays / t.geometry_s / 1e6 / r
-                                ));
+                                v.push(format!("CPU twins {:.2}x", rays / t.geometry_s / 1e6 / r));
                             }
                             v.join(", ")
                         }
@@ -567,7 +576,7 @@ mod tests {
                     "mitsuba": {"per_frame_s": 1.6},
                     "embree": {"mrays_per_s": 16.0, "primary_rays": 12_000_000.0,
                                "shadow_rays": 11_000_000.0,
-                               "by_threads": {"1": {"mrays_per_s": 9.0},
+                               "by_threads": {"1": {"mrays_per_s": 9.0, "mrays_per_cpu_s": 8.0},
                                               "2": {"mrays_per_s": 16.0}}},
                 })),
                 shadow_rays: Some(10_000_000),
@@ -610,7 +619,10 @@ mod tests {
             "{table}"
         );
         assert!(
-            table.contains("Embree on 1 thread: 9.00 M rays/s, 9.00 per core; gcls / Embree 1.11x"),
+            table.contains(
+                "Embree on 1 thread: 9.00 M rays/s, 9.00 per core (8.00 M rays per CPU-s; \
+                 gcls / Embree per CPU-s 1.25x); gcls / Embree 1.11x"
+            ),
             "{table}"
         );
         assert!(

@@ -386,7 +386,13 @@ fn shade_samples_lanes(
     // The projector: lens coordinates, distortion, pixel; the direction and distance to it.
     let pr = &params.projector;
     let (po, ax, ay, az) = (pr.origin, pr.axis_x, pr.axis_y, pr.axis_z);
-    let (k1, k2, k3, p1, p2) = (pr.dist0[0], pr.dist0[1], pr.dist0[2], pr.dist0[3], pr.dist1[0]);
+    let (k1, k2, k3, p1, p2) = (
+        pr.dist0[0],
+        pr.dist0[1],
+        pr.dist0[2],
+        pr.dist0[3],
+        pr.dist1[0],
+    );
     let (fx, fy, ccx, ccy) = (
         pr.intrinsics[0],
         pr.intrinsics[1],
@@ -394,8 +400,13 @@ fn shade_samples_lanes(
         pr.intrinsics[3],
     );
     let (mut u, mut v, mut lz) = ([0.0f32; N], [0.0f32; N], [0.0f32; N]);
-    let (mut lx, mut ly, mut lzl, mut dist, mut cos_p) =
-        ([0.0f32; N], [0.0f32; N], [0.0f32; N], [0.0f32; N], [0.0f32; N]);
+    let (mut lx, mut ly, mut lzl, mut dist, mut cos_p) = (
+        [0.0f32; N],
+        [0.0f32; N],
+        [0.0f32; N],
+        [0.0f32; N],
+        [0.0f32; N],
+    );
     for l in 0..N {
         let (rx, ry, rz) = (p[0][l] - po[0], p[1][l] - po[1], p[2][l] - po[2]);
         let dot = |q: [f32; 4]| (rx * q[0]) + (ry * q[1]) + (rz * q[2]);
@@ -531,14 +542,7 @@ pub fn raycast_band_counted(
                 for (l, job) in group.iter().enumerate() {
                     px[l] = job.0;
                 }
-                shade_samples(
-                    params,
-                    bvh,
-                    albedo,
-                    textures,
-                    &px[..group.len()],
-                    &mut got,
-                );
+                shade_samples(params, bvh, albedo, textures, &px[..group.len()], &mut got);
                 for (s, &(_, slot, t)) in got.iter().zip(group) {
                     counts.camera += 1;
                     counts.shadow += s.shadow_ray as u64;
