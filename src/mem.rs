@@ -14,8 +14,10 @@ pub fn zeroed<T: bytemuck::Zeroable + Clone>(n: usize) -> Vec<T> {
     v
 }
 
+/// Marks the pages of `v` `MADV_HUGEPAGE` (if it spans at least 8 MiB), so that untouched
+/// pages fault in as 2 MiB pages where the system allows it.
 #[cfg(target_os = "linux")]
-fn advise_huge_pages<T>(v: &[T]) {
+pub(crate) fn advise_huge_pages<T>(v: &[T]) {
     const PAGE: usize = 4096;
     let bytes = std::mem::size_of_val(v);
     if bytes < 8 << 20 {
@@ -32,4 +34,4 @@ fn advise_huge_pages<T>(v: &[T]) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn advise_huge_pages<T>(_: &[T]) {}
+pub(crate) fn advise_huge_pages<T>(_: &[T]) {}

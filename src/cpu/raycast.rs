@@ -504,19 +504,26 @@ pub fn raycast_band_counted(
     let ss = params.ss as usize;
     let width = params.width as usize;
     let n = width * params.rows as usize;
-    let mut samples = vec![Vec4::ZERO; n * ss * ss];
-    let mut truth = vec![Vec4::ZERO; n * 3];
+    // The outputs are written in place, every element once (below), into fresh memory marked
+    // for huge pages before the first touch: zeroing them first and their 4 KiB page faults
+    // took about a sixth of the pass.
+    let (n_samples, n_truth) = (n * ss * ss, n * 3);
+    let mut samples: Vec<Vec4> = Vec::with_capacity(n_samples);
+    let mut truth: Vec<Vec4> = Vec::with_capacity(n_truth);
+    crate::mem::advise_huge_pages(&samples.spare_capacity_mut()[..n_samples]);
+    crate::mem::advise_huge_pages(&truth.spare_capacity_mut()[..n_truth]);
     let step = 1.0 / params.ss as f32;
     let odd = ss % 2 == 1;
     let centre_index = (ss * ss - 1) / 2;
     // Per row: every sample of every pixel in order, then the packets of eight.
-    let counts = samples
+    let counts = samples.spare_capacity_mut()[..n_samples]
         .par_chunks_mut(width * ss * ss)
-        .zip(truth.par_chunks_mut(width * 3))
+        .zip(truth.spare_capacity_mut()[..n_truth].par_chunks_mut(width * 3))
         .enumerate()
         .map(|(row, (out_row, truth_row))| {
             let y = (params.row0 + row as u32) as f32;
-            // (pixel position, sample slot in the row or NONE, truth pixel or NONE)
+            // (pixel position, sample slot in the row or NONE, truth pixel or NONE): every
+            // sample slot of the row and every truth pixel appear exactly once.
             const NONE: usize = usize::MAX;
             let mut jobs: Vec<(Vec2, usize, usize)> =
                 Vec::with_capacity(width * (ss * ss + usize::from(!odd)));
@@ -547,10 +554,12 @@ pub fn raycast_band_counted(
                     counts.camera += 1;
                     counts.shadow += s.shadow_ray as u64;
                     if slot != NONE {
-                        out_row[slot] = Vec4::new(s.uv.x, s.uv.y, s.direct, s.ambient);
+                        out_row[slot].write(Vec4::new(s.uv.x, s.uv.y, s.direct, s.ambient));
                     }
                     if t != NONE {
-                        truth_row[3 * t..3 * t + 3].copy_from_slice(&truth_of(s));
+                        for (dst, v) in truth_row[3 * t..3 * t + 3].iter_mut().zip(truth_of(s)) {
+                            dst.write(v);
+                        }
                     }
                 }
             }
@@ -560,5 +569,11 @@ pub fn raycast_band_counted(
             camera: a.camera + b.camera,
             shadow: a.shadow + b.shadow,
         });
+    // SAFETY: the rows' jobs wrote every element of both (see `jobs`), and the capacities are
+    // these lengths.
+    unsafe {
+        samples.set_len(n_samples);
+        truth.set_len(n_truth);
+    }
     (samples, truth, counts)
 }
