@@ -183,6 +183,20 @@ impl BvhTriangle {
         t_min: f32,
         t_max: f32,
     ) -> Option<(f32, f32, f32)> {
+        self.intersect_upto(origin, dir, t_min, t_max, false)
+    }
+
+    /// [`BvhTriangle::intersect`], also accepting `t == t_max` when `tie` (the traversals'
+    /// tie rule: an exact tie goes to the lower leaf index).
+    #[inline(always)]
+    pub fn intersect_upto(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        t_min: f32,
+        t_max: f32,
+        tie: bool,
+    ) -> Option<(f32, f32, f32)> {
         let v0 = Vec3::from_slice(&self.v0[..3]);
         let e1 = Vec3::from_slice(&self.e1[..3]);
         let e2 = Vec3::from_slice(&self.e2[..3]);
@@ -207,7 +221,7 @@ impl BvhTriangle {
         }
         // 4. Ray parameter, strictly inside the open interval.
         let t = e2.dot(q) * inv_det;
-        if t > t_min && t < t_max {
+        if t > t_min && (t < t_max || (tie && t == t_max)) {
             Some((t, u, v))
         } else {
             None
@@ -387,8 +401,8 @@ impl Bvh {
         self
     }
 
-    /// Closest hit of the ray `origin + t * dir` with `t` in `(t_min, t_max)`; exact ties keep
-    /// the first triangle found. `dir` need not be unit length (`t` is then in units of
+    /// Closest hit of the ray `origin + t * dir` with `t` in `(t_min, t_max)`; exact ties go to
+    /// the lowest leaf index. `dir` need not be unit length (`t` is then in units of
     /// `|dir|`).
     ///
     /// Steps (the WGSL port follows them one by one):
@@ -397,7 +411,9 @@ impl Bvh {
     /// 2. `t_best = t_max`. Test the root box; a miss means no hit.
     /// 3. Loop on the current node:
     ///    - leaf: Möller–Trumbore ([`BvhTriangle::intersect`]) against each of its triangles
-    ///      with `(t_min, t_best)`; each accepted hit lowers `t_best`. Then pop the next node
+    ///      with `(t_min, t_best)`, or `(t_min, t_best]` for a triangle of lower leaf index
+    ///      than the best hit so far (an exact tie goes to the lower leaf index, so the
+    ///      result does not depend on the visit order); each accepted hit lowers `t_best`. Then pop the next node
     ///      from the stack, or stop if it is empty.
     ///    - interior: slab-test both children against `(t_min, t_best)`. Both hit: push the
     ///      farther (larger entry distance) and continue with the nearer (ties: left is
@@ -441,7 +457,10 @@ impl Bvh {
             if n.count > 0 {
                 for i in n.left_first..n.left_first + n.count {
                     let tri = &self.triangles[i as usize];
-                    if let Some((t, u, v)) = tri.intersect(origin, dir, t_min, t_best) {
+                    // Exact ties go to the lower leaf index, whatever the visit order, so that
+                    // the packet traversal and the shader find the same triangle.
+                    let tie = hit.is_some_and(|h: Hit| i < h.leaf);
+                    if let Some((t, u, v)) = tri.intersect_upto(origin, dir, t_min, t_best, tie) {
                         t_best = t;
                         hit = Some(Hit {
                             t,
@@ -936,4 +955,575 @@ fn pseudo_normals(mesh: &Mesh, order: &[u32]) -> Vec<TrianglePseudoNormals> {
             }
         })
         .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Packet traversal: eight rays at once, for coherent rays (neighbouring camera samples and
+// their shadow rays). The same slab test and Möller–Trumbore as the single-ray traversal,
+// lane by lane in the same f32 operations (no fused multiply-add), and the same tie rule, so
+// every lane gets the hit [`Bvh::intersect`] gives for its ray: the same triangle, t, u and v
+// (`tests/mesh_bvh.rs` checks it). The packet visits a node when any of its lanes' rays
+// enters the node's box, in the order most of those lanes prefer.
+//
+// Two sets of lane kernels (slab test, Möller–Trumbore): AVX2 intrinsics, one 8-wide register
+// per lane array, chosen at run time where the CPU has AVX2; and plain `[f32; 8]` loops that
+// the compiler vectorises for the target's baseline (SSE2 on x86-64), so any CPU runs it.
+
+/// Rays in a packet.
+pub const PACKET_LANES: usize = 8;
+
+/// Eight rays `origin + t * dir`, `t` in `(t_min, t_max)`, structure of arrays (mm).
+#[derive(Clone, Copy, Debug)]
+pub struct RayPacket {
+    /// Origins, per axis then lane (mm).
+    pub origin: [[f32; PACKET_LANES]; 3],
+    /// Directions, per axis then lane.
+    pub dir: [[f32; PACKET_LANES]; 3],
+    /// Lower ends of the open intervals.
+    pub t_min: [f32; PACKET_LANES],
+    /// Upper ends of the open intervals.
+    pub t_max: [f32; PACKET_LANES],
+    /// Lanes that carry a ray: bit `l` for lane `l`.
+    pub active: u32,
+}
+
+impl Default for RayPacket {
+    fn default() -> RayPacket {
+        RayPacket {
+            origin: [[0.0; PACKET_LANES]; 3],
+            dir: [
+                [0.0; PACKET_LANES],
+                [0.0; PACKET_LANES],
+                [1.0; PACKET_LANES],
+            ],
+            t_min: [0.0; PACKET_LANES],
+            t_max: [0.0; PACKET_LANES],
+            active: 0,
+        }
+    }
+}
+
+impl RayPacket {
+    /// Puts the ray `origin + t * dir`, `t` in `(t_min, t_max)`, in lane `l`.
+    pub fn set(&mut self, l: usize, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) {
+        for a in 0..3 {
+            self.origin[a][l] = origin[a];
+            self.dir[a][l] = dir[a];
+        }
+        self.t_min[l] = t_min;
+        self.t_max[l] = t_max;
+        self.active |= 1 << l;
+    }
+}
+
+/// The instruction set a packet traversal runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PacketIsa {
+    /// The compilation target's baseline (SSE2 on x86-64): 4-wide vectors.
+    Portable,
+    /// AVX2 (x86-64): 8-wide vectors.
+    Avx2,
+}
+
+impl PacketIsa {
+    /// The best this CPU has, or [`PacketIsa::Portable`] when the environment variable
+    /// `GCLS_SIMD` is `portable` (to measure the fallback); read once.
+    pub fn detect() -> PacketIsa {
+        static ISA: std::sync::OnceLock<PacketIsa> = std::sync::OnceLock::new();
+        *ISA.get_or_init(|| {
+            if std::env::var("GCLS_SIMD").is_ok_and(|v| v == "portable") {
+                return PacketIsa::Portable;
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return PacketIsa::Avx2;
+            }
+            PacketIsa::Portable
+        })
+    }
+}
+
+/// Per-lane results of a packet traversal.
+#[derive(Clone, Copy, Debug)]
+pub struct PacketHits {
+    /// Lanes with a hit: bit `l` for lane `l`.
+    pub found: u32,
+    /// Ray parameters of the hits (mm for unit directions).
+    pub t: [f32; PACKET_LANES],
+    /// Barycentric weights of vertex 1.
+    pub u: [f32; PACKET_LANES],
+    /// Barycentric weights of vertex 2.
+    pub v: [f32; PACKET_LANES],
+    /// Leaf-order triangle indices of the hits.
+    pub leaf: [u32; PACKET_LANES],
+}
+
+impl PacketHits {
+    /// Lane `l`'s hit, as [`Bvh::intersect`] returns it.
+    pub fn hit(&self, bvh: &Bvh, l: usize) -> Option<Hit> {
+        (self.found >> l & 1 == 1).then(|| Hit {
+            t: self.t[l],
+            u: self.u[l],
+            v: self.v[l],
+            triangle: bvh.triangles[self.leaf[l] as usize].index(),
+            leaf: self.leaf[l],
+        })
+    }
+}
+
+type Lanes = [f32; PACKET_LANES];
+
+/// `a < b ? a : b`, `a > b ? a : b`: single instructions (no NaN ever enters the slab test).
+#[inline(always)]
+fn lmin(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+#[inline(always)]
+fn lmax(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The packet's per-ray slab constants, as [`SlabRay`] lane by lane.
+struct PacketSlab {
+    origin: [Lanes; 3],
+    inv_dir: [Lanes; 3],
+    /// Some lane's direction has a component treated as zero (the branch is the same for
+    /// the whole packet, so the common case runs without the parallel-axis selects).
+    any_parallel: bool,
+    parallel: [[bool; PACKET_LANES]; 3],
+    /// `parallel` as all-ones / all-zeros f32 bit patterns (the AVX2 kernel's blend masks).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    parallel_bits: [Lanes; 3],
+}
+
+impl PacketSlab {
+    #[inline(always)]
+    fn new(r: &RayPacket) -> PacketSlab {
+        let mut inv_dir = [[1.0; PACKET_LANES]; 3];
+        let mut parallel = [[false; PACKET_LANES]; 3];
+        let mut any = false;
+        for a in 0..3 {
+            for l in 0..PACKET_LANES {
+                let d = r.dir[a][l];
+                let p = d.abs() < PARALLEL_EPSILON;
+                parallel[a][l] = p;
+                inv_dir[a][l] = if p { 1.0 } else { 1.0 / d };
+                any |= p;
+            }
+        }
+        let parallel_bits =
+            parallel.map(|p| p.map(|b| f32::from_bits(if b { u32::MAX } else { 0 })));
+        PacketSlab {
+            origin: r.origin,
+            inv_dir,
+            any_parallel: any,
+            parallel,
+            parallel_bits,
+        }
+    }
+
+    /// The slab test of [`SlabRay::entry`] for every lane: the mask of lanes whose ray enters
+    /// `node`'s box, and their entry distances.
+    #[inline(always)]
+    fn entry(&self, node: &BvhNode, t_min: &Lanes, t_best: &Lanes) -> (u32, Lanes) {
+        let mut enter = [f32::NEG_INFINITY; PACKET_LANES];
+        let mut exit = [f32::INFINITY; PACKET_LANES];
+        let mut outside = [false; PACKET_LANES];
+        for a in 0..3 {
+            let (lo, hi) = (node.min[a], node.max[a]);
+            for l in 0..PACKET_LANES {
+                let o = self.origin[a][l];
+                let t1 = (lo - o) * self.inv_dir[a][l];
+                let t2 = (hi - o) * self.inv_dir[a][l];
+                if self.any_parallel {
+                    // A parallel axis rejects the box if the origin is outside its slab and
+                    // constrains nothing otherwise.
+                    let par = self.parallel[a][l];
+                    outside[l] |= par & ((o < lo) | (o > hi));
+                    let (mn, mx) = if par {
+                        (f32::NEG_INFINITY, f32::INFINITY)
+                    } else {
+                        (lmin(t1, t2), lmax(t1, t2))
+                    };
+                    enter[l] = lmax(enter[l], mn);
+                    exit[l] = lmin(exit[l], mx);
+                } else {
+                    enter[l] = lmax(enter[l], lmin(t1, t2));
+                    exit[l] = lmin(exit[l], lmax(t1, t2));
+                }
+            }
+        }
+        let mut tnear = [0.0; PACKET_LANES];
+        let mut mask = 0u32;
+        for l in 0..PACKET_LANES {
+            let near = lmax(enter[l], t_min[l]);
+            let limit = lmin(exit[l], t_best[l]);
+            tnear[l] = near;
+            let hit = !outside[l] && near <= limit + limit.abs() * SLAB_SLACK;
+            mask |= (hit as u32) << l;
+        }
+        (mask, tnear)
+    }
+}
+
+/// Möller–Trumbore of [`BvhTriangle::intersect_upto`] for every lane, the same operations in
+/// the same order: the mask of lanes that hit with `t` in `(t_min, t_best)` (or
+/// `(t_min, t_best]` where `tie`), and their `(t, u, v)`.
+#[inline(always)]
+fn intersect_lanes(
+    tri: &BvhTriangle,
+    r: &RayPacket,
+    t_best: &Lanes,
+    tie: u32,
+) -> (u32, Lanes, Lanes, Lanes) {
+    let (v0, e1, e2) = (tri.v0, tri.e1, tri.e2);
+    let (mut ts, mut us, mut vs) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+    let mut mask = 0u32;
+    for l in 0..PACKET_LANES {
+        let (dx, dy, dz) = (r.dir[0][l], r.dir[1][l], r.dir[2][l]);
+        // p = dir × e2, det = e1 · p
+        let px = dy * e2[2] - e2[1] * dz;
+        let py = dz * e2[0] - e2[2] * dx;
+        let pz = dx * e2[1] - e2[0] * dy;
+        let det = (e1[0] * px) + (e1[1] * py) + (e1[2] * pz);
+        let inv_det = 1.0 / det;
+        // s = origin - v0, u = s · p / det
+        let sx = r.origin[0][l] - v0[0];
+        let sy = r.origin[1][l] - v0[1];
+        let sz = r.origin[2][l] - v0[2];
+        let u = ((sx * px) + (sy * py) + (sz * pz)) * inv_det;
+        // q = s × e1, v = dir · q / det, t = e2 · q / det
+        let qx = sy * e1[2] - e1[1] * sz;
+        let qy = sz * e1[0] - e1[2] * sx;
+        let qz = sx * e1[1] - e1[0] * sy;
+        let v = ((dx * qx) + (dy * qy) + (dz * qz)) * inv_det;
+        let t = ((e2[0] * qx) + (e2[1] * qy) + (e2[2] * qz)) * inv_det;
+        let tie_l = tie >> l & 1 == 1;
+        let ok = !(det.abs() < DET_EPSILON)
+            && (u >= 0.0 && u <= 1.0)
+            && !(v < 0.0 || u + v > 1.0)
+            && t > r.t_min[l]
+            && (t < t_best[l] || (tie_l && t == t_best[l]));
+        mask |= (ok as u32) << l;
+        ts[l] = t;
+        us[l] = u;
+        vs[l] = v;
+    }
+    (mask, ts, us, vs)
+}
+
+/// The two lane kernels of the packet traversal, per instruction set.
+trait PacketKernels {
+    /// [`PacketSlab::entry`].
+    ///
+    /// # Safety
+    /// The CPU must have the kernels' instruction set.
+    unsafe fn entry(
+        slab: &PacketSlab,
+        node: &BvhNode,
+        t_min: &Lanes,
+        t_best: &Lanes,
+    ) -> (u32, Lanes);
+    /// [`intersect_lanes`].
+    ///
+    /// # Safety
+    /// The CPU must have the kernels' instruction set.
+    unsafe fn intersect(
+        tri: &BvhTriangle,
+        r: &RayPacket,
+        t_best: &Lanes,
+        tie: u32,
+    ) -> (u32, Lanes, Lanes, Lanes);
+}
+
+/// Plain lane loops, vectorised by the compiler for the target's baseline.
+struct PortableKernels;
+
+impl PacketKernels for PortableKernels {
+    #[inline(always)]
+    unsafe fn entry(
+        slab: &PacketSlab,
+        node: &BvhNode,
+        t_min: &Lanes,
+        t_best: &Lanes,
+    ) -> (u32, Lanes) {
+        slab.entry(node, t_min, t_best)
+    }
+    #[inline(always)]
+    unsafe fn intersect(
+        tri: &BvhTriangle,
+        r: &RayPacket,
+        t_best: &Lanes,
+        tie: u32,
+    ) -> (u32, Lanes, Lanes, Lanes) {
+        intersect_lanes(tri, r, t_best, tie)
+    }
+}
+
+/// The same kernels in AVX2 intrinsics: one 8-wide register per lane array, the same
+/// operations in the same order (multiplies and adds apart, as in the scalar code).
+#[cfg(target_arch = "x86_64")]
+struct Avx2Kernels;
+
+#[cfg(target_arch = "x86_64")]
+impl PacketKernels for Avx2Kernels {
+    #[inline(always)]
+    unsafe fn entry(
+        slab: &PacketSlab,
+        node: &BvhNode,
+        t_min: &Lanes,
+        t_best: &Lanes,
+    ) -> (u32, Lanes) {
+        use std::arch::x86_64::*;
+        let mut enter = _mm256_set1_ps(f32::NEG_INFINITY);
+        let mut exit = _mm256_set1_ps(f32::INFINITY);
+        let mut outside = _mm256_setzero_ps();
+        for a in 0..3 {
+            let lo = _mm256_set1_ps(node.min[a]);
+            let hi = _mm256_set1_ps(node.max[a]);
+            let o = _mm256_loadu_ps(slab.origin[a].as_ptr());
+            let inv = _mm256_loadu_ps(slab.inv_dir[a].as_ptr());
+            let t1 = _mm256_mul_ps(_mm256_sub_ps(lo, o), inv);
+            let t2 = _mm256_mul_ps(_mm256_sub_ps(hi, o), inv);
+            let mut mn = _mm256_min_ps(t1, t2);
+            let mut mx = _mm256_max_ps(t1, t2);
+            if slab.any_parallel {
+                let par = _mm256_loadu_ps(slab.parallel_bits[a].as_ptr());
+                let out = _mm256_or_ps(
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(o, lo),
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(o, hi),
+                );
+                outside = _mm256_or_ps(outside, _mm256_and_ps(par, out));
+                mn = _mm256_blendv_ps(mn, _mm256_set1_ps(f32::NEG_INFINITY), par);
+                mx = _mm256_blendv_ps(mx, _mm256_set1_ps(f32::INFINITY), par);
+            }
+            enter = _mm256_max_ps(enter, mn);
+            exit = _mm256_min_ps(exit, mx);
+        }
+        let near = _mm256_max_ps(enter, _mm256_loadu_ps(t_min.as_ptr()));
+        let limit = _mm256_min_ps(exit, _mm256_loadu_ps(t_best.as_ptr()));
+        let abs_limit = _mm256_andnot_ps(_mm256_set1_ps(-0.0), limit);
+        let bound = _mm256_add_ps(limit, _mm256_mul_ps(abs_limit, _mm256_set1_ps(SLAB_SLACK)));
+        let hit = _mm256_andnot_ps(outside, _mm256_cmp_ps::<_CMP_LE_OQ>(near, bound));
+        let mut tnear = [0.0; PACKET_LANES];
+        _mm256_storeu_ps(tnear.as_mut_ptr(), near);
+        (_mm256_movemask_ps(hit) as u32, tnear)
+    }
+
+    #[inline(always)]
+    unsafe fn intersect(
+        tri: &BvhTriangle,
+        r: &RayPacket,
+        t_best: &Lanes,
+        tie: u32,
+    ) -> (u32, Lanes, Lanes, Lanes) {
+        use std::arch::x86_64::*;
+        let ld = |x: &Lanes| _mm256_loadu_ps(x.as_ptr());
+        let s1 = |x: f32| _mm256_set1_ps(x);
+        let (mul, sub, add) = (
+            |a, b| _mm256_mul_ps(a, b),
+            |a, b| _mm256_sub_ps(a, b),
+            |a, b| _mm256_add_ps(a, b),
+        );
+        let (dx, dy, dz) = (ld(&r.dir[0]), ld(&r.dir[1]), ld(&r.dir[2]));
+        let (e1x, e1y, e1z) = (s1(tri.e1[0]), s1(tri.e1[1]), s1(tri.e1[2]));
+        let (e2x, e2y, e2z) = (s1(tri.e2[0]), s1(tri.e2[1]), s1(tri.e2[2]));
+        // p = dir × e2, det = e1 · p
+        let px = sub(mul(dy, e2z), mul(e2y, dz));
+        let py = sub(mul(dz, e2x), mul(e2z, dx));
+        let pz = sub(mul(dx, e2y), mul(e2x, dy));
+        let det = add(add(mul(e1x, px), mul(e1y, py)), mul(e1z, pz));
+        let inv_det = _mm256_div_ps(s1(1.0), det);
+        // s = origin - v0, u = s · p / det
+        let sx = sub(ld(&r.origin[0]), s1(tri.v0[0]));
+        let sy = sub(ld(&r.origin[1]), s1(tri.v0[1]));
+        let sz = sub(ld(&r.origin[2]), s1(tri.v0[2]));
+        let u = mul(add(add(mul(sx, px), mul(sy, py)), mul(sz, pz)), inv_det);
+        // q = s × e1, v = dir · q / det, t = e2 · q / det
+        let qx = sub(mul(sy, e1z), mul(e1y, sz));
+        let qy = sub(mul(sz, e1x), mul(e1z, sx));
+        let qz = sub(mul(sx, e1y), mul(e1x, sy));
+        let v = mul(add(add(mul(dx, qx), mul(dy, qy)), mul(dz, qz)), inv_det);
+        let t = mul(add(add(mul(e2x, qx), mul(e2y, qy)), mul(e2z, qz)), inv_det);
+        let abs_det = _mm256_andnot_ps(s1(-0.0), det);
+        let tb = ld(t_best);
+        let ok = _mm256_and_ps(
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_NLT_UQ>(abs_det, s1(DET_EPSILON)),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(u, s1(0.0)),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(u, s1(1.0)),
+                ),
+            ),
+            _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_NLT_UQ>(v, s1(0.0)),
+                    _mm256_cmp_ps::<_CMP_NGT_UQ>(add(u, v), s1(1.0)),
+                ),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(t, ld(&r.t_min)),
+            ),
+        );
+        let below = _mm256_cmp_ps::<_CMP_LT_OQ>(t, tb);
+        let tied = _mm256_cmp_ps::<_CMP_EQ_OQ>(t, tb);
+        let mask = _mm256_movemask_ps(ok) as u32
+            & (_mm256_movemask_ps(below) as u32 | (tie & _mm256_movemask_ps(tied) as u32));
+        let (mut ts, mut us, mut vs) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+        _mm256_storeu_ps(ts.as_mut_ptr(), t);
+        _mm256_storeu_ps(us.as_mut_ptr(), u);
+        _mm256_storeu_ps(vs.as_mut_ptr(), v);
+        (mask, ts, us, vs)
+    }
+}
+
+impl Bvh {
+    /// [`Bvh::intersect`] for every active lane of `rays` at once, on the best instruction set
+    /// of this CPU ([`PacketIsa::detect`]).
+    pub fn intersect_packet(&self, rays: &RayPacket) -> PacketHits {
+        self.trace_packet_on(PacketIsa::detect(), rays, false)
+    }
+
+    /// [`Bvh::occluded`] for every active lane of `rays`: bit `l` set if lane `l`'s ray hits.
+    pub fn occluded_packet(&self, rays: &RayPacket) -> u32 {
+        self.trace_packet_on(PacketIsa::detect(), rays, true).found
+    }
+
+    /// The packet traversal on instruction set `isa` (which this CPU must have; [`PacketIsa::
+    /// Portable`] always runs): closest hits, or with `any_hit` the lanes that hit anything
+    /// (their `t`, `u`, `v` and `leaf` are those of the first hit found).
+    pub fn trace_packet_on(&self, isa: PacketIsa, rays: &RayPacket, any_hit: bool) -> PacketHits {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            PacketIsa::Avx2 => {
+                assert!(
+                    std::arch::is_x86_feature_detected!("avx2"),
+                    "this CPU has no AVX2"
+                );
+                // SAFETY: the CPU has AVX2 (checked above).
+                unsafe { trace_packet_avx2(self, rays, any_hit) }
+            }
+            // SAFETY: the portable kernels run on any CPU.
+            _ => unsafe { trace_packet::<PortableKernels>(self, rays, any_hit) },
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
+    trace_packet::<Avx2Kernels>(bvh, rays, any_hit)
+}
+
+/// The packet traversal: depth first from the root, one stack of (node, lane mask). At an
+/// interior node both children's boxes are tested against every lane still in the node's
+/// mask; the packet goes on with the child that most lanes entering both enter first (left on
+/// a draw), and pushes the other with its lanes. Leaves test their triangles against the
+/// lanes in the mask. With `any_hit`, lanes that hit leave the packet.
+///
+/// # Safety
+/// The CPU must have the instruction set of `K`.
+#[inline(always)]
+unsafe fn trace_packet<K: PacketKernels>(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
+    let mut out = PacketHits {
+        found: 0,
+        t: rays.t_max,
+        u: [0.0; PACKET_LANES],
+        v: [0.0; PACKET_LANES],
+        leaf: [0; PACKET_LANES],
+    };
+    if bvh.nodes.is_empty() || rays.active == 0 {
+        return out;
+    }
+    let slab = PacketSlab::new(rays);
+    let (root_mask, _) = K::entry(&slab, &bvh.nodes[0], &rays.t_min, &out.t);
+    let mut mask = root_mask & rays.active;
+    if mask == 0 {
+        return out;
+    }
+    let mut stack = [(0u32, 0u32); STACK_SIZE];
+    let mut sp = 0usize;
+    let mut node = 0usize;
+    loop {
+        let n = &bvh.nodes[node];
+        if n.count > 0 {
+            for i in n.left_first..n.left_first + n.count {
+                let tri = &bvh.triangles[i as usize];
+                let mut tie = 0u32;
+                for l in 0..PACKET_LANES {
+                    tie |= ((i < out.leaf[l]) as u32) << l;
+                }
+                let (hit, t, u, v) = K::intersect(tri, rays, &out.t, tie & out.found);
+                let hit = hit & mask;
+                if hit != 0 {
+                    for l in 0..PACKET_LANES {
+                        if hit >> l & 1 == 1 {
+                            out.t[l] = t[l];
+                            out.u[l] = u[l];
+                            out.v[l] = v[l];
+                            out.leaf[l] = i;
+                        }
+                    }
+                    out.found |= hit;
+                    if any_hit {
+                        mask &= !hit;
+                        if mask == 0 {
+                            break;
+                        }
+                    }
+                }
+            }
+        } else {
+            let left = n.left_first as usize;
+            let (ml, tl) = K::entry(&slab, &bvh.nodes[left], &rays.t_min, &out.t);
+            let (mr, tr) = K::entry(&slab, &bvh.nodes[left + 1], &rays.t_min, &out.t);
+            let (ml, mr) = (ml & mask, mr & mask);
+            if ml != 0 && mr != 0 {
+                let both = ml & mr;
+                let mut left_first = 0u32;
+                for l in 0..PACKET_LANES {
+                    left_first |= ((tl[l] <= tr[l]) as u32) << l;
+                }
+                let left_near = 2 * (left_first & both).count_ones() >= both.count_ones();
+                let (near, m_near, far, m_far) = if left_near {
+                    (left, ml, left + 1, mr)
+                } else {
+                    (left + 1, mr, left, ml)
+                };
+                stack[sp] = (far as u32, m_far);
+                sp += 1;
+                node = near;
+                mask = m_near;
+                continue;
+            } else if ml != 0 {
+                node = left;
+                mask = ml;
+                continue;
+            } else if mr != 0 {
+                node = left + 1;
+                mask = mr;
+                continue;
+            }
+        }
+        // Pop the next node that still has lanes (with `any_hit`, lanes that hit are done).
+        let done = if any_hit { out.found } else { 0 };
+        loop {
+            if sp == 0 {
+                return out;
+            }
+            sp -= 1;
+            let (next, m) = stack[sp];
+            mask = m & !done;
+            if mask != 0 {
+                node = next as usize;
+                break;
+            }
+        }
+    }
 }
