@@ -8,9 +8,9 @@
 use std::time::Instant;
 
 use gcls::bvh::Bvh;
-use gcls::gpu::raycast::{raycast_band, GpuMesh, RaycastParams};
-use gcls::gpu::sensor::{blur_taps, Input, SensorParams, ShadeIn};
-use gcls::gpu::shade::ShadeParams;
+use gcls::synth::gpu::raycast::{raycast_band, GpuMesh, RaycastParams};
+use gcls::synth::gpu::sensor::{blur_taps, Input, SensorParams, ShadeIn};
+use gcls::synth::gpu::shade::ShadeParams;
 use gcls::gpu::GpuContext;
 use gcls::pattern::FrameRole;
 use gcls::render::pattern_profiles;
@@ -51,7 +51,7 @@ fn main() {
     let cast = RaycastParams::new(&scene.rig, ss, 0, h);
     let t = Instant::now();
     let (samples, _) =
-        gcls::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo, scene.textures.as_ref());
+        gcls::synth::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo, scene.textures.as_ref());
     let cpu_cast = t.elapsed().as_secs_f64();
     let pattern = pattern_profiles(
         &scene.patterns,
@@ -74,7 +74,7 @@ fn main() {
         _pad: [0; 3],
     };
     let t = Instant::now();
-    let irr = gcls::cpu::shade::shade(&sp, &samples, &pattern);
+    let irr = gcls::synth::cpu::shade::shade(&sp, &samples, &pattern);
     let cpu_shade = t.elapsed().as_secs_f64();
     let (radius, weights) = blur_taps(scene.file.sensor.blur_px);
     let sens = SensorParams {
@@ -86,7 +86,7 @@ fn main() {
         irr_rows: h,
         radius,
         bits: 8,
-        key: gcls::cpu::sensor::frame_key(1, 0),
+        key: gcls::synth::cpu::sensor::frame_key(1, 0),
         noise: 1,
         out_offset: 0,
         words: (w * h).div_ceil(4),
@@ -98,7 +98,7 @@ fn main() {
     };
     let mut frame = vec![0u8; (w * h) as usize];
     let t = Instant::now();
-    gcls::cpu::sensor::sensor(&sens, &irr, &mut frame);
+    gcls::synth::cpu::sensor::sensor(&sens, &irr, &mut frame);
     let cpu_sensor = t.elapsed().as_secs_f64();
     println!("cpu: raycast {cpu_cast:.3} s, shade {cpu_shade:.4} s, sensor {cpu_sensor:.4} s");
     if radius == 0 {
@@ -106,7 +106,7 @@ fn main() {
             let frames: Vec<_> = (0..n).map(|_| (sens, pattern.as_slice())).collect();
             let mut outs: Vec<Vec<u8>> = (0..n).map(|_| vec![0u8; (w * h) as usize]).collect();
             let t = Instant::now();
-            gcls::cpu::sensor::sensor_shaded(
+            gcls::synth::cpu::sensor::sensor_shaded(
                 &frames,
                 &sp,
                 &samples,
@@ -122,7 +122,7 @@ fn main() {
 
     let ctx = GpuContext::open_required().unwrap();
     let mesh = GpuMesh::upload(&ctx, &bvh, &scene.albedo, scene.textures.as_ref()).unwrap();
-    let pat = gcls::gpu::shade::PatternTexture::upload(
+    let pat = gcls::synth::gpu::shade::PatternTexture::upload(
         &ctx,
         "p",
         &pattern,
@@ -146,7 +146,7 @@ fn main() {
             println!("gpu rep {rep}: raycast {g_cast:.3} s");
             continue;
         }
-        let irr = gcls::gpu::sensor::Irradiance::new(&ctx, geo.pixels).unwrap();
+        let irr = gcls::synth::gpu::sensor::Irradiance::new(&ctx, geo.pixels).unwrap();
         let out = ctx.pooled_storage("out", geo.pixels);
         let time = |f: &dyn Fn(&mut wgpu::CommandEncoder)| {
             let t = Instant::now();
@@ -159,10 +159,10 @@ fn main() {
             t.elapsed().as_secs_f64() / 5.0
         };
         let g_shade = time(&|enc| {
-            gcls::gpu::shade::shade(&ctx, sp, &geo.samples.view, &pat, irr.buffer(), enc).unwrap()
+            gcls::synth::gpu::shade::shade(&ctx, sp, &geo.samples.view, &pat, irr.buffer(), enc).unwrap()
         });
         let g_sensor = time(&|enc| {
-            gcls::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()
+            gcls::synth::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()
         });
         let g_fused = if radius == 0 {
             time(&|enc| {
@@ -171,7 +171,7 @@ fn main() {
                     samples: &geo.samples.view,
                     pattern: &pat,
                 });
-                gcls::gpu::sensor::sensor(&ctx, sens, input, &out, enc).unwrap()
+                gcls::synth::gpu::sensor::sensor(&ctx, sens, input, &out, enc).unwrap()
             })
         } else {
             f64::NAN

@@ -4,14 +4,6 @@
 //! Lavapipe caps one storage binding at 128 MiB; kernel hosts split their work into bands whose
 //! largest binding fits [`GpuContext::max_binding_bytes`].
 
-pub mod calibrate;
-pub mod decode;
-pub mod height;
-pub mod pattern_render;
-pub mod raycast;
-pub mod sensor;
-pub mod shade;
-
 use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};

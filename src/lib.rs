@@ -9,13 +9,10 @@
 //! Scans are synthesized ([`render`]) from scenes ([`scene`]) of triangle meshes ([`mesh`])
 //! traced through a bounding-volume hierarchy ([`bvh`]) by a camera and projector ([`rig`]).
 
-pub mod accuracy;
-pub mod bench;
+pub mod app;
 pub mod bvh;
 pub mod calibrate;
-pub mod cpu;
 pub mod decode;
-pub mod demo;
 pub mod error;
 pub mod errormap;
 pub mod gpu;
@@ -25,13 +22,25 @@ pub mod measure;
 pub mod mem;
 pub mod mesh;
 pub mod pattern;
-pub mod plot;
 pub mod preview;
-pub mod render;
 pub mod rig;
 pub mod scene;
 pub mod shaders;
 pub mod stack;
+pub mod synth;
 pub mod synthetic;
 
 pub use error::{Error, Result};
+
+// Paths kept from the layout by backend, for code written against it.
+pub use app::{accuracy, bench, demo, plot};
+/// The synthesis stage under its former name.
+pub use synth as render;
+/// The CPU twins under their former paths (each now lives in its stage: `decode::cpu`, ...).
+pub mod cpu {
+    pub use crate::calibrate::cpu as calibrate;
+    pub use crate::decode::cpu as decode;
+    pub use crate::measure::cpu as height;
+    pub use crate::pattern::cpu as pattern_render;
+    pub use crate::synth::cpu::{raycast, sensor, shade};
+}

@@ -14,7 +14,7 @@
 mod common;
 
 use gcls::calibrate::*;
-use gcls::gpu::height::HeightTimings;
+use gcls::measure::gpu::HeightTimings;
 use gcls::measure::{measure_codes, HeightInputs};
 use gcls::synthetic::PinholeRig;
 

@@ -235,8 +235,8 @@ fn gpu_pattern_render_matches_cpu_exactly() {
     ] {
         let set = PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, true).unwrap();
         for role in set.frames() {
-            let gpu = gcls::gpu::pattern_render::render(ctx, &set, role, 250, 3).unwrap();
-            let cpu = gcls::cpu::pattern_render::render(&set, role, 250, 3);
+            let gpu = gcls::pattern::gpu::render(ctx, &set, role, 250, 3).unwrap();
+            let cpu = gcls::pattern::cpu::render(&set, role, 250, 3);
             assert_eq!(gpu.len(), cpu.len());
             if let Some(i) = gpu.iter().zip(&cpu).position(|(a, b)| a != b) {
                 panic!(
@@ -273,8 +273,8 @@ fn gpu_pattern_render_in_bands() {
     .unwrap();
     for role in set.frames() {
         assert_eq!(
-            gcls::gpu::pattern_render::render(&ctx, &set, role, 255, 0).unwrap(),
-            gcls::cpu::pattern_render::render(&set, role, 255, 0)
+            gcls::pattern::gpu::render(&ctx, &set, role, 255, 0).unwrap(),
+            gcls::pattern::cpu::render(&set, role, 255, 0)
         );
     }
 }

@@ -70,44 +70,44 @@ fn shared_structs_match_rust_layout() {
     let (m, _) = module(&gcls::shaders::PATTERN_RENDER);
     assert_eq!(
         struct_size(&m, "Params") as usize,
-        std::mem::size_of::<gcls::gpu::pattern_render::PatternRenderParams>()
+        std::mem::size_of::<gcls::pattern::gpu::PatternRenderParams>()
     );
     let (m, _) = module(&gcls::shaders::DECODE);
     assert_eq!(
         struct_size(&m, "Params") as usize,
-        std::mem::size_of::<gcls::gpu::decode::DecodeParams>()
+        std::mem::size_of::<gcls::decode::gpu::DecodeParams>()
     );
     assert_eq!(
         struct_size(&m, "AxisParams") as usize,
-        std::mem::size_of::<gcls::gpu::decode::AxisParams>()
+        std::mem::size_of::<gcls::decode::gpu::AxisParams>()
     );
     let (m, _) = module(&gcls::shaders::CALIBRATE);
     assert_eq!(
         struct_size(&m, "Params") as usize,
-        std::mem::size_of::<gcls::gpu::calibrate::CalibrateParams>()
+        std::mem::size_of::<gcls::calibrate::gpu::CalibrateParams>()
     );
     let (m, _) = module(&gcls::shaders::SHADE);
     assert_eq!(
         struct_size(&m, "ShadeParams") as usize,
-        std::mem::size_of::<gcls::gpu::shade::ShadeParams>()
+        std::mem::size_of::<gcls::synth::gpu::shade::ShadeParams>()
     );
     let (m, _) = module(&gcls::shaders::SENSOR);
     assert_eq!(
         struct_size(&m, "Params") as usize,
-        std::mem::size_of::<gcls::gpu::sensor::SensorParams>()
+        std::mem::size_of::<gcls::synth::gpu::sensor::SensorParams>()
     );
     assert_eq!(
         struct_size(&m, "ShadeParams") as usize,
-        std::mem::size_of::<gcls::gpu::shade::ShadeParams>()
+        std::mem::size_of::<gcls::synth::gpu::shade::ShadeParams>()
     );
     let (m, _) = module(&gcls::shaders::RAYCAST);
     assert_eq!(
         struct_size(&m, "Params") as usize,
-        std::mem::size_of::<gcls::gpu::raycast::RaycastParams>()
+        std::mem::size_of::<gcls::synth::gpu::raycast::RaycastParams>()
     );
     let (m, _) = module(&gcls::shaders::HEIGHT);
     assert_eq!(
         struct_size(&m, "Params") as usize,
-        std::mem::size_of::<gcls::gpu::height::HeightParams>()
+        std::mem::size_of::<gcls::measure::gpu::HeightParams>()
     );
 }

@@ -373,7 +373,7 @@ fn moments(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 #[test]
 fn the_noise_generator_is_standard_normal() {
-    use gcls::cpu::sensor::{cos_sin_quadrant, frame_key, gaussians, ln_unit};
+    use gcls::synth::cpu::sensor::{cos_sin_quadrant, frame_key, gaussians, ln_unit};
     // The polynomial ln, cos and sin the shader shares with the twin, against libm.
     for k in 0..(1u32 << 16) {
         let x = ((k << 8) as f32 + 0.5) / 16777216.0;
@@ -419,7 +419,7 @@ fn the_noise_generator_is_standard_normal() {
 fn shot_and_read_noise_have_the_sensor_statistics() {
     // A flat 1000 e⁻ field on a 16-bit sensor with one digital number per electron: the
     // samples have mean 1000 and variance 1000 (shot) + σ_read² + 1/12 (quantization).
-    use gcls::gpu::sensor::SensorParams;
+    use gcls::synth::gpu::sensor::SensorParams;
     let (w, h) = (1024u32, 1024u32);
     let irr = vec![1000.0f32; (w * h) as usize];
     let params = |read_noise_e: f32, frame: u32| SensorParams {
@@ -431,7 +431,7 @@ fn shot_and_read_noise_have_the_sensor_statistics() {
         irr_rows: h,
         radius: 0,
         bits: 16,
-        key: gcls::cpu::sensor::frame_key(11, frame),
+        key: gcls::synth::cpu::sensor::frame_key(11, frame),
         noise: 1,
         out_offset: 0,
         words: w * h / 2,
@@ -443,7 +443,7 @@ fn shot_and_read_noise_have_the_sensor_statistics() {
     };
     let mut out = vec![0u16; (w * h) as usize];
     for (read, frame) in [(0.0f32, 0), (30.0, 1), (8.0, 2)] {
-        gcls::cpu::sensor::sensor(&params(read, frame), &irr, &mut out);
+        gcls::synth::cpu::sensor::sensor(&params(read, frame), &irr, &mut out);
         let (mean, var) = moments(out.iter().map(|&v| v as f64));
         let expect = 1000.0 + (read as f64).powi(2) + 1.0 / 12.0;
         // Standard errors: mean ~0.04, variance ~0.14 %.
@@ -462,7 +462,7 @@ fn camera_blur_is_the_direct_2d_gaussian() {
     // border, in a band whose irradiance carries halo rows. 16 bits, 1 DN per electron and
     // no noise: the only difference is the final rounding to an integer (≤ 0.5 DN) and f32
     // summation (≪ 0.01 DN here).
-    use gcls::gpu::sensor::{blur_taps, SensorParams};
+    use gcls::synth::gpu::sensor::{blur_taps, SensorParams};
     let (w, h) = (97u32, 61u32);
     let mut rng = common::Lcg(5);
     let irr: Vec<f32> = (0..w * h)
@@ -495,7 +495,7 @@ fn camera_blur_is_the_direct_2d_gaussian() {
         weights,
     };
     let mut out = vec![0u16; (w * rows) as usize];
-    gcls::cpu::sensor::sensor(&params, band, &mut out);
+    gcls::synth::cpu::sensor::sensor(&params, band, &mut out);
     let r = radius as i32;
     for y in row0..row0 + rows {
         for x in 0..w {
@@ -748,7 +748,7 @@ fn bands_fit_the_bindings_and_the_sample_textures() {
     // Lavapipe (128 MiB bindings) and a large GPU (4 GiB bindings), both with 8192-texel
     // textures: every band's samples, padded to whole rows of the samples texture, fit one
     // binding and one texture, for 1–3 samples per pixel axis and with a camera blur halo.
-    use gcls::gpu::raycast::TEX_WIDTH;
+    use gcls::synth::gpu::raycast::TEX_WIDTH;
     use gcls::render::{band_budget_bytes, plan_bands};
     for max_binding in [128u64 << 20, 4 << 30] {
         let budget = band_budget_bytes(max_binding, 8192);
@@ -783,7 +783,7 @@ fn pattern_profiles_follow_the_blurred_projector_pixels() {
     // 0.97 per px² for σ = 0.5 px: 1.9e-3 (2.0e-3 is seen), so the tolerance is 2.5e-3 (σ = 1:
     // 0.24 per px², 4.7e-4, tolerance 1e-3). One sample per pixel, as before, erred by up to
     // about 0.1.
-    use gcls::gpu::shade::ShadeParams;
+    use gcls::synth::gpu::shade::ShadeParams;
     use gcls::pattern::{FrameRole, PatternSet};
     use gcls::synthetic::normal_cdf;
     let s = scene("[[mesh]]\npart = \"plane\"");
@@ -819,7 +819,7 @@ fn pattern_profiles_follow_the_blurred_projector_pixels() {
                             - normal_cdf((c - u) / sigma as f64)
                     })
                     .sum();
-                let got = gcls::cpu::shade::pattern_at(&p, &profiles, u as f32, 300.5) as f64;
+                let got = gcls::synth::cpu::shade::pattern_at(&p, &profiles, u as f32, 300.5) as f64;
                 worst = worst.max((got - exact).abs());
             }
             assert!(
@@ -877,11 +877,11 @@ fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
     };
     let s = scene("[[mesh]]\npart = \"plane\"");
     let bvh = gcls::bvh::Bvh::build(&gcls::mesh::Mesh::default());
-    let mesh = gcls::gpu::raycast::GpuMesh::upload(ctx, &bvh, &[], None).unwrap();
+    let mesh = gcls::synth::gpu::raycast::GpuMesh::upload(ctx, &bvh, &[], None).unwrap();
     let (w, h) = (s.rig.camera.width, s.rig.camera.height);
-    let params = gcls::gpu::raycast::RaycastParams::new(&s.rig, 1, 0, h);
+    let params = gcls::synth::gpu::raycast::RaycastParams::new(&s.rig, 1, 0, h);
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    let geo = gcls::gpu::raycast::raycast_band(ctx, &mesh, params, &mut enc).unwrap();
+    let geo = gcls::synth::gpu::raycast::raycast_band(ctx, &mesh, params, &mut enc).unwrap();
     ctx.queue.submit([enc.finish()]);
     let mut masks = Vec::new();
     ctx.read_back_with(

@@ -25,13 +25,13 @@ use serde::Serialize;
 use crate::calibrate::{fit_planes, FitPlane};
 use crate::decode::{DecodeConfig, Timings};
 use crate::error::{Error, Result};
-use crate::gpu::height::HeightTimings;
 use crate::gpu::GpuContext;
+use crate::measure::gpu::HeightTimings;
 use crate::measure::{measure_codes, HeightInputs, MeasureOutput};
 use crate::mesh::GaugeSpec;
 use crate::pattern::Axis;
-use crate::render::Rendered;
 use crate::scene::Scene;
+use crate::synth::Rendered;
 
 /// One rig variant of the study.
 #[derive(Clone, Debug, Serialize)]
@@ -470,10 +470,10 @@ fn scan(
 ) -> Result<Scan> {
     let t = Instant::now();
     let scene = Scene::parse(text, Path::new("accuracy-study.toml"), Path::new("."))?;
-    let rendered = crate::render::render(&scene, gpu, &mut |_, _| {})?;
+    let rendered = crate::synth::render(&scene, gpu, &mut |_, _| {})?;
     crate::interrupt::check()?;
     if let Some(dir) = save {
-        crate::render::write(&rendered, &scene, &dir)?;
+        crate::synth::write(&rendered, &scene, &dir)?;
         // The scene beside its stack, so `gcls errormap --mesh` can read the nominal mesh.
         let toml_path = dir.join("scene.toml");
         let text = toml::to_string(&scene.file).map_err(|e| {

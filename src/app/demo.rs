@@ -1,5 +1,5 @@
 //! `gcls demo`: the whole area sensor on the bundled assets, with the paper's sensor preset.
-//! It runs the accuracy study of the nominal rig ([`crate::accuracy`]: scans of a reference
+//! It runs the accuracy study of the nominal rig ([`crate::app::accuracy`]: scans of a reference
 //! plane at 0/30/60/90 mm, calibration, flat planes at 20/50/80 mm, a sphere, the slotted gauge
 //! block), synthesizes the Stanford bunny, measures the gauge and the bunny with the study's
 //! calibration, computes their error maps against the CAD meshes, and writes one Markdown
@@ -13,8 +13,8 @@ use std::time::Instant;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::preview::Canvas;
-use crate::render::Rendered;
 use crate::scene::Scene;
+use crate::synth::Rendered;
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -59,14 +59,14 @@ fn render_and_write(
     what: &str,
 ) -> Result<Rendered> {
     let t = Instant::now();
-    let r = crate::render::render(scene, gpu, &mut |_, _| {})?;
+    let r = crate::synth::render(scene, gpu, &mut |_, _| {})?;
     stages.push(Stage {
         name: format!("synthesize {what} ({} frames)", r.stack.frames.len()),
         device: device_name(gpu),
         seconds: t.elapsed().as_secs_f64(),
     });
     crate::interrupt::check()?;
-    crate::render::write(&r, scene, out)?;
+    crate::synth::write(&r, scene, out)?;
     Ok(r)
 }
 
@@ -137,7 +137,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
 
     // 1. The accuracy study of the nominal rig: calibration planes at 0/30/60/90 mm, flat planes
     //    at 20/50/80 mm, a sphere and the gauge block; it keeps the calibration and the gauge.
-    let mut study = crate::accuracy::AccuracyOptions::paper();
+    let mut study = crate::app::accuracy::AccuracyOptions::paper();
     study.cases.truncate(1);
     study.verbose = true;
     study.save_dir = Some(scans.clone());
@@ -146,7 +146,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
     }
     eprintln!("gcls demo: calibration and accuracy scans ...");
     let t = Instant::now();
-    let report = crate::accuracy::run_study(&study, gpu)?;
+    let report = crate::app::accuracy::run_study(&study, gpu)?;
     stages.push(Stage {
         name: format!(
             "accuracy study: synthesize, decode and measure {} scans, calibrate",
@@ -264,7 +264,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
         eprintln!("gcls demo: timing the gauge on the CPU twins ...");
         let scene = Scene::load(&measured[0].1.join("scene.toml"))?;
         let t = Instant::now();
-        let r = crate::render::render(&scene, None, &mut |_, _| {})?;
+        let r = crate::synth::render(&scene, None, &mut |_, _| {})?;
         stages.push(Stage {
             name: format!("synthesize the gauge ({} frames)", r.stack.frames.len()),
             device: device_name(None),
@@ -283,7 +283,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
             seconds: t.elapsed().as_secs_f64(),
         });
         let t = Instant::now();
-        crate::render::render(&scene, gpu, &mut |_, _| {})?;
+        crate::synth::render(&scene, gpu, &mut |_, _| {})?;
         stages.push(Stage {
             name: format!("synthesize the gauge ({} frames)", r.stack.frames.len()),
             device: device_name(gpu),

@@ -37,7 +37,7 @@ const PALETTE: [RGBColor; 12] = [
 fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
-        let font: &'static [u8] = include_bytes!("../assets/fonts/DejaVuSansMono.ttf");
+        let font: &'static [u8] = include_bytes!("../../assets/fonts/DejaVuSansMono.ttf");
         // Only fails on a malformed font, which the bundled one is not.
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, font);
     });

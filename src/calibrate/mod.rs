@@ -29,6 +29,9 @@
 //! 4 a non-finite d, S or residual. Exploding vectors ([`XYZ_REASONS`]): 0 valid, 1 fewer than 2
 //! planes with a known XYZ. θ ([`THETA_REASONS`]): 0 valid, 1 no correspondent on any plane.
 
+pub mod cpu;
+pub mod gpu;
+
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -37,9 +40,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::calibrate::gpu::{RawFit, MAX_PLANES};
 use crate::decode::{DecodeConfig, DecodeOutput, Timings};
 use crate::error::{Error, Result};
-use crate::gpu::calibrate::{RawFit, MAX_PLANES};
 use crate::gpu::GpuContext;
 use crate::pattern::Axis;
 use crate::stack::Stack;
@@ -263,10 +266,10 @@ pub fn fit_planes(
     let xy = has_xyz.then_some(xy.as_slice());
     let (raw, bands) = match gpu {
         Some(ctx) => {
-            crate::gpu::calibrate::fit(ctx, n, width as usize, &heights, ref_plane, &codes, xy)?
+            crate::calibrate::gpu::fit(ctx, n, width as usize, &heights, ref_plane, &codes, xy)?
         }
         None => (
-            crate::cpu::calibrate::fit(n, &heights, ref_plane, &codes, xy),
+            crate::calibrate::cpu::fit(n, &heights, ref_plane, &codes, xy),
             0,
         ),
     };
@@ -1155,7 +1158,7 @@ pub fn attach_theta(cal: &mut Calibration, planes: &[TwoAxisPlane], ref_plane: u
     let heights: Vec<f32> = planes.iter().map(|p| p.height_mm).collect();
     let dist: Vec<&[f32]> = maps.distance_px.iter().map(|d| d.as_slice()).collect();
     // The pixel-distance fit on the CPU twin: L_k = distance, reference 0.
-    let raw = crate::cpu::calibrate::fit(cal.pixels(), &heights, ref_plane, &dist, None);
+    let raw = crate::calibrate::cpu::fit(cal.pixels(), &heights, ref_plane, &dist, None);
     let pd = Calibration::from_raw(w, h, &raw, false);
     cal.theta_rad = Some(maps.theta_rad);
     cal.theta_reason = Some(maps.theta_reason);

@@ -14,8 +14,8 @@
 
 use rayon::prelude::*;
 
+use crate::decode::gpu::DecodeParams;
 use crate::decode::DecodeOutput;
-use crate::gpu::decode::DecodeParams;
 use crate::stack::{Samples, Stack};
 
 pub const VALID: u32 = 0;
@@ -396,7 +396,7 @@ mod portable {
         F(r)
     }
 
-    include!("decode_kernel.rs");
+    include!("cpu_kernel.rs");
 
     pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
         decode_chunk(params, fr, chunk)
@@ -713,7 +713,7 @@ mod avx2 {
         F(unsafe { _mm256_cvtepi32_ps(v) })
     }
 
-    include!("decode_kernel.rs");
+    include!("cpu_kernel.rs");
 
     #[target_feature(enable = "avx2,fma")]
     fn run_avx2<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
@@ -798,7 +798,7 @@ fn decode_typed<T: Sample>(
 /// written straight into the output maps from pixel `pixel0` on (`out` may be taller than the
 /// stack, which is then one band of it).
 pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput, pixel0: usize) {
-    let order = crate::gpu::decode::canonical_order(&stack.manifest);
+    let order = crate::decode::gpu::canonical_order(&stack.manifest);
     match &stack.frames[order[0]] {
         Samples::U8(_) => {
             let frames = order

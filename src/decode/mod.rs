@@ -57,14 +57,17 @@
 //! wide stripe whose two saturated bits disagree (rare errors of up to half a stripe with a small
 //! `σ_u`). `gray_edge_blur_px = 0` turns the refinement off: stripe centres, `σ = U/√12`.
 
+pub mod cpu;
+pub mod gpu;
+
 use std::path::Path;
 use std::time::Instant;
 
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::decode::gpu::DecodeParams;
 use crate::error::Result;
-use crate::gpu::decode::DecodeParams;
 use crate::gpu::GpuContext;
 use crate::pattern::Axis;
 use crate::stack::{BandReader, CameraInfo, Manifest, Stack};
@@ -296,12 +299,12 @@ pub fn decode(
     timings: &mut Timings,
 ) -> Result<DecodeOutput> {
     match gpu {
-        Some(ctx) => crate::gpu::decode::decode(ctx, stack, config, timings),
+        Some(ctx) => crate::decode::gpu::decode(ctx, stack, config, timings),
         None => {
             let t = Instant::now();
             let params = DecodeParams::new(&stack.manifest, config);
             let mut out = DecodeOutput::empty(&stack.manifest);
-            crate::cpu::decode::decode(stack, &params, &mut out, 0);
+            crate::decode::cpu::decode(stack, &params, &mut out, 0);
             timings.kernel_s += t.elapsed().as_secs_f64();
             timings.bands = 1;
             Ok(out)
@@ -543,7 +546,7 @@ pub fn decode_bands(
     let manifest = reader.manifest.clone();
     let mut out = DecodeOutput::empty(&manifest);
     let mut on_gpu = match gpu {
-        Some(ctx) => Some(crate::gpu::decode::BandDecoder::new(
+        Some(ctx) => Some(crate::decode::gpu::BandDecoder::new(
             ctx, &manifest, config, timings,
         )?),
         None => None,
@@ -581,7 +584,7 @@ pub fn decode_bands(
                 Some(d) => d.decode_rows(&band, 0, band_rows, &mut out, row0, timings)?,
                 None => {
                     let t = Instant::now();
-                    crate::cpu::decode::decode(&band, &params, &mut out, (row0 * w) as usize);
+                    crate::decode::cpu::decode(&band, &params, &mut out, (row0 * w) as usize);
                     timings.kernel_s += t.elapsed().as_secs_f64();
                 }
             }

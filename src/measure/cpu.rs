@@ -29,7 +29,7 @@ pub fn measure_pixel(code: f32, cal: [f32; 4], ev: Option<[f32; 4]>) -> [f32; 4]
     [x, y, h, f32::from_bits(reason)]
 }
 
-/// Measures every pixel (see `crate::gpu::height::measure`).
+/// Measures every pixel (see `crate::measure::gpu::measure`).
 pub fn measure(code: &[f32], calib: &[[f32; 4]], ev: Option<&[[f32; 4]]>) -> Vec<[f32; 4]> {
     (0..code.len())
         .into_par_iter()

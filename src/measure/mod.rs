@@ -14,6 +14,9 @@
 //! white frame in LSB; without exploding vectors x, y are camera pixel centres in px, as its
 //! header comment says), `preview.png` and `summary.json`.
 
+pub mod cpu;
+pub mod gpu;
+
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
@@ -24,8 +27,8 @@ use serde::Serialize;
 use crate::calibrate::Calibration;
 use crate::decode::{DecodeConfig, Timings};
 use crate::error::{Error, Result};
-use crate::gpu::height::HeightTimings;
 use crate::gpu::GpuContext;
+use crate::measure::gpu::HeightTimings;
 use crate::stack::BandReader;
 
 /// Measurement mask reasons. Must be kept in sync with shaders/height.wgsl.
@@ -103,7 +106,7 @@ pub fn measure_codes(
     timings: &mut HeightTimings,
 ) -> Result<MeasureOutput> {
     let points = match gpu {
-        Some(ctx) => crate::gpu::height::measure(
+        Some(ctx) => crate::measure::gpu::measure(
             ctx,
             width as usize,
             code,
@@ -113,7 +116,7 @@ pub fn measure_codes(
         )?,
         None => {
             let t = Instant::now();
-            let p = crate::cpu::height::measure(code, &inputs.calib, inputs.ev.as_deref());
+            let p = crate::measure::cpu::measure(code, &inputs.calib, inputs.ev.as_deref());
             timings.kernel_s += t.elapsed().as_secs_f64();
             p
         }

@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use crate::gpu::pattern_render::PatternRenderParams;
+use crate::pattern::gpu::PatternRenderParams;
 use crate::pattern::{FrameRole, PatternSet};
 
 fn is_lit(params: &PatternRenderParams, x: u32, y: u32) -> bool {

@@ -12,6 +12,9 @@
 //! - Default frame order: white, black, then per axis the Gray bits from the most significant
 //!   down (each followed by its inverse when inverses are on), then the line shifts `0..n`.
 
+pub mod cpu;
+pub mod gpu;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -437,14 +440,14 @@ pub fn write_projector_frames(
         Some(ctx) => {
             for e in &entries {
                 crate::interrupt::check()?;
-                let img = crate::gpu::pattern_render::render(ctx, set, e.role, 255, 0)?;
+                let img = crate::pattern::gpu::render(ctx, set, e.role, 255, 0)?;
                 crate::io::write_png_gray8(&dir.path(&e.file), w, h, &img)?;
                 bar.inc(1);
             }
         }
         None => entries.par_iter().try_for_each(|e| {
             crate::interrupt::check()?;
-            let img = crate::cpu::pattern_render::render(set, e.role, 255, 0);
+            let img = crate::pattern::cpu::render(set, e.role, 255, 0);
             bar.inc(1);
             crate::io::write_png_gray8(&dir.path(&e.file), w, h, &img)
         })?,

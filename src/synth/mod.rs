@@ -1,12 +1,12 @@
 //! Scan synthesis: renders the image stack a rig records of a scene, with exact ground truth.
 //!
 //! Two passes, on the GPU (`raycast`, `shade`, `sensor` kernels) or their CPU twins:
-//! - the **geometry pass** ([`crate::cpu::raycast`]) runs once per pose: every camera sample's
+//! - the **geometry pass** ([`crate::synth::cpu::raycast`]) runs once per pose: every camera sample's
 //!   ray is cast through the lens distortion into the BVH; the hit's projector coordinates,
 //!   shadow ray and radiometric weight `albedo · cos θ_p · (d_ref/d)²` are kept on the device;
-//! - per pattern frame, the **shading pass** ([`crate::cpu::shade`]) samples the blurred
+//! - per pattern frame, the **shading pass** ([`crate::synth::cpu::shade`]) samples the blurred
 //!   pattern at every sample's projector coordinates, and the **sensor pass**
-//!   ([`crate::cpu::sensor`]) applies camera defocus (separable: rows, then columns), shot and
+//!   ([`crate::synth::cpu::sensor`]) applies camera defocus (separable: rows, then columns), shot and
 //!   read noise, saturation and quantization. Without camera blur the sensor pass shades its own pixels (no irradiance
 //!   buffer between the two), and the CPU twins run every frame of a band in one sweep over
 //!   its samples.
@@ -24,8 +24,11 @@
 //! interpolations (mathematically the same as blurring and sampling the 2-D frame; only the
 //! f32 rounding differs). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
-//! polynomial `ln`, `cos` and `sin` of [`crate::cpu::sensor`], the same in the shader); the
+//! polynomial `ln`, `cos` and `sin` of [`crate::synth::cpu::sensor`], the same in the shader); the
 //! digital number is `round(e · (2^bits − 1) / full_well)`, clamped.
+
+pub mod cpu;
+pub mod gpu;
 
 use std::time::Instant;
 
@@ -35,17 +38,16 @@ use glam::Vec4;
 use serde::Serialize;
 
 use crate::bvh::Bvh;
-use crate::cpu;
 use crate::error::Result;
-use crate::gpu::raycast::{
-    GpuMesh, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
-};
-use crate::gpu::sensor::{blur_taps, SensorParams};
-use crate::gpu::shade::ShadeParams;
 use crate::gpu::GpuContext;
 use crate::pattern::{FrameRole, PatternSet};
 use crate::scene::Scene;
 use crate::stack::{CameraInfo, FrameEntry, Manifest, Samples, Stack};
+use crate::synth::gpu::raycast::{
+    GpuMesh, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
+};
+use crate::synth::gpu::sensor::{blur_taps, SensorParams};
+use crate::synth::gpu::shade::ShadeParams;
 
 /// Exact ground truth of the pixel centres, row-major.
 #[derive(Clone, Debug, Default)]
@@ -220,10 +222,10 @@ pub struct Band {
 
 /// The most bytes one band's buffer may hold on a GPU with storage bindings of `max_binding`
 /// bytes and 2-D textures of `max_texture_dim` texels: a band's samples also fill a texture of
-/// [`crate::gpu::raycast::TEX_WIDTH`] texels a row (16 B each), at most `max_texture_dim`
+/// [`crate::synth::gpu::raycast::TEX_WIDTH`] texels a row (16 B each), at most `max_texture_dim`
 /// tall, which is the tighter bound on adapters with large bindings.
 pub fn band_budget_bytes(max_binding: u64, max_texture_dim: u32) -> u64 {
-    let texture_bytes = crate::gpu::raycast::TEX_WIDTH as u64 * max_texture_dim as u64 * 16;
+    let texture_bytes = crate::synth::gpu::raycast::TEX_WIDTH as u64 * max_texture_dim as u64 * 16;
     max_binding.min(texture_bytes)
 }
 
@@ -249,7 +251,7 @@ pub fn plan_bands(
     let worst = *per_pixel.iter().max().unwrap();
     // Cast rows include 2·radius halo rows. The samples buffer is padded to a whole row of
     // the samples texture (`gpu::raycast::TEX_WIDTH` samples), which is held back here.
-    let padding = crate::gpu::raycast::TEX_WIDTH as u64 * 16;
+    let padding = crate::synth::gpu::raycast::TEX_WIDTH as u64 * 16;
     let cast_rows_max = (max_binding.saturating_sub(padding) / (worst * w)).max(1);
     let rows_max = (cast_rows_max.saturating_sub(2 * radius as u64) / 4 * 4).max(4) as u32;
     let mut bands = Vec::new();
@@ -357,7 +359,7 @@ pub fn render_with_bvh(
                 .iter()
                 .enumerate()
                 .map(|(k, p)| {
-                    crate::gpu::shade::PatternTexture::upload(
+                    crate::synth::gpu::shade::PatternTexture::upload(
                         ctx,
                         &format!("gcls.shade.pattern{k}"),
                         p,
@@ -410,7 +412,7 @@ pub fn render_with_bvh(
                 let _guard = ctx.exclusive();
                 let t = Instant::now();
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
-                let geo = crate::gpu::raycast::raycast_band(ctx, mesh, cast, &mut enc)?;
+                let geo = crate::synth::gpu::raycast::raycast_band(ctx, mesh, cast, &mut enc)?;
                 ctx.queue.submit([enc.finish()]);
                 ctx.wait("raycast")?;
                 timings.geometry_s += t.elapsed().as_secs_f64();
@@ -419,7 +421,7 @@ pub fn render_with_bvh(
                 let t = Instant::now();
                 // Without camera blur the sensor pass shades its own pixels.
                 let irr = if radius > 0 {
-                    Some(crate::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
+                    Some(crate::synth::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
                 } else {
                     None
                 };
@@ -431,7 +433,7 @@ pub fn render_with_bvh(
                     let params = sensor_params(band, k, per);
                     let input = match &irr {
                         Some(irr) => {
-                            crate::gpu::shade::shade(
+                            crate::synth::gpu::shade::shade(
                                 ctx,
                                 sp,
                                 &geo.samples.view,
@@ -439,15 +441,17 @@ pub fn render_with_bvh(
                                 irr.buffer(),
                                 &mut enc,
                             )?;
-                            crate::gpu::sensor::Input::Irradiance(irr)
+                            crate::synth::gpu::sensor::Input::Irradiance(irr)
                         }
-                        None => crate::gpu::sensor::Input::Shaded(crate::gpu::sensor::ShadeIn {
-                            params: sp,
-                            samples: &geo.samples.view,
-                            pattern,
-                        }),
+                        None => crate::synth::gpu::sensor::Input::Shaded(
+                            crate::synth::gpu::sensor::ShadeIn {
+                                params: sp,
+                                samples: &geo.samples.view,
+                                pattern,
+                            },
+                        ),
                     };
-                    crate::gpu::sensor::sensor(ctx, params, input, &out, &mut enc)?;
+                    crate::synth::gpu::sensor::sensor(ctx, params, input, &out, &mut enc)?;
                     ctx.queue.submit([enc.finish()]);
                     done += 1;
                     progress(done, steps);

@@ -8,11 +8,11 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::app::plot::{line_chart, Series};
 use crate::bvh::Bvh;
 use crate::error::Result;
 use crate::gpu::GpuContext;
-use crate::plot::{line_chart, Series};
-use crate::render::render_with_bvh;
+use crate::synth::render_with_bvh;
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -77,8 +77,8 @@ fn synth_point(
 ) -> Result<(
     usize,
     usize,
-    Option<crate::render::RenderTimings>,
-    crate::render::RenderTimings,
+    Option<crate::synth::RenderTimings>,
+    crate::synth::RenderTimings,
     u64,
 )> {
     let mut scene = super::synth::bench_scene(width, height, subdivisions)?;

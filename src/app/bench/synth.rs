@@ -16,8 +16,8 @@ use serde::Serialize;
 use crate::bvh::Bvh;
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::render::{render_with_bvh, RenderTimings};
 use crate::scene::Scene;
+use crate::synth::{render_with_bvh, RenderTimings};
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -135,7 +135,7 @@ pub fn export(scene: &Scene, dir: &Path) -> Result<()> {
     let mut names = Vec::new();
     for (k, &role) in roles.iter().enumerate() {
         let name = format!("patterns/{k:02}.png");
-        let img = crate::cpu::pattern_render::render(&scene.patterns, role, 255, 0);
+        let img = crate::pattern::cpu::render(&scene.patterns, role, 255, 0);
         crate::io::write_png_gray8(
             &dir.join(&name),
             scene.patterns.projector.width,

@@ -13,9 +13,9 @@
 use glam::Vec4;
 use rayon::prelude::*;
 
-use crate::cpu::shade::{self, L};
-use crate::gpu::sensor::SensorParams;
-use crate::gpu::shade::ShadeParams;
+use crate::synth::cpu::shade::{self, L};
+use crate::synth::gpu::sensor::SensorParams;
+use crate::synth::gpu::shade::ShadeParams;
 
 /// The PCG hash (Jarzynski & Olano 2020), as in the shader.
 #[inline(always)]

@@ -5,9 +5,9 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
-use crate::gpu::shade::{unused_texture, PatternTexture, ShadeParams};
 use crate::gpu::{dispatch_grid, GpuContext, RowTexture};
 use crate::shaders;
+use crate::synth::gpu::shade::{unused_texture, PatternTexture, ShadeParams};
 
 /// Largest camera blur radius the shader's tap table holds (px).
 pub const MAX_BLUR_RADIUS: u32 = 15;
@@ -32,7 +32,7 @@ pub struct SensorParams {
     pub radius: u32,
     /// Bit depth: 8 packs 4 samples per word, more pack 2.
     pub bits: u32,
-    /// Noise key of the frame, [`crate::cpu::sensor::frame_key`] of the seed and the frame.
+    /// Noise key of the frame, [`crate::synth::cpu::sensor::frame_key`] of the seed and the frame.
     pub key: u32,
     /// 1 adds shot and read noise.
     pub noise: u32,
@@ -88,7 +88,7 @@ pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
 /// in a [`RowTexture`] (R32Float), which the sensor pass copies into its texture, blurs along x
 /// into a second one (`ROWS_PASS`), then blurs along y.
 pub struct Irradiance {
-    /// Written by [`crate::gpu::shade::shade`].
+    /// Written by [`crate::synth::gpu::shade::shade`].
     shaded: RowTexture,
     /// The `ROWS_PASS` output.
     rows: RowTexture,
@@ -113,7 +113,7 @@ impl Irradiance {
 /// The shading pass's inputs when the sensor pass shades its own pixels (no camera blur):
 /// the shade kernel's parameters, the band's samples and the frame's pattern profiles.
 pub struct ShadeIn<'a> {
-    /// As for [`crate::gpu::shade::shade`].
+    /// As for [`crate::synth::gpu::shade::shade`].
     pub params: ShadeParams,
     /// The band's samples (`params.samples` per pixel): the geometry pass's `samples.view`.
     pub samples: &'a wgpu::TextureView,

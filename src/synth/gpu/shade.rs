@@ -36,11 +36,11 @@ pub struct ShadeParams {
 
 const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
 
-/// One frame's blurred pattern profiles ([`crate::render::pattern_profiles`]) on the device:
+/// One frame's blurred pattern profiles ([`crate::synth::pattern_profiles`]) on the device:
 /// an Rg32Float texture of [`crate::gpu::TEX_WIDTH`] texels a row holding the
 /// `proj_width·K + 1` column pairs from row 0 (pair i at `(i % TEX_WIDTH, i / TEX_WIDTH)`), then
 /// the `proj_height·K + 1` row pairs from the next free row, `row0 = (proj_width·K + TEX_WIDTH)
-/// / TEX_WIDTH` (K = [`crate::render::PROFILE_SUBSAMPLES`]). Lavapipe gathers texels in vector
+/// / TEX_WIDTH` (K = [`crate::synth::PROFILE_SUBSAMPLES`]). Lavapipe gathers texels in vector
 /// loads, where storage-buffer loads at data-dependent indices go lane by lane.
 pub struct PatternTexture {
     /// The texture's view, bound by the shade and sensor kernels.
@@ -56,7 +56,7 @@ impl PatternTexture {
         proj_width: u32,
         proj_height: u32,
     ) -> Result<PatternTexture> {
-        let k = crate::render::PROFILE_SUBSAMPLES;
+        let k = crate::synth::PROFILE_SUBSAMPLES;
         let tex = crate::gpu::TEX_WIDTH;
         let (cols, rows) = (
             (proj_width * k + 1) as usize,

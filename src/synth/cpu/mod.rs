@@ -1,0 +1,5 @@
+//! CPU twins of the synthesis kernels, one module per shader stem, multi-threaded with rayon.
+
+pub mod raycast;
+pub mod sensor;
+pub mod shade;

@@ -1,0 +1,5 @@
+//! GPU hosts of the synthesis kernels, one module per shader stem.
+
+pub mod raycast;
+pub mod sensor;
+pub mod shade;
