@@ -2,9 +2,9 @@
 // h = L·S/(d + L) to n plane scans at known heights h_k (mm), L_k = code_k − code_ref
 // (projector px), by least squares on [h_k, −L_k]·[d, S]ᵀ = −h_k·L_k; and, where the planes
 // come with known world XYZ, the exploding vector X(h) = X0 + h·V. One invocation per pixel.
-// CPU twin: src/cpu/calibrate.rs (same f32 operations in the same order).
+// CPU twin: src/calibrate/cpu.rs (same f32 operations in the same order).
 
-// Must be kept in sync with `CalibrateParams` in src/gpu/calibrate.rs.
+// Must be kept in sync with `CalibrateParams` in src/calibrate/params.rs.
 struct Params {
     band_pixels: u32,     // pixels in this band
     planes: u32,          // number of planes n (≤ 16)
@@ -17,7 +17,7 @@ struct Params {
     heights: array<vec4<f32>, 4>,  // h_k (mm) at heights[k / 4][k % 4]
 };
 
-// Reason codes: must be kept in sync with `CAL_REASONS` in src/calibrate.rs.
+// Reason codes: must be kept in sync with `CAL_REASONS` in src/calibrate/mod.rs.
 const VALID: u32 = 0u;
 const REF_INVALID: u32 = 1u;
 const TOO_FEW_PLANES: u32 = 2u;

@@ -1,7 +1,7 @@
 // Decodes a GCLS camera stack per pixel: Gray code with the boundary-bit rule, line-shift
 // position by an alias-corrected multi-harmonic phase estimator, validity reasons, and the
 // coordinate's standard uncertainty by least-squares error propagation (Guehring).
-// The estimator is derived in src/decode.rs (module docs). CPU twin: src/cpu/decode.rs.
+// The estimator is derived in src/decode/mod.rs (module docs). CPU twin: src/decode/cpu.rs.
 //
 // Shaped for lavapipe (llvmpipe), where every invocation is one SIMD lane and control flow is
 // linearised: both sides of every `if` run under a mask, so early returns save nothing and
@@ -14,7 +14,7 @@
 // bits and shifts per axis) comes in as pipeline-overridable constants so that the paths a
 // stack does not use are compiled out and the loops over frames unroll.
 
-// Must be kept in sync with `AxisParams` in src/gpu/decode.rs.
+// Must be kept in sync with `AxisParams` in src/decode/params.rs.
 struct AxisParams {
     bits: u32,              // Gray bits
     unit_px: u32,           // projector px per Gray step (= period with line shift)
@@ -33,7 +33,7 @@ struct AxisParams {
     box_coef: array<vec4<f32>, 3>,
 };
 
-// Must be kept in sync with `DecodeParams` in src/gpu/decode.rs.
+// Must be kept in sync with `DecodeParams` in src/decode/params.rs.
 struct Params {
     band_pixels: u32,       // pixels in this band
     frame_words: u32,       // texels per frame layer (grid_width x band rows of texels)
@@ -81,6 +81,7 @@ fn axis_shifts(a: u32) -> u32 {
     return select(SHIFTS1, SHIFTS0, a == 0u);
 }
 
+// Mask reasons; must match `MaskReason` in src/decode/params.rs (checked by tests/shaders.rs).
 const VALID: u32 = 0u;
 const NO_SIGNAL: u32 = 1u;
 const SATURATED: u32 = 2u;
@@ -297,7 +298,7 @@ fn gray(a: u32, t: vec2<u32>, mid: vec4<f32>) -> Gray {
 }
 
 // The position inside a pure Gray stripe (no line shift) from its two boundary bits; see
-// src/decode.rs, "Pure Gray code". Across an edge a boundary bit's strength t = |d| / d_full
+// src/decode/mod.rs, "Pure Gray code". Across an edge a boundary bit's strength t = |d| / d_full
 // follows erf(x / (sqrt(2) sigma_e)) at distance x into the stripe, so
 // x = sqrt(2) sigma_e erfinv(t) (t clamped to [0, 1 - 1e-6], x capped at the unit). The lower
 // edge, the upper edge and the stripe centre are averaged with inverse-variance weights, and

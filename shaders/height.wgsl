@@ -1,8 +1,8 @@
 // Height measurement with a pixel-to-pixel calibration (paper 002, eq. 2): per camera pixel
 // L = code − code_ref (projector px), h = L·S/(d + L) (mm) and, with exploding vectors,
-// XYZ = X0 + h·V (mm). One invocation per pixel. CPU twin: src/cpu/height.rs.
+// XYZ = X0 + h·V (mm). One invocation per pixel. CPU twin: src/measure/cpu.rs.
 
-// Must be kept in sync with `HeightParams` in src/gpu/height.rs.
+// Must be kept in sync with `HeightParams` in src/measure/params.rs.
 struct Params {
     band_pixels: u32,  // pixels in this band
     grid_width: u32,   // invocations per dispatch row (workgroups.x * 64)
@@ -10,7 +10,7 @@ struct Params {
     _pad1: u32,
 };
 
-// Reason codes: must be kept in sync with `MEASURE_REASONS` in src/measure.rs.
+// Reason codes: must be kept in sync with `MEASURE_REASONS` in src/measure/mod.rs.
 const VALID: u32 = 0u;
 const DECODE_INVALID: u32 = 1u;
 const CALIB_INVALID: u32 = 2u;

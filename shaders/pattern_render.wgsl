@@ -1,12 +1,12 @@
 // Renders one GCLS projector frame. Each invocation writes one u32 holding four consecutive
-// 8-bit pixels (row-major, little-endian). CPU twin: src/cpu/pattern_render.rs.
-// Conventions: see src/pattern.rs.
+// 8-bit pixels (row-major, little-endian). CPU twin: src/pattern/cpu.rs.
+// Conventions: see src/pattern/mod.rs.
 
-// Must be kept in sync with `PatternRenderParams` in src/gpu/pattern_render.rs.
+// Must be kept in sync with `PatternRenderParams` in src/pattern/params.rs.
 struct Params {
     width: u32,          // projector width (px)
     height: u32,         // projector height (px)
-    kind: u32,           // 0 white, 1 black, 2 gray bit, 3 line shift
+    kind: u32,           // KIND_WHITE, KIND_BLACK, KIND_GRAY or KIND_LINE
     axis: u32,           // 0 columns, 1 rows
     bit: u32,            // gray bit (0 = least significant)
     inverse: u32,        // 1 for the inverse gray frame
@@ -22,6 +22,12 @@ struct Params {
     _pad: u32,
 };
 
+// Frame kinds; must match `KIND_*` in src/pattern/params.rs (checked by tests/shaders.rs).
+const KIND_WHITE: u32 = 0u;
+const KIND_BLACK: u32 = 1u;
+const KIND_GRAY: u32 = 2u;
+const KIND_LINE: u32 = 3u;
+
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read_write> out_words: array<u32>;
 
@@ -31,14 +37,14 @@ fn is_lit(x: u32, y: u32) -> bool {
         coord = y;
     }
     switch params.kind {
-        case 0u: { return true; }
-        case 1u: { return false; }
-        case 2u: {
+        case KIND_WHITE: { return true; }
+        case KIND_BLACK: { return false; }
+        case KIND_GRAY: {
             let s = coord / params.unit_px;
             let g = s ^ (s >> 1u);
             return (((g >> params.bit) & 1u) == 1u) != (params.inverse == 1u);
         }
-        default: {
+        default: { // KIND_LINE
             let p = params.period_px;
             return (coord + p - params.offset_px) % p < params.line_width_px;
         }

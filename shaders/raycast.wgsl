@@ -2,10 +2,10 @@
 // for each of its ss×ss samples it casts the camera ray (through the lens distortion) into the
 // BVH, and for the hit computes the projector coordinates (through the projector's
 // distortion), a shadow ray to the projector centre, and the radiometric weight. It also
-// writes the pixel-centre ground truth. CPU twin: src/cpu/raycast.rs. Conventions: src/rig.rs,
-// src/bvh.rs (node and triangle layout, traversal order), src/render.rs (outputs).
+// writes the pixel-centre ground truth. CPU twin: src/synth/cpu/raycast.rs. Conventions: src/rig.rs,
+// src/bvh.rs (node and triangle layout, traversal order), src/synth/mod.rs (outputs).
 
-// A pinhole device; must match `DeviceParams` in src/gpu/raycast.rs.
+// A pinhole device; must match `DeviceParams` in src/synth/params.rs.
 struct Device {
     intrinsics: vec4<f32>,  // fx, fy, cx, cy (px)
     dist0: vec4<f32>,       // k1, k2, k3, p1
@@ -16,7 +16,7 @@ struct Device {
     origin: vec4<f32>,      // centre of projection (mm)
 };
 
-// Must match `RaycastParams` in src/gpu/raycast.rs.
+// Must match `RaycastParams` in src/synth/params.rs.
 struct Params {
     camera: Device,
     projector: Device,
@@ -53,7 +53,7 @@ struct Tri {
     e2: vec4<f32>,
 };
 
-// Must match `TEX_WIDTH` in src/gpu/raycast.rs.
+// Must match `TEX_WIDTH` in src/gpu.rs.
 const TEX_SHIFT: u32 = 12u;
 const TEX_MASK: u32 = 4095u;
 

@@ -5,9 +5,9 @@
 // invocation writes one u32 word: four 8-bit samples or two 16-bit samples, little-endian.
 // Without camera blur (`SHADE_IN`) it also does the shading pass (the code of
 // shaders/shade.wgsl, repeated below) for its pixels, with no irradiance buffer in between.
-// CPU twin: src/cpu/sensor.rs (and src/cpu/shade.rs for the shading).
+// CPU twin: src/synth/cpu/sensor.rs (and src/synth/cpu/shade.rs for the shading).
 
-// Must match `SensorParams` in src/gpu/sensor.rs.
+// Must match `SensorParams` in src/synth/params.rs.
 struct Params {
     width: u32,           // camera width (px)
     height: u32,          // camera height (px)

@@ -3,7 +3,7 @@
 
 use font8x8::UnicodeFonts;
 
-use crate::decode::{DecodeOutput, MASK_REASONS};
+use crate::decode::params::{DecodeOutput, MASK_REASONS};
 
 /// Colours of the mask reasons (index = reason code); valid pixels take the colour map.
 pub const REASON_COLOURS: [[u8; 3]; 7] = [

@@ -1,5 +1,6 @@
 //! Every WGSL kernel of gcls, loaded in one place. Each kernel `shaders/<stem>.wgsl` has a CPU
-//! twin `src/cpu/<stem>.rs` with the same math, and a GPU host `src/gpu/<stem>.rs`. Functions
+//! twin and a GPU host in its stage folder (`src/decode/cpu.rs`, `src/synth/gpu/raycast.rs`,
+//! ...) whose first line names the shader, with the same math. Functions
 //! two kernels share live in `shaders/shared/` and are prepended to both sources here.
 
 /// One compute kernel: its stem, WGSL source and workgroup width.

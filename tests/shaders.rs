@@ -56,11 +56,89 @@ fn every_shader_file_is_registered() {
             ALL.iter().any(|k| k.name == stem),
             "shaders/{stem}.wgsl is not in gcls::shaders::ALL"
         );
-        let twin =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("src/cpu/{stem}.rs"));
+        // The twin is the file under src/ whose first line names the shader.
+        let opening = format!("CPU twin of shaders/{stem}.wgsl");
         assert!(
-            twin.exists(),
-            "shaders/{stem}.wgsl has no CPU twin src/cpu/{stem}.rs"
+            rust_files(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src"))
+                .iter()
+                .any(|f| std::fs::read_to_string(f)
+                    .unwrap()
+                    .lines()
+                    .next()
+                    .is_some_and(|l| l.contains(&opening))),
+            "shaders/{stem}.wgsl has no CPU twin (a file under src/ whose first line says \"{opening}\")"
+        );
+    }
+}
+
+fn rust_files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            out.extend(rust_files(&path));
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+    out
+}
+
+/// The `const NAME: u32 = Nu;` constants of a WGSL file, by name.
+fn wgsl_u32_constants(file: &str) -> std::collections::BTreeMap<String, u32> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+    let text = std::fs::read_to_string(&path).unwrap();
+    text.lines()
+        .filter_map(|l| {
+            let rest = l.trim().strip_prefix("const ")?;
+            let (name, value) = rest.split_once(": u32 =")?;
+            let value = value.trim().trim_end_matches(';').trim_end_matches('u');
+            let value = match value.strip_prefix("0x") {
+                Some(hex) => u32::from_str_radix(hex, 16).ok()?,
+                None => value.parse().ok()?,
+            };
+            Some((name.trim().to_string(), value))
+        })
+        .collect()
+}
+
+#[test]
+fn decode_mask_reasons_match_the_wgsl_constants() {
+    use gcls::decode::MaskReason;
+    let wgsl = wgsl_u32_constants("shaders/decode.wgsl");
+    for reason in MaskReason::ALL {
+        assert_eq!(
+            wgsl.get(reason.kernel_name()),
+            Some(&reason.code()),
+            "shaders/decode.wgsl const {} against MaskReason::{reason:?}",
+            reason.kernel_name()
+        );
+    }
+    assert_eq!(
+        wgsl.get("NO_STRIPE"),
+        Some(&gcls::decode::params::NO_STRIPE)
+    );
+    // Codes are 0.. in order, as masks and summary counts index by them.
+    for (i, (code, name)) in gcls::decode::MASK_REASONS.iter().enumerate() {
+        assert_eq!(*code as usize, i, "{name}");
+        assert_eq!(*name, MaskReason::ALL[i].name());
+    }
+}
+
+#[test]
+fn pattern_kinds_match_the_wgsl_constants() {
+    use gcls::pattern::params::{KIND_BLACK, KIND_GRAY, KIND_LINE, KIND_WHITE};
+    let wgsl = wgsl_u32_constants("shaders/pattern_render.wgsl");
+    for (name, value) in [
+        ("KIND_WHITE", KIND_WHITE),
+        ("KIND_BLACK", KIND_BLACK),
+        ("KIND_GRAY", KIND_GRAY),
+        ("KIND_LINE", KIND_LINE),
+    ] {
+        assert_eq!(
+            wgsl.get(name),
+            Some(&value),
+            "shaders/pattern_render.wgsl const {name}"
         );
     }
 }

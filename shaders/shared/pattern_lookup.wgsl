@@ -6,21 +6,21 @@
 // storage texture of TEX_WIDTH texels a row: the proj_width·K + 1 column pairs from row 0,
 // then the proj_height·K + 1 row pairs from row (proj_width·K + TEX_WIDTH) / TEX_WIDTH, pair i
 // of a table at (i % TEX_WIDTH, its first row + i / TEX_WIDTH); K = PROFILE_SUBSAMPLES samples
-// per projector pixel, sample m at (m + 0.5) / K px (`PatternTexture` in src/gpu/shade.rs).
+// per projector pixel, sample m at (m + 0.5) / K px (`PatternTexture` in src/synth/gpu/shade.rs).
 // On lavapipe a texel load gathers per channel, where a storage-buffer load at a
 // data-dependent index is a per-lane scalar loop, and a storage texture's load skips the
 // per-lane mip-level arithmetic of a sampled texture's (the fused pass 1.75× faster).
-// CPU twin: src/cpu/shade.rs.
+// CPU twin: src/synth/cpu/shade.rs.
 
 // Texels per row of the `samples` texture and of the sensor pass's `irradiance` texture
-// (`TEX_WIDTH` in src/gpu/raycast.rs): value j at texel (j % TEX_WIDTH, j / TEX_WIDTH).
+// (`TEX_WIDTH` in src/gpu.rs): value j at texel (j % TEX_WIDTH, j / TEX_WIDTH).
 const TEX_WIDTH: u32 = 4096u;
 const TEX_SHIFT: u32 = 12u;   // log2(TEX_WIDTH)
 
 // Profile samples per projector pixel (`render::PROFILE_SUBSAMPLES`).
 const PROFILE_SUBSAMPLES: u32 = 8u;
 
-// Must match `ShadeParams` in src/gpu/shade.rs.
+// Must match `ShadeParams` in src/synth/params.rs.
 struct ShadeParams {
     width: u32,           // camera width (px)
     rows: u32,            // camera rows in this band (including blur halo)

@@ -26,7 +26,7 @@ use crate::calibrate::{fit_planes, FitPlane};
 use crate::decode::{DecodeConfig, Timings};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
-use crate::measure::gpu::HeightTimings;
+use crate::measure::params::HeightTimings;
 use crate::measure::{measure_codes, HeightInputs, MeasureOutput};
 use crate::mesh::GaugeSpec;
 use crate::pattern::Axis;

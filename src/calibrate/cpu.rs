@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use crate::calibrate::gpu::{CalibrateParams, RawFit};
+use super::params::{CalibrateParams, RawFit};
 
 const VALID: u32 = 0;
 const REF_INVALID: u32 = 1;

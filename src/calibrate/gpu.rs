@@ -3,73 +3,11 @@
 //! rows whose output bindings fit [`GpuContext::max_binding_bytes`]; the per-plane inputs go
 //! into layers of read-only storage textures (rows of [`crate::gpu::TEX_WIDTH`] texels).
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
-/// Most planes one calibration may hold (the kernel's `heights` table).
-pub const MAX_PLANES: usize = 16;
-
-/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/calibrate.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct CalibrateParams {
-    pub band_pixels: u32,
-    pub planes: u32,
-    pub ref_plane: u32,
-    pub has_xyz: u32,
-    pub grid_width: u32,
-    pub min_planes: u32,
-    pub singular_ratio: f32,
-    pub _pad: u32,
-    /// h_k (mm) at `heights[k / 4][k % 4]`.
-    pub heights: [[f32; 4]; 4],
-}
-
-const _: () = assert!(
-    std::mem::size_of::<CalibrateParams>() == 96,
-    "WGSL Params is 96 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(CalibrateParams, singular_ratio) == 24);
-const _: () = assert!(std::mem::offset_of!(CalibrateParams, heights) == 32);
-
-impl CalibrateParams {
-    /// Parameters for planes at `heights_mm` with the reference at `ref_plane`; band fields are
-    /// left for the caller.
-    pub fn new(heights_mm: &[f32], ref_plane: usize, has_xyz: bool) -> Self {
-        assert!(
-            heights_mm.len() <= MAX_PLANES,
-            "at most {MAX_PLANES} planes"
-        );
-        let mut p = CalibrateParams {
-            planes: heights_mm.len() as u32,
-            ref_plane: ref_plane as u32,
-            has_xyz: has_xyz as u32,
-            min_planes: 2,
-            // |b⊥|²/|b|²: the part of L not proportional to h. Noise-free planes give about
-            // (Δ(L/h)/(L/h))² ~ 1e-3 and more; below 1e-9 the fit is f32 round-off.
-            singular_ratio: 1e-9,
-            ..Zeroable::zeroed()
-        };
-        for (k, &h) in heights_mm.iter().enumerate() {
-            p.heights[k / 4][k % 4] = h;
-        }
-        p
-    }
-}
-
-/// The raw per-pixel outputs of the kernel (or its twin), as laid out in the shader.
-#[derive(Clone, Debug, Default)]
-pub struct RawFit {
-    /// (d (projector px), S (mm), code_ref (projector px), residual RMS (mm)).
-    pub fit: Vec<[f32; 4]>,
-    /// (X0_x, X0_y, V_x, V_y).
-    pub ev: Vec<[f32; 4]>,
-    /// reason | planes used << 8 | xyz reason << 16 | xyz planes << 24.
-    pub info: Vec<u32>,
-}
+pub use super::params::{CalibrateParams, RawFit, MAX_PLANES};
 
 /// Fits every pixel on the GPU. `codes[k]` is plane k's code map (projector px, NaN where the
 /// decode is invalid), `xy[k]` its known world X, Y interleaved (mm, NaN where unknown).

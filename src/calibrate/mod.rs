@@ -31,6 +31,7 @@
 
 pub mod cpu;
 pub mod gpu;
+pub mod params;
 
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
@@ -40,7 +41,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::calibrate::gpu::{RawFit, MAX_PLANES};
+use crate::calibrate::params::{RawFit, MAX_PLANES};
 use crate::decode::{DecodeConfig, DecodeOutput, Timings};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;

@@ -3,7 +3,7 @@
 //!
 //! The shader decodes 4 pixels per invocation as `vec4` lanes with `select` instead of
 //! branches; the twin does the same over [`L`] = 8 pixels at a time. The math lives in
-//! src/cpu/decode_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
+//! src/decode/cpu_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
 //! AVX2 and FMA (picked at run time where the CPU has them), and in [`portable`] over arrays
 //! (any other CPU). Both evaluate every lane with the same operations in the same order as the
 //! shader (`mul_add` is the shader's `fma`).
@@ -14,18 +14,12 @@
 
 use rayon::prelude::*;
 
-use crate::decode::gpu::DecodeParams;
-use crate::decode::DecodeOutput;
+use super::params::{DecodeOutput, DecodeParams};
 use crate::stack::{Samples, Stack};
 
-pub const VALID: u32 = 0;
-pub const NO_SIGNAL: u32 = 1;
-pub const SATURATED: u32 = 2;
-pub const OUT_OF_RANGE: u32 = 3;
-pub const AMBIGUOUS: u32 = 4;
-pub const LINE_WEAK: u32 = 5;
-pub const INCONSISTENT: u32 = 6;
-pub const NO_STRIPE: u32 = u32::MAX;
+pub use super::params::{
+    AMBIGUOUS, INCONSISTENT, LINE_WEAK, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE, SATURATED, VALID,
+};
 const TAU: f32 = std::f32::consts::TAU;
 
 /// Pixels decoded together (the shader's vec4, wider).
@@ -798,7 +792,7 @@ fn decode_typed<T: Sample>(
 /// written straight into the output maps from pixel `pixel0` on (`out` may be taller than the
 /// stack, which is then one band of it).
 pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput, pixel0: usize) {
-    let order = crate::decode::gpu::canonical_order(&stack.manifest);
+    let order = super::params::canonical_order(&stack.manifest);
     match &stack.frames[order[0]] {
         Samples::U8(_) => {
             let frames = order

@@ -1,5 +1,5 @@
 // The per-pixel math of the CPU twin of shaders/decode.wgsl, line for line with the shader.
-// This file is `include!`d by src/cpu/decode.rs into two modules, each with its own lane types
+// This file is `include!`d by src/decode/cpu.rs into two modules, each with its own lane types
 // `F` (L x f32, the shader's `vec4<f32>`), `U` (L x u32) and `B` (L x bool masks) and
 // `select`: a portable one (arrays) and an AVX2 + FMA one (`__m256`). Every function here is
 // `#[inline(always)]` so that it lands in the one entry point of its module, which carries the
@@ -237,7 +237,7 @@ fn gray_edge(params: &DecodeParams, d: F, inv_full: F, var_d: F, var_full: F) ->
 }
 
 /// The position inside a pure Gray stripe from its two boundary bits (the shader's
-/// `gray_refine`; src/decode.rs, "Pure Gray code"): the two edges' distances (capped at the
+/// `gray_refine`; src/decode/mod.rs, "Pure Gray code"): the two edges' distances (capped at the
 /// unit) and the stripe centre averaged with inverse-variance weights, the centre's 12 / unit²;
 /// σ² = 1 / Σ weights. Returns (coord, sigma).
 #[inline(always)]

@@ -1,7 +1,8 @@
 //! Per-pixel decoding of GCLS stacks: the projector coordinate of every camera pixel along
 //! each coded axis, its standard uncertainty, the modulation, and a mask saying why a pixel
 //! is invalid. The math runs in the `decode` kernel (shaders/decode.wgsl) or its CPU twin
-//! (src/cpu/decode.rs); this module holds the thresholds, the outputs and their files.
+//! (src/decode/cpu.rs); this module runs them and writes the outputs. The thresholds, the
+//! output maps, the mask reasons and the kernel's parameter block are in [`params`].
 //!
 //! # The estimator
 //! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> (white + black) / 2` without
@@ -59,6 +60,7 @@
 
 pub mod cpu;
 pub mod gpu;
+pub mod params;
 
 use std::path::Path;
 use std::time::Instant;
@@ -66,187 +68,15 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::decode::gpu::DecodeParams;
 use crate::error::Result;
 use crate::gpu::GpuContext;
 use crate::pattern::Axis;
 use crate::stack::{BandReader, CameraInfo, Manifest, Stack};
 
-/// Mask reason codes, as written in `mask.png` and counted in `summary.json`.
-pub const MASK_REASONS: [(u8, &str); 7] = [
-    (0, "valid"),
-    (1, "no_signal"),
-    (2, "saturated"),
-    (3, "out_of_range"),
-    (4, "ambiguous_bit"),
-    (5, "line_weak"),
-    (6, "inconsistent"),
-];
-
-/// Decoding thresholds and the noise model. `None` thresholds default relative to the bit depth.
-#[derive(Clone, Debug, Serialize)]
-pub struct DecodeConfig {
-    /// White − black below this (LSB) is `no_signal` (shadow). Default: 3 % of full scale.
-    pub min_contrast_lsb: Option<f32>,
-    /// White at or above this (LSB) is `saturated`. Default: full scale.
-    pub saturation_lsb: Option<f32>,
-    /// `|I − I_ref|` below this (LSB) makes a Gray bit ambiguous. Default: 1 % of full scale.
-    pub min_bit_margin_lsb: Option<f32>,
-    /// Read noise (LSB, standard deviation) for the uncertainty. Default: 1 LSB of an 8-bit
-    /// scale (`full_scale / 255`).
-    pub read_noise_lsb: Option<f32>,
-    /// Shot-noise variance per unit signal (LSB² per LSB); 0 ignores shot noise.
-    pub shot_noise_lsb_per_lsb: f32,
-    /// Boundary-bit strength (fraction of full) below which the line shift may move the stripe.
-    pub switch_ratio: f32,
-    /// Boundary-bit strength below which a mid-period pixel is `inconsistent`.
-    pub consistency_ratio: f32,
-    /// First-harmonic amplitude / contrast below which the line is `line_weak`.
-    pub min_line_ratio: f32,
-    /// Blur (px, Gaussian σ) assumed when it cannot be estimated (fewer than 5 shifts).
-    pub assumed_blur_px: f32,
-    /// Pure Gray-code axes (no line shift): the blur σ_e (projector px, Gaussian σ) of a stripe
-    /// edge as one camera pixel sees it (projector defocus and the pixel's footprint combined),
-    /// from which the boundary bits place the pixel inside its stripe (module docs, "Pure Gray
-    /// code"). 0 disables the refinement: stripe centres, σ = unit/√12. Default 0.5 px, the
-    /// line shift's `assumed_blur_px`: a projector focused to about a third of a pixel seen by
-    /// camera pixels of about one projector px (`√(0.33² + 1/12) ≈ 0.44`); a σ_e 30 % off
-    /// still leaves the error 3–9 times below the stripe centre's at unit 1 px.
-    pub gray_edge_blur_px: f32,
-}
-
-impl Default for DecodeConfig {
-    fn default() -> Self {
-        DecodeConfig {
-            min_contrast_lsb: None,
-            saturation_lsb: None,
-            min_bit_margin_lsb: None,
-            read_noise_lsb: None,
-            shot_noise_lsb_per_lsb: 0.0,
-            switch_ratio: 0.5,
-            consistency_ratio: 0.25,
-            min_line_ratio: 0.05,
-            assumed_blur_px: 0.5,
-            gray_edge_blur_px: 0.5,
-        }
-    }
-}
-
-/// The thresholds in force for one camera (LSB).
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct Thresholds {
-    pub min_contrast_lsb: f32,
-    pub saturation_lsb: f32,
-    pub min_bit_margin_lsb: f32,
-    pub read_noise_lsb: f32,
-}
-
-impl DecodeConfig {
-    /// Resolves the defaults against `camera`'s bit depth.
-    pub fn thresholds(&self, camera: CameraInfo) -> Thresholds {
-        let fs = camera.full_scale();
-        Thresholds {
-            min_contrast_lsb: self.min_contrast_lsb.unwrap_or(0.03 * fs),
-            saturation_lsb: self.saturation_lsb.unwrap_or(fs),
-            min_bit_margin_lsb: self.min_bit_margin_lsb.unwrap_or(0.01 * fs),
-            read_noise_lsb: self.read_noise_lsb.unwrap_or(fs / 255.0),
-        }
-    }
-}
-
-/// The maps of one coded axis.
-#[derive(Clone, Debug)]
-pub struct AxisMaps {
-    /// The axis.
-    pub axis: Axis,
-    /// Projector coordinate (px; column c covers [c, c+1)); NaN where masked.
-    pub coord_px: Vec<f32>,
-    /// Its standard uncertainty (px); NaN where masked.
-    pub sigma_px: Vec<f32>,
-    /// The Gray stripe index after the boundary rule; `u32::MAX` where not decoded.
-    pub stripe: Vec<u32>,
-}
-
-/// Wall-clock time per phase (s).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct Timings {
-    /// Reading and decoding the frame files. When the stack is streamed, this runs beside the
-    /// other phases (see `read_wait_s`).
-    pub read_s: f64,
-    /// Time the decoder waited for the next band of frames: the part of `read_s` that did not
-    /// overlap decoding.
-    pub read_wait_s: f64,
-    pub setup_s: f64,
-    pub upload_s: f64,
-    pub kernel_s: f64,
-    pub readback_s: f64,
-    pub write_s: f64,
-    pub bands: u32,
-}
-
-/// Everything decoded from one stack.
-#[derive(Clone, Debug)]
-pub struct DecodeOutput {
-    /// Camera width (px).
-    pub width: u32,
-    /// Camera height (px).
-    pub height: u32,
-    /// One entry per coded axis, in the manifest's order.
-    pub axes: Vec<AxisMaps>,
-    /// Mask reason per pixel (see [`MASK_REASONS`]).
-    pub mask: Vec<u8>,
-    /// White − black per pixel (LSB).
-    pub modulation_lsb: Vec<f32>,
-}
-
-impl DecodeOutput {
-    /// Zeroed outputs for `manifest`.
-    pub fn empty(manifest: &Manifest) -> Self {
-        let n = (manifest.camera.width * manifest.camera.height) as usize;
-        DecodeOutput {
-            width: manifest.camera.width,
-            height: manifest.camera.height,
-            axes: manifest
-                .pattern
-                .axes
-                .iter()
-                .map(|c| AxisMaps {
-                    axis: c.axis,
-                    coord_px: crate::mem::zeroed(n),
-                    sigma_px: crate::mem::zeroed(n),
-                    stripe: crate::mem::zeroed(n),
-                })
-                .collect(),
-            mask: crate::mem::zeroed(n),
-            modulation_lsb: crate::mem::zeroed(n),
-        }
-    }
-
-    /// The maps of `axis`, if coded.
-    pub fn axis(&self, axis: Axis) -> Option<&AxisMaps> {
-        self.axes.iter().find(|m| m.axis == axis)
-    }
-
-    /// Pixel counts per mask reason, in [`MASK_REASONS`] order.
-    pub fn counts(&self) -> [u64; 7] {
-        self.mask
-            .par_chunks(1 << 16)
-            .map(|chunk| {
-                let mut c = [0u64; 7];
-                for &m in chunk {
-                    c[(m as usize).min(6)] += 1;
-                }
-                c
-            })
-            .reduce(
-                || [0u64; 7],
-                |mut a, b| {
-                    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            )
-    }
-}
+pub use params::{
+    AxisMaps, DecodeConfig, DecodeOutput, DecodeParams, MaskReason, Thresholds, Timings,
+    MASK_REASONS,
+};
 
 /// Accuracy of one axis of a decode against the true projector coordinates, over valid pixels.
 #[derive(Clone, Debug, Serialize)]

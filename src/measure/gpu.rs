@@ -2,35 +2,13 @@
 //! whole rows whose output binding fits [`GpuContext::max_binding_bytes`]; the inputs go into
 //! read-only storage textures (rows of [`crate::gpu::TEX_WIDTH`] texels), band by band.
 
-use bytemuck::{Pod, Zeroable};
+use bytemuck::Zeroable;
 
 use crate::error::Result;
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
-/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/height.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
-pub struct HeightParams {
-    pub band_pixels: u32,
-    pub grid_width: u32,
-    pub _pad: [u32; 2],
-}
-
-const _: () = assert!(
-    std::mem::size_of::<HeightParams>() == 16,
-    "WGSL Params is 16 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 4);
-
-/// Timings of one GPU measurement (s).
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
-pub struct HeightTimings {
-    pub upload_s: f64,
-    pub kernel_s: f64,
-    pub readback_s: f64,
-    pub bands: u32,
-}
+pub use super::params::{HeightParams, HeightTimings};
 
 /// Measures every pixel on the GPU. `code`: decoded code (projector px, NaN where invalid);
 /// `calib`: (d, S, code_ref, 1 valid / 0 invalid); `ev`: (X0_x, X0_y, V_x, V_y) or None.

@@ -3,20 +3,21 @@
 
 use rayon::prelude::*;
 
-use crate::pattern::gpu::PatternRenderParams;
+use super::params::{PatternRenderParams, KIND_BLACK, KIND_GRAY, KIND_WHITE};
 use crate::pattern::{FrameRole, PatternSet};
 
 fn is_lit(params: &PatternRenderParams, x: u32, y: u32) -> bool {
     let coord = if params.axis == 1 { y } else { x };
     match params.kind {
-        0 => true,
-        1 => false,
-        2 => {
+        KIND_WHITE => true,
+        KIND_BLACK => false,
+        KIND_GRAY => {
             let s = coord / params.unit_px;
             let g = s ^ (s >> 1);
             (((g >> params.bit) & 1) == 1) != (params.inverse == 1)
         }
         _ => {
+            // KIND_LINE
             let p = params.period_px;
             (coord + p - params.offset_px) % p < params.line_width_px
         }

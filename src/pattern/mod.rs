@@ -13,11 +13,15 @@
 //!   down (each followed by its inverse when inverses are on), then the line shifts `0..n`.
 
 pub mod cpu;
+mod frames;
 pub mod gpu;
+pub mod params;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+
+pub use frames::{write_projector_frames, PatternManifest};
 
 /// Largest number of Gray bits per axis (65,536 stripes).
 pub const MAX_GRAY_BITS: u32 = 16;
@@ -380,86 +384,4 @@ pub fn extent(projector: Projector, axis: Axis) -> u32 {
         Axis::Columns => projector.width,
         Axis::Rows => projector.height,
     }
-}
-
-/// The file written beside projector frames by [`write_projector_frames`].
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct PatternManifest {
-    /// Always `"gcls-patterns"`.
-    pub format: String,
-    /// Format version, 1.
-    pub version: u32,
-    /// The pattern set.
-    pub pattern: PatternSet,
-    /// The frame files in projection order.
-    pub frames: Vec<crate::stack::FrameEntry>,
-}
-
-impl PatternManifest {
-    /// Reads `patterns.json` (or the `gcls patterns` directory holding it) and checks its
-    /// pattern set.
-    pub fn load(path: &std::path::Path) -> Result<PatternManifest> {
-        let file = if path.is_dir() {
-            path.join("patterns.json")
-        } else {
-            path.to_path_buf()
-        };
-        let text = std::fs::read_to_string(&file).map_err(|e| crate::Error::io(&file, e))?;
-        let manifest: PatternManifest =
-            serde_json::from_str(&text).map_err(|e| crate::Error::Manifest {
-                path: file.clone(),
-                message: e.to_string(),
-            })?;
-        manifest.pattern.validate()?;
-        Ok(manifest)
-    }
-}
-
-/// Renders every frame of `set` (on `gpu` when given, else on the CPU twin) and writes them as
-/// 8-bit PNGs plus `patterns.json` into `out`, atomically. Returns the number of frames.
-pub fn write_projector_frames(
-    set: &PatternSet,
-    out: &std::path::Path,
-    gpu: Option<&crate::gpu::GpuContext>,
-) -> Result<usize> {
-    use rayon::prelude::*;
-    set.validate()?;
-    let dir = crate::io::OutputDir::create(out)?;
-    let roles = set.frames();
-    let entries: Vec<crate::stack::FrameEntry> = roles
-        .iter()
-        .enumerate()
-        .map(|(i, role)| crate::stack::FrameEntry {
-            file: format!("p{i:03}_{}.png", role.file_stem()),
-            role: *role,
-        })
-        .collect();
-    let (w, h) = (set.projector.width, set.projector.height);
-    let bar = indicatif::ProgressBar::new(roles.len() as u64);
-    match gpu {
-        Some(ctx) => {
-            for e in &entries {
-                crate::interrupt::check()?;
-                let img = crate::pattern::gpu::render(ctx, set, e.role, 255, 0)?;
-                crate::io::write_png_gray8(&dir.path(&e.file), w, h, &img)?;
-                bar.inc(1);
-            }
-        }
-        None => entries.par_iter().try_for_each(|e| {
-            crate::interrupt::check()?;
-            let img = crate::pattern::cpu::render(set, e.role, 255, 0);
-            bar.inc(1);
-            crate::io::write_png_gray8(&dir.path(&e.file), w, h, &img)
-        })?,
-    }
-    bar.finish_and_clear();
-    let manifest = PatternManifest {
-        format: "gcls-patterns".into(),
-        version: 1,
-        pattern: set.clone(),
-        frames: entries,
-    };
-    crate::io::write_json(&dir.path("patterns.json"), &manifest)?;
-    dir.commit()?;
-    Ok(roles.len())
 }

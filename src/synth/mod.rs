@@ -29,6 +29,7 @@
 
 pub mod cpu;
 pub mod gpu;
+pub mod params;
 
 use std::time::Instant;
 
@@ -43,11 +44,12 @@ use crate::gpu::GpuContext;
 use crate::pattern::{FrameRole, PatternSet};
 use crate::scene::Scene;
 use crate::stack::{CameraInfo, FrameEntry, Manifest, Samples, Stack};
-use crate::synth::gpu::raycast::{
-    GpuMesh, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
+use crate::synth::gpu::raycast::GpuMesh;
+pub use crate::synth::params::PROFILE_SUBSAMPLES;
+use crate::synth::params::{
+    blur_taps, RaycastParams, SensorParams, ShadeParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT,
+    MASK_VISIBLE,
 };
-use crate::synth::gpu::sensor::{blur_taps, SensorParams};
-use crate::synth::gpu::shade::ShadeParams;
 
 /// Exact ground truth of the pixel centres, row-major.
 #[derive(Clone, Debug, Default)]
@@ -113,15 +115,6 @@ pub struct Rendered {
     /// Rays cast (camera samples + truth rays, each with its shadow ray).
     pub camera_rays: u64,
 }
-
-/// Gaussian taps of σ `blur_px` (projector px), radius ⌈3σ⌉, normalised to sum 1.
-/// Profile samples per projector pixel: the blurred profiles are tabulated at
-/// `(m + 0.5) / PROFILE_SUBSAMPLES` px and interpolated linearly between, so the interpolation
-/// error is 1/64 of that of one sample per pixel. With one sample per pixel (before) the
-/// synthesized line positions carried a ±0.015 px error of one projector pixel's period, four
-/// times the decoder's own. Must match `PROFILE_SUBSAMPLES` in
-/// shaders/shared/pattern_lookup.wgsl.
-pub const PROFILE_SUBSAMPLES: u32 = 8;
 
 /// `line` (one value per projector pixel, each a box [c, c + 1) px, zero outside) blurred by a
 /// Gaussian of σ `blur_px` and sampled at [`PROFILE_SUBSAMPLES`] points per pixel: sample

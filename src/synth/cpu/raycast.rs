@@ -6,7 +6,7 @@ use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use crate::bvh::Bvh;
-use crate::synth::gpu::raycast::{
+use crate::synth::params::{
     DeviceParams, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
 };
 

@@ -14,8 +14,8 @@ use glam::Vec4;
 use rayon::prelude::*;
 
 use crate::synth::cpu::shade::{self, L};
-use crate::synth::gpu::sensor::SensorParams;
-use crate::synth::gpu::shade::ShadeParams;
+use crate::synth::params::SensorParams;
+use crate::synth::params::ShadeParams;
 
 /// The PCG hash (Jarzynski & Olano 2020), as in the shader.
 #[inline(always)]

@@ -11,7 +11,7 @@
 use glam::Vec4;
 use rayon::prelude::*;
 
-use crate::synth::gpu::shade::ShadeParams;
+use crate::synth::params::ShadeParams;
 
 /// Pixels computed together (lanes).
 pub const L: usize = 8;
@@ -29,12 +29,12 @@ pub fn to_index(v: f32) -> u32 {
     (v.max(0.0) + 8388608.0).to_bits() - 0x4b00_0000
 }
 
-/// Profile samples per projector pixel ([`crate::synth::PROFILE_SUBSAMPLES`]), as f32.
-const K: f32 = crate::synth::PROFILE_SUBSAMPLES as f32;
+/// Profile samples per projector pixel ([`crate::synth::params::PROFILE_SUBSAMPLES`]), as f32.
+const K: f32 = crate::synth::params::PROFILE_SUBSAMPLES as f32;
 
 /// Column pairs of the profiles: `proj_width·K + 1`.
 fn column_pairs(p: &ShadeParams) -> usize {
-    (p.proj_width * crate::synth::PROFILE_SUBSAMPLES) as usize + 1
+    (p.proj_width * crate::synth::params::PROFILE_SUBSAMPLES) as usize + 1
 }
 
 /// The blurred pattern at projector coordinates `(u, v)` (px), 0 outside the frame, from its
@@ -95,7 +95,7 @@ impl Lookup {
 pub fn check_profiles(p: &ShadeParams, profiles: &[[f32; 2]]) {
     assert_eq!(
         profiles.len(),
-        ((p.proj_width + p.proj_height) * crate::synth::PROFILE_SUBSAMPLES + 2) as usize,
+        ((p.proj_width + p.proj_height) * crate::synth::params::PROFILE_SUBSAMPLES + 2) as usize,
         "pattern profiles"
     );
 }

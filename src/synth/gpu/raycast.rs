@@ -2,131 +2,15 @@
 //! ([`GpuMesh`]), then casts bands of camera rows whose samples stay on the device for the
 //! shading pass.
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::bvh::{Bvh, BvhNode, BvhTriangle};
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, GpuContext, RowTexture};
-use crate::rig::{Pinhole, Rig};
 use crate::shaders;
 
-/// Truth mask bit: the pixel-centre ray hits the mesh.
-pub const MASK_HIT: u32 = 1;
-/// Truth mask bit: the hit point sees the projector centre (no shadow, facing it).
-pub const MASK_VISIBLE: u32 = 2;
-/// Truth mask bit: the hit point projects inside the projector frame.
-pub const MASK_IN_FRAME: u32 = 4;
-/// Truth mask bit: the hit point lies in front of the projector (its coordinates exist).
-pub const MASK_IN_FRONT: u32 = 8;
-/// Shadow-ray origin offset along the normal (mm): 20× the f32 error of a hit 500 mm away,
-/// small against the 6 µm slots it must not fill.
-pub const SHADOW_EPS_MM: f32 = 1e-3;
-
-/// A pinhole device as the shader's `Device`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct DeviceParams {
-    /// fx, fy, cx, cy (px).
-    pub intrinsics: [f32; 4],
-    /// k1, k2, k3, p1.
-    pub dist0: [f32; 4],
-    /// p2, width (px), height (px), 0.
-    pub dist1: [f32; 4],
-    /// Lens x axis (world).
-    pub axis_x: [f32; 4],
-    /// Lens y axis (world).
-    pub axis_y: [f32; 4],
-    /// Lens z axis (world).
-    pub axis_z: [f32; 4],
-    /// Centre of projection (mm).
-    pub origin: [f32; 4],
-}
-
-impl DeviceParams {
-    /// The shader form of `p`.
-    pub fn new(p: &Pinhole) -> Self {
-        let d = p.distortion;
-        let f = p.frame;
-        DeviceParams {
-            intrinsics: [
-                p.focal_px.x,
-                p.focal_px.y,
-                p.principal_px.x,
-                p.principal_px.y,
-            ],
-            dist0: [d.k1, d.k2, d.k3, d.p1],
-            dist1: [d.p2, p.width as f32, p.height as f32, 0.0],
-            axis_x: f.x.extend(0.0).into(),
-            axis_y: f.y.extend(0.0).into(),
-            axis_z: f.z.extend(0.0).into(),
-            origin: f.origin.extend(1.0).into(),
-        }
-    }
-}
-
-/// Must match `Params` in shaders/raycast.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct RaycastParams {
-    /// The camera.
-    pub camera: DeviceParams,
-    /// The projector.
-    pub projector: DeviceParams,
-    /// Camera width (px).
-    pub width: u32,
-    /// Camera height (px).
-    pub height: u32,
-    /// First camera row of the band.
-    pub row0: u32,
-    /// Rows in the band.
-    pub rows: u32,
-    /// Samples per pixel along each axis.
-    pub ss: u32,
-    /// Padding.
-    pub _pad0: u32,
-    /// Padding.
-    pub _pad2: u32,
-    /// Invocations per dispatch row.
-    pub grid_width: u32,
-    /// Projector distance of the nominal white level (mm).
-    pub ref_dist_mm: f32,
-    /// Shadow-ray offset (mm).
-    pub shadow_eps_mm: f32,
-    /// First texel entry of the texture array (2 · triangles).
-    pub tex_base: u32,
-    /// Padding.
-    pub _pad: u32,
-    /// The BVH's root node (box min, left_first bits; box max, count bits), the shader's
-    /// `params.root`; set by [`raycast_band`].
-    pub root: [[u32; 4]; 2],
-}
-
-const _: () = assert!(std::mem::size_of::<DeviceParams>() == 112);
-const _: () = assert!(std::mem::size_of::<RaycastParams>() == 304);
-const _: () = assert!(std::mem::offset_of!(RaycastParams, ss) == 240);
-
-impl RaycastParams {
-    /// Parameters of band `row0 .. row0 + rows` of `rig`'s camera with `ss × ss` samples.
-    pub fn new(rig: &Rig, ss: u32, row0: u32, rows: u32) -> Self {
-        RaycastParams {
-            camera: DeviceParams::new(&rig.camera),
-            projector: DeviceParams::new(&rig.projector),
-            width: rig.camera.width,
-            height: rig.camera.height,
-            row0,
-            rows,
-            ss,
-            _pad0: 0,
-            _pad2: 0,
-            grid_width: 0,
-            ref_dist_mm: rig.projector_reference_distance_mm(),
-            shadow_eps_mm: SHADOW_EPS_MM,
-            tex_base: 0,
-            _pad: 0,
-            root: [[0; 4]; 2],
-        }
-    }
-}
+pub use crate::synth::params::{
+    DeviceParams, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
+    SHADOW_EPS_MM,
+};
 
 // The traversal stack packs a node's count above its 29-bit left_first (`pack_link` in
 // shaders/raycast.wgsl); the BVH textures hold at most 8192 × 4096 entries, under 2^29.

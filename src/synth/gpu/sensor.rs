@@ -2,87 +2,14 @@
 //! written as packed words into a band buffer that holds every frame; without camera blur it
 //! shades its pixels itself (no irradiance buffer between the passes).
 
-use bytemuck::{Pod, Zeroable};
+use bytemuck::Zeroable;
 
 use crate::error::Result;
 use crate::gpu::{dispatch_grid, GpuContext, RowTexture};
 use crate::shaders;
 use crate::synth::gpu::shade::{unused_texture, PatternTexture, ShadeParams};
 
-/// Largest camera blur radius the shader's tap table holds (px).
-pub const MAX_BLUR_RADIUS: u32 = 15;
-
-/// Must match `Params` in shaders/sensor.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct SensorParams {
-    /// Camera width (px).
-    pub width: u32,
-    /// Camera height (px).
-    pub height: u32,
-    /// First camera row written by the band.
-    pub row0: u32,
-    /// Rows written by the band.
-    pub rows: u32,
-    /// First camera row held in the irradiance buffer.
-    pub irr_row0: u32,
-    /// Rows held in the irradiance buffer.
-    pub irr_rows: u32,
-    /// Blur radius (px).
-    pub radius: u32,
-    /// Bit depth: 8 packs 4 samples per word, more pack 2.
-    pub bits: u32,
-    /// Noise key of the frame, [`crate::synth::cpu::sensor::frame_key`] of the seed and the frame.
-    pub key: u32,
-    /// 1 adds shot and read noise.
-    pub noise: u32,
-    /// First output word of this frame in the band buffer.
-    pub out_offset: u32,
-    /// Output words of the band.
-    pub words: u32,
-    /// Invocations per dispatch row.
-    pub grid_width: u32,
-    /// Largest digital number, `2^bits − 1`.
-    pub full_dn: f32,
-    /// Digital numbers per electron, `full_dn / full_well_e`.
-    pub dn_per_e: f32,
-    /// Read noise (electrons, σ).
-    pub read_noise_e: f32,
-    /// Normalised 1-D blur taps for offsets 0..=radius.
-    pub weights: [[f32; 4]; 4],
-}
-
-const _: () = assert!(std::mem::size_of::<SensorParams>() == 128);
-
-impl SensorParams {
-    /// Samples per output word.
-    pub fn per_word(&self) -> u32 {
-        if self.bits == 8 {
-            4
-        } else {
-            2
-        }
-    }
-}
-
-/// Gaussian taps of σ `blur_px` (camera px), radius ⌈3σ⌉ up to [`MAX_BLUR_RADIUS`],
-/// normalised so the 2-D kernel sums to 1.
-pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
-    let mut w = [[0.0f32; 4]; 4];
-    if blur_px <= 0.0 {
-        w[0][0] = 1.0;
-        return (0, w);
-    }
-    let radius = ((3.0 * blur_px).ceil() as u32).min(MAX_BLUR_RADIUS);
-    let raw: Vec<f64> = (0..=radius)
-        .map(|k| (-(k as f64).powi(2) / (2.0 * (blur_px as f64).powi(2))).exp())
-        .collect();
-    let sum: f64 = raw[0] + 2.0 * raw[1..].iter().sum::<f64>();
-    for (k, r) in raw.iter().enumerate() {
-        w[k / 4][k % 4] = (r / sum) as f32;
-    }
-    (radius, w)
-}
+pub use crate::synth::params::{blur_taps, SensorParams, MAX_BLUR_RADIUS};
 
 /// The shade kernel's output under camera blur, the sensor kernel's input: electrons per pixel
 /// in a [`RowTexture`] (R32Float), which the sensor pass copies into its texture, blurs along x

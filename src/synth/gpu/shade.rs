@@ -2,45 +2,17 @@
 //! on the device for the sensor pass; and the frame's pattern profiles as a texture, which
 //! both the shade kernel and the fused sensor kernel read.
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::{Error, Result};
 use crate::gpu::{dispatch_grid, GpuContext};
 use crate::shaders;
 
-/// Must match `Params` in shaders/shade.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
-pub struct ShadeParams {
-    /// Camera width (px).
-    pub width: u32,
-    /// Rows in the band, blur halo included.
-    pub rows: u32,
-    /// Samples per pixel (ss²).
-    pub samples: u32,
-    /// Invocations per dispatch row.
-    pub grid_width: u32,
-    /// Projector width (px).
-    pub proj_width: u32,
-    /// Projector height (px).
-    pub proj_height: u32,
-    /// Electrons for albedo 1 facing the projector at the reference distance under full white.
-    pub white_e: f32,
-    /// Electrons for albedo 1 from ambient light.
-    pub ambient_e: f32,
-    /// Projector black as a fraction of its white.
-    pub black_level: f32,
-    /// Padding.
-    pub _pad: [u32; 3],
-}
-
-const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
+pub use crate::synth::params::ShadeParams;
 
 /// One frame's blurred pattern profiles ([`crate::synth::pattern_profiles`]) on the device:
 /// an Rg32Float texture of [`crate::gpu::TEX_WIDTH`] texels a row holding the
 /// `proj_width·K + 1` column pairs from row 0 (pair i at `(i % TEX_WIDTH, i / TEX_WIDTH)`), then
 /// the `proj_height·K + 1` row pairs from the next free row, `row0 = (proj_width·K + TEX_WIDTH)
-/// / TEX_WIDTH` (K = [`crate::synth::PROFILE_SUBSAMPLES`]). Lavapipe gathers texels in vector
+/// / TEX_WIDTH` (K = [`crate::synth::params::PROFILE_SUBSAMPLES`]). Lavapipe gathers texels in vector
 /// loads, where storage-buffer loads at data-dependent indices go lane by lane.
 pub struct PatternTexture {
     /// The texture's view, bound by the shade and sensor kernels.
@@ -56,7 +28,7 @@ impl PatternTexture {
         proj_width: u32,
         proj_height: u32,
     ) -> Result<PatternTexture> {
-        let k = crate::synth::PROFILE_SUBSAMPLES;
+        let k = crate::synth::params::PROFILE_SUBSAMPLES;
         let tex = crate::gpu::TEX_WIDTH;
         let (cols, rows) = (
             (proj_width * k + 1) as usize,

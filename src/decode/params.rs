@@ -1,0 +1,469 @@
+//! The decode stage's shared definitions: the mask reasons, the configuration, the output
+//! maps and timings, and the parameter block of shaders/decode.wgsl (with its layout asserts)
+//! that the CPU twin ([`super::cpu`]) and the GPU host ([`super::gpu`]) both read.
+
+use bytemuck::{Pod, Zeroable};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::pattern::{Axis, MAX_LINE_SHIFTS};
+use crate::stack::{CameraInfo, Manifest};
+
+/// Why a pixel is masked: the code written in `mask.png`, counted in `summary.json`, and
+/// returned by the kernel. The one definition: the twin's constants below derive from it, and a
+/// test checks the constants of shaders/decode.wgsl against it.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MaskReason {
+    /// Decoded.
+    Valid = 0,
+    /// White minus black below the contrast threshold.
+    NoSignal = 1,
+    /// White at or above the saturation level.
+    Saturated = 2,
+    /// The decoded coordinate falls outside the projector.
+    OutOfRange = 3,
+    /// A Gray bit too close to its threshold to trust.
+    AmbiguousBit = 4,
+    /// The line-shift signal too weak for a phase.
+    LineWeak = 5,
+    /// The line-shift phase disagrees with the Gray-code stripe.
+    Inconsistent = 6,
+}
+
+impl MaskReason {
+    /// Every reason, in code order.
+    pub const ALL: [MaskReason; 7] = [
+        MaskReason::Valid,
+        MaskReason::NoSignal,
+        MaskReason::Saturated,
+        MaskReason::OutOfRange,
+        MaskReason::AmbiguousBit,
+        MaskReason::LineWeak,
+        MaskReason::Inconsistent,
+    ];
+
+    /// The code in masks and in the kernel's output.
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The name in `summary.json`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            MaskReason::Valid => "valid",
+            MaskReason::NoSignal => "no_signal",
+            MaskReason::Saturated => "saturated",
+            MaskReason::OutOfRange => "out_of_range",
+            MaskReason::AmbiguousBit => "ambiguous_bit",
+            MaskReason::LineWeak => "line_weak",
+            MaskReason::Inconsistent => "inconsistent",
+        }
+    }
+
+    /// The name of its constant in shaders/decode.wgsl and in the CPU twin.
+    pub const fn kernel_name(self) -> &'static str {
+        match self {
+            MaskReason::Valid => "VALID",
+            MaskReason::NoSignal => "NO_SIGNAL",
+            MaskReason::Saturated => "SATURATED",
+            MaskReason::OutOfRange => "OUT_OF_RANGE",
+            MaskReason::AmbiguousBit => "AMBIGUOUS",
+            MaskReason::LineWeak => "LINE_WEAK",
+            MaskReason::Inconsistent => "INCONSISTENT",
+        }
+    }
+}
+
+/// Mask reason codes and names, as written in `mask.png` and counted in `summary.json`
+/// ([`MaskReason`] in code order).
+pub const MASK_REASONS: [(u8, &str); 7] = {
+    let mut out = [(0u8, ""); 7];
+    let mut i = 0;
+    while i < MaskReason::ALL.len() {
+        out[i] = (MaskReason::ALL[i] as u8, MaskReason::ALL[i].name());
+        i += 1;
+    }
+    out
+};
+
+// The kernel's mask codes under the shader's names, for the twin's line-by-line code.
+pub const VALID: u32 = MaskReason::Valid.code();
+pub const NO_SIGNAL: u32 = MaskReason::NoSignal.code();
+pub const SATURATED: u32 = MaskReason::Saturated.code();
+pub const OUT_OF_RANGE: u32 = MaskReason::OutOfRange.code();
+pub const AMBIGUOUS: u32 = MaskReason::AmbiguousBit.code();
+pub const LINE_WEAK: u32 = MaskReason::LineWeak.code();
+pub const INCONSISTENT: u32 = MaskReason::Inconsistent.code();
+/// The stripe index of a pixel the kernel did not decode (`NO_STRIPE` in the shader).
+pub const NO_STRIPE: u32 = u32::MAX;
+
+/// Decoding thresholds and the noise model. `None` thresholds default relative to the bit depth.
+#[derive(Clone, Debug, Serialize)]
+pub struct DecodeConfig {
+    /// White − black below this (LSB) is `no_signal` (shadow). Default: 3 % of full scale.
+    pub min_contrast_lsb: Option<f32>,
+    /// White at or above this (LSB) is `saturated`. Default: full scale.
+    pub saturation_lsb: Option<f32>,
+    /// `|I − I_ref|` below this (LSB) makes a Gray bit ambiguous. Default: 1 % of full scale.
+    pub min_bit_margin_lsb: Option<f32>,
+    /// Read noise (LSB, standard deviation) for the uncertainty. Default: 1 LSB of an 8-bit
+    /// scale (`full_scale / 255`).
+    pub read_noise_lsb: Option<f32>,
+    /// Shot-noise variance per unit signal (LSB² per LSB); 0 ignores shot noise.
+    pub shot_noise_lsb_per_lsb: f32,
+    /// Boundary-bit strength (fraction of full) below which the line shift may move the stripe.
+    pub switch_ratio: f32,
+    /// Boundary-bit strength below which a mid-period pixel is `inconsistent`.
+    pub consistency_ratio: f32,
+    /// First-harmonic amplitude / contrast below which the line is `line_weak`.
+    pub min_line_ratio: f32,
+    /// Blur (px, Gaussian σ) assumed when it cannot be estimated (fewer than 5 shifts).
+    pub assumed_blur_px: f32,
+    /// Pure Gray-code axes (no line shift): the blur σ_e (projector px, Gaussian σ) of a stripe
+    /// edge as one camera pixel sees it (projector defocus and the pixel's footprint combined),
+    /// from which the boundary bits place the pixel inside its stripe (module docs, "Pure Gray
+    /// code"). 0 disables the refinement: stripe centres, σ = unit/√12. Default 0.5 px, the
+    /// line shift's `assumed_blur_px`: a projector focused to about a third of a pixel seen by
+    /// camera pixels of about one projector px (`√(0.33² + 1/12) ≈ 0.44`); a σ_e 30 % off
+    /// still leaves the error 3–9 times below the stripe centre's at unit 1 px.
+    pub gray_edge_blur_px: f32,
+}
+
+impl Default for DecodeConfig {
+    fn default() -> Self {
+        DecodeConfig {
+            min_contrast_lsb: None,
+            saturation_lsb: None,
+            min_bit_margin_lsb: None,
+            read_noise_lsb: None,
+            shot_noise_lsb_per_lsb: 0.0,
+            switch_ratio: 0.5,
+            consistency_ratio: 0.25,
+            min_line_ratio: 0.05,
+            assumed_blur_px: 0.5,
+            gray_edge_blur_px: 0.5,
+        }
+    }
+}
+
+/// The thresholds in force for one camera (LSB).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Thresholds {
+    pub min_contrast_lsb: f32,
+    pub saturation_lsb: f32,
+    pub min_bit_margin_lsb: f32,
+    pub read_noise_lsb: f32,
+}
+
+impl DecodeConfig {
+    /// Resolves the defaults against `camera`'s bit depth.
+    pub fn thresholds(&self, camera: CameraInfo) -> Thresholds {
+        let fs = camera.full_scale();
+        Thresholds {
+            min_contrast_lsb: self.min_contrast_lsb.unwrap_or(0.03 * fs),
+            saturation_lsb: self.saturation_lsb.unwrap_or(fs),
+            min_bit_margin_lsb: self.min_bit_margin_lsb.unwrap_or(0.01 * fs),
+            read_noise_lsb: self.read_noise_lsb.unwrap_or(fs / 255.0),
+        }
+    }
+}
+
+/// The maps of one coded axis.
+#[derive(Clone, Debug)]
+pub struct AxisMaps {
+    /// The axis.
+    pub axis: Axis,
+    /// Projector coordinate (px; column c covers [c, c+1)); NaN where masked.
+    pub coord_px: Vec<f32>,
+    /// Its standard uncertainty (px); NaN where masked.
+    pub sigma_px: Vec<f32>,
+    /// The Gray stripe index after the boundary rule; `u32::MAX` where not decoded.
+    pub stripe: Vec<u32>,
+}
+
+/// Wall-clock time per phase (s).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    /// Reading and decoding the frame files. When the stack is streamed, this runs beside the
+    /// other phases (see `read_wait_s`).
+    pub read_s: f64,
+    /// Time the decoder waited for the next band of frames: the part of `read_s` that did not
+    /// overlap decoding.
+    pub read_wait_s: f64,
+    pub setup_s: f64,
+    pub upload_s: f64,
+    pub kernel_s: f64,
+    pub readback_s: f64,
+    pub write_s: f64,
+    pub bands: u32,
+}
+
+/// Everything decoded from one stack.
+#[derive(Clone, Debug)]
+pub struct DecodeOutput {
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// One entry per coded axis, in the manifest's order.
+    pub axes: Vec<AxisMaps>,
+    /// Mask reason per pixel (see [`MASK_REASONS`]).
+    pub mask: Vec<u8>,
+    /// White − black per pixel (LSB).
+    pub modulation_lsb: Vec<f32>,
+}
+
+impl DecodeOutput {
+    /// Zeroed outputs for `manifest`.
+    pub fn empty(manifest: &Manifest) -> Self {
+        let n = (manifest.camera.width * manifest.camera.height) as usize;
+        DecodeOutput {
+            width: manifest.camera.width,
+            height: manifest.camera.height,
+            axes: manifest
+                .pattern
+                .axes
+                .iter()
+                .map(|c| AxisMaps {
+                    axis: c.axis,
+                    coord_px: crate::mem::zeroed(n),
+                    sigma_px: crate::mem::zeroed(n),
+                    stripe: crate::mem::zeroed(n),
+                })
+                .collect(),
+            mask: crate::mem::zeroed(n),
+            modulation_lsb: crate::mem::zeroed(n),
+        }
+    }
+
+    /// The maps of `axis`, if coded.
+    pub fn axis(&self, axis: Axis) -> Option<&AxisMaps> {
+        self.axes.iter().find(|m| m.axis == axis)
+    }
+
+    /// Pixel counts per mask reason, in [`MASK_REASONS`] order.
+    pub fn counts(&self) -> [u64; 7] {
+        self.mask
+            .par_chunks(1 << 16)
+            .map(|chunk| {
+                let mut c = [0u64; 7];
+                for &m in chunk {
+                    c[(m as usize).min(6)] += 1;
+                }
+                c
+            })
+            .reduce(
+                || [0u64; 7],
+                |mut a, b| {
+                    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
+    }
+}
+
+/// Per-axis parameters. Must be kept in sync with `AxisParams` in shaders/decode.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct AxisParams {
+    pub bits: u32,
+    pub unit_px: u32,
+    pub stripes: u32,
+    pub shifts: u32,
+    pub period_px: f32,
+    pub line_width_px: f32,
+    pub harmonics: u32,
+    pub beta_harmonic: u32,
+    pub beta_default: f32,
+    pub beta_max: f32,
+    pub gray_frame0: u32,
+    pub line_frame0: u32,
+    pub box_coef: [[f32; 4]; 3],
+}
+
+/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/decode.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct DecodeParams {
+    pub band_pixels: u32,
+    pub frame_words: u32,
+    pub bits_per_sample: u32,
+    pub white: u32,
+    pub black: u32,
+    pub has_inverse: u32,
+    pub grid_width: u32,
+    pub axes_mask: u32,
+    pub min_contrast: f32,
+    pub saturation: f32,
+    pub min_bit_margin: f32,
+    pub read_noise_var: f32,
+    pub shot_noise_gain: f32,
+    pub switch_ratio: f32,
+    pub consistency_ratio: f32,
+    pub min_line_ratio: f32,
+    /// σ_e (px), the edge blur of pure Gray stripes; 0: no refinement (stripe centres).
+    pub gray_edge_blur: f32,
+    /// √2 σ_e: the distance from an edge is `gray_erfinv_scale · erfinv(t)`.
+    pub gray_erfinv_scale: f32,
+    /// 1 / σ_e².
+    pub gray_inv_blur2: f32,
+    /// 2 / (π σ_e²): (dt/dx)² at the edge.
+    pub gray_slope2: f32,
+    pub axis: [AxisParams; 2],
+    pub dft: [[f32; 4]; 32],
+}
+
+const _: () = assert!(
+    std::mem::size_of::<AxisParams>() == 96,
+    "WGSL AxisParams is 96 bytes"
+);
+const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 48);
+const _: () = assert!(
+    std::mem::size_of::<DecodeParams>() == 784,
+    "WGSL Params is 784 bytes"
+);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, gray_edge_blur) == 64);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 80);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 272);
+
+/// The order in which frames are handed to the kernel (indices into the manifest's frames):
+/// white, black, then per coded axis the gray bits 0.., their inverses 0.., the line shifts 0...
+/// The kernel then finds every frame by arithmetic, with no lookup table.
+pub fn canonical_order(manifest: &Manifest) -> Vec<usize> {
+    let roles = manifest.roles();
+    let mut order = vec![roles.white, roles.black];
+    for code in &manifest.pattern.axes {
+        let a = code.axis.index();
+        order.extend(&roles.gray[a]);
+        order.extend(&roles.gray_inverse[a]);
+        order.extend(&roles.line[a]);
+    }
+    order
+}
+
+/// Highest harmonic the line-shift estimator may use for `n` shifts: up to 3, below Nyquist
+/// (2m < n), so that the harmonics are orthogonal over the period.
+pub fn harmonics_for(n: u32) -> u32 {
+    ((n.saturating_sub(1)) / 2).clamp(1, 3)
+}
+
+/// The kernel's pipeline-overridable constants for `params`: the stack's structure, so that
+/// the paths it does not use are compiled out (lavapipe runs both sides of every branch).
+pub fn kernel_constants(params: &DecodeParams) -> [(&'static str, f64); 8] {
+    let line_axes = (0..2)
+        .filter(|&a| params.axes_mask & (1 << a) != 0 && params.axis[a].shifts > 0)
+        .fold(0u32, |m, a| m | (1 << a));
+    [
+        ("AXES_MASK", params.axes_mask as f64),
+        ("LINE_AXES", line_axes as f64),
+        (
+            "HAS_INVERSE",
+            if params.has_inverse == 1 { 1.0 } else { 0.0 },
+        ),
+        ("BITS0", params.axis[0].bits as f64),
+        ("BITS1", params.axis[1].bits as f64),
+        ("SHIFTS0", params.axis[0].shifts as f64),
+        ("SHIFTS1", params.axis[1].shifts as f64),
+        (
+            "GRAY_REFINE",
+            if params.gray_edge_blur > 0.0 {
+                1.0
+            } else {
+                0.0
+            },
+        ),
+    ]
+}
+
+impl DecodeParams {
+    /// The parameters of `manifest` under `config`; band fields (`band_pixels`, `frame_words`,
+    /// `grid_width`) are left for the caller.
+    pub fn new(manifest: &Manifest, config: &DecodeConfig) -> Self {
+        let t = config.thresholds(manifest.camera);
+        let mut p = DecodeParams {
+            bits_per_sample: if manifest.camera.bit_depth > 8 { 16 } else { 8 },
+            white: 0,
+            black: 1,
+            has_inverse: manifest.pattern.inverse as u32,
+            min_contrast: t.min_contrast_lsb,
+            saturation: t.saturation_lsb,
+            min_bit_margin: t.min_bit_margin_lsb,
+            read_noise_var: t.read_noise_lsb * t.read_noise_lsb + 1.0 / 12.0,
+            shot_noise_gain: config.shot_noise_lsb_per_lsb,
+            switch_ratio: config.switch_ratio,
+            consistency_ratio: config.consistency_ratio,
+            min_line_ratio: config.min_line_ratio,
+            ..Zeroable::zeroed()
+        };
+        let blur = config.gray_edge_blur_px.max(0.0);
+        if blur > 0.0 {
+            p.gray_edge_blur = blur;
+            p.gray_erfinv_scale = std::f32::consts::SQRT_2 * blur;
+            p.gray_inv_blur2 = 1.0 / (blur * blur);
+            p.gray_slope2 = 2.0 / (std::f32::consts::PI * blur * blur);
+        }
+        let mut next_frame = 2u32;
+        for code in &manifest.pattern.axes {
+            let a = code.axis.index();
+            p.axes_mask |= 1 << a;
+            let n = code.line_shifts;
+            let period = code.line_period_px.max(1) as f32;
+            let w = code.line_width_px as f32;
+            let boxc = |j: u32| -> f32 {
+                let j = j as f32;
+                (std::f32::consts::PI * j * w / period).sin() / (std::f32::consts::PI * j)
+            };
+            let k = harmonics_for(n);
+            let box1 = boxc(1);
+            let mut box_coef = [[0f32; 4]; 3];
+            let mut harmonics = 0u32;
+            for m in 1..=k {
+                let bm = boxc(m);
+                // A harmonic whose box coefficient nearly vanishes (m = 2 for w = p/2) carries
+                // no position and is left out.
+                if bm.abs() >= 0.2 * box1 {
+                    harmonics |= 1 << (m - 1);
+                    let flip = if bm < 0.0 { -1.0 } else { 1.0 };
+                    box_coef[m as usize - 1] = [bm, boxc(n - m) / bm, boxc(n + m) / bm, flip];
+                }
+            }
+            // The harmonic compared with the first to estimate blur: the strongest of 2..=K.
+            let beta_harmonic = (2..=k)
+                .filter(|&m| harmonics & (1 << (m - 1)) != 0)
+                .max_by(|&x, &y| {
+                    box_coef[x as usize - 1][0]
+                        .abs()
+                        .total_cmp(&box_coef[y as usize - 1][0].abs())
+                })
+                .unwrap_or(0);
+            let beta_of = |sigma_px: f32| {
+                2.0 * std::f32::consts::PI.powi(2) * sigma_px * sigma_px / (period * period)
+            };
+            p.axis[a] = AxisParams {
+                bits: code.gray_bits,
+                unit_px: code.gray_unit_px,
+                stripes: manifest.pattern.stripes(code),
+                shifts: n,
+                period_px: period,
+                line_width_px: w,
+                harmonics,
+                beta_harmonic,
+                beta_default: beta_of(config.assumed_blur_px),
+                beta_max: beta_of(period / 4.0),
+                gray_frame0: next_frame,
+                line_frame0: next_frame + code.gray_bits * (1 + manifest.pattern.inverse as u32),
+                box_coef,
+            };
+            next_frame = p.axis[a].line_frame0 + n;
+            for s in 0..n.min(MAX_LINE_SHIFTS) {
+                let angle = std::f64::consts::TAU * s as f64 / n as f64;
+                let e = 32 * a + s as usize;
+                p.dft[e / 2][2 * (e % 2)] = angle.cos() as f32;
+                p.dft[e / 2][2 * (e % 2) + 1] = angle.sin() as f32;
+            }
+        }
+        p
+    }
+}

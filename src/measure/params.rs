@@ -1,0 +1,28 @@
+//! The parameter block of shaders/height.wgsl (with its layout asserts) and the GPU
+//! measurement's timings.
+
+use bytemuck::{Pod, Zeroable};
+
+/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/height.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
+pub struct HeightParams {
+    pub band_pixels: u32,
+    pub grid_width: u32,
+    pub _pad: [u32; 2],
+}
+
+const _: () = assert!(
+    std::mem::size_of::<HeightParams>() == 16,
+    "WGSL Params is 16 bytes"
+);
+const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 4);
+
+/// Timings of one GPU measurement (s).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct HeightTimings {
+    pub upload_s: f64,
+    pub kernel_s: f64,
+    pub readback_s: f64,
+    pub bands: u32,
+}

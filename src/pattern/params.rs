@@ -1,0 +1,83 @@
+//! The parameter block of shaders/pattern_render.wgsl (with its layout asserts) and its frame
+//! kinds, shared by the CPU twin ([`super::cpu`]) and the GPU host ([`super::gpu`]).
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::pattern::{Axis, FrameRole, PatternSet};
+
+// Frame kinds of `PatternRenderParams::kind`; the same constants are in
+// shaders/pattern_render.wgsl (a test checks them).
+/// Every pixel lit.
+pub const KIND_WHITE: u32 = 0;
+/// Every pixel unlit.
+pub const KIND_BLACK: u32 = 1;
+/// One Gray-code bit (or its inverse).
+pub const KIND_GRAY: u32 = 2;
+/// One line-shift frame.
+pub const KIND_LINE: u32 = 3;
+
+/// Must be kept in sync with `Params` in shaders/pattern_render.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
+pub struct PatternRenderParams {
+    pub width: u32,
+    pub height: u32,
+    /// What the frame shows: one of [`KIND_WHITE`], [`KIND_BLACK`], [`KIND_GRAY`], [`KIND_LINE`].
+    pub kind: u32,
+    pub axis: u32,
+    pub bit: u32,
+    pub inverse: u32,
+    pub unit_px: u32,
+    pub period_px: u32,
+    pub line_width_px: u32,
+    pub offset_px: u32,
+    pub level_on: u32,
+    pub level_off: u32,
+    pub row0: u32,
+    pub words: u32,
+    pub grid_width: u32,
+    pub _pad: u32,
+}
+
+const _: () = assert!(
+    std::mem::size_of::<PatternRenderParams>() == 64,
+    "WGSL Params is 64 bytes"
+);
+const _: () = assert!(std::mem::offset_of!(PatternRenderParams, offset_px) == 36);
+const _: () = assert!(std::mem::offset_of!(PatternRenderParams, row0) == 48);
+
+impl PatternRenderParams {
+    /// The parameters of `role` in `set`, lit at `level_on` and unlit at `level_off` (8-bit).
+    pub fn new(set: &PatternSet, role: FrameRole, level_on: u8, level_off: u8) -> Self {
+        let mut p = PatternRenderParams {
+            width: set.projector.width,
+            height: set.projector.height,
+            level_on: level_on as u32,
+            level_off: level_off as u32,
+            unit_px: 1,
+            period_px: 1,
+            ..Zeroable::zeroed()
+        };
+        let axis_of = |axis: Axis| set.axis(axis).expect("role of an uncoded axis");
+        match role {
+            FrameRole::White => p.kind = KIND_WHITE,
+            FrameRole::Black => p.kind = KIND_BLACK,
+            FrameRole::Gray { axis, bit, inverse } => {
+                p.kind = KIND_GRAY;
+                p.axis = axis.index() as u32;
+                p.bit = bit;
+                p.inverse = inverse as u32;
+                p.unit_px = axis_of(axis).gray_unit_px;
+            }
+            FrameRole::Line { axis, shift } => {
+                let code = axis_of(axis);
+                p.kind = KIND_LINE;
+                p.axis = axis.index() as u32;
+                p.period_px = code.line_period_px;
+                p.line_width_px = code.line_width_px;
+                p.offset_px = (shift * code.line_step_px()) % code.line_period_px;
+            }
+        }
+        p
+    }
+}

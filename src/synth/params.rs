@@ -1,0 +1,235 @@
+//! The parameter blocks of the synthesis kernels (shaders/raycast.wgsl, shade.wgsl,
+//! sensor.wgsl) with their layout asserts, the truth-mask bits and the constants that the CPU
+//! twins ([`super::cpu`]) and the GPU hosts ([`super::gpu`]) share.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::rig::{Pinhole, Rig};
+
+/// Profile samples per projector pixel: the blurred profiles are tabulated at
+/// `(m + 0.5) / PROFILE_SUBSAMPLES` px and interpolated linearly between, so the interpolation
+/// error is 1/64 of that of one sample per pixel; one sample per pixel would put a ±0.015 px
+/// error of one projector pixel's period on the synthesized line positions, four times the
+/// decoder's own. Must match `PROFILE_SUBSAMPLES` in shaders/shared/pattern_lookup.wgsl.
+pub const PROFILE_SUBSAMPLES: u32 = 8;
+
+/// Truth mask bit: the pixel-centre ray hits the mesh.
+pub const MASK_HIT: u32 = 1;
+/// Truth mask bit: the hit point sees the projector centre (no shadow, facing it).
+pub const MASK_VISIBLE: u32 = 2;
+/// Truth mask bit: the hit point projects inside the projector frame.
+pub const MASK_IN_FRAME: u32 = 4;
+/// Truth mask bit: the hit point lies in front of the projector (its coordinates exist).
+pub const MASK_IN_FRONT: u32 = 8;
+/// Shadow-ray origin offset along the normal (mm): 20× the f32 error of a hit 500 mm away,
+/// small against the 6 µm slots it must not fill.
+pub const SHADOW_EPS_MM: f32 = 1e-3;
+
+/// A pinhole device as the shader's `Device`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct DeviceParams {
+    /// fx, fy, cx, cy (px).
+    pub intrinsics: [f32; 4],
+    /// k1, k2, k3, p1.
+    pub dist0: [f32; 4],
+    /// p2, width (px), height (px), 0.
+    pub dist1: [f32; 4],
+    /// Lens x axis (world).
+    pub axis_x: [f32; 4],
+    /// Lens y axis (world).
+    pub axis_y: [f32; 4],
+    /// Lens z axis (world).
+    pub axis_z: [f32; 4],
+    /// Centre of projection (mm).
+    pub origin: [f32; 4],
+}
+
+impl DeviceParams {
+    /// The shader form of `p`.
+    pub fn new(p: &Pinhole) -> Self {
+        let d = p.distortion;
+        let f = p.frame;
+        DeviceParams {
+            intrinsics: [
+                p.focal_px.x,
+                p.focal_px.y,
+                p.principal_px.x,
+                p.principal_px.y,
+            ],
+            dist0: [d.k1, d.k2, d.k3, d.p1],
+            dist1: [d.p2, p.width as f32, p.height as f32, 0.0],
+            axis_x: f.x.extend(0.0).into(),
+            axis_y: f.y.extend(0.0).into(),
+            axis_z: f.z.extend(0.0).into(),
+            origin: f.origin.extend(1.0).into(),
+        }
+    }
+}
+
+/// Must match `Params` in shaders/raycast.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct RaycastParams {
+    /// The camera.
+    pub camera: DeviceParams,
+    /// The projector.
+    pub projector: DeviceParams,
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// First camera row of the band.
+    pub row0: u32,
+    /// Rows in the band.
+    pub rows: u32,
+    /// Samples per pixel along each axis.
+    pub ss: u32,
+    /// Padding.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad2: u32,
+    /// Invocations per dispatch row.
+    pub grid_width: u32,
+    /// Projector distance of the nominal white level (mm).
+    pub ref_dist_mm: f32,
+    /// Shadow-ray offset (mm).
+    pub shadow_eps_mm: f32,
+    /// First texel entry of the texture array (2 · triangles).
+    pub tex_base: u32,
+    /// Padding.
+    pub _pad: u32,
+    /// The BVH's root node (box min, left_first bits; box max, count bits), the shader's
+    /// `params.root`; set by [`raycast_band`].
+    pub root: [[u32; 4]; 2],
+}
+
+const _: () = assert!(std::mem::size_of::<DeviceParams>() == 112);
+const _: () = assert!(std::mem::size_of::<RaycastParams>() == 304);
+const _: () = assert!(std::mem::offset_of!(RaycastParams, ss) == 240);
+
+impl RaycastParams {
+    /// Parameters of band `row0 .. row0 + rows` of `rig`'s camera with `ss × ss` samples.
+    pub fn new(rig: &Rig, ss: u32, row0: u32, rows: u32) -> Self {
+        RaycastParams {
+            camera: DeviceParams::new(&rig.camera),
+            projector: DeviceParams::new(&rig.projector),
+            width: rig.camera.width,
+            height: rig.camera.height,
+            row0,
+            rows,
+            ss,
+            _pad0: 0,
+            _pad2: 0,
+            grid_width: 0,
+            ref_dist_mm: rig.projector_reference_distance_mm(),
+            shadow_eps_mm: SHADOW_EPS_MM,
+            tex_base: 0,
+            _pad: 0,
+            root: [[0; 4]; 2],
+        }
+    }
+}
+
+/// Must match `Params` in shaders/shade.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct ShadeParams {
+    /// Camera width (px).
+    pub width: u32,
+    /// Rows in the band, blur halo included.
+    pub rows: u32,
+    /// Samples per pixel (ss²).
+    pub samples: u32,
+    /// Invocations per dispatch row.
+    pub grid_width: u32,
+    /// Projector width (px).
+    pub proj_width: u32,
+    /// Projector height (px).
+    pub proj_height: u32,
+    /// Electrons for albedo 1 facing the projector at the reference distance under full white.
+    pub white_e: f32,
+    /// Electrons for albedo 1 from ambient light.
+    pub ambient_e: f32,
+    /// Projector black as a fraction of its white.
+    pub black_level: f32,
+    /// Padding.
+    pub _pad: [u32; 3],
+}
+
+const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
+
+/// Largest camera blur radius the shader's tap table holds (px).
+pub const MAX_BLUR_RADIUS: u32 = 15;
+
+/// Must match `Params` in shaders/sensor.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct SensorParams {
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// First camera row written by the band.
+    pub row0: u32,
+    /// Rows written by the band.
+    pub rows: u32,
+    /// First camera row held in the irradiance buffer.
+    pub irr_row0: u32,
+    /// Rows held in the irradiance buffer.
+    pub irr_rows: u32,
+    /// Blur radius (px).
+    pub radius: u32,
+    /// Bit depth: 8 packs 4 samples per word, more pack 2.
+    pub bits: u32,
+    /// Noise key of the frame, [`crate::synth::cpu::sensor::frame_key`] of the seed and the frame.
+    pub key: u32,
+    /// 1 adds shot and read noise.
+    pub noise: u32,
+    /// First output word of this frame in the band buffer.
+    pub out_offset: u32,
+    /// Output words of the band.
+    pub words: u32,
+    /// Invocations per dispatch row.
+    pub grid_width: u32,
+    /// Largest digital number, `2^bits − 1`.
+    pub full_dn: f32,
+    /// Digital numbers per electron, `full_dn / full_well_e`.
+    pub dn_per_e: f32,
+    /// Read noise (electrons, σ).
+    pub read_noise_e: f32,
+    /// Normalised 1-D blur taps for offsets 0..=radius.
+    pub weights: [[f32; 4]; 4],
+}
+
+const _: () = assert!(std::mem::size_of::<SensorParams>() == 128);
+
+impl SensorParams {
+    /// Samples per output word.
+    pub fn per_word(&self) -> u32 {
+        if self.bits == 8 {
+            4
+        } else {
+            2
+        }
+    }
+}
+
+/// Gaussian taps of σ `blur_px` (camera px), radius ⌈3σ⌉ up to [`MAX_BLUR_RADIUS`],
+/// normalised so the 2-D kernel sums to 1.
+pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
+    let mut w = [[0.0f32; 4]; 4];
+    if blur_px <= 0.0 {
+        w[0][0] = 1.0;
+        return (0, w);
+    }
+    let radius = ((3.0 * blur_px).ceil() as u32).min(MAX_BLUR_RADIUS);
+    let raw: Vec<f64> = (0..=radius)
+        .map(|k| (-(k as f64).powi(2) / (2.0 * (blur_px as f64).powi(2))).exp())
+        .collect();
+    let sum: f64 = raw[0] + 2.0 * raw[1..].iter().sum::<f64>();
+    for (k, r) in raw.iter().enumerate() {
+        w[k / 4][k % 4] = (r / sum) as f32;
+    }
+    (radius, w)
+}
