@@ -9,12 +9,14 @@ use std::sync::{Arc, Mutex};
 use crate::error::{Error, Result};
 use crate::shaders::Kernel;
 
-/// Where to run: `auto` prefers a hardware GPU, then a software adapter (lavapipe), then the
-/// CPU path; `gpu` requires an adapter; `cpu` never opens one.
+/// Where to run: `auto` picks the fastest path: a hardware GPU, else the CPU twins (also when
+/// the only adapter is a software one such as lavapipe, on which the twins are faster at every
+/// stage); `gpu` requires an adapter, software ones included; `cpu` never opens one. With
+/// `GCLS_REQUIRE_GPU=1`, `auto` takes any adapter, software included, and fails without one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceChoice {
-    /// Best adapter available, else the CPU path with a one-line notice.
+    /// A hardware GPU, else the CPU path with a one-line notice saying why.
     Auto,
     /// A GPU adapter (hardware or software) or an error.
     Gpu,
@@ -44,6 +46,34 @@ pub fn gpu_required() -> bool {
         .unwrap_or(false)
 }
 
+/// What tells two cached compute pipelines apart: the kernel's stem, its variant and its
+/// override constants. Variants of one stem (`DECODE`, `DECODE_16`) differ in their WGSL
+/// source, so the variant is a hash of the source text (not its address, which the compiler
+/// may share or split between constants).
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+struct PipelineKey {
+    kernel: &'static str,
+    variant: u64,
+    /// (name, value bits): f64 has no `Eq`; equal bits are the same constant.
+    constants: Vec<(String, u64)>,
+}
+
+impl PipelineKey {
+    fn new(kernel: &Kernel, constants: &[(&str, f64)]) -> Self {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        kernel.source.hash(&mut h);
+        PipelineKey {
+            kernel: kernel.name,
+            variant: h.finish(),
+            constants: constants
+                .iter()
+                .map(|&(n, v)| (n.to_string(), v.to_bits()))
+                .collect(),
+        }
+    }
+}
+
 /// An open device with the limits gcls asked for.
 pub struct GpuContext {
     /// The adapter's description (name, backend, driver).
@@ -55,7 +85,7 @@ pub struct GpuContext {
     /// The limits granted.
     pub limits: wgpu::Limits,
     lost: Arc<Mutex<Option<String>>>,
-    pipelines: Mutex<std::collections::HashMap<String, wgpu::ComputePipeline>>,
+    pipelines: Mutex<std::collections::HashMap<PipelineKey, wgpu::ComputePipeline>>,
     pool: Mutex<std::collections::HashMap<String, wgpu::Buffer>>,
     texture_pool: Mutex<std::collections::HashMap<String, wgpu::Texture>>,
     binding_cap: Option<u64>,
@@ -108,17 +138,21 @@ fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
 }
 
 impl GpuContext {
-    /// Opens the device `choice` asks for. `Ok(None)` means "run the CPU path" (for `cpu`, or
-    /// `auto` without an adapter, which prints a one-line notice). Fails under `gpu`, or under
-    /// `auto` with `GCLS_REQUIRE_GPU=1`, when no adapter can be opened.
+    /// Opens the device `choice` asks for. `Ok(None)` means "run the CPU path": for `cpu`, and
+    /// for `auto` when there is no adapter or only a software one (adapter type `Cpu`:
+    /// lavapipe/llvmpipe, SwiftShader, WARP), each with a one-line notice. Fails under `gpu`,
+    /// or under `auto` with `GCLS_REQUIRE_GPU=1`, when no adapter can be opened; with
+    /// `GCLS_REQUIRE_GPU=1`, `auto` runs on a software adapter too, so that the test command
+    /// exercises every kernel on lavapipe.
     pub fn open(choice: DeviceChoice) -> Result<Option<GpuContext>> {
         if choice == DeviceChoice::Cpu {
             return Ok(None);
         }
-        match pollster::block_on(Self::open_best()) {
+        let skip_software = choice == DeviceChoice::Auto && !gpu_required();
+        match pollster::block_on(Self::open_best_with(skip_software)) {
             Ok(ctx) => Ok(Some(ctx)),
-            Err(e) if choice == DeviceChoice::Auto && !gpu_required() => {
-                eprintln!("gcls: {e}; running the CPU path");
+            Err(Error::NoAdapter(why)) if skip_software => {
+                eprintln!("gcls: {why}; running the CPU path");
                 Ok(None)
             }
             Err(e) => Err(e),
@@ -131,6 +165,13 @@ impl GpuContext {
     }
 
     async fn open_best() -> Result<GpuContext> {
+        Self::open_best_with(false).await
+    }
+
+    /// Opens the best-ranked adapter. With `skip_software`, a software adapter (device type
+    /// `Cpu`) is not opened: [`Error::NoAdapter`] then says that the CPU twins are the faster
+    /// path (lavapipe runs every gcls kernel slower than the multi-threaded twins).
+    async fn open_best_with(skip_software: bool) -> Result<GpuContext> {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         let backends_from_env = wgpu::Backends::from_env().is_some();
         if !backends_from_env {
@@ -152,6 +193,12 @@ impl GpuContext {
             .next()
             .ok_or_else(|| Error::NoAdapter("no Vulkan, Metal, DX12 or GL adapter found (install mesa-vulkan-drivers for lavapipe)".into()))?;
         let info = adapter.get_info();
+        if skip_software && info.device_type == wgpu::DeviceType::Cpu {
+            return Err(Error::NoAdapter(format!(
+                "the only GPU adapter is a software one ({}, {:?}), slower here than the CPU twins; use --device gpu to run on it",
+                info.name, info.backend
+            )));
+        }
         let have = adapter.limits();
         let mut limits = wgpu::Limits::default();
         limits.max_buffer_size = limits.max_buffer_size.max(have.max_buffer_size);
@@ -261,8 +308,7 @@ impl GpuContext {
         kernel: &Kernel,
         constants: &[(&str, f64)],
     ) -> Result<wgpu::ComputePipeline> {
-        // Variants of one stem (`DECODE`, `DECODE_16`) differ in their source.
-        let key = format!("{}{:p}{constants:?}", kernel.name, kernel.source);
+        let key = PipelineKey::new(kernel, constants);
         if let Some(p) = self.pipelines.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }

@@ -17,7 +17,13 @@ use gcls::{Error, Result};
     about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding, pixel-to-pixel calibration, height measurement"
 )]
 struct Cli {
-    /// Where to run: auto (GPU, then lavapipe, then CPU), gpu, or cpu. Env: GCLS_DEVICE.
+    /// Where to run: auto, gpu or cpu (env: GCLS_DEVICE; default auto).
+    ///
+    /// auto picks the fastest path: a hardware GPU, else the multi-threaded CPU twins, also
+    /// when the only adapter is a software one (lavapipe/llvmpipe, SwiftShader, WARP), which is
+    /// slower than the twins at every stage; it prints one line saying why. gpu runs on any
+    /// adapter, software ones included, or fails. cpu never opens one. With GCLS_REQUIRE_GPU=1,
+    /// auto runs on any adapter, software ones included, and fails without one.
     #[arg(long, global = true, value_enum)]
     device: Option<DeviceChoice>,
     #[command(subcommand)]

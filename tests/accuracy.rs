@@ -1,4 +1,4 @@
-//! Error maps and the accuracy study (issue 5, item 6).
+//! Error maps and the accuracy study.
 //!
 //! - `errormap`: signed distances of known offsets from a mesh, the PLY reader (binary and
 //!   ascii), the measure-directory grid, error messages, and the CLI outputs.
@@ -10,7 +10,7 @@
 //!     calibration planes' own noise); the bound is 20 µm.
 //!   - region means average N ≈ 10⁴ pixels, so noise alone gives SE ≈ 0.04–0.15 µm; but the
 //!     line-shift estimator keeps a systematic error periodic in the line phase of ≈ 0.002 px
-//!     RMS noise-free (README, decode accuracy: 0.0016–0.0021 px ≈ 0.7–0.9 µm of height), which
+//!     RMS noise-free (`gcls bench decode` accuracy: 0.0016–0.0021 px ≈ 0.7–0.9 µm of height), which
 //!     does not average out exactly over a region spanning a non-integer number of periods. So:
 //!     plane bias within 1 µm; slot depth (a difference of two region means) within 1.5 µm of
 //!     nominal; sphere radius within 3 µm (fit SE ≈ 0.3 µm, plus the 6-subdivision icosphere's

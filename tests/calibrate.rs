@@ -59,6 +59,10 @@ fn rel_close(a: f32, b: f32, tol: f32) -> bool {
 }
 
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn calibrate_gpu_matches_cpu_on_noisy_planes_and_in_bands() {
     let Some(ctx) = common::gpu() else { return };
     let rig = PinholeRig::small();
@@ -188,6 +192,10 @@ fn heights_are_recovered_on_an_analytic_rig() {
 }
 
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn height_gpu_matches_cpu() {
     let Some(ctx) = common::gpu() else { return };
     let rig = PinholeRig::small();

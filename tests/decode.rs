@@ -150,6 +150,10 @@ fn both(stack: &Stack, ctx: &gcls::gpu::GpuContext) -> (DecodeOutput, DecodeOutp
 }
 
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_matches_cpu_on_many_random_stacks() {
     let Some(ctx) = common::gpu() else { return };
     let (mut excused, mut total) = (0, 0);
@@ -205,6 +209,10 @@ fn gpu_matches_cpu_on_many_random_stacks() {
 }
 
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_matches_cpu_on_a_stack_read_from_disk_and_in_bands() {
     let Some(ctx) = common::gpu() else { return };
     let stack = random_case(3);

@@ -221,6 +221,10 @@ fn invalid_pattern_parameters_are_refused_with_the_field_named() {
 
 /// pattern_render: integer output, so GPU and CPU must agree exactly (tolerance: none).
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_pattern_render_matches_cpu_exactly() {
     let Some(ctx) = common::gpu() else { return };
     for projector in [
@@ -256,6 +260,10 @@ fn gpu_pattern_render_matches_cpu_exactly() {
 
 /// Rendering in bands (forced small binding) gives the same image.
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_pattern_render_in_bands() {
     let Some(_) = common::gpu() else { return };
     let mut ctx = gcls::gpu::GpuContext::open_required().unwrap();

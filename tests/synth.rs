@@ -320,6 +320,10 @@ rotate_deg = [0.0, 0.0, 20.0]
 "#;
 
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_matches_cpu_twins_in_bands_and_with_noise() {
     let Some(gpu) = common::gpu() else { return };
     let mut s = scene(PARTS);
@@ -748,8 +752,8 @@ fn bands_fit_the_bindings_and_the_sample_textures() {
     // Lavapipe (128 MiB bindings) and a large GPU (4 GiB bindings), both with 8192-texel
     // textures: every band's samples, padded to whole rows of the samples texture, fit one
     // binding and one texture, for 1–3 samples per pixel axis and with a camera blur halo.
-    use gcls::synth::gpu::raycast::TEX_WIDTH;
     use gcls::render::{band_budget_bytes, plan_bands};
+    use gcls::synth::gpu::raycast::TEX_WIDTH;
     for max_binding in [128u64 << 20, 4 << 30] {
         let budget = band_budget_bytes(max_binding, 8192);
         for ss in 1..=3u32 {
@@ -783,8 +787,8 @@ fn pattern_profiles_follow_the_blurred_projector_pixels() {
     // 0.97 per px² for σ = 0.5 px: 1.9e-3 (2.0e-3 is seen), so the tolerance is 2.5e-3 (σ = 1:
     // 0.24 per px², 4.7e-4, tolerance 1e-3). One sample per pixel, as before, erred by up to
     // about 0.1.
-    use gcls::synth::gpu::shade::ShadeParams;
     use gcls::pattern::{FrameRole, PatternSet};
+    use gcls::synth::gpu::shade::ShadeParams;
     use gcls::synthetic::normal_cdf;
     let s = scene("[[mesh]]\npart = \"plane\"");
     let set: &PatternSet = &s.patterns;
@@ -819,7 +823,8 @@ fn pattern_profiles_follow_the_blurred_projector_pixels() {
                             - normal_cdf((c - u) / sigma as f64)
                     })
                     .sum();
-                let got = gcls::synth::cpu::shade::pattern_at(&p, &profiles, u as f32, 300.5) as f64;
+                let got =
+                    gcls::synth::cpu::shade::pattern_at(&p, &profiles, u as f32, 300.5) as f64;
                 worst = worst.max((got - exact).abs());
             }
             assert!(
@@ -869,6 +874,10 @@ fn synthesized_line_positions_carry_no_projector_pixel_ripple() {
 }
 
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
     // An empty hierarchy (no nodes, empty albedo) uploads and casts on the GPU, and every ray
     // misses, as `Bvh::intersect` of it does on the CPU (tests/mesh_bvh.rs).

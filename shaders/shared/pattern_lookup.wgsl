@@ -17,7 +17,7 @@
 const TEX_WIDTH: u32 = 4096u;
 const TEX_SHIFT: u32 = 12u;   // log2(TEX_WIDTH)
 
-// Profile samples per projector pixel (`render::PROFILE_SUBSAMPLES`).
+// Profile samples per projector pixel (`PROFILE_SUBSAMPLES` in src/synth/params.rs).
 const PROFILE_SUBSAMPLES: u32 = 8u;
 
 // Must match `ShadeParams` in src/synth/params.rs.

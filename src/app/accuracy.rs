@@ -1,4 +1,4 @@
-//! The accuracy study (issue 5, item 6): synthesize scans with the paper's rig, calibrate from
+//! The accuracy study: synthesize scans with the paper's rig, calibrate from
 //! reference planes with their truth XYZ (exploding vectors), measure known parts and compare with
 //! their nominal geometry:
 //! - (a) flat planes (default 20, 50, 80 mm): height bias (mean of h − H), RMS and standard

@@ -302,7 +302,7 @@ impl SynthBenchReport {
                     .and_then(|p| p.get(b))
                     .and_then(|v| v.as_f64())
             };
-            // Each path against the peers, in this run: the aims are per path.
+            // Each path against the peers measured alongside it: the targets are per path.
             let paths = [
                 ("GPU", m.gpu.as_ref().map(|t| t.total_s), m.gpu_mrays_per_s),
                 (

@@ -1,0 +1,53 @@
+//! Decides at build time whether the GPU halves of the tests run or show as ignored.
+//!
+//! libtest has no runtime "ignored", so the decision is a cfg: `gcls_gpu_tests` is set when
+//! `GCLS_REQUIRE_GPU=1` (the README's test command, which then fails without an adapter) or
+//! when a GPU driver is visible: a Vulkan ICD manifest (lavapipe's included) on the loader's
+//! search path, or a Metal or DX12 target. Tests whose work is all on the GPU carry
+//! `#[cfg_attr(not(gcls_gpu_tests), ignore = ...)]`. The probe only reads directories; it
+//! opens no device (no wgpu here).
+
+use std::path::PathBuf;
+
+fn main() {
+    println!("cargo::rustc-check-cfg=cfg(gcls_gpu_tests)");
+    println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-env-changed=GCLS_REQUIRE_GPU");
+    for var in ["VK_ICD_FILENAMES", "VK_DRIVER_FILES", "XDG_DATA_DIRS"] {
+        println!("cargo:rerun-if-env-changed={var}");
+    }
+    let required = std::env::var("GCLS_REQUIRE_GPU").is_ok_and(|v| v == "1");
+    if required || gpu_driver_visible() {
+        println!("cargo:rustc-cfg=gcls_gpu_tests");
+    }
+}
+
+fn gpu_driver_visible() -> bool {
+    let os = std::env::var("CARGO_CFG_TARGET_OS").unwrap_or_default();
+    if os == "macos" || os == "ios" || os == "windows" {
+        return true; // Metal and DX12 ship with the system
+    }
+    // The Vulkan loader's driver manifests: explicit files, else the ICD directories.
+    for var in ["VK_DRIVER_FILES", "VK_ICD_FILENAMES"] {
+        if let Ok(files) = std::env::var(var) {
+            return std::env::split_paths(&files).any(|f| f.is_file());
+        }
+    }
+    let mut dirs: Vec<PathBuf> = ["/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"]
+        .iter()
+        .map(PathBuf::from)
+        .collect();
+    let data =
+        std::env::var("XDG_DATA_DIRS").unwrap_or_else(|_| "/usr/local/share:/usr/share".into());
+    dirs.extend(std::env::split_paths(&data).map(|d| d.join("vulkan/icd.d")));
+    dirs.push(PathBuf::from("/usr/share/vulkan/icd.d"));
+    dirs.iter().filter(|d| d.is_dir()).any(|d| {
+        // (only existing paths: cargo reruns a script on every build for a missing one)
+        println!("cargo:rerun-if-changed={}", d.display());
+        std::fs::read_dir(d).is_ok_and(|entries| {
+            entries
+                .flatten()
+                .any(|e| e.path().extension().is_some_and(|x| x == "json"))
+        })
+    })
+}
