@@ -221,6 +221,10 @@ fn invalid_pattern_parameters_are_refused_with_the_field_named() {
 
 /// pattern_render: integer output, so GPU and CPU must agree exactly (tolerance: none).
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_pattern_render_matches_cpu_exactly() {
     let Some(ctx) = common::gpu() else { return };
     for projector in [
@@ -235,8 +239,8 @@ fn gpu_pattern_render_matches_cpu_exactly() {
     ] {
         let set = PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, true).unwrap();
         for role in set.frames() {
-            let gpu = gcls::gpu::pattern_render::render(ctx, &set, role, 250, 3).unwrap();
-            let cpu = gcls::cpu::pattern_render::render(&set, role, 250, 3);
+            let gpu = gcls::pattern::gpu::render(ctx, &set, role, 250, 3).unwrap();
+            let cpu = gcls::pattern::cpu::render(&set, role, 250, 3);
             assert_eq!(gpu.len(), cpu.len());
             if let Some(i) = gpu.iter().zip(&cpu).position(|(a, b)| a != b) {
                 panic!(
@@ -256,6 +260,10 @@ fn gpu_pattern_render_matches_cpu_exactly() {
 
 /// Rendering in bands (forced small binding) gives the same image.
 #[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_pattern_render_in_bands() {
     let Some(_) = common::gpu() else { return };
     let mut ctx = gcls::gpu::GpuContext::open_required().unwrap();
@@ -273,8 +281,8 @@ fn gpu_pattern_render_in_bands() {
     .unwrap();
     for role in set.frames() {
         assert_eq!(
-            gcls::gpu::pattern_render::render(&ctx, &set, role, 255, 0).unwrap(),
-            gcls::cpu::pattern_render::render(&set, role, 255, 0)
+            gcls::pattern::gpu::render(&ctx, &set, role, 255, 0).unwrap(),
+            gcls::pattern::cpu::render(&set, role, 255, 0)
         );
     }
 }

@@ -325,7 +325,7 @@ fn patterns<'py>(
         match gpu {
             Some(ctx) => {
                 for (dst, &role) in all.chunks_mut(w * h).zip(&roles) {
-                    let img = gcls::gpu::pattern_render::render(ctx, &set, role, 255, 0)?;
+                    let img = gcls::pattern::gpu::render(ctx, &set, role, 255, 0)?;
                     dst.copy_from_slice(&img);
                 }
             }

@@ -36,7 +36,7 @@ use super::stats::{self, ChiSquareTest};
 use crate::calibrate::{fit_planes, Calibration, FitPlane};
 use crate::decode::{DecodeConfig, Timings};
 use crate::error::{Error, Result};
-use crate::gpu::height::HeightTimings;
+use crate::measure::params::HeightTimings;
 use crate::gpu::GpuContext;
 use crate::measure::{measure_codes, HeightInputs};
 use crate::pattern::Axis;

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::params::{fail, Facet, ViewDevices, VisParams};
 use crate::bvh::Bvh;
-use crate::gpu::raycast::DeviceParams;
+use crate::synth::params::DeviceParams;
 
 /// Brown–Conrady, as `distort` in the shader.
 fn distort(d: &DeviceParams, p: Vec2) -> Vec2 {

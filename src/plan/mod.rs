@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::bvh::Bvh;
 use crate::error::{Error, Result};
-use crate::gpu::raycast::DeviceParams;
+use crate::synth::params::DeviceParams;
 use crate::gpu::GpuContext;
 use crate::mesh::Mesh;
 use crate::rig::{Frame, Pinhole, Rig, RigSpec};

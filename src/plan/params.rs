@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::gpu::raycast::DeviceParams;
+use crate::synth::params::DeviceParams;
 
 /// Failure bits of one facet under one view (0: every constraint met). Must match the
 /// `FAIL_*` constants of shaders/plan_visibility.wgsl.
@@ -222,7 +222,7 @@ impl Constraints {
 }
 
 /// Shadow-ray origin offset along the facet normal (mm), as the synthesis' shadow rays
-/// (`gpu::raycast::SHADOW_EPS_MM`): 20× the f32 error of a point 500 mm away.
+/// (`synth::params::SHADOW_EPS_MM`): 20× the f32 error of a point 500 mm away.
 pub const SHADOW_EPS_MM: f32 = 1e-3;
 
 /// One facet as the kernel reads it; must match `Facet` in shaders/plan_visibility.wgsl.

@@ -1,0 +1,633 @@
+//! `gcls bench synth`: scan synthesis, GPU against the CPU twins on the same scene in one run,
+//! with Mitsuba 3 (projector emitter, re-traces every frame) and Embree ray casting as peers
+//! (`bench/peers_synth.py`) on the exported scene.
+//!
+//! The case: the paper's rig with a 4096×3000 camera, the 30-frame GCLS column sequence of a
+//! 1920×1080 projector (period 12 px: 8 Gray bits with inverses, 12 line shifts, white and
+//! black), one sample per pixel, and two meshes: ~2 k triangles (the gauge block, a sphere and
+//! the floor) and ~1.3 M (a finely tessellated sphere, the gauge block and the floor).
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::bvh::Bvh;
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::scene::Scene;
+use crate::synth::{render_with_bvh, RenderTimings};
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct SynthBenchOptions {
+    /// Camera width (px).
+    pub width: u32,
+    /// Camera height (px).
+    pub height: u32,
+    /// Icosphere subdivisions of the small and the large mesh.
+    pub subdivisions: [u32; 2],
+    /// Run the CPU twins too.
+    pub cpu: bool,
+    /// Run the Python peers.
+    pub peers: bool,
+    /// Time budget of the peers script (s).
+    pub peers_budget_s: f64,
+}
+
+/// One mesh's figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct MeshFigures {
+    /// Triangles.
+    pub triangles: usize,
+    /// BVH build (s).
+    pub bvh_s: f64,
+    /// Rays of the geometry pass (camera rays; each hit also casts a shadow ray).
+    pub camera_rays: u64,
+    /// GPU timings.
+    pub gpu: Option<RenderTimings>,
+    /// GPU camera rays per second (millions), geometry pass.
+    pub gpu_mrays_per_s: Option<f64>,
+    /// CPU twin timings.
+    pub cpu: Option<RenderTimings>,
+    /// CPU camera rays per second (millions), geometry pass.
+    pub cpu_mrays_per_s: Option<f64>,
+    /// The peers' JSON (Mitsuba, Embree), when run.
+    pub peers: Option<serde_json::Value>,
+    /// Shadow rays of the CPU twins' geometry pass (one per camera ray that hits a surface in
+    /// front of the projector and facing it), when the CPU twins ran.
+    pub shadow_rays: Option<u64>,
+    /// The CPU twins' geometry pass alone, on 1 thread and on all of them.
+    pub cpu_scaling: Vec<ThreadRate>,
+}
+
+/// The CPU twins' geometry pass on a number of threads: camera plus shadow rays.
+#[derive(Clone, Debug, Serialize)]
+pub struct ThreadRate {
+    /// Worker threads (a rayon pool of this size).
+    pub threads: usize,
+    /// Wall time (s).
+    pub wall_s: f64,
+    /// Process CPU time, user + system (s).
+    pub cpu_s: f64,
+    /// Camera plus shadow rays per wall second (millions).
+    pub mrays_per_s: f64,
+    /// `mrays_per_s` per thread (millions).
+    pub mrays_per_s_per_thread: f64,
+}
+
+/// User + system CPU seconds of this process so far.
+pub fn process_cpu_s() -> f64 {
+    let mut u = std::mem::MaybeUninit::<libc::rusage>::uninit();
+    // SAFETY: getrusage fills the struct it is given; it cannot fail for RUSAGE_SELF.
+    let r = unsafe { libc::getrusage(libc::RUSAGE_SELF, u.as_mut_ptr()) };
+    if r != 0 {
+        return f64::NAN;
+    }
+    // SAFETY: initialised by the successful call above.
+    let u = unsafe { u.assume_init() };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
+/// Times the CPU twins' geometry pass over the whole camera on `threads` threads; returns the
+/// rate and the rays it cast.
+fn cpu_geometry_on(
+    scene: &Scene,
+    bvh: &Bvh,
+    threads: usize,
+) -> Result<(ThreadRate, crate::cpu::raycast::RayCounts)> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Param {
+            name: "RAYON_NUM_THREADS".into(),
+            message: format!("cannot start a pool of {threads} threads: {e}"),
+        })?;
+    let cast = crate::synth::params::RaycastParams::new(
+        &scene.rig,
+        scene.file.supersampling,
+        0,
+        scene.rig.camera.height,
+    );
+    let (t, c) = (Instant::now(), process_cpu_s());
+    let counts = pool.install(|| {
+        let (samples, truth, counts) = crate::cpu::raycast::raycast_band_counted(
+            &cast,
+            bvh,
+            &scene.albedo,
+            scene.textures.as_ref(),
+        );
+        drop((samples, truth));
+        counts
+    });
+    let (wall_s, cpu_s) = (t.elapsed().as_secs_f64(), process_cpu_s() - c);
+    let mrays_per_s = counts.total() as f64 / wall_s / 1e6;
+    Ok((
+        ThreadRate {
+            threads,
+            wall_s,
+            cpu_s,
+            mrays_per_s,
+            mrays_per_s_per_thread: mrays_per_s / threads as f64,
+        },
+        counts,
+    ))
+}
+
+/// The report.
+#[derive(Clone, Debug, Serialize)]
+pub struct SynthBenchReport {
+    /// Camera (px).
+    pub camera: [u32; 2],
+    /// Frames per sequence.
+    pub frames: usize,
+    /// Adapter.
+    pub adapter: String,
+    /// CPU model.
+    pub cpu: String,
+    /// Cores.
+    pub cores: usize,
+    /// Per mesh.
+    pub meshes: Vec<MeshFigures>,
+}
+
+/// The benchmark scene at `width × height` with an icosphere of `subdivisions`.
+pub fn bench_scene(width: u32, height: u32, subdivisions: u32) -> Result<Scene> {
+    let text = format!(
+        r#"
+seed = 1
+supersampling = 1
+[rig]
+preset = "paper-12mp"
+[rig.camera]
+width = {width}
+height = {height}
+focal_px = [{f}, {f}]
+[patterns]
+period_px = 12
+line_width_px = 3
+[[mesh]]
+part = "plane"
+size_mm = [900.0, 700.0]
+albedo = 0.5
+[[mesh]]
+part = "gauge"
+translate_mm = [40.0, -30.0, 0.0]
+[[mesh]]
+part = "sphere"
+radius_mm = 40.0
+subdivisions = {subdivisions}
+translate_mm = [-60.0, 20.0, 0.0]
+"#,
+        // Keep the 12 MP field (676 × 495 mm) at any size: scale the focal length.
+        f = crate::rig::PAPER_STANDOFF_MM / crate::rig::PAPER_MM_PER_PX * width as f32 / 4096.0
+    );
+    Scene::parse(&text, Path::new("bench scene"), Path::new("."))
+}
+
+/// Writes `scene` for the peers: `mesh.obj` (world, mm), `rig.json` and the projector frames.
+pub fn export(scene: &Scene, dir: &Path) -> Result<()> {
+    use std::io::Write;
+    std::fs::create_dir_all(dir.join("patterns")).map_err(|e| Error::io(dir, e))?;
+    let obj = dir.join("mesh.obj");
+    crate::io::write_atomic(&obj, |w| {
+        for p in &scene.mesh.positions {
+            writeln!(w, "v {} {} {}", p.x, p.y, p.z).map_err(|e| Error::io(&obj, e))?;
+        }
+        for t in &scene.mesh.triangles {
+            writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)
+                .map_err(|e| Error::io(&obj, e))?;
+        }
+        Ok(())
+    })?;
+    let device = |p: &crate::rig::Pinhole| {
+        serde_json::json!({
+            "width": p.width, "height": p.height,
+            "fx": p.focal_px.x, "fy": p.focal_px.y, "cx": p.principal_px.x, "cy": p.principal_px.y,
+            "x": p.frame.x.to_array(), "y": p.frame.y.to_array(), "z": p.frame.z.to_array(),
+            "origin": p.frame.origin.to_array(),
+        })
+    };
+    let roles = scene.patterns.frames();
+    let mut names = Vec::new();
+    for (k, &role) in roles.iter().enumerate() {
+        let name = format!("patterns/{k:02}.png");
+        let img = crate::pattern::cpu::render(&scene.patterns, role, 255, 0);
+        crate::io::write_png_gray8(
+            &dir.join(&name),
+            scene.patterns.projector.width,
+            scene.patterns.projector.height,
+            &img,
+        )?;
+        names.push(name);
+    }
+    crate::io::write_json(
+        &dir.join("rig.json"),
+        &serde_json::json!({
+            "camera": device(&scene.rig.camera),
+            "projector": device(&scene.rig.projector),
+            "frames": roles.len(),
+            "patterns": names,
+            "spp": scene.file.supersampling * scene.file.supersampling,
+        }),
+    )
+}
+
+fn run_peers(dir: &Path, budget_s: f64) -> Option<serde_json::Value> {
+    let out = dir.join("peers.json");
+    eprintln!("gcls bench: Mitsuba 3 and Embree peers (budget {budget_s:.0} s) ...");
+    let budget = format!("{budget_s}");
+    super::run_python(
+        "peers_synth.py",
+        &[
+            "--scene-dir".as_ref(),
+            dir.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--budget-s".as_ref(),
+            budget.as_ref(),
+        ],
+        &out,
+    )
+}
+
+/// Renders a tiny scene once, so that the timed runs do not include the driver's shader
+/// compilation (lavapipe compiles a pipeline at its first dispatch).
+pub fn warm_up(gpu: Option<&GpuContext>) -> Result<()> {
+    if let Some(ctx) = gpu {
+        let scene = bench_scene(64, 48, 1)?;
+        render_with_bvh(&scene, &Bvh::build(&scene.mesh), Some(ctx), &mut |_, _| {})?;
+    }
+    Ok(())
+}
+
+/// Runs the synthesis benchmark.
+pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<SynthBenchReport> {
+    warm_up(gpu)?;
+    let mut meshes = Vec::new();
+    let mut frames = 0;
+    for &sub in &opts.subdivisions {
+        let scene = bench_scene(opts.width, opts.height, sub)?;
+        frames = scene.patterns.frames().len();
+        let t = Instant::now();
+        let bvh = Bvh::build(&scene.mesh);
+        let bvh_s = t.elapsed().as_secs_f64();
+        eprintln!(
+            "gcls bench: {} triangles, BVH {bvh_s:.2} s, {}x{} px, {frames} frames",
+            scene.mesh.triangles.len(),
+            opts.width,
+            opts.height
+        );
+        let mut camera_rays = 0;
+        let mut run = |ctx: Option<&GpuContext>, name: &str| -> Result<RenderTimings> {
+            eprintln!("gcls bench: rendering on {name} ...");
+            let r = render_with_bvh(&scene, &bvh, ctx, &mut |_, _| {})?;
+            camera_rays = r.camera_rays;
+            Ok(r.timings)
+        };
+        let gpu_t = match gpu {
+            Some(ctx) => Some(run(Some(ctx), "the GPU")?),
+            None => None,
+        };
+        let cpu_t = if opts.cpu {
+            Some(run(None, "the CPU twins")?)
+        } else {
+            None
+        };
+        // The geometry pass alone on 1 thread and on all, counting the shadow rays too.
+        let mut shadow_rays = None;
+        let mut cpu_scaling = Vec::new();
+        if opts.cpu {
+            let all = rayon::current_num_threads();
+            let mut threads = vec![1];
+            if all > 1 {
+                threads.push(all);
+            }
+            for n in threads {
+                eprintln!("gcls bench: the CPU geometry pass alone on {n} thread(s) ...");
+                let (rate, counts) = cpu_geometry_on(&scene, &bvh, n)?;
+                shadow_rays = Some(counts.shadow);
+                cpu_scaling.push(rate);
+            }
+        }
+        let rate = |t: &RenderTimings| camera_rays as f64 / t.geometry_s / 1e6;
+        let peers = if opts.peers {
+            let dir = tempfile::tempdir().map_err(|e| Error::io("temp dir", e))?;
+            export(&scene, dir.path())?;
+            run_peers(dir.path(), opts.peers_budget_s)
+        } else {
+            None
+        };
+        meshes.push(MeshFigures {
+            triangles: scene.mesh.triangles.len(),
+            bvh_s,
+            camera_rays,
+            gpu_mrays_per_s: gpu_t.as_ref().map(rate),
+            gpu: gpu_t,
+            cpu_mrays_per_s: cpu_t.as_ref().map(rate),
+            cpu: cpu_t,
+            peers,
+            shadow_rays,
+            cpu_scaling,
+        });
+    }
+    Ok(SynthBenchReport {
+        camera: [opts.width, opts.height],
+        frames,
+        adapter: gpu.map_or_else(|| "none".into(), |g| g.describe()),
+        cpu: super::cpu_name(),
+        cores: rayon::current_num_threads(),
+        meshes,
+    })
+}
+
+impl SynthBenchReport {
+    /// A plain-text table with the ratios.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "synthesis benchmark: {}x{} px, {} frames, CPU {} ({} cores), adapter {}",
+            self.camera[0], self.camera[1], self.frames, self.cpu, self.cores, self.adapter
+        );
+        for m in &self.meshes {
+            let _ = writeln!(
+                s,
+                "\n{} triangles (BVH build {:.2} s), {:.1} M camera rays",
+                m.triangles,
+                m.bvh_s,
+                m.camera_rays as f64 / 1e6
+            );
+            let _ = writeln!(
+                s,
+                "{:<22} {:>10} {:>10} {:>12} {:>10} {:>10}",
+                "", "geometry s", "Mrays/s", "per frame s", "frames s", "total s"
+            );
+            let row = |s: &mut String, name: &str, t: &RenderTimings, rate: f64| {
+                let _ = writeln!(
+                    s,
+                    "{name:<22} {:>10.3} {rate:>10.2} {:>12.4} {:>10.3} {:>10.3}",
+                    t.geometry_s, t.per_frame_s, t.frames_s, t.total_s
+                );
+            };
+            if let (Some(t), Some(r)) = (&m.gpu, m.gpu_mrays_per_s) {
+                row(&mut s, "gcls GPU", t, r);
+                let _ = writeln!(
+                    s,
+                    "  extra frame / geometry pass: {:.3}",
+                    t.per_frame_s / t.geometry_s
+                );
+            }
+            if let (Some(t), Some(r)) = (&m.cpu, m.cpu_mrays_per_s) {
+                row(&mut s, "gcls CPU twins", t, r);
+            }
+            if let (Some(g), Some(c)) = (&m.gpu, &m.cpu) {
+                let _ = writeln!(
+                    s,
+                    "  GPU/CPU speed: geometry {:.2}x, per frame {:.2}x, total {:.2}x",
+                    c.geometry_s / g.geometry_s,
+                    c.per_frame_s / g.per_frame_s,
+                    c.total_s / g.total_s
+                );
+            }
+            let peer = |a: &str, b: &str| {
+                m.peers
+                    .as_ref()
+                    .and_then(|p| p.get(a))
+                    .and_then(|p| p.get(b))
+                    .and_then(|v| v.as_f64())
+            };
+            // Each path against the peers measured alongside it: the targets are per path.
+            let paths = [
+                ("GPU", m.gpu.as_ref().map(|t| t.total_s), m.gpu_mrays_per_s),
+                (
+                    "CPU twins",
+                    m.cpu.as_ref().map(|t| t.total_s),
+                    m.cpu_mrays_per_s,
+                ),
+            ];
+            let ratios = |f: &dyn Fn(f64, f64) -> f64| -> String {
+                paths
+                    .iter()
+                    .filter_map(|&(name, total, rate)| {
+                        Some(format!("{name} {:.2}x", f(total?, rate?)))
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            if let Some(pf) = peer("mitsuba", "per_frame_s") {
+                let seq = pf * self.frames as f64;
+                // Mitsuba re-traces every camera ray each frame.
+                let mitsuba_rate = m.camera_rays as f64 / pf / 1e6;
+                let _ = writeln!(
+                    s,
+                    "Mitsuba 3 projector: {pf:.3} s per frame, {seq:.2} s per sequence, {mitsuba_rate:.2} M camera rays/s"
+                );
+                let _ = writeln!(
+                    s,
+                    "  sequence speed-up over Mitsuba: {}",
+                    ratios(&|t, _| seq / t)
+                );
+                let _ = writeln!(
+                    s,
+                    "  geometry ray rate / Mitsuba's: {}",
+                    ratios(&|_, r| r / mitsuba_rate)
+                );
+            }
+            // Camera plus shadow rays on both sides: gcls's geometry pass (camera rays, and a
+            // shadow ray from each hit facing the projector) against Embree's primary rays and
+            // a shadow ray from each hit.
+            let embree = m.peers.as_ref().and_then(|p| p.get("embree"));
+            let embree_on = |threads: usize| {
+                embree
+                    .and_then(|e| e.get("by_threads"))
+                    .and_then(|b| b.get(threads.to_string()))
+                    .and_then(|b| b.get("mrays_per_s"))
+                    .and_then(|v| v.as_f64())
+            };
+            let embree_cpu = |threads: usize| {
+                embree
+                    .and_then(|e| e.get("by_threads"))
+                    .and_then(|b| b.get(threads.to_string()))
+                    .and_then(|b| b.get("mrays_per_cpu_s"))
+                    .and_then(|v| v.as_f64())
+            };
+            if let Some(shadow) = m.shadow_rays {
+                let rays = m.camera_rays + shadow;
+                let _ = writeln!(
+                    s,
+                    "camera + shadow rays: gcls {:.1} M + {:.1} M{}",
+                    m.camera_rays as f64 / 1e6,
+                    shadow as f64 / 1e6,
+                    match (
+                        peer("embree", "primary_rays"),
+                        peer("embree", "shadow_rays")
+                    ) {
+                        (Some(p), Some(q)) =>
+                            format!(", Embree {:.1} M + {:.1} M", p / 1e6, q / 1e6),
+                        _ => String::new(),
+                    }
+                );
+                let mut rates = Vec::new();
+                if let Some(t) = &m.gpu {
+                    rates.push(("gcls GPU, geometry pass", rays as f64 / t.geometry_s / 1e6));
+                }
+                if let Some(t) = &m.cpu {
+                    rates.push((
+                        "gcls CPU twins, geometry pass",
+                        rays as f64 / t.geometry_s / 1e6,
+                    ));
+                }
+                for (name, r) in rates {
+                    let _ = writeln!(s, "  {name}: {r:.2} M rays/s");
+                }
+                for t in &m.cpu_scaling {
+                    let embree_t = embree_on(t.threads);
+                    let _ = writeln!(
+                        s,
+                        "  CPU geometry pass alone, {} thread(s): {:.2} M rays/s, {:.2} per thread, {:.3} s wall, {:.3} CPU-s ({:.2} M rays per CPU-s){}",
+                        t.threads,
+                        t.mrays_per_s,
+                        t.mrays_per_s_per_thread,
+                        t.wall_s,
+                        t.cpu_s,
+                        t.mrays_per_s * t.wall_s / t.cpu_s,
+                        embree_t.map_or(String::new(), |e| format!(
+                            "; Embree on {} {}: {e:.2} M rays/s, {:.2} per core{}; gcls / Embree {:.2}x",
+                            t.threads,
+                            if t.threads == 1 { "thread" } else { "processes" },
+                            e / t.threads as f64,
+                            embree_cpu(t.threads).map_or(String::new(), |c| format!(
+                                " ({c:.2} M rays per CPU-s; gcls / Embree per CPU-s {:.2}x)",
+                                t.mrays_per_s * t.wall_s / t.cpu_s / c
+                            )),
+                            t.mrays_per_s / e
+                        ))
+                    );
+                }
+                if let [one, all, ..] = m.cpu_scaling.as_slice() {
+                    let _ = writeln!(
+                        s,
+                        "  scaling 1 -> {} threads: gcls {:.2}x{}",
+                        all.threads,
+                        all.mrays_per_s / one.mrays_per_s,
+                        match (embree_on(1), embree_on(all.threads)) {
+                            (Some(a), Some(b)) => format!(", Embree {:.2}x", b / a),
+                            _ => String::new(),
+                        }
+                    );
+                }
+            }
+            if let Some(r) = peer("embree", "mrays_per_s") {
+                let _ = writeln!(
+                    s,
+                    "Embree (best of 1 and {} workers): {r:.2} M primary + shadow rays/s; \
+                     geometry camera + shadow ray rate / Embree's: {}",
+                    self.cores,
+                    match m.shadow_rays {
+                        Some(shadow) => {
+                            let rays = (m.camera_rays + shadow) as f64;
+                            let mut v = Vec::new();
+                            if let Some(t) = &m.gpu {
+                                v.push(format!("GPU {:.2}x", rays / t.geometry_s / 1e6 / r));
+                            }
+                            if let Some(t) = &m.cpu {
+                                v.push(format!("CPU twins {:.2}x", rays / t.geometry_s / 1e6 / r));
+                            }
+                            v.join(", ")
+                        }
+                        None => "(shadow rays not counted: the CPU twins did not run)".into(),
+                    }
+                );
+            }
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_gives_each_path_its_ratios_to_the_peers() {
+        let timings = |geometry_s: f64, total_s: f64| RenderTimings {
+            geometry_s,
+            total_s,
+            ..Default::default()
+        };
+        let report = SynthBenchReport {
+            camera: [4096, 3000],
+            frames: 30,
+            adapter: "test adapter".into(),
+            cpu: "test cpu".into(),
+            cores: 2,
+            meshes: vec![MeshFigures {
+                triangles: 1390,
+                bvh_s: 0.0,
+                camera_rays: 12_000_000,
+                gpu: Some(timings(6.0, 12.0)),
+                gpu_mrays_per_s: Some(2.0),
+                cpu: Some(timings(2.0, 4.0)),
+                cpu_mrays_per_s: Some(6.0),
+                peers: Some(serde_json::json!({
+                    "mitsuba": {"per_frame_s": 1.6},
+                    "embree": {"mrays_per_s": 16.0, "primary_rays": 12_000_000.0,
+                               "shadow_rays": 11_000_000.0,
+                               "by_threads": {"1": {"mrays_per_s": 9.0, "mrays_per_cpu_s": 8.0},
+                                              "2": {"mrays_per_s": 16.0}}},
+                })),
+                shadow_rays: Some(10_000_000),
+                cpu_scaling: vec![
+                    ThreadRate {
+                        threads: 1,
+                        wall_s: 2.2,
+                        cpu_s: 2.2,
+                        mrays_per_s: 10.0,
+                        mrays_per_s_per_thread: 10.0,
+                    },
+                    ThreadRate {
+                        threads: 2,
+                        wall_s: 1.15,
+                        cpu_s: 2.3,
+                        mrays_per_s: 19.0,
+                        mrays_per_s_per_thread: 9.5,
+                    },
+                ],
+            }],
+        };
+        let table = report.table();
+        // 30 frames × 1.6 s = 48 s; 12 M rays / 1.6 s = 7.5 M rays/s.
+        assert!(
+            table.contains("48.00 s per sequence, 7.50 M camera rays/s"),
+            "{table}"
+        );
+        assert!(
+            table.contains("sequence speed-up over Mitsuba: GPU 4.00x, CPU twins 12.00x"),
+            "{table}"
+        );
+        assert!(
+            table.contains("geometry ray rate / Mitsuba's: GPU 0.27x, CPU twins 0.80x"),
+            "{table}"
+        );
+        // Camera + shadow rays on both sides: 22 M rays in 6 s / 2 s = 3.67 / 11 M rays/s
+        // against Embree's 16.
+        assert!(
+            table.contains("camera + shadow ray rate / Embree's: GPU 0.23x, CPU twins 0.69x"),
+            "{table}"
+        );
+        assert!(
+            table.contains(
+                "Embree on 1 thread: 9.00 M rays/s, 9.00 per core (8.00 M rays per CPU-s; \
+                 gcls / Embree per CPU-s 1.25x); gcls / Embree 1.11x"
+            ),
+            "{table}"
+        );
+        assert!(
+            table.contains("scaling 1 -> 2 threads: gcls 1.90x, Embree 1.78x"),
+            "{table}"
+        );
+    }
+}

@@ -1,0 +1,829 @@
+//! CPU twin of shaders/decode.wgsl: the same per-pixel math, line for line, over pixels in
+//! parallel. Names follow the shader so the two can be read side by side.
+//!
+//! The shader decodes 4 pixels per invocation as `vec4` lanes with `select` instead of
+//! branches; the twin does the same over [`L`] = 8 pixels at a time. The math lives in
+//! src/decode/cpu_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
+//! AVX2 and FMA (picked at run time where the CPU has them), and in [`portable`] over arrays
+//! (any other CPU). Both evaluate every lane with the same operations in the same order as the
+//! shader (`mul_add` is the shader's `fma`).
+#![allow(
+    clippy::needless_range_loop,
+    reason = "keeps the code comparable to the shader"
+)]
+
+use rayon::prelude::*;
+
+use super::params::{DecodeOutput, DecodeParams};
+use crate::stack::{SamplesRef, Stack, StackView};
+
+pub use super::params::{
+    AMBIGUOUS, INCONSISTENT, LINE_WEAK, MIXED, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE, SATURATED,
+    VALID,
+};
+const TAU: f32 = std::f32::consts::TAU;
+
+/// Pixels decoded together (the shader's vec4, wider).
+pub const L: usize = 8;
+
+/// A sample type of the frames (u8 or u16).
+pub trait Sample: Copy + Default + Send + Sync + Into<f32> {
+    /// Lanes `0..L` at `s` as i32 (AVX2; `s` holds at least L samples).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and `s` must point at L readable samples.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load_avx2(s: *const Self) -> std::arch::x86_64::__m256i;
+}
+
+impl Sample for u8 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load_avx2(s: *const u8) -> std::arch::x86_64::__m256i {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller guarantees AVX2 and 8 readable bytes at `s`.
+        unsafe { _mm256_cvtepu8_epi32(_mm_loadl_epi64(s as *const __m128i)) }
+    }
+}
+
+impl Sample for u16 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load_avx2(s: *const u16) -> std::arch::x86_64::__m256i {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller guarantees AVX2 and 16 readable bytes at `s`.
+        unsafe { _mm256_cvtepu16_epi32(_mm_loadu_si128(s as *const __m128i)) }
+    }
+}
+
+/// The frames of a band, in canonical order, at their sample type.
+struct Frames<'a, T> {
+    frames: Vec<&'a [T]>,
+}
+
+/// One axis's output slices of a chunk.
+struct AxisChunk<'a> {
+    axis: usize,
+    coord: &'a mut [f32],
+    sigma: &'a mut [f32],
+    stripe: &'a mut [u32],
+}
+
+/// A chunk of pixels and its outputs.
+struct Chunk<'a> {
+    start: usize,
+    mask: &'a mut [u8],
+    modulation: &'a mut [f32],
+    /// In axis order.
+    axes: Vec<AxisChunk<'a>>,
+}
+
+fn dft_entry(params: &DecodeParams, e: u32) -> [f32; 2] {
+    let v = params.dft[(e >> 1) as usize];
+    if e & 1 == 0 {
+        [v[0], v[1]]
+    } else {
+        [v[2], v[3]]
+    }
+}
+
+fn cmul(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
+    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
+}
+
+/// Per axis and shift k, the DFT factors e_m = exp(-i 2 pi m k / n) of harmonics 1..3 as
+/// (re, im) pairs, formed from the parameter table as the shader forms them.
+fn twiddles(params: &DecodeParams) -> [Vec<[f32; 6]>; 2] {
+    std::array::from_fn(|a| {
+        (0..params.axis[a].shifts.min(32))
+            .map(|k| {
+                let cs = dft_entry(params, 32 * a as u32 + k);
+                let e1 = [cs[0], -cs[1]];
+                let e2 = cmul(e1, e1);
+                let e3 = cmul(e2, e1);
+                [e1[0], e1[1], e2[0], e2[1], e3[0], e3[1]]
+            })
+            .collect()
+    })
+}
+
+/// Portable lanes: arrays whose element-wise loops LLVM may turn into SIMD.
+mod portable {
+    use std::ops::{Add, BitAnd, BitOr, BitXor, Div, Mul, Neg, Not, Sub};
+
+    use super::*;
+
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct F(pub [f32; L]);
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct U(pub [u32; L]);
+    /// Masks: all-ones / all-zeros words.
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct B(pub [u32; L]);
+
+    macro_rules! lanes {
+        ($t:ident, $e:ty) => {
+            impl $t {
+                #[inline(always)]
+                pub fn splat(x: $e) -> Self {
+                    $t([x; L])
+                }
+                #[inline(always)]
+                fn map(self, f: impl Fn($e) -> $e) -> Self {
+                    let mut r = self.0;
+                    for l in 0..L {
+                        r[l] = f(self.0[l]);
+                    }
+                    $t(r)
+                }
+                #[inline(always)]
+                fn zip(self, o: Self, f: impl Fn($e, $e) -> $e) -> Self {
+                    let mut r = self.0;
+                    for l in 0..L {
+                        r[l] = f(self.0[l], o.0[l]);
+                    }
+                    $t(r)
+                }
+                #[inline(always)]
+                fn cmp(self, o: Self, f: impl Fn($e, $e) -> bool) -> B {
+                    let mut r = [0u32; L];
+                    for l in 0..L {
+                        r[l] = if f(self.0[l], o.0[l]) { u32::MAX } else { 0 };
+                    }
+                    B(r)
+                }
+                #[inline(always)]
+                fn lt(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a < b)
+                }
+                #[inline(always)]
+                fn ge(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a >= b)
+                }
+                #[inline(always)]
+                fn gt(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a > b)
+                }
+                #[inline(always)]
+                fn eq(self, o: Self) -> B {
+                    self.cmp(o, |a, b| a == b)
+                }
+                #[inline(always)]
+                fn store(self, dst: &mut [$e]) {
+                    let n = dst.len();
+                    dst.copy_from_slice(&self.0[..n]);
+                }
+            }
+        };
+    }
+    lanes!(F, f32);
+    lanes!(U, u32);
+
+    macro_rules! binop {
+        ($tr:ident, $f:ident, $t:ident, $e:ty, $op:tt) => {
+            impl $tr for $t {
+                type Output = $t;
+                #[inline(always)]
+                fn $f(self, o: $t) -> $t {
+                    self.zip(o, |a, b| a $op b)
+                }
+            }
+        };
+    }
+    binop!(Add, add, F, f32, +);
+    binop!(Sub, sub, F, f32, -);
+    binop!(Mul, mul, F, f32, *);
+    binop!(Div, div, F, f32, /);
+    binop!(Add, add, U, u32, +);
+    binop!(Sub, sub, U, u32, -);
+    binop!(BitAnd, bitand, U, u32, &);
+    binop!(BitOr, bitor, U, u32, |);
+    binop!(BitXor, bitxor, U, u32, ^);
+
+    macro_rules! scalar_op {
+        ($tr:ident, $f:ident, $op:tt) => {
+            impl $tr<f32> for F {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: f32) -> F {
+                    self.map(|a| a $op o)
+                }
+            }
+            impl $tr<F> for f32 {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: F) -> F {
+                    o.map(|b| self $op b)
+                }
+            }
+        };
+    }
+    scalar_op!(Add, add, +);
+    scalar_op!(Sub, sub, -);
+    scalar_op!(Mul, mul, *);
+
+    impl Neg for F {
+        type Output = F;
+        #[inline(always)]
+        fn neg(self) -> F {
+            self.map(|a| -a)
+        }
+    }
+    impl Not for U {
+        type Output = U;
+        #[inline(always)]
+        fn not(self) -> U {
+            self.map(|a| !a)
+        }
+    }
+    impl BitAnd for B {
+        type Output = B;
+        #[inline(always)]
+        fn bitand(self, o: B) -> B {
+            B(U(self.0).bitand(U(o.0)).0)
+        }
+    }
+    impl BitOr for B {
+        type Output = B;
+        #[inline(always)]
+        fn bitor(self, o: B) -> B {
+            B(U(self.0).bitor(U(o.0)).0)
+        }
+    }
+    impl Not for B {
+        type Output = B;
+        #[inline(always)]
+        fn not(self) -> B {
+            B((!U(self.0)).0)
+        }
+    }
+
+    /// WGSL `select(f, t, c)`: `t` where `c`, else `f`.
+    pub trait Select: Sized {
+        fn select(f: Self, t: Self, c: B) -> Self;
+    }
+    impl Select for U {
+        #[inline(always)]
+        fn select(f: U, t: U, c: B) -> U {
+            (t & U(c.0)) | (f & !U(c.0))
+        }
+    }
+    impl Select for F {
+        #[inline(always)]
+        fn select(f: F, t: F, c: B) -> F {
+            F::from_bits(U::select(f.to_bits(), t.to_bits(), c))
+        }
+    }
+    #[inline(always)]
+    fn select<T: Select>(f: T, t: T, c: B) -> T {
+        T::select(f, t, c)
+    }
+
+    impl F {
+        #[inline(always)]
+        fn abs(self) -> F {
+            self.map(f32::abs)
+        }
+        #[inline(always)]
+        fn sqrt(self) -> F {
+            self.map(f32::sqrt)
+        }
+        #[inline(always)]
+        fn rsqrt(self) -> F {
+            self.map(|a| 1.0 / a.sqrt())
+        }
+        #[inline(always)]
+        fn floor(self) -> F {
+            self.map(f32::floor)
+        }
+        #[inline(always)]
+        fn max(self, o: F) -> F {
+            self.zip(o, f32::max)
+        }
+        #[inline(always)]
+        fn min(self, o: F) -> F {
+            self.zip(o, f32::min)
+        }
+        #[inline(always)]
+        fn clamp(self, lo: f32, hi: f32) -> F {
+            self.map(|a| a.max(lo).min(hi))
+        }
+        /// `self * b + c` (fused on the AVX2 path; here rounded twice).
+        #[inline(always)]
+        fn mul_add(self, b: F, c: F) -> F {
+            self * b + c
+        }
+        #[inline(always)]
+        fn from_u(u: U) -> F {
+            let mut r = [0f32; L];
+            for l in 0..L {
+                r[l] = u.0[l] as i32 as f32;
+            }
+            F(r)
+        }
+        /// Truncation towards zero (of integral values here).
+        #[inline(always)]
+        fn to_i(self) -> U {
+            let mut r = [0u32; L];
+            for l in 0..L {
+                r[l] = self.0[l] as i32 as u32;
+            }
+            U(r)
+        }
+        #[inline(always)]
+        fn to_bits(self) -> U {
+            let mut r = [0u32; L];
+            for l in 0..L {
+                r[l] = self.0[l].to_bits();
+            }
+            U(r)
+        }
+        #[inline(always)]
+        fn from_bits(u: U) -> F {
+            let mut r = [0f32; L];
+            for l in 0..L {
+                r[l] = f32::from_bits(u.0[l]);
+            }
+            F(r)
+        }
+    }
+
+    impl U {
+        #[inline(always)]
+        fn shl(self, b: u32) -> U {
+            self.map(|a| a.wrapping_shl(b))
+        }
+        #[inline(always)]
+        fn shr(self, b: u32) -> U {
+            self.map(|a| a.wrapping_shr(b))
+        }
+        /// The lowest set bit (0 for 0).
+        #[inline(always)]
+        fn lowbit(self) -> U {
+            self.map(|a| a & a.wrapping_neg())
+        }
+        #[inline(always)]
+        fn from_mask(b: B) -> U {
+            U(b.0)
+        }
+        #[inline(always)]
+        fn store_bytes(self, dst: &mut [u8]) {
+            for (d, &s) in dst.iter_mut().zip(&self.0) {
+                *d = s as u8;
+            }
+        }
+    }
+
+    /// Pixels i .. i + L of `frame` (zero past the end).
+    #[inline(always)]
+    fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
+        let f = fr.frames[frame as usize];
+        let mut r = [0f32; L];
+        if let Some(s) = f.get(i..i + L) {
+            for l in 0..L {
+                r[l] = s[l].into();
+            }
+        } else {
+            for l in 0..L {
+                r[l] = f.get(i + l).copied().unwrap_or_default().into();
+            }
+        }
+        F(r)
+    }
+
+    include!("cpu_kernel.rs");
+
+    pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+        decode_chunk(params, fr, chunk)
+    }
+
+    /// Scalar atan2 of the shader's polynomial (one lane of `fast_atan2`).
+    pub fn fast_atan2_scalar(y: f32, x: f32) -> f32 {
+        fast_atan2(F::splat(y), F::splat(x)).0[0]
+    }
+    /// Scalar `ln_poly` / `exp_poly` (one lane).
+    pub fn ln_exp_scalar(x: f32) -> (f32, f32) {
+        (ln_poly(F::splat(x)).0[0], exp_poly(F::splat(x)).0[0])
+    }
+}
+
+/// AVX2 + FMA lanes (`__m256`). Every operation is an `#[inline(always)]` wrapper of an
+/// intrinsic, inlined into [`avx2::run`], which enables the features.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+    use std::ops::{Add, BitAnd, BitOr, BitXor, Div, Mul, Neg, Not, Sub};
+
+    use super::*;
+
+    #[derive(Clone, Copy)]
+    pub struct F(__m256);
+    #[derive(Clone, Copy)]
+    pub struct U(__m256i);
+    /// Masks: all-ones / all-zeros words.
+    #[derive(Clone, Copy)]
+    pub struct B(__m256);
+
+    // SAFETY (for every `unsafe` block in this module): these run only inside `run`, which is
+    // entered only where the CPU has AVX2 and FMA.
+    macro_rules! op {
+        ($tr:ident, $f:ident, $t:ident, $intr:ident) => {
+            impl $tr for $t {
+                type Output = $t;
+                #[inline(always)]
+                fn $f(self, o: $t) -> $t {
+                    $t(unsafe { $intr(self.0, o.0) })
+                }
+            }
+        };
+    }
+    op!(Add, add, F, _mm256_add_ps);
+    op!(Sub, sub, F, _mm256_sub_ps);
+    op!(Mul, mul, F, _mm256_mul_ps);
+    op!(Div, div, F, _mm256_div_ps);
+    op!(Add, add, U, _mm256_add_epi32);
+    op!(Sub, sub, U, _mm256_sub_epi32);
+    op!(BitAnd, bitand, U, _mm256_and_si256);
+    op!(BitOr, bitor, U, _mm256_or_si256);
+    op!(BitXor, bitxor, U, _mm256_xor_si256);
+    op!(BitAnd, bitand, B, _mm256_and_ps);
+    op!(BitOr, bitor, B, _mm256_or_ps);
+
+    macro_rules! scalar_op {
+        ($tr:ident, $f:ident) => {
+            impl $tr<f32> for F {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: f32) -> F {
+                    self.$f(F::splat(o))
+                }
+            }
+            impl $tr<F> for f32 {
+                type Output = F;
+                #[inline(always)]
+                fn $f(self, o: F) -> F {
+                    F::splat(self).$f(o)
+                }
+            }
+        };
+    }
+    scalar_op!(Add, add);
+    scalar_op!(Sub, sub);
+    scalar_op!(Mul, mul);
+
+    impl Neg for F {
+        type Output = F;
+        #[inline(always)]
+        fn neg(self) -> F {
+            F(unsafe { _mm256_xor_ps(self.0, _mm256_set1_ps(-0.0)) })
+        }
+    }
+    impl Not for U {
+        type Output = U;
+        #[inline(always)]
+        fn not(self) -> U {
+            U(unsafe { _mm256_xor_si256(self.0, _mm256_set1_epi32(-1)) })
+        }
+    }
+    impl Not for B {
+        type Output = B;
+        #[inline(always)]
+        fn not(self) -> B {
+            B(unsafe { _mm256_xor_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(-1))) })
+        }
+    }
+
+    /// WGSL `select(f, t, c)`: `t` where `c`, else `f`.
+    pub trait Select: Sized {
+        fn select(f: Self, t: Self, c: B) -> Self;
+    }
+    impl Select for F {
+        #[inline(always)]
+        fn select(f: F, t: F, c: B) -> F {
+            F(unsafe { _mm256_blendv_ps(f.0, t.0, c.0) })
+        }
+    }
+    impl Select for U {
+        #[inline(always)]
+        fn select(f: U, t: U, c: B) -> U {
+            U(unsafe {
+                _mm256_castps_si256(_mm256_blendv_ps(
+                    _mm256_castsi256_ps(f.0),
+                    _mm256_castsi256_ps(t.0),
+                    c.0,
+                ))
+            })
+        }
+    }
+    #[inline(always)]
+    fn select<T: Select>(f: T, t: T, c: B) -> T {
+        T::select(f, t, c)
+    }
+
+    impl F {
+        #[inline(always)]
+        pub fn splat(x: f32) -> F {
+            F(unsafe { _mm256_set1_ps(x) })
+        }
+        #[inline(always)]
+        fn cmp<const P: i32>(self, o: F) -> B {
+            B(unsafe { _mm256_cmp_ps::<P>(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn lt(self, o: F) -> B {
+            self.cmp::<_CMP_LT_OQ>(o)
+        }
+        #[inline(always)]
+        fn ge(self, o: F) -> B {
+            self.cmp::<_CMP_GE_OQ>(o)
+        }
+        #[inline(always)]
+        fn gt(self, o: F) -> B {
+            self.cmp::<_CMP_GT_OQ>(o)
+        }
+        #[inline(always)]
+        fn eq(self, o: F) -> B {
+            self.cmp::<_CMP_EQ_OQ>(o)
+        }
+        #[inline(always)]
+        fn abs(self) -> F {
+            F(unsafe { _mm256_andnot_ps(_mm256_set1_ps(-0.0), self.0) })
+        }
+        #[inline(always)]
+        fn sqrt(self) -> F {
+            F(unsafe { _mm256_sqrt_ps(self.0) })
+        }
+        /// 1 / sqrt: the 12-bit estimate and one Newton step.
+        #[inline(always)]
+        fn rsqrt(self) -> F {
+            let y = F(unsafe { _mm256_rsqrt_ps(self.0) });
+            let hx = self * -0.5;
+            y * (hx * y).mul_add(y, F::splat(1.5))
+        }
+        #[inline(always)]
+        fn floor(self) -> F {
+            F(unsafe { _mm256_floor_ps(self.0) })
+        }
+        #[inline(always)]
+        fn max(self, o: F) -> F {
+            F(unsafe { _mm256_max_ps(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn min(self, o: F) -> F {
+            F(unsafe { _mm256_min_ps(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn clamp(self, lo: f32, hi: f32) -> F {
+            self.max(F::splat(lo)).min(F::splat(hi))
+        }
+        #[inline(always)]
+        fn mul_add(self, b: F, c: F) -> F {
+            F(unsafe { _mm256_fmadd_ps(self.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        fn from_u(u: U) -> F {
+            F(unsafe { _mm256_cvtepi32_ps(u.0) })
+        }
+        #[inline(always)]
+        fn to_i(self) -> U {
+            U(unsafe { _mm256_cvttps_epi32(self.0) })
+        }
+        #[inline(always)]
+        fn to_bits(self) -> U {
+            U(unsafe { _mm256_castps_si256(self.0) })
+        }
+        #[inline(always)]
+        fn from_bits(u: U) -> F {
+            F(unsafe { _mm256_castsi256_ps(u.0) })
+        }
+        #[inline(always)]
+        fn store(self, dst: &mut [f32]) {
+            if dst.len() == L {
+                unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), self.0) };
+            } else {
+                let mut a = [0f32; L];
+                unsafe { _mm256_storeu_ps(a.as_mut_ptr(), self.0) };
+                let n = dst.len();
+                dst.copy_from_slice(&a[..n]);
+            }
+        }
+    }
+
+    impl U {
+        #[inline(always)]
+        pub fn splat(x: u32) -> U {
+            U(unsafe { _mm256_set1_epi32(x as i32) })
+        }
+        #[inline(always)]
+        fn eq(self, o: U) -> B {
+            B(unsafe { _mm256_castsi256_ps(_mm256_cmpeq_epi32(self.0, o.0)) })
+        }
+        /// Unsigned `>`.
+        #[inline(always)]
+        fn gt(self, o: U) -> B {
+            unsafe {
+                let s = _mm256_set1_epi32(i32::MIN);
+                B(_mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                    _mm256_xor_si256(self.0, s),
+                    _mm256_xor_si256(o.0, s),
+                )))
+            }
+        }
+        #[inline(always)]
+        fn lt(self, o: U) -> B {
+            o.gt(self)
+        }
+        /// Unsigned `>=`.
+        #[inline(always)]
+        fn ge(self, o: U) -> B {
+            U(unsafe { _mm256_max_epu32(self.0, o.0) }).eq(self)
+        }
+        #[inline(always)]
+        fn shl(self, b: u32) -> U {
+            U(unsafe { _mm256_sll_epi32(self.0, _mm_cvtsi32_si128(b as i32)) })
+        }
+        #[inline(always)]
+        fn shr(self, b: u32) -> U {
+            U(unsafe { _mm256_srl_epi32(self.0, _mm_cvtsi32_si128(b as i32)) })
+        }
+        /// The lowest set bit (0 for 0).
+        #[inline(always)]
+        fn lowbit(self) -> U {
+            U(
+                unsafe {
+                    _mm256_and_si256(self.0, _mm256_sub_epi32(_mm256_setzero_si256(), self.0))
+                },
+            )
+        }
+        #[inline(always)]
+        fn from_mask(b: B) -> U {
+            U(unsafe { _mm256_castps_si256(b.0) })
+        }
+        #[inline(always)]
+        fn to_array(self) -> [u32; L] {
+            let mut a = [0u32; L];
+            unsafe { _mm256_storeu_si256(a.as_mut_ptr() as *mut __m256i, self.0) };
+            a
+        }
+        #[inline(always)]
+        fn store(self, dst: &mut [u32]) {
+            if dst.len() == L {
+                unsafe { _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, self.0) };
+            } else {
+                let n = dst.len();
+                dst.copy_from_slice(&self.to_array()[..n]);
+            }
+        }
+        /// The low byte of each lane.
+        #[inline(always)]
+        fn store_bytes(self, dst: &mut [u8]) {
+            let b = unsafe {
+                let w = _mm256_packus_epi32(self.0, self.0); // words 0-3 | 4-7 per half
+                let w = _mm256_packus_epi16(w, w); // bytes 0-3 | 4-7 per half
+                let lo = _mm256_castsi256_si128(w);
+                let hi = _mm256_extracti128_si256::<1>(w);
+                (_mm_cvtsi128_si32(lo) as u32 as u64)
+                    | ((_mm_cvtsi128_si32(hi) as u32 as u64) << 32)
+            };
+            let n = dst.len();
+            dst.copy_from_slice(&b.to_le_bytes()[..n]);
+        }
+    }
+
+    /// Pixels i .. i + L of `frame` (zero past the end).
+    #[inline(always)]
+    fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
+        let f = fr.frames[frame as usize];
+        let v = if i + L <= f.len() {
+            // SAFETY: AVX2 (see above); L samples from i are in the slice.
+            unsafe { T::load_avx2(f.as_ptr().add(i)) }
+        } else {
+            let mut pad = [T::default(); L];
+            for l in 0..L {
+                pad[l] = f.get(i + l).copied().unwrap_or_default();
+            }
+            // SAFETY: AVX2 (see above); `pad` holds L samples.
+            unsafe { T::load_avx2(pad.as_ptr()) }
+        };
+        F(unsafe { _mm256_cvtepi32_ps(v) })
+    }
+
+    include!("cpu_kernel.rs");
+
+    #[target_feature(enable = "avx2,fma")]
+    fn run_avx2<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+        decode_chunk(params, fr, chunk)
+    }
+
+    /// Decodes `chunk` with AVX2 and FMA; false (and nothing done) where the CPU lacks them.
+    pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) -> bool {
+        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+            return false;
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { run_avx2(params, fr, chunk) };
+        true
+    }
+}
+
+pub use portable::{fast_atan2_scalar, ln_exp_scalar};
+
+fn run_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+    // `GCLS_CPU_PORTABLE` set forces the portable lanes (to test them on an AVX2 machine).
+    static PORTABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    #[cfg(target_arch = "x86_64")]
+    if !*PORTABLE.get_or_init(|| std::env::var_os("GCLS_CPU_PORTABLE").is_some())
+        && avx2::run(params, fr, chunk)
+    {
+        return;
+    }
+    portable::run(params, fr, chunk)
+}
+
+fn decode_typed<T: Sample>(
+    frames: Vec<&[T]>,
+    params: &DecodeParams,
+    out: &mut DecodeOutput,
+    pixel0: usize,
+) {
+    const CHUNK: usize = 16 * 1024;
+    let n = frames[0].len();
+    let px = pixel0..pixel0 + n;
+    let fr = Frames { frames };
+    let mut axes: Vec<_> = out
+        .axes
+        .iter_mut()
+        .map(|m| {
+            (
+                m.axis.index(),
+                m.coord_px[px.clone()].chunks_mut(CHUNK),
+                m.sigma_px[px.clone()].chunks_mut(CHUNK),
+                m.stripe[px.clone()].chunks_mut(CHUNK),
+            )
+        })
+        .collect();
+    // The kernel decodes the axes in axis order.
+    axes.sort_by_key(|a| a.0);
+    let chunks: Vec<Chunk> = out.mask[px.clone()]
+        .chunks_mut(CHUNK)
+        .zip(out.modulation_lsb[px].chunks_mut(CHUNK))
+        .enumerate()
+        .map(|(c, (mask, modulation))| Chunk {
+            start: c * CHUNK,
+            mask,
+            modulation,
+            axes: axes
+                .iter_mut()
+                .filter(|(axis, ..)| params.axes_mask & (1 << *axis) != 0)
+                .map(|(axis, co, si, st)| AxisChunk {
+                    axis: *axis,
+                    coord: co.next().expect("same length"),
+                    sigma: si.next().expect("same length"),
+                    stripe: st.next().expect("same length"),
+                })
+                .collect(),
+        })
+        .collect();
+    chunks
+        .into_par_iter()
+        .for_each(|mut chunk| run_chunk(params, &fr, &mut chunk));
+}
+
+/// Decodes the whole stack on the CPU: chunks of pixels in parallel, L pixels at a time,
+/// written straight into the output maps from pixel `pixel0` on (`out` may be taller than the
+/// stack, which is then one band of it).
+pub fn decode(stack: &Stack, params: &DecodeParams, out: &mut DecodeOutput, pixel0: usize) {
+    decode_view(&stack.view(), params, out, pixel0)
+}
+
+/// [`decode`] of a stack whose frames are borrowed.
+pub fn decode_view(
+    stack: &StackView,
+    params: &DecodeParams,
+    out: &mut DecodeOutput,
+    pixel0: usize,
+) {
+    let order = super::params::canonical_order(stack.manifest);
+    match stack.frames[order[0]] {
+        SamplesRef::U8(_) => {
+            let frames = order
+                .iter()
+                .map(|&f| match stack.frames[f] {
+                    SamplesRef::U8(v) => v,
+                    SamplesRef::U16(_) => panic!("mixed sample types"),
+                })
+                .collect();
+            decode_typed::<u8>(frames, params, out, pixel0)
+        }
+        SamplesRef::U16(_) => {
+            let frames = order
+                .iter()
+                .map(|&f| match stack.frames[f] {
+                    SamplesRef::U16(v) => v,
+                    SamplesRef::U8(_) => panic!("mixed sample types"),
+                })
+                .collect();
+            decode_typed::<u16>(frames, params, out, pixel0)
+        }
+    }
+}

@@ -1,0 +1,509 @@
+//! Per-pixel decoding of GCLS stacks: the projector coordinate of every camera pixel along
+//! each coded axis, its standard uncertainty, the modulation, and a mask saying why a pixel
+//! is invalid. The math runs in the `decode` kernel (shaders/decode.wgsl) or its CPU twin
+//! (src/decode/cpu.rs); this module runs them and writes the outputs. The thresholds, the
+//! output maps, the mask reasons and the kernel's parameter block are in [`params`].
+//!
+//! # The estimator
+//! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> (white + black) / 2` without
+//! inverses); Gray → binary gives the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
+//! with `|I_b − I_ref| < min_bit_margin` is `AMBIGUOUS`, except the two *boundary bits* of `s`
+//! (the bits that flip at its lower and upper edge): near an edge those are legitimately
+//! ambiguous. The line shift settles the stripe; on a pure Gray axis the refinement below
+//! places the pixel at the edge that both readings of the bit share (with the refinement off,
+//! at either stripe's centre: within one stripe of the truth). (Measured on pure Gray codes without
+//! inverses, `tests/robustness.rs`: dropping weak boundary bits discarded 5–48 % of pixels
+//! that agree with their neighbourhood as the finest stripes blur; exempting them keeps them
+//! without outliers. docs/robustness.md has the table.)
+//!
+//! **Line shift.** With `n` frames the line of frame `k` covers `[k p/n, k p/n + w)` mod `p`.
+//! A pixel at projector coordinate `u` sees `s_k = B + A f(v − k p/n)` with `v = u − w/2` and
+//! `f` the line profile: a box of width `w` blurred by the optics. Writing `f`'s Fourier
+//! coefficients `F_j = sinc_w(j) exp(−β j²)` (`sinc_w(j) = sin(π j w/p)/(π j)`, `β = 2π²σ²/p²`
+//! for a Gaussian blur σ px), bin `m` of the n-point DFT of the samples is
+//! `X_m = nA e^{−i2πmv/p} [F_m + F_{n−m} e^{iψ} + F_{n+m} e^{−iψ}]`, `ψ = 2πnv/p`:
+//! the phase of each harmonic gives `v` modulo `p/m`, biased by aliasing of harmonics `n ∓ m`.
+//! gcls takes harmonics `m = 1..3` (below Nyquist), estimates β per pixel from `|X_2|/|X_1|`
+//! (or `|X_3|/|X_1|` when the second vanishes, as for `w = p/2`), removes each harmonic's alias
+//! phase `arg[...]` exactly, unwraps each harmonic next to the current estimate and averages them
+//! with inverse-variance weights `m²|X_m|²`: one refinement of the first-harmonic estimate (each
+//! harmonic's residual phase taken as its sine, a second pass measured no better). A plain first-harmonic
+//! estimator uses only `m = 1`: for thin lines (`w = 1`, `p = 8`) it wastes most of the signal
+//! and its noise is about twice as large (see `tests/decode_accuracy.rs`).
+//!
+//! **Uncertainty.** `σ_u² = Σ_k σ_k² (∂v/∂s_k)²`, the linearised propagation of the grey-level
+//! noise through the estimator (Gühring), with `σ_k² = read² + 1/12 + gain·s_k` in LSB².
+//!
+//! **Stripe boundaries.** The Gray stripe and the line period share edges. When `u mod p` lies
+//! in the first quarter of the period and the upper boundary bit is weak
+//! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
+//! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
+//! `INCONSISTENT`.
+//!
+//! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
+//! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
+//! projected stripe is `p / 2^k`, the Gray bits above the `k` finest are the Gray code of the
+//! period (`gray(s) >> k = gray(s >> k)`) and decode as above; the `k` finer bits continue the
+//! running XOR below the period's raw stripe to the full-resolution stripe `s_f`. They are a
+//! consistency check only, never a reason to move the stripe: where every one of them is strong
+//! (`|d| ≥ min_bit_margin`) and the line-shift coordinate lies more than one fine stripe outside
+//! `s_f`'s interval, the pixel is `INCONSISTENT` (a period bit read wrong at full strength flips
+//! the parity of the fine bits, so the finer code lands on the mirror position in the period);
+//! a weak finer bit, as at every fine edge, skips the check, so the finer bits cannot drop a
+//! pixel the period code keeps for lack of strength. Gray bits that were not projected at all
+//! (`gray_lowest_bit`) just coarsen the unit: bits `L..B` of the Gray code of `floor(c / U)`
+//! are the Gray code of `floor(c / (U << L))`.
+//!
+//! **Mixed pixels.** A camera pixel on a depth edge sees two surfaces, and its line profile is
+//! the blend of two lines at different positions. A single surface's harmonics agree: harmonic
+//! `m`'s phase is `m` times the first's (after the alias correction), within noise. The kernel
+//! keeps the residual phase sines `s_2`, `s_3` of harmonics 2 and 3 against the first-harmonic
+//! estimate and forms `χ² = Σ_m s_m² / (σ_s² (n/2) (1/|X_m|² + m²/|X_1|²))` (the variance of
+//! `φ_m − m φ_1` from the grey-level noise); above `mixed_max_chi2` the pixel is `MIXED`. For
+//! one surface `χ²` follows a χ² law with two degrees of freedom (mean 2; above 30 with
+//! probability 3·10⁻⁷). A blend of two lines whose harmonics keep a common phase (an even mix
+//! of two lines less than `p/6` apart) is not detected, and errs by at most half that distance.
+//!
+//! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
+//! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
+//! blurred by a Gaussian of σ_e (`gray_edge_blur_px`: projector defocus and the camera pixel's
+//! footprint combined, `σ_e² ≈ σ_defocus² + a²/12` for a footprint of `a` projector px), so the
+//! normalised strength `t = |d| / d_full` (`d_full = white − black` with inverse frames,
+//! `(white − black)/2` without, as for the line shift's boundary rule) at distance `x ≥ 0` into
+//! the stripe is `t = erf(x / (√2 σ_e))`, and `x = √2 σ_e erfinv(t)` (`t ≤ 1 − 10⁻⁶`, `x ≤ U`;
+//! erfinv by Giles' single-precision polynomials). The lower edge gives `u_lo = sU + x_lo`, the
+//! upper one `u_hi = (s+1)U − x_hi`; they and the centre `(s + ½)U` are averaged with
+//! inverse-variance weights: `(dt/dx)² / σ_t² = 2 e^{−x²/σ_e²} / (π σ_e² σ_t²)` per edge (none for
+//! the first and last stripe's outer edge), with `σ_t² = (σ_d² + t² σ_full²) / d_full²` from the
+//! grey-level noise model below, and `12/U²` for the centre (a uniform prior over the stripe). The
+//! result is clamped into the stripe, and `σ_u² = 1 / Σ w ≤ U²/12`. Within about 3 σ_e of an edge
+//! its bit carries the position; farther from both (the middle of a stripe wider than about
+//! 6 σ_e), both bits saturate and the pixel falls back smoothly to the centre. Limits: the model
+//! assumes the lit level equals the white frame's (no interreflection, a linear projector and
+//! camera) and a symmetric blur of the known width (a σ_e 30–40 % off scales `x` by as much: at
+//! `U = 1` the error grows from 0.004 to 0.03–0.09 px, see `tests/decode_accuracy.rs`); it ignores
+//! the boundary bit's next edge (at least one stripe beyond, so `U ≥ 1` px keeps it ≥ 2 σ_e away
+//! at the default σ_e); and the linearised `σ_u` cannot describe a noisy pixel in the middle of a
+//! wide stripe whose two saturated bits disagree (rare errors of up to half a stripe with a small
+//! `σ_u`). `gray_edge_blur_px = 0` turns the refinement off: stripe centres, `σ = U/√12`.
+
+pub mod cpu;
+pub mod gpu;
+pub mod params;
+
+use std::path::Path;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::error::Result;
+use crate::gpu::GpuContext;
+use crate::pattern::Axis;
+use crate::stack::{BandReader, CameraInfo, Manifest, Stack, StackView};
+
+pub use params::{
+    AxisMaps, DecodeConfig, DecodeOutput, DecodeParams, MaskReason, Thresholds, Timings,
+    MASK_REASONS,
+};
+
+/// Accuracy of one axis of a decode against the true projector coordinates, over valid pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct Accuracy {
+    pub axis: Axis,
+    pub valid_pixels: u64,
+    pub valid_fraction: f64,
+    pub rms_error_px: f64,
+    pub max_error_px: f64,
+    /// Valid pixels more than 0.5 px off: Gray-code or period errors.
+    pub period_errors: u64,
+    /// RMS of the reported standard uncertainty (px).
+    pub rms_sigma_px: f64,
+}
+
+/// Compares `axis` of `out` with `truth` (projector px per camera pixel).
+pub fn accuracy(out: &DecodeOutput, axis: Axis, truth: &[f32]) -> Accuracy {
+    let m = out.axis(axis).expect("axis decoded");
+    let (mut n, mut se, mut mx, mut big, mut ss) = (0u64, 0f64, 0f64, 0u64, 0f64);
+    for i in 0..out.mask.len() {
+        if out.mask[i] != 0 {
+            continue;
+        }
+        let e = (m.coord_px[i] - truth[i]) as f64;
+        n += 1;
+        se += e * e;
+        ss += (m.sigma_px[i] as f64).powi(2);
+        mx = mx.max(e.abs());
+        if e.abs() > 0.5 {
+            big += 1;
+        }
+    }
+    let nn = n.max(1) as f64;
+    Accuracy {
+        axis,
+        valid_pixels: n,
+        valid_fraction: n as f64 / out.mask.len().max(1) as f64,
+        rms_error_px: (se / nn).sqrt(),
+        max_error_px: mx,
+        period_errors: big,
+        rms_sigma_px: (ss / nn).sqrt(),
+    }
+}
+
+/// Decodes `stack` on `gpu`, or on the CPU when `gpu` is `None`; adds to `timings`.
+pub fn decode(
+    stack: &Stack,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<DecodeOutput> {
+    decode_view(&stack.view(), config, gpu, timings)
+}
+
+/// [`decode`] of frames borrowed from the caller's memory (a [`StackView`]: a numpy array's
+/// frames, say), without copying them into a [`Stack`]; the manifest must be valid and every
+/// frame `width * height` samples of its bit depth's type.
+pub fn decode_view(
+    stack: &StackView,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<DecodeOutput> {
+    match gpu {
+        Some(ctx) => crate::decode::gpu::decode_view(ctx, stack, config, timings),
+        None => {
+            let t = Instant::now();
+            let params = DecodeParams::new(stack.manifest, config);
+            let mut out = DecodeOutput::empty(stack.manifest);
+            crate::decode::cpu::decode_view(stack, &params, &mut out, 0);
+            timings.kernel_s += t.elapsed().as_secs_f64();
+            timings.bands = 1;
+            Ok(out)
+        }
+    }
+}
+
+/// The JSON summary written beside the maps.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub stack: String,
+    pub device: String,
+    pub width: u32,
+    pub height: u32,
+    pub valid_fraction: f64,
+    pub counts: std::collections::BTreeMap<String, u64>,
+    pub axes: Vec<AxisSummary>,
+    pub thresholds: Thresholds,
+    pub config: DecodeConfig,
+    pub timings_s: Timings,
+    pub total_s: f64,
+}
+
+/// Statistics of one axis over valid pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct AxisSummary {
+    pub axis: Axis,
+    pub coord_min_px: f32,
+    pub coord_max_px: f32,
+    pub sigma_median_px: f32,
+}
+
+impl Summary {
+    /// Summarises `out`.
+    pub fn new(
+        out: &DecodeOutput,
+        manifest: &Manifest,
+        stack: &str,
+        device: &str,
+        config: &DecodeConfig,
+        timings: &Timings,
+        total_s: f64,
+    ) -> Self {
+        let counts = out.counts();
+        let n = out.mask.len().max(1) as f64;
+        let axes =
+            out.axes
+                .iter()
+                .map(|m| {
+                    let (coord_min_px, coord_max_px) =
+                        m.coord_px
+                            .par_chunks(1 << 16)
+                            .zip(out.mask.par_chunks(1 << 16))
+                            .map(|(c, k)| {
+                                c.iter().zip(k).filter(|p| *p.1 == 0).fold(
+                                    (f32::INFINITY, f32::NEG_INFINITY),
+                                    |(lo, hi), (&v, _)| (lo.min(v), hi.max(v)),
+                                )
+                            })
+                            .reduce(
+                                || (f32::INFINITY, f32::NEG_INFINITY),
+                                |a, b| (a.0.min(b.0), a.1.max(b.1)),
+                            );
+                    AxisSummary {
+                        axis: m.axis,
+                        coord_min_px,
+                        coord_max_px,
+                        sigma_median_px: median_where(&m.sigma_px, |i| out.mask[i] == 0),
+                    }
+                })
+                .collect();
+        Summary {
+            stack: stack.into(),
+            device: device.into(),
+            width: out.width,
+            height: out.height,
+            valid_fraction: counts[0] as f64 / n,
+            counts: MASK_REASONS
+                .iter()
+                .map(|&(i, name)| (name.to_string(), counts[i as usize]))
+                .collect(),
+            axes,
+            thresholds: config.thresholds(manifest.camera),
+            config: config.clone(),
+            timings_s: timings.clone(),
+            total_s,
+        }
+    }
+}
+
+/// The median of the `values[i]` with `keep(i)`: the element a sort by `f32::total_cmp` would
+/// put at rank n/2 (NaN when none is kept). Exact and parallel, without copying or sorting:
+/// the values' order keys (32 bits) are found 16 bits at a time, by a histogram of the top
+/// halves and then one of the bottom halves within the top half that holds rank n/2.
+pub fn median_where(values: &[f32], keep: impl Fn(usize) -> bool + Sync) -> f32 {
+    // total_cmp's order as an unsigned key, and back.
+    let key = |x: f32| {
+        let b = x.to_bits();
+        b ^ if b >> 31 == 1 { u32::MAX } else { 1 << 31 }
+    };
+    let unkey = |k: u32| f32::from_bits(k ^ if k >> 31 == 1 { 1 << 31 } else { u32::MAX });
+    // Histogram of (key >> shift) & 0xffff over the kept values whose key >> 16 is `top` (any
+    // when `top` is None). Chunks of at least 1 M values: each starts a 256 KiB histogram.
+    let histogram = |shift: u32, top: Option<u32>| {
+        (0..values.len())
+            .into_par_iter()
+            .with_min_len(1 << 20)
+            .fold(
+                || vec![0u32; 1 << 16],
+                |mut h, i| {
+                    if keep(i) {
+                        let k = key(values[i]);
+                        if top.is_none_or(|t| k >> 16 == t) {
+                            h[((k >> shift) & 0xffff) as usize] += 1;
+                        }
+                    }
+                    h
+                },
+            )
+            .reduce(
+                || vec![0u32; 1 << 16],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
+    };
+    // The bin holding rank `rank` and the count below it.
+    let find = |h: &[u32], rank: u64| {
+        let mut below = 0u64;
+        let mut bin = 0usize;
+        while below + h[bin] as u64 <= rank {
+            below += h[bin] as u64;
+            bin += 1;
+        }
+        (bin as u32, below)
+    };
+    let high = histogram(16, None);
+    let n: u64 = high.iter().map(|&c| c as u64).sum();
+    if n == 0 {
+        return f32::NAN;
+    }
+    let (top, below) = find(&high, n / 2);
+    let low = histogram(0, Some(top));
+    let (bottom, _) = find(&low, n / 2 - below);
+    unkey((top << 16) | bottom)
+}
+
+/// Writes the maps of `out` into the output directory `dir` (already being assembled):
+/// `<axis>_coord.tiff/.npy`, `<axis>_sigma.tiff/.npy`, `<axis>_stripe.npy`, `mask.png`,
+/// `modulation.tiff`, `preview.png`.
+pub fn write_maps(dir: &crate::io::OutputDir, out: &DecodeOutput) -> Result<()> {
+    use crate::io::*;
+    let (w, h) = (out.width, out.height);
+    let mut jobs: Vec<Box<dyn Fn() -> Result<()> + Sync + '_>> = Vec::new();
+    for maps in &out.axes {
+        let name = maps.axis.name();
+        jobs.push(Box::new(move || {
+            write_tiff_f32(
+                &dir.path(&format!("{name}_coord.tiff")),
+                w,
+                h,
+                &maps.coord_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_npy(
+                &dir.path(&format!("{name}_coord.npy")),
+                w,
+                h,
+                &maps.coord_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_tiff_f32(
+                &dir.path(&format!("{name}_sigma.tiff")),
+                w,
+                h,
+                &maps.sigma_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_npy(
+                &dir.path(&format!("{name}_sigma.npy")),
+                w,
+                h,
+                &maps.sigma_px,
+            )
+        }));
+        jobs.push(Box::new(move || {
+            write_npy(&dir.path(&format!("{name}_stripe.npy")), w, h, &maps.stripe)
+        }));
+    }
+    jobs.push(Box::new(move || {
+        write_png_gray8(&dir.path("mask.png"), w, h, &out.mask)
+    }));
+    jobs.push(Box::new(move || {
+        write_tiff_f32(&dir.path("modulation.tiff"), w, h, &out.modulation_lsb)
+    }));
+    jobs.push(Box::new(move || {
+        let (pw, ph, rgb) = crate::preview::decode_preview(out);
+        write_png_rgb8(&dir.path("preview.png"), pw, ph, &rgb)
+    }));
+    use rayon::prelude::*;
+    jobs.par_iter().try_for_each(|job| job())
+}
+
+/// Reads and decodes an opened stack band by band: a reader thread reads band k + 1 (every
+/// frame in parallel) while band k is decoded on `gpu` or the CPU, so reading overlaps
+/// decoding and at most two bands of frames are held in memory. Adds to `timings`.
+pub fn decode_streamed(
+    reader: BandReader,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+) -> Result<(Manifest, DecodeOutput)> {
+    let rows = stream_band_rows(reader.manifest.camera);
+    decode_bands(reader, rows, config, gpu, timings, &mut |_, _| {})
+}
+
+/// Rows per streamed band: about eight bands, so that only the first band's read and the last
+/// one's decode are not overlapped; no band smaller than 64 rows (nor than 256 Kpix).
+pub fn stream_band_rows(camera: CameraInfo) -> u32 {
+    let min_rows = 64.max((1u32 << 18).div_ceil(camera.width));
+    camera.height.div_ceil(8).max(min_rows).min(camera.height)
+}
+
+/// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands);
+/// `on_band(band, first_row)` sees every band's frames after it is decoded (to keep some of
+/// them without reading the files again).
+pub fn decode_bands(
+    mut reader: BandReader,
+    band_rows: u32,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+    on_band: &mut dyn FnMut(&Stack, u32),
+) -> Result<(Manifest, DecodeOutput)> {
+    let manifest = reader.manifest.clone();
+    let mut out = DecodeOutput::empty(&manifest);
+    let mut on_gpu = match gpu {
+        Some(ctx) => Some(crate::decode::gpu::BandDecoder::new(
+            ctx, &manifest, config, timings,
+        )?),
+        None => None,
+    };
+    let params = DecodeParams::new(&manifest, config);
+    let w = manifest.camera.width;
+    let mut rows = band_rows.max(1);
+    if let Some(d) = &on_gpu {
+        rows = rows.min(d.max_rows);
+    }
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(u32, Stack, f64)>>(1);
+    std::thread::scope(|scope| {
+        // Owned by this closure, so that an early return (an error, an interrupt) drops the
+        // receiver and the reader's next send fails instead of blocking the scope forever.
+        let rx = rx;
+        scope.spawn(move || loop {
+            let t = Instant::now();
+            let row0 = reader.next_row();
+            let band = match reader.next_band(rows) {
+                Ok(Some(band)) => Ok((row0, band, t.elapsed().as_secs_f64())),
+                Ok(None) => break,
+                Err(e) => Err(e),
+            };
+            let failed = band.is_err();
+            if tx.send(band).is_err() || failed {
+                break;
+            }
+        });
+        let mut bands = 0;
+        loop {
+            let t = Instant::now();
+            let Ok(msg) = rx.recv() else { break };
+            timings.read_wait_s += t.elapsed().as_secs_f64();
+            let (row0, band, read_s) = msg?;
+            timings.read_s += read_s;
+            let band_rows = band.manifest.camera.height;
+            match &mut on_gpu {
+                Some(d) => d.decode_rows(&band, 0, band_rows, &mut out, row0, timings)?,
+                None => {
+                    let t = Instant::now();
+                    crate::decode::cpu::decode(&band, &params, &mut out, (row0 * w) as usize);
+                    timings.kernel_s += t.elapsed().as_secs_f64();
+                }
+            }
+            on_band(&band, row0);
+            bands += 1;
+            crate::interrupt::check()?;
+        }
+        timings.bands = timings.bands.max(bands);
+        Ok::<_, crate::error::Error>(())
+    })?;
+    Ok((manifest, out))
+}
+
+/// Reads, decodes and writes one stack: the whole `gcls decode` command. Frames are streamed
+/// band by band (see [`decode_streamed`]).
+pub fn run(
+    stack_path: &Path,
+    out_dir: &Path,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+) -> Result<(Summary, DecodeOutput)> {
+    let t_all = Instant::now();
+    let mut timings = Timings::default();
+    let t = Instant::now();
+    let reader = BandReader::open(stack_path)?;
+    timings.read_s += t.elapsed().as_secs_f64();
+    let dir = crate::io::OutputDir::create(out_dir)?;
+    let (manifest, out) = decode_streamed(reader, config, gpu, &mut timings)?;
+    let t = Instant::now();
+    write_maps(&dir, &out)?;
+    timings.write_s = t.elapsed().as_secs_f64();
+    let device = gpu
+        .map(|g| g.describe())
+        .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
+    let summary = Summary::new(
+        &out,
+        &manifest,
+        &stack_path.display().to_string(),
+        &device,
+        config,
+        &timings,
+        t_all.elapsed().as_secs_f64(),
+    );
+    crate::io::write_json(&dir.path("summary.json"), &summary)?;
+    crate::interrupt::check()?;
+    dir.commit()?;
+    Ok((summary, out))
+}

@@ -1,0 +1,210 @@
+//! GPU host of the `raycast` kernel, the geometry pass of scan synthesis: uploads the BVH once
+//! ([`GpuMesh`]), then casts bands of camera rows whose samples stay on the device for the
+//! shading pass.
+
+use crate::bvh::{Bvh, BvhNode, BvhTriangle};
+use crate::error::{Error, Result};
+use crate::gpu::{dispatch_grid, GpuContext, RowTexture};
+use crate::shaders;
+
+pub use crate::synth::params::{
+    DeviceParams, RaycastParams, MASK_HIT, MASK_IN_FRAME, MASK_IN_FRONT, MASK_VISIBLE,
+    SHADOW_EPS_MM,
+};
+
+// The traversal stack packs a node's count above its 29-bit left_first (`pack_link` in
+// shaders/raycast.wgsl); the BVH textures hold at most 8192 × 4096 entries, under 2^29.
+const _: () = assert!(crate::bvh::MAX_LEAF_TRIANGLES < 8);
+
+/// Texels a row of the BVH textures; must match `TEX_SHIFT` / `TEX_MASK` in
+/// shaders/raycast.wgsl. Within WebGPU's default `max_texture_dimension_2d` (8192).
+pub use crate::gpu::TEX_WIDTH;
+
+/// A mesh's BVH and per-triangle albedo on the device. Nodes and triangles lie in rgba32uint
+/// textures of [`TEX_WIDTH`] entries a row (entry i in row `i / TEX_WIDTH`), bound as read-only
+/// storage textures: `nodes` two texels an entry (lo, hi), `tri_v0` one, `tri_edges` two (e1,
+/// e2); four storage textures are all that WebGPU's default limits allow a kernel.
+pub struct GpuMesh {
+    nodes: wgpu::TextureView,
+    tri_v0: wgpu::TextureView,
+    tri_edges: wgpu::TextureView,
+    albedo: wgpu::Buffer,
+    textures: wgpu::Buffer,
+    tex_base: Option<u32>,
+    root: [[u32; 4]; 2],
+}
+
+/// An rgba32uint texture holding `entries` of `N` texels each in rows of [`TEX_WIDTH`] entries,
+/// the last row padded.
+fn entry_texture<const N: usize>(
+    ctx: &GpuContext,
+    label: &str,
+    entries: &[[[u32; 4]; N]],
+) -> Result<wgpu::TextureView> {
+    let rows = (entries.len() as u32).div_ceil(TEX_WIDTH).max(1);
+    let width = TEX_WIDTH * N as u32;
+    let max_dim = ctx.limits.max_texture_dimension_2d;
+    if width > max_dim || rows > max_dim {
+        return Err(Error::param(
+            "mesh",
+            format!(
+                "{} BVH {label} need {width}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu",
+                entries.len()
+            ),
+        ));
+    }
+    let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize);
+    data.extend_from_slice(entries);
+    data.resize((rows * TEX_WIDTH) as usize, [[0; 4]; N]);
+    Ok(ctx.texture_with_data(
+        &format!("gcls.raycast.{label}"),
+        wgpu::TextureFormat::Rgba32Uint,
+        (width, rows, 16),
+        bytemuck::cast_slice(&data),
+    ))
+}
+
+impl GpuMesh {
+    /// Uploads `bvh`, `albedo` (one value per original triangle) and the albedo textures.
+    pub fn upload(
+        ctx: &GpuContext,
+        bvh: &Bvh,
+        albedo: &[f32],
+        textures: Option<&crate::scene::Textures>,
+    ) -> Result<GpuMesh> {
+        let nodes: Vec<[[u32; 4]; 2]> = bvh.nodes.iter().map(|n| bytemuck::cast(*n)).collect();
+        // Field k of a triangle: v0, e1, e2.
+        let tri_field =
+            |t: &BvhTriangle, k: usize| bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t)[k];
+        let tri_v0: Vec<[[u32; 4]; 1]> = bvh.triangles.iter().map(|t| [tri_field(t, 0)]).collect();
+        let tri_edges: Vec<[[u32; 4]; 2]> = bvh
+            .triangles
+            .iter()
+            .map(|t| [tri_field(t, 1), tri_field(t, 2)])
+            .collect();
+        let nodes = entry_texture(ctx, "nodes", &nodes)?;
+        let tri_v0 = entry_texture(ctx, "tri_v0", &tri_v0)?;
+        let tri_edges = entry_texture(ctx, "tri_edges", &tri_edges)?;
+        if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
+            return Err(Error::param(
+                "mesh",
+                "too many triangles for one albedo binding",
+            ));
+        }
+        let albedo_buf = ctx.storage("gcls.raycast.albedo", albedo.len() as u64 * 4);
+        ctx.queue
+            .write_buffer(&albedo_buf, 0, bytemuck::cast_slice(albedo));
+        let tex_data: &[[f32; 4]] = textures.map_or(&[[0.0; 4]], |t| &t.data);
+        if tex_data.len() as u64 * 16 > ctx.max_binding_bytes() {
+            return Err(Error::param(
+                "mesh.texture",
+                "the textures and texture coordinates exceed one storage binding",
+            ));
+        }
+        let tex_buf = ctx.storage("gcls.raycast.textures", tex_data.len() as u64 * 16);
+        ctx.queue
+            .write_buffer(&tex_buf, 0, bytemuck::cast_slice(tex_data));
+        // An empty BVH gets a root box at +∞ on every axis, which the slab test rejects for
+        // every ray (each axis's entry or exit is ±∞, or the origin lies outside a parallel
+        // slab); a swapped min > max box would not do, as the test orders t1 and t2.
+        let inf = f32::INFINITY.to_bits();
+        let root = bvh.nodes.first().map_or([[inf, inf, inf, 0]; 2], |n| {
+            bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n)
+        });
+        Ok(GpuMesh {
+            root,
+            nodes,
+            tri_v0,
+            tri_edges,
+            albedo: albedo_buf,
+            textures: tex_buf,
+            tex_base: textures.map(|t| t.texel_base),
+        })
+    }
+}
+
+/// Device buffers of one cast band: `ss²` sample vectors and 3 truth vectors per pixel.
+pub struct BandGeometry {
+    /// `(u px, v px, direct, ambient)` per sample: written into the buffer, copied into an
+    /// Rgba32Float texture (sample j at texel `(j % TEX_WIDTH, j / TEX_WIDTH)`), which the
+    /// shading kernels read.
+    pub samples: RowTexture,
+    /// Truth vectors, 3 per pixel.
+    pub truth: wgpu::Buffer,
+    /// Pixels in the band.
+    pub pixels: u64,
+}
+
+/// Encodes the geometry pass of the band in `params` (row0, rows, ss set) into `encoder`.
+pub fn raycast_band(
+    ctx: &GpuContext,
+    mesh: &GpuMesh,
+    mut params: RaycastParams,
+    encoder: &mut wgpu::CommandEncoder,
+) -> Result<BandGeometry> {
+    let kernel = shaders::RAYCAST;
+    let pipeline = ctx.pipeline_with(
+        &kernel,
+        &[
+            ("TEXTURED", f64::from(u8::from(mesh.tex_base.is_some()))),
+            (
+                "UNDISTORT",
+                f64::from(u8::from(
+                    params.camera.dist0 != [0.0; 4] || params.camera.dist1[0] != 0.0,
+                )),
+            ),
+        ],
+    )?;
+    let pixels = params.width as u64 * params.rows as u64;
+    let ss2 = (params.ss * params.ss) as u64;
+    let samples = RowTexture::new(
+        ctx,
+        "gcls.raycast.samples",
+        wgpu::TextureFormat::Rgba32Float,
+        16,
+        pixels * ss2,
+    )?;
+    let truth = ctx.pooled_storage("gcls.raycast.truth", pixels * 48);
+    let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
+    params.grid_width = gx * kernel.workgroup_size;
+    params.tex_base = mesh.tex_base.unwrap_or(0);
+    params.root = mesh.root;
+    let uniform = ctx.uniform("gcls.raycast.params", &params);
+    fn buffer(binding: u32, b: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
+        wgpu::BindGroupEntry {
+            binding,
+            resource: b.as_entire_binding(),
+        }
+    }
+    fn view(binding: u32, v: &wgpu::TextureView) -> wgpu::BindGroupEntry<'_> {
+        wgpu::BindGroupEntry {
+            binding,
+            resource: wgpu::BindingResource::TextureView(v),
+        }
+    }
+    let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("gcls.raycast.bind"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            buffer(0, &uniform),
+            view(1, &mesh.nodes),
+            view(2, &mesh.tri_v0),
+            view(3, &mesh.tri_edges),
+            buffer(4, &mesh.albedo),
+            buffer(5, &samples.buffer),
+            buffer(6, &truth),
+            buffer(7, &mesh.textures),
+        ],
+    });
+    let mut pass = encoder.begin_compute_pass(&Default::default());
+    pass.set_pipeline(&pipeline);
+    pass.set_bind_group(0, &bind, &[]);
+    pass.dispatch_workgroups(gx, gy, 1);
+    drop(pass);
+    samples.copy(encoder);
+    Ok(BandGeometry {
+        samples,
+        truth,
+        pixels,
+    })
+}
