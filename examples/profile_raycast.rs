@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use gcls::bvh::Bvh;
-use gcls::gpu::raycast::RaycastParams;
+use gcls::synth::params::RaycastParams;
 
 /// User + system CPU seconds of this process so far.
 fn cpu_seconds() -> f64 {

@@ -16,7 +16,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use crate::error::{Error, Result};
 
@@ -26,6 +26,15 @@ static SIGNAL: AtomicI32 = AtomicI32::new(0);
 static COMMITTED: AtomicBool = AtomicBool::new(false);
 static STOPPED: AtomicBool = AtomicBool::new(false);
 static PIPE_WRITE: AtomicI32 = AtomicI32::new(-1);
+/// What removes this process's leftover temporaries in a directory that held a registered
+/// output (set by the layer that names them, `io`, so that this module imports none above it).
+static PARTIALS_CLEANUP: OnceLock<fn(&Path)> = OnceLock::new();
+
+/// Sets the function the signal cleanup runs on every directory that held a registered
+/// temporary (the first one set stays).
+pub fn set_partials_cleanup(cleanup: fn(&Path)) {
+    let _ = PARTIALS_CLEANUP.set(cleanup);
+}
 /// Held while outputs are renamed into place, and by the watcher while it decides.
 static COMMIT: Mutex<()> = Mutex::new(());
 /// Temporary outputs (partial directories, temporary files) that exist now.
@@ -141,8 +150,10 @@ fn remove_partials() {
             }
         }
     }
-    for dir in &parents {
-        crate::io::remove_own_partials(dir);
+    if let Some(cleanup) = PARTIALS_CLEANUP.get() {
+        for dir in &parents {
+            cleanup(dir);
+        }
     }
 }
 

@@ -168,6 +168,13 @@ pub fn clean_stale_partials(dir: &Path) -> Vec<PathBuf> {
 }
 
 /// Removes every temporary output of this process in `dir` (on a signal).
+/// Registers a temporary output with the signal cleanup (which then also sweeps its
+/// directory with [`remove_own_partials`]).
+fn register_temporary(path: &Path) {
+    interrupt::set_partials_cleanup(remove_own_partials);
+    interrupt::register(path);
+}
+
 pub(crate) fn remove_own_partials(dir: &Path) {
     let Ok(entries) = fs::read_dir(dir) else {
         return;
@@ -564,7 +571,7 @@ impl TempFile {
             .tempfile_in(dir)
             .map_err(|e| Error::io(target, e))?;
         let (file, path) = tmp.keep().map_err(|e| Error::io(target, e.error))?;
-        interrupt::register(&path);
+        register_temporary(&path);
         Ok((TempFile { path: Some(path) }, file))
     }
 
@@ -860,7 +867,7 @@ impl OutputDir {
             .tempdir_in(&parent)
             .map_err(|e| Error::io(&parent, e))?
             .keep();
-        interrupt::register(&tmp);
+        register_temporary(&tmp);
         Ok(OutputDir {
             target,
             shown_as,

@@ -251,7 +251,7 @@ enum Command {
     },
     /// The error model of paper 000: quantization, displacement, total error and the likelihood
     /// of an accuracy per sensor setting, checked by Monte-Carlo (also through synthesis).
-    Errormodel(gcls::errormodel::ErrormodelArgs),
+    Errormodel(gcls::errormodel::cli::ErrormodelArgs),
     /// Benchmarks, GPU against CPU (and peers) in one run. Without a subcommand: all of them,
     /// with plots, into a directory.
     Bench {
@@ -796,7 +796,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Errormodel(args) => {
             let gpu = open_device(cli.device)?;
-            gcls::errormodel::cli(&args, gpu.as_ref())
+            gcls::errormodel::cli::run_cli(&args, gpu.as_ref())
         }
         Command::Bench {
             what: None,

@@ -100,7 +100,7 @@ use serde::Serialize;
 use crate::error::Result;
 use crate::gpu::GpuContext;
 use crate::pattern::Axis;
-use crate::stack::{BandReader, CameraInfo, Manifest, Stack, StackView};
+use crate::stack::{BandReader, Manifest, Stack, StackView};
 
 pub use params::{
     AxisMaps, DecodeConfig, DecodeOutput, DecodeParams, MaskReason, Thresholds, Timings,
@@ -392,15 +392,8 @@ pub fn decode_streamed(
     gpu: Option<&GpuContext>,
     timings: &mut Timings,
 ) -> Result<(Manifest, DecodeOutput)> {
-    let rows = stream_band_rows(reader.manifest.camera);
+    let rows = crate::stack::stream_band_rows(reader.manifest.camera);
     decode_bands(reader, rows, config, gpu, timings, &mut |_, _| {})
-}
-
-/// Rows per streamed band: about eight bands, so that only the first band's read and the last
-/// one's decode are not overlapped; no band smaller than 64 rows (nor than 256 Kpix).
-pub fn stream_band_rows(camera: CameraInfo) -> u32 {
-    let min_rows = 64.max((1u32 << 18).div_ceil(camera.width));
-    camera.height.div_ceil(8).max(min_rows).min(camera.height)
 }
 
 /// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands);

@@ -7,6 +7,7 @@
 //! ([`montecarlo`]). [`run`] does all of it; [`report`] writes `report.md`, the pictures and
 //! the JSON figures. `gcls errormodel` calls [`cli`].
 
+pub mod cli;
 pub mod displacement;
 pub mod montecarlo;
 pub mod params;
@@ -15,7 +16,7 @@ pub mod report;
 pub mod stats;
 pub mod total;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -462,94 +463,4 @@ pub fn run(cfg: &ErrorModelConfig, gpu: Option<&GpuContext>) -> Result<ErrorMode
         synthesis,
         total_s: t0.elapsed().as_secs_f64(),
     })
-}
-
-/// `gcls errormodel`'s arguments.
-#[derive(Clone, Debug, clap::Args)]
-pub struct ErrormodelArgs {
-    /// TOML config (fields of `ErrorModelConfig`; all optional).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Output directory (report.md, figures/*.png, errormodel.json).
-    #[arg(short, long, default_value = "gcls-errormodel")]
-    pub out: PathBuf,
-    /// Scans of the stepped part through synthesis (0: skip the synthesis Monte-Carlo).
-    #[arg(long)]
-    pub scans: Option<usize>,
-    /// Camera WIDTHxHEIGHT (px) of the synthesis, over the same field as the paper rig's.
-    #[arg(long, value_parser = parse_size)]
-    pub camera: Option<(u32, u32)>,
-    /// Pose σ: translation (mm) for all three axes.
-    #[arg(long, allow_negative_numbers = true)]
-    pub sigma_translation_mm: Option<f64>,
-    /// Pose σ: rotation (rad) for all three axes.
-    #[arg(long, allow_negative_numbers = true)]
-    pub sigma_rotation_rad: Option<f64>,
-    /// Samples of each quantization Monte-Carlo.
-    #[arg(long)]
-    pub quantization_samples: Option<usize>,
-    /// Seed of every Monte-Carlo.
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Small and fast: 10⁵ quantization samples, 4 scans at 160x120.
-    #[arg(long)]
-    pub quick: bool,
-}
-
-fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;
-    let p = |v: &str| v.trim().parse::<u32>().map_err(|e| format!("{v:?}: {e}"));
-    Ok((p(w)?, p(h)?))
-}
-
-/// `gcls errormodel`: builds the config from the arguments, runs the study, writes the
-/// report directory atomically and prints the summary.
-pub fn cli(args: &ErrormodelArgs, gpu: Option<&GpuContext>) -> Result<()> {
-    let mut cfg = match &args.config {
-        Some(p) => ErrorModelConfig::load(p)?,
-        None => ErrorModelConfig::default(),
-    };
-    if args.quick {
-        cfg.quantization_samples = 100_000;
-        cfg.displacement_samples = 50_000;
-        cfg.throughput_evaluations = 20_000;
-        if let Some(s) = &mut cfg.synthesis {
-            *s = montecarlo::SynthesisOptions::quick();
-        }
-    }
-    if let Some(n) = args.scans {
-        if n == 0 {
-            cfg.synthesis = None;
-        } else {
-            cfg.synthesis.get_or_insert_with(Default::default).scans = n;
-        }
-    }
-    if let Some((w, h)) = args.camera {
-        let s = cfg.synthesis.get_or_insert_with(Default::default);
-        s.width = w;
-        s.height = h;
-    }
-    if let Some(t) = args.sigma_translation_mm {
-        cfg.pose.translation_mm = [t; 3];
-    }
-    if let Some(r) = args.sigma_rotation_rad {
-        cfg.pose.rotation_rad = [r; 3];
-    }
-    if let Some(s) = &mut cfg.synthesis {
-        s.pose = cfg.pose;
-    }
-    if let Some(n) = args.quantization_samples {
-        cfg.quantization_samples = n;
-    }
-    if let Some(s) = args.seed {
-        cfg.seed = s;
-    }
-    cfg.validate()?;
-    let report = run(&cfg, gpu)?;
-    let out = report::write(&report, &args.out)?;
-    println!("{}", report::summary(&report));
-    println!("wrote {}", out.display());
-    Ok(())
 }

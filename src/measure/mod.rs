@@ -305,7 +305,7 @@ pub fn run(
     let mut white = vec![0f32; (cam.width * cam.height) as usize];
     let (_, dec) = crate::decode::decode_bands(
         reader,
-        crate::decode::stream_band_rows(cam),
+        crate::stack::stream_band_rows(cam),
         &DecodeConfig::default(),
         gpu,
         &mut Timings::default(),

@@ -86,6 +86,13 @@ pub struct RoleTable {
     pub line: [Vec<usize>; 2],
 }
 
+/// Rows per streamed band: about eight bands, so that only the first band's read and the last
+/// one's decode are not overlapped; no band smaller than 64 rows (nor than 256 Kpix).
+pub fn stream_band_rows(camera: CameraInfo) -> u32 {
+    let min_rows = 64.max((1u32 << 18).div_ceil(camera.width));
+    camera.height.div_ceil(8).max(min_rows).min(camera.height)
+}
+
 impl Manifest {
     /// A manifest for `pattern` recorded by `camera`, frames in the default order, named
     /// `f000_white.png`, `f001_black.png`, ...
@@ -292,7 +299,7 @@ impl Manifest {
         let px = crate::limits::check_pixels("camera", cam.width, cam.height)?;
         let b = if cam.bit_depth > 8 { 2 } else { 1 };
         let f = self.frames.len() as u64;
-        let rows = crate::decode::stream_band_rows(cam) as u64;
+        let rows = stream_band_rows(cam) as u64;
         let axes = self.pattern.axes.len() as u64;
         let p = |factors: &[u64]| crate::limits::product("camera", factors);
         let maps = p(&[px, 12 * axes + 9])?;
