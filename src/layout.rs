@@ -50,7 +50,7 @@ impl Layout {
     /// Where the layout comes from.
     pub fn source(self) -> &'static str {
         match self {
-            Layout::Gcls => "gcls: src/pattern.rs, PatternSet::frames",
+            Layout::Gcls => "gcls: src/pattern/, PatternSet::frames",
             Layout::Opencv => {
                 "opencv/opencv_contrib: modules/structured_light/src/graycodepattern.cpp, \
                  GrayCodePattern_Impl::generate; samples/cap_pattern.cpp appends white, black"

@@ -328,7 +328,7 @@ fn decode_axis<T: Sample>(
     if ax.shifts == 0 {
         let g = gray(params, fr, a, i, mid);
         let out_of_range = g.stripe.ge(U::splat(stripes));
-        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode.rs,
+        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode/mod.rs,
         // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
         let next = g.stripe + U::splat(1);
         let exempt = (g.stripe.lowbit() & U::from_mask(g.stripe.gt(U::splat(0))))
@@ -485,7 +485,7 @@ fn decode_axis<T: Sample>(
     );
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
-    // Mixed pixels (src/decode.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
+    // Mixed pixels (src/decode/mod.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
     // against the first, in units of their noise, var (n/2) (1/|X_m|^2 + m^2/|X_1|^2).
     let mut mixed = zero.gt(zero);
     if ax.mixed_chi2 > 0.0 {
@@ -529,7 +529,7 @@ fn decode_axis<T: Sample>(
     let coord = F::from_u(final_stripe).mul_add(F::splat(unit), u_ls);
     let mut inconsistent = inconsistent;
     if ax.fine_bits > 0 {
-        // Gray bits finer than the period (src/decode.rs, "Finer Gray bits"): where all of them
+        // Gray bits finer than the period (src/decode/mod.rs, "Finer Gray bits"): where all of them
         // are strong, the full-resolution stripe must hold the coordinate within one stripe.
         let (sf, fine_weak) = fine_gray(params, fr, a, i, mid, stripe);
         let fu = unit / (1u32 << ax.fine_bits) as f32;

@@ -1,6 +1,6 @@
 //! Constraints, workspace and configuration of the sensor planner, and the Pod structs that the
 //! `plan_visibility` kernel (shaders/plan_visibility.wgsl) shares with its CPU twin
-//! (src/cpu/plan_visibility.rs) and its host (src/plan/gpu.rs).
+//! (src/plan/cpu.rs) and its host (src/plan/gpu.rs).
 
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
