@@ -416,6 +416,38 @@ impl GpuContext {
         b
     }
 
+    /// A buffer of at least `size` bytes taken out of the pool under `label` (or a new one),
+    /// for the caller alone until it is handed back with [`Self::put_back`]: threads sharing
+    /// the context never get the same buffer.
+    fn take_pooled(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        let size = size.max(4).next_multiple_of(4);
+        let mut pool = self.pool.lock().unwrap();
+        if let Some(b) = pool.remove(label) {
+            if b.size() >= size && b.usage() == usage {
+                return b;
+            }
+        }
+        drop(pool);
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Returns a buffer from [`Self::take_pooled`] to the pool (the larger one stays when
+    /// another thread returned one under the same label meanwhile).
+    fn put_back(&self, label: &str, buffer: wgpu::Buffer) {
+        let mut pool = self.pool.lock().unwrap();
+        match pool.get(label) {
+            Some(b) if b.size() >= buffer.size() => {}
+            _ => {
+                pool.insert(label.to_string(), buffer);
+            }
+        }
+    }
+
     /// A texture matching `desc` kept in the context's pool under its label (as
     /// [`Self::pooled_storage`]): reused while size, format and usage stay the same.
     pub fn pooled_texture(&self, desc: &wgpu::TextureDescriptor) -> wgpu::Texture {
@@ -635,7 +667,7 @@ impl GpuContext {
             .enumerate()
             .map(|(k, &(src, size))| {
                 let size = size.next_multiple_of(4);
-                let dst = self.pooled(
+                let dst = self.take_pooled(
                     &format!("gcls.readback.{k}"),
                     size,
                     wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
@@ -671,6 +703,9 @@ impl GpuContext {
             take(k, &view[..size as usize]);
             drop(view);
             buf.unmap();
+        }
+        for (k, buf) in staging.into_iter().enumerate() {
+            self.put_back(&format!("gcls.readback.{k}"), buf);
         }
         Ok(())
     }

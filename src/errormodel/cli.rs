@@ -33,7 +33,7 @@ pub struct ErrormodelArgs {
     /// Seed of every Monte-Carlo.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Small and fast: 10⁵ quantization samples, 4 scans at 160x120.
+    /// Small and fast: 10⁵ quantization samples, 4 scans at 200x150.
     #[arg(long)]
     pub quick: bool,
 }

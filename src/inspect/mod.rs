@@ -3,7 +3,8 @@
 //! calibration, and its points are mapped into the part frame by the planned pose; optionally
 //! a pose error is added (the robot's) and each view is registered by point-to-plane ICP
 //! against the CAD (nearest CAD samples from an R*-tree, `rstar`). The clouds are merged
-//! (points of several views in one voxel averaged, each point keeping its view), and one error
+//! (where several views see one voxel, the points of the view that sampled it most densely are
+//! kept, each point keeping its view), and one error
 //! map of the whole part against the CAD is written: the merged cloud and the mesh with
 //! per-vertex error as PLY, pictures from three angles, a histogram and `report.md`.
 
@@ -41,7 +42,8 @@ pub struct InspectOptions {
     pub supersampling: u32,
     /// Calibration plane heights (mm), one at 0.
     pub calibration_heights_mm: Vec<f32>,
-    /// Merge voxel edge (mm): points of several views in one voxel are averaged.
+    /// Merge voxel edge (mm): of the views that see one voxel, only the points of the view with
+    /// the most points there are kept.
     pub merge_voxel_mm: f32,
 }
 
@@ -97,8 +99,8 @@ pub struct InspectReport {
     pub options: InspectOptions,
 }
 
-/// A merged point: part-frame position (mm), signed error (mm), the view it came from (the
-/// first view of its voxel) and how many views were averaged into it.
+/// A merged point: part-frame position (mm), signed error (mm), the view it came from and how
+/// many views saw its voxel.
 #[derive(Clone, Copy, Debug)]
 pub struct MergedPoint {
     pub p: [f32; 3],
@@ -364,7 +366,10 @@ pub fn inspect_mesh(
         .map(|t| area_of(mesh, t))
         .sum();
 
-    // Merge: voxels holding points of several views become their average.
+    // Merge: a voxel seen by several views keeps the points of the view that sampled it most
+    // densely (ties: the lower view index), so overlaps are deduplicated without averaging
+    // points of different surface positions (which on a curved surface would pull the merged
+    // point off it, inside a convex region, by about the voxel's sagitta).
     let voxel = opts.merge_voxel_mm.max(1e-3);
     let mut cells: HashMap<[i64; 3], Vec<(u32, u32)>> = HashMap::new();
     for (v, c) in clouds.iter().enumerate() {
@@ -378,24 +383,24 @@ pub fn inspect_mesh(
     let mut merged_p: Vec<([f32; 3], u32, u32)> = Vec::new();
     for key in keys {
         let list = &cells[&key];
-        let first = list[0].0;
-        if list.iter().all(|&(v, _)| v == first) {
-            merged_p.extend(
-                list.iter()
-                    .map(|&(v, i)| (clouds[v as usize][i as usize], v, 1)),
-            );
-        } else {
-            let mut s = DVec3::ZERO;
-            let mut vs: Vec<u32> = list.iter().map(|&(v, _)| v).collect();
-            vs.dedup();
-            vs.sort_unstable();
-            vs.dedup();
-            for &(v, i) in list {
-                s += Vec3::from(clouds[v as usize][i as usize]).as_dvec3();
+        // Points per view in this voxel (views appear in increasing order).
+        let mut per_view: Vec<(u32, usize)> = Vec::new();
+        for &(v, _) in list {
+            match per_view.last_mut() {
+                Some((last, n)) if *last == v => *n += 1,
+                _ => per_view.push((v, 1)),
             }
-            let p = (s / list.len() as f64).as_vec3().to_array();
-            merged_p.push((p, first, vs.len() as u32));
         }
+        let views = per_view.len() as u32;
+        let best = per_view
+            .iter()
+            .fold((u32::MAX, 0usize), |b, &(v, n)| if n > b.1 { (v, n) } else { b })
+            .0;
+        merged_p.extend(
+            list.iter()
+                .filter(|&&(v, _)| v == best)
+                .map(|&(v, i)| (clouds[v as usize][i as usize], v, views)),
+        );
     }
     let pts: Vec<[f32; 3]> = merged_p.iter().map(|m| m.0).collect();
     let closest: Vec<(f32, u32)> = pts
