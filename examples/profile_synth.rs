@@ -8,13 +8,13 @@
 use std::time::Instant;
 
 use gcls::bvh::Bvh;
-use gcls::synth::gpu::raycast::{raycast_band, GpuMesh, RaycastParams};
-use gcls::synth::gpu::sensor::{blur_taps, Input, SensorParams, ShadeIn};
-use gcls::synth::gpu::shade::ShadeParams;
 use gcls::gpu::GpuContext;
 use gcls::pattern::FrameRole;
 use gcls::render::pattern_profiles;
 use gcls::scene::Scene;
+use gcls::synth::gpu::raycast::{raycast_band, GpuMesh, RaycastParams};
+use gcls::synth::gpu::sensor::{blur_taps, Input, SensorParams, ShadeIn};
+use gcls::synth::gpu::shade::ShadeParams;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -50,8 +50,12 @@ fn main() {
     }
     let cast = RaycastParams::new(&scene.rig, ss, 0, h);
     let t = Instant::now();
-    let (samples, _) =
-        gcls::synth::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo, scene.textures.as_ref());
+    let (samples, _) = gcls::synth::cpu::raycast::raycast_band(
+        &cast,
+        &bvh,
+        &scene.albedo,
+        scene.textures.as_ref(),
+    );
     let cpu_cast = t.elapsed().as_secs_f64();
     let pattern = pattern_profiles(
         &scene.patterns,
@@ -71,7 +75,8 @@ fn main() {
         white_e: 7500.0,
         ambient_e: 200.0,
         black_level: 0.03,
-        _pad: [0; 3],
+        gamma: 1.0,
+        _pad: [0; 2],
     };
     let t = Instant::now();
     let irr = gcls::synth::cpu::shade::shade(&sp, &samples, &pattern);
@@ -94,6 +99,8 @@ fn main() {
         full_dn: 255.0,
         dn_per_e: 255.0 / 10000.0,
         read_noise_e: 8.0,
+        vignetting: [0.0; 4],
+        vignetting_centre_px: [0.0; 4],
         weights,
     };
     let mut frame = vec![0u8; (w * h) as usize];
@@ -159,10 +166,12 @@ fn main() {
             t.elapsed().as_secs_f64() / 5.0
         };
         let g_shade = time(&|enc| {
-            gcls::synth::gpu::shade::shade(&ctx, sp, &geo.samples.view, &pat, irr.buffer(), enc).unwrap()
+            gcls::synth::gpu::shade::shade(&ctx, sp, &geo.samples.view, &pat, irr.buffer(), enc)
+                .unwrap()
         });
         let g_sensor = time(&|enc| {
-            gcls::synth::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc).unwrap()
+            gcls::synth::gpu::sensor::sensor(&ctx, sens, Input::Irradiance(&irr), &out, enc)
+                .unwrap()
         });
         let g_fused = if radius == 0 {
             time(&|enc| {

@@ -1,7 +1,7 @@
 // Sensor pass of scan synthesis, once per pattern frame: camera defocus (a normalised Gaussian
 // over the irradiance, clamped at the image border; separable, with a ROWS_PASS dispatch
 // first), photon shot noise and read noise from a counter-based RNG keyed by (seed, frame,
-// pixel), saturation and quantization. Each
+// pixel), saturation and quantization, after the camera's vignetting (`VIGNETTING`). Each
 // invocation writes one u32 word: four 8-bit samples or two 16-bit samples, little-endian.
 // Without camera blur (`SHADE_IN`) it also does the shading pass (the code of
 // shaders/shade.wgsl, repeated below) for its pixels, with no irradiance buffer in between.
@@ -25,6 +25,8 @@ struct Params {
     full_dn: f32,         // largest digital number, 2^bits − 1
     dn_per_e: f32,        // full_dn / full well (electrons)
     read_noise_e: f32,    // read noise (electrons, σ)
+    vignetting: vec4<f32>, // k1, k2, 1/R² (R: principal point to farthest corner, px), 0
+    vignetting_centre: vec4<f32>, // principal point cx, cy (px), 0, 0
     weights: array<vec4<f32>, 4>,   // normalised 1-D blur taps 0..radius (max 15)
 };
 
@@ -49,6 +51,8 @@ override RADIUS: u32 = 0u;
 override NOISE: bool = true;
 override BITS8: bool = true;
 override SHADE_IN: bool = false;
+// Compiled-in: camera vignetting on (`vignetting_factor` multiplies each pixel's irradiance).
+override VIGNETTING: bool = false;
 // Compiled-in copy of shade_params.samples (SHADE_IN).
 override SAMPLES: u32 = 1u;
 // The first half of the separable camera blur: each invocation writes one pixel of the
@@ -146,15 +150,31 @@ fn blurred(x: u32, y: u32) -> f32 {
     return sum;
 }
 
+// The share of its irradiance that camera pixel (x, y) receives: 1 + s·(k1 + s·k2), s the
+// squared distance of the pixel centre from the principal point over R². Same operations as
+// `vignetting_factor` in src/synth/params.rs.
+fn vignetting_factor(x: u32, y: u32) -> f32 {
+    let dx = f32(x) + 0.5 - params.vignetting_centre.x;
+    let dy = f32(y) + 0.5 - params.vignetting_centre.y;
+    let s = (dx * dx + dy * dy) * params.vignetting.z;
+    return 1.0 + s * (params.vignetting.x + s * params.vignetting.y);
+}
+
 // SHADE_IN shades with `shade_pixel` (shaders/shared/pattern_lookup.wgsl), as shade.wgsl.
 
 // The digital number of band pixel p (row-major from row0) at camera column x, row y.
 fn sample_value(p: u32, x: u32, y: u32) -> u32 {
     let index = params.row0 * params.width + p;
+    var e: f32;
     if (SHADE_IN) {
-        return quantize(shade_pixel(shade_params, p, SAMPLES), index);
+        e = shade_pixel(shade_params, p, SAMPLES);
+    } else {
+        e = blurred(x, y);
     }
-    return quantize(blurred(x, y), index);
+    if (VIGNETTING) {
+        e = e * vignetting_factor(x, y);
+    }
+    return quantize(e, index);
 }
 
 @compute @workgroup_size(64)

@@ -24,6 +24,7 @@
 //! ambient_level = 0.02     # fraction of full scale for albedo 1
 //! projector_black_level = 0.03
 //! projector_blur_px = 0.5  # projector defocus, Gaussian σ (projector px)
+//! projector_gamma = 1.0    # projector response: blurred level P gives P^gamma (1: linear)
 //!
 //! [sensor]
 //! bit_depth = 8
@@ -31,6 +32,8 @@
 //! read_noise_e = 8.0
 //! blur_px = 0.0            # camera defocus, Gaussian σ (camera px)
 //! noise = true
+//! # jpeg_quality = 90      # JPEG round trip of every frame (off when absent)
+//! # vignetting = [-0.3, 0.0]  # irradiance × (1 + k1·r² + k2·r⁴), r = 1 at the far corner
 //!
 //! [[mesh]]
 //! part = "gauge"           # plane | gauge | stepped | sphere | obj
@@ -140,6 +143,15 @@ pub struct LightSpec {
     pub projector_black_level: f32,
     /// Projector defocus, Gaussian σ (projector px).
     pub projector_blur_px: f32,
+    /// Projector response exponent γ (0.25..=4): the projector emits `P^γ` of its white where
+    /// the blurred pattern level is `P` (0..1), before the black level is added. 1 (the
+    /// default) is a linear projector.
+    #[serde(skip_serializing_if = "is_linear")]
+    pub projector_gamma: f32,
+}
+
+fn is_linear(gamma: &f32) -> bool {
+    *gamma == 1.0
 }
 
 impl Default for LightSpec {
@@ -149,6 +161,7 @@ impl Default for LightSpec {
             ambient_level: 0.02,
             projector_black_level: 0.03,
             projector_blur_px: 0.5,
+            projector_gamma: 1.0,
         }
     }
 }
@@ -173,6 +186,12 @@ pub struct SensorSpec {
     /// frames of either twin.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub jpeg_quality: Option<u8>,
+    /// Camera vignetting `[k1, k2]`, off when absent: pixel (x, y) receives
+    /// `V = 1 + k1·r² + k2·r⁴` of its irradiance (after the camera blur, before noise), `r` the
+    /// distance of the pixel centre from the principal point over that of the image corner
+    /// farthest from it (r = 1 there). V must lie within (0, 1] for r in 0..=1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vignetting: Option<[f32; 2]>,
 }
 
 impl Default for SensorSpec {
@@ -184,6 +203,7 @@ impl Default for SensorSpec {
             blur_px: 0.0,
             noise: true,
             jpeg_quality: None,
+            vignetting: None,
         }
     }
 }
@@ -379,6 +399,34 @@ fn load_texture(path: &Path, field: &str) -> Result<(u32, u32, Vec<f32>)> {
     Ok((w, h, g.into_raw()))
 }
 
+/// Checks `sensor.vignetting = [k1, k2]`: finite, and `V(s) = 1 + k1·s + k2·s²` (s = r²)
+/// within (0, 1] over s in 0..=1: at s = 1 and, for a parabola turning inside, at its vertex.
+fn check_vignetting([k1, k2]: [f32; 2]) -> Result<()> {
+    let err = |why: String| Err(Error::param("sensor.vignetting", why));
+    if !(k1.is_finite() && k2.is_finite()) {
+        return err(format!("[k1, k2] must be finite, got [{k1}, {k2}]"));
+    }
+    let (k1, k2) = (k1 as f64, k2 as f64);
+    let v = |s: f64| 1.0 + k1 * s + k2 * s * s;
+    let mut at = vec![1.0];
+    if k2 != 0.0 {
+        let vertex = -k1 / (2.0 * k2);
+        if vertex > 0.0 && vertex < 1.0 {
+            at.push(vertex);
+        }
+    }
+    for s in at {
+        let f = v(s);
+        if !(f > 0.0 && f <= 1.0) {
+            return err(format!(
+                "1 + k1·r² + k2·r⁴ must lie within (0, 1] for r in 0..=1; [{k1}, {k2}] gives {f:.4} at r = {:.3}",
+                s.sqrt()
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Deep-merges `over` into `base` (tables recursively, everything else replaced).
 fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
@@ -471,6 +519,9 @@ impl Scene {
                 ));
             }
         }
+        if let Some(k) = s.vignetting {
+            check_vignetting(k)?;
+        }
         let l = &file.light;
         if !(l.white_level > 0.0) || !(l.ambient_level >= 0.0) {
             return Err(Error::param(
@@ -488,6 +539,12 @@ impl Scene {
             return Err(Error::param(
                 "light.projector_blur_px",
                 "must be within 0..=8 px",
+            ));
+        }
+        if !(0.25..=4.0).contains(&l.projector_gamma) {
+            return Err(Error::param(
+                "light.projector_gamma",
+                format!("must be within 0.25..=4, got {}", l.projector_gamma),
             ));
         }
         let rig = Rig::new(&file.rig)?;

@@ -439,3 +439,80 @@ fn mixed_pixels_at_depth_edges() {
         assert!(bad_on <= bad_off, "jump {jump}: {bad_on} > {bad_off}");
     }
 }
+
+/// `gcls synth` of a plane under the paper's rig at its resolution (0.165 mm per camera px,
+/// about 1.2 projector px per camera px) on a 160×120 crop, 2×2 samples, the default light
+/// and sensor (noise on, 8 bits), with `patterns` and `extra` (scene TOML), rendered and
+/// decoded on the CPU twins: coverage against the truth projector columns.
+fn synth_row(name: &str, patterns: &str, effect: &str, extra: &str) -> Coverage {
+    let text = format!(
+        "seed = 3\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
+         height = 120\nfocal_px = [2970.85, 2970.85]\n{patterns}\n{extra}\n[[mesh]]\n\
+         part = \"plane\"\n"
+    );
+    let s = gcls::scene::Scene::parse(
+        &text,
+        std::path::Path::new("effects.toml"),
+        std::path::Path::new("."),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let r = gcls::render::render(&s, None, &mut |_, _| {}).unwrap();
+    let out = decode(
+        &r.stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    let truth: Vec<f32> = r.truth.projector_uv.iter().map(|uv| uv[0]).collect();
+    let step = s.patterns.axes[0].decoded_step_px() as f32;
+    let c = coverage(&out, Axis::Columns, step, &truth);
+    println!(
+        "| {name} | {effect} | {:.1} % | {:.1} % | {:.3} % | {:.3} |",
+        100.0 * c.valid_fraction,
+        100.0 * c.kept_fraction,
+        100.0 * c.outlier_fraction,
+        c.rms_px
+    );
+    c
+}
+
+/// Projector gamma (`[light] projector_gamma`) and camera vignetting (`[sensor] vignetting`)
+/// at two strengths each, on synthesized scans (`synth_row`): printed for the table of
+/// docs/robustness.md; GCLS keeps at most 0.1 % outliers under every one.
+#[test]
+fn projector_gamma_and_vignetting() {
+    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
+    println!("|---|---|---|---|---|---|");
+    let sets = [
+        ("GCLS 8 px, inverses", "[patterns]\ninverse = true"),
+        ("GCLS 8 px, no inverses", "[patterns]\ninverse = false"),
+        (
+            "pure Gray 1 px, no inverses",
+            "[patterns]\ngray_only_unit_px = 1\ninverse = false",
+        ),
+    ];
+    let effects = [
+        ("none", ""),
+        ("projector gamma 1.5", "[light]\nprojector_gamma = 1.5"),
+        ("projector gamma 2.2", "[light]\nprojector_gamma = 2.2"),
+        (
+            "vignetting k1 = −0.3 (corner 70 %)",
+            "[sensor]\nvignetting = [-0.3, 0.0]",
+        ),
+        (
+            "vignetting k1 = −0.6 (corner 40 %)",
+            "[sensor]\nvignetting = [-0.6, 0.0]",
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (name, patterns) in sets {
+        for (effect, extra) in effects {
+            let c = synth_row(name, patterns, effect, extra);
+            if name.starts_with("GCLS") && c.outlier_fraction > 1e-3 {
+                failures.push(format!("{name}, {effect}: {c:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

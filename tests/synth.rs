@@ -53,6 +53,14 @@ fn scene(extra: &str) -> Scene {
     .unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Held by every test that renders on the shared GPU context: a render reuses the context's
+/// pooled buffers and textures by label, so two renders at once on one context would write
+/// each other's (the tests run on parallel threads).
+fn gpu_turn() -> std::sync::MutexGuard<'static, ()> {
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TURN.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn render_cpu(s: &Scene) -> Rendered {
     render(s, None, &mut |_, _| {}).unwrap()
 }
@@ -74,6 +82,7 @@ fn paper_crop_decoded(
     file.rig.camera.principal_px = None;
     file.supersampling = ss;
     let s = Scene::from_file(file, Path::new(".")).unwrap();
+    let _turn = gpu_turn();
     let out = match common::gpu() {
         Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
         None => render_cpu(&s),
@@ -326,6 +335,7 @@ rotate_deg = [0.0, 0.0, 20.0]
 )]
 fn gpu_matches_cpu_twins_in_bands_and_with_noise() {
     let Some(gpu) = common::gpu() else { return };
+    let _turn = gpu_turn();
     let mut s = scene(PARTS);
     s.file.supersampling = 2;
     let cpu = render_cpu(&s);
@@ -443,6 +453,8 @@ fn shot_and_read_noise_have_the_sensor_statistics() {
         full_dn: 65535.0,
         dn_per_e: 1.0,
         read_noise_e,
+        vignetting: [0.0; 4],
+        vignetting_centre_px: [0.0; 4],
         weights: [[1.0, 0.0, 0.0, 0.0], [0.0; 4], [0.0; 4], [0.0; 4]],
     };
     let mut out = vec![0u16; (w * h) as usize];
@@ -496,6 +508,8 @@ fn camera_blur_is_the_direct_2d_gaussian() {
         full_dn: 65535.0,
         dn_per_e: 1.0,
         read_noise_e: 0.0,
+        vignetting: [0.0; 4],
+        vignetting_centre_px: [0.0; 4],
         weights,
     };
     let mut out = vec![0u16; (w * rows) as usize];
@@ -742,6 +756,7 @@ texture = "tex.png""#,
     .to_string();
     assert!(e.contains("mesh[0].texture"), "{e}");
     if let Some(gpu) = common::gpu() {
+        let _turn = gpu_turn();
         let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
         compare(&out, &g, "textured plane");
     }
@@ -803,7 +818,8 @@ fn pattern_profiles_follow_the_blurred_projector_pixels() {
         white_e: 1.0,
         ambient_e: 0.0,
         black_level: 0.0,
-        _pad: [0; 3],
+        gamma: 1.0,
+        _pad: [0; 2],
     };
     for (sigma, tol) in [(0.5f32, 2.5e-3f64), (1.0, 1e-3)] {
         for &role in set
@@ -884,6 +900,7 @@ fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
     let Some(ctx) = common::gpu() else {
         return;
     };
+    let _turn = gpu_turn();
     let s = scene("[[mesh]]\npart = \"plane\"");
     let bvh = gcls::bvh::Bvh::build(&gcls::mesh::Mesh::default());
     let mesh = gcls::synth::gpu::raycast::GpuMesh::upload(ctx, &bvh, &[], None).unwrap();
@@ -978,5 +995,202 @@ fn packet_geometry_pass_equals_the_single_ray_samples() {
             "ss {ss}: ray counts"
         );
         assert!(lit > 1000, "ss {ss}: {lit} lit samples compared");
+    }
+}
+
+/// GPU against the CPU twins with the projector's gamma (`[light] projector_gamma`): with
+/// camera blur (the shade kernel's `GAMMA`) and without (the fused sensor kernel's), to the
+/// tolerance of [`compare`] (within 1 LSB, equal on ≥ 99.5 % of samples: the drivers' `pow`
+/// may differ from the CPU's `powf` in the last bits, as `log`, `sin` and `cos` of the noise).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_projector_gamma() {
+    let Some(gpu) = common::gpu() else { return };
+    let _turn = gpu_turn();
+    for blur in [0.8, 0.0] {
+        let mut file = scene(PARTS).file;
+        file.light.projector_gamma = 2.2;
+        file.sensor.blur_px = blur;
+        file.supersampling = 2;
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(
+            &cpu,
+            &g,
+            &format!("projector gamma 2.2, camera blur {blur} px"),
+        );
+    }
+}
+
+/// GPU against the CPU twins with camera vignetting (`[sensor] vignetting`), off-centre
+/// principal point, with camera blur and without, 8 and 12 bits, to the tolerance of
+/// [`compare`] (within 1 LSB, equal on ≥ 99.5 % of samples: a fused multiply-add in the
+/// driver's `1 + s·(k1 + s·k2)` may round differently).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_vignetting() {
+    let Some(gpu) = common::gpu() else { return };
+    let _turn = gpu_turn();
+    for (blur, bits) in [(0.8, 8), (0.0, 8), (0.0, 12)] {
+        let mut file = scene(PARTS).file;
+        file.sensor.vignetting = Some([-0.5, 0.15]);
+        file.sensor.blur_px = blur;
+        file.sensor.bit_depth = bits;
+        file.rig.camera.principal_px = Some([70.0, 66.0]);
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(
+            &cpu,
+            &g,
+            &format!("vignetting, camera blur {blur} px, {bits} bits"),
+        );
+    }
+}
+
+/// Noise-free frames of `file` on the CPU twin.
+fn noise_free(mut file: gcls::scene::SceneFile) -> Rendered {
+    file.sensor.noise = false;
+    render_cpu(&Scene::from_file(file, Path::new(".")).unwrap())
+}
+
+/// `[sensor] vignetting` multiplies each pixel's irradiance by `1 + k1·r² + k2·r⁴` (r = 1 at
+/// the image corner farthest from the principal point): noise-free, every sample is that
+/// share of the one without vignetting, to the rounding of both (1 LSB); `[light]
+/// projector_gamma` maps the blurred level P to P^γ: the white and black frames keep their
+/// levels, pattern frames dim where P is partial (by more than 1 LSB somewhere), no sample
+/// brightens beyond rounding. Stated
+/// defaults (γ = 1, no vignetting) give the bytes of a scene without the keys.
+#[test]
+fn vignetting_and_projector_gamma_follow_their_models() {
+    let base = scene(PARTS).file;
+    let plain = noise_free(base.clone());
+    let mut stated = Scene::parse(
+        &scene_text(&format!("[light]\nprojector_gamma = 1.0\n{PARTS}")),
+        Path::new("test.toml"),
+        Path::new("."),
+    )
+    .unwrap()
+    .file;
+    assert_eq!(stated.light.projector_gamma, 1.0);
+    assert_eq!(stated.sensor.vignetting, None);
+    stated.sensor.noise = false;
+    let again = noise_free(stated);
+    for (a, b) in plain.stack.frames.iter().zip(&again.stack.frames) {
+        assert_eq!(frame_values(a), frame_values(b), "stated defaults");
+    }
+
+    let (k1, k2) = (-0.4f64, 0.1f64);
+    let mut file = base.clone();
+    file.sensor.vignetting = Some([k1 as f32, k2 as f32]);
+    let vig = noise_free(file);
+    let (w, h) = (plain.truth.width as usize, plain.truth.height as usize);
+    // The preset's principal point: the image centre.
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+    let r2max = cx * cx + cy * cy;
+    let mut checked = 0usize;
+    for (a, b) in plain.stack.frames.iter().zip(&vig.stack.frames) {
+        for (i, (&x, &y)) in frame_values(a).iter().zip(&frame_values(b)).enumerate() {
+            let (dx, dy) = ((i % w) as f64 + 0.5 - cx, (i / w) as f64 + 0.5 - cy);
+            let s = (dx * dx + dy * dy) / r2max;
+            let v = 1.0 + k1 * s + k2 * s * s;
+            // Both are rounded: x = e ± ½, y = V·e ± ½, so |y − V·x| ≤ (1 + V)/2 ≤ 1.
+            assert!(
+                (y as f64 - v * x as f64).abs() <= 1.0,
+                "pixel {i}: {y} vs {v} × {x}"
+            );
+            checked += (x > 50 && (y as f64) <= 0.8 * x as f64) as usize;
+        }
+    }
+    assert!(
+        checked > 0,
+        "vignetting dimmed no bright sample to 80 % or less"
+    );
+
+    let mut file = base;
+    file.light.projector_gamma = 2.2;
+    let (s_width, s_height) = (file.rig.projector.width, file.rig.projector.height);
+    let gamma = noise_free(file);
+    let mut dimmed = 0usize;
+    for (k, (role, (a, b))) in plain
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .zip(plain.stack.frames.iter().zip(&gamma.stack.frames))
+        .enumerate()
+    {
+        let (a, b) = (frame_values(a), frame_values(b));
+        // P ≤ 1 gives P^γ ≤ P; the f32 interpolation of a flat profile may give P = 1 ± 1 ulp,
+        // which moves a sample within ~1e-4 LSB of a rounding edge by one. White and black are
+        // flat (P = 1 or 0) but near the blurred border of the projector frame (40 projector
+        // px: this camera's pixel spans ~9, and its blur of 0.8 px reaches 3σ = 2.4 px).
+        let flat = matches!(
+            role.role,
+            gcls::pattern::FrameRole::White | gcls::pattern::FrameRole::Black
+        );
+        let (pw, ph) = (s_width as f32, s_height as f32);
+        let mut moved = 0usize;
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!(*y <= x + 1, "frame {k}: gamma 2.2 brightens {x} to {y}");
+            let [u, v] = plain.truth.projector_uv[i];
+            let inside = u > 40.0 && v > 40.0 && u < pw - 40.0 && v < ph - 40.0;
+            if flat && inside {
+                assert!(
+                    x.abs_diff(*y) <= 1,
+                    "frame {k}: white or black moves {x} to {y} at pixel {i}, projector ({u}, {v})"
+                );
+                moved += (x != y) as usize;
+            } else if !flat {
+                dimmed += (y + 1 < *x) as usize;
+            }
+        }
+        assert!(
+            moved * 1000 <= a.len(),
+            "frame {k}: {moved} white or black samples move"
+        );
+    }
+    assert!(dimmed > 0, "gamma changed no sample");
+}
+
+#[test]
+fn effect_scene_values_are_checked() {
+    let bad = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new("."))
+            .unwrap_err()
+            .to_string()
+    };
+    for g in ["0.0", "-1.0", "5.0", "nan", "inf"] {
+        let e = bad(&format!("[light]\nprojector_gamma = {g}"));
+        assert!(e.contains("light.projector_gamma"), "{g}: {e}");
+    }
+    // V(1) = 0, V(1) > 1, a minimum at or below 0 inside (1 − 4s + 4s² = (1 − 2s)²), NaN.
+    for k in [
+        "[-1.0, 0.0]",
+        "[0.2, 0.0]",
+        "[-4.0, 4.0]",
+        "[nan, 0.0]",
+        "[-0.2, inf]",
+    ] {
+        let e = bad(&format!("[sensor]\nvignetting = {k}"));
+        assert!(e.contains("sensor.vignetting"), "{k}: {e}");
+    }
+    for ok in [
+        "[light]\nprojector_gamma = 2.2",
+        "[light]\nprojector_gamma = 0.5",
+        "[sensor]\nvignetting = [-0.3, 0.0]",
+        "[sensor]\nvignetting = [-0.9, 0.3]",
+    ] {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{ok}");
+        Scene::parse(&text, Path::new("ok.toml"), Path::new("."))
+            .unwrap_or_else(|e| panic!("{ok}: {e}"));
     }
 }

@@ -31,10 +31,14 @@ struct ShadeParams {
     white_e: f32,         // electrons for albedo 1 facing the projector at the reference distance, full white
     ambient_e: f32,       // electrons for albedo 1 from ambient light
     black_level: f32,     // projector black as a fraction of its white
-    _pad0: u32,
+    gamma: f32,           // projector response exponent: level P gives P^gamma (GAMMA)
     _pad1: u32,
     _pad2: u32,
 };
+
+// Compiled-in copy of shade_params.gamma != 1: the pattern level P becomes P^gamma (0 stays
+// 0), the projector's non-linear response applied to the blurred level.
+override GAMMA: bool = false;
 
 // The blurred pattern at projector coordinates `uv` (px), 0 outside the frame.
 fn pattern_at(uv: vec2<f32>, proj_width: u32, proj_height: u32) -> f32 {
@@ -66,7 +70,11 @@ fn shade_pixel(sp: ShadeParams, i: u32, n: u32) -> f32 {
     for (var k = 0u; k < n; k++) {
         let j = i * n + k;
         let s = textureLoad(samples, vec2<u32>(j % TEX_WIDTH, j / TEX_WIDTH));
-        let light = dark + span * pattern_at(s.xy, sp.proj_width, sp.proj_height);
+        var level = pattern_at(s.xy, sp.proj_width, sp.proj_height);
+        if (GAMMA) {
+            level = select(0.0, pow(level, sp.gamma), level > 0.0);
+        }
+        let light = dark + span * level;
         direct += select(0.0, s.z * light, s.z > 0.0);
         ambient += s.w;
     }

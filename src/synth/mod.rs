@@ -14,7 +14,7 @@
 //! The camera is processed in bands of rows (with a halo for the camera blur) sized so that no
 //! buffer exceeds one storage binding; frames of a band are read back together.
 //!
-//! Radiometry, in electrons `e`: a sample sees `W·(b + (1−b)·P(u,v))·w_direct + A·albedo`,
+//! Radiometry, in electrons `e`: a sample sees `W·(b + (1−b)·P(u,v)^γ)·w_direct + A·albedo`,
 //! with `W = white_level · full_well`, `A = ambient_level · full_well`, `b` the projector black
 //! level and `P` the pattern blurred by the projector defocus (Gaussian, zero outside the
 //! frame). Every GCLS frame is separable, `a(x)·b(y)`, so `P = A(u)·B(v)` with `A`, `B` the 1-D
@@ -22,7 +22,10 @@
 //! [`PROFILE_SUBSAMPLES`] points per projector pixel; `P` at a sample is the bilinear
 //! interpolation of `A·B` between those points, computed as the product of the two linear
 //! interpolations (mathematically the same as blurring and sampling the 2-D frame; only the
-//! f32 rounding differs). The pixel is the mean of its samples; noise adds `√e · g₁ + read_noise · g₂` with
+//! f32 rounding differs); `γ` is the projector's response exponent (`[light] projector_gamma`,
+//! 1 by default: linear). The pixel is the mean of its samples, times the camera's vignetting
+//! `1 + k1·r² + k2·r⁴` when `[sensor] vignetting` is set (after the camera blur); noise
+//! adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
 //! polynomial `ln`, `cos` and `sin` of [`crate::synth::cpu::sensor`], the same in the shader); the
 //! digital number is `round(e · (2^bits − 1) / full_well)`, clamped.
@@ -321,8 +324,16 @@ pub fn render_with_bvh(
         white_e: light.white_level * sensor.full_well_e,
         ambient_e: light.ambient_level * sensor.full_well_e,
         black_level: light.projector_black_level,
-        _pad: [0; 3],
+        gamma: light.projector_gamma,
+        _pad: [0; 2],
     };
+    let (vignetting, vignetting_centre_px) = crate::synth::params::vignetting_params(
+        sensor.vignetting,
+        w,
+        h,
+        rig.camera.principal_px.x,
+        rig.camera.principal_px.y,
+    );
     let seed32 = (scene.file.seed as u32) ^ cpu::sensor::pcg((scene.file.seed >> 32) as u32);
     let full_dn = ((1u32 << bits) - 1) as f32;
     let sensor_params = |band: &Band, frame: usize, per: u32| SensorParams {
@@ -342,6 +353,8 @@ pub fn render_with_bvh(
         full_dn,
         dn_per_e: full_dn / sensor.full_well_e,
         read_noise_e: sensor.read_noise_e,
+        vignetting,
+        vignetting_centre_px,
         weights,
     };
     let per = if bits == 8 { 4 } else { 2 };

@@ -153,8 +153,11 @@ pub struct ShadeParams {
     pub ambient_e: f32,
     /// Projector black as a fraction of its white.
     pub black_level: f32,
+    /// Projector response exponent: the blurred pattern level `P` gives `P^gamma`; 1 is
+    /// linear (the kernels skip the power, compiled-in `GAMMA` false).
+    pub gamma: f32,
     /// Padding.
-    pub _pad: [u32; 3],
+    pub _pad: [u32; 2],
 }
 
 const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
@@ -198,13 +201,64 @@ pub struct SensorParams {
     pub dn_per_e: f32,
     /// Read noise (electrons, σ).
     pub read_noise_e: f32,
+    /// Camera vignetting `(k1, k2, 1/R², 0)`: pixel (x, y) receives `V = 1 + k1·r² + k2·r⁴`
+    /// of its irradiance, `r²` = |(x + ½, y + ½) − centre|² / R², with R the distance from
+    /// the principal point to the farthest image corner ([`vignetting_factor`]). Read only
+    /// when the kernel's `VIGNETTING` is on ([`SensorParams::vignetting_on`]).
+    pub vignetting: [f32; 4],
+    /// The vignetting centre, the camera's principal point `(cx, cy, 0, 0)` (px).
+    pub vignetting_centre_px: [f32; 4],
     /// Normalised 1-D blur taps for offsets 0..=radius.
     pub weights: [[f32; 4]; 4],
 }
 
-const _: () = assert!(std::mem::size_of::<SensorParams>() == 128);
+const _: () = assert!(std::mem::size_of::<SensorParams>() == 160);
+const _: () = assert!(std::mem::offset_of!(SensorParams, vignetting) == 64);
+const _: () = assert!(std::mem::offset_of!(SensorParams, weights) == 96);
+
+/// The vignetting factor of camera pixel (x, y) under `p` (the shader's `vignetting_factor`,
+/// the same operations in the same order): `1 + s·(k1 + s·k2)` with
+/// `s = (dx² + dy²)·(1/R²)`, `(dx, dy) = (x + ½, y + ½) − centre`.
+#[inline(always)]
+pub fn vignetting_factor(p: &SensorParams, x: u32, y: u32) -> f32 {
+    let [k1, k2, inv_r2, _] = p.vignetting;
+    let dx = x as f32 + 0.5 - p.vignetting_centre_px[0];
+    let dy = y as f32 + 0.5 - p.vignetting_centre_px[1];
+    let s = (dx * dx + dy * dy) * inv_r2;
+    1.0 + s * (k1 + s * k2)
+}
+
+/// The `(vignetting, vignetting_centre_px)` fields of [`SensorParams`] for a `width × height`
+/// camera with principal point `(cx, cy)` and coefficients `k` (`None`: off, all zero).
+pub fn vignetting_params(
+    k: Option<[f32; 2]>,
+    width: u32,
+    height: u32,
+    cx: f32,
+    cy: f32,
+) -> ([f32; 4], [f32; 4]) {
+    let Some([k1, k2]) = k else {
+        return ([0.0; 4], [0.0; 4]);
+    };
+    let r2 = vignetting_radius_sq(width, height, cx, cy);
+    ([k1, k2, (1.0 / r2) as f32, 0.0], [cx, cy, 0.0, 0.0])
+}
+
+/// R², the squared distance (px²) from the principal point `(cx, cy)` to the farthest corner
+/// of a `width × height` image (at least 1).
+pub fn vignetting_radius_sq(width: u32, height: u32, cx: f32, cy: f32) -> f64 {
+    let (cx, cy) = (cx as f64, cy as f64);
+    let dx = cx.max(width as f64 - cx);
+    let dy = cy.max(height as f64 - cy);
+    (dx * dx + dy * dy).max(1.0)
+}
 
 impl SensorParams {
+    /// Whether vignetting is on (a non-zero coefficient): the kernel's `VIGNETTING`.
+    pub fn vignetting_on(&self) -> bool {
+        self.vignetting[0] != 0.0 || self.vignetting[1] != 0.0
+    }
+
     /// Samples per output word.
     pub fn per_word(&self) -> u32 {
         if self.bits == 8 {

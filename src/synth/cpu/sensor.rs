@@ -1,4 +1,4 @@
-//! CPU twin of shaders/sensor.wgsl: camera blur, shot and read noise from the same
+//! CPU twin of shaders/sensor.wgsl: camera blur, vignetting, shot and read noise from the same
 //! counter-based RNG, saturation and quantization, written as samples of the frame (the
 //! shader's packed words, unpacked: four 8-bit or two 16-bit samples per little-endian word).
 //!
@@ -14,8 +14,8 @@ use glam::Vec4;
 use rayon::prelude::*;
 
 use crate::synth::cpu::shade::{self, L};
-use crate::synth::params::SensorParams;
 use crate::synth::params::ShadeParams;
+use crate::synth::params::{vignetting_factor, SensorParams};
 
 /// The PCG hash (Jarzynski & Olano 2020), as in the shader.
 #[inline(always)]
@@ -138,6 +138,16 @@ fn quantize_lanes<const NOISE: bool, T: Dn>(
     }
 }
 
+/// Multiplies `L` irradiance values of consecutive pixels from camera pixel `index` by their
+/// vignetting factors (the shader's `VIGNETTING` step; lanes past the image end are left).
+#[inline(always)]
+fn vignette_lanes(p: &SensorParams, e: &mut [f32; L], index: u32) {
+    for (l, e) in e.iter_mut().enumerate() {
+        let i = index.wrapping_add(l as u32);
+        *e *= vignetting_factor(p, i % p.width, i / p.width);
+    }
+}
+
 fn tap(p: &SensorParams, k: u32) -> f32 {
     p.weights[(k / 4) as usize][(k % 4) as usize]
 }
@@ -188,6 +198,11 @@ fn sensor_row<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], y: u32, o
         let mut e = [0.0f32; L];
         for (l, e) in e.iter_mut().enumerate().take(o.len()) {
             *e = blurred(p, irr, (g * L + l) as u32, y);
+        }
+        if p.vignetting_on() {
+            for (l, e) in e.iter_mut().enumerate() {
+                *e *= vignetting_factor(p, (g * L + l) as u32, y);
+            }
         }
         quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
     }
@@ -245,7 +260,10 @@ fn shaded_chunk<const NOISE: bool, T: Dn>(
     let k = sp.samples as usize;
     for ((p, profiles), out) in frames.iter().zip(outs.iter_mut()) {
         for (g, (o, s)) in out.chunks_mut(L).zip(samples.chunks(L * k)).enumerate() {
-            let e = shade::irradiance_lanes(sp, profiles, s);
+            let mut e = shade::irradiance_lanes(sp, profiles, s);
+            if p.vignetting_on() {
+                vignette_lanes(p, &mut e, index0.wrapping_add((g * L) as u32));
+            }
             quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
         }
     }

@@ -1,6 +1,6 @@
 //! CPU twin of shaders/shade.wgsl: per pixel, the mean over its samples of the blurred pattern
 //! (the product of its two 1-D profiles, each interpolated linearly) times the direct weight,
-//! plus ambient light (electrons); chunks of pixels in parallel, [`L`] pixels at a time.
+//! after the projector's response (gamma), plus ambient light (electrons); chunks of pixels in parallel, [`L`] pixels at a time.
 //!
 //! The per-pixel math is written once, on scalars ([`pattern_at`], [`accumulate`],
 //! [`irradiance`]), in the shader's order; [`irradiance_lanes`] runs it over `L` pixels in
@@ -100,8 +100,21 @@ pub fn check_profiles(p: &ShadeParams, profiles: &[[f32; 2]]) {
     );
 }
 
-/// Adds sample `s`, whose pattern value is `pattern`, to a pixel's `(direct, ambient)` sums,
-/// as the shader's loop body.
+/// The projector's response to the blurred pattern level `level` (the shader's `GAMMA`
+/// step): `level^gamma`, 0 for 0; `level` itself at gamma 1.
+#[inline(always)]
+pub fn projector_response(p: &ShadeParams, level: f32) -> f32 {
+    if p.gamma == 1.0 {
+        level
+    } else if level > 0.0 {
+        level.powf(p.gamma)
+    } else {
+        0.0
+    }
+}
+
+/// Adds sample `s`, whose pattern value (after [`projector_response`]) is `pattern`, to a
+/// pixel's `(direct, ambient)` sums, as the shader's loop body.
 #[inline(always)]
 pub fn accumulate(p: &ShadeParams, pattern: f32, s: Vec4, sums: &mut (f32, f32)) {
     let light = p.black_level + (1.0 - p.black_level) * pattern;
@@ -153,12 +166,20 @@ pub fn irradiance_lanes(p: &ShadeParams, profiles: &[[f32; 2]], samples: &[Vec4]
             a[l] = cols[(ix[l] as usize).min(cols.len() - 1)];
             b[l] = rows[(iy[l] as usize).min(rows.len() - 1)];
         }
+        let mut pattern = [0.0f32; L];
         for l in 0..L {
             let inside = u[l] >= 0.0 && v[l] >= 0.0 && u[l] < w && v[l] < h;
             let value = mix(a[l][0], a[l][1], tx[l]) * mix(b[l][0], b[l][1], ty[l]);
-            let pattern = if inside { value } else { 0.0 };
+            pattern[l] = if inside { value } else { 0.0 };
+        }
+        if p.gamma != 1.0 {
+            for x in pattern.iter_mut() {
+                *x = projector_response(p, *x);
+            }
+        }
+        for l in 0..L {
             let s = Vec4::new(u[l], v[l], direct[l], ambient[l]);
-            accumulate(p, pattern, s, &mut sums[l]);
+            accumulate(p, pattern[l], s, &mut sums[l]);
         }
     }
     let mut out = [0.0f32; L];

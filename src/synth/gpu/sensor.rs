@@ -78,6 +78,13 @@ pub fn sensor(
             ("NOISE", f64::from(u8::from(params.noise == 1))),
             ("BITS8", f64::from(u8::from(bits8))),
             ("SHADE_IN", f64::from(u8::from(shade_in))),
+            ("VIGNETTING", f64::from(u8::from(params.vignetting_on()))),
+            (
+                "GAMMA",
+                f64::from(u8::from(
+                    matches!(&input, Input::Shaded(s) if s.params.gamma != 1.0),
+                )),
+            ),
             (
                 "SAMPLES",
                 f64::from(match &input {

@@ -79,7 +79,10 @@ pub fn shade(
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<()> {
     let kernel = shaders::SHADE;
-    let pipeline = ctx.pipeline(&kernel)?;
+    let pipeline = ctx.pipeline_with(
+        &kernel,
+        &[("GAMMA", f64::from(u8::from(params.gamma != 1.0)))],
+    )?;
     let (gx, gy) = dispatch_grid(params.width * params.rows, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     let uniform = ctx.uniform("gcls.shade.params", &params);
