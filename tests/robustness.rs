@@ -467,12 +467,20 @@ fn synth_row(name: &str, patterns: &str, effect: &str, extra: &str) -> Coverage 
     let truth: Vec<f32> = r.truth.projector_uv.iter().map(|uv| uv[0]).collect();
     let step = s.patterns.axes[0].decoded_step_px() as f32;
     let c = coverage(&out, Axis::Columns, step, &truth);
+    // Valid pixels more than 4 px from the truth (a whole Gray stripe off, where the 7×7
+    // median does not see it because its neighbours are off too).
+    let coord = &out.axis(Axis::Columns).unwrap().coord_px;
+    let valid = out.mask.iter().filter(|&&m| m == 0).count();
+    let off = (0..truth.len())
+        .filter(|&i| out.mask[i] == 0 && (coord[i] - truth[i]).abs() > 4.0)
+        .count();
     println!(
-        "| {name} | {effect} | {:.1} % | {:.1} % | {:.3} % | {:.3} |",
+        "| {name} | {effect} | {:.1} % | {:.1} % | {:.3} % | {:.3} | {:.2} % |",
         100.0 * c.valid_fraction,
         100.0 * c.kept_fraction,
         100.0 * c.outlier_fraction,
-        c.rms_px
+        c.rms_px,
+        100.0 * off as f64 / valid.max(1) as f64
     );
     c
 }
@@ -482,8 +490,10 @@ fn synth_row(name: &str, patterns: &str, effect: &str, extra: &str) -> Coverage 
 /// docs/robustness.md; GCLS keeps at most 0.1 % outliers under every one.
 #[test]
 fn projector_gamma_and_vignetting() {
-    println!("| stack | effect | valid | kept of agreeing | outliers | RMS (px) |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| stack | effect | valid | kept of agreeing | outliers | RMS (px) | valid > 4 px off |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     let sets = [
         ("GCLS 8 px, inverses", "[patterns]\ninverse = true"),
         ("GCLS 8 px, no inverses", "[patterns]\ninverse = false"),
