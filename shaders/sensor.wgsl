@@ -1,7 +1,7 @@
 // Sensor pass of scan synthesis, once per pattern frame: camera defocus (a normalised Gaussian
 // over the irradiance, clamped at the image border; separable, with a ROWS_PASS dispatch
-// first), photon shot noise and read noise from a counter-based RNG keyed by (seed, frame,
-// pixel), saturation and quantization, after the camera's vignetting (`VIGNETTING`). Each
+// first), camera vignetting (`VIGNETTING`), photon shot noise and read noise from a
+// counter-based RNG keyed by (seed, frame, pixel), saturation and quantization. Each
 // invocation writes one u32 word: four 8-bit samples or two 16-bit samples, little-endian.
 // Without camera blur (`SHADE_IN`) it also does the shading pass (the code of
 // shaders/shade.wgsl, repeated below) for its pixels, with no irradiance buffer in between.

@@ -1,6 +1,7 @@
 // Shading pass of scan synthesis, once per pattern frame and cheap: per camera pixel, the
 // mean over its samples of the projector irradiance (the blurred pattern at the sample's
-// projector coordinates) times the sample's direct weight, plus ambient light. Output in
+// projector coordinates, raised to the projector's gamma under `GAMMA`) times the sample's
+// direct weight, plus ambient light. Output in
 // electrons, before camera blur and noise. CPU twin: src/synth/cpu/shade.rs.
 //
 // Every GCLS frame is separable, P(x, y) = a(x)·b(y) (a column code has b = 1, a row code

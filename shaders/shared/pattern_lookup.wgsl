@@ -60,8 +60,8 @@ fn pattern_at(uv: vec2<f32>, proj_width: u32, proj_height: u32) -> f32 {
     return select(0.0, mix(a.x, a.y, t.x) * mix(b.x, b.y, t.y), inside);
 }
 
-// Irradiance (electrons) of band pixel i: the mean over its `n` samples of the pattern times
-// the direct weight, plus ambient light.
+// Irradiance (electrons) of band pixel i: the mean over its `n` samples of the pattern (P^gamma
+// under GAMMA; `projector_response` in the CPU twin) times the direct weight, plus ambient light.
 fn shade_pixel(sp: ShadeParams, i: u32, n: u32) -> f32 {
     var direct = 0.0;
     var ambient = 0.0;

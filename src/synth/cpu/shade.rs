@@ -1,6 +1,7 @@
 //! CPU twin of shaders/shade.wgsl: per pixel, the mean over its samples of the blurred pattern
-//! (the product of its two 1-D profiles, each interpolated linearly) times the direct weight,
-//! after the projector's response (gamma), plus ambient light (electrons); chunks of pixels in parallel, [`L`] pixels at a time.
+//! (the product of its two 1-D profiles, each interpolated linearly) after the projector's
+//! response ([`projector_response`]) times the direct weight, plus ambient light (electrons);
+//! chunks of pixels in parallel, [`L`] pixels at a time.
 //!
 //! The per-pixel math is written once, on scalars ([`pattern_at`], [`accumulate`],
 //! [`irradiance`]), in the shader's order; [`irradiance_lanes`] runs it over `L` pixels in
