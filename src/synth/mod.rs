@@ -358,6 +358,9 @@ pub fn render_with_bvh(
         weights,
     };
     let per = if bits == 8 { 4 } else { 2 };
+    // The mesh, the pattern textures and the band buffers are the context's pooled ones: the
+    // whole render holds the context, so renders on one shared context never see each other's.
+    let _gpu_turn = gpu.map(|ctx| ctx.exclusive());
     let gpu_state = match gpu {
         Some(ctx) => {
             let mesh = GpuMesh::upload(ctx, bvh, &scene.albedo, scene.textures.as_ref())?;
@@ -415,7 +418,6 @@ pub fn render_with_bvh(
         let first = (band.row0 * w) as usize;
         match &gpu_state {
             Some((ctx, mesh, pattern_bufs)) => {
-                let _guard = ctx.exclusive();
                 let t = Instant::now();
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
                 let geo = crate::synth::gpu::raycast::raycast_band(ctx, mesh, cast, &mut enc)?;
