@@ -273,10 +273,35 @@ def _ray():
     return ray
 
 
+def _check_reachable(address: Optional[str], timeout_s: float = 10.0) -> None:
+    """Fails fast, naming the address, when a `host:port` (or `ray://host:port`) cluster address
+    does not accept connections: `ray.init` would otherwise retry for minutes."""
+    if not address or address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    import socket
+
+    try:
+        with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise ConnectionError(f"cannot connect to the Ray cluster at {address}: {e}") from e
+
+
 def _ensure_ray(address: Optional[str]):
     ray = _ray()
     if not ray.is_initialized():
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+        _check_reachable(address)
+        try:
+            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+        except Exception as e:
+            if address is None:
+                raise
+            # Ray's own messages do not always say which cluster it tried.
+            raise ConnectionError(f"cannot connect to the Ray cluster at {address}: {e}") from e
     return ray
 
 
