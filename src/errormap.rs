@@ -865,6 +865,27 @@ pub struct ErrorMapSummary {
     pub timings_s: ErrorMapTimings,
 }
 
+/// The line `gcls errormap` prints (the output directory follows it).
+impl std::fmt::Display for ErrorMapSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = &self.stats;
+        let p = |n: &str| s.abs_percentile(n).unwrap_or(f64::NAN) * 1e3;
+        write!(
+            f,
+            "{} points vs {} triangles: bias {:+.2} um, std {:.2} um, RMS {:.2} um, max |e| {:.2} um, |e| p95 {:.2} um, p99 {:.2} um, {:.3} s",
+            s.count,
+            self.triangles,
+            s.mean_mm * 1e3,
+            s.std_mm * 1e3,
+            s.rms_mm * 1e3,
+            s.max_abs_mm * 1e3,
+            p("p95"),
+            p("p99"),
+            self.timings_s.total_s,
+        )
+    }
+}
+
 /// Seconds per phase.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ErrorMapTimings {

@@ -63,6 +63,42 @@ impl Layout {
         }
     }
 
+    /// The pattern set `gcls stack` flags name: with [`Layout::Gcls`], the one `load` reads from
+    /// `patterns` (a `gcls patterns` output, which `--patterns` must give); with another tool's
+    /// layout, [`Layout::pattern`] on `projector` (which `--projector` must give, and not
+    /// `--patterns`). `load` is passed in, since the pattern manifest names stack entries.
+    pub fn pattern_from_flags(
+        self,
+        patterns: Option<&std::path::Path>,
+        projector: Option<(u32, u32)>,
+        axes: &[Axis],
+        load: impl FnOnce(&std::path::Path) -> Result<PatternSet>,
+    ) -> Result<PatternSet> {
+        match (self, patterns, projector) {
+            (Layout::Gcls, Some(patterns), _) => load(patterns),
+            (Layout::Gcls, None, _) => Err(Error::param(
+                "--patterns",
+                "the gcls layout needs the projected pattern set (a `gcls patterns` \
+                 directory); other tools' layouts take --layout NAME --projector WxH",
+            )),
+            (other, None, Some((width, height))) => {
+                other.pattern(Projector { width, height }, axes)
+            }
+            (other, Some(_), _) => Err(Error::param(
+                "--patterns",
+                format!(
+                    "layout {} defines its own pattern set: give --projector WxH, \
+                     not --patterns",
+                    other.name()
+                ),
+            )),
+            (other, None, None) => Err(Error::param(
+                "--projector",
+                format!("layout {} needs the projector size, WxH px", other.name()),
+            )),
+        }
+    }
+
     /// The pattern set the tool projects on `projector` along `axes` (columns and/or rows, in
     /// this order whatever the order given). Not for [`Layout::Gcls`], whose set comes from
     /// `patterns.json`.

@@ -220,6 +220,14 @@ pub fn check_finite_toml(value: &toml::Value, file: &Path) -> Result<()> {
     }
 }
 
+/// Refuses a zero where a positive count of px is needed, naming the flag or field.
+pub fn check_positive_px(field: &str, v: u32) -> Result<()> {
+    if v == 0 {
+        return Err(Error::param(field, "must be at least 1 px"));
+    }
+    Ok(())
+}
+
 /// Refuses a non-finite or out-of-range CLI or config number `v` of `field`.
 pub fn check_f64(field: &str, v: f64, min: f64, max: f64) -> Result<()> {
     if !v.is_finite() || v < min || v > max {

@@ -5,9 +5,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use gcls::decode::DecodeConfig;
+use gcls::decode::{DecodeConfig, DecodeFlags};
 use gcls::gpu::{DeviceChoice, GpuContext};
+use gcls::io::shown;
 use gcls::pattern::{Axis, PatternSet, Projector};
+use gcls::scene::{Scene, SceneOverrides};
 use gcls::{Error, Result};
 
 #[derive(Parser)]
@@ -58,25 +60,18 @@ struct PatternArgs {
 
 impl PatternArgs {
     fn pattern_set(&self) -> Result<PatternSet> {
-        check_positive("--period", self.period)?;
-        check_positive("--line-width", self.line_width)?;
-        if let Some(u) = self.gray_only_unit {
-            check_positive("--gray-only-unit", u)?;
-        }
         let projector = Projector {
             width: self.projector.0,
             height: self.projector.1,
         };
-        match self.gray_only_unit {
-            Some(unit) => PatternSet::gray_only(projector, &self.axes, unit, !self.no_inverse),
-            None => PatternSet::gcls(
-                projector,
-                &self.axes,
-                self.period,
-                self.line_width,
-                !self.no_inverse,
-            ),
-        }
+        PatternSet::from_flags(
+            projector,
+            &self.axes,
+            self.period,
+            self.line_width,
+            !self.no_inverse,
+            self.gray_only_unit,
+        )
     }
 }
 
@@ -85,295 +80,332 @@ enum Command {
     /// Print the adapter, backend and the limits that matter.
     Info,
     /// Write the projector images of a pattern set (8-bit PNG) and `patterns.json`.
-    Patterns {
-        #[command(flatten)]
-        pattern: PatternArgs,
-        /// Output directory.
-        #[arg(short, long)]
-        out: PathBuf,
-    },
+    Patterns(PatternsArgs),
     /// Write stack.json for a directory of captured frames whose names sort in projection
     /// order (natural order: frame2 before frame10), so that `gcls decode DIR` reads them.
-    Stack {
-        /// The directory of frames (PNG, TIFF, BMP or JPEG; one per projected frame).
-        dir: PathBuf,
-        /// The projected pattern set: a `gcls patterns` output directory or its patterns.json
-        /// (with `--layout gcls`, the default).
-        #[arg(long)]
-        patterns: Option<PathBuf>,
-        /// The tool whose frame order the files follow (docs/layouts.md): gcls (from
-        /// --patterns), opencv (GrayCodePattern), slstudio (Gray codec), 3dunderworld.
-        #[arg(long, value_enum, default_value = "gcls")]
-        layout: gcls::layout::Layout,
-        /// The projector (WxH px) of an opencv, slstudio or 3dunderworld layout.
-        #[arg(long, value_parser = parse_size)]
-        projector: Option<(u32, u32)>,
-        /// The axes an opencv, slstudio or 3dunderworld layout codes.
-        #[arg(long, value_delimiter = ',', default_value = "columns,rows")]
-        axes: Vec<gcls::pattern::Axis>,
-        /// Camera bit depth (8, 10, 12 or 16). Default: 8 for 8-bit files, 16 for 16-bit ones.
-        #[arg(long)]
-        bit_depth: Option<u32>,
-        /// Replace an existing stack.json.
-        #[arg(long)]
-        force: bool,
-    },
+    Stack(StackArgs),
     /// Decode a camera stack (directory with stack.json) into projector-coordinate maps.
-    Decode {
-        /// The stack directory or its stack.json.
-        stack: PathBuf,
-        /// Output directory.
-        #[arg(short, long)]
-        out: PathBuf,
-        /// White − black below this is no signal (LSB). Default: 3 % of full scale.
-        #[arg(long)]
-        min_contrast: Option<f32>,
-        /// White at or above this is saturated (LSB). Default: full scale.
-        #[arg(long)]
-        saturation: Option<f32>,
-        /// |I − I_ref| below this makes a Gray bit ambiguous (LSB). Default: 1 % of full scale.
-        #[arg(long)]
-        min_bit_margin: Option<f32>,
-        /// Camera read noise for the uncertainty (LSB). Default: full_scale / 255.
-        #[arg(long)]
-        read_noise: Option<f32>,
-        /// Shot-noise variance per unit signal (LSB² per LSB).
-        #[arg(long, default_value_t = 0.0)]
-        shot_gain: f32,
-        /// Pure Gray-code axes: edge blur σ_e (projector px, Gaussian σ, defocus and camera
-        /// pixel footprint combined) that places a pixel inside its stripe; 0: stripe centres.
-        /// Default: 0.5.
-        #[arg(long)]
-        gray_edge_blur: Option<f32>,
-        /// Line-shift axes: mask mixed (flying) pixels at depth edges, reason 7, where the
-        /// χ² of harmonics 2 and 3 against the first exceeds this (30: one surface passes
-        /// with probability 1 − 3·10⁻⁷). Default 0: off.
-        #[arg(long)]
-        mixed_max_chi2: Option<f32>,
-    },
+    Decode(DecodeArgs),
     /// Synthesize the image stack a rig records of a scene (TOML), with exact ground truth.
-    Synth {
-        /// The scene file.
-        scene: PathBuf,
-        /// Output stack directory (frames, stack.json, truth/).
-        #[arg(short, long)]
-        out: PathBuf,
-        /// Coded axes, overriding the scene's [patterns] (comma-separated).
-        #[arg(long, value_delimiter = ',')]
-        axes: Option<Vec<Axis>>,
-        /// Line period (projector px), overriding the scene's.
-        #[arg(long)]
-        period: Option<u32>,
-        /// Plain Gray code with this many px per step, overriding the scene's.
-        #[arg(long)]
-        gray_only_unit: Option<u32>,
-        /// Leave out the inverse Gray frames.
-        #[arg(long)]
-        no_inverse: bool,
-        /// Samples per pixel along each axis, overriding the scene's.
-        #[arg(long)]
-        supersampling: Option<u32>,
-        /// Noise seed, overriding the scene's.
-        #[arg(long)]
-        seed: Option<u64>,
-    },
+    Synth(SynthArgs),
     /// The whole sensor on the bundled assets: synthesize, calibrate, measure, error maps,
     /// and a report with pictures, accuracy and timings (GPU and CPU).
-    Demo {
-        /// Output directory.
-        #[arg(short, long, default_value = "gcls-demo")]
-        out: PathBuf,
-        /// Run at 12 MP (the paper-12mp preset) instead of 1280x960.
-        #[arg(long)]
-        full: bool,
-        /// The assets directory (scenes, meshes).
-        #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/assets"))]
-        assets: PathBuf,
-    },
+    Demo(DemoArgs),
     /// Pixel-to-pixel calibration from plane scans at known heights (TOML config).
-    Calibrate {
-        /// The calibration config (TOML): axis, [[plane]] stack / height_mm / xyz.
-        config: PathBuf,
-        /// The calibration file to write (.gcal); a JSON summary goes to <out>.json.
-        #[arg(short, long)]
-        out: PathBuf,
-        /// Calibrate even when the sanity checks fail (a stack listed twice, a plane that is not
-        /// planar, heights that contradict the codes, a residual far above the decode noise).
-        #[arg(long)]
-        force: bool,
-    },
+    Calibrate(CalibrateArgs),
     /// Measure a stack with a calibration: height map, point cloud, preview, statistics.
-    Measure {
-        /// The stack directory or its stack.json.
-        stack: PathBuf,
-        /// The calibration file (.gcal) written by `gcls calibrate`.
-        #[arg(long)]
-        calib: PathBuf,
-        /// Output directory.
-        #[arg(short, long)]
-        out: PathBuf,
-    },
+    Measure(MeasureArgs),
     /// Error map: signed distance of every measured point to the nominal mesh.
-    Errormap {
-        /// A PLY point cloud (world mm), or a `gcls measure` output directory (per-pixel map).
-        points: PathBuf,
-        /// The nominal mesh: a scene file (.toml, all meshes merged) or a Wavefront OBJ (.obj).
-        #[arg(long)]
-        mesh: PathBuf,
-        /// Output directory.
-        #[arg(short, long)]
-        out: PathBuf,
-        /// Half range of the colour bar and histogram (mm). Default: the 99th percentile of
-        /// |error|, rounded up to 1, 2 or 5 x 10^k.
-        #[arg(long)]
-        range: Option<f64>,
-    },
+    Errormap(ErrormapArgs),
     /// Accuracy study on synthesized scans of the paper's rig: planes, a sphere, the gauge.
-    Accuracy {
-        /// Camera WIDTHxHEIGHT (px), a centred crop of the paper's 1280x960 camera.
-        #[arg(long, default_value = "1280x960", value_parser = parse_size)]
-        camera: (u32, u32),
-        /// Samples per pixel along each axis.
-        #[arg(long, default_value_t = 1)]
-        supersampling: u32,
-        /// The small configuration of tests/accuracy.rs (320x240, 3 calibration planes).
-        #[arg(long)]
-        quick: bool,
-        /// Only the nominal rig (no distorted, rolled case).
-        #[arg(long)]
-        nominal_only: bool,
-        /// Base noise seed.
-        #[arg(long, default_value_t = 1000)]
-        seed: u64,
-        /// Where to write the report JSON (the Markdown table goes beside it as .md).
-        #[arg(short, long, default_value = "accuracy.json")]
-        out: PathBuf,
-    },
+    Accuracy(AccuracyArgs),
     /// The error model of paper 000: quantization, displacement, total error and the likelihood
     /// of an accuracy per sensor setting, checked by Monte-Carlo (also through synthesis).
     Errormodel(gcls::errormodel::cli::ErrormodelArgs),
     /// Benchmarks, GPU against CPU (and peers) in one run. Without a subcommand: all of them,
     /// with plots, into a directory.
-    Bench {
-        #[command(subcommand)]
-        what: Option<BenchWhat>,
-        /// Small sizes (about a few minutes on 2 cores).
-        #[arg(long)]
-        quick: bool,
-        /// Also run the Python peers (numpy, OpenCV, Mitsuba 3, Embree) at one size.
-        #[arg(long)]
-        peers: bool,
-        /// Output directory of the whole suite.
-        #[arg(short, long, default_value = "gcls-bench")]
-        out: PathBuf,
-    },
+    Bench(BenchArgs),
     /// Plan sensor viewpoints over a CAD part (recursive bounding-box search, paper 002 §IV).
-    Plan {
-        /// The part: a Wavefront OBJ, a scene file (its meshes merged) or `car-panel`.
-        part: PathBuf,
-        /// The plan to write.
-        #[arg(short, long, default_value = "plan.json")]
-        out: PathBuf,
-        /// A TOML config: [rig], [constraints], [workspace], [search] (see docs/planning.md).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Camera WIDTHxHEIGHT (px) over the paper rig's field (focal length and resolution
-        /// constraint scaled); ignored with --config.
-        #[arg(long, value_parser = parse_size)]
-        camera: Option<(u32, u32)>,
-    },
+    Plan(PlanArgs),
     /// Inspect a part by synthesis: scan every planned view, merge, one error map vs the CAD.
-    Inspect {
-        /// The part, as given to `gcls plan`.
-        part: PathBuf,
-        /// The plan (plan.json).
-        #[arg(long)]
-        plan: PathBuf,
-        /// Output directory.
-        #[arg(short, long, default_value = "gcls-inspect")]
-        out: PathBuf,
-        /// Robot pose error, translation σ per axis (mm).
-        #[arg(long, default_value_t = 0.0)]
-        pose_error_mm: f32,
-        /// Robot pose error, rotation σ per axis (degrees).
-        #[arg(long, default_value_t = 0.0)]
-        pose_error_deg: f32,
-        /// Register each view by ICP against the CAD.
-        #[arg(long)]
-        icp: bool,
-        /// Noise and pose-error seed.
-        #[arg(long, default_value_t = 18)]
-        seed: u64,
-    },
+    Inspect(InspectArgs),
 }
 
 #[derive(Subcommand)]
 enum BenchWhat {
     /// Synthesis: geometry pass and per-frame cost, GPU and CPU, with Mitsuba 3 and Embree.
-    Synth {
-        /// Camera WIDTHxHEIGHT (px).
-        #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
-        camera: (u32, u32),
-        /// A small, fast run (1024x750, small meshes).
-        #[arg(long)]
-        quick: bool,
-        /// Skip the CPU twins.
-        #[arg(long)]
-        no_cpu: bool,
-        /// Skip the Python peers.
-        #[arg(long)]
-        no_peers: bool,
-        /// Time budget of the peers (s).
-        #[arg(long, default_value_t = 300.0)]
-        peers_budget: f64,
-        /// Icosphere subdivisions of the small and large mesh (about 2 k and 1.3 M triangles).
-        #[arg(long, default_value = "3,8", value_delimiter = ',')]
-        subdivisions: Vec<u32>,
-        /// Write the small-mesh scene for the peers into this directory and stop.
-        #[arg(long)]
-        export: Option<PathBuf>,
-        /// Where to write bench JSON.
-        #[arg(short, long, default_value = "bench-synth.json")]
-        out: PathBuf,
-    },
+    Synth(BenchSynthArgs),
     /// Height + point cloud from a calibration, GPU and CPU side by side (Mpix/s).
-    Height {
-        /// Camera WIDTHxHEIGHT (px).
-        #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
-        camera: (u32, u32),
-        /// Repetitions (best of).
-        #[arg(long, default_value_t = 3)]
-        repeat: u32,
-        /// Where to write bench JSON.
-        #[arg(short, long, default_value = "bench-height.json")]
-        out: PathBuf,
-    },
+    Height(BenchHeightArgs),
     /// Decoding: kernel throughput and end to end, GPU, CPU, numpy and OpenCV.
-    Decode {
-        /// Camera WIDTHxHEIGHT (px).
-        #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
-        camera: (u32, u32),
-        /// A small, fast run (1024x750) for a quick look.
-        #[arg(long)]
-        quick: bool,
-        /// Skip the Python peers.
-        #[arg(long)]
-        no_peers: bool,
-        /// Kernel repetitions (best of).
-        #[arg(long, default_value_t = 3)]
-        repeat: u32,
-        /// Where to write bench JSON.
-        #[arg(short, long, default_value = "bench-decode.json")]
-        out: PathBuf,
-    },
+    Decode(BenchDecodeArgs),
 }
 
-/// Refuses a zero where a positive count of px is needed, naming the flag.
-fn check_positive(flag: &str, v: u32) -> Result<()> {
-    if v == 0 {
-        return Err(Error::param(flag, "must be at least 1 px"));
-    }
-    Ok(())
+#[derive(clap::Args)]
+struct PatternsArgs {
+    #[command(flatten)]
+    pattern: PatternArgs,
+    /// Output directory.
+    #[arg(short, long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct StackArgs {
+    /// The directory of frames (PNG, TIFF, BMP or JPEG; one per projected frame).
+    dir: PathBuf,
+    /// The projected pattern set: a `gcls patterns` output directory or its patterns.json
+    /// (with `--layout gcls`, the default).
+    #[arg(long)]
+    patterns: Option<PathBuf>,
+    /// The tool whose frame order the files follow (docs/layouts.md): gcls (from
+    /// --patterns), opencv (GrayCodePattern), slstudio (Gray codec), 3dunderworld.
+    #[arg(long, value_enum, default_value = "gcls")]
+    layout: gcls::layout::Layout,
+    /// The projector (WxH px) of an opencv, slstudio or 3dunderworld layout.
+    #[arg(long, value_parser = parse_size)]
+    projector: Option<(u32, u32)>,
+    /// The axes an opencv, slstudio or 3dunderworld layout codes.
+    #[arg(long, value_delimiter = ',', default_value = "columns,rows")]
+    axes: Vec<gcls::pattern::Axis>,
+    /// Camera bit depth (8, 10, 12 or 16). Default: 8 for 8-bit files, 16 for 16-bit ones.
+    #[arg(long)]
+    bit_depth: Option<u32>,
+    /// Replace an existing stack.json.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(clap::Args)]
+struct DecodeArgs {
+    /// The stack directory or its stack.json.
+    stack: PathBuf,
+    /// Output directory.
+    #[arg(short, long)]
+    out: PathBuf,
+    /// White − black below this is no signal (LSB). Default: 3 % of full scale.
+    #[arg(long)]
+    min_contrast: Option<f32>,
+    /// White at or above this is saturated (LSB). Default: full scale.
+    #[arg(long)]
+    saturation: Option<f32>,
+    /// |I − I_ref| below this makes a Gray bit ambiguous (LSB). Default: 1 % of full scale.
+    #[arg(long)]
+    min_bit_margin: Option<f32>,
+    /// Camera read noise for the uncertainty (LSB). Default: full_scale / 255.
+    #[arg(long)]
+    read_noise: Option<f32>,
+    /// Shot-noise variance per unit signal (LSB² per LSB).
+    #[arg(long, default_value_t = 0.0)]
+    shot_gain: f32,
+    /// Pure Gray-code axes: edge blur σ_e (projector px, Gaussian σ, defocus and camera
+    /// pixel footprint combined) that places a pixel inside its stripe; 0: stripe centres.
+    /// Default: 0.5.
+    #[arg(long)]
+    gray_edge_blur: Option<f32>,
+    /// Line-shift axes: mask mixed (flying) pixels at depth edges, reason 7, where the
+    /// χ² of harmonics 2 and 3 against the first exceeds this (30: one surface passes
+    /// with probability 1 − 3·10⁻⁷). Default 0: off.
+    #[arg(long)]
+    mixed_max_chi2: Option<f32>,
+}
+
+#[derive(clap::Args)]
+struct SynthArgs {
+    /// The scene file.
+    scene: PathBuf,
+    /// Output stack directory (frames, stack.json, truth/).
+    #[arg(short, long)]
+    out: PathBuf,
+    /// Coded axes, overriding the scene's [patterns] (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    axes: Option<Vec<Axis>>,
+    /// Line period (projector px), overriding the scene's.
+    #[arg(long)]
+    period: Option<u32>,
+    /// Plain Gray code with this many px per step, overriding the scene's.
+    #[arg(long)]
+    gray_only_unit: Option<u32>,
+    /// Leave out the inverse Gray frames.
+    #[arg(long)]
+    no_inverse: bool,
+    /// Samples per pixel along each axis, overriding the scene's.
+    #[arg(long)]
+    supersampling: Option<u32>,
+    /// Noise seed, overriding the scene's.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    /// Output directory.
+    #[arg(short, long, default_value = "gcls-demo")]
+    out: PathBuf,
+    /// Run at 12 MP (the paper-12mp preset) instead of 1280x960.
+    #[arg(long)]
+    full: bool,
+    /// The assets directory (scenes, meshes).
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/assets"))]
+    assets: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct CalibrateArgs {
+    /// The calibration config (TOML): axis, [[plane]] stack / height_mm / xyz.
+    config: PathBuf,
+    /// The calibration file to write (.gcal); a JSON summary goes to <out>.json.
+    #[arg(short, long)]
+    out: PathBuf,
+    /// Calibrate even when the sanity checks fail (a stack listed twice, a plane that is not
+    /// planar, heights that contradict the codes, a residual far above the decode noise).
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(clap::Args)]
+struct MeasureArgs {
+    /// The stack directory or its stack.json.
+    stack: PathBuf,
+    /// The calibration file (.gcal) written by `gcls calibrate`.
+    #[arg(long)]
+    calib: PathBuf,
+    /// Output directory.
+    #[arg(short, long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct ErrormapArgs {
+    /// A PLY point cloud (world mm), or a `gcls measure` output directory (per-pixel map).
+    points: PathBuf,
+    /// The nominal mesh: a scene file (.toml, all meshes merged) or a Wavefront OBJ (.obj).
+    #[arg(long)]
+    mesh: PathBuf,
+    /// Output directory.
+    #[arg(short, long)]
+    out: PathBuf,
+    /// Half range of the colour bar and histogram (mm). Default: the 99th percentile of
+    /// |error|, rounded up to 1, 2 or 5 x 10^k.
+    #[arg(long)]
+    range: Option<f64>,
+}
+
+#[derive(clap::Args)]
+struct AccuracyArgs {
+    /// Camera WIDTHxHEIGHT (px), a centred crop of the paper's 1280x960 camera.
+    #[arg(long, default_value = "1280x960", value_parser = parse_size)]
+    camera: (u32, u32),
+    /// Samples per pixel along each axis.
+    #[arg(long, default_value_t = 1)]
+    supersampling: u32,
+    /// The small configuration of tests/accuracy.rs (320x240, 3 calibration planes).
+    #[arg(long)]
+    quick: bool,
+    /// Only the nominal rig (no distorted, rolled case).
+    #[arg(long)]
+    nominal_only: bool,
+    /// Base noise seed.
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// Where to write the report JSON (the Markdown table goes beside it as .md).
+    #[arg(short, long, default_value = "accuracy.json")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    #[command(subcommand)]
+    what: Option<BenchWhat>,
+    /// Small sizes (about a few minutes on 2 cores).
+    #[arg(long)]
+    quick: bool,
+    /// Also run the Python peers (numpy, OpenCV, Mitsuba 3, Embree) at one size.
+    #[arg(long)]
+    peers: bool,
+    /// Output directory of the whole suite.
+    #[arg(short, long, default_value = "gcls-bench")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// The part: a Wavefront OBJ, a scene file (its meshes merged) or `car-panel`.
+    part: PathBuf,
+    /// The plan to write.
+    #[arg(short, long, default_value = "plan.json")]
+    out: PathBuf,
+    /// A TOML config: [rig], [constraints], [workspace], [search] (see docs/planning.md).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Camera WIDTHxHEIGHT (px) over the paper rig's field (focal length and resolution
+    /// constraint scaled); ignored with --config.
+    #[arg(long, value_parser = parse_size)]
+    camera: Option<(u32, u32)>,
+}
+
+#[derive(clap::Args)]
+struct InspectArgs {
+    /// The part, as given to `gcls plan`.
+    part: PathBuf,
+    /// The plan (plan.json).
+    #[arg(long)]
+    plan: PathBuf,
+    /// Output directory.
+    #[arg(short, long, default_value = "gcls-inspect")]
+    out: PathBuf,
+    /// Robot pose error, translation σ per axis (mm).
+    #[arg(long, default_value_t = 0.0)]
+    pose_error_mm: f32,
+    /// Robot pose error, rotation σ per axis (degrees).
+    #[arg(long, default_value_t = 0.0)]
+    pose_error_deg: f32,
+    /// Register each view by ICP against the CAD.
+    #[arg(long)]
+    icp: bool,
+    /// Noise and pose-error seed.
+    #[arg(long, default_value_t = 18)]
+    seed: u64,
+}
+
+#[derive(clap::Args)]
+struct BenchSynthArgs {
+    /// Camera WIDTHxHEIGHT (px).
+    #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
+    camera: (u32, u32),
+    /// A small, fast run (1024x750, small meshes).
+    #[arg(long)]
+    quick: bool,
+    /// Skip the CPU twins.
+    #[arg(long)]
+    no_cpu: bool,
+    /// Skip the Python peers.
+    #[arg(long)]
+    no_peers: bool,
+    /// Time budget of the peers (s).
+    #[arg(long, default_value_t = 300.0)]
+    peers_budget: f64,
+    /// Icosphere subdivisions of the small and large mesh (about 2 k and 1.3 M triangles).
+    #[arg(long, default_value = "3,8", value_delimiter = ',')]
+    subdivisions: Vec<u32>,
+    /// Write the small-mesh scene for the peers into this directory and stop.
+    #[arg(long)]
+    export: Option<PathBuf>,
+    /// Where to write bench JSON.
+    #[arg(short, long, default_value = "bench-synth.json")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct BenchHeightArgs {
+    /// Camera WIDTHxHEIGHT (px).
+    #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
+    camera: (u32, u32),
+    /// Repetitions (best of).
+    #[arg(long, default_value_t = 3)]
+    repeat: u32,
+    /// Where to write bench JSON.
+    #[arg(short, long, default_value = "bench-height.json")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct BenchDecodeArgs {
+    /// Camera WIDTHxHEIGHT (px).
+    #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
+    camera: (u32, u32),
+    /// A small, fast run (1024x750) for a quick look.
+    #[arg(long)]
+    quick: bool,
+    /// Skip the Python peers.
+    #[arg(long)]
+    no_peers: bool,
+    /// Kernel repetitions (best of).
+    #[arg(long, default_value_t = 3)]
+    repeat: u32,
+    /// Where to write bench JSON.
+    #[arg(short, long, default_value = "bench-decode.json")]
+    out: PathBuf,
 }
 
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
@@ -394,13 +426,13 @@ fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
     Ok((w, h))
 }
 
-/// Prints a benchmark's `table` and writes its `report` as JSON to `out`.
-fn print_and_write<T: serde::Serialize>(out: &Path, report: &T, table: &str) -> Result<()> {
+/// Prints a benchmark's table (its `Display`) and writes `report` as JSON to `out`.
+fn print_and_write<T: serde::Serialize + std::fmt::Display>(out: &Path, report: &T) -> Result<()> {
     let mut files = gcls::io::OutputFiles::new();
     files.add(out, gcls::io::FileKind::Json, &json_bytes(out, report)?)?;
     files.commit()?;
-    println!("{table}");
-    println!("wrote {}", gcls::io::shown(&out));
+    println!("{report}");
+    println!("wrote {}", shown(out));
     Ok(())
 }
 
@@ -424,502 +456,324 @@ fn run(cli: Cli) -> Result<()> {
     gcls::io::guard_inputs();
     gcls::gpu::check_gpu_required_env()?;
     gcls::stack::set_allow_outside(cli.allow_outside);
+    let device = cli.device;
     match cli.command {
-        Command::Info => {
-            match open_device(cli.device)? {
-                Some(ctx) => {
-                    let l = &ctx.limits;
-                    println!("adapter: {}", ctx.info.name);
-                    println!("backend: {:?}", ctx.info.backend);
-                    println!("type: {:?}", ctx.info.device_type);
-                    println!("driver: {} {}", ctx.info.driver, ctx.info.driver_info);
-                    println!("max_buffer_size: {} MiB", l.max_buffer_size >> 20);
-                    println!(
-                        "max_storage_buffer_binding_size: {} MiB",
-                        l.max_storage_buffer_binding_size >> 20
-                    );
-                    println!(
-                        "max_storage_buffers_per_shader_stage: {}",
-                        l.max_storage_buffers_per_shader_stage
-                    );
-                    println!(
-                        "max_compute_workgroup_storage_size: {} KiB",
-                        l.max_compute_workgroup_storage_size >> 10
-                    );
-                    println!(
-                        "max_compute_invocations_per_workgroup: {}",
-                        l.max_compute_invocations_per_workgroup
-                    );
-                    println!(
-                        "max_compute_workgroups_per_dimension: {}",
-                        l.max_compute_workgroups_per_dimension
-                    );
-                }
-                None => println!(
-                    "adapter: none (CPU path, {} threads)",
-                    rayon::current_num_threads()
-                ),
-            }
-            Ok(())
-        }
-        Command::Patterns { pattern, out } => {
-            let set = pattern.pattern_set()?;
-            let gpu = open_device(cli.device)?;
-            let n = gcls::pattern::write_projector_frames(&set, &out, gpu.as_ref())?;
-            println!(
-                "wrote {n} frames of {}x{} px and patterns.json to {}",
-                set.projector.width,
-                set.projector.height,
-                gcls::io::shown(&out)
-            );
-            Ok(())
-        }
-        Command::Stack {
-            dir,
-            patterns,
-            layout,
-            projector,
-            axes,
-            bit_depth,
-            force,
-        } => {
-            let set = match (layout, patterns, projector) {
-                (gcls::layout::Layout::Gcls, Some(patterns), _) => {
-                    gcls::pattern::PatternManifest::load(&patterns)?.pattern
-                }
-                (gcls::layout::Layout::Gcls, None, _) => {
-                    return Err(gcls::Error::param(
-                        "--patterns",
-                        "the gcls layout needs the projected pattern set (a `gcls patterns` \
-                         directory); other tools' layouts take --layout NAME --projector WxH",
-                    ))
-                }
-                (other, None, Some((width, height))) => {
-                    other.pattern(gcls::pattern::Projector { width, height }, &axes)?
-                }
-                (other, Some(_), _) => {
-                    return Err(gcls::Error::param(
-                        "--patterns",
-                        format!(
-                            "layout {} defines its own pattern set: give --projector WxH, \
-                             not --patterns",
-                            other.name()
-                        ),
-                    ))
-                }
-                (other, None, None) => {
-                    return Err(gcls::Error::param(
-                        "--projector",
-                        format!("layout {} needs the projector size, WxH px", other.name()),
-                    ))
-                }
-            };
-            let roles = layout.frames(&set);
-            let path = dir.join(gcls::stack::MANIFEST_NAME);
-            if path.exists() && !force {
-                return Err(gcls::Error::param(
-                    "--force",
-                    format!(
-                        "{} exists; pass --force to replace it",
-                        gcls::io::shown(&path)
-                    ),
-                ));
-            }
-            let manifest = gcls::stack::Manifest::for_directory_in_order(
-                &dir,
-                &set,
-                &roles,
-                layout.name(),
-                bit_depth,
-            )?;
-            let mut files = gcls::io::OutputFiles::new();
-            files.add(
-                &path,
-                gcls::io::FileKind::Forced,
-                &json_bytes(&path, &manifest)?,
-            )?;
-            files.commit()?;
-            println!(
-                "wrote {}: {} frames of {}x{} px, {}-bit ({} first, {} last)",
-                gcls::io::shown(&path),
-                manifest.frames.len(),
-                manifest.camera.width,
-                manifest.camera.height,
-                manifest.camera.bit_depth,
-                manifest.frames[0].file,
-                manifest.frames[manifest.frames.len() - 1].file
-            );
-            Ok(())
-        }
-        Command::Decode {
-            stack,
-            out,
-            min_contrast,
-            saturation,
-            min_bit_margin,
-            read_noise,
-            shot_gain,
-            gray_edge_blur,
-            mixed_max_chi2,
-        } => {
-            for (flag, v) in [
-                ("--min-contrast", min_contrast),
-                ("--saturation", saturation),
-                ("--min-bit-margin", min_bit_margin),
-                ("--read-noise", read_noise),
-                ("--shot-gain", Some(shot_gain)),
-                ("--gray-edge-blur", gray_edge_blur),
-            ] {
-                if let Some(v) = v {
-                    gcls::limits::check_f64(flag, v as f64, 0.0, f32::MAX as f64)?;
-                }
-            }
-            let defaults = DecodeConfig::default();
-            let config = DecodeConfig {
-                min_contrast_lsb: min_contrast,
-                saturation_lsb: saturation,
-                min_bit_margin_lsb: min_bit_margin,
-                read_noise_lsb: read_noise,
-                shot_noise_lsb_per_lsb: shot_gain,
-                gray_edge_blur_px: gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
-                mixed_max_chi2: mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
-                ..defaults
-            };
-            let gpu = open_device(cli.device)?;
-            let spinner = indicatif::ProgressBar::new_spinner();
-            spinner.set_message(format!("decoding {}", stack.display()));
-            spinner.enable_steady_tick(std::time::Duration::from_millis(120));
-            let summary = gcls::decode::run(&stack, &out, &config, gpu.as_ref());
-            spinner.finish_and_clear();
-            let (summary, _) = summary?;
-            println!(
-                "decoded {}x{} px on {}: {:.1} % valid, {:.3} s (read {:.3}, upload {:.3}, kernel {:.3}, readback {:.3}, write {:.3}) -> {}",
-                summary.width,
-                summary.height,
-                summary.device,
-                100.0 * summary.valid_fraction,
-                summary.total_s,
-                summary.timings_s.read_s,
-                summary.timings_s.upload_s,
-                summary.timings_s.kernel_s,
-                summary.timings_s.readback_s,
-                summary.timings_s.write_s,
-                gcls::io::shown(&out)
-            );
-            Ok(())
-        }
-        Command::Synth {
-            scene,
-            out,
-            axes,
-            period,
-            gray_only_unit,
-            no_inverse,
-            supersampling,
-            seed,
-        } => {
-            let mut loaded = gcls::scene::Scene::load(&scene)?;
-            let mut file = loaded.file.clone();
-            if let Some(a) = axes {
-                file.patterns.axes = a;
-            }
-            if let Some(p) = period {
-                check_positive("--period", p)?;
-                file.patterns.period_px = p;
-            }
-            if let Some(u) = gray_only_unit {
-                check_positive("--gray-only-unit", u)?;
-            }
-            if gray_only_unit.is_some() {
-                file.patterns.gray_only_unit_px = gray_only_unit;
-            }
-            if no_inverse {
-                file.patterns.inverse = false;
-            }
-            if let Some(ss) = supersampling {
-                file.supersampling = ss;
-            }
-            if let Some(seed) = seed {
-                file.seed = seed;
-            }
-            let base = scene.parent().unwrap_or(std::path::Path::new("."));
-            loaded = gcls::scene::Scene::from_file(file, base)?;
-            let gpu = open_device(cli.device)?;
-            let bar = indicatif::ProgressBar::new(1);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{msg} [{bar:30}] {pos}/{len} passes, {elapsed}",
-                )
-                .unwrap(),
-            );
-            bar.set_message(format!(
-                "synthesizing {}x{} px, {} frames, {} triangles",
-                loaded.rig.camera.width,
-                loaded.rig.camera.height,
-                loaded.patterns.frames().len(),
-                loaded.mesh.triangles.len()
-            ));
-            let rendered = gcls::render::render(&loaded, gpu.as_ref(), &mut |done, all| {
-                bar.set_length(all);
-                bar.set_position(done);
-            });
-            bar.finish_and_clear();
-            let rendered = rendered?;
-            bar.set_message("writing");
-            gcls::render::write(&rendered, &loaded, &out)?;
-            let t = &rendered.timings;
-            println!(
-                "synthesized {} frames of {}x{} px on {}: {:.3} s (bvh {:.3}, geometry {:.3}, frames {:.3} = {:.4} per frame, readback {:.3}) -> {}",
-                rendered.stack.frames.len(),
-                loaded.rig.camera.width,
-                loaded.rig.camera.height,
-                rendered.device,
-                t.total_s,
-                t.bvh_s,
-                t.geometry_s,
-                t.frames_s,
-                t.per_frame_s,
-                t.readback_s,
-                gcls::io::shown(&out)
-            );
-            Ok(())
-        }
-        Command::Demo { out, full, assets } => {
-            let gpu = open_device(cli.device)?;
-            let opts = gcls::demo::DemoOptions { out, full, assets };
-            let report = gcls::demo::run(&opts, gpu.as_ref())?;
-            println!("{report}");
-            Ok(())
-        }
-        Command::Calibrate { config, out, force } => {
-            let gpu = open_device(cli.device)?;
-            let opts = gcls::calibrate::CalibOptions { force };
-            let (summary, _) = gcls::calibrate::run_with(&config, &out, gpu.as_ref(), &opts)?;
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&summary).unwrap_or_default()
-            );
-            println!(
-                "calibrated {}x{} px from {} planes on {}: {:.1} % valid, residual RMS {:.2e} mm, {:.3} s -> {}",
-                summary.width,
-                summary.height,
-                summary.planes.len(),
-                summary.device,
-                100.0 * summary.valid_fraction,
-                summary.residual_rms_mm,
-                summary.timings_s.total_s,
-                gcls::io::shown(&out)
-            );
-            Ok(())
-        }
-        Command::Measure { stack, calib, out } => {
-            let gpu = open_device(cli.device)?;
-            let (s, _) = gcls::measure::run(&stack, &calib, &out, gpu.as_ref())?;
-            println!(
-                "measured {}x{} px on {}: {:.1} % valid, height {:.3}..{:.3} mm (mean {:.3}), {} points, {:.3} s -> {}",
-                s.width,
-                s.height,
-                s.device,
-                100.0 * s.valid_fraction,
-                s.height_min_mm,
-                s.height_max_mm,
-                s.height_mean_mm,
-                s.points,
-                s.timings_s.total_s,
-                gcls::io::shown(&out)
-            );
-            Ok(())
-        }
-        Command::Errormap {
-            points,
-            mesh,
-            out,
-            range,
-        } => {
-            let opts = gcls::errormap::ErrorMapOptions { range_mm: range };
-            let s = gcls::errormap::run(&points, &mesh, &out, &opts)?;
-            let p = |n: &str| s.stats.abs_percentile(n).unwrap_or(f64::NAN) * 1e3;
-            println!(
-                "{} points vs {} triangles: bias {:+.2} um, std {:.2} um, RMS {:.2} um, max |e| {:.2} um, |e| p95 {:.2} um, p99 {:.2} um, {:.3} s -> {}",
-                s.stats.count,
-                s.triangles,
-                s.stats.mean_mm * 1e3,
-                s.stats.std_mm * 1e3,
-                s.stats.rms_mm * 1e3,
-                s.stats.max_abs_mm * 1e3,
-                p("p95"),
-                p("p99"),
-                s.timings_s.total_s,
-                gcls::io::shown(&out)
-            );
-            Ok(())
-        }
-        Command::Accuracy {
-            camera,
-            supersampling,
-            quick,
-            nominal_only,
-            seed,
-            out,
-        } => {
-            let mut opts = if quick {
-                gcls::accuracy::AccuracyOptions::quick()
-            } else {
-                let mut o = gcls::accuracy::AccuracyOptions::paper();
-                (o.width, o.height) = camera;
-                o.supersampling = supersampling;
-                o
-            };
-            if nominal_only {
-                opts.cases.truncate(1);
-            }
-            opts.seed = seed;
-            opts.verbose = true;
-            let gpu = open_device(cli.device)?;
-            let md = out.with_extension("md");
-            gcls::io::precheck_file(&out, gcls::io::FileKind::Json)?;
-            gcls::io::precheck_file(&md, gcls::io::FileKind::Text)?;
-            let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
-            let table = report.table();
-            // The report and its table commit together.
-            let mut files = gcls::io::OutputFiles::new();
-            files.add(&out, gcls::io::FileKind::Json, &json_bytes(&out, &report)?)?;
-            files.add(&md, gcls::io::FileKind::Text, table.as_bytes())?;
-            files.commit()?;
-            println!("{table}");
-            println!(
-                "wrote {} and {}",
-                gcls::io::shown(&out),
-                gcls::io::shown(&md)
-            );
-            Ok(())
-        }
-        Command::Errormodel(args) => {
-            let gpu = open_device(cli.device)?;
-            gcls::errormodel::cli::run_cli(&args, gpu.as_ref())
-        }
-        Command::Bench {
-            what: None,
-            quick,
-            peers,
-            out,
-        } => {
-            let gpu = open_device(cli.device)?;
-            let opts = gcls::bench::suite::SuiteOptions {
-                quick,
-                peers,
-                out: out.clone(),
-            };
-            let report = gcls::bench::suite::run(&opts, gpu.as_ref())?;
-            println!("{}", report.markdown());
-            println!("wrote {}", gcls::io::shown(&out));
-            Ok(())
-        }
-        Command::Bench {
-            what:
-                Some(BenchWhat::Height {
-                    camera,
-                    repeat,
-                    out,
-                }),
-            ..
-        } => {
-            let gpu = open_device(cli.device)?;
-            let report = gcls::measure::bench(camera.0, camera.1, repeat, gpu.as_ref())?;
-            print_and_write(&out, &report, &report.table())
-        }
-        Command::Bench {
-            what:
-                Some(BenchWhat::Synth {
-                    camera,
-                    quick,
-                    no_cpu,
-                    no_peers,
-                    peers_budget,
-                    subdivisions,
-                    export,
-                    out,
-                }),
-            ..
-        } => {
-            let camera = if quick { (1024, 750) } else { camera };
-            if let Some(dir) = export {
-                let sub = subdivisions.first().copied().unwrap_or(3);
-                let scene = gcls::bench::synth::bench_scene(camera.0, camera.1, sub)?;
-                gcls::bench::synth::export(&scene, &dir)?;
-                println!(
-                    "wrote the bench scene ({} triangles) to {}",
-                    scene.mesh.triangles.len(),
-                    gcls::io::shown(&dir)
-                );
-                return Ok(());
-            }
-            let gpu = open_device(cli.device)?;
-            let subdivisions = if quick { vec![3, 6] } else { subdivisions };
-            let opts = gcls::bench::synth::SynthBenchOptions {
-                width: camera.0,
-                height: camera.1,
-                subdivisions: subdivisions.try_into().map_err(|_| {
-                    Error::param("--subdivisions", "give two values, small and large mesh")
-                })?,
-                cpu: !no_cpu,
-                peers: !no_peers,
-                peers_budget_s: peers_budget,
-            };
-            let report = gcls::bench::synth::synth(&opts, gpu.as_ref())?;
-            print_and_write(&out, &report, &report.table())
-        }
-        Command::Bench {
-            what:
-                Some(BenchWhat::Decode {
-                    camera,
-                    quick,
-                    no_peers,
-                    repeat,
-                    out,
-                }),
-            ..
-        } => {
-            let gpu = open_device(cli.device)?;
-            let camera = if quick { (1024, 750) } else { camera };
-            let opts = gcls::bench::DecodeBenchOptions {
-                width: camera.0,
-                height: camera.1,
-                repeat,
-                peers: !no_peers,
-            };
-            let report = gcls::bench::decode(&opts, gpu.as_ref())?;
-            print_and_write(&out, &report, &report.table())
-        }
-        Command::Plan {
-            part,
-            out,
-            config,
-            camera,
-        } => {
-            let gpu = open_device(cli.device)?;
-            gcls::plan::run_cli(&part, &out, config.as_deref(), camera, gpu.as_ref())
-        }
-        Command::Inspect {
-            part,
-            plan,
-            out,
-            pose_error_mm,
-            pose_error_deg,
-            icp,
-            seed,
-        } => {
-            let gpu = open_device(cli.device)?;
-            let opts = gcls::inspect::InspectOptions {
-                pose_error_mm,
-                pose_error_deg,
-                icp,
-                seed,
-                ..Default::default()
-            };
-            gcls::inspect::run_cli(&part, &plan, &out, &opts, gpu.as_ref())
-        }
+        Command::Info => cmd_info(device),
+        Command::Patterns(a) => cmd_patterns(a, device),
+        Command::Stack(a) => cmd_stack(a),
+        Command::Decode(a) => cmd_decode(a, device),
+        Command::Synth(a) => cmd_synth(a, device),
+        Command::Demo(a) => cmd_demo(a, device),
+        Command::Calibrate(a) => cmd_calibrate(a, device),
+        Command::Measure(a) => cmd_measure(a, device),
+        Command::Errormap(a) => cmd_errormap(a),
+        Command::Accuracy(a) => cmd_accuracy(a, device),
+        Command::Errormodel(a) => cmd_errormodel(a, device),
+        Command::Bench(a) => match a.what {
+            None => cmd_bench_suite(a.quick, a.peers, a.out, device),
+            Some(BenchWhat::Height(a)) => cmd_bench_height(a, device),
+            Some(BenchWhat::Synth(a)) => cmd_bench_synth(a, device),
+            Some(BenchWhat::Decode(a)) => cmd_bench_decode(a, device),
+        },
+        Command::Plan(a) => cmd_plan(a, device),
+        Command::Inspect(a) => cmd_inspect(a, device),
     }
+}
+
+fn cmd_info(device: Option<DeviceChoice>) -> Result<()> {
+    match open_device(device)? {
+        Some(ctx) => {
+            let l = &ctx.limits;
+            println!("adapter: {}", ctx.info.name);
+            println!("backend: {:?}", ctx.info.backend);
+            println!("type: {:?}", ctx.info.device_type);
+            println!("driver: {} {}", ctx.info.driver, ctx.info.driver_info);
+            println!("max_buffer_size: {} MiB", l.max_buffer_size >> 20);
+            println!(
+                "max_storage_buffer_binding_size: {} MiB",
+                l.max_storage_buffer_binding_size >> 20
+            );
+            println!(
+                "max_storage_buffers_per_shader_stage: {}",
+                l.max_storage_buffers_per_shader_stage
+            );
+            println!(
+                "max_compute_workgroup_storage_size: {} KiB",
+                l.max_compute_workgroup_storage_size >> 10
+            );
+            println!(
+                "max_compute_invocations_per_workgroup: {}",
+                l.max_compute_invocations_per_workgroup
+            );
+            println!(
+                "max_compute_workgroups_per_dimension: {}",
+                l.max_compute_workgroups_per_dimension
+            );
+        }
+        None => println!(
+            "adapter: none (CPU path, {} threads)",
+            rayon::current_num_threads()
+        ),
+    }
+    Ok(())
+}
+
+fn cmd_patterns(a: PatternsArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let set = a.pattern.pattern_set()?;
+    let gpu = open_device(device)?;
+    let n = gcls::pattern::write_projector_frames(&set, &a.out, gpu.as_ref())?;
+    println!(
+        "wrote {n} frames of {}x{} px and patterns.json to {}",
+        set.projector.width,
+        set.projector.height,
+        shown(&a.out)
+    );
+    Ok(())
+}
+
+fn cmd_stack(a: StackArgs) -> Result<()> {
+    let set = a
+        .layout
+        .pattern_from_flags(a.patterns.as_deref(), a.projector, &a.axes, |p| {
+            Ok(gcls::pattern::PatternManifest::load(p)?.pattern)
+        })?;
+    let roles = a.layout.frames(&set);
+    let path = a.dir.join(gcls::stack::MANIFEST_NAME);
+    if path.exists() && !a.force {
+        return Err(Error::param(
+            "--force",
+            format!("{} exists; pass --force to replace it", shown(&path)),
+        ));
+    }
+    let manifest = gcls::stack::Manifest::for_directory_in_order(
+        &a.dir,
+        &set,
+        &roles,
+        a.layout.name(),
+        a.bit_depth,
+    )?;
+    let mut files = gcls::io::OutputFiles::new();
+    files.add(
+        &path,
+        gcls::io::FileKind::Forced,
+        &json_bytes(&path, &manifest)?,
+    )?;
+    files.commit()?;
+    println!(
+        "wrote {}: {} frames of {}x{} px, {}-bit ({} first, {} last)",
+        shown(&path),
+        manifest.frames.len(),
+        manifest.camera.width,
+        manifest.camera.height,
+        manifest.camera.bit_depth,
+        manifest.frames[0].file,
+        manifest.frames[manifest.frames.len() - 1].file
+    );
+    Ok(())
+}
+
+fn cmd_decode(a: DecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let config = DecodeConfig::with_flags(&DecodeFlags {
+        min_contrast: a.min_contrast,
+        saturation: a.saturation,
+        min_bit_margin: a.min_bit_margin,
+        read_noise: a.read_noise,
+        shot_gain: a.shot_gain,
+        gray_edge_blur: a.gray_edge_blur,
+        mixed_max_chi2: a.mixed_max_chi2,
+    })?;
+    let gpu = open_device(device)?;
+    let spinner = indicatif::ProgressBar::new_spinner();
+    spinner.set_message(format!("decoding {}", a.stack.display()));
+    spinner.enable_steady_tick(std::time::Duration::from_millis(120));
+    let summary = gcls::decode::run(&a.stack, &a.out, &config, gpu.as_ref());
+    spinner.finish_and_clear();
+    let (summary, _) = summary?;
+    println!("{summary} -> {}", shown(&a.out));
+    Ok(())
+}
+
+fn cmd_synth(a: SynthArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let overrides = SceneOverrides {
+        axes: a.axes,
+        period_px: a.period,
+        gray_only_unit_px: a.gray_only_unit,
+        no_inverse: a.no_inverse,
+        supersampling: a.supersampling,
+        seed: a.seed,
+    };
+    let scene = Scene::load_with(&a.scene, &overrides)?;
+    let gpu = open_device(device)?;
+    let bar = indicatif::ProgressBar::new(1);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} passes, {elapsed}")
+            .unwrap(),
+    );
+    bar.set_message(format!(
+        "synthesizing {}x{} px, {} frames, {} triangles",
+        scene.rig.camera.width,
+        scene.rig.camera.height,
+        scene.patterns.frames().len(),
+        scene.mesh.triangles.len()
+    ));
+    let rendered = gcls::render::render(&scene, gpu.as_ref(), &mut |done, all| {
+        bar.set_length(all);
+        bar.set_position(done);
+    });
+    bar.finish_and_clear();
+    let rendered = rendered?;
+    bar.set_message("writing");
+    gcls::render::write(&rendered, &scene, &a.out)?;
+    println!("{rendered} -> {}", shown(&a.out));
+    Ok(())
+}
+
+fn cmd_demo(a: DemoArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let opts = gcls::demo::DemoOptions {
+        out: a.out,
+        full: a.full,
+        assets: a.assets,
+    };
+    let report = gcls::demo::run(&opts, gpu.as_ref())?;
+    println!("{report}");
+    Ok(())
+}
+
+fn cmd_calibrate(a: CalibrateArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let opts = gcls::calibrate::CalibOptions { force: a.force };
+    let (summary, _) = gcls::calibrate::run_with(&a.config, &a.out, gpu.as_ref(), &opts)?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&summary).unwrap_or_default()
+    );
+    println!("{summary} -> {}", shown(&a.out));
+    Ok(())
+}
+
+fn cmd_measure(a: MeasureArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let (summary, _) = gcls::measure::run(&a.stack, &a.calib, &a.out, gpu.as_ref())?;
+    println!("{summary} -> {}", shown(&a.out));
+    Ok(())
+}
+
+fn cmd_errormap(a: ErrormapArgs) -> Result<()> {
+    let opts = gcls::errormap::ErrorMapOptions { range_mm: a.range };
+    let summary = gcls::errormap::run(&a.points, &a.mesh, &a.out, &opts)?;
+    println!("{summary} -> {}", shown(&a.out));
+    Ok(())
+}
+
+fn cmd_accuracy(a: AccuracyArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let opts = gcls::accuracy::AccuracyOptions::from_flags(
+        a.quick,
+        a.camera,
+        a.supersampling,
+        a.nominal_only,
+        a.seed,
+    );
+    let gpu = open_device(device)?;
+    let out = a.out;
+    let md = out.with_extension("md");
+    gcls::io::precheck_file(&out, gcls::io::FileKind::Json)?;
+    gcls::io::precheck_file(&md, gcls::io::FileKind::Text)?;
+    let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
+    let table = report.to_string();
+    // The report and its table commit together.
+    let mut files = gcls::io::OutputFiles::new();
+    files.add(&out, gcls::io::FileKind::Json, &json_bytes(&out, &report)?)?;
+    files.add(&md, gcls::io::FileKind::Text, table.as_bytes())?;
+    files.commit()?;
+    println!("{table}");
+    println!("wrote {} and {}", shown(&out), shown(&md));
+    Ok(())
+}
+
+fn cmd_errormodel(
+    a: gcls::errormodel::cli::ErrormodelArgs,
+    device: Option<DeviceChoice>,
+) -> Result<()> {
+    let gpu = open_device(device)?;
+    gcls::errormodel::cli::run_cli(&a, gpu.as_ref())
+}
+
+fn cmd_bench_suite(
+    quick: bool,
+    peers: bool,
+    out: PathBuf,
+    device: Option<DeviceChoice>,
+) -> Result<()> {
+    let gpu = open_device(device)?;
+    let opts = gcls::bench::suite::SuiteOptions {
+        quick,
+        peers,
+        out: out.clone(),
+    };
+    let report = gcls::bench::suite::run(&opts, gpu.as_ref())?;
+    println!("{report}");
+    println!("wrote {}", shown(&out));
+    Ok(())
+}
+
+fn cmd_bench_height(a: BenchHeightArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let report = gcls::measure::bench(a.camera.0, a.camera.1, a.repeat, gpu.as_ref())?;
+    print_and_write(&a.out, &report)
+}
+
+fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()> {
+    use gcls::bench::synth::SynthBenchOptions;
+    if let Some(dir) = a.export {
+        let camera = SynthBenchOptions::camera_for(a.camera, a.quick);
+        let sub = a.subdivisions.first().copied().unwrap_or(3);
+        let scene = gcls::bench::synth::bench_scene(camera.0, camera.1, sub)?;
+        gcls::bench::synth::export(&scene, &dir)?;
+        println!(
+            "wrote the bench scene ({} triangles) to {}",
+            scene.mesh.triangles.len(),
+            shown(&dir)
+        );
+        return Ok(());
+    }
+    let gpu = open_device(device)?;
+    let opts = SynthBenchOptions::from_flags(
+        a.camera,
+        a.quick,
+        a.subdivisions,
+        !a.no_cpu,
+        !a.no_peers,
+        a.peers_budget,
+    )?;
+    let report = gcls::bench::synth::synth(&opts, gpu.as_ref())?;
+    print_and_write(&a.out, &report)
+}
+
+fn cmd_bench_decode(a: BenchDecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let opts =
+        gcls::bench::DecodeBenchOptions::from_flags(a.camera, a.quick, a.repeat, !a.no_peers);
+    let report = gcls::bench::decode(&opts, gpu.as_ref())?;
+    print_and_write(&a.out, &report)
+}
+
+fn cmd_plan(a: PlanArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let config = gcls::plan::PlanConfig::from_flags(a.config.as_deref(), a.camera)?;
+    let plan = gcls::plan::run(&a.part, &a.out, &config, gpu.as_ref())?;
+    println!("{plan}");
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
+    let gpu = open_device(device)?;
+    let opts =
+        gcls::inspect::InspectOptions::from_flags(a.pose_error_mm, a.pose_error_deg, a.icp, a.seed);
+    let report = gcls::inspect::run(&a.part, &a.plan, &a.out, &opts, gpu.as_ref())?;
+    println!("{report} -> {}", a.out.display());
+    Ok(())
 }
 
 fn main() -> ExitCode {

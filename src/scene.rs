@@ -398,6 +398,51 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
     }
 }
 
+/// The `gcls synth` flags that override a scene file; `None` (and `no_inverse` false) keeps
+/// the file's value.
+#[derive(Clone, Debug, Default)]
+pub struct SceneOverrides {
+    /// `--axes`: the coded axes.
+    pub axes: Option<Vec<Axis>>,
+    /// `--period`: the line period (projector px).
+    pub period_px: Option<u32>,
+    /// `--gray-only-unit`: plain Gray code with this many px per step.
+    pub gray_only_unit_px: Option<u32>,
+    /// `--no-inverse`: leave out the inverse Gray frames.
+    pub no_inverse: bool,
+    /// `--supersampling`: samples per pixel along each axis.
+    pub supersampling: Option<u32>,
+    /// `--seed`: the noise seed.
+    pub seed: Option<u64>,
+}
+
+impl SceneFile {
+    /// Lays `o` over the file; a zero period or unit is refused naming its flag.
+    pub fn apply_overrides(&mut self, o: &SceneOverrides) -> Result<()> {
+        if let Some(a) = &o.axes {
+            self.patterns.axes = a.clone();
+        }
+        if let Some(p) = o.period_px {
+            crate::limits::check_positive_px("--period", p)?;
+            self.patterns.period_px = p;
+        }
+        if let Some(u) = o.gray_only_unit_px {
+            crate::limits::check_positive_px("--gray-only-unit", u)?;
+            self.patterns.gray_only_unit_px = Some(u);
+        }
+        if o.no_inverse {
+            self.patterns.inverse = false;
+        }
+        if let Some(ss) = o.supersampling {
+            self.supersampling = ss;
+        }
+        if let Some(seed) = o.seed {
+            self.seed = seed;
+        }
+        Ok(())
+    }
+}
+
 impl Scene {
     /// Reads and validates a scene file.
     pub fn load(path: &Path) -> Result<Scene> {
@@ -405,6 +450,16 @@ impl Scene {
         let text = crate::limits::read_regular_text(path, "the scene file")?;
         let base = path.parent().unwrap_or(Path::new("."));
         Scene::parse(&text, path, base)
+    }
+
+    /// Reads the scene file at `path` ([`Scene::load`]), lays `overrides` over it and
+    /// validates the result again.
+    pub fn load_with(path: &Path, overrides: &SceneOverrides) -> Result<Scene> {
+        let loaded = Scene::load(path)?;
+        let mut file = loaded.file.clone();
+        file.apply_overrides(overrides)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Scene::from_file(file, base)
     }
 
     /// Parses scene `text`; `path` names it in errors and `base` resolves its relative paths.

@@ -132,6 +132,32 @@ impl AccuracyOptions {
         };
         o
     }
+
+    /// The study `gcls accuracy` flags name: [`AccuracyOptions::quick`] with `quick` (camera
+    /// and supersampling ignored), else [`AccuracyOptions::paper`] at `camera` (W × H px) and
+    /// `supersampling`; `nominal_only` keeps the first case; verbose.
+    pub fn from_flags(
+        quick: bool,
+        camera: (u32, u32),
+        supersampling: u32,
+        nominal_only: bool,
+        seed: u64,
+    ) -> Self {
+        let mut opts = if quick {
+            AccuracyOptions::quick()
+        } else {
+            let mut o = AccuracyOptions::paper();
+            (o.width, o.height) = camera;
+            o.supersampling = supersampling;
+            o
+        };
+        if nominal_only {
+            opts.cases.truncate(1);
+        }
+        opts.seed = seed;
+        opts.verbose = true;
+        opts
+    }
 }
 
 /// A flat plane's result.
@@ -219,6 +245,13 @@ pub struct AccuracyReport {
 
 fn um(v: f64) -> String {
     format!("{:+.2} µm", v * 1e3)
+}
+
+/// The Markdown table `gcls accuracy` prints ([`AccuracyReport::table`]).
+impl std::fmt::Display for AccuracyReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.table())
+    }
 }
 
 impl AccuracyReport {

@@ -31,6 +31,19 @@ pub struct DecodeBenchOptions {
     pub peers: bool,
 }
 
+impl DecodeBenchOptions {
+    /// The run `gcls bench decode` flags name: `camera` (W × H px), 1024 × 750 with `quick`.
+    pub fn from_flags(camera: (u32, u32), quick: bool, repeat: u32, peers: bool) -> Self {
+        let camera = if quick { (1024, 750) } else { camera };
+        DecodeBenchOptions {
+            width: camera.0,
+            height: camera.1,
+            repeat,
+            peers,
+        }
+    }
+}
+
 /// One path's figures.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct PathFigures {
@@ -260,6 +273,13 @@ fn run_python(script: &str, args: &[&std::ffi::OsStr], json: &Path) -> Option<se
             eprintln!("gcls bench: cannot run python3: {e}");
             None
         }
+    }
+}
+
+/// The table `gcls bench decode` prints ([`DecodeBenchReport::table`]).
+impl std::fmt::Display for DecodeBenchReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.table())
     }
 }
 

@@ -1011,6 +1011,23 @@ pub struct CalibSummary {
     pub timings_s: CalibTimings,
 }
 
+/// The line `gcls calibrate` prints after the JSON summary (the output file follows it).
+impl std::fmt::Display for CalibSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "calibrated {}x{} px from {} planes on {}: {:.1} % valid, residual RMS {:.2e} mm, {:.3} s",
+            self.width,
+            self.height,
+            self.planes.len(),
+            self.device,
+            100.0 * self.valid_fraction,
+            self.residual_rms_mm,
+            self.timings_s.total_s,
+        )
+    }
+}
+
 /// θ statistics and the per-pixel cost of an uncalibrated θ.
 #[derive(Clone, Debug, Serialize)]
 pub struct ThetaSummary {

@@ -103,8 +103,8 @@ use crate::pattern::Axis;
 use crate::stack::{BandReader, Manifest, Stack, StackView};
 
 pub use params::{
-    AxisMaps, DecodeConfig, DecodeOutput, DecodeParams, MaskReason, Thresholds, Timings,
-    MASK_REASONS,
+    AxisMaps, DecodeConfig, DecodeFlags, DecodeOutput, DecodeParams, MaskReason, Thresholds,
+    Timings, MASK_REASONS,
 };
 
 /// Accuracy of one axis of a decode against the true projector coordinates, over valid pixels.
@@ -263,6 +263,26 @@ impl Summary {
             timings_s: timings.clone(),
             total_s,
         }
+    }
+}
+
+/// The line `gcls decode` prints (the output directory follows it).
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "decoded {}x{} px on {}: {:.1} % valid, {:.3} s (read {:.3}, upload {:.3}, kernel {:.3}, readback {:.3}, write {:.3})",
+            self.width,
+            self.height,
+            self.device,
+            100.0 * self.valid_fraction,
+            self.total_s,
+            self.timings_s.read_s,
+            self.timings_s.upload_s,
+            self.timings_s.kernel_s,
+            self.timings_s.readback_s,
+            self.timings_s.write_s,
+        )
     }
 }
 

@@ -160,6 +160,55 @@ impl Default for DecodeConfig {
     }
 }
 
+/// The `gcls decode` flags that set a [`DecodeConfig`]; `None` keeps the default.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DecodeFlags {
+    /// `--min-contrast` (LSB).
+    pub min_contrast: Option<f32>,
+    /// `--saturation` (LSB).
+    pub saturation: Option<f32>,
+    /// `--min-bit-margin` (LSB).
+    pub min_bit_margin: Option<f32>,
+    /// `--read-noise` (LSB).
+    pub read_noise: Option<f32>,
+    /// `--shot-gain` (LSB² per LSB).
+    pub shot_gain: f32,
+    /// `--gray-edge-blur` (projector px).
+    pub gray_edge_blur: Option<f32>,
+    /// `--mixed-max-chi2`.
+    pub mixed_max_chi2: Option<f32>,
+}
+
+impl DecodeConfig {
+    /// The defaults with `flags` laid over them; a negative or non-finite threshold, noise or
+    /// blur is refused naming its flag.
+    pub fn with_flags(flags: &DecodeFlags) -> crate::error::Result<Self> {
+        for (flag, v) in [
+            ("--min-contrast", flags.min_contrast),
+            ("--saturation", flags.saturation),
+            ("--min-bit-margin", flags.min_bit_margin),
+            ("--read-noise", flags.read_noise),
+            ("--shot-gain", Some(flags.shot_gain)),
+            ("--gray-edge-blur", flags.gray_edge_blur),
+        ] {
+            if let Some(v) = v {
+                crate::limits::check_f64(flag, v as f64, 0.0, f32::MAX as f64)?;
+            }
+        }
+        let defaults = DecodeConfig::default();
+        Ok(DecodeConfig {
+            min_contrast_lsb: flags.min_contrast,
+            saturation_lsb: flags.saturation,
+            min_bit_margin_lsb: flags.min_bit_margin,
+            read_noise_lsb: flags.read_noise,
+            shot_noise_lsb_per_lsb: flags.shot_gain,
+            gray_edge_blur_px: flags.gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
+            mixed_max_chi2: flags.mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
+            ..defaults
+        })
+    }
+}
+
 /// The thresholds in force for one camera (LSB).
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct Thresholds {

@@ -45,6 +45,19 @@ pub struct InspectOptions {
     pub merge_voxel_mm: f32,
 }
 
+impl InspectOptions {
+    /// The defaults with the `gcls inspect` flags laid over them.
+    pub fn from_flags(pose_error_mm: f32, pose_error_deg: f32, icp: bool, seed: u64) -> Self {
+        InspectOptions {
+            pose_error_mm,
+            pose_error_deg,
+            icp,
+            seed,
+            ..Default::default()
+        }
+    }
+}
+
 impl Default for InspectOptions {
     fn default() -> Self {
         InspectOptions {
@@ -648,35 +661,31 @@ pub fn run(
     Ok(report)
 }
 
-/// `gcls inspect`: runs, prints one line per view and the merged statistics.
-pub fn run_cli(
-    part: &Path,
-    plan: &Path,
-    out: &Path,
-    opts: &InspectOptions,
-    gpu: Option<&GpuContext>,
-) -> Result<()> {
-    let r = run(part, plan, out, opts, gpu)?;
-    for v in &r.views {
-        println!(
-            "view {}: {} points, decoded {:.2} % of the area, bias {:+.2} um, RMS {:.2} um ({:.2} s)",
-            v.view,
-            v.points,
-            100.0 * v.decoded_area_fraction,
-            v.errors.mean_mm * 1e3,
-            v.errors.rms_mm * 1e3,
-            v.seconds
-        );
+/// The lines `gcls inspect` prints: one per view, then the coverage and the merged statistics
+/// (the output directory follows them).
+impl std::fmt::Display for InspectReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for v in &self.views {
+            writeln!(
+                f,
+                "view {}: {} points, decoded {:.2} % of the area, bias {:+.2} um, RMS {:.2} um ({:.2} s)",
+                v.view,
+                v.points,
+                100.0 * v.decoded_area_fraction,
+                v.errors.mean_mm * 1e3,
+                v.errors.rms_mm * 1e3,
+                v.seconds
+            )?;
+        }
+        write!(
+            f,
+            "coverage planned {:.2} %, decoded {:.2} %; merged {} points: bias {:+.2} um, RMS {:.2} um; {:.1} s",
+            100.0 * self.planned_area_fraction,
+            100.0 * self.decoded_area_fraction,
+            self.merged_points,
+            self.merged.mean_mm * 1e3,
+            self.merged.rms_mm * 1e3,
+            self.total_s,
+        )
     }
-    println!(
-        "coverage planned {:.2} %, decoded {:.2} %; merged {} points: bias {:+.2} um, RMS {:.2} um; {:.1} s -> {}",
-        100.0 * r.planned_area_fraction,
-        100.0 * r.decoded_area_fraction,
-        r.merged_points,
-        r.merged.mean_mm * 1e3,
-        r.merged.rms_mm * 1e3,
-        r.total_s,
-        out.display()
-    );
-    Ok(())
 }

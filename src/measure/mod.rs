@@ -229,6 +229,25 @@ pub struct MeasureSummary {
     pub timings_s: MeasureTimings,
 }
 
+/// The line `gcls measure` prints (the output directory follows it).
+impl std::fmt::Display for MeasureSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "measured {}x{} px on {}: {:.1} % valid, height {:.3}..{:.3} mm (mean {:.3}), {} points, {:.3} s",
+            self.width,
+            self.height,
+            self.device,
+            100.0 * self.valid_fraction,
+            self.height_min_mm,
+            self.height_max_mm,
+            self.height_mean_mm,
+            self.points,
+            self.timings_s.total_s,
+        )
+    }
+}
+
 /// Wall-clock seconds per phase.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct MeasureTimings {
@@ -482,6 +501,13 @@ pub struct HeightBenchReport {
     /// Largest |h_gpu − h_cpu| (mm) and mask disagreements.
     pub max_height_difference_mm: Option<f64>,
     pub mask_differences: Option<u64>,
+}
+
+/// The table `gcls bench height` prints ([`HeightBenchReport::table`]).
+impl std::fmt::Display for HeightBenchReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.table())
+    }
 }
 
 impl HeightBenchReport {

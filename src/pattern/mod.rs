@@ -295,6 +295,28 @@ impl PatternSet {
         Ok(set)
     }
 
+    /// The set `gcls patterns` flags name: [`PatternSet::gray_only`] with a
+    /// `gray_only_unit_px` (`--gray-only-unit`), else [`PatternSet::gcls`]; a zero period,
+    /// line width or unit is refused naming its flag.
+    pub fn from_flags(
+        projector: Projector,
+        axes: &[Axis],
+        period_px: u32,
+        line_width_px: u32,
+        inverse: bool,
+        gray_only_unit_px: Option<u32>,
+    ) -> Result<Self> {
+        crate::limits::check_positive_px("--period", period_px)?;
+        crate::limits::check_positive_px("--line-width", line_width_px)?;
+        if let Some(u) = gray_only_unit_px {
+            crate::limits::check_positive_px("--gray-only-unit", u)?;
+        }
+        match gray_only_unit_px {
+            Some(unit) => PatternSet::gray_only(projector, axes, unit, inverse),
+            None => PatternSet::gcls(projector, axes, period_px, line_width_px, inverse),
+        }
+    }
+
     /// The code of `axis`, if the set codes it.
     pub fn axis(&self, axis: Axis) -> Option<&AxisCode> {
         self.axes.iter().find(|a| a.axis == axis)

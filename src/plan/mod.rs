@@ -29,10 +29,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::bvh::Bvh;
 use crate::error::{Error, Result};
-use crate::synth::params::DeviceParams;
 use crate::gpu::GpuContext;
 use crate::mesh::Mesh;
 use crate::rig::{Frame, Pinhole, Rig, RigSpec};
+use crate::synth::params::DeviceParams;
 
 pub use params::{
     fail, Constraints, Facet, SearchConfig, Thresholds, ViewDevices, VisParams, Workspace,
@@ -84,6 +84,17 @@ impl PlanConfig {
         c.rig.camera.focal_px = c.rig.camera.focal_px.map(|f| f * s);
         c.constraints.max_footprint_mm /= s;
         c
+    }
+
+    /// The config `gcls plan` flags name: the TOML file `config` ([`PlanConfig::load`]),
+    /// else the paper rig with a `camera` of W × H px over its field
+    /// ([`PlanConfig::paper_scaled`]), else the default.
+    pub fn from_flags(config: Option<&Path>, camera: Option<(u32, u32)>) -> Result<PlanConfig> {
+        Ok(match (config, camera) {
+            (Some(p), _) => PlanConfig::load(p)?,
+            (None, Some((w, h))) => PlanConfig::paper_scaled(w, h),
+            (None, None) => PlanConfig::default(),
+        })
     }
 }
 
@@ -1006,59 +1017,44 @@ pub fn run(
     Ok(plan)
 }
 
-/// One line per view and the coverage, for the terminal.
+/// One line per view and the coverage, for the terminal ([`Plan`]'s `Display` and a newline).
 pub fn summary(plan: &Plan) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{}: {} triangles, {:.0} mm²; {} views cover {:.2} % of the area ({} of {} facets); naive grid {}x{}: {} views ({} useful), {:.2} %",
-        plan.part,
-        plan.triangles,
-        plan.area_mm2,
-        plan.views.len(),
-        100.0 * plan.coverage.area_fraction,
-        plan.coverage.covered_facets,
-        plan.coverage.facets,
-        plan.naive.grid[0],
-        plan.naive.grid[1],
-        plan.naive.views,
-        plan.naive.useful_views,
-        100.0 * plan.naive.coverage.area_fraction
-    );
-    for (name, a) in &plan.coverage.uncovered_area_by_reason_mm2 {
-        let _ = writeln!(s, "  uncovered {a:.1} mm²: {name}");
-    }
-    let _ = writeln!(
-        s,
-        "  {:.2} s in all ({} candidates, {} visibility jobs in {:.2} s, on {})",
-        plan.timings.total_s,
-        plan.timings.candidates,
-        plan.timings.jobs,
-        plan.timings.visibility_s,
-        plan.device
-    );
-    s
+    format!("{plan}\n")
 }
 
-/// `gcls plan`: the config from `config` (TOML), else the paper rig (with a `camera` of
-/// WIDTH × HEIGHT px over its field); plans, writes `out`, prints the summary.
-pub fn run_cli(
-    part: &Path,
-    out: &Path,
-    config: Option<&Path>,
-    camera: Option<(u32, u32)>,
-    gpu_ctx: Option<&GpuContext>,
-) -> Result<()> {
-    let cfg = match (config, camera) {
-        (Some(p), _) => PlanConfig::load(p)?,
-        (None, Some((w, h))) => PlanConfig::paper_scaled(w, h),
-        (None, None) => PlanConfig::default(),
-    };
-    let plan = run(part, out, &cfg, gpu_ctx)?;
-    print!("{}", summary(&plan));
-    println!("wrote {}", out.display());
-    Ok(())
+/// The lines `gcls plan` prints: the part and its coverage, the area left uncovered per
+/// reason, the timings (no final newline).
+impl std::fmt::Display for Plan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{}: {} triangles, {:.0} mm²; {} views cover {:.2} % of the area ({} of {} facets); naive grid {}x{}: {} views ({} useful), {:.2} %",
+            self.part,
+            self.triangles,
+            self.area_mm2,
+            self.views.len(),
+            100.0 * self.coverage.area_fraction,
+            self.coverage.covered_facets,
+            self.coverage.facets,
+            self.naive.grid[0],
+            self.naive.grid[1],
+            self.naive.views,
+            self.naive.useful_views,
+            100.0 * self.naive.coverage.area_fraction
+        )?;
+        for (name, a) in &self.coverage.uncovered_area_by_reason_mm2 {
+            writeln!(f, "  uncovered {a:.1} mm²: {name}")?;
+        }
+        write!(
+            f,
+            "  {:.2} s in all ({} candidates, {} visibility jobs in {:.2} s, on {})",
+            self.timings.total_s,
+            self.timings.candidates,
+            self.timings.jobs,
+            self.timings.visibility_s,
+            self.device
+        )
+    }
 }
 
 /// `gcls bench`'s planning timings: the default plan of the car panel at grid sizes giving

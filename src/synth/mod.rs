@@ -116,6 +116,27 @@ pub struct Rendered {
     pub camera_rays: u64,
 }
 
+/// The line `gcls synth` prints (the output directory follows it).
+impl std::fmt::Display for Rendered {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let t = &self.timings;
+        write!(
+            f,
+            "synthesized {} frames of {}x{} px on {}: {:.3} s (bvh {:.3}, geometry {:.3}, frames {:.3} = {:.4} per frame, readback {:.3})",
+            self.stack.frames.len(),
+            self.stack.manifest.camera.width,
+            self.stack.manifest.camera.height,
+            self.device,
+            t.total_s,
+            t.bvh_s,
+            t.geometry_s,
+            t.frames_s,
+            t.per_frame_s,
+            t.readback_s,
+        )
+    }
+}
+
 /// `line` (one value per projector pixel, each a box [c, c + 1) px, zero outside) blurred by a
 /// Gaussian of σ `blur_px` and sampled at [`PROFILE_SUBSAMPLES`] points per pixel: sample
 /// m at s = (m + 0.5) / K is Σ_c line[c]·(Φ((c + 1 − s)/σ) − Φ((c − s)/σ)) over the pixels

@@ -334,6 +334,13 @@ fn write(r: &SuiteReport, out: &Path) -> Result<()> {
     })
 }
 
+/// The table `gcls bench` prints ([`SuiteReport::markdown`]).
+impl std::fmt::Display for SuiteReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.markdown())
+    }
+}
+
 impl SuiteReport {
     /// The report as Markdown, with the charts.
     pub fn markdown(&self) -> String {

@@ -36,6 +36,42 @@ pub struct SynthBenchOptions {
     pub peers_budget_s: f64,
 }
 
+impl SynthBenchOptions {
+    /// The camera `gcls bench synth` runs at: `camera` (W × H px), 1024 × 750 with `quick`.
+    pub fn camera_for(camera: (u32, u32), quick: bool) -> (u32, u32) {
+        if quick {
+            (1024, 750)
+        } else {
+            camera
+        }
+    }
+
+    /// The run `gcls bench synth` flags name: [`SynthBenchOptions::camera_for`], and
+    /// `subdivisions` (small and large mesh; 3 and 6 with `quick`), refused naming
+    /// `--subdivisions` unless two.
+    pub fn from_flags(
+        camera: (u32, u32),
+        quick: bool,
+        subdivisions: Vec<u32>,
+        cpu: bool,
+        peers: bool,
+        peers_budget_s: f64,
+    ) -> Result<Self> {
+        let camera = SynthBenchOptions::camera_for(camera, quick);
+        let subdivisions = if quick { vec![3, 6] } else { subdivisions };
+        Ok(SynthBenchOptions {
+            width: camera.0,
+            height: camera.1,
+            subdivisions: subdivisions.try_into().map_err(|_| {
+                Error::param("--subdivisions", "give two values, small and large mesh")
+            })?,
+            cpu,
+            peers,
+            peers_budget_s,
+        })
+    }
+}
+
 /// One mesh's figures.
 #[derive(Clone, Debug, Serialize)]
 pub struct MeshFigures {
@@ -341,6 +377,13 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         cores: rayon::current_num_threads(),
         meshes,
     })
+}
+
+/// The table `gcls bench synth` prints ([`SynthBenchReport::table`]).
+impl std::fmt::Display for SynthBenchReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.table())
+    }
 }
 
 impl SynthBenchReport {
