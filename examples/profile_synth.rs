@@ -101,6 +101,7 @@ fn main() {
         read_noise_e: 8.0,
         vignetting: [0.0; 4],
         vignetting_centre_px: [0.0; 4],
+        gains: [0.0; 4],
         weights,
     };
     let mut frame = vec![0u8; (w * h) as usize];

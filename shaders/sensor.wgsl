@@ -1,6 +1,6 @@
 // Sensor pass of scan synthesis, once per pattern frame: camera defocus (a normalised Gaussian
 // over the irradiance, clamped at the image border; separable, with a ROWS_PASS dispatch
-// first), camera vignetting (`VIGNETTING`), photon shot noise and read noise from a
+// first), camera vignetting (`VIGNETTING`), colour-filter gains (`GAINS`), photon shot noise and read noise from a
 // counter-based RNG keyed by (seed, frame, pixel), saturation and quantization. Each
 // invocation writes one u32 word: four 8-bit samples or two 16-bit samples, little-endian.
 // Without camera blur (`SHADE_IN`) it also does the shading pass (the code of
@@ -27,6 +27,7 @@ struct Params {
     read_noise_e: f32,    // read noise (electrons, σ)
     vignetting: vec4<f32>, // k1, k2, 1/R² (R: principal point to farthest corner, px), 0
     vignetting_centre: vec4<f32>, // principal point cx, cy (px), 0, 0
+    gains: vec4<f32>,     // colour-filter gains of the 2×2 cell, index (x & 1) + 2·(y & 1)
     weights: array<vec4<f32>, 4>,   // normalised 1-D blur taps 0..radius (max 15)
 };
 
@@ -53,6 +54,9 @@ override BITS8: bool = true;
 override SHADE_IN: bool = false;
 // Compiled-in: camera vignetting on (`vignetting_factor` multiplies each pixel's irradiance).
 override VIGNETTING: bool = false;
+// Compiled-in: colour-filter gains on (`filter_gain` multiplies each pixel's irradiance after
+// vignetting): a Bayer mosaic, or one channel of an RGB frame.
+override GAINS: bool = false;
 // Compiled-in copy of shade_params.samples (SHADE_IN).
 override SAMPLES: u32 = 1u;
 // The first half of the separable camera blur: each invocation writes one pixel of the
@@ -160,6 +164,12 @@ fn vignetting_factor(x: u32, y: u32) -> f32 {
     return 1.0 + s * (params.vignetting.x + s * params.vignetting.y);
 }
 
+// The colour-filter gain of camera pixel (x, y): that of its cell position in the 2×2 mosaic.
+// Same as `filter_gain` in src/synth/params.rs.
+fn filter_gain(x: u32, y: u32) -> f32 {
+    return params.gains[(x & 1u) + 2u * (y & 1u)];
+}
+
 // SHADE_IN shades with `shade_pixel` (shaders/shared/pattern_lookup.wgsl), as shade.wgsl.
 
 // The digital number of band pixel p (row-major from row0) at camera column x, row y.
@@ -173,6 +183,9 @@ fn sample_value(p: u32, x: u32, y: u32) -> u32 {
     }
     if (VIGNETTING) {
         e = e * vignetting_factor(x, y);
+    }
+    if (GAINS) {
+        e = e * filter_gain(x, y);
     }
     return quantize(e, index);
 }

@@ -995,6 +995,17 @@ pub fn write_png_rgb8(path: &Path, width: u32, height: u32, data: &[u8]) -> Resu
     write_image(path, width, height, data, image::ExtendedColorType::Rgb8)
 }
 
+/// Writes a 16-bit RGB PNG (3 interleaved samples a pixel).
+pub fn write_png_rgb16(path: &Path, width: u32, height: u32, data: &[u16]) -> Result<()> {
+    write_image(
+        path,
+        width,
+        height,
+        bytemuck::cast_slice(data),
+        image::ExtendedColorType::Rgb16,
+    )
+}
+
 fn write_image(
     path: &Path,
     width: u32,

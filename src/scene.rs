@@ -34,6 +34,8 @@
 //! noise = true
 //! # jpeg_quality = 90      # JPEG round trip of every frame (off when absent)
 //! # vignetting = [-0.3, 0.0]  # irradiance × (1 + k1·r² + k2·r⁴), r = 1 at the far corner
+//! color = "gray"           # gray | rgb | bayer_rggb | bayer_bggr | bayer_grbg | bayer_gbrg
+//! channel_gains = [0.6, 1.0, 0.45]  # camera response [r, g, b] to the projector's white
 //!
 //! [[mesh]]
 //! part = "gauge"           # plane | gauge | stepped | sphere | obj
@@ -192,6 +194,78 @@ pub struct SensorSpec {
     /// farthest from it (r = 1 there). V must lie within (0, 1] for r in 0..=1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vignetting: Option<[f32; 2]>,
+    /// The frames' colour ([`SensorColor`]): `"gray"` (the default), `"rgb"` (3-channel
+    /// frames) or a raw Bayer mosaic `"bayer_rggb"`, `"bayer_bggr"`, `"bayer_grbg"`,
+    /// `"bayer_gbrg"` (one channel, each pixel through its colour filter).
+    #[serde(skip_serializing_if = "is_gray")]
+    pub color: String,
+    /// The camera's response `[r, g, b]` to the projector's white light through each colour
+    /// filter, each within (0, 1]: a colour channel receives its gain times the irradiance
+    /// (after vignetting, before noise). Read only when `color` is not `"gray"`.
+    #[serde(skip_serializing_if = "is_default_gains")]
+    pub channel_gains: [f32; 3],
+}
+
+fn is_gray(color: &String) -> bool {
+    color == "gray"
+}
+
+/// The default of `[sensor] channel_gains`: a colour camera's typical response to a white
+/// LED projector, green strongest.
+pub const DEFAULT_CHANNEL_GAINS: [f32; 3] = [0.6, 1.0, 0.45];
+
+fn is_default_gains(g: &[f32; 3]) -> bool {
+    *g == DEFAULT_CHANNEL_GAINS
+}
+
+/// The colour of synthesized frames, `[sensor] color`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SensorColor {
+    /// One channel, no colour filter (no gain applied).
+    Gray,
+    /// Three channels per pixel, each the irradiance times its channel gain, with its own
+    /// noise; written as RGB PNG frames.
+    Rgb,
+    /// A raw single-channel Bayer mosaic: pixel (x, y) takes the gain of its filter colour,
+    /// `cell[(x & 1) + 2·(y & 1)]` (0 red, 1 green, 2 blue); written without demosaicing.
+    Bayer([usize; 4]),
+}
+
+impl SensorColor {
+    /// The names `[sensor] color` accepts.
+    pub const NAMES: [&'static str; 6] = [
+        "gray",
+        "rgb",
+        "bayer_rggb",
+        "bayer_bggr",
+        "bayer_grbg",
+        "bayer_gbrg",
+    ];
+
+    /// Parses a `[sensor] color` value.
+    pub fn parse(name: &str) -> Result<SensorColor> {
+        Ok(match name {
+            "gray" => SensorColor::Gray,
+            "rgb" => SensorColor::Rgb,
+            "bayer_rggb" => SensorColor::Bayer([0, 1, 1, 2]),
+            "bayer_bggr" => SensorColor::Bayer([2, 1, 1, 0]),
+            "bayer_grbg" => SensorColor::Bayer([1, 0, 2, 1]),
+            "bayer_gbrg" => SensorColor::Bayer([1, 2, 0, 1]),
+            _ => {
+                return Err(Error::param(
+                    "sensor.color",
+                    format!("must be one of {:?}, got {name:?}", SensorColor::NAMES),
+                ))
+            }
+        })
+    }
+}
+
+impl SensorSpec {
+    /// The parsed `color` (an error naming `sensor.color` for an unknown value).
+    pub fn color(&self) -> Result<SensorColor> {
+        SensorColor::parse(&self.color)
+    }
 }
 
 impl Default for SensorSpec {
@@ -204,6 +278,8 @@ impl Default for SensorSpec {
             noise: true,
             jpeg_quality: None,
             vignetting: None,
+            color: "gray".to_string(),
+            channel_gains: DEFAULT_CHANNEL_GAINS,
         }
     }
 }
@@ -521,6 +597,22 @@ impl Scene {
         }
         if let Some(k) = s.vignetting {
             check_vignetting(k)?;
+        }
+        let color = s.color()?;
+        if color != SensorColor::Gray {
+            let g = s.channel_gains;
+            if !g.iter().all(|g| g.is_finite() && *g > 0.0 && *g <= 1.0) {
+                return Err(Error::param(
+                    "sensor.channel_gains",
+                    format!("[r, g, b] must each lie within (0, 1], got {g:?}"),
+                ));
+            }
+        }
+        if color == SensorColor::Rgb && s.jpeg_quality.is_some() {
+            return Err(Error::param(
+                "sensor.jpeg_quality",
+                "the JPEG round trip takes one-channel frames (color \"gray\" or a Bayer mosaic), not \"rgb\"",
+            ));
         }
         let l = &file.light;
         if !(l.white_level > 0.0) || !(l.ambient_level >= 0.0) {

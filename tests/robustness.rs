@@ -526,3 +526,42 @@ fn projector_gamma_and_vignetting() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// Colour frames (`[sensor] color`, default channel gains [0.6, 1.0, 0.45]) on synthesized
+/// scans (`synth_row`): RGB frames decoded through their luma (what the stack reader makes
+/// of RGB PNGs), and a raw RGGB Bayer mosaic decoded as it is, without demosaicing (white and
+/// black normalise every pixel by its own filter's gain). Printed for the table of
+/// docs/robustness.md; GCLS keeps at most 0.1 % outliers under both.
+#[test]
+fn rgb_and_bayer_frames() {
+    println!(
+        "| stack | frames | valid | kept of agreeing | outliers | RMS (px) | valid > 4 px off |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let sets = [
+        ("GCLS 8 px, inverses", "[patterns]\ninverse = true"),
+        ("GCLS 8 px, no inverses", "[patterns]\ninverse = false"),
+        (
+            "pure Gray 1 px, no inverses",
+            "[patterns]\ngray_only_unit_px = 1\ninverse = false",
+        ),
+    ];
+    let colors = [
+        ("gray", ""),
+        ("rgb (luma)", "[sensor]\ncolor = \"rgb\""),
+        (
+            "bayer_rggb (raw mosaic)",
+            "[sensor]\ncolor = \"bayer_rggb\"",
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (name, patterns) in sets {
+        for (color, extra) in colors {
+            let c = synth_row(name, patterns, color, extra);
+            if name.starts_with("GCLS") && c.outlier_fraction > 1e-3 {
+                failures.push(format!("{name}, {color}: {c:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

@@ -303,6 +303,25 @@ fn compare(a: &Rendered, b: &Rendered, what: &str) {
             total += 1;
         }
     }
+    // RGB frames: every channel sample (the stack holds their luma).
+    assert_eq!(
+        a.color_frames.is_some(),
+        b.color_frames.is_some(),
+        "{what}: colour"
+    );
+    for (fa, fb) in a
+        .color_frames
+        .iter()
+        .flatten()
+        .zip(b.color_frames.iter().flatten())
+    {
+        for (x, y) in frame_values(fa).iter().zip(frame_values(fb)) {
+            let d = (*x as i32 - y as i32).abs();
+            assert!(d <= 1, "{what}: an RGB sample differs by {d} LSB");
+            differ += (d > 0) as usize;
+            total += 1;
+        }
+    }
     eprintln!("{what}: {differ} of {total} samples differ by 1 LSB");
     assert!(
         differ * 200 <= total,
@@ -455,6 +474,7 @@ fn shot_and_read_noise_have_the_sensor_statistics() {
         read_noise_e,
         vignetting: [0.0; 4],
         vignetting_centre_px: [0.0; 4],
+        gains: [0.0; 4],
         weights: [[1.0, 0.0, 0.0, 0.0], [0.0; 4], [0.0; 4], [0.0; 4]],
     };
     let mut out = vec![0u16; (w * h) as usize];
@@ -510,6 +530,7 @@ fn camera_blur_is_the_direct_2d_gaussian() {
         read_noise_e: 0.0,
         vignetting: [0.0; 4],
         vignetting_centre_px: [0.0; 4],
+        gains: [0.0; 4],
         weights,
     };
     let mut out = vec![0u16; (w * rows) as usize];
@@ -1188,6 +1209,192 @@ fn effect_scene_values_are_checked() {
         "[light]\nprojector_gamma = 0.5",
         "[sensor]\nvignetting = [-0.3, 0.0]",
         "[sensor]\nvignetting = [-0.9, 0.3]",
+    ] {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{ok}");
+        Scene::parse(&text, Path::new("ok.toml"), Path::new("."))
+            .unwrap_or_else(|e| panic!("{ok}: {e}"));
+    }
+}
+
+/// GPU against the CPU twins with colour frames (`[sensor] color`): RGB (three channels, each
+/// with its own noise) and Bayer mosaics, with camera blur and without, 8 and 12 bits, to the
+/// tolerance of [`compare`] (within 1 LSB, equal on ≥ 99.5 % of samples, RGB channel samples
+/// included).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_rgb_and_bayer_frames() {
+    let Some(gpu) = common::gpu() else { return };
+    let _turn = gpu_turn();
+    for (color, blur, bits) in [
+        ("rgb", 0.8, 8),
+        ("rgb", 0.0, 12),
+        ("bayer_rggb", 0.0, 8),
+        ("bayer_gbrg", 0.8, 12),
+    ] {
+        let mut file = scene(PARTS).file;
+        file.sensor.color = color.to_string();
+        file.sensor.blur_px = blur;
+        file.sensor.bit_depth = bits;
+        file.sensor.vignetting = Some([-0.3, 0.0]);
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(
+            &cpu,
+            &g,
+            &format!("color {color}, camera blur {blur} px, {bits} bits"),
+        );
+    }
+}
+
+/// `[sensor] color`: noise-free, an RGB frame's channel c is `gain_c` times the gray sample
+/// and a Bayer mosaic's pixel the gain of its filter colour times it, to the rounding of
+/// both (1 LSB); the stack of an RGB render holds the luma of its RGB frames. With noise the
+/// three channels of an RGB frame have their own noise (equal gains give different
+/// samples). A stated `color = "gray"` gives the bytes of a scene without the key.
+#[test]
+fn rgb_and_bayer_frames_follow_their_model() {
+    let base = scene(PARTS).file;
+    let plain = noise_free(base.clone());
+    let mut stated = Scene::parse(
+        &scene_text(&format!("{PARTS}\n[sensor]\ncolor = \"gray\"")),
+        Path::new("test.toml"),
+        Path::new("."),
+    );
+    if stated.is_err() {
+        // PARTS has a [sensor] table already: state the key in it.
+        stated = Scene::parse(
+            &scene_text(&PARTS.replace("[sensor]\n", "[sensor]\ncolor = \"gray\"\n")),
+            Path::new("test.toml"),
+            Path::new("."),
+        );
+    }
+    let stated = stated.unwrap().file;
+    assert_eq!(stated.sensor.color, "gray");
+    let again = noise_free(stated);
+    assert!(again.color_frames.is_none());
+    for (a, b) in plain.stack.frames.iter().zip(&again.stack.frames) {
+        assert_eq!(frame_values(a), frame_values(b), "stated gray");
+    }
+    let gains = [0.6f64, 1.0, 0.45];
+    let w = plain.truth.width as usize;
+
+    let mut file = base.clone();
+    file.sensor.color = "rgb".into();
+    let rgb = noise_free(file);
+    let color = rgb.color_frames.as_ref().expect("RGB frames");
+    assert_eq!(color.len(), plain.stack.frames.len());
+    let mut dimmed = 0usize;
+    for ((a, c), l) in plain.stack.frames.iter().zip(color).zip(&rgb.stack.frames) {
+        let (a, c) = (frame_values(a), frame_values(c));
+        assert_eq!(c.len(), 3 * a.len());
+        for (i, &x) in a.iter().enumerate() {
+            for (ch, g) in gains.iter().enumerate() {
+                let y = c[3 * i + ch] as f64;
+                assert!(
+                    (y - g * x as f64).abs() <= 1.0,
+                    "pixel {i} channel {ch}: {y} vs {g} × {x}"
+                );
+                dimmed += (x > 50 && y <= 0.5 * x as f64) as usize;
+            }
+        }
+        assert_eq!(
+            *l,
+            gcls::stack::rgb_to_luma(&Samples::U8(c.iter().map(|&v| v as u8).collect())),
+            "the stack holds the luma"
+        );
+    }
+    assert!(dimmed > 0, "the blue gain dimmed no bright sample");
+
+    for (name, cell) in [
+        ("bayer_rggb", [0usize, 1, 1, 2]),
+        ("bayer_bggr", [2, 1, 1, 0]),
+        ("bayer_grbg", [1, 0, 2, 1]),
+        ("bayer_gbrg", [1, 2, 0, 1]),
+    ] {
+        let mut file = base.clone();
+        file.sensor.color = name.into();
+        let bayer = noise_free(file);
+        assert!(bayer.color_frames.is_none());
+        for (a, b) in plain.stack.frames.iter().zip(&bayer.stack.frames) {
+            for (i, (&x, &y)) in frame_values(a).iter().zip(&frame_values(b)).enumerate() {
+                let g = gains[cell[(i % w) % 2 + 2 * ((i / w) % 2)]];
+                assert!(
+                    (y as f64 - g * x as f64).abs() <= 1.0,
+                    "{name} pixel {i}: {y} vs {g} × {x}"
+                );
+            }
+        }
+    }
+
+    let mut file = base;
+    file.sensor.color = "rgb".into();
+    file.sensor.channel_gains = [0.8, 0.8, 0.8];
+    let s = Scene::from_file(file, Path::new(".")).unwrap();
+    let noisy = render_cpu(&s);
+    let c = frame_values(&noisy.color_frames.as_ref().unwrap()[0]);
+    let differ = c.chunks(3).filter(|p| p[0] != p[1] || p[1] != p[2]).count();
+    assert!(
+        differ * 2 > c.len() / 3,
+        "the channels' noise: only {differ} pixels differ"
+    );
+}
+
+/// An RGB render is written as 3-channel PNG frames; the stack read back holds the luma the
+/// render's stack holds (and decodes as it does); a Bayer render as one-channel frames.
+#[test]
+fn rgb_frames_are_written_as_rgb_pngs() {
+    let dir = common::tempdir();
+    for color in ["rgb", "bayer_grbg"] {
+        let mut file = scene(PARTS).file;
+        file.sensor.color = color.into();
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let out = render_cpu(&s);
+        let path = dir.path().join(color);
+        gcls::render::write(&out, &s, &path).unwrap();
+        let first = path.join(&out.stack.manifest.frames[0].file);
+        let img = image::open(&first).unwrap();
+        let channels = if color == "rgb" { 3 } else { 1 };
+        assert_eq!(img.color().channel_count(), channels, "{color}: {first:?}");
+        let back = gcls::stack::Stack::read(&path).unwrap();
+        assert_eq!(back.frames, out.stack.frames, "{color}: frames read back");
+    }
+}
+
+#[test]
+fn color_scene_values_are_checked() {
+    let bad = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new("."))
+            .unwrap_err()
+            .to_string()
+    };
+    for c in ["\"grey\"", "\"bayer\"", "\"RGB\"", "\"bayer_rgbg\""] {
+        let e = bad(&format!("[sensor]\ncolor = {c}"));
+        assert!(e.contains("sensor.color"), "{c}: {e}");
+    }
+    for g in [
+        "[0.0, 1.0, 0.5]",
+        "[0.6, 1.2, 0.5]",
+        "[-0.5, 1.0, 0.5]",
+        "[nan, 1.0, 0.5]",
+        "[0.6, 1.0, inf]",
+    ] {
+        let e = bad(&format!(
+            "[sensor]\ncolor = \"bayer_rggb\"\nchannel_gains = {g}"
+        ));
+        assert!(e.contains("sensor.channel_gains"), "{g}: {e}");
+    }
+    let e = bad("[sensor]\ncolor = \"rgb\"\njpeg_quality = 90");
+    assert!(e.contains("sensor.jpeg_quality"), "{e}");
+    for ok in [
+        "[sensor]\ncolor = \"rgb\"",
+        "[sensor]\ncolor = \"bayer_bggr\"\nchannel_gains = [1.0, 1.0, 1.0]",
+        "[sensor]\ncolor = \"bayer_rggb\"\njpeg_quality = 90",
+        "[sensor]\ncolor = \"gray\"",
     ] {
         let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{ok}");
         Scene::parse(&text, Path::new("ok.toml"), Path::new("."))

@@ -642,6 +642,43 @@ impl Stack {
     }
 }
 
+impl Stack {
+    /// Writes the stack with RGB frames `rgb` (in manifest order, 3 interleaved samples a
+    /// pixel at the stack's bit depth) as RGB PNGs, then the manifest, into an output
+    /// directory being assembled; reading it back gives their luma ([`rgb_to_luma`]).
+    pub fn write_rgb_into(&self, dir: &crate::io::OutputDir, rgb: &[Samples]) -> Result<()> {
+        let cam = self.manifest.camera;
+        self.manifest.frames.par_iter().zip(rgb).try_for_each(
+            |(entry, samples)| match samples {
+                Samples::U8(v) => {
+                    crate::io::write_png_rgb8(&dir.path(&entry.file), cam.width, cam.height, v)
+                }
+                Samples::U16(v) => {
+                    crate::io::write_png_rgb16(&dir.path(&entry.file), cam.width, cam.height, v)
+                }
+            },
+        )?;
+        crate::io::write_json(&dir.path(MANIFEST_NAME), &self.manifest)
+    }
+}
+
+/// The luma of an RGB frame (3 interleaved samples a pixel), as the stack reader converts
+/// RGB image files.
+pub fn rgb_to_luma(rgb: &Samples) -> Samples {
+    match rgb {
+        Samples::U8(v) => Samples::U8(
+            v.par_chunks_exact(3)
+                .map(|p| luma8(p[0], p[1], p[2]))
+                .collect(),
+        ),
+        Samples::U16(v) => Samples::U16(
+            v.par_chunks_exact(3)
+                .map(|p| luma16(p[0], p[1], p[2]))
+                .collect(),
+        ),
+    }
+}
+
 fn luma8(r: u8, g: u8, b: u8) -> u8 {
     ((54 * r as u32 + 183 * g as u32 + 19 * b as u32 + 128) >> 8) as u8
 }

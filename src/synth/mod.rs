@@ -117,6 +117,10 @@ pub struct Rendered {
     pub device: String,
     /// Rays cast (camera samples + truth rays, each with its shadow ray).
     pub camera_rays: u64,
+    /// With `[sensor] color = "rgb"`: the frames as rendered, 3 interleaved samples a pixel
+    /// (R, G, B), written as RGB PNGs; `stack` holds their luma (what the stack reader makes
+    /// of them). `None` for one-channel frames.
+    pub color_frames: Option<Vec<Samples>>,
 }
 
 /// `line` (one value per projector pixel, each a box [c, c + 1) px, zero outside) blurred by a
@@ -305,8 +309,14 @@ pub fn render_with_bvh(
     let max_binding = gpu.map_or(128 << 20, |g| {
         band_budget_bytes(g.max_binding_bytes(), g.limits.max_texture_dimension_2d)
     });
-    let bands = plan_bands(w, h, ss, roles.len() as u32, bits, radius, max_binding);
-    let steps = bands.len() as u64 * (1 + roles.len() as u64);
+    // Sensor planes per frame: one (gray, Bayer mosaic) or a channel each (RGB), plane
+    // `q` is channel `q % channels` of frame `q / channels`.
+    let color = sensor.color()?;
+    let plane_gains = crate::synth::params::plane_gains(color, sensor.channel_gains);
+    let channels = plane_gains.len();
+    let planes = roles.len() * channels;
+    let bands = plan_bands(w, h, ss, planes as u32, bits, radius, max_binding);
+    let steps = bands.len() as u64 * (1 + planes as u64);
     let mut done = 0u64;
 
     let t = Instant::now();
@@ -336,7 +346,16 @@ pub fn render_with_bvh(
     );
     let seed32 = (scene.file.seed as u32) ^ cpu::sensor::pcg((scene.file.seed >> 32) as u32);
     let full_dn = ((1u32 << bits) - 1) as f32;
-    let sensor_params = |band: &Band, frame: usize, per: u32| SensorParams {
+    // A channel of an RGB frame has its own noise key.
+    let plane_key = |q: usize| {
+        let key = cpu::sensor::frame_key(seed32, (q / channels) as u32);
+        if channels == 1 {
+            key
+        } else {
+            cpu::sensor::pcg(key ^ cpu::sensor::pcg((q % channels) as u32 + 1))
+        }
+    };
+    let sensor_params = |band: &Band, plane: usize, per: u32| SensorParams {
         width: w,
         height: h,
         row0: band.row0,
@@ -345,9 +364,9 @@ pub fn render_with_bvh(
         irr_rows: band.cast_rows,
         radius,
         bits,
-        key: cpu::sensor::frame_key(seed32, frame as u32),
+        key: plane_key(plane),
         noise: sensor.noise as u32,
-        out_offset: frame as u32 * (band.rows * w).div_ceil(per),
+        out_offset: plane as u32 * (band.rows * w).div_ceil(per),
         words: (band.rows * w).div_ceil(per),
         grid_width: 0,
         full_dn,
@@ -355,6 +374,7 @@ pub fn render_with_bvh(
         read_noise_e: sensor.read_noise_e,
         vignetting,
         vignetting_centre_px,
+        gains: plane_gains[plane % channels],
         weights,
     };
     let per = if bits == 8 { 4 } else { 2 };
@@ -388,7 +408,7 @@ pub fn render_with_bvh(
     // Frames at the stack's own sample type (8-bit stacks never pass through u16), zeroed by
     // the allocator (untouched pages), so that the parallel passes that write them also take
     // their first-touch page faults in parallel.
-    let mut frames: Vec<Samples> = (0..roles.len())
+    let mut frames: Vec<Samples> = (0..planes)
         .map(|_| {
             if bits == 8 {
                 Samples::U8(vec![0; npx])
@@ -435,10 +455,11 @@ pub fn render_with_bvh(
                 };
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
                 let out =
-                    ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * roles.len() as u64);
-                for (k, pattern) in pattern_bufs.iter().enumerate() {
+                    ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * planes as u64);
+                for q in 0..planes {
+                    let pattern = &pattern_bufs[q / channels];
                     let mut enc = ctx.device.create_command_encoder(&Default::default());
-                    let params = sensor_params(band, k, per);
+                    let params = sensor_params(band, q, per);
                     let input = match &irr {
                         Some(irr) => {
                             crate::synth::gpu::shade::shade(
@@ -472,7 +493,7 @@ pub fn render_with_bvh(
                 ctx.read_back_with(
                     "synthesis readback",
                     &[
-                        (&out, frame_bytes as u64 * roles.len() as u64),
+                        (&out, frame_bytes as u64 * planes as u64),
                         (&geo.truth, geo.pixels * 48),
                     ],
                     |source, bytes| {
@@ -508,14 +529,20 @@ pub fn render_with_bvh(
                 done += 1;
                 progress(done, steps);
                 let t = Instant::now();
-                let params: Vec<SensorParams> = (0..roles.len())
-                    .map(|k| sensor_params(band, k, per))
+                let params: Vec<SensorParams> =
+                    (0..planes).map(|q| sensor_params(band, q, per)).collect();
+                let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
+                    .map(|q| patterns[q / channels].as_slice())
                     .collect();
                 match band_frames(&mut frames, first..first + pixels) {
-                    BandFrames::U8(outs) => cpu_frames(&params, &sp, &samples, &patterns, outs),
-                    BandFrames::U16(outs) => cpu_frames(&params, &sp, &samples, &patterns, outs),
+                    BandFrames::U8(outs) => {
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, outs)
+                    }
+                    BandFrames::U16(outs) => {
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, outs)
+                    }
                 }
-                done += roles.len() as u64;
+                done += planes as u64;
                 progress(done, steps);
                 timings.frames_s += t.elapsed().as_secs_f64();
                 fill_truth(
@@ -527,6 +554,12 @@ pub fn render_with_bvh(
         }
     }
     timings.per_frame_s = timings.frames_s / roles.len().max(1) as f64;
+    // RGB: the planes interleaved into 3-channel frames; the stack holds their luma, as the
+    // stack reader converts the written RGB PNGs.
+    let color_frames = (channels == 3).then(|| interleave_rgb(&frames, npx));
+    if let Some(rgb) = &color_frames {
+        frames = rgb.iter().map(crate::stack::rgb_to_luma).collect();
+    }
     if let Some(quality) = scene.file.sensor.jpeg_quality {
         // JPEG artefacts, on the host for the frames of either twin.
         frames.par_iter_mut().try_for_each(|f| match f {
@@ -571,7 +604,30 @@ pub fn render_with_bvh(
         timings,
         device: gpu.map_or_else(|| "cpu".to_string(), |g| g.describe()),
         camera_rays,
+        color_frames,
     })
+}
+
+/// The RGB frames of sensor planes `planes` (red, green and blue of each frame in turn),
+/// `pixels` a plane, interleaved (R, G, B per pixel).
+fn interleave_rgb(planes: &[Samples], pixels: usize) -> Vec<Samples> {
+    fn mix<T: Copy + Default + Send + Sync>(c: [&[T]; 3], pixels: usize) -> Vec<T> {
+        let mut v = vec![T::default(); 3 * pixels];
+        v.par_chunks_mut(3).enumerate().for_each(|(i, px)| {
+            px.copy_from_slice(&[c[0][i], c[1][i], c[2][i]]);
+        });
+        v
+    }
+    planes
+        .par_chunks(3)
+        .map(|c| match c {
+            [Samples::U8(r), Samples::U8(g), Samples::U8(b)] => Samples::U8(mix([r, g, b], pixels)),
+            [Samples::U16(r), Samples::U16(g), Samples::U16(b)] => {
+                Samples::U16(mix([r, g, b], pixels))
+            }
+            _ => unreachable!("three planes of one sample type"),
+        })
+        .collect()
 }
 
 fn role_stem(role: FrameRole) -> String {
@@ -640,14 +696,14 @@ fn cpu_frames<T: cpu::sensor::Dn>(
     params: &[SensorParams],
     sp: &ShadeParams,
     samples: &[Vec4],
-    patterns: &[Vec<[f32; 2]>],
+    patterns: &[&[[f32; 2]]],
     outs: Vec<&mut [T]>,
 ) {
     if params.first().is_some_and(|p| p.radius == 0) {
         let frames: Vec<(SensorParams, &[[f32; 2]])> = params
             .iter()
             .zip(patterns)
-            .map(|(p, pattern)| (*p, pattern.as_slice()))
+            .map(|(p, pattern)| (*p, *pattern))
             .collect();
         cpu::sensor::sensor_shaded(&frames, sp, samples, outs);
     } else {
@@ -736,7 +792,10 @@ pub fn write(
 ) -> Result<std::path::PathBuf> {
     use crate::io;
     let dir = io::OutputDir::create(out)?;
-    rendered.stack.write_into(&dir)?;
+    match &rendered.color_frames {
+        Some(rgb) => rendered.stack.write_rgb_into(&dir, rgb)?,
+        None => rendered.stack.write_into(&dir)?,
+    }
     let t = &rendered.truth;
     let truth_dir = dir.subdir("truth")?;
     let (w, h) = (t.width, t.height);

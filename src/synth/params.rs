@@ -208,13 +208,37 @@ pub struct SensorParams {
     pub vignetting: [f32; 4],
     /// The vignetting centre, the camera's principal point `(cx, cy, 0, 0)` (px).
     pub vignetting_centre_px: [f32; 4],
+    /// Colour-filter gains of the 2×2 cell: pixel (x, y) receives `gains[(x & 1) + 2·(y & 1)]`
+    /// of its irradiance (after vignetting, before noise; [`filter_gain`]). A Bayer mosaic
+    /// holds its four filters' gains, a channel of an RGB frame its gain four times. Read
+    /// only when the kernel's `GAINS` is on ([`SensorParams::gains_on`]); all zero for gray.
+    pub gains: [f32; 4],
     /// Normalised 1-D blur taps for offsets 0..=radius.
     pub weights: [[f32; 4]; 4],
 }
 
-const _: () = assert!(std::mem::size_of::<SensorParams>() == 160);
+const _: () = assert!(std::mem::size_of::<SensorParams>() == 176);
 const _: () = assert!(std::mem::offset_of!(SensorParams, vignetting) == 64);
-const _: () = assert!(std::mem::offset_of!(SensorParams, weights) == 96);
+const _: () = assert!(std::mem::offset_of!(SensorParams, gains) == 96);
+const _: () = assert!(std::mem::offset_of!(SensorParams, weights) == 112);
+
+/// The colour-filter gain of camera pixel (x, y) under `p` (the shader's `filter_gain`).
+#[inline(always)]
+pub fn filter_gain(p: &SensorParams, x: u32, y: u32) -> f32 {
+    p.gains[((x & 1) + 2 * (y & 1)) as usize]
+}
+
+/// The [`SensorParams::gains`] of every sensor plane of a frame for `color` with channel
+/// gains `[r, g, b]`: none for gray (no gain), the mosaic's cell for a Bayer sensor, and
+/// one plane per channel (red, green, blue) for RGB.
+pub fn plane_gains(color: crate::scene::SensorColor, rgb: [f32; 3]) -> Vec<[f32; 4]> {
+    use crate::scene::SensorColor;
+    match color {
+        SensorColor::Gray => vec![[0.0; 4]],
+        SensorColor::Bayer(cell) => vec![cell.map(|c| rgb[c])],
+        SensorColor::Rgb => rgb.iter().map(|&g| [g; 4]).collect(),
+    }
+}
 
 /// The vignetting factor of camera pixel (x, y) under `p` (the shader's `vignetting_factor`,
 /// the same operations in the same order): `1 + s·(k1 + s·k2)` with
@@ -254,6 +278,11 @@ pub fn vignetting_radius_sq(width: u32, height: u32, cx: f32, cy: f32) -> f64 {
 }
 
 impl SensorParams {
+    /// Whether colour-filter gains apply (any non-zero): the kernel's `GAINS`.
+    pub fn gains_on(&self) -> bool {
+        self.gains != [0.0; 4]
+    }
+
     /// Whether vignetting is on (a non-zero coefficient): the kernel's `VIGNETTING`.
     pub fn vignetting_on(&self) -> bool {
         self.vignetting[0] != 0.0 || self.vignetting[1] != 0.0

@@ -1,4 +1,4 @@
-//! CPU twin of shaders/sensor.wgsl: camera blur, vignetting, shot and read noise from the same
+//! CPU twin of shaders/sensor.wgsl: camera blur, vignetting, colour-filter gains, shot and read noise from the same
 //! counter-based RNG, saturation and quantization, written as samples of the frame (the
 //! shader's packed words, unpacked: four 8-bit or two 16-bit samples per little-endian word).
 //!
@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use crate::synth::cpu::shade::{self, L};
 use crate::synth::params::ShadeParams;
-use crate::synth::params::{vignetting_factor, SensorParams};
+use crate::synth::params::{filter_gain, vignetting_factor, SensorParams};
 
 /// The PCG hash (Jarzynski & Olano 2020), as in the shader.
 #[inline(always)]
@@ -148,6 +148,16 @@ fn vignette_lanes(p: &SensorParams, e: &mut [f32; L], index: u32) {
     }
 }
 
+/// Multiplies `L` irradiance values of consecutive pixels from camera pixel `index` by their
+/// colour-filter gains (the shader's `GAINS` step, after vignetting).
+#[inline(always)]
+fn gain_lanes(p: &SensorParams, e: &mut [f32; L], index: u32) {
+    for (l, e) in e.iter_mut().enumerate() {
+        let i = index.wrapping_add(l as u32);
+        *e *= filter_gain(p, i % p.width, i / p.width);
+    }
+}
+
 fn tap(p: &SensorParams, k: u32) -> f32 {
     p.weights[(k / 4) as usize][(k % 4) as usize]
 }
@@ -202,6 +212,11 @@ fn sensor_row<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], y: u32, o
         if p.vignetting_on() {
             for (l, e) in e.iter_mut().enumerate() {
                 *e *= vignetting_factor(p, (g * L + l) as u32, y);
+            }
+        }
+        if p.gains_on() {
+            for (l, e) in e.iter_mut().enumerate() {
+                *e *= filter_gain(p, (g * L + l) as u32, y);
             }
         }
         quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
@@ -263,6 +278,9 @@ fn shaded_chunk<const NOISE: bool, T: Dn>(
             let mut e = shade::irradiance_lanes(sp, profiles, s);
             if p.vignetting_on() {
                 vignette_lanes(p, &mut e, index0.wrapping_add((g * L) as u32));
+            }
+            if p.gains_on() {
+                gain_lanes(p, &mut e, index0.wrapping_add((g * L) as u32));
             }
             quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
         }

@@ -1,4 +1,4 @@
-//! GPU host of the `sensor` kernel: camera blur, noise and quantization of one frame's band,
+//! GPU host of the `sensor` kernel: camera blur, vignetting, colour-filter gains, noise and quantization of one frame's band,
 //! written as packed words into a band buffer that holds every frame; without camera blur it
 //! shades its pixels itself (no irradiance buffer between the passes).
 
@@ -79,6 +79,7 @@ pub fn sensor(
             ("BITS8", f64::from(u8::from(bits8))),
             ("SHADE_IN", f64::from(u8::from(shade_in))),
             ("VIGNETTING", f64::from(u8::from(params.vignetting_on()))),
+            ("GAINS", f64::from(u8::from(params.gains_on()))),
             (
                 "GAMMA",
                 f64::from(u8::from(
