@@ -684,7 +684,8 @@ impl CarPanelSpec {
     /// Height of the panel's surface at (x, y) (mm).
     pub fn height_mm(&self, x: f32, y: f32) -> f32 {
         let [rx, ry] = self.radius_mm;
-        let dome = -(rx - (rx * rx - x * x).max(0.0).sqrt()) - (ry - (ry * ry - y * y).max(0.0).sqrt());
+        let dome =
+            -(rx - (rx * rx - x * x).max(0.0).sqrt()) - (ry - (ry * ry - y * y).max(0.0).sqrt());
         // Pocket: a smooth step over the wall width on each side of the rim.
         let step = |d: f32| {
             let t = (d / self.pocket_wall_mm.max(1e-3)).clamp(0.0, 1.0);
@@ -714,7 +715,8 @@ impl Mesh {
         let r2 = spec.hole_radius_mm * spec.hole_radius_mm;
         for j in 0..ny {
             for i in 0..nx {
-                let c = (positions[idx(i, j) as usize] + positions[idx(i + 1, j + 1) as usize]) / 2.0;
+                let c =
+                    (positions[idx(i, j) as usize] + positions[idx(i + 1, j + 1) as usize]) / 2.0;
                 let in_hole = spec.hole_centres_mm.iter().any(|h| {
                     let (dx, dy) = (c.x - h[0], c.y - h[1]);
                     dx * dx + dy * dy < r2

@@ -289,7 +289,10 @@ fn inspection_decodes_the_planned_coverage_and_merges_without_bias() {
         noise
     );
     assert_eq!(merged.len(), r.merged_points);
-    assert!(merged.iter().any(|m| m.views > 1), "no overlap between views");
+    assert!(
+        merged.iter().any(|m| m.views > 1),
+        "no overlap between views"
+    );
     assert_eq!(vertex_error.len(), mesh.positions.len());
     let with = vertex_error.iter().filter(|e| e.is_finite()).count();
     assert!(

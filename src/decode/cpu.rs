@@ -18,8 +18,7 @@ use super::params::{DecodeOutput, DecodeParams};
 use crate::stack::{SamplesRef, Stack, StackView};
 
 pub use super::params::{
-    AMBIGUOUS, INCONSISTENT, LINE_WEAK, MIXED, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE, SATURATED,
-    VALID,
+    AMBIGUOUS, INCONSISTENT, LINE_WEAK, MIXED, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE, SATURATED, VALID,
 };
 const TAU: f32 = std::f32::consts::TAU;
 

@@ -407,7 +407,10 @@ pub fn inspect_mesh(
         let views = per_view.len() as u32;
         let best = per_view
             .iter()
-            .fold((u32::MAX, 0usize), |b, &(v, n)| if n > b.1 { (v, n) } else { b })
+            .fold(
+                (u32::MAX, 0usize),
+                |b, &(v, n)| if n > b.1 { (v, n) } else { b },
+            )
             .0;
         merged_p.extend(
             list.iter()
