@@ -25,42 +25,91 @@ pub use crate::gpu::TEX_WIDTH;
 /// storage textures: `nodes` two texels an entry (lo, hi), `tri_v0` one, `tri_edges` two (e1,
 /// e2); four storage textures are all that WebGPU's default limits allow a kernel.
 pub struct GpuMesh {
-    nodes: wgpu::TextureView,
-    tri_v0: wgpu::TextureView,
-    tri_edges: wgpu::TextureView,
+    bvh: GpuBvh,
     albedo: wgpu::Buffer,
     textures: wgpu::Buffer,
     tex_base: Option<u32>,
-    root: [[u32; 4]; 2],
 }
 
-/// An rgba32uint texture holding `entries` of `N` texels each in rows of [`TEX_WIDTH`] entries,
-/// the last row padded.
-fn entry_texture<const N: usize>(
+/// A BVH on the device, as the `raycast` and `plan_visibility` kernels read it: `nodes` two
+/// rgba32uint texels an entry (lo, hi), `tri_v0` one, `tri_edges` two (e1, e2), in rows of
+/// [`TEX_WIDTH`] entries, and the root node for the kernel's parameters.
+pub struct GpuBvh {
+    pub nodes: wgpu::TextureView,
+    pub tri_v0: wgpu::TextureView,
+    pub tri_edges: wgpu::TextureView,
+    /// The root node (box min, left_first bits; box max, count bits).
+    pub root: [[u32; 4]; 2],
+}
+
+impl GpuBvh {
+    /// Uploads `bvh` into textures labelled `gcls.{kernel}.*`; a BVH larger than the adapter's
+    /// textures is an error naming `field`.
+    pub fn upload(ctx: &GpuContext, bvh: &Bvh, kernel: &str, field: &str) -> Result<GpuBvh> {
+        let nodes: Vec<[[u32; 4]; 2]> = bvh.nodes.iter().map(|n| bytemuck::cast(*n)).collect();
+        // Field k of a triangle: v0, e1, e2.
+        let tri_field =
+            |t: &BvhTriangle, k: usize| bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t)[k];
+        let tri_v0: Vec<[[u32; 4]; 1]> = bvh.triangles.iter().map(|t| [tri_field(t, 0)]).collect();
+        let tri_edges: Vec<[[u32; 4]; 2]> = bvh
+            .triangles
+            .iter()
+            .map(|t| [tri_field(t, 1), tri_field(t, 2)])
+            .collect();
+        // An empty BVH gets a root box at +∞ on every axis, which the slab test rejects for
+        // every ray (each axis's entry or exit is ±∞, or the origin lies outside a parallel
+        // slab); a swapped min > max box would not do, as the test orders t1 and t2.
+        let inf = f32::INFINITY.to_bits();
+        let root = bvh.nodes.first().map_or([[inf, inf, inf, 0]; 2], |n| {
+            bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n)
+        });
+        let texture = |name: &str, entries: &[u8], n: usize, count: usize| {
+            entry_texture(ctx, kernel, field, name, entries, n, count)
+        };
+        Ok(GpuBvh {
+            nodes: texture("nodes", bytemuck::cast_slice(&nodes), 2, nodes.len())?,
+            tri_v0: texture("tri_v0", bytemuck::cast_slice(&tri_v0), 1, tri_v0.len())?,
+            tri_edges: texture(
+                "tri_edges",
+                bytemuck::cast_slice(&tri_edges),
+                2,
+                tri_edges.len(),
+            )?,
+            root,
+        })
+    }
+}
+
+/// An rgba32uint texture holding `count` entries of `n` texels each (`bytes`) in rows of
+/// [`TEX_WIDTH`] entries, the last row padded.
+fn entry_texture(
     ctx: &GpuContext,
-    label: &str,
-    entries: &[[[u32; 4]; N]],
+    kernel: &str,
+    field: &str,
+    name: &str,
+    bytes: &[u8],
+    n: usize,
+    count: usize,
 ) -> Result<wgpu::TextureView> {
-    let rows = (entries.len() as u32).div_ceil(TEX_WIDTH).max(1);
-    let width = TEX_WIDTH * N as u32;
+    let rows = (count as u32).div_ceil(TEX_WIDTH).max(1);
+    let width = TEX_WIDTH * n as u32;
     let max_dim = ctx.limits.max_texture_dimension_2d;
     if width > max_dim || rows > max_dim {
         return Err(Error::param(
-            "mesh",
+            field,
             format!(
-                "{} BVH {label} need {width}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu",
-                entries.len()
+                "{count} BVH {name} need {width}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu"
             ),
         ));
     }
-    let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize);
-    data.extend_from_slice(entries);
-    data.resize((rows * TEX_WIDTH) as usize, [[0; 4]; N]);
+    let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize * n * 16);
+    data.extend_from_slice(bytes);
+    data.resize((rows * TEX_WIDTH) as usize * n * 16, 0);
     Ok(ctx.texture_with_data(
-        &format!("gcls.raycast.{label}"),
+        &format!("gcls.{kernel}.{name}"),
         wgpu::TextureFormat::Rgba32Uint,
         (width, rows, 16),
-        bytemuck::cast_slice(&data),
+        &data,
     ))
 }
 
@@ -72,19 +121,7 @@ impl GpuMesh {
         albedo: &[f32],
         textures: Option<&crate::scene::Textures>,
     ) -> Result<GpuMesh> {
-        let nodes: Vec<[[u32; 4]; 2]> = bvh.nodes.iter().map(|n| bytemuck::cast(*n)).collect();
-        // Field k of a triangle: v0, e1, e2.
-        let tri_field =
-            |t: &BvhTriangle, k: usize| bytemuck::cast::<BvhTriangle, [[u32; 4]; 3]>(*t)[k];
-        let tri_v0: Vec<[[u32; 4]; 1]> = bvh.triangles.iter().map(|t| [tri_field(t, 0)]).collect();
-        let tri_edges: Vec<[[u32; 4]; 2]> = bvh
-            .triangles
-            .iter()
-            .map(|t| [tri_field(t, 1), tri_field(t, 2)])
-            .collect();
-        let nodes = entry_texture(ctx, "nodes", &nodes)?;
-        let tri_v0 = entry_texture(ctx, "tri_v0", &tri_v0)?;
-        let tri_edges = entry_texture(ctx, "tri_edges", &tri_edges)?;
+        let gpu_bvh = GpuBvh::upload(ctx, bvh, "raycast", "mesh")?;
         if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
             return Err(Error::param(
                 "mesh",
@@ -104,18 +141,8 @@ impl GpuMesh {
         let tex_buf = ctx.storage("gcls.raycast.textures", tex_data.len() as u64 * 16);
         ctx.queue
             .write_buffer(&tex_buf, 0, bytemuck::cast_slice(tex_data));
-        // An empty BVH gets a root box at +∞ on every axis, which the slab test rejects for
-        // every ray (each axis's entry or exit is ±∞, or the origin lies outside a parallel
-        // slab); a swapped min > max box would not do, as the test orders t1 and t2.
-        let inf = f32::INFINITY.to_bits();
-        let root = bvh.nodes.first().map_or([[inf, inf, inf, 0]; 2], |n| {
-            bytemuck::cast::<BvhNode, [[u32; 4]; 2]>(*n)
-        });
         Ok(GpuMesh {
-            root,
-            nodes,
-            tri_v0,
-            tri_edges,
+            bvh: gpu_bvh,
             albedo: albedo_buf,
             textures: tex_buf,
             tex_base: textures.map(|t| t.texel_base),
@@ -168,7 +195,7 @@ pub fn raycast_band(
     let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     params.tex_base = mesh.tex_base.unwrap_or(0);
-    params.root = mesh.root;
+    params.root = mesh.bvh.root;
     let uniform = ctx.uniform("gcls.raycast.params", &params);
     fn buffer(binding: u32, b: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
         wgpu::BindGroupEntry {
@@ -187,9 +214,9 @@ pub fn raycast_band(
         layout: &pipeline.get_bind_group_layout(0),
         entries: &[
             buffer(0, &uniform),
-            view(1, &mesh.nodes),
-            view(2, &mesh.tri_v0),
-            view(3, &mesh.tri_edges),
+            view(1, &mesh.bvh.nodes),
+            view(2, &mesh.bvh.tri_v0),
+            view(3, &mesh.bvh.tri_edges),
             buffer(4, &mesh.albedo),
             buffer(5, &samples.buffer),
             buffer(6, &truth),
