@@ -968,8 +968,8 @@ pub fn run(
     timings.write_s = t.elapsed().as_secs_f64();
     timings.total_s = t_all.elapsed().as_secs_f64();
     let summary = ErrorMapSummary {
-        points: src.ply.display().to_string(),
-        mesh: mesh_path.display().to_string(),
+        points: crate::io::recorded_path(&src.ply),
+        mesh: crate::io::recorded_path(mesh_path),
         triangles: mesh.triangles.len() as u64,
         layout: layout.into(),
         width: w,

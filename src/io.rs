@@ -868,6 +868,7 @@ impl OutputDir {
             .map_err(|e| Error::io(&parent, e))?
             .keep();
         register_temporary(&tmp);
+        assembling().push((tmp.clone(), shown_as.clone()));
         Ok(OutputDir {
             target,
             shown_as,
@@ -902,6 +903,7 @@ impl OutputDir {
     /// On failure the assembled directory is removed and the target left as it was.
     pub fn commit(mut self) -> Result<PathBuf> {
         let tmp = self.tmp.take().expect("committed twice");
+        forget_assembling(&tmp);
         let result = self.commit_from(&tmp);
         if result.is_err() {
             let _ = fs::remove_dir_all(&tmp);
@@ -968,10 +970,42 @@ impl OutputDir {
 impl Drop for OutputDir {
     fn drop(&mut self) {
         if let Some(tmp) = self.tmp.take() {
+            forget_assembling(&tmp);
             let _ = fs::remove_dir_all(&tmp);
             interrupt::unregister(&tmp);
         }
     }
+}
+
+/// The output directories this process is assembling: (temporary path, target as named).
+fn assembling() -> std::sync::MutexGuard<'static, Vec<(PathBuf, PathBuf)>> {
+    static LIVE: Mutex<Vec<(PathBuf, PathBuf)>> = Mutex::new(Vec::new());
+    LIVE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn forget_assembling(tmp: &Path) {
+    assembling().retain(|(t, _)| t != tmp);
+}
+
+/// `path` as an output file records it (the `stack`, `calibration` and `points` fields of the
+/// summaries): a path inside an output directory this process is still assembling is given
+/// where it will be once committed, so that a recorded path never names a temporary
+/// `.partial` directory. Other paths are shown as given.
+pub fn recorded_path(path: &Path) -> String {
+    let live = assembling();
+    let mut p = path.to_path_buf();
+    // Nested outputs (an error map inside the demo's output) map through each level.
+    for _ in 0..=live.len() {
+        let Some((tmp, target)) = live
+            .iter()
+            .filter(|(t, _)| p.starts_with(t))
+            .max_by_key(|(t, _)| t.components().count())
+        else {
+            break;
+        };
+        p = target.join(p.strip_prefix(tmp).expect("starts_with"));
+    }
+    p.display().to_string()
 }
 
 /// Writes an 8-bit grayscale PNG.

@@ -845,3 +845,44 @@ fn symlinked_long_and_hostile_output_names() {
     );
     assert!(e.contains("bad\\u{1b}[31mname\\u{7}"), "{e}");
 }
+
+/// Summaries record where their inputs will be, not the temporary directory an enclosing output
+/// is assembled in: a measurement written inside another output (as the demo does) names the
+/// committed paths.
+#[test]
+fn recorded_paths_name_the_committed_output() {
+    use gcls::io::{recorded_path, OutputDir};
+    let w = tempfile::tempdir().unwrap();
+    let outer_target = w.path().join("run");
+    let outer = OutputDir::create(&outer_target).unwrap();
+    let stack = outer.subdir("scans/part").unwrap();
+    assert!(stack.to_string_lossy().contains(".partial"), "{stack:?}");
+    assert_eq!(
+        recorded_path(&stack),
+        outer_target.join("scans/part").display().to_string()
+    );
+    // An output assembled inside the first one maps through both levels.
+    let inner_target = outer.path("measure/part");
+    std::fs::create_dir_all(inner_target.parent().unwrap()).unwrap();
+    let inner = OutputDir::create(&inner_target).unwrap();
+    assert_eq!(
+        recorded_path(&inner.path("points.ply")),
+        outer_target
+            .join("measure/part/points.ply")
+            .display()
+            .to_string()
+    );
+    inner.commit().unwrap();
+    assert_eq!(
+        recorded_path(&inner_target.join("points.ply")),
+        outer_target
+            .join("measure/part/points.ply")
+            .display()
+            .to_string()
+    );
+    outer.commit().unwrap();
+    // Once committed, paths are shown as given.
+    let done = outer_target.join("scans/part");
+    assert_eq!(recorded_path(&done), done.display().to_string());
+    assert_eq!(recorded_path(Path::new("rel/x")), "rel/x");
+}

@@ -444,8 +444,8 @@ pub fn run(
         .map(|g| g.describe())
         .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
     let summary = MeasureSummary {
-        stack: stack_path.display().to_string(),
-        calibration: calib_path.display().to_string(),
+        stack: crate::io::recorded_path(stack_path),
+        calibration: crate::io::recorded_path(calib_path),
         device,
         width: w,
         height: h,
