@@ -181,6 +181,51 @@ pub fn read_regular_text(path: &Path, what: &str) -> Result<String> {
     })
 }
 
+/// Largest config file [`read_config_text`] reads (bytes): a config is a few kB, a file of
+/// more than 16 MiB is not one (and would be read whole before the parser could say so).
+pub const MAX_CONFIG_BYTES: u64 = 16 << 20;
+
+/// Reads a config file as UTF-8 text ([`read_regular_text`]), refusing one over
+/// [`MAX_CONFIG_BYTES`] with an error naming the file, its size and the limit. The read
+/// itself is bounded too, should the file grow after the check.
+pub fn read_config_text(path: &Path, what: &str) -> Result<String> {
+    use std::io::Read;
+    check_regular_file(path, what)?;
+    let too_large = |len: u64| {
+        Error::io(
+            path,
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "{what} is {}, more than the {} a config file may have; is this the right file?",
+                    human_bytes(len),
+                    human_bytes(MAX_CONFIG_BYTES)
+                ),
+            ),
+        )
+    };
+    let len = std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .len();
+    if len > MAX_CONFIG_BYTES {
+        return Err(too_large(len));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_CONFIG_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(too_large(bytes.len() as u64));
+    }
+    String::from_utf8(bytes).map_err(|e| Error::Manifest {
+        path: path.to_path_buf(),
+        message: format!(
+            "{what} is not UTF-8 text (invalid byte at offset {}); is this the right file?",
+            e.utf8_error().valid_up_to()
+        ),
+    })
+}
+
 /// The dotted path (`rig.camera.pose.eye_mm[0]`) of the first non-finite float in `value`.
 pub fn first_non_finite(value: &toml::Value) -> Option<(String, f64)> {
     fn walk(v: &toml::Value, path: &mut String) -> Option<(String, f64)> {

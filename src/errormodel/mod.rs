@@ -72,9 +72,10 @@ impl Default for ErrorModelConfig {
 }
 
 impl ErrorModelConfig {
-    /// Reads a TOML config; errors name the file.
+    /// Reads a TOML config (a regular UTF-8 file of at most [`crate::limits::MAX_CONFIG_BYTES`]);
+    /// errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::read_config_text(path, "the error-model config")?;
         toml::from_str(&text).map_err(|e| Error::Manifest {
             path: path.to_path_buf(),
             message: e.to_string(),

@@ -192,7 +192,10 @@ pub struct QuantityReport {
     pub sigma_noise_mm: f64,
     pub quantization_r_mm: f64,
     pub two_point_p_long: f64,
-    /// The nominal scan's error (no pose error): the bias of the measurement itself.
+    /// The nominal scan's error (no pose error, no shift): the bias of the measurement
+    /// itself, about which the errors are compared with the law. 0 by construction for the
+    /// step length: its nominal scan's error is one draw of the quantization law (the pixel
+    /// phase at zero shift), not a bias, so the law is centred on 0.
     pub nominal_scan_error_mm: f64,
     /// Predicted σ of the error (the paper's model).
     pub sigma_predicted_mm: f64,

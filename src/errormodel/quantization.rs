@@ -148,6 +148,29 @@ impl Quantization2d {
         (s * self.pdf_norm).max(0.0)
     }
 
+    /// The derivative of the closed-form pdf at `e` (1/mm²): the planner's second-order
+    /// correction for a small displacement ([`super::total::SegmentError`]). With two summands
+    /// (γ = 0 or 90°, a triangle) it is a step, and 0 at the kinks.
+    pub fn pdf_derivative(&self, e: f64) -> f64 {
+        let n = self.half_widths.len() as i32;
+        if e.abs() >= self.half_range() || n < 2 {
+            return 0.0;
+        }
+        let s: f64 = self
+            .corners
+            .iter()
+            .map(|&(shift, sign)| {
+                let t = e + shift;
+                if t > 0.0 {
+                    sign * t.powi(n - 2)
+                } else {
+                    0.0
+                }
+            })
+            .sum();
+        s * self.pdf_norm * (n - 1) as f64
+    }
+
     /// The closed-form CDF at `e`.
     pub fn cdf(&self, e: f64) -> f64 {
         let h = self.half_range();

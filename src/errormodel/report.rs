@@ -372,7 +372,7 @@ fn markdown(r: &ErrorModelReport) -> String {
         let _ = writeln!(s, "## Monte-Carlo through synthesis (stepped part)\n");
         let _ = writeln!(
             s,
-            "{} scans per setting at {} x {} px ({} ), pose σ {:?} mm / {:?} rad, phase randomized: {}, calibration planes {:?} mm ({:.1} % valid); {:.1} s.\n",
+            "{} scans per setting at {} x {} px (on {}), pose σ {:?} mm / {:?} rad, phase randomized: {}, calibration planes {:?} mm ({:.1} % valid); {:.1} s.\n",
             o.scans,
             o.width,
             o.height,
@@ -394,13 +394,20 @@ fn markdown(r: &ErrorModelReport) -> String {
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
         for st in &m.settings {
             for q in &st.quantities {
+                // A length with a quantization law is not centred on its nominal scan (that
+                // scan is one draw of the quantization, not a bias): no nominal-scan error.
+                let nominal_error = if q.quantization_r_mm > 0.0 {
+                    "–".to_string()
+                } else {
+                    format!("{:+.3}", q.nominal_scan_error_mm * 1e3)
+                };
                 let _ = writeln!(
                     s,
-                    "| {} | {} | {:.3} | {:+.3} | {:+.3}, {:.3} | {:.3}: {:.3}, {:.4}, {:.1} | {:.3} ({:.3}), {:.3} | {} | {:.2} ({}, {:.2}) | {:.2} / {:.2}{} (±{} µm) |",
+                    "| {} | {} | {:.3} | {} | {:+.3}, {:.3} | {:.3}: {:.3}, {:.4}, {:.1} | {:.3} ({:.3}), {:.3} | {} | {:.2} ({}, {:.2}) | {:.2} / {:.2}{} (±{} µm) |",
                     st.setting.name,
                     q.name,
                     q.nominal_mm,
-                    q.nominal_scan_error_mm * 1e3,
+                    nominal_error,
                     q.mean_mm * 1e3,
                     q.std_mm * 1e3,
                     q.sigma_predicted_mm * 1e3,
@@ -425,6 +432,10 @@ fn markdown(r: &ErrorModelReport) -> String {
                 );
             }
         }
+        let _ = writeln!(
+            s,
+            "\nThe step length has no nominal-scan error (–): with no pose error and no shift, the nominal scan's length error is one draw of the quantization law (its pixel phase), not a bias of the measurement, so the scans' errors are taken about 0 and not about it."
+        );
         s.push('\n');
     }
     s

@@ -262,3 +262,80 @@ pub fn throughput(
         single_thread_settings_per_cpu_s: n as f64 / cpu1,
     })
 }
+
+/// The total error of one segment as the planner evaluates it, per facet and view: the
+/// quantization of eq. 4 ⊛ the displacement normal with the correlations kept
+/// ([`SegmentDisplacement::correlated_sigma`]; the independence assumption of eq. 24
+/// overestimates a short segment's spread by orders of magnitude, docs/errormodel.md, and
+/// costs a tabulated pdf per setting). All lengths are on the image plane, in the camera
+/// model's units.
+#[derive(Clone, Debug)]
+pub struct SegmentError {
+    /// The quantization law of the segment's image.
+    pub quant: Quantization2d,
+    /// σ of the displacement error (first order, correlated).
+    pub sigma_displacement: f64,
+    /// The image length L of the segment.
+    pub image_length: f64,
+}
+
+/// σ of the displacement below this fraction of the quantization's half-range: the
+/// second-order expansion P ≈ G(a) + σ²·f_q′(a) replaces the integral (its error is of order
+/// (σ/h)⁴, below 1e-4 here).
+const TAYLOR_SIGMA_FRACTION: f64 = 0.1;
+
+impl SegmentError {
+    /// The law of the segment with camera-frame end points `p1`, `p2` (in front of the camera).
+    pub fn new(camera: &CameraModel, pose: &PoseSigma, p1: [f64; 3], p2: [f64; 3]) -> Result<Self> {
+        let seg = SegmentDisplacement::new(camera, pose, p1, p2);
+        let quant = Quantization2d::new(seg.gamma_rad, camera.pixel_mm[0], camera.pixel_mm[1])?;
+        Ok(SegmentError {
+            quant,
+            sigma_displacement: seg.correlated_sigma(),
+            image_length: seg.image_length_mm,
+        })
+    }
+
+    /// P(|e_q + e_d| ≤ a): E_d[F_q(a − e_d) − F_q(−a − e_d)], by the second-order expansion
+    /// in σ_d when σ_d is small against the quantization, else by Simpson's rule over the
+    /// quantization's support (64 intervals) with the normal CDF.
+    pub fn probability_within(&self, a: f64) -> f64 {
+        if a <= 0.0 {
+            return 0.0;
+        }
+        let q = &self.quant;
+        let s = self.sigma_displacement;
+        let h = q.half_range();
+        let g = q.cdf(a) - q.cdf(-a);
+        if s == 0.0 {
+            return g;
+        }
+        if s <= TAYLOR_SIGMA_FRACTION * h {
+            // H(y) = F_q(a − y) − F_q(−a − y); E[H(e_d)] ≈ H(0) + σ²/2·H″(0), H″(0) = 2·f_q′(a).
+            return (g + s * s * q.pdf_derivative(a)).clamp(0.0, 1.0);
+        }
+        let n = 64;
+        let dx = 2.0 * h / n as f64;
+        let f = |x: f64| q.pdf(x) * (normal_cdf((a - x) / s) - normal_cdf((-a - x) / s));
+        let mut acc = f(-h) + f(h);
+        for k in 1..n {
+            acc += if k % 2 == 1 { 4.0 } else { 2.0 } * f(-h + k as f64 * dx);
+        }
+        (acc * dx / 3.0).clamp(0.0, 1.0)
+    }
+
+    /// The smallest a with P(|e_q + e_d| ≤ a) ≥ `confidence` (image-plane units), by bisection
+    /// over [0, h + 8σ_d] to 2⁻³⁰ of the bracket.
+    pub fn quantile(&self, confidence: f64) -> f64 {
+        let (mut lo, mut hi) = (0.0, self.quant.half_range() + 8.0 * self.sigma_displacement);
+        for _ in 0..30 {
+            let m = 0.5 * (lo + hi);
+            if self.probability_within(m) >= confidence {
+                hi = m;
+            } else {
+                lo = m;
+            }
+        }
+        hi
+    }
+}

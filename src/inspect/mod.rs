@@ -613,7 +613,7 @@ pub fn run(
     opts: &InspectOptions,
     gpu: Option<&GpuContext>,
 ) -> Result<InspectReport> {
-    let text = std::fs::read_to_string(plan_path).map_err(|e| Error::io(plan_path, e))?;
+    let text = crate::limits::read_regular_text(plan_path, "the plan")?;
     let plan: Plan = serde_json::from_str(&text).map_err(|e| Error::Manifest {
         path: plan_path.to_path_buf(),
         message: e.to_string(),

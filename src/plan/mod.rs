@@ -19,12 +19,14 @@
 pub mod cpu;
 pub mod gpu;
 pub mod params;
+pub mod predicted;
 
 use std::collections::HashMap;
 use std::path::Path;
 use std::time::Instant;
 
 use glam::{Mat4, Vec3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::bvh::Bvh;
@@ -35,7 +37,8 @@ use crate::rig::{Frame, Pinhole, Rig, RigSpec};
 use crate::synth::params::DeviceParams;
 
 pub use params::{
-    fail, Constraints, Facet, SearchConfig, Thresholds, ViewDevices, VisParams, Workspace,
+    fail, Constraints, Facet, PredictedError, SearchConfig, Thresholds, ViewDevices, VisParams,
+    Workspace,
 };
 
 /// Everything the planner needs besides the part.
@@ -66,8 +69,10 @@ impl Default for PlanConfig {
 impl PlanConfig {
     /// Reads a TOML config (every section optional: `[rig]`, `[constraints]`, `[workspace]`,
     /// `[search]`); a `rig.preset` is not supported here, the rig is given in full or left out.
+    /// A directory, a FIFO, a file over [`crate::limits::MAX_CONFIG_BYTES`] or one that is
+    /// not UTF-8 is an error naming the file.
     pub fn load(path: &Path) -> Result<PlanConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::read_config_text(path, "the plan config")?;
         toml::from_str(&text).map_err(|e| Error::Manifest {
             path: path.to_path_buf(),
             message: e.to_string(),
@@ -118,6 +123,10 @@ pub struct PlannedView {
     pub area_mm2: f64,
     /// The least margin of its facets per constraint (positive: met).
     pub margins: Margins,
+    /// Each facet's predicted error (mm, in the order of `facets`), with
+    /// `[constraints.predicted_error]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted_error_mm: Option<Vec<f32>>,
 }
 
 /// The least margin over a view's facets, per constraint (positive: met by that much).
@@ -135,6 +144,51 @@ pub struct Margins {
     pub focus_mm: f32,
     /// Largest incidence − the larger of camera and projector incidence (degrees).
     pub incidence_deg: f32,
+    /// `constraints.predicted_error.max_mm` − the largest predicted error (mm), with a bound.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted_error_mm: Option<f32>,
+}
+
+/// Predicted error over a plan's covered facets (mm on the part), each in its view (the
+/// naive grid: its best view), at the model's confidence.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ErrorStats {
+    /// The probability of each facet's error staying within its predicted error.
+    pub confidence: f64,
+    /// Facets counted (covered).
+    pub facets: usize,
+    /// Area-weighted mean (mm).
+    pub mean_mm: f64,
+    /// Area-weighted 95th percentile: 95 % of the covered area has a predicted error at most
+    /// this (mm).
+    pub p95_mm: f64,
+    /// Largest (mm).
+    pub max_mm: f64,
+}
+
+impl ErrorStats {
+    /// The statistics of `(error mm, area mm²)` pairs.
+    pub fn of(mut v: Vec<(f64, f64)>, confidence: f64) -> ErrorStats {
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let total: f64 = v.iter().map(|x| x.1).sum();
+        let mean = v.iter().map(|x| x.0 * x.1).sum::<f64>() / total.max(f64::MIN_POSITIVE);
+        let mut acc = 0.0;
+        let mut p95 = v.last().map_or(0.0, |x| x.0);
+        for &(e, a) in &v {
+            acc += a;
+            if acc >= 0.95 * total {
+                p95 = e;
+                break;
+            }
+        }
+        ErrorStats {
+            confidence,
+            facets: v.len(),
+            mean_mm: mean,
+            p95_mm: p95,
+            max_mm: v.last().map_or(0.0, |x| x.0),
+        }
+    }
 }
 
 /// Coverage of a plan.
@@ -168,6 +222,10 @@ pub struct NaivePlan {
     pub coverage: Coverage,
     /// Area-weighted mean camera footprint over covered facets (mm per px), best view each.
     pub mean_footprint_mm: f64,
+    /// Predicted error over its covered facets (the best view each), with
+    /// `[constraints.predicted_error]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted_error: Option<ErrorStats>,
 }
 
 /// Timings of one plan (s).
@@ -182,6 +240,9 @@ pub struct PlanTimings {
     pub jobs: u64,
     /// Candidate views evaluated.
     pub candidates: u64,
+    /// In the error model (CPU), with `[constraints.predicted_error]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_s: Option<f64>,
 }
 
 /// A sensor plan (`plan.json`).
@@ -200,6 +261,10 @@ pub struct Plan {
     pub coverage: Coverage,
     /// Area-weighted mean camera footprint over covered facets (mm per px), in their views.
     pub mean_footprint_mm: f64,
+    /// Predicted error over the covered facets, in their views, with
+    /// `[constraints.predicted_error]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted_error: Option<ErrorStats>,
     pub naive: NaivePlan,
     /// Where the visibility kernel ran.
     pub device: String,
@@ -360,6 +425,24 @@ pub fn check_feasible(rig: &Rig, c: &Constraints, search: &SearchConfig) -> Resu
                 c.min_density_per_mm2 - best_density
             ),
         ));
+    }
+    if let Some(pe) = &c.predicted_error {
+        if let Some(max) = pe.max_mm {
+            let cam = DeviceParams::new(&rig.camera);
+            let best = predicted::best_case_mm(&cam, t.near_mm as f64, pe);
+            if !(best <= max) {
+                return Err(Error::param(
+                    "constraints.predicted_error.max_mm",
+                    format!(
+                        "{max} mm cannot be met: the smallest predicted error at confidence {} is {best:.4} mm (a {} mm segment facing the camera head-on at the near focus {} mm), {:.4} mm too large",
+                        pe.confidence,
+                        pe.segment_mm,
+                        t.near_mm,
+                        best - max
+                    ),
+                ));
+            }
+        }
     }
     Ok(())
 }
@@ -536,6 +619,7 @@ pub fn facet_margins(f: &Facet, v: &ViewDevices, t: &Thresholds) -> Margins {
         density_per_mm2: f_prj * f_prj * prj.c / (prj.d2 * prj.d) - t.min_density_per_mm2,
         focus_mm: (cam.depth - t.near_mm).min(t.far_mm - cam.depth),
         incidence_deg: t.cos_max_incidence.acos().to_degrees() - inc(&cam).max(inc(&prj)),
+        predicted_error_mm: None,
     }
 }
 
@@ -547,6 +631,7 @@ fn min_margins(a: Margins, b: Margins) -> Margins {
         density_per_mm2: a.density_per_mm2.min(b.density_per_mm2),
         focus_mm: a.focus_mm.min(b.focus_mm),
         incidence_deg: a.incidence_deg.min(b.incidence_deg),
+        predicted_error_mm: a.predicted_error_mm,
     }
 }
 
@@ -559,6 +644,7 @@ fn infinite_margins() -> Margins {
         density_per_mm2: i,
         focus_mm: i,
         incidence_deg: i,
+        predicted_error_mm: None,
     }
 }
 
@@ -613,6 +699,18 @@ pub fn plan_mesh(
         .filter(|&i| area(&facets[i as usize]) > 0.0)
         .collect();
     let total_area: f64 = valid.iter().map(|&i| area(&facets[i as usize])).sum();
+    // The error model: reported with `[constraints.predicted_error]`, a constraint with its
+    // `max_mm` (after the kernel, on the jobs that meet every other constraint).
+    let pe = cfg.constraints.predicted_error.as_ref();
+    let bound = pe.and_then(|p| p.max_mm.map(|m| (p, m)));
+    let mut error_s = 0f64;
+    let mut apply_bound = |masks: &mut [u32], jobs: &[[u32; 2]], views: &[ViewDevices]| {
+        if let Some((pe, max)) = bound {
+            let te = Instant::now();
+            predicted::apply(masks, jobs, &facets, views, pe, max);
+            error_s += te.elapsed().as_secs_f64();
+        }
+    };
 
     // The recursive search, a level at a time.
     let t_search = Instant::now();
@@ -655,8 +753,9 @@ pub fn plan_mesh(
             }
         }
         let tv = Instant::now();
-        let masks = eval.eval(&bvh, &facets, &cand_views, &jobs, &params)?;
+        let mut masks = eval.eval(&bvh, &facets, &cand_views, &jobs, &params)?;
         timings.visibility_s += tv.elapsed().as_secs_f64();
+        apply_bound(&mut masks, &jobs, &cand_views);
         timings.jobs += jobs.len() as u64;
         timings.candidates += cand_views.len() as u64;
         let mut next = Vec::new();
@@ -757,8 +856,9 @@ pub fn plan_mesh(
         .flat_map(|&f| (0..nv as u32).map(move |v| [f, v]))
         .collect();
     let tv = Instant::now();
-    let masks = eval.eval(&bvh, &facets, &accepted, &jobs, &params)?;
+    let mut masks = eval.eval(&bvh, &facets, &accepted, &jobs, &params)?;
     timings.visibility_s += tv.elapsed().as_secs_f64();
+    apply_bound(&mut masks, &jobs, &accepted);
     timings.jobs += jobs.len() as u64;
     let sees = |k: usize, v: usize| masks[k * nv + v] == 0;
     let mut covered = vec![false; valid.len()];
@@ -812,8 +912,18 @@ pub fn plan_mesh(
 
     let mut planned = Vec::new();
     let (mut fp_sum, mut fp_area) = (0f64, 0f64);
+    let mut error_pairs: Vec<(f64, f64)> = Vec::new();
     for (m, vd, depth, mut ids) in views {
         ids.sort_unstable();
+        let errors = pe.map(|pe| {
+            let te = Instant::now();
+            let e: Vec<f64> = ids
+                .par_iter()
+                .map(|&i| predicted::predicted_mm(&facets[i as usize], &vd.camera, pe))
+                .collect();
+            error_s += te.elapsed().as_secs_f64();
+            e
+        });
         let mut margins = infinite_margins();
         let mut a = 0f64;
         for &i in &ids {
@@ -822,6 +932,15 @@ pub fn plan_mesh(
             a += area(f);
             fp_sum += footprint(f, &vd, &t) * area(f);
             fp_area += area(f);
+        }
+        if let Some(e) = &errors {
+            let worst = e.iter().copied().fold(0.0, f64::max);
+            margins.predicted_error_mm = bound.map(|(_, max)| (max - worst) as f32);
+            error_pairs.extend(
+                ids.iter()
+                    .zip(e)
+                    .map(|(&i, &x)| (x, area(&facets[i as usize]))),
+            );
         }
         let r = posed_rig(&rig, &m);
         planned.push(PlannedView {
@@ -833,6 +952,7 @@ pub fn plan_mesh(
             facets: ids,
             area_mm2: a,
             margins,
+            predicted_error_mm: errors.map(|e| e.into_iter().map(|x| x as f32).collect()),
         });
     }
     let coverage = coverage_of(&facets, &valid, total_area, uncovered, uncovered_masks);
@@ -842,6 +962,8 @@ pub fn plan_mesh(
         mesh, &rig, cfg, &t, &bvh, &facets, &valid, total_area, &eval,
     )?;
     timings.naive_s = tn.elapsed().as_secs_f64();
+    timings.error_s = pe.map(|_| error_s);
+    let predicted_error = pe.map(|pe| ErrorStats::of(error_pairs, pe.confidence));
     timings.total_s = t_all.elapsed().as_secs_f64();
     let device = gpu_ctx.map_or_else(
         || format!("cpu ({} threads)", rayon::current_num_threads()),
@@ -857,6 +979,7 @@ pub fn plan_mesh(
         views: planned,
         coverage,
         mean_footprint_mm: fp_sum / fp_area.max(f64::MIN_POSITIVE),
+        predicted_error,
         naive,
         device,
         timings,
@@ -945,7 +1068,27 @@ fn naive_plan(
         .iter()
         .flat_map(|&f| (0..nv as u32).map(move |v| [f, v]))
         .collect();
-    let masks = eval.eval(bvh, facets, &views, &jobs, &VisParams::new(t, 0))?;
+    let mut masks = eval.eval(bvh, facets, &views, &jobs, &VisParams::new(t, 0))?;
+    let pe = cfg.constraints.predicted_error.as_ref();
+    if let Some((pe, max)) = pe.and_then(|p| p.max_mm.map(|m| (p, m))) {
+        predicted::apply(&mut masks, &jobs, facets, &views, pe, max);
+    }
+    // The predicted error of each covered facet in its best view.
+    let predicted_error = pe.map(|pe| {
+        let pairs: Vec<(f64, f64)> = valid
+            .par_iter()
+            .enumerate()
+            .filter_map(|(k, &f)| {
+                let fa = &facets[f as usize];
+                let e = (0..nv)
+                    .filter(|&v| masks[k * nv + v] == 0)
+                    .map(|v| predicted::predicted_mm(fa, &views[v].camera, pe))
+                    .fold(f64::INFINITY, f64::min);
+                e.is_finite().then(|| (e, area(fa)))
+            })
+            .collect();
+        ErrorStats::of(pairs, pe.confidence)
+    });
     let mut useful = vec![false; nv];
     let mut uncovered = Vec::new();
     let (mut fp_sum, mut fp_area) = (0f64, 0f64);
@@ -973,6 +1116,7 @@ fn naive_plan(
         useful_views: useful.iter().filter(|&&u| u).count(),
         coverage,
         mean_footprint_mm: fp_sum / fp_area.max(f64::MIN_POSITIVE),
+        predicted_error,
     })
 }
 
@@ -1044,6 +1188,26 @@ impl std::fmt::Display for Plan {
         )?;
         for (name, a) in &self.coverage.uncovered_area_by_reason_mm2 {
             writeln!(f, "  uncovered {a:.1} mm²: {name}")?;
+        }
+        if let (Some(p), Some(n)) = (&self.predicted_error, &self.naive.predicted_error) {
+            let bound = self
+                .config
+                .constraints
+                .predicted_error
+                .as_ref()
+                .and_then(|pe| pe.max_mm)
+                .map_or_else(|| "no bound".to_string(), |m| format!("bound {m} mm"));
+            writeln!(
+                f,
+                "  predicted error at {:.0} % ({bound}): planned mean {:.4}, p95 {:.4}, max {:.4} mm; naive grid mean {:.4}, p95 {:.4}, max {:.4} mm",
+                100.0 * p.confidence,
+                p.mean_mm,
+                p.p95_mm,
+                p.max_mm,
+                n.mean_mm,
+                n.p95_mm,
+                n.max_mm
+            )?;
         }
         write!(
             f,

@@ -6,6 +6,7 @@ use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::errormodel::params::PoseSigma;
 use crate::synth::params::DeviceParams;
 
 /// Failure bits of one facet under one view (0: every constraint met). Must match the
@@ -32,9 +33,13 @@ pub mod fail {
     /// The angle between the facet normal and the camera or projector ray exceeds the
     /// maximum (incidence).
     pub const INCIDENCE: u32 = 512;
+    /// The error model predicts a larger error than `constraints.predicted_error.max_mm`
+    /// (error). Set by the host after the kernel (src/plan/predicted.rs), only where every
+    /// other constraint is met; the kernel never sets it.
+    pub const ERROR: u32 = 1024;
 
     /// Every bit with its constraint's name, in report order.
-    pub const NAMES: [(u32, &str); 10] = [
+    pub const NAMES: [(u32, &str); 11] = [
         (CAMERA_BACKFACING, "visibility: faces away from the camera"),
         (
             PROJECTOR_BACKFACING,
@@ -54,6 +59,7 @@ pub mod fail {
             INCIDENCE,
             "incidence: angle to camera or projector too large",
         ),
+        (ERROR, "error: predicted error above the bound"),
     ];
 
     /// The names of the bits set in `mask`.
@@ -85,6 +91,75 @@ pub struct Constraints {
     pub max_incidence_deg: f32,
     /// Margin kept inside the camera and projector frames (px) (field of view).
     pub frame_margin_px: f32,
+    /// The error model of paper 000 as a further constraint (error), or, without `max_mm`,
+    /// only reported; absent: not evaluated (and absent from plan.json).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub predicted_error: Option<PredictedError>,
+}
+
+/// The error model (paper 000, src/errormodel/) per facet and view: the total error
+/// e_t = e_q + e_d (eq. 25) of a segment of `segment_mm` on the facet, through its centroid,
+/// along the facet's steepest slope as the camera sees it (the direction of the largest
+/// footprint), with the camera's pixels as quantization cells (eq. 4) and the robot's pose
+/// error `pose` as displacement (correlated, first order). The predicted error of a facet is
+/// the smallest `E` (mm on the part) with P(|e_t| ≤ E) ≥ `confidence`: the paper's acceptance
+/// rule P(accuracy ≥ 1 − T) ≥ Th with T·L = E and Th = `confidence`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PredictedError {
+    /// Largest predicted error of a covered facet (mm on the part); absent: the predicted
+    /// error is only reported, for the plan and the naive grid.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_mm: Option<f64>,
+    /// The probability the error stays within the predicted error (the threshold Th).
+    pub confidence: f64,
+    /// Length of the dimensioned segment on the facet (mm; the paper's 20 mm).
+    pub segment_mm: f64,
+    /// σ of the robot's pose errors, in the camera frame (paper 000: 0.03 mm and 0.0003 rad).
+    pub pose: PoseSigma,
+}
+
+impl Default for PredictedError {
+    /// Report only, at 95 %, a 20 mm segment, the paper's pose σ.
+    fn default() -> Self {
+        PredictedError {
+            max_mm: None,
+            confidence: 0.95,
+            segment_mm: 20.0,
+            pose: PoseSigma::paper(),
+        }
+    }
+}
+
+impl PredictedError {
+    /// Checks every field (errors name it, under `constraints.predicted_error`).
+    pub fn validate(&self) -> Result<()> {
+        let f = |n: &str| format!("constraints.predicted_error.{n}");
+        if let Some(m) = self.max_mm {
+            if !(m > 0.0 && m.is_finite()) {
+                return Err(Error::param(
+                    &f("max_mm"),
+                    format!("must be positive and finite, got {m} mm"),
+                ));
+            }
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return Err(Error::param(
+                &f("confidence"),
+                format!("must be within (0, 1), got {}", self.confidence),
+            ));
+        }
+        if !(self.segment_mm > 0.0 && self.segment_mm.is_finite()) {
+            return Err(Error::param(
+                &f("segment_mm"),
+                format!("must be positive and finite, got {} mm", self.segment_mm),
+            ));
+        }
+        self.pose.validate().map_err(|e| match e {
+            Error::Param { name, message } => Error::param(&f(&name), message),
+            other => other,
+        })
+    }
 }
 
 impl Default for Constraints {
@@ -99,6 +174,7 @@ impl Default for Constraints {
             focus_far_mm: 495.0,
             max_incidence_deg: 60.0,
             frame_margin_px: 2.0,
+            predicted_error: None,
         }
     }
 }
@@ -209,6 +285,9 @@ impl Constraints {
                 "constraints.frame_margin_px",
                 format!("must be at least 0 px, got {}", self.frame_margin_px),
             ));
+        }
+        if let Some(pe) = &self.predicted_error {
+            pe.validate()?;
         }
         Ok(Thresholds {
             cos_max_incidence: self.max_incidence_deg.to_radians().cos(),
