@@ -61,6 +61,9 @@ fn gpu_visibility_equals_cpu_twin() {
         if b == fail::PROJECTOR_BACKFACING {
             continue; // the projector sees what the camera sees here
         }
+        if b == fail::ERROR {
+            continue; // set by the host's error model after the kernel, never by the kernel
+        }
         assert!(
             seen & b != 0,
             "no job fails '{name}': the test views do not exercise it"
@@ -333,5 +336,270 @@ fn icp_removes_a_robot_pose_error() {
         "ICP: RMS {} mm, without {} mm",
         fixed.merged.rms_mm,
         raw.merged.rms_mm
+    );
+}
+
+/// The plan config with the error model reporting only (no bound), or bounded by `max_mm`.
+fn with_error(mut cfg: PlanConfig, max_mm: Option<f64>) -> PlanConfig {
+    cfg.constraints.predicted_error = Some(plan::PredictedError {
+        max_mm,
+        ..Default::default()
+    });
+    cfg
+}
+
+/// P(|e_q + e_d| ≤ a) of a facet's segment recomputed independently of the planner: the end
+/// points from the mesh triangle and the posed rig's camera frame (f64), the quantization law of
+/// eq. 4 and the correlated displacement σ from the error model's own types, and the
+/// convolution by Simpson's rule on 2,000 intervals (the planner uses a second-order expansion).
+fn recomputed_probability(
+    mesh: &Mesh,
+    tri: usize,
+    cam: &gcls::rig::Pinhole,
+    pe: &plan::PredictedError,
+    a_mm: f64,
+) -> f64 {
+    use gcls::errormodel::displacement::SegmentDisplacement;
+    use gcls::errormodel::params::CameraModel;
+    use gcls::errormodel::quantization::Quantization2d;
+    use gcls::errormodel::stats::normal_cdf;
+    let [a, b, c] = mesh.triangles[tri].map(|k| mesh.positions[k as usize].as_dvec3());
+    let p = (a + b + c) / 3.0;
+    let n = (b - a).cross(c - a).normalize();
+    let f = cam.frame;
+    let (o, ax, ay, az) = (
+        f.origin.as_dvec3(),
+        f.x.as_dvec3(),
+        f.y.as_dvec3(),
+        f.z.as_dvec3(),
+    );
+    let v = o - p;
+    let t = v - n * n.dot(v);
+    let dir = if t.length() > 1e-6 * v.length() {
+        t.normalize()
+    } else {
+        (ax - n * n.dot(ax)).normalize()
+    };
+    let local = |q: DVec3| [(q - o).dot(ax), (q - o).dot(ay), (q - o).dot(az)];
+    let h = 0.5 * pe.segment_mm;
+    let (p1, p2) = (local(p - dir * h), local(p + dir * h));
+    let (fx, fy) = (cam.focal_px.x as f64, cam.focal_px.y as f64);
+    let model = CameraModel {
+        focal_mm: fx,
+        pixel_mm: [1.0, fx / fy],
+        size_px: [cam.width, cam.height],
+    };
+    let seg = SegmentDisplacement::new(&model, &pe.pose, p1, p2);
+    let q = Quantization2d::new(seg.gamma_rad, 1.0, fx / fy).unwrap();
+    let s = seg.correlated_sigma();
+    // The bound on the image plane: a_mm · L / L_w.
+    let a = a_mm * seg.image_length_mm / pe.segment_mm;
+    let hr = q.half_range();
+    let steps = 2000;
+    let dx = 2.0 * hr / steps as f64;
+    let g = |x: f64| {
+        let w = if s > 0.0 {
+            normal_cdf((a - x) / s) - normal_cdf((-a - x) / s)
+        } else if x.abs() <= a {
+            1.0
+        } else {
+            0.0
+        };
+        q.pdf(x) * w
+    };
+    let mut acc = g(-hr) + g(hr);
+    for k in 1..steps {
+        acc += if k % 2 == 1 { 4.0 } else { 2.0 } * g(-hr + k as f64 * dx);
+    }
+    acc * dx / 3.0
+}
+
+#[test]
+fn a_tight_error_bound_adds_views_and_holds_on_every_covered_facet() {
+    let mesh = small_panel();
+    let (loose, _) =
+        plan::plan_mesh(&mesh, "panel", &with_error(small_config(), None), None).unwrap();
+    let stats = loose
+        .predicted_error
+        .clone()
+        .expect("reported without a bound");
+    let naive = loose.naive.predicted_error.clone().expect("naive reported");
+    assert!(stats.facets == loose.coverage.covered_facets && naive.facets > 0);
+    assert!(stats.mean_mm > 0.0 && stats.mean_mm <= stats.p95_mm && stats.p95_mm <= stats.max_mm);
+    // Every reported error is the facet's in its view, and no bound means no margin.
+    for v in &loose.views {
+        let e = v.predicted_error_mm.as_ref().unwrap();
+        assert_eq!(e.len(), v.facets.len());
+        assert!(v.margins.predicted_error_mm.is_none());
+    }
+    // A bound at the loose plan's mean: half the area needs a closer or straighter view.
+    let bound = stats.mean_mm;
+    let cfg = with_error(small_config(), Some(bound));
+    let (tight, ctx) = plan::plan_mesh(&mesh, "panel", &cfg, None).unwrap();
+    eprintln!("{loose}\n{tight}");
+    assert!(
+        tight.views.len() > loose.views.len()
+            || tight.coverage.area_fraction < loose.coverage.area_fraction,
+        "bound {bound} mm: {} views, {:.4} covered; without: {} views, {:.4}",
+        tight.views.len(),
+        tight.coverage.area_fraction,
+        loose.views.len(),
+        loose.coverage.area_fraction
+    );
+    let pe = cfg.constraints.predicted_error.as_ref().unwrap();
+    let mut checked = 0;
+    for (k, v) in tight.views.iter().enumerate() {
+        let m = Mat4::from_cols_array_2d(&v.sensor_to_part);
+        let rig = plan::posed_rig(&ctx.rig, &m);
+        let errors = v.predicted_error_mm.as_ref().unwrap();
+        // Tolerance 1e-6 mm: the errors are written as f32.
+        assert!(v.margins.predicted_error_mm.unwrap() >= -1e-6);
+        for (&f, &e) in v.facets.iter().zip(errors) {
+            assert!(
+                e as f64 <= bound + 1e-6,
+                "view {k}, facet {f}: {e} mm > {bound} mm"
+            );
+            let p = recomputed_probability(&mesh, f as usize, &rig.camera, pe, bound);
+            // Tolerance 1e-4: the planner's second-order expansion in σ_d/h (error of order
+            // (σ_d/h)⁴) and the f32 facet and pose against this f64 recomputation.
+            assert!(
+                p >= pe.confidence - 1e-4,
+                "view {k}, facet {f}: P(|e| ≤ {bound} mm) = {p} < {}",
+                pe.confidence
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, tight.coverage.covered_facets);
+    assert!(tight.predicted_error.as_ref().unwrap().max_mm <= bound + 1e-9);
+    // What the bound leaves uncovered is reported under `error`.
+    if tight.coverage.area_fraction < loose.coverage.area_fraction - 1e-6 {
+        assert!(
+            tight
+                .coverage
+                .uncovered_area_by_reason_mm2
+                .iter()
+                .any(|(n, _)| n.starts_with("error")),
+            "{:?}",
+            tight.coverage.uncovered_area_by_reason_mm2
+        );
+    }
+}
+
+#[test]
+fn the_error_model_unset_leaves_the_plan_unchanged() {
+    let mesh = small_panel();
+    let (plain, _) = plan::plan_mesh(&mesh, "panel", &small_config(), None).unwrap();
+    let text = serde_json::to_string_pretty(&plain).unwrap();
+    assert!(
+        !text.contains("predicted_error") && !text.contains("error_s"),
+        "new fields in a plan without the error model"
+    );
+    // Reported without a bound, or with a bound every facet meets: the same plan, byte for
+    // byte once the new fields and the timings are taken out.
+    let strip = |mut p: plan::Plan| {
+        p.timings = Default::default();
+        p.config.constraints.predicted_error = None;
+        p.predicted_error = None;
+        p.naive.predicted_error = None;
+        for v in &mut p.views {
+            v.predicted_error_mm = None;
+            v.margins.predicted_error_mm = None;
+        }
+        serde_json::to_string_pretty(&p).unwrap()
+    };
+    let base = strip(plain);
+    for max in [None, Some(1e3)] {
+        let (p, _) =
+            plan::plan_mesh(&mesh, "panel", &with_error(small_config(), max), None).unwrap();
+        assert!(p.predicted_error.is_some() && p.timings.error_s.is_some());
+        assert_eq!(
+            max.is_some(),
+            p.views[0].margins.predicted_error_mm.is_some()
+        );
+        assert!(strip(p) == base, "the plan changed with max_mm = {max:?}");
+    }
+}
+
+#[test]
+fn an_error_bound_no_view_meets_names_the_constraint_and_the_shortfall() {
+    let mesh = small_panel();
+    let e = match plan::plan_mesh(&mesh, "p", &with_error(small_config(), Some(1e-6)), None) {
+        Ok(_) => panic!("a 1 nm bound accepted"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        e.contains("constraints.predicted_error.max_mm") && e.contains("mm too large"),
+        "{e}"
+    );
+    let mut cfg = with_error(small_config(), Some(0.5));
+    cfg.constraints.predicted_error.as_mut().unwrap().confidence = 1.5;
+    let e = plan::plan_mesh(&mesh, "p", &cfg, None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("constraints.predicted_error.confidence"), "{e}");
+    let mut cfg = with_error(small_config(), Some(0.5));
+    cfg.constraints
+        .predicted_error
+        .as_mut()
+        .unwrap()
+        .pose
+        .rotation_rad[1] = -1.0;
+    let e = plan::plan_mesh(&mesh, "p", &cfg, None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("constraints.predicted_error.pose.rotation_rad[1]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn the_plan_config_reader_refuses_what_is_not_a_config_file() {
+    let dir = common::tempdir();
+    let load = |p: &std::path::Path| match PlanConfig::load(p) {
+        Ok(_) => panic!("{} accepted", p.display()),
+        Err(e) => e.to_string(),
+    };
+    // A directory.
+    let e = load(dir.path());
+    assert!(
+        e.contains(&dir.path().display().to_string()) && e.contains("directory"),
+        "{e}"
+    );
+    // A FIFO: refused before it is opened (opening one would block).
+    let fifo = dir.path().join("fifo.toml");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo reads the NUL-terminated path and creates the node.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let e = load(&fifo);
+    assert!(e.contains("fifo.toml") && e.contains("FIFO"), "{e}");
+    // A huge file (sparse: no disk used).
+    let huge = dir.path().join("huge.toml");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(gcls::limits::MAX_CONFIG_BYTES + 1)
+        .unwrap();
+    let e = load(&huge);
+    assert!(e.contains("huge.toml") && e.contains("more than"), "{e}");
+    // Not UTF-8.
+    let bin = dir.path().join("bin.toml");
+    std::fs::write(&bin, b"[constraints]\n\xff\xfe").unwrap();
+    let e = load(&bin);
+    assert!(e.contains("bin.toml") && e.contains("UTF-8"), "{e}");
+    // A good one, with the error model.
+    let good = dir.path().join("good.toml");
+    std::fs::write(
+        &good,
+        "[constraints.predicted_error]\nmax_mm = 0.2\nconfidence = 0.9\n",
+    )
+    .unwrap();
+    let c = PlanConfig::load(&good).unwrap();
+    let pe = c.constraints.predicted_error.unwrap();
+    assert_eq!(
+        (pe.max_mm, pe.confidence, pe.segment_mm),
+        (Some(0.2), 0.9, 20.0)
     );
 }

@@ -324,16 +324,32 @@ impl SegmentError {
         (acc * dx / 3.0).clamp(0.0, 1.0)
     }
 
-    /// The smallest a with P(|e_q + e_d| ≤ a) ≥ `confidence` (image-plane units), by bisection
-    /// over [0, h + 8σ_d] to 2⁻³⁰ of the bracket.
+    /// The smallest a with P(|e_q + e_d| ≤ a) ≥ `confidence` (image-plane units): Newton steps
+    /// with the slope 2·f_q(a), kept inside a bracket over [0, h + 8σ_d] that shrinks every
+    /// step (a bisection where the step leaves it), to 1e-9 of the bracket's width.
     pub fn quantile(&self, confidence: f64) -> f64 {
         let (mut lo, mut hi) = (0.0, self.quant.half_range() + 8.0 * self.sigma_displacement);
-        for _ in 0..30 {
-            let m = 0.5 * (lo + hi);
-            if self.probability_within(m) >= confidence {
-                hi = m;
+        let tol = 1e-9 * hi;
+        let mut a = 0.5 * hi;
+        for _ in 0..100 {
+            let r = self.probability_within(a) - confidence;
+            if r >= 0.0 {
+                hi = a;
             } else {
-                lo = m;
+                lo = a;
+            }
+            if hi - lo <= tol {
+                return hi;
+            }
+            let slope = 2.0 * self.quant.pdf(a);
+            let next = if slope > 0.0 { a - r / slope } else { f64::NAN };
+            if next > lo && next < hi {
+                if (next - a).abs() <= tol {
+                    return next;
+                }
+                a = next;
+            } else {
+                a = 0.5 * (lo + hi);
             }
         }
         hi
