@@ -453,3 +453,27 @@ fn tiny_monte_carlo_through_synthesis() {
         }
     }
 }
+
+#[test]
+fn the_config_reader_refuses_a_directory_and_a_huge_file() {
+    use gcls::errormodel::ErrorModelConfig;
+    let dir = tempfile::tempdir().unwrap();
+    let e = ErrorModelConfig::load(dir.path())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains(&dir.path().display().to_string()) && e.contains("directory"),
+        "{e}"
+    );
+    let huge = dir.path().join("huge.toml");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(gcls::limits::MAX_CONFIG_BYTES + 1)
+        .unwrap();
+    let e = ErrorModelConfig::load(&huge).err().unwrap().to_string();
+    assert!(e.contains("huge.toml") && e.contains("more than"), "{e}");
+    let good = dir.path().join("good.toml");
+    std::fs::write(&good, "seed = 3\n").unwrap();
+    assert_eq!(ErrorModelConfig::load(&good).unwrap().seed, 3);
+}

@@ -56,7 +56,7 @@ fn gpu_visibility_equals_cpu_twin() {
     for &m in &cpu {
         seen |= m;
     }
-    assert!(cpu.iter().any(|&m| m == 0), "no facet passes any view");
+    assert!(cpu.contains(&0), "no facet passes any view");
     for (b, name) in fail::NAMES {
         if b == fail::PROJECTOR_BACKFACING {
             continue; // the projector sees what the camera sees here

@@ -384,7 +384,7 @@ fn markdown(r: &ErrorModelReport) -> String {
             100.0 * m.calibration_valid_fraction,
             m.total_s
         );
-        if m.settings.first().is_some() {
+        if !m.settings.is_empty() {
             let _ = writeln!(s, "![P-P](figures/pp.png)\n\n![Q-Q](figures/qq.png)\n");
         }
         let _ = writeln!(
