@@ -477,3 +477,62 @@ fn the_config_reader_refuses_a_directory_and_a_huge_file() {
     std::fs::write(&good, "seed = 3\n").unwrap();
     assert_eq!(ErrorModelConfig::load(&good).unwrap().seed, 3);
 }
+
+/// The planner's segment law (`total::SegmentError`): its probability (second-order expansion
+/// for a small displacement, Simpson's rule for a large one) against the convolution on a fine
+/// grid, and its quantile inverts it.
+#[test]
+fn the_planners_segment_law_matches_the_convolution() {
+    let cam = CameraModel::paper();
+    let [p1, p2] = em::paper_settings()[0].endpoints();
+    for (pose, name) in [
+        (PoseSigma::paper(), "paper σ: expansion"),
+        (
+            PoseSigma::paper_as_variances(),
+            "σ read as variances: expansion",
+        ),
+        (
+            PoseSigma {
+                translation_mm: [5.0; 3],
+                rotation_rad: [0.05; 3],
+            },
+            "large σ: quadrature",
+        ),
+    ] {
+        let law = total::SegmentError::new(&cam, &pose, p1, p2).unwrap();
+        let (q, s) = (&law.quant, law.sigma_displacement);
+        let h = q.half_range();
+        // Each case takes the path its name says (the expansion below σ = h/10).
+        assert_eq!(
+            s > 0.1 * h,
+            name.ends_with("quadrature"),
+            "{name}: σ {s}, h {h}"
+        );
+        // The reference: ∫ f_q(x)·[Φ((a − x)/σ) − Φ((−a − x)/σ)] dx on 20,000 intervals.
+        let reference = |a: f64| {
+            let n = 20_000;
+            let dx = 2.0 * h / n as f64;
+            (0..=n)
+                .map(|k| {
+                    let x = -h + k as f64 * dx;
+                    let w = if k == 0 || k == n { 0.5 } else { 1.0 };
+                    w * q.pdf(x)
+                        * (stats::normal_cdf((a - x) / s) - stats::normal_cdf((-a - x) / s))
+                })
+                .sum::<f64>()
+                * dx
+        };
+        for frac in [0.1, 0.3, 0.5, 0.8, 1.0, 1.3] {
+            let a = frac * (h + 3.0 * s);
+            let (p, r) = (law.probability_within(a), reference(a));
+            // Tolerance 2e-4: the expansion's (σ/h)⁴ term and the rules' discretization.
+            assert!((p - r).abs() < 2e-4, "{name}: a = {a}: {p} against {r}");
+        }
+        for c in [0.5, 0.9, 0.95, 0.99] {
+            let a = law.quantile(c);
+            let p = law.probability_within(a);
+            // Tolerance 1e-6: the quantile's stopping rule (1e-9 of its bracket).
+            assert!((p - c).abs() < 1e-6, "{name}: P(quantile({c})) = {p}");
+        }
+    }
+}
