@@ -472,18 +472,22 @@ fn a_tight_error_bound_adds_views_and_holds_on_every_covered_facet() {
     }
     assert_eq!(checked, tight.coverage.covered_facets);
     assert!(tight.predicted_error.as_ref().unwrap().max_mm <= bound + 1e-9);
-    // What the bound leaves uncovered is reported under `error`.
-    if tight.coverage.area_fraction < loose.coverage.area_fraction - 1e-6 {
-        assert!(
-            tight
-                .coverage
-                .uncovered_area_by_reason_mm2
-                .iter()
-                .any(|(n, _)| n.starts_with("error")),
-            "{:?}",
-            tight.coverage.uncovered_area_by_reason_mm2
-        );
-    }
+    // Where the search may not split far enough (max_depth 2), what the bound leaves
+    // uncovered is reported under `error`, some of it failing nothing else.
+    let mut shallow = cfg.clone();
+    shallow.search.max_depth = 2;
+    let (p, _) = plan::plan_mesh(&mesh, "panel", &shallow, None).unwrap();
+    let by_error = p
+        .coverage
+        .uncovered_area_by_reason_mm2
+        .iter()
+        .find(|(n, _)| n.starts_with("error"));
+    assert!(
+        by_error.is_some_and(|(_, a)| *a > 0.0),
+        "{:?}",
+        p.coverage.uncovered_area_by_reason_mm2
+    );
+    assert!(p.coverage.uncovered_masks.contains(&fail::ERROR));
 }
 
 #[test]
