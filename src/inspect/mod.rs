@@ -141,8 +141,10 @@ fn gauss(state: &mut u64) -> f64 {
 fn scene_file(plan: &Plan, seed: u64, ss: u32) -> Result<SceneFile> {
     let mesh: crate::scene::MeshSpec =
         toml::from_str("part = \"plane\"\n").map_err(|e| Error::param("mesh", e.to_string()))?;
-    let mut sensor = crate::scene::SensorSpec::default();
-    sensor.bit_depth = 8;
+    let sensor = crate::scene::SensorSpec {
+        bit_depth: 8,
+        ..Default::default()
+    };
     Ok(SceneFile {
         seed,
         supersampling: ss,

@@ -501,7 +501,7 @@ pub enum Evaluator<'a> {
     /// The CPU twin.
     Cpu,
     /// The GPU kernel with the part uploaded.
-    Gpu(&'a GpuContext, gpu::GpuPlanMesh),
+    Gpu(&'a GpuContext, Box<gpu::GpuPlanMesh>),
 }
 
 impl Evaluator<'_> {
@@ -687,7 +687,7 @@ pub fn plan_mesh(
     let bvh = Bvh::build(mesh);
     let bvh_s = t0.elapsed().as_secs_f64();
     let eval = match gpu_ctx {
-        Some(ctx) => Evaluator::Gpu(ctx, gpu::GpuPlanMesh::upload(ctx, &bvh, &facets)?),
+        Some(ctx) => Evaluator::Gpu(ctx, Box::new(gpu::GpuPlanMesh::upload(ctx, &bvh, &facets)?)),
         None => Evaluator::Cpu,
     };
     let params = VisParams::new(&t, 0);
@@ -787,7 +787,7 @@ pub fn plan_mesh(
                 if !all && !leaf && best.1 >= cfg.search.accept_fraction as f64 * node_area {
                     // Most of the box is seen: keep the view for that, and search a box
                     // fitted to the facets it misses.
-                    let (seen, rest): (Vec<(u32, u32)>, Vec<(u32, u32)>) = node
+                    let (seen, rest): (Vec<_>, Vec<_>) = node
                         .facets
                         .iter()
                         .zip(m)
