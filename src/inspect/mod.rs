@@ -141,8 +141,10 @@ fn gauss(state: &mut u64) -> f64 {
 fn scene_file(plan: &Plan, seed: u64, ss: u32) -> Result<SceneFile> {
     let mesh: crate::scene::MeshSpec =
         toml::from_str("part = \"plane\"\n").map_err(|e| Error::param("mesh", e.to_string()))?;
-    let mut sensor = crate::scene::SensorSpec::default();
-    sensor.bit_depth = 8;
+    let sensor = crate::scene::SensorSpec {
+        bit_depth: 8,
+        ..Default::default()
+    };
     Ok(SceneFile {
         seed,
         supersampling: ss,
@@ -613,7 +615,7 @@ pub fn run(
     opts: &InspectOptions,
     gpu: Option<&GpuContext>,
 ) -> Result<InspectReport> {
-    let text = std::fs::read_to_string(plan_path).map_err(|e| Error::io(plan_path, e))?;
+    let text = crate::limits::read_regular_text(plan_path, "the plan")?;
     let plan: Plan = serde_json::from_str(&text).map_err(|e| Error::Manifest {
         path: plan_path.to_path_buf(),
         message: e.to_string(),
