@@ -3,6 +3,38 @@
 //!
 //! Lavapipe caps one storage binding at 128 MiB; kernel hosts split their work into bands whose
 //! largest binding fits [`GpuContext::max_binding_bytes`].
+//!
+//! # Pools
+//!
+//! Kernel hosts take their band buffers, read-back staging buffers and textures from the
+//! context's pools, so that repeated work reuses memory the driver has already mapped and
+//! zeroed (first-touch page faults cost more than the kernels on lavapipe):
+//!
+//! - A buffer is keyed by a [`BufferKey`]: its label, its usage flags and its size class, the
+//!   requested size rounded up to 1/8 octave ([`size_class`]: at most 12.5 % more, so a band a
+//!   little smaller than the last reuses its buffer). A texture is keyed by a [`TextureKey`],
+//!   the fields of its descriptor (label, size, format, usage, dimension, mip levels, samples).
+//!   Different keys never share a resource.
+//! - [`GpuContext::pooled_storage`], [`GpuContext::pooled_buffer`] and
+//!   [`GpuContext::pooled_texture`] take an idle resource of that key out of the pool (the one
+//!   returned last), or create one, and hand it over in a [`Pooled`] handle that derefs to it.
+//!   While the handle lives nobody else gets that resource; dropping the handle puts it back
+//!   idle. So threads sharing one context (two decodes, renders or plans at once) each work in
+//!   their own buffers, and the context has no lock around a kernel host's work. A handle
+//!   dropped while its thread panics, or a staging buffer whose mapping failed, is discarded
+//!   rather than put back.
+//! - The pools are bounded: at most [`POOL_IDLE_CAP_BYTES`] (1 GiB) of idle buffers and as many
+//!   of idle textures; putting a resource back past the cap drops the idle resources returned
+//!   longest ago first, and a resource larger than the cap alone is dropped instead of put back
+//!   ([`GpuContext::set_pool_cap_bytes`] changes the cap). Resources in use do not count.
+//!   [`GpuContext::release_pool`] drops every idle resource.
+//! - Resources that no kernel writes (placeholders bound where a kernel variant reads nothing)
+//!   are not pooled but shared: [`GpuContext::placeholder_texture`],
+//!   [`GpuContext::placeholder_storage`].
+//!
+//! Work on a pooled resource is ordered on the context's one queue: the next holder's commands
+//! run after the last holder's (wgpu orders them with barriers), and a host reads its results
+//! back before it drops its handles.
 
 use std::sync::{Arc, Mutex};
 
@@ -102,10 +134,293 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     lost: Arc<Mutex<Option<String>>>,
     pipelines: Mutex<std::collections::HashMap<PipelineKey, wgpu::ComputePipeline>>,
-    pool: Mutex<std::collections::HashMap<String, wgpu::Buffer>>,
-    texture_pool: Mutex<std::collections::HashMap<String, wgpu::Texture>>,
+    buffer_pool: Arc<Pool<wgpu::Buffer>>,
+    texture_pool: Arc<Pool<wgpu::Texture>>,
+    placeholders: Mutex<Placeholders>,
     binding_cap: Option<u64>,
-    work: Mutex<()>,
+}
+
+/// The shared, never-written resources of [`GpuContext::placeholder_texture`] and
+/// [`GpuContext::placeholder_storage`].
+#[derive(Default)]
+struct Placeholders {
+    textures: std::collections::HashMap<wgpu::TextureFormat, wgpu::Texture>,
+    storage: Option<wgpu::Buffer>,
+}
+
+/// Bytes of idle buffers each context's buffer pool keeps at most, and of idle textures its
+/// texture pool (1 GiB each: the band buffers of a decode, a render and their read-backs at
+/// lavapipe's 128 MiB binding limit stay pooled together).
+pub const POOL_IDLE_CAP_BYTES: u64 = 1 << 30;
+
+/// Bytes of the buffer [`GpuContext::placeholder_storage`] returns.
+pub const PLACEHOLDER_STORAGE_BYTES: u64 = 64;
+
+/// The size class of a buffer of `bytes` bytes: `bytes` (at least 4) rounded up to a multiple
+/// of 1/8 of the power of two at or below it (and of 4), so a class is at most 12.5 % above the
+/// request: 1000 → 1024, 1025 → 1152, 2^27 → 2^27, 2^27 + 1 → 2^27 + 2^24.
+pub fn size_class(bytes: u64) -> u64 {
+    let b = bytes.max(4);
+    let octave = 1u64 << (63 - b.leading_zeros());
+    b.next_multiple_of((octave >> 3).max(4))
+}
+
+/// What tells two pooled buffers apart: no buffer serves two keys.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct BufferKey {
+    /// The buffer's label (`"gcls.decode.planes"`).
+    pub label: String,
+    /// Its usage flags.
+    pub usage: wgpu::BufferUsages,
+    /// Its size (bytes), the [`size_class`] of the request.
+    pub size_class_bytes: u64,
+}
+
+/// What tells two pooled textures apart: the fields of their descriptors.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct TextureKey {
+    /// The texture's label.
+    pub label: String,
+    /// Width, height (texels) and depth or layers.
+    pub size: wgpu::Extent3d,
+    /// Mip levels.
+    pub mip_level_count: u32,
+    /// Samples per texel.
+    pub sample_count: u32,
+    /// 1-D, 2-D or 3-D.
+    pub dimension: wgpu::TextureDimension,
+    /// Texel format.
+    pub format: wgpu::TextureFormat,
+    /// Usage flags.
+    pub usage: wgpu::TextureUsages,
+    /// Formats its views may take.
+    pub view_formats: Vec<wgpu::TextureFormat>,
+}
+
+impl TextureKey {
+    /// The key of a texture created from `desc`.
+    pub fn of(desc: &wgpu::TextureDescriptor) -> TextureKey {
+        TextureKey {
+            label: desc.label.unwrap_or("gcls.texture").to_string(),
+            size: desc.size,
+            mip_level_count: desc.mip_level_count,
+            sample_count: desc.sample_count,
+            dimension: desc.dimension,
+            format: desc.format,
+            usage: desc.usage,
+            view_formats: desc.view_formats.to_vec(),
+        }
+    }
+
+    /// Bytes of every level and layer (the format's texel size times the texels; 4 bytes a
+    /// texel where the format has no single texel size).
+    pub fn bytes(&self) -> u64 {
+        let texel = u64::from(self.format.block_copy_size(None).unwrap_or(4));
+        let (bw, bh) = self.format.block_dimensions();
+        let layers = u64::from(self.size.depth_or_array_layers);
+        (0..self.mip_level_count)
+            .map(|level| {
+                let w = (u64::from(self.size.width) >> level).max(1);
+                let h = (u64::from(self.size.height) >> level).max(1);
+                w.div_ceil(u64::from(bw)) * h.div_ceil(u64::from(bh)) * texel * layers
+            })
+            .sum()
+    }
+}
+
+/// A resource a [`Pool`] can hold, and the key it is pooled under.
+pub trait Poolable: Send + 'static {
+    /// What tells two pooled resources apart.
+    type Key: Clone + PartialEq + std::fmt::Debug + Send;
+}
+
+impl Poolable for wgpu::Buffer {
+    type Key = BufferKey;
+}
+
+impl Poolable for wgpu::Texture {
+    type Key = TextureKey;
+}
+
+/// Idle resources by key, with a cap on the bytes they hold (see the module docs). Taken
+/// resources are out of the pool until their [`Pooled`] handle drops.
+pub struct Pool<T: Poolable> {
+    state: Mutex<PoolState<T>>,
+}
+
+struct PoolState<T: Poolable> {
+    /// Idle resources, the one returned longest ago first.
+    idle: Vec<Idle<T>>,
+    idle_bytes: u64,
+    cap_bytes: u64,
+}
+
+struct Idle<T: Poolable> {
+    key: T::Key,
+    bytes: u64,
+    item: T,
+}
+
+impl<T: Poolable> PoolState<T> {
+    /// Drops the idle resources returned longest ago until at most `cap_bytes` stay; returns
+    /// them, for the caller to drop outside the lock.
+    fn evict(&mut self) -> Vec<Idle<T>> {
+        let mut out = Vec::new();
+        let mut n = 0;
+        while self.idle_bytes > self.cap_bytes && n < self.idle.len() {
+            self.idle_bytes -= self.idle[n].bytes;
+            n += 1;
+        }
+        out.extend(self.idle.drain(..n));
+        out
+    }
+}
+
+impl<T: Poolable> Pool<T> {
+    /// An empty pool keeping at most `cap_bytes` of idle resources.
+    pub fn new(cap_bytes: u64) -> Arc<Pool<T>> {
+        Arc::new(Pool {
+            state: Mutex::new(PoolState {
+                idle: Vec::new(),
+                idle_bytes: 0,
+                cap_bytes,
+            }),
+        })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, PoolState<T>> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The idle resource of `key` returned last, or `make()` (a resource of `bytes` bytes), for
+    /// the caller alone while the handle lives.
+    pub fn take(self: &Arc<Self>, key: T::Key, bytes: u64, make: impl FnOnce() -> T) -> Pooled<T> {
+        let found = {
+            let mut state = self.lock();
+            let at = state.idle.iter().rposition(|i| i.key == key);
+            at.map(|at| {
+                let idle = state.idle.remove(at);
+                state.idle_bytes -= idle.bytes;
+                idle
+            })
+        };
+        let (item, bytes) = match found {
+            Some(idle) => (idle.item, idle.bytes),
+            None => (make(), bytes),
+        };
+        Pooled {
+            item: Some(item),
+            key,
+            bytes,
+            pool: self.clone(),
+        }
+    }
+
+    fn put_back(&self, key: T::Key, bytes: u64, item: T) {
+        let evicted = {
+            let mut state = self.lock();
+            if bytes > state.cap_bytes {
+                // Alone above the cap: dropped, the idle ones stay.
+                drop(state);
+                drop(item);
+                return;
+            }
+            state.idle.push(Idle { key, bytes, item });
+            state.idle_bytes += bytes;
+            state.evict()
+        };
+        drop(evicted);
+    }
+
+    /// Bytes of the idle resources.
+    pub fn idle_bytes(&self) -> u64 {
+        self.lock().idle_bytes
+    }
+
+    /// Number of idle resources.
+    pub fn idle_count(&self) -> usize {
+        self.lock().idle.len()
+    }
+
+    /// The cap on idle bytes.
+    pub fn cap_bytes(&self) -> u64 {
+        self.lock().cap_bytes
+    }
+
+    /// Sets the cap on idle bytes, dropping idle resources (longest idle first) above it.
+    pub fn set_cap_bytes(&self, cap_bytes: u64) {
+        let evicted = {
+            let mut state = self.lock();
+            state.cap_bytes = cap_bytes;
+            state.evict()
+        };
+        drop(evicted);
+    }
+
+    /// Drops every idle resource.
+    pub fn clear(&self) {
+        let idle = {
+            let mut state = self.lock();
+            state.idle_bytes = 0;
+            std::mem::take(&mut state.idle)
+        };
+        drop(idle);
+    }
+}
+
+/// A resource taken out of a [`Pool`]: derefs to it, and puts it back idle when dropped
+/// (not when dropped during a panic, nor after [`Pooled::discard`]).
+pub struct Pooled<T: Poolable> {
+    item: Option<T>,
+    key: T::Key,
+    bytes: u64,
+    pool: Arc<Pool<T>>,
+}
+
+impl<T: Poolable> Pooled<T> {
+    /// The key it is pooled under.
+    pub fn key(&self) -> &T::Key {
+        &self.key
+    }
+
+    /// Its size in the pool's accounting (bytes).
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// Drops the resource instead of putting it back (e.g. a staging buffer left mapped).
+    pub fn discard(mut self) {
+        self.item = None;
+    }
+}
+
+impl<T: Poolable> std::ops::Deref for Pooled<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.item
+            .as_ref()
+            .expect("a pooled resource is present until dropped")
+    }
+}
+
+impl<T: Poolable> Drop for Pooled<T> {
+    fn drop(&mut self) {
+        if let Some(item) = self.item.take() {
+            if !std::thread::panicking() {
+                self.pool.put_back(self.key.clone(), self.bytes, item);
+            }
+        }
+    }
+}
+
+impl<T: Poolable + std::fmt::Debug> std::fmt::Debug for Pooled<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pooled")
+            .field("key", &self.key)
+            .field("bytes", &self.bytes)
+            .field("item", &self.item)
+            .finish()
+    }
 }
 
 /// A 2-D `format` texture (array) of `width × height` texels and `layers` layers that kernels
@@ -115,7 +430,7 @@ pub struct GpuContext {
 /// storage texture has one level and none of that (the geometry pass takes 23 % less time, the
 /// fused shading and sensor pass is 1.75× faster, decode 1.45×). Every format used is a core
 /// storage format.
-pub(crate) fn fetch_texture_desc(
+pub fn fetch_texture_desc(
     label: &str,
     format: wgpu::TextureFormat,
     width: u32,
@@ -260,17 +575,11 @@ impl GpuContext {
             limits,
             lost,
             pipelines: Default::default(),
-            pool: Default::default(),
-            texture_pool: Default::default(),
+            buffer_pool: Pool::new(POOL_IDLE_CAP_BYTES),
+            texture_pool: Pool::new(POOL_IDLE_CAP_BYTES),
+            placeholders: Default::default(),
             binding_cap: None,
-            work: Mutex::new(()),
         })
-    }
-
-    /// Serialises work on this context: kernel hosts hold the guard while they use pooled
-    /// buffers, so threads sharing one context never map or overwrite each other's buffers.
-    pub fn exclusive(&self) -> std::sync::MutexGuard<'_, ()> {
-        self.work.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// A one-line description: name, backend, device type.
@@ -374,6 +683,8 @@ impl GpuContext {
         Ok(pipeline)
     }
 
+    /// A new storage buffer (usage STORAGE, COPY_DST, COPY_SRC) of `size` bytes (at least 4, a
+    /// multiple of 4), not pooled: for data uploaded once per call (meshes, job lists).
     pub fn storage(&self, label: &str, size: u64) -> wgpu::Buffer {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
@@ -385,11 +696,10 @@ impl GpuContext {
         })
     }
 
-    /// A storage buffer of at least `size` bytes kept in the context's pool under `label`, so
-    /// repeated work of the same size reuses memory the driver has already mapped and zeroed
-    /// (first-touch page faults cost more than the kernels on lavapipe).
-    pub fn pooled_storage(&self, label: &str, size: u64) -> wgpu::Buffer {
-        self.pooled(
+    /// A storage buffer (usage STORAGE, COPY_DST, COPY_SRC) of at least `size` bytes, taken
+    /// out of the context's pool (see the module docs) until the handle drops.
+    pub fn pooled_storage(&self, label: &str, size: u64) -> Pooled<wgpu::Buffer> {
+        self.pooled_buffer(
             label,
             size,
             wgpu::BufferUsages::STORAGE
@@ -398,80 +708,88 @@ impl GpuContext {
         )
     }
 
-    fn pooled(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
-        let size = size.max(4).next_multiple_of(4);
-        let mut pool = self.pool.lock().unwrap();
-        if let Some(b) = pool.get(label) {
-            if b.size() >= size {
-                return b.clone();
-            }
+    /// A `usage` buffer of at least `size` bytes, of `size`'s [`size_class`] (within the
+    /// device's buffer and, for storage, binding limits), taken out of the context's pool until
+    /// the handle drops.
+    pub fn pooled_buffer(
+        &self,
+        label: &str,
+        size: u64,
+        usage: wgpu::BufferUsages,
+    ) -> Pooled<wgpu::Buffer> {
+        let want = size.max(4).next_multiple_of(4);
+        let mut limit = self.limits.max_buffer_size;
+        if usage.contains(wgpu::BufferUsages::STORAGE) {
+            limit = limit.min(self.limits.max_storage_buffer_binding_size);
         }
-        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            size,
+        let class = size_class(want).min(limit.max(want));
+        let key = BufferKey {
+            label: label.to_string(),
             usage,
-            mapped_at_creation: false,
-        });
-        pool.insert(label.to_string(), b.clone());
-        b
-    }
-
-    /// A buffer of at least `size` bytes taken out of the pool under `label` (or a new one),
-    /// for the caller alone until it is handed back with [`Self::put_back`]: threads sharing
-    /// the context never get the same buffer.
-    fn take_pooled(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
-        let size = size.max(4).next_multiple_of(4);
-        let mut pool = self.pool.lock().unwrap();
-        if let Some(b) = pool.remove(label) {
-            if b.size() >= size && b.usage() == usage {
-                return b;
-            }
-        }
-        drop(pool);
-        self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            size,
-            usage,
-            mapped_at_creation: false,
+            size_class_bytes: class,
+        };
+        self.buffer_pool.take(key, class, || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: class,
+                usage,
+                mapped_at_creation: false,
+            })
         })
     }
 
-    /// Returns a buffer from [`Self::take_pooled`] to the pool (the larger one stays when
-    /// another thread returned one under the same label meanwhile).
-    fn put_back(&self, label: &str, buffer: wgpu::Buffer) {
-        let mut pool = self.pool.lock().unwrap();
-        match pool.get(label) {
-            Some(b) if b.size() >= buffer.size() => {}
-            _ => {
-                pool.insert(label.to_string(), buffer);
-            }
-        }
+    /// A texture created from `desc`, taken out of the context's pool until the handle drops:
+    /// reused by later calls with an equal descriptor ([`TextureKey`]).
+    pub fn pooled_texture(&self, desc: &wgpu::TextureDescriptor) -> Pooled<wgpu::Texture> {
+        let key = TextureKey::of(desc);
+        let bytes = key.bytes();
+        self.texture_pool
+            .take(key, bytes, || self.device.create_texture(desc))
     }
 
-    /// A texture matching `desc` kept in the context's pool under its label (as
-    /// [`Self::pooled_storage`]): reused while size, format and usage stay the same.
-    pub fn pooled_texture(&self, desc: &wgpu::TextureDescriptor) -> wgpu::Texture {
-        let label = desc.label.unwrap_or("gcls.texture");
-        let mut pool = self.texture_pool.lock().unwrap();
-        if let Some(t) = pool.get(label) {
-            if t.size() == desc.size
-                && t.format() == desc.format
-                && t.usage() == desc.usage
-                && t.dimension() == desc.dimension
-                && t.mip_level_count() == desc.mip_level_count
-            {
-                return t.clone();
-            }
-        }
-        let t = self.device.create_texture(desc);
-        pool.insert(label.to_string(), t.clone());
-        t
+    /// A 1×1 `format` texture (as [`fetch_texture_desc`]) shared by every caller: bound where a
+    /// kernel variant reads nothing from it, never written.
+    pub fn placeholder_texture(&self, format: wgpu::TextureFormat) -> wgpu::Texture {
+        let mut p = self.placeholders.lock().unwrap_or_else(|e| e.into_inner());
+        p.textures
+            .entry(format)
+            .or_insert_with(|| {
+                let label = format!("gcls.unused.{format:?}");
+                self.device
+                    .create_texture(&fetch_texture_desc(&label, format, 1, 1, 1))
+            })
+            .clone()
     }
 
-    /// Drops every pooled buffer and texture (their memory returns to the driver).
+    /// A storage buffer of [`PLACEHOLDER_STORAGE_BYTES`] shared by every caller: bound where a
+    /// kernel variant neither reads nor writes it.
+    pub fn placeholder_storage(&self) -> wgpu::Buffer {
+        let mut p = self.placeholders.lock().unwrap_or_else(|e| e.into_inner());
+        p.storage
+            .get_or_insert_with(|| self.storage("gcls.unused.storage", PLACEHOLDER_STORAGE_BYTES))
+            .clone()
+    }
+
+    /// Bytes held by idle pooled (buffers, textures).
+    pub fn pool_idle_bytes(&self) -> (u64, u64) {
+        (
+            self.buffer_pool.idle_bytes(),
+            self.texture_pool.idle_bytes(),
+        )
+    }
+
+    /// Sets the cap on idle bytes of the buffer pool and, separately, of the texture pool
+    /// (default [`POOL_IDLE_CAP_BYTES`] each), dropping idle resources above it.
+    pub fn set_pool_cap_bytes(&self, bytes: u64) {
+        self.buffer_pool.set_cap_bytes(bytes);
+        self.texture_pool.set_cap_bytes(bytes);
+    }
+
+    /// Drops every idle pooled buffer and texture (their memory returns to the driver);
+    /// resources in use stay with their holders and return to the pool when dropped.
     pub fn release_pool(&self) {
-        self.pool.lock().unwrap().clear();
-        self.texture_pool.lock().unwrap().clear();
+        self.buffer_pool.clear();
+        self.texture_pool.clear();
     }
 
     /// A `format` texture of `width × height` texels (`texel_bytes` each) holding `bytes`,
@@ -521,7 +839,7 @@ impl GpuContext {
         format: wgpu::TextureFormat,
         texels: u64,
         layers: u32,
-    ) -> Result<wgpu::Texture> {
+    ) -> Result<Pooled<wgpu::Texture>> {
         let rows = texels.div_ceil(TEX_WIDTH as u64).max(1);
         let max_dim = self.limits.max_texture_dimension_2d;
         if rows > max_dim as u64 {
@@ -655,19 +973,19 @@ impl GpuContext {
         &self,
         during: &str,
         sources: &[(&wgpu::Buffer, u64)],
-        mut take: impl FnMut(usize, &[u8]),
+        take: impl FnMut(usize, &[u8]),
     ) -> Result<()> {
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("gcls.readback"),
             });
-        let staging: Vec<wgpu::Buffer> = sources
+        let staging: Vec<Pooled<wgpu::Buffer>> = sources
             .iter()
             .enumerate()
             .map(|(k, &(src, size))| {
                 let size = size.next_multiple_of(4);
-                let dst = self.take_pooled(
+                let dst = self.pooled_buffer(
                     &format!("gcls.readback.{k}"),
                     size,
                     wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
@@ -677,14 +995,31 @@ impl GpuContext {
             })
             .collect();
         self.queue.submit([encoder.finish()]);
+        let result = self.map_and_take(during, &staging, sources, take);
+        if result.is_err() {
+            // A buffer whose mapping failed or is still pending must not serve the next caller.
+            staging.into_iter().for_each(Pooled::discard);
+        }
+        result
+    }
+
+    /// Maps the `staging` copies of `sources`, shows each to `take`, and unmaps it.
+    fn map_and_take(
+        &self,
+        during: &str,
+        staging: &[Pooled<wgpu::Buffer>],
+        sources: &[(&wgpu::Buffer, u64)],
+        mut take: impl FnMut(usize, &[u8]),
+    ) -> Result<()> {
         let failures = Arc::new(Mutex::new(Vec::new()));
-        for buf in &staging {
+        for (buf, &(_, size)) in staging.iter().zip(sources) {
             let failures = failures.clone();
-            buf.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-                if let Err(e) = r {
-                    failures.lock().unwrap().push(e.to_string());
-                }
-            });
+            buf.slice(..size.next_multiple_of(4))
+                .map_async(wgpu::MapMode::Read, move |r| {
+                    if let Err(e) = r {
+                        failures.lock().unwrap().push(e.to_string());
+                    }
+                });
         }
         self.wait(during)?;
         if let Some(message) = failures.lock().unwrap().first().cloned() {
@@ -704,9 +1039,6 @@ impl GpuContext {
             drop(view);
             buf.unmap();
         }
-        for (k, buf) in staging.into_iter().enumerate() {
-            self.put_back(&format!("gcls.readback.{k}"), buf);
-        }
         Ok(())
     }
 }
@@ -718,13 +1050,13 @@ impl GpuContext {
 pub const TEX_WIDTH: u32 = 4096;
 
 /// A storage buffer padded to whole rows of [`TEX_WIDTH`] texels and the texture it is copied
-/// into, both pooled under `label`: one kernel writes the buffer, later kernels fetch from the
-/// texture (lavapipe gathers texels in vector loads, where storage loads at per-lane indices
-/// go lane by lane).
+/// into, both taken from the context's pools under `label` (the texture under `{label}_tex`)
+/// until dropped: one kernel writes the buffer, later kernels fetch from the texture (lavapipe
+/// gathers texels in vector loads, where storage loads at per-lane indices go lane by lane).
 pub struct RowTexture {
-    /// The buffer a kernel writes (`rows × TEX_WIDTH` texels).
-    pub buffer: wgpu::Buffer,
-    texture: wgpu::Texture,
+    /// The buffer a kernel writes (at least `rows × TEX_WIDTH` texels).
+    pub buffer: Pooled<wgpu::Buffer>,
+    texture: Pooled<wgpu::Texture>,
     texel_bytes: u32,
     /// The texture's view, for the kernels that read it.
     pub view: wgpu::TextureView,

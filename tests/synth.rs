@@ -53,14 +53,6 @@ fn scene(extra: &str) -> Scene {
     .unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// Held by every test that renders on the shared GPU context: a render reuses the context's
-/// pooled buffers and textures by label, so two renders at once on one context would write
-/// each other's (the tests run on parallel threads).
-fn gpu_turn() -> std::sync::MutexGuard<'static, ()> {
-    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    TURN.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 fn render_cpu(s: &Scene) -> Rendered {
     render(s, None, &mut |_, _| {}).unwrap()
 }
@@ -82,7 +74,6 @@ fn paper_crop_decoded(
     file.rig.camera.principal_px = None;
     file.supersampling = ss;
     let s = Scene::from_file(file, Path::new(".")).unwrap();
-    let _turn = gpu_turn();
     let out = match common::gpu() {
         Some(g) => render(&s, Some(g), &mut |_, _| {}).unwrap(),
         None => render_cpu(&s),
@@ -354,7 +345,6 @@ rotate_deg = [0.0, 0.0, 20.0]
 )]
 fn gpu_matches_cpu_twins_in_bands_and_with_noise() {
     let Some(gpu) = common::gpu() else { return };
-    let _turn = gpu_turn();
     let mut s = scene(PARTS);
     s.file.supersampling = 2;
     let cpu = render_cpu(&s);
@@ -777,7 +767,6 @@ texture = "tex.png""#,
     .to_string();
     assert!(e.contains("mesh[0].texture"), "{e}");
     if let Some(gpu) = common::gpu() {
-        let _turn = gpu_turn();
         let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
         compare(&out, &g, "textured plane");
     }
@@ -921,7 +910,6 @@ fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
     let Some(ctx) = common::gpu() else {
         return;
     };
-    let _turn = gpu_turn();
     let s = scene("[[mesh]]\npart = \"plane\"");
     let bvh = gcls::bvh::Bvh::build(&gcls::mesh::Mesh::default());
     let mesh = gcls::synth::gpu::raycast::GpuMesh::upload(ctx, &bvh, &[], None).unwrap();
@@ -1030,7 +1018,6 @@ fn packet_geometry_pass_equals_the_single_ray_samples() {
 )]
 fn gpu_matches_cpu_twins_with_projector_gamma() {
     let Some(gpu) = common::gpu() else { return };
-    let _turn = gpu_turn();
     for blur in [0.8, 0.0] {
         let mut file = scene(PARTS).file;
         file.light.projector_gamma = 2.2;
@@ -1058,7 +1045,6 @@ fn gpu_matches_cpu_twins_with_projector_gamma() {
 )]
 fn gpu_matches_cpu_twins_with_vignetting() {
     let Some(gpu) = common::gpu() else { return };
-    let _turn = gpu_turn();
     for (blur, bits) in [(0.8, 8), (0.0, 8), (0.0, 12)] {
         let mut file = scene(PARTS).file;
         file.sensor.vignetting = Some([-0.5, 0.15]);
@@ -1227,7 +1213,6 @@ fn effect_scene_values_are_checked() {
 )]
 fn gpu_matches_cpu_twins_with_rgb_and_bayer_frames() {
     let Some(gpu) = common::gpu() else { return };
-    let _turn = gpu_turn();
     for (color, blur, bits) in [
         ("rgb", 0.8, 8),
         ("rgb", 0.0, 12),

@@ -22,7 +22,6 @@ pub fn fit(
     xy: Option<&[&[f32]]>,
 ) -> Result<(RawFit, u32)> {
     let kernel = shaders::CALIBRATE;
-    let _guard = ctx.exclusive();
     let pipeline = ctx.pipeline(&kernel)?;
     let planes = codes.len() as u64;
     let w = width.max(1) as u64;

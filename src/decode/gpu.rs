@@ -2,13 +2,14 @@
 //! The stack is processed in bands of rows so that the outputs of one band fit one storage
 //! binding (128 MiB on lavapipe) and its frames stay within the same size; the frames go up as
 //! the layers of an integer texture array (one texel per 4 pixels), which lavapipe reads with
-//! vector gathers. Buffers and the texture are pooled in the context and reused.
+//! vector gathers. The buffers and the texture are taken from the context's pools for the life
+//! of a [`BandDecoder`].
 
 use std::time::Instant;
 
 use super::params::{DecodeConfig, DecodeOutput, Timings};
 use crate::error::{Error, Result};
-use crate::gpu::GpuContext;
+use crate::gpu::{GpuContext, Pooled};
 use crate::shaders;
 use crate::stack::{Manifest, Stack, StackView};
 
@@ -51,14 +52,13 @@ pub fn decode_view(
 /// buffers, reused band after band (bands of an in-memory stack, or bands streamed from disk).
 pub struct BandDecoder<'a> {
     ctx: &'a GpuContext,
-    _guard: std::sync::MutexGuard<'a, ()>,
     pipeline: wgpu::ComputePipeline,
     base: DecodeParams,
     uniform: wgpu::Buffer,
     bind: wgpu::BindGroup,
-    frames_tex: wgpu::Texture,
-    planes_buf: wgpu::Buffer,
-    mask_buf: wgpu::Buffer,
+    frames_tex: Pooled<wgpu::Texture>,
+    planes_buf: Pooled<wgpu::Buffer>,
+    mask_buf: Pooled<wgpu::Buffer>,
     order: Vec<usize>,
     slots: Vec<usize>,
     n_axes: u64,
@@ -83,7 +83,6 @@ impl<'a> BandDecoder<'a> {
         } else {
             shaders::DECODE
         };
-        let guard = ctx.exclusive();
         let t0 = Instant::now();
         let base = DecodeParams::new(manifest, config);
         let pipeline = ctx.pipeline_with(&kernel, &kernel_constants(&base))?;
@@ -178,7 +177,6 @@ impl<'a> BandDecoder<'a> {
         timings.setup_s += t0.elapsed().as_secs_f64();
         Ok(BandDecoder {
             ctx,
-            _guard: guard,
             pipeline,
             base,
             uniform,

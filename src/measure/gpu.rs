@@ -23,7 +23,6 @@ pub fn measure(
 ) -> Result<Vec<[f32; 4]>> {
     use std::time::Instant;
     let kernel = shaders::HEIGHT;
-    let _guard = ctx.exclusive();
     let pipeline = ctx.pipeline_with(&kernel, &[("HAS_XYZ", f64::from(u8::from(ev.is_some())))])?;
     let pixels = code.len();
     let w = width.max(1) as u64;

@@ -17,7 +17,6 @@ pub fn render(
     level_off: u8,
 ) -> Result<Vec<u8>> {
     let kernel = shaders::PATTERN_RENDER;
-    let _guard = ctx.exclusive();
     let pipeline = ctx.pipeline(&kernel)?;
     let (w, h) = (set.projector.width as u64, set.projector.height as u64);
     // Bands of whole rows, a multiple of 4 rows so every band starts on a word.

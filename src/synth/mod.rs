@@ -399,9 +399,8 @@ pub fn render_with_bvh(
         weights,
     };
     let per = if bits == 8 { 4 } else { 2 };
-    // The mesh, the pattern textures and the band buffers are the context's pooled ones: the
-    // whole render holds the context, so renders on one shared context never see each other's.
-    let _gpu_turn = gpu.map(|ctx| ctx.exclusive());
+    // The band buffers and textures are taken from the context's pools for the band, so
+    // renders sharing one context each work in their own.
     let gpu_state = match gpu {
         Some(ctx) => {
             let mesh = GpuMesh::upload(ctx, bvh, &scene.albedo, scene.textures.as_ref())?;

@@ -157,7 +157,7 @@ pub struct BandGeometry {
     /// shading kernels read.
     pub samples: RowTexture,
     /// Truth vectors, 3 per pixel.
-    pub truth: wgpu::Buffer,
+    pub truth: crate::gpu::Pooled<wgpu::Buffer>,
     /// Pixels in the band.
     pub pixels: u64,
 }

@@ -95,7 +95,7 @@ pub fn sensor(
             ),
         ],
     )?;
-    let no_rows_out = ctx.pooled_storage("gcls.sensor.no_rows_out", 64);
+    let no_rows_out = ctx.placeholder_storage();
     // The bindings of every variant (`out` is bound but not written by ROWS_PASS; the inputs a
     // variant does not read get placeholders) and one dispatch.
     let run = |encoder: &mut wgpu::CommandEncoder,

@@ -61,10 +61,10 @@ impl PatternTexture {
     }
 }
 
-/// A pooled 1×1 texture of `format`, bound where a kernel variant reads nothing from it.
+/// The context's shared 1×1 texture of `format`, bound where a kernel variant reads nothing
+/// from it.
 pub fn unused_texture(ctx: &GpuContext, format: wgpu::TextureFormat) -> wgpu::TextureView {
-    let label = format!("gcls.unused.{format:?}");
-    ctx.pooled_texture(&crate::gpu::fetch_texture_desc(&label, format, 1, 1, 1))
+    ctx.placeholder_texture(format)
         .create_view(&Default::default())
 }
 
