@@ -383,7 +383,8 @@ fn patterns_and_heights_on_one_context_from_four_threads_equal_the_serial_ones()
 
     // Heights of four random code and calibration maps of one size (same pooled keys).
     let (w, h) = (70usize, 23usize);
-    let inputs: Vec<(Vec<f32>, Vec<[f32; 4]>, Vec<[f32; 4]>)> = (0..4)
+    type HeightInputs = (Vec<f32>, Vec<[f32; 4]>, Vec<[f32; 4]>);
+    let inputs: Vec<HeightInputs> = (0..4)
         .map(|k| {
             let mut r = Lcg(100 + k as u64);
             let code = (0..w * h).map(|_| r.next() as f32 * 600.0).collect();
