@@ -778,7 +778,9 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
+    let result = run(cli);
+    gcls::mem::report_peak_rss();
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(Error::Interrupted) => {
             // The signal watcher removes the partial outputs and exits with 128 + the signal.

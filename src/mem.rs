@@ -35,3 +35,29 @@ pub(crate) fn advise_huge_pages<T>(v: &[T]) {
 
 #[cfg(not(target_os = "linux"))]
 pub(crate) fn advise_huge_pages<T>(_: &[T]) {}
+
+/// This process's peak resident set (bytes): `VmHWM` from `/proc/self/status` (Linux; `None`
+/// elsewhere or when it cannot be read). Unlike `getrusage`'s `ru_maxrss`, it starts afresh at
+/// `exec`, so a child's figure is its own, not its parent's at the fork.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// The variable naming a file where `gcls` writes its peak resident set (bytes, decimal) as it
+/// exits: how `gcls bench decode` and the tests measure a decode's peak memory.
+pub const PEAK_RSS_FILE_ENV: &str = "GCLS_PEAK_RSS_FILE";
+
+/// Writes [`peak_rss_bytes`] to the file named by [`PEAK_RSS_FILE_ENV`], if it is set.
+pub fn report_peak_rss() {
+    if let (Some(path), Some(bytes)) = (std::env::var_os(PEAK_RSS_FILE_ENV), peak_rss_bytes()) {
+        if let Err(e) = std::fs::write(&path, format!("{bytes}\n")) {
+            eprintln!(
+                "gcls: cannot write the peak memory to {}: {e}",
+                std::path::Path::new(&path).display()
+            );
+        }
+    }
+}

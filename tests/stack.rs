@@ -258,6 +258,67 @@ fn tiff_bmp_and_jpeg_frames_are_read() {
     }
 }
 
+/// JPEG frames are decoded by zune-jpeg directly (one strict pass, one-channel JPEGs straight to
+/// luma): the samples must be exactly what the `image` crate's decoder gives, reduced to luma
+/// as gcls reduces RGB (Rec. 709 weights in 8.8 fixed point), for gray and colour JPEGs with
+/// texture (4:2:0 chroma, so upsampling matters).
+#[test]
+fn jpeg_frames_read_as_the_image_crate_decodes_them() {
+    let (w, h) = (40u32, 24u32);
+    let px = |x: u32, y: u32, k: u32| ((x * 37 + y * 11 + k * 53 + x * y) % 251) as u8;
+    for colour in [false, true] {
+        let d = common::tempdir();
+        let mut m = Manifest::for_pattern(&small_set(), camera(8));
+        m.camera.width = w;
+        m.camera.height = h;
+        let mut expected = Vec::new();
+        for (i, f) in m.frames.iter_mut().enumerate() {
+            let i = i as u32;
+            f.file = format!("frame{i}.jpg");
+            let path = d.path().join(&f.file);
+            let img = if colour {
+                image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(w, h, |x, y| {
+                    image::Rgb([px(x, y, i), px(y, x, i + 1), px(x + y, x, i + 2)])
+                }))
+            } else {
+                image::DynamicImage::ImageLuma8(image::GrayImage::from_fn(w, h, |x, y| {
+                    image::Luma([px(x, y, i)])
+                }))
+            };
+            let mut buf = std::io::Cursor::new(Vec::new());
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, 80)
+                .encode_image(&img)
+                .unwrap();
+            std::fs::write(&path, buf.into_inner()).unwrap();
+            let back = image::open(&path).unwrap();
+            expected.push(match back {
+                image::DynamicImage::ImageLuma8(b) => b.into_raw(),
+                image::DynamicImage::ImageRgb8(b) => b
+                    .pixels()
+                    .map(|p| {
+                        let [r, g, b] = p.0.map(u32::from);
+                        ((54 * r + 183 * g + 19 * b + 128) >> 8) as u8
+                    })
+                    .collect(),
+                other => panic!("unexpected {:?}", other.color()),
+            });
+        }
+        std::fs::write(
+            d.path().join(MANIFEST_NAME),
+            serde_json::to_string(&m).unwrap(),
+        )
+        .unwrap();
+        let s = Stack::read(d.path()).unwrap();
+        for (i, (got, want)) in s.frames.iter().zip(&expected).enumerate() {
+            assert_eq!(
+                got,
+                &Samples::U8(want.clone()),
+                "colour {colour}, frame {i}"
+            );
+        }
+    }
+}
+
 #[test]
 fn cli_decode_of_bad_stack_fails_and_leaves_nothing() {
     let d = common::tempdir();
@@ -577,4 +638,86 @@ fn cli_stack_writes_the_manifest_of_captured_frames() {
         std::fs::read_to_string(d.path().join(MANIFEST_NAME)).unwrap(),
         before
     );
+}
+
+/// Runs `gcls args` as a child and returns its own peak resident set (bytes, its `VmHWM`).
+fn child_peak_rss(args: &[&std::ffi::OsStr], scratch: &Path, must_succeed: bool) -> u64 {
+    let file = scratch.join("peak-rss.txt");
+    let s = std::process::Command::new(env!("CARGO_BIN_EXE_gcls"))
+        .args(args)
+        .env(gcls::mem::PEAK_RSS_FILE_ENV, &file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert_eq!(s.success(), must_succeed, "gcls {args:?}: {s}");
+    std::fs::read_to_string(&file)
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+/// `gcls decode` holds its peak-memory bound (`Manifest::decode_peak_bytes`, docs/limits.md)
+/// on a streamed PNG stack and on a JPEG stack (frames decoded whole): its peak resident set,
+/// less that of the same binary failing at once on a missing stack, stays within the bound plus 24 MB for
+/// the code and the threads a decode touches beyond that. Holding every PNG frame at once
+/// (as a decode without streaming would) exceeds the bound by 2/3 of the stack.
+#[cfg(target_os = "linux")]
+#[test]
+fn decode_peak_memory_stays_within_its_bound() {
+    const SLACK: u64 = 24 << 20;
+    let d = common::tempdir();
+    let (stack, _) = gcls::bench::bench_stack(2048, 1536).unwrap();
+    let png = d.path().join("png");
+    stack.write(&png).unwrap();
+    let jpeg = d.path().join("jpeg");
+    gcls::bench::files::write_jpeg_stack(&stack, &jpeg, 95).unwrap();
+    let frames_bytes: u64 = stack.frames.iter().map(|f| f.as_bytes().len() as u64).sum();
+    drop(stack);
+    // The program alone: a decode that fails at once on a missing stack.
+    let missing = d.path().join("missing");
+    let base = child_peak_rss(
+        &[
+            "--device".as_ref(),
+            "cpu".as_ref(),
+            "decode".as_ref(),
+            missing.as_os_str(),
+            "-o".as_ref(),
+            missing.as_os_str(),
+        ],
+        d.path(),
+        false,
+    );
+    for (dir, whole) in [(&png, 0u64), (&jpeg, 26)] {
+        let (manifest, _) = Manifest::load(dir).unwrap();
+        let bound = manifest.decode_peak_bytes(whole).unwrap();
+        if whole == 0 {
+            // The bound is tight enough to catch a decode that holds the whole stack.
+            let maps = 2048 * 1536 * 21;
+            assert!(
+                maps + frames_bytes > bound + SLACK,
+                "{bound} {frames_bytes}"
+            );
+        }
+        let out = d.path().join(format!("out{whole}"));
+        let peak = child_peak_rss(
+            &[
+                "--device".as_ref(),
+                "cpu".as_ref(),
+                "decode".as_ref(),
+                dir.as_os_str(),
+                "-o".as_ref(),
+                out.as_os_str(),
+            ],
+            d.path(),
+            true,
+        );
+        let used = peak.saturating_sub(base);
+        assert!(
+            used <= bound + SLACK,
+            "{}: peak {peak} B, base {base} B, bound {bound} B",
+            dir.display()
+        );
+    }
 }

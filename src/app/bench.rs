@@ -2,6 +2,7 @@
 //! the same stack in one run, with the Python peers (a vectorised numpy GCLS decoder and
 //! OpenCV's GrayCodePattern, `bench/peers.py`) when python3 is present.
 
+pub mod files;
 pub mod suite;
 pub mod synth;
 
@@ -70,6 +71,9 @@ pub struct DecodeBenchReport {
     pub gpu_over_cpu_kernel: Option<f64>,
     pub rms_error_px: f64,
     pub peers: Option<serde_json::Value>,
+    /// The stack's files as PNG and as JPEG: reading against decoding end to end, peak memory
+    /// against the bound ([`files`]).
+    pub file_stacks: Vec<files::FileStackFigures>,
 }
 
 fn cpu_name() -> String {
@@ -169,6 +173,8 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         stack_dir.display()
     );
     stack.write(&stack_dir)?;
+    let jpeg_dir = scratch.path().join("stack-jpeg");
+    files::write_jpeg_stack(&stack, &jpeg_dir, files::BENCH_JPEG_QUALITY)?;
     let frames = stack.frames.len();
     let stack_mb = stack
         .frames
@@ -203,6 +209,17 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         fig.end_to_end_timings = tt;
     }
 
+    eprintln!("gcls bench: PNG and JPEG files, read against end to end ...");
+    let file_stacks = vec![
+        files::measure("PNG", &stack_dir, scratch.path(), opts.repeat)?,
+        files::measure(
+            &format!("JPEG q{}", files::BENCH_JPEG_QUALITY),
+            &jpeg_dir,
+            scratch.path(),
+            opts.repeat,
+        )?,
+    ];
+
     let peers = if opts.peers {
         run_peers(
             &stack_dir,
@@ -227,6 +244,7 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         gpu_path: gpu_fig,
         rms_error_px: rms,
         peers,
+        file_stacks,
     })
 }
 
@@ -355,6 +373,7 @@ impl DecodeBenchReport {
             "RMS error against truth (CPU path): {:.4} px",
             self.rms_error_px
         );
+        s += &files::table(&self.file_stacks);
         s
     }
 }

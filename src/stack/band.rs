@@ -131,6 +131,17 @@ impl FrameReader {
         let w = self.camera.width as usize;
         let (lo, hi) = (self.row as usize * w, (self.row + rows) as usize * w);
         let samples = match &mut self.source {
+            Source::Whole(_) if lo == hi => match self.camera.bit_depth > 8 {
+                false => Samples::U8(Vec::new()),
+                true => Samples::U16(Vec::new()),
+            },
+            // The whole frame in one band is handed over, not copied.
+            Source::Whole(Samples::U8(v)) if lo == 0 && hi == v.len() => {
+                Samples::U8(std::mem::take(v))
+            }
+            Source::Whole(Samples::U16(v)) if lo == 0 && hi == v.len() => {
+                Samples::U16(std::mem::take(v))
+            }
             Source::Whole(Samples::U8(v)) => Samples::U8(v[lo..hi].to_vec()),
             Source::Whole(Samples::U16(v)) => Samples::U16(v[lo..hi].to_vec()),
             Source::Png(reader) => {

@@ -292,8 +292,9 @@ impl Manifest {
     /// whole (formats other than non-interlaced PNG): the output maps, `W·H·(12·A + 9)` for A
     /// coded axes (coordinate, σ and stripe per axis, mask, modulation, and the preview), plus
     /// up to three bands of every frame in flight (`3·F·W·R·b`, R rows per band, b bytes per
-    /// sample), plus each whole frame (`W·H·b`) and, while it is decoded, its RGB image
-    /// (`3·W·H·b`). Overflow is an error naming `camera`.
+    /// sample), plus each whole frame (`W·H·b`), plus `4·W·H·b` for each frame being decoded
+    /// whole at the same time (its file and its RGB image; up to `T = min(threads, F_whole)`,
+    /// at least one). Overflow is an error naming `camera`.
     pub fn decode_peak_bytes(&self, whole_frames: u64) -> Result<u64> {
         let cam = self.camera;
         let px = crate::limits::check_pixels("camera", cam.width, cam.height)?;
@@ -301,12 +302,15 @@ impl Manifest {
         let f = self.frames.len() as u64;
         let rows = stream_band_rows(cam) as u64;
         let axes = self.pattern.axes.len() as u64;
+        let threads = (rayon::current_num_threads() as u64)
+            .min(whole_frames)
+            .max(1);
         let p = |factors: &[u64]| crate::limits::product("camera", factors);
         let maps = p(&[px, 12 * axes + 9])?;
         let bands = p(&[3, f, cam.width as u64, rows, b])?;
         let whole = p(&[whole_frames, px, b])?;
-        let rgb = p(&[px, 3 * b])?;
-        [maps, bands, whole, rgb]
+        let decoding = p(&[threads, px, 4 * b])?;
+        [maps, bands, whole, decoding]
             .iter()
             .try_fold(0u64, |a, &x| a.checked_add(x))
             .ok_or_else(|| Error::param("camera", "the decode memory overflows 64 bits"))
@@ -861,10 +865,15 @@ fn check_frame_keys(value: &serde_json::Value) -> std::result::Result<(), String
     Ok(())
 }
 
-/// Checks a JPEG strictly: zune-jpeg in strict mode (the `image` crate decodes leniently and
-/// fills a truncated scan with grey without a word), and the end-of-image marker `FFD9` at the
-/// end of the file (trailing zero padding allowed).
-fn check_jpeg(path: &Path, bytes: &[u8]) -> Result<()> {
+/// Decodes a JPEG frame once, strictly, to its luma: zune-jpeg (the decoder the `image` crate
+/// uses for JPEG) in strict mode, since the `image` crate decodes leniently and fills a
+/// truncated scan with grey without a word, after checking for the end-of-image marker `FFD9`
+/// at the end of the file (trailing zero padding allowed). The size in the header is checked
+/// against `camera` before any pixel is decoded. A one-channel JPEG decodes straight to 8-bit
+/// luma (no colour conversion); a colour one to RGB, which [`luma8`] reduces as for PNG, so the
+/// samples are byte for byte what the `image` crate's decoder gives.
+fn read_jpeg(path: &Path, bytes: &[u8], camera: CameraInfo) -> Result<Samples> {
+    use zune_core::colorspace::ColorSpace;
     let img_err = |message: String| Error::Image {
         path: path.into(),
         message,
@@ -883,15 +892,52 @@ fn check_jpeg(path: &Path, bytes: &[u8]) -> Result<()> {
         zune_core::bytestream::ZCursor::new(bytes),
         options,
     );
-    decoder
-        .decode()
-        .map_err(|e| img_err(format!("corrupt JPEG: {e:?}")))?;
-    Ok(())
+    let corrupt = |e: zune_jpeg::errors::DecodeErrors| img_err(format!("corrupt JPEG: {e:?}"));
+    decoder.decode_headers().map_err(corrupt)?;
+    let info = decoder.info().expect("headers decoded");
+    let (w, h) = (u32::from(info.width), u32::from(info.height));
+    if (w, h) != (camera.width, camera.height) {
+        return Err(Error::SizeMismatch {
+            path: path.into(),
+            width: camera.width,
+            height: camera.height,
+            got_width: w,
+            got_height: h,
+        });
+    }
+    // The output colour space the `image` crate asks for.
+    let out = match decoder.input_colorspace().expect("headers decoded") {
+        c @ (ColorSpace::Luma | ColorSpace::LumaA | ColorSpace::RGB | ColorSpace::RGBA) => c,
+        _ => ColorSpace::RGB,
+    };
+    if camera.bit_depth > 8 {
+        return Err(Error::BitDepth {
+            path: path.into(),
+            expected: depth_expected(camera),
+            got: match out {
+                ColorSpace::Luma => "L8",
+                ColorSpace::LumaA => "La8",
+                ColorSpace::RGBA => "Rgba8",
+                _ => "Rgb8",
+            }
+            .into(),
+        });
+    }
+    decoder.set_options(options.jpeg_set_out_colorspace(out));
+    let v = decoder.decode().map_err(corrupt)?;
+    Ok(Samples::U8(match out.num_components() {
+        1 => v,
+        2 => v.iter().step_by(2).copied().collect(),
+        ch => v
+            .chunks_exact(ch)
+            .map(|p| luma8(p[0], p[1], p[2]))
+            .collect(),
+    }))
 }
 
 /// Decodes a whole frame through the `image` crate (formats other than PNG, interlaced PNG).
 /// The image header's size is checked against the camera before any pixel is decoded, and a
-/// JPEG is first checked strictly ([`check_jpeg`]).
+/// JPEG is decoded strictly by [`read_jpeg`].
 fn read_whole(path: &Path, camera: CameraInfo) -> Result<Samples> {
     let img_err = |message: String| Error::Image {
         path: path.into(),
@@ -899,7 +945,7 @@ fn read_whole(path: &Path, camera: CameraInfo) -> Result<Samples> {
     };
     let bytes = crate::limits::read_regular(path, "the frame")?;
     if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
-        check_jpeg(path, &bytes)?;
+        return read_jpeg(path, &bytes, camera);
     }
     let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes[..]))
         .with_guessed_format()
