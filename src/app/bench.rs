@@ -30,6 +30,8 @@ pub struct DecodeBenchOptions {
     pub repeat: u32,
     /// Run the Python peers.
     pub peers: bool,
+    /// Also measure the stack's files as PNG and JPEG ([`files`]).
+    pub files: bool,
 }
 
 impl DecodeBenchOptions {
@@ -41,6 +43,7 @@ impl DecodeBenchOptions {
             height: camera.1,
             repeat,
             peers,
+            files: true,
         }
     }
 }
@@ -174,7 +177,9 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
     );
     stack.write(&stack_dir)?;
     let jpeg_dir = scratch.path().join("stack-jpeg");
-    files::write_jpeg_stack(&stack, &jpeg_dir, files::BENCH_JPEG_QUALITY)?;
+    if opts.files {
+        files::write_jpeg_stack(&stack, &jpeg_dir, files::BENCH_JPEG_QUALITY)?;
+    }
     let frames = stack.frames.len();
     let stack_mb = stack
         .frames
@@ -209,16 +214,17 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         fig.end_to_end_timings = tt;
     }
 
-    eprintln!("gcls bench: PNG and JPEG files, read against end to end ...");
-    let file_stacks = vec![
-        files::measure("PNG", &stack_dir, scratch.path(), opts.repeat)?,
-        files::measure(
+    let mut file_stacks = Vec::new();
+    if opts.files {
+        eprintln!("gcls bench: PNG and JPEG files, read against end to end ...");
+        file_stacks.push(files::measure("PNG", &stack_dir, scratch.path(), opts.repeat)?);
+        file_stacks.push(files::measure(
             &format!("JPEG q{}", files::BENCH_JPEG_QUALITY),
             &jpeg_dir,
             scratch.path(),
             opts.repeat,
-        )?,
-    ];
+        )?);
+    }
 
     let peers = if opts.peers {
         run_peers(

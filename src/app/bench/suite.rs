@@ -130,6 +130,7 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
                 height: h,
                 repeat: 1,
                 peers: false,
+                files: false,
             },
             gpu,
         )?;
@@ -194,6 +195,7 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
                 height: h,
                 repeat: 1,
                 peers: true,
+                files: false,
             },
             gpu,
         )?;
