@@ -217,7 +217,12 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
     let mut file_stacks = Vec::new();
     if opts.files {
         eprintln!("gcls bench: PNG and JPEG files, read against end to end ...");
-        file_stacks.push(files::measure("PNG", &stack_dir, scratch.path(), opts.repeat)?);
+        file_stacks.push(files::measure(
+            "PNG",
+            &stack_dir,
+            scratch.path(),
+            opts.repeat,
+        )?);
         file_stacks.push(files::measure(
             &format!("JPEG q{}", files::BENCH_JPEG_QUALITY),
             &jpeg_dir,
