@@ -370,11 +370,23 @@ impl Rig {
     /// principal point's target when the axis is parallel to the plane (mm). The irradiance of
     /// a surface facing the projector at this distance is the nominal white level.
     pub fn projector_reference_distance_mm(&self) -> f32 {
-        let f = self.projector.frame;
-        if f.z.z < -1e-6 {
-            (f.origin.z / -f.z.z).abs()
-        } else {
-            f.origin.z.abs().max(1.0)
-        }
+        reference_distance_mm(&self.projector)
+    }
+
+    /// The camera's nominal footprint (mm per camera px): its distance to Z = 0 along its
+    /// axis (as [`Rig::projector_reference_distance_mm`]) over its focal length in px.
+    pub fn camera_footprint_mm(&self) -> f32 {
+        reference_distance_mm(&self.camera) / self.camera.focal_px.x
+    }
+}
+
+/// Distance from `device`'s centre to the point its optical axis meets Z = 0, or to its height
+/// above the plane when the axis is parallel to it (mm).
+fn reference_distance_mm(device: &Pinhole) -> f32 {
+    let f = device.frame;
+    if f.z.z < -1e-6 {
+        (f.origin.z / -f.z.z).abs()
+    } else {
+        f.origin.z.abs().max(1.0)
     }
 }

@@ -37,6 +37,10 @@
 //! color = "gray"           # gray | rgb | bayer_rggb | bayer_bggr | bayer_grbg | bayer_gbrg
 //! channel_gains = [0.6, 1.0, 0.45]  # camera response [r, g, b] to the projector's white
 //!
+//! [material]
+//! # subsurface = { fraction = 0.3, radius_mm = 2.0 }  # share of the light re-emitted after
+//! #   a Gaussian spread of σ radius_mm across the surface (off when absent)
+//!
 //! [[mesh]]
 //! part = "gauge"           # plane | gauge | stepped | sphere | obj
 //! translate_mm = [0.0, 0.0, 0.0]
@@ -75,9 +79,56 @@ pub struct SceneFile {
     /// Camera sensor.
     #[serde(default)]
     pub sensor: SensorSpec,
+    /// Light transport in the surfaces (off by default).
+    #[serde(default, skip_serializing_if = "MaterialSpec::is_off")]
+    pub material: MaterialSpec,
     /// The meshes.
     #[serde(default)]
     pub mesh: Vec<MeshSpec>,
+}
+
+/// `[material]`: light transport beyond the direct Lambertian reflection, every effect off
+/// by default.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MaterialSpec {
+    /// Subsurface scattering and other short-range global light transport: a share of the
+    /// light leaving each surface point left it after a spread across the surface (Gupta et
+    /// al., IJCV 2013). Off when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub subsurface: Option<SubsurfaceSpec>,
+}
+
+impl MaterialSpec {
+    /// Whether every effect is off (the default).
+    pub fn is_off(&self) -> bool {
+        *self == MaterialSpec::default()
+    }
+}
+
+/// `[material] subsurface = { fraction, radius_mm }`: the irradiance `E` of every camera pixel
+/// becomes `(1 − fraction)·E + fraction·S(E)`, `S` a normalised Gaussian spread of σ
+/// `radius_mm` over the surface (weights from the 3-D distance between the pixels' surface
+/// points, so background and other surfaces take no share).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SubsurfaceSpec {
+    /// Share of the light re-emitted after the spread, 0..=1.
+    pub fraction: f32,
+    /// Gaussian σ of the spread across the surface (mm), positive.
+    pub radius_mm: f32,
+}
+
+/// The most camera px the subsurface spread reaches along a row or column: 3σ at the nominal
+/// footprint (64 px: 129 taps a pass).
+pub const MAX_SUBSURFACE_REACH_PX: u32 = 64;
+
+impl SubsurfaceSpec {
+    /// Camera px each pass of the spread reaches on either side: 3σ at `footprint_mm` (mm per
+    /// camera px, [`Rig::camera_footprint_mm`]), rounded up, at least 1.
+    pub fn reach_px(&self, footprint_mm: f32) -> u32 {
+        ((3.0 * self.radius_mm as f64 / footprint_mm as f64).ceil() as u32).max(1)
+    }
 }
 
 fn default_seed() -> u64 {
@@ -503,6 +554,37 @@ fn check_vignetting([k1, k2]: [f32; 2]) -> Result<()> {
     Ok(())
 }
 
+/// Checks `material.subsurface`: a fraction within 0..=1 and a positive radius whose reach
+/// ([`SubsurfaceSpec::reach_px`]) at `rig`'s nominal camera footprint is at most
+/// [`MAX_SUBSURFACE_REACH_PX`].
+fn check_subsurface(s: SubsurfaceSpec, rig: &Rig) -> Result<()> {
+    if !(0.0..=1.0).contains(&s.fraction) {
+        return Err(Error::param(
+            "material.subsurface.fraction",
+            format!("must be within 0..=1, got {}", s.fraction),
+        ));
+    }
+    if !(s.radius_mm > 0.0) {
+        return Err(Error::param(
+            "material.subsurface.radius_mm",
+            format!("must be positive, got {}", s.radius_mm),
+        ));
+    }
+    let footprint = rig.camera_footprint_mm();
+    let reach = s.reach_px(footprint);
+    let max = MAX_SUBSURFACE_REACH_PX;
+    if reach > max {
+        return Err(Error::param(
+            "material.subsurface.radius_mm",
+            format!(
+                "{} mm spreads over 3σ = {reach} camera px at this rig's {footprint:.4} mm per px; at most {max} px",
+                s.radius_mm
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Deep-merges `over` into `base` (tables recursively, everything else replaced).
 fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
@@ -695,6 +777,9 @@ impl Scene {
             ));
         }
         let rig = Rig::new(&file.rig)?;
+        if let Some(ss) = file.material.subsurface {
+            check_subsurface(ss, &rig)?;
+        }
         let patterns = file
             .patterns
             .pattern_set(rig.projector.width, rig.projector.height)?;

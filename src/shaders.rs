@@ -73,6 +73,14 @@ pub const SENSOR: Kernel = Kernel {
     workgroup_size: 64,
 };
 
+/// Subsurface pass of scan synthesis (`[material] subsurface`): a share of each pixel's
+/// irradiance re-emitted after a Gaussian spread across the surface, rows then columns.
+pub const SUBSURFACE: Kernel = Kernel {
+    name: "subsurface",
+    source: include_str!("../shaders/subsurface.wgsl"),
+    workgroup_size: 64,
+};
+
 /// Fits the pixel-to-pixel calibration d(x,y), S(x,y) and the exploding vectors per pixel.
 pub const CALIBRATE: Kernel = Kernel {
     name: "calibrate",
@@ -104,6 +112,7 @@ pub const ALL: &[Kernel] = &[
     RAYCAST,
     SHADE,
     SENSOR,
+    SUBSURFACE,
     CALIBRATE,
     HEIGHT,
     PLAN_VISIBILITY,

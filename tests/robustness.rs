@@ -565,3 +565,54 @@ fn rgb_and_bayer_frames() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// Subsurface scattering (`[material] subsurface = { fraction, radius_mm }`) at four
+/// strengths on synthesized scans (`synth_row`): printed for the table of
+/// docs/robustness.md; GCLS keeps at most 0.1 % outliers while under half the light is
+/// spread (the rows at 50 % and beyond are printed, not held: there the line peaks sink
+/// towards the white/black midpoint and GCLS puts runs of pixels a stripe off).
+#[test]
+fn subsurface_scattering() {
+    println!(
+        "| stack | effect | valid | kept of agreeing | outliers | RMS (px) | valid > 4 px off |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let sets = [
+        ("GCLS 8 px, inverses", "[patterns]\ninverse = true"),
+        ("GCLS 8 px, no inverses", "[patterns]\ninverse = false"),
+        (
+            "pure Gray 1 px, no inverses",
+            "[patterns]\ngray_only_unit_px = 1\ninverse = false",
+        ),
+    ];
+    let effects = [
+        ("none", ""),
+        (
+            "subsurface 20 %, σ 0.5 mm",
+            "[material]\nsubsurface = { fraction = 0.2, radius_mm = 0.5 }",
+        ),
+        (
+            "subsurface 40 %, σ 1 mm",
+            "[material]\nsubsurface = { fraction = 0.4, radius_mm = 1.0 }",
+        ),
+        (
+            "subsurface 50 %, σ 2 mm",
+            "[material]\nsubsurface = { fraction = 0.5, radius_mm = 2.0 }",
+        ),
+        (
+            "subsurface 60 %, σ 2 mm",
+            "[material]\nsubsurface = { fraction = 0.6, radius_mm = 2.0 }",
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (name, patterns) in sets {
+        for (effect, extra) in effects {
+            let c = synth_row(name, patterns, effect, extra);
+            let held = !effect.starts_with("subsurface 50") && !effect.starts_with("subsurface 60");
+            if name.starts_with("GCLS") && held && c.outlier_fraction > 1e-3 {
+                failures.push(format!("{name}, {effect}: {c:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

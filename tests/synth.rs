@@ -1401,3 +1401,150 @@ fn color_scene_values_are_checked() {
             .unwrap_or_else(|e| panic!("{ok}: {e}"));
     }
 }
+
+/// GPU against the CPU twins with subsurface spread (`[material] subsurface`) over a plane,
+/// a sphere and the gauge block (depth edges where the spread must not cross), with camera
+/// blur and without, to the tolerance of [`compare`] (within 1 LSB, equal on ≥ 99.5 % of
+/// samples: the drivers' `exp` of the tap weights may differ from the CPU's in the last bits).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_subsurface() {
+    let Some(gpu) = common::gpu() else { return };
+    let _turn = gpu_turn();
+    for blur in [0.8, 0.0] {
+        let mut file = scene(PARTS).file;
+        file.material.subsurface = Some(gcls::scene::SubsurfaceSpec {
+            fraction: 0.4,
+            radius_mm: 4.0,
+        });
+        file.sensor.blur_px = blur;
+        file.supersampling = 2;
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(
+            &cpu,
+            &g,
+            &format!("subsurface 0.4 / 4 mm, camera blur {blur} px"),
+        );
+    }
+}
+
+/// A plane under the paper's rig at its resolution (0.165 mm per camera px, about 1.2
+/// projector px per camera px) on a 96×64 crop, noise-free, with `material` (scene TOML).
+fn fine_plane(material: &str) -> Rendered {
+    let text = format!(
+        "seed = 3\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 96\n\
+         height = 64\nfocal_px = [2970.85, 2970.85]\n[sensor]\nnoise = false\n{material}\n\
+         [[mesh]]\npart = \"plane\"\n"
+    );
+    render_cpu(&Scene::parse(&text, Path::new("fine.toml"), Path::new(".")).unwrap())
+}
+
+/// `[material] subsurface = { fraction = f, radius_mm = 0.5 }` on a plane: the spread (σ 3
+/// camera px, 3.6 projector px) flattens the 8-px line frames, so their contrast (95th − 5th
+/// percentile) falls to about `1 − f` of the plain scan's, while the mean of every frame and
+/// the white frame sample by sample stay (a normalised spread of a smooth field); an empty
+/// `[material]` table gives the bytes of a scene without it.
+#[test]
+fn subsurface_washes_out_the_fine_stripes() {
+    let plain = fine_plane("");
+    let empty = fine_plane("[material]");
+    for (a, b) in plain.stack.frames.iter().zip(&empty.stack.frames) {
+        assert_eq!(frame_values(a), frame_values(b), "empty [material]");
+    }
+    let f = 0.5;
+    let spread = fine_plane(&format!(
+        "[material]\nsubsurface = {{ fraction = {f}, radius_mm = 0.5 }}"
+    ));
+    let contrast = |v: &[u16]| {
+        let mut s = v.to_vec();
+        s.sort();
+        (s[s.len() * 95 / 100] - s[s.len() * 5 / 100]) as f64
+    };
+    let mean = |v: &[u16]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
+    let mut lines = 0;
+    for (role, (a, b)) in plain
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .zip(plain.stack.frames.iter().zip(&spread.stack.frames))
+    {
+        let (a, b) = (frame_values(a), frame_values(b));
+        assert!(
+            (mean(&a) - mean(&b)).abs() <= 0.02 * mean(&a) + 0.5,
+            "{:?}: mean {} vs {}",
+            role.role,
+            mean(&a),
+            mean(&b)
+        );
+        match role.role {
+            gcls::pattern::FrameRole::White => {
+                for (x, y) in a.iter().zip(&b) {
+                    assert!(x.abs_diff(*y) <= 1, "white {x} vs {y}");
+                }
+            }
+            gcls::pattern::FrameRole::Line { .. } => {
+                let ratio = contrast(&b) / contrast(&a);
+                assert!(
+                    (ratio - (1.0 - f)).abs() < 0.1,
+                    "{:?}: contrast ratio {ratio}",
+                    role.role
+                );
+                lines += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(lines > 0);
+}
+
+#[test]
+fn subsurface_scene_values_are_checked() {
+    let parse = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new(".")).map_err(|e| e.to_string())
+    };
+    for (value, field) in [
+        (
+            "fraction = -0.1, radius_mm = 1.0",
+            "material.subsurface.fraction",
+        ),
+        (
+            "fraction = 1.5, radius_mm = 1.0",
+            "material.subsurface.fraction",
+        ),
+        (
+            "fraction = nan, radius_mm = 1.0",
+            "material.subsurface.fraction",
+        ),
+        (
+            "fraction = 0.3, radius_mm = 0.0",
+            "material.subsurface.radius_mm",
+        ),
+        (
+            "fraction = 0.3, radius_mm = -2.0",
+            "material.subsurface.radius_mm",
+        ),
+        // 3σ = 3000 mm spans far more than the 64 camera px a pass reaches.
+        (
+            "fraction = 0.3, radius_mm = 1000.0",
+            "material.subsurface.radius_mm",
+        ),
+        ("fraction = 0.3", "radius_mm"),
+    ] {
+        let e = parse(&format!("[material]\nsubsurface = {{ {value} }}")).unwrap_err();
+        assert!(e.contains(field), "{value}: {e}");
+    }
+    for ok in [
+        "fraction = 0.0, radius_mm = 0.5",
+        "fraction = 1.0, radius_mm = 2.0",
+    ] {
+        parse(&format!("[material]\nsubsurface = {{ {ok} }}"))
+            .unwrap_or_else(|e| panic!("{ok}: {e}"));
+    }
+}

@@ -150,6 +150,7 @@ fn scene_file(plan: &Plan, seed: u64, ss: u32) -> Result<SceneFile> {
         patterns: Default::default(),
         light: Default::default(),
         sensor,
+        material: Default::default(),
         mesh: vec![mesh],
     })
 }

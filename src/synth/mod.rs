@@ -23,7 +23,10 @@
 //! interpolation of `A·B` between those points, computed as the product of the two linear
 //! interpolations (mathematically the same as blurring and sampling the 2-D frame; only the
 //! f32 rounding differs); `γ` is the projector's response exponent (`[light] projector_gamma`,
-//! 1 by default: linear). The pixel is the mean of its samples, times the camera's vignetting
+//! 1 by default: linear). With `[material] subsurface = { fraction, radius_mm }` the pixel's
+//! irradiance `E` becomes `(1 − fraction)·E + fraction·S(E)` between the shading and sensor
+//! passes, `S` a normalised separable Gaussian spread of σ `radius_mm` over the surface
+//! ([`crate::synth::cpu::subsurface`]). The pixel is the mean of its samples, times the camera's vignetting
 //! `1 + k1·r² + k2·r⁴` when `[sensor] vignetting` is set (after the camera blur); noise
 //! adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
@@ -336,7 +339,11 @@ pub fn render_with_bvh(
     let plane_gains = crate::synth::params::plane_gains(color, sensor.channel_gains);
     let channels = plane_gains.len();
     let planes = roles.len() * channels;
-    let bands = plan_bands(w, h, ss, planes as u32, bits, radius, max_binding);
+    // `[material] subsurface`: the spread's reach widens each band's halo.
+    let subsurface = scene.file.material.subsurface;
+    let footprint_mm = rig.camera_footprint_mm();
+    let reach = subsurface.map_or(0, |s| s.reach_px(footprint_mm));
+    let bands = plan_bands(w, h, ss, planes as u32, bits, radius + reach, max_binding);
     let steps = bands.len() as u64 * (1 + planes as u64);
     let mut done = 0u64;
 
@@ -451,6 +458,9 @@ pub fn render_with_bvh(
         let cast = RaycastParams::new(rig, ss, band.cast_row0, band.cast_rows);
         let mut sp = shade_params;
         sp.rows = band.cast_rows;
+        let sub = subsurface.map(|s| {
+            crate::synth::params::SubsurfaceParams::new(&s, footprint_mm, w, band.cast_rows)
+        });
         // Offset of the written rows inside the cast rows (truth vectors).
         let core = ((band.row0 - band.cast_row0) * w) as usize
             ..((band.row0 - band.cast_row0 + band.rows) * w) as usize;
@@ -468,12 +478,14 @@ pub fn render_with_bvh(
                 done += 1;
                 progress(done, steps);
                 let t = Instant::now();
-                // Without camera blur the sensor pass shades its own pixels.
-                let irr = if radius > 0 {
+                // Without camera blur or subsurface spread the sensor pass shades its own pixels.
+                let irr = if radius > 0 || sub.is_some() {
                     Some(crate::synth::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
                 } else {
                     None
                 };
+                let sub_pass =
+                    sub.map(|_| crate::synth::gpu::subsurface::Subsurface::new(ctx, geo.pixels));
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
                 let out =
                     ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * planes as u64);
@@ -491,6 +503,9 @@ pub fn render_with_bvh(
                                 irr.buffer(),
                                 &mut enc,
                             )?;
+                            if let (Some(p), Some(pass)) = (sub, &sub_pass) {
+                                pass.encode(ctx, p, &geo.truth, irr.buffer(), &mut enc)?;
+                            }
                             crate::synth::gpu::sensor::Input::Irradiance(irr)
                         }
                         None => crate::synth::gpu::sensor::Input::Shaded(
@@ -555,12 +570,13 @@ pub fn render_with_bvh(
                 let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
                     .map(|q| patterns[q / channels].as_slice())
                     .collect();
+                let effects = sub.map(|p| (p, truth_band.as_slice()));
                 match band_frames(&mut frames, first..first + pixels) {
                     BandFrames::U8(outs) => {
-                        cpu_frames(&params, &sp, &samples, &plane_patterns, outs)
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, effects, outs)
                     }
                     BandFrames::U16(outs) => {
-                        cpu_frames(&params, &sp, &samples, &plane_patterns, outs)
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, effects, outs)
                     }
                 }
                 done += planes as u64;
@@ -711,16 +727,18 @@ fn band_frames(frames: &mut [Samples], range: std::ops::Range<usize>) -> BandFra
 }
 
 /// The shading and sensor passes of every frame of a band on the CPU twins, into `outs`: in
-/// one sweep over the samples without camera blur, else frame by frame through the
-/// irradiance.
+/// one sweep over the samples without camera blur or subsurface spread, else frame by frame
+/// through the irradiance (spread by `subsurface`'s parameters over the band's truth vectors
+/// when set).
 fn cpu_frames<T: cpu::sensor::Dn>(
     params: &[SensorParams],
     sp: &ShadeParams,
     samples: &[Vec4],
     patterns: &[&[[f32; 2]]],
+    subsurface: Option<(crate::synth::params::SubsurfaceParams, &[Vec4])>,
     outs: Vec<&mut [T]>,
 ) {
-    if params.first().is_some_and(|p| p.radius == 0) {
+    if params.first().is_some_and(|p| p.radius == 0) && subsurface.is_none() {
         let frames: Vec<(SensorParams, &[[f32; 2]])> = params
             .iter()
             .zip(patterns)
@@ -729,7 +747,10 @@ fn cpu_frames<T: cpu::sensor::Dn>(
         cpu::sensor::sensor_shaded(&frames, sp, samples, outs);
     } else {
         for ((p, pattern), out) in params.iter().zip(patterns).zip(outs) {
-            let irr = cpu::shade::shade(sp, samples, pattern);
+            let mut irr = cpu::shade::shade(sp, samples, pattern);
+            if let Some((sub, truth)) = &subsurface {
+                cpu::subsurface::subsurface(sub, truth, &mut irr);
+            }
             cpu::sensor::sensor(p, &irr, out);
         }
     }

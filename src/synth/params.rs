@@ -316,3 +316,50 @@ pub fn blur_taps(blur_px: f32) -> (u32, [[f32; 4]; 4]) {
     }
     (radius, w)
 }
+
+/// Must match `Params` in shaders/subsurface.wgsl: the subsurface spread of one band's
+/// irradiance (`[material] subsurface`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct SubsurfaceParams {
+    /// Camera width (px).
+    pub width: u32,
+    /// Rows of the irradiance band (the cast rows, halo included).
+    pub rows: u32,
+    /// Taps on either side of a pixel along a row (first pass) or column (second pass), px:
+    /// [`crate::scene::SubsurfaceSpec::reach_px`].
+    pub reach: u32,
+    /// Invocations per dispatch row.
+    pub grid_width: u32,
+    /// Share of the irradiance re-emitted after the spread.
+    pub fraction: f32,
+    /// `1 / (2σ²)` (mm⁻²), σ = `radius_mm`: a tap at surface distance `d` weighs
+    /// `exp(−d²/(2σ²))`.
+    pub inv_two_sigma2: f32,
+    /// Padding.
+    pub _pad: [u32; 2],
+}
+
+const _: () = assert!(std::mem::size_of::<SubsurfaceParams>() == 32);
+
+impl SubsurfaceParams {
+    /// The spread of `spec` for a band of `rows` rows of a `width`-px camera whose nominal
+    /// footprint is `footprint_mm` (mm per px).
+    pub fn new(
+        spec: &crate::scene::SubsurfaceSpec,
+        footprint_mm: f32,
+        width: u32,
+        rows: u32,
+    ) -> Self {
+        let r = spec.radius_mm as f64;
+        SubsurfaceParams {
+            width,
+            rows,
+            reach: spec.reach_px(footprint_mm),
+            grid_width: 0,
+            fraction: spec.fraction,
+            inv_two_sigma2: (1.0 / (2.0 * r * r)) as f32,
+            _pad: [0; 2],
+        }
+    }
+}

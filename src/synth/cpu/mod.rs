@@ -3,3 +3,4 @@
 pub mod raycast;
 pub mod sensor;
 pub mod shade;
+pub mod subsurface;
