@@ -70,7 +70,7 @@ override UNDISTORT: bool = true;
 @group(0) @binding(4) var<storage, read> albedo: array<f32>;   // per original triangle
 // ss*ss per pixel: (u px, v px, direct weight, ambient weight)
 @group(0) @binding(5) var<storage, read_write> samples: array<vec4<f32>>;
-// 3 per pixel: (x, y, z mm, mask bits), (nx, ny, nz, ray t mm), (u px, v px, 0, 0)
+// 3 per pixel: (x, y, z mm, mask bits), (nx, ny, nz, ray t mm), (u px, v px, albedo, 0)
 @group(0) @binding(6) var<storage, read_write> truth: array<vec4<f32>>;
 // Albedo textures (layout: `Textures` in src/scene.rs): 2 per triangle (uvs, texel offset and
 // size), then the gray texels, four per entry.
@@ -441,7 +441,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
         if ((odd && si == centre_index) || extra) {
             truth[i * 3u] = vec4<f32>(s.position, bitcast<f32>(s.mask));
             truth[i * 3u + 1u] = vec4<f32>(s.normal, s.t);
-            truth[i * 3u + 2u] = vec4<f32>(s.uv, 0.0, 0.0);
+            truth[i * 3u + 2u] = vec4<f32>(s.uv, s.ambient, 0.0);
         }
         k++;
         if (k == ss) {

@@ -40,6 +40,7 @@
 //! [material]
 //! # subsurface = { fraction = 0.3, radius_mm = 2.0 }  # share of the light re-emitted after
 //! #   a Gaussian spread of σ radius_mm across the surface (off when absent)
+//! # interreflection = { samples = 16 }  # one bounce between the meshes, rays per pixel
 //!
 //! [[mesh]]
 //! part = "gauge"           # plane | gauge | stepped | sphere | obj
@@ -97,7 +98,24 @@ pub struct MaterialSpec {
     /// al., IJCV 2013). Off when absent.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub subsurface: Option<SubsurfaceSpec>,
+    /// One-bounce interreflection between the mesh surfaces (Lambertian, the meshes' albedo).
+    /// Off when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interreflection: Option<InterreflectionSpec>,
 }
+
+/// `[material] interreflection = { samples }`: every camera pixel's surface point receives the
+/// projector light once reflected by the other surface points it sees, estimated from
+/// `samples` cosine-weighted rays over its hemisphere (a fixed sequence per pixel).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InterreflectionSpec {
+    /// Bounce rays per camera pixel, 1..=[`MAX_INTERREFLECTION_SAMPLES`].
+    pub samples: u32,
+}
+
+/// The most bounce rays per camera pixel `[material] interreflection` takes.
+pub const MAX_INTERREFLECTION_SAMPLES: u32 = 256;
 
 impl MaterialSpec {
     /// Whether every effect is off (the default).
@@ -779,6 +797,17 @@ impl Scene {
         let rig = Rig::new(&file.rig)?;
         if let Some(ss) = file.material.subsurface {
             check_subsurface(ss, &rig)?;
+        }
+        if let Some(ir) = file.material.interreflection {
+            if !(1..=MAX_INTERREFLECTION_SAMPLES).contains(&ir.samples) {
+                return Err(Error::param(
+                    "material.interreflection.samples",
+                    format!(
+                        "must be 1..={MAX_INTERREFLECTION_SAMPLES} bounce rays per pixel, got {}",
+                        ir.samples
+                    ),
+                ));
+            }
         }
         let patterns = file
             .patterns

@@ -81,6 +81,15 @@ pub const SUBSURFACE: Kernel = Kernel {
     workgroup_size: 64,
 };
 
+/// Interreflection pass of scan synthesis (`[material] interreflection`), once per pose: the
+/// bounce samples of every camera pixel (cosine-weighted rays through the BVH, the projector
+/// coordinates and weight of the lit point each one hits).
+pub const INTERREFLECT: Kernel = Kernel {
+    name: "interreflect",
+    source: include_str!("../shaders/interreflect.wgsl"),
+    workgroup_size: 64,
+};
+
 /// Fits the pixel-to-pixel calibration d(x,y), S(x,y) and the exploding vectors per pixel.
 pub const CALIBRATE: Kernel = Kernel {
     name: "calibrate",
@@ -113,6 +122,7 @@ pub const ALL: &[Kernel] = &[
     SHADE,
     SENSOR,
     SUBSURFACE,
+    INTERREFLECT,
     CALIBRATE,
     HEIGHT,
     PLAN_VISIBILITY,

@@ -445,10 +445,20 @@ fn mixed_pixels_at_depth_edges() {
 /// and sensor (noise on, 8 bits), with `patterns` and `extra` (scene TOML), rendered and
 /// decoded on the CPU twins: coverage against the truth projector columns.
 fn synth_row(name: &str, patterns: &str, effect: &str, extra: &str) -> Coverage {
+    synth_row_of(
+        name,
+        patterns,
+        effect,
+        extra,
+        "[[mesh]]\npart = \"plane\"\n",
+    )
+}
+
+/// [`synth_row`] of the scene's `meshes` (TOML) in place of the plane.
+fn synth_row_of(name: &str, patterns: &str, effect: &str, extra: &str, meshes: &str) -> Coverage {
     let text = format!(
         "seed = 3\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
-         height = 120\nfocal_px = [2970.85, 2970.85]\n{patterns}\n{extra}\n[[mesh]]\n\
-         part = \"plane\"\n"
+         height = 120\nfocal_px = [2970.85, 2970.85]\n{patterns}\n{extra}\n{meshes}"
     );
     let s = gcls::scene::Scene::parse(
         &text,
@@ -615,4 +625,58 @@ fn subsurface_scattering() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// A V-groove under the crop of `synth_row`: two 12 × 30 mm faces at `angle_deg` from the
+/// horizontal meeting along the Y axis at Z = 0, albedo 0.8.
+fn groove(angle_deg: f64) -> String {
+    let (c, s) = (angle_deg.to_radians().cos(), angle_deg.to_radians().sin());
+    let (x, z) = (6.0 * c, 6.0 * s);
+    format!(
+        "[[mesh]]\npart = \"plane\"\nsize_mm = [12.0, 30.0]\nrotate_deg = [0.0, {a}, 0.0]\n\
+         translate_mm = [{x}, 0.0, {z}]\n[[mesh]]\npart = \"plane\"\nsize_mm = [12.0, 30.0]\n\
+         rotate_deg = [0.0, {b}, 0.0]\ntranslate_mm = [{nx}, 0.0, {z}]\n",
+        a = -angle_deg,
+        b = angle_deg,
+        nx = -x
+    )
+}
+
+/// One-bounce interreflection (`[material] interreflection = { samples = 32 }`) in V-grooves
+/// of two opening angles (faces 20° and 40° from the horizontal), against the same grooves
+/// without it: printed for the table of docs/robustness.md.
+#[test]
+fn interreflection_in_a_groove() {
+    println!(
+        "| stack | effect | valid | kept of agreeing | outliers | RMS (px) | valid > 4 px off |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let sets = [
+        ("GCLS 8 px, inverses", "[patterns]\ninverse = true"),
+        ("GCLS 8 px, no inverses", "[patterns]\ninverse = false"),
+        (
+            "pure Gray 1 px, no inverses",
+            "[patterns]\ngray_only_unit_px = 1\ninverse = false",
+        ),
+    ];
+    let on = "[material]\ninterreflection = { samples = 32 }";
+    for (name, patterns) in sets {
+        for angle in [20.0, 40.0] {
+            let meshes = groove(angle);
+            synth_row_of(
+                name,
+                patterns,
+                &format!("groove {angle}°, none"),
+                "",
+                &meshes,
+            );
+            synth_row_of(
+                name,
+                patterns,
+                &format!("groove {angle}°, interreflection 32 rays"),
+                on,
+                &meshes,
+            );
+        }
+    }
 }

@@ -1004,7 +1004,7 @@ fn packet_geometry_pass_equals_the_single_ray_samples() {
             let want = [
                 r.position.extend(f32::from_bits(r.mask)),
                 r.normal.extend(r.t),
-                glam::Vec4::new(r.uv.x, r.uv.y, 0.0, 0.0),
+                glam::Vec4::new(r.uv.x, r.uv.y, r.ambient, 0.0),
             ]
             .map(|v| v.to_array().map(f32::to_bits));
             let got = [0, 1, 2].map(|k| truth[3 * i + k].to_array().map(f32::to_bits));
@@ -1545,6 +1545,116 @@ fn subsurface_scene_values_are_checked() {
         "fraction = 1.0, radius_mm = 2.0",
     ] {
         parse(&format!("[material]\nsubsurface = {{ {ok} }}"))
+            .unwrap_or_else(|e| panic!("{ok}: {e}"));
+    }
+}
+
+/// A V-groove of two 60 × 80 mm faces, each 35° from the horizontal, meeting along the Y axis
+/// at Z = 0 (a concave part: each face sees the other), albedo 0.8.
+const GROOVE: &str = r#"
+[[mesh]]
+part = "plane"
+size_mm = [60.0, 80.0]
+rotate_deg = [0.0, -35.0, 0.0]
+translate_mm = [24.575, 0.0, 17.207]
+[[mesh]]
+part = "plane"
+size_mm = [60.0, 80.0]
+rotate_deg = [0.0, 35.0, 0.0]
+translate_mm = [-24.575, 0.0, 17.207]
+"#;
+
+/// GPU against the CPU twins with one-bounce interreflection (`[material] interreflection`)
+/// in the V-groove, with camera blur and without, to the tolerance of [`compare`] (within
+/// 1 LSB, equal on ≥ 99.5 % of samples: the bounce directions go through the drivers' `sqrt`
+/// and `normalize`, which may differ from the CPU's in the last bits and tip a grazing
+/// bounce ray at a face's edge, one sample of the pixel's 8).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_interreflection() {
+    let Some(gpu) = common::gpu() else { return };
+    let _turn = gpu_turn();
+    for blur in [0.8, 0.0] {
+        let mut file = scene(GROOVE).file;
+        file.material.interreflection = Some(gcls::scene::InterreflectionSpec { samples: 8 });
+        file.sensor.blur_px = blur;
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(&cpu, &g, &format!("interreflection, camera blur {blur} px"));
+    }
+}
+
+/// `[material] interreflection = { samples = 16 }`: on a flat plane every bounce ray leaves
+/// the scene, so the frames keep their bytes; in the V-groove each face receives the light the
+/// other reflects, so no sample of the noise-free white frame darkens and the faces brighten
+/// on average (by more than 5 % of their signal: two faces 110° apart of albedo 0.8, each
+/// seeing the other over a view factor of about 0.2 near the crease).
+#[test]
+fn interreflection_lights_the_inner_faces_of_a_groove() {
+    let with = |mut file: gcls::scene::SceneFile| {
+        file.material.interreflection = Some(gcls::scene::InterreflectionSpec { samples: 16 });
+        noise_free(file)
+    };
+    let flat = scene("[[mesh]]\npart = \"plane\"\nsize_mm = [600.0, 500.0]").file;
+    let (a, b) = (noise_free(flat.clone()), with(flat));
+    for (x, y) in a.stack.frames.iter().zip(&b.stack.frames) {
+        assert_eq!(frame_values(x), frame_values(y), "flat plane");
+    }
+    let groove = scene(GROOVE).file;
+    let (a, b) = (noise_free(groove.clone()), with(groove));
+    let white = a
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .position(|f| f.role == gcls::pattern::FrameRole::White)
+        .unwrap();
+    let (x, y) = (
+        frame_values(&a.stack.frames[white]),
+        frame_values(&b.stack.frames[white]),
+    );
+    let (mut sum_x, mut sum_y, mut n) = (0.0, 0.0, 0usize);
+    for i in 0..x.len() {
+        assert!(y[i] >= x[i], "pixel {i}: {} to {}", x[i], y[i]);
+        if a.truth.lit(i) {
+            sum_x += x[i] as f64;
+            sum_y += y[i] as f64;
+            n += 1;
+        }
+    }
+    assert!(n > 1000, "{n} lit pixels");
+    assert!(
+        sum_y > 1.05 * sum_x,
+        "the groove's faces brighten by {:.2} %",
+        100.0 * (sum_y / sum_x - 1.0)
+    );
+    eprintln!(
+        "groove: white frame {:.2} % brighter with interreflection",
+        100.0 * (sum_y / sum_x - 1.0)
+    );
+}
+
+#[test]
+fn interreflection_scene_values_are_checked() {
+    let parse = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new(".")).map_err(|e| e.to_string())
+    };
+    for value in ["samples = 0", "samples = 257", "samples = 100000"] {
+        let e = parse(&format!("[material]\ninterreflection = {{ {value} }}")).unwrap_err();
+        assert!(
+            e.contains("material.interreflection.samples"),
+            "{value}: {e}"
+        );
+    }
+    let e = parse("[material]\ninterreflection = { samples = -1 }").unwrap_err();
+    assert!(e.contains("samples"), "{e}");
+    for ok in ["samples = 1", "samples = 256"] {
+        parse(&format!("[material]\ninterreflection = {{ {ok} }}"))
             .unwrap_or_else(|e| panic!("{ok}: {e}"));
     }
 }

@@ -265,12 +265,32 @@ pub fn plan_bands(
     radius: u32,
     max_binding: u64,
 ) -> Vec<Band> {
+    plan_bands_with_bounces(width, height, ss, frames, bits, radius, 0, max_binding)
+}
+
+/// [`plan_bands`] with `bounces` interreflection samples a pixel (16 B each) in a buffer of
+/// their own.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "plan_bands' arguments and one more"
+)]
+pub fn plan_bands_with_bounces(
+    width: u32,
+    height: u32,
+    ss: u32,
+    frames: u32,
+    bits: u32,
+    radius: u32,
+    bounces: u32,
+    max_binding: u64,
+) -> Vec<Band> {
     let w = width as u64;
     let per_pixel = [
         (ss * ss) as u64 * 16,
         48,
         4,
         frames as u64 * if bits == 8 { 1 } else { 2 },
+        bounces as u64 * 16,
     ];
     let worst = *per_pixel.iter().max().unwrap();
     // Cast rows include 2·radius halo rows. The samples buffer is padded to a whole row of
@@ -343,7 +363,18 @@ pub fn render_with_bvh(
     let subsurface = scene.file.material.subsurface;
     let footprint_mm = rig.camera_footprint_mm();
     let reach = subsurface.map_or(0, |s| s.reach_px(footprint_mm));
-    let bands = plan_bands(w, h, ss, planes as u32, bits, radius + reach, max_binding);
+    // `[material] interreflection`: bounce samples per pixel, cast once per band.
+    let bounce_samples = scene.file.material.interreflection.map_or(0, |i| i.samples);
+    let bands = plan_bands_with_bounces(
+        w,
+        h,
+        ss,
+        planes as u32,
+        bits,
+        radius + reach,
+        bounce_samples,
+        max_binding,
+    );
     let steps = bands.len() as u64 * (1 + planes as u64);
     let mut done = 0u64;
 
@@ -479,7 +510,27 @@ pub fn render_with_bvh(
                 progress(done, steps);
                 let t = Instant::now();
                 // Without camera blur or subsurface spread the sensor pass shades its own pixels.
-                let irr = if radius > 0 || sub.is_some() {
+                let bounces = if bounce_samples > 0 {
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    let params = crate::synth::params::InterreflectParams::new(
+                        rig,
+                        band.cast_row0,
+                        band.cast_rows,
+                    );
+                    let b = crate::synth::gpu::interreflect::interreflect(
+                        ctx,
+                        mesh,
+                        params,
+                        bounce_samples,
+                        &geo.truth,
+                        &mut enc,
+                    )?;
+                    ctx.queue.submit([enc.finish()]);
+                    Some(b)
+                } else {
+                    None
+                };
+                let irr = if radius > 0 || sub.is_some() || bounces.is_some() {
                     Some(crate::synth::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
                 } else {
                     None
@@ -495,11 +546,12 @@ pub fn render_with_bvh(
                     let params = sensor_params(band, q, per);
                     let input = match &irr {
                         Some(irr) => {
-                            crate::synth::gpu::shade::shade(
+                            crate::synth::gpu::shade::shade_with_bounces(
                                 ctx,
                                 sp,
                                 &geo.samples.view,
                                 pattern,
+                                bounces.as_ref().map(|b| (&b.view, bounce_samples)),
                                 irr.buffer(),
                                 &mut enc,
                             )?;
@@ -570,13 +622,30 @@ pub fn render_with_bvh(
                 let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
                     .map(|q| patterns[q / channels].as_slice())
                     .collect();
-                let effects = sub.map(|p| (p, truth_band.as_slice()));
+                let bounces = (bounce_samples > 0).then(|| {
+                    let params = crate::synth::params::InterreflectParams::new(
+                        rig,
+                        band.cast_row0,
+                        band.cast_rows,
+                    );
+                    cpu::interreflect::interreflect(
+                        &params,
+                        bvh,
+                        &scene.albedo,
+                        bounce_samples,
+                        &truth_band,
+                    )
+                });
+                let effects = CpuEffects {
+                    subsurface: sub.map(|p| (p, truth_band.as_slice())),
+                    bounces: bounces.as_deref().map(|b| (b, bounce_samples as usize)),
+                };
                 match band_frames(&mut frames, first..first + pixels) {
                     BandFrames::U8(outs) => {
-                        cpu_frames(&params, &sp, &samples, &plane_patterns, effects, outs)
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, &effects, outs)
                     }
                     BandFrames::U16(outs) => {
-                        cpu_frames(&params, &sp, &samples, &plane_patterns, effects, outs)
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, &effects, outs)
                     }
                 }
                 done += planes as u64;
@@ -726,6 +795,14 @@ fn band_frames(frames: &mut [Samples], range: std::ops::Range<usize>) -> BandFra
     }
 }
 
+/// The `[material]` effects of a band on the CPU twins.
+struct CpuEffects<'a> {
+    /// The subsurface spread and the band's truth vectors.
+    subsurface: Option<(crate::synth::params::SubsurfaceParams, &'a [Vec4])>,
+    /// The interreflection samples and their number per pixel.
+    bounces: Option<(&'a [Vec4], usize)>,
+}
+
 /// The shading and sensor passes of every frame of a band on the CPU twins, into `outs`: in
 /// one sweep over the samples without camera blur or subsurface spread, else frame by frame
 /// through the irradiance (spread by `subsurface`'s parameters over the band's truth vectors
@@ -735,10 +812,11 @@ fn cpu_frames<T: cpu::sensor::Dn>(
     sp: &ShadeParams,
     samples: &[Vec4],
     patterns: &[&[[f32; 2]]],
-    subsurface: Option<(crate::synth::params::SubsurfaceParams, &[Vec4])>,
+    effects: &CpuEffects<'_>,
     outs: Vec<&mut [T]>,
 ) {
-    if params.first().is_some_and(|p| p.radius == 0) && subsurface.is_none() {
+    let plain = effects.subsurface.is_none() && effects.bounces.is_none();
+    if params.first().is_some_and(|p| p.radius == 0) && plain {
         let frames: Vec<(SensorParams, &[[f32; 2]])> = params
             .iter()
             .zip(patterns)
@@ -748,7 +826,10 @@ fn cpu_frames<T: cpu::sensor::Dn>(
     } else {
         for ((p, pattern), out) in params.iter().zip(patterns).zip(outs) {
             let mut irr = cpu::shade::shade(sp, samples, pattern);
-            if let Some((sub, truth)) = &subsurface {
+            if let Some((bounces, n)) = effects.bounces {
+                cpu::shade::add_bounces(sp, bounces, n, pattern, &mut irr);
+            }
+            if let Some((sub, truth)) = &effects.subsurface {
                 cpu::subsurface::subsurface(sub, truth, &mut irr);
             }
             cpu::sensor::sensor(p, &irr, out);

@@ -363,3 +363,47 @@ impl SubsurfaceParams {
         }
     }
 }
+
+/// Must match `Params` in shaders/interreflect.wgsl: the bounce rays of one band
+/// (`[material] interreflection`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct InterreflectParams {
+    /// The projector.
+    pub projector: DeviceParams,
+    /// Camera width (px).
+    pub width: u32,
+    /// Rows of the band (the cast rows).
+    pub rows: u32,
+    /// First camera row of the band.
+    pub row0: u32,
+    /// Invocations per dispatch row.
+    pub grid_width: u32,
+    /// Projector distance of the nominal white level (mm).
+    pub ref_dist_mm: f32,
+    /// Ray origin offset along the normal (mm).
+    pub shadow_eps_mm: f32,
+    /// Padding.
+    pub _pad: [u32; 2],
+    /// The BVH's root node, set by the GPU host.
+    pub root: [[u32; 4]; 2],
+}
+
+const _: () = assert!(std::mem::size_of::<InterreflectParams>() == 176);
+
+impl InterreflectParams {
+    /// The bounce pass of the band `row0 .. row0 + rows` of `rig`'s camera.
+    pub fn new(rig: &Rig, row0: u32, rows: u32) -> Self {
+        InterreflectParams {
+            projector: DeviceParams::new(&rig.projector),
+            width: rig.camera.width,
+            rows,
+            row0,
+            grid_width: 0,
+            ref_dist_mm: rig.projector_reference_distance_mm(),
+            shadow_eps_mm: SHADOW_EPS_MM,
+            _pad: [0; 2],
+            root: [[0; 4]; 2],
+        }
+    }
+}

@@ -478,7 +478,7 @@ fn truth_of(s: &Sample) -> [Vec4; 3] {
     [
         s.position.extend(f32::from_bits(s.mask)),
         s.normal.extend(s.t),
-        Vec4::new(s.uv.x, s.uv.y, 0.0, 0.0),
+        Vec4::new(s.uv.x, s.uv.y, s.ambient, 0.0),
     ]
 }
 

@@ -227,3 +227,29 @@ pub fn shade(p: &ShadeParams, samples: &[Vec4], profiles: &[[f32; 2]]) -> Vec<f3
         });
     out
 }
+
+/// Adds the once-reflected pattern light of the bounce samples (`n` a pixel, `(u px, v px,
+/// weight, 0)`, [`crate::synth::cpu::interreflect`]) to the irradiance `irr` of the band
+/// (the shader's `BOUNCES` step): `white_e · Σ w·(b + (1 − b)·P(u, v)^γ)` over the samples with
+/// a positive weight. Pixels in parallel.
+pub fn add_bounces(
+    p: &ShadeParams,
+    bounces: &[Vec4],
+    n: usize,
+    profiles: &[[f32; 2]],
+    irr: &mut [f32],
+) {
+    check_profiles(p, profiles);
+    assert_eq!(bounces.len(), irr.len() * n, "bounce samples");
+    irr.par_iter_mut()
+        .zip(bounces.par_chunks(n))
+        .for_each(|(e, b)| {
+            let mut sum = 0.0f32;
+            for s in b {
+                let level = projector_response(p, pattern_at(p, profiles, s.x, s.y));
+                let light = p.black_level + (1.0 - p.black_level) * level;
+                sum += if s.z > 0.0 { s.z * light } else { 0.0 };
+            }
+            *e += sum * p.white_e;
+        });
+}

@@ -150,6 +150,18 @@ impl GpuMesh {
     }
 }
 
+impl GpuMesh {
+    /// The BVH on the device.
+    pub fn bvh(&self) -> &GpuBvh {
+        &self.bvh
+    }
+
+    /// The albedo of every original triangle.
+    pub fn albedo(&self) -> &wgpu::Buffer {
+        &self.albedo
+    }
+}
+
 /// Device buffers of one cast band: `ss²` sample vectors and 3 truth vectors per pixel.
 pub struct BandGeometry {
     /// `(u px, v px, direct, ambient)` per sample: written into the buffer, copied into an

@@ -72,17 +72,42 @@ pub fn unused_texture(ctx: &GpuContext, format: wgpu::TextureFormat) -> wgpu::Te
 /// `samples.view`) and the blurred frame's `pattern` into `irradiance` (electrons per pixel).
 pub fn shade(
     ctx: &GpuContext,
+    params: ShadeParams,
+    samples: &wgpu::TextureView,
+    pattern: &PatternTexture,
+    irradiance: &wgpu::Buffer,
+    encoder: &mut wgpu::CommandEncoder,
+) -> Result<()> {
+    shade_with_bounces(ctx, params, samples, pattern, None, irradiance, encoder)
+}
+
+/// [`shade`], adding the once-reflected light of `bounces` (`(view, n)`: `n` samples a pixel,
+/// the interreflection pass's output) when given.
+pub fn shade_with_bounces(
+    ctx: &GpuContext,
     mut params: ShadeParams,
     samples: &wgpu::TextureView,
     pattern: &PatternTexture,
+    bounces: Option<(&wgpu::TextureView, u32)>,
     irradiance: &wgpu::Buffer,
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<()> {
     let kernel = shaders::SHADE;
     let pipeline = ctx.pipeline_with(
         &kernel,
-        &[("GAMMA", f64::from(u8::from(params.gamma != 1.0)))],
+        &[
+            ("GAMMA", f64::from(u8::from(params.gamma != 1.0))),
+            ("BOUNCES", f64::from(bounces.map_or(0, |b| b.1))),
+        ],
     )?;
+    let no_bounces;
+    let bounce_view = match bounces {
+        Some((view, _)) => view,
+        None => {
+            no_bounces = unused_texture(ctx, wgpu::TextureFormat::Rgba32Float);
+            &no_bounces
+        }
+    };
     let (gx, gy) = dispatch_grid(params.width * params.rows, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     let uniform = ctx.uniform("gcls.shade.params", &params);
@@ -94,6 +119,7 @@ pub fn shade(
             wgpu::BindingResource::TextureView(samples),
             wgpu::BindingResource::TextureView(&pattern.view),
             irradiance.as_entire_binding(),
+            wgpu::BindingResource::TextureView(bounce_view),
         ],
     );
     let mut pass = encoder.begin_compute_pass(&Default::default());

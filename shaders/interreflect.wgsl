@@ -1,0 +1,359 @@
+// Interreflection pass of scan synthesis (`[material] interreflection`), once per pose after
+// the geometry pass: for the pixel-centre surface point X of every camera pixel (the geometry
+// pass's truth: position, camera-facing normal n, albedo ρ_x), `SAMPLES` cosine-weighted rays
+// over the hemisphere of n are cast into the BVH; where one hits a surface point Y that the
+// projector lights (in front of it, facing it, its shadow ray unblocked), the pixel receives
+// once-reflected (Lambertian) pattern light from Y, and the pass keeps Y's projector
+// coordinates with the weight w = ρ_x·ρ_Y·cos θ_p(Y)·(d_ref/d_Y)² / SAMPLES, the units of the
+// direct weight of src/synth/cpu/raycast.rs (a cosine-weighted sample of the irradiance
+// π·L_Y = ρ_Y·E_Y needs no cosine or π of its own). Per frame the shading pass adds
+// Σ w·(b + (1 − b)·P(u_Y, v_Y)^γ) (shaders/shade.wgsl, `BOUNCES`): a row of the light-transport
+// matrix per pixel, so each extra frame costs SAMPLES pattern lookups a pixel. ρ_Y is the
+// albedo of Y's mesh (albedo textures are not looked up at bounce points). The sample
+// sequence is deterministic per pixel: sample k takes the stratum (k + ξ₁)/SAMPLES of
+// cos²θ and a uniform angle ξ₂ about n, ξ₁ and ξ₂ from PCG hashes of (camera pixel, k).
+// Output per pixel: SAMPLES × (u px, v px, w, 0), w = 0 where nothing lit is hit.
+// CPU twin: src/synth/cpu/interreflect.rs. The BVH layout and traversal are those of
+// shaders/raycast.wgsl (copied below, as shaders/plan_visibility.wgsl copies its tests).
+
+// A pinhole device; must match `DeviceParams` in src/synth/params.rs.
+struct Device {
+    intrinsics: vec4<f32>,  // fx, fy, cx, cy (px)
+    dist0: vec4<f32>,       // k1, k2, k3, p1
+    dist1: vec4<f32>,       // p2, width (px), height (px), 0
+    axis_x: vec4<f32>,
+    axis_y: vec4<f32>,
+    axis_z: vec4<f32>,
+    origin: vec4<f32>,      // centre of projection (mm)
+};
+
+// Must match `InterreflectParams` in src/synth/params.rs.
+struct Params {
+    projector: Device,
+    width: u32,           // camera width (px)
+    rows: u32,            // rows of the band
+    row0: u32,            // first camera row of the band
+    grid_width: u32,      // invocations per dispatch row
+    ref_dist_mm: f32,     // projector distance of the nominal white level
+    shadow_eps_mm: f32,   // ray origin offset along the normal (mm)
+    _pad0: u32,
+    _pad1: u32,
+    root: Node,           // the BVH's root node
+};
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var nodes: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(2) var tri_v0: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(3) var tri_edges: texture_storage_2d<rgba32uint, read>;
+@group(0) @binding(4) var<storage, read> albedo: array<f32>;   // per original triangle
+// 3 per pixel of the band, as the geometry pass writes them: (x, y, z mm, mask bits),
+// (nx, ny, nz, t), (u, v, albedo, 0).
+@group(0) @binding(5) var<storage, read> truth: array<vec4<f32>>;
+// SAMPLES per pixel: (u px, v px, weight, 0).
+@group(0) @binding(6) var<storage, read_write> bounces: array<vec4<f32>>;
+
+// Compiled-in: bounce rays per pixel.
+override SAMPLES: u32 = 16u;
+
+struct Node {
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+};
+
+struct Tri {
+    v0: vec4<f32>,  // w: original triangle index (bits)
+    e1: vec4<f32>,
+    e2: vec4<f32>,
+};
+
+// Must match `TEX_WIDTH` in src/gpu.rs.
+const TEX_SHIFT: u32 = 12u;
+const TEX_MASK: u32 = 4095u;
+const STACK_SIZE: u32 = 64u;
+var<workgroup> stacks: array<u32, 4096>;
+var<private> stack_base: u32;   // local_invocation_index · STACK_SIZE
+const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
+const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
+const SLAB_SLACK: f32 = 7.152560215217818e-07;  // bvh::SLAB_SLACK, 2·γ₃
+const MASK_HIT: u32 = 1u;
+
+fn texel(i: u32) -> vec2<u32> {
+    return vec2<u32>(i & TEX_MASK, i >> TEX_SHIFT);
+}
+
+// The first of the two texels of entry i.
+fn pair_texel(i: u32) -> vec2<u32> {
+    return vec2<u32>((i & TEX_MASK) << 1u, i >> TEX_SHIFT);
+}
+
+fn node(i: u32) -> Node {
+    let c = pair_texel(i);
+    return Node(bitcast<vec4<f32>>(textureLoad(nodes, c)),
+                bitcast<vec4<f32>>(textureLoad(nodes, c + vec2<u32>(1u, 0u))));
+}
+
+fn left_first(n: Node) -> u32 {
+    return bitcast<u32>(n.lo.w);
+}
+
+fn count(n: Node) -> u32 {
+    return bitcast<u32>(n.hi.w);
+}
+
+// A stack entry: left_first in the low 29 bits, count (at most bvh::MAX_LEAF_TRIANGLES) above.
+const LINK_COUNT_SHIFT: u32 = 29u;
+const LINK_INDEX_MASK: u32 = 0x1fffffffu;
+
+fn pack_link(n: Node) -> u32 {
+    return left_first(n) | (count(n) << LINK_COUNT_SHIFT);
+}
+
+fn tri(i: u32) -> Tri {
+    let e = pair_texel(i);
+    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, texel(i))),
+               bitcast<vec4<f32>>(textureLoad(tri_edges, e)),
+               bitcast<vec4<f32>>(textureLoad(tri_edges, e + vec2<u32>(1u, 0u))));
+}
+
+fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
+    let x = p.x;
+    let y = p.y;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
+    let p1 = d.dist0.w;
+    let p2 = d.dist1.x;
+    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+    return vec2<f32>(xd, yd);
+}
+
+// Per-ray constants of the slab test (as `SlabRay` in src/bvh.rs): components with
+// |d| < PARALLEL_EPS are parallel to that slab and never enter or leave it.
+struct Ray {
+    o: vec3<f32>,
+    d: vec3<f32>,
+    inv: vec3<f32>,
+    parallel: vec3<bool>,
+};
+
+fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
+    let parallel = abs(d) < vec3<f32>(PARALLEL_EPS);
+    let inv = vec3<f32>(1.0) / select(d, vec3<f32>(1.0), parallel);
+    return Ray(o, d, inv, parallel);
+}
+
+// Slab test: the entry distance max(t_enter, t_min) if it is <= limit + |limit|·SLAB_SLACK
+// with limit = min(t_exit, t_best), else -1. Branch-free (lavapipe runs both sides of an `if`).
+fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
+    let outside = r.parallel & ((r.o < n.lo.xyz) | (r.o > n.hi.xyz));
+    let t1 = (n.lo.xyz - r.o) * r.inv;
+    let t2 = (n.hi.xyz - r.o) * r.inv;
+    let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
+    let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
+    let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
+    let limit = min(min(min(hi.x, hi.y), hi.z), t_best);
+    return select(-1.0, enter, !any(outside) && enter <= limit + abs(limit) * SLAB_SLACK);
+}
+
+struct Hit {
+    t: f32,
+    tri: u32,          // leaf-order index
+    found: bool,
+    cross: vec3<f32>,  // cross(e1, e2) of the triangle hit (its normal, unnormalised)
+    original: u32,     // original triangle index (bits of v0.w)
+};
+
+// Möller–Trumbore, no culling: t in (t_min, t_max), or in (t_min, t_max] when `tie`, or -1
+// (the tests of `BvhTriangle::intersect_upto`, combined without branches).
+fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, tie: bool) -> f32 {
+    let e1 = tr.e1.xyz;
+    let e2 = tr.e2.xyz;
+    let p = cross(d, e2);
+    let det = dot(e1, p);
+    let inv_det = 1.0 / det;
+    let s = o - tr.v0.xyz;
+    let u = dot(s, p) * inv_det;
+    let q = cross(s, e1);
+    let v = dot(d, q) * inv_det;
+    let t = dot(e2, q) * inv_det;
+    let ok = !(abs(det) < DET_EPS) && !(u < 0.0 || u > 1.0) && !(v < 0.0 || u + v > 1.0)
+        && t > t_min && (t < t_max || (tie && t == t_max));
+    return select(-1.0, t, ok);
+}
+
+// Closest hit (any_hit = false) or first hit (any_hit = true) in (t_min, t_max). The visit
+// order of `Bvh::intersect` / `Bvh::occluded` (near child first, ties to the left, the far
+// one pushed and visited, without a new box test, when popped), arranged as while-while
+// (Aila & Laine 2009): the inner loop descends interior nodes until every lane holds a leaf (or
+// is done), so leaves are tested by all lanes together. A child's node is loaded once, when its
+// box is tested; the stack keeps its (left_first, count), so a pop loads nothing. On lavapipe
+// both sides of every branch run, so a pop that reloaded the node would cost two texel fetches
+// per iteration (about 17 % of the geometry pass).
+fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
+    var best = Hit(t_max, 0u, false, vec3<f32>(0.0), 0u);
+    let r = make_ray(o, d);
+    var sp = 0u;
+    let root = params.root;
+    if (hit_box(root, r, t_min, best.t) < 0.0) {
+        return best;
+    }
+    // The current node as (left_first, count): a node's box is tested when its parent is
+    // visited, so the traversal never needs it again, and the stack holds these two words
+    // packed (`pack_link`), which makes a pop free of texel fetches.
+    var lf = left_first(root);
+    var cnt = count(root);
+    loop {
+        // Interior nodes: down to a leaf, or done.
+        var done = false;
+        while (cnt == 0u) {
+            let a = lf;
+            let na = node(a);
+            let nb = node(a + 1u);
+            let ta = hit_box(na, r, t_min, best.t);
+            let tb = hit_box(nb, r, t_min, best.t);
+            let b_near = tb < ta;
+            if (ta >= 0.0 && tb >= 0.0) {
+                if (sp < STACK_SIZE) {
+                    stacks[stack_base + sp] = select(pack_link(nb), pack_link(na), b_near);
+                    sp++;
+                }
+                lf = select(left_first(na), left_first(nb), b_near);
+                cnt = select(count(na), count(nb), b_near);
+            } else if (ta >= 0.0 || tb >= 0.0) {
+                lf = select(left_first(nb), left_first(na), ta >= 0.0);
+                cnt = select(count(nb), count(na), ta >= 0.0);
+            } else {
+                if (sp == 0u) {
+                    done = true;
+                    break;
+                }
+                sp--;
+                let link = stacks[stack_base + sp];
+                lf = link & LINK_INDEX_MASK;
+                cnt = link >> LINK_COUNT_SHIFT;
+            }
+        }
+        if (done) {
+            break;
+        }
+        // A leaf.
+        let end = lf + cnt;
+        for (var i = lf; i < end; i++) {
+            let tr = tri(i);
+            // Exact ties go to the lower leaf index (as in `Bvh::intersect`), whatever the
+            // visit order: the CPU twin's packet traversal visits in another order.
+            let t = hit_tri(tr, o, d, t_min, best.t, best.found && i < best.tri);
+            if (t >= 0.0) {
+                best = Hit(t, i, true, cross(tr.e1.xyz, tr.e2.xyz), bitcast<u32>(tr.v0.w));
+                if (any_hit) {
+                    return best;
+                }
+            }
+        }
+        if (sp == 0u) {
+            break;
+        }
+        sp--;
+        let link = stacks[stack_base + sp];
+        lf = link & LINK_INDEX_MASK;
+        cnt = link >> LINK_COUNT_SHIFT;
+    }
+    return best;
+}
+
+
+fn pcg(v: u32) -> u32 {
+    let state = v * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+// Uniform in (0, 1) from the top 24 bits.
+fn unit(h: u32) -> f32 {
+    return (f32(h >> 8u) + 0.5) * (1.0 / 16777216.0);
+}
+
+// (cos θ, sin θ) of θ = q·π/2 + φ from hash h (`cos_sin_quadrant` of shaders/sensor.wgsl).
+fn cos_sin_quadrant(h: u32) -> vec2<f32> {
+    let q = h >> 30u;
+    let f = (f32((h >> 8u) & 0x003fffffu) + 0.5) * (1.0 / 4194304.0);
+    let phi = f * 1.5707964 - 0.7853982;
+    let z = phi * phi;
+    let s = phi
+        * (1.0 + z * (-0.16666667 + z * (0.008333334 + z * (-0.0001984127 + z * 2.7557319e-06))));
+    let c = 1.0 + z * (-0.5 + z * (0.041666668 + z * (-0.0013888889 + z * 2.4801588e-05)));
+    let swap = (q & 1u) == 1u;
+    let cs = select(vec2<f32>(c, s), vec2<f32>(s, c), swap);
+    let neg_c = ((q + 1u) >> 1u) & 1u;
+    let neg_s = q >> 1u;
+    return bitcast<vec2<f32>>(bitcast<vec2<u32>>(cs) ^ (vec2<u32>(neg_c, neg_s) << vec2<u32>(31u)));
+}
+
+// The weight and projector coordinates of bounce ray `d` from `o` (w = 0: nothing lit hit).
+fn bounce(o: vec3<f32>, d: vec3<f32>, albedo_x: f32) -> vec4<f32> {
+    let hit = trace(o, d, 0.0, 3.0e38, false);
+    if (!hit.found) {
+        return vec4<f32>(0.0);
+    }
+    let y = o + d * hit.t;
+    var normal = normalize(hit.cross);
+    if (dot(normal, d) > 0.0) {
+        normal = -normal;
+    }
+    let pr = params.projector;
+    let rel = y - pr.origin.xyz;
+    let lens = vec3<f32>(dot(rel, pr.axis_x.xyz), dot(rel, pr.axis_y.xyz), dot(rel, pr.axis_z.xyz));
+    if (lens.z <= 0.0) {
+        return vec4<f32>(0.0);
+    }
+    let uv = distort(pr, lens.xy / lens.z) * pr.intrinsics.xy + pr.intrinsics.zw;
+    let to_light = -rel;
+    let dist = length(to_light);
+    let l = to_light / dist;
+    let cos_p = dot(normal, l);
+    if (cos_p <= 0.0) {
+        return vec4<f32>(0.0);
+    }
+    let shadow = trace(y + normal * params.shadow_eps_mm, l, 0.0, dist - params.shadow_eps_mm, true);
+    if (shadow.found) {
+        return vec4<f32>(0.0);
+    }
+    let fall = params.ref_dist_mm / dist;
+    let w = albedo_x * albedo[hit.original] * cos_p * fall * fall / f32(SAMPLES);
+    return vec4<f32>(uv, w, 0.0);
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    stack_base = lid * STACK_SIZE;
+    let i = gid.x + gid.y * params.grid_width;
+    if (i >= params.width * params.rows) {
+        return;
+    }
+    let t0 = truth[3u * i];
+    let hit = (bitcast<u32>(t0.w) & MASK_HIT) != 0u;
+    let n = truth[3u * i + 1u].xyz;
+    let albedo_x = truth[3u * i + 2u].z;
+    let o = t0.xyz + n * params.shadow_eps_mm;
+    // An orthonormal frame (t, b, n) (Duff et al. 2017).
+    let sign = select(-1.0, 1.0, n.z >= 0.0);
+    let a = -1.0 / (sign + n.z);
+    let bb = n.x * n.y * a;
+    let tx = vec3<f32>(1.0 + sign * n.x * n.x * a, sign * bb, -sign * n.x);
+    let ty = vec3<f32>(bb, sign + n.y * n.y * a, -n.y);
+    let pixel = (params.row0 + i / params.width) * params.width + i % params.width;
+    for (var k = 0u; k < SAMPLES; k++) {
+        var out = vec4<f32>(0.0);
+        if (hit) {
+            let h1 = pcg(pixel ^ pcg(k + 0x9e3779b9u));
+            let h2 = pcg(h1);
+            let s = (f32(k) + unit(h1)) / f32(SAMPLES);
+            let r = sqrt(s);
+            let cs = cos_sin_quadrant(h2);
+            let lz = sqrt(max(1.0 - s, 0.0));
+            let d = normalize(tx * (r * cs.x) + ty * (r * cs.y) + n * lz);
+            out = bounce(o, d, albedo_x);
+        }
+        bounces[i * SAMPLES + k] = out;
+    }
+}
