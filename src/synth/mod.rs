@@ -26,7 +26,11 @@
 //! 1 by default: linear). With `[material] subsurface = { fraction, radius_mm }` the pixel's
 //! irradiance `E` becomes `(1 − fraction)·E + fraction·S(E)` between the shading and sensor
 //! passes, `S` a normalised separable Gaussian spread of σ `radius_mm` over the surface
-//! ([`crate::synth::cpu::subsurface`]). The pixel is the mean of its samples, times the camera's vignetting
+//! ([`crate::synth::cpu::subsurface`]); with `[material] interreflection = { samples }` the
+//! geometry pass also keeps `samples` bounce samples a pixel (projector coordinates and weight
+//! of the lit surface point a cosine-weighted ray from the pixel's point hits,
+//! [`crate::synth::cpu::interreflect`]), whose pattern light the shading pass adds every frame.
+//! The pixel is the mean of its samples, times the camera's vignetting
 //! `1 + k1·r² + k2·r⁴` when `[sensor] vignetting` is set (after the camera blur); noise
 //! adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
@@ -504,12 +508,7 @@ pub fn render_with_bvh(
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
                 let geo = crate::synth::gpu::raycast::raycast_band(ctx, mesh, cast, &mut enc)?;
                 ctx.queue.submit([enc.finish()]);
-                ctx.wait("raycast")?;
-                timings.geometry_s += t.elapsed().as_secs_f64();
-                done += 1;
-                progress(done, steps);
-                let t = Instant::now();
-                // Without camera blur or subsurface spread the sensor pass shades its own pixels.
+                // The bounce samples, with the geometry.
                 let bounces = if bounce_samples > 0 {
                     let mut enc = ctx.device.create_command_encoder(&Default::default());
                     let params = crate::synth::params::InterreflectParams::new(
@@ -530,6 +529,13 @@ pub fn render_with_bvh(
                 } else {
                     None
                 };
+                ctx.wait("raycast")?;
+                timings.geometry_s += t.elapsed().as_secs_f64();
+                done += 1;
+                progress(done, steps);
+                let t = Instant::now();
+                // Without camera blur, subsurface spread or bounce samples the sensor pass
+                // shades its own pixels.
                 let irr = if radius > 0 || sub.is_some() || bounces.is_some() {
                     Some(crate::synth::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
                 } else {
@@ -613,15 +619,6 @@ pub fn render_with_bvh(
                 let t = Instant::now();
                 let (samples, truth_band) =
                     cpu::raycast::raycast_band(&cast, bvh, &scene.albedo, scene.textures.as_ref());
-                timings.geometry_s += t.elapsed().as_secs_f64();
-                done += 1;
-                progress(done, steps);
-                let t = Instant::now();
-                let params: Vec<SensorParams> =
-                    (0..planes).map(|q| sensor_params(band, q, per)).collect();
-                let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
-                    .map(|q| patterns[q / channels].as_slice())
-                    .collect();
                 let bounces = (bounce_samples > 0).then(|| {
                     let params = crate::synth::params::InterreflectParams::new(
                         rig,
@@ -636,6 +633,15 @@ pub fn render_with_bvh(
                         &truth_band,
                     )
                 });
+                timings.geometry_s += t.elapsed().as_secs_f64();
+                done += 1;
+                progress(done, steps);
+                let t = Instant::now();
+                let params: Vec<SensorParams> =
+                    (0..planes).map(|q| sensor_params(band, q, per)).collect();
+                let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
+                    .map(|q| patterns[q / channels].as_slice())
+                    .collect();
                 let effects = CpuEffects {
                     subsurface: sub.map(|p| (p, truth_band.as_slice())),
                     bounces: bounces.as_deref().map(|b| (b, bounce_samples as usize)),
