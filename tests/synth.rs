@@ -992,7 +992,7 @@ fn packet_geometry_pass_equals_the_single_ray_samples() {
             let want = [
                 r.position.extend(f32::from_bits(r.mask)),
                 r.normal.extend(r.t),
-                glam::Vec4::new(r.uv.x, r.uv.y, 0.0, 0.0),
+                glam::Vec4::new(r.uv.x, r.uv.y, r.ambient, 0.0),
             ]
             .map(|v| v.to_array().map(f32::to_bits));
             let got = [0, 1, 2].map(|k| truth[3 * i + k].to_array().map(f32::to_bits));
@@ -1383,6 +1383,261 @@ fn color_scene_values_are_checked() {
     ] {
         let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{ok}");
         Scene::parse(&text, Path::new("ok.toml"), Path::new("."))
+            .unwrap_or_else(|e| panic!("{ok}: {e}"));
+    }
+}
+
+/// GPU against the CPU twins with subsurface spread (`[material] subsurface`) over a plane,
+/// a sphere and the gauge block (depth edges where the spread must not cross), with camera
+/// blur and without, to the tolerance of [`compare`] (within 1 LSB, equal on ≥ 99.5 % of
+/// samples: the drivers' `exp` of the tap weights may differ from the CPU's in the last bits).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_subsurface() {
+    let Some(gpu) = common::gpu() else { return };
+    for blur in [0.8, 0.0] {
+        let mut file = scene(PARTS).file;
+        file.material.subsurface = Some(gcls::scene::SubsurfaceSpec {
+            fraction: 0.4,
+            radius_mm: 4.0,
+        });
+        file.sensor.blur_px = blur;
+        file.supersampling = 2;
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(
+            &cpu,
+            &g,
+            &format!("subsurface 0.4 / 4 mm, camera blur {blur} px"),
+        );
+    }
+}
+
+/// A plane under the paper's rig at its resolution (0.165 mm per camera px, about 1.2
+/// projector px per camera px) on a 96×64 crop, noise-free, with `material` (scene TOML).
+fn fine_plane(material: &str) -> Rendered {
+    let text = format!(
+        "seed = 3\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 96\n\
+         height = 64\nfocal_px = [2970.85, 2970.85]\n[sensor]\nnoise = false\n{material}\n\
+         [[mesh]]\npart = \"plane\"\n"
+    );
+    render_cpu(&Scene::parse(&text, Path::new("fine.toml"), Path::new(".")).unwrap())
+}
+
+/// `[material] subsurface = { fraction = f, radius_mm = 0.5 }` on a plane: the spread (σ 3
+/// camera px, 3.6 projector px) flattens the 8-px line frames, so their contrast (95th − 5th
+/// percentile) falls to about `1 − f` of the plain scan's, while the mean of every frame and
+/// the white frame sample by sample stay (a normalised spread of a smooth field); an empty
+/// `[material]` table gives the bytes of a scene without it.
+#[test]
+fn subsurface_washes_out_the_fine_stripes() {
+    let plain = fine_plane("");
+    let empty = fine_plane("[material]");
+    for (a, b) in plain.stack.frames.iter().zip(&empty.stack.frames) {
+        assert_eq!(frame_values(a), frame_values(b), "empty [material]");
+    }
+    let f = 0.5;
+    let spread = fine_plane(&format!(
+        "[material]\nsubsurface = {{ fraction = {f}, radius_mm = 0.5 }}"
+    ));
+    let contrast = |v: &[u16]| {
+        let mut s = v.to_vec();
+        s.sort();
+        (s[s.len() * 95 / 100] - s[s.len() * 5 / 100]) as f64
+    };
+    let mean = |v: &[u16]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
+    let mut lines = 0;
+    for (role, (a, b)) in plain
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .zip(plain.stack.frames.iter().zip(&spread.stack.frames))
+    {
+        let (a, b) = (frame_values(a), frame_values(b));
+        assert!(
+            (mean(&a) - mean(&b)).abs() <= 0.02 * mean(&a) + 0.5,
+            "{:?}: mean {} vs {}",
+            role.role,
+            mean(&a),
+            mean(&b)
+        );
+        match role.role {
+            gcls::pattern::FrameRole::White => {
+                for (x, y) in a.iter().zip(&b) {
+                    assert!(x.abs_diff(*y) <= 1, "white {x} vs {y}");
+                }
+            }
+            gcls::pattern::FrameRole::Line { .. } => {
+                let ratio = contrast(&b) / contrast(&a);
+                assert!(
+                    (ratio - (1.0 - f)).abs() < 0.1,
+                    "{:?}: contrast ratio {ratio}",
+                    role.role
+                );
+                lines += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(lines > 0);
+}
+
+#[test]
+fn subsurface_scene_values_are_checked() {
+    let parse = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new(".")).map_err(|e| e.to_string())
+    };
+    for (value, field) in [
+        (
+            "fraction = -0.1, radius_mm = 1.0",
+            "material.subsurface.fraction",
+        ),
+        (
+            "fraction = 1.5, radius_mm = 1.0",
+            "material.subsurface.fraction",
+        ),
+        (
+            "fraction = nan, radius_mm = 1.0",
+            "material.subsurface.fraction",
+        ),
+        (
+            "fraction = 0.3, radius_mm = 0.0",
+            "material.subsurface.radius_mm",
+        ),
+        (
+            "fraction = 0.3, radius_mm = -2.0",
+            "material.subsurface.radius_mm",
+        ),
+        // 3σ = 3000 mm spans far more than the 64 camera px a pass reaches.
+        (
+            "fraction = 0.3, radius_mm = 1000.0",
+            "material.subsurface.radius_mm",
+        ),
+        ("fraction = 0.3", "radius_mm"),
+    ] {
+        let e = parse(&format!("[material]\nsubsurface = {{ {value} }}")).unwrap_err();
+        assert!(e.contains(field), "{value}: {e}");
+    }
+    for ok in [
+        "fraction = 0.0, radius_mm = 0.5",
+        "fraction = 1.0, radius_mm = 2.0",
+    ] {
+        parse(&format!("[material]\nsubsurface = {{ {ok} }}"))
+            .unwrap_or_else(|e| panic!("{ok}: {e}"));
+    }
+}
+
+/// A V-groove of two 60 × 80 mm faces, each 35° from the horizontal, meeting along the Y axis
+/// at Z = 0 (a concave part: each face sees the other), albedo 0.8.
+const GROOVE: &str = r#"
+[[mesh]]
+part = "plane"
+size_mm = [60.0, 80.0]
+rotate_deg = [0.0, -35.0, 0.0]
+translate_mm = [24.575, 0.0, 17.207]
+[[mesh]]
+part = "plane"
+size_mm = [60.0, 80.0]
+rotate_deg = [0.0, 35.0, 0.0]
+translate_mm = [-24.575, 0.0, 17.207]
+"#;
+
+/// GPU against the CPU twins with one-bounce interreflection (`[material] interreflection`)
+/// in the V-groove, with camera blur and without, to the tolerance of [`compare`] (within
+/// 1 LSB, equal on ≥ 99.5 % of samples: the bounce directions go through the drivers' `sqrt`
+/// and `normalize`, which may differ from the CPU's in the last bits and tip a grazing
+/// bounce ray at a face's edge, one sample of the pixel's 8).
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_matches_cpu_twins_with_interreflection() {
+    let Some(gpu) = common::gpu() else { return };
+    for blur in [0.8, 0.0] {
+        let mut file = scene(GROOVE).file;
+        file.material.interreflection = Some(gcls::scene::InterreflectionSpec { samples: 8 });
+        file.sensor.blur_px = blur;
+        let s = Scene::from_file(file, Path::new(".")).unwrap();
+        let cpu = render_cpu(&s);
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(&cpu, &g, &format!("interreflection, camera blur {blur} px"));
+    }
+}
+
+/// `[material] interreflection = { samples = 16 }`: on a flat plane every bounce ray leaves
+/// the scene, so the frames keep their bytes; in the V-groove each face receives the light the
+/// other reflects, so no sample of the noise-free white frame darkens and the faces brighten
+/// on average (by more than 5 % of their signal: two faces 110° apart of albedo 0.8, each
+/// seeing the other over a view factor of about 0.2 near the crease).
+#[test]
+fn interreflection_lights_the_inner_faces_of_a_groove() {
+    let with = |mut file: gcls::scene::SceneFile| {
+        file.material.interreflection = Some(gcls::scene::InterreflectionSpec { samples: 16 });
+        noise_free(file)
+    };
+    let flat = scene("[[mesh]]\npart = \"plane\"\nsize_mm = [600.0, 500.0]").file;
+    let (a, b) = (noise_free(flat.clone()), with(flat));
+    for (x, y) in a.stack.frames.iter().zip(&b.stack.frames) {
+        assert_eq!(frame_values(x), frame_values(y), "flat plane");
+    }
+    let groove = scene(GROOVE).file;
+    let (a, b) = (noise_free(groove.clone()), with(groove));
+    let white = a
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .position(|f| f.role == gcls::pattern::FrameRole::White)
+        .unwrap();
+    let (x, y) = (
+        frame_values(&a.stack.frames[white]),
+        frame_values(&b.stack.frames[white]),
+    );
+    let (mut sum_x, mut sum_y, mut n) = (0.0, 0.0, 0usize);
+    for i in 0..x.len() {
+        assert!(y[i] >= x[i], "pixel {i}: {} to {}", x[i], y[i]);
+        if a.truth.lit(i) {
+            sum_x += x[i] as f64;
+            sum_y += y[i] as f64;
+            n += 1;
+        }
+    }
+    assert!(n > 1000, "{n} lit pixels");
+    assert!(
+        sum_y > 1.05 * sum_x,
+        "the groove's faces brighten by {:.2} %",
+        100.0 * (sum_y / sum_x - 1.0)
+    );
+    eprintln!(
+        "groove: white frame {:.2} % brighter with interreflection",
+        100.0 * (sum_y / sum_x - 1.0)
+    );
+}
+
+#[test]
+fn interreflection_scene_values_are_checked() {
+    let parse = |extra: &str| {
+        let text = format!("[rig]\npreset = \"paper\"\n[[mesh]]\npart = \"plane\"\n{extra}");
+        Scene::parse(&text, Path::new("bad.toml"), Path::new(".")).map_err(|e| e.to_string())
+    };
+    for value in ["samples = 0", "samples = 257", "samples = 100000"] {
+        let e = parse(&format!("[material]\ninterreflection = {{ {value} }}")).unwrap_err();
+        assert!(
+            e.contains("material.interreflection.samples"),
+            "{value}: {e}"
+        );
+    }
+    let e = parse("[material]\ninterreflection = { samples = -1 }").unwrap_err();
+    assert!(e.contains("samples"), "{e}");
+    for ok in ["samples = 1", "samples = 256"] {
+        parse(&format!("[material]\ninterreflection = {{ {ok} }}"))
             .unwrap_or_else(|e| panic!("{ok}: {e}"));
     }
 }

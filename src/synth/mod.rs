@@ -23,7 +23,14 @@
 //! interpolation of `A·B` between those points, computed as the product of the two linear
 //! interpolations (mathematically the same as blurring and sampling the 2-D frame; only the
 //! f32 rounding differs); `γ` is the projector's response exponent (`[light] projector_gamma`,
-//! 1 by default: linear). The pixel is the mean of its samples, times the camera's vignetting
+//! 1 by default: linear). With `[material] subsurface = { fraction, radius_mm }` the pixel's
+//! irradiance `E` becomes `(1 − fraction)·E + fraction·S(E)` between the shading and sensor
+//! passes, `S` a normalised separable Gaussian spread of σ `radius_mm` over the surface
+//! ([`crate::synth::cpu::subsurface`]); with `[material] interreflection = { samples }` the
+//! geometry pass also keeps `samples` bounce samples a pixel (projector coordinates and weight
+//! of the lit surface point a cosine-weighted ray from the pixel's point hits,
+//! [`crate::synth::cpu::interreflect`]), whose pattern light the shading pass adds every frame.
+//! The pixel is the mean of its samples, times the camera's vignetting
 //! `1 + k1·r² + k2·r⁴` when `[sensor] vignetting` is set (after the camera blur); noise
 //! adds `√e · g₁ + read_noise · g₂` with
 //! `g₁, g₂` standard normal from a PCG hash of (seed, frame, pixel) and Box–Muller (with the
@@ -262,12 +269,32 @@ pub fn plan_bands(
     radius: u32,
     max_binding: u64,
 ) -> Vec<Band> {
+    plan_bands_with_bounces(width, height, ss, frames, bits, radius, 0, max_binding)
+}
+
+/// [`plan_bands`] with `bounces` interreflection samples a pixel (16 B each) in a buffer of
+/// their own.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "plan_bands' arguments and one more"
+)]
+pub fn plan_bands_with_bounces(
+    width: u32,
+    height: u32,
+    ss: u32,
+    frames: u32,
+    bits: u32,
+    radius: u32,
+    bounces: u32,
+    max_binding: u64,
+) -> Vec<Band> {
     let w = width as u64;
     let per_pixel = [
         (ss * ss) as u64 * 16,
         48,
         4,
         frames as u64 * if bits == 8 { 1 } else { 2 },
+        bounces as u64 * 16,
     ];
     let worst = *per_pixel.iter().max().unwrap();
     // Cast rows include 2·radius halo rows. The samples buffer is padded to a whole row of
@@ -336,7 +363,22 @@ pub fn render_with_bvh(
     let plane_gains = crate::synth::params::plane_gains(color, sensor.channel_gains);
     let channels = plane_gains.len();
     let planes = roles.len() * channels;
-    let bands = plan_bands(w, h, ss, planes as u32, bits, radius, max_binding);
+    // `[material] subsurface`: the spread's reach widens each band's halo.
+    let subsurface = scene.file.material.subsurface;
+    let footprint_mm = rig.camera_footprint_mm();
+    let reach = subsurface.map_or(0, |s| s.reach_px(footprint_mm));
+    // `[material] interreflection`: bounce samples per pixel, cast once per band.
+    let bounce_samples = scene.file.material.interreflection.map_or(0, |i| i.samples);
+    let bands = plan_bands_with_bounces(
+        w,
+        h,
+        ss,
+        planes as u32,
+        bits,
+        radius + reach,
+        bounce_samples,
+        max_binding,
+    );
     let steps = bands.len() as u64 * (1 + planes as u64);
     let mut done = 0u64;
 
@@ -450,6 +492,9 @@ pub fn render_with_bvh(
         let cast = RaycastParams::new(rig, ss, band.cast_row0, band.cast_rows);
         let mut sp = shade_params;
         sp.rows = band.cast_rows;
+        let sub = subsurface.map(|s| {
+            crate::synth::params::SubsurfaceParams::new(&s, footprint_mm, w, band.cast_rows)
+        });
         // Offset of the written rows inside the cast rows (truth vectors).
         let core = ((band.row0 - band.cast_row0) * w) as usize
             ..((band.row0 - band.cast_row0 + band.rows) * w) as usize;
@@ -462,17 +507,41 @@ pub fn render_with_bvh(
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
                 let geo = crate::synth::gpu::raycast::raycast_band(ctx, mesh, cast, &mut enc)?;
                 ctx.queue.submit([enc.finish()]);
+                // The bounce samples, with the geometry.
+                let bounces = if bounce_samples > 0 {
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    let params = crate::synth::params::InterreflectParams::new(
+                        rig,
+                        band.cast_row0,
+                        band.cast_rows,
+                    );
+                    let b = crate::synth::gpu::interreflect::interreflect(
+                        ctx,
+                        mesh,
+                        params,
+                        bounce_samples,
+                        &geo.truth,
+                        &mut enc,
+                    )?;
+                    ctx.queue.submit([enc.finish()]);
+                    Some(b)
+                } else {
+                    None
+                };
                 ctx.wait("raycast")?;
                 timings.geometry_s += t.elapsed().as_secs_f64();
                 done += 1;
                 progress(done, steps);
                 let t = Instant::now();
-                // Without camera blur the sensor pass shades its own pixels.
-                let irr = if radius > 0 {
+                // Without camera blur, subsurface spread or bounce samples the sensor pass
+                // shades its own pixels.
+                let irr = if radius > 0 || sub.is_some() || bounces.is_some() {
                     Some(crate::synth::gpu::sensor::Irradiance::new(ctx, geo.pixels)?)
                 } else {
                     None
                 };
+                let sub_pass =
+                    sub.map(|_| crate::synth::gpu::subsurface::Subsurface::new(ctx, geo.pixels));
                 let words_per_frame = (band.rows * w).div_ceil(per) as u64;
                 let out =
                     ctx.pooled_storage("gcls.sensor.out", words_per_frame * 4 * planes as u64);
@@ -482,14 +551,18 @@ pub fn render_with_bvh(
                     let params = sensor_params(band, q, per);
                     let input = match &irr {
                         Some(irr) => {
-                            crate::synth::gpu::shade::shade(
+                            crate::synth::gpu::shade::shade_with_bounces(
                                 ctx,
                                 sp,
                                 &geo.samples.view,
                                 pattern,
+                                bounces.as_ref().map(|b| (&b.view, bounce_samples)),
                                 irr.buffer(),
                                 &mut enc,
                             )?;
+                            if let (Some(p), Some(pass)) = (sub, &sub_pass) {
+                                pass.encode(ctx, p, &geo.truth, irr.buffer(), &mut enc)?;
+                            }
                             crate::synth::gpu::sensor::Input::Irradiance(irr)
                         }
                         None => crate::synth::gpu::sensor::Input::Shaded(
@@ -545,6 +618,20 @@ pub fn render_with_bvh(
                 let t = Instant::now();
                 let (samples, truth_band) =
                     cpu::raycast::raycast_band(&cast, bvh, &scene.albedo, scene.textures.as_ref());
+                let bounces = (bounce_samples > 0).then(|| {
+                    let params = crate::synth::params::InterreflectParams::new(
+                        rig,
+                        band.cast_row0,
+                        band.cast_rows,
+                    );
+                    cpu::interreflect::interreflect(
+                        &params,
+                        bvh,
+                        &scene.albedo,
+                        bounce_samples,
+                        &truth_band,
+                    )
+                });
                 timings.geometry_s += t.elapsed().as_secs_f64();
                 done += 1;
                 progress(done, steps);
@@ -554,12 +641,16 @@ pub fn render_with_bvh(
                 let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
                     .map(|q| patterns[q / channels].as_slice())
                     .collect();
+                let effects = CpuEffects {
+                    subsurface: sub.map(|p| (p, truth_band.as_slice())),
+                    bounces: bounces.as_deref().map(|b| (b, bounce_samples as usize)),
+                };
                 match band_frames(&mut frames, first..first + pixels) {
                     BandFrames::U8(outs) => {
-                        cpu_frames(&params, &sp, &samples, &plane_patterns, outs)
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, &effects, outs)
                     }
                     BandFrames::U16(outs) => {
-                        cpu_frames(&params, &sp, &samples, &plane_patterns, outs)
+                        cpu_frames(&params, &sp, &samples, &plane_patterns, &effects, outs)
                     }
                 }
                 done += planes as u64;
@@ -709,17 +800,28 @@ fn band_frames(frames: &mut [Samples], range: std::ops::Range<usize>) -> BandFra
     }
 }
 
+/// The `[material]` effects of a band on the CPU twins.
+struct CpuEffects<'a> {
+    /// The subsurface spread and the band's truth vectors.
+    subsurface: Option<(crate::synth::params::SubsurfaceParams, &'a [Vec4])>,
+    /// The interreflection samples and their number per pixel.
+    bounces: Option<(&'a [Vec4], usize)>,
+}
+
 /// The shading and sensor passes of every frame of a band on the CPU twins, into `outs`: in
-/// one sweep over the samples without camera blur, else frame by frame through the
-/// irradiance.
+/// one sweep over the samples without camera blur or subsurface spread, else frame by frame
+/// through the irradiance (spread by `subsurface`'s parameters over the band's truth vectors
+/// when set).
 fn cpu_frames<T: cpu::sensor::Dn>(
     params: &[SensorParams],
     sp: &ShadeParams,
     samples: &[Vec4],
     patterns: &[&[[f32; 2]]],
+    effects: &CpuEffects<'_>,
     outs: Vec<&mut [T]>,
 ) {
-    if params.first().is_some_and(|p| p.radius == 0) {
+    let plain = effects.subsurface.is_none() && effects.bounces.is_none();
+    if params.first().is_some_and(|p| p.radius == 0) && plain {
         let frames: Vec<(SensorParams, &[[f32; 2]])> = params
             .iter()
             .zip(patterns)
@@ -728,7 +830,13 @@ fn cpu_frames<T: cpu::sensor::Dn>(
         cpu::sensor::sensor_shaded(&frames, sp, samples, outs);
     } else {
         for ((p, pattern), out) in params.iter().zip(patterns).zip(outs) {
-            let irr = cpu::shade::shade(sp, samples, pattern);
+            let mut irr = cpu::shade::shade(sp, samples, pattern);
+            if let Some((bounces, n)) = effects.bounces {
+                cpu::shade::add_bounces(sp, bounces, n, pattern, &mut irr);
+            }
+            if let Some((sub, truth)) = &effects.subsurface {
+                cpu::subsurface::subsurface(sub, truth, &mut irr);
+            }
             cpu::sensor::sensor(p, &irr, out);
         }
     }
