@@ -650,3 +650,92 @@ fn gpu_matches_cpu_on_other_tools_layouts() {
     }
     assert!(excused * 1000 <= total, "{excused} of {total} excused");
 }
+
+#[test]
+fn gray_code_read_on_bytes_matches_the_f32_lanes() {
+    // With 8-bit samples and inverse frames the CPU twin reads the Gray code on 32 byte lanes
+    // (`d = I - I_inv` is exact in bytes), else in f32 lanes sample by sample. The two readers
+    // must give the same outputs bit for bit (masks, stripes, coordinates and σ), on the AVX2
+    // lanes and on the portable ones, at margins on, between and beyond the byte values.
+    use gcls::decode::cpu::{decode_view_with, KernelChoice};
+    use gcls::decode::params::DecodeParams;
+    let projector = Projector {
+        width: 1000,
+        height: 600,
+    };
+    let mut sets = vec![
+        PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, true).unwrap(),
+        PatternSet::gray_only(projector, &[Axis::Columns], 1, true).unwrap(),
+    ];
+    // Gray bits finer than the period, the least significant one not projected.
+    let mut set = PatternSet::gcls(projector, &[Axis::Columns], 8, 2, true).unwrap();
+    set.axes[0].gray_unit_px = 1;
+    set.axes[0].gray_bits = 10;
+    set.axes[0].gray_lowest_bit = 1;
+    set.validate().unwrap();
+    sets.push(set);
+    let mut stacks = Vec::new();
+    for (k, set) in sets.iter().enumerate() {
+        let scene = AnalyticScene {
+            camera: CameraInfo {
+                width: 77,
+                height: 21,
+                bit_depth: 8,
+            },
+            u: [17.0, 2.3, 0.4, 1e-3],
+            v: [9.0, 0.2, 3.1, 1e-3],
+            black: 0.05,
+            white: 0.7,
+            blur_px: 0.6,
+            noise_lsb: 1.5,
+            seed: k as u64,
+            shadows: vec![[30.0, 10.0, 4.0]],
+        };
+        stacks.push(generate(set, &scene).0);
+    }
+    stacks.extend(
+        (0..40)
+            .map(random_case)
+            .filter(|s| s.manifest.pattern.inverse && s.manifest.camera.bit_depth == 8),
+    );
+    assert!(stacks.len() > 6, "too few 8-bit stacks with inverses");
+    let mut fine = 0;
+    for (k, stack) in stacks.iter().enumerate() {
+        fine += stack
+            .manifest
+            .pattern
+            .axes
+            .iter()
+            .filter(|a| a.fine_bits() > 0)
+            .count();
+        for margin in [None, Some(0.0), Some(2.5), Some(3.0), Some(300.0)] {
+            let config = DecodeConfig {
+                min_bit_margin_lsb: margin,
+                ..Default::default()
+            };
+            let params = DecodeParams::new(&stack.manifest, &config);
+            let mut outs = Vec::new();
+            for portable in [false, true] {
+                for f32_gray in [false, true] {
+                    let mut out = DecodeOutput::empty(&stack.manifest);
+                    let choice = KernelChoice { portable, f32_gray };
+                    decode_view_with(&stack.view(), &params, &mut out, 0, choice);
+                    outs.push(out);
+                }
+            }
+            for (bytes, f32s) in [(&outs[0], &outs[1]), (&outs[2], &outs[3])] {
+                assert_eq!(bytes.mask, f32s.mask, "stack {k}, margin {margin:?}");
+                if margin.is_none() {
+                    assert!(bytes.mask.contains(&0), "stack {k}: nothing decoded");
+                }
+                for (a, b) in bytes.axes.iter().zip(&f32s.axes) {
+                    assert_eq!(a.stripe, b.stripe, "stack {k}, margin {margin:?}");
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&a.coord_px), bits(&b.coord_px), "stack {k}");
+                    assert_eq!(bits(&a.sigma_px), bits(&b.sigma_px), "stack {k}");
+                }
+            }
+        }
+    }
+    assert!(fine > 0, "no stack with Gray bits finer than the period");
+}

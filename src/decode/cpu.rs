@@ -27,6 +27,9 @@ pub const L: usize = 8;
 
 /// A sample type of the frames (u8 or u16).
 pub trait Sample: Copy + Default + Send + Sync + Into<f32> {
+    /// The samples as bytes where they are 8-bit (the Gray code is then read on u8 lanes).
+    fn as_u8(s: &[Self]) -> Option<&[u8]>;
+
     /// Lanes `0..L` at `s` as i32 (AVX2; `s` holds at least L samples).
     ///
     /// # Safety
@@ -36,6 +39,10 @@ pub trait Sample: Copy + Default + Send + Sync + Into<f32> {
 }
 
 impl Sample for u8 {
+    fn as_u8(s: &[u8]) -> Option<&[u8]> {
+        Some(s)
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     unsafe fn load_avx2(s: *const u8) -> std::arch::x86_64::__m256i {
@@ -46,6 +53,10 @@ impl Sample for u8 {
 }
 
 impl Sample for u16 {
+    fn as_u8(_: &[u16]) -> Option<&[u8]> {
+        None
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     unsafe fn load_avx2(s: *const u16) -> std::arch::x86_64::__m256i {
@@ -75,6 +86,148 @@ struct Chunk<'a> {
     modulation: &'a mut [f32],
     /// In axis order.
     axes: Vec<AxisChunk<'a>>,
+}
+
+/// Pixels whose Gray code is read together on u8 lanes (one AVX2 register of bytes).
+pub const G: usize = 32;
+
+/// The Gray code of one axis for [`G`] pixels, read on the 8-bit samples directly (with
+/// inverse frames: `d = I - I_inv` is exact in bytes). The bytes the kernel's `gray` and
+/// `fine_gray` would compute in f32 lanes, bit for bit: the period's stripe and its weak bits
+/// (low and high byte), the absolute differences of the boundary bits, the Gray bits finer
+/// than the period (as the low bits of the fine stripe) and whether any of them is weak.
+#[derive(Clone, Copy)]
+struct GrayBytes {
+    stripe_lo: [u8; G],
+    stripe_hi: [u8; G],
+    weak_lo: [u8; G],
+    weak_hi: [u8; G],
+    d_lo: [u8; G],
+    d_hi: [u8; G],
+    fine: [u8; G],
+    fine_weak: [u8; G],
+}
+
+impl Default for GrayBytes {
+    fn default() -> Self {
+        GrayBytes {
+            stripe_lo: [0; G],
+            stripe_hi: [0; G],
+            weak_lo: [0; G],
+            weak_hi: [0; G],
+            d_lo: [0; G],
+            d_hi: [0; G],
+            fine: [0; G],
+            fine_weak: [0; G],
+        }
+    }
+}
+
+/// How axis a's Gray code is read on bytes: the 8-bit frames and the weak threshold. `None`
+/// where it is not (16-bit samples, no inverse frames, more than 16 period bits or more than
+/// 8 finer bits): the kernel then reads it in f32 lanes.
+struct GrayPlan<'a> {
+    frames: Vec<&'a [u8]>,
+    /// `|d| < min_bit_margin` as `|d| <= weak_max` on bytes; `None`: no difference is weak.
+    weak_max: Option<u8>,
+}
+
+fn gray_plan<'a, T: Sample>(params: &DecodeParams, fr: &Frames<'a, T>) -> Option<GrayPlan<'a>> {
+    if params.has_inverse != 1 {
+        return None;
+    }
+    for a in 0..2 {
+        if params.axes_mask & (1 << a) != 0 {
+            let ax = &params.axis[a];
+            if ax.bits - ax.fine_bits > 16 || ax.fine_bits > 8 {
+                return None;
+            }
+        }
+    }
+    let frames = fr
+        .frames
+        .iter()
+        .map(|f| T::as_u8(f))
+        .collect::<Option<Vec<_>>>()?;
+    // The largest byte value below the margin (the f32 comparison of the f32 lanes, per value).
+    let weak_max = (0..=255u8)
+        .rev()
+        .find(|&k| (k as f32) < params.min_bit_margin);
+    Some(GrayPlan { frames, weak_max })
+}
+
+/// Bytes i .. i + G of `f` (zero past the end).
+#[inline(always)]
+fn bytes32(f: &[u8], i: usize) -> [u8; G] {
+    match f.get(i..i + G) {
+        Some(s) => s.try_into().expect("G bytes"),
+        None => {
+            let mut r = [0u8; G];
+            for (l, r) in r.iter_mut().enumerate() {
+                *r = f.get(i + l).copied().unwrap_or(0);
+            }
+            r
+        }
+    }
+}
+
+/// The portable byte Gray reader (loops over G bytes that LLVM vectorises): the same bytes as
+/// the AVX2 one.
+fn gray_bytes_portable(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usize) -> GrayBytes {
+    let ax = &params.axis[a];
+    let (bits, fine) = (ax.bits, ax.fine_bits);
+    let mut g = GrayBytes::default();
+    let mut binary = [0u8; G];
+    let (tmax, wen) = match plan.weak_max {
+        Some(t) => (t, 0xffu8),
+        None => (0, 0),
+    };
+    let bit = |b: u32, g: &mut GrayBytes, binary: &mut [u8; G]| -> [u8; G] {
+        let f = ax.gray_frame0 + b;
+        let v = bytes32(plan.frames[f as usize], i);
+        let w = bytes32(plan.frames[(f + bits) as usize], i);
+        let mut weak = [0u8; G];
+        for l in 0..G {
+            binary[l] ^= if v[l] > w[l] { 0xff } else { 0 };
+            let ad = v[l].abs_diff(w[l]);
+            weak[l] = if ad <= tmax { wen } else { 0 };
+            if binary[l] != 0 {
+                g.d_lo[l] = ad;
+            } else {
+                g.d_hi[l] = ad;
+            }
+        }
+        weak
+    };
+    for j in 0..bits - fine {
+        let b = bits - 1 - j;
+        let weak = bit(b, &mut g, &mut binary);
+        let s = b - fine;
+        let m = (1u32 << (s & 7)) as u8;
+        let (st, wk) = if s < 8 {
+            (&mut g.stripe_lo, &mut g.weak_lo)
+        } else {
+            (&mut g.stripe_hi, &mut g.weak_hi)
+        };
+        for l in 0..G {
+            st[l] |= binary[l] & m;
+            wk[l] |= weak[l] & m;
+        }
+    }
+    // The finer bits continue the running XOR; they leave d_lo and d_hi alone.
+    let (d_lo, d_hi) = (g.d_lo, g.d_hi);
+    for j in 0..fine {
+        let b = fine - 1 - j;
+        let weak = bit(b, &mut g, &mut binary);
+        let m = (1u32 << b) as u8;
+        for l in 0..G {
+            g.fine[l] |= binary[l] & m;
+            g.fine_weak[l] |= weak[l];
+        }
+    }
+    g.d_lo = d_lo;
+    g.d_hi = d_hi;
+    g
 }
 
 fn dft_entry(params: &DecodeParams, e: u32) -> [f32; 2] {
@@ -373,6 +526,23 @@ mod portable {
         }
     }
 
+    impl U {
+        /// Bytes `b[0..L]`, one per lane.
+        #[inline(always)]
+        fn from_bytes(b: &[u8]) -> U {
+            let mut r = [0u32; L];
+            for l in 0..L {
+                r[l] = b[l] as u32;
+            }
+            U(r)
+        }
+    }
+
+    #[inline(always)]
+    fn gray_bytes(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usize) -> GrayBytes {
+        gray_bytes_portable(params, plan, a, i)
+    }
+
     /// Pixels i .. i + L of `frame` (zero past the end).
     #[inline(always)]
     fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
@@ -392,8 +562,13 @@ mod portable {
 
     include!("cpu_kernel.rs");
 
-    pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
-        decode_chunk(params, fr, chunk)
+    pub(super) fn run<T: Sample>(
+        params: &DecodeParams,
+        fr: &Frames<T>,
+        plan: Option<&GrayPlan>,
+        chunk: &mut Chunk,
+    ) {
+        decode_chunk(params, fr, plan, chunk)
     }
 
     /// Scalar atan2 of the shader's polynomial (one lane of `fast_atan2`).
@@ -689,6 +864,114 @@ mod avx2 {
         }
     }
 
+    impl U {
+        /// Bytes `b[0..L]`, one per lane.
+        #[inline(always)]
+        fn from_bytes(b: &[u8]) -> U {
+            let b: &[u8; L] = b[..L].try_into().expect("L bytes");
+            // SAFETY: AVX2 (see above); `b` holds L bytes.
+            U(unsafe { _mm256_cvtepu8_epi32(_mm_loadl_epi64(b.as_ptr() as *const __m128i)) })
+        }
+    }
+
+    /// Bytes i .. i + G of `f` as one register (zero past the end).
+    #[inline(always)]
+    fn load_bytes(f: &[u8], i: usize) -> __m256i {
+        if i + G <= f.len() {
+            // SAFETY: AVX2 (see above); G bytes from i are in the slice.
+            unsafe { _mm256_loadu_si256(f.as_ptr().add(i) as *const __m256i) }
+        } else {
+            let b = bytes32(f, i);
+            // SAFETY: as above; `b` holds G bytes.
+            unsafe { _mm256_loadu_si256(b.as_ptr() as *const __m256i) }
+        }
+    }
+
+    /// [`gray_bytes_portable`] on 32 byte lanes: per bit, `I > I_inv` as `max(I, I_inv) !=
+    /// I_inv`, `|I - I_inv|` as the OR of the two saturated differences, weak as
+    /// `|d| - weak_max == 0` saturated, the boundary differences by byte blends.
+    #[inline(always)]
+    fn gray_bytes(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usize) -> GrayBytes {
+        let ax = &params.axis[a];
+        let (bits, fine) = (ax.bits, ax.fine_bits);
+        let mut g = GrayBytes::default();
+        // SAFETY: AVX2 (see above); every store writes G bytes into a G-byte array.
+        unsafe {
+            let zero = _mm256_setzero_si256();
+            let ones = _mm256_set1_epi8(-1);
+            let (tmax, wen) = match plan.weak_max {
+                Some(t) => (_mm256_set1_epi8(t as i8), ones),
+                None => (zero, zero),
+            };
+            let mut binary = zero;
+            /// Bit b: updates the running XOR; returns (|d|, weak).
+            #[inline(always)]
+            unsafe fn bit_bytes(
+                ax: &crate::decode::params::AxisParams,
+                plan: &GrayPlan,
+                i: usize,
+                b: u32,
+                binary: &mut __m256i,
+                tmax: __m256i,
+                wen: __m256i,
+            ) -> (__m256i, __m256i) {
+                let f = ax.gray_frame0 + b;
+                let v = load_bytes(plan.frames[f as usize], i);
+                let w = load_bytes(plan.frames[(f + ax.bits) as usize], i);
+                // SAFETY: AVX2 (see above).
+                unsafe {
+                    let le = _mm256_cmpeq_epi8(_mm256_max_epu8(v, w), w);
+                    *binary = _mm256_xor_si256(*binary, _mm256_xor_si256(le, _mm256_set1_epi8(-1)));
+                    let ad = _mm256_or_si256(_mm256_subs_epu8(v, w), _mm256_subs_epu8(w, v));
+                    let weak = _mm256_and_si256(
+                        _mm256_cmpeq_epi8(_mm256_subs_epu8(ad, tmax), _mm256_setzero_si256()),
+                        wen,
+                    );
+                    (ad, weak)
+                }
+            }
+            let (mut s_lo, mut s_hi, mut w_lo, mut w_hi) = (zero, zero, zero, zero);
+            let (mut d_lo, mut d_hi) = (zero, zero);
+            for j in 0..bits - fine {
+                let b = bits - 1 - j;
+                let (ad, weak) = bit_bytes(ax, plan, i, b, &mut binary, tmax, wen);
+                let s = b - fine;
+                let m = _mm256_set1_epi8((1u32 << (s & 7)) as u8 as i8);
+                if s < 8 {
+                    s_lo = _mm256_or_si256(s_lo, _mm256_and_si256(binary, m));
+                    w_lo = _mm256_or_si256(w_lo, _mm256_and_si256(weak, m));
+                } else {
+                    s_hi = _mm256_or_si256(s_hi, _mm256_and_si256(binary, m));
+                    w_hi = _mm256_or_si256(w_hi, _mm256_and_si256(weak, m));
+                }
+                d_lo = _mm256_blendv_epi8(d_lo, ad, binary);
+                d_hi = _mm256_blendv_epi8(ad, d_hi, binary);
+            }
+            let (mut fb, mut fw) = (zero, zero);
+            for j in 0..fine {
+                let b = fine - 1 - j;
+                let (_, weak) = bit_bytes(ax, plan, i, b, &mut binary, tmax, wen);
+                let m = _mm256_set1_epi8((1u32 << b) as u8 as i8);
+                fb = _mm256_or_si256(fb, _mm256_and_si256(binary, m));
+                fw = _mm256_or_si256(fw, weak);
+            }
+            #[inline(always)]
+            unsafe fn st(dst: &mut [u8; G], v: __m256i) {
+                // SAFETY: AVX2 (see above); `dst` holds G bytes.
+                unsafe { _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, v) }
+            }
+            st(&mut g.stripe_lo, s_lo);
+            st(&mut g.stripe_hi, s_hi);
+            st(&mut g.weak_lo, w_lo);
+            st(&mut g.weak_hi, w_hi);
+            st(&mut g.d_lo, d_lo);
+            st(&mut g.d_hi, d_hi);
+            st(&mut g.fine, fb);
+            st(&mut g.fine_weak, fw);
+        }
+        g
+    }
+
     /// Pixels i .. i + L of `frame` (zero past the end).
     #[inline(always)]
     fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
@@ -710,33 +993,82 @@ mod avx2 {
     include!("cpu_kernel.rs");
 
     #[target_feature(enable = "avx2,fma")]
-    fn run_avx2<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
-        decode_chunk(params, fr, chunk)
+    fn run_avx2<T: Sample>(
+        params: &DecodeParams,
+        fr: &Frames<T>,
+        plan: Option<&GrayPlan>,
+        chunk: &mut Chunk,
+    ) {
+        decode_chunk(params, fr, plan, chunk)
+    }
+
+    /// Whether the CPU has AVX2 and FMA.
+    pub fn available() -> bool {
+        is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
     }
 
     /// Decodes `chunk` with AVX2 and FMA; false (and nothing done) where the CPU lacks them.
-    pub(super) fn run<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) -> bool {
-        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+    pub(super) fn run<T: Sample>(
+        params: &DecodeParams,
+        fr: &Frames<T>,
+        plan: Option<&GrayPlan>,
+        chunk: &mut Chunk,
+    ) -> bool {
+        if !available() {
             return false;
         }
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        unsafe { run_avx2(params, fr, chunk) };
+        unsafe { run_avx2(params, fr, plan, chunk) };
         true
     }
 }
 
 pub use portable::{fast_atan2_scalar, ln_exp_scalar};
 
-fn run_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
-    // `GCLS_CPU_PORTABLE` set forces the portable lanes (to test them on an AVX2 machine).
-    static PORTABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+/// Which lanes and Gray reader the CPU kernel uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KernelChoice {
+    /// The portable lanes even where the CPU has AVX2 and FMA.
+    pub portable: bool,
+    /// The Gray code read in f32 lanes, sample by sample, even where it could be read on bytes
+    /// (the reference the byte reader is tested against).
+    pub f32_gray: bool,
+}
+
+impl KernelChoice {
+    /// The fastest the CPU allows; `GCLS_CPU_PORTABLE` set forces the portable lanes (to test
+    /// and time them on an AVX2 machine).
+    pub fn auto() -> Self {
+        static PORTABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        KernelChoice {
+            portable: *PORTABLE.get_or_init(|| std::env::var_os("GCLS_CPU_PORTABLE").is_some()),
+            f32_gray: false,
+        }
+    }
+
+    /// The lanes this choice runs on this CPU: "avx2+fma" or "portable".
+    pub fn lanes(&self) -> &'static str {
+        #[cfg(target_arch = "x86_64")]
+        if !self.portable && avx2::available() {
+            return "avx2+fma";
+        }
+        "portable"
+    }
+}
+
+fn run_chunk<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    plan: Option<&GrayPlan>,
+    choice: KernelChoice,
+    chunk: &mut Chunk,
+) {
     #[cfg(target_arch = "x86_64")]
-    if !*PORTABLE.get_or_init(|| std::env::var_os("GCLS_CPU_PORTABLE").is_some())
-        && avx2::run(params, fr, chunk)
-    {
+    if !choice.portable && avx2::run(params, fr, plan, chunk) {
         return;
     }
-    portable::run(params, fr, chunk)
+    let _ = choice;
+    portable::run(params, fr, plan, chunk)
 }
 
 fn decode_typed<T: Sample>(
@@ -744,11 +1076,17 @@ fn decode_typed<T: Sample>(
     params: &DecodeParams,
     out: &mut DecodeOutput,
     pixel0: usize,
+    choice: KernelChoice,
 ) {
     const CHUNK: usize = 16 * 1024;
     let n = frames[0].len();
     let px = pixel0..pixel0 + n;
     let fr = Frames { frames };
+    let plan = if choice.f32_gray {
+        None
+    } else {
+        gray_plan(params, &fr)
+    };
     let mut axes: Vec<_> = out
         .axes
         .iter_mut()
@@ -785,7 +1123,7 @@ fn decode_typed<T: Sample>(
         .collect();
     chunks
         .into_par_iter()
-        .for_each(|mut chunk| run_chunk(params, &fr, &mut chunk));
+        .for_each(|mut chunk| run_chunk(params, &fr, plan.as_ref(), choice, &mut chunk));
 }
 
 /// Decodes the whole stack on the CPU: chunks of pixels in parallel, L pixels at a time,
@@ -802,6 +1140,17 @@ pub fn decode_view(
     out: &mut DecodeOutput,
     pixel0: usize,
 ) {
+    decode_view_with(stack, params, out, pixel0, KernelChoice::auto())
+}
+
+/// [`decode_view`] on the lanes and Gray reader `choice` names (to test and time each).
+pub fn decode_view_with(
+    stack: &StackView,
+    params: &DecodeParams,
+    out: &mut DecodeOutput,
+    pixel0: usize,
+    choice: KernelChoice,
+) {
     let order = super::params::canonical_order(stack.manifest);
     match stack.frames[order[0]] {
         SamplesRef::U8(_) => {
@@ -812,7 +1161,7 @@ pub fn decode_view(
                     SamplesRef::U16(_) => panic!("mixed sample types"),
                 })
                 .collect();
-            decode_typed::<u8>(frames, params, out, pixel0)
+            decode_typed::<u8>(frames, params, out, pixel0, choice)
         }
         SamplesRef::U16(_) => {
             let frames = order
@@ -822,7 +1171,7 @@ pub fn decode_view(
                     SamplesRef::U8(_) => panic!("mixed sample types"),
                 })
                 .collect();
-            decode_typed::<u16>(frames, params, out, pixel0)
+            decode_typed::<u16>(frames, params, out, pixel0, choice)
         }
     }
 }

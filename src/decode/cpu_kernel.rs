@@ -195,10 +195,30 @@ struct Gray {
     d_hi: F,
 }
 
+/// The Gray code of axis a for the L pixels at `o` of a block read on bytes (`gray_bytes`).
+type Pre<'a> = Option<(&'a GrayBytes, usize)>;
+
 /// Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
 /// bits above the `fine_bits` finer than the line period: they are the Gray code of the period.
+/// Where `pre` holds the code read on bytes (8-bit samples with inverses), its lanes: the same
+/// values, since `d` is exact in both.
 #[inline(always)]
-fn gray<T: Sample>(params: &DecodeParams, fr: &Frames<T>, a: usize, i: usize, mid: F) -> Gray {
+fn gray<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    a: usize,
+    i: usize,
+    mid: F,
+    pre: Pre,
+) -> Gray {
+    if let Some((b, o)) = pre {
+        return Gray {
+            stripe: U::from_bytes(&b.stripe_lo[o..]) | U::from_bytes(&b.stripe_hi[o..]).shl(8),
+            weak: U::from_bytes(&b.weak_lo[o..]) | U::from_bytes(&b.weak_hi[o..]).shl(8),
+            d_lo: F::from_u(U::from_bytes(&b.d_lo[o..])),
+            d_hi: F::from_u(U::from_bytes(&b.d_hi[o..])),
+        };
+    }
     let bits = params.axis[a].bits;
     let fine = params.axis[a].fine_bits;
     let zero = F::splat(0.0);
@@ -236,8 +256,13 @@ fn fine_gray<T: Sample>(
     i: usize,
     mid: F,
     stripe: U,
+    pre: Pre,
 ) -> (U, B) {
     let fine = params.axis[a].fine_bits;
+    if let Some((b, o)) = pre {
+        let sf = stripe.shl(fine) | U::from_bytes(&b.fine[o..]);
+        return (sf, !U::from_bytes(&b.fine_weak[o..]).eq(U::splat(0)));
+    }
     let zero = F::splat(0.0);
     let margin = F::splat(params.min_bit_margin);
     let mut binary = stripe & U::splat(1);
@@ -318,6 +343,7 @@ fn decode_axis<T: Sample>(
     i: usize,
     white: F,
     black: F,
+    pre: Pre,
 ) -> AxisResult {
     let ax = &params.axis[a];
     let stripes = ax.stripes;
@@ -326,7 +352,7 @@ fn decode_axis<T: Sample>(
     let zero = F::splat(0.0);
     let unit = ax.unit_px as f32;
     if ax.shifts == 0 {
-        let g = gray(params, fr, a, i, mid);
+        let g = gray(params, fr, a, i, mid, pre);
         let out_of_range = g.stripe.ge(U::splat(stripes));
         // The stripe's two boundary bits are exempt from the ambiguity check (src/decode/mod.rs,
         // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
@@ -500,7 +526,7 @@ fn decode_axis<T: Sample>(
         mixed = q.gt(F::splat(ax.mixed_chi2));
     }
 
-    let g = gray(params, fr, a, i, mid);
+    let g = gray(params, fr, a, i, mid, pre);
     let stripe = g.stripe;
     let has_lo = stripe.gt(U::splat(0));
     let next = stripe + U::splat(1);
@@ -531,7 +557,7 @@ fn decode_axis<T: Sample>(
     if ax.fine_bits > 0 {
         // Gray bits finer than the period (src/decode/mod.rs, "Finer Gray bits"): where all of them
         // are strong, the full-resolution stripe must hold the coordinate within one stripe.
-        let (sf, fine_weak) = fine_gray(params, fr, a, i, mid, stripe);
+        let (sf, fine_weak) = fine_gray(params, fr, a, i, mid, stripe, pre);
         let fu = unit / (1u32 << ax.fine_bits) as f32;
         let lo = F::from_u(sf) * fu;
         let off = (lo - coord).max(coord - (lo + fu));
@@ -567,7 +593,8 @@ struct AxisResult {
     reason: U,
 }
 
-/// The shader's `decode_quad` for the L pixels at `chunk.start + j`, sample i of `fr`.
+/// The shader's `decode_quad` for the L pixels at `chunk.start + j`, sample i of `fr`; `pre`:
+/// the axes' Gray codes read on bytes, and the offset of these pixels in them.
 #[inline(always)]
 fn decode_lanes<T: Sample>(
     params: &DecodeParams,
@@ -576,6 +603,7 @@ fn decode_lanes<T: Sample>(
     i: usize,
     chunk: &mut Chunk,
     j: usize,
+    pre: Option<(&[GrayBytes; 2], usize)>,
 ) {
     let len = L.min(chunk.mask.len() - j);
     let white = sample(fr, params.white, i);
@@ -595,7 +623,16 @@ fn decode_lanes<T: Sample>(
     for out in chunk.axes.iter_mut() {
         let a = out.axis;
         let decoded = reason.eq(U::splat(VALID));
-        let r = decode_axis(params, &tw[a], fr, a, i, white, black);
+        let r = decode_axis(
+            params,
+            &tw[a],
+            fr,
+            a,
+            i,
+            white,
+            black,
+            pre.map(|(g, o)| (&g[a], o)),
+        );
         reason = select(reason, r.reason, decoded);
         let valid = decoded & r.reason.eq(U::splat(VALID));
         let nan = F::splat(f32::NAN);
@@ -607,11 +644,40 @@ fn decode_lanes<T: Sample>(
     contrast.store(&mut chunk.modulation[j..j + len]);
 }
 
-/// Decodes one chunk, L pixels at a time.
+/// Decodes one chunk, L pixels at a time; where `plan` is given, the Gray codes of each G
+/// pixels are first read on bytes (`gray_bytes`).
 #[inline(always)]
-fn decode_chunk<T: Sample>(params: &DecodeParams, fr: &Frames<T>, chunk: &mut Chunk) {
+fn decode_chunk<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    plan: Option<&GrayPlan>,
+    chunk: &mut Chunk,
+) {
     let tw = twiddles(params);
-    for j in (0..chunk.mask.len()).step_by(L) {
-        decode_lanes(params, &tw, fr, chunk.start + j, chunk, j);
+    let n = chunk.mask.len();
+    let Some(plan) = plan else {
+        for j in (0..n).step_by(L) {
+            decode_lanes(params, &tw, fr, chunk.start + j, chunk, j, None);
+        }
+        return;
+    };
+    let mut blocks = [GrayBytes::default(); 2];
+    for j0 in (0..n).step_by(G) {
+        for a in 0..2 {
+            if params.axes_mask & (1 << a) != 0 {
+                blocks[a] = gray_bytes(params, plan, a, chunk.start + j0);
+            }
+        }
+        for j in (j0..n.min(j0 + G)).step_by(L) {
+            decode_lanes(
+                params,
+                &tw,
+                fr,
+                chunk.start + j,
+                chunk,
+                j,
+                Some((&blocks, j - j0)),
+            );
+        }
     }
 }
