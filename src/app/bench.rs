@@ -70,6 +70,183 @@ pub struct DecodeBenchReport {
     pub gpu_over_cpu_kernel: Option<f64>,
     pub rms_error_px: f64,
     pub peers: Option<serde_json::Value>,
+    /// The CPU kernel alone on 1 and on all threads, per lane type, against the memory floor.
+    pub cpu_kernel: Option<CpuKernelFigures>,
+}
+
+/// One timing of the CPU kernel alone (into output maps allocated and touched beforehand).
+#[derive(Clone, Debug, Serialize)]
+pub struct KernelRun {
+    /// "avx2+fma" or "portable".
+    pub lanes: String,
+    /// Whether the Gray code is read on bytes (8-bit samples with inverses) or in f32 lanes.
+    pub gray_on_bytes: bool,
+    pub threads: usize,
+    pub seconds: f64,
+    pub mpix_per_s: f64,
+    pub mpix_per_s_per_core: f64,
+    /// The memory floor (bytes read / measured read bandwidth) over this time.
+    pub fraction_of_memory_floor: f64,
+}
+
+/// The CPU kernel's figures: runs on 1 and on all threads, and the memory floor.
+#[derive(Clone, Debug, Serialize)]
+pub struct CpuKernelFigures {
+    /// Bytes of samples each decode reads (every frame once).
+    pub bytes_read: f64,
+    /// A streaming read over the stack's frames on all threads (GB/s), measured in this run.
+    pub read_bandwidth_gb_per_s: f64,
+    /// `bytes_read / read_bandwidth`: the time no decode can beat (s).
+    pub memory_floor_s: f64,
+    pub runs: Vec<KernelRun>,
+    /// Speed on all threads over speed on one (AVX2 lanes, Gray on bytes).
+    pub scaling: f64,
+}
+
+/// Sums the stack's frames as u64 words on the current rayon pool: a streaming read of every
+/// byte; returns the seconds of the best of `repeat`.
+fn streaming_read_s(stack: &Stack, repeat: u32) -> f64 {
+    use rayon::prelude::*;
+    let mut best = f64::MAX;
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        let sum: u64 = stack
+            .frames
+            .par_iter()
+            .flat_map(|f| f.as_bytes().par_chunks(1 << 20))
+            .map(|c| {
+                let (head, words, tail) = bytemuck::pod_align_to::<u8, u64>(c);
+                let mut acc = [0u64; 4];
+                for w in words.chunks_exact(4) {
+                    for k in 0..4 {
+                        acc[k] = acc[k].wrapping_add(w[k]);
+                    }
+                }
+                let rest = words.chunks_exact(4).remainder();
+                acc.iter()
+                    .chain(rest)
+                    .fold(0u64, |a, &b| a.wrapping_add(b))
+                    .wrapping_add(head.iter().chain(tail).map(|&b| b as u64).sum::<u64>())
+            })
+            .reduce(|| 0, u64::wrapping_add);
+        std::hint::black_box(sum);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    best
+}
+
+/// Times the CPU kernel alone (`decode::cpu::decode_view_with`, outputs allocated and touched
+/// once beforehand) on a 1-thread and an all-thread rayon pool, on the AVX2 and the portable
+/// lanes, with the Gray code read on bytes and in f32 lanes, and a streaming read of the same
+/// bytes for the memory floor.
+pub fn cpu_kernel_figures(
+    stack: &Stack,
+    config: &DecodeConfig,
+    repeat: u32,
+) -> Result<CpuKernelFigures> {
+    use crate::decode::cpu::{decode_view_with, KernelChoice};
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let pool = |n: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| Error::param("threads", format!("a rayon pool of {n} threads: {e}")))
+    };
+    let all = pool(threads)?;
+    let bytes_read = stack
+        .frames
+        .iter()
+        .map(|f| f.as_bytes().len())
+        .sum::<usize>() as f64;
+    let read_s = all.install(|| streaming_read_s(stack, repeat.max(3)));
+    let floor = read_s;
+    let params = crate::decode::params::DecodeParams::new(&stack.manifest, config);
+    let mut out = crate::decode::DecodeOutput::empty(&stack.manifest);
+    let view = stack.view();
+    let mpix = stack.pixels() as f64 / 1e6;
+    let mut runs = Vec::new();
+    let mut cases = vec![(1, false, false), (threads, false, false)];
+    if KernelChoice::auto().lanes() != "portable" {
+        cases.push((threads, true, false));
+    }
+    cases.push((threads, false, true));
+    for (n, portable, f32_gray) in cases {
+        let choice = KernelChoice { portable, f32_gray };
+        let p = pool(n)?;
+        let mut best = f64::MAX;
+        // One untimed run touches the output pages.
+        for k in 0..=repeat.max(1) {
+            let t = Instant::now();
+            p.install(|| decode_view_with(&view, &params, &mut out, 0, choice));
+            if k > 0 {
+                best = best.min(t.elapsed().as_secs_f64());
+            }
+        }
+        let gray_on_bytes =
+            !f32_gray && stack.manifest.pattern.inverse && stack.manifest.camera.bit_depth == 8;
+        runs.push(KernelRun {
+            lanes: choice.lanes().into(),
+            gray_on_bytes,
+            threads: n,
+            seconds: best,
+            mpix_per_s: mpix / best,
+            mpix_per_s_per_core: mpix / best / n as f64,
+            fraction_of_memory_floor: floor / best,
+        });
+    }
+    let scaling = runs[1].mpix_per_s / runs[0].mpix_per_s;
+    Ok(CpuKernelFigures {
+        bytes_read,
+        read_bandwidth_gb_per_s: bytes_read / read_s / 1e9,
+        memory_floor_s: floor,
+        runs,
+        scaling,
+    })
+}
+
+impl CpuKernelFigures {
+    /// The rows `gcls bench decode` prints for the CPU kernel alone.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "CPU kernel alone (outputs allocated beforehand); memory floor: {:.0} MB at {:.1} GB/s \
+             (streaming read, all threads) = {:.3} s",
+            self.bytes_read / 1e6,
+            self.read_bandwidth_gb_per_s,
+            self.memory_floor_s
+        );
+        let _ = writeln!(
+            s,
+            "{:<34} {:>10} {:>10} {:>10} {:>8}",
+            "", "seconds", "Mpix/s", "per core", "floor"
+        );
+        for r in &self.runs {
+            let name = format!(
+                "{}, Gray {}, {} thread{}",
+                r.lanes,
+                if r.gray_on_bytes { "u8" } else { "f32" },
+                r.threads,
+                if r.threads == 1 { "" } else { "s" }
+            );
+            let _ = writeln!(
+                s,
+                "{name:<34} {:>10.3} {:>10.1} {:>10.1} {:>7.1}%",
+                r.seconds,
+                r.mpix_per_s,
+                r.mpix_per_s_per_core,
+                100.0 * r.fraction_of_memory_floor
+            );
+        }
+        let _ = writeln!(
+            s,
+            "CPU kernel scaling, 1 -> {} threads: {:.2}x",
+            self.runs[1].threads, self.scaling
+        );
+        s
+    }
 }
 
 fn cpu_name() -> String {
@@ -142,6 +319,8 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
     })?;
     let rms = crate::decode::accuracy(&cpu_out, Axis::Columns, &truth).rms_error_px;
     drop(cpu_out);
+    eprintln!("gcls bench: CPU kernel alone, 1 and all threads, memory floor ...");
+    let cpu_kernel = Some(cpu_kernel_figures(&stack, &config, opts.repeat)?);
 
     let mut gpu_fig = None;
     if let Some(ctx) = gpu {
@@ -227,6 +406,7 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         gpu_path: gpu_fig,
         rms_error_px: rms,
         peers,
+        cpu_kernel,
     })
 }
 
@@ -355,6 +535,9 @@ impl DecodeBenchReport {
             "RMS error against truth (CPU path): {:.4} px",
             self.rms_error_px
         );
+        if let Some(k) = &self.cpu_kernel {
+            s.push_str(&k.table());
+        }
         s
     }
 }

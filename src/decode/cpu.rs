@@ -1036,12 +1036,15 @@ pub struct KernelChoice {
 }
 
 impl KernelChoice {
-    /// The fastest the CPU allows; `GCLS_CPU_PORTABLE` set forces the portable lanes (to test
-    /// and time them on an AVX2 machine).
+    /// The fastest the CPU allows; `GCLS_CPU_PORTABLE` set, or `GCLS_SIMD=portable` (as for
+    /// the ray caster), forces the portable lanes (to test and time them on an AVX2 machine).
     pub fn auto() -> Self {
         static PORTABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         KernelChoice {
-            portable: *PORTABLE.get_or_init(|| std::env::var_os("GCLS_CPU_PORTABLE").is_some()),
+            portable: *PORTABLE.get_or_init(|| {
+                std::env::var_os("GCLS_CPU_PORTABLE").is_some()
+                    || std::env::var("GCLS_SIMD").is_ok_and(|v| v == "portable")
+            }),
             f32_gray: false,
         }
     }
