@@ -6,7 +6,11 @@
 //! src/decode/cpu_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
 //! AVX2 and FMA (picked at run time where the CPU has them), and in [`portable`] over arrays
 //! (any other CPU). Both evaluate every lane with the same operations in the same order as the
-//! shader (`mul_add` is the shader's `fma`).
+//! shader (`mul_add` is the shader's `fma`). With 8-bit samples and inverse frames the Gray code
+//! is first read for [`G`] = 32 pixels at a time on byte lanes (`gray_bytes`: 32 u8 lanes per
+//! AVX2 register, or 32-byte arrays), which gives the f32 lanes' stripe, weak bits and boundary
+//! differences exactly (`d = I - I_inv` is an integer either way); [`KernelChoice`] forces
+//! the portable lanes or the f32 Gray reader, to test and time each.
 #![allow(
     clippy::needless_range_loop,
     reason = "keeps the code comparable to the shader"
