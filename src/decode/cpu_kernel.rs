@@ -334,6 +334,10 @@ fn gray_refine(
 
 /// Decodes axis a of the L pixels at i. The line shift is estimated before the Gray code is
 /// read, so that the estimator's state and the Gray code's are not live together.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the shader's arguments plus the Gray code read on bytes"
+)]
 #[inline(always)]
 fn decode_axis<T: Sample>(
     params: &DecodeParams,
