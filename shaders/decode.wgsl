@@ -398,7 +398,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     if ((LINE_AXES & (1u << a)) == 0u) {
         let g = gray(a, t, mid);
         let out_of_range = g.stripe >= vec4<u32>(stripes);
-        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode.rs,
+        // The stripe's two boundary bits are exempt from the ambiguity check (src/decode/mod.rs,
         // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
         let next = g.stripe + 1u;
         let exempt = select(vec4<u32>(0u), g.stripe & (vec4<u32>(0u) - g.stripe), g.stripe > vec4<u32>(0u))
@@ -542,7 +542,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let var_s = fma(max(sum * (1.0 / fn_), vec4<f32>(0.0)), vec4<f32>(params.shot_noise_gain), vec4<f32>(params.read_noise_var));
     let qq = p / TAU;
     let var_v = var_s * inv_w * (0.5 * fn_ * qq * qq);
-    // Mixed pixels (src/decode.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
+    // Mixed pixels (src/decode/mod.rs, "Mixed pixels"): the residual phases of harmonics 2 and 3
     // against the first, in units of their noise, var (n/2) (1/|X_m|^2 + m^2/|X_1|^2).
     var mixed = vec4<bool>(false);
     if ((*ax).mixed_chi2 > 0.0) {
@@ -589,7 +589,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let coord = fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls);
     var inconsistent_any = inconsistent;
     if (axis_fine(a) > 0u) {
-        // Gray bits finer than the period (src/decode.rs, "Finer Gray bits"): where all of
+        // Gray bits finer than the period (src/decode/mod.rs, "Finer Gray bits"): where all of
         // them are strong, the full-resolution stripe must hold the coordinate within one stripe.
         let fg = fine_gray(a, t, mid, stripe);
         let fu = unit / f32(1u << axis_fine(a));

@@ -14,7 +14,7 @@
 // cos²θ and a uniform angle ξ₂ about n, ξ₁ and ξ₂ from PCG hashes of (camera pixel, k).
 // Output per pixel: SAMPLES × (u px, v px, w, 0), w = 0 where nothing lit is hit.
 // CPU twin: src/synth/cpu/interreflect.rs. The BVH layout and traversal are those of
-// shaders/raycast.wgsl (copied below, as shaders/plan_visibility.wgsl copies its tests).
+// shaders/raycast.wgsl: shaders/shared/bvh.wgsl and bvh_trace.wgsl, prepended by src/shaders.rs.
 
 // A pinhole device; must match `DeviceParams` in src/synth/params.rs.
 struct Device {
@@ -55,65 +55,7 @@ struct Params {
 // Compiled-in: bounce rays per pixel.
 override SAMPLES: u32 = 16u;
 
-struct Node {
-    lo: vec4<f32>,
-    hi: vec4<f32>,
-};
-
-struct Tri {
-    v0: vec4<f32>,  // w: original triangle index (bits)
-    e1: vec4<f32>,
-    e2: vec4<f32>,
-};
-
-// Must match `TEX_WIDTH` in src/gpu.rs.
-const TEX_SHIFT: u32 = 12u;
-const TEX_MASK: u32 = 4095u;
-const STACK_SIZE: u32 = 64u;
-var<workgroup> stacks: array<u32, 4096>;
-var<private> stack_base: u32;   // local_invocation_index · STACK_SIZE
-const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
-const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
-const SLAB_SLACK: f32 = 7.152560215217818e-07;  // bvh::SLAB_SLACK, 2·γ₃
 const MASK_HIT: u32 = 1u;
-
-fn texel(i: u32) -> vec2<u32> {
-    return vec2<u32>(i & TEX_MASK, i >> TEX_SHIFT);
-}
-
-// The first of the two texels of entry i.
-fn pair_texel(i: u32) -> vec2<u32> {
-    return vec2<u32>((i & TEX_MASK) << 1u, i >> TEX_SHIFT);
-}
-
-fn node(i: u32) -> Node {
-    let c = pair_texel(i);
-    return Node(bitcast<vec4<f32>>(textureLoad(nodes, c)),
-                bitcast<vec4<f32>>(textureLoad(nodes, c + vec2<u32>(1u, 0u))));
-}
-
-fn left_first(n: Node) -> u32 {
-    return bitcast<u32>(n.lo.w);
-}
-
-fn count(n: Node) -> u32 {
-    return bitcast<u32>(n.hi.w);
-}
-
-// A stack entry: left_first in the low 29 bits, count (at most bvh::MAX_LEAF_TRIANGLES) above.
-const LINK_COUNT_SHIFT: u32 = 29u;
-const LINK_INDEX_MASK: u32 = 0x1fffffffu;
-
-fn pack_link(n: Node) -> u32 {
-    return left_first(n) | (count(n) << LINK_COUNT_SHIFT);
-}
-
-fn tri(i: u32) -> Tri {
-    let e = pair_texel(i);
-    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, texel(i))),
-               bitcast<vec4<f32>>(textureLoad(tri_edges, e)),
-               bitcast<vec4<f32>>(textureLoad(tri_edges, e + vec2<u32>(1u, 0u))));
-}
 
 fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
     let x = p.x;
@@ -126,141 +68,6 @@ fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
     let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
     return vec2<f32>(xd, yd);
 }
-
-// Per-ray constants of the slab test (as `SlabRay` in src/bvh.rs): components with
-// |d| < PARALLEL_EPS are parallel to that slab and never enter or leave it.
-struct Ray {
-    o: vec3<f32>,
-    d: vec3<f32>,
-    inv: vec3<f32>,
-    parallel: vec3<bool>,
-};
-
-fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
-    let parallel = abs(d) < vec3<f32>(PARALLEL_EPS);
-    let inv = vec3<f32>(1.0) / select(d, vec3<f32>(1.0), parallel);
-    return Ray(o, d, inv, parallel);
-}
-
-// Slab test: the entry distance max(t_enter, t_min) if it is <= limit + |limit|·SLAB_SLACK
-// with limit = min(t_exit, t_best), else -1. Branch-free (lavapipe runs both sides of an `if`).
-fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
-    let outside = r.parallel & ((r.o < n.lo.xyz) | (r.o > n.hi.xyz));
-    let t1 = (n.lo.xyz - r.o) * r.inv;
-    let t2 = (n.hi.xyz - r.o) * r.inv;
-    let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
-    let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
-    let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
-    let limit = min(min(min(hi.x, hi.y), hi.z), t_best);
-    return select(-1.0, enter, !any(outside) && enter <= limit + abs(limit) * SLAB_SLACK);
-}
-
-struct Hit {
-    t: f32,
-    tri: u32,          // leaf-order index
-    found: bool,
-    cross: vec3<f32>,  // cross(e1, e2) of the triangle hit (its normal, unnormalised)
-    original: u32,     // original triangle index (bits of v0.w)
-};
-
-// Möller–Trumbore, no culling: t in (t_min, t_max), or in (t_min, t_max] when `tie`, or -1
-// (the tests of `BvhTriangle::intersect_upto`, combined without branches).
-fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, tie: bool) -> f32 {
-    let e1 = tr.e1.xyz;
-    let e2 = tr.e2.xyz;
-    let p = cross(d, e2);
-    let det = dot(e1, p);
-    let inv_det = 1.0 / det;
-    let s = o - tr.v0.xyz;
-    let u = dot(s, p) * inv_det;
-    let q = cross(s, e1);
-    let v = dot(d, q) * inv_det;
-    let t = dot(e2, q) * inv_det;
-    let ok = !(abs(det) < DET_EPS) && !(u < 0.0 || u > 1.0) && !(v < 0.0 || u + v > 1.0)
-        && t > t_min && (t < t_max || (tie && t == t_max));
-    return select(-1.0, t, ok);
-}
-
-// Closest hit (any_hit = false) or first hit (any_hit = true) in (t_min, t_max). The visit
-// order of `Bvh::intersect` / `Bvh::occluded` (near child first, ties to the left, the far
-// one pushed and visited, without a new box test, when popped), arranged as while-while
-// (Aila & Laine 2009): the inner loop descends interior nodes until every lane holds a leaf (or
-// is done), so leaves are tested by all lanes together. A child's node is loaded once, when its
-// box is tested; the stack keeps its (left_first, count), so a pop loads nothing. On lavapipe
-// both sides of every branch run, so a pop that reloaded the node would cost two texel fetches
-// per iteration (about 17 % of the geometry pass).
-fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
-    var best = Hit(t_max, 0u, false, vec3<f32>(0.0), 0u);
-    let r = make_ray(o, d);
-    var sp = 0u;
-    let root = params.root;
-    if (hit_box(root, r, t_min, best.t) < 0.0) {
-        return best;
-    }
-    // The current node as (left_first, count): a node's box is tested when its parent is
-    // visited, so the traversal never needs it again, and the stack holds these two words
-    // packed (`pack_link`), which makes a pop free of texel fetches.
-    var lf = left_first(root);
-    var cnt = count(root);
-    loop {
-        // Interior nodes: down to a leaf, or done.
-        var done = false;
-        while (cnt == 0u) {
-            let a = lf;
-            let na = node(a);
-            let nb = node(a + 1u);
-            let ta = hit_box(na, r, t_min, best.t);
-            let tb = hit_box(nb, r, t_min, best.t);
-            let b_near = tb < ta;
-            if (ta >= 0.0 && tb >= 0.0) {
-                if (sp < STACK_SIZE) {
-                    stacks[stack_base + sp] = select(pack_link(nb), pack_link(na), b_near);
-                    sp++;
-                }
-                lf = select(left_first(na), left_first(nb), b_near);
-                cnt = select(count(na), count(nb), b_near);
-            } else if (ta >= 0.0 || tb >= 0.0) {
-                lf = select(left_first(nb), left_first(na), ta >= 0.0);
-                cnt = select(count(nb), count(na), ta >= 0.0);
-            } else {
-                if (sp == 0u) {
-                    done = true;
-                    break;
-                }
-                sp--;
-                let link = stacks[stack_base + sp];
-                lf = link & LINK_INDEX_MASK;
-                cnt = link >> LINK_COUNT_SHIFT;
-            }
-        }
-        if (done) {
-            break;
-        }
-        // A leaf.
-        let end = lf + cnt;
-        for (var i = lf; i < end; i++) {
-            let tr = tri(i);
-            // Exact ties go to the lower leaf index (as in `Bvh::intersect`), whatever the
-            // visit order: the CPU twin's packet traversal visits in another order.
-            let t = hit_tri(tr, o, d, t_min, best.t, best.found && i < best.tri);
-            if (t >= 0.0) {
-                best = Hit(t, i, true, cross(tr.e1.xyz, tr.e2.xyz), bitcast<u32>(tr.v0.w));
-                if (any_hit) {
-                    return best;
-                }
-            }
-        }
-        if (sp == 0u) {
-            break;
-        }
-        sp--;
-        let link = stacks[stack_base + sp];
-        lf = link & LINK_INDEX_MASK;
-        cnt = link >> LINK_COUNT_SHIFT;
-    }
-    return best;
-}
-
 
 fn pcg(v: u32) -> u32 {
     let state = v * 747796405u + 2891336453u;

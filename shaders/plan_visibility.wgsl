@@ -2,11 +2,12 @@
 // One invocation per job (facet, view): it tests the facet's centroid and normal against the
 // posed camera and projector (backfacing, occlusion by a shadow ray through the BVH, frame,
 // resolution, point density, focus, incidence) and writes the bits of the constraints it
-// fails (0: all met). CPU twin: src/plan/cpu.rs (re-exported as src/cpu/plan_visibility.rs; the
+// fails (0: all met). CPU twin: src/plan/cpu.rs (the
 // same arithmetic in the same order, so the masks are equal); host: src/plan/gpu.rs; conventions: src/plan/params.rs.
-// The BVH layout and the any-hit traversal are those of shaders/raycast.wgsl.
+// The BVH layout (shaders/shared/bvh.wgsl, prepended by src/shaders.rs) and the any-hit traversal
+// are those of shaders/raycast.wgsl.
 
-// A pinhole device; must match `DeviceParams` in src/gpu/raycast.rs.
+// A pinhole device; must match `DeviceParams` in src/synth/params.rs.
 struct Device {
     intrinsics: vec4<f32>,  // fx, fy, cx, cy (px)
     dist0: vec4<f32>,       // k1, k2, k3, p1
@@ -27,17 +28,6 @@ struct View {
 struct Facet {
     centroid: vec4<f32>,  // mm, w: area (mm²)
     normal: vec4<f32>,    // unit, w: 0
-};
-
-struct Node {
-    lo: vec4<f32>,
-    hi: vec4<f32>,
-};
-
-struct Tri {
-    v0: vec4<f32>,
-    e1: vec4<f32>,
-    e2: vec4<f32>,
 };
 
 // Must match `VisParams` in src/plan/params.rs.
@@ -69,10 +59,6 @@ const FAIL_DENSITY: u32 = 128u;
 const FAIL_FOCUS: u32 = 256u;
 const FAIL_INCIDENCE: u32 = 512u;
 
-// Must match `TEX_WIDTH` in src/gpu/mod.rs.
-const TEX_SHIFT: u32 = 12u;
-const TEX_MASK: u32 = 4095u;
-
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var nodes: texture_storage_2d<rgba32uint, read>;
 @group(0) @binding(2) var tri_v0: texture_storage_2d<rgba32uint, read>;
@@ -81,74 +67,6 @@ const TEX_MASK: u32 = 4095u;
 @group(0) @binding(5) var<storage, read> views: array<View>;
 @group(0) @binding(6) var<storage, read> jobs: array<vec2<u32>>;   // (facet, view)
 @group(0) @binding(7) var<storage, read_write> masks: array<u32>;
-
-const STACK_SIZE: u32 = 64u;
-var<workgroup> stacks: array<u32, 4096>;
-var<private> stack_base: u32;
-
-const DET_EPS: f32 = 1e-12;           // bvh::DET_EPSILON
-const PARALLEL_EPS: f32 = 1e-20;      // bvh::PARALLEL_EPSILON
-const SLAB_SLACK: f32 = 7.152560215217818e-07;  // bvh::SLAB_SLACK
-
-const LINK_COUNT_SHIFT: u32 = 29u;
-const LINK_INDEX_MASK: u32 = 0x1fffffffu;
-
-fn texel(i: u32) -> vec2<u32> {
-    return vec2<u32>(i & TEX_MASK, i >> TEX_SHIFT);
-}
-
-fn pair_texel(i: u32) -> vec2<u32> {
-    return vec2<u32>((i & TEX_MASK) << 1u, i >> TEX_SHIFT);
-}
-
-fn node(i: u32) -> Node {
-    let c = pair_texel(i);
-    return Node(bitcast<vec4<f32>>(textureLoad(nodes, c)),
-                bitcast<vec4<f32>>(textureLoad(nodes, c + vec2<u32>(1u, 0u))));
-}
-
-fn left_first(n: Node) -> u32 {
-    return bitcast<u32>(n.lo.w);
-}
-
-fn count(n: Node) -> u32 {
-    return bitcast<u32>(n.hi.w);
-}
-
-fn pack_link(n: Node) -> u32 {
-    return left_first(n) | (count(n) << LINK_COUNT_SHIFT);
-}
-
-fn tri(i: u32) -> Tri {
-    let e = pair_texel(i);
-    return Tri(bitcast<vec4<f32>>(textureLoad(tri_v0, texel(i))),
-               bitcast<vec4<f32>>(textureLoad(tri_edges, e)),
-               bitcast<vec4<f32>>(textureLoad(tri_edges, e + vec2<u32>(1u, 0u))));
-}
-
-struct Ray {
-    o: vec3<f32>,
-    d: vec3<f32>,
-    inv: vec3<f32>,
-    parallel: vec3<bool>,
-};
-
-fn make_ray(o: vec3<f32>, d: vec3<f32>) -> Ray {
-    let parallel = abs(d) < vec3<f32>(PARALLEL_EPS);
-    let inv = vec3<f32>(1.0) / select(d, vec3<f32>(1.0), parallel);
-    return Ray(o, d, inv, parallel);
-}
-
-fn hit_box(n: Node, r: Ray, t_min: f32, t_best: f32) -> f32 {
-    let outside = r.parallel & ((r.o < n.lo.xyz) | (r.o > n.hi.xyz));
-    let t1 = (n.lo.xyz - r.o) * r.inv;
-    let t2 = (n.hi.xyz - r.o) * r.inv;
-    let lo = select(min(t1, t2), vec3<f32>(-3.0e38), r.parallel);
-    let hi = select(max(t1, t2), vec3<f32>(3.0e38), r.parallel);
-    let enter = max(max(max(lo.x, lo.y), lo.z), t_min);
-    let limit = min(min(min(hi.x, hi.y), hi.z), t_best);
-    return select(-1.0, enter, !any(outside) && enter <= limit + abs(limit) * SLAB_SLACK);
-}
 
 // Möller–Trumbore as `BvhTriangle::intersect`: whether t lies in (t_min, t_max).
 fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> bool {

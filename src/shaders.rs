@@ -49,7 +49,11 @@ pub const DECODE_PIXELS_PER_INVOCATION: u32 = 4;
 /// shadow rays, radiometric weights and ground truth.
 pub const RAYCAST: Kernel = Kernel {
     name: "raycast",
-    source: include_str!("../shaders/raycast.wgsl"),
+    source: concat!(
+        include_str!("../shaders/shared/bvh.wgsl"),
+        include_str!("../shaders/shared/bvh_trace.wgsl"),
+        include_str!("../shaders/raycast.wgsl")
+    ),
     workgroup_size: 64,
 };
 
@@ -86,7 +90,11 @@ pub const SUBSURFACE: Kernel = Kernel {
 /// coordinates and weight of the lit point each one hits).
 pub const INTERREFLECT: Kernel = Kernel {
     name: "interreflect",
-    source: include_str!("../shaders/interreflect.wgsl"),
+    source: concat!(
+        include_str!("../shaders/shared/bvh.wgsl"),
+        include_str!("../shaders/shared/bvh_trace.wgsl"),
+        include_str!("../shaders/interreflect.wgsl")
+    ),
     workgroup_size: 64,
 };
 
@@ -109,7 +117,10 @@ pub const HEIGHT: Kernel = Kernel {
 /// candidate view. CPU twin: src/plan/cpu.rs.
 pub const PLAN_VISIBILITY: Kernel = Kernel {
     name: "plan_visibility",
-    source: include_str!("../shaders/plan_visibility.wgsl"),
+    source: concat!(
+        include_str!("../shaders/shared/bvh.wgsl"),
+        include_str!("../shaders/plan_visibility.wgsl")
+    ),
     workgroup_size: 64,
 };
 
