@@ -59,6 +59,10 @@ struct Params {
     gray_erfinv_scale: f32, // sqrt(2) sigma_e: x = gray_erfinv_scale erfinv(t)
     gray_inv_blur2: f32,    // 1 / sigma_e^2
     gray_slope2: f32,       // 2 / (pi sigma_e^2): (dt/dx)^2 at the edge
+    switch_far_ratio: f32,  // other boundary bit |d| / d_full below which a move is inconsistent
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     axis: array<AxisParams, 2>,
     // (cos, sin) of 2 pi k / n for axis a, shift k, at entry 32a + k, two per vec4.
     dft: array<vec4<f32>, 32>,
@@ -582,9 +586,12 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let last_quarter = !first_quarter & (u_ls >= vec4<f32>(p - quarter));
     let up = first_quarter & has_hi & (d_hi < params.switch_ratio * d_full);
     let down = last_quarter & has_lo & (d_lo < params.switch_ratio * d_full);
-    let inconsistent = !first_quarter & !last_quarter
+    // A move needs the stripe's other boundary bit strong (src/decode/mod.rs, "Stripe boundaries").
+    let far = params.switch_far_ratio * d_full;
+    let washed = (up & has_lo & (d_lo < far)) | (down & has_hi & (d_hi < far));
+    let inconsistent = washed | (!first_quarter & !last_quarter
         & ((has_lo & (d_lo < params.consistency_ratio * d_full))
-            | (has_hi & (d_hi < params.consistency_ratio * d_full)));
+            | (has_hi & (d_hi < params.consistency_ratio * d_full))));
     let final_stripe = select(select(stripe, stripe - 1u, down), next, up);
     let coord = fma(vec4<f32>(final_stripe), vec4<f32>(unit), u_ls);
     var inconsistent_any = inconsistent;

@@ -26,6 +26,9 @@ pub struct Coverage {
     pub outlier_fraction: f64,
     /// RMS error against the truth over valid pixels (px).
     pub rms_px: f64,
+    /// Valid pixels more than 4 px from the truth, / valid: silent errors (a whole 8-px stripe
+    /// off, where the 7×7 median does not see it because its neighbours are off too).
+    pub off_fraction: f64,
 }
 
 fn median(v: &mut [f32]) -> f32 {
@@ -68,6 +71,7 @@ pub fn coverage(out: &DecodeOutput, axis: Axis, step_px: f32, truth: &[f32]) -> 
     let has_v: Vec<bool> = (0..w * h).map(has).collect();
     let valid: Vec<bool> = out.mask.iter().map(|&r| r == 0).collect();
     let (mut agreeing, mut kept, mut nvalid, mut outliers, mut se) = (0, 0, 0, 0, 0.0);
+    let mut off = 0;
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
@@ -86,6 +90,7 @@ pub fn coverage(out: &DecodeOutput, axis: Axis, step_px: f32, truth: &[f32]) -> 
                 }
                 let e = (m.coord_px[i] - truth[i]) as f64;
                 se += e * e;
+                off += (e.abs() > 4.0) as usize;
             }
         }
     }
@@ -95,6 +100,7 @@ pub fn coverage(out: &DecodeOutput, axis: Axis, step_px: f32, truth: &[f32]) -> 
         valid_fraction: nvalid as f64 / (w * h) as f64,
         outlier_fraction: outliers as f64 / nvalid.max(1) as f64,
         rms_px: (se / nvalid.max(1) as f64).sqrt(),
+        off_fraction: off as f64 / nvalid.max(1) as f64,
     }
 }
 
@@ -477,20 +483,13 @@ fn synth_row_of(name: &str, patterns: &str, effect: &str, extra: &str, meshes: &
     let truth: Vec<f32> = r.truth.projector_uv.iter().map(|uv| uv[0]).collect();
     let step = s.patterns.axes[0].decoded_step_px() as f32;
     let c = coverage(&out, Axis::Columns, step, &truth);
-    // Valid pixels more than 4 px from the truth (a whole Gray stripe off, where the 7×7
-    // median does not see it because its neighbours are off too).
-    let coord = &out.axis(Axis::Columns).unwrap().coord_px;
-    let valid = out.mask.iter().filter(|&&m| m == 0).count();
-    let off = (0..truth.len())
-        .filter(|&i| out.mask[i] == 0 && (coord[i] - truth[i]).abs() > 4.0)
-        .count();
     println!(
         "| {name} | {effect} | {:.1} % | {:.1} % | {:.3} % | {:.3} | {:.2} % |",
         100.0 * c.valid_fraction,
         100.0 * c.kept_fraction,
         100.0 * c.outlier_fraction,
         c.rms_px,
-        100.0 * off as f64 / valid.max(1) as f64
+        100.0 * c.off_fraction
     );
     c
 }
@@ -579,8 +578,9 @@ fn rgb_and_bayer_frames() {
 /// Subsurface scattering (`[material] subsurface = { fraction, radius_mm }`) at four
 /// strengths on synthesized scans (`synth_row`): printed for the table of
 /// docs/robustness.md; GCLS keeps at most 0.1 % outliers while under half the light is
-/// spread (the rows at 50 % and beyond are printed, not held: there the line peaks sink
-/// towards the white/black midpoint and GCLS puts runs of pixels a stripe off).
+/// spread (beyond, runs of pixels are masked and the median test is not meaningful), and no
+/// stack puts more than 0.1 % of its valid pixels more than 4 px off at any strength: a
+/// stripe whose Gray bits are washed out is masked `inconsistent`, not moved.
 #[test]
 fn subsurface_scattering() {
     println!(
@@ -620,6 +620,11 @@ fn subsurface_scattering() {
             let c = synth_row(name, patterns, effect, extra);
             let held = !effect.starts_with("subsurface 50") && !effect.starts_with("subsurface 60");
             if name.starts_with("GCLS") && held && c.outlier_fraction > 1e-3 {
+                failures.push(format!("{name}, {effect}: {c:?}"));
+            }
+            // No silent errors: a washed-out stripe is masked, not moved (src/decode/mod.rs,
+            // "Stripe boundaries").
+            if c.off_fraction > 1e-3 {
                 failures.push(format!("{name}, {effect}: {c:?}"));
             }
         }

@@ -551,10 +551,14 @@ fn decode_axis<T: Sample>(
     let last_quarter = !first_quarter & u_ls.ge(F::splat(p - quarter));
     let up = first_quarter & has_hi & d_hi.lt(params.switch_ratio * d_full);
     let down = last_quarter & has_lo & d_lo.lt(params.switch_ratio * d_full);
-    let inconsistent = !first_quarter
-        & !last_quarter
-        & ((has_lo & d_lo.lt(params.consistency_ratio * d_full))
-            | (has_hi & d_hi.lt(params.consistency_ratio * d_full)));
+    // A move needs the stripe's other boundary bit strong (src/decode/mod.rs, "Stripe boundaries").
+    let far = params.switch_far_ratio * d_full;
+    let washed = (up & has_lo & d_lo.lt(far)) | (down & has_hi & d_hi.lt(far));
+    let inconsistent = washed
+        | (!first_quarter
+            & !last_quarter
+            & ((has_lo & d_lo.lt(params.consistency_ratio * d_full))
+                | (has_hi & d_hi.lt(params.consistency_ratio * d_full))));
     let final_stripe = select(select(stripe, stripe - U::splat(1), down), next, up);
     let coord = F::from_u(final_stripe).mul_add(F::splat(unit), u_ls);
     let mut inconsistent = inconsistent;

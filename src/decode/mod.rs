@@ -38,7 +38,14 @@
 //! in the first quarter of the period and the upper boundary bit is weak
 //! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
 //! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
-//! `INCONSISTENT`.
+//! `INCONSISTENT`. A move also needs the stripe's other boundary bit, whose edge then lies about
+//! a period away, near full strength (`|d| ≥ switch_far_ratio · d_full`, default 0.85); where
+//! it is weak too, the Gray bits are washed out (light spread over more than a stripe, as under
+//! subsurface scattering) and cannot say which edge the pixel is next to: `INCONSISTENT`.
+//! (Measured in `tests/robustness.rs`, `subsurface_scattering`: with 50–60 % of the light spread
+//! over σ = 2 mm every silent error of 8-px GCLS was such a move, the Gray stripe and the
+//! line-shift phase each right; the far bit of the wrong moves kept 0–0.85 of full, of the right
+//! ones 0.9–1.05 without spread. docs/robustness.md has the table.)
 //!
 //! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
 //! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest

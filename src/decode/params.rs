@@ -123,6 +123,11 @@ pub struct DecodeConfig {
     pub switch_ratio: f32,
     /// Boundary-bit strength below which a mid-period pixel is `inconsistent`.
     pub consistency_ratio: f32,
+    /// Strength (fraction of full) the stripe's other boundary bit must keep for the line
+    /// shift to move the stripe across a weak one; below it the pixel is `inconsistent`
+    /// (module docs, "Stripe boundaries": washed-out Gray bits, as under subsurface scattering,
+    /// cannot tell which edge the pixel is next to).
+    pub switch_far_ratio: f32,
     /// First-harmonic amplitude / contrast below which the line is `line_weak`.
     pub min_line_ratio: f32,
     /// Blur (px, Gaussian σ) assumed when it cannot be estimated (fewer than 5 shifts).
@@ -152,6 +157,7 @@ impl Default for DecodeConfig {
             shot_noise_lsb_per_lsb: 0.0,
             switch_ratio: 0.5,
             consistency_ratio: 0.25,
+            switch_far_ratio: 0.85,
             min_line_ratio: 0.05,
             assumed_blur_px: 0.5,
             gray_edge_blur_px: 0.5,
@@ -380,6 +386,10 @@ pub struct DecodeParams {
     pub gray_inv_blur2: f32,
     /// 2 / (π σ_e²): (dt/dx)² at the edge.
     pub gray_slope2: f32,
+    /// [`DecodeConfig::switch_far_ratio`].
+    pub switch_far_ratio: f32,
+    /// Keeps `axis` 16-byte aligned.
+    pub _pad: [u32; 3],
     pub axis: [AxisParams; 2],
     pub dft: [[f32; 4]; 32],
 }
@@ -390,13 +400,13 @@ const _: () = assert!(
 );
 const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 64);
 const _: () = assert!(
-    std::mem::size_of::<DecodeParams>() == 816,
-    "WGSL Params is 816 bytes"
+    std::mem::size_of::<DecodeParams>() == 832,
+    "WGSL Params is 832 bytes"
 );
 const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
 const _: () = assert!(std::mem::offset_of!(DecodeParams, gray_edge_blur) == 64);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 80);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 304);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 96);
+const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 320);
 
 /// The order in which frames are handed to the kernel (indices into the manifest's frames):
 /// white, black, then per coded axis the projected gray bits from the lowest up, their inverses
@@ -467,6 +477,7 @@ impl DecodeParams {
             shot_noise_gain: config.shot_noise_lsb_per_lsb,
             switch_ratio: config.switch_ratio,
             consistency_ratio: config.consistency_ratio,
+            switch_far_ratio: config.switch_far_ratio,
             min_line_ratio: config.min_line_ratio,
             ..Zeroable::zeroed()
         };
