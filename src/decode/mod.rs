@@ -45,7 +45,7 @@
 //! (Measured in `tests/robustness.rs`, `subsurface_scattering`: with 50–60 % of the light spread
 //! over σ = 2 mm every silent error of 8-px GCLS was such a move, the Gray stripe and the
 //! line-shift phase each right; the far bit of the wrong moves kept 0–0.85 of full, of the right
-//! ones 0.9–1.05 without spread. docs/robustness.md has the table.)
+//! ones 0.9–1.1 without spread. docs/robustness.md has the table.)
 //!
 //! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
 //! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
