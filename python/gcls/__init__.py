@@ -306,8 +306,8 @@ def decode(
         **thresholds: the decoder's thresholds by their library names (``None`` keeps the
             default): ``min_contrast_lsb``, ``saturation_lsb``, ``min_bit_margin_lsb``,
             ``read_noise_lsb``, ``shot_noise_lsb_per_lsb``, ``switch_ratio``,
-            ``consistency_ratio``, ``min_line_ratio``, ``assumed_blur_px``,
-            ``gray_edge_blur_px``.
+            ``switch_far_ratio``, ``consistency_ratio``, ``min_line_ratio``,
+            ``assumed_blur_px``, ``gray_edge_blur_px``, ``mixed_max_chi2``.
 
     Returns:
         :class:`DecodeResult`.

@@ -350,17 +350,19 @@ fn patterns<'py>(
 // Decode.
 
 fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
-    const NAMES: [&str; 10] = [
+    const NAMES: [&str; 12] = [
         "min_contrast_lsb",
         "saturation_lsb",
         "min_bit_margin_lsb",
         "read_noise_lsb",
         "shot_noise_lsb_per_lsb",
         "switch_ratio",
+        "switch_far_ratio",
         "consistency_ratio",
         "min_line_ratio",
         "assumed_blur_px",
         "gray_edge_blur_px",
+        "mixed_max_chi2",
     ];
     let mut c = DecodeConfig::default();
     for (k, v) in t.iter() {
@@ -393,9 +395,11 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
             "read_noise_lsb" => c.read_noise_lsb = Some(x),
             "shot_noise_lsb_per_lsb" => c.shot_noise_lsb_per_lsb = x,
             "switch_ratio" => c.switch_ratio = x,
+            "switch_far_ratio" => c.switch_far_ratio = x,
             "consistency_ratio" => c.consistency_ratio = x,
             "min_line_ratio" => c.min_line_ratio = x,
             "assumed_blur_px" => c.assumed_blur_px = x,
+            "mixed_max_chi2" => c.mixed_max_chi2 = x,
             _ => c.gray_edge_blur_px = x,
         }
     }

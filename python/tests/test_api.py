@@ -86,6 +86,21 @@ def test_decode_thresholds_match_cli(tmp_path, gcls_bin, gauge_stack, device):
     assert r.summary["thresholds"]["min_contrast_lsb"] == 40
 
 
+@pytest.mark.parametrize("device", devices())
+def test_decode_boundary_and_mixed_thresholds(tmp_path, gcls_bin, gauge_stack, device):
+    cli = tmp_path / "cli"
+    run_cli(gcls_bin, "decode", gauge_stack, "-o", cli, "--mixed-max-chi2", "30", device=device)
+    r = gcls.decode_stack(gauge_stack, device=device, mixed_max_chi2=30)
+    _assert_maps_equal(cli, r)
+    # Without the far-bit check every stripe move the default allows is still allowed, so no
+    # pixel the default keeps is lost.
+    default = gcls.decode_stack(gauge_stack, device=device)
+    loose = gcls.decode_stack(gauge_stack, device=device, switch_far_ratio=0.0)
+    assert not np.any(default.valid & ~loose.valid)
+    with pytest.raises(ValueError, match="switch_far_ratio"):
+        gcls.decode_stack(gauge_stack, device=device, switch_far_ratio=-1.0)
+
+
 def test_patterns_match_cli(tmp_path, gcls_bin):
     out = tmp_path / "p"
     run_cli(gcls_bin, "patterns", "--projector", "64x40", "--axes", "columns,rows", "--period", "4", "-o", out)
