@@ -57,45 +57,6 @@ override SAMPLES: u32 = 16u;
 
 const MASK_HIT: u32 = 1u;
 
-fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
-    let x = p.x;
-    let y = p.y;
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
-    let p1 = d.dist0.w;
-    let p2 = d.dist1.x;
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    return vec2<f32>(xd, yd);
-}
-
-fn pcg(v: u32) -> u32 {
-    let state = v * 747796405u + 2891336453u;
-    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
-    return (word >> 22u) ^ word;
-}
-
-// Uniform in (0, 1) from the top 24 bits.
-fn unit(h: u32) -> f32 {
-    return (f32(h >> 8u) + 0.5) * (1.0 / 16777216.0);
-}
-
-// (cos θ, sin θ) of θ = q·π/2 + φ from hash h (`cos_sin_quadrant` of shaders/sensor.wgsl).
-fn cos_sin_quadrant(h: u32) -> vec2<f32> {
-    let q = h >> 30u;
-    let f = (f32((h >> 8u) & 0x003fffffu) + 0.5) * (1.0 / 4194304.0);
-    let phi = f * 1.5707964 - 0.7853982;
-    let z = phi * phi;
-    let s = phi
-        * (1.0 + z * (-0.16666667 + z * (0.008333334 + z * (-0.0001984127 + z * 2.7557319e-06))));
-    let c = 1.0 + z * (-0.5 + z * (0.041666668 + z * (-0.0013888889 + z * 2.4801588e-05)));
-    let swap = (q & 1u) == 1u;
-    let cs = select(vec2<f32>(c, s), vec2<f32>(s, c), swap);
-    let neg_c = ((q + 1u) >> 1u) & 1u;
-    let neg_s = q >> 1u;
-    return bitcast<vec2<f32>>(bitcast<vec2<u32>>(cs) ^ (vec2<u32>(neg_c, neg_s) << vec2<u32>(31u)));
-}
-
 // The weight and projector coordinates of bounce ray `d` from `o` (w = 0: nothing lit hit).
 fn bounce(o: vec3<f32>, d: vec3<f32>, albedo_x: f32) -> vec4<f32> {
     let hit = trace(o, d, 0.0, 3.0e38, false);

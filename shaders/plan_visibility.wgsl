@@ -146,19 +146,6 @@ fn occluded(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32) -> bool {
     return false;
 }
 
-// Brown–Conrady, as `distort` in shaders/raycast.wgsl.
-fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
-    let x = p.x;
-    let y = p.y;
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
-    let p1 = d.dist0.w;
-    let p2 = d.dist1.x;
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    return vec2<f32>(xd, yd);
-}
-
 // What one device sees of the facet at `p` with unit normal `n`.
 struct Look {
     v: vec3<f32>,     // device centre − p (mm)

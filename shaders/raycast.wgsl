@@ -60,18 +60,6 @@ const MASK_VISIBLE: u32 = 2u;
 const MASK_IN_FRAME: u32 = 4u;
 const MASK_IN_FRONT: u32 = 8u;
 
-fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
-    let x = p.x;
-    let y = p.y;
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (d.dist0.x + r2 * (d.dist0.y + r2 * d.dist0.z));
-    let p1 = d.dist0.w;
-    let p2 = d.dist1.x;
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    return vec2<f32>(xd, yd);
-}
-
 fn undistort(d: Device, q: vec2<f32>) -> vec2<f32> {
     var p = q;
     if (all(d.dist0 == vec4<f32>(0.0)) && d.dist1.x == 0.0) {

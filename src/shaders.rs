@@ -52,6 +52,7 @@ pub const RAYCAST: Kernel = Kernel {
     source: concat!(
         include_str!("../shaders/shared/bvh.wgsl"),
         include_str!("../shaders/shared/bvh_trace.wgsl"),
+        include_str!("../shaders/shared/distort.wgsl"),
         include_str!("../shaders/raycast.wgsl")
     ),
     workgroup_size: 64,
@@ -72,6 +73,7 @@ pub const SENSOR: Kernel = Kernel {
     name: "sensor",
     source: concat!(
         include_str!("../shaders/shared/pattern_lookup.wgsl"),
+        include_str!("../shaders/shared/random.wgsl"),
         include_str!("../shaders/sensor.wgsl")
     ),
     workgroup_size: 64,
@@ -93,6 +95,8 @@ pub const INTERREFLECT: Kernel = Kernel {
     source: concat!(
         include_str!("../shaders/shared/bvh.wgsl"),
         include_str!("../shaders/shared/bvh_trace.wgsl"),
+        include_str!("../shaders/shared/distort.wgsl"),
+        include_str!("../shaders/shared/random.wgsl"),
         include_str!("../shaders/interreflect.wgsl")
     ),
     workgroup_size: 64,
@@ -119,6 +123,7 @@ pub const PLAN_VISIBILITY: Kernel = Kernel {
     name: "plan_visibility",
     source: concat!(
         include_str!("../shaders/shared/bvh.wgsl"),
+        include_str!("../shaders/shared/distort.wgsl"),
         include_str!("../shaders/plan_visibility.wgsl")
     ),
     workgroup_size: 64,

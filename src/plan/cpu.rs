@@ -9,18 +9,6 @@ use super::params::{fail, Facet, ViewDevices, VisParams};
 use crate::bvh::Bvh;
 use crate::synth::params::DeviceParams;
 
-/// Brown–Conrady, as `distort` in the shader.
-fn distort(d: &DeviceParams, p: Vec2) -> Vec2 {
-    let (x, y) = (p.x, p.y);
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (d.dist0[0] + r2 * (d.dist0[1] + r2 * d.dist0[2]));
-    let p1 = d.dist0[3];
-    let p2 = d.dist1[0];
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    Vec2::new(xd, yd)
-}
-
 fn v3(a: [f32; 4]) -> Vec3 {
     Vec3::new(a[0], a[1], a[2])
 }
@@ -57,7 +45,7 @@ pub fn look(dev: &DeviceParams, p: Vec3, n: Vec3, params: &VisParams) -> Look {
     let ly = r.dot(v3(dev.axis_y));
     let lz = r.dot(v3(dev.axis_z));
     let z = if lz > 0.0 { lz } else { 1.0 };
-    let q = distort(dev, Vec2::new(lx / z, ly / z));
+    let q = dev.distort(Vec2::new(lx / z, ly / z));
     let px = q.x * dev.intrinsics[0] + dev.intrinsics[2];
     let py = q.y * dev.intrinsics[1] + dev.intrinsics[3];
     let m = params.margin_px;

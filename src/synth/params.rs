@@ -46,6 +46,18 @@ pub struct DeviceParams {
 }
 
 impl DeviceParams {
+    /// Brown–Conrady distortion of normalised image coordinates `p` (the `distort` of
+    /// shaders/shared/distort.wgsl, the same operations in the same order).
+    pub fn distort(&self, p: glam::Vec2) -> glam::Vec2 {
+        let (x, y) = (p.x, p.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.dist0[0] + r2 * (self.dist0[1] + r2 * self.dist0[2]));
+        let (p1, p2) = (self.dist0[3], self.dist1[0]);
+        let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        glam::Vec2::new(xd, yd)
+    }
+
     /// The shader form of `p`.
     pub fn new(p: &Pinhole) -> Self {
         let d = p.distortion;

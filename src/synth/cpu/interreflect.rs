@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::bvh::Bvh;
 use crate::synth::cpu::sensor::{cos_sin_quadrant, pcg};
-use crate::synth::params::{DeviceParams, InterreflectParams, MASK_HIT};
+use crate::synth::params::{InterreflectParams, MASK_HIT};
 
 fn v3(a: [f32; 4]) -> Vec3 {
     Vec3::new(a[0], a[1], a[2])
@@ -23,16 +23,6 @@ fn v3(a: [f32; 4]) -> Vec3 {
 #[inline(always)]
 fn unit(h: u32) -> f32 {
     ((h >> 8) as f32 + 0.5) * (1.0 / 16777216.0)
-}
-
-fn distort(d: &DeviceParams, p: Vec2) -> Vec2 {
-    let (x, y) = (p.x, p.y);
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (d.dist0[0] + r2 * (d.dist0[1] + r2 * d.dist0[2]));
-    let (p1, p2) = (d.dist0[3], d.dist1[0]);
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    Vec2::new(xd, yd)
 }
 
 /// The bounce sample of ray `(o, d)`: `(u px, v px, weight, 0)`, zero where nothing lit is
@@ -65,7 +55,7 @@ fn bounce(
     if lens.z <= 0.0 {
         return Vec4::ZERO;
     }
-    let uv = distort(pr, Vec2::new(lens.x, lens.y) / lens.z)
+    let uv = pr.distort(Vec2::new(lens.x, lens.y) / lens.z)
         * Vec2::new(pr.intrinsics[0], pr.intrinsics[1])
         + Vec2::new(pr.intrinsics[2], pr.intrinsics[3]);
     let to_light = -rel;

@@ -50,16 +50,6 @@ impl RayCounts {
     }
 }
 
-fn distort(d: &DeviceParams, p: Vec2) -> Vec2 {
-    let (x, y) = (p.x, p.y);
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (d.dist0[0] + r2 * (d.dist0[1] + r2 * d.dist0[2]));
-    let (p1, p2) = (d.dist0[3], d.dist1[0]);
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    Vec2::new(xd, yd)
-}
-
 fn undistort(d: &DeviceParams, q: Vec2) -> Vec2 {
     let mut p = q;
     if d.dist0 == [0.0; 4] && d.dist1[0] == 0.0 {
@@ -180,7 +170,7 @@ fn surface(
         return (s, None);
     }
     s.mask |= MASK_IN_FRONT;
-    let uv = distort(pr, Vec2::new(lens.x, lens.y) / lens.z)
+    let uv = pr.distort(Vec2::new(lens.x, lens.y) / lens.z)
         * Vec2::new(pr.intrinsics[0], pr.intrinsics[1])
         + Vec2::new(pr.intrinsics[2], pr.intrinsics[3]);
     s.uv = uv;
