@@ -60,9 +60,9 @@ struct Params {
     gray_inv_blur2: f32,    // 1 / sigma_e^2
     gray_slope2: f32,       // 2 / (pi sigma_e^2): (dt/dx)^2 at the edge
     switch_far_ratio: f32,  // other boundary bit |d| / d_full below which a move is inconsistent
+    gray_edge_level: f32,   // no inverses: Gray threshold, fraction e of the contrast above black
+    gray_inv_gamma: f32,    // ln(1/2) / ln(e): linearises the boundary bits where e != 0.5
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
     axis: array<AxisParams, 2>,
     // (cos, sin) of 2 pi k / n for axis a, shift k, at entry 32a + k, two per vec4.
     dft: array<vec4<f32>, 32>,
@@ -266,13 +266,13 @@ fn fast_atan2(y: vec4<f32>, x: vec4<f32>) -> vec4<f32> {
 }
 
 // Gray difference of bit b: I_b - I_ref.
-fn bit_diff(a: u32, b: u32, t: vec2<u32>, mid: vec4<f32>) -> vec4<f32> {
+fn bit_diff(a: u32, b: u32, t: vec2<u32>, thr: vec4<f32>) -> vec4<f32> {
     let f = params.axis[a].gray_frame0 + b;
     let v = sample4(f, t);
     if (HAS_INVERSE) {
         return v - sample4(f + axis_bits(a), t);
     }
-    return v - mid;
+    return v - thr;
 }
 
 // Harmonic m's share of the rotation of z: the sine of the residual phase of X_m once the
@@ -296,24 +296,40 @@ struct Gray {
 
 // Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
 // bits above the FINE ones finer than the line period: they are the Gray code of the period.
-fn gray(a: u32, t: vec2<u32>, mid: vec4<f32>) -> Gray {
+fn gray(a: u32, t: vec2<u32>, thr: vec4<f32>, contrast: vec4<f32>) -> Gray {
     let bits = axis_bits(a);
     let fine = axis_fine(a);
     var g = Gray(vec4<u32>(0u), vec4<u32>(0u), vec4<f32>(0.0), vec4<f32>(0.0));
     var binary = vec4<u32>(0u);
     for (var j = 0u; j < bits - fine; j = j + 1u) {
         let b = bits - 1u - j;
-        let d = bit_diff(a, b, t, mid);
+        let d = bit_diff(a, b, t, thr);
         binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
         let s = b - fine;
         g.stripe = g.stripe | (binary << vec4<u32>(s));
-        let ad = abs(d);
-        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << s), ad < vec4<f32>(params.min_bit_margin));
+        g.weak = g.weak | select(vec4<u32>(0u), vec4<u32>(1u << s), abs(d) < vec4<f32>(params.min_bit_margin));
         let one = binary == vec4<u32>(1u);
-        g.d_lo = select(g.d_lo, ad, one);
-        g.d_hi = select(ad, g.d_hi, one);
+        g.d_lo = select(g.d_lo, d, one);
+        g.d_hi = select(d, g.d_hi, one);
+    }
+    if (params.gray_edge_level != 0.5) {
+        g.d_lo = linear_diff(g.d_lo, contrast);
+        g.d_hi = linear_diff(g.d_hi, contrast);
+    } else {
+        g.d_lo = abs(g.d_lo);
+        g.d_hi = abs(g.d_hi);
     }
     return g;
+}
+
+// A boundary bit's difference d = I - thr without inverses, where the edge level e is not 0.5:
+// the level (I - black) / contrast = d / contrast + e linearised by the inverse power law that
+// puts the edge at e, its distance from 0.5, times the contrast: |d| on the scale of a linear
+// projector's (src/decode/mod.rs, "Gray edge level").
+fn linear_diff(d: vec4<f32>, contrast: vec4<f32>) -> vec4<f32> {
+    let v = max(d / contrast + params.gray_edge_level, vec4<f32>(1e-6));
+    let lin = exp_poly(ln_poly(v) * params.gray_inv_gamma);
+    return abs(lin - 0.5) * contrast;
 }
 
 // The Gray bits finer than the line period: the full-resolution stripe, the running XOR
@@ -323,14 +339,14 @@ struct FineGray {
     weak: vec4<bool>,
 };
 
-fn fine_gray(a: u32, t: vec2<u32>, mid: vec4<f32>, stripe: vec4<u32>) -> FineGray {
+fn fine_gray(a: u32, t: vec2<u32>, thr: vec4<f32>, stripe: vec4<u32>) -> FineGray {
     let fine = axis_fine(a);
     var binary = stripe & vec4<u32>(1u);
     var sf = stripe;
     var weak = vec4<bool>(false);
     for (var j = 0u; j < fine; j = j + 1u) {
         let b = fine - 1u - j;
-        let d = bit_diff(a, b, t, mid);
+        let d = bit_diff(a, b, t, thr);
         binary = binary ^ select(vec4<u32>(0u), vec4<u32>(1u), d > vec4<f32>(0.0));
         sf = (sf << vec4<u32>(1u)) | binary;
         weak = weak | (abs(d) < vec4<f32>(params.min_bit_margin));
@@ -398,9 +414,11 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let stripes = params.axis[a].stripes;
     let contrast = white - black;
     let mid = 0.5 * (white + black);
+    // Without inverses a Gray bit is read against black + e (white - black) ("Gray edge level").
+    let thr = fma(vec4<f32>(params.gray_edge_level), contrast, black);
     let unit = f32(params.axis[a].unit_px);
     if ((LINE_AXES & (1u << a)) == 0u) {
-        let g = gray(a, t, mid);
+        let g = gray(a, t, thr, contrast);
         let out_of_range = g.stripe >= vec4<u32>(stripes);
         // The stripe's two boundary bits are exempt from the ambiguity check (src/decode/mod.rs,
         // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
@@ -561,7 +579,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         mixed = q > vec4<f32>((*ax).mixed_chi2);
     }
 
-    let g = gray(a, t, mid);
+    let g = gray(a, t, thr, contrast);
     let stripe = g.stripe;
     let has_lo = stripe > vec4<u32>(0u);
     let next = stripe + 1u;
@@ -598,7 +616,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     if (axis_fine(a) > 0u) {
         // Gray bits finer than the period (src/decode/mod.rs, "Finer Gray bits"): where all of
         // them are strong, the full-resolution stripe must hold the coordinate within one stripe.
-        let fg = fine_gray(a, t, mid, stripe);
+        let fg = fine_gray(a, t, thr, stripe);
         let fu = unit / f32(1u << axis_fine(a));
         let lo = vec4<f32>(fg.stripe) * fu;
         let off = max(lo - coord, coord - (lo + fu));

@@ -188,6 +188,25 @@ struct DecodeArgs {
     /// with probability 1 − 3·10⁻⁷). Default 0: off.
     #[arg(long)]
     mixed_max_chi2: Option<f32>,
+    /// Stacks without inverse frames: the level at which a Gray bit flips, as a fraction of
+    /// the pixel's white − black above black (0.5: a linear projector; 0.5^γ for a power-law
+    /// response of exponent γ), or `auto`: measured from the line shifts (summary.json
+    /// `gray_edge_level`) and used where it is off 0.5 by more than 0.1. Default: auto.
+    #[arg(long, value_parser = parse_edge_level)]
+    gray_edge_level: Option<EdgeLevelArg>,
+}
+
+/// `--gray-edge-level`: `auto` or a fraction.
+#[derive(Clone, Copy, Debug)]
+struct EdgeLevelArg(Option<f32>);
+
+fn parse_edge_level(s: &str) -> std::result::Result<EdgeLevelArg, String> {
+    if s == "auto" {
+        return Ok(EdgeLevelArg(None));
+    }
+    s.parse::<f32>()
+        .map(|v| EdgeLevelArg(Some(v)))
+        .map_err(|_| format!("'{s}' is neither `auto` nor a fraction of the contrast"))
 }
 
 #[derive(clap::Args)]
@@ -581,6 +600,7 @@ fn cmd_decode(a: DecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
         shot_gain: a.shot_gain,
         gray_edge_blur: a.gray_edge_blur,
         mixed_max_chi2: a.mixed_max_chi2,
+        gray_edge_level: a.gray_edge_level.and_then(|e| e.0),
     })?;
     let gpu = open_device(device)?;
     let spinner = indicatif::ProgressBar::new_spinner();

@@ -214,6 +214,46 @@ fn gpu_matches_cpu_on_many_random_stacks() {
     not(gcls_gpu_tests),
     ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
 )]
+fn gpu_matches_cpu_at_other_gray_edge_levels() {
+    // Without inverses the Gray bits are read against black + e·contrast and, where e ≠ 0.5,
+    // the boundary bits are linearised (`linear_diff`, ln_poly and exp_poly): the same
+    // masks and stripes on both twins, coordinates within the kernel tolerance (`compare`).
+    let Some(ctx) = common::gpu() else { return };
+    let (mut stacks, mut excused, mut total) = (0, 0, 0);
+    for seed in 0..60 {
+        let stack = random_case(seed);
+        if stack.manifest.pattern.inverse {
+            continue;
+        }
+        stacks += 1;
+        for e in [0.22, 0.65] {
+            let config = DecodeConfig {
+                gray_edge_level: Some(e),
+                ..DecodeConfig::default()
+            };
+            let g = decode(&stack, &config, Some(ctx), &mut Timings::default()).unwrap();
+            let c = decode(&stack, &config, None, &mut Timings::default()).unwrap();
+            excused += compare(
+                &g,
+                &c,
+                &stack.manifest,
+                &format!("stack {seed}, edge level {e}"),
+            );
+            total += stack.pixels();
+        }
+    }
+    assert!(stacks >= 8, "{stacks} stacks without inverses");
+    assert!(
+        excused * 1000 < total,
+        "{excused} of {total} pixels at branch points"
+    );
+}
+
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
 fn gpu_matches_cpu_on_a_stack_read_from_disk_and_in_bands() {
     let Some(ctx) = common::gpu() else { return };
     let stack = random_case(3);

@@ -496,7 +496,8 @@ fn synth_row_of(name: &str, patterns: &str, effect: &str, extra: &str, meshes: &
 
 /// Projector gamma (`[light] projector_gamma`) and camera vignetting (`[sensor] vignetting`)
 /// at two strengths each, on synthesized scans (`synth_row`): printed for the table of
-/// docs/robustness.md; GCLS keeps at most 0.1 % outliers under every one.
+/// docs/robustness.md; GCLS keeps at most 0.1 % outliers under every one, and at most 0.1 % of
+/// its valid pixels a stripe off (without inverses: the measured Gray edge level).
 #[test]
 fn projector_gamma_and_vignetting() {
     println!(
@@ -528,12 +529,105 @@ fn projector_gamma_and_vignetting() {
     for (name, patterns) in sets {
         for (effect, extra) in effects {
             let c = synth_row(name, patterns, effect, extra);
-            if name.starts_with("GCLS") && c.outlier_fraction > 1e-3 {
+            if name.starts_with("GCLS") && (c.outlier_fraction > 1e-3 || c.off_fraction > 1e-3) {
                 failures.push(format!("{name}, {effect}: {c:?}"));
             }
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// A synthesized GCLS plane without inverse frames under `extra` (TOML): its stack and the
+/// decode's edge level.
+fn edge_level_of(extra: &str) -> (gcls::stack::Stack, gcls::decode::edge::EdgeLevel) {
+    let text = format!(
+        "seed = 5\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
+         height = 120\nfocal_px = [2970.85, 2970.85]\n[patterns]\ninverse = false\n{extra}\n\
+         [[mesh]]\npart = \"plane\"\n"
+    );
+    let s = gcls::scene::Scene::parse(
+        &text,
+        std::path::Path::new("edge.toml"),
+        std::path::Path::new("."),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let r = gcls::render::render(&s, None, &mut |_, _| {}).unwrap();
+    let out = decode(
+        &r.stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    let level = out
+        .gray_edge_level
+        .clone()
+        .expect("measured without inverses");
+    (r.stack, level)
+}
+
+/// Without inverse frames the decode measures the Gray edge level from the line shifts: about
+/// 0.5 for a linear projector (kept at 0.5), well below it for a gamma of 2.2 (used). A camera
+/// pixel centred on an edge averages the response over its footprint (about 1.2 projector px
+/// here, plus the 0.5-px projector blur), which lifts the level above 0.5^γ = 0.218 (a box
+/// of ±0.6 px over the blurred step gives 0.285); hence the window. A streamed decode (bands of
+/// 7 rows from PNG files) measures the same pixels, reads the stack a second time at the
+/// level, and gives the in-memory result bit for bit.
+#[test]
+fn gray_edge_level_is_measured_from_the_line_shifts() {
+    let (_, linear) = edge_level_of("");
+    eprintln!("linear projector: {linear:?}");
+    let m = linear.measured.expect("enough edge pixels");
+    assert!((m - 0.5).abs() < 0.02, "{linear:?}");
+    assert_eq!(linear.used, 0.5);
+    assert_eq!(linear.passes, 1);
+
+    let (stack, gamma) = edge_level_of("[light]\nprojector_gamma = 2.2");
+    eprintln!("projector gamma 2.2: {gamma:?}");
+    let m = gamma.measured.expect("enough edge pixels");
+    assert!((0.22..0.32).contains(&m), "{gamma:?}");
+    assert_eq!(gamma.used, m);
+    assert!(gamma.samples >= gcls::decode::edge::MIN_SAMPLES);
+
+    let whole = decode(
+        &stack,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+    )
+    .unwrap();
+    let d = common::tempdir();
+    stack.write(&d.path().join("s")).unwrap();
+    let reader = gcls::stack::BandReader::open(&d.path().join("s")).unwrap();
+    let (_, banded) = gcls::decode::decode_bands(
+        reader,
+        7,
+        &DecodeConfig::default(),
+        None,
+        &mut Timings::default(),
+        &mut |_, _| {},
+    )
+    .unwrap();
+    let level = banded.gray_edge_level.clone().unwrap();
+    assert_eq!(level.measured, gamma.measured, "the same pixels measured");
+    assert_eq!(level.passes, 2, "read again at the measured level");
+    assert_eq!(banded.mask, whole.mask);
+    for (a, b) in banded.axes.iter().zip(&whole.axes) {
+        assert_eq!(a.stripe, b.stripe);
+        assert!(a
+            .coord_px
+            .iter()
+            .zip(&b.coord_px)
+            .all(|(p, q)| p.to_bits() == q.to_bits()));
+    }
+
+    // A level given in the config is used as it is, and nothing is measured.
+    let given = DecodeConfig {
+        gray_edge_level: Some(0.3),
+        ..DecodeConfig::default()
+    };
+    let out = decode(&stack, &given, None, &mut Timings::default()).unwrap();
+    assert!(out.gray_edge_level.is_none());
 }
 
 /// Colour frames (`[sensor] color`, default channel gains [0.6, 1.0, 0.45]) on synthesized

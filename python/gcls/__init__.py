@@ -307,7 +307,8 @@ def decode(
             default): ``min_contrast_lsb``, ``saturation_lsb``, ``min_bit_margin_lsb``,
             ``read_noise_lsb``, ``shot_noise_lsb_per_lsb``, ``switch_ratio``,
             ``switch_far_ratio``, ``consistency_ratio``, ``min_line_ratio``,
-            ``assumed_blur_px``, ``gray_edge_blur_px``, ``mixed_max_chi2``.
+            ``assumed_blur_px``, ``gray_edge_blur_px``, ``mixed_max_chi2``, ``gray_edge_level``
+            (a fraction of the contrast, or ``"auto"``: measured).
 
     Returns:
         :class:`DecodeResult`.

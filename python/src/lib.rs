@@ -350,7 +350,7 @@ fn patterns<'py>(
 // Decode.
 
 fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
-    const NAMES: [&str; 12] = [
+    const NAMES: [&str; 13] = [
         "min_contrast_lsb",
         "saturation_lsb",
         "min_bit_margin_lsb",
@@ -363,6 +363,7 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
         "assumed_blur_px",
         "gray_edge_blur_px",
         "mixed_max_chi2",
+        "gray_edge_level",
     ];
     let mut c = DecodeConfig::default();
     for (k, v) in t.iter() {
@@ -374,6 +375,10 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
             )));
         }
         if v.is_none() {
+            continue;
+        }
+        if name == "gray_edge_level" && v.extract::<String>().is_ok_and(|s| s == "auto") {
+            c.gray_edge_level = None;
             continue;
         }
         let x: f64 = v.extract().map_err(|_| {
@@ -400,6 +405,14 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
             "min_line_ratio" => c.min_line_ratio = x,
             "assumed_blur_px" => c.assumed_blur_px = x,
             "mixed_max_chi2" => c.mixed_max_chi2 = x,
+            "gray_edge_level" => {
+                if !(0.02..=0.98).contains(&x) {
+                    return Err(value_error(format!(
+                        "invalid parameter gray_edge_level: must be 'auto' or in [0.02, 0.98], got {x}"
+                    )));
+                }
+                c.gray_edge_level = Some(x)
+            }
             _ => c.gray_edge_blur_px = x,
         }
     }
@@ -476,7 +489,9 @@ fn decode<'py>(
         .map_err(to_py)?;
     // The summary (statistics over every map) is left to `decode_summary`, on demand: it
     // costs a good part of a decode, and most callers of the in-memory decode want the maps.
+    let edge_level = serde_json::to_string(&out.gray_edge_level).expect("edge level serialises");
     let d = decode_result(py, out, String::new())?;
+    d.set_item("gray_edge_level", edge_level)?;
     d.del_item("summary")?;
     d.set_item(
         "timings",
@@ -524,6 +539,7 @@ fn decode_summary(
         axes: Vec::new(),
         mask: plane(&mask, "mask")?,
         modulation_lsb: plane(&item(result, "modulation_lsb")?, "modulation_lsb")?,
+        gray_edge_level: None,
     };
     let axes = item(result, "axes")?;
     let axes = axes
@@ -544,6 +560,7 @@ fn decode_summary(
     let device: String = item(result, "device")?.extract()?;
     let total_s: f64 = item(result, "total_s")?.extract()?;
     let timings: String = item(result, "timings")?.extract()?;
+    let edge_level: String = item(result, "gray_edge_level")?.extract()?;
     py.detach(|| {
         let s = gcls::decode::Summary::new(
             &out,
@@ -556,6 +573,7 @@ fn decode_summary(
         );
         let mut v = serde_json::to_value(&s).expect("summary serialises");
         v["timings_s"] = serde_json::from_str(&timings).expect("timings are JSON");
+        v["gray_edge_level"] = serde_json::from_str(&edge_level).expect("edge level is JSON");
         Ok(v.to_string())
     })
 }

@@ -101,6 +101,32 @@ def test_decode_boundary_and_mixed_thresholds(tmp_path, gcls_bin, gauge_stack, d
         gcls.decode_stack(gauge_stack, device=device, switch_far_ratio=-1.0)
 
 
+def test_gray_edge_level_measured_and_given(tmp_path, gcls_bin):
+    # Without inverse frames and a projector gamma of 2.2 the decode measures the Gray edge
+    # level well below 0.5 and uses it; the CLI, the file path and the in-memory path agree.
+    scene = plane_scene(0.0, "[patterns]\ninverse = false\n[light]\nprojector_gamma = 2.2\n")
+    stack = tmp_path / "s"
+    (tmp_path / "scene.toml").write_text(scene)
+    run_cli(gcls_bin, "synth", tmp_path / "scene.toml", "-o", stack, device="cpu")
+    cli = tmp_path / "d"
+    run_cli(gcls_bin, "decode", stack, "-o", cli, device="cpu")
+    level = json.loads((cli / "summary.json").read_text())["gray_edge_level"]
+    assert 0.2 < level["measured"] < 0.35 and level["used"] == level["measured"], level
+    r = gcls.decode_stack(stack, device="cpu")
+    _assert_maps_equal(cli, r)
+    assert r.summary["gray_edge_level"]["used"] == level["used"]
+    given = gcls.decode_stack(stack, device="cpu", gray_edge_level=0.5)
+    assert given.summary["gray_edge_level"] is None
+    assert gcls.decode_stack(stack, device="cpu", gray_edge_level="auto").summary["gray_edge_level"]["used"] == level["used"]
+    manifest = json.loads((stack / "stack.json").read_text())
+    frames = np.stack([read_png(stack / e["file"]) for e in manifest["frames"]])
+    mem = gcls.decode(frames, manifest, device="cpu")
+    assert mem.summary["gray_edge_level"]["used"] == level["used"]
+    np.testing.assert_array_equal(mem.mask, r.mask)
+    with pytest.raises(ValueError, match="gray_edge_level"):
+        gcls.decode_stack(stack, device="cpu", gray_edge_level=1.5)
+
+
 def test_patterns_match_cli(tmp_path, gcls_bin):
     out = tmp_path / "p"
     run_cli(gcls_bin, "patterns", "--projector", "64x40", "--axes", "columns,rows", "--period", "4", "-o", out)

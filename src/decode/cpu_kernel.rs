@@ -162,14 +162,14 @@ fn bit_diff<T: Sample>(
     a: usize,
     b: u32,
     i: usize,
-    mid: F,
+    thr: F,
 ) -> F {
     let f = params.axis[a].gray_frame0 + b;
     let v = sample(fr, f, i);
     if params.has_inverse == 1 {
         return v - sample(fr, f + params.axis[a].bits, i);
     }
-    v - mid
+    v - thr
 }
 
 /// Harmonic m's share of the rotation of z: the sine of the residual phase of X_m once the
@@ -208,7 +208,8 @@ fn gray<T: Sample>(
     fr: &Frames<T>,
     a: usize,
     i: usize,
-    mid: F,
+    thr: F,
+    contrast: F,
     pre: Pre,
 ) -> Gray {
     if let Some((b, o)) = pre {
@@ -232,17 +233,33 @@ fn gray<T: Sample>(
     let margin = F::splat(params.min_bit_margin);
     for j in 0..bits - fine {
         let b = bits - 1 - j;
-        let d = bit_diff(params, fr, a, b, i, mid);
+        let d = bit_diff(params, fr, a, b, i, thr);
         binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
         let s = b - fine;
         g.stripe = g.stripe | binary.shl(s);
-        let ad = d.abs();
-        g.weak = g.weak | (U::splat(1 << s) & U::from_mask(ad.lt(margin)));
+        g.weak = g.weak | (U::splat(1 << s) & U::from_mask(d.abs().lt(margin)));
         let one = binary.eq(U::splat(1));
-        g.d_lo = select(g.d_lo, ad, one);
-        g.d_hi = select(ad, g.d_hi, one);
+        g.d_lo = select(g.d_lo, d, one);
+        g.d_hi = select(d, g.d_hi, one);
+    }
+    if params.gray_edge_level != 0.5 {
+        g.d_lo = linear_diff(params, g.d_lo, contrast);
+        g.d_hi = linear_diff(params, g.d_hi, contrast);
+    } else {
+        g.d_lo = g.d_lo.abs();
+        g.d_hi = g.d_hi.abs();
     }
     g
+}
+
+/// A boundary bit's difference `d = I − thr` without inverses, where the edge level e is not
+/// 0.5 (the shader's `linear_diff`): the level `d / contrast + e` linearised by the inverse
+/// power law that puts the edge at e, its distance from 0.5, times the contrast.
+#[inline(always)]
+fn linear_diff(params: &DecodeParams, d: F, contrast: F) -> F {
+    let v = (d / contrast + params.gray_edge_level).max(F::splat(1e-6));
+    let lin = exp_poly(ln_poly(v) * params.gray_inv_gamma);
+    (lin - 0.5).abs() * contrast
 }
 
 /// The Gray bits finer than the line period (the shader's `fine_gray`): the full-resolution
@@ -254,7 +271,7 @@ fn fine_gray<T: Sample>(
     fr: &Frames<T>,
     a: usize,
     i: usize,
-    mid: F,
+    thr: F,
     stripe: U,
     pre: Pre,
 ) -> (U, B) {
@@ -270,7 +287,7 @@ fn fine_gray<T: Sample>(
     let mut weak = U::splat(0).eq(U::splat(1));
     for j in 0..fine {
         let b = fine - 1 - j;
-        let d = bit_diff(params, fr, a, b, i, mid);
+        let d = bit_diff(params, fr, a, b, i, thr);
         binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
         sf = sf.shl(1) | binary;
         weak = weak | d.abs().lt(margin);
@@ -353,10 +370,12 @@ fn decode_axis<T: Sample>(
     let stripes = ax.stripes;
     let contrast = white - black;
     let mid = 0.5 * (white + black);
+    // Without inverses a Gray bit is read against black + e (white - black) ("Gray edge level").
+    let thr = contrast.mul_add(F::splat(params.gray_edge_level), black);
     let zero = F::splat(0.0);
     let unit = ax.unit_px as f32;
     if ax.shifts == 0 {
-        let g = gray(params, fr, a, i, mid, pre);
+        let g = gray(params, fr, a, i, thr, contrast, pre);
         let out_of_range = g.stripe.ge(U::splat(stripes));
         // The stripe's two boundary bits are exempt from the ambiguity check (src/decode/mod.rs,
         // "Pure Gray code"): a weak one places the pixel at the edge both readings share.
@@ -530,7 +549,7 @@ fn decode_axis<T: Sample>(
         mixed = q.gt(F::splat(ax.mixed_chi2));
     }
 
-    let g = gray(params, fr, a, i, mid, pre);
+    let g = gray(params, fr, a, i, thr, contrast, pre);
     let stripe = g.stripe;
     let has_lo = stripe.gt(U::splat(0));
     let next = stripe + U::splat(1);
@@ -565,7 +584,7 @@ fn decode_axis<T: Sample>(
     if ax.fine_bits > 0 {
         // Gray bits finer than the period (src/decode/mod.rs, "Finer Gray bits"): where all of them
         // are strong, the full-resolution stripe must hold the coordinate within one stripe.
-        let (sf, fine_weak) = fine_gray(params, fr, a, i, mid, stripe, pre);
+        let (sf, fine_weak) = fine_gray(params, fr, a, i, thr, stripe, pre);
         let fu = unit / (1u32 << ax.fine_bits) as f32;
         let lo = F::from_u(sf) * fu;
         let off = (lo - coord).max(coord - (lo + fu));

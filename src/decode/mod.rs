@@ -5,8 +5,9 @@
 //! output maps, the mask reasons and the kernel's parameter block are in [`params`].
 //!
 //! # The estimator
-//! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> (white + black) / 2` without
-//! inverses); Gray → binary gives the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
+//! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> black + e·(white − black)`
+//! without inverses, `e` the edge level below, 0.5 for a linear projector); Gray → binary gives
+//! the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
 //! with `|I_b − I_ref| < min_bit_margin` is `AMBIGUOUS`, except the two *boundary bits* of `s`
 //! (the bits that flip at its lower and upper edge): near an edge those are legitimately
 //! ambiguous. The line shift settles the stripe; on a pure Gray axis the refinement below
@@ -46,6 +47,34 @@
 //! over σ = 2 mm every silent error of 8-px GCLS was such a move, the Gray stripe and the
 //! line-shift phase each right; the far bit of the wrong moves kept 0–0.85 of full, of the right
 //! ones 0.9–1.1 without spread. docs/robustness.md has the table.)
+//!
+//! **Gray edge level.** Without inverse frames a bit is read against a threshold between the
+//! pixel's black and white. A camera pixel centred on a Gray edge sees the mean of the two sides
+//! of the blurred step: half the contrast for a linear projector, less for one with a power-law
+//! response (`0.5^γ` at a point, lifted by the pixel's footprint: about 0.26 at γ = 2.2 for
+//! the paper's rig). Read against half the contrast, every edge moves into the lit side, and
+//! the pixels in between take the neighbouring stripe at nearly full strength, which the rule
+//! above cannot catch (at γ = 2.2, 1.65 % of the pixels of an 8-px GCLS plane a stripe off).
+//! So where a stack has no inverses, a line-shift axis and no level given
+//! (`DecodeConfig::gray_edge_level`, `--gray-edge-level`), the decode measures the level
+//! ([`edge`]): on every `s`-th camera row (`s` = 1 … 16, about 1 Mpix), decoded at 0.5 on the
+//! CPU twin,
+//! the median normalised value `(I − black) / (white − black)` of the Gray bit that flips at an
+//! edge, over the valid pixels whose line-shift coordinate lies within 0.25 px of the edge (the
+//! line shift places them whatever stripe the Gray code gave). A measured level more than
+//! [`params::EDGE_LEVEL_TOLERANCE`] (0.1) from 0.5 is used: the threshold becomes
+//! `black + e·contrast`, and the boundary bits' strengths are taken after linearising the level
+//! by the power law that puts the edge at `e` (`v^(ln ½ / ln e)`, the kernel's `linear_diff`),
+//! so that the rule's ratios mean what they mean for a linear projector. In memory the level is
+//! measured first; a streamed decode measures it on the bands as it decodes them at 0.5 and,
+//! where the level is used, reads the stack again (`summary.json` `gray_edge_level`: measured,
+//! samples, used, passes). Pure Gray axes have no line shift to measure against: give them the
+//! level measured on a GCLS scan with the same projector (a pure Gray 1-px plane at γ = 2.2
+//! goes from 0.310 to 0.023 px RMS given 0.264). (Measured in `tests/robustness.rs`:
+//! on synthesized planes a linear projector measures 0.50, γ = 1.5 0.38 and γ = 2.2 0.26; a
+//! 40° groove with a linear projector 0.41–0.43, below the tolerance's reach. At γ = 2.2 the
+//! stripe errors go from 1.65 % to 0 and the RMS from 1.02 to 0.154 px, that of the same scan
+//! with inverses. docs/robustness.md has the table.)
 //!
 //! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
 //! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
@@ -95,6 +124,7 @@
 //! `σ_u`). `gray_edge_blur_px = 0` turns the refinement off: stripe centres, `σ = U/√12`.
 
 pub mod cpu;
+pub mod edge;
 pub mod gpu;
 pub mod params;
 
@@ -176,6 +206,27 @@ pub fn decode_view(
     gpu: Option<&GpuContext>,
     timings: &mut Timings,
 ) -> Result<DecodeOutput> {
+    if edge::measured_for(stack.manifest, config) {
+        // The frames are all here: measure the edge level first, then decode once at it.
+        let t = Instant::now();
+        let mut stats = edge::EdgeStats::default();
+        stats.add_band(stack, 0, edge::row_stride(stack.manifest.camera), config);
+        timings.kernel_s += t.elapsed().as_secs_f64();
+        let measured = stats.median();
+        let used = edge::level_to_use(measured);
+        let at_level = DecodeConfig {
+            gray_edge_level: Some(used),
+            ..config.clone()
+        };
+        let mut out = decode_view(stack, &at_level, gpu, timings)?;
+        out.gray_edge_level = Some(edge::EdgeLevel {
+            measured,
+            samples: stats.samples(),
+            used,
+            passes: 1,
+        });
+        return Ok(out);
+    }
     match gpu {
         Some(ctx) => crate::decode::gpu::decode_view(ctx, stack, config, timings),
         None => {
@@ -202,6 +253,8 @@ pub struct Summary {
     pub axes: Vec<AxisSummary>,
     pub thresholds: Thresholds,
     pub config: DecodeConfig,
+    /// Without inverse frames: the Gray edge level measured and used (`DecodeConfig::gray_edge_level`).
+    pub gray_edge_level: Option<edge::EdgeLevel>,
     pub timings_s: Timings,
     pub total_s: f64,
 }
@@ -267,6 +320,7 @@ impl Summary {
             axes,
             thresholds: config.thresholds(manifest.camera),
             config: config.clone(),
+            gray_edge_level: out.gray_edge_level.clone(),
             timings_s: timings.clone(),
             total_s,
         }
@@ -289,7 +343,15 @@ impl std::fmt::Display for Summary {
             self.timings_s.kernel_s,
             self.timings_s.readback_s,
             self.timings_s.write_s,
-        )
+        )?;
+        if let Some(e) = self.gray_edge_level.as_ref().filter(|e| e.used != 0.5) {
+            write!(
+                f,
+                "; Gray bits read at {:.3} of the contrast (the measured edge level; a linear projector gives 0.5)",
+                e.used
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -426,13 +488,68 @@ pub fn decode_streamed(
 /// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands);
 /// `on_band(band, first_row)` sees every band's frames after it is decoded (to keep some of
 /// them without reading the files again).
+///
+/// Where the Gray edge level is to be measured ([`edge::measured_for`]), the bands are decoded
+/// at 0.5 while it is measured on them; where the measurement calls for another level, the
+/// stack is read and decoded a second time at that level (`on_band` then sees every band
+/// twice).
 pub fn decode_bands(
+    reader: BandReader,
+    band_rows: u32,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+    on_band: &mut dyn FnMut(&Stack, u32),
+) -> Result<(Manifest, DecodeOutput)> {
+    if !edge::measured_for(&reader.manifest, config) {
+        return decode_bands_at(reader, band_rows, config, gpu, timings, on_band, None);
+    }
+    let path = reader.manifest_path.clone();
+    let half = DecodeConfig {
+        gray_edge_level: Some(0.5),
+        ..config.clone()
+    };
+    let mut stats = edge::EdgeStats::default();
+    let (manifest, mut out) = decode_bands_at(
+        reader,
+        band_rows,
+        &half,
+        gpu,
+        timings,
+        on_band,
+        Some((&mut stats, config)),
+    )?;
+    let measured = stats.median();
+    let used = edge::level_to_use(measured);
+    let mut passes = 1;
+    if used != 0.5 {
+        let at_level = DecodeConfig {
+            gray_edge_level: Some(used),
+            ..config.clone()
+        };
+        let reader = BandReader::open(&path)?;
+        out = decode_bands_at(reader, band_rows, &at_level, gpu, timings, on_band, None)?.1;
+        passes = 2;
+    }
+    out.gray_edge_level = Some(edge::EdgeLevel {
+        measured,
+        samples: stats.samples(),
+        used,
+        passes,
+    });
+    Ok((manifest, out))
+}
+
+/// [`decode_bands`] at `config`'s edge level, measuring the level on every band into
+/// `measure` (with the thresholds of its config) where given.
+fn decode_bands_at(
     mut reader: BandReader,
     band_rows: u32,
     config: &DecodeConfig,
     gpu: Option<&GpuContext>,
     timings: &mut Timings,
     on_band: &mut dyn FnMut(&Stack, u32),
+    mut measure: Option<(&mut edge::EdgeStats, &DecodeConfig)>,
 ) -> Result<(Manifest, DecodeOutput)> {
     let manifest = reader.manifest.clone();
     let mut out = DecodeOutput::empty(&manifest);
@@ -481,6 +598,11 @@ pub fn decode_bands(
                     crate::decode::cpu::decode(&band, &params, &mut out, (row0 * w) as usize);
                     timings.kernel_s += t.elapsed().as_secs_f64();
                 }
+            }
+            if let Some((stats, cfg)) = &mut measure {
+                let t = Instant::now();
+                stats.add_band(&band.view(), row0, edge::row_stride(manifest.camera), cfg);
+                timings.kernel_s += t.elapsed().as_secs_f64();
             }
             on_band(&band, row0);
             bands += 1;

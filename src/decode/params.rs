@@ -145,7 +145,18 @@ pub struct DecodeConfig {
     /// and 3 against the first exceed this χ² in units of their noise (module docs, "Mixed
     /// pixels"). 0 (the default) turns the test off.
     pub mixed_max_chi2: f32,
+    /// Without inverse frames, the level at which a Gray bit flips, as a fraction of the
+    /// pixel's white − black contrast above black (module docs, "Gray edge level"): 0.5 for a
+    /// linear projector, `0.5^γ` for one with a power-law response of exponent γ. `None` (the
+    /// default) measures it from the stack's line shifts and uses the measurement where it
+    /// lies more than [`EDGE_LEVEL_TOLERANCE`] from 0.5, else 0.5. Ignored with inverse frames
+    /// (a bit is read against its inverse, which no response curve moves).
+    pub gray_edge_level: Option<f32>,
 }
+
+/// How far (fraction of contrast) a measured Gray edge level must lie from 0.5 before the
+/// decode uses it instead of 0.5 ([`DecodeConfig::gray_edge_level`]).
+pub const EDGE_LEVEL_TOLERANCE: f32 = 0.1;
 
 impl Default for DecodeConfig {
     fn default() -> Self {
@@ -162,6 +173,7 @@ impl Default for DecodeConfig {
             assumed_blur_px: 0.5,
             gray_edge_blur_px: 0.5,
             mixed_max_chi2: 0.0,
+            gray_edge_level: None,
         }
     }
 }
@@ -183,6 +195,8 @@ pub struct DecodeFlags {
     pub gray_edge_blur: Option<f32>,
     /// `--mixed-max-chi2`.
     pub mixed_max_chi2: Option<f32>,
+    /// `--gray-edge-level` (fraction of the contrast; `None`: measured).
+    pub gray_edge_level: Option<f32>,
 }
 
 impl DecodeConfig {
@@ -201,6 +215,9 @@ impl DecodeConfig {
                 crate::limits::check_f64(flag, v as f64, 0.0, f32::MAX as f64)?;
             }
         }
+        if let Some(e) = flags.gray_edge_level {
+            crate::limits::check_f64("--gray-edge-level", e as f64, 0.02, 0.98)?;
+        }
         let defaults = DecodeConfig::default();
         Ok(DecodeConfig {
             min_contrast_lsb: flags.min_contrast,
@@ -210,6 +227,7 @@ impl DecodeConfig {
             shot_noise_lsb_per_lsb: flags.shot_gain,
             gray_edge_blur_px: flags.gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
             mixed_max_chi2: flags.mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
+            gray_edge_level: flags.gray_edge_level,
             ..defaults
         })
     }
@@ -280,6 +298,25 @@ pub struct DecodeOutput {
     pub mask: Vec<u8>,
     /// White − black per pixel (LSB).
     pub modulation_lsb: Vec<f32>,
+    /// The Gray edge level measured and used, where it was measured
+    /// ([`DecodeConfig::gray_edge_level`]).
+    pub gray_edge_level: Option<EdgeLevel>,
+}
+
+/// What the decode measured and used ([`DecodeConfig::gray_edge_level`], measured by `crate::decode::edge`);
+/// written to `summary.json` as `gray_edge_level`.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct EdgeLevel {
+    /// The measured level (fraction of the contrast above black), where enough pixels were
+    /// near an edge.
+    pub measured: Option<f32>,
+    /// Pixels measured.
+    pub samples: u64,
+    /// The level the decode used.
+    pub used: f32,
+    /// Decode passes over the frames: 2 where a streamed decode had to read the stack again
+    /// at the measured level.
+    pub passes: u32,
 }
 
 impl DecodeOutput {
@@ -302,6 +339,7 @@ impl DecodeOutput {
                 .collect(),
             mask: crate::mem::zeroed(n),
             modulation_lsb: crate::mem::zeroed(n),
+            gray_edge_level: None,
         }
     }
 
@@ -388,8 +426,14 @@ pub struct DecodeParams {
     pub gray_slope2: f32,
     /// [`DecodeConfig::switch_far_ratio`].
     pub switch_far_ratio: f32,
+    /// Without inverses, the Gray bits' threshold as a fraction `e` of the contrast above
+    /// black ([`DecodeConfig::gray_edge_level`]); 0.5 with inverses.
+    pub gray_edge_level: f32,
+    /// `ln ½ / ln e`: the inverse of the power-law response that puts the edge at `e`, with
+    /// which the boundary bits are linearised where `e ≠ 0.5` (1 otherwise).
+    pub gray_inv_gamma: f32,
     /// Keeps `axis` 16-byte aligned.
-    pub _pad: [u32; 3],
+    pub _pad: u32,
     pub axis: [AxisParams; 2],
     pub dft: [[f32; 4]; 32],
 }
@@ -479,8 +523,15 @@ impl DecodeParams {
             consistency_ratio: config.consistency_ratio,
             switch_far_ratio: config.switch_far_ratio,
             min_line_ratio: config.min_line_ratio,
+            gray_edge_level: 0.5,
+            gray_inv_gamma: 1.0,
             ..Zeroable::zeroed()
         };
+        if !manifest.pattern.inverse {
+            let e = config.gray_edge_level.unwrap_or(0.5).clamp(0.02, 0.98);
+            p.gray_edge_level = e;
+            p.gray_inv_gamma = 0.5f32.ln() / e.ln();
+        }
         let blur = config.gray_edge_blur_px.max(0.0);
         if blur > 0.0 {
             p.gray_edge_blur = blur;

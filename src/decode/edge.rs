@@ -1,0 +1,191 @@
+//! The Gray edge level of a stack without inverse frames, measured from its line shifts (module
+//! docs of [`crate::decode`], "Gray edge level").
+//!
+//! Without inverses a Gray bit is read against a threshold between the pixel's black and white.
+//! A Gray edge is a step of the projected pattern, and a camera pixel centred on it sees the
+//! mean of the two sides of the blurred step: half the contrast for a linear projector, `0.5^γ`
+//! of it for one whose response is a power law of exponent γ (2.2 for many video projectors).
+//! Reading the bits against half the contrast then moves every edge into the lit side by a
+//! fraction of the blur, and the pixels in between take the neighbouring stripe at nearly full
+//! strength, which the boundary rule cannot catch.
+//!
+//! A line-shift axis knows where the edges are: its coordinate `c` is exact to a fraction of
+//! a pixel whatever stripe the Gray code gave, and the Gray edges of a GCLS code lie on whole
+//! multiples of its unit. So on every [`row_stride`]-th camera row the stack is decoded
+//! at level 0.5 by the CPU twin, and each valid pixel within [`WINDOW_PX`] of an edge
+//! (`|c − U·round(c/U)|`) contributes the normalized value `(I − black) / (white − black)` of the
+//! Gray bit that flips there. The flipping bit is the one of `k − 1, k, k + 1` (`k = round(c/U)`:
+//! the pixel's stripe may be one off) whose lowest set bit's frame reads closest to half the
+//! contrast; the other two bits change a stripe away and read fully lit or dark. The median
+//! of those values over the stack is the edge level: the window is symmetric about the edge
+//! and the value monotonic across it, so the median is the value at the edge.
+
+pub use super::params::EdgeLevel;
+use super::params::{DecodeConfig, DecodeOutput, DecodeParams, EDGE_LEVEL_TOLERANCE};
+use crate::stack::{Manifest, Samples, SamplesRef, Stack, StackView};
+
+/// Pixels measured at most, about: the camera rows sampled are every `s`-th, `s` the
+/// smallest power of two up to [`MAX_ROW_STRIDE`] that keeps them below this.
+pub const TARGET_PIXELS: u64 = 1 << 20;
+
+/// Largest row stride of the measurement (1/16 of the rows: about 6 % of the decode's work).
+pub const MAX_ROW_STRIDE: u32 = 16;
+
+/// The row stride of the measurement on a `camera`: every camera row `y` with `y % stride == 0`
+/// is measured, whatever the bands, so that a streamed and an in-memory decode measure the
+/// same pixels.
+pub fn row_stride(camera: crate::stack::CameraInfo) -> u32 {
+    let pixels = camera.width as u64 * camera.height as u64;
+    let mut s = 1;
+    while s < MAX_ROW_STRIDE && pixels / s as u64 > TARGET_PIXELS {
+        s *= 2;
+    }
+    s
+}
+
+/// Half-width (projector px) of the window about a Gray edge whose pixels are measured.
+pub const WINDOW_PX: f32 = 0.25;
+
+/// Fewest pixels near an edge from which a level is taken; with fewer the decode stays at 0.5.
+pub const MIN_SAMPLES: u64 = 400;
+
+/// Histogram bins of the normalized values over [0, 1].
+const BINS: usize = 1024;
+
+/// Whether `config` leaves the level to be measured on `manifest`'s stack: no inverse frames,
+/// a line-shift axis, and no level given.
+pub fn measured_for(manifest: &Manifest, config: &DecodeConfig) -> bool {
+    config.gray_edge_level.is_none()
+        && !manifest.pattern.inverse
+        && manifest.pattern.axes.iter().any(|c| c.line_shifts > 0)
+}
+
+/// The level a decode uses for a measurement: the measurement where it lies more than
+/// [`EDGE_LEVEL_TOLERANCE`] from 0.5, else 0.5.
+pub fn level_to_use(measured: Option<f32>) -> f32 {
+    match measured {
+        Some(m) if (m - 0.5).abs() > EDGE_LEVEL_TOLERANCE => m,
+        _ => 0.5,
+    }
+}
+
+/// A histogram of the edge pixels' normalized values, summed over bands.
+#[derive(Clone, Debug)]
+pub struct EdgeStats {
+    hist: Vec<u64>,
+}
+
+impl Default for EdgeStats {
+    fn default() -> Self {
+        EdgeStats {
+            hist: vec![0; BINS],
+        }
+    }
+}
+
+impl EdgeStats {
+    /// Pixels measured so far.
+    pub fn samples(&self) -> u64 {
+        self.hist.iter().sum()
+    }
+
+    /// The median value (bin centre), with at least [`MIN_SAMPLES`] pixels.
+    pub fn median(&self) -> Option<f32> {
+        let n = self.samples();
+        if n < MIN_SAMPLES {
+            return None;
+        }
+        let mut seen = 0;
+        for (b, &c) in self.hist.iter().enumerate() {
+            seen += c;
+            if 2 * seen >= n {
+                return Some((b as f32 + 0.5) / BINS as f32);
+            }
+        }
+        None
+    }
+
+    /// Measures the sampled rows of `band`, whose first row is camera row `row0`, rows
+    /// `stride` apart ([`row_stride`] of the whole camera). `config` gives the thresholds (its
+    /// edge level is replaced by 0.5).
+    pub fn add_band(&mut self, band: &StackView, row0: u32, stride: u32, config: &DecodeConfig) {
+        let m = band.manifest;
+        let w = m.camera.width as usize;
+        let first = (stride - row0 % stride) % stride;
+        let rows: Vec<usize> = (first..m.camera.height)
+            .step_by(stride as usize)
+            .map(|r| r as usize)
+            .collect();
+        if rows.is_empty() {
+            return;
+        }
+        let pick = |s: &SamplesRef| -> Samples {
+            match s {
+                SamplesRef::U8(v) => Samples::U8(
+                    rows.iter()
+                        .flat_map(|&r| &v[r * w..(r + 1) * w])
+                        .copied()
+                        .collect(),
+                ),
+                SamplesRef::U16(v) => Samples::U16(
+                    rows.iter()
+                        .flat_map(|&r| &v[r * w..(r + 1) * w])
+                        .copied()
+                        .collect(),
+                ),
+            }
+        };
+        let mut manifest = m.clone();
+        manifest.camera.height = rows.len() as u32;
+        let sub = Stack {
+            frames: band.frames.iter().map(pick).collect(),
+            manifest,
+        };
+        let half = DecodeConfig {
+            gray_edge_level: Some(0.5),
+            ..config.clone()
+        };
+        let params = DecodeParams::new(&sub.manifest, &half);
+        let mut out = DecodeOutput::empty(&sub.manifest);
+        super::cpu::decode(&sub, &params, &mut out, 0);
+        self.add_decoded(&sub, &params, &out);
+    }
+
+    fn add_decoded(&mut self, stack: &Stack, params: &DecodeParams, out: &DecodeOutput) {
+        let roles = stack.manifest.roles();
+        let white = &stack.frames[roles.white];
+        let black = &stack.frames[roles.black];
+        for code in &stack.manifest.pattern.axes {
+            if code.line_shifts == 0 {
+                continue;
+            }
+            let a = code.axis.index();
+            let ax = &params.axis[a];
+            let maps = out.axis(code.axis).expect("every coded axis has maps");
+            let unit = ax.unit_px as f32;
+            for (i, &c) in maps.coord_px.iter().enumerate() {
+                if out.mask[i] != 0 {
+                    continue;
+                }
+                let k = (c / unit).round();
+                if (c - k * unit).abs() > WINDOW_PX || k < 1.0 {
+                    continue;
+                }
+                let (b, wt) = (black.get(i), white.get(i));
+                let contrast = wt - b;
+                let k = k as u32;
+                let value = (k.saturating_sub(1)..=k + 1)
+                    .filter(|&j| j >= 1 && j < ax.stripes)
+                    .map(|j| {
+                        let bit = (j.trailing_zeros() + ax.fine_bits) as usize;
+                        (stack.frames[roles.gray[a][bit]].get(i) - b) / contrast
+                    })
+                    .min_by(|x, y| (x - 0.5).abs().total_cmp(&(y - 0.5).abs()));
+                if let Some(v) = value {
+                    let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
+                    self.hist[bin.min(BINS - 1)] += 1;
+                }
+            }
+        }
+    }
+}
