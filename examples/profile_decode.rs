@@ -18,14 +18,22 @@ fn cpu_seconds() -> f64 {
 }
 
 fn time(label: &str, stack: &gcls::stack::Stack, gpu: Option<&gcls::gpu::GpuContext>) {
-    let config = DecodeConfig::default();
-    decode(stack, &config, gpu, &mut Timings::default()).unwrap();
+    time_with(label, stack, gpu, &DecodeConfig::default())
+}
+
+fn time_with(
+    label: &str,
+    stack: &gcls::stack::Stack,
+    gpu: Option<&gcls::gpu::GpuContext>,
+    config: &DecodeConfig,
+) {
+    decode(stack, config, gpu, &mut Timings::default()).unwrap();
     let mut best = f64::MAX;
     let mut cpu = Vec::new();
     for _ in 0..7 {
         let mut t = Timings::default();
         let c0 = cpu_seconds();
-        decode(stack, &config, gpu, &mut t).unwrap();
+        decode(stack, config, gpu, &mut t).unwrap();
         cpu.push(cpu_seconds() - c0);
         best = best.min(t.kernel_s);
     }
@@ -57,6 +65,19 @@ fn main() {
     let ctx = gcls::gpu::GpuContext::open_required().ok();
     time("cpu gcls", &stack, None);
     time("cpu gray", &g, None);
+    // Without inverses the Gray edge level is measured on sampled rows before the decode.
+    let (plain, _) = gcls::bench::bench_stack_with(w, h, false).unwrap();
+    time("cpu gcls, no inverses, edge level measured", &plain, None);
+    let given = DecodeConfig {
+        gray_edge_level: Some(0.5),
+        ..DecodeConfig::default()
+    };
+    time_with(
+        "cpu gcls, no inverses, edge level given",
+        &plain,
+        None,
+        &given,
+    );
     if let Some(ctx) = &ctx {
         time("gpu gcls", &stack, Some(ctx));
         time("gpu gray", &g, Some(ctx));

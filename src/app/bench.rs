@@ -270,6 +270,11 @@ fn cpu_name() -> String {
 /// The benchmark stack: the default GCLS column sequence of a 1920×1080 projector with inverse
 /// frames (26 frames), seen by a `width × height` 8-bit camera.
 pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
+    bench_stack_with(width, height, true)
+}
+
+/// [`bench_stack`] with or without inverse frames.
+pub fn bench_stack_with(width: u32, height: u32, inverse: bool) -> Result<(Stack, Vec<f32>)> {
     let set = PatternSet::gcls(
         Projector {
             width: 1920,
@@ -278,7 +283,7 @@ pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
         &[Axis::Columns],
         8,
         2,
-        true,
+        inverse,
     )?;
     let scene = AnalyticScene {
         camera: CameraInfo {

@@ -20,6 +20,8 @@
 //! of those values over the stack is the edge level: the window is symmetric about the edge
 //! and the value monotonic across it, so the median is the value at the edge.
 
+use rayon::prelude::*;
+
 pub use super::params::EdgeLevel;
 use super::params::{DecodeConfig, DecodeOutput, DecodeParams, EDGE_LEVEL_TOLERANCE};
 use crate::stack::{Manifest, Samples, SamplesRef, Stack, StackView};
@@ -138,7 +140,7 @@ impl EdgeStats {
         let mut manifest = m.clone();
         manifest.camera.height = rows.len() as u32;
         let sub = Stack {
-            frames: band.frames.iter().map(pick).collect(),
+            frames: band.frames.par_iter().map(pick).collect(),
             manifest,
         };
         let half = DecodeConfig {
@@ -163,29 +165,48 @@ impl EdgeStats {
             let ax = &params.axis[a];
             let maps = out.axis(code.axis).expect("every coded axis has maps");
             let unit = ax.unit_px as f32;
-            for (i, &c) in maps.coord_px.iter().enumerate() {
-                if out.mask[i] != 0 {
-                    continue;
-                }
-                let k = (c / unit).round();
-                if (c - k * unit).abs() > WINDOW_PX || k < 1.0 {
-                    continue;
-                }
-                let (b, wt) = (black.get(i), white.get(i));
-                let contrast = wt - b;
-                let k = k as u32;
-                let value = (k.saturating_sub(1)..=k + 1)
-                    .filter(|&j| j >= 1 && j < ax.stripes)
-                    .map(|j| {
-                        let bit = (j.trailing_zeros() + ax.fine_bits) as usize;
-                        (stack.frames[roles.gray[a][bit]].get(i) - b) / contrast
-                    })
-                    .min_by(|x, y| (x - 0.5).abs().total_cmp(&(y - 0.5).abs()));
-                if let Some(v) = value {
-                    let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
-                    self.hist[bin.min(BINS - 1)] += 1;
-                }
-            }
+            // Pixels in parallel, a histogram per chunk, summed.
+            const CHUNK: usize = 1 << 14;
+            let hist = maps
+                .coord_px
+                .par_chunks(CHUNK)
+                .enumerate()
+                .map(|(n, coords)| {
+                    let mut hist = vec![0u64; BINS];
+                    for (o, &c) in coords.iter().enumerate() {
+                        let i = n * CHUNK + o;
+                        if out.mask[i] != 0 {
+                            continue;
+                        }
+                        let k = (c / unit).round();
+                        if (c - k * unit).abs() > WINDOW_PX || k < 1.0 {
+                            continue;
+                        }
+                        let (b, wt) = (black.get(i), white.get(i));
+                        let contrast = wt - b;
+                        let k = k as u32;
+                        let value = (k.saturating_sub(1)..=k + 1)
+                            .filter(|&j| j >= 1 && j < ax.stripes)
+                            .map(|j| {
+                                let bit = (j.trailing_zeros() + ax.fine_bits) as usize;
+                                (stack.frames[roles.gray[a][bit]].get(i) - b) / contrast
+                            })
+                            .min_by(|x, y| (x - 0.5).abs().total_cmp(&(y - 0.5).abs()));
+                        if let Some(v) = value {
+                            let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
+                            hist[bin.min(BINS - 1)] += 1;
+                        }
+                    }
+                    hist
+                })
+                .reduce(
+                    || vec![0u64; BINS],
+                    |mut a, b| {
+                        a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                        a
+                    },
+                );
+            self.hist.iter_mut().zip(hist).for_each(|(x, y)| *x += y);
         }
     }
 }
