@@ -537,12 +537,13 @@ fn projector_gamma_and_vignetting() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
-/// A synthesized GCLS plane without inverse frames under `extra` (TOML): its stack and the
-/// decode's edge level.
-fn edge_level_of(extra: &str) -> (gcls::stack::Stack, gcls::decode::edge::EdgeLevel) {
+/// A synthesized plane without inverse frames under `extra` (TOML), GCLS or (`gray`) pure
+/// Gray with 1-px stripes: its stack and the decode's edge level.
+fn edge_level_of(extra: &str, gray: bool) -> (gcls::stack::Stack, gcls::decode::edge::EdgeLevel) {
+    let unit = if gray { "gray_only_unit_px = 1\n" } else { "" };
     let text = format!(
         "seed = 5\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
-         height = 120\nfocal_px = [2970.85, 2970.85]\n[patterns]\ninverse = false\n{extra}\n\
+         height = 120\nfocal_px = [2970.85, 2970.85]\n[patterns]\ninverse = false\n{unit}{extra}\n\
          [[mesh]]\npart = \"plane\"\n"
     );
     let s = gcls::scene::Scene::parse(
@@ -566,23 +567,35 @@ fn edge_level_of(extra: &str) -> (gcls::stack::Stack, gcls::decode::edge::EdgeLe
     (r.stack, level)
 }
 
-/// Without inverse frames the decode measures the Gray edge level from the line shifts: about
-/// 0.5 for a linear projector (kept at 0.5), well below it for a gamma of 2.2 (used). A camera
-/// pixel centred on an edge averages the response over its footprint (about 1.2 projector px
-/// here, plus the 0.5-px projector blur), which lifts the level above 0.5^γ = 0.218 (a box
-/// of ±0.6 px over the blurred step gives 0.285); hence the window. A streamed decode (bands of
-/// 7 rows from PNG files) measures the same pixels, reads the stack a second time at the
-/// level, and gives the in-memory result bit for bit.
+/// Without inverse frames the decode measures the Gray edge level, from the line shifts (GCLS)
+/// or from the Gray bits' medians (pure Gray): about 0.5 for a linear projector (kept at 0.5),
+/// well below it for a gamma of 2.2 (used). A camera pixel centred on an edge averages the
+/// response over its footprint (about 1.2 projector px here, plus the 0.5-px projector blur),
+/// which lifts the level above 0.5^γ = 0.218 (a box of ±0.6 px over the blurred step gives
+/// 0.285); hence the window. A streamed decode (bands of 7 rows from PNG files) measures the
+/// same pixels, reads the stack a second time at the level, and gives the in-memory result bit
+/// for bit.
 #[test]
 fn gray_edge_level_is_measured_from_the_line_shifts() {
-    let (_, linear) = edge_level_of("");
+    for gray in [false, true] {
+        let (_, linear) = edge_level_of("", gray);
+        eprintln!("pure Gray {gray}, linear projector: {linear:?}");
+        assert!((linear.measured.unwrap() - 0.5).abs() < 0.03, "{linear:?}");
+        assert_eq!(linear.used, 0.5);
+        let (_, gamma) = edge_level_of("[light]\nprojector_gamma = 2.2", gray);
+        eprintln!("pure Gray {gray}, projector gamma 2.2: {gamma:?}");
+        let m = gamma.measured.unwrap();
+        assert!((0.22..0.32).contains(&m), "{gamma:?}");
+        assert_eq!(gamma.used, m);
+    }
+    let (_, linear) = edge_level_of("", false);
     eprintln!("linear projector: {linear:?}");
     let m = linear.measured.expect("enough edge pixels");
     assert!((m - 0.5).abs() < 0.02, "{linear:?}");
     assert_eq!(linear.used, 0.5);
     assert_eq!(linear.passes, 1);
 
-    let (stack, gamma) = edge_level_of("[light]\nprojector_gamma = 2.2");
+    let (stack, gamma) = edge_level_of("[light]\nprojector_gamma = 2.2", false);
     eprintln!("projector gamma 2.2: {gamma:?}");
     let m = gamma.measured.expect("enough edge pixels");
     assert!((0.22..0.32).contains(&m), "{gamma:?}");

@@ -19,6 +19,11 @@
 //! contrast; the other two bits change a stripe away and read fully lit or dark. The median
 //! of those values over the stack is the edge level: the window is symmetric about the edge
 //! and the value monotonic across it, so the median is the value at the edge.
+//!
+//! A stack without a line-shift axis (pure Gray) has no position to measure against. There
+//! every Gray bit whose period the valid coordinates span [`MIN_PERIODS`] times lights half of
+//! the pixels with signal, so the median of its normalised values over them is the level that
+//! splits them at its edges; the medians of those bits' values together are the level.
 
 use rayon::prelude::*;
 
@@ -54,12 +59,10 @@ pub const MIN_SAMPLES: u64 = 400;
 /// Histogram bins of the normalized values over [0, 1].
 const BINS: usize = 1024;
 
-/// Whether `config` leaves the level to be measured on `manifest`'s stack: no inverse frames,
-/// a line-shift axis, and no level given.
+/// Whether `config` leaves the level to be measured on `manifest`'s stack: no inverse frames
+/// and no level given.
 pub fn measured_for(manifest: &Manifest, config: &DecodeConfig) -> bool {
-    config.gray_edge_level.is_none()
-        && !manifest.pattern.inverse
-        && manifest.pattern.axes.iter().any(|c| c.line_shifts > 0)
+    config.gray_edge_level.is_none() && !manifest.pattern.inverse
 }
 
 /// The level a decode uses for a measurement: the measurement where it lies more than
@@ -71,40 +74,101 @@ pub fn level_to_use(measured: Option<f32>) -> f32 {
     }
 }
 
-/// A histogram of the edge pixels' normalized values, summed over bands.
+/// Fewest periods of a Gray bit the decoded coordinates must span for the bit to take part in
+/// the measurement of a pure Gray stack (its lit and dark camera pixels then split evenly).
+pub const MIN_PERIODS: f32 = 16.0;
+
+/// Pure Gray stacks: the fewest of the values that must lie between 0.1 and 0.9 of the
+/// contrast. Where the bits' edges are sharp against the pixels, the values sit at 0 and 1,
+/// and their median tells only which of the two holds a few more pixels (a bit's lit share
+/// is half only over evenly sampled phases): no level is taken then.
+pub const MIN_BETWEEN: f64 = 0.2;
+
+/// One Gray bit's normalised values over the sampled pixels (pure Gray stacks).
+#[derive(Clone, Debug)]
+struct BitStats {
+    axis: usize,
+    /// Its period along the axis (projector px).
+    period_px: f32,
+    hist: Vec<u64>,
+}
+
+/// The histograms of the measurement, summed over bands: of the edge pixels' normalized values
+/// (line-shift axes), or of every Gray bit's over the lit pixels (pure Gray stacks), with the
+/// range of the decoded coordinates per axis.
 #[derive(Clone, Debug)]
 pub struct EdgeStats {
     hist: Vec<u64>,
+    bits: Vec<BitStats>,
+    range_px: [(f32, f32); 2],
 }
 
 impl Default for EdgeStats {
     fn default() -> Self {
         EdgeStats {
             hist: vec![0; BINS],
+            bits: Vec::new(),
+            range_px: [(f32::INFINITY, f32::NEG_INFINITY); 2],
         }
     }
 }
 
-impl EdgeStats {
-    /// Pixels measured so far.
-    pub fn samples(&self) -> u64 {
-        self.hist.iter().sum()
+/// The median (bin centre) of `hist`, with at least [`MIN_SAMPLES`] values.
+fn hist_median(hist: &[u64]) -> Option<f32> {
+    let n: u64 = hist.iter().sum();
+    if n < MIN_SAMPLES {
+        return None;
     }
-
-    /// The median value (bin centre), with at least [`MIN_SAMPLES`] pixels.
-    pub fn median(&self) -> Option<f32> {
-        let n = self.samples();
-        if n < MIN_SAMPLES {
-            return None;
+    let mut seen = 0;
+    for (b, &c) in hist.iter().enumerate() {
+        seen += c;
+        if 2 * seen >= n {
+            return Some((b as f32 + 0.5) / BINS as f32);
         }
-        let mut seen = 0;
-        for (b, &c) in self.hist.iter().enumerate() {
-            seen += c;
-            if 2 * seen >= n {
-                return Some((b as f32 + 0.5) / BINS as f32);
+    }
+    None
+}
+
+fn add_hist(a: &mut [u64], b: &[u64]) {
+    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+}
+
+impl EdgeStats {
+    /// The pure Gray bits that take part: those whose period the decoded coordinates span
+    /// [`MIN_PERIODS`] times, their histograms summed.
+    fn gray_hist(&self) -> Vec<u64> {
+        let mut sum = vec![0u64; BINS];
+        for b in &self.bits {
+            let (lo, hi) = self.range_px[b.axis];
+            if hi - lo >= MIN_PERIODS * b.period_px {
+                add_hist(&mut sum, &b.hist);
             }
         }
-        None
+        sum
+    }
+
+    /// Pixels measured so far (for pure Gray stacks: pixel-bits of the bits that take part).
+    pub fn samples(&self) -> u64 {
+        if self.bits.is_empty() {
+            self.hist.iter().sum()
+        } else {
+            self.gray_hist().iter().sum()
+        }
+    }
+
+    /// The measured level, with at least [`MIN_SAMPLES`] values (for pure Gray stacks, also
+    /// at least [`MIN_BETWEEN`] of them between fully dark and fully lit).
+    pub fn median(&self) -> Option<f32> {
+        if self.bits.is_empty() {
+            return hist_median(&self.hist);
+        }
+        let hist = self.gray_hist();
+        let n: u64 = hist.iter().sum();
+        let between: u64 = hist[BINS / 10..BINS - BINS / 10].iter().sum();
+        if (between as f64) < MIN_BETWEEN * n as f64 {
+            return None;
+        }
+        hist_median(&hist)
     }
 
     /// Measures the sampled rows of `band`, whose first row is camera row `row0`, rows
@@ -157,6 +221,16 @@ impl EdgeStats {
         let roles = stack.manifest.roles();
         let white = &stack.frames[roles.white];
         let black = &stack.frames[roles.black];
+        if !stack
+            .manifest
+            .pattern
+            .axes
+            .iter()
+            .any(|c| c.line_shifts > 0)
+        {
+            self.add_gray(stack, params, out);
+            return;
+        }
         for code in &stack.manifest.pattern.axes {
             if code.line_shifts == 0 {
                 continue;
@@ -202,11 +276,79 @@ impl EdgeStats {
                 .reduce(
                     || vec![0u64; BINS],
                     |mut a, b| {
-                        a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                        add_hist(&mut a, &b);
                         a
                     },
                 );
-            self.hist.iter_mut().zip(hist).for_each(|(x, y)| *x += y);
+            add_hist(&mut self.hist, &hist);
+        }
+    }
+
+    /// Pure Gray stacks: every Gray bit's normalised values over the pixels with signal (not
+    /// `no_signal` or `saturated` at level 0.5), and the range of the valid coordinates.
+    fn add_gray(&mut self, stack: &Stack, params: &DecodeParams, out: &DecodeOutput) {
+        let roles = stack.manifest.roles();
+        let white = &stack.frames[roles.white];
+        let black = &stack.frames[roles.black];
+        for code in &stack.manifest.pattern.axes {
+            let a = code.axis.index();
+            let ax = &params.axis[a];
+            let maps = out.axis(code.axis).expect("every coded axis has maps");
+            let (lo, hi) = maps
+                .coord_px
+                .par_iter()
+                .zip(&out.mask)
+                .filter(|(_, &m)| m == 0)
+                .map(|(&c, _)| (c, c))
+                .reduce(
+                    || (f32::INFINITY, f32::NEG_INFINITY),
+                    |x, y| (x.0.min(y.0), x.1.max(y.1)),
+                );
+            let r = &mut self.range_px[a];
+            *r = (r.0.min(lo), r.1.max(hi));
+            for b in ax.fine_bits..ax.bits {
+                let frame = &stack.frames[roles.gray[a][b as usize]];
+                let period_px = (2u64 << (b - ax.fine_bits)) as f32 * ax.unit_px as f32;
+                const CHUNK: usize = 1 << 14;
+                let hist = out
+                    .mask
+                    .par_chunks(CHUNK)
+                    .enumerate()
+                    .map(|(n, mask)| {
+                        let mut hist = vec![0u64; BINS];
+                        for (o, &m) in mask.iter().enumerate() {
+                            // 1 no_signal, 2 saturated: no contrast to normalise by.
+                            if m == 1 || m == 2 {
+                                continue;
+                            }
+                            let i = n * CHUNK + o;
+                            let (bl, wt) = (black.get(i), white.get(i));
+                            let v = (frame.get(i) - bl) / (wt - bl);
+                            let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
+                            hist[bin.min(BINS - 1)] += 1;
+                        }
+                        hist
+                    })
+                    .reduce(
+                        || vec![0u64; BINS],
+                        |mut x, y| {
+                            add_hist(&mut x, &y);
+                            x
+                        },
+                    );
+                match self
+                    .bits
+                    .iter_mut()
+                    .find(|s| s.axis == a && s.period_px == period_px)
+                {
+                    Some(s) => add_hist(&mut s.hist, &hist),
+                    None => self.bits.push(BitStats {
+                        axis: a,
+                        period_px,
+                        hist,
+                    }),
+                }
+            }
         }
     }
 }

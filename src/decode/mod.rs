@@ -68,13 +68,19 @@
 //! so that the rule's ratios mean what they mean for a linear projector. In memory the level is
 //! measured first; a streamed decode measures it on the bands as it decodes them at 0.5 and,
 //! where the level is used, reads the stack again (`summary.json` `gray_edge_level`: measured,
-//! samples, used, passes). Pure Gray axes have no line shift to measure against: give them the
-//! level measured on a GCLS scan with the same projector (a pure Gray 1-px plane at γ = 2.2
-//! goes from 0.310 to 0.023 px RMS given 0.264). (Measured in `tests/robustness.rs`:
+//! samples, used, passes). A stack with no line-shift axis (pure Gray) has no position to
+//! measure against; there the level is the median normalised value of each Gray bit whose
+//! period the decoded coordinates span at least 16 times, over the pixels with signal: such a
+//! bit lights half of those pixels, and its median is the level that splits them at its edges,
+//! footprint and blur included; it is taken only where at least 20 % of the values lie between
+//! 0.1 and 0.9 of the contrast (with edges sharp against the pixels, the median would only say
+//! which side holds a few more pixels). (Measured in `tests/robustness.rs`:
 //! on synthesized planes a linear projector measures 0.50, γ = 1.5 0.38 and γ = 2.2 0.26; a
 //! 40° groove with a linear projector 0.41–0.43, below the tolerance's reach. At γ = 2.2 the
 //! stripe errors go from 1.65 % to 0 and the RMS from 1.02 to 0.154 px, that of the same scan
-//! with inverses. docs/robustness.md has the table.)
+//! with inverses. Pure Gray 1-px planes measure 0.48 (linear), 0.36 (γ = 1.5) and 0.25
+//! (γ = 2.2), and their RMS goes from 0.152 and 0.310 px to 0.028 and 0.029 px at γ = 1.5 and
+//! 2.2. docs/robustness.md has the table.)
 //!
 //! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
 //! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
