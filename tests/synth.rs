@@ -1641,3 +1641,120 @@ fn interreflection_scene_values_are_checked() {
             .unwrap_or_else(|e| panic!("{ok}: {e}"));
     }
 }
+
+/// The fused CPU pass (`sensor_shaded`: per block of pixels, the lookups of its samples once for
+/// all frames) gives, on the AVX2 and the portable lanes, the bytes of the scalar per-pixel
+/// functions of the shading and sensor twins: several frames with shot and read noise, 1, 4 and
+/// 9 samples a pixel, a band that ends in a partial group, block and chunk, projector gamma,
+/// vignetting and Bayer gains, samples outside the projector frame, NaN and unlit ones, and
+/// frames that read both profile tables, or share their row or their column table.
+#[test]
+fn the_fused_sensor_pass_gives_the_bytes_of_the_pixel_functions() {
+    use gcls::synth::cpu::sensor::{digital_number, frame_key, sensor_shaded_on};
+    use gcls::synth::cpu::shade::{accumulate, irradiance, pattern_at, projector_response, Lanes};
+    use gcls::synth::params::{filter_gain, vignetting_factor, SensorParams, ShadeParams};
+    use glam::Vec4;
+    let mut rng = common::Lcg(17);
+    let (pw, ph) = (64u32, 48u32);
+    let k = gcls::synth::PROFILE_SUBSAMPLES;
+    let mut table = |n: u32| -> Vec<[f32; 2]> {
+        (0..=n * k)
+            .map(|_| [rng.next() as f32, rng.next() as f32])
+            .collect()
+    };
+    let (shared_cols, shared_rows) = (table(pw), table(ph));
+    // Rows shared by frames 0 and 1, columns by 2 and 3, neither by 4.
+    let profiles: Vec<Vec<[f32; 2]>> = vec![
+        [table(pw), shared_rows.clone()].concat(),
+        [table(pw), shared_rows.clone()].concat(),
+        [shared_cols.clone(), table(ph)].concat(),
+        [shared_cols.clone(), table(ph)].concat(),
+        [table(pw), table(ph)].concat(),
+    ];
+    let (w, h, row0, rows) = (71u32, 80u32, 7u32, 61u32);
+    for (ss, gamma, bits) in [(1u32, 1.0f32, 8u32), (2, 2.2, 12), (3, 1.0, 8)] {
+        let n = ss * ss;
+        let sp = ShadeParams {
+            width: w,
+            rows,
+            samples: n,
+            grid_width: 0,
+            proj_width: pw,
+            proj_height: ph,
+            white_e: 9000.0,
+            ambient_e: 700.0,
+            black_level: 0.05,
+            gamma,
+            _pad: [0; 2],
+        };
+        let samples: Vec<Vec4> = (0..w * rows * n)
+            .map(|i| {
+                let u = if i % 97 == 0 {
+                    f32::NAN
+                } else {
+                    (rng.next() * 90.0 - 13.0) as f32
+                };
+                let v = (rng.next() * 60.0 - 6.0) as f32;
+                let z = (rng.next() * 1.3 - 0.3) as f32;
+                Vec4::new(u, v, z, (rng.next() * 0.2) as f32)
+            })
+            .collect();
+        let full_dn = ((1u32 << bits) - 1) as f32;
+        let params = |q: u32| SensorParams {
+            width: w,
+            height: h,
+            row0,
+            rows,
+            irr_row0: row0,
+            irr_rows: rows,
+            radius: 0,
+            bits,
+            key: frame_key(5, q),
+            noise: 1,
+            out_offset: 0,
+            words: 0,
+            grid_width: 0,
+            full_dn,
+            dn_per_e: full_dn / 10000.0,
+            read_noise_e: 6.0,
+            vignetting: [-0.3, 0.05, 1.0 / 2000.0, 0.0],
+            vignetting_centre_px: [33.5, 41.0, 0.0, 0.0],
+            gains: [1.0, 0.7 + q as f32 * 0.01, 0.8, 1.2],
+            weights: [[1.0, 0.0, 0.0, 0.0], [0.0; 4], [0.0; 4], [0.0; 4]],
+        };
+        let frames: Vec<(SensorParams, &[[f32; 2]])> = profiles
+            .iter()
+            .enumerate()
+            .map(|(q, p)| (params(q as u32), p.as_slice()))
+            .collect();
+        for lanes in [Lanes::Avx2, Lanes::Portable] {
+            let mut outs = vec![vec![0u16; (w * rows) as usize]; frames.len()];
+            sensor_shaded_on(
+                lanes,
+                &frames,
+                &sp,
+                &samples,
+                outs.iter_mut().map(|o| o.as_mut_slice()).collect(),
+            );
+            for ((p, prof), out) in frames.iter().zip(&outs) {
+                for (i, &got) in out.iter().enumerate() {
+                    let mut sums = (0.0f32, 0.0f32);
+                    for s in &samples[i * n as usize..(i + 1) * n as usize] {
+                        let level = projector_response(&sp, pattern_at(&sp, prof, s.x, s.y));
+                        accumulate(&sp, level, *s, &mut sums);
+                    }
+                    let index = row0 * w + i as u32;
+                    let (x, y) = (index % w, index / w);
+                    let e =
+                        irradiance(&sp, sums) * vignetting_factor(p, x, y) * filter_gain(p, x, y);
+                    let want = digital_number::<true>(p, e, index);
+                    assert_eq!(
+                        got as u32, want,
+                        "{lanes:?}, {n} samples, frame key {}, pixel ({x}, {y})",
+                        p.key
+                    );
+                }
+            }
+        }
+    }
+}

@@ -13,7 +13,7 @@
 use glam::Vec4;
 use rayon::prelude::*;
 
-use crate::synth::cpu::shade::{self, L};
+use crate::synth::cpu::shade::{self, Lanes, L};
 use crate::synth::params::ShadeParams;
 use crate::synth::params::{filter_gain, vignetting_factor, SensorParams};
 
@@ -138,26 +138,6 @@ fn quantize_lanes<const NOISE: bool, T: Dn>(
     }
 }
 
-/// Multiplies `L` irradiance values of consecutive pixels from camera pixel `index` by their
-/// vignetting factors (the shader's `VIGNETTING` step; lanes past the image end are left).
-#[inline(always)]
-fn vignette_lanes(p: &SensorParams, e: &mut [f32; L], index: u32) {
-    for (l, e) in e.iter_mut().enumerate() {
-        let i = index.wrapping_add(l as u32);
-        *e *= vignetting_factor(p, i % p.width, i / p.width);
-    }
-}
-
-/// Multiplies `L` irradiance values of consecutive pixels from camera pixel `index` by their
-/// colour-filter gains (the shader's `GAINS` step, after vignetting).
-#[inline(always)]
-fn gain_lanes(p: &SensorParams, e: &mut [f32; L], index: u32) {
-    for (l, e) in e.iter_mut().enumerate() {
-        let i = index.wrapping_add(l as u32);
-        *e *= filter_gain(p, i % p.width, i / p.width);
-    }
-}
-
 fn tap(p: &SensorParams, k: u32) -> f32 {
     p.weights[(k / 4) as usize][(k % 4) as usize]
 }
@@ -230,13 +210,14 @@ fn sensor_row_avx2<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], y: u
 }
 
 fn sensor_typed<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], out: &mut [T]) {
+    let lanes = Lanes::auto();
     out.par_chunks_mut(p.width as usize)
         .enumerate()
         .for_each(|(r, row)| {
             let y = p.row0 + r as u32;
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2 (checked just above); it only widens the lanes.
+            if lanes == Lanes::Avx2 {
+                // SAFETY: `Lanes::Avx2` only where the CPU has AVX2; it only widens the lanes.
                 unsafe { sensor_row_avx2::<NOISE, T>(p, irr, y, row) };
                 return;
             }
@@ -264,25 +245,347 @@ pub fn sensor<T: Dn>(p: &SensorParams, irr: &[f32], out: &mut [T]) {
 /// Pixels per parallel task of [`sensor_shaded`].
 const CHUNK: usize = 4096;
 
+/// Samples per block of [`sensor_shaded`]: the lookups of a block's samples (24–32 B each) stay
+/// in the L1 cache while every frame of the sweep reads them.
+const BLOCK_SAMPLES: usize = 512;
+
+/// What a frame of [`sensor_shaded`] reads from its profiles per sample: both tables, or only
+/// the column (row) pairs, the row (column) table being one the frames share, whose
+/// interpolated value the block holds.
+const READ_BOTH: u8 = 0;
+const READ_COLUMNS: u8 = 1;
+const READ_ROWS: u8 = 2;
+
+/// The part of shading a block of pixels that is the same for every frame: the steps of
+/// [`shade::lookup`] for each sample, its direct weight, the pixel's ambient term, vignetting
+/// factor and colour-filter cell, and the interpolated value of a profile table the frames share.
+/// Sample `j` of the pixels of group `g` (lane `l`: pixel `g·L + l` of the block) sits at
+/// `[g·k + j][l]`, `k` samples a pixel; per-pixel values at `[g][l]`.
+#[derive(Default)]
+struct Block {
+    ix: Vec<[u32; L]>,
+    iy: Vec<[u32; L]>,
+    tx: Vec<[f32; L]>,
+    ty: Vec<[f32; L]>,
+    /// All ones inside the projector frame, 0 outside (the pattern's mask).
+    inside: Vec<[u32; L]>,
+    /// The sample's direct weight (not positive: unlit).
+    direct: Vec<[f32; L]>,
+    /// `mix` of the shared column table at `(ix, tx)`, when the frames share one.
+    shared_cols: Vec<[f32; L]>,
+    /// `mix` of the shared row table at `(iy, ty)`, when the frames share one.
+    shared_rows: Vec<[f32; L]>,
+    /// The pixel's ambient weights summed, times `ambient_e`.
+    ambient: Vec<[f32; L]>,
+    /// The pixel's vignetting factor, when vignetting is on.
+    vignetting: Vec<[f32; L]>,
+    /// The pixel's colour-filter cell `(x & 1) + 2·(y & 1)`, when a frame has gains.
+    cell: Vec<[u32; L]>,
+}
+
+/// Profile tables that several frames of a sweep share (compared bit for bit).
+#[derive(Clone, Copy, Default)]
+struct Shared<'a> {
+    cols: Option<&'a [[f32; 2]]>,
+    rows: Option<&'a [[f32; 2]]>,
+}
+
+/// Fills `blk` for the `pixels` pixels from camera pixel `index0` whose samples are `samples`
+/// (`sp.samples` each); `p` holds the sweep's vignetting, `gains` whether a frame has gains.
 #[inline(always)]
-fn shaded_chunk<const NOISE: bool, T: Dn>(
-    frames: &[(SensorParams, &[[f32; 2]])],
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the block's inputs, all read in its one pass"
+)]
+fn build_block(
+    blk: &mut Block,
+    p: &SensorParams,
     sp: &ShadeParams,
+    shared: Shared<'_>,
+    samples: &[Vec4],
+    pixels: usize,
+    index0: u32,
+    gains: bool,
+) {
+    let k = sp.samples as usize;
+    let (ncols, nrows) = shade::profile_pairs(sp);
+    let (ncols, nrows) = (ncols as u32, nrows as u32);
+    for v in [&mut blk.ix, &mut blk.iy, &mut blk.inside, &mut blk.cell] {
+        v.clear();
+    }
+    for v in [
+        &mut blk.tx,
+        &mut blk.ty,
+        &mut blk.direct,
+        &mut blk.shared_cols,
+        &mut blk.shared_rows,
+        &mut blk.ambient,
+        &mut blk.vignetting,
+    ] {
+        v.clear();
+    }
+    for g in 0..pixels.div_ceil(L) {
+        let mut ambient = [0.0f32; L];
+        for j in 0..k {
+            // Sample j of every lane, transposed; pixels past the end read as misses.
+            let (mut u, mut v, mut direct, mut amb) = ([0.0f32; L], [0.0; L], [0.0; L], [0.0; L]);
+            for l in 0..L {
+                if g * L + l < pixels {
+                    let s = samples[(g * L + l) * k + j];
+                    (u[l], v[l], direct[l], amb[l]) = (s.x, s.y, s.z, s.w);
+                }
+            }
+            let (mut ix, mut iy, mut inside) = ([0u32; L], [0u32; L], [0u32; L]);
+            let (mut tx, mut ty) = ([0.0f32; L], [0.0f32; L]);
+            for l in 0..L {
+                let lk = shade::lookup(sp, u[l], v[l]);
+                // The indices are within the tables already; the clamp makes it plain.
+                (ix[l], iy[l]) = (lk.ix.min(ncols - 1), lk.iy.min(nrows - 1));
+                (tx[l], ty[l]) = (lk.tx, lk.ty);
+                inside[l] = if lk.inside { !0 } else { 0 };
+            }
+            if let Some(t) = shared.cols {
+                let mut m = [0.0f32; L];
+                for l in 0..L {
+                    let a = t[ix[l] as usize];
+                    m[l] = shade::mix(a[0], a[1], tx[l]);
+                }
+                blk.shared_cols.push(m);
+            }
+            if let Some(t) = shared.rows {
+                let mut m = [0.0f32; L];
+                for l in 0..L {
+                    let b = t[iy[l] as usize];
+                    m[l] = shade::mix(b[0], b[1], ty[l]);
+                }
+                blk.shared_rows.push(m);
+            }
+            for l in 0..L {
+                ambient[l] += amb[l];
+            }
+            blk.ix.push(ix);
+            blk.iy.push(iy);
+            blk.tx.push(tx);
+            blk.ty.push(ty);
+            blk.inside.push(inside);
+            blk.direct.push(direct);
+        }
+        for a in ambient.iter_mut() {
+            *a *= sp.ambient_e;
+        }
+        blk.ambient.push(ambient);
+        if p.vignetting_on() || gains {
+            let (mut f, mut cell) = ([0.0f32; L], [0u32; L]);
+            for l in 0..L {
+                let i = index0.wrapping_add((g * L + l) as u32);
+                let (x, y) = (i % p.width, i / p.width);
+                f[l] = vignetting_factor(p, x, y);
+                cell[l] = (x & 1) + 2 * (y & 1);
+            }
+            blk.vignetting.push(f);
+            blk.cell.push(cell);
+        }
+    }
+}
+
+/// Loads of the pairs `table[i[l]]` of `L` lanes, split into their first and second values.
+trait Pairs {
+    /// # Safety
+    /// Every index is below `table.len()`, and the CPU has the instructions the impl uses.
+    unsafe fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]);
+}
+
+/// One load per lane.
+struct Loads;
+
+impl Pairs for Loads {
+    #[inline(always)]
+    unsafe fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
+        let (mut a, mut b) = ([0.0f32; L], [0.0f32; L]);
+        for l in 0..L {
+            [a[l], b[l]] = table[i[l] as usize];
+        }
+        (a, b)
+    }
+}
+
+/// Two AVX2 gathers of four pairs (as 64-bit words) each.
+#[cfg(target_arch = "x86_64")]
+struct Gathers;
+
+#[cfg(target_arch = "x86_64")]
+impl Pairs for Gathers {
+    #[inline(always)]
+    unsafe fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
+        debug_assert!(i.iter().all(|&i| (i as usize) < table.len()));
+        // SAFETY: the caller's.
+        unsafe { gather_pairs_avx2(table, i) }
+    }
+}
+
+/// [`Gathers`]: lanes 0, 1, 4, 5 in one gather and 2, 3, 6, 7 in the other, so that one
+/// in-lane shuffle each sorts the first and the second values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn gather_pairs_avx2(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
+    use std::arch::x86_64::*;
+    let (mut a, mut b) = ([0.0f32; L], [0.0f32; L]);
+    // SAFETY: AVX2 and indices within `table` (the caller's); `i`, `a`, `b` hold 8 lanes.
+    unsafe {
+        let idx = _mm256_loadu_si256(i.as_ptr().cast());
+        let (lo, hi) = (
+            _mm256_castsi256_si128(idx),
+            _mm256_extracti128_si256::<1>(idx),
+        );
+        let base = table.as_ptr().cast::<i64>();
+        // [a0 b0 a1 b1 | a4 b4 a5 b5] and [a2 b2 a3 b3 | a6 b6 a7 b7].
+        let p0 = _mm256_castsi256_ps(_mm256_i32gather_epi64::<8>(
+            base,
+            _mm_unpacklo_epi64(lo, hi),
+        ));
+        let p1 = _mm256_castsi256_ps(_mm256_i32gather_epi64::<8>(
+            base,
+            _mm_unpackhi_epi64(lo, hi),
+        ));
+        _mm256_storeu_ps(a.as_mut_ptr(), _mm256_shuffle_ps::<0b10_00_10_00>(p0, p1));
+        _mm256_storeu_ps(b.as_mut_ptr(), _mm256_shuffle_ps::<0b11_01_11_01>(p0, p1));
+    }
+    (a, b)
+}
+
+/// One frame's samples of a block: per sample the profile loads `READS` names, the pattern,
+/// the projector's response and the pixel's direct sum, then irradiance, vignetting, gains,
+/// noise and quantization (the operations of [`shade::irradiance_lanes`] and
+/// [`quantize_lanes`], in their order).
+///
+/// # Safety
+/// As [`Pairs::pairs`] for `G` (the block's indices are within the tables).
+#[inline(always)]
+unsafe fn frame_block<const NOISE: bool, const READS: u8, T: Dn, G: Pairs>(
+    blk: &Block,
+    p: &SensorParams,
+    sp: &ShadeParams,
+    profiles: &[[f32; 2]],
+    index0: u32,
+    out: &mut [T],
+) {
+    let k = sp.samples as usize;
+    let (cols, rows) = shade::split_profiles(sp, profiles);
+    let span = 1.0 - sp.black_level;
+    let n = sp.samples as f32;
+    for (g, o) in out.chunks_mut(L).enumerate() {
+        let mut direct = [0.0f32; L];
+        for j in 0..k {
+            let s = g * k + j;
+            let mut pattern = [0.0f32; L];
+            // SAFETY: the caller's.
+            match READS {
+                READ_COLUMNS => {
+                    let (a0, a1) = unsafe { G::pairs(cols, &blk.ix[s]) };
+                    let (tx, b) = (&blk.tx[s], &blk.shared_rows[s]);
+                    for l in 0..L {
+                        pattern[l] = shade::mix(a0[l], a1[l], tx[l]) * b[l];
+                    }
+                }
+                READ_ROWS => {
+                    let (b0, b1) = unsafe { G::pairs(rows, &blk.iy[s]) };
+                    let (a, ty) = (&blk.shared_cols[s], &blk.ty[s]);
+                    for l in 0..L {
+                        pattern[l] = a[l] * shade::mix(b0[l], b1[l], ty[l]);
+                    }
+                }
+                _ => {
+                    let (a0, a1) = unsafe { G::pairs(cols, &blk.ix[s]) };
+                    let (b0, b1) = unsafe { G::pairs(rows, &blk.iy[s]) };
+                    let (tx, ty) = (&blk.tx[s], &blk.ty[s]);
+                    for l in 0..L {
+                        pattern[l] =
+                            shade::mix(a0[l], a1[l], tx[l]) * shade::mix(b0[l], b1[l], ty[l]);
+                    }
+                }
+            }
+            // 0 outside the frame (the `if inside` of `Lookup::value`, as a mask).
+            let inside = &blk.inside[s];
+            for l in 0..L {
+                pattern[l] = f32::from_bits(pattern[l].to_bits() & inside[l]);
+            }
+            if sp.gamma != 1.0 {
+                for x in pattern.iter_mut() {
+                    *x = shade::projector_response(sp, *x);
+                }
+            }
+            // `shade::accumulate`'s direct sum.
+            let z = &blk.direct[s];
+            for l in 0..L {
+                let light = sp.black_level + span * pattern[l];
+                direct[l] += if z[l] > 0.0 { z[l] * light } else { 0.0 };
+            }
+        }
+        // `shade::irradiance`, the ambient product taken from the block.
+        let mut e = [0.0f32; L];
+        for l in 0..L {
+            e[l] = (direct[l] * sp.white_e + blk.ambient[g][l]) / n;
+        }
+        if p.vignetting_on() {
+            for l in 0..L {
+                e[l] *= blk.vignetting[g][l];
+            }
+        }
+        if p.gains_on() {
+            for l in 0..L {
+                e[l] *= p.gains[(blk.cell[g][l] & 3) as usize];
+            }
+        }
+        quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
+    }
+}
+
+/// [`sensor_shaded`] over one chunk of pixels from camera pixel `index0`: block by block, the
+/// block's lookups once ([`build_block`]), then every frame from them ([`frame_block`]).
+///
+/// # Safety
+/// As [`Pairs::pairs`] for `G`'s instructions.
+#[inline(always)]
+unsafe fn shaded_chunk<const NOISE: bool, T: Dn, G: Pairs>(
+    sweep: &Sweep<'_>,
     samples: &[Vec4],
     index0: u32,
     outs: &mut [&mut [T]],
 ) {
+    let (frames, sp) = (sweep.frames, sweep.sp);
     let k = sp.samples as usize;
-    for ((p, profiles), out) in frames.iter().zip(outs.iter_mut()) {
-        for (g, (o, s)) in out.chunks_mut(L).zip(samples.chunks(L * k)).enumerate() {
-            let mut e = shade::irradiance_lanes(sp, profiles, s);
-            if p.vignetting_on() {
-                vignette_lanes(p, &mut e, index0.wrapping_add((g * L) as u32));
+    let block_px = (BLOCK_SAMPLES / k / L).max(1) * L;
+    let pixels = samples.len() / k;
+    let mut blk = Block::default();
+    for b0 in (0..pixels).step_by(block_px) {
+        let n = block_px.min(pixels - b0);
+        let at = index0.wrapping_add(b0 as u32);
+        build_block(
+            &mut blk,
+            &frames[0].0,
+            sp,
+            sweep.shared,
+            &samples[b0 * k..(b0 + n) * k],
+            n,
+            at,
+            sweep.gains,
+        );
+        for (((p, profiles), out), &reads) in frames.iter().zip(outs.iter_mut()).zip(&sweep.reads) {
+            let o = &mut out[b0..b0 + n];
+            // SAFETY: `build_block` clamps the indices to the tables (`check_profiles` holds);
+            // the instructions are the caller's.
+            unsafe {
+                match reads {
+                    READ_COLUMNS => {
+                        frame_block::<NOISE, READ_COLUMNS, T, G>(&blk, p, sp, profiles, at, o)
+                    }
+                    READ_ROWS => {
+                        frame_block::<NOISE, READ_ROWS, T, G>(&blk, p, sp, profiles, at, o)
+                    }
+                    _ => frame_block::<NOISE, READ_BOTH, T, G>(&blk, p, sp, profiles, at, o),
+                }
             }
-            if p.gains_on() {
-                gain_lanes(p, &mut e, index0.wrapping_add((g * L) as u32));
-            }
-            quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
         }
     }
 }
@@ -290,23 +593,80 @@ fn shaded_chunk<const NOISE: bool, T: Dn>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn shaded_chunk_avx2<const NOISE: bool, T: Dn>(
-    frames: &[(SensorParams, &[[f32; 2]])],
-    sp: &ShadeParams,
+    sweep: &Sweep<'_>,
     samples: &[Vec4],
     index0: u32,
     outs: &mut [&mut [T]],
 ) {
-    shaded_chunk::<NOISE, T>(frames, sp, samples, index0, outs)
+    // SAFETY: AVX2 is enabled here.
+    unsafe { shaded_chunk::<NOISE, T, Gathers>(sweep, samples, index0, outs) }
+}
+
+/// A sweep of [`sensor_shaded`]: its frames, what each reads, and the tables they share.
+struct Sweep<'a> {
+    frames: &'a [(SensorParams, &'a [[f32; 2]])],
+    sp: &'a ShadeParams,
+    shared: Shared<'a>,
+    reads: Vec<u8>,
+    gains: bool,
+}
+
+impl<'a> Sweep<'a> {
+    fn new(frames: &'a [(SensorParams, &'a [[f32; 2]])], sp: &'a ShadeParams) -> Self {
+        let split = |f: &(SensorParams, &'a [[f32; 2]])| shade::split_profiles(sp, f.1);
+        let same = |a: &[[f32; 2]], b: &[[f32; 2]]| {
+            bytemuck::cast_slice::<[f32; 2], u32>(a) == bytemuck::cast_slice::<[f32; 2], u32>(b)
+        };
+        // The table most frames share, if at least two do.
+        let most_shared = |tables: Vec<&'a [[f32; 2]]>| {
+            let mut best: Option<(&'a [[f32; 2]], usize)> = None;
+            for (i, t) in tables.iter().enumerate() {
+                if tables[..i].iter().any(|u| same(t, u)) {
+                    continue;
+                }
+                let n = tables[i..].iter().filter(|u| same(t, u)).count();
+                if n >= 2 && best.is_none_or(|(_, m)| n > m) {
+                    best = Some((t, n));
+                }
+            }
+            best.map(|(t, _)| t)
+        };
+        let shared = Shared {
+            cols: most_shared(frames.iter().map(|f| split(f).0).collect()),
+            rows: most_shared(frames.iter().map(|f| split(f).1).collect()),
+        };
+        let reads = frames
+            .iter()
+            .map(|f| {
+                let (cols, rows) = split(f);
+                if shared.rows.is_some_and(|t| same(t, rows)) {
+                    READ_COLUMNS
+                } else if shared.cols.is_some_and(|t| same(t, cols)) {
+                    READ_ROWS
+                } else {
+                    READ_BOTH
+                }
+            })
+            .collect();
+        Sweep {
+            frames,
+            sp,
+            shared,
+            reads,
+            gains: frames.iter().any(|(p, _)| p.gains_on()),
+        }
+    }
 }
 
 fn shaded_typed<const NOISE: bool, T: Dn>(
-    frames: &[(SensorParams, &[[f32; 2]])],
-    sp: &ShadeParams,
+    sweep: &Sweep<'_>,
+    lanes: Lanes,
     samples: &[Vec4],
     outs: Vec<&mut [T]>,
 ) {
-    let k = sp.samples as usize;
-    let index0 = frames[0].0.row0.wrapping_mul(frames[0].0.width);
+    let k = sweep.sp.samples as usize;
+    let first = &sweep.frames[0].0;
+    let index0 = first.row0.wrapping_mul(first.width);
     // Per chunk of pixels, its slice of every frame.
     let mut per_frame: Vec<_> = outs.into_iter().map(|o| o.chunks_mut(CHUNK)).collect();
     let mut tasks = Vec::new();
@@ -317,23 +677,46 @@ fn shaded_typed<const NOISE: bool, T: Dn>(
             .collect();
         tasks.push((c, s, o));
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = lanes;
     tasks.into_par_iter().for_each(|(c, s, mut o)| {
         let index0 = index0.wrapping_add((c * CHUNK) as u32);
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above); it only widens the lanes.
-            unsafe { shaded_chunk_avx2::<NOISE, T>(frames, sp, s, index0, &mut o) };
+        if lanes == Lanes::Avx2 {
+            // SAFETY: `Lanes::Avx2` only where the CPU has AVX2 (`Lanes::available`).
+            unsafe { shaded_chunk_avx2::<NOISE, T>(sweep, s, index0, &mut o) };
             return;
         }
-        shaded_chunk::<NOISE, T>(frames, sp, s, index0, &mut o)
+        // SAFETY: plain loads of indices within the tables.
+        unsafe { shaded_chunk::<NOISE, T, Loads>(sweep, s, index0, &mut o) }
     });
 }
 
 /// Shading and sensor passes in one, without camera blur (the shader's `SHADE_IN` variant),
 /// for several frames of one band: frame `k` has parameters `frames[k].0` (radius 0, rows
 /// `row0..row0 + rows`) and pattern profiles `frames[k].1`, and its `rows × width` samples go
-/// to `outs[k]`. `samples` are the band's (`sp.samples` per pixel).
+/// to `outs[k]`. `samples` are the band's (`sp.samples` per pixel). The frames differ only in
+/// their noise key, gains and profiles (they share the band, vignetting and noise switch).
+///
+/// Per block of pixels the lookups of their samples (where each reads the profiles, the
+/// interpolation weights, the direct weight, the ambient term, vignetting, and the value of a
+/// profile table that several frames share, such as the constant rows of a column code) are
+/// computed once for all frames; each frame then loads its profile pairs (AVX2 gathers where
+/// the CPU has them), and shades, adds noise and quantizes. The operations on each value are
+/// those of [`shade::irradiance_lanes`] and [`sensor`], in their order, so the bytes are
+/// those of the frame-by-frame passes.
 pub fn sensor_shaded<T: Dn>(
+    frames: &[(SensorParams, &[[f32; 2]])],
+    sp: &ShadeParams,
+    samples: &[Vec4],
+    outs: Vec<&mut [T]>,
+) {
+    sensor_shaded_on(Lanes::auto(), frames, sp, samples, outs)
+}
+
+/// [`sensor_shaded`] on `lanes` (the portable lanes where the CPU lacks AVX2).
+pub fn sensor_shaded_on<T: Dn>(
+    lanes: Lanes,
     frames: &[(SensorParams, &[[f32; 2]])],
     sp: &ShadeParams,
     samples: &[Vec4],
@@ -351,11 +734,26 @@ pub fn sensor_shaded<T: Dn>(
             "shading in the sensor pass needs no camera blur"
         );
         assert_eq!(o.len(), pixels, "band samples");
+        assert!(
+            (p.width, p.height, p.row0, p.rows, p.noise)
+                == (
+                    first.width,
+                    first.height,
+                    first.row0,
+                    first.rows,
+                    first.noise
+                )
+                && p.vignetting == first.vignetting
+                && p.vignetting_centre_px == first.vignetting_centre_px,
+            "the frames of a sweep share the band, vignetting and noise switch"
+        );
         shade::check_profiles(sp, profiles);
     }
+    let lanes = lanes.available();
+    let sweep = Sweep::new(frames, sp);
     if first.noise == 1 {
-        shaded_typed::<true, T>(frames, sp, samples, outs)
+        shaded_typed::<true, T>(&sweep, lanes, samples, outs)
     } else {
-        shaded_typed::<false, T>(frames, sp, samples, outs)
+        shaded_typed::<false, T>(&sweep, lanes, samples, outs)
     }
 }

@@ -17,8 +17,45 @@ use crate::synth::params::ShadeParams;
 /// Pixels computed together (lanes).
 pub const L: usize = 8;
 
+/// The lanes the shading and sensor twins run on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Lanes {
+    /// The compilation target's baseline vectors.
+    Portable,
+    /// AVX2 (x86-64).
+    Avx2,
+}
+
+impl Lanes {
+    /// The best this CPU has; `GCLS_CPU_PORTABLE` set, or `GCLS_SIMD=portable`, forces the
+    /// portable lanes (as for the decode kernel and the ray caster), to test and time them on
+    /// an AVX2 machine. Read once.
+    pub fn auto() -> Lanes {
+        static LANES: std::sync::OnceLock<Lanes> = std::sync::OnceLock::new();
+        *LANES.get_or_init(|| {
+            let portable = std::env::var_os("GCLS_CPU_PORTABLE").is_some()
+                || std::env::var("GCLS_SIMD").is_ok_and(|v| v == "portable");
+            if portable {
+                Lanes::Portable
+            } else {
+                Lanes::Avx2.available()
+            }
+        })
+    }
+
+    /// `self`, or [`Lanes::Portable`] where the CPU lacks AVX2.
+    pub fn available(self) -> Lanes {
+        #[cfg(target_arch = "x86_64")]
+        if self == Lanes::Avx2 && std::arch::is_x86_feature_detected!("avx2") {
+            return Lanes::Avx2;
+        }
+        Lanes::Portable
+    }
+}
+
+/// `a·(1 − t) + b·t`, the shader's `mix`.
 #[inline(always)]
-fn mix(a: f32, b: f32, t: f32) -> f32 {
+pub fn mix(a: f32, b: f32, t: f32) -> f32 {
     a * (1.0 - t) + b * t
 }
 
@@ -38,6 +75,20 @@ fn column_pairs(p: &ShadeParams) -> usize {
     (p.proj_width * crate::synth::params::PROFILE_SUBSAMPLES) as usize + 1
 }
 
+/// The number of column pairs and of row pairs of the profiles ([`pattern_at`]).
+pub fn profile_pairs(p: &ShadeParams) -> (usize, usize) {
+    let rows = (p.proj_height * crate::synth::params::PROFILE_SUBSAMPLES) as usize + 1;
+    (column_pairs(p), rows)
+}
+
+/// The column pairs and the row pairs of `profiles` ([`pattern_at`]).
+pub fn split_profiles<'a>(
+    p: &ShadeParams,
+    profiles: &'a [[f32; 2]],
+) -> (&'a [[f32; 2]], &'a [[f32; 2]]) {
+    profiles.split_at(column_pairs(p))
+}
+
 /// The blurred pattern at projector coordinates `(u, v)` (px), 0 outside the frame, from its
 /// profiles (`render::pattern_profiles`: `proj_width·K + 1` column pairs, then
 /// `proj_height·K + 1` row pairs; [`check_profiles`] holds).
@@ -53,11 +104,16 @@ pub fn pattern_at(p: &ShadeParams, profiles: &[[f32; 2]], u: f32, v: f32) -> f32
 /// Where [`pattern_at`] reads the profiles, and how it interpolates them.
 #[derive(Clone, Copy, Default)]
 pub struct Lookup {
-    inside: bool,
-    tx: f32,
-    ty: f32,
-    ix: u32,
-    iy: u32,
+    /// Whether `(u, v)` lies inside the projector frame (else the pattern is 0).
+    pub inside: bool,
+    /// Interpolation weight of the second column sample, in [0, 1).
+    pub tx: f32,
+    /// Interpolation weight of the second row sample, in [0, 1).
+    pub ty: f32,
+    /// Column pair index, in `0..=proj_width·K`.
+    pub ix: u32,
+    /// Row pair index, in `0..=proj_height·K`.
+    pub iy: u32,
 }
 
 /// The shader's `pattern_at` up to the two profile loads.
@@ -213,12 +269,13 @@ pub fn shade(p: &ShadeParams, samples: &[Vec4], profiles: &[[f32; 2]]) -> Vec<f3
     check_profiles(p, profiles);
     let k = p.samples as usize;
     let mut out = vec![0.0f32; samples.len() / k];
+    let lanes = Lanes::auto();
     out.par_chunks_mut(CHUNK)
         .zip(samples.par_chunks(CHUNK * k))
         .for_each(|(out, samples)| {
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2 (checked just above). AVX2 only widens the lanes
+            if lanes == Lanes::Avx2 {
+                // SAFETY: `Lanes::Avx2` only where the CPU has AVX2. AVX2 only widens the lanes
                 // (no FMA contraction), so the results are those of `shade_chunk`.
                 unsafe { shade_chunk_avx2(p, profiles, samples, out) };
                 return;
