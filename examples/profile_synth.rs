@@ -110,18 +110,31 @@ fn main() {
     let cpu_sensor = t.elapsed().as_secs_f64();
     println!("cpu: raycast {cpu_cast:.3} s, shade {cpu_shade:.4} s, sensor {cpu_sensor:.4} s");
     if radius == 0 {
-        for n in [1usize, 10] {
-            let frames: Vec<_> = (0..n).map(|_| (sens, pattern.as_slice())).collect();
-            let mut outs: Vec<Vec<u8>> = (0..n).map(|_| vec![0u8; (w * h) as usize]).collect();
-            let t = Instant::now();
-            gcls::synth::cpu::sensor::sensor_shaded(
-                &frames,
-                &sp,
-                &samples,
-                outs.iter_mut().map(|o| o.as_mut_slice()).collect(),
-            );
-            let s = t.elapsed().as_secs_f64() / n as f64;
-            println!("cpu: shade + sensor in one pass, {n} frames: {s:.4} s per frame");
+        use gcls::synth::cpu::shade::Lanes;
+        for lanes in [Lanes::Avx2, Lanes::Portable] {
+            for n in [1usize, 10] {
+                let frames: Vec<_> = (0..n).map(|_| (sens, pattern.as_slice())).collect();
+                let mut outs: Vec<Vec<u8>> = (0..n).map(|_| vec![0u8; (w * h) as usize]).collect();
+                // The best of three sweeps, the first also touching the frames' pages.
+                let (mut best, mut best_cpu) = (f64::MAX, f64::MAX);
+                for _ in 0..3 {
+                    let (t, c) = (Instant::now(), gcls::bench::synth::process_cpu_s());
+                    gcls::synth::cpu::sensor::sensor_shaded_on(
+                        lanes,
+                        &frames,
+                        &sp,
+                        &samples,
+                        outs.iter_mut().map(|o| o.as_mut_slice()).collect(),
+                    );
+                    best = best.min(t.elapsed().as_secs_f64() / n as f64);
+                    best_cpu = best_cpu.min((gcls::bench::synth::process_cpu_s() - c) / n as f64);
+                }
+                println!(
+                    "cpu: shade + sensor in one pass, {:?} lanes, {n} frames: {best:.4} s \
+                     ({best_cpu:.4} CPU-s) per frame",
+                    lanes.available()
+                );
+            }
         }
     }
     if std::env::var("GCLS_PROFILE_CPU_ONLY").is_ok_and(|v| v == "1") {

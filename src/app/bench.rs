@@ -110,17 +110,16 @@ pub struct CpuKernelFigures {
     pub scaling: f64,
 }
 
-/// Sums the stack's frames as u64 words on the current rayon pool: a streaming read of every
-/// byte; returns the seconds of the best of `repeat`.
-fn streaming_read_s(stack: &Stack, repeat: u32) -> f64 {
+/// Sums `bufs` as u64 words on the current rayon pool: a streaming read of every byte; returns
+/// the seconds of the best of `repeat`.
+pub(crate) fn streaming_read_s(bufs: &[&[u8]], repeat: u32) -> f64 {
     use rayon::prelude::*;
     let mut best = f64::MAX;
     for _ in 0..repeat.max(1) {
         let t = Instant::now();
-        let sum: u64 = stack
-            .frames
+        let sum: u64 = bufs
             .par_iter()
-            .flat_map(|f| f.as_bytes().par_chunks(1 << 20))
+            .flat_map(|f| f.par_chunks(1 << 20))
             .map(|c| {
                 let (head, words, tail) = bytemuck::pod_align_to::<u8, u64>(c);
                 let mut acc = [0u64; 4];
@@ -138,6 +137,22 @@ fn streaming_read_s(stack: &Stack, repeat: u32) -> f64 {
             .reduce(|| 0, u64::wrapping_add);
         std::hint::black_box(sum);
         best = best.min(t.elapsed().as_secs_f64());
+    }
+    best
+}
+
+/// Fills `buf` with a byte on the current rayon pool: a streaming write of every byte into
+/// pages touched beforehand (an untimed pass); returns the seconds of the best of `repeat`.
+pub(crate) fn streaming_write_s(buf: &mut [u8], repeat: u32) -> f64 {
+    use rayon::prelude::*;
+    let mut best = f64::MAX;
+    for k in 0..=repeat.max(1) {
+        let t = Instant::now();
+        buf.par_chunks_mut(1 << 20).for_each(|c| c.fill(k as u8));
+        std::hint::black_box(&mut *buf);
+        if k > 0 {
+            best = best.min(t.elapsed().as_secs_f64());
+        }
     }
     best
 }
@@ -167,7 +182,8 @@ pub fn cpu_kernel_figures(
         .iter()
         .map(|f| f.as_bytes().len())
         .sum::<usize>() as f64;
-    let read_s = all.install(|| streaming_read_s(stack, repeat.max(3)));
+    let frames: Vec<&[u8]> = stack.frames.iter().map(|f| f.as_bytes()).collect();
+    let read_s = all.install(|| streaming_read_s(&frames, repeat.max(3)));
     let floor = read_s;
     let params = crate::decode::params::DecodeParams::new(&stack.manifest, config);
     let mut out = crate::decode::DecodeOutput::empty(&stack.manifest);

@@ -291,11 +291,13 @@ pub fn vignetting_radius_sq(width: u32, height: u32, cx: f32, cy: f32) -> f64 {
 
 impl SensorParams {
     /// Whether colour-filter gains apply (any non-zero): the kernel's `GAINS`.
+    #[inline]
     pub fn gains_on(&self) -> bool {
         self.gains != [0.0; 4]
     }
 
     /// Whether vignetting is on (a non-zero coefficient): the kernel's `VIGNETTING`.
+    #[inline]
     pub fn vignetting_on(&self) -> bool {
         self.vignetting[0] != 0.0 || self.vignetting[1] != 0.0
     }

@@ -172,6 +172,42 @@ fn cpu_geometry_on(
     ))
 }
 
+/// The memory floor of an extra frame: reading its samples once and writing its digital numbers
+/// once, at the streaming rates of this machine measured in the same run on all threads.
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameFloor {
+    /// Bytes of samples a frame reads (16 B a sample).
+    pub bytes_read: f64,
+    /// Bytes of digital numbers a frame writes (1 B a pixel at 8 bits, else 2).
+    pub bytes_written: f64,
+    /// Streaming read bandwidth (GB/s).
+    pub read_gb_per_s: f64,
+    /// Streaming write bandwidth, into pages touched beforehand (GB/s).
+    pub write_gb_per_s: f64,
+    /// `bytes_read / read_gb_per_s + bytes_written / write_gb_per_s` (s).
+    pub floor_s: f64,
+}
+
+/// Measures [`FrameFloor`] for frames of `pixels` pixels, `samples` samples a pixel and
+/// `sample_bytes` bytes a digital number, with the streaming read and write of
+/// `gcls bench decode`'s memory floor over a buffer the size of a frame's samples.
+pub fn frame_floor(pixels: usize, samples: usize, sample_bytes: usize) -> FrameFloor {
+    let (read, written) = (pixels * samples * 16, pixels * sample_bytes);
+    // Written first (pages touched), so that the read streams from memory rather than from
+    // the shared zero page.
+    let mut buf = vec![0u8; read];
+    let write_s = super::streaming_write_s(&mut buf, 3);
+    let read_s = super::streaming_read_s(&[&buf], 3);
+    let (read_gb_per_s, write_gb_per_s) = (read as f64 / read_s / 1e9, read as f64 / write_s / 1e9);
+    FrameFloor {
+        bytes_read: read as f64,
+        bytes_written: written as f64,
+        read_gb_per_s,
+        write_gb_per_s,
+        floor_s: read as f64 / read_gb_per_s / 1e9 + written as f64 / write_gb_per_s / 1e9,
+    }
+}
+
 /// The report.
 #[derive(Clone, Debug, Serialize)]
 pub struct SynthBenchReport {
@@ -185,6 +221,8 @@ pub struct SynthBenchReport {
     pub cpu: String,
     /// Cores.
     pub cores: usize,
+    /// The memory floor of an extra frame.
+    pub frame_floor: Option<FrameFloor>,
     /// Per mesh.
     pub meshes: Vec<MeshFigures>,
 }
@@ -304,9 +342,23 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
     warm_up(gpu)?;
     let mut meshes = Vec::new();
     let mut frames = 0;
+    let mut floor = None;
     for &sub in &opts.subdivisions {
         let scene = bench_scene(opts.width, opts.height, sub)?;
         frames = scene.patterns.frames().len();
+        if floor.is_none() {
+            eprintln!("gcls bench: memory floor of an extra frame ...");
+            let ss = scene.file.supersampling as usize;
+            floor = Some(frame_floor(
+                (opts.width * opts.height) as usize,
+                ss * ss,
+                if scene.file.sensor.bit_depth == 8 {
+                    1
+                } else {
+                    2
+                },
+            ));
+        }
         let t = Instant::now();
         let bvh = Bvh::build(&scene.mesh);
         let bvh_s = t.elapsed().as_secs_f64();
@@ -375,6 +427,7 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         adapter: gpu.map_or_else(|| "none".into(), |g| g.describe()),
         cpu: super::cpu_name(),
         cores: rayon::current_num_threads(),
+        frame_floor: floor,
         meshes,
     })
 }
@@ -395,6 +448,18 @@ impl SynthBenchReport {
             "synthesis benchmark: {}x{} px, {} frames, CPU {} ({} cores), adapter {}",
             self.camera[0], self.camera[1], self.frames, self.cpu, self.cores, self.adapter
         );
+        if let Some(f) = &self.frame_floor {
+            let _ = writeln!(
+                s,
+                "memory floor of an extra frame: {:.0} MB read at {:.1} GB/s + {:.0} MB written at \
+                 {:.1} GB/s (streaming, all threads) = {:.4} s",
+                f.bytes_read / 1e6,
+                f.read_gb_per_s,
+                f.bytes_written / 1e6,
+                f.write_gb_per_s,
+                f.floor_s
+            );
+        }
         for m in &self.meshes {
             let _ = writeln!(
                 s,
@@ -425,6 +490,16 @@ impl SynthBenchReport {
             }
             if let (Some(t), Some(r)) = (&m.cpu, m.cpu_mrays_per_s) {
                 row(&mut s, "gcls CPU twins", t, r);
+            }
+            if let Some(f) = &self.frame_floor {
+                let ratios: Vec<String> = [("GPU", &m.gpu), ("CPU twins", &m.cpu)]
+                    .iter()
+                    .filter_map(|(name, t)| {
+                        t.as_ref()
+                            .map(|t| format!("{name} {:.2}x", t.per_frame_s / f.floor_s))
+                    })
+                    .collect();
+                let _ = writeln!(s, "  extra frame / memory floor: {}", ratios.join(", "));
             }
             if let (Some(g), Some(c)) = (&m.gpu, &m.cpu) {
                 let _ = writeln!(
@@ -607,13 +682,26 @@ mod tests {
             adapter: "test adapter".into(),
             cpu: "test cpu".into(),
             cores: 2,
+            frame_floor: Some(FrameFloor {
+                bytes_read: 196.6e6,
+                bytes_written: 12.3e6,
+                read_gb_per_s: 16.0,
+                write_gb_per_s: 12.3,
+                floor_s: 0.5,
+            }),
             meshes: vec![MeshFigures {
                 triangles: 1390,
                 bvh_s: 0.0,
                 camera_rays: 12_000_000,
-                gpu: Some(timings(6.0, 12.0)),
+                gpu: Some(RenderTimings {
+                    per_frame_s: 1.0,
+                    ..timings(6.0, 12.0)
+                }),
                 gpu_mrays_per_s: Some(2.0),
-                cpu: Some(timings(2.0, 4.0)),
+                cpu: Some(RenderTimings {
+                    per_frame_s: 0.1,
+                    ..timings(2.0, 4.0)
+                }),
                 cpu_mrays_per_s: Some(6.0),
                 peers: Some(serde_json::json!({
                     "mitsuba": {"per_frame_s": 1.6},
@@ -642,6 +730,12 @@ mod tests {
             }],
         };
         let table = report.table();
+        // Per frame 1 s and 0.1 s over a 0.5 s floor.
+        assert!(
+            table.contains("= 0.5000 s")
+                && table.contains("extra frame / memory floor: GPU 2.00x, CPU twins 0.20x"),
+            "{table}"
+        );
         // 30 frames × 1.6 s = 48 s; 12 M rays / 1.6 s = 7.5 M rays/s.
         assert!(
             table.contains("48.00 s per sequence, 7.50 M camera rays/s"),

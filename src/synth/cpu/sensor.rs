@@ -4,7 +4,10 @@
 //!
 //! Without camera blur the shader's `SHADE_IN` variant shades and quantizes in one pass, with
 //! no irradiance buffer between them; here [`sensor_shaded`] does the same, for every frame
-//! of a band in one sweep over its samples (a chunk of samples stays in cache for all frames).
+//! of a band in one sweep over its samples: per block of pixels the steps that no frame
+//! changes (where each sample reads the profiles, its weights, a profile table the frames
+//! share) once, kept in cache, then for each frame the profile loads, shading, noise and
+//! quantization.
 //!
 //! The per-pixel math is written once on scalars, in the shader's order, with the shader's
 //! polynomial `ln`, `cos` and `sin` ([`ln_unit`], [`cos_sin_quadrant`]) so that both sides do
@@ -120,18 +123,25 @@ impl Dn for u16 {
     }
 }
 
-/// Quantizes `L` irradiance values of consecutive pixels from camera pixel `index` into `out`
-/// (up to `L` of them).
+/// Quantizes `N` irradiance values of consecutive pixels from camera pixel `index` into `out`
+/// (up to `N` of them).
 #[inline(always)]
-fn quantize_lanes<const NOISE: bool, T: Dn>(
+fn quantize_lanes<const NOISE: bool, T: Dn, const N: usize>(
     p: &SensorParams,
-    e: &[f32; L],
+    e: &[f32; N],
     index: u32,
     out: &mut [T],
 ) {
-    let mut v = [0u32; L];
-    for l in 0..L {
+    let mut v = [0u32; N];
+    for l in 0..N {
         v[l] = digital_number::<NOISE>(p, e[l], index.wrapping_add(l as u32));
+    }
+    if let Ok(out) = <&mut [T; N]>::try_from(&mut *out) {
+        // Whole groups: packed stores.
+        for l in 0..N {
+            out[l] = T::from_dn(v[l]);
+        }
+        return;
     }
     for (o, v) in out.iter_mut().zip(v) {
         *o = T::from_dn(v);
@@ -184,22 +194,23 @@ fn blurred(p: &SensorParams, rows: &[f32], x: u32, y: u32) -> f32 {
 #[inline(always)]
 fn sensor_row<const NOISE: bool, T: Dn>(p: &SensorParams, irr: &[f32], y: u32, out: &mut [T]) {
     let index0 = y.wrapping_mul(p.width);
+    let (vignetting, gains) = (p.vignetting_on(), p.gains_on());
     for (g, o) in out.chunks_mut(L).enumerate() {
         let mut e = [0.0f32; L];
         for (l, e) in e.iter_mut().enumerate().take(o.len()) {
             *e = blurred(p, irr, (g * L + l) as u32, y);
         }
-        if p.vignetting_on() {
+        if vignetting {
             for (l, e) in e.iter_mut().enumerate() {
                 *e *= vignetting_factor(p, (g * L + l) as u32, y);
             }
         }
-        if p.gains_on() {
+        if gains {
             for (l, e) in e.iter_mut().enumerate() {
                 *e *= filter_gain(p, (g * L + l) as u32, y);
             }
         }
-        quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
+        quantize_lanes::<NOISE, T, L>(p, &e, index0.wrapping_add((g * L) as u32), o);
     }
 }
 
@@ -310,6 +321,7 @@ fn build_block(
     let k = sp.samples as usize;
     let (ncols, nrows) = shade::profile_pairs(sp);
     let (ncols, nrows) = (ncols as u32, nrows as u32);
+    let vignetting = p.vignetting_on();
     for v in [&mut blk.ix, &mut blk.iy, &mut blk.inside, &mut blk.cell] {
         v.clear();
     }
@@ -374,7 +386,7 @@ fn build_block(
             *a *= sp.ambient_e;
         }
         blk.ambient.push(ambient);
-        if p.vignetting_on() || gains {
+        if vignetting || gains {
             let (mut f, mut cell) = ([0.0f32; L], [0u32; L]);
             for l in 0..L {
                 let i = index0.wrapping_add((g * L + l) as u32);
@@ -388,68 +400,15 @@ fn build_block(
     }
 }
 
-/// Loads of the pairs `table[i[l]]` of `L` lanes, split into their first and second values.
-trait Pairs {
-    /// # Safety
-    /// Every index is below `table.len()`, and the CPU has the instructions the impl uses.
-    unsafe fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]);
-}
-
-/// One load per lane.
-struct Loads;
-
-impl Pairs for Loads {
-    #[inline(always)]
-    unsafe fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
-        let (mut a, mut b) = ([0.0f32; L], [0.0f32; L]);
-        for l in 0..L {
-            [a[l], b[l]] = table[i[l] as usize];
-        }
-        (a, b)
-    }
-}
-
-/// Two AVX2 gathers of four pairs (as 64-bit words) each.
-#[cfg(target_arch = "x86_64")]
-struct Gathers;
-
-#[cfg(target_arch = "x86_64")]
-impl Pairs for Gathers {
-    #[inline(always)]
-    unsafe fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
-        debug_assert!(i.iter().all(|&i| (i as usize) < table.len()));
-        // SAFETY: the caller's.
-        unsafe { gather_pairs_avx2(table, i) }
-    }
-}
-
-/// [`Gathers`]: lanes 0, 1, 4, 5 in one gather and 2, 3, 6, 7 in the other, so that one
-/// in-lane shuffle each sorts the first and the second values.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-unsafe fn gather_pairs_avx2(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
-    use std::arch::x86_64::*;
+/// The pairs `table[i[l]]` of `L` lanes, split into their first and second values, one load a
+/// lane. On the 2-core AMD EPYC of docs/benchmarks.md two AVX2 gathers of four pairs each made
+/// the frames about 5 % slower, and SSE2 loads of two pairs a register then shuffles saved
+/// under 3 %.
+#[inline(always)]
+fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
     let (mut a, mut b) = ([0.0f32; L], [0.0f32; L]);
-    // SAFETY: AVX2 and indices within `table` (the caller's); `i`, `a`, `b` hold 8 lanes.
-    unsafe {
-        let idx = _mm256_loadu_si256(i.as_ptr().cast());
-        let (lo, hi) = (
-            _mm256_castsi256_si128(idx),
-            _mm256_extracti128_si256::<1>(idx),
-        );
-        let base = table.as_ptr().cast::<i64>();
-        // [a0 b0 a1 b1 | a4 b4 a5 b5] and [a2 b2 a3 b3 | a6 b6 a7 b7].
-        let p0 = _mm256_castsi256_ps(_mm256_i32gather_epi64::<8>(
-            base,
-            _mm_unpacklo_epi64(lo, hi),
-        ));
-        let p1 = _mm256_castsi256_ps(_mm256_i32gather_epi64::<8>(
-            base,
-            _mm_unpackhi_epi64(lo, hi),
-        ));
-        _mm256_storeu_ps(a.as_mut_ptr(), _mm256_shuffle_ps::<0b10_00_10_00>(p0, p1));
-        _mm256_storeu_ps(b.as_mut_ptr(), _mm256_shuffle_ps::<0b11_01_11_01>(p0, p1));
+    for l in 0..L {
+        [a[l], b[l]] = table[i[l] as usize];
     }
     (a, b)
 }
@@ -458,11 +417,8 @@ unsafe fn gather_pairs_avx2(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32
 /// the projector's response and the pixel's direct sum, then irradiance, vignetting, gains,
 /// noise and quantization (the operations of [`shade::irradiance_lanes`] and
 /// [`quantize_lanes`], in their order).
-///
-/// # Safety
-/// As [`Pairs::pairs`] for `G` (the block's indices are within the tables).
 #[inline(always)]
-unsafe fn frame_block<const NOISE: bool, const READS: u8, T: Dn, G: Pairs>(
+fn frame_block<const NOISE: bool, const READS: u8, T: Dn>(
     blk: &Block,
     p: &SensorParams,
     sp: &ShadeParams,
@@ -470,84 +426,106 @@ unsafe fn frame_block<const NOISE: bool, const READS: u8, T: Dn, G: Pairs>(
     index0: u32,
     out: &mut [T],
 ) {
+    for (g, o) in out.chunks_mut(L).enumerate() {
+        let e = group_irradiance::<READS>(blk, p, sp, profiles, g);
+        quantize_lanes::<NOISE, T, L>(p, &e, index0.wrapping_add((g * L) as u32), o);
+    }
+}
+
+/// The irradiance of group `g` of a block in one frame (see [`frame_block`]), after
+/// vignetting and gains.
+#[inline(always)]
+fn group_irradiance<const READS: u8>(
+    blk: &Block,
+    p: &SensorParams,
+    sp: &ShadeParams,
+    profiles: &[[f32; 2]],
+    g: usize,
+) -> [f32; L] {
     let k = sp.samples as usize;
     let (cols, rows) = shade::split_profiles(sp, profiles);
     let span = 1.0 - sp.black_level;
     let n = sp.samples as f32;
-    for (g, o) in out.chunks_mut(L).enumerate() {
-        let mut direct = [0.0f32; L];
-        for j in 0..k {
-            let s = g * k + j;
-            let mut pattern = [0.0f32; L];
-            // SAFETY: the caller's.
-            match READS {
-                READ_COLUMNS => {
-                    let (a0, a1) = unsafe { G::pairs(cols, &blk.ix[s]) };
-                    let (tx, b) = (&blk.tx[s], &blk.shared_rows[s]);
-                    for l in 0..L {
-                        pattern[l] = shade::mix(a0[l], a1[l], tx[l]) * b[l];
-                    }
-                }
-                READ_ROWS => {
-                    let (b0, b1) = unsafe { G::pairs(rows, &blk.iy[s]) };
-                    let (a, ty) = (&blk.shared_cols[s], &blk.ty[s]);
-                    for l in 0..L {
-                        pattern[l] = a[l] * shade::mix(b0[l], b1[l], ty[l]);
-                    }
-                }
-                _ => {
-                    let (a0, a1) = unsafe { G::pairs(cols, &blk.ix[s]) };
-                    let (b0, b1) = unsafe { G::pairs(rows, &blk.iy[s]) };
-                    let (tx, ty) = (&blk.tx[s], &blk.ty[s]);
-                    for l in 0..L {
-                        pattern[l] =
-                            shade::mix(a0[l], a1[l], tx[l]) * shade::mix(b0[l], b1[l], ty[l]);
-                    }
+    let (pow2, inv_n) = (sp.samples.is_power_of_two(), 1.0 / n);
+    let (vignetting, gains, gamma) = (p.vignetting_on(), p.gains_on(), sp.gamma != 1.0);
+    let mut direct = [0.0f32; L];
+    for j in 0..k {
+        let s = g * k + j;
+        let mut pattern = [0.0f32; L];
+        match READS {
+            READ_COLUMNS => {
+                let (a0, a1) = pairs(cols, &blk.ix[s]);
+                let (tx, b) = (&blk.tx[s], &blk.shared_rows[s]);
+                for l in 0..L {
+                    pattern[l] = shade::mix(a0[l], a1[l], tx[l]) * b[l];
                 }
             }
-            // 0 outside the frame (the `if inside` of `Lookup::value`, as a mask).
-            let inside = &blk.inside[s];
-            for l in 0..L {
-                pattern[l] = f32::from_bits(pattern[l].to_bits() & inside[l]);
-            }
-            if sp.gamma != 1.0 {
-                for x in pattern.iter_mut() {
-                    *x = shade::projector_response(sp, *x);
+            READ_ROWS => {
+                let (b0, b1) = pairs(rows, &blk.iy[s]);
+                let (a, ty) = (&blk.shared_cols[s], &blk.ty[s]);
+                for l in 0..L {
+                    pattern[l] = a[l] * shade::mix(b0[l], b1[l], ty[l]);
                 }
             }
-            // `shade::accumulate`'s direct sum.
-            let z = &blk.direct[s];
-            for l in 0..L {
-                let light = sp.black_level + span * pattern[l];
-                direct[l] += if z[l] > 0.0 { z[l] * light } else { 0.0 };
+            _ => {
+                let (a0, a1) = pairs(cols, &blk.ix[s]);
+                let (b0, b1) = pairs(rows, &blk.iy[s]);
+                let (tx, ty) = (&blk.tx[s], &blk.ty[s]);
+                for l in 0..L {
+                    pattern[l] = shade::mix(a0[l], a1[l], tx[l]) * shade::mix(b0[l], b1[l], ty[l]);
+                }
             }
         }
-        // `shade::irradiance`, the ambient product taken from the block.
-        let mut e = [0.0f32; L];
+        // 0 outside the frame (the `if inside` of `Lookup::value`, as a mask).
+        let inside = &blk.inside[s];
         for l in 0..L {
-            e[l] = (direct[l] * sp.white_e + blk.ambient[g][l]) / n;
+            pattern[l] = f32::from_bits(pattern[l].to_bits() & inside[l]);
         }
-        if p.vignetting_on() {
-            for l in 0..L {
-                e[l] *= blk.vignetting[g][l];
+        if gamma {
+            for x in pattern.iter_mut() {
+                *x = shade::projector_response(sp, *x);
             }
         }
-        if p.gains_on() {
-            for l in 0..L {
-                e[l] *= p.gains[(blk.cell[g][l] & 3) as usize];
-            }
+        // `shade::accumulate`'s direct sum.
+        let z = &blk.direct[s];
+        for l in 0..L {
+            let light = sp.black_level + span * pattern[l];
+            direct[l] += if z[l] > 0.0 { z[l] * light } else { 0.0 };
         }
-        quantize_lanes::<NOISE, T>(p, &e, index0.wrapping_add((g * L) as u32), o);
     }
+    // `shade::irradiance`, the ambient product taken from the block. Over a power of two
+    // the quotient is the product with the reciprocal, bit for bit (both round the same
+    // real number), and a multiplication is cheaper.
+    let mut e = [0.0f32; L];
+    for l in 0..L {
+        e[l] = direct[l] * sp.white_e + blk.ambient[g][l];
+    }
+    if pow2 {
+        for x in e.iter_mut() {
+            *x *= inv_n;
+        }
+    } else {
+        for x in e.iter_mut() {
+            *x /= n;
+        }
+    }
+    if vignetting {
+        for l in 0..L {
+            e[l] *= blk.vignetting[g][l];
+        }
+    }
+    if gains {
+        for l in 0..L {
+            e[l] *= p.gains[(blk.cell[g][l] & 3) as usize];
+        }
+    }
+    e
 }
 
 /// [`sensor_shaded`] over one chunk of pixels from camera pixel `index0`: block by block, the
 /// block's lookups once ([`build_block`]), then every frame from them ([`frame_block`]).
-///
-/// # Safety
-/// As [`Pairs::pairs`] for `G`'s instructions.
 #[inline(always)]
-unsafe fn shaded_chunk<const NOISE: bool, T: Dn, G: Pairs>(
+fn shaded_chunk<const NOISE: bool, T: Dn>(
     sweep: &Sweep<'_>,
     samples: &[Vec4],
     index0: u32,
@@ -573,18 +551,10 @@ unsafe fn shaded_chunk<const NOISE: bool, T: Dn, G: Pairs>(
         );
         for (((p, profiles), out), &reads) in frames.iter().zip(outs.iter_mut()).zip(&sweep.reads) {
             let o = &mut out[b0..b0 + n];
-            // SAFETY: `build_block` clamps the indices to the tables (`check_profiles` holds);
-            // the instructions are the caller's.
-            unsafe {
-                match reads {
-                    READ_COLUMNS => {
-                        frame_block::<NOISE, READ_COLUMNS, T, G>(&blk, p, sp, profiles, at, o)
-                    }
-                    READ_ROWS => {
-                        frame_block::<NOISE, READ_ROWS, T, G>(&blk, p, sp, profiles, at, o)
-                    }
-                    _ => frame_block::<NOISE, READ_BOTH, T, G>(&blk, p, sp, profiles, at, o),
-                }
+            match reads {
+                READ_COLUMNS => frame_block::<NOISE, READ_COLUMNS, T>(&blk, p, sp, profiles, at, o),
+                READ_ROWS => frame_block::<NOISE, READ_ROWS, T>(&blk, p, sp, profiles, at, o),
+                _ => frame_block::<NOISE, READ_BOTH, T>(&blk, p, sp, profiles, at, o),
             }
         }
     }
@@ -598,8 +568,7 @@ fn shaded_chunk_avx2<const NOISE: bool, T: Dn>(
     index0: u32,
     outs: &mut [&mut [T]],
 ) {
-    // SAFETY: AVX2 is enabled here.
-    unsafe { shaded_chunk::<NOISE, T, Gathers>(sweep, samples, index0, outs) }
+    shaded_chunk::<NOISE, T>(sweep, samples, index0, outs)
 }
 
 /// A sweep of [`sensor_shaded`]: its frames, what each reads, and the tables they share.
@@ -687,8 +656,7 @@ fn shaded_typed<const NOISE: bool, T: Dn>(
             unsafe { shaded_chunk_avx2::<NOISE, T>(sweep, s, index0, &mut o) };
             return;
         }
-        // SAFETY: plain loads of indices within the tables.
-        unsafe { shaded_chunk::<NOISE, T, Loads>(sweep, s, index0, &mut o) }
+        shaded_chunk::<NOISE, T>(sweep, s, index0, &mut o)
     });
 }
 
@@ -701,8 +669,8 @@ fn shaded_typed<const NOISE: bool, T: Dn>(
 /// Per block of pixels the lookups of their samples (where each reads the profiles, the
 /// interpolation weights, the direct weight, the ambient term, vignetting, and the value of a
 /// profile table that several frames share, such as the constant rows of a column code) are
-/// computed once for all frames; each frame then loads its profile pairs (AVX2 gathers where
-/// the CPU has them), and shades, adds noise and quantizes. The operations on each value are
+/// computed once for all frames; each frame then loads its profile pairs, and shades, adds
+/// noise and quantizes. The operations on each value are
 /// those of [`shade::irradiance_lanes`] and [`sensor`], in their order, so the bytes are
 /// those of the frame-by-frame passes.
 pub fn sensor_shaded<T: Dn>(

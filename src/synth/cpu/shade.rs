@@ -76,12 +76,14 @@ fn column_pairs(p: &ShadeParams) -> usize {
 }
 
 /// The number of column pairs and of row pairs of the profiles ([`pattern_at`]).
+#[inline]
 pub fn profile_pairs(p: &ShadeParams) -> (usize, usize) {
     let rows = (p.proj_height * crate::synth::params::PROFILE_SUBSAMPLES) as usize + 1;
     (column_pairs(p), rows)
 }
 
 /// The column pairs and the row pairs of `profiles` ([`pattern_at`]).
+#[inline]
 pub fn split_profiles<'a>(
     p: &ShadeParams,
     profiles: &'a [[f32; 2]],
