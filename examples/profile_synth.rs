@@ -112,8 +112,22 @@ fn main() {
     if radius == 0 {
         use gcls::synth::cpu::shade::Lanes;
         for lanes in [Lanes::Avx2, Lanes::Portable] {
-            for n in [1usize, 10] {
-                let frames: Vec<_> = (0..n).map(|_| (sens, pattern.as_slice())).collect();
+            // The scene's sequence, each frame its own profiles (as a render's sweep).
+            let roles = scene.patterns.frames();
+            let profiles: Vec<Vec<[f32; 2]>> = roles
+                .iter()
+                .map(|&r| pattern_profiles(&scene.patterns, r, 0.5))
+                .collect();
+            for n in [1usize, roles.len()] {
+                let frames: Vec<_> = profiles[..n]
+                    .iter()
+                    .enumerate()
+                    .map(|(q, p)| {
+                        let mut sens = sens;
+                        sens.key = gcls::synth::cpu::sensor::frame_key(1, q as u32);
+                        (sens, p.as_slice())
+                    })
+                    .collect();
                 let mut outs: Vec<Vec<u8>> = (0..n).map(|_| vec![0u8; (w * h) as usize]).collect();
                 // The best of three sweeps, the first also touching the frames' pages.
                 let (mut best, mut best_cpu) = (f64::MAX, f64::MAX);
