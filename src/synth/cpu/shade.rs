@@ -108,9 +108,9 @@ pub fn pattern_at(p: &ShadeParams, profiles: &[[f32; 2]], u: f32, v: f32) -> f32
 pub struct Lookup {
     /// Whether `(u, v)` lies inside the projector frame (else the pattern is 0).
     pub inside: bool,
-    /// Interpolation weight of the second column sample, in [0, 1).
+    /// Interpolation weight of the second column sample, in [0, 1) for a finite `u`.
     pub tx: f32,
-    /// Interpolation weight of the second row sample, in [0, 1).
+    /// Interpolation weight of the second row sample, in [0, 1) for a finite `v`.
     pub ty: f32,
     /// Column pair index, in `0..=proj_width·K`.
     pub ix: u32,
