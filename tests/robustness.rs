@@ -460,11 +460,12 @@ fn synth_row(name: &str, patterns: &str, effect: &str, extra: &str) -> Coverage 
     )
 }
 
-/// [`synth_row`] of the scene's `meshes` (TOML) in place of the plane.
-fn synth_row_of(name: &str, patterns: &str, effect: &str, extra: &str, meshes: &str) -> Coverage {
+/// The paper's rig on a 160×120 crop at 2×2 samples per pixel with the scene `body` (TOML),
+/// under noise seed `seed`: the parsed scene and its rendering on the CPU twins.
+fn render_crop(seed: u32, body: &str) -> (gcls::scene::Scene, gcls::render::Rendered) {
     let text = format!(
-        "seed = 3\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
-         height = 120\nfocal_px = [2970.85, 2970.85]\n{patterns}\n{extra}\n{meshes}"
+        "seed = {seed}\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
+         height = 120\nfocal_px = [2970.85, 2970.85]\n{body}"
     );
     let s = gcls::scene::Scene::parse(
         &text,
@@ -473,6 +474,12 @@ fn synth_row_of(name: &str, patterns: &str, effect: &str, extra: &str, meshes: &
     )
     .unwrap_or_else(|e| panic!("{e}"));
     let r = gcls::render::render(&s, None, &mut |_, _| {}).unwrap();
+    (s, r)
+}
+
+/// [`synth_row`] of the scene's `meshes` (TOML) in place of the plane.
+fn synth_row_of(name: &str, patterns: &str, effect: &str, extra: &str, meshes: &str) -> Coverage {
+    let (s, r) = render_crop(3, &format!("{patterns}\n{extra}\n{meshes}"));
     let out = decode(
         &r.stack,
         &DecodeConfig::default(),
@@ -541,18 +548,10 @@ fn projector_gamma_and_vignetting() {
 /// Gray with 1-px stripes: its stack and the decode's edge level.
 fn edge_level_of(extra: &str, gray: bool) -> (gcls::stack::Stack, gcls::decode::edge::EdgeLevel) {
     let unit = if gray { "gray_only_unit_px = 1\n" } else { "" };
-    let text = format!(
-        "seed = 5\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
-         height = 120\nfocal_px = [2970.85, 2970.85]\n[patterns]\ninverse = false\n{unit}{extra}\n\
-         [[mesh]]\npart = \"plane\"\n"
+    let (_, r) = render_crop(
+        5,
+        &format!("[patterns]\ninverse = false\n{unit}{extra}\n[[mesh]]\npart = \"plane\"\n"),
     );
-    let s = gcls::scene::Scene::parse(
-        &text,
-        std::path::Path::new("edge.toml"),
-        std::path::Path::new("."),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let r = gcls::render::render(&s, None, &mut |_, _| {}).unwrap();
     let out = decode(
         &r.stack,
         &DecodeConfig::default(),
