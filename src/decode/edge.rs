@@ -33,10 +33,10 @@ use crate::stack::{Manifest, Samples, SamplesRef, Stack, StackView};
 
 /// Pixels measured at most, about: the camera rows sampled are every `s`-th, `s` the
 /// smallest power of two up to [`MAX_ROW_STRIDE`] that keeps them below this.
-pub const TARGET_PIXELS: u64 = 1 << 20;
+pub const TARGET_PIXELS: u64 = 1 << 18;
 
-/// Largest row stride of the measurement (1/16 of the rows: about 6 % of the decode's work).
-pub const MAX_ROW_STRIDE: u32 = 16;
+/// Largest row stride of the measurement (1/64 of the rows: 47 rows of a 3000-row camera).
+pub const MAX_ROW_STRIDE: u32 = 64;
 
 /// The row stride of the measurement on a `camera`: every camera row `y` with `y % stride == 0`
 /// is measured, whatever the bands, so that a streamed and an in-memory decode measure the

@@ -57,7 +57,7 @@
 //! above cannot catch (at γ = 2.2, 1.65 % of the pixels of an 8-px GCLS plane a stripe off).
 //! So where a stack has no inverses, a line-shift axis and no level given
 //! (`DecodeConfig::gray_edge_level`, `--gray-edge-level`), the decode measures the level
-//! ([`edge`]): on every `s`-th camera row (`s` = 1 … 16, about 1 Mpix), decoded at 0.5 on the
+//! ([`edge`]): on every `s`-th camera row (`s` = 1 … 64, about 0.26 Mpix), decoded at 0.5 on the
 //! CPU twin,
 //! the median normalised value `(I − black) / (white − black)` of the Gray bit that flips at an
 //! edge, over the valid pixels whose line-shift coordinate lies within 0.25 px of the edge (the
