@@ -133,6 +133,31 @@ fn add_hist(a: &mut [u64], b: &[u64]) {
     a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
 }
 
+/// The histogram of `value(i)` (clamped to [0, 1]) over the pixels `0..n` where it is given,
+/// pixels in parallel: a histogram per chunk, summed.
+fn par_hist(n: usize, value: impl Fn(usize) -> Option<f32> + Sync) -> Vec<u64> {
+    const CHUNK: usize = 1 << 14;
+    (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let mut hist = vec![0u64; BINS];
+            for i in c * CHUNK..n.min((c + 1) * CHUNK) {
+                if let Some(v) = value(i) {
+                    let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
+                    hist[bin.min(BINS - 1)] += 1;
+                }
+            }
+            hist
+        })
+        .reduce(
+            || vec![0u64; BINS],
+            |mut x, y| {
+                add_hist(&mut x, &y);
+                x
+            },
+        )
+}
+
 impl EdgeStats {
     /// The pure Gray bits that take part: those whose period the decoded coordinates span
     /// [`MIN_PERIODS`] times, their histograms summed.
@@ -218,9 +243,6 @@ impl EdgeStats {
     }
 
     fn add_decoded(&mut self, stack: &Stack, params: &DecodeParams, out: &DecodeOutput) {
-        let roles = stack.manifest.roles();
-        let white = &stack.frames[roles.white];
-        let black = &stack.frames[roles.black];
         if !stack
             .manifest
             .pattern
@@ -231,6 +253,9 @@ impl EdgeStats {
             self.add_gray(stack, params, out);
             return;
         }
+        let roles = stack.manifest.roles();
+        let white = &stack.frames[roles.white];
+        let black = &stack.frames[roles.black];
         for code in &stack.manifest.pattern.axes {
             if code.line_shifts == 0 {
                 continue;
@@ -239,47 +264,26 @@ impl EdgeStats {
             let ax = &params.axis[a];
             let maps = out.axis(code.axis).expect("every coded axis has maps");
             let unit = ax.unit_px as f32;
-            // Pixels in parallel, a histogram per chunk, summed.
-            const CHUNK: usize = 1 << 14;
-            let hist = maps
-                .coord_px
-                .par_chunks(CHUNK)
-                .enumerate()
-                .map(|(n, coords)| {
-                    let mut hist = vec![0u64; BINS];
-                    for (o, &c) in coords.iter().enumerate() {
-                        let i = n * CHUNK + o;
-                        if out.mask[i] != 0 {
-                            continue;
-                        }
-                        let k = (c / unit).round();
-                        if (c - k * unit).abs() > WINDOW_PX || k < 1.0 {
-                            continue;
-                        }
-                        let (b, wt) = (black.get(i), white.get(i));
-                        let contrast = wt - b;
-                        let k = k as u32;
-                        let value = (k.saturating_sub(1)..=k + 1)
-                            .filter(|&j| j >= 1 && j < ax.stripes)
-                            .map(|j| {
-                                let bit = (j.trailing_zeros() + ax.fine_bits) as usize;
-                                (stack.frames[roles.gray[a][bit]].get(i) - b) / contrast
-                            })
-                            .min_by(|x, y| (x - 0.5).abs().total_cmp(&(y - 0.5).abs()));
-                        if let Some(v) = value {
-                            let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
-                            hist[bin.min(BINS - 1)] += 1;
-                        }
-                    }
-                    hist
-                })
-                .reduce(
-                    || vec![0u64; BINS],
-                    |mut a, b| {
-                        add_hist(&mut a, &b);
-                        a
-                    },
-                );
+            let hist = par_hist(out.mask.len(), |i| {
+                let c = maps.coord_px[i];
+                if out.mask[i] != 0 {
+                    return None;
+                }
+                let k = (c / unit).round();
+                if (c - k * unit).abs() > WINDOW_PX || k < 1.0 {
+                    return None;
+                }
+                let (b, wt) = (black.get(i), white.get(i));
+                let contrast = wt - b;
+                let k = k as u32;
+                (k.saturating_sub(1)..=k + 1)
+                    .filter(|&j| j >= 1 && j < ax.stripes)
+                    .map(|j| {
+                        let bit = (j.trailing_zeros() + ax.fine_bits) as usize;
+                        (stack.frames[roles.gray[a][bit]].get(i) - b) / contrast
+                    })
+                    .min_by(|x, y| (x - 0.5).abs().total_cmp(&(y - 0.5).abs()))
+            });
             add_hist(&mut self.hist, &hist);
         }
     }
@@ -309,33 +313,14 @@ impl EdgeStats {
             for b in ax.fine_bits..ax.bits {
                 let frame = &stack.frames[roles.gray[a][b as usize]];
                 let period_px = (2u64 << (b - ax.fine_bits)) as f32 * ax.unit_px as f32;
-                const CHUNK: usize = 1 << 14;
-                let hist = out
-                    .mask
-                    .par_chunks(CHUNK)
-                    .enumerate()
-                    .map(|(n, mask)| {
-                        let mut hist = vec![0u64; BINS];
-                        for (o, &m) in mask.iter().enumerate() {
-                            // 1 no_signal, 2 saturated: no contrast to normalise by.
-                            if m == 1 || m == 2 {
-                                continue;
-                            }
-                            let i = n * CHUNK + o;
-                            let (bl, wt) = (black.get(i), white.get(i));
-                            let v = (frame.get(i) - bl) / (wt - bl);
-                            let bin = (v.clamp(0.0, 1.0) * BINS as f32) as usize;
-                            hist[bin.min(BINS - 1)] += 1;
-                        }
-                        hist
-                    })
-                    .reduce(
-                        || vec![0u64; BINS],
-                        |mut x, y| {
-                            add_hist(&mut x, &y);
-                            x
-                        },
-                    );
+                let hist = par_hist(out.mask.len(), |i| {
+                    // 1 no_signal, 2 saturated: no contrast to normalise by.
+                    if out.mask[i] == 1 || out.mask[i] == 2 {
+                        return None;
+                    }
+                    let (bl, wt) = (black.get(i), white.get(i));
+                    Some((frame.get(i) - bl) / (wt - bl))
+                });
                 match self
                     .bits
                     .iter_mut()
