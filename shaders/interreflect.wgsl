@@ -9,7 +9,8 @@
 // π·L_Y = ρ_Y·E_Y needs no cosine or π of its own). Per frame the shading pass adds
 // Σ w·(b + (1 − b)·P(u_Y, v_Y)^γ) (shaders/shade.wgsl, `BOUNCES`): a row of the light-transport
 // matrix per pixel, so each extra frame costs SAMPLES pattern lookups a pixel. ρ_Y is the
-// albedo of Y's mesh (albedo textures are not looked up at bounce points). The sample
+// albedo of Y's mesh times its albedo texture at Y (shaders/shared/texture.wgsl), as the
+// geometry pass takes ρ_x at X. The sample
 // sequence is deterministic per pixel: sample k takes the stratum (k + ξ₁)/SAMPLES of
 // cos²θ and a uniform angle ξ₂ about n, ξ₁ and ξ₂ from PCG hashes of (camera pixel, k).
 // Output per pixel: SAMPLES × (u px, v px, w, 0), w = 0 where nothing lit is hit.
@@ -36,8 +37,8 @@ struct Params {
     grid_width: u32,      // invocations per dispatch row
     ref_dist_mm: f32,     // projector distance of the nominal white level
     shadow_eps_mm: f32,   // ray origin offset along the normal (mm)
+    tex_base: u32,        // first texel entry of `texdata` (2 · triangles)
     _pad0: u32,
-    _pad1: u32,
     root: Node,           // the BVH's root node
 };
 
@@ -51,9 +52,13 @@ struct Params {
 @group(0) @binding(5) var<storage, read> truth: array<vec4<f32>>;
 // SAMPLES per pixel: (u px, v px, weight, 0).
 @group(0) @binding(6) var<storage, read_write> bounces: array<vec4<f32>>;
+// Albedo textures (layout: `Textures` in src/scene.rs), as shaders/raycast.wgsl reads them.
+@group(0) @binding(7) var<storage, read> texdata: array<vec4<f32>>;
 
 // Compiled-in: bounce rays per pixel.
 override SAMPLES: u32 = 16u;
+// Whether any mesh has an albedo texture; false compiles the lookup out.
+override TEXTURED: bool = false;
 
 const MASK_HIT: u32 = 1u;
 
@@ -86,8 +91,12 @@ fn bounce(o: vec3<f32>, d: vec3<f32>, albedo_x: f32) -> vec4<f32> {
     if (shadow.found) {
         return vec4<f32>(0.0);
     }
+    var albedo_y = albedo[hit.original];
+    if (TEXTURED) {
+        albedo_y *= texture_factor(hit.original, y, tri(hit.tri));
+    }
     let fall = params.ref_dist_mm / dist;
-    let w = albedo_x * albedo[hit.original] * cos_p * fall * fall / f32(SAMPLES);
+    let w = albedo_x * albedo_y * cos_p * fall * fall / f32(SAMPLES);
     return vec4<f32>(uv, w, 0.0);
 }
 

@@ -53,6 +53,7 @@ pub const RAYCAST: Kernel = Kernel {
         include_str!("../shaders/shared/bvh.wgsl"),
         include_str!("../shaders/shared/bvh_trace.wgsl"),
         include_str!("../shaders/shared/distort.wgsl"),
+        include_str!("../shaders/shared/texture.wgsl"),
         include_str!("../shaders/raycast.wgsl")
     ),
     workgroup_size: 64,
@@ -97,6 +98,7 @@ pub const INTERREFLECT: Kernel = Kernel {
         include_str!("../shaders/shared/bvh_trace.wgsl"),
         include_str!("../shaders/shared/distort.wgsl"),
         include_str!("../shaders/shared/random.wgsl"),
+        include_str!("../shaders/shared/texture.wgsl"),
         include_str!("../shaders/interreflect.wgsl")
     ),
     workgroup_size: 64,

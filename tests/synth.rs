@@ -1621,6 +1621,81 @@ fn interreflection_lights_the_inner_faces_of_a_groove() {
     );
 }
 
+/// The bounce point's albedo texture: in the V-groove with the left face (mesh 1) textured at
+/// 64/255, the light the right face receives by one bounce (white frame with interreflection
+/// less the frame without, noise-free, 12 bits) is 64/255 of what it receives from the plain
+/// face, to the rounding of the 12-bit samples; the right face's direct light is unchanged.
+/// The GPU kernel takes the same texel (to the tolerance of [`compare`]).
+#[test]
+fn interreflection_takes_the_albedo_texture_at_the_bounce_point() {
+    let dir = common::tempdir();
+    gcls::io::write_png_gray8(&dir.path().join("tex.png"), 1, 1, &[64]).unwrap();
+    let textured = GROOVE.replacen(
+        "rotate_deg = [0.0, 35.0, 0.0]",
+        "rotate_deg = [0.0, 35.0, 0.0]\ntexture = \"tex.png\"",
+        1,
+    );
+    assert_ne!(textured, GROOVE);
+    let bounce = "[material]\ninterreflection = { samples = 16 }";
+    let parse = |text: &str| {
+        Scene::parse(text, &dir.path().join("scene.toml"), dir.path())
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let render_of = |meshes: &str, extra: &str| {
+        render_cpu(&parse(&scene_text(&format!(
+            "[sensor]\nnoise = false\nbit_depth = 12\n{meshes}\n{extra}"
+        ))))
+    };
+    let plain_direct = render_of(GROOVE, "");
+    let plain_bounce = render_of(GROOVE, bounce);
+    let tex_direct = render_of(&textured, "");
+    let tex_bounce = render_of(&textured, bounce);
+    let white = plain_direct
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .position(|f| f.role == gcls::pattern::FrameRole::White)
+        .unwrap();
+    let v = |r: &Rendered| frame_values(&r.stack.frames[white]);
+    let (pd, pb, td, tb) = (
+        v(&plain_direct),
+        v(&plain_bounce),
+        v(&tex_direct),
+        v(&tex_bounce),
+    );
+    let t = &plain_direct.truth;
+    let (mut from_plain, mut from_textured, mut n) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..t.mask.len() {
+        // The right face (mesh 0, untextured), away from the crease.
+        if !(t.lit(i) && t.xyz[i][0] > 2.0) {
+            continue;
+        }
+        assert_eq!(pd[i], td[i], "pixel {i}: the right face's direct light");
+        from_plain += pb[i] as f64 - pd[i] as f64;
+        from_textured += tb[i] as f64 - td[i] as f64;
+        n += 1;
+    }
+    assert!(n > 2000, "{n} pixels of the right face");
+    // Each face sees the other over a view factor of about 0.2 near the crease: a bounce of
+    // several LSB a pixel on average, so the 12-bit rounding (±0.5 LSB a pixel) is well
+    // under 1 % of the sums.
+    assert!(from_plain > 5.0 * n as f64, "bounce light {from_plain} over {n} px");
+    let ratio = from_textured / from_plain;
+    assert!(
+        (ratio - 64.0 / 255.0).abs() < 0.01,
+        "bounce light from the textured face: {ratio:.4} of the plain face's, not 64/255"
+    );
+    if let Some(gpu) = common::gpu() {
+        // 8 bits with noise, as `gpu_matches_cpu_twins_with_interreflection`.
+        let s = parse(&scene_text(&format!(
+            "[material]\ninterreflection = {{ samples = 8 }}\n{textured}"
+        )));
+        let g = render(&s, Some(gpu), &mut |_, _| {}).unwrap();
+        compare(&render_cpu(&s), &g, "interreflection from a textured face");
+    }
+}
+
 #[test]
 fn interreflection_scene_values_are_checked() {
     let parse = |extra: &str| {

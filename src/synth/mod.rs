@@ -628,6 +628,7 @@ pub fn render_with_bvh(
                         &params,
                         bvh,
                         &scene.albedo,
+                        scene.textures.as_ref(),
                         bounce_samples,
                         &truth_band,
                     )

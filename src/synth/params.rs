@@ -397,8 +397,10 @@ pub struct InterreflectParams {
     pub ref_dist_mm: f32,
     /// Ray origin offset along the normal (mm).
     pub shadow_eps_mm: f32,
+    /// First texel entry of the albedo textures (`Textures::texel_base`), set by the GPU host.
+    pub tex_base: u32,
     /// Padding.
-    pub _pad: [u32; 2],
+    pub _pad: u32,
     /// The BVH's root node, set by the GPU host.
     pub root: [[u32; 4]; 2],
 }
@@ -416,7 +418,8 @@ impl InterreflectParams {
             grid_width: 0,
             ref_dist_mm: rig.projector_reference_distance_mm(),
             shadow_eps_mm: SHADOW_EPS_MM,
-            _pad: [0; 2],
+            tex_base: 0,
+            _pad: 0,
             root: [[0; 4]; 2],
         }
     }

@@ -4,7 +4,7 @@
 //! hemisphere of the normal are traced through the BVH ([`Bvh::intersect`], the shader's
 //! traversal); a hit Y in front of the projector, facing it and not shadowed keeps its
 //! projector coordinates and the weight `ρ_X·ρ_Y·cos θ_p(Y)·(d_ref/d_Y)² / samples` (ρ_Y the
-//! albedo of Y's mesh). Per frame the shading adds `Σ w·(b + (1 − b)·P(u, v)^γ)` of white
+//! albedo of Y's mesh times its albedo texture at Y, [`texture_factor`]). Per frame the shading adds `Σ w·(b + (1 − b)·P(u, v)^γ)` of white
 //! ([`crate::synth::cpu::shade::add_bounces`]). The sample sequence, frame and operations are
 //! the shader's; pixels in parallel.
 
@@ -12,6 +12,8 @@ use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use crate::bvh::Bvh;
+use crate::scene::Textures;
+use crate::synth::cpu::raycast::texture_factor;
 use crate::synth::cpu::sensor::{cos_sin_quadrant, pcg};
 use crate::synth::params::{InterreflectParams, MASK_HIT};
 
@@ -27,10 +29,15 @@ fn unit(h: u32) -> f32 {
 
 /// The bounce sample of ray `(o, d)`: `(u px, v px, weight, 0)`, zero where nothing lit is
 /// hit (the shader's `bounce`).
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the shader's inputs: parameters, mesh, albedo and textures, the ray, X's albedo"
+)]
 fn bounce(
     p: &InterreflectParams,
     bvh: &Bvh,
     albedo: &[f32],
+    textures: Option<&Textures>,
     samples: u32,
     o: Vec3,
     d: Vec3,
@@ -69,17 +76,23 @@ fn bounce(
     if bvh.occluded(y + normal * eps, l, 0.0, dist - eps) {
         return Vec4::ZERO;
     }
+    let mut albedo_y = albedo[tr.v0[3].to_bits() as usize];
+    if let Some(tex) = textures {
+        albedo_y *= texture_factor(tex, tr.v0[3].to_bits(), y, tr);
+    }
     let fall = p.ref_dist_mm / dist;
-    let w = albedo_x * albedo[tr.v0[3].to_bits() as usize] * cos_p * fall * fall / samples as f32;
+    let w = albedo_x * albedo_y * cos_p * fall * fall / samples as f32;
     Vec4::new(uv.x, uv.y, w, 0.0)
 }
 
 /// The bounce samples of the band whose truth vectors (3 a pixel, as the geometry pass writes
-/// them) are `truth`: `samples` per pixel, `(u px, v px, weight, 0)`.
+/// them) are `truth`: `samples` per pixel, `(u px, v px, weight, 0)`. `albedo`: one value per
+/// original triangle; `textures`: the scene's albedo textures, if any.
 pub fn interreflect(
     p: &InterreflectParams,
     bvh: &Bvh,
     albedo: &[f32],
+    textures: Option<&Textures>,
     samples: u32,
     truth: &[Vec4],
 ) -> Vec<Vec4> {
@@ -110,7 +123,7 @@ pub fn interreflect(
             let (c, sn) = cos_sin_quadrant(h2);
             let lz = (1.0 - s).max(0.0).sqrt();
             let d = (tx * (r * c) + ty * (r * sn) + nrm * lz).normalize();
-            *o_k = bounce(p, bvh, albedo, samples, o, d, albedo_x);
+            *o_k = bounce(p, bvh, albedo, textures, samples, o, d, albedo_x);
         }
     });
     out

@@ -71,9 +71,10 @@ fn v3(a: [f32; 4]) -> Vec3 {
     Vec3::new(a[0], a[1], a[2])
 }
 
-/// The texture factor of original triangle `ti` at hit point `p` (the shader's
-/// `texture_factor`): barycentric uv, repeat, nearest texel, 1 when untextured.
-fn texture_factor(
+/// The texture factor of original triangle `ti` at hit point `p` (the shaders'
+/// `texture_factor`, shaders/shared/texture.wgsl): barycentric uv, repeat, nearest texel, 1
+/// when untextured.
+pub(crate) fn texture_factor(
     tex: &crate::scene::Textures,
     ti: u32,
     p: Vec3,

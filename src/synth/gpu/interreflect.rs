@@ -21,7 +21,13 @@ pub fn interreflect(
     encoder: &mut wgpu::CommandEncoder,
 ) -> Result<RowTexture> {
     let kernel = shaders::INTERREFLECT;
-    let pipeline = ctx.pipeline_with(&kernel, &[("SAMPLES", f64::from(samples))])?;
+    let pipeline = ctx.pipeline_with(
+        &kernel,
+        &[
+            ("SAMPLES", f64::from(samples)),
+            ("TEXTURED", f64::from(u8::from(mesh.tex_base().is_some()))),
+        ],
+    )?;
     let pixels = params.width as u64 * params.rows as u64;
     let bounces = RowTexture::new(
         ctx,
@@ -33,6 +39,7 @@ pub fn interreflect(
     let (gx, gy) = dispatch_grid(pixels as u32, kernel.workgroup_size);
     params.grid_width = gx * kernel.workgroup_size;
     params.root = mesh.bvh().root;
+    params.tex_base = mesh.tex_base().unwrap_or(0);
     let uniform = ctx.uniform("gcls.interreflect.params", &params);
     let bvh = mesh.bvh();
     let bind = ctx.bind_resources(
@@ -46,6 +53,7 @@ pub fn interreflect(
             mesh.albedo().as_entire_binding(),
             truth.as_entire_binding(),
             bounces.buffer.as_entire_binding(),
+            mesh.textures().as_entire_binding(),
         ],
     );
     let mut pass = encoder.begin_compute_pass(&Default::default());

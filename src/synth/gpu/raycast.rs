@@ -160,6 +160,16 @@ impl GpuMesh {
     pub fn albedo(&self) -> &wgpu::Buffer {
         &self.albedo
     }
+
+    /// The albedo textures (`Textures::data`; one unused entry without textures).
+    pub fn textures(&self) -> &wgpu::Buffer {
+        &self.textures
+    }
+
+    /// `Textures::texel_base` where the mesh has albedo textures.
+    pub fn tex_base(&self) -> Option<u32> {
+        self.tex_base
+    }
 }
 
 /// Device buffers of one cast band: `ss²` sample vectors and 3 truth vectors per pixel.
