@@ -1,7 +1,8 @@
 //! Times the decode kernel alone on CPU and GPU, GCLS and Gray-only (for profiling):
 //! `cargo run --release --example profile_decode [WIDTHxHEIGHT]`. Prints the best wall time
 //! and the median process CPU time (all threads, driver included) per decode, which is the
-//! steadier figure on a shared machine.
+//! steadier figure on a shared machine; then the CPU twin's Gray code read on bytes against
+//! f32 lanes, with and without inverse frames.
 use gcls::decode::{decode, DecodeConfig, Timings};
 use gcls::pattern::*;
 
@@ -46,6 +47,38 @@ fn time_with(
     );
 }
 
+/// The CPU kernel alone (`decode_view_with`, outputs allocated once) with the Gray code read
+/// on bytes and in f32 lanes, alternated, best of 7 each.
+fn time_readers(label: &str, stack: &gcls::stack::Stack, config: &DecodeConfig) {
+    use gcls::decode::cpu::{decode_view_with, KernelChoice};
+    let params = gcls::decode::params::DecodeParams::new(&stack.manifest, config);
+    let mut out = gcls::decode::DecodeOutput::empty(&stack.manifest);
+    let mut best = [f64::MAX; 2];
+    let mut cpu = [Vec::new(), Vec::new()];
+    for _ in 0..8 {
+        for (k, f32_gray) in [false, true].into_iter().enumerate() {
+            let choice = KernelChoice {
+                f32_gray,
+                ..KernelChoice::auto()
+            };
+            let (t, c0) = (std::time::Instant::now(), cpu_seconds());
+            decode_view_with(&stack.view(), &params, &mut out, 0, choice);
+            best[k] = best[k].min(t.elapsed().as_secs_f64());
+            cpu[k].push(cpu_seconds() - c0);
+        }
+    }
+    let px = stack.pixels() as f64;
+    for (k, name) in ["Gray on bytes", "Gray in f32 lanes"].iter().enumerate() {
+        cpu[k].sort_by(f64::total_cmp);
+        println!(
+            "cpu kernel, {label}, {name}: {:.1} ms, {:.1} Mpix/s; CPU time {:.0} ms",
+            best[k] * 1e3,
+            px / best[k] / 1e6,
+            cpu[k][cpu[k].len() / 2] * 1e3
+        );
+    }
+}
+
 fn main() {
     let (w, h) = std::env::args()
         .nth(1)
@@ -78,6 +111,27 @@ fn main() {
         None,
         &given,
     );
+    time_readers("gcls, inverses", &stack, &DecodeConfig::default());
+    time_readers("gcls, no inverses, e = 0.5", &plain, &given);
+    let at = DecodeConfig {
+        gray_edge_level: Some(0.26),
+        ..DecodeConfig::default()
+    };
+    time_readers("gcls, no inverses, e = 0.26", &plain, &at);
+    let mut gp = plain.clone();
+    gp.manifest.pattern =
+        PatternSet::gray_only(gp.manifest.pattern.projector, &[Axis::Columns], 8, false).unwrap();
+    let keep: Vec<bool> = gp
+        .manifest
+        .frames
+        .iter()
+        .map(|f| !matches!(f.role, FrameRole::Line { .. }))
+        .collect();
+    gp.manifest.frames.retain(|f| !matches!(f.role, FrameRole::Line { .. }));
+    let mut k = keep.iter();
+    gp.frames.retain(|_| *k.next().unwrap());
+    gp.manifest.validate(std::path::Path::new("gray-no-inverse")).unwrap();
+    time_readers("gray, no inverses, e = 0.5", &gp, &given);
     if let Some(ctx) = &ctx {
         time("gpu gcls", &stack, Some(ctx));
         time("gpu gray", &g, Some(ctx));

@@ -693,27 +693,30 @@ fn gpu_matches_cpu_on_other_tools_layouts() {
 
 #[test]
 fn gray_code_read_on_bytes_matches_the_f32_lanes() {
-    // With 8-bit samples and inverse frames the CPU twin reads the Gray code on 32 byte lanes
-    // (`d = I - I_inv` is exact in bytes), else in f32 lanes sample by sample. The two readers
-    // must give the same outputs bit for bit (masks, stripes, coordinates and σ), on the AVX2
-    // lanes and on the portable ones, at margins on, between and beyond the byte values.
+    // With 8-bit samples the CPU twin reads the Gray code on 32 byte lanes (with inverse frames
+    // `d = I - I_inv` is exact in bytes; without, per-pixel byte thresholds give the f32 tests
+    // against `black + e·contrast`), else in f32 lanes sample by sample. The two readers must
+    // give the same outputs bit for bit (masks, stripes, coordinates and σ), on the AVX2 lanes
+    // and on the portable ones, at margins on, between and beyond the byte values, and without
+    // inverses at Gray edge levels on and off 0.5.
     use gcls::decode::cpu::{decode_view_with, KernelChoice};
     use gcls::decode::params::DecodeParams;
     let projector = Projector {
         width: 1000,
         height: 600,
     };
-    let mut sets = vec![
-        PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, true).unwrap(),
-        PatternSet::gray_only(projector, &[Axis::Columns], 1, true).unwrap(),
-    ];
-    // Gray bits finer than the period, the least significant one not projected.
-    let mut set = PatternSet::gcls(projector, &[Axis::Columns], 8, 2, true).unwrap();
-    set.axes[0].gray_unit_px = 1;
-    set.axes[0].gray_bits = 10;
-    set.axes[0].gray_lowest_bit = 1;
-    set.validate().unwrap();
-    sets.push(set);
+    let mut sets = Vec::new();
+    for inverse in [true, false] {
+        sets.push(PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, inverse).unwrap());
+        sets.push(PatternSet::gray_only(projector, &[Axis::Columns], 1, inverse).unwrap());
+        // Gray bits finer than the period, the least significant one not projected.
+        let mut set = PatternSet::gcls(projector, &[Axis::Columns], 8, 2, inverse).unwrap();
+        set.axes[0].gray_unit_px = 1;
+        set.axes[0].gray_bits = 10;
+        set.axes[0].gray_lowest_bit = 1;
+        set.validate().unwrap();
+        sets.push(set);
+    }
     let mut stacks = Vec::new();
     for (k, set) in sets.iter().enumerate() {
         let scene = AnalyticScene {
@@ -736,9 +739,14 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
     stacks.extend(
         (0..40)
             .map(random_case)
-            .filter(|s| s.manifest.pattern.inverse && s.manifest.camera.bit_depth == 8),
+            .filter(|s| s.manifest.camera.bit_depth == 8),
     );
-    assert!(stacks.len() > 6, "too few 8-bit stacks with inverses");
+    let without = stacks.iter().filter(|s| !s.manifest.pattern.inverse).count();
+    assert!(
+        stacks.len() - without > 6 && without > 6,
+        "too few 8-bit stacks: {without} without inverses of {}",
+        stacks.len()
+    );
     let mut fine = 0;
     for (k, stack) in stacks.iter().enumerate() {
         fine += stack
@@ -748,9 +756,18 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
             .iter()
             .filter(|a| a.fine_bits() > 0)
             .count();
-        for margin in [None, Some(0.0), Some(2.5), Some(3.0), Some(300.0)] {
+        let levels: &[Option<f32>] = if stack.manifest.pattern.inverse {
+            &[None]
+        } else {
+            &[None, Some(0.26), Some(0.7)]
+        };
+        for (margin, level) in [None, Some(0.0), Some(2.5), Some(3.0), Some(300.0)]
+            .into_iter()
+            .flat_map(|m| levels.iter().map(move |&e| (m, e)))
+        {
             let config = DecodeConfig {
                 min_bit_margin_lsb: margin,
+                gray_edge_level: level,
                 ..Default::default()
             };
             let params = DecodeParams::new(&stack.manifest, &config);
@@ -764,12 +781,15 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
                 }
             }
             for (bytes, f32s) in [(&outs[0], &outs[1]), (&outs[2], &outs[3])] {
-                assert_eq!(bytes.mask, f32s.mask, "stack {k}, margin {margin:?}");
+                assert_eq!(
+                    bytes.mask, f32s.mask,
+                    "stack {k}, margin {margin:?}, level {level:?}"
+                );
                 if margin.is_none() {
                     assert!(bytes.mask.contains(&0), "stack {k}: nothing decoded");
                 }
                 for (a, b) in bytes.axes.iter().zip(&f32s.axes) {
-                    assert_eq!(a.stripe, b.stripe, "stack {k}, margin {margin:?}");
+                    assert_eq!(a.stripe, b.stripe, "stack {k}, margin {margin:?}, {level:?}");
                     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                     assert_eq!(bits(&a.coord_px), bits(&b.coord_px), "stack {k}");
                     assert_eq!(bits(&a.sigma_px), bits(&b.sigma_px), "stack {k}");

@@ -86,7 +86,7 @@ pub struct DecodeBenchReport {
 pub struct KernelRun {
     /// "avx2+fma" or "portable".
     pub lanes: String,
-    /// Whether the Gray code is read on bytes (8-bit samples with inverses) or in f32 lanes.
+    /// Whether the Gray code is read on bytes (8-bit samples) or in f32 lanes.
     pub gray_on_bytes: bool,
     pub threads: usize,
     pub seconds: f64,

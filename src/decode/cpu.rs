@@ -6,11 +6,14 @@
 //! src/decode/cpu_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
 //! AVX2 and FMA (picked at run time where the CPU has them), and in [`portable`] over arrays
 //! (any other CPU). Both evaluate every lane with the same operations in the same order as the
-//! shader (`mul_add` is the shader's `fma`). With 8-bit samples and inverse frames the Gray code
-//! is first read for [`G`] = 32 pixels at a time on byte lanes (`gray_bytes`: 32 u8 lanes per
-//! AVX2 register, or 32-byte arrays), which gives the f32 lanes' stripe, weak bits and boundary
-//! differences exactly (`d = I - I_inv` is an integer either way); [`KernelChoice`] forces
-//! the portable lanes or the f32 Gray reader, to test and time each.
+//! shader (`mul_add` is the shader's `fma`). With 8-bit samples the Gray code is first read for
+//! [`G`] = 32 pixels at a time on byte lanes (`gray_bytes`: 32 u8 lanes per AVX2 register, or
+//! 32-byte arrays), which gives the f32 lanes' stripe, weak bits and boundary bits exactly:
+//! with inverse frames `d = I - I_inv` is an integer either way; without, each bit is compared
+//! with per-pixel bytes ([`GrayThr`], formed in the kernel's lanes from the f32 tests against
+//! the pixel's threshold) that give the f32 comparisons for every sample byte. 16-bit stacks
+//! keep the f32 reader. [`KernelChoice`] forces the portable lanes or the f32 Gray reader, to
+//! test and time each.
 #![allow(
     clippy::needless_range_loop,
     reason = "keeps the code comparable to the shader"
@@ -95,11 +98,15 @@ struct Chunk<'a> {
 /// Pixels whose Gray code is read together on u8 lanes (one AVX2 register of bytes).
 pub const G: usize = 32;
 
-/// The Gray code of one axis for [`G`] pixels, read on the 8-bit samples directly (with
-/// inverse frames: `d = I - I_inv` is exact in bytes). The bytes the kernel's `gray` and
-/// `fine_gray` would compute in f32 lanes, bit for bit: the period's stripe and its weak bits
-/// (low and high byte), the absolute differences of the boundary bits, the Gray bits finer
-/// than the period (as the low bits of the fine stripe) and whether any of them is weak.
+/// The Gray code of one axis for [`G`] pixels, read on the 8-bit samples directly. With
+/// inverse frames `d = I - I_inv` is exact in bytes; without, each bit is the byte compare
+/// `I >= gt` and its weak test `lo <= I <= hi` against per-pixel bytes ([`GrayThr`]) that give
+/// the f32 comparisons `I - thr > 0` and `|I - thr| < min_bit_margin` for every byte value.
+/// The bytes the kernel's `gray` and `fine_gray` would compute in f32 lanes, bit for bit: the
+/// period's stripe and its weak bits (low and high byte), the boundary bits (with inverses the
+/// absolute differences, without their samples `I`, from which the kernel forms `I - thr` as
+/// the f32 reader does), the Gray bits finer than the period (as the low bits of the fine
+/// stripe) and whether any of them is weak.
 #[derive(Clone, Copy)]
 struct GrayBytes {
     stripe_lo: [u8; G],
@@ -127,19 +134,45 @@ impl Default for GrayBytes {
     }
 }
 
+/// Without inverse frames, the byte tests of [`G`] pixels that give the f32 reader's tests
+/// against the pixel's threshold `thr = black + e·(white − black)` for every sample byte `I`:
+/// `I - thr > 0` is `I >= gt` where `gt_en` is 0xff (else never), `|I - thr| < min_bit_margin`
+/// is `lo <= I <= hi` where `weak_en` is 0xff (else never). Computed in the kernel's lanes
+/// (`gray_thresholds` in src/decode/cpu_kernel.rs), from the f32 expressions themselves.
+#[derive(Clone, Copy)]
+struct GrayThr {
+    gt: [u8; G],
+    gt_en: [u8; G],
+    lo: [u8; G],
+    hi: [u8; G],
+    weak_en: [u8; G],
+}
+
+impl Default for GrayThr {
+    fn default() -> Self {
+        GrayThr {
+            gt: [0; G],
+            gt_en: [0; G],
+            lo: [0; G],
+            hi: [0; G],
+            weak_en: [0; G],
+        }
+    }
+}
+
 /// How axis a's Gray code is read on bytes: the 8-bit frames and the weak threshold. `None`
-/// where it is not (16-bit samples, no inverse frames, more than 16 period bits or more than
-/// 8 finer bits): the kernel then reads it in f32 lanes.
+/// where it is not (16-bit samples, more than 16 period bits or more than 8 finer bits): the
+/// kernel then reads it in f32 lanes.
 struct GrayPlan<'a> {
     frames: Vec<&'a [u8]>,
-    /// `|d| < min_bit_margin` as `|d| <= weak_max` on bytes; `None`: no difference is weak.
+    /// Whether the stack has inverse frames (else the bits are read against [`GrayThr`]).
+    inverse: bool,
+    /// With inverses, `|d| < min_bit_margin` as `|d| <= weak_max` on bytes; `None`: no
+    /// difference is weak.
     weak_max: Option<u8>,
 }
 
 fn gray_plan<'a, T: Sample>(params: &DecodeParams, fr: &Frames<'a, T>) -> Option<GrayPlan<'a>> {
-    if params.has_inverse != 1 {
-        return None;
-    }
     for a in 0..2 {
         if params.axes_mask & (1 << a) != 0 {
             let ax = &params.axis[a];
@@ -157,7 +190,11 @@ fn gray_plan<'a, T: Sample>(params: &DecodeParams, fr: &Frames<'a, T>) -> Option
     let weak_max = (0..=255u8)
         .rev()
         .find(|&k| (k as f32) < params.min_bit_margin);
-    Some(GrayPlan { frames, weak_max })
+    Some(GrayPlan {
+        frames,
+        inverse: params.has_inverse == 1,
+        weak_max,
+    })
 }
 
 /// Bytes i .. i + G of `f` (zero past the end).
@@ -176,8 +213,14 @@ fn bytes32(f: &[u8], i: usize) -> [u8; G] {
 }
 
 /// The portable byte Gray reader (loops over G bytes that LLVM vectorises): the same bytes as
-/// the AVX2 one.
-fn gray_bytes_portable(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usize) -> GrayBytes {
+/// the AVX2 one. `th`: the thresholds of a stack without inverse frames.
+fn gray_bytes_portable(
+    params: &DecodeParams,
+    plan: &GrayPlan,
+    th: Option<&GrayThr>,
+    a: usize,
+    i: usize,
+) -> GrayBytes {
     let ax = &params.axis[a];
     let (bits, fine) = (ax.bits, ax.fine_bits);
     let mut g = GrayBytes::default();
@@ -189,8 +232,21 @@ fn gray_bytes_portable(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usiz
     let bit = |b: u32, g: &mut GrayBytes, binary: &mut [u8; G]| -> [u8; G] {
         let f = ax.gray_frame0 + b;
         let v = bytes32(plan.frames[f as usize], i);
-        let w = bytes32(plan.frames[(f + bits) as usize], i);
         let mut weak = [0u8; G];
+        if let Some(th) = th {
+            for l in 0..G {
+                binary[l] ^= if v[l] >= th.gt[l] { th.gt_en[l] } else { 0 };
+                let w = v[l] >= th.lo[l] && v[l] <= th.hi[l];
+                weak[l] = if w { th.weak_en[l] } else { 0 };
+                if binary[l] != 0 {
+                    g.d_lo[l] = v[l];
+                } else {
+                    g.d_hi[l] = v[l];
+                }
+            }
+            return weak;
+        }
+        let w = bytes32(plan.frames[(f + bits) as usize], i);
         for l in 0..G {
             binary[l] ^= if v[l] > w[l] { 0xff } else { 0 };
             let ad = v[l].abs_diff(w[l]);
@@ -543,8 +599,14 @@ mod portable {
     }
 
     #[inline(always)]
-    fn gray_bytes(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usize) -> GrayBytes {
-        gray_bytes_portable(params, plan, a, i)
+    fn gray_bytes(
+        params: &DecodeParams,
+        plan: &GrayPlan,
+        th: Option<&GrayThr>,
+        a: usize,
+        i: usize,
+    ) -> GrayBytes {
+        gray_bytes_portable(params, plan, th, a, i)
     }
 
     /// Pixels i .. i + L of `frame` (zero past the end).
@@ -891,11 +953,18 @@ mod avx2 {
         }
     }
 
-    /// [`gray_bytes_portable`] on 32 byte lanes: per bit, `I > I_inv` as `max(I, I_inv) !=
-    /// I_inv`, `|I - I_inv|` as the OR of the two saturated differences, weak as
-    /// `|d| - weak_max == 0` saturated, the boundary differences by byte blends.
+    /// [`gray_bytes_portable`] on 32 byte lanes: per bit, with inverses `I > I_inv` as
+    /// `max(I, I_inv) != I_inv`, `|I - I_inv|` as the OR of the two saturated differences, weak
+    /// as `|d| - weak_max == 0` saturated; without, `I >= gt` as `max(I, gt) == I` and the weak
+    /// range by `max` and `min`; the boundary bits by byte blends.
     #[inline(always)]
-    fn gray_bytes(params: &DecodeParams, plan: &GrayPlan, a: usize, i: usize) -> GrayBytes {
+    fn gray_bytes(
+        params: &DecodeParams,
+        plan: &GrayPlan,
+        th: Option<&GrayThr>,
+        a: usize,
+        i: usize,
+    ) -> GrayBytes {
         let ax = &params.axis[a];
         let (bits, fine) = (ax.bits, ax.fine_bits);
         let mut g = GrayBytes::default();
@@ -907,9 +976,17 @@ mod avx2 {
                 Some(t) => (_mm256_set1_epi8(t as i8), ones),
                 None => (zero, zero),
             };
-            let mut binary = zero;
-            /// Bit b: updates the running XOR; returns (|d|, weak).
             #[inline(always)]
+            unsafe fn ld(b: &[u8; G]) -> __m256i {
+                // SAFETY: AVX2 (see above); `b` holds G bytes.
+                unsafe { _mm256_loadu_si256(b.as_ptr() as *const __m256i) }
+            }
+            // Without inverses: the per-pixel tests (gt, gt_en, lo, hi, weak_en).
+            let thr = th.map(|t| [ld(&t.gt), ld(&t.gt_en), ld(&t.lo), ld(&t.hi), ld(&t.weak_en)]);
+            let mut binary = zero;
+            /// Bit b: updates the running XOR; returns (|d| with inverses, else I; weak).
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments, reason = "the reader's state, passed in registers")]
             unsafe fn bit_bytes(
                 ax: &crate::decode::params::AxisParams,
                 plan: &GrayPlan,
@@ -918,9 +995,21 @@ mod avx2 {
                 binary: &mut __m256i,
                 tmax: __m256i,
                 wen: __m256i,
+                thr: Option<[__m256i; 5]>,
             ) -> (__m256i, __m256i) {
                 let f = ax.gray_frame0 + b;
                 let v = load_bytes(plan.frames[f as usize], i);
+                if let Some([gt, gt_en, lo, hi, weak_en]) = thr {
+                    // SAFETY: AVX2 (see above).
+                    unsafe {
+                        let ge = _mm256_cmpeq_epi8(_mm256_max_epu8(v, gt), v);
+                        *binary = _mm256_xor_si256(*binary, _mm256_and_si256(ge, gt_en));
+                        let in_lo = _mm256_cmpeq_epi8(_mm256_max_epu8(v, lo), v);
+                        let in_hi = _mm256_cmpeq_epi8(_mm256_min_epu8(v, hi), v);
+                        let weak = _mm256_and_si256(_mm256_and_si256(in_lo, in_hi), weak_en);
+                        return (v, weak);
+                    }
+                }
                 let w = load_bytes(plan.frames[(f + ax.bits) as usize], i);
                 // SAFETY: AVX2 (see above).
                 unsafe {
@@ -938,7 +1027,7 @@ mod avx2 {
             let (mut d_lo, mut d_hi) = (zero, zero);
             for j in 0..bits - fine {
                 let b = bits - 1 - j;
-                let (ad, weak) = bit_bytes(ax, plan, i, b, &mut binary, tmax, wen);
+                let (ad, weak) = bit_bytes(ax, plan, i, b, &mut binary, tmax, wen, thr);
                 let s = b - fine;
                 let m = _mm256_set1_epi8((1u32 << (s & 7)) as u8 as i8);
                 if s < 8 {
@@ -954,7 +1043,7 @@ mod avx2 {
             let (mut fb, mut fw) = (zero, zero);
             for j in 0..fine {
                 let b = fine - 1 - j;
-                let (_, weak) = bit_bytes(ax, plan, i, b, &mut binary, tmax, wen);
+                let (_, weak) = bit_bytes(ax, plan, i, b, &mut binary, tmax, wen, thr);
                 let m = _mm256_set1_epi8((1u32 << b) as u8 as i8);
                 fb = _mm256_or_si256(fb, _mm256_and_si256(binary, m));
                 fw = _mm256_or_si256(fw, weak);

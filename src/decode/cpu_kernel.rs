@@ -200,8 +200,9 @@ type Pre<'a> = Option<(&'a GrayBytes, usize)>;
 
 /// Gray bits from the highest down: the binary stripe's bit b is the running XOR. Only the
 /// bits above the `fine_bits` finer than the line period: they are the Gray code of the period.
-/// Where `pre` holds the code read on bytes (8-bit samples with inverses), its lanes: the same
-/// values, since `d` is exact in both.
+/// Where `pre` holds the code read on bytes (8-bit samples), its lanes: the same values (with
+/// inverses `d` is exact in both; without, the bytes hold the boundary bits' samples and `d`
+/// is formed here as below).
 #[inline(always)]
 fn gray<T: Sample>(
     params: &DecodeParams,
@@ -212,14 +213,6 @@ fn gray<T: Sample>(
     contrast: F,
     pre: Pre,
 ) -> Gray {
-    if let Some((b, o)) = pre {
-        return Gray {
-            stripe: U::from_bytes(&b.stripe_lo[o..]) | U::from_bytes(&b.stripe_hi[o..]).shl(8),
-            weak: U::from_bytes(&b.weak_lo[o..]) | U::from_bytes(&b.weak_hi[o..]).shl(8),
-            d_lo: F::from_u(U::from_bytes(&b.d_lo[o..])),
-            d_hi: F::from_u(U::from_bytes(&b.d_hi[o..])),
-        };
-    }
     let bits = params.axis[a].bits;
     let fine = params.axis[a].fine_bits;
     let zero = F::splat(0.0);
@@ -229,18 +222,36 @@ fn gray<T: Sample>(
         d_lo: zero,
         d_hi: zero,
     };
-    let mut binary = U::splat(0);
-    let margin = F::splat(params.min_bit_margin);
-    for j in 0..bits - fine {
-        let b = bits - 1 - j;
-        let d = bit_diff(params, fr, a, b, i, thr);
-        binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
-        let s = b - fine;
-        g.stripe = g.stripe | binary.shl(s);
-        g.weak = g.weak | (U::splat(1 << s) & U::from_mask(d.abs().lt(margin)));
-        let one = binary.eq(U::splat(1));
-        g.d_lo = select(g.d_lo, d, one);
-        g.d_hi = select(d, g.d_hi, one);
+    if let Some((b, o)) = pre {
+        g.stripe = U::from_bytes(&b.stripe_lo[o..]) | U::from_bytes(&b.stripe_hi[o..]).shl(8);
+        g.weak = U::from_bytes(&b.weak_lo[o..]) | U::from_bytes(&b.weak_hi[o..]).shl(8);
+        let v_lo = F::from_u(U::from_bytes(&b.d_lo[o..]));
+        let v_hi = F::from_u(U::from_bytes(&b.d_hi[o..]));
+        if params.has_inverse == 1 {
+            // The absolute differences themselves.
+            g.d_lo = v_lo;
+            g.d_hi = v_hi;
+            return g;
+        }
+        // Without inverses the boundary bits' samples: d = I − thr as below, and 0 where the
+        // stripe has no such bit (no bit read 1, or none read 0).
+        let top = U::splat((1u32 << (bits - fine)) - 1);
+        g.d_lo = select(zero, v_lo - thr, !g.stripe.eq(U::splat(0)));
+        g.d_hi = select(zero, v_hi - thr, !g.stripe.eq(top));
+    } else {
+        let mut binary = U::splat(0);
+        let margin = F::splat(params.min_bit_margin);
+        for j in 0..bits - fine {
+            let b = bits - 1 - j;
+            let d = bit_diff(params, fr, a, b, i, thr);
+            binary = binary ^ (U::splat(1) & U::from_mask(d.gt(zero)));
+            let s = b - fine;
+            g.stripe = g.stripe | binary.shl(s);
+            g.weak = g.weak | (U::splat(1 << s) & U::from_mask(d.abs().lt(margin)));
+            let one = binary.eq(U::splat(1));
+            g.d_lo = select(g.d_lo, d, one);
+            g.d_hi = select(d, g.d_hi, one);
+        }
     }
     if params.gray_edge_level != 0.5 {
         g.d_lo = linear_diff(params, g.d_lo, contrast);
@@ -250,6 +261,42 @@ fn gray<T: Sample>(
         g.d_hi = g.d_hi.abs();
     }
     g
+}
+
+/// Without inverse frames, the byte tests of the [`G`] pixels at `i` ([`GrayThr`]) that give
+/// `gray`'s f32 tests against thr = black + e·(white − black), formed as `decode_axis` forms
+/// it: `I − thr > 0` holds from I = floor(thr) + 1; `|I − thr| < margin` from the least
+/// integer c with fl(c − thr) > −margin to the largest with fl(c − thr) < margin, each among
+/// the integers next to floor(thr ∓ margin) (the rounding of c − thr, under 2e-5 for the
+/// values here, moves an end by at most one), by the same f32 subtraction and comparisons.
+#[inline(always)]
+fn gray_thresholds(params: &DecodeParams, plan: &GrayPlan, i: usize) -> GrayThr {
+    let mut t = GrayThr::default();
+    let white_b = bytes32(plan.frames[params.white as usize], i);
+    let black_b = bytes32(plan.frames[params.black as usize], i);
+    let margin = params.min_bit_margin;
+    let byte = |x: F| x.clamp(0.0, 255.0).to_i();
+    let flag = |m: B| U::from_mask(m) & U::splat(0xff);
+    for o in (0..G).step_by(L) {
+        let white = F::from_u(U::from_bytes(&white_b[o..]));
+        let black = F::from_u(U::from_bytes(&black_b[o..]));
+        let contrast = white - black;
+        let thr = contrast.mul_add(F::splat(params.gray_edge_level), black);
+        let k = thr.floor() + 1.0;
+        byte(k).store_bytes(&mut t.gt[o..o + L]);
+        flag(k.lt(F::splat(256.0))).store_bytes(&mut t.gt_en[o..o + L]);
+        let above = |c: F| (c - thr).gt(F::splat(-margin));
+        let below = |c: F| (c - thr).lt(F::splat(margin));
+        let a = (thr - margin).floor();
+        let lo = select(select(a + 2.0, a + 1.0, above(a + 1.0)), a, above(a));
+        let b = (thr + margin).floor();
+        let hi = select(select(b - 1.0, b, below(b)), b + 1.0, below(b + 1.0));
+        byte(lo).store_bytes(&mut t.lo[o..o + L]);
+        byte(hi).store_bytes(&mut t.hi[o..o + L]);
+        let en = !lo.gt(hi) & lo.lt(F::splat(256.0)) & hi.ge(F::splat(0.0));
+        flag(en).store_bytes(&mut t.weak_en[o..o + L]);
+    }
+    t
 }
 
 /// A boundary bit's difference `d = I − thr` without inverses, where the edge level e is not
@@ -690,9 +737,10 @@ fn decode_chunk<T: Sample>(
     };
     let mut blocks = [GrayBytes::default(); 2];
     for j0 in (0..n).step_by(G) {
+        let th = (!plan.inverse).then(|| gray_thresholds(params, plan, chunk.start + j0));
         for a in 0..2 {
             if params.axes_mask & (1 << a) != 0 {
-                blocks[a] = gray_bytes(params, plan, a, chunk.start + j0);
+                blocks[a] = gray_bytes(params, plan, th.as_ref(), a, chunk.start + j0);
             }
         }
         for j in (j0..n.min(j0 + G)).step_by(L) {
