@@ -682,6 +682,28 @@ fn cli_synth_writes_a_stack_that_decodes() {
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
+    // The truth maps, written at the same time as the frames: XYZ is H×W×3, its Z the height
+    // map, and the normals unit vectors where there is a hit.
+    let npy = |name: &str| {
+        let bytes = std::fs::read(out.join("truth").join(name)).unwrap();
+        let file = npyz::NpyFile::new(&bytes[..]).unwrap();
+        (file.shape().to_vec(), file.into_vec::<f32>().unwrap())
+    };
+    let (shape, xyz) = npy("xyz.npy");
+    assert_eq!(shape, [64, 96, 3]);
+    let (_, height) = npy("height.npy");
+    let (nshape, normal) = npy("normal.npy");
+    assert_eq!(nshape, [64, 96, 3]);
+    let mut hits = 0;
+    for i in 0..height.len() {
+        assert_eq!(xyz[3 * i + 2].to_bits(), height[i].to_bits(), "pixel {i}");
+        if !height[i].is_nan() {
+            let n = &normal[3 * i..3 * i + 3];
+            assert!(((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) - 1.0).abs() < 1e-4);
+            hits += 1;
+        }
+    }
+    assert!(hits > 1000, "{hits} hits");
     let stack = gcls::stack::Stack::read(&out).unwrap();
     assert_eq!(stack.frames.len(), 26);
     let dec = dir.path().join("decoded");

@@ -913,7 +913,9 @@ pub fn jpeg_roundtrip(v: &mut [u8], width: u32, height: u32, quality: u8) -> Res
 }
 
 /// Writes the stack (PNG frames, `stack.json`) and its ground truth under `truth/` into
-/// directory `out`, atomically (assembled under a temporary name, then renamed).
+/// directory `out`, atomically (assembled under a temporary name, then renamed). The frames and
+/// the truth files are encoded and written at the same time on the rayon pool (each frame and
+/// each truth file one task); the XYZ and normal maps are written from the truth in place.
 pub fn write(
     rendered: &Rendered,
     scene: &Scene,
@@ -921,31 +923,50 @@ pub fn write(
 ) -> Result<std::path::PathBuf> {
     use crate::io;
     let dir = io::OutputDir::create(out)?;
-    match &rendered.color_frames {
-        Some(rgb) => rendered.stack.write_rgb_into(&dir, rgb)?,
-        None => rendered.stack.write_into(&dir)?,
-    }
     let t = &rendered.truth;
     let truth_dir = dir.subdir("truth")?;
     let (w, h) = (t.width, t.height);
     let (wu, hu) = (w as u64, h as u64);
-    let height = t.height_mm();
-    let u: Vec<f32> = t.projector_uv.iter().map(|p| p[0]).collect();
-    let v: Vec<f32> = t.projector_uv.iter().map(|p| p[1]).collect();
-    let flat3 = |a: &[[f32; 3]]| a.iter().flatten().copied().collect::<Vec<f32>>();
-    io::write_npy_nd(&truth_dir.join("xyz.npy"), &[hu, wu, 3], &flat3(&t.xyz))?;
-    io::write_npy_nd(
-        &truth_dir.join("normal.npy"),
-        &[hu, wu, 3],
-        &flat3(&t.normal),
-    )?;
-    io::write_npy(&truth_dir.join("height.npy"), w, h, &height)?;
-    io::write_tiff_f32(&truth_dir.join("height.tiff"), w, h, &height)?;
-    io::write_npy(&truth_dir.join("projector_u.npy"), w, h, &u)?;
-    io::write_tiff_f32(&truth_dir.join("projector_u.tiff"), w, h, &u)?;
-    io::write_npy(&truth_dir.join("projector_v.npy"), w, h, &v)?;
-    io::write_tiff_f32(&truth_dir.join("projector_v.tiff"), w, h, &v)?;
-    io::write_png_gray8(&truth_dir.join("mask.png"), w, h, &t.mask)?;
+    let td = &truth_dir;
+    let frames = || match &rendered.color_frames {
+        Some(rgb) => rendered.stack.write_rgb_into(&dir, rgb),
+        None => rendered.stack.write_into(&dir),
+    };
+    type Job<'a> = Box<dyn Fn() -> Result<()> + Send + Sync + 'a>;
+    let height = || t.height_mm();
+    let u = || t.projector_uv.iter().map(|p| p[0]).collect::<Vec<f32>>();
+    let v = || t.projector_uv.iter().map(|p| p[1]).collect::<Vec<f32>>();
+    let jobs: Vec<Job> = vec![
+        Box::new(|| {
+            let xyz: &[f32] = bytemuck::cast_slice(&t.xyz);
+            io::write_npy_nd(&td.join("xyz.npy"), &[hu, wu, 3], xyz)
+        }),
+        Box::new(|| {
+            let normal: &[f32] = bytemuck::cast_slice(&t.normal);
+            io::write_npy_nd(&td.join("normal.npy"), &[hu, wu, 3], normal)
+        }),
+        Box::new(|| {
+            let height = height();
+            io::write_npy(&td.join("height.npy"), w, h, &height)?;
+            io::write_tiff_f32(&td.join("height.tiff"), w, h, &height)
+        }),
+        Box::new(|| {
+            let u = u();
+            io::write_npy(&td.join("projector_u.npy"), w, h, &u)?;
+            io::write_tiff_f32(&td.join("projector_u.tiff"), w, h, &u)
+        }),
+        Box::new(|| {
+            let v = v();
+            io::write_npy(&td.join("projector_v.npy"), w, h, &v)?;
+            io::write_tiff_f32(&td.join("projector_v.tiff"), w, h, &v)
+        }),
+        Box::new(|| io::write_png_gray8(&td.join("mask.png"), w, h, &t.mask)),
+    ];
+    let (a, b) = rayon::join(frames, || {
+        jobs.par_iter().try_for_each(|job| job())
+    });
+    a?;
+    b?;
     let lit = (0..t.mask.len()).filter(|&i| t.lit(i)).count() as u64;
     io::write_json(
         &truth_dir.join("truth.json"),

@@ -78,7 +78,7 @@ pub fn write_jpeg_stack(stack: &Stack, dir: &Path, quality: u8) -> Result<()> {
 }
 
 /// Total size of the frame files of the stack in `dir` (MB).
-fn files_mb(dir: &Path) -> f64 {
+pub(super) fn files_mb(dir: &Path) -> f64 {
     std::fs::read_dir(dir)
         .into_iter()
         .flatten()
@@ -91,14 +91,14 @@ fn files_mb(dir: &Path) -> f64 {
 }
 
 /// The `gcls` binary running this benchmark, if it is one.
-fn gcls_binary() -> Option<PathBuf> {
+pub(super) fn gcls_binary() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     (exe.file_stem()? == "gcls").then_some(exe)
 }
 
 /// Runs `exe args` to its end: wall time (s) and peak resident set (MB, the child's own
 /// `VmHWM`, see [`crate::mem::PEAK_RSS_FILE_ENV`]).
-fn run_child(
+pub(super) fn run_child(
     exe: &Path,
     args: &[&std::ffi::OsStr],
     scratch: &Path,

@@ -225,11 +225,19 @@ pub struct SynthBenchReport {
     pub frame_floor: Option<FrameFloor>,
     /// Per mesh.
     pub meshes: Vec<MeshFigures>,
+    /// `gcls --device cpu synth` end to end on the small mesh's scene, when the CPU twins ran.
+    pub end_to_end: Option<SynthEndToEnd>,
 }
 
 /// The benchmark scene at `width × height` with an icosphere of `subdivisions`.
 pub fn bench_scene(width: u32, height: u32, subdivisions: u32) -> Result<Scene> {
-    let text = format!(
+    let text = bench_scene_text(width, height, subdivisions);
+    Scene::parse(&text, Path::new("bench scene"), Path::new("."))
+}
+
+/// The scene file of [`bench_scene`].
+pub fn bench_scene_text(width: u32, height: u32, subdivisions: u32) -> String {
+    format!(
         r#"
 seed = 1
 supersampling = 1
@@ -257,8 +265,124 @@ translate_mm = [-60.0, 20.0, 0.0]
 "#,
         // Keep the 12 MP field (676 × 495 mm) at any size: scale the focal length.
         f = crate::rig::PAPER_STANDOFF_MM / crate::rig::PAPER_MM_PER_PX * width as f32 / 4096.0
-    );
-    Scene::parse(&text, Path::new("bench scene"), Path::new("."))
+    )
+}
+
+/// `gcls --device cpu synth` end to end on the benchmark scene: the scene file in, the stack
+/// and its truth written, against the render inside the same run.
+#[derive(Clone, Debug, Serialize)]
+pub struct SynthEndToEnd {
+    /// Icosphere subdivisions of the scene.
+    pub subdivisions: u32,
+    /// Wall time of the whole command, process start to exit (s).
+    pub end_to_end_s: f64,
+    /// The render inside it (its `truth/truth.json` `timings.total_s`: BVH, geometry, frames).
+    pub render_s: f64,
+    /// The rest: loading the scene and writing the frames and the truth (s).
+    pub rest_s: f64,
+    /// `end_to_end_s / render_s`.
+    pub end_to_end_over_render: f64,
+    /// User + system CPU time of the command (s), where it ran as a child process.
+    pub cpu_s: Option<f64>,
+    /// `cpu_s` over the cores: the least wall time that work can take here (s).
+    pub cpu_bound_s: Option<f64>,
+    /// Peak resident set (MB), where it ran as a child process.
+    pub peak_rss_mb: Option<f64>,
+    /// The frames and truth of `crate::scene::synth_peak_bytes` (MB; meshes, BVH and bands on
+    /// top).
+    pub bound_mb: f64,
+    /// Size of everything written (MB).
+    pub written_mb: f64,
+}
+
+/// User + system CPU seconds of this process's waited-for children so far.
+fn children_cpu_s() -> f64 {
+    let mut u = std::mem::MaybeUninit::<libc::rusage>::uninit();
+    // SAFETY: getrusage fills the struct it is given; it cannot fail for RUSAGE_CHILDREN.
+    let r = unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, u.as_mut_ptr()) };
+    if r != 0 {
+        return f64::NAN;
+    }
+    // SAFETY: initialised by the successful call above.
+    let u = unsafe { u.assume_init() };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
+fn dir_mb(dir: &Path) -> f64 {
+    let mut total = 0u64;
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            match e.metadata() {
+                Ok(m) if m.is_dir() => stack.push(e.path()),
+                Ok(m) => total += m.len(),
+                Err(_) => {}
+            }
+        }
+    }
+    total as f64 / 1e6
+}
+
+/// Runs `gcls --device cpu synth` on the benchmark scene at `width × height` (a child process
+/// where the benchmark runs from the `gcls` binary, else in this process), writing under a
+/// temporary directory.
+pub fn synth_end_to_end(width: u32, height: u32, subdivisions: u32) -> Result<SynthEndToEnd> {
+    let dir = tempfile::tempdir().map_err(|e| Error::io("temp dir", e))?;
+    let scene_path = dir.path().join("scene.toml");
+    std::fs::write(&scene_path, bench_scene_text(width, height, subdivisions))
+        .map_err(|e| Error::io(&scene_path, e))?;
+    let out = dir.path().join("out");
+    let scene = Scene::load_with(&scene_path, &Default::default())?;
+    let bound = crate::scene::synth_peak_bytes(
+        width as u64 * height as u64,
+        scene.patterns.frames().len() as u64,
+        scene.file.sensor.bit_depth,
+    )?;
+    let (wall, cpu_s, rss) = match super::files::gcls_binary() {
+        Some(exe) => {
+            let c0 = children_cpu_s();
+            let (wall, rss) = super::files::run_child(
+                &exe,
+                &[
+                    "--device".as_ref(),
+                    "cpu".as_ref(),
+                    "synth".as_ref(),
+                    scene_path.as_os_str(),
+                    "-o".as_ref(),
+                    out.as_os_str(),
+                ],
+                dir.path(),
+                true,
+            )?;
+            (wall, Some(children_cpu_s() - c0), rss)
+        }
+        None => {
+            let t = Instant::now();
+            let r = crate::synth::render(&scene, None, &mut |_, _| {})?;
+            crate::synth::write(&r, &scene, &out)?;
+            (t.elapsed().as_secs_f64(), None, None)
+        }
+    };
+    let truth = out.join("truth").join("truth.json");
+    let render_s = std::fs::read_to_string(&truth)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v.get("timings")?.get("total_s")?.as_f64())
+        .ok_or_else(|| Error::param("bench", format!("no timings in {}", truth.display())))?;
+    let cores = rayon::current_num_threads() as f64;
+    Ok(SynthEndToEnd {
+        subdivisions,
+        end_to_end_s: wall,
+        render_s,
+        rest_s: wall - render_s,
+        end_to_end_over_render: wall / render_s,
+        cpu_s,
+        cpu_bound_s: cpu_s.map(|c| c / cores),
+        peak_rss_mb: rss,
+        bound_mb: bound as f64 / 1e6,
+        written_mb: dir_mb(&out),
+    })
 }
 
 /// Writes `scene` for the peers: `mesh.obj` (world, mm), `rig.json` and the projector frames.
@@ -421,6 +545,16 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
             cpu_scaling,
         });
     }
+    let end_to_end = if opts.cpu {
+        eprintln!("gcls bench: gcls --device cpu synth end to end (files written) ...");
+        Some(synth_end_to_end(
+            opts.width,
+            opts.height,
+            opts.subdivisions[0],
+        )?)
+    } else {
+        None
+    };
     Ok(SynthBenchReport {
         camera: [opts.width, opts.height],
         frames,
@@ -429,6 +563,7 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         cores: rayon::current_num_threads(),
         frame_floor: floor,
         meshes,
+        end_to_end,
     })
 }
 
@@ -661,6 +796,34 @@ impl SynthBenchReport {
                 );
             }
         }
+        if let Some(e) = &self.end_to_end {
+            let _ = writeln!(
+                s,
+                "\ngcls --device cpu synth end to end ({} subdivisions, {:.0} MB written): \
+                 {:.3} s = render {:.3} s + scene and writing {:.3} s; end to end / render {:.2}",
+                e.subdivisions,
+                e.written_mb,
+                e.end_to_end_s,
+                e.render_s,
+                e.rest_s,
+                e.end_to_end_over_render
+            );
+            if let (Some(c), Some(b)) = (e.cpu_s, e.cpu_bound_s) {
+                let _ = writeln!(
+                    s,
+                    "  CPU time {c:.2} s over {} cores = {b:.3} s; end to end / that bound {:.2}",
+                    self.cores,
+                    e.end_to_end_s / b
+                );
+            }
+            if let Some(p) = e.peak_rss_mb {
+                let _ = writeln!(
+                    s,
+                    "  peak resident {p:.0} MB; frames and truth {:.0} MB",
+                    e.bound_mb
+                );
+            }
+        }
         s
     }
 }
@@ -728,8 +891,26 @@ mod tests {
                     },
                 ],
             }],
+            end_to_end: Some(SynthEndToEnd {
+                subdivisions: 3,
+                end_to_end_s: 3.0,
+                render_s: 2.0,
+                rest_s: 1.0,
+                end_to_end_over_render: 1.5,
+                cpu_s: Some(5.0),
+                cpu_bound_s: Some(2.5),
+                peak_rss_mb: Some(900.0),
+                bound_mb: 819.0,
+                written_mb: 670.0,
+            }),
         };
         let table = report.table();
+        assert!(
+            table.contains(
+                "3.000 s = render 2.000 s + scene and writing 1.000 s; end to end / render 1.50"
+            ) && table.contains("CPU time 5.00 s over 2 cores = 2.500 s; end to end / that bound 1.20"),
+            "{table}"
+        );
         // Per frame 1 s and 0.1 s over a 0.5 s floor.
         assert!(
             table.contains("= 0.5000 s")
