@@ -8,7 +8,8 @@
 // on either side within the band, a pixel j weighing exp(−|X_j − X_i|²/(2σ²)) with X the
 // pixel-centre surface points of the geometry pass: background pixels (no hit) weigh 0, and
 // another surface far from X_i next to nothing, so light spreads along the surface only.
-// Pixels without a hit keep E. CPU twin: src/synth/cpu/subsurface.rs.
+// Pixels without a hit keep E. The weights' exponential is `exp_spread`, a polynomial the CPU
+// twin evaluates with the same operations. CPU twin: src/synth/cpu/subsurface.rs.
 
 // Must match `SubsurfaceParams` in src/synth/params.rs.
 struct Params {
@@ -33,6 +34,21 @@ override COLUMNS: bool = false;
 
 const MASK_HIT: u32 = 1u;
 
+// e^x for x <= 0: 2^(x log2 e) split into 2^i (exponent bits) and 2^f, f in [0, 1), by the
+// degree-5 polynomial of shaders/decode.wgsl's `exp_poly` (relative error < 2e-7), with
+// separate multiplies and adds; the exponent is clamped to [-126, 126].
+fn exp_spread(x: f32) -> f32 {
+    let y = clamp(x * 1.442695, -126.0, 126.0);
+    let i = floor(y);
+    let f = y - i;
+    var q = f * 0.0018951073 + 0.008946215;
+    q = f * q + 0.055863284;
+    q = f * q + 0.24014077;
+    q = f * q + 0.69315463;
+    q = f * q + 0.9999999;
+    return q * bitcast<f32>(u32(i32(i) + 127) << 23u);
+}
+
 // The normalised spread of `src` at band pixel i = (x, y) along a row or a column.
 fn spread(i: u32, x: u32, y: u32) -> f32 {
     let c = truth[3u * i].xyz;
@@ -55,7 +71,7 @@ fn spread(i: u32, x: u32, y: u32) -> f32 {
             let t = truth[3u * j];
             if ((bitcast<u32>(t.w) & MASK_HIT) != 0u) {
                 let d = t.xyz - c;
-                let w = exp(-(d.x * d.x + d.y * d.y + d.z * d.z) * params.inv_two_sigma2);
+                let w = exp_spread(-(d.x * d.x + d.y * d.y + d.z * d.z) * params.inv_two_sigma2);
                 sum += w * src[j];
                 weights += w;
             }

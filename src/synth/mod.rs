@@ -642,8 +642,12 @@ pub fn render_with_bvh(
                 let plane_patterns: Vec<&[[f32; 2]]> = (0..planes)
                     .map(|q| patterns[q / channels].as_slice())
                     .collect();
+                // The band's surface points laid out once for every frame's spread.
+                let spread = sub
+                    .as_ref()
+                    .map(|p| cpu::subsurface::Spread::new(p, &truth_band));
                 let effects = CpuEffects {
-                    subsurface: sub.map(|p| (p, truth_band.as_slice())),
+                    subsurface: spread.as_ref(),
                     bounces: bounces.as_deref().map(|b| (b, bounce_samples as usize)),
                 };
                 match band_frames(&mut frames, first..first + pixels) {
@@ -803,8 +807,8 @@ fn band_frames(frames: &mut [Samples], range: std::ops::Range<usize>) -> BandFra
 
 /// The `[material]` effects of a band on the CPU twins.
 struct CpuEffects<'a> {
-    /// The subsurface spread and the band's truth vectors.
-    subsurface: Option<(crate::synth::params::SubsurfaceParams, &'a [Vec4])>,
+    /// The subsurface spread over the band's surface points.
+    subsurface: Option<&'a cpu::subsurface::Spread<'a>>,
     /// The interreflection samples and their number per pixel.
     bounces: Option<(&'a [Vec4], usize)>,
 }
@@ -835,8 +839,8 @@ fn cpu_frames<T: cpu::sensor::Dn>(
             if let Some((bounces, n)) = effects.bounces {
                 cpu::shade::add_bounces(sp, bounces, n, pattern, &mut irr);
             }
-            if let Some((sub, truth)) = &effects.subsurface {
-                cpu::subsurface::subsurface(sub, truth, &mut irr);
+            if let Some(spread) = effects.subsurface {
+                spread.apply(&mut irr);
             }
             cpu::sensor::sensor(p, &irr, out);
         }
