@@ -127,10 +127,14 @@ fn main() {
         .iter()
         .map(|f| !matches!(f.role, FrameRole::Line { .. }))
         .collect();
-    gp.manifest.frames.retain(|f| !matches!(f.role, FrameRole::Line { .. }));
+    gp.manifest
+        .frames
+        .retain(|f| !matches!(f.role, FrameRole::Line { .. }));
     let mut k = keep.iter();
     gp.frames.retain(|_| *k.next().unwrap());
-    gp.manifest.validate(std::path::Path::new("gray-no-inverse")).unwrap();
+    gp.manifest
+        .validate(std::path::Path::new("gray-no-inverse"))
+        .unwrap();
     time_readers("gray, no inverses, e = 0.5", &gp, &given);
     if let Some(ctx) = &ctx {
         time("gpu gcls", &stack, Some(ctx));

@@ -707,7 +707,9 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
     };
     let mut sets = Vec::new();
     for inverse in [true, false] {
-        sets.push(PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, inverse).unwrap());
+        sets.push(
+            PatternSet::gcls(projector, &[Axis::Columns, Axis::Rows], 8, 2, inverse).unwrap(),
+        );
         sets.push(PatternSet::gray_only(projector, &[Axis::Columns], 1, inverse).unwrap());
         // Gray bits finer than the period, the least significant one not projected.
         let mut set = PatternSet::gcls(projector, &[Axis::Columns], 8, 2, inverse).unwrap();
@@ -741,7 +743,10 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
             .map(random_case)
             .filter(|s| s.manifest.camera.bit_depth == 8),
     );
-    let without = stacks.iter().filter(|s| !s.manifest.pattern.inverse).count();
+    let without = stacks
+        .iter()
+        .filter(|s| !s.manifest.pattern.inverse)
+        .count();
     assert!(
         stacks.len() - without > 6 && without > 6,
         "too few 8-bit stacks: {without} without inverses of {}",
@@ -789,7 +794,10 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
                     assert!(bytes.mask.contains(&0), "stack {k}: nothing decoded");
                 }
                 for (a, b) in bytes.axes.iter().zip(&f32s.axes) {
-                    assert_eq!(a.stripe, b.stripe, "stack {k}, margin {margin:?}, {level:?}");
+                    assert_eq!(
+                        a.stripe, b.stripe,
+                        "stack {k}, margin {margin:?}, {level:?}"
+                    );
                     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                     assert_eq!(bits(&a.coord_px), bits(&b.coord_px), "stack {k}");
                     assert_eq!(bits(&a.sigma_px), bits(&b.sigma_px), "stack {k}");

@@ -1702,7 +1702,10 @@ fn interreflection_takes_the_albedo_texture_at_the_bounce_point() {
     // Each face sees the other over a view factor of about 0.2 near the crease: a bounce of
     // several LSB a pixel on average, so the 12-bit rounding (±0.5 LSB a pixel) is well
     // under 1 % of the sums.
-    assert!(from_plain > 5.0 * n as f64, "bounce light {from_plain} over {n} px");
+    assert!(
+        from_plain > 5.0 * n as f64,
+        "bounce light {from_plain} over {n} px"
+    );
     let ratio = from_textured / from_plain;
     assert!(
         (ratio - 64.0 / 255.0).abs() < 0.01,

@@ -982,11 +982,22 @@ mod avx2 {
                 unsafe { _mm256_loadu_si256(b.as_ptr() as *const __m256i) }
             }
             // Without inverses: the per-pixel tests (gt, gt_en, lo, hi, weak_en).
-            let thr = th.map(|t| [ld(&t.gt), ld(&t.gt_en), ld(&t.lo), ld(&t.hi), ld(&t.weak_en)]);
+            let thr = th.map(|t| {
+                [
+                    ld(&t.gt),
+                    ld(&t.gt_en),
+                    ld(&t.lo),
+                    ld(&t.hi),
+                    ld(&t.weak_en),
+                ]
+            });
             let mut binary = zero;
             /// Bit b: updates the running XOR; returns (|d| with inverses, else I; weak).
             #[inline(always)]
-            #[allow(clippy::too_many_arguments, reason = "the reader's state, passed in registers")]
+            #[allow(
+                clippy::too_many_arguments,
+                reason = "the reader's state, passed in registers"
+            )]
             unsafe fn bit_bytes(
                 ax: &crate::decode::params::AxisParams,
                 plan: &GrayPlan,

@@ -966,9 +966,7 @@ pub fn write(
         }),
         Box::new(|| io::write_png_gray8(&td.join("mask.png"), w, h, &t.mask)),
     ];
-    let (a, b) = rayon::join(frames, || {
-        jobs.par_iter().try_for_each(|job| job())
-    });
+    let (a, b) = rayon::join(frames, || jobs.par_iter().try_for_each(|job| job()));
     a?;
     b?;
     let lit = (0..t.mask.len()).filter(|&i| t.lit(i)).count() as u64;

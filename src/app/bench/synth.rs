@@ -908,7 +908,8 @@ mod tests {
         assert!(
             table.contains(
                 "3.000 s = render 2.000 s + scene and writing 1.000 s; end to end / render 1.50"
-            ) && table.contains("CPU time 5.00 s over 2 cores = 2.500 s; end to end / that bound 1.20"),
+            ) && table
+                .contains("CPU time 5.00 s over 2 cores = 2.500 s; end to end / that bound 1.20"),
             "{table}"
         );
         // Per frame 1 s and 0.1 s over a 0.5 s floor.

@@ -316,7 +316,11 @@ mod tests {
             for lanes in [Lanes::Avx2, Lanes::Portable] {
                 let mut a = irr.clone();
                 spread.apply_on(lanes, &mut a);
-                assert_eq!(bits(&a), bits(&b), "{width}x{rows}, reach {reach}, {lanes:?}");
+                assert_eq!(
+                    bits(&a),
+                    bits(&b),
+                    "{width}x{rows}, reach {reach}, {lanes:?}"
+                );
             }
         }
     }
@@ -337,7 +341,10 @@ mod tests {
             }
             far_err = far_err.max(e);
         }
-        assert!(near < 5e-7 && far_err < 5e-6, "relative error {near:e} / {far_err:e}");
+        assert!(
+            near < 5e-7 && far_err < 5e-6,
+            "relative error {near:e} / {far_err:e}"
+        );
         let far = exp_spread(-1e9);
         assert!(far > 0.0 && far < 1e-37, "{far}");
     }
