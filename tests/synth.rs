@@ -251,6 +251,18 @@ fn frame_values(s: &Samples) -> Vec<u16> {
     }
 }
 
+/// The samples of the rendered stack's white frame.
+fn white_frame(r: &Rendered) -> Vec<u16> {
+    let white = r
+        .stack
+        .manifest
+        .frames
+        .iter()
+        .position(|f| f.role == gcls::pattern::FrameRole::White)
+        .expect("a white frame");
+    frame_values(&r.stack.frames[white])
+}
+
 /// Counts pixels whose truth maps differ beyond tolerance, and frame samples that differ.
 fn compare(a: &Rendered, b: &Rendered, what: &str) {
     let (ta, tb): (&Truth, &Truth) = (&a.truth, &b.truth);
@@ -1611,17 +1623,7 @@ fn interreflection_lights_the_inner_faces_of_a_groove() {
     }
     let groove = scene(GROOVE).file;
     let (a, b) = (noise_free(groove.clone()), with(groove));
-    let white = a
-        .stack
-        .manifest
-        .frames
-        .iter()
-        .position(|f| f.role == gcls::pattern::FrameRole::White)
-        .unwrap();
-    let (x, y) = (
-        frame_values(&a.stack.frames[white]),
-        frame_values(&b.stack.frames[white]),
-    );
+    let (x, y) = (white_frame(&a), white_frame(&b));
     let (mut sum_x, mut sum_y, mut n) = (0.0, 0.0, 0usize);
     for i in 0..x.len() {
         assert!(y[i] >= x[i], "pixel {i}: {} to {}", x[i], y[i]);
@@ -1672,19 +1674,11 @@ fn interreflection_takes_the_albedo_texture_at_the_bounce_point() {
     let plain_bounce = render_of(GROOVE, bounce);
     let tex_direct = render_of(&textured, "");
     let tex_bounce = render_of(&textured, bounce);
-    let white = plain_direct
-        .stack
-        .manifest
-        .frames
-        .iter()
-        .position(|f| f.role == gcls::pattern::FrameRole::White)
-        .unwrap();
-    let v = |r: &Rendered| frame_values(&r.stack.frames[white]);
     let (pd, pb, td, tb) = (
-        v(&plain_direct),
-        v(&plain_bounce),
-        v(&tex_direct),
-        v(&tex_bounce),
+        white_frame(&plain_direct),
+        white_frame(&plain_bounce),
+        white_frame(&tex_direct),
+        white_frame(&tex_bounce),
     );
     let t = &plain_direct.truth;
     let (mut from_plain, mut from_textured, mut n) = (0.0f64, 0.0f64, 0usize);

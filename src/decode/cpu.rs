@@ -107,7 +107,7 @@ pub const G: usize = 32;
 /// absolute differences, without their samples `I`, from which the kernel forms `I - thr` as
 /// the f32 reader does), the Gray bits finer than the period (as the low bits of the fine
 /// stripe) and whether any of them is weak.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Default)]
 struct GrayBytes {
     stripe_lo: [u8; G],
     stripe_hi: [u8; G],
@@ -119,45 +119,18 @@ struct GrayBytes {
     fine_weak: [u8; G],
 }
 
-impl Default for GrayBytes {
-    fn default() -> Self {
-        GrayBytes {
-            stripe_lo: [0; G],
-            stripe_hi: [0; G],
-            weak_lo: [0; G],
-            weak_hi: [0; G],
-            d_lo: [0; G],
-            d_hi: [0; G],
-            fine: [0; G],
-            fine_weak: [0; G],
-        }
-    }
-}
-
 /// Without inverse frames, the byte tests of [`G`] pixels that give the f32 reader's tests
 /// against the pixel's threshold `thr = black + e·(white − black)` for every sample byte `I`:
 /// `I - thr > 0` is `I >= gt` where `gt_en` is 0xff (else never), `|I - thr| < min_bit_margin`
 /// is `lo <= I <= hi` where `weak_en` is 0xff (else never). Computed in the kernel's lanes
 /// (`gray_thresholds` in src/decode/cpu_kernel.rs), from the f32 expressions themselves.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Default)]
 struct GrayThr {
     gt: [u8; G],
     gt_en: [u8; G],
     lo: [u8; G],
     hi: [u8; G],
     weak_en: [u8; G],
-}
-
-impl Default for GrayThr {
-    fn default() -> Self {
-        GrayThr {
-            gt: [0; G],
-            gt_en: [0; G],
-            lo: [0; G],
-            hi: [0; G],
-            weak_en: [0; G],
-        }
-    }
 }
 
 /// How axis a's Gray code is read on bytes: the 8-bit frames and the weak threshold. `None`
