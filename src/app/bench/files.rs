@@ -33,6 +33,10 @@ pub struct FileStackFigures {
     pub end_to_end_s: f64,
     /// `end_to_end_s / read_only_s`.
     pub end_to_end_over_read: f64,
+    /// User + system CPU time of the fastest end-to-end run (s), where it ran as a child.
+    pub end_to_end_cpu_s: Option<f64>,
+    /// `end_to_end_cpu_s` over the cores: the least wall time that work can take here (s).
+    pub end_to_end_cpu_bound_s: Option<f64>,
     /// Peak resident set of the end-to-end run (MB), where it ran as a child process.
     pub peak_rss_mb: Option<f64>,
     /// Peak resident set of the same binary failing at once on a missing stack: the part of
@@ -164,8 +168,10 @@ pub fn measure(format: &str, dir: &Path, scratch: &Path, repeat: u32) -> Result<
     let mut e2e = f64::INFINITY;
     let mut peak: Option<f64> = None;
     let mut timings = None;
+    let mut cpu = None;
     for i in 0..repeat.max(1) {
         let out = scratch.join(format!("out-{format}-{i}").replace(' ', "-"));
+        let c0 = super::children_cpu_s();
         let (t, rss) = match &exe {
             Some(exe) => run_child(
                 exe,
@@ -188,6 +194,7 @@ pub fn measure(format: &str, dir: &Path, scratch: &Path, repeat: u32) -> Result<
             }
         };
         if t < e2e {
+            cpu = exe.as_ref().map(|_| super::children_cpu_s() - c0);
             timings = std::fs::read_to_string(out.join("summary.json"))
                 .ok()
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
@@ -206,6 +213,8 @@ pub fn measure(format: &str, dir: &Path, scratch: &Path, repeat: u32) -> Result<
         read_only_s: read_only,
         end_to_end_s: e2e,
         end_to_end_over_read: e2e / read_only,
+        end_to_end_cpu_s: cpu,
+        end_to_end_cpu_bound_s: cpu.map(|c| c / rayon::current_num_threads() as f64),
         peak_rss_mb: peak,
         base_rss_mb,
         bound_mb: bound as f64 / 1e6,
@@ -251,6 +260,39 @@ pub fn table(figures: &[FileStackFigures]) -> String {
                 g("write_s")
             );
         }
+        if let (Some(c), Some(b)) = (f.end_to_end_cpu_s, f.end_to_end_cpu_bound_s) {
+            let _ = writeln!(
+                s,
+                "{:<10} CPU time {c:.2} s over {} cores = {b:.3} s; e2e / that bound {:.2}",
+                "",
+                rayon::current_num_threads(),
+                f.end_to_end_s / b
+            );
+        }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_gives_end_to_end_against_reading_and_the_cpu_bound() {
+        let f = FileStackFigures {
+            format: "PNG".into(),
+            files_mb: 124.0,
+            read_only_s: 0.4,
+            end_to_end_s: 1.0,
+            end_to_end_over_read: 2.5,
+            end_to_end_cpu_s: Some(1.6),
+            end_to_end_cpu_bound_s: Some(0.8),
+            bound_mb: 427.0,
+            ..Default::default()
+        };
+        let t = table(&[f]);
+        assert!(t.contains("2.50"), "{t}");
+        assert!(t.contains("CPU time 1.60 s over"), "{t}");
+        assert!(t.contains("e2e / that bound 1.25"), "{t}");
+    }
 }
