@@ -937,9 +937,7 @@ pub fn write(
         None => rendered.stack.write_into(&dir),
     };
     type Job<'a> = Box<dyn Fn() -> Result<()> + Send + Sync + 'a>;
-    let height = || t.height_mm();
-    let u = || t.projector_uv.iter().map(|p| p[0]).collect::<Vec<f32>>();
-    let v = || t.projector_uv.iter().map(|p| p[1]).collect::<Vec<f32>>();
+    let uv = |k: usize| t.projector_uv.iter().map(|p| p[k]).collect::<Vec<f32>>();
     let jobs: Vec<Job> = vec![
         Box::new(|| {
             let xyz: &[f32] = bytemuck::cast_slice(&t.xyz);
@@ -950,17 +948,17 @@ pub fn write(
             io::write_npy_nd(&td.join("normal.npy"), &[hu, wu, 3], normal)
         }),
         Box::new(|| {
-            let height = height();
+            let height = t.height_mm();
             io::write_npy(&td.join("height.npy"), w, h, &height)?;
             io::write_tiff_f32(&td.join("height.tiff"), w, h, &height)
         }),
         Box::new(|| {
-            let u = u();
+            let u = uv(0);
             io::write_npy(&td.join("projector_u.npy"), w, h, &u)?;
             io::write_tiff_f32(&td.join("projector_u.tiff"), w, h, &u)
         }),
         Box::new(|| {
-            let v = v();
+            let v = uv(1);
             io::write_npy(&td.join("projector_v.npy"), w, h, &v)?;
             io::write_tiff_f32(&td.join("projector_v.tiff"), w, h, &v)
         }),
