@@ -171,7 +171,7 @@ pub fn measure(format: &str, dir: &Path, scratch: &Path, repeat: u32) -> Result<
     let mut cpu = None;
     for i in 0..repeat.max(1) {
         let out = scratch.join(format!("out-{format}-{i}").replace(' ', "-"));
-        let c0 = super::children_cpu_s();
+        let c0 = super::cpu_time::children_cpu_s();
         let (t, rss) = match &exe {
             Some(exe) => run_child(
                 exe,
@@ -194,7 +194,7 @@ pub fn measure(format: &str, dir: &Path, scratch: &Path, repeat: u32) -> Result<
             }
         };
         if t < e2e {
-            cpu = exe.as_ref().map(|_| super::children_cpu_s() - c0);
+            cpu = exe.as_ref().map(|_| super::cpu_time::children_cpu_s() - c0);
             timings = std::fs::read_to_string(out.join("summary.json"))
                 .ok()
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())

@@ -113,8 +113,8 @@ pub struct ThreadRate {
     pub mrays_per_s_per_thread: f64,
 }
 
-use super::children_cpu_s;
-pub use super::process_cpu_s;
+use super::cpu_time::children_cpu_s;
+pub use super::cpu_time::process_cpu_s;
 
 /// Times the CPU twins' geometry pass over the whole camera on `threads` threads; returns the
 /// rate and the rays it cast.
