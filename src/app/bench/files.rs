@@ -82,7 +82,7 @@ pub fn write_jpeg_stack(stack: &Stack, dir: &Path, quality: u8) -> Result<()> {
 }
 
 /// Total size of the frame files of the stack in `dir` (MB).
-pub(super) fn files_mb(dir: &Path) -> f64 {
+fn files_mb(dir: &Path) -> f64 {
     std::fs::read_dir(dir)
         .into_iter()
         .flatten()

@@ -202,13 +202,6 @@ impl<'a> Spread<'a> {
     }
 }
 
-/// The subsurface spread of the band irradiance `irr` (`p.rows × p.width` values, electrons)
-/// in place; `truth` holds the band's three truth vectors a pixel, as the geometry pass
-/// writes them ([`Spread::new`] then [`Spread::apply`]; a band's frames share one layout).
-pub fn subsurface(p: &SubsurfaceParams, truth: &[Vec4], irr: &mut [f32]) {
-    Spread::new(p, truth).apply(irr)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
