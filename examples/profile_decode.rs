@@ -88,6 +88,38 @@ fn main() {
         })
         .unwrap_or((1024, 750));
     let (stack, _) = gcls::bench::bench_stack(w, h).unwrap();
+    // `GCLS_PROFILE_KERNEL=N`: only the CPU kernel on the GCLS stack, N times (for `perf`).
+    if let Some(n) = std::env::var("GCLS_PROFILE_KERNEL")
+        .ok()
+        .and_then(|s| s.parse::<u32>().ok())
+    {
+        use gcls::decode::cpu::{decode_view_with, KernelChoice};
+        let params =
+            gcls::decode::params::DecodeParams::new(&stack.manifest, &DecodeConfig::default());
+        let mut out = gcls::decode::DecodeOutput::empty(&stack.manifest);
+        let one = std::env::var_os("GCLS_ONE_REGISTER").is_some();
+        let choice = KernelChoice {
+            one_register: one,
+            ..KernelChoice::auto()
+        };
+        let mut times = Vec::new();
+        for _ in 0..n {
+            let t = std::time::Instant::now();
+            decode_view_with(&stack.view(), &params, &mut out, 0, choice);
+            times.push(t.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        let px = stack.pixels() as f64 / 1e6;
+        println!(
+            "cpu kernel, gcls, {}: best {:.1} ms ({:.1} Mpix/s), median {:.1} ms ({:.1} Mpix/s)",
+            choice.lanes(),
+            times[0] * 1e3,
+            px / times[0],
+            times[n as usize / 2] * 1e3,
+            px / times[n as usize / 2]
+        );
+        return;
+    }
     let mut g = stack.clone();
     g.manifest.pattern =
         PatternSet::gray_only(g.manifest.pattern.projector, &[Axis::Columns], 8, true).unwrap();

@@ -780,7 +780,11 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
             for portable in [false, true] {
                 for f32_gray in [false, true] {
                     let mut out = DecodeOutput::empty(&stack.manifest);
-                    let choice = KernelChoice { portable, f32_gray };
+                    let choice = KernelChoice {
+                        portable,
+                        f32_gray,
+                        one_register: false,
+                    };
                     decode_view_with(&stack.view(), &params, &mut out, 0, choice);
                     outs.push(out);
                 }
@@ -806,4 +810,67 @@ fn gray_code_read_on_bytes_matches_the_f32_lanes() {
         }
     }
     assert!(fine > 0, "no stack with Gray bits finer than the period");
+}
+
+#[test]
+fn the_avx2_lanes_give_the_same_bits_one_register_wide_or_two() {
+    // The AVX2 twin runs two registers (16 pixels) a step by default and one (8 pixels) on
+    // request; every lane is the same intrinsic on the same values, so every output must be
+    // the same bits: masks, stripes, coordinates, σ and modulation. Random stacks of 8, 12 and
+    // 16 bits with widths that are no multiple of 16 (partial steps at the end of each chunk),
+    // with and without inverses, GCLS and pure Gray, Gray on bytes and in f32 lanes.
+    use gcls::decode::cpu::{decode_view_with, KernelChoice};
+    use gcls::decode::params::DecodeParams;
+    let avx2 = KernelChoice {
+        portable: false,
+        ..KernelChoice::auto()
+    };
+    if avx2.lanes() == "portable" {
+        // A CPU without AVX2 and FMA runs the portable lanes either way: nothing to compare.
+        return;
+    }
+    let (mut compared, mut decoded) = (0, 0);
+    for seed in 0..40 {
+        let stack = random_case(seed);
+        for config in [
+            DecodeConfig::default(),
+            DecodeConfig {
+                gray_edge_level: Some(0.3),
+                ..Default::default()
+            },
+        ] {
+            let params = DecodeParams::new(&stack.manifest, &config);
+            for f32_gray in [false, true] {
+                let run = |one_register: bool| {
+                    let mut out = DecodeOutput::empty(&stack.manifest);
+                    let choice = KernelChoice {
+                        portable: false,
+                        f32_gray,
+                        one_register,
+                    };
+                    decode_view_with(&stack.view(), &params, &mut out, 0, choice);
+                    out
+                };
+                let (one, two) = (run(true), run(false));
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(one.mask, two.mask, "stack {seed}");
+                assert_eq!(
+                    bits(&one.modulation_lsb),
+                    bits(&two.modulation_lsb),
+                    "stack {seed}"
+                );
+                for (a, b) in one.axes.iter().zip(&two.axes) {
+                    assert_eq!(a.stripe, b.stripe, "stack {seed}");
+                    assert_eq!(bits(&a.coord_px), bits(&b.coord_px), "stack {seed}");
+                    assert_eq!(bits(&a.sigma_px), bits(&b.sigma_px), "stack {seed}");
+                }
+                decoded += one.mask.contains(&0) as usize;
+                compared += 1;
+            }
+        }
+    }
+    assert_eq!(compared, 160);
+    assert!(decoded > 140, "only {decoded} of 160 decodes kept a pixel");
+    // Some of these stacks end in a partial step of 16 pixels.
+    assert!((0..40).any(|s| random_case(s).pixels() % 16 != 0));
 }

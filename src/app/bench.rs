@@ -85,7 +85,7 @@ pub struct DecodeBenchReport {
 /// One timing of the CPU kernel alone (into output maps allocated and touched beforehand).
 #[derive(Clone, Debug, Serialize)]
 pub struct KernelRun {
-    /// "avx2+fma" or "portable".
+    /// "avx2+fma x2" (two registers a step), "avx2+fma" (one) or "portable".
     pub lanes: String,
     /// Whether the Gray code is read on bytes (8-bit samples) or in f32 lanes.
     pub gray_on_bytes: bool,
@@ -191,13 +191,30 @@ pub fn cpu_kernel_figures(
     let view = stack.view();
     let mpix = stack.pixels() as f64 / 1e6;
     let mut runs = Vec::new();
-    let mut cases = vec![(1, false, false), (threads, false, false)];
-    if KernelChoice::auto().lanes() != "portable" {
-        cases.push((threads, true, false));
+    let fastest = KernelChoice::auto();
+    let mut cases = vec![(1, fastest), (threads, fastest)];
+    if fastest.lanes() != "portable" {
+        for c in [
+            KernelChoice {
+                one_register: true,
+                ..fastest
+            },
+            KernelChoice {
+                portable: true,
+                ..fastest
+            },
+        ] {
+            cases.push((threads, c));
+        }
     }
-    cases.push((threads, false, true));
-    for (n, portable, f32_gray) in cases {
-        let choice = KernelChoice { portable, f32_gray };
+    cases.push((
+        threads,
+        KernelChoice {
+            f32_gray: true,
+            ..fastest
+        },
+    ));
+    for (n, choice) in cases {
         let p = pool(n)?;
         let mut best = f64::MAX;
         // One untimed run touches the output pages.
@@ -208,8 +225,7 @@ pub fn cpu_kernel_figures(
                 best = best.min(t.elapsed().as_secs_f64());
             }
         }
-        let gray_on_bytes =
-            !f32_gray && stack.manifest.pattern.inverse && stack.manifest.camera.bit_depth == 8;
+        let gray_on_bytes = !choice.f32_gray && stack.manifest.camera.bit_depth == 8;
         runs.push(KernelRun {
             lanes: choice.lanes().into(),
             gray_on_bytes,

@@ -3,17 +3,20 @@
 //!
 //! The shader decodes 4 pixels per invocation as `vec4` lanes with `select` instead of
 //! branches; the twin does the same over [`L`] = 8 pixels at a time. The math lives in
-//! src/decode/cpu_kernel.rs, which is compiled twice: in [`avx2`] over `__m256` lanes with
-//! AVX2 and FMA (picked at run time where the CPU has them), and in [`portable`] over arrays
-//! (any other CPU). Both evaluate every lane with the same operations in the same order as the
-//! shader (`mul_add` is the shader's `fma`). With 8-bit samples the Gray code is first read for
+//! src/decode/cpu_kernel.rs, which is compiled three times: in [`avx2`] over `__m256` lanes
+//! with AVX2 and FMA (picked at run time where the CPU has them), in `avx2::pairs` over two
+//! such registers per value (16 pixels a step, the default: the kernel is one long chain of
+//! dependent operations per pixel, and two independent registers hide each operation's
+//! latency; src/decode/cpu_pairs.rs), and in [`portable`] over arrays (any other CPU). All
+//! evaluate every lane with the same operations in the same order as the shader (`mul_add` is
+//! the shader's `fma`); the AVX2 lanes give the same bits one register wide or two. With 8-bit samples the Gray code is first read for
 //! [`G`] = 32 pixels at a time on byte lanes (`gray_bytes`: 32 u8 lanes per AVX2 register, or
 //! 32-byte arrays), which gives the f32 lanes' stripe, weak bits and boundary bits exactly:
 //! with inverse frames `d = I - I_inv` is an integer either way; without, each bit is compared
 //! with per-pixel bytes ([`GrayThr`], formed in the kernel's lanes from the f32 tests against
 //! the pixel's threshold) that give the f32 comparisons for every sample byte. 16-bit stacks
-//! keep the f32 reader. [`KernelChoice`] forces the portable lanes or the f32 Gray reader, to
-//! test and time each.
+//! keep the f32 reader. [`KernelChoice`] forces the portable lanes, the AVX2 lanes one register
+//! wide, or the f32 Gray reader, to test and time each.
 #![allow(
     clippy::needless_range_loop,
     reason = "keeps the code comparable to the shader"
@@ -1069,6 +1072,11 @@ mod avx2 {
 
     include!("cpu_kernel.rs");
 
+    /// The same lanes two registers wide (src/decode/cpu_pairs.rs).
+    pub(super) mod pairs {
+        include!("cpu_pairs.rs");
+    }
+
     #[target_feature(enable = "avx2,fma")]
     fn run_avx2<T: Sample>(
         params: &DecodeParams,
@@ -1110,6 +1118,9 @@ pub struct KernelChoice {
     /// The Gray code read in f32 lanes, sample by sample, even where it could be read on bytes
     /// (the reference the byte reader is tested against).
     pub f32_gray: bool,
+    /// The AVX2 lanes one register (8 pixels) a step instead of two (16 pixels): the same
+    /// bits, slower (to test and time the two).
+    pub one_register: bool,
 }
 
 impl KernelChoice {
@@ -1123,14 +1134,20 @@ impl KernelChoice {
                     || std::env::var("GCLS_SIMD").is_ok_and(|v| v == "portable")
             }),
             f32_gray: false,
+            one_register: false,
         }
     }
 
-    /// The lanes this choice runs on this CPU: "avx2+fma" or "portable".
+    /// The lanes this choice runs on this CPU: "avx2+fma x2" (two registers a step),
+    /// "avx2+fma" (one) or "portable".
     pub fn lanes(&self) -> &'static str {
         #[cfg(target_arch = "x86_64")]
         if !self.portable && avx2::available() {
-            return "avx2+fma";
+            return if self.one_register {
+                "avx2+fma"
+            } else {
+                "avx2+fma x2"
+            };
         }
         "portable"
     }
@@ -1144,8 +1161,15 @@ fn run_chunk<T: Sample>(
     chunk: &mut Chunk,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if !choice.portable && avx2::run(params, fr, plan, chunk) {
-        return;
+    if !choice.portable {
+        let done = if choice.one_register {
+            avx2::run(params, fr, plan, chunk)
+        } else {
+            avx2::pairs::run(params, fr, plan, chunk)
+        };
+        if done {
+            return;
+        }
     }
     let _ = choice;
     portable::run(params, fr, plan, chunk)
