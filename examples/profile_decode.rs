@@ -87,19 +87,27 @@ fn main() {
             Some((w.parse().ok()?, h.parse().ok()?))
         })
         .unwrap_or((1024, 750));
-    let (stack, _) = gcls::bench::bench_stack(w, h).unwrap();
-    // `GCLS_PROFILE_KERNEL=N`: only the CPU kernel on the GCLS stack, N times (for `perf`).
+    // `GCLS_PROFILE_KERNEL=N`: only the CPU kernel on the GCLS stack, N times (for `perf`);
+    // `GCLS_PROFILE_BITS=16`: a 16-bit camera; `GCLS_ONE_REGISTER=1`: the AVX2 lanes one
+    // register a step; `GCLS_F32_GRAY=1`: the Gray code in f32 lanes.
     if let Some(n) = std::env::var("GCLS_PROFILE_KERNEL")
         .ok()
         .and_then(|s| s.parse::<u32>().ok())
     {
+        let bits = std::env::var("GCLS_PROFILE_BITS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(8);
+        let stack = gcls::bench::bench_stack_depth(w, h, true, bits).unwrap().0;
         use gcls::decode::cpu::{decode_view_with, KernelChoice};
         let params =
             gcls::decode::params::DecodeParams::new(&stack.manifest, &DecodeConfig::default());
         let mut out = gcls::decode::DecodeOutput::empty(&stack.manifest);
         let one = std::env::var_os("GCLS_ONE_REGISTER").is_some();
+        let f32_gray = std::env::var_os("GCLS_F32_GRAY").is_some();
         let choice = KernelChoice {
             one_register: one,
+            f32_gray,
             ..KernelChoice::auto()
         };
         let mut times = Vec::new();
@@ -111,8 +119,10 @@ fn main() {
         times.sort_by(f64::total_cmp);
         let px = stack.pixels() as f64 / 1e6;
         println!(
-            "cpu kernel, gcls, {}: best {:.1} ms ({:.1} Mpix/s), median {:.1} ms ({:.1} Mpix/s)",
+            "cpu kernel, gcls, {bits}-bit, {}, Gray {}: best {:.1} ms ({:.1} Mpix/s), median \
+             {:.1} ms ({:.1} Mpix/s)",
             choice.lanes(),
+            if f32_gray || bits > 8 { "f32" } else { "u8" },
             times[0] * 1e3,
             px / times[0],
             times[n as usize / 2] * 1e3,
@@ -120,6 +130,7 @@ fn main() {
         );
         return;
     }
+    let (stack, _) = gcls::bench::bench_stack(w, h).unwrap();
     let mut g = stack.clone();
     g.manifest.pattern =
         PatternSet::gray_only(g.manifest.pattern.projector, &[Axis::Columns], 8, true).unwrap();

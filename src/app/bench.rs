@@ -308,6 +308,16 @@ pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
 
 /// [`bench_stack`] with or without inverse frames.
 pub fn bench_stack_with(width: u32, height: u32, inverse: bool) -> Result<(Stack, Vec<f32>)> {
+    bench_stack_depth(width, height, inverse, 8)
+}
+
+/// [`bench_stack_with`] at a camera bit depth (8 to 16).
+pub fn bench_stack_depth(
+    width: u32,
+    height: u32,
+    inverse: bool,
+    bit_depth: u32,
+) -> Result<(Stack, Vec<f32>)> {
     let set = PatternSet::gcls(
         Projector {
             width: 1920,
@@ -322,7 +332,7 @@ pub fn bench_stack_with(width: u32, height: u32, inverse: bool) -> Result<(Stack
         camera: CameraInfo {
             width,
             height,
-            bit_depth: 8,
+            bit_depth,
         },
         u: [20.0, 1850.0 / width as f64, 30.0 / height as f64, 0.0],
         v: [0.0, 0.0, 1.0, 0.0],
