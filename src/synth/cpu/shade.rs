@@ -14,8 +14,11 @@ use rayon::prelude::*;
 
 use crate::synth::params::ShadeParams;
 
-/// Pixels computed together (lanes).
-pub const L: usize = 8;
+/// Pixels computed together (lanes): 16, two AVX2 registers of f32, so that each step of a
+/// pixel's chain of dependent operations (the noise's hashes, `ln`, square roots and angle
+/// polynomials) has an independent register beside it while it waits; the same bits at any
+/// width, since every lane does its own pixel's operations.
+pub const L: usize = 16;
 
 /// The lanes the shading and sensor twins run on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
