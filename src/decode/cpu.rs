@@ -295,6 +295,27 @@ fn twiddles(params: &DecodeParams) -> [Vec<[f32; 6]>; 2] {
     })
 }
 
+/// `F op f32` and `f32 op F` through `F::splat`, for the register lanes (`avx2` and
+/// `avx2::pairs`; the portable lanes map the scalar over their array).
+macro_rules! splat_op {
+    ($tr:ident, $f:ident) => {
+        impl $tr<f32> for F {
+            type Output = F;
+            #[inline(always)]
+            fn $f(self, o: f32) -> F {
+                self.$f(F::splat(o))
+            }
+        }
+        impl $tr<F> for f32 {
+            type Output = F;
+            #[inline(always)]
+            fn $f(self, o: F) -> F {
+                F::splat(self).$f(o)
+            }
+        }
+    };
+}
+
 /// Portable lanes: arrays whose element-wise loops LLVM may turn into SIMD.
 mod portable {
     use std::ops::{Add, BitAnd, BitOr, BitXor, Div, Mul, Neg, Not, Sub};
@@ -665,27 +686,9 @@ mod avx2 {
     op!(BitAnd, bitand, B, _mm256_and_ps);
     op!(BitOr, bitor, B, _mm256_or_ps);
 
-    macro_rules! scalar_op {
-        ($tr:ident, $f:ident) => {
-            impl $tr<f32> for F {
-                type Output = F;
-                #[inline(always)]
-                fn $f(self, o: f32) -> F {
-                    self.$f(F::splat(o))
-                }
-            }
-            impl $tr<F> for f32 {
-                type Output = F;
-                #[inline(always)]
-                fn $f(self, o: F) -> F {
-                    F::splat(self).$f(o)
-                }
-            }
-        };
-    }
-    scalar_op!(Add, add);
-    scalar_op!(Sub, sub);
-    scalar_op!(Mul, mul);
+    splat_op!(Add, add);
+    splat_op!(Sub, sub);
+    splat_op!(Mul, mul);
 
     impl Neg for F {
         type Output = F;

@@ -46,27 +46,9 @@ op!(BitXor, bitxor, U);
 op!(BitAnd, bitand, B);
 op!(BitOr, bitor, B);
 
-macro_rules! scalar_op {
-    ($tr:ident, $f:ident) => {
-        impl $tr<f32> for F {
-            type Output = F;
-            #[inline(always)]
-            fn $f(self, o: f32) -> F {
-                self.$f(F::splat(o))
-            }
-        }
-        impl $tr<F> for f32 {
-            type Output = F;
-            #[inline(always)]
-            fn $f(self, o: F) -> F {
-                F::splat(self).$f(o)
-            }
-        }
-    };
-}
-scalar_op!(Add, add);
-scalar_op!(Sub, sub);
-scalar_op!(Mul, mul);
+splat_op!(Add, add);
+splat_op!(Sub, sub);
+splat_op!(Mul, mul);
 
 impl Neg for F {
     type Output = F;
