@@ -295,6 +295,40 @@ fn twiddles(params: &DecodeParams) -> [Vec<[f32; 6]>; 2] {
     })
 }
 
+/// The entry of an AVX2 lane module (`avx2`, `avx2::pairs`), after its kernel: `run_avx2`
+/// carries the target features into `decode_chunk`, `run` (visibility `$vis`) checks the CPU
+/// and returns false, having done nothing, where it lacks AVX2 or FMA.
+#[cfg(target_arch = "x86_64")]
+macro_rules! avx2_entry {
+    ($vis:vis) => {
+        #[target_feature(enable = "avx2,fma")]
+        fn run_avx2<T: Sample>(
+            params: &DecodeParams,
+            fr: &Frames<T>,
+            plan: Option<&GrayPlan>,
+            chunk: &mut Chunk,
+        ) {
+            decode_chunk(params, fr, plan, chunk)
+        }
+
+        /// Decodes `chunk` with AVX2 and FMA; false (and nothing done) where the CPU lacks
+        /// them.
+        $vis fn run<T: Sample>(
+            params: &DecodeParams,
+            fr: &Frames<T>,
+            plan: Option<&GrayPlan>,
+            chunk: &mut Chunk,
+        ) -> bool {
+            if !crate::decode::cpu::avx2::available() {
+                return false;
+            }
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            unsafe { run_avx2(params, fr, plan, chunk) };
+            true
+        }
+    };
+}
+
 /// `F op f32` and `f32 op F` through `F::splat`, for the register lanes (`avx2` and
 /// `avx2::pairs`; the portable lanes map the scalar over their array).
 macro_rules! splat_op {
@@ -1080,34 +1114,11 @@ mod avx2 {
         include!("cpu_pairs.rs");
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    fn run_avx2<T: Sample>(
-        params: &DecodeParams,
-        fr: &Frames<T>,
-        plan: Option<&GrayPlan>,
-        chunk: &mut Chunk,
-    ) {
-        decode_chunk(params, fr, plan, chunk)
-    }
+    avx2_entry!(pub(super));
 
     /// Whether the CPU has AVX2 and FMA.
     pub fn available() -> bool {
         is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
-    }
-
-    /// Decodes `chunk` with AVX2 and FMA; false (and nothing done) where the CPU lacks them.
-    pub(super) fn run<T: Sample>(
-        params: &DecodeParams,
-        fr: &Frames<T>,
-        plan: Option<&GrayPlan>,
-        chunk: &mut Chunk,
-    ) -> bool {
-        if !available() {
-            return false;
-        }
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        unsafe { run_avx2(params, fr, plan, chunk) };
-        true
     }
 }
 

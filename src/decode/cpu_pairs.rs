@@ -217,28 +217,4 @@ fn gray_bytes(
 
 include!("cpu_kernel.rs");
 
-#[target_feature(enable = "avx2,fma")]
-fn run_avx2<T: Sample>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    plan: Option<&GrayPlan>,
-    chunk: &mut Chunk,
-) {
-    decode_chunk(params, fr, plan, chunk)
-}
-
-/// Decodes `chunk` with AVX2 and FMA, 16 pixels a step; false (and nothing done) where the CPU
-/// lacks them.
-pub(in crate::decode::cpu) fn run<T: Sample>(
-    params: &DecodeParams,
-    fr: &Frames<T>,
-    plan: Option<&GrayPlan>,
-    chunk: &mut Chunk,
-) -> bool {
-    if !crate::decode::cpu::avx2::available() {
-        return false;
-    }
-    // SAFETY: the CPU has AVX2 and FMA (checked just above).
-    unsafe { run_avx2(params, fr, plan, chunk) };
-    true
-}
+avx2_entry!(pub(in crate::decode::cpu));
