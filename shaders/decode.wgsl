@@ -62,7 +62,7 @@ struct Params {
     switch_far_ratio: f32,  // other boundary bit |d| / d_full below which a move is inconsistent
     gray_edge_level: f32,   // no inverses: Gray threshold, fraction e of the contrast above black
     gray_inv_gamma: f32,    // ln(1/2) / ln(e): linearises the boundary bits where e != 0.5
-    _pad0: u32,
+    switch_reach2: f32,     // (blur sigmas)^2 from an edge within which a move is allowed
     axis: array<AxisParams, 2>,
     // (cos, sin) of 2 pi k / n for axis a, shift k, at entry 32a + k, two per vec4.
     dft: array<vec4<f32>, 32>,
@@ -106,7 +106,10 @@ const LINE_WEAK: u32 = 5u;
 const INCONSISTENT: u32 = 6u;
 const MIXED: u32 = 7u;
 const NO_STRIPE: u32 = 0xffffffffu;
+// Flags the Gray stripe of an inconsistent axis, left to the host's settling pass.
+const UNSETTLED_STRIPE: u32 = 0x40000000u;
 const TAU: f32 = 6.283185307179586;
+const INV_2PI2: f32 = 0.05066059182116889; // 1 / (2 pi^2): blur sigma^2 = beta p^2 / (2 pi^2)
 
 @group(0) @binding(0) var<uniform> params: Params;
 // The band's frames in canonical order, one layer each (see `sample4`): binding 1, `frames`,
@@ -602,11 +605,19 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let quarter = 0.25 * p;
     let first_quarter = u_ls < vec4<f32>(quarter);
     let last_quarter = !first_quarter & (u_ls >= vec4<f32>(p - quarter));
-    let up = first_quarter & has_hi & (d_hi < params.switch_ratio * d_full);
-    let down = last_quarter & has_lo & (d_lo < params.switch_ratio * d_full);
-    // A move needs the stripe's other boundary bit strong (src/decode/mod.rs, "Stripe boundaries").
+    let up_weak = first_quarter & has_hi & (d_hi < params.switch_ratio * d_full);
+    let down_weak = last_quarter & has_lo & (d_lo < params.switch_ratio * d_full);
+    // A move needs the pixel within reach of the edge, switch_reach blur sigmas (sigma^2 =
+    // beta p^2 / 2 pi^2, at least a pixel's 1/12), and the stripe's other boundary bit strong
+    // (src/decode/mod.rs, "Stripe boundaries").
+    let reach2 = max(beta * (p * p * INV_2PI2), vec4<f32>(1.0 / 12.0))
+        * params.switch_reach2;
+    let to_hi = vec4<f32>(p) - u_ls;
+    let up = up_weak & (u_ls * u_ls < reach2);
+    let down = down_weak & (to_hi * to_hi < reach2);
     let far = params.switch_far_ratio * d_full;
-    let washed = (up & has_lo & (d_lo < far)) | (down & has_hi & (d_hi < far));
+    let washed = (up & has_lo & (d_lo < far)) | (down & has_hi & (d_hi < far))
+        | (up_weak & !up) | (down_weak & !down);
     let inconsistent = washed | (!first_quarter & !last_quarter
         & ((has_lo & (d_lo < params.consistency_ratio * d_full))
             | (has_hi & (d_hi < params.consistency_ratio * d_full))));
@@ -623,22 +634,28 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
         inconsistent_any = inconsistent_any | (!fg.weak & (off > vec4<f32>(fu)));
     }
 
-    var reason = select(vec4<u32>(VALID), vec4<u32>(MIXED), mixed);
-    reason = select(reason, vec4<u32>(INCONSISTENT), inconsistent_any);
+    // A mixed pixel is not left to be settled (src/decode/settle.rs): mixed outranks inconsistent.
+    var reason = select(vec4<u32>(VALID), vec4<u32>(INCONSISTENT), inconsistent_any);
+    reason = select(reason, vec4<u32>(MIXED), mixed);
     reason = select(reason, vec4<u32>(LINE_WEAK), line_weak);
     reason = select(reason, vec4<u32>(AMBIGUOUS), ambiguous);
     reason = select(reason, vec4<u32>(OUT_OF_RANGE), out_of_range);
     let valid = reason == vec4<u32>(VALID);
-    return AxisResult(coord, sqrt(var_v),
-        select(stripe, final_stripe, valid), reason);
+    // Inconsistent: the Gray stripe, flagged, and its coordinate, for the settling pass.
+    let unsettled = reason == vec4<u32>(INCONSISTENT);
+    return AxisResult(
+        select(coord, fma(vec4<f32>(stripe), vec4<f32>(unit), u_ls), unsettled),
+        sqrt(var_v),
+        select(select(stripe, final_stripe, valid), stripe | vec4<u32>(UNSETTLED_STRIPE), unsettled),
+        reason);
 }
 
-// Writes axis slot s of quad q, NaN where the reason is not VALID.
+// Writes axis slot s of quad q, NaN where the axis is neither valid nor inconsistent.
 fn store_axis(s: u32, q: u32, r: AxisResult, decoded: vec4<bool>) {
-    let valid = decoded & (r.reason == vec4<u32>(VALID));
+    let kept = decoded & ((r.reason == vec4<u32>(VALID)) | (r.reason == vec4<u32>(INCONSISTENT)));
     let plane = plane_quads();
-    out_planes[(3u * s) * plane + q] = bitcast<vec4<u32>>(select(nan4(), r.coord, valid));
-    out_planes[(3u * s + 1u) * plane + q] = bitcast<vec4<u32>>(select(nan4(), r.sigma, valid));
+    out_planes[(3u * s) * plane + q] = bitcast<vec4<u32>>(select(nan4(), r.coord, kept));
+    out_planes[(3u * s + 1u) * plane + q] = bitcast<vec4<u32>>(select(nan4(), r.sigma, kept));
     out_planes[(3u * s + 2u) * plane + q] = select(vec4<u32>(NO_STRIPE), r.stripe, decoded);
 }
 
@@ -648,17 +665,18 @@ fn decode_quad(q: u32, t: vec2<u32>) {
     let contrast = white - black;
     var reason = select(vec4<u32>(VALID), vec4<u32>(SATURATED), white >= vec4<f32>(params.saturation));
     reason = select(reason, vec4<u32>(NO_SIGNAL), contrast < vec4<f32>(params.min_contrast));
-    // An axis is decoded where every earlier check passed; its reason is then the pixel's.
+    // An axis is decoded where every earlier one is valid or inconsistent (left to be settled);
+    // its reason then replaces the pixel's unless it is valid.
     if ((AXES_MASK & 1u) != 0u) {
-        let decoded = reason == vec4<u32>(VALID);
+        let decoded = (reason == vec4<u32>(VALID)) | (reason == vec4<u32>(INCONSISTENT));
         let r = decode_axis(0u, t, white, black);
-        reason = select(reason, r.reason, decoded);
+        reason = select(reason, r.reason, decoded & (r.reason != vec4<u32>(VALID)));
         store_axis(0u, q, r, decoded);
     }
     if ((AXES_MASK & 2u) != 0u) {
-        let decoded = reason == vec4<u32>(VALID);
+        let decoded = (reason == vec4<u32>(VALID)) | (reason == vec4<u32>(INCONSISTENT));
         let r = decode_axis(1u, t, white, black);
-        reason = select(reason, r.reason, decoded);
+        reason = select(reason, r.reason, decoded & (r.reason != vec4<u32>(VALID)));
         store_axis(AXES_MASK & 1u, q, r, decoded);
     }
     out_mask[q] = reason.x | (reason.y << 8u) | (reason.z << 16u) | (reason.w << 24u);

@@ -194,6 +194,11 @@ struct DecodeArgs {
     /// `gray_edge_level`) and used where it is off 0.5 by more than 0.1. Default: auto.
     #[arg(long, value_parser = parse_edge_level)]
     gray_edge_level: Option<EdgeLevelArg>,
+    /// Line-shift axes: settle `inconsistent` pixels (reason 6) whose stripe the valid pixels
+    /// of the window this many camera px about them decide (a plane fitted to their
+    /// coordinates; summary.json `settled_pixels`); 0: off. Default 3 (7×7).
+    #[arg(long)]
+    settle_radius: Option<u32>,
 }
 
 /// `--gray-edge-level`: `auto` or a fraction.
@@ -601,6 +606,7 @@ fn cmd_decode(a: DecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
         gray_edge_blur: a.gray_edge_blur,
         mixed_max_chi2: a.mixed_max_chi2,
         gray_edge_level: a.gray_edge_level.and_then(|e| e.0),
+        settle_radius: a.settle_radius,
     })?;
     let gpu = open_device(device)?;
     let spinner = indicatif::ProgressBar::new_spinner();

@@ -874,3 +874,286 @@ fn the_avx2_lanes_give_the_same_bits_one_register_wide_or_two() {
     // Some of these stacks end in a partial step of 16 pixels.
     assert!((0..40).any(|s| random_case(s).pixels() % 16 != 0));
 }
+
+/// A GCLS 8-px column stack (400-px projector, 160×40 camera, about 1.1 projector px per camera
+/// px) whose Gray bits lose contrast as under subsurface scattering: 65 % of the light spread
+/// by a Gaussian of σ = 14.5 projector px, which keeps `exp(−2π²σ²/P²)` of a bit of period `P`
+/// (the three finest keep 35–58 % of their contrast, bit 3 86 %). At the stripe edges both
+/// boundary bits read weak, and the kernel leaves the pixels `inconsistent` for the settling
+/// pass. With the true column per pixel.
+fn washed_out_stack(inverse: bool) -> (Stack, Vec<f32>) {
+    let set = PatternSet::gcls(
+        Projector {
+            width: 400,
+            height: 100,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        inverse,
+    )
+    .unwrap();
+    let scene = AnalyticScene {
+        camera: CameraInfo {
+            width: 160,
+            height: 40,
+            bit_depth: 8,
+        },
+        u: [20.0, 1.1, 0.05, 0.0],
+        v: [10.0, 0.02, 1.0, 0.0],
+        black: 0.05,
+        white: 0.8,
+        blur_px: 0.5,
+        noise_lsb: 1.0,
+        seed: 7,
+        shadows: vec![],
+    };
+    let (mut stack, u, _) = generate(&set, &scene);
+    let roles = stack.manifest.roles();
+    let (white, black) = (
+        stack.frames[roles.white].clone(),
+        stack.frames[roles.black].clone(),
+    );
+    let (fraction, sigma) = (0.65f64, 14.5f64);
+    let mut washed: Vec<(usize, f64)> = Vec::new();
+    for (bit, &f) in roles.gray[0].iter().enumerate() {
+        let period = 16.0 * (1u32 << bit) as f64;
+        let mtf = (-2.0 * (std::f64::consts::PI * sigma / period).powi(2)).exp();
+        let keep = 1.0 - fraction + fraction * mtf;
+        washed.push((f, keep));
+        if inverse {
+            washed.push((roles.gray_inverse[0][bit], keep));
+        }
+    }
+    for (f, keep) in washed {
+        let Samples::U8(v) = &mut stack.frames[f] else {
+            unreachable!("8-bit stack")
+        };
+        for (i, p) in v.iter_mut().enumerate() {
+            let mid = 0.5 * (white.get(i) + black.get(i)) as f64;
+            *p = (mid + keep * (*p as f64 - mid)).round() as u8;
+        }
+    }
+    (stack, u)
+}
+
+/// The kernels leave the same pixels to settle: masks and flagged stripes exact, the flagged
+/// pixels' coordinates within `COORD_TOLERANCE_PX`; and the settled decodes of both devices
+/// agree the same way.
+#[test]
+#[cfg_attr(
+    not(gcls_gpu_tests),
+    ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
+)]
+fn gpu_and_cpu_kernels_leave_the_same_pixels_to_settle() {
+    use gcls::decode::{params::DecodeParams, settle};
+    let Some(ctx) = common::gpu() else { return };
+    for inverse in [true, false] {
+        let (stack, _) = washed_out_stack(inverse);
+        let n = (stack.manifest.camera.width * stack.manifest.camera.height) as usize;
+        let config = DecodeConfig::default();
+        let what = format!("washed-out stack, inverse {inverse}");
+        let gpu =
+            gcls::decode::gpu::decode_view(ctx, &stack.view(), &config, &mut Timings::default())
+                .unwrap();
+        let params = DecodeParams::new(&stack.manifest, &config);
+        let mut cpu = DecodeOutput::empty(&stack.manifest);
+        gcls::decode::cpu::decode(&stack, &params, &mut cpu, 0);
+        let flagged = cpu.axes[0]
+            .stripe
+            .iter()
+            .filter(|&&s| settle::unsettled(s))
+            .count();
+        assert!(
+            flagged > n / 5,
+            "{what}: only {flagged} of {n} pixels left to settle"
+        );
+        let excused = compare(&gpu, &cpu, &stack.manifest, &format!("{what}, raw kernels"));
+        assert!(excused <= n / 1000, "{what}: {excused} branch-point pixels");
+        let (g, c) = both(&stack, ctx);
+        let excused = compare(&g, &c, &stack.manifest, &format!("{what}, settled"));
+        assert!(
+            g.settled_pixels.abs_diff(c.settled_pixels) <= excused as u64,
+            "{what}: settled {} on the GPU, {} on the CPU",
+            g.settled_pixels,
+            c.settled_pixels
+        );
+        assert!(
+            c.settled_pixels as usize > flagged * 9 / 10,
+            "{what}: {c:?}",
+            c = c.settled_pixels
+        );
+    }
+}
+
+/// Settling on the CPU: the washed-out stack loses about a third of its pixels without it and
+/// keeps at least 95 % with it, every settled pixel within 0.1 px of the truth; no flag leaves
+/// the decode, and every pixel left `inconsistent` has NaN coordinates.
+#[test]
+fn settling_recovers_washed_out_stripes_from_the_neighbours() {
+    for inverse in [true, false] {
+        let (stack, truth) = washed_out_stack(inverse);
+        let n = truth.len();
+        let off = DecodeConfig {
+            settle_radius_px: 0,
+            ..Default::default()
+        };
+        let raw = decode(&stack, &off, None, &mut Timings::default()).unwrap();
+        let out = decode(
+            &stack,
+            &DecodeConfig::default(),
+            None,
+            &mut Timings::default(),
+        )
+        .unwrap();
+        let valid = |o: &DecodeOutput| o.mask.iter().filter(|&&m| m == 0).count();
+        let what = format!("inverse {inverse}");
+        assert_eq!(raw.settled_pixels, 0);
+        assert!(
+            valid(&raw) < n * 8 / 10,
+            "{what}: {} valid unsettled",
+            valid(&raw)
+        );
+        assert!(
+            valid(&out) >= n * 95 / 100,
+            "{what}: {} of {n} valid",
+            valid(&out)
+        );
+        assert_eq!(
+            valid(&out) - valid(&raw),
+            out.settled_pixels as usize,
+            "{what}"
+        );
+        let (ma, mb) = (&raw.axes[0], &out.axes[0]);
+        let mut off_px = [0usize; 2];
+        for i in 0..n {
+            assert!(
+                !gcls::decode::settle::unsettled(ma.stripe[i]),
+                "{what}: flag left at {i}"
+            );
+            assert!(
+                !gcls::decode::settle::unsettled(mb.stripe[i]),
+                "{what}: flag left at {i}"
+            );
+            for (k, o) in [&raw, &out].into_iter().enumerate() {
+                let m = &o.axes[0];
+                if o.mask[i] == 0 {
+                    off_px[k] += ((m.coord_px[i] - truth[i]).abs() > 4.0) as usize;
+                    assert_eq!(
+                        m.stripe[i],
+                        (m.coord_px[i] / 8.0).floor() as u32,
+                        "{what}: {i}"
+                    );
+                } else if o.mask[i] == gcls::decode::MaskReason::Inconsistent as u8 {
+                    assert!(
+                        m.coord_px[i].is_nan() && m.sigma_px[i].is_nan(),
+                        "{what}: {i}"
+                    );
+                }
+            }
+            if raw.mask[i] != 0 && out.mask[i] == 0 {
+                let e = (mb.coord_px[i] - truth[i]).abs();
+                assert!(e < 0.1, "{what}: settled pixel {i} is {e} px off");
+            }
+        }
+        // The kernel's own stripe errors (valid before settling) are not the pass's to undo;
+        // it adds none.
+        assert_eq!(off_px[0], off_px[1], "{what}: pixels more than 4 px off");
+        println!(
+            "{what}: valid {:.1} % without settling, {:.1} % with; valid more than 4 px off: {:.2} %",
+            100.0 * valid(&raw) as f64 / n as f64,
+            100.0 * valid(&out) as f64 / n as f64,
+            100.0 * off_px[1] as f64 / valid(&out) as f64
+        );
+    }
+}
+
+/// The settling pass on hand-made kernel outputs: a plane of valid pixels decides a flagged
+/// pixel whose Gray stripe is one off; a line-shift error (no candidate near the plane), a
+/// window across a depth edge, a pixel masked for another reason and a radius of 0 do not
+/// settle, and each leaves NaN coordinates and no flag.
+#[test]
+fn settling_decides_only_from_a_plane_the_neighbours_agree_on() {
+    use gcls::decode::params::{DecodeParams, UNSETTLED_STRIPE};
+    use gcls::decode::{settle, MaskReason};
+    let set = PatternSet::gcls(
+        Projector {
+            width: 400,
+            height: 100,
+        },
+        &[Axis::Columns],
+        8,
+        2,
+        true,
+    )
+    .unwrap();
+    let (w, h) = (24u32, 9u32);
+    let manifest = Manifest::for_pattern(
+        &set,
+        CameraInfo {
+            width: w,
+            height: h,
+            bit_depth: 8,
+        },
+    );
+    let truth =
+        |x: u32, y: u32| 100.0 + 1.2 * x as f32 + 0.1 * y as f32 + if x >= 16 { 20.0 } else { 0.0 };
+    let kernel_output = || {
+        let mut out = DecodeOutput::empty(&manifest);
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y * w + x) as usize;
+                let c = truth(x, y);
+                out.axes[0].coord_px[i] = c;
+                out.axes[0].sigma_px[i] = 0.01;
+                out.axes[0].stripe[i] = (c / 8.0).floor() as u32;
+            }
+        }
+        // (x, y, coordinate offset, mask): Gray stripe one up; a line-shift error of 3 px; a
+        // window across the depth edge at x = 16; masked ambiguous with a flag.
+        for (x, y, dc, mask) in [
+            (6, 4, 8.0, MaskReason::Inconsistent),
+            (3, 6, 3.0, MaskReason::Inconsistent),
+            (15, 4, 0.0, MaskReason::Inconsistent),
+            (9, 1, 8.0, MaskReason::AmbiguousBit),
+        ] {
+            let i = (y * w + x) as usize;
+            let c = truth(x, y) + dc;
+            out.axes[0].coord_px[i] = c;
+            out.axes[0].stripe[i] = (c / 8.0).floor() as u32 | UNSETTLED_STRIPE;
+            out.mask[i] = mask as u8;
+        }
+        out
+    };
+    let at = |x: u32, y: u32| (y * w + x) as usize;
+    let config = DecodeConfig::default();
+    let params = DecodeParams::new(&manifest, &config);
+    let mut out = kernel_output();
+    assert_eq!(settle::settle(&mut out, &params, &config), 1);
+    assert_eq!(out.settled_pixels, 1);
+    let i = at(6, 4);
+    assert_eq!(out.mask[i], 0);
+    assert!((out.axes[0].coord_px[i] - truth(6, 4)).abs() < 1e-4);
+    assert_eq!(out.axes[0].stripe[i], (truth(6, 4) / 8.0).floor() as u32);
+    for (x, y, mask) in [
+        (3, 6, MaskReason::Inconsistent),
+        (15, 4, MaskReason::Inconsistent),
+        (9, 1, MaskReason::AmbiguousBit),
+    ] {
+        let i = at(x, y);
+        assert_eq!(out.mask[i], mask as u8, "({x}, {y})");
+        assert!(out.axes[0].coord_px[i].is_nan(), "({x}, {y})");
+        assert!(out.axes[0].sigma_px[i].is_nan(), "({x}, {y})");
+    }
+    assert!(out.axes[0].stripe.iter().all(|&s| !settle::unsettled(s)));
+    // Radius 0: nothing settles, and the flags are still cleared.
+    let off = DecodeConfig {
+        settle_radius_px: 0,
+        ..Default::default()
+    };
+    let mut out = kernel_output();
+    assert_eq!(settle::settle(&mut out, &params, &off), 0);
+    assert_eq!(out.mask[at(6, 4)], MaskReason::Inconsistent as u8);
+    assert!(out.axes[0].coord_px[at(6, 4)].is_nan());
+    assert!(out.axes[0].stripe.iter().all(|&s| !settle::unsettled(s)));
+}

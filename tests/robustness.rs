@@ -683,10 +683,11 @@ fn rgb_and_bayer_frames() {
 
 /// Subsurface scattering (`[material] subsurface = { fraction, radius_mm }`) at four
 /// strengths on synthesized scans (`synth_row`): printed for the table of
-/// docs/robustness.md; GCLS keeps at most 0.1 % outliers while under half the light is
-/// spread (beyond, runs of pixels are masked and the median test is not meaningful), and no
-/// stack puts more than 0.1 % of its valid pixels more than 4 px off at any strength: a
-/// stripe whose Gray bits are washed out is masked `inconsistent`, not moved.
+/// docs/robustness.md. At every strength each stack keeps at least 90 % of the agreeing
+/// pixels with at most 0.1 % outliers (issue 16's target), and puts no more than 0.1 % of its
+/// valid pixels more than 4 px off: a stripe whose Gray bits are washed out is left
+/// `inconsistent` by the kernel and settled from its neighbours (src/decode/settle.rs), never
+/// moved blind.
 #[test]
 fn subsurface_scattering() {
     println!(
@@ -724,8 +725,7 @@ fn subsurface_scattering() {
     for (name, patterns) in sets {
         for (effect, extra) in effects {
             let c = synth_row(name, patterns, effect, extra);
-            let held = !effect.starts_with("subsurface 50") && !effect.starts_with("subsurface 60");
-            if name.starts_with("GCLS") && held && c.outlier_fraction > 1e-3 {
+            if c.outlier_fraction > 1e-3 || c.kept_fraction < 0.9 {
                 failures.push(format!("{name}, {effect}: {c:?}"));
             }
             // No silent errors: a washed-out stripe is masked, not moved (src/decode/mod.rs,
@@ -755,7 +755,9 @@ fn groove(angle_deg: f64) -> String {
 
 /// One-bounce interreflection (`[material] interreflection = { samples = 32 }`) in V-grooves
 /// of two opening angles (faces 20° and 40° from the horizontal), against the same grooves
-/// without it: printed for the table of docs/robustness.md.
+/// without it: printed for the table of docs/robustness.md. Every row keeps at least 90 % of
+/// the agreeing pixels, with at most 0.1 % outliers and 0.1 % of the valid pixels more than
+/// 4 px off.
 #[test]
 fn interreflection_in_a_groove() {
     println!(
@@ -771,23 +773,18 @@ fn interreflection_in_a_groove() {
         ),
     ];
     let on = "[material]\ninterreflection = { samples = 32 }";
+    let mut failures = Vec::new();
     for (name, patterns) in sets {
         for angle in [20.0, 40.0] {
             let meshes = groove(angle);
-            synth_row_of(
-                name,
-                patterns,
-                &format!("groove {angle}°, none"),
-                "",
-                &meshes,
-            );
-            synth_row_of(
-                name,
-                patterns,
-                &format!("groove {angle}°, interreflection 32 rays"),
-                on,
-                &meshes,
-            );
+            for (effect, extra) in [("none", ""), ("interreflection 32 rays", on)] {
+                let effect = format!("groove {angle}°, {effect}");
+                let c = synth_row_of(name, patterns, &effect, extra, &meshes);
+                if c.kept_fraction < 0.9 || c.outlier_fraction > 1e-3 || c.off_fraction > 1e-3 {
+                    failures.push(format!("{name}, {effect}: {c:?}"));
+                }
+            }
         }
     }
+    assert!(failures.is_empty(), "{failures:#?}");
 }

@@ -118,6 +118,10 @@ fn decode_mask_reasons_match_the_wgsl_constants() {
         wgsl.get("NO_STRIPE"),
         Some(&gcls::decode::params::NO_STRIPE)
     );
+    assert_eq!(
+        wgsl.get("UNSETTLED_STRIPE"),
+        Some(&gcls::decode::params::UNSETTLED_STRIPE)
+    );
     // Codes are 0.. in order, as masks and summary counts index by them.
     for (i, (code, name)) in gcls::decode::MASK_REASONS.iter().enumerate() {
         assert_eq!(*code as usize, i, "{name}");

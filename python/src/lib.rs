@@ -350,7 +350,7 @@ fn patterns<'py>(
 // Decode.
 
 fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
-    const NAMES: [&str; 13] = [
+    const NAMES: [&str; 16] = [
         "min_contrast_lsb",
         "saturation_lsb",
         "min_bit_margin_lsb",
@@ -358,12 +358,15 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
         "shot_noise_lsb_per_lsb",
         "switch_ratio",
         "switch_far_ratio",
+        "switch_reach_sigmas",
         "consistency_ratio",
         "min_line_ratio",
         "assumed_blur_px",
         "gray_edge_blur_px",
         "mixed_max_chi2",
         "gray_edge_level",
+        "settle_radius_px",
+        "settle_tolerance_px",
     ];
     let mut c = DecodeConfig::default();
     for (k, v) in t.iter() {
@@ -401,10 +404,20 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
             "shot_noise_lsb_per_lsb" => c.shot_noise_lsb_per_lsb = x,
             "switch_ratio" => c.switch_ratio = x,
             "switch_far_ratio" => c.switch_far_ratio = x,
+            "switch_reach_sigmas" => c.switch_reach_sigmas = x,
             "consistency_ratio" => c.consistency_ratio = x,
             "min_line_ratio" => c.min_line_ratio = x,
             "assumed_blur_px" => c.assumed_blur_px = x,
             "mixed_max_chi2" => c.mixed_max_chi2 = x,
+            "settle_tolerance_px" => c.settle_tolerance_px = x,
+            "settle_radius_px" => {
+                if x.fract() != 0.0 || x > 64.0 {
+                    return Err(value_error(format!(
+                        "invalid parameter settle_radius_px: must be a whole number of camera px in [0, 64], got {x}"
+                    )));
+                }
+                c.settle_radius_px = x as u32
+            }
             "gray_edge_level" => {
                 if !(0.02..=0.98).contains(&x) {
                     return Err(value_error(format!(
@@ -490,8 +503,10 @@ fn decode<'py>(
     // The summary (statistics over every map) is left to `decode_summary`, on demand: it
     // costs a good part of a decode, and most callers of the in-memory decode want the maps.
     let edge_level = serde_json::to_string(&out.gray_edge_level).expect("edge level serialises");
+    let settled = out.settled_pixels;
     let d = decode_result(py, out, String::new())?;
     d.set_item("gray_edge_level", edge_level)?;
+    d.set_item("settled_pixels", settled)?;
     d.del_item("summary")?;
     d.set_item(
         "timings",
@@ -540,6 +555,10 @@ fn decode_summary(
         mask: plane(&mask, "mask")?,
         modulation_lsb: plane(&item(result, "modulation_lsb")?, "modulation_lsb")?,
         gray_edge_level: None,
+        settled_pixels: match result.get_item("settled_pixels")? {
+            Some(v) => v.extract()?,
+            None => 0,
+        },
     };
     let axes = item(result, "axes")?;
     let axes = axes

@@ -99,6 +99,16 @@ def test_decode_boundary_and_mixed_thresholds(tmp_path, gcls_bin, gauge_stack, d
     assert not np.any(default.valid & ~loose.valid)
     with pytest.raises(ValueError, match="switch_far_ratio"):
         gcls.decode_stack(gauge_stack, device=device, switch_far_ratio=-1.0)
+    # Settling only adds valid pixels, and the CLI's --settle-radius is settle_radius_px.
+    unsettled = tmp_path / "unsettled"
+    run_cli(gcls_bin, "decode", gauge_stack, "-o", unsettled, "--settle-radius", "0", device=device)
+    off = gcls.decode_stack(gauge_stack, device=device, settle_radius_px=0)
+    _assert_maps_equal(unsettled, off)
+    assert off.summary["settled_pixels"] == 0
+    assert not np.any(off.valid & ~default.valid)
+    assert default.valid.sum() - off.valid.sum() == default.summary["settled_pixels"]
+    with pytest.raises(ValueError, match="settle_radius_px"):
+        gcls.decode_stack(gauge_stack, device=device, settle_radius_px=1.5)
 
 
 def test_gray_edge_level_measured_and_given(tmp_path, gcls_bin):

@@ -28,9 +28,13 @@ use super::params::{DecodeOutput, DecodeParams};
 use crate::stack::{SamplesRef, Stack, StackView};
 
 pub use super::params::{
-    AMBIGUOUS, INCONSISTENT, LINE_WEAK, MIXED, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE, SATURATED, VALID,
+    AMBIGUOUS, INCONSISTENT, LINE_WEAK, MIXED, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE, SATURATED,
+    UNSETTLED_STRIPE, VALID,
 };
 const TAU: f32 = std::f32::consts::TAU;
+/// 1 / (2π²), the shader's `INV_2PI2`: blur σ² = β p² / (2π²).
+#[allow(clippy::excessive_precision)]
+const INV_2PI2: f32 = 0.050_660_591_821_168_89;
 
 /// Pixels decoded together (the shader's vec4, wider).
 pub const L: usize = 8;

@@ -615,11 +615,22 @@ fn decode_axis<T: Sample>(
     let quarter = 0.25 * p;
     let first_quarter = u_ls.lt(F::splat(quarter));
     let last_quarter = !first_quarter & u_ls.ge(F::splat(p - quarter));
-    let up = first_quarter & has_hi & d_hi.lt(params.switch_ratio * d_full);
-    let down = last_quarter & has_lo & d_lo.lt(params.switch_ratio * d_full);
-    // A move needs the stripe's other boundary bit strong (src/decode/mod.rs, "Stripe boundaries").
+    let up_weak = first_quarter & has_hi & d_hi.lt(params.switch_ratio * d_full);
+    let down_weak = last_quarter & has_lo & d_lo.lt(params.switch_ratio * d_full);
+    // A move needs the pixel within reach of the edge, switch_reach blur sigmas (sigma^2 =
+    // beta p^2 / 2 pi^2, at least a pixel's 1/12), and the stripe's other boundary bit strong
+    // (src/decode/mod.rs, "Stripe boundaries").
+    let reach2 = (beta * (p * p * INV_2PI2))
+        .max(F::splat(1.0 / 12.0))
+        * params.switch_reach2;
+    let to_hi = F::splat(p) - u_ls;
+    let up = up_weak & (u_ls * u_ls).lt(reach2);
+    let down = down_weak & (to_hi * to_hi).lt(reach2);
     let far = params.switch_far_ratio * d_full;
-    let washed = (up & has_lo & d_lo.lt(far)) | (down & has_hi & d_hi.lt(far));
+    let washed = (up & has_lo & d_lo.lt(far))
+        | (down & has_hi & d_hi.lt(far))
+        | (up_weak & !up)
+        | (down_weak & !down);
     let inconsistent = washed
         | (!first_quarter
             & !last_quarter
@@ -638,16 +649,23 @@ fn decode_axis<T: Sample>(
         inconsistent = inconsistent | (!fine_weak & off.gt(F::splat(fu)));
     }
 
-    let mut reason = select(U::splat(VALID), U::splat(MIXED), mixed);
-    reason = select(reason, U::splat(INCONSISTENT), inconsistent);
+    // A mixed pixel is not left to be settled (src/decode/settle.rs): mixed outranks inconsistent.
+    let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
+    reason = select(reason, U::splat(MIXED), mixed);
     reason = select(reason, U::splat(LINE_WEAK), line_weak);
     reason = select(reason, U::splat(AMBIGUOUS), ambiguous);
     reason = select(reason, U::splat(OUT_OF_RANGE), out_of_range);
     let valid = reason.eq(U::splat(VALID));
+    // Inconsistent: the Gray stripe, flagged, and its coordinate, for the settling pass.
+    let unsettled = reason.eq(U::splat(INCONSISTENT));
     AxisResult {
-        coord,
+        coord: select(coord, F::from_u(stripe).mul_add(F::splat(unit), u_ls), unsettled),
         sigma: var_v.sqrt(),
-        stripe: select(stripe, final_stripe, valid),
+        stripe: select(
+            select(stripe, final_stripe, valid),
+            stripe | U::splat(UNSETTLED_STRIPE),
+            unsettled,
+        ),
         reason,
     }
 }
@@ -693,10 +711,11 @@ fn decode_lanes<T: Sample>(
         U::splat(NO_SIGNAL),
         contrast.lt(F::splat(params.min_contrast)),
     );
-    // Axes in axis order: an axis is decoded where every earlier check passed.
+    // Axes in axis order: an axis is decoded where every earlier one is valid or inconsistent
+    // (left to be settled); its reason then replaces the pixel's unless it is valid.
     for out in chunk.axes.iter_mut() {
         let a = out.axis;
-        let decoded = reason.eq(U::splat(VALID));
+        let decoded = reason.eq(U::splat(VALID)) | reason.eq(U::splat(INCONSISTENT));
         let r = decode_axis(
             params,
             &tw[a],
@@ -707,11 +726,12 @@ fn decode_lanes<T: Sample>(
             black,
             pre.map(|(g, o)| (&g[a], o)),
         );
-        reason = select(reason, r.reason, decoded);
-        let valid = decoded & r.reason.eq(U::splat(VALID));
+        let axis_valid = r.reason.eq(U::splat(VALID));
+        reason = select(reason, r.reason, decoded & !axis_valid);
+        let kept = decoded & (axis_valid | r.reason.eq(U::splat(INCONSISTENT)));
         let nan = F::splat(f32::NAN);
-        select(nan, r.coord, valid).store(&mut out.coord[j..j + len]);
-        select(nan, r.sigma, valid).store(&mut out.sigma[j..j + len]);
+        select(nan, r.coord, kept).store(&mut out.coord[j..j + len]);
+        select(nan, r.sigma, kept).store(&mut out.sigma[j..j + len]);
         select(U::splat(NO_STRIPE), r.stripe, decoded).store(&mut out.stripe[j..j + len]);
     }
     reason.store_bytes(&mut chunk.mask[j..j + len]);

@@ -46,7 +46,22 @@
 //! (Measured in `tests/robustness.rs`, `subsurface_scattering`: with 50–60 % of the light spread
 //! over σ = 2 mm every silent error of 8-px GCLS was such a move, the Gray stripe and the
 //! line-shift phase each right; the far bit of the wrong moves kept 0–0.85 of full, of the right
-//! ones 0.9–1.1 without spread. docs/robustness.md has the table.)
+//! ones 0.9–1.1 without spread. docs/robustness.md has the table.) And a move needs the pixel
+//! within `switch_reach_sigmas` (default 2) blur σ of the edge, σ the line profile's own
+//! (`σ² = β p² / 2π²`, at least a pixel box's 1/12 px²): a Gray bit read wrong farther from its
+//! edge would have flipped at nearly full strength, so a boundary bit that reads weak there has
+//! lost contrast (the finest bits under spread light), not position, and the pixel is
+//! `INCONSISTENT`. (Measured in `tests/decode.rs`, `washed_out_stack`: where the finest bit
+//! keeps 35 % of its contrast everywhere and the coarser ones 58–100 %, the rule without the
+//! reach moved pixels next to the coarse bits' edges across the weak finest bit, 2.45 % of the
+//! valid pixels a period off; with it 0.29 %.)
+//!
+//! **Settling.** The kernel leaves an `INCONSISTENT` axis's Gray stripe flagged and its
+//! coordinate that stripe's with the line-shift phase; the host then settles the stripe from the
+//! valid neighbours ([`settle`]: a plane fitted to the 7×7 window's coordinates picks the
+//! candidate a period up, down or neither, or leaves the pixel `INCONSISTENT`), after either
+//! device's kernel. A later axis is decoded where an earlier one is inconsistent, so that the
+//! pixel can settle; a `MIXED` pixel is never settled (mixed outranks inconsistent).
 //!
 //! **Gray edge level.** Without inverse frames a bit is read against a threshold between the
 //! pixel's black and white. A camera pixel centred on a Gray edge sees the mean of the two sides
@@ -133,6 +148,7 @@ pub mod cpu;
 pub mod edge;
 pub mod gpu;
 pub mod params;
+pub mod settle;
 
 use std::path::Path;
 use std::time::Instant;
@@ -233,18 +249,22 @@ pub fn decode_view(
         });
         return Ok(out);
     }
-    match gpu {
-        Some(ctx) => crate::decode::gpu::decode_view(ctx, stack, config, timings),
+    let params = DecodeParams::new(stack.manifest, config);
+    let mut out = match gpu {
+        Some(ctx) => crate::decode::gpu::decode_view(ctx, stack, config, timings)?,
         None => {
             let t = Instant::now();
-            let params = DecodeParams::new(stack.manifest, config);
             let mut out = DecodeOutput::empty(stack.manifest);
             crate::decode::cpu::decode_view(stack, &params, &mut out, 0);
             timings.kernel_s += t.elapsed().as_secs_f64();
             timings.bands = 1;
-            Ok(out)
+            out
         }
-    }
+    };
+    let t = Instant::now();
+    settle::settle(&mut out, &params, config);
+    timings.settle_s += t.elapsed().as_secs_f64();
+    Ok(out)
 }
 
 /// The JSON summary written beside the maps.
@@ -261,6 +281,9 @@ pub struct Summary {
     pub config: DecodeConfig,
     /// Without inverse frames: the Gray edge level measured and used (`DecodeConfig::gray_edge_level`).
     pub gray_edge_level: Option<edge::EdgeLevel>,
+    /// Pixels the kernel found `inconsistent` that their neighbours settled ([`settle`]); they
+    /// are counted as valid.
+    pub settled_pixels: u64,
     pub timings_s: Timings,
     pub total_s: f64,
 }
@@ -327,6 +350,7 @@ impl Summary {
             thresholds: config.thresholds(manifest.camera),
             config: config.clone(),
             gray_edge_level: out.gray_edge_level.clone(),
+            settled_pixels: out.settled_pixels,
             timings_s: timings.clone(),
             total_s,
         }
@@ -617,6 +641,9 @@ fn decode_bands_at(
         timings.bands = timings.bands.max(bands);
         Ok::<_, crate::error::Error>(())
     })?;
+    let t = Instant::now();
+    settle::settle(&mut out, &params, config);
+    timings.settle_s += t.elapsed().as_secs_f64();
     Ok((manifest, out))
 }
 

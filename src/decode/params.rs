@@ -104,6 +104,11 @@ pub const INCONSISTENT: u32 = MaskReason::Inconsistent.code();
 pub const MIXED: u32 = MaskReason::Mixed.code();
 /// The stripe index of a pixel the kernel did not decode (`NO_STRIPE` in the shader).
 pub const NO_STRIPE: u32 = u32::MAX;
+/// Set by the kernel on the stripe of an axis it found `inconsistent`: the stripe is the Gray
+/// code's, the coordinate the Gray stripe's with the line-shift phase, both left for
+/// [`super::settle`] to decide from the neighbours (`UNSETTLED_STRIPE` in the shader). No map
+/// that leaves the decode carries it.
+pub const UNSETTLED_STRIPE: u32 = 1 << 30;
 
 /// Decoding thresholds and the noise model. `None` thresholds default relative to the bit depth.
 #[derive(Clone, Debug, Serialize)]
@@ -128,6 +133,12 @@ pub struct DecodeConfig {
     /// (module docs, "Stripe boundaries": washed-out Gray bits, as under subsurface scattering,
     /// cannot tell which edge the pixel is next to).
     pub switch_far_ratio: f32,
+    /// How near (in blur σ, the line profile's per pixel, at least a camera pixel's box
+    /// `1/√12` px) the pixel must lie to the edge for the line shift to move the stripe across
+    /// it; a weak boundary bit farther from its edge is `inconsistent` (module docs, "Stripe
+    /// boundaries": a bit read wrong that far from its edge would have flipped at nearly its
+    /// full strength, and a bit that reads weak there has lost contrast, not position).
+    pub switch_reach_sigmas: f32,
     /// First-harmonic amplitude / contrast below which the line is `line_weak`.
     pub min_line_ratio: f32,
     /// Blur (px, Gaussian σ) assumed when it cannot be estimated (fewer than 5 shifts).
@@ -152,6 +163,14 @@ pub struct DecodeConfig {
     /// lies more than [`EDGE_LEVEL_TOLERANCE`] from 0.5, else 0.5. Ignored with inverse frames
     /// (a bit is read against its inverse, which no response curve moves).
     pub gray_edge_level: Option<f32>,
+    /// Settling `inconsistent` pixels from their neighbours (module docs of [`super::settle`]):
+    /// the half-width (camera px) of the square window whose valid pixels' coordinates are
+    /// fitted by a plane; 0 turns settling off. Default 3 (7×7).
+    pub settle_radius_px: u32,
+    /// The most (projector px) a settled coordinate may lie from the neighbours' plane. Default
+    /// 1 px: an eighth of the shortest line period in use, so that the other candidates lie
+    /// 7 px or more from the plane.
+    pub settle_tolerance_px: f32,
 }
 
 /// How far (fraction of contrast) a measured Gray edge level must lie from 0.5 before the
@@ -169,11 +188,14 @@ impl Default for DecodeConfig {
             switch_ratio: 0.5,
             consistency_ratio: 0.25,
             switch_far_ratio: 0.85,
+            switch_reach_sigmas: 2.0,
             min_line_ratio: 0.05,
             assumed_blur_px: 0.5,
             gray_edge_blur_px: 0.5,
             mixed_max_chi2: 0.0,
             gray_edge_level: None,
+            settle_radius_px: 3,
+            settle_tolerance_px: 1.0,
         }
     }
 }
@@ -197,6 +219,8 @@ pub struct DecodeFlags {
     pub mixed_max_chi2: Option<f32>,
     /// `--gray-edge-level` (fraction of the contrast; `None`: measured).
     pub gray_edge_level: Option<f32>,
+    /// `--settle-radius` (camera px; 0: off).
+    pub settle_radius: Option<u32>,
 }
 
 impl DecodeConfig {
@@ -215,6 +239,9 @@ impl DecodeConfig {
                 crate::limits::check_f64(flag, v as f64, 0.0, f32::MAX as f64)?;
             }
         }
+        if let Some(r) = flags.settle_radius {
+            crate::limits::check_f64("--settle-radius", r as f64, 0.0, 64.0)?;
+        }
         if let Some(e) = flags.gray_edge_level {
             crate::limits::check_f64("--gray-edge-level", e as f64, 0.02, 0.98)?;
         }
@@ -228,6 +255,7 @@ impl DecodeConfig {
             gray_edge_blur_px: flags.gray_edge_blur.unwrap_or(defaults.gray_edge_blur_px),
             mixed_max_chi2: flags.mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
             gray_edge_level: flags.gray_edge_level,
+            settle_radius_px: flags.settle_radius.unwrap_or(defaults.settle_radius_px),
             ..defaults
         })
     }
@@ -264,7 +292,8 @@ pub struct AxisMaps {
     pub coord_px: Vec<f32>,
     /// Its standard uncertainty (px); NaN where masked.
     pub sigma_px: Vec<f32>,
-    /// The Gray stripe index after the boundary rule; `u32::MAX` where not decoded.
+    /// The Gray stripe index after the boundary rule (and [`super::settle`]); `u32::MAX` where
+    /// not decoded.
     pub stripe: Vec<u32>,
 }
 
@@ -280,6 +309,8 @@ pub struct Timings {
     pub setup_s: f64,
     pub upload_s: f64,
     pub kernel_s: f64,
+    /// Settling `inconsistent` pixels from their neighbours (`super::settle`), on the CPU.
+    pub settle_s: f64,
     pub readback_s: f64,
     pub write_s: f64,
     pub bands: u32,
@@ -301,6 +332,8 @@ pub struct DecodeOutput {
     /// The Gray edge level measured and used, where it was measured
     /// ([`DecodeConfig::gray_edge_level`]).
     pub gray_edge_level: Option<EdgeLevel>,
+    /// Pixels the kernel found `inconsistent` that [`super::settle`] made valid.
+    pub settled_pixels: u64,
 }
 
 /// What the decode measured and used ([`DecodeConfig::gray_edge_level`], measured by `crate::decode::edge`);
@@ -340,6 +373,7 @@ impl DecodeOutput {
             mask: crate::mem::zeroed(n),
             modulation_lsb: crate::mem::zeroed(n),
             gray_edge_level: None,
+            settled_pixels: 0,
         }
     }
 
@@ -432,8 +466,8 @@ pub struct DecodeParams {
     /// `ln ½ / ln e`: the inverse of the power-law response that puts the edge at `e`, with
     /// which the boundary bits are linearised where `e ≠ 0.5` (1 otherwise).
     pub gray_inv_gamma: f32,
-    /// Keeps `axis` 16-byte aligned.
-    pub _pad: u32,
+    /// [`DecodeConfig::switch_reach_sigmas`], squared.
+    pub switch_reach2: f32,
     pub axis: [AxisParams; 2],
     pub dft: [[f32; 4]; 32],
 }
@@ -522,6 +556,7 @@ impl DecodeParams {
             switch_ratio: config.switch_ratio,
             consistency_ratio: config.consistency_ratio,
             switch_far_ratio: config.switch_far_ratio,
+            switch_reach2: config.switch_reach_sigmas * config.switch_reach_sigmas,
             min_line_ratio: config.min_line_ratio,
             gray_edge_level: 0.5,
             gray_inv_gamma: 1.0,
