@@ -275,13 +275,22 @@ fn gpu_matches_cpu_on_a_stack_read_from_disk_and_in_bands() {
 #[test]
 fn streamed_decode_equals_in_memory_decode_band_for_band() {
     // Frames read a few rows at a time from disk, decoded band by band, reading overlapping
-    // decoding: exactly the in-memory result, on the CPU and on the GPU.
-    let stack = random_case(7);
+    // decoding: exactly the in-memory result, on the CPU and on the GPU; also where most
+    // pixels are settled from windows that reach across bands.
+    for stack in [
+        random_case(7),
+        washed_out_stack(true, &[Axis::Columns, Axis::Rows]).0,
+    ] {
+        streamed_equals_in_memory(&stack);
+    }
+}
+
+fn streamed_equals_in_memory(stack: &Stack) {
     let d = common::tempdir();
     stack.write(&d.path().join("s")).unwrap();
     let config = DecodeConfig::default();
     for gpu in &[None, common::gpu()] {
-        let whole = decode(&stack, &config, *gpu, &mut Timings::default()).unwrap();
+        let whole = decode(stack, &config, *gpu, &mut Timings::default()).unwrap();
         for rows in [1, 5, 1000] {
             let reader = gcls::stack::BandReader::open(&d.path().join("s")).unwrap();
             let mut t = Timings::default();
@@ -881,13 +890,13 @@ fn the_avx2_lanes_give_the_same_bits_one_register_wide_or_two() {
 /// (the three finest keep 35–58 % of their contrast, bit 3 86 %). At the stripe edges both
 /// boundary bits read weak, and the kernel leaves the pixels `inconsistent` for the settling
 /// pass. With the true column per pixel.
-fn washed_out_stack(inverse: bool) -> (Stack, Vec<f32>) {
+fn washed_out_stack(inverse: bool, axes: &[Axis]) -> (Stack, Vec<f32>) {
     let set = PatternSet::gcls(
         Projector {
             width: 400,
             height: 100,
         },
-        &[Axis::Columns],
+        axes,
         8,
         2,
         inverse,
@@ -916,13 +925,15 @@ fn washed_out_stack(inverse: bool) -> (Stack, Vec<f32>) {
     );
     let (fraction, sigma) = (0.65f64, 14.5f64);
     let mut washed: Vec<(usize, f64)> = Vec::new();
-    for (bit, &f) in roles.gray[0].iter().enumerate() {
-        let period = 16.0 * (1u32 << bit) as f64;
-        let mtf = (-2.0 * (std::f64::consts::PI * sigma / period).powi(2)).exp();
-        let keep = 1.0 - fraction + fraction * mtf;
-        washed.push((f, keep));
-        if inverse {
-            washed.push((roles.gray_inverse[0][bit], keep));
+    for a in axes.iter().map(|a| a.index()) {
+        for (bit, &f) in roles.gray[a].iter().enumerate() {
+            let period = 16.0 * (1u32 << bit) as f64;
+            let mtf = (-2.0 * (std::f64::consts::PI * sigma / period).powi(2)).exp();
+            let keep = 1.0 - fraction + fraction * mtf;
+            washed.push((f, keep));
+            if inverse {
+                washed.push((roles.gray_inverse[a][bit], keep));
+            }
         }
     }
     for (f, keep) in washed {
@@ -948,21 +959,23 @@ fn washed_out_stack(inverse: bool) -> (Stack, Vec<f32>) {
 fn gpu_and_cpu_kernels_leave_the_same_pixels_to_settle() {
     use gcls::decode::{params::DecodeParams, settle};
     let Some(ctx) = common::gpu() else { return };
-    for inverse in [true, false] {
-        let (stack, _) = washed_out_stack(inverse);
+    for (inverse, axes) in [
+        (true, &[Axis::Columns][..]),
+        (false, &[Axis::Columns]),
+        (true, &[Axis::Columns, Axis::Rows]),
+    ] {
+        let (stack, _) = washed_out_stack(inverse, axes);
         let n = (stack.manifest.camera.width * stack.manifest.camera.height) as usize;
         let config = DecodeConfig::default();
-        let what = format!("washed-out stack, inverse {inverse}");
+        let what = format!("washed-out stack, inverse {inverse}, axes {axes:?}");
         let gpu =
             gcls::decode::gpu::decode_view(ctx, &stack.view(), &config, &mut Timings::default())
                 .unwrap();
         let params = DecodeParams::new(&stack.manifest, &config);
         let mut cpu = DecodeOutput::empty(&stack.manifest);
         gcls::decode::cpu::decode(&stack, &params, &mut cpu, 0);
-        let flagged = cpu.axes[0]
-            .stripe
-            .iter()
-            .filter(|&&s| settle::unsettled(s))
+        let flagged = (0..n)
+            .filter(|&i| cpu.axes.iter().any(|m| settle::unsettled(m.stripe[i])))
             .count();
         assert!(
             flagged > n / 5,
@@ -992,7 +1005,7 @@ fn gpu_and_cpu_kernels_leave_the_same_pixels_to_settle() {
 #[test]
 fn settling_recovers_washed_out_stripes_from_the_neighbours() {
     for inverse in [true, false] {
-        let (stack, truth) = washed_out_stack(inverse);
+        let (stack, truth) = washed_out_stack(inverse, &[Axis::Columns]);
         let n = truth.len();
         let off = DecodeConfig {
             settle_radius_px: 0,

@@ -30,12 +30,12 @@
 use rayon::prelude::*;
 
 use super::params::{
-    DecodeConfig, DecodeOutput, DecodeParams, INCONSISTENT, NO_SIGNAL, NO_STRIPE, SATURATED,
-    UNSETTLED_STRIPE, VALID,
+    DecodeConfig, DecodeOutput, DecodeParams, INCONSISTENT, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE,
+    SATURATED, UNSETTLED_STRIPE, VALID,
 };
 
 // The reasons set before any axis is decoded are the lowest codes (the scan below skips them).
-const _: () = assert!(VALID < NO_SIGNAL && NO_SIGNAL < SATURATED && SATURATED < INCONSISTENT);
+const _: () = assert!(VALID < NO_SIGNAL && NO_SIGNAL < SATURATED && SATURATED < OUT_OF_RANGE);
 
 /// Fewest valid neighbours a fit rests on.
 pub const MIN_NEIGHBOURS: u32 = 8;
@@ -135,7 +135,6 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
             (m.axis.index(), ax.unit_px as f64, ax.stripes)
         })
         .collect();
-    let single_axis = out.axes.len() == 1;
     let view = &*out;
     let decisions: Vec<Decision> = (0..h)
         .into_par_iter()
@@ -144,9 +143,9 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
             (0..w).filter_map(move |x| {
                 let i = y * w + x;
                 let mask = view.mask[i];
-                // Flags sit only where an axis was inconsistent: the pixel is inconsistent, or a
-                // later axis failed it (so never before the axes: valid, no signal, saturated).
-                if mask != INCONSISTENT as u8 && (single_axis || mask <= SATURATED as u8) {
+                // Flags sit only where an axis was decoded and inconsistent: never on a pixel
+                // that is valid or was masked before the axes (no signal, saturated).
+                if mask <= SATURATED as u8 {
                     return None;
                 }
                 let mut flagged = [false; 2];
