@@ -40,7 +40,7 @@
 //! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
 //! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
 //! `INCONSISTENT`. A move also needs the stripe's other boundary bit, whose edge then lies about
-//! a period away, near full strength (`|d| ≥ switch_far_ratio · d_full`, default 0.85); where
+//! a period away, near full strength (`|d| ≥ switch_far_ratio · d_full`, default 0.95); where
 //! it is weak too, the Gray bits are washed out (light spread over more than a stripe, as under
 //! subsurface scattering) and cannot say which edge the pixel is next to: `INCONSISTENT`.
 //! (Measured in `tests/robustness.rs`, `subsurface_scattering`: with 50–60 % of the light spread
@@ -54,7 +54,8 @@
 //! `INCONSISTENT`. (Measured in `tests/decode.rs`, `washed_out_stack`: where the finest bit
 //! keeps 35 % of its contrast everywhere and the coarser ones 58–100 %, the rule without the
 //! reach moved pixels next to the coarse bits' edges across the weak finest bit, 2.45 % of the
-//! valid pixels a period off; with it 0.29 %.)
+//! valid pixels a period off; with it 0.29 %, and none with the far bit at 0.95 instead of
+//! 0.85, a default the settling made cheap: what the check masks, the neighbours settle.)
 //!
 //! **Settling.** The kernel leaves an `INCONSISTENT` axis's Gray stripe flagged and its
 //! coordinate that stripe's with the line-shift phase; the host then settles the stripe from the

@@ -131,7 +131,7 @@ pub struct DecodeConfig {
     /// Strength (fraction of full) the stripe's other boundary bit must keep for the line
     /// shift to move the stripe across a weak one; below it the pixel is `inconsistent`
     /// (module docs, "Stripe boundaries": washed-out Gray bits, as under subsurface scattering,
-    /// cannot tell which edge the pixel is next to).
+    /// cannot tell which edge the pixel is next to), left for [`super::settle`]. Default 0.95.
     pub switch_far_ratio: f32,
     /// How near (in blur σ, the line profile's per pixel, at least a camera pixel's box
     /// `1/√12` px) the pixel must lie to the edge for the line shift to move the stripe across
@@ -187,7 +187,7 @@ impl Default for DecodeConfig {
             shot_noise_lsb_per_lsb: 0.0,
             switch_ratio: 0.5,
             consistency_ratio: 0.25,
-            switch_far_ratio: 0.85,
+            switch_far_ratio: 0.95,
             switch_reach_sigmas: 2.0,
             min_line_ratio: 0.05,
             assumed_blur_px: 0.5,
