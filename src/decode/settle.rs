@@ -24,8 +24,8 @@
 //! Gray stripe one off at the stripe edges; docs/robustness.md has the table.)
 //!
 //! The pass runs on the host's CPU after either twin's kernel, over the whole output (a
-//! window can reach across bands): one scan of the mask, and a window fit for each
-//! inconsistent pixel.
+//! window can reach across bands): one scan of the mask, a window fit for each inconsistent
+//! pixel, and one byte a pixel for the decisions (counted in `Manifest::decode_peak_bytes`).
 
 use rayon::prelude::*;
 
@@ -51,12 +51,16 @@ pub fn unsettled(stripe: u32) -> bool {
     stripe != NO_STRIPE && stripe & UNSETTLED_STRIPE != 0
 }
 
-/// What the pass does at one pixel whose stripe the kernel flagged.
-struct Decision {
-    pixel: usize,
-    /// Per axis slot: the number of periods to move the flagged coordinate by.
-    moves: [i32; 2],
-    settled: bool,
+/// The pass's decision at one pixel, one byte of a map the size of the camera: [`TOUCHED`]
+/// where some axis is flagged, [`SETTLED`] where the pixel becomes valid, [`WAS_INCONSISTENT`]
+/// where the kernel said so, and per axis slot `s` the move in periods plus one in bits
+/// `2 + 2s ..= 3 + 2s`.
+const TOUCHED: u8 = 1;
+const SETTLED: u8 = 2;
+const WAS_INCONSISTENT: u8 = 64;
+
+fn move_of(d: u8, slot: usize) -> i64 {
+    ((d >> (2 + 2 * slot)) & 3) as i64 - 1
 }
 
 /// The neighbours' plane at pixel `(x, y)` of axis map `coord`, as the offset of its
@@ -135,33 +139,35 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
             (m.axis.index(), ax.unit_px as f64, ax.stripes)
         })
         .collect();
+    // One byte a pixel (module docs: at most W·H bytes besides the maps), rows in parallel,
+    // reading only the kernel's output.
+    let mut decisions = vec![0u8; w * h];
     let view = &*out;
-    let decisions: Vec<Decision> = (0..h)
-        .into_par_iter()
-        .flat_map_iter(|y| {
-            let axes = &axes;
-            (0..w).filter_map(move |x| {
+    decisions
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, d) in row.iter_mut().enumerate() {
                 let i = y * w + x;
                 let mask = view.mask[i];
                 // Flags sit only where an axis was decoded and inconsistent: never on a pixel
                 // that is valid or was masked before the axes (no signal, saturated).
                 if mask <= SATURATED as u8 {
-                    return None;
+                    continue;
                 }
                 let mut flagged = [false; 2];
                 for (slot, m) in view.axes.iter().enumerate() {
                     flagged[slot] = unsettled(m.stripe[i]);
                 }
                 if !flagged.iter().any(|&f| f) {
-                    return None;
+                    continue;
                 }
-                let mut d = Decision {
-                    pixel: i,
-                    moves: [0; 2],
-                    settled: mask == INCONSISTENT as u8 && r > 0,
-                };
+                let inconsistent = mask == INCONSISTENT as u8;
+                let mut settles = inconsistent && r > 0;
+                let mut code = TOUCHED | if inconsistent { WAS_INCONSISTENT } else { 0 };
                 for (slot, m) in view.axes.iter().enumerate() {
-                    if !d.settled || !flagged[slot] {
+                    code |= 1 << (2 + 2 * slot); // no move
+                    if !settles || !flagged[slot] {
                         continue;
                     }
                     let (_, unit, stripes) = axes[slot];
@@ -174,38 +180,61 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
                             .filter(|&(_, e)| e <= tol)
                     });
                     match best {
-                        Some((j, _)) => d.moves[slot] = j as i32,
-                        None => d.settled = false,
+                        Some((j, _)) => {
+                            code &= !(3 << (2 + 2 * slot));
+                            code |= ((j + 1) as u8) << (2 + 2 * slot);
+                        }
+                        None => settles = false,
                     }
                 }
-                Some(d)
-            })
-        })
-        .collect();
-    let mut settled = 0u64;
-    for d in &decisions {
-        let i = d.pixel;
-        let inconsistent = out.mask[i] == INCONSISTENT as u8;
-        if d.settled {
-            out.mask[i] = VALID as u8;
-            settled += 1;
-        }
-        for (slot, m) in out.axes.iter_mut().enumerate() {
-            let flagged = unsettled(m.stripe[i]);
-            if flagged {
-                m.stripe[i] &= !UNSETTLED_STRIPE;
+                *d = code | if settles { SETTLED } else { 0 };
             }
-            if d.settled {
-                if flagged {
-                    let unit = axes[slot].1 as f32;
-                    m.coord_px[i] += d.moves[slot] as f32 * unit;
-                    m.stripe[i] = (m.stripe[i] as i64 + d.moves[slot] as i64) as u32;
+        });
+    const CHUNK: usize = 1 << 16;
+    let settled: u64 = out
+        .mask
+        .par_chunks_mut(CHUNK)
+        .zip(decisions.par_chunks(CHUNK))
+        .map(|(mask, dec)| {
+            let mut n = 0;
+            for (m, &d) in mask.iter_mut().zip(dec) {
+                if d & SETTLED != 0 {
+                    *m = VALID as u8;
+                    n += 1;
                 }
-            } else if flagged || inconsistent {
-                m.coord_px[i] = f32::NAN;
-                m.sigma_px[i] = f32::NAN;
             }
-        }
+            n
+        })
+        .sum();
+    for (slot, m) in out.axes.iter_mut().enumerate() {
+        let unit = axes[slot].1 as f32;
+        m.coord_px
+            .par_chunks_mut(CHUNK)
+            .zip(m.sigma_px.par_chunks_mut(CHUNK))
+            .zip(m.stripe.par_chunks_mut(CHUNK))
+            .zip(decisions.par_chunks(CHUNK))
+            .for_each(|(((coord, sigma), stripe), dec)| {
+                for k in 0..dec.len() {
+                    let d = dec[k];
+                    if d & TOUCHED == 0 {
+                        continue;
+                    }
+                    let flagged = unsettled(stripe[k]);
+                    if flagged {
+                        stripe[k] &= !UNSETTLED_STRIPE;
+                    }
+                    if d & SETTLED != 0 {
+                        if flagged {
+                            let j = move_of(d, slot);
+                            coord[k] += j as f32 * unit;
+                            stripe[k] = (stripe[k] as i64 + j) as u32;
+                        }
+                    } else if flagged || d & WAS_INCONSISTENT != 0 {
+                        coord[k] = f32::NAN;
+                        sigma[k] = f32::NAN;
+                    }
+                }
+            });
     }
     out.settled_pixels += settled;
     settled

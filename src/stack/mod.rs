@@ -289,8 +289,9 @@ impl Manifest {
     }
 
     /// Peak memory (bytes) of decoding this stack with `whole_frames` of its frames decoded
-    /// whole (formats other than non-interlaced PNG): the output maps, `W·H·(12·A + 9)` for A
-    /// coded axes (coordinate, σ and stripe per axis, mask, modulation, and the preview), plus
+    /// whole (formats other than non-interlaced PNG): the output maps, `W·H·(12·A + 10)` for A
+    /// coded axes (coordinate, σ and stripe per axis, mask, modulation, the preview, and the
+    /// settling pass's decisions), plus
     /// up to three bands of every frame in flight (`3·F·W·R·b`, R rows per band, b bytes per
     /// sample), plus each whole frame (`W·H·b`), plus `4·W·H·b` for each frame being decoded
     /// whole at the same time (its file and its RGB image; up to `T = min(threads, F_whole)`,
@@ -306,7 +307,7 @@ impl Manifest {
             .min(whole_frames)
             .max(1);
         let p = |factors: &[u64]| crate::limits::product("camera", factors);
-        let maps = p(&[px, 12 * axes + 9])?;
+        let maps = p(&[px, 12 * axes + 10])?;
         let bands = p(&[3, f, cam.width as u64, rows, b])?;
         let whole = p(&[whole_frames, px, b])?;
         let decoding = p(&[threads, px, 4 * b])?;
