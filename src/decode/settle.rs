@@ -143,10 +143,11 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
     // reading only the kernel's output.
     let mut decisions = vec![0u8; w * h];
     let view = &*out;
-    decisions
+    let touched: usize = decisions
         .par_chunks_mut(w.max(1))
         .enumerate()
-        .for_each(|(y, row)| {
+        .map(|(y, row)| {
+            let mut touched = 0;
             for (x, d) in row.iter_mut().enumerate() {
                 let i = y * w + x;
                 let mask = view.mask[i];
@@ -188,8 +189,14 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
                     }
                 }
                 *d = code | if settles { SETTLED } else { 0 };
+                touched += 1;
             }
-        });
+            touched
+        })
+        .sum();
+    if touched == 0 {
+        return 0;
+    }
     const CHUNK: usize = 1 << 16;
     let settled: u64 = out
         .mask
