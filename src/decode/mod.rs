@@ -51,11 +51,11 @@
 //! (`σ² = β p² / 2π²`, at least a pixel box's 1/12 px²): a Gray bit read wrong farther from its
 //! edge would have flipped at nearly full strength, so a boundary bit that reads weak there has
 //! lost contrast (the finest bits under spread light), not position, and the pixel is
-//! `INCONSISTENT`. (Measured in `tests/decode.rs`, `washed_out_stack`: where the finest bit
-//! keeps 35 % of its contrast everywhere and the coarser ones 58–100 %, the rule without the
-//! reach moved pixels next to the coarse bits' edges across the weak finest bit, 2.45 % of the
-//! valid pixels a period off; with it 0.29 %, and none with the far bit at 0.95 instead of
-//! 0.85, a default the settling made cheap: what the check masks, the neighbours settle.)
+//! `INCONSISTENT`. (Measured in `tests/decode.rs`, `washed_out_stack`, with settling: where the
+//! finest bit keeps 35 % of its contrast everywhere and the coarser ones 36–100 %, the rule
+//! without the reach moves pixels next to the coarse bits' edges across the weak finest bit,
+//! 2.45 % of the valid pixels a period off; with the reach and the far bit at 0.85, 0.29 %; at
+//! the default 0.95, none. What the far-bit check masks, the neighbours settle.)
 //!
 //! **Settling.** The kernel leaves an `INCONSISTENT` axis's Gray stripe flagged and its
 //! coordinate that stripe's with the line-shift phase; the host then settles the stripe from the
@@ -532,6 +532,25 @@ pub fn decode_bands(
     timings: &mut Timings,
     on_band: &mut dyn FnMut(&Stack, u32),
 ) -> Result<(Manifest, DecodeOutput)> {
+    let (manifest, mut out) =
+        decode_bands_unsettled(reader, band_rows, config, gpu, timings, on_band)?;
+    // Once, on the output of the last pass: the windows reach across bands.
+    let t = Instant::now();
+    settle::settle(&mut out, &DecodeParams::new(&manifest, config), config);
+    timings.settle_s += t.elapsed().as_secs_f64();
+    Ok((manifest, out))
+}
+
+/// [`decode_bands`] before the settling pass: one pass at the given or measured edge level, or
+/// two where the measurement calls for another level.
+fn decode_bands_unsettled(
+    reader: BandReader,
+    band_rows: u32,
+    config: &DecodeConfig,
+    gpu: Option<&GpuContext>,
+    timings: &mut Timings,
+    on_band: &mut dyn FnMut(&Stack, u32),
+) -> Result<(Manifest, DecodeOutput)> {
     if !edge::measured_for(&reader.manifest, config) {
         return decode_bands_at(reader, band_rows, config, gpu, timings, on_band, None);
     }
@@ -642,9 +661,6 @@ fn decode_bands_at(
         timings.bands = timings.bands.max(bands);
         Ok::<_, crate::error::Error>(())
     })?;
-    let t = Instant::now();
-    settle::settle(&mut out, &params, config);
-    timings.settle_s += t.elapsed().as_secs_f64();
     Ok((manifest, out))
 }
 
