@@ -684,7 +684,7 @@ fn rgb_and_bayer_frames() {
 /// Subsurface scattering (`[material] subsurface = { fraction, radius_mm }`) at four
 /// strengths on synthesized scans (`synth_row`): printed for the table of
 /// docs/robustness.md. At every strength each stack keeps at least 90 % of the agreeing
-/// pixels with at most 0.1 % outliers (issue 16's target), and puts no more than 0.1 % of its
+/// pixels with at most 0.1 % outliers (docs/robustness.md's target), and puts no more than 0.1 % of its
 /// valid pixels more than 4 px off: a stripe whose Gray bits are washed out is left
 /// `inconsistent` by the kernel and settled from its neighbours (src/decode/settle.rs), never
 /// moved blind.
