@@ -131,12 +131,13 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
     let (w, h) = (out.width as usize, out.height as usize);
     let r = config.settle_radius_px as usize;
     let tol = config.settle_tolerance_px as f64;
-    let axes: Vec<(usize, f64, u32)> = out
+    // Per axis slot: the stripe unit (projector px) and the stripe count.
+    let axes: Vec<(f64, u32)> = out
         .axes
         .iter()
         .map(|m| {
             let ax = &params.axis[m.axis.index()];
-            (m.axis.index(), ax.unit_px as f64, ax.stripes)
+            (ax.unit_px as f64, ax.stripes)
         })
         .collect();
     // One byte a pixel (module docs: at most W·H bytes besides the maps), rows in parallel,
@@ -171,7 +172,7 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
                     if !settles || !flagged[slot] {
                         continue;
                     }
-                    let (_, unit, stripes) = axes[slot];
+                    let (unit, stripes) = axes[slot];
                     let gray = (m.stripe[i] & !UNSETTLED_STRIPE) as i64;
                     let best = predict(view, &m.coord_px, x, y, r).and_then(|p| {
                         (-1i64..=1)
@@ -214,7 +215,7 @@ pub fn settle(out: &mut DecodeOutput, params: &DecodeParams, config: &DecodeConf
         })
         .sum();
     for (slot, m) in out.axes.iter_mut().enumerate() {
-        let unit = axes[slot].1 as f32;
+        let unit = axes[slot].0 as f32;
         m.coord_px
             .par_chunks_mut(CHUNK)
             .zip(m.sigma_px.par_chunks_mut(CHUNK))
