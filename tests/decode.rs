@@ -314,6 +314,44 @@ fn streamed_equals_in_memory(stack: &Stack) {
     }
 }
 
+#[test]
+fn whole_frames_are_decoded_in_one_band() {
+    // JPEG frames are decoded whole when the stack is opened: a streamed decode hands them to
+    // the kernel in one band, whatever band height it is asked for, and gives exactly the
+    // in-memory decode of the same files, on the CPU and on the GPU.
+    let stack = random_case(7);
+    let d = common::tempdir();
+    let dir = d.path().join("jpg");
+    gcls::app::bench::files::write_jpeg_stack(&stack, &dir, 90).unwrap();
+    let read = Stack::read(&dir).unwrap();
+    let config = DecodeConfig::default();
+    for gpu in &[None, common::gpu()] {
+        let whole = decode(&read, &config, *gpu, &mut Timings::default()).unwrap();
+        let reader = gcls::stack::BandReader::open(&dir).unwrap();
+        assert!(reader.frames_whole());
+        let mut t = Timings::default();
+        let (_, banded) =
+            gcls::decode::decode_bands(reader, 5, &config, *gpu, &mut t, &mut |band, row0| {
+                assert_eq!((row0, band.manifest.camera), (0, read.manifest.camera));
+            })
+            .unwrap();
+        let what = format!("gpu {}", gpu.is_some());
+        assert_eq!(t.bands, 1, "{what}");
+        assert_eq!(banded.mask, whole.mask, "{what}: mask");
+        for (a, b) in banded.axes.iter().zip(&whole.axes) {
+            assert_eq!(a.stripe, b.stripe, "{what}: stripes");
+            let same =
+                |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+            assert!(same(&a.coord_px, &b.coord_px), "{what}: coordinates");
+        }
+    }
+    // A PNG stack is streamed in bands of the height asked for.
+    stack.write(&d.path().join("png")).unwrap();
+    assert!(!gcls::stack::BandReader::open(&d.path().join("png"))
+        .unwrap()
+        .frames_whole());
+}
+
 /// A 4×1-pixel stack built by hand: each pixel shows one mask reason.
 #[test]
 fn mask_reasons_on_hand_made_pixels() {
@@ -588,15 +626,22 @@ fn cli_gray_edge_blur_flag_reaches_the_kernel() {
 #[test]
 fn summary_median_is_the_sorted_median() {
     // `median_where` (parallel histogram + select) against a full sort, on values with
-    // duplicates, negatives, zeros of both signs and a clustered bulk, under a keep mask.
+    // duplicates, negatives, zeros of both signs and a clustered bulk, under a keep mask;
+    // 700,003 values span several of its chunks, with runs of equal values across their ends.
     let mut rng = common::Lcg(9);
-    for n in [0usize, 1, 2, 3, 10, 1000, 200_001] {
+    for n in [0usize, 1, 2, 3, 10, 1000, 200_001, 700_003] {
+        // Half the values repeat the one before, in runs of any length.
+        let mut prev = 0.5f32;
         let v: Vec<f32> = (0..n)
-            .map(|_| match rng.pick(&[0, 1, 2, 3]) {
-                0 => 0.01 + 1e-6 * (rng.next() * 1000.0).floor() as f32,
-                1 => -(rng.next() as f32) * 5.0,
-                2 => rng.pick(&[0.0f32, -0.0, 1.0]),
-                _ => (rng.next() * 1e6) as f32,
+            .map(|_| {
+                prev = match rng.pick(&[0, 1, 2, 3, 4, 4, 4, 4]) {
+                    0 => 0.01 + 1e-6 * (rng.next() * 1000.0).floor() as f32,
+                    1 => -(rng.next() as f32) * 5.0,
+                    2 => rng.pick(&[0.0f32, -0.0, 1.0]),
+                    3 => (rng.next() * 1e6) as f32,
+                    _ => prev,
+                };
+                prev
             })
             .collect();
         let keep: Vec<bool> = (0..n).map(|_| rng.next() < 0.7).collect();

@@ -398,20 +398,35 @@ pub fn median_where(values: &[f32], keep: impl Fn(usize) -> bool + Sync) -> f32 
     };
     let unkey = |k: u32| f32::from_bits(k ^ if k >> 31 == 1 { 1 << 31 } else { u32::MAX });
     // Histogram of (key >> shift) & 0xffff over the kept values whose key >> 16 is `top` (any
-    // when `top` is None). Chunks of at least 1 M values: each starts a 256 KiB histogram.
+    // when `top` is None), over chunks of CHUNK values (one 256 KiB histogram per rayon split
+    // of at least 4 chunks). Equal bins in a row are counted in a register and added once:
+    // decoded maps are smooth, so most neighbours share a bin, and one increment a value to
+    // the same bin would be a chain of dependent loads and stores.
+    const CHUNK: usize = 1 << 18;
     let histogram = |shift: u32, top: Option<u32>| {
-        (0..values.len())
-            .into_par_iter()
-            .with_min_len(1 << 20)
+        values
+            .par_chunks(CHUNK)
+            .enumerate()
+            .with_min_len(4)
             .fold(
                 || vec![0u32; 1 << 16],
-                |mut h, i| {
-                    if keep(i) {
-                        let k = key(values[i]);
-                        if top.is_none_or(|t| k >> 16 == t) {
-                            h[((k >> shift) & 0xffff) as usize] += 1;
+                |mut h, (c, chunk)| {
+                    let base = c * CHUNK;
+                    let (mut bin, mut run) = (0usize, 0u32);
+                    for (j, &v) in chunk.iter().enumerate() {
+                        let k = key(v);
+                        if !keep(base + j) || top.is_some_and(|t| k >> 16 != t) {
+                            continue;
+                        }
+                        let b = ((k >> shift) & 0xffff) as usize;
+                        if b == bin {
+                            run += 1;
+                        } else {
+                            h[bin] += run;
+                            (bin, run) = (b, 1);
                         }
                     }
+                    h[bin] += run;
                     h
                 },
             )
@@ -516,7 +531,8 @@ pub fn decode_streamed(
     decode_bands(reader, rows, config, gpu, timings, &mut |_, _| {})
 }
 
-/// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands);
+/// [`decode_streamed`] in bands of `band_rows` rows (fewer where the device limits bands; one
+/// band of every row, where the device takes it, when every frame was decoded whole);
 /// `on_band(band, first_row)` sees every band's frames after it is decoded (to keep some of
 /// them without reading the files again).
 ///
@@ -611,7 +627,12 @@ fn decode_bands_at(
     };
     let params = DecodeParams::new(&manifest, config);
     let w = manifest.camera.width;
-    let mut rows = band_rows.max(1);
+    // Frames decoded whole (JPEG, TIFF, interlaced PNG) are all in memory once the stack is
+    // open: one band hands them over uncopied, where the device takes it.
+    let mut rows = match reader.frames_whole() {
+        true => manifest.camera.height,
+        false => band_rows.max(1),
+    };
     if let Some(d) = &on_gpu {
         rows = rows.min(d.max_rows);
     }

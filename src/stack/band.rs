@@ -4,7 +4,8 @@
 //!
 //! PNG frames (what gcls writes, and what most cameras save losslessly) are streamed through
 //! the `png` decoder a band of rows at a time. Other formats and interlaced PNGs are decoded
-//! whole on first use (the `image` crate), then handed out band by band.
+//! whole when the stack is opened (zune-jpeg, the `image` crate), then handed out band by band,
+//! or uncopied in one band of every row.
 
 use std::fs::File;
 use std::io::{BufReader, Read, Seek};
@@ -262,6 +263,15 @@ impl BandReader {
             frames,
             row: 0,
         })
+    }
+
+    /// Whether every frame was decoded whole when it was opened (no PNG streamed row by
+    /// row): then a band of all the remaining rows hands each frame over without a copy, and
+    /// smaller bands would only copy them.
+    pub fn frames_whole(&self) -> bool {
+        self.frames
+            .iter()
+            .all(|f| matches!(f.source, Source::Whole(_)))
     }
 
     /// The first camera row of the next band.
