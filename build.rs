@@ -6,6 +6,9 @@
 //! search path, or a Metal or DX12 target. Tests whose work is all on the GPU carry
 //! `#[cfg_attr(not(gcls_gpu_tests), ignore = ...)]`. The probe only reads directories; it
 //! opens no device (no wgpu here).
+//!
+//! It also records the commit the crate is built from (`GCLS_BUILD_COMMIT`, see
+//! [`build_commit`]), which `gcls --version` and every benchmark report carry.
 
 use std::path::PathBuf;
 
@@ -16,9 +19,54 @@ fn main() {
     for var in ["VK_ICD_FILENAMES", "VK_DRIVER_FILES", "XDG_DATA_DIRS"] {
         println!("cargo:rerun-if-env-changed={var}");
     }
+    println!("cargo:rustc-env=GCLS_BUILD_COMMIT={}", build_commit());
     let required = std::env::var("GCLS_REQUIRE_GPU").is_ok_and(|v| v == "1");
     if required || gpu_driver_visible() {
         println!("cargo:rustc-cfg=gcls_gpu_tests");
+    }
+}
+
+/// `git rev-parse --short=12 HEAD`, with `+local` where the compiled sources (src, shaders, the
+/// manifests, this script) differ from that commit; `unknown` outside a git checkout; the
+/// environment's `GCLS_BUILD_COMMIT` where a packager sets it.
+fn build_commit() -> String {
+    println!("cargo:rerun-if-env-changed=GCLS_BUILD_COMMIT");
+    if let Ok(c) = std::env::var("GCLS_BUILD_COMMIT") {
+        return c;
+    }
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let Some(head) = git(&["rev-parse", "--short=12", "HEAD"]) else {
+        return "unknown".into();
+    };
+    // Rerun on a new commit or checkout (HEAD, the branch's ref, packed refs) and on any
+    // change to the sources (which rebuilds the crate anyway).
+    for p in ["HEAD", "packed-refs"]
+        .map(String::from)
+        .into_iter()
+        .chain(git(&["symbolic-ref", "-q", "HEAD"]))
+    {
+        if let Some(path) = git(&["rev-parse", "--git-path", &p]) {
+            if std::path::Path::new(&path).exists() {
+                println!("cargo:rerun-if-changed={path}");
+            }
+        }
+    }
+    let sources = ["src", "shaders", "Cargo.toml", "Cargo.lock", "build.rs"];
+    for p in sources {
+        println!("cargo:rerun-if-changed={p}");
+    }
+    let mut diff = vec!["diff", "--quiet", "HEAD", "--"];
+    diff.extend(sources);
+    match git(&diff) {
+        Some(_) => head,
+        None => head + "+local",
     }
 }
 

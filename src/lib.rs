@@ -28,6 +28,7 @@ pub mod mesh;
 pub mod pattern;
 pub mod plan;
 pub mod preview;
+pub mod provenance;
 pub mod rig;
 pub mod scene;
 pub mod shaders;

@@ -15,7 +15,7 @@ use gcls::{Error, Result};
 #[derive(Parser)]
 #[command(
     name = "gcls",
-    version,
+    version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("GCLS_BUILD_COMMIT"), ")"),
     about = "GPU structured-light scanning: GCLS patterns, per-pixel decoding, pixel-to-pixel calibration, height measurement"
 )]
 struct Cli {

@@ -69,6 +69,8 @@ pub struct DecodeBenchReport {
     pub adapter: String,
     pub cpu: String,
     pub cores: usize,
+    /// The commit gcls was built from ([`crate::provenance::BUILD_COMMIT`]).
+    pub commit: String,
     pub read_files_once_s: f64,
     pub cpu_path: PathFigures,
     pub gpu_path: Option<PathFigures>,
@@ -290,14 +292,7 @@ impl CpuKernelFigures {
 }
 
 fn cpu_name() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into())
+    crate::provenance::cpu_model()
 }
 
 /// The benchmark stack: the default GCLS column sequence of a 1920×1080 projector with inverse
@@ -476,6 +471,7 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         cores: std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1),
+        commit: crate::provenance::BUILD_COMMIT.into(),
         read_files_once_s: read_once,
         gpu_over_cpu_kernel: gpu_fig.as_ref().map(|g| cpu_k / g.kernel_s),
         cpu_path: cpu_fig,
@@ -547,14 +543,15 @@ impl DecodeBenchReport {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "decode benchmark: {}x{} px, {} frames ({:.0} MB), CPU {} ({} cores), adapter {}",
+            "decode benchmark: {}x{} px, {} frames ({:.0} MB), CPU {} ({} cores), adapter {}, gcls at commit {}",
             self.camera[0],
             self.camera[1],
             self.frames,
             self.stack_mb,
             self.cpu,
             self.cores,
-            self.adapter
+            self.adapter,
+            self.commit
         );
         let _ = writeln!(s, "{:<34} {:>10} {:>10}", "", "seconds", "Mpix/s");
         let row = |s: &mut String, name: &str, t: f64| {

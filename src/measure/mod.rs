@@ -496,6 +496,10 @@ pub struct HeightBenchReport {
     pub width: u32,
     pub height: u32,
     pub repeat: u32,
+    /// The CPU model and its threads, as the other benchmarks name them.
+    pub machine: String,
+    /// The commit gcls was built from ([`crate::provenance::BUILD_COMMIT`]).
+    pub commit: String,
     pub cpu: HeightBenchPath,
     pub gpu: Option<HeightBenchPath>,
     /// Largest |h_gpu − h_cpu| (mm) and mask disagreements.
@@ -514,11 +518,13 @@ impl HeightBenchReport {
     /// A plain-text table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "height + point cloud, {}x{} ({:.1} Mpix), best of {}\n",
+            "height + point cloud, {}x{} ({:.1} Mpix), best of {}, {}, gcls at commit {}\n",
             self.width,
             self.height,
             (self.width * self.height) as f64 / 1e6,
-            self.repeat
+            self.repeat,
+            self.machine,
+            self.commit
         );
         let mut row = |name: &str, p: &HeightBenchPath| {
             s += &format!(
@@ -629,6 +635,8 @@ pub fn bench(
         width,
         height,
         repeat,
+        machine: crate::provenance::machine(),
+        commit: crate::provenance::BUILD_COMMIT.into(),
         cpu,
         gpu: gpu_path,
         max_height_difference_mm: diff,

@@ -45,6 +45,8 @@ pub struct SuiteReport {
     pub cpu: String,
     /// Cores.
     pub cores: usize,
+    /// The commit gcls was built from ([`crate::provenance::BUILD_COMMIT`]).
+    pub commit: String,
     /// Decode kernel throughput (Mpix/s) against camera size (Mpix).
     pub decode_mpix_per_s: Vec<Point>,
     /// Height + point cloud throughput (Mpix/s) against camera size (Mpix).
@@ -115,6 +117,7 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
         adapter: gpu.map_or_else(|| "none".into(), |g| g.describe()),
         cpu: super::cpu_name(),
         cores: rayon::current_num_threads(),
+        commit: crate::provenance::BUILD_COMMIT.into(),
         ..Default::default()
     };
     // The suite's directory is assembled under a temporary name and committed at the end.
@@ -349,8 +352,8 @@ impl SuiteReport {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "# gcls bench\n\nAdapter: {}. CPU: {} ({} threads).\n",
-            self.adapter, self.cpu, self.cores
+            "# gcls bench\n\nAdapter: {}. CPU: {} ({} threads). gcls at commit {}.\n",
+            self.adapter, self.cpu, self.cores, self.commit
         );
         let table = |s: &mut String, title: &str, unit: &str, x: &str, pts: &[Point]| {
             let _ = writeln!(

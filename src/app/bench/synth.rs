@@ -210,6 +210,8 @@ pub struct SynthBenchReport {
     pub cpu: String,
     /// Cores.
     pub cores: usize,
+    /// The commit gcls was built from ([`crate::provenance::BUILD_COMMIT`]).
+    pub commit: String,
     /// The memory floor of an extra frame.
     pub frame_floor: Option<FrameFloor>,
     /// Per mesh.
@@ -536,6 +538,7 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         adapter: gpu.map_or_else(|| "none".into(), |g| g.describe()),
         cpu: super::cpu_name(),
         cores: rayon::current_num_threads(),
+        commit: crate::provenance::BUILD_COMMIT.into(),
         frame_floor: floor,
         meshes,
         end_to_end,
@@ -555,8 +558,14 @@ impl SynthBenchReport {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "synthesis benchmark: {}x{} px, {} frames, CPU {} ({} cores), adapter {}",
-            self.camera[0], self.camera[1], self.frames, self.cpu, self.cores, self.adapter
+            "synthesis benchmark: {}x{} px, {} frames, CPU {} ({} cores), adapter {}, gcls at commit {}",
+            self.camera[0],
+            self.camera[1],
+            self.frames,
+            self.cpu,
+            self.cores,
+            self.adapter,
+            self.commit
         );
         if let Some(f) = &self.frame_floor {
             let _ = writeln!(
@@ -820,6 +829,7 @@ mod tests {
             adapter: "test adapter".into(),
             cpu: "test cpu".into(),
             cores: 2,
+            commit: "test".into(),
             frame_floor: Some(FrameFloor {
                 bytes_read: 196.6e6,
                 bytes_written: 12.3e6,
