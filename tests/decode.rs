@@ -300,17 +300,24 @@ fn streamed_equals_in_memory(stack: &Stack) {
             assert_eq!(m, stack.manifest);
             let h = stack.manifest.camera.height;
             assert_eq!(t.bands, h.div_ceil(rows), "bands of {rows} rows");
-            let what = format!("gpu {} rows {rows}", gpu.is_some());
-            assert_eq!(banded.mask, whole.mask, "{what}: mask");
-            assert_eq!(banded.modulation_lsb, whole.modulation_lsb, "{what}");
-            for (a, b) in banded.axes.iter().zip(&whole.axes) {
-                assert_eq!(a.stripe, b.stripe, "{what}: stripes");
-                let same =
-                    |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
-                assert!(same(&a.coord_px, &b.coord_px), "{what}: coordinates");
-                assert!(same(&a.sigma_px, &b.sigma_px), "{what}: sigma");
-            }
+            assert_same_decode(
+                &banded,
+                &whole,
+                &format!("gpu {} rows {rows}", gpu.is_some()),
+            );
         }
+    }
+}
+
+/// `a` and `b` bit for bit: masks, modulation, stripes, coordinates and σ.
+fn assert_same_decode(a: &DecodeOutput, b: &DecodeOutput, what: &str) {
+    assert_eq!(a.mask, b.mask, "{what}: mask");
+    assert_eq!(a.modulation_lsb, b.modulation_lsb, "{what}: modulation");
+    let same = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+    for (a, b) in a.axes.iter().zip(&b.axes) {
+        assert_eq!(a.stripe, b.stripe, "{what}: stripes");
+        assert!(same(&a.coord_px, &b.coord_px), "{what}: coordinates");
+        assert!(same(&a.sigma_px, &b.sigma_px), "{what}: sigma");
     }
 }
 
@@ -337,13 +344,7 @@ fn whole_frames_are_decoded_in_one_band() {
             .unwrap();
         let what = format!("gpu {}", gpu.is_some());
         assert_eq!(t.bands, 1, "{what}");
-        assert_eq!(banded.mask, whole.mask, "{what}: mask");
-        for (a, b) in banded.axes.iter().zip(&whole.axes) {
-            assert_eq!(a.stripe, b.stripe, "{what}: stripes");
-            let same =
-                |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
-            assert!(same(&a.coord_px, &b.coord_px), "{what}: coordinates");
-        }
+        assert_same_decode(&banded, &whole, &what);
     }
     // A PNG stack is streamed in bands of the height asked for.
     stack.write(&d.path().join("png")).unwrap();
