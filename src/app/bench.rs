@@ -291,10 +291,6 @@ impl CpuKernelFigures {
     }
 }
 
-fn cpu_name() -> String {
-    crate::provenance::cpu_model()
-}
-
 /// The benchmark stack: the default GCLS column sequence of a 1920×1080 projector with inverse
 /// frames (26 frames), seen by a `width × height` 8-bit camera.
 pub fn bench_stack(width: u32, height: u32) -> Result<(Stack, Vec<f32>)> {
@@ -467,7 +463,7 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         frames,
         stack_mb,
         adapter: gpu.map(|g| g.describe()).unwrap_or_else(|| "none".into()),
-        cpu: cpu_name(),
+        cpu: crate::provenance::cpu_model(),
         cores: std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1),

@@ -115,7 +115,7 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
     };
     let mut r = SuiteReport {
         adapter: gpu.map_or_else(|| "none".into(), |g| g.describe()),
-        cpu: super::cpu_name(),
+        cpu: crate::provenance::cpu_model(),
         cores: rayon::current_num_threads(),
         commit: crate::provenance::BUILD_COMMIT.into(),
         ..Default::default()

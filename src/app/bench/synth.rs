@@ -536,7 +536,7 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         camera: [opts.width, opts.height],
         frames,
         adapter: gpu.map_or_else(|| "none".into(), |g| g.describe()),
-        cpu: super::cpu_name(),
+        cpu: crate::provenance::cpu_model(),
         cores: rayon::current_num_threads(),
         commit: crate::provenance::BUILD_COMMIT.into(),
         frame_floor: floor,
