@@ -1208,7 +1208,7 @@ fn intersect_lanes(
         let t = ((e2[0] * qx) + (e2[1] * qy) + (e2[2] * qz)) * inv_det;
         let tie_l = tie >> l & 1 == 1;
         let ok = !(det.abs() < DET_EPSILON)
-            && (u >= 0.0 && u <= 1.0)
+            && (0.0..=1.0).contains(&u)
             && !(v < 0.0 || u + v > 1.0)
             && t > r.t_min[l]
             && (t < t_best[l] || (tie_l && t == t_best[l]));

@@ -280,7 +280,7 @@ fn paths(src: &Source) -> Vec<(ModPath, bool)> {
         };
         let before = src.code[..start].trim_end();
         let facade = before.ends_with("pub use") || before.ends_with("pub(crate) use");
-        let (found, end) = expand(&src.code, i + 2, base, &here);
+        let (found, end) = expand(&src.code, i + 2, base);
         out.extend(found.into_iter().map(|p| (p, facade)));
         i = end;
     }
@@ -288,7 +288,7 @@ fn paths(src: &Source) -> Vec<(ModPath, bool)> {
 }
 
 /// Reads `a::b::{c, d::e}` from `pos` onwards below `base`; returns the full paths and the end.
-fn expand(code: &str, mut pos: usize, base: ModPath, here: &ModPath) -> (Vec<ModPath>, usize) {
+fn expand(code: &str, mut pos: usize, base: ModPath) -> (Vec<ModPath>, usize) {
     let b = code.as_bytes();
     let mut path = base;
     let mut out = Vec::new();
@@ -305,7 +305,7 @@ fn expand(code: &str, mut pos: usize, base: ModPath, here: &ModPath) -> (Vec<Mod
                 if pos >= b.len() || b[pos] == b'}' {
                     return (out, pos + 1);
                 }
-                let (inner, end) = expand(code, pos, path.clone(), here);
+                let (inner, end) = expand(code, pos, path.clone());
                 out.extend(inner);
                 pos = end;
             }

@@ -274,7 +274,9 @@ fn signals_at_random_moments_stop_decode_measure_synth_calibrate_cleanly() {
             c.arg("synth").arg(&scene).arg("-o").arg(out);
             c
         };
-        let cases: [(&str, &dyn Fn(&Path) -> Command); 3] = [
+        /// A command's name and how to build it for an output path.
+        type Case<'a> = (&'a str, &'a dyn Fn(&Path) -> Command);
+        let cases: [Case; 3] = [
             ("decode", &decode),
             ("measure", &measure),
             ("synth", &synth),

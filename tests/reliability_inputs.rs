@@ -282,7 +282,7 @@ fn ply_counts_and_values_are_checked() {
             "{format}: {e}"
         );
     }
-    let e = read(format!("{}", head("ascii", u64::MAX, "double")).as_bytes())
+    let e = read(head("ascii", u64::MAX, "double").as_bytes())
         .unwrap_err()
         .to_string();
     assert!(e.contains("overflows") || e.contains("needs"), "{e}");
@@ -756,7 +756,9 @@ fn fifos_and_directories_are_refused_without_blocking() {
 fn unknown_manifest_keys_are_errors() {
     let d = common::tempdir();
     write_stack(d.path());
-    let edits: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>)> = vec![
+    /// The key an edit adds and the edit.
+    type Edit = (&'static str, Box<dyn Fn(&mut serde_json::Value)>);
+    let edits: Vec<Edit> = vec![
         ("colour", Box::new(|v| v["colour"] = true.into())),
         ("gain", Box::new(|v| v["camera"]["gain"] = 2.into())),
         (
@@ -909,7 +911,10 @@ fn calibration_refuses_contradictory_plane_sets() {
     let (s, _) = run_with(&cfg, &out, None, &strict).unwrap();
     assert!(s.warnings.is_empty(), "{:?}", s.warnings);
     std::fs::remove_file(&out).unwrap();
-    let cases: Vec<(Vec<(&str, f64)>, &[&str])> = vec![
+    /// The planes of a calibration (stack directory, height in mm) and the words its error must
+    /// hold.
+    type Case<'a> = (Vec<(&'a str, f64)>, &'a [&'a str]);
+    let cases: Vec<Case> = vec![
         // One stack listed twice, the second time through another spelling of its path.
         (
             vec![
