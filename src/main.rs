@@ -199,6 +199,12 @@ struct DecodeArgs {
     /// coordinates; summary.json `settled_pixels`); 0: off. Default 3 (7×7).
     #[arg(long)]
     settle_radius: Option<u32>,
+    /// Line-shift axes: mask flying pixels at depth edges, reason 7, where along the row or
+    /// column the linear extrapolations of the two pixels on each side differ by more than
+    /// this (projector px) and the pixel lies more than a quarter of it from both (and by
+    /// more than the pixels' σ allow). Default 1; 0: off.
+    #[arg(long)]
+    edge_jump: Option<f32>,
 }
 
 /// `--gray-edge-level`: `auto` or a fraction.
@@ -607,6 +613,7 @@ fn cmd_decode(a: DecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
         mixed_max_chi2: a.mixed_max_chi2,
         gray_edge_level: a.gray_edge_level.and_then(|e| e.0),
         settle_radius: a.settle_radius,
+        edge_jump: a.edge_jump,
     })?;
     let gpu = open_device(device)?;
     let spinner = indicatif::ProgressBar::new_spinner();

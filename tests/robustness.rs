@@ -351,7 +351,9 @@ fn synth_jpeg_quality_is_applied_to_both_twins() {
 /// area on A, so the truth says exactly which pixels mix two surfaces (`0.05 < α < 0.95`).
 /// With `mixed_max_chi2 = 30`: the recall (mixed pixels masked `mixed`) and precision (masked
 /// `mixed` pixels that are mixed), and the mixed pixels kept more than 0.5 px from both
-/// surfaces with and without the test; GPU and CPU masks equal.
+/// surfaces with and without the test; then the same for the neighbourhood jump test
+/// (`edge_jump_px = 1`, src/decode/flying.rs) alone: it masks no clean pixel and keeps at
+/// most a quarter of the bad pixels the plain decode keeps. GPU and CPU masks equal.
 #[test]
 fn mixed_pixels_at_depth_edges() {
     let set = PatternSet::gcls(projector(), &[Axis::Columns], 8, 2, true).unwrap();
@@ -360,8 +362,8 @@ fn mixed_pixels_at_depth_edges() {
         height: 40,
         bit_depth: 8,
     };
-    println!("| jump (px) | mixed pixels | masked mixed (recall) | precision | masked by any reason | kept > 0.5 px off: without / with the test | clean pixels masked mixed |");
-    println!("|---|---|---|---|---|---|---|");
+    println!("| jump (px) | mixed pixels | masked mixed (recall) | precision | masked by any reason | kept > 0.5 px off: without / with the test | clean pixels masked mixed | jump test: masked mixed / clean masked / kept > 0.5 px off |");
+    println!("|---|---|---|---|---|---|---|---|");
     for jump in [1.5, 2.5, 3.7, 6.2, 12.9] {
         let mut a = scene(0.6, 0.5, 1.0);
         a.camera = cam;
@@ -393,21 +395,29 @@ fn mixed_pixels_at_depth_edges() {
             }
         }
         let mixed_truth: Vec<bool> = alpha.iter().map(|&x| x > 0.05 && x < 0.95).collect();
-        let off = decode(
-            &stack,
-            &DecodeConfig::default(),
-            None,
-            &mut Timings::default(),
-        )
-        .unwrap();
-        let config = DecodeConfig {
-            mixed_max_chi2: 30.0,
+        let plain = DecodeConfig {
+            edge_jump_px: 0.0,
             ..Default::default()
         };
+        let off = decode(&stack, &plain, None, &mut Timings::default()).unwrap();
+        let config = DecodeConfig {
+            mixed_max_chi2: 30.0,
+            ..plain.clone()
+        };
         let on = decode(&stack, &config, None, &mut Timings::default()).unwrap();
+        let by_jump = DecodeConfig {
+            edge_jump_px: 1.0,
+            ..Default::default()
+        };
+        let jumped = decode(&stack, &by_jump, None, &mut Timings::default()).unwrap();
         if let Some(ctx) = common::gpu() {
             let g = decode(&stack, &config, Some(ctx), &mut Timings::default()).unwrap();
             assert_eq!(g.mask, on.mask, "jump {jump}: GPU and CPU masks");
+            let g = decode(&stack, &by_jump, Some(ctx), &mut Timings::default()).unwrap();
+            assert_eq!(
+                g.mask, jumped.mask,
+                "jump {jump}: GPU and CPU masks, jump test"
+            );
         }
         let bad_kept = |o: &DecodeOutput| {
             let c = &o.axis(Axis::Columns).unwrap().coord_px;
@@ -430,12 +440,27 @@ fn mixed_pixels_at_depth_edges() {
             .filter(|&i| mixed_truth[i] && on.mask[i] != 0)
             .count();
         let (bad_off, bad_on) = (bad_kept(&off), bad_kept(&on));
+        // The jump test's masks: pixels `mixed` there that the plain decode kept.
+        let by_test = |i: usize| jumped.mask[i] == 7 && off.mask[i] == 0;
+        let tp_j = (0..w * h).filter(|&i| mixed_truth[i] && by_test(i)).count();
+        let fp_j = (0..w * h)
+            .filter(|&i| !mixed_truth[i] && by_test(i))
+            .count();
+        let bad_j = bad_kept(&jumped);
         println!(
-            "| {jump} | {n_mixed} | {tp} ({:.0} %) | {:.0} % | {any} ({:.0} %) | {bad_off} / {bad_on} | {fp} of {} |",
+            "| {jump} | {n_mixed} | {tp} ({:.0} %) | {:.0} % | {any} ({:.0} %) | {bad_off} / {bad_on} | {fp} of {} | {tp_j} / {fp_j} / {bad_j} |",
             100.0 * tp as f64 / n_mixed as f64,
             100.0 * tp as f64 / (tp + fp).max(1) as f64,
             100.0 * any as f64 / n_mixed as f64,
             w * h - n_mixed
+        );
+        assert_eq!(
+            fp_j, 0,
+            "jump {jump}: the jump test masked {fp_j} clean pixels"
+        );
+        assert!(
+            bad_j * 4 <= bad_off,
+            "jump {jump}: the jump test keeps {bad_j} of {bad_off} bad pixels"
         );
         // No clean pixel is masked mixed, and the test never keeps more bad pixels.
         assert!(
@@ -787,4 +812,52 @@ fn interreflection_in_a_groove() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// The neighbourhood jump test (on by default) on smooth planes without a depth edge, from a
+/// clean decode to a noisy one (modulation down to 10 %, noise up to 4 LSB): it masks at most
+/// 0.1 % of the valid pixels, its thresholds growing with the decode's σ.
+#[test]
+fn jump_test_leaves_noisy_planes_alone() {
+    let set = PatternSet::gcls(projector(), &[Axis::Columns], 8, 2, true).unwrap();
+    for (modulation, noise) in [(0.5, 1.0), (0.2, 2.0), (0.1, 4.0)] {
+        let (stack, tu, _) = generate(&set, &scene(0.6, modulation, noise));
+        let off = DecodeConfig {
+            edge_jump_px: 0.0,
+            ..Default::default()
+        };
+        let plain = decode(&stack, &off, None, &mut Timings::default()).unwrap();
+        let on = decode(
+            &stack,
+            &DecodeConfig::default(),
+            None,
+            &mut Timings::default(),
+        )
+        .unwrap();
+        let valid = plain.mask.iter().filter(|&&m| m == 0).count();
+        let masked = (0..plain.mask.len())
+            .filter(|&i| plain.mask[i] == 0 && on.mask[i] == 7)
+            .count();
+        let c = &plain.axis(Axis::Columns).unwrap().coord_px;
+        let s = &plain.axis(Axis::Columns).unwrap().sigma_px;
+        let far = (0..plain.mask.len())
+            .filter(|&i| plain.mask[i] == 0 && on.mask[i] == 7 && (c[i] - tu[i]).abs() > 1.0)
+            .count();
+        let err: Vec<f32> = (0..plain.mask.len())
+            .filter(|&i| plain.mask[i] == 0)
+            .map(|i| (c[i] - tu[i]).abs())
+            .collect();
+        let rms = (err.iter().map(|e| e * e).sum::<f32>() / err.len() as f32).sqrt();
+        let sig = (0..plain.mask.len())
+            .filter(|&i| plain.mask[i] == 0)
+            .map(|i| s[i])
+            .sum::<f32>()
+            / valid.max(1) as f32;
+        println!("modulation {modulation}, noise {noise} LSB: {masked} of {valid} masked, {far} of them > 1 px off; rms {rms}, mean sigma {sig}");
+        assert!(valid > 0);
+        assert!(
+            masked * 1000 <= valid,
+            "modulation {modulation}, noise {noise}: {masked} of {valid} valid pixels masked"
+        );
+    }
 }

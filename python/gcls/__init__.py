@@ -308,7 +308,7 @@ def decode(
             ``read_noise_lsb``, ``shot_noise_lsb_per_lsb``, ``switch_ratio``,
             ``switch_far_ratio``, ``switch_reach_sigmas``, ``consistency_ratio``,
             ``min_line_ratio``, ``assumed_blur_px``, ``gray_edge_blur_px``, ``mixed_max_chi2``,
-            ``gray_edge_level`` (a fraction of the contrast, or ``"auto"``: measured),
+            ``edge_jump_px`` (projector px; 0: off), ``gray_edge_level`` (a fraction of the contrast, or ``"auto"``: measured),
             ``settle_radius_px`` (camera px, a whole number; 0: no settling) and
             ``settle_tolerance_px`` (projector px).
 

@@ -367,6 +367,7 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
         "gray_edge_level",
         "settle_radius_px",
         "settle_tolerance_px",
+        "edge_jump_px",
     ];
     let mut c = DecodeConfig::default();
     for (k, v) in t.iter() {
@@ -410,6 +411,7 @@ fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
             "assumed_blur_px" => c.assumed_blur_px = x,
             "mixed_max_chi2" => c.mixed_max_chi2 = x,
             "settle_tolerance_px" => c.settle_tolerance_px = x,
+            "edge_jump_px" => c.edge_jump_px = x,
             "settle_radius_px" => {
                 if x.fract() != 0.0 || x > 64.0 {
                     return Err(value_error(format!(

@@ -121,6 +121,9 @@
 //! one surface `χ²` follows a χ² law with two degrees of freedom (mean 2; above 30 with
 //! probability 3·10⁻⁷). A blend of two lines whose harmonics keep a common phase (an even mix
 //! of two lines less than `p/6` apart) is not detected, and errs by at most half that distance.
+//! After the kernel and the settling pass, the neighbourhood jump test ([`flying`],
+//! `edge_jump_px`, on by default) masks as `MIXED` a pixel whose row or column neighbours on
+//! each side extrapolate to coordinates a jump apart while it lies on neither.
 //!
 //! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
 //! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
@@ -147,6 +150,7 @@
 
 pub mod cpu;
 pub mod edge;
+pub mod flying;
 pub mod gpu;
 pub mod params;
 pub mod settle;
@@ -264,6 +268,7 @@ pub fn decode_view(
     };
     let t = Instant::now();
     settle::settle(&mut out, &params, config);
+    flying::mask_jumps(&mut out, &params, config);
     timings.settle_s += t.elapsed().as_secs_f64();
     Ok(out)
 }
@@ -552,7 +557,9 @@ pub fn decode_bands(
         decode_bands_unsettled(reader, band_rows, config, gpu, timings, on_band)?;
     // Once, on the output of the last pass: the windows reach across bands.
     let t = Instant::now();
-    settle::settle(&mut out, &DecodeParams::new(&manifest, config), config);
+    let params = DecodeParams::new(&manifest, config);
+    settle::settle(&mut out, &params, config);
+    flying::mask_jumps(&mut out, &params, config);
     timings.settle_s += t.elapsed().as_secs_f64();
     Ok((manifest, out))
 }

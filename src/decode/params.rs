@@ -171,6 +171,12 @@ pub struct DecodeConfig {
     /// 1 px: an eighth of the shortest line period in use, so that the other candidates lie
     /// 7 px or more from the plane.
     pub settle_tolerance_px: f32,
+    /// Flying pixels by the neighbourhood jump test (module docs of [`super::flying`]): a
+    /// valid pixel of a line-shift axis is masked `mixed` (reason 7) where, along its row or
+    /// column, the linear extrapolations of the two pixels on each side differ by more than
+    /// this (projector px) and the pixel lies more than a quarter of it from both (both
+    /// thresholds also grow with the pixels' σ). Default 1 px; 0 turns the test off.
+    pub edge_jump_px: f32,
 }
 
 /// How far (fraction of contrast) a measured Gray edge level must lie from 0.5 before the
@@ -196,6 +202,7 @@ impl Default for DecodeConfig {
             gray_edge_level: None,
             settle_radius_px: 3,
             settle_tolerance_px: 1.0,
+            edge_jump_px: 1.0,
         }
     }
 }
@@ -221,6 +228,8 @@ pub struct DecodeFlags {
     pub gray_edge_level: Option<f32>,
     /// `--settle-radius` (camera px; 0: off).
     pub settle_radius: Option<u32>,
+    /// `--edge-jump` (projector px; 0: off).
+    pub edge_jump: Option<f32>,
 }
 
 impl DecodeConfig {
@@ -234,6 +243,7 @@ impl DecodeConfig {
             ("--read-noise", flags.read_noise),
             ("--shot-gain", Some(flags.shot_gain)),
             ("--gray-edge-blur", flags.gray_edge_blur),
+            ("--edge-jump", flags.edge_jump),
         ] {
             if let Some(v) = v {
                 crate::limits::check_f64(flag, v as f64, 0.0, f32::MAX as f64)?;
@@ -256,6 +266,7 @@ impl DecodeConfig {
             mixed_max_chi2: flags.mixed_max_chi2.unwrap_or(defaults.mixed_max_chi2),
             gray_edge_level: flags.gray_edge_level,
             settle_radius_px: flags.settle_radius.unwrap_or(defaults.settle_radius_px),
+            edge_jump_px: flags.edge_jump.unwrap_or(defaults.edge_jump_px),
             ..defaults
         })
     }
