@@ -23,7 +23,8 @@
 //! Only line-shift axes are tested: a pure Gray axis steps by its unit from stripe to stripe.
 //! The pass runs on the host after the settling pass ([`super::settle`]), for either device;
 //! its decisions read only that pass's output, so they do not depend on the order of the
-//! pixels, one byte a pixel besides the maps.
+//! pixels. It needs one byte a pixel besides the maps (and, before that, 4 bytes a sample for
+//! the noise scale on every sixteenth row).
 
 use rayon::prelude::*;
 
@@ -42,7 +43,7 @@ pub const JUMP_SIGMAS: f32 = 5.0;
 pub const OFF_SIDE_SIGMAS: f32 = 3.0;
 
 /// Rows apart of the samples of [`noise_scale`].
-pub const NOISE_ROW_STRIDE: usize = 4;
+pub const NOISE_ROW_STRIDE: usize = 16;
 
 /// The factor (at least 1) by which the variances of a σ map understate the noise of its
 /// coordinate map `c`: on every [`NOISE_ROW_STRIDE`]-th row, each valid pixel with valid left
@@ -98,64 +99,35 @@ pub fn mask_jumps(out: &mut DecodeOutput, params: &DecodeParams, config: &Decode
     if tested.is_empty() {
         return 0;
     }
-    let valid = |j: usize| view.mask[j] == VALID as u8;
-    // Whether pixel (x, y) is flying in axis maps (c, σ) along the step (dx, dy).
-    let flies = |(c, s, f): (&[f32], &[f32], f32), x: usize, y: usize, dx: isize, dy: isize| {
-        // The coordinate and variance k steps away, where valid.
-        let at = |k: isize| -> Option<(f32, f32)> {
-            let (xx, yy) = (x as isize + k * dx, y as isize + k * dy);
-            if xx < 0 || yy < 0 || xx as usize >= w || yy as usize >= h {
-                return None;
-            }
-            let j = yy as usize * w + xx as usize;
-            let var = if s[j].is_finite() {
-                f * s[j] * s[j]
-            } else {
-                0.0
-            };
-            (valid(j) && c[j].is_finite()).then_some((c[j], var))
-        };
-        let (Some(l2), Some(l1), Some(r1), Some(r2)) = (at(-2), at(-1), at(1), at(2)) else {
-            return false;
-        };
-        let (l, r) = (2.0 * l1.0 - l2.0, 2.0 * r1.0 - r2.0);
-        let (var_l, var_r) = (4.0 * l1.1 + l2.1, 4.0 * r1.1 + r2.1);
-        let i = y * w + x;
-        let (v, var_v) = (
-            c[i],
-            if s[i].is_finite() {
-                f * s[i] * s[i]
-            } else {
-                0.0
-            },
-        );
-        let beyond =
-            |d: f32, least: f32, sigmas: f32, var: f32| d > least && d * d > sigmas * sigmas * var;
-        beyond((l - r).abs(), jump, JUMP_SIGMAS, var_l + var_r)
-            && beyond((v - l).abs(), off, OFF_SIDE_SIGMAS, var_v + var_l)
-            && beyond((v - r).abs(), off, OFF_SIDE_SIGMAS, var_v + var_r)
-    };
+    let mask = &view.mask[..];
     let mut flying = vec![0u8; w * h];
     let n: u64 = flying
         .par_chunks_mut(w.max(1))
         .enumerate()
-        .map(|(y, row)| {
-            let mut n = 0;
-            for (x, f) in row.iter_mut().enumerate() {
-                let i = y * w + x;
-                if !valid(i) {
-                    continue;
+        .map_init(
+            || vec![0u8; w],
+            |cand, (y, row)| {
+                let mut n = 0;
+                for &(c, s, k) in &tested {
+                    // The jump alone first, along the row (bit 0) and the column (bit 1), in
+                    // loops the compiler vectorises: nearly every pixel fails it.
+                    jump_candidates(c, w, h, y, jump, cand);
+                    for (x, f) in row.iter_mut().enumerate() {
+                        let i = y * w + x;
+                        if cand[x] == 0 || *f != 0 || mask[i] != VALID as u8 {
+                            continue;
+                        }
+                        if (cand[x] & 1 != 0 && flies(mask, c, s, k, i, 1, jump, off))
+                            || (cand[x] & 2 != 0 && flies(mask, c, s, k, i, w, jump, off))
+                        {
+                            *f = 1;
+                            n += 1;
+                        }
+                    }
                 }
-                if tested
-                    .iter()
-                    .any(|&m| m.0[i].is_finite() && (flies(m, x, y, 1, 0) || flies(m, x, y, 0, 1)))
-                {
-                    *f = 1;
-                    n += 1;
-                }
-            }
-            n
-        })
+                n
+            },
+        )
         .sum();
     if n == 0 {
         return 0;
@@ -179,4 +151,122 @@ pub fn mask_jumps(out: &mut DecodeOutput, params: &DecodeParams, config: &Decode
         }
     }
     n
+}
+
+/// The variance of a pixel of σ `s` scaled by `k`; 0 where σ is not finite.
+#[inline(always)]
+fn var_of(s: f32, k: f32) -> f32 {
+    if s.is_finite() {
+        k * s * s
+    } else {
+        0.0
+    }
+}
+
+/// Whether pixel `i` (valid, with two pixels on each side along `step` inside the map) is
+/// flying in coordinates `c`, σ `s` scaled by the noise factor `k`, along `step` (1: the row,
+/// the width: the column): the cheap test of the jump first, as almost every pixel fails it.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the maps and thresholds, passed in registers"
+)]
+#[inline(always)]
+fn flies(
+    mask: &[u8],
+    c: &[f32],
+    s: &[f32],
+    k: f32,
+    i: usize,
+    step: usize,
+    jump: f32,
+    off: f32,
+) -> bool {
+    let (l2, l1, r1, r2) = (i - 2 * step, i - step, i + step, i + 2 * step);
+    let (l, r) = (2.0 * c[l1] - c[l2], 2.0 * c[r1] - c[r2]);
+    // NaN (a neighbour not decoded) fails every comparison: not judged.
+    let d = (l - r).abs();
+    if !(d > jump) {
+        return false;
+    }
+    let valid = |j: usize| mask[j] == VALID as u8;
+    if !(valid(l2) && valid(l1) && valid(r1) && valid(r2)) {
+        return false;
+    }
+    let v = c[i];
+    let (dl, dr) = ((v - l).abs(), (v - r).abs());
+    if !(dl > off && dr > off) {
+        return false;
+    }
+    let var_l = 4.0 * var_of(s[l1], k) + var_of(s[l2], k);
+    let var_r = 4.0 * var_of(s[r1], k) + var_of(s[r2], k);
+    let var_v = var_of(s[i], k);
+    let beyond = |d: f32, sigmas: f32, var: f32| d * d > sigmas * sigmas * var;
+    beyond(d, JUMP_SIGMAS, var_l + var_r)
+        && beyond(dl, OFF_SIDE_SIGMAS, var_v + var_l)
+        && beyond(dr, OFF_SIDE_SIGMAS, var_v + var_r)
+}
+
+/// Sets bit 0 of `cand[x]` where the two extrapolations along row `y` of coordinates `c`
+/// (`w × h`) differ by more than `jump`, bit 1 where those along the column do; 0 elsewhere and
+/// where a pixel lacks two pixels on a side inside the map (NaN fails the comparison).
+fn jump_candidates(c: &[f32], w: usize, h: usize, y: usize, jump: f32, cand: &mut [u8]) {
+    cand.fill(0);
+    let row = &c[y * w..(y + 1) * w];
+    if w >= 5 {
+        for x in 2..w - 2 {
+            let l = 2.0 * row[x - 1] - row[x - 2];
+            let r = 2.0 * row[x + 1] - row[x + 2];
+            cand[x] = ((l - r).abs() > jump) as u8;
+        }
+    }
+    if y >= 2 && y + 2 < h {
+        let at = |k: usize| &c[k * w..(k + 1) * w];
+        let (a, b, d, e) = (at(y - 2), at(y - 1), at(y + 1), at(y + 2));
+        for x in 0..w {
+            let l = 2.0 * b[x] - a[x];
+            let r = 2.0 * d[x] - e[x];
+            cand[x] |= (((l - r).abs() > jump) as u8) << 1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::decode::params::NO_SIGNAL;
+
+    /// A plane's coordinates (0.7 px a camera px along the row) with Gaussian noise of σ
+    /// `noise` (px), every pixel valid.
+    fn noisy_plane(w: usize, h: usize, noise: f32) -> Vec<f32> {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut uniform = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            ((state >> 40) as f32 + 0.5) / (1u64 << 24) as f32
+        };
+        (0..w * h)
+            .map(|i| {
+                let g = (-2.0 * uniform().ln()).sqrt() * (std::f32::consts::TAU * uniform()).cos();
+                0.7 * (i % w) as f32 + 0.01 * (i / w) as f32 + noise * g
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_noise_scale_is_the_variance_the_sigma_map_misses() {
+        let (w, h) = (256, 256);
+        let c = noisy_plane(w, h, 0.3);
+        let mask = vec![VALID as u8; w * h];
+        // A σ map right to the noise: no scaling.
+        let right = noise_scale(&mask, &c, &vec![0.3; w * h], w, h);
+        assert!((1.0..1.1).contains(&right), "{right}");
+        // A σ map a third of the noise: the variances scaled by about 9 (the median of 4,000
+        // samples: within 10 %).
+        let low = noise_scale(&mask, &c, &vec![0.1; w * h], w, h);
+        assert!((low / 9.0 - 1.0).abs() < 0.1, "{low}");
+        // No valid triple (every pixel masked `no_signal`): 1.
+        let none = noise_scale(&vec![NO_SIGNAL as u8; w * h], &c, &vec![0.1; w * h], w, h);
+        assert_eq!(none, 1.0);
+    }
 }
