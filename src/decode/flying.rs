@@ -16,9 +16,9 @@
 //! `|l − r|` must also exceed [`JUMP_SIGMAS`] times its σ, and each distance [`OFF_SIDE_SIGMAS`]
 //! times its own, from the pixels' σ maps scaled by the noise the map itself shows
 //! ([`noise_scale`]: the decode's σ rests on an assumed camera noise, which a real camera may
-//! exceed). A pixel on one side of the edge, with the
-//! coordinate of its own surface, lies on its side's extrapolation and is kept. Pixels without
-//! two valid neighbours on each side in a direction are not judged in it.
+//! exceed). A pixel on one side of the edge, with the coordinate of its own surface, lies on
+//! its side's extrapolation and is kept. Pixels without two valid neighbours on each side in a
+//! direction are not judged in it.
 //!
 //! Only line-shift axes are tested: a pure Gray axis steps by its unit from stripe to stripe.
 //! The pass runs on the host after the settling pass ([`super::settle`]), for either device;
