@@ -350,7 +350,7 @@ fn patterns<'py>(
 // Decode.
 
 fn decode_config(t: &Bound<'_, PyDict>) -> PyResult<DecodeConfig> {
-    const NAMES: [&str; 16] = [
+    const NAMES: &[&str] = &[
         "min_contrast_lsb",
         "saturation_lsb",
         "min_bit_margin_lsb",
