@@ -84,15 +84,22 @@ fn ln_unit(x: f32) -> f32 {
     return e * 0.6931472 + series;
 }
 
-// The digital number of irradiance `e` (electrons) at camera pixel `index` (row-major).
+// The digital number of irradiance `e` (electrons) at camera pixel `index` (row-major), with
+// shot and read noise: one standard normal value √t·w times √(max(e, 0) + σ_read²), the sum of
+// both Gaussians, under one square root. t = −2 ln u and w (cos θ or sin θ) are the Box–Muller
+// terms of the pixel's noise pair: in each run of 16 pixels from a multiple of 16, pixels j
+// and j + 8 share pair 8·(index / 16) + j, the first taking cos θ. As `noise_pair`,
+// `pair_terms` and `noisy` in the CPU twin.
 fn quantize(e_in: f32, index: u32) -> u32 {
     var e = e_in;
     if (NOISE) {
-        let h1 = pcg(index ^ params.key);
+        let pair = ((index >> 4u) << 3u) | (index & 7u);
+        let h1 = pcg(pair ^ params.key);
         let h2 = pcg(h1);
-        let r = sqrt(max(-2.0 * ln_unit(unit(h1)), 0.0));
-        let g = r * cos_sin_quadrant(h2);
-        e = e + sqrt(max(e, 0.0)) * g.x + params.read_noise_e * g.y;
+        let t = max(-2.0 * ln_unit(unit(h1)), 0.0);
+        let cs = cos_sin_quadrant(h2);
+        let w = select(cs.x, cs.y, (index & 8u) != 0u);
+        e = e + sqrt(t * (max(e, 0.0) + params.read_noise_e * params.read_noise_e)) * w;
     }
     let dn = clamp(floor(e * params.dn_per_e + 0.5), 0.0, params.full_dn);
     return u32(dn);

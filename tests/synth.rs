@@ -408,7 +408,9 @@ fn moments(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 #[test]
 fn the_noise_generator_is_standard_normal() {
-    use gcls::synth::cpu::sensor::{cos_sin_quadrant, frame_key, gaussians, ln_unit};
+    use gcls::synth::cpu::sensor::{
+        cos_sin_quadrant, frame_key, gaussian, gaussian_pair, ln_unit, noise_pair,
+    };
     // The polynomial ln, cos and sin the shader shares with the twin, against libm.
     for k in 0..(1u32 << 16) {
         let x = ((k << 8) as f32 + 0.5) / 16777216.0;
@@ -425,29 +427,52 @@ fn the_noise_generator_is_standard_normal() {
                 * std::f32::consts::FRAC_PI_2;
         assert!((c - theta.cos()).abs() < 1e-6 && (s - theta.sin()).abs() < 1e-6);
     }
-    // Moments of the pairs over 2²⁰ pixels: mean 0, variance 1, no correlation, kurtosis 3
-    // (standard errors ~1e-3, ~1.4e-3, ~1e-3 and ~5e-3).
+    // Moments of the pixels' values over 2²⁰ pixels: mean 0, variance 1, kurtosis 3 and the
+    // tail (standard errors ~1e-3, ~1.4e-3, ~5e-3 and ~5e-5), and no correlation between
+    // the two pixels of a Box–Muller pair (j and j + 8 of 16), between neighbours, or
+    // between frames (~1.4e-3, ~1e-3, ~1e-3).
     let key = frame_key(7, 3);
-    let g: Vec<(f64, f64)> = (0..1u32 << 20)
-        .map(|i| {
-            let (a, b) = gaussians(i, key);
-            (a as f64, b as f64)
-        })
-        .collect();
-    for (name, v) in [
-        ("g1", g.iter().map(|p| p.0).collect::<Vec<_>>()),
-        ("g2", g.iter().map(|p| p.1).collect()),
-    ] {
-        let (mean, var) = moments(v.iter().copied());
-        let kurtosis = v.iter().map(|x| x.powi(4)).sum::<f64>() / v.len() as f64 / (var * var);
-        assert!(mean.abs() < 5e-3, "{name} mean {mean}");
-        assert!((var - 1.0).abs() < 7e-3, "{name} variance {var}");
-        assert!((kurtosis - 3.0).abs() < 0.04, "{name} kurtosis {kurtosis}");
-        let tail = v.iter().filter(|x| x.abs() > 3.0).count() as f64 / v.len() as f64;
-        assert!((tail - 2.7e-3).abs() < 3e-4, "{name} P(|g| > 3) {tail}");
+    let n = 1u32 << 20;
+    let g: Vec<f64> = (0..n).map(|i| gaussian(i, key) as f64).collect();
+    // The pixels take their pairs' values: 16 pixels from a multiple of 16 hold 8 pairs, the
+    // first values in the first 8 pixels.
+    for i in [0u32, 1, 7, 8, 9, 15, 16, 999, 1000, n - 1] {
+        let (pair, second) = noise_pair(i);
+        assert_eq!(pair, (i / 16) * 8 + i % 8, "pixel {i}");
+        assert_eq!(second, i % 16 >= 8, "pixel {i}");
+        let (a, b) = gaussian_pair(pair, key);
+        assert_eq!(
+            g[i as usize] as f32,
+            if second { b } else { a },
+            "pixel {i}"
+        );
     }
-    let corr = g.iter().map(|p| p.0 * p.1).sum::<f64>() / g.len() as f64;
-    assert!(corr.abs() < 5e-3, "correlation {corr}");
+    let (mean, var) = moments(g.iter().copied());
+    let kurtosis = g.iter().map(|x| x.powi(4)).sum::<f64>() / g.len() as f64 / (var * var);
+    assert!(mean.abs() < 5e-3, "mean {mean}");
+    assert!((var - 1.0).abs() < 7e-3, "variance {var}");
+    assert!((kurtosis - 3.0).abs() < 0.03, "kurtosis {kurtosis}");
+    let tail = g.iter().filter(|x| x.abs() > 3.0).count() as f64 / g.len() as f64;
+    assert!((tail - 2.7e-3).abs() < 2.5e-4, "P(|g| > 3) {tail}");
+    let corr = |pairs: &mut dyn Iterator<Item = (usize, usize)>| {
+        let (mut sum, mut count) = (0.0, 0.0);
+        for (i, j) in pairs {
+            sum += g[i] * g[j];
+            count += 1.0;
+        }
+        sum / count
+    };
+    let within = corr(&mut (0..g.len()).filter(|i| i % 16 < 8).map(|i| (i, i + 8)));
+    assert!(within.abs() < 7e-3, "correlation within a pair {within}");
+    let next = corr(&mut (0..g.len() - 1).map(|i| (i, i + 1)));
+    assert!(next.abs() < 5e-3, "correlation of neighbours {next}");
+    // Another frame's key gives other values.
+    let other = frame_key(7, 4);
+    let corr = (0..n as usize)
+        .map(|i| g[i] * gaussian(i as u32, other) as f64)
+        .sum::<f64>()
+        / n as f64;
+    assert!(corr.abs() < 5e-3, "correlation across frames {corr}");
 }
 
 #[test]
@@ -1739,8 +1764,8 @@ fn interreflection_scene_values_are_checked() {
 /// The fused CPU pass (`sensor_shaded`: per block of pixels, the lookups of its samples once for
 /// all frames) gives, on the AVX2 and the portable lanes, the bytes of the scalar per-pixel
 /// functions of the shading and sensor twins: several frames with shot and read noise, 1, 4 and
-/// 9 samples a pixel, a band that ends in a partial group, block and chunk, projector gamma,
-/// vignetting and Bayer gains, samples outside the projector frame, NaN and unlit ones, and
+/// 9 samples a pixel, bands whose groups start on and off a multiple of 16 pixels, a band that
+/// ends in a partial group, block and chunk, projector gamma, vignetting and Bayer gains, samples outside the projector frame, NaN and unlit ones, and
 /// frames that read both profile tables, or share their row or their column table.
 #[test]
 fn the_fused_sensor_pass_gives_the_bytes_of_the_pixel_functions() {
@@ -1765,8 +1790,15 @@ fn the_fused_sensor_pass_gives_the_bytes_of_the_pixel_functions() {
         [shared_cols.clone(), table(ph)].concat(),
         [table(pw), table(ph)].concat(),
     ];
-    let (w, h, row0, rows) = (71u32, 80u32, 7u32, 61u32);
-    for (ss, gamma, bits) in [(1u32, 1.0f32, 8u32), (2, 2.2, 12), (3, 1.0, 8)] {
+    let (h, rows) = (80u32, 61u32);
+    // Width 71 starts its band mid-way through a run of 16 pixels (the noise lanes' slow
+    // path) and ends it in a partial group; 80 and 64 start every group on a multiple of 16.
+    for (ss, gamma, bits, w, row0) in [
+        (1u32, 1.0f32, 8u32, 71u32, 7u32),
+        (2, 2.2, 12, 80, 7),
+        (3, 1.0, 8, 64, 8),
+        (1, 1.0, 8, 64, 3),
+    ] {
         let n = ss * ss;
         let sp = ShadeParams {
             width: w,

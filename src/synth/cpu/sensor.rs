@@ -29,7 +29,7 @@ pub fn pcg(v: u32) -> u32 {
 }
 
 /// The noise key of frame `frame` under `seed`, hashed once per frame (the shader reads it
-/// from its parameters): pixel `i`'s first hash is `pcg(i ^ key)`.
+/// from its parameters): the first hash of pixel pair `i / 2` is `pcg((i / 2) ^ key)`.
 pub fn frame_key(seed: u32, frame: u32) -> u32 {
     pcg(frame ^ pcg(seed))
 }
@@ -80,27 +80,96 @@ pub fn cos_sin_quadrant(h: u32) -> (f32, f32) {
     )
 }
 
-/// Two independent standard normal values for pixel `index` (row-major over the camera) of
-/// the frame with noise key `key`: Box–Muller on two chained PCG hashes.
+/// The noise pair of camera pixel `index` (row-major) and whether the pixel takes the pair's
+/// second value: in each run of 16 pixels from a multiple of 16, pixel `j` and pixel `j + 8`
+/// share pair `8·(index / 16) + j` (`j` < 8), the first taking its first value. One Box–Muller
+/// step thus serves two pixels, and 16 pixels from a multiple of 16 (two 8-lane registers)
+/// take 8 pairs' first values and then their second values, with no shuffle between them.
 #[inline(always)]
-pub fn gaussians(index: u32, key: u32) -> (f32, f32) {
-    let h1 = pcg(index ^ key);
+pub fn noise_pair(index: u32) -> (u32, bool) {
+    (((index >> 4) << 3) | (index & 7), index & 8 != 0)
+}
+
+/// The Box–Muller terms of noise pair `pair` ([`noise_pair`]) of the frame with noise key
+/// `key`, from two chained PCG hashes: `t = −2 ln u` and `(cos θ, sin θ)`, so that the
+/// pair's two independent standard normal values are `√t·cos θ` and `√t·sin θ`.
+#[inline(always)]
+fn pair_terms(pair: u32, key: u32) -> (f32, f32, f32) {
+    let h1 = pcg(pair ^ key);
     let h2 = pcg(h1);
-    let r = (-2.0 * ln_unit(unit(h1))).max(0.0).sqrt();
+    let t = (-2.0 * ln_unit(unit(h1))).max(0.0);
     let (c, s) = cos_sin_quadrant(h2);
-    (r * c, r * s)
+    (t, c, s)
+}
+
+/// The Box–Muller term `t` of camera pixel `index` and its cos θ or sin θ ([`noise_pair`],
+/// [`pair_terms`]).
+#[inline(always)]
+fn pixel_terms(index: u32, key: u32) -> (f32, f32) {
+    let (pair, second) = noise_pair(index);
+    let (t, c, s) = pair_terms(pair, key);
+    (t, if second { s } else { c })
+}
+
+/// The two independent standard normal values of noise pair `pair` ([`noise_pair`]).
+pub fn gaussian_pair(pair: u32, key: u32) -> (f32, f32) {
+    let (t, c, s) = pair_terms(pair, key);
+    (t.sqrt() * c, t.sqrt() * s)
+}
+
+/// The standard normal value of camera pixel `index` (row-major) of the frame with noise key
+/// `key`: one of its noise pair's two values ([`noise_pair`], [`gaussian_pair`]).
+pub fn gaussian(index: u32, key: u32) -> f32 {
+    let (t, w) = pixel_terms(index, key);
+    t.sqrt() * w
+}
+
+/// `e` electrons with shot and read noise (the shader's `quantize`): the pixel's normal
+/// value `√t·w` ([`pixel_terms`]) times the standard deviation of both, √(max(e, 0) +
+/// σ_read²), taken under one square root as √(t·(max(e, 0) + σ_read²))·w. The sum of the
+/// Gaussian shot noise (variance e) and the read noise (variance σ_read²) is a Gaussian of
+/// the summed variance, so one value a pixel carries both.
+#[inline(always)]
+fn noisy(p: &SensorParams, e: f32, t: f32, w: f32) -> f32 {
+    e + (t * (e.max(0.0) + p.read_noise_e * p.read_noise_e)).sqrt() * w
+}
+
+/// The digital number of `e` electrons, saturated (the end of the shader's `quantize`).
+#[inline(always)]
+fn to_dn(p: &SensorParams, e: f32) -> u32 {
+    shade::to_index((e * p.dn_per_e + 0.5).floor().min(p.full_dn))
 }
 
 /// The digital number of irradiance `e` (electrons) at camera pixel `index`, with shot and
 /// read noise when `NOISE` (the shader's `quantize`).
 #[inline(always)]
 pub fn digital_number<const NOISE: bool>(p: &SensorParams, e: f32, index: u32) -> u32 {
-    let mut e = e;
     if NOISE {
-        let (g1, g2) = gaussians(index, p.key);
-        e = e + e.max(0.0).sqrt() * g1 + p.read_noise_e * g2;
+        let (t, w) = pixel_terms(index, p.key);
+        return to_dn(p, noisy(p, e, t, w));
     }
-    shade::to_index((e * p.dn_per_e + 0.5).floor().min(p.full_dn))
+    to_dn(p, e)
+}
+
+/// The Box–Muller terms `(t, w)` of the `N` pixels from camera pixel `index`
+/// ([`pixel_terms`] of each): where they are 16 from a multiple of 16, one step for each of
+/// their 8 pairs.
+#[inline(always)]
+fn noise_lanes<const N: usize>(index: u32, key: u32) -> ([f32; N], [f32; N]) {
+    let (mut t, mut w) = ([0.0f32; N], [0.0f32; N]);
+    if N == 16 && index % 16 == 0 {
+        let pair0 = index >> 1;
+        for k in 0..8 {
+            let (pt, c, s) = pair_terms(pair0.wrapping_add(k as u32), key);
+            (t[k], t[k + 8]) = (pt, pt);
+            (w[k], w[k + 8]) = (c, s);
+        }
+        return (t, w);
+    }
+    for l in 0..N {
+        (t[l], w[l]) = pixel_terms(index.wrapping_add(l as u32), key);
+    }
+    (t, w)
 }
 
 /// A sample type of a frame (the shader's 8- or 16-bit field of a packed word).
@@ -133,8 +202,15 @@ fn quantize_lanes<const NOISE: bool, T: Dn, const N: usize>(
     out: &mut [T],
 ) {
     let mut v = [0u32; N];
-    for l in 0..N {
-        v[l] = digital_number::<NOISE>(p, e[l], index.wrapping_add(l as u32));
+    if NOISE {
+        let (t, w) = noise_lanes::<N>(index, p.key);
+        for l in 0..N {
+            v[l] = to_dn(p, noisy(p, e[l], t[l], w[l]));
+        }
+    } else {
+        for l in 0..N {
+            v[l] = to_dn(p, e[l]);
+        }
     }
     if let Ok(out) = <&mut [T; N]>::try_from(&mut *out) {
         // Whole groups: packed stores.
