@@ -94,7 +94,8 @@ pub struct MeshFigures {
     /// Shadow rays of the CPU twins' geometry pass (one per camera ray that hits a surface in
     /// front of the projector and facing it), when the CPU twins ran.
     pub shadow_rays: Option<u64>,
-    /// The CPU twins' geometry pass alone, on 1 thread and on all of them.
+    /// The CPU twins' geometry pass alone, on 1 thread and on all of them, each the best of
+    /// three runs.
     pub cpu_scaling: Vec<ThreadRate>,
 }
 
@@ -496,7 +497,15 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
             }
             for n in threads {
                 eprintln!("gcls bench: the CPU geometry pass alone on {n} thread(s) ...");
-                let (rate, counts) = cpu_geometry_on(&scene, &bvh, n)?;
+                // The best of three runs: a pool's first run costs more CPU time than the
+                // next ones, most on one thread (docs/raycast.md, "Thread scaling").
+                let (mut rate, counts) = cpu_geometry_on(&scene, &bvh, n)?;
+                for _ in 0..2 {
+                    let (again, _) = cpu_geometry_on(&scene, &bvh, n)?;
+                    if again.wall_s < rate.wall_s {
+                        rate = again;
+                    }
+                }
                 shadow_rays = Some(counts.shadow);
                 cpu_scaling.push(rate);
             }
