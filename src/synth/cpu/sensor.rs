@@ -29,7 +29,8 @@ pub fn pcg(v: u32) -> u32 {
 }
 
 /// The noise key of frame `frame` under `seed`, hashed once per frame (the shader reads it
-/// from its parameters): the first hash of pixel pair `i / 2` is `pcg((i / 2) ^ key)`.
+/// from its parameters): the first hash of a pixel's noise pair `n` ([`noise_pair`]) is
+/// `pcg(n ^ key)`.
 pub fn frame_key(seed: u32, frame: u32) -> u32 {
     pcg(frame ^ pcg(seed))
 }
