@@ -89,7 +89,8 @@ fn main() {
         .unwrap_or((1024, 750));
     // `GCLS_PROFILE_KERNEL=N`: only the CPU kernel on the GCLS stack, N times (for `perf`);
     // `GCLS_PROFILE_BITS=16`: a 16-bit camera; `GCLS_ONE_REGISTER=1`: the AVX2 lanes one
-    // register a step; `GCLS_F32_GRAY=1`: the Gray code in f32 lanes.
+    // register a step; `GCLS_F32_GRAY=1`: the Gray code in f32 lanes; `GCLS_PROFILE_STACK=DIR`:
+    // the stack in DIR.
     if let Some(n) = std::env::var("GCLS_PROFILE_KERNEL")
         .ok()
         .and_then(|s| s.parse::<u32>().ok())
@@ -98,7 +99,12 @@ fn main() {
             .ok()
             .and_then(|s| s.parse().ok())
             .unwrap_or(8);
-        let stack = gcls::bench::bench_stack_depth(w, h, true, bits).unwrap().0;
+        // `GCLS_PROFILE_STACK=DIR`: a stack read from DIR (as `gcls bench decode` wrote it)
+        // instead of one synthesized here.
+        let stack = match std::env::var_os("GCLS_PROFILE_STACK") {
+            Some(dir) => gcls::stack::Stack::read(std::path::Path::new(&dir)).unwrap(),
+            None => gcls::bench::bench_stack_depth(w, h, true, bits).unwrap().0,
+        };
         use gcls::decode::cpu::{decode_view_with, KernelChoice};
         let params =
             gcls::decode::params::DecodeParams::new(&stack.manifest, &DecodeConfig::default());

@@ -928,6 +928,14 @@ fn the_avx2_lanes_give_the_same_bits_one_register_wide_or_two() {
     assert!(decoded > 140, "only {decoded} of 160 decodes kept a pixel");
     // Some of these stacks end in a partial step of 16 pixels.
     assert!((0..40).any(|s| random_case(s).pixels() % 16 != 0));
+    // The two-register lanes are also compiled for 8 line shifts (the default period): both
+    // that kernel and the general one were compared.
+    let shifts = |s: u64| {
+        let set = &random_case(s).manifest.pattern;
+        set.axes.iter().map(|a| a.line_shifts).max().unwrap_or(0)
+    };
+    assert!((0..40).any(|s| shifts(s) == 8));
+    assert!((0..40).any(|s| shifts(s) > 0 && shifts(s) != 8));
 }
 
 /// A GCLS 8-px column stack (400-px projector, 160×40 camera, about 1.1 projector px per camera

@@ -83,6 +83,62 @@ impl Sample for u16 {
 /// The frames of a band, in canonical order, at their sample type.
 struct Frames<'a, T> {
     frames: Vec<&'a [T]>,
+    /// The shortest frame's length (samples): pixels `i..i + L` are in every frame where
+    /// `i + L <= len`, so the kernel tests that once for all its frames.
+    len: usize,
+}
+
+impl<'a, T> Frames<'a, T> {
+    /// The frames, checked to hold every frame `params` reads (so that the lanes may index
+    /// them unchecked).
+    fn new(frames: Vec<&'a [T]>, params: &DecodeParams) -> Self {
+        let used = frames_used(params);
+        assert!(
+            frames.len() >= used,
+            "the decode reads {used} frames, the band has {}",
+            frames.len()
+        );
+        let len = frames.iter().map(|f| f.len()).min().unwrap_or(0);
+        Frames { frames, len }
+    }
+}
+
+/// The number of frames the kernel reads: one more than the highest index of white, black
+/// and the decoded axes' Gray (and inverse) and line frames.
+fn frames_used(params: &DecodeParams) -> usize {
+    let mut n = params.white.max(params.black) + 1;
+    for a in 0..2 {
+        if params.axes_mask & (1 << a) == 0 {
+            continue;
+        }
+        let ax = &params.axis[a];
+        if ax.bits > 0 {
+            n = n.max(ax.gray_frame0 + ax.bits * (1 + params.has_inverse));
+        }
+        if ax.shifts > 0 {
+            n = n.max(ax.line_frame0 + ax.shifts);
+        }
+    }
+    n as usize
+}
+
+/// The line-shift count the kernel is compiled for besides the general one (`decode_chunk`'s
+/// `N`): the default pattern's (`gcls patterns --period 8`). With it known the DFT and z^n
+/// unroll and the axis's constants fold, the same operations on the same values.
+const SPECIAL_SHIFTS: u32 = 8;
+
+/// [`SPECIAL_SHIFTS`] where every decoded axis with a line shift has that many shifts, else 0
+/// (the count read from the parameters).
+fn kernel_shifts(params: &DecodeParams) -> u32 {
+    let special = (0..2).all(|a| {
+        let s = params.axis[a].shifts;
+        params.axes_mask & (1 << a) == 0 || s == 0 || s == SPECIAL_SHIFTS
+    });
+    if special {
+        SPECIAL_SHIFTS
+    } else {
+        0
+    }
 }
 
 /// One axis's output slices of a chunk.
@@ -285,19 +341,24 @@ fn cmul(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
 
 /// Per axis and shift k, the DFT factors e_m = exp(-i 2 pi m k / n) of harmonics 1..3 as
 /// (re, im) pairs, formed from the parameter table as the shader forms them.
-fn twiddles(params: &DecodeParams) -> [Vec<[f32; 6]>; 2] {
+/// Zero past the axis's shifts (at most [`crate::pattern::MAX_LINE_SHIFTS`]).
+fn twiddles(params: &DecodeParams) -> [Twiddles; 2] {
     std::array::from_fn(|a| {
-        (0..params.axis[a].shifts.min(32))
-            .map(|k| {
-                let cs = dft_entry(params, 32 * a as u32 + k);
-                let e1 = [cs[0], -cs[1]];
-                let e2 = cmul(e1, e1);
-                let e3 = cmul(e2, e1);
-                [e1[0], e1[1], e2[0], e2[1], e3[0], e3[1]]
-            })
-            .collect()
+        std::array::from_fn(|k| {
+            if k as u32 >= params.axis[a].shifts {
+                return [0.0; 6];
+            }
+            let cs = dft_entry(params, 32 * a as u32 + k as u32);
+            let e1 = [cs[0], -cs[1]];
+            let e2 = cmul(e1, e1);
+            let e3 = cmul(e2, e1);
+            [e1[0], e1[1], e2[0], e2[1], e3[0], e3[1]]
+        })
     })
 }
+
+/// One axis's DFT factors ([`twiddles`]), one row per shift.
+type Twiddles = [[f32; 6]; crate::pattern::MAX_LINE_SHIFTS as usize];
 
 /// The entry of an AVX2 lane module (`avx2`, `avx2::pairs`), after its kernel: `run_avx2`
 /// carries the target features into `decode_chunk`, `run` (visibility `$vis`) checks the CPU
@@ -660,6 +721,10 @@ mod portable {
         }
         F(r)
     }
+
+    /// Whether this module also compiles the kernel for [`SPECIAL_SHIFTS`] (only the default
+    /// lanes, `avx2::pairs`, do: each copy of the kernel costs compile time).
+    const SPECIALISED: bool = false;
 
     include!("cpu_kernel.rs");
 
@@ -1096,9 +1161,12 @@ mod avx2 {
     /// Pixels i .. i + L of `frame` (zero past the end).
     #[inline(always)]
     fn sample<T: Sample>(fr: &Frames<T>, frame: u32, i: usize) -> F {
-        let f = fr.frames[frame as usize];
-        let v = if i + L <= f.len() {
-            // SAFETY: AVX2 (see above); L samples from i are in the slice.
+        debug_assert!((frame as usize) < fr.frames.len());
+        // SAFETY: `Frames::new` checked that every frame the kernel reads is in `frames`.
+        let f = unsafe { *fr.frames.get_unchecked(frame as usize) };
+        let v = if i + L <= fr.len {
+            // SAFETY: AVX2 (see above); L samples from i are in the slice (`fr.len` is the
+            // shortest frame's length).
             unsafe { T::load_avx2(f.as_ptr().add(i)) }
         } else {
             let mut pad = [T::default(); L];
@@ -1110,6 +1178,9 @@ mod avx2 {
         };
         F(unsafe { _mm256_cvtepi32_ps(v) })
     }
+
+    /// As in the portable module.
+    const SPECIALISED: bool = false;
 
     include!("cpu_kernel.rs");
 
@@ -1203,7 +1274,7 @@ fn decode_typed<T: Sample>(
     const CHUNK: usize = 16 * 1024;
     let n = frames[0].len();
     let px = pixel0..pixel0 + n;
-    let fr = Frames { frames };
+    let fr = Frames::new(frames, params);
     let plan = if choice.f32_gray {
         None
     } else {

@@ -397,15 +397,16 @@ fn gray_refine(
 }
 
 /// Decodes axis a of the L pixels at i. The line shift is estimated before the Gray code is
-/// read, so that the estimator's state and the Gray code's are not live together.
+/// read, so that the estimator's state and the Gray code's are not live together. `N`: the
+/// axis's shift count where the kernel is compiled for it ([`SPECIAL_SHIFTS`]), else 0.
 #[allow(
     clippy::too_many_arguments,
     reason = "the shader's arguments plus the Gray code read on bytes"
 )]
 #[inline(always)]
-fn decode_axis<T: Sample>(
+fn decode_axis<T: Sample, const N: u32>(
     params: &DecodeParams,
-    tw: &[[f32; 6]],
+    tw: &Twiddles,
     fr: &Frames<T>,
     a: usize,
     i: usize,
@@ -460,7 +461,7 @@ fn decode_axis<T: Sample>(
         };
     }
 
-    let n = ax.shifts;
+    let n = if N > 0 { N } else { ax.shifts };
     let fn_ = n as f32;
     let p = ax.period_px;
     let mut sum = zero;
@@ -688,9 +689,9 @@ struct AxisResult {
 /// The shader's `decode_quad` for the L pixels at `chunk.start + j`, sample i of `fr`; `pre`:
 /// the axes' Gray codes read on bytes, and the offset of these pixels in them.
 #[inline(always)]
-fn decode_lanes<T: Sample>(
+fn decode_lanes<T: Sample, const N: u32>(
     params: &DecodeParams,
-    tw: &[Vec<[f32; 6]>; 2],
+    tw: &[Twiddles; 2],
     fr: &Frames<T>,
     i: usize,
     chunk: &mut Chunk,
@@ -716,7 +717,7 @@ fn decode_lanes<T: Sample>(
     for out in chunk.axes.iter_mut() {
         let a = out.axis;
         let decoded = reason.eq(U::splat(VALID)) | reason.eq(U::splat(INCONSISTENT));
-        let r = decode_axis(
+        let r = decode_axis::<T, N>(
             params,
             &tw[a],
             fr,
@@ -739,9 +740,25 @@ fn decode_lanes<T: Sample>(
 }
 
 /// Decodes one chunk, L pixels at a time; where `plan` is given, the Gray codes of each G
-/// pixels are first read on bytes (`gray_bytes`).
+/// pixels are first read on bytes (`gray_bytes`). Compiled for any line-shift count and,
+/// where the module is `SPECIALISED`, for [`SPECIAL_SHIFTS`] as well.
 #[inline(always)]
 fn decode_chunk<T: Sample>(
+    params: &DecodeParams,
+    fr: &Frames<T>,
+    plan: Option<&GrayPlan>,
+    chunk: &mut Chunk,
+) {
+    if SPECIALISED && kernel_shifts(params) == SPECIAL_SHIFTS {
+        decode_chunk_n::<T, SPECIAL_SHIFTS>(params, fr, plan, chunk)
+    } else {
+        decode_chunk_n::<T, 0>(params, fr, plan, chunk)
+    }
+}
+
+/// [`decode_chunk`] for `N` line shifts on every decoded axis that has them (0: any).
+#[inline(always)]
+fn decode_chunk_n<T: Sample, const N: u32>(
     params: &DecodeParams,
     fr: &Frames<T>,
     plan: Option<&GrayPlan>,
@@ -751,7 +768,7 @@ fn decode_chunk<T: Sample>(
     let n = chunk.mask.len();
     let Some(plan) = plan else {
         for j in (0..n).step_by(L) {
-            decode_lanes(params, &tw, fr, chunk.start + j, chunk, j, None);
+            decode_lanes::<T, N>(params, &tw, fr, chunk.start + j, chunk, j, None);
         }
         return;
     };
@@ -764,7 +781,7 @@ fn decode_chunk<T: Sample>(
             }
         }
         for j in (j0..n.min(j0 + G)).step_by(L) {
-            decode_lanes(
+            decode_lanes::<T, N>(
                 params,
                 &tw,
                 fr,

@@ -215,6 +215,9 @@ fn gray_bytes(
     super::gray_bytes(params, plan, th, a, i)
 }
 
+/// The default lanes: also compiled for [`SPECIAL_SHIFTS`] line shifts.
+const SPECIALISED: bool = true;
+
 include!("cpu_kernel.rs");
 
 avx2_entry!(pub(in crate::decode::cpu));
