@@ -7,7 +7,9 @@
 //! with AVX2 and FMA (picked at run time where the CPU has them), in `avx2::pairs` over two
 //! such registers per value (16 pixels a step, the default: the kernel is one long chain of
 //! dependent operations per pixel, and two independent registers hide each operation's
-//! latency; src/decode/cpu_pairs.rs), and in [`portable`] over arrays (any other CPU). All
+//! latency; src/decode/cpu_pairs.rs; compiled a second time for [`SPECIAL_SHIFTS`] line shifts,
+//! the default period, with the shift count a constant), and in [`portable`] over arrays (any
+//! other CPU). All
 //! evaluate every lane with the same operations in the same order as the shader (`mul_add` is
 //! the shader's `fma`); the AVX2 lanes give the same bits one register wide or two. With 8-bit samples the Gray code is first read for
 //! [`G`] = 32 pixels at a time on byte lanes (`gray_bytes`: 32 u8 lanes per AVX2 register, or
