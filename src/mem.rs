@@ -1,8 +1,9 @@
 //! Large zeroed output buffers that Linux may back with transparent huge pages. A decode writes
 //! about 200 MB of fresh output at 12 MP; with 4 KiB pages its first touch takes one page fault
 //! per 4 KiB (48,000 per decode), inside the kernel time the user waits for. With huge pages:
-//! 2,500 faults and a CPU decode kernel about 7 % faster at 4096×3000 (docs/benchmarks.md).
-//! The synthesis frames gain nothing from it, so they keep plain allocations.
+//! 2,500 faults and a CPU decode kernel about 7 % faster at 4096×3000. The synthesized frames
+//! (12 MB each at 4096×3000) come from here too: an extra frame on the CPU about 6 % cheaper
+//! (docs/benchmarks.md).
 
 /// `n` zeroed values. Large allocations come from the OS untouched (calloc), and are marked
 /// `MADV_HUGEPAGE` before anything writes them, so that the first touch faults in 2 MiB pages

@@ -468,14 +468,15 @@ pub fn render_with_bvh(
 
     let npx = (w * h) as usize;
     // Frames at the stack's own sample type (8-bit stacks never pass through u16), zeroed by
-    // the allocator (untouched pages), so that the parallel passes that write them also take
-    // their first-touch page faults in parallel.
+    // the allocator (untouched pages, marked for huge pages: `crate::mem::zeroed`), so that
+    // the parallel passes that write them also take their first-touch page faults in
+    // parallel, a few per frame.
     let mut frames: Vec<Samples> = (0..planes)
         .map(|_| {
             if bits == 8 {
-                Samples::U8(vec![0; npx])
+                Samples::U8(crate::mem::zeroed(npx))
             } else {
-                Samples::U16(vec![0; npx])
+                Samples::U16(crate::mem::zeroed(npx))
             }
         })
         .collect();
