@@ -129,18 +129,12 @@ fn frames_used(params: &DecodeParams) -> usize {
 /// unroll and the axis's constants fold, the same operations on the same values.
 const SPECIAL_SHIFTS: u32 = 8;
 
-/// [`SPECIAL_SHIFTS`] where every decoded axis with a line shift has that many shifts, else 0
-/// (the count read from the parameters).
-fn kernel_shifts(params: &DecodeParams) -> u32 {
-    let special = (0..2).all(|a| {
+/// Whether every decoded axis with a line shift has [`SPECIAL_SHIFTS`] shifts.
+fn special_shifts(params: &DecodeParams) -> bool {
+    (0..2).all(|a| {
         let s = params.axis[a].shifts;
         params.axes_mask & (1 << a) == 0 || s == 0 || s == SPECIAL_SHIFTS
-    });
-    if special {
-        SPECIAL_SHIFTS
-    } else {
-        0
-    }
+    })
 }
 
 /// One axis's output slices of a chunk.

@@ -749,7 +749,7 @@ fn decode_chunk<T: Sample>(
     plan: Option<&GrayPlan>,
     chunk: &mut Chunk,
 ) {
-    if SPECIALISED && kernel_shifts(params) == SPECIAL_SHIFTS {
+    if SPECIALISED && special_shifts(params) {
         decode_chunk_n::<T, SPECIAL_SHIFTS>(params, fr, plan, chunk)
     } else {
         decode_chunk_n::<T, 0>(params, fr, plan, chunk)
