@@ -45,7 +45,8 @@ use crate::shaders::Kernel;
 /// the only adapter is a software one such as lavapipe, on which the twins are faster at every
 /// stage); `gpu` requires an adapter, software ones included; `cpu` never opens one. With
 /// `GCLS_REQUIRE_GPU=1`, `auto` takes any adapter, software included, and fails without one.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceChoice {
     /// A hardware GPU, else the CPU path with a one-line notice saying why.
@@ -468,6 +469,32 @@ fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
     (kind, backend)
 }
 
+/// The environment variable that turns off Mesa's implicit Vulkan layer
+/// `VK_LAYER_MESA_device_select` (its manifest's `disable_environment`).
+pub const NO_DEVICE_SELECT_ENV: &str = "NODEVICE_SELECT";
+
+/// Keeps a compute-only process from printing the window system's complaints.
+///
+/// Mesa's implicit layer `VK_LAYER_MESA_device_select` looks for the default GPU of the Wayland
+/// compositor while the adapters are enumerated, because wgpu enables `VK_KHR_wayland_surface`
+/// on every Linux instance. With `XDG_RUNTIME_DIR` unset (or not an absolute path: a fresh
+/// container, a remote shell, CI), libwayland then prints `error: XDG_RUNTIME_DIR is invalid or
+/// not set in the environment.` once per enumeration, though nothing failed. No compositor can
+/// be reached without that directory, so the layer has nothing to select by: in that case only,
+/// and unless the user set it already, `NODEVICE_SELECT=1` turns the layer off for this process.
+/// Called once, before the first Vulkan instance; the CLI calls it first thing in `main`, while
+/// it has one thread.
+pub fn quiet_window_system_probe() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let runtime_dir_usable = std::env::var_os("XDG_RUNTIME_DIR")
+            .is_some_and(|d| std::path::Path::new(&d).is_absolute());
+        if !runtime_dir_usable && std::env::var_os(NO_DEVICE_SELECT_ENV).is_none() {
+            std::env::set_var(NO_DEVICE_SELECT_ENV, "1");
+        }
+    });
+}
+
 impl GpuContext {
     /// Opens the device `choice` asks for. `Ok(None)` means "run the CPU path": for `cpu`, and
     /// for `auto` when there is no adapter or only a software one (adapter type `Cpu`:
@@ -503,6 +530,7 @@ impl GpuContext {
     /// `Cpu`) is not opened: [`Error::NoAdapter`] then says that the CPU twins are the faster
     /// path (lavapipe runs every gcls kernel slower than the multi-threaded twins).
     async fn open_best_with(skip_software: bool) -> Result<GpuContext> {
+        quiet_window_system_probe();
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         let backends_from_env = wgpu::Backends::from_env().is_some();
         if !backends_from_env {

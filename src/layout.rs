@@ -11,7 +11,8 @@ use crate::error::{Error, Result};
 use crate::pattern::{bits_for, Axis, AxisCode, FrameRole, PatternSet, Projector};
 
 /// A tool whose frame order `gcls stack --layout` knows.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Layout {
     /// gcls's own order (`gcls patterns`): white, black, per axis the Gray bits from the most
     /// significant down (each followed by its inverse), then the line shifts.
@@ -28,7 +29,7 @@ pub enum Layout {
     /// 3DUNDERWORLD's `GrayCode::generateGrayCode`: white, black, then per axis (columns,
     /// then rows) the `ceil(log2(extent))` Gray bits from the most significant down, each
     /// followed by its inverse.
-    #[value(name = "3dunderworld")]
+    #[cfg_attr(feature = "cli", value(name = "3dunderworld"))]
     Underworld,
 }
 

@@ -9,6 +9,7 @@
 //! Scans are synthesized ([`render`]) from scenes ([`scene`]) of triangle meshes ([`mesh`])
 //! traced through a bounding-volume hierarchy ([`bvh`]) by a camera and projector ([`rig`]).
 
+#[cfg(feature = "cli")]
 pub mod app;
 pub mod bvh;
 pub mod calibrate;
@@ -28,6 +29,7 @@ pub mod mesh;
 pub mod pattern;
 pub mod plan;
 pub mod preview;
+pub mod progress;
 pub mod provenance;
 pub mod rig;
 pub mod scene;
@@ -39,6 +41,7 @@ pub mod synthetic;
 pub use error::{Error, Result};
 
 // Paths kept from the layout by backend, for code written against it.
+#[cfg(feature = "cli")]
 pub use app::{accuracy, bench, demo, plot};
 /// The synthesis stage under its former name.
 pub use synth as render;

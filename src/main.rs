@@ -32,6 +32,9 @@ struct Cli {
     /// out), which manifests may not name otherwise.
     #[arg(long, global = true)]
     allow_outside: bool,
+    /// Draw no progress bars (they are drawn only when stderr is a terminal anyway).
+    #[arg(long, short = 'q', global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -486,6 +489,7 @@ fn run(cli: Cli) -> Result<()> {
     gcls::io::guard_inputs();
     gcls::gpu::check_gpu_required_env()?;
     gcls::stack::set_allow_outside(cli.allow_outside);
+    gcls::app::progress_bar::install(cli.quiet);
     let device = cli.device;
     match cli.command {
         Command::Info => cmd_info(device),
@@ -616,12 +620,7 @@ fn cmd_decode(a: DecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
         edge_jump: a.edge_jump,
     })?;
     let gpu = open_device(device)?;
-    let spinner = indicatif::ProgressBar::new_spinner();
-    spinner.set_message(format!("decoding {}", a.stack.display()));
-    spinner.enable_steady_tick(std::time::Duration::from_millis(120));
-    let summary = gcls::decode::run(&a.stack, &a.out, &config, gpu.as_ref());
-    spinner.finish_and_clear();
-    let (summary, _) = summary?;
+    let (summary, _) = gcls::decode::run(&a.stack, &a.out, &config, gpu.as_ref())?;
     println!("{summary} -> {}", shown(&a.out));
     Ok(())
 }
@@ -637,25 +636,7 @@ fn cmd_synth(a: SynthArgs, device: Option<DeviceChoice>) -> Result<()> {
     };
     let scene = Scene::load_with(&a.scene, &overrides)?;
     let gpu = open_device(device)?;
-    let bar = indicatif::ProgressBar::new(1);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} passes, {elapsed}")
-            .unwrap(),
-    );
-    bar.set_message(format!(
-        "synthesizing {}x{} px, {} frames, {} triangles",
-        scene.rig.camera.width,
-        scene.rig.camera.height,
-        scene.patterns.frames().len(),
-        scene.mesh.triangles.len()
-    ));
-    let rendered = gcls::render::render(&scene, gpu.as_ref(), &mut |done, all| {
-        bar.set_length(all);
-        bar.set_position(done);
-    });
-    bar.finish_and_clear();
-    let rendered = rendered?;
-    bar.set_message("writing");
+    let rendered = gcls::render::render(&scene, gpu.as_ref(), &mut |_, _| {})?;
     gcls::render::write(&rendered, &scene, &a.out)?;
     println!("{rendered} -> {}", shown(&a.out));
     Ok(())
@@ -810,6 +791,7 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    gcls::gpu::quiet_window_system_probe();
     let cli = Cli::parse();
     let result = run(cli);
     gcls::mem::report_peak_rss();

@@ -289,7 +289,8 @@ pub const PAPER_BASELINE_MM: f32 = 160.91;
 pub const PAPER_MM_PER_PX: f32 = 0.165;
 
 /// Named rigs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// The area sensor of paper 002: camera and projector both at S = 490.19 mm above the
@@ -299,7 +300,7 @@ pub enum Preset {
     Paper,
     /// The same geometry with a 4096×3000 camera (12 MP) at the same 0.165 mm per px.
     #[serde(rename = "paper-12mp", alias = "paper12mp")]
-    #[value(name = "paper-12mp", alias = "paper12mp")]
+    #[cfg_attr(feature = "cli", value(name = "paper-12mp", alias = "paper12mp"))]
     Paper12mp,
 }
 

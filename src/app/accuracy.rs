@@ -541,11 +541,11 @@ fn scan(
         })
         .collect();
     if verbose {
-        eprintln!(
+        crate::progress::say(&format!(
             "  {what}: {:.1} s ({} valid px)",
             t.elapsed().as_secs_f64(),
             dec.counts()[0]
-        );
+        ));
     }
     crate::interrupt::check()?;
     Ok(Scan { rendered, code })
@@ -562,7 +562,9 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
         ));
     }
     let mut cases = Vec::new();
+    let task = crate::progress::Task::new("accuracy study", "cases", opts.cases.len() as u64);
     for (ci, case) in opts.cases.iter().enumerate() {
+        task.step(&case.name);
         let t_case = Instant::now();
         let mut seed = opts.seed + 100 * ci as u64;
         let mut next_seed = || {
@@ -570,7 +572,7 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
             seed
         };
         if opts.verbose {
-            eprintln!("case {}:", case.name);
+            crate::progress::say(&format!("case {}:", case.name));
         }
         let text = |meshes: &str, seed: u64| scene_text(opts, case, seed, meshes);
         // Calibration.

@@ -144,7 +144,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
     if opts.full {
         (study.width, study.height) = (4096, 3000);
     }
-    eprintln!("gcls demo: calibration and accuracy scans ...");
+    crate::progress::say("gcls demo: calibration and accuracy scans ...");
     let t = Instant::now();
     let report = crate::app::accuracy::run_study(&study, gpu)?;
     stages.push(Stage {
@@ -160,7 +160,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
     // 2. The gauge (kept by the study) and the bunny: measure, then the error maps.
     let bunny = asset_scene(&opts.assets.join("scenes/bunny.toml"), opts.full)?;
     let bunny_mesh = opts.assets.join("scenes/bunny.toml");
-    eprintln!("gcls demo: the bunny ...");
+    crate::progress::say("gcls demo: the bunny ...");
     render_and_write(&bunny, &scans.join("bunny"), gpu, &mut stages, "bunny")?;
     let mut measured = Vec::new();
     for (name, stack_dir, mesh) in [
@@ -261,7 +261,7 @@ pub fn run(opts: &DemoOptions, gpu: Option<&GpuContext>) -> Result<String> {
 
     // 4. The same gauge work on the CPU twins, for the timing table.
     if gpu.is_some() {
-        eprintln!("gcls demo: timing the gauge on the CPU twins ...");
+        crate::progress::say("gcls demo: timing the gauge on the CPU twins ...");
         let scene = Scene::load(&measured[0].1.join("scene.toml"))?;
         let t = Instant::now();
         let r = crate::synth::render(&scene, None, &mut |_, _| {})?;

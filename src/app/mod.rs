@@ -5,3 +5,4 @@ pub mod accuracy;
 pub mod bench;
 pub mod demo;
 pub mod plot;
+pub mod progress_bar;

@@ -1373,7 +1373,9 @@ pub fn run_with(
     let mut decoded: Vec<DecodeOutput> = Vec::new();
     let mut size: Option<(u32, u32, PathBuf)> = None;
     let config = DecodeConfig::default();
+    let task = crate::progress::Task::new("calibration", "planes", cfg.planes.len() as u64);
     for p in &cfg.planes {
+        task.note(&format!("plane at {} mm", p.height_mm));
         let t = Instant::now();
         let stack = Stack::read(&p.stack)?;
         timings.read_s += t.elapsed().as_secs_f64();
@@ -1397,7 +1399,9 @@ pub fn run_with(
         timings.decode_s += t.elapsed().as_secs_f64();
         crate::interrupt::check()?;
         decoded.push(out);
+        task.inc(1);
     }
+    drop(task);
     let (w, h, _) = size.expect("at least 3 planes");
     let n = (w * h) as usize;
     let codes: Vec<Vec<f32>> = decoded

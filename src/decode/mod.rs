@@ -643,6 +643,11 @@ fn decode_bands_at(
     if let Some(d) = &on_gpu {
         rows = rows.min(d.max_rows);
     }
+    let task = crate::progress::Task::new(
+        &format!("decoding {w}x{} px", manifest.camera.height),
+        "rows",
+        u64::from(manifest.camera.height),
+    );
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(u32, Stack, f64)>>(1);
     std::thread::scope(|scope| {
         // Owned by this closure, so that an early return (an error, an interrupt) drops the
@@ -683,6 +688,7 @@ fn decode_bands_at(
                 timings.kernel_s += t.elapsed().as_secs_f64();
             }
             on_band(&band, row0);
+            task.inc(u64::from(band_rows));
             bands += 1;
             crate::interrupt::check()?;
         }

@@ -7,11 +7,13 @@
 //! ([`montecarlo`]). [`run`] does all of it; [`report`] writes `report.md`, the pictures and
 //! the JSON figures. `gcls errormodel` calls [`cli`].
 
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod displacement;
 pub mod montecarlo;
 pub mod params;
 pub mod quantization;
+#[cfg(feature = "cli")]
 pub mod report;
 pub mod stats;
 pub mod total;

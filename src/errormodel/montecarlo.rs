@@ -25,7 +25,6 @@
 use std::path::Path;
 
 use glam::{DMat4, DVec3, DVec4};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
@@ -706,18 +705,15 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
     };
     let (w, h) = (o.width as usize, o.height as usize);
     let n = w * h;
-    let bar = ProgressBar::new(
+    let bar = crate::progress::Task::new(
+        "errormodel",
+        "scans",
         (o.calibration_heights_mm.len() + o.settings.len() * (o.scans + 1)) as u64,
     );
-    if let Ok(style) = ProgressStyle::with_template(
-        "errormodel {bar:30} {pos}/{len} scans, {elapsed} ({eta} left) {msg}",
-    ) {
-        bar.set_style(style);
-    }
     // Calibration at the nominal pose.
     let mut planes = Vec::new();
     for (k, &z) in o.calibration_heights_mm.iter().enumerate() {
-        bar.set_message(format!("calibration plane {z} mm"));
+        bar.note(&format!("calibration plane {z} mm"));
         let text = base_scene_text(o, seed + 1000 + k as u64, &plane_mesh(z));
         let scene = scene_with(&rig0, &text, &DMat4::IDENTITY)?;
         let r = crate::render::render(&scene, gpu, &mut |_, _| {})?;
@@ -770,7 +766,7 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
         let plan = planned(s);
         let base_seed = seed + 10_000 * (si as u64 + 1);
         // The nominal scan of this setting: no pose error, no shift.
-        bar.set_message(format!("{}: nominal scan", s.name));
+        bar.note(&format!("{}: nominal scan", s.name));
         let text0 = base_scene_text(o, base_seed, &stepped_mesh(0.0));
         let sc0 = scan(
             &scene_with(&rig0, &text0, &plan)?,
@@ -813,7 +809,7 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
         let mut depths = Vec::new();
         for k in 0..o.scans {
             crate::interrupt::check()?;
-            bar.set_message(format!("{}: scan {}", s.name, k + 1));
+            bar.note(&format!("{}: scan {}", s.name, k + 1));
             let mut e = [0.0; 6];
             for i in 0..6 {
                 let z: f64 = StandardNormal.sample(&mut rng);
@@ -886,7 +882,7 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
             seconds: ts.elapsed().as_secs_f64(),
         });
     }
-    bar.finish_and_clear();
+    drop(bar);
     let device = gpu
         .map(|g| g.describe())
         .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));

@@ -278,8 +278,10 @@ pub fn inspect_mesh(
     let mut decoded = vec![false; mesh.triangles.len()];
     let mut views = Vec::new();
     let mut clouds: Vec<Vec<[f32; 3]>> = Vec::new();
+    let task = crate::progress::Task::new("inspection", "views", plan.views.len() as u64);
     for (k, v) in plan.views.iter().enumerate() {
         crate::interrupt::check()?;
+        task.set(k as u64, plan.views.len() as u64);
         let tv = Instant::now();
         let planned = Mat4::from_cols_array_2d(&v.sensor_to_part).as_dmat4();
         let centre = DVec3::from(v.camera_centre_mm.map(f64::from))

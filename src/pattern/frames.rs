@@ -73,7 +73,7 @@ pub fn write_projector_frames(
         })
         .collect();
     let (w, h) = (set.projector.width, set.projector.height);
-    let bar = indicatif::ProgressBar::new(roles.len() as u64);
+    let bar = crate::progress::Task::new("projector frames", "frames", roles.len() as u64);
     match gpu {
         Some(ctx) => {
             for e in &entries {
@@ -90,7 +90,7 @@ pub fn write_projector_frames(
             crate::io::write_png_gray8(&dir.path(&e.file), w, h, &img)
         })?,
     }
-    bar.finish_and_clear();
+    drop(bar);
     let manifest = PatternManifest {
         format: "gcls-patterns".into(),
         version: 1,

@@ -32,7 +32,8 @@ pub const MAX_GRAY_BITS: u32 = 16;
 pub const MAX_LINE_SHIFTS: u32 = 32;
 
 /// The direction a code varies along.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Axis {
     /// The code varies along projector x: it identifies columns.

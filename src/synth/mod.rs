@@ -348,6 +348,20 @@ pub fn render_with_bvh(
     let mut timings = RenderTimings::default();
     let rig = &scene.rig;
     let (w, h) = (rig.camera.width, rig.camera.height);
+    let task = crate::progress::Task::new(
+        &format!(
+            "synthesizing {w}x{h} px, {} frames, {} triangles",
+            scene.patterns.frames().len(),
+            scene.mesh.triangles.len()
+        ),
+        "steps",
+        0,
+    );
+    let outer = progress;
+    let progress: &mut dyn FnMut(u64, u64) = &mut |done, all| {
+        task.set(done, all);
+        outer(done, all)
+    };
     let ss = scene.file.supersampling;
     let sensor = &scene.file.sensor;
     let light = &scene.file.light;

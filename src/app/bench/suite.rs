@@ -106,6 +106,12 @@ fn synth_point(
     ))
 }
 
+/// Begins the next benchmark case: a step of the bar, and a line of the log.
+fn case(task: &crate::progress::Task, line: String) {
+    task.step(&line);
+    crate::progress::say(&line);
+}
+
 /// Runs the suite.
 pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport> {
     let sizes: &[f64] = if opts.quick {
@@ -122,11 +128,23 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
     };
     // The suite's directory is assembled under a temporary name and committed at the end.
     let dir = crate::io::OutputDir::create(&opts.out)?;
+    let subdivisions: &[u32] = if opts.quick {
+        &[2, 4, 6]
+    } else {
+        &[2, 4, 6, 8]
+    };
+    const PERIODS: [u32; 5] = [4, 8, 12, 16, 32];
+    // Three cases a size, one a period and subdivision, the planner, the peers.
+    let cases = 3 * sizes.len() + PERIODS.len() + subdivisions.len() + 1 + usize::from(opts.peers);
+    let task = crate::progress::Task::new("bench", "cases", cases as u64);
     super::synth::warm_up(gpu)?;
     for &mp in sizes {
         let (w, h) = size_for(mp);
         let x = (w * h) as f64 / 1e6;
-        eprintln!("gcls bench: {w}x{h} ({x:.2} Mpix): decode ...");
+        case(
+            &task,
+            format!("gcls bench: {w}x{h} ({x:.2} Mpix): decode ..."),
+        );
         let d = super::decode(
             &super::DecodeBenchOptions {
                 width: w,
@@ -142,14 +160,14 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
             gpu: d.gpu_path.as_ref().map(|g| g.kernel_mpix_per_s),
             cpu: d.cpu_path.kernel_mpix_per_s,
         });
-        eprintln!("gcls bench: {w}x{h}: height ...");
+        case(&task, format!("gcls bench: {w}x{h}: height ..."));
         let hb = crate::measure::bench(w, h, 1, gpu)?;
         r.height_mpix_per_s.push(Point {
             x,
             gpu: hb.gpu.as_ref().map(|g| g.mpix_per_s),
             cpu: hb.cpu.mpix_per_s,
         });
-        eprintln!("gcls bench: {w}x{h}: synthesis ...");
+        case(&task, format!("gcls bench: {w}x{h}: synthesis ..."));
         let (_, _, g, c, rays) = synth_point(w, h, 3, None, gpu)?;
         r.synth_geometry_mrays_per_s.push(Point {
             x,
@@ -163,8 +181,11 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
         });
     }
     let (fw, fh) = size_for(if opts.quick { 0.5 } else { 2.0 });
-    for period in [4, 8, 12, 16, 32] {
-        eprintln!("gcls bench: synthesis, period {period} px ...");
+    for period in PERIODS {
+        case(
+            &task,
+            format!("gcls bench: synthesis, period {period} px ..."),
+        );
         let (_, frames, g, c, _) = synth_point(fw, fh, 3, Some(period), gpu)?;
         r.synth_seconds_vs_frames.push(Point {
             x: frames as f64,
@@ -172,13 +193,11 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
             cpu: c.total_s,
         });
     }
-    let subdivisions: &[u32] = if opts.quick {
-        &[2, 4, 6]
-    } else {
-        &[2, 4, 6, 8]
-    };
     for &sub in subdivisions {
-        eprintln!("gcls bench: synthesis, sphere subdivision {sub} ...");
+        case(
+            &task,
+            format!("gcls bench: synthesis, sphere subdivision {sub} ..."),
+        );
         let (tris, _, g, c, _) = synth_point(fw, fh, sub, None, gpu)?;
         r.synth_geometry_seconds_vs_triangles.push(Point {
             x: tris as f64,
@@ -186,11 +205,13 @@ pub fn run(opts: &SuiteOptions, gpu: Option<&GpuContext>) -> Result<SuiteReport>
             cpu: c.geometry_s,
         });
     }
+    case(&task, "gcls bench: the planner ...".into());
     r.plan_seconds_vs_triangles = crate::plan::bench_points(opts.quick, gpu)?
         .into_iter()
         .map(|(x, gpu, cpu)| Point { x, gpu, cpu })
         .collect();
     if opts.peers {
+        case(&task, "gcls bench: peers ...".into());
         let (w, h) = size_for(if opts.quick { 1.0 } else { 12.0 });
         let d = super::decode(
             &super::DecodeBenchOptions {
