@@ -12,7 +12,7 @@ fn gcls() -> Command {
 }
 
 /// The lines of `text` as a terminal shows them: escape sequences removed, each line the text
-/// after its last carriage return.
+/// after its last carriage return (a pty ends lines with `\r\n`).
 fn screen_lines(text: &str) -> Vec<String> {
     let mut plain = String::new();
     let mut chars = text.chars().peekable();
@@ -33,7 +33,10 @@ fn screen_lines(text: &str) -> Vec<String> {
     }
     plain
         .split('\n')
-        .map(|l| l.rsplit('\r').next().unwrap_or("").trim_end().to_string())
+        .map(|l| {
+            let l = l.trim_end_matches('\r');
+            l.rsplit('\r').next().unwrap_or("").trim_end().to_string()
+        })
         .filter(|l| !l.is_empty())
         .collect()
 }
@@ -121,8 +124,14 @@ fn long_work_draws_a_bar_on_a_terminal_and_nothing_but_the_summary_elsewhere() {
 fn a_gpu_command_without_xdg_runtime_dir_prints_only_its_own_lines() {
     // The Vulkan instance is created; Mesa's device-select layer would make libwayland print
     // `error: XDG_RUNTIME_DIR is invalid or not set in the environment.` for each enumeration.
+    // With an adapter, open it whatever its kind (auto skips a software one).
+    let device = if common::gpu().is_some() {
+        "gpu"
+    } else {
+        "auto"
+    };
     let out = gcls()
-        .arg("info")
+        .args(["--device", device, "info"])
         .env_remove("XDG_RUNTIME_DIR")
         .env_remove(gcls::gpu::NO_DEVICE_SELECT_ENV)
         .output()
