@@ -1,7 +1,7 @@
 // Decodes a GCLS camera stack per pixel: Gray code with the boundary-bit rule, line-shift
 // position by an alias-corrected multi-harmonic phase estimator, validity reasons, and the
 // coordinate's standard uncertainty by least-squares error propagation (Guehring).
-// The estimator is derived in src/decode/mod.rs (module docs). CPU twin: src/decode/cpu.rs.
+// The estimator is derived in docs/algorithms.md, "Decoding". CPU twin: src/decode/cpu.rs.
 //
 // Shaped for lavapipe (llvmpipe), where every invocation is one SIMD lane and control flow is
 // linearised: both sides of every `if` run under a mask, so early returns save nothing and
@@ -528,8 +528,7 @@ fn decode_axis(a: u32, t: vec2<u32>, white: vec4<f32>, black: vec4<f32>) -> Axis
     let k1 = ((*ax).box_coef[0].w * p1) * inv_w;
     let k2 = (0.5 * (*ax).box_coef[1].w * w2) * inv_w;
     let k3 = ((*ax).box_coef[2].w / 3.0 * w3) * inv_w;
-    // z = exp(-i 2 pi v / p), first from the first harmonic, then refined once (a second pass
-    // measured no better).
+    // z = exp(-i 2 pi v / p), first from the first harmonic, then refined once.
     let inv_amp1 = inverseSqrt(p1);
     var z = C4(x1.re * inv_amp1, x1.im * inv_amp1);
     var s2o = vec4<f32>(0.0);

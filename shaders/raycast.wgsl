@@ -176,7 +176,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
     let odd = (ss & 1u) == 1u;
     let centre_index = (n - 1u) / 2u;
     // One `shade_sample` call site: lavapipe runs every inlined copy, even one that no lane
-    // takes (a second call for the even-ss truth sample cost 14 % of the pass at ss = 1). The
+    // takes (a second call for the even-ss truth sample was measurably slower). The
     // ss × ss samples in rows, then for even ss one more at the pixel centre for the truth.
     let count = n + select(1u, 0u, odd);
     var j = 0u;

@@ -427,9 +427,8 @@ impl<T: Poolable + std::fmt::Debug> std::fmt::Debug for Pooled<T> {
 /// fetch from and copies fill. Kernels bind it as a read-only storage texture
 /// (`texture_storage_2d<format, read>`), not a sampled one: lavapipe's sampled `textureLoad`
 /// computes the mip level's size, row stride and offset lane by lane, even at level 0, and a
-/// storage texture has one level and none of that (the geometry pass takes 23 % less time, the
-/// fused shading and sensor pass is 1.75× faster, decode 1.45×). Every format used is a core
-/// storage format.
+/// storage texture has one level and none of that (the kernels' times either way:
+/// docs/benchmarks.md, "Design measurements"). Every format used is a core storage format.
 pub fn fetch_texture_desc(
     label: &str,
     format: wgpu::TextureFormat,

@@ -1,9 +1,7 @@
-//! Large zeroed output buffers that Linux may back with transparent huge pages. A decode writes
-//! about 200 MB of fresh output at 12 MP; with 4 KiB pages its first touch takes one page fault
-//! per 4 KiB (48,000 per decode), inside the kernel time the user waits for. With huge pages:
-//! 2,500 faults and a CPU decode kernel about 7 % faster at 4096×3000. The synthesized frames
-//! (12 MB each at 4096×3000) come from here too: an extra frame on the CPU about 6 % cheaper
-//! (docs/benchmarks.md).
+//! Large zeroed output buffers that Linux may back with transparent huge pages. A decode's
+//! outputs and the synthesized frames are large and fresh; with 4 KiB pages their first touch
+//! takes one page fault per 4 KiB, inside the kernel time the user waits for, and 2 MiB pages
+//! take far fewer (the faults and the time saved: docs/benchmarks.md, "Design measurements").
 
 /// `n` zeroed values. Large allocations come from the OS untouched (calloc), and are marked
 /// `MADV_HUGEPAGE` before anything writes them, so that the first touch faults in 2 MiB pages

@@ -36,7 +36,7 @@ fn hit_tri(tr: Tri, o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, tie: boo
 // is done), so leaves are tested by all lanes together. A child's node is loaded once, when its
 // box is tested; the stack keeps its (left_first, count), so a pop loads nothing. On lavapipe
 // both sides of every branch run, so a pop that reloaded the node would cost two texel fetches
-// per iteration (about 17 % of the geometry pass).
+// per iteration (docs/benchmarks.md, "BVH traversal on lavapipe").
 fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any_hit: bool) -> Hit {
     var best = Hit(t_max, 0u, false, vec3<f32>(0.0), 0u);
     let r = make_ray(o, d);

@@ -9,7 +9,7 @@
 // per projector pixel, sample m at (m + 0.5) / K px (`PatternTexture` in src/synth/gpu/shade.rs).
 // On lavapipe a texel load gathers per channel, where a storage-buffer load at a
 // data-dependent index is a per-lane scalar loop, and a storage texture's load skips the
-// per-lane mip-level arithmetic of a sampled texture's (the fused pass 1.75× faster).
+// per-lane mip-level arithmetic of a sampled texture's (docs/benchmarks.md, "Design measurements").
 // CPU twin: src/synth/cpu/shade.rs.
 
 // Texels per row of the `samples` texture and of the sensor pass's `irradiance` texture

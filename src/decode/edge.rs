@@ -1,5 +1,5 @@
-//! The Gray edge level of a stack without inverse frames, measured from its line shifts (module
-//! docs of [`crate::decode`], "Gray edge level").
+//! The Gray edge level of a stack without inverse frames, measured from its line shifts
+//! (docs/algorithms.md, "Gray edge level").
 //!
 //! Without inverses a Gray bit is read against a threshold between the pixel's black and white.
 //! A Gray edge is a step of the projected pattern, and a camera pixel centred on it sees the

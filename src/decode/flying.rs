@@ -2,7 +2,7 @@
 //!
 //! A camera pixel on a depth edge sees two surfaces, and a line-shift axis decodes it to a
 //! coordinate between theirs: a point in mid-air. The kernel's harmonic test
-//! ([`DecodeConfig::mixed_max_chi2`], module docs of [`crate::decode`], "Mixed pixels") catches
+//! ([`DecodeConfig::mixed_max_chi2`], docs/algorithms.md, "Mixed pixels") catches
 //! a mix whose harmonics disagree; an even mix of two lines a short way apart keeps a line
 //! profile of one line and passes it. The neighbours still show it: across the pixel the
 //! coordinate jumps, and the pixel lies on neither side.

@@ -130,12 +130,12 @@ pub struct DecodeConfig {
     pub consistency_ratio: f32,
     /// Strength (fraction of full) the stripe's other boundary bit must keep for the line
     /// shift to move the stripe across a weak one; below it the pixel is `inconsistent`
-    /// (module docs, "Stripe boundaries": washed-out Gray bits, as under subsurface scattering,
+    /// (docs/algorithms.md, "Stripe boundaries": washed-out Gray bits, as under subsurface scattering,
     /// cannot tell which edge the pixel is next to), left for [`super::settle`]. Default 0.95.
     pub switch_far_ratio: f32,
     /// How near (in blur σ, the line profile's per pixel, at least a camera pixel's box
     /// `1/√12` px) the pixel must lie to the edge for the line shift to move the stripe across
-    /// it; a weak boundary bit farther from its edge is `inconsistent` (module docs, "Stripe
+    /// it; a weak boundary bit farther from its edge is `inconsistent` (docs/algorithms.md, "Stripe
     /// boundaries": a bit read wrong that far from its edge would have flipped at nearly its
     /// full strength, and a bit that reads weak there has lost contrast, not position).
     pub switch_reach_sigmas: f32,
@@ -145,7 +145,7 @@ pub struct DecodeConfig {
     pub assumed_blur_px: f32,
     /// Pure Gray-code axes (no line shift): the blur σ_e (projector px, Gaussian σ) of a stripe
     /// edge as one camera pixel sees it (projector defocus and the pixel's footprint combined),
-    /// from which the boundary bits place the pixel inside its stripe (module docs, "Pure Gray
+    /// from which the boundary bits place the pixel inside its stripe (docs/algorithms.md, "Pure Gray
     /// code"). 0 disables the refinement: stripe centres, σ = unit/√12. Default 0.5 px, the
     /// line shift's `assumed_blur_px`: a projector focused to about a third of a pixel seen by
     /// camera pixels of about one projector px (`√(0.33² + 1/12) ≈ 0.44`); a σ_e 30 % off
@@ -153,11 +153,11 @@ pub struct DecodeConfig {
     pub gray_edge_blur_px: f32,
     /// Mixed ("flying") pixels on line-shift axes, where a camera pixel sees two surfaces at
     /// a depth edge: the pixel is `mixed` (reason 7) when the residual phases of harmonics 2
-    /// and 3 against the first exceed this χ² in units of their noise (module docs, "Mixed
+    /// and 3 against the first exceed this χ² in units of their noise (docs/algorithms.md, "Mixed
     /// pixels"). 0 (the default) turns the test off.
     pub mixed_max_chi2: f32,
     /// Without inverse frames, the level at which a Gray bit flips, as a fraction of the
-    /// pixel's white − black contrast above black (module docs, "Gray edge level"): 0.5 for a
+    /// pixel's white − black contrast above black (docs/algorithms.md, "Gray edge level"): 0.5 for a
     /// linear projector, `0.5^γ` for one with a power-law response of exponent γ. `None` (the
     /// default) measures it from the stack's line shifts and uses the measurement where it
     /// lies more than [`EDGE_LEVEL_TOLERANCE`] from 0.5, else 0.5. Ignored with inverse frames

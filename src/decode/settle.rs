@@ -2,7 +2,7 @@
 //!
 //! A line-shift axis gives each pixel its phase in the period exactly; the Gray code only says
 //! which period. Where the Gray code and the phase disagree, or where the boundary rule
-//! (module docs of [`crate::decode`], "Stripe boundaries") cannot tell which edge a weak bit
+//! (docs/algorithms.md, "Stripe boundaries") cannot tell which edge a weak bit
 //! belongs to, the kernel leaves the axis `inconsistent`: its stripe is the Gray code's, flagged
 //! with [`UNSETTLED_STRIPE`], and its coordinate is that stripe's with the line-shift phase.
 //! The pixel's candidates are that coordinate and the one a period below or above it (the
@@ -19,9 +19,7 @@
 //! it `mixed`). Decisions read only the kernel's output, so the result does not depend on the
 //! order in which pixels are visited, and a settled pixel does not vouch for another.
 //!
-//! (Measured in `tests/robustness.rs`, `subsurface_scattering`: with 60 % of the light spread
-//! over σ = 2 mm the kernel leaves about a quarter of an 8-px GCLS plane `inconsistent`, the
-//! Gray stripe one off at the stripe edges; docs/robustness.md has the table.)
+//! How many pixels it settles under spread light: docs/robustness.md, "Subsurface scattering".
 //!
 //! The pass runs on the host's CPU after either twin's kernel, over the whole output (a
 //! window can reach across bands): one scan of the mask, a window fit for each inconsistent

@@ -496,8 +496,8 @@ pub fn raycast_band_counted(
     let width = params.width as usize;
     let n = width * params.rows as usize;
     // The outputs are written in place, every element once (below), into fresh memory marked
-    // for huge pages before the first touch: zeroing them first and their 4 KiB page faults
-    // took about a sixth of the pass.
+    // for huge pages before the first touch, so that neither a zeroing pass nor 4 KiB page
+    // faults cost the pass time.
     let (n_samples, n_truth) = (n * ss * ss, n * 3);
     let mut samples: Vec<Vec4> = Vec::with_capacity(n_samples);
     let mut truth: Vec<Vec4> = Vec::with_capacity(n_truth);

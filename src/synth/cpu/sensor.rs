@@ -478,9 +478,7 @@ fn build_block(
 }
 
 /// The pairs `table[i[l]]` of `L` lanes, split into their first and second values, one load a
-/// lane. On the 2-core AMD EPYC of docs/benchmarks.md two AVX2 gathers of four pairs each made
-/// the frames about 5 % slower, and SSE2 loads of two pairs a register then shuffles saved
-/// under 3 %.
+/// lane (AVX2 gathers and SSE2 pair loads were tried: docs/benchmarks.md, "Synthesis").
 #[inline(always)]
 fn pairs(table: &[[f32; 2]], i: &[u32; L]) -> ([f32; L], [f32; L]) {
     let (mut a, mut b) = ([0.0f32; L], [0.0f32; L]);
