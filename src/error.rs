@@ -97,13 +97,26 @@ pub enum Error {
         /// The manifest's camera bit depth.
         bit_depth: u32,
     },
-    /// A parameter given by the user is out of range.
+    /// A parameter given by the user is out of range or malformed. A size, count or memory
+    /// need that exceeds a bound is [`Error::Limits`] instead.
     #[error("invalid parameter {name}: {message}")]
     Param {
         /// The parameter or CLI flag.
         name: String,
         /// What is wrong and what was expected.
         message: String,
+    },
+    /// A size, count or memory need exceeds a bound: gcls's own (32-bit pixel indices, 64-bit
+    /// byte counts, a config file's size) or this machine's (memory, GPU binding and texture
+    /// limits). The input is well-formed; it is too large here.
+    #[error("{field}: {value}, more than {bound}")]
+    Limits {
+        /// The field, flag, file or buffer whose size is too large.
+        field: String,
+        /// The size found or needed, with its unit.
+        value: String,
+        /// The bound it exceeds, with its unit and where it comes from.
+        bound: String,
     },
     /// No GPU adapter could be found or created where one was required.
     #[error("no GPU adapter: {0}")]
@@ -155,6 +168,19 @@ impl Error {
         Error::Param {
             name: name.to_string(),
             message: message.into(),
+        }
+    }
+
+    /// An exceeded bound: `field`'s `value` (with its unit) is more than `bound`.
+    pub fn limits(
+        field: impl Into<String>,
+        value: impl Into<String>,
+        bound: impl Into<String>,
+    ) -> Self {
+        Error::Limits {
+            field: field.into(),
+            value: value.into(),
+            bound: bound.into(),
         }
     }
 }

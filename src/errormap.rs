@@ -73,6 +73,7 @@ pub struct ErrorStats {
     pub rms_mm: f64,
     /// Smallest and largest error (mm).
     pub min_mm: f64,
+    /// Largest error (mm).
     pub max_mm: f64,
     /// Largest |e| (mm).
     pub max_abs_mm: f64,
@@ -851,17 +852,26 @@ pub struct ErrorMapOptions {
 /// What `errormap.json` holds.
 #[derive(Clone, Debug, Serialize)]
 pub struct ErrorMapSummary {
+    /// The points compared: a measure directory or a PLY file.
     pub points: String,
+    /// The nominal mesh file.
     pub mesh: String,
+    /// Triangles in the mesh.
     pub triangles: u64,
     /// `"pixels"` (a measure directory: one value per camera pixel) or `"points"` (PLY order).
     pub layout: String,
+    /// Camera width (px) of a measure directory; the point count for PLY points.
     pub width: u32,
+    /// Camera height (px) of a measure directory; 1 for PLY points.
     pub height: u32,
+    /// What the sign of an error means, in words.
     pub sign: String,
+    /// Statistics of the signed errors (mm).
     #[serde(flatten)]
     pub stats: ErrorStats,
+    /// The error the colour scale's ends stand for (± mm).
     pub colour_range_mm: f64,
+    /// Seconds per phase.
     pub timings_s: ErrorMapTimings,
 }
 
@@ -889,10 +899,15 @@ impl std::fmt::Display for ErrorMapSummary {
 /// Seconds per phase.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ErrorMapTimings {
+    /// Reading the points and the mesh (s).
     pub read_s: f64,
+    /// Building the mesh's BVH (s).
     pub bvh_s: f64,
+    /// The closest-point distances (s).
     pub distance_s: f64,
+    /// Writing the outputs (s).
     pub write_s: f64,
+    /// The whole command (s).
     pub total_s: f64,
 }
 

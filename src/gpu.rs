@@ -842,9 +842,10 @@ impl GpuContext {
         let rows = texels.div_ceil(TEX_WIDTH as u64).max(1);
         let max_dim = self.limits.max_texture_dimension_2d;
         if rows > max_dim as u64 {
-            return Err(Error::param(
+            return Err(Error::limits(
                 what,
-                format!("{texels} values in one band need {rows} texture rows, more than this adapter's {max_dim}"),
+                format!("{texels} values in one band need {rows} texture rows"),
+                format!("this adapter's {max_dim}"),
             ));
         }
         Ok(self.pooled_texture(&fetch_texture_desc(

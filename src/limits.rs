@@ -49,13 +49,13 @@ fn meminfo_available() -> Option<u64> {
     None
 }
 
-/// The product of `factors`, or an error naming `field` when it overflows `u64`.
+/// The product of `factors`, or an [`Error::Limits`] naming `field` when it overflows `u64`.
 pub fn product(field: &str, factors: &[u64]) -> Result<u64> {
     factors
         .iter()
         .try_fold(1u64, |acc, &f| acc.checked_mul(f))
         .ok_or_else(|| {
-            Error::param(
+            Error::limits(
                 field,
                 format!(
                     "{} overflows 64 bits",
@@ -65,37 +65,39 @@ pub fn product(field: &str, factors: &[u64]) -> Result<u64> {
                         .collect::<Vec<_>>()
                         .join(" × ")
                 ),
+                format!("{} (u64::MAX)", u64::MAX),
             )
         })
 }
 
-/// Checks that an image of `width × height` px (named `field`) is not empty and has at most
-/// [`MAX_PIXELS`] pixels; returns the pixel count.
+/// Checks that an image of `width × height` px (named `field`) is not empty
+/// ([`Error::Param`]) and has at most [`MAX_PIXELS`] pixels ([`Error::Limits`]); returns the
+/// pixel count.
 pub fn check_pixels(field: &str, width: u32, height: u32) -> Result<u64> {
     let n = width as u64 * height as u64;
     if n == 0 {
         return Err(Error::param(field, format!("{width}x{height} px is empty")));
     }
     if n > MAX_PIXELS {
-        return Err(Error::param(
+        return Err(Error::limits(
             field,
-            format!(
-                "{width}x{height} px = {n} pixels, more than the {MAX_PIXELS} gcls indexes (32-bit pixel indices)"
-            ),
+            format!("{width}x{height} px = {n} pixels"),
+            format!("the {MAX_PIXELS} gcls indexes (32-bit pixel indices)"),
         ));
     }
     Ok(n)
 }
 
-/// Checks that `bytes` (what `what` needs, named by `field`) fit the memory available.
+/// Checks that `bytes` (what `what` needs, named by `field`) fit the memory available
+/// ([`Error::Limits`] where they do not).
 pub fn check_memory(field: &str, what: &str, bytes: u64) -> Result<()> {
     let avail = available_memory_bytes()?;
     if bytes > avail {
-        return Err(Error::param(
+        return Err(Error::limits(
             field,
+            format!("{what} needs {} of memory", human_bytes(bytes)),
             format!(
-                "{what} needs {} of memory, but {} is available (MemAvailable + free swap, or GCLS_MEMORY_LIMIT_MB)",
-                human_bytes(bytes),
+                "the {} available (MemAvailable + free swap, or GCLS_MEMORY_LIMIT_MB)",
                 human_bytes(avail)
             ),
         ));
@@ -191,6 +193,8 @@ pub const MAX_CONFIG_BYTES: u64 = 16 << 20;
 pub fn read_config_text(path: &Path, what: &str) -> Result<String> {
     use std::io::Read;
     check_regular_file(path, what)?;
+    // An I/O error on the file, not `Error::Limits`: the file is the wrong one, and the Python
+    // package raises `OSError` for files.
     let too_large = |len: u64| {
         Error::io(
             path,
@@ -282,4 +286,38 @@ pub fn check_f64(field: &str, v: f64, min: f64, max: f64) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exceeded_bounds_are_limits_errors() {
+        match check_pixels("camera", 100_000, 100_000) {
+            Err(Error::Limits {
+                field,
+                value,
+                bound,
+            }) => {
+                assert_eq!(field, "camera");
+                assert!(value.contains("100000x100000"), "{value}");
+                assert!(bound.contains("32-bit pixel indices"), "{bound}");
+            }
+            other => panic!("expected a limits error, got {other:?}"),
+        }
+        let e = product("ply element vertex", &[u64::MAX, 24]).unwrap_err();
+        assert!(matches!(e, Error::Limits { .. }), "{e:?}");
+        assert!(e.to_string().contains("overflows 64 bits"), "{e}");
+        let e = check_memory("camera", "the decode", u64::MAX).unwrap_err();
+        assert!(matches!(e, Error::Limits { .. }), "{e:?}");
+        let msg = e.to_string();
+        assert!(msg.starts_with("camera: the decode needs"), "{msg}");
+        assert!(msg.contains("of memory, more than the"), "{msg}");
+        // A bad value is still a parameter error, not an exceeded bound.
+        assert!(matches!(
+            check_pixels("camera", 0, 480),
+            Err(Error::Param { .. })
+        ));
+    }
 }

@@ -211,13 +211,18 @@ struct DecodeArgs {
 #[derive(Clone, Copy, Debug)]
 struct EdgeLevelArg(Option<f32>);
 
-fn parse_edge_level(s: &str) -> std::result::Result<EdgeLevelArg, String> {
+fn parse_edge_level(s: &str) -> Result<EdgeLevelArg> {
     if s == "auto" {
         return Ok(EdgeLevelArg(None));
     }
     s.parse::<f32>()
         .map(|v| EdgeLevelArg(Some(v)))
-        .map_err(|_| format!("'{s}' is neither `auto` nor a fraction of the contrast"))
+        .map_err(|_| {
+            Error::param(
+                "gray-edge-level",
+                format!("'{s}' is neither `auto` nor a fraction of the contrast"),
+            )
+        })
 }
 
 #[derive(clap::Args)]
@@ -438,20 +443,21 @@ struct BenchDecodeArgs {
     out: PathBuf,
 }
 
-fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let bad = |m: String| Error::param("size", m);
     let (w, h) = s
         .split_once(['x', 'X'])
-        .ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
+        .ok_or_else(|| bad(format!("'{s}' is not WIDTHxHEIGHT")))?;
     let w = w
         .trim()
         .parse()
-        .map_err(|_| format!("bad width in '{s}'"))?;
+        .map_err(|_| bad(format!("bad width in '{s}'")))?;
     let h = h
         .trim()
         .parse()
-        .map_err(|_| format!("bad height in '{s}'"))?;
+        .map_err(|_| bad(format!("bad height in '{s}'")))?;
     if w == 0 || h == 0 {
-        return Err(format!("'{s}' is empty"));
+        return Err(bad(format!("'{s}' is empty")));
     }
     Ok((w, h))
 }

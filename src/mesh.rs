@@ -653,11 +653,15 @@ pub struct CarPanelSpec {
     pub flange_mm: f32,
     /// Pocket centre (x, y), size (x, y) at its rim, depth and wall width (mm).
     pub pocket_centre_mm: [f32; 2],
+    /// Pocket size (x, y) at its rim (mm).
     pub pocket_size_mm: [f32; 2],
+    /// Pocket depth (mm).
     pub pocket_depth_mm: f32,
+    /// Pocket wall width (mm).
     pub pocket_wall_mm: f32,
     /// Hole centres (x, y, mm) and their radius (mm).
     pub hole_centres_mm: Vec<[f32; 2]>,
+    /// Hole radius (mm).
     pub hole_radius_mm: f32,
     /// Grid cells along X and Y (2 triangles a cell, before the holes).
     pub cells: [u32; 2],

@@ -38,8 +38,11 @@ pub fn turbo(t: f32) -> [u8; 3] {
 
 /// An RGB canvas.
 pub struct Canvas {
+    /// Width (px).
     pub width: u32,
+    /// Height (px).
     pub height: u32,
+    /// Pixels, three bytes each, row by row.
     pub rgb: Vec<u8>,
 }
 

@@ -522,7 +522,13 @@ pub fn synth_peak_bytes(pixels: u64, frames: u64, bit_depth: u32) -> Result<u64>
     let per_px = frames
         .checked_mul(b)
         .and_then(|f| f.checked_add(37))
-        .ok_or_else(|| Error::param("rig.camera.width/height", "frame count overflows"))?;
+        .ok_or_else(|| {
+            Error::limits(
+                "rig.camera.width/height",
+                format!("{frames} frames of {b} bytes a pixel overflows 64 bits"),
+                format!("{} (u64::MAX)", u64::MAX),
+            )
+        })?;
     crate::limits::product("rig.camera.width/height", &[pixels, per_px])
 }
 

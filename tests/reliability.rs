@@ -40,27 +40,6 @@ fn failed_with(o: &Output, needle: &str) -> String {
     e
 }
 
-/// Whether `--device gpu` works here (lavapipe); required when GCLS_REQUIRE_GPU=1.
-fn gpu_available() -> bool {
-    static HAS: OnceLock<bool> = OnceLock::new();
-    *HAS.get_or_init(|| {
-        let has = run(gcls("gpu").arg("info")).status.success();
-        if !has && gcls::gpu::gpu_required() {
-            panic!("GCLS_REQUIRE_GPU=1 but `gcls --device gpu info` fails");
-        }
-        has
-    })
-}
-
-fn devices() -> Vec<&'static str> {
-    if gpu_available() {
-        vec!["cpu", "gpu"]
-    } else {
-        eprintln!("note: no GPU adapter; GPU half skipped");
-        vec!["cpu"]
-    }
-}
-
 /// A plane scene at `z_mm` for a `w`×`h` crop of the paper's camera.
 fn scene_text(w: u32, h: u32, z_mm: f64) -> String {
     let f = 371.35 * w as f64 / 160.0;
@@ -248,7 +227,7 @@ fn signals_at_random_moments_stop_decode_measure_synth_calibrate_cleanly() {
     let f = fixture();
     let work = common::tempdir();
     let mut rng = common::Lcg(14);
-    for device in devices() {
+    for device in common::devices() {
         let big = f.path("big");
         let cal = f.path("cal.gcal");
         let decode = move |out: &Path| {
@@ -350,7 +329,7 @@ fn signals_stop_every_other_command() {
     let mut rng = common::Lcg(143);
     // Commands that run for seconds or more: a signal in the first second lands before their
     // commit point, so they must exit 130/143 and write nothing.
-    for device in devices() {
+    for device in common::devices() {
         let cases: Vec<(&str, Vec<std::ffi::OsString>, PathBuf)> = vec![
             (
                 "demo",

@@ -362,7 +362,7 @@ fn gcal_header_arithmetic_and_tampering() {
     assert_ne!(swapped, text);
     let mut tampered = bytes.clone();
     tampered[20..20 + hlen].copy_from_slice(swapped.as_bytes());
-    let e = Calibration::from_bytes(&tampered).unwrap_err();
+    let e = Calibration::from_bytes(&tampered).unwrap_err().to_string();
     assert!(e.contains("checksum") && e.contains("header"), "{e}");
     // A header of 4294967295 × 4294967295 px with a consistent checksum: the arithmetic is
     // checked, not wrapped.
@@ -375,7 +375,7 @@ fn gcal_header_arithmetic_and_tampering() {
     forged.extend_from_slice(&bytes[20 + hlen..bytes.len() - 8]);
     let sum = fnv1a64(&forged);
     forged.extend(sum.to_le_bytes());
-    let e = Calibration::from_bytes(&forged).unwrap_err();
+    let e = Calibration::from_bytes(&forged).unwrap_err().to_string();
     assert!(
         e.contains("4294967295x4294967295") && !e.contains("18446744039349813252"),
         "{e}"
@@ -383,7 +383,7 @@ fn gcal_header_arithmetic_and_tampering() {
     // A version-1 file is refused with what to do.
     let mut v1 = bytes.clone();
     v1[8..12].copy_from_slice(&1u32.to_le_bytes());
-    let e = Calibration::from_bytes(&v1).unwrap_err();
+    let e = Calibration::from_bytes(&v1).unwrap_err().to_string();
     assert!(
         e.contains("version 1") && e.contains("calibrate again"),
         "{e}"

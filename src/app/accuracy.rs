@@ -50,6 +50,7 @@ pub struct AccuracyOptions {
     /// Camera size (px): the paper preset's focal length and a centred principal point, so a
     /// smaller size is a centred crop of the 1280×960 camera.
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
     /// Samples per pixel along each axis.
     pub supersampling: u32,
@@ -163,6 +164,7 @@ impl AccuracyOptions {
 /// A flat plane's result.
 #[derive(Clone, Debug, Serialize)]
 pub struct PlaneResult {
+    /// The plane's true height H (mm).
     pub nominal_mm: f64,
     /// Mean of h − H (mm).
     pub bias_mm: f64,
@@ -174,6 +176,7 @@ pub struct PlaneResult {
     pub se_mm: f64,
     /// RMS of the lateral error |(X, Y) − truth| of the exploded points (mm).
     pub xy_rms_mm: f64,
+    /// Pixels measured on the plane.
     pub pixels: u64,
     /// Fraction of the camera pixels measured.
     pub valid_fraction: f64,
@@ -182,8 +185,11 @@ pub struct PlaneResult {
 /// The sphere's result.
 #[derive(Clone, Debug, Serialize)]
 pub struct SphereResult {
+    /// The sphere's true radius (mm).
     pub nominal_radius_mm: f64,
+    /// Radius of the least-squares sphere through the points (mm).
     pub radius_mm: f64,
+    /// Fitted minus true radius (mm).
     pub radius_error_mm: f64,
     /// Distance of the fitted centre from the nominal one (mm).
     pub centre_error_mm: f64,
@@ -191,17 +197,22 @@ pub struct SphereResult {
     pub fit_rms_mm: f64,
     /// Signed point-to-mesh error: mean and RMS (mm).
     pub mesh_bias_mm: f64,
+    /// RMS of the signed point-to-mesh error (mm).
     pub mesh_rms_mm: f64,
+    /// Points on the sphere.
     pub points: u64,
 }
 
 /// One gauge slot's result.
 #[derive(Clone, Debug, Serialize)]
 pub struct SlotResult {
+    /// The slot's centre along the gauge's x axis (mm).
     pub centre_x_mm: f64,
+    /// The slot's true depth (mm).
     pub nominal_depth_mm: f64,
     /// mean(top lands) − mean(floor) (mm).
     pub depth_mm: f64,
+    /// Measured minus true depth (mm).
     pub error_mm: f64,
     /// Standard error of the depth, √(s²_top/n_top + s²_floor/n_floor) (mm).
     pub se_mm: f64,
@@ -209,14 +220,18 @@ pub struct SlotResult {
     pub top_bias_mm: f64,
     /// Per-pixel height standard deviation on the floor (mm).
     pub floor_std_mm: f64,
+    /// Pixels on the slot's floor.
     pub floor_pixels: u64,
+    /// Pixels on the lands beside the slot.
     pub top_pixels: u64,
 }
 
 /// The calibration of a case.
 #[derive(Clone, Debug, Serialize)]
 pub struct CalibrationResult {
+    /// Heights of the calibration planes (mm).
     pub heights_mm: Vec<f64>,
+    /// Fraction of the camera pixels with a valid calibration.
     pub valid_fraction: f64,
     /// RMS of the per-pixel fit residuals (mm).
     pub residual_rms_mm: f64,
@@ -225,21 +240,30 @@ pub struct CalibrationResult {
 /// One case's results.
 #[derive(Clone, Debug, Serialize)]
 pub struct CaseReport {
+    /// The case (rig and part) scanned.
     pub case: StudyCase,
+    /// Its calibration.
     pub calibration: CalibrationResult,
+    /// The flat test planes.
     pub planes: Vec<PlaneResult>,
+    /// The sphere, where the case has one.
     pub sphere: Option<SphereResult>,
     /// Slots in view (with enough pixels on the floor and the lands).
     pub slots: Vec<SlotResult>,
+    /// Wall-clock time of the case (s).
     pub seconds: f64,
 }
 
 /// The study's report.
 #[derive(Clone, Debug, Serialize)]
 pub struct AccuracyReport {
+    /// What was scanned and how.
     pub options: AccuracyOptions,
+    /// The device that ran the kernels (`gpu` or `cpu`).
     pub device: String,
+    /// Every case's results.
     pub cases: Vec<CaseReport>,
+    /// Wall-clock time of the whole study (s).
     pub total_s: f64,
 }
 
@@ -322,7 +346,9 @@ impl AccuracyReport {
 /// A least-squares sphere.
 #[derive(Clone, Copy, Debug)]
 pub struct SphereFit {
+    /// Centre (mm).
     pub centre: [f64; 3],
+    /// Radius (mm).
     pub radius: f64,
     /// RMS of the geometric residuals |p − c| − r.
     pub rms: f64,

@@ -52,30 +52,48 @@ impl DecodeBenchOptions {
 /// One path's figures.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct PathFigures {
+    /// Kernel time (s).
     pub kernel_s: f64,
+    /// Kernel throughput (Mpix/s).
     pub kernel_mpix_per_s: f64,
+    /// Upload of the frames to the device (s; 0 on the CPU).
     pub upload_s: f64,
+    /// Read-back of the maps from the device (s; 0 on the CPU).
     pub readback_s: f64,
+    /// `decode()` from a stack in memory to the maps (s).
     pub end_to_end_s: f64,
+    /// The phases of that end-to-end run.
     pub end_to_end_timings: Timings,
 }
 
 /// The benchmark's report (written as JSON).
 #[derive(Clone, Debug, Serialize)]
 pub struct DecodeBenchReport {
+    /// Camera size (px): width, height.
     pub camera: [u32; 2],
+    /// Frames in the stack.
     pub frames: usize,
+    /// Size of the stack's samples (MB).
     pub stack_mb: f64,
+    /// The GPU adapter's name, or what stood in for it.
     pub adapter: String,
+    /// The CPU model.
     pub cpu: String,
+    /// CPU cores used.
     pub cores: usize,
     /// The commit gcls was built from ([`crate::provenance::BUILD_COMMIT`]).
     pub commit: String,
+    /// Reading the stack's files once, frames in parallel (s).
     pub read_files_once_s: f64,
+    /// The CPU twin's figures.
     pub cpu_path: PathFigures,
+    /// The GPU kernel's figures, where an adapter ran.
     pub gpu_path: Option<PathFigures>,
+    /// GPU over CPU kernel throughput.
     pub gpu_over_cpu_kernel: Option<f64>,
+    /// RMS decode error against the true projector coordinates (px).
     pub rms_error_px: f64,
+    /// The peers' figures (numpy, OpenCV), as bench/peers.py reports them.
     pub peers: Option<serde_json::Value>,
     /// The stack's files as PNG and as JPEG: reading against decoding end to end, peak memory
     /// against the bound ([`files`]).
@@ -91,9 +109,13 @@ pub struct KernelRun {
     pub lanes: String,
     /// Whether the Gray code is read on bytes (8-bit samples) or in f32 lanes.
     pub gray_on_bytes: bool,
+    /// Threads of the run.
     pub threads: usize,
+    /// Best time of the run (s).
     pub seconds: f64,
+    /// Throughput (Mpix/s).
     pub mpix_per_s: f64,
+    /// Throughput per thread (Mpix/s).
     pub mpix_per_s_per_core: f64,
     /// The memory floor (bytes read / measured read bandwidth) over this time.
     pub fraction_of_memory_floor: f64,
@@ -108,6 +130,7 @@ pub struct CpuKernelFigures {
     pub read_bandwidth_gb_per_s: f64,
     /// `bytes_read / read_bandwidth`: the time no decode can beat (s).
     pub memory_floor_s: f64,
+    /// The runs, on one thread and on all.
     pub runs: Vec<KernelRun>,
     /// Speed on all threads over speed on one (AVX2 lanes, Gray on bytes).
     pub scaling: f64,

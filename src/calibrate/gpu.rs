@@ -31,9 +31,10 @@ pub fn fit(
     // largest 2-D texture tall.
     let limit = ctx.max_binding_bytes();
     if limit < 16 * w {
-        return Err(Error::param(
+        return Err(Error::limits(
             "calibration",
-            format!("one row exceeds the {limit}-byte binding limit"),
+            format!("one row of {w} px needs {} bytes", 16 * w),
+            format!("the {limit}-byte binding limit"),
         ));
     }
     // At most MAX_PLANES (16) layers, within WebGPU's guaranteed 256.

@@ -194,15 +194,20 @@ impl CalibConfig {
 /// One source plane, as recorded in the calibration file.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct SourcePlane {
+    /// The plane's stack directory.
     pub stack: String,
+    /// The plane's height (mm).
     pub height_mm: f64,
+    /// Its world X, Y file (`.npy`), where one was given.
     pub xyz: Option<String>,
 }
 
 /// A per-pixel calibration: the planes of a `.gcal` file.
 #[derive(Clone, Debug, Default)]
 pub struct Calibration {
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
     /// The decoded axis L is taken along.
     pub axis: Option<Axis>,
@@ -221,6 +226,7 @@ pub struct Calibration {
     /// Exploding vectors: X0 (mm, 3 per pixel) and V (mm per mm of height, 3 per pixel), NaN
     /// where `xyz_reason != 0`.
     pub x0_mm: Option<Vec<f32>>,
+    /// V (mm per mm of height, 3 per pixel), NaN where `xyz_reason != 0`.
     pub v: Option<Vec<f32>>,
     /// See [`XYZ_REASONS`].
     pub xyz_reason: Option<Vec<u8>>,
@@ -230,8 +236,11 @@ pub struct Calibration {
     pub theta_reason: Option<Vec<u8>>,
     /// Pixel-distance form: d (camera px), S (mm), residual (mm), reason ([`CAL_REASONS`]).
     pub pd_d_px: Option<Vec<f32>>,
+    /// Pixel-distance form: S (mm).
     pub pd_s_mm: Option<Vec<f32>>,
+    /// Pixel-distance form: fit residual (mm).
     pub pd_residual_mm: Option<Vec<f32>>,
+    /// Pixel-distance form: reason ([`CAL_REASONS`]).
     pub pd_reason: Option<Vec<u8>>,
     /// Free-form metadata stored in the header (sources, creation info, summary).
     pub meta: serde_json::Value,
@@ -436,16 +445,22 @@ pub fn correspondent(
 
 /// Codes of one plane along both axes (projector px, NaN where invalid).
 pub struct TwoAxisPlane<'a> {
+    /// The plane's height (mm).
     pub height_mm: f32,
+    /// Column codes (projector px).
     pub u: &'a [f32],
+    /// Row codes (projector px).
     pub v: &'a [f32],
 }
 
 /// θ per pixel and the pixel distances `L_k = (q_k − p)·(cos θ, sin θ)` (camera px, NaN where
 /// no correspondent) of every plane (the reference's are 0).
 pub struct ThetaMaps {
+    /// θ per pixel (rad).
     pub theta_rad: Vec<f32>,
+    /// Why θ is missing, per pixel ([`THETA_REASONS`]).
     pub theta_reason: Vec<u8>,
+    /// The pixel distances L_k per plane (camera px).
     pub distance_px: Vec<Vec<f32>>,
 }
 
@@ -507,13 +522,17 @@ pub fn calibrate_theta(w: u32, h: u32, planes: &[TwoAxisPlane], ref_plane: usize
 /// Tables I–II), over pixels where both searches succeed and the pixel-distance fit is valid.
 #[derive(Clone, Debug, Serialize)]
 pub struct ThetaCost {
+    /// The plane's height (mm).
     pub height_mm: f64,
+    /// Pixels compared.
     pub pixels: u64,
     /// RMS and largest |L_row| − |L_θ| (camera px).
     pub l_error_rms_px: f64,
+    /// Largest |L_row| − |L_θ| (camera px).
     pub l_error_max_px: f64,
     /// RMS and largest |h(L_row) − h(L_θ)| (mm) under the pixel-distance fit.
     pub h_error_rms_mm: f64,
+    /// Largest |h(L_row) − h(L_θ)| (mm).
     pub h_error_max_mm: f64,
 }
 
@@ -563,7 +582,9 @@ pub fn theta_cost(cal: &Calibration, u_ref: &[f32], planes: &[(f64, &[f32])]) ->
 /// One entry of the paper's Tables I–II.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct OffsetAngleError {
+    /// The plane's height h (mm).
     pub height_mm: f64,
+    /// The offset angle θ (degrees).
     pub theta_deg: f64,
     /// The true pixel distance L = h·d / ((S − h)·R) (camera px).
     pub distance_px: f64,
@@ -625,11 +646,17 @@ pub struct PlaneSpec {
 /// The JSON header of a calibration file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Header {
+    /// Always `gcls-calibration`.
     pub format: String,
+    /// The format version.
     pub version: u32,
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
+    /// The decoded axis L is taken along.
     pub axis: Option<Axis>,
+    /// The planes of the data section.
     pub planes: Vec<PlaneSpec>,
     /// FNV-1a 64 of the data section, hex.
     pub data_fnv1a64: String,
@@ -766,39 +793,48 @@ impl Calibration {
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
             .map_err(|e| Error::io(path, e))?;
-        Self::from_bytes(&bytes).map_err(|message| Error::Calibration {
-            path: path.to_path_buf(),
-            message,
-        })
+        Self::parse(&bytes, path)
     }
 
-    /// Parses a calibration file's bytes.
-    pub fn from_bytes(bytes: &[u8]) -> std::result::Result<Calibration, String> {
+    /// Parses a calibration file's bytes; an [`Error::Calibration`] says what is wrong (its
+    /// path is `(in memory)`; [`Calibration::read`] names the file).
+    pub fn from_bytes(bytes: &[u8]) -> Result<Calibration> {
+        Self::parse(bytes, Path::new("(in memory)"))
+    }
+
+    /// [`Calibration::from_bytes`], the errors naming `path`.
+    fn parse(bytes: &[u8], path: &Path) -> Result<Calibration> {
+        let bad = |message: String| Error::Calibration {
+            path: path.to_path_buf(),
+            message,
+        };
         if bytes.len() < 20 || &bytes[..8] != MAGIC {
-            return Err("not a gcls calibration file (bad magic; expected GCLSCAL)".into());
+            return Err(bad(
+                "not a gcls calibration file (bad magic; expected GCLSCAL)".into(),
+            ));
         }
         let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
         if version == 1 {
-            return Err(
+            return Err(bad(
                 "format version 1, whose checksum does not cover the header; this gcls reads \
                  version 2 only: calibrate again (gcls calibrate) to write it"
                     .into(),
-            );
+            ));
         }
         if version != VERSION {
-            return Err(format!(
+            return Err(bad(format!(
                 "format version {version}; this gcls reads version {VERSION}"
-            ));
+            )));
         }
         let hlen = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
         if hlen > (bytes.len() - 20) as u64 {
-            return Err(format!(
+            return Err(bad(format!(
                 "truncated: header of {hlen} bytes, file of {} bytes",
                 bytes.len()
-            ));
+            )));
         }
         let header: Header = serde_json::from_slice(&bytes[20..20 + hlen as usize])
-            .map_err(|e| format!("malformed header: {e}"))?;
+            .map_err(|e| bad(format!("malformed header: {e}")))?;
         // The data section ends where the last plane does (padded to 8 bytes); the checksum
         // of everything before it follows.
         let data_start = 20 + hlen;
@@ -808,45 +844,45 @@ impl Calibration {
                 .offset
                 .checked_add(p.bytes)
                 .map(|e| e.next_multiple_of(8))
-                .ok_or_else(|| format!("plane {}: offset + bytes overflows", p.name))?;
+                .ok_or_else(|| bad(format!("plane {}: offset + bytes overflows", p.name)))?;
             data_len = data_len.max(end);
         }
         let want_len = data_start
             .checked_add(data_len)
             .and_then(|l| l.checked_add(8))
-            .ok_or("plane sizes overflow")?;
+            .ok_or_else(|| bad("plane sizes overflow".into()))?;
         if (bytes.len() as u64) < want_len {
-            return Err(format!(
+            return Err(bad(format!(
                 "truncated: the header's planes need {want_len} bytes, the file has {}",
                 bytes.len()
-            ));
+            )));
         }
         if (bytes.len() as u64) > want_len {
-            return Err(format!(
+            return Err(bad(format!(
                 "{} bytes after the checksum (the header's planes need {want_len} bytes)",
                 bytes.len() as u64 - want_len
-            ));
+            )));
         }
         let body = &bytes[..bytes.len() - 8];
         let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
         let sum = fnv1a64(body);
         if sum != stored {
-            return Err(format!(
+            return Err(bad(format!(
                 "file checksum {sum:016x} does not match the stored {stored:016x} (corrupt or altered file; the checksum covers the header and the data)"
-            ));
+            )));
         }
         let data = &body[data_start as usize..];
         crate::limits::check_pixels("calibration width/height", header.width, header.height)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| bad(e.to_string()))?;
         if header.format != "gcls-calibration" || header.version != VERSION {
-            return Err(format!(
+            return Err(bad(format!(
                 "header says format {:?} version {}, expected gcls-calibration version {VERSION}",
                 header.format, header.version
-            ));
+            )));
         }
         let n = header.width as u64 * header.height as u64;
         if n == 0 {
-            return Err("empty calibration (0 pixels)".into());
+            return Err(bad("empty calibration (0 pixels)".into()));
         }
         let mut f32s: BTreeMap<String, Vec<f32>> = BTreeMap::new();
         let mut u8s: BTreeMap<String, Vec<u8>> = BTreeMap::new();
@@ -854,7 +890,7 @@ impl Calibration {
             let size = match p.dtype.as_str() {
                 "f32" => 4,
                 "u8" => 1,
-                other => return Err(format!("plane {}: unknown dtype {other}", p.name)),
+                other => return Err(bad(format!("plane {}: unknown dtype {other}", p.name))),
             };
             let expected = match p.name.as_str() {
                 "X0" | "V" => Some((4, 3)),
@@ -868,41 +904,41 @@ impl Calibration {
             };
             if let Some((sz, comp)) = expected {
                 if (sz, comp) != (size, p.components as u64) {
-                    return Err(format!(
+                    return Err(bad(format!(
                         "plane {}: {} with {} components, expected {} with {comp}",
                         p.name,
                         p.dtype,
                         p.components,
                         if sz == 4 { "f32" } else { "u8" }
-                    ));
+                    )));
                 }
             }
             let want = n
                 .checked_mul(p.components as u64)
                 .and_then(|v| v.checked_mul(size))
                 .ok_or_else(|| {
-                    format!(
+                    bad(format!(
                         "plane {}: {}x{} px x {} components overflows",
                         p.name, header.width, header.height, p.components
-                    )
+                    ))
                 })?;
             if p.bytes != want {
-                return Err(format!(
+                return Err(bad(format!(
                     "plane {}: {} bytes, expected {want} for {}x{} px x {}",
                     p.name, p.bytes, header.width, header.height, p.components
-                ));
+                )));
             }
             if p.offset
                 .checked_add(p.bytes)
                 .is_none_or(|end| end > data.len() as u64)
             {
-                return Err(format!(
+                return Err(bad(format!(
                     "truncated: plane {} needs bytes {}..{} of the data section, which has {}",
                     p.name,
                     p.offset,
                     p.offset + p.bytes,
                     data.len()
-                ));
+                )));
             }
             let raw = &data[p.offset as usize..(p.offset + p.bytes) as usize];
             if size == 4 {
@@ -917,14 +953,14 @@ impl Calibration {
         }
         let sum = format!("{:016x}", fnv1a64(&data[..data_len as usize]));
         if sum != header.data_fnv1a64 {
-            return Err(format!(
+            return Err(bad(format!(
                 "data checksum {sum} does not match the header's {} (corrupt file)",
                 header.data_fnv1a64
-            ));
+            )));
         }
         let mut take_f = |name: &str| f32s.remove(name);
         let need =
-            |v: Option<Vec<f32>>, name: &str| v.ok_or_else(|| format!("plane {name} missing"));
+            |v: Option<Vec<f32>>, name: &str| v.ok_or_else(|| bad(format!("plane {name} missing")));
         let d = need(take_f("d"), "d")?;
         let s = need(take_f("S"), "S")?;
         let code_ref = need(take_f("code_ref"), "code_ref")?;
@@ -945,15 +981,19 @@ impl Calibration {
             pd_residual_mm: take_f("pd_residual"),
             planes_used: u8s
                 .remove("planes_used")
-                .ok_or("plane planes_used missing")?,
-            reason: u8s.remove("reason").ok_or("plane reason missing")?,
+                .ok_or_else(|| bad("plane planes_used missing".into()))?,
+            reason: u8s
+                .remove("reason")
+                .ok_or_else(|| bad("plane reason missing".into()))?,
             xyz_reason: u8s.remove("xyz_reason"),
             theta_reason: u8s.remove("theta_reason"),
             pd_reason: u8s.remove("pd_reason"),
             meta: header.meta,
         };
         if c.x0_mm.is_some() != c.xyz_reason.is_some() || c.v.is_some() != c.x0_mm.is_some() {
-            return Err("exploding-vector planes X0, V, xyz_reason must come together".into());
+            return Err(bad(
+                "exploding-vector planes X0, V, xyz_reason must come together".into(),
+            ));
         }
         Ok(c)
     }
@@ -983,31 +1023,48 @@ pub fn read_xyz(path: &Path, width: u32, height: u32) -> Result<Vec<f32>> {
 /// Per-plane decode statistics in the summary.
 #[derive(Clone, Debug, Serialize)]
 pub struct PlaneSummary {
+    /// The plane's stack directory.
     pub stack: String,
+    /// The plane's height (mm).
     pub height_mm: f64,
+    /// Fraction of its pixels decoded.
     pub decoded_fraction: f64,
+    /// Its world X, Y file, where one was given.
     pub xyz: Option<String>,
 }
 
 /// The JSON summary of `gcls calibrate`.
 #[derive(Clone, Debug, Serialize)]
 pub struct CalibSummary {
+    /// The calibration file written.
     pub output: String,
+    /// The device that ran the fit (`gpu` or `cpu`).
     pub device: String,
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
+    /// The decoded axis L is taken along.
     pub axis: Axis,
+    /// Per-plane decode statistics.
     pub planes: Vec<PlaneSummary>,
+    /// Fraction of the pixels with a valid fit.
     pub valid_fraction: f64,
+    /// Pixels per reason ([`CAL_REASONS`]).
     pub counts: BTreeMap<String, u64>,
     /// RMS over valid pixels of the per-pixel fit residual (mm).
     pub residual_rms_mm: f64,
+    /// Largest per-pixel fit residual over valid pixels (mm).
     pub residual_max_mm: f64,
+    /// Whether exploding vectors (X0, V) were fitted.
     pub exploding_vectors: bool,
+    /// Fraction of the pixels with valid exploding vectors.
     pub xyz_valid_fraction: Option<f64>,
+    /// θ statistics, where θ was calibrated.
     pub theta: Option<ThetaSummary>,
     /// Sanity-check findings that `--force` overrode (empty otherwise).
     pub warnings: Vec<String>,
+    /// Wall-clock seconds per phase.
     pub timings_s: CalibTimings,
 }
 
@@ -1031,11 +1088,17 @@ impl std::fmt::Display for CalibSummary {
 /// θ statistics and the per-pixel cost of an uncalibrated θ.
 #[derive(Clone, Debug, Serialize)]
 pub struct ThetaSummary {
+    /// Fraction of the pixels with a θ.
     pub valid_fraction: f64,
+    /// Smallest θ (degrees).
     pub theta_min_deg: f64,
+    /// Mean θ (degrees).
     pub theta_mean_deg: f64,
+    /// Largest θ (degrees).
     pub theta_max_deg: f64,
+    /// Fraction of the pixels with a valid pixel-distance fit.
     pub pd_valid_fraction: f64,
+    /// RMS of the pixel-distance fit residual over valid pixels (mm).
     pub pd_residual_rms_mm: f64,
     /// Per plane: what reading L along image rows instead of θ costs.
     pub uncalibrated_cost: Vec<ThetaCost>,
@@ -1044,12 +1107,19 @@ pub struct ThetaSummary {
 /// Wall-clock seconds per phase.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct CalibTimings {
+    /// Reading the stacks (s).
     pub read_s: f64,
+    /// Decoding them (s).
     pub decode_s: f64,
+    /// The per-pixel fit (s).
     pub fit_s: f64,
+    /// The θ search and pixel-distance fit (s).
     pub theta_s: f64,
+    /// Writing the calibration (s).
     pub write_s: f64,
+    /// The whole command (s).
     pub total_s: f64,
+    /// Bands the fit ran in.
     pub bands: u32,
 }
 

@@ -10,13 +10,21 @@ pub const MAX_PLANES: usize = 16;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct CalibrateParams {
+    /// Pixels in this band.
     pub band_pixels: u32,
+    /// Number of planes n (at most [`MAX_PLANES`]).
     pub planes: u32,
+    /// Index of the plane at h = 0.
     pub ref_plane: u32,
+    /// 1 when the per-plane world X, Y (mm) are bound.
     pub has_xyz: u32,
+    /// Invocations per dispatch row (workgroups.x × 64).
     pub grid_width: u32,
+    /// Non-reference planes needed for a fit.
     pub min_planes: u32,
+    /// |b⊥|² / |b|² below this is a singular system.
     pub singular_ratio: f32,
+    /// Padding to the WGSL layout.
     pub _pad: u32,
     /// h_k (mm) at `heights[k / 4][k % 4]`.
     pub heights: [[f32; 4]; 4],

@@ -100,7 +100,11 @@ impl<'a> BandDecoder<'a> {
             .min(h)
             .max(1);
         if limit < row_frames {
-            return Err(Error::param("stack", format!("one row of {n_frames} frames ({row_frames} bytes) exceeds the {limit}-byte binding limit")));
+            return Err(Error::limits(
+                "stack",
+                format!("one row of {n_frames} frames ({row_frames} bytes)"),
+                format!("the {limit}-byte binding limit"),
+            ));
         }
         let band_px_max = max_rows * w;
         let quads_max = band_px_max.div_ceil(4);
@@ -111,10 +115,12 @@ impl<'a> BandDecoder<'a> {
         let tex_w = quads_max.div_ceil(wg).min(max_dim / wg).max(1) * wg;
         let tex_h_max = quads_max.div_ceil(tex_w);
         if tex_h_max > max_dim || n_frames > ctx.limits.max_texture_array_layers as u64 {
-            return Err(Error::param(
+            return Err(Error::limits(
                 "stack",
+                format!("{n_frames} frames of {tex_w}x{tex_h_max} texels"),
                 format!(
-                    "{n_frames} frames of {tex_w}x{tex_h_max} texels exceed the texture limits"
+                    "the texture limits ({max_dim}x{max_dim} texels, {} layers)",
+                    ctx.limits.max_texture_array_layers
                 ),
             ));
         }

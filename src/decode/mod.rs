@@ -36,10 +36,15 @@ pub use params::{
 /// Accuracy of one axis of a decode against the true projector coordinates, over valid pixels.
 #[derive(Clone, Debug, Serialize)]
 pub struct Accuracy {
+    /// The axis.
     pub axis: Axis,
+    /// Valid pixels.
     pub valid_pixels: u64,
+    /// Valid pixels over all pixels.
     pub valid_fraction: f64,
+    /// RMS error over valid pixels (px).
     pub rms_error_px: f64,
+    /// Largest error over valid pixels (px).
     pub max_error_px: f64,
     /// Valid pixels more than 0.5 px off: Gray-code or period errors.
     pub period_errors: u64,
@@ -138,30 +143,45 @@ pub fn decode_view(
 /// The JSON summary written beside the maps.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// The stack directory.
     pub stack: String,
+    /// The device that ran the kernel (`gpu` or `cpu`).
     pub device: String,
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
+    /// Fraction of the pixels valid.
     pub valid_fraction: f64,
+    /// Pixels per mask reason, by name.
     pub counts: std::collections::BTreeMap<String, u64>,
+    /// Per-axis statistics.
     pub axes: Vec<AxisSummary>,
+    /// The thresholds in force (LSB).
     pub thresholds: Thresholds,
+    /// The configuration decoded with.
     pub config: DecodeConfig,
     /// Without inverse frames: the Gray edge level measured and used (`DecodeConfig::gray_edge_level`).
     pub gray_edge_level: Option<edge::EdgeLevel>,
     /// Pixels the kernel found `inconsistent` that their neighbours settled ([`settle`]); they
     /// are counted as valid.
     pub settled_pixels: u64,
+    /// Wall-clock time per phase (s).
     pub timings_s: Timings,
+    /// The whole decode (s).
     pub total_s: f64,
 }
 
 /// Statistics of one axis over valid pixels.
 #[derive(Clone, Debug, Serialize)]
 pub struct AxisSummary {
+    /// The axis.
     pub axis: Axis,
+    /// Smallest coordinate (projector px).
     pub coord_min_px: f32,
+    /// Largest coordinate (projector px).
     pub coord_max_px: f32,
+    /// Median σ of the coordinate (projector px).
     pub sigma_median_px: f32,
 }
 

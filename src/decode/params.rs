@@ -94,13 +94,21 @@ pub const MASK_REASONS: [(u8, &str); 8] = {
 };
 
 // The kernel's mask codes under the shader's names, for the twin's line-by-line code.
+/// [`MaskReason::Valid`]'s code.
 pub const VALID: u32 = MaskReason::Valid.code();
+/// [`MaskReason::NoSignal`]'s code.
 pub const NO_SIGNAL: u32 = MaskReason::NoSignal.code();
+/// [`MaskReason::Saturated`]'s code.
 pub const SATURATED: u32 = MaskReason::Saturated.code();
+/// [`MaskReason::OutOfRange`]'s code.
 pub const OUT_OF_RANGE: u32 = MaskReason::OutOfRange.code();
+/// [`MaskReason::AmbiguousBit`]'s code.
 pub const AMBIGUOUS: u32 = MaskReason::AmbiguousBit.code();
+/// [`MaskReason::LineWeak`]'s code.
 pub const LINE_WEAK: u32 = MaskReason::LineWeak.code();
+/// [`MaskReason::Inconsistent`]'s code.
 pub const INCONSISTENT: u32 = MaskReason::Inconsistent.code();
+/// [`MaskReason::Mixed`]'s code.
 pub const MIXED: u32 = MaskReason::Mixed.code();
 /// The stripe index of a pixel the kernel did not decode (`NO_STRIPE` in the shader).
 pub const NO_STRIPE: u32 = u32::MAX;
@@ -275,9 +283,13 @@ impl DecodeConfig {
 /// The thresholds in force for one camera (LSB).
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct Thresholds {
+    /// White − black below this is no signal (LSB).
     pub min_contrast_lsb: f32,
+    /// White at or above this is saturated (LSB).
     pub saturation_lsb: f32,
+    /// `|I − I_ref|` below this makes a Gray bit ambiguous (LSB).
     pub min_bit_margin_lsb: f32,
+    /// Read noise σ (LSB).
     pub read_noise_lsb: f32,
 }
 
@@ -317,13 +329,19 @@ pub struct Timings {
     /// Time the decoder waited for the next band of frames: the part of `read_s` that did not
     /// overlap decoding.
     pub read_wait_s: f64,
+    /// Setting up the kernel and its buffers.
     pub setup_s: f64,
+    /// Uploading the frames to the device (0 on the CPU).
     pub upload_s: f64,
+    /// The kernel.
     pub kernel_s: f64,
     /// Settling `inconsistent` pixels from their neighbours (`super::settle`), on the CPU.
     pub settle_s: f64,
+    /// Reading the maps back from the device (0 on the CPU).
     pub readback_s: f64,
+    /// Writing the outputs.
     pub write_s: f64,
+    /// Bands the stack was decoded in.
     pub bands: u32,
 }
 
@@ -418,17 +436,29 @@ impl DecodeOutput {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct AxisParams {
+    /// Gray bits.
     pub bits: u32,
+    /// Projector px per Gray step (the period with a line shift).
     pub unit_px: u32,
+    /// Projected stripes (codes at or above are out of range).
     pub stripes: u32,
+    /// Line-shift frames n (0: Gray only).
     pub shifts: u32,
+    /// Line period p (px).
     pub period_px: f32,
+    /// Line width w (px).
     pub line_width_px: f32,
+    /// Bit m − 1 set when harmonic m (1..3) is used.
     pub harmonics: u32,
+    /// Harmonic compared with the first to estimate the blur (0: none).
     pub beta_harmonic: u32,
+    /// Blur factor β used without that harmonic.
     pub beta_default: f32,
+    /// Upper clamp of the blur factor β.
     pub beta_max: f32,
+    /// Frame of Gray bit 0; bit b at +b, its inverse at +bits+b.
     pub gray_frame0: u32,
+    /// Frame of line shift 0; shift k at +k.
     pub line_frame0: u32,
     /// Projected Gray bits finer than the line period (`AxisCode::fine_bits`): bits
     /// `0..fine_bits` of the `bits` frames, checked against the line shift; the period's Gray
@@ -437,7 +467,9 @@ pub struct AxisParams {
     /// Mixed pixels: the χ² of harmonics 2 and 3 against the first above which the line
     /// profile is not one surface's (`DecodeConfig::mixed_max_chi2`); 0 turns the test off.
     pub mixed_chi2: f32,
+    /// Padding to the WGSL layout.
     pub _pad: [u32; 2],
+    /// Per harmonic m = 1..3 at [m − 1]: (box_m, box_{n−m}/box_m, box_{n+m}/box_m, sign of box_m), box_j = sin(π j w / p) / (π j).
     pub box_coef: [[f32; 4]; 3],
 }
 
@@ -445,21 +477,37 @@ pub struct AxisParams {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct DecodeParams {
+    /// Pixels in this band.
     pub band_pixels: u32,
+    /// Texels per frame layer (grid_width × the band's rows of texels).
     pub frame_words: u32,
+    /// 8 or 16 (Rgba8Uint or Rgba16Uint frames).
     pub bits_per_sample: u32,
+    /// Frame index of white (frames uploaded in canonical order).
     pub white: u32,
+    /// Frame index of black.
     pub black: u32,
+    /// 1 when the Gray bits have inverse frames.
     pub has_inverse: u32,
+    /// Invocations per dispatch row.
     pub grid_width: u32,
+    /// Bit a set when axis a (0 columns, 1 rows) is coded.
     pub axes_mask: u32,
+    /// White − black below this is no signal (LSB).
     pub min_contrast: f32,
+    /// White at or above this is saturated (LSB).
     pub saturation: f32,
+    /// `|I − I_ref|` below this makes a Gray bit ambiguous (LSB).
     pub min_bit_margin: f32,
+    /// Read noise plus quantization variance (LSB²).
     pub read_noise_var: f32,
+    /// Shot-noise variance per unit signal (LSB per LSB).
     pub shot_noise_gain: f32,
+    /// Boundary bit `|d| / d_full` below which the line shift may move the stripe.
     pub switch_ratio: f32,
+    /// Boundary bit `|d| / d_full` below which a mid-period pixel is inconsistent.
     pub consistency_ratio: f32,
+    /// First-harmonic amplitude / contrast below which the line is weak.
     pub min_line_ratio: f32,
     /// σ_e (px), the edge blur of pure Gray stripes; 0: no refinement (stripe centres).
     pub gray_edge_blur: f32,
@@ -479,7 +527,9 @@ pub struct DecodeParams {
     pub gray_inv_gamma: f32,
     /// [`DecodeConfig::switch_reach_sigmas`], squared.
     pub switch_reach2: f32,
+    /// Per-axis parameters (0 columns, 1 rows).
     pub axis: [AxisParams; 2],
+    /// (cos, sin) of 2π k / n for axis a, shift k, at entry 32a + k, two per vec4.
     pub dft: [[f32; 4]; 32],
 }
 

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use super::{montecarlo, report, run, ErrorModelConfig};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 
 /// `gcls errormodel`'s arguments.
@@ -38,11 +38,15 @@ pub struct ErrormodelArgs {
     pub quick: bool,
 }
 
-fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s
         .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;
-    let p = |v: &str| v.trim().parse::<u32>().map_err(|e| format!("{v:?}: {e}"));
+        .ok_or_else(|| Error::param("size", format!("expected WIDTHxHEIGHT, got {s:?}")))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|e| Error::param("size", format!("{v:?}: {e}")))
+    };
     Ok((p(w)?, p(h)?))
 }
 

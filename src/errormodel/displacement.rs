@@ -32,7 +32,9 @@ use super::stats::GridPdf;
 /// A linear form c·e + k of the six pose errors e = (dx, dy, dz, δx, δy, δz).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct LinearForm {
+    /// Coefficients of the six pose errors.
     pub c: [f64; 6],
+    /// Constant term.
     pub k: f64,
 }
 
@@ -72,8 +74,11 @@ fn delta_forms(p: [f64; 3]) -> [[f64; 6]; 3] {
 /// e_u = N_u / S, e_v = N_v / S.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct PointForms {
+    /// Numerator of e_u.
     pub nu: LinearForm,
+    /// Numerator of e_v.
     pub nv: LinearForm,
+    /// Common denominator S.
     pub s: LinearForm,
 }
 
@@ -109,10 +114,15 @@ impl PointForms {
 /// W = F/S for jointly normal F ~ N(μ_f, σ_f²), S ~ N(μ_s, σ_s²) with correlation ρ.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct RatioNormal {
+    /// Mean of F.
     pub mu_f: f64,
+    /// Standard deviation of F.
     pub sigma_f: f64,
+    /// Mean of S.
     pub mu_s: f64,
+    /// Standard deviation of S.
     pub sigma_s: f64,
+    /// Correlation of F and S.
     pub rho: f64,
 }
 
@@ -198,6 +208,7 @@ impl RatioNormal {
 /// The displacement error of a segment between camera-frame points `p1`, `p2`.
 #[derive(Clone, Debug, Serialize)]
 pub struct SegmentDisplacement {
+    /// The image-error forms of the two end points.
     pub forms: [PointForms; 2],
     /// Laws of e_u1, e_v1, e_u2, e_v2.
     pub points: [(RatioNormal, RatioNormal); 2],

@@ -33,9 +33,13 @@ use stats::GridPdf;
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ErrorModelConfig {
+    /// The camera's pixel size and intrinsics.
     pub camera: CameraModel,
+    /// The pose errors' standard deviations.
     pub pose: PoseSigma,
+    /// The accuracy required and its likelihood.
     pub acceptance: Acceptance,
+    /// The grids the pdfs are tabulated on.
     pub grid: GridOptions,
     /// The settings compared (default: five like the paper's experiment 2).
     pub settings: Vec<SensorSetting>,
@@ -144,15 +148,21 @@ pub fn paper_settings() -> Vec<SensorSetting> {
 /// One quantization check: model against the Monte-Carlo of the half-covered rule.
 #[derive(Clone, Debug, Serialize)]
 pub struct QuantizationCheck {
+    /// Angle γ of the segment's image (degrees).
     pub gamma_deg: f64,
+    /// Monte-Carlo samples.
     pub samples: usize,
+    /// Variance of the model (mm²).
     pub model_variance_mm2: f64,
+    /// Variance of the Monte-Carlo (mm²).
     pub mc_variance_mm2: f64,
+    /// Mean of the Monte-Carlo (mm).
     pub mc_mean_mm: f64,
     /// Peak of the closed-form pdf (at e = 0), in 1/mm.
     pub peak_per_mm: f64,
     /// Peak for r_x = r_y = 1 (dimensionless), the figure of Fig. 4.
     pub unit_peak: f64,
+    /// Kolmogorov–Smirnov distance of the Monte-Carlo from the model.
     pub ks_distance: f64,
     /// KS distance that n samples of the model exceed with probability 0.001.
     pub ks_critical_0_001: f64,
@@ -163,46 +173,63 @@ pub struct QuantizationCheck {
 /// One displacement check.
 #[derive(Clone, Debug, Serialize)]
 pub struct DisplacementCheck {
+    /// The setting's name.
     pub setting: String,
+    /// The pose errors drawn (their name).
     pub pose: String,
+    /// Monte-Carlo samples.
     pub samples: usize,
     /// e_u of end point 1: Hinkley pdf against the exact Monte-Carlo.
     pub point_ks: f64,
+    /// σ of e_u by the model (mm).
     pub point_sigma_model_mm: f64,
+    /// σ of e_u by the Monte-Carlo (mm).
     pub point_sigma_mc_mm: f64,
     /// Eq. 24 (independence) against the Monte-Carlo with independent poses per end point.
     pub independent_ks: f64,
+    /// σ by eq. 24 (mm).
     pub independent_sigma_model_mm: f64,
+    /// σ of the independent-pose Monte-Carlo (mm).
     pub independent_sigma_mc_mm: f64,
     /// First-order correlated normal against the Monte-Carlo with one pose (exact projection).
     pub correlated_ks: f64,
+    /// σ of the correlated normal (mm).
     pub correlated_sigma_model_mm: f64,
+    /// σ of the one-pose Monte-Carlo (mm).
     pub correlated_sigma_mc_mm: f64,
+    /// Mean of the one-pose Monte-Carlo (mm).
     pub correlated_mean_mc_mm: f64,
     /// Eq. 24 (independence) against the one-pose Monte-Carlo: the cost of the assumption.
     pub independent_vs_common_ks: f64,
     /// Mean and σ of the exact length error |p2' − p1'| − |p2 − p1| (one pose).
     pub exact_length_mean_mm: f64,
+    /// σ of the exact length error (mm).
     pub exact_length_sigma_mm: f64,
+    /// KS distance that n samples of the model exceed with probability 0.001.
     pub ks_critical_0_001: f64,
 }
 
 /// A named curve for the report.
 #[derive(Clone, Debug, Serialize)]
 pub struct Curve {
+    /// The curve's name.
     pub name: String,
+    /// Its (x, y) points.
     pub points: Vec<(f64, f64)>,
 }
 
 /// The whole study.
 #[derive(Clone, Debug, Serialize)]
 pub struct ErrorModelReport {
+    /// The config the study ran with.
     pub config: ErrorModelConfig,
     /// 1-D: variance r²/6 against the Monte-Carlo, KS.
     pub quantization_1d: QuantizationCheck,
+    /// 2-D: the closed form against the Monte-Carlo per angle.
     pub quantization_2d: Vec<QuantizationCheck>,
     /// Closed-form pdfs by angle for r_x = r_y = 1 (Fig. 4).
     pub quantization_curves: Vec<Curve>,
+    /// The displacement checks per setting and pose.
     pub displacement: Vec<DisplacementCheck>,
     /// Displacement pdfs (eq. 24) per setting.
     pub displacement_curves: Vec<Curve>,
@@ -210,12 +237,17 @@ pub struct ErrorModelReport {
     pub total_curves: Vec<Curve>,
     /// Likelihood of accuracy ≥ 1 − T against T per setting (Fig. 11d).
     pub likelihood_curves: Vec<Curve>,
+    /// The settings evaluated.
     pub settings: Vec<total::SettingResult>,
     /// The same settings with the paper's figures read as variances.
     pub settings_variance_reading: Vec<total::SettingResult>,
+    /// The paper's Table 1 recomputed.
     pub table1: stats::Table1,
+    /// Throughput of the likelihood evaluation.
     pub throughput: total::Throughput,
+    /// The Monte-Carlo through synthesis, where it ran.
     pub synthesis: Option<montecarlo::SynthesisReport>,
+    /// Wall-clock time of the study (s).
     pub total_s: f64,
 }
 

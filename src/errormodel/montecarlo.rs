@@ -63,6 +63,7 @@ pub struct SynthesisOptions {
     pub scans: usize,
     /// Camera size (px) over the paper rig's field (the focal length scales with the width).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
     /// Pose σ of every placement (the model's).
     pub pose: PoseSigma,
@@ -73,6 +74,7 @@ pub struct SynthesisOptions {
     pub calibration_heights_mm: Vec<f64>,
     /// Tolerances of the likelihood table: step length, step height and slot depth (mm).
     pub tolerance_length_mm: f64,
+    /// Tolerance of step height and slot depth (mm).
     pub tolerance_height_mm: f64,
     /// Settings; the first is the one of the P-P, Q-Q, chi-square and KS comparisons.
     pub settings: Vec<SweepSetting>,
@@ -179,18 +181,25 @@ const LAND_RIGHT_OF_SLOT: (f64, f64) = (45.0, 60.0);
 /// One measured quantity over the scans, and its prediction.
 #[derive(Clone, Debug, Serialize)]
 pub struct QuantityReport {
+    /// The quantity's name.
     pub name: String,
+    /// Its nominal value (mm).
     pub nominal_mm: f64,
     /// Measured value minus nominal, per scan (mm).
     pub errors_mm: Vec<f64>,
+    /// Mean error (mm).
     pub mean_mm: f64,
+    /// Standard deviation of the errors (mm).
     pub std_mm: f64,
     /// Predicted components (mm): displacement σ (first order), depth-noise σ, quantization
     /// half-range r (lengths only) and the known-length two-point law's probability of the
     /// longer count.
     pub sigma_displacement_mm: f64,
+    /// Predicted depth-noise σ (mm).
     pub sigma_noise_mm: f64,
+    /// Predicted quantization half-range r (mm; lengths only).
     pub quantization_r_mm: f64,
+    /// Probability of the longer count under the two-point law (lengths only).
     pub two_point_p_long: f64,
     /// The nominal scan's error (no pose error, no shift): the bias of the measurement
     /// itself, about which the errors are compared with the law. 0 by construction for the
@@ -202,7 +211,9 @@ pub struct QuantityReport {
     /// KS distance of the errors (centred on the nominal scan's error) from the prediction,
     /// with the 0.05 critical value for this many scans.
     pub ks: f64,
+    /// KS distance exceeded with probability 0.05 for this many scans.
     pub ks_critical_0_05: f64,
+    /// p-value of the KS distance.
     pub ks_p_value: f64,
     /// KS of lengths against the known-length two-point law (lengths only).
     pub ks_two_point: Option<f64>,
@@ -212,30 +223,41 @@ pub struct QuantityReport {
     pub chi_square: ChiSquareTest,
     /// P-P and Q-Q points.
     pub pp: Vec<(f64, f64)>,
+    /// Q-Q points.
     pub qq: Vec<(f64, f64)>,
     /// Measured fraction of scans within the tolerance, and the predicted probability.
     pub tolerance_mm: f64,
+    /// Measured fraction of scans within the tolerance.
     pub measured_within: f64,
+    /// Predicted probability of the tolerance.
     pub predicted_within: f64,
 }
 
 /// One setting of the sweep.
 #[derive(Clone, Debug, Serialize)]
 pub struct SettingReport {
+    /// The setting.
     pub setting: SweepSetting,
+    /// Its quantities.
     pub quantities: Vec<QuantityReport>,
+    /// Scans synthesized.
     pub scans: usize,
+    /// Wall-clock time of the setting (s).
     pub seconds: f64,
 }
 
 /// The Monte-Carlo's report.
 #[derive(Clone, Debug, Serialize)]
 pub struct SynthesisReport {
+    /// The options it ran with.
     pub options: SynthesisOptions,
+    /// The device that ran the kernels (`gpu` or `cpu`).
     pub device: String,
     /// Calibration: fraction of valid pixels.
     pub calibration_valid_fraction: f64,
+    /// Every setting's report.
     pub settings: Vec<SettingReport>,
+    /// Wall-clock time of the Monte-Carlo (s).
     pub total_s: f64,
 }
 

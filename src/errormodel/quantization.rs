@@ -50,6 +50,7 @@ pub struct Quantization2d {
     pub gamma_rad: f64,
     /// Pixel size (image-plane units, here mm).
     pub rx: f64,
+    /// Pixel size along v (image-plane units, here mm).
     pub ry: f64,
     /// Half-widths of the uniform summands (zero widths dropped).
     half_widths: Vec<f64>,

@@ -395,20 +395,27 @@ pub const TABLE1_DOF: u32 = 6;
 /// Table 1 recomputed.
 #[derive(Clone, Debug, Serialize)]
 pub struct Table1 {
+    /// Observed counts per class.
     pub observed: Vec<f64>,
+    /// Expected counts per class.
     pub expected: Vec<f64>,
     /// Σ (O − E)²/E per class.
     pub terms: Vec<f64>,
+    /// Σ (O − E)²/E.
     pub chi_square: f64,
+    /// The chi-square the paper prints.
     pub printed_chi_square: f64,
+    /// Degrees of freedom.
     pub dof: u32,
     /// χ²_{0.05,6} computed.
     pub critical: f64,
+    /// The critical value the paper prints.
     pub printed_critical: f64,
     /// P(χ²_6 > chi_square).
     pub p_value: f64,
     /// Σ O_i and Σ E_i.
     pub observed_total: f64,
+    /// Σ E_i.
     pub expected_total: f64,
 }
 
@@ -441,11 +448,17 @@ pub fn table1() -> Table1 {
 pub struct ChiSquareTest {
     /// Inner class edges.
     pub edges: Vec<f64>,
+    /// Observed counts per class.
     pub observed: Vec<f64>,
+    /// Expected counts per class.
     pub expected: Vec<f64>,
+    /// Σ (O − E)²/E.
     pub chi_square: f64,
+    /// Degrees of freedom.
     pub dof: u32,
+    /// χ² exceeded with probability 0.05 at these degrees of freedom.
     pub critical_0_05: f64,
+    /// P(χ² > chi_square).
     pub p_value: f64,
 }
 

@@ -93,6 +93,7 @@ pub fn likelihood(
 /// One setting evaluated.
 #[derive(Clone, Debug, Serialize)]
 pub struct SettingResult {
+    /// The setting's name.
     pub name: String,
     /// Image length L (mm on the image plane) and in pixels along u.
     pub image_length_mm: f64,
@@ -104,6 +105,7 @@ pub struct SettingResult {
     pub sigma_quantization_mm: f64,
     /// σ of e_d under independence (eq. 24's pdf) and first-order with correlations kept.
     pub sigma_displacement_independent_mm: f64,
+    /// σ of e_d, first order with correlations kept (mm).
     pub sigma_displacement_correlated_mm: f64,
     /// Correlation of the end points' u errors (Fig. 7).
     pub endpoint_correlation_u: f64,
@@ -189,15 +191,25 @@ pub fn normal_within(sigma: f64, a: f64) -> f64 {
 /// that a figure taken on a shared machine can be read both ways.
 #[derive(Clone, Debug, Serialize)]
 pub struct Throughput {
+    /// Evaluations timed.
     pub evaluations: usize,
+    /// Rayon threads of the parallel run.
     pub threads: usize,
+    /// Wall-clock time of the parallel run (s).
     pub wall_s: f64,
+    /// CPU time of the parallel run (s).
     pub cpu_s: f64,
+    /// Settings per wall-clock second, in parallel.
     pub settings_per_s: f64,
+    /// Settings per CPU second, in parallel.
     pub settings_per_cpu_s: f64,
+    /// Wall-clock time on one thread (s).
     pub single_thread_wall_s: f64,
+    /// CPU time on one thread (s).
     pub single_thread_cpu_s: f64,
+    /// Settings per wall-clock second on one thread.
     pub single_thread_settings_per_s: f64,
+    /// Settings per CPU second on one thread.
     pub single_thread_settings_per_cpu_s: f64,
 }
 

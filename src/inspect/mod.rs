@@ -77,6 +77,7 @@ impl Default for InspectOptions {
 /// One view's result.
 #[derive(Clone, Debug, Serialize)]
 pub struct ViewReport {
+    /// The view's index in the plan.
     pub view: usize,
     /// Valid measured points.
     pub points: usize,
@@ -84,31 +85,44 @@ pub struct ViewReport {
     pub decoded_area_fraction: f64,
     /// The pose error applied (translation mm, rotation degrees, magnitudes).
     pub pose_error_mm: f64,
+    /// The rotation error applied (degrees).
     pub pose_error_deg: f64,
     /// After ICP: the remaining pose error (mm at the view's points, RMS) and the iterations.
     pub icp_residual_pose_mm: Option<f64>,
+    /// ICP iterations, where ICP ran.
     pub icp_iterations: Option<u32>,
     /// Signed point-to-CAD error of the view's points in the part frame.
     pub errors: ErrorStats,
+    /// Wall-clock time of the view (s).
     pub seconds: f64,
 }
 
 /// The whole inspection.
 #[derive(Clone, Debug, Serialize)]
 pub struct InspectReport {
+    /// The part file.
     pub part: String,
+    /// Triangles in the part.
     pub triangles: usize,
+    /// Every view's result.
     pub views: Vec<ViewReport>,
     /// Planned coverage (area fraction) and the coverage the scans decoded (union of views).
     pub planned_area_fraction: f64,
+    /// Area fraction of the part the scans decoded (union of the views).
     pub decoded_area_fraction: f64,
     /// Merged points and their error.
     pub merged_points: usize,
+    /// Signed point-to-CAD error of the merged points (mm).
     pub merged: ErrorStats,
+    /// Fraction of the camera pixels with a valid calibration.
     pub calibration_valid_fraction: f64,
+    /// Wall-clock time of the calibration (s).
     pub calibration_s: f64,
+    /// Wall-clock time of the whole inspection (s).
     pub total_s: f64,
+    /// The device that ran the kernels (`gpu` or `cpu`).
     pub device: String,
+    /// The options it ran with.
     pub options: InspectOptions,
 }
 
@@ -116,9 +130,13 @@ pub struct InspectReport {
 /// many views saw its voxel.
 #[derive(Clone, Copy, Debug)]
 pub struct MergedPoint {
+    /// Part-frame position (mm).
     pub p: [f32; 3],
+    /// Signed error (mm).
     pub error_mm: f32,
+    /// The view it came from.
     pub view: u32,
+    /// Views that saw its voxel.
     pub views: u32,
 }
 

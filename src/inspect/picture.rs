@@ -9,7 +9,9 @@ use crate::preview::Canvas;
 /// A viewing direction: azimuth about +Z from +X and elevation above the XY plane (degrees).
 #[derive(Clone, Copy, Debug)]
 pub struct ViewAngle {
+    /// Azimuth about +Z from +X (degrees).
     pub azimuth_deg: f32,
+    /// Elevation above the XY plane (degrees).
     pub elevation_deg: f32,
 }
 

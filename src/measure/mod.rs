@@ -43,7 +43,9 @@ pub const MEASURE_REASONS: [(u8, &str); 4] = [
 /// The calibration as the kernel reads it: (d, S, code_ref, 1 valid / 0 invalid) per pixel and
 /// the exploding vectors (X0_x, X0_y, V_x, V_y), NaN where they are invalid.
 pub struct HeightInputs {
+    /// (d, S, code_ref, valid) per pixel.
     pub calib: Vec<[f32; 4]>,
+    /// (X0_x, X0_y, V_x, V_y) per pixel, where the calibration has exploding vectors.
     pub ev: Option<Vec<[f32; 4]>>,
 }
 
@@ -85,7 +87,9 @@ impl HeightInputs {
 /// A measured height map and point cloud.
 #[derive(Clone, Debug)]
 pub struct MeasureOutput {
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
     /// Height above the reference plane (mm), NaN where masked.
     pub height_mm: Vec<f32>,
@@ -205,27 +209,44 @@ pub fn unpack(width: u32, height: u32, points: &[[f32; 4]], has_xyz: bool) -> Me
 /// Scale and offset of the 16-bit height PNG.
 #[derive(Clone, Debug, Serialize)]
 pub struct Png16Scale {
+    /// Height of PNG value 0 (mm).
     pub offset_mm: f64,
+    /// Height of one PNG step (mm).
     pub scale_mm: f64,
+    /// The formula from PNG value to height, in words.
     pub formula: String,
 }
 
 /// Height statistics and timings of `gcls measure`.
 #[derive(Clone, Debug, Serialize)]
 pub struct MeasureSummary {
+    /// The stack directory.
     pub stack: String,
+    /// The calibration file.
     pub calibration: String,
+    /// The device that ran the kernels (`gpu` or `cpu`).
     pub device: String,
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
+    /// Fraction of the pixels with a height.
     pub valid_fraction: f64,
+    /// Pixels per reason, by name.
     pub counts: std::collections::BTreeMap<String, u64>,
+    /// Smallest height (mm).
     pub height_min_mm: f64,
+    /// Largest height (mm).
     pub height_max_mm: f64,
+    /// Mean height (mm).
     pub height_mean_mm: f64,
+    /// Points in the point cloud.
     pub points: u64,
+    /// The point cloud's unit.
     pub point_units: String,
+    /// Scale and offset of the 16-bit height PNG.
     pub png16: Png16Scale,
+    /// Wall-clock seconds per phase.
     pub timings_s: MeasureTimings,
 }
 
@@ -251,10 +272,15 @@ impl std::fmt::Display for MeasureSummary {
 /// Wall-clock seconds per phase.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct MeasureTimings {
+    /// Reading the stack (s).
     pub read_s: f64,
+    /// Decoding it (s).
     pub decode_s: f64,
+    /// Height and points.
     pub height: HeightTimings,
+    /// Writing the outputs (s).
     pub write_s: f64,
+    /// The whole command (s).
     pub total_s: f64,
 }
 
@@ -483,27 +509,36 @@ pub fn run(
 /// One path of the height benchmark.
 #[derive(Clone, Debug, Serialize)]
 pub struct HeightBenchPath {
+    /// The device (`gpu` or `cpu`).
     pub device: String,
     /// Best-of-`repeat` seconds for height + point cloud (kernel, with transfers on the GPU).
     pub seconds: f64,
+    /// Throughput (Mpix/s).
     pub mpix_per_s: f64,
+    /// The phases of the best run.
     pub timings: HeightTimings,
 }
 
 /// The height benchmark's report.
 #[derive(Clone, Debug, Serialize)]
 pub struct HeightBenchReport {
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
+    /// Runs of each path, the best kept.
     pub repeat: u32,
     /// The CPU model and its threads, as the other benchmarks name them.
     pub machine: String,
     /// The commit gcls was built from ([`crate::provenance::BUILD_COMMIT`]).
     pub commit: String,
+    /// The CPU twin's path.
     pub cpu: HeightBenchPath,
+    /// The GPU path, where an adapter ran.
     pub gpu: Option<HeightBenchPath>,
     /// Largest |h_gpu − h_cpu| (mm) and mask disagreements.
     pub max_height_difference_mm: Option<f64>,
+    /// Pixels whose mask differs between GPU and CPU.
     pub mask_differences: Option<u64>,
 }
 

@@ -7,8 +7,11 @@ use bytemuck::{Pod, Zeroable};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct HeightParams {
+    /// Pixels in this band.
     pub band_pixels: u32,
+    /// Invocations per dispatch row (workgroups.x × 64).
     pub grid_width: u32,
+    /// Padding to the WGSL layout.
     pub _pad: [u32; 2],
 }
 
@@ -21,8 +24,12 @@ const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 4);
 /// Timings of one GPU measurement (s).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct HeightTimings {
+    /// Uploading the inputs (s).
     pub upload_s: f64,
+    /// The kernel (s).
     pub kernel_s: f64,
+    /// Reading the outputs back (s).
     pub readback_s: f64,
+    /// Bands the image was measured in.
     pub bands: u32,
 }

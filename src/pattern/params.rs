@@ -20,22 +20,37 @@ pub const KIND_LINE: u32 = 3;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct PatternRenderParams {
+    /// Projector width (px).
     pub width: u32,
+    /// Projector height (px).
     pub height: u32,
     /// What the frame shows: one of [`KIND_WHITE`], [`KIND_BLACK`], [`KIND_GRAY`], [`KIND_LINE`].
     pub kind: u32,
+    /// 0 columns, 1 rows.
     pub axis: u32,
+    /// Gray bit (0 = least significant).
     pub bit: u32,
+    /// 1 for the inverse Gray frame.
     pub inverse: u32,
+    /// Projector px per Gray step.
     pub unit_px: u32,
+    /// Line period (px).
     pub period_px: u32,
+    /// Line width (px).
     pub line_width_px: u32,
+    /// Line offset of this frame (px), below the period.
     pub offset_px: u32,
+    /// 8-bit level of lit pixels.
     pub level_on: u32,
+    /// 8-bit level of unlit pixels.
     pub level_off: u32,
+    /// First projector row of this band.
     pub row0: u32,
+    /// u32 words in this band.
     pub words: u32,
+    /// Invocations per dispatch row (workgroups.x × 64).
     pub grid_width: u32,
+    /// Padding to the WGSL layout.
     pub _pad: u32,
 }
 

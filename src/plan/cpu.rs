@@ -28,8 +28,11 @@ pub struct Look {
     pub depth: f32,
     /// Pixel position (px), meaningful in front of the device.
     pub px: Vec2,
+    /// The facet faces away from the device.
     pub backfacing: bool,
+    /// The facet is seen at more than the largest incidence.
     pub incidence: bool,
+    /// The facet lies behind the device or outside its image (less the margin).
     pub outside: bool,
 }
 

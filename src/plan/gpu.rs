@@ -20,11 +20,11 @@ impl GpuPlanMesh {
     pub fn upload(ctx: &GpuContext, bvh: &Bvh, facets: &[Facet]) -> Result<GpuPlanMesh> {
         let bytes = std::mem::size_of_val(facets) as u64;
         if bytes > ctx.max_binding_bytes() {
-            return Err(Error::param(
+            return Err(Error::limits(
                 "part",
+                format!("{} facets ({bytes} bytes)", facets.len()),
                 format!(
-                    "{} facets ({bytes} bytes) exceed one storage binding ({} bytes); use --device cpu",
-                    facets.len(),
+                    "one storage binding ({} bytes); use --device cpu",
                     ctx.max_binding_bytes()
                 ),
             ));
@@ -55,9 +55,10 @@ pub fn plan_visibility(
     let pipeline = ctx.pipeline(&kernel)?;
     let view_bytes = std::mem::size_of_val(views) as u64;
     if view_bytes > ctx.max_binding_bytes() {
-        return Err(Error::param(
+        return Err(Error::limits(
             "views",
-            format!("{} candidate views exceed one storage binding", views.len()),
+            format!("{} candidate views ({view_bytes} bytes)", views.len()),
+            format!("one storage binding ({} bytes)", ctx.max_binding_bytes()),
         ));
     }
     let view_buf = ctx.storage("gcls.plan_visibility.views", view_bytes);

@@ -231,10 +231,15 @@ pub struct NaivePlan {
 /// Timings of one plan (s).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct PlanTimings {
+    /// Building the part's BVH (s).
     pub bvh_s: f64,
+    /// Searching the candidate views (s).
     pub search_s: f64,
+    /// The visibility kernel (s).
     pub visibility_s: f64,
+    /// The naive plan to compare with (s).
     pub naive_s: f64,
+    /// The whole plan (s).
     pub total_s: f64,
     /// Jobs (facet, view) the visibility kernel evaluated.
     pub jobs: u64,
@@ -248,7 +253,9 @@ pub struct PlanTimings {
 /// A sensor plan (`plan.json`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Plan {
+    /// Always `gcls-plan`.
     pub format: String,
+    /// The format version.
     pub version: u32,
     /// The part file, as given.
     pub part: String,
@@ -256,8 +263,11 @@ pub struct Plan {
     pub triangles: usize,
     /// Surface area (mm²).
     pub area_mm2: f64,
+    /// The config planned with.
     pub config: PlanConfig,
+    /// The chosen views.
     pub views: Vec<PlannedView>,
+    /// The coverage they reach.
     pub coverage: Coverage,
     /// Area-weighted mean camera footprint over covered facets (mm per px), in their views.
     pub mean_footprint_mm: f64,
@@ -265,9 +275,11 @@ pub struct Plan {
     /// `[constraints.predicted_error]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub predicted_error: Option<ErrorStats>,
+    /// The naive plan it is compared with.
     pub naive: NaivePlan,
     /// Where the visibility kernel ran.
     pub device: String,
+    /// Timings (s).
     pub timings: PlanTimings,
 }
 
@@ -658,9 +670,13 @@ fn footprint(f: &Facet, v: &ViewDevices, t: &Thresholds) -> f64 {
 
 /// What [`plan_mesh`] returns besides the plan: the part's BVH and facets, for reuse.
 pub struct PlanContext {
+    /// The part's BVH.
     pub bvh: Bvh,
+    /// The part's facets.
     pub facets: Vec<Facet>,
+    /// The rig planned with.
     pub rig: Rig,
+    /// The validated thresholds.
     pub thresholds: Thresholds,
 }
 

@@ -237,11 +237,17 @@ impl Default for SearchConfig {
 /// The validated numbers of [`Constraints`] the kernel compares against.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Thresholds {
+    /// Cosine of the largest incidence angle.
     pub cos_max_incidence: f32,
+    /// Largest camera footprint (mm per px).
     pub max_footprint_mm: f32,
+    /// Smallest projector density (px per mm²).
     pub min_density_per_mm2: f32,
+    /// Near end of the depth of field (mm).
     pub near_mm: f32,
+    /// Far end of the depth of field (mm).
     pub far_mm: f32,
+    /// Margin inside the image edges (px).
     pub margin_px: f32,
 }
 

@@ -278,7 +278,7 @@ impl Manifest {
         };
         let value: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| manifest_err(e.to_string()))?;
-        check_frame_keys(&value).map_err(manifest_err)?;
+        check_frame_keys(&value, &file)?;
         let mut manifest: Manifest =
             serde_json::from_value(value).map_err(|e| manifest_err(e.to_string()))?;
         manifest.infer_lowest_bits();
@@ -314,7 +314,13 @@ impl Manifest {
         [maps, bands, whole, decoding]
             .iter()
             .try_fold(0u64, |a, &x| a.checked_add(x))
-            .ok_or_else(|| Error::param("camera", "the decode memory overflows 64 bits"))
+            .ok_or_else(|| {
+                Error::limits(
+                    "camera",
+                    "the decode memory overflows 64 bits",
+                    format!("{} bytes (u64::MAX)", u64::MAX),
+                )
+            })
     }
 
     /// Infers each axis' `gray_lowest_bit` where the manifest leaves it 0 but its frames list
@@ -838,9 +844,10 @@ pub fn frame_path(manifest_path: &Path, index: usize, entry: &FrameEntry) -> Res
     Ok(path)
 }
 
-/// Refuses keys the manifest's frame entries do not have (`role` picks the allowed set); the
-/// flattened role keeps serde from doing it.
-fn check_frame_keys(value: &serde_json::Value) -> std::result::Result<(), String> {
+/// Refuses keys the manifest's frame entries do not have (`role` picks the allowed set), with
+/// an [`Error::Manifest`] naming the manifest `path`; the flattened role keeps serde from doing
+/// it.
+fn check_frame_keys(value: &serde_json::Value, path: &Path) -> Result<()> {
     let Some(frames) = value.get("frames").and_then(|f| f.as_array()) else {
         return Ok(());
     };
@@ -853,14 +860,17 @@ fn check_frame_keys(value: &serde_json::Value) -> std::result::Result<(), String
             _ => continue,
         };
         if let Some(k) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
-            return Err(format!(
-                "frames[{i}]: unknown field `{k}`, expected one of {}",
-                allowed
-                    .iter()
-                    .map(|a| format!("`{a}`"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ));
+            return Err(Error::Manifest {
+                path: path.to_path_buf(),
+                message: format!(
+                    "frames[{i}]: unknown field `{k}`, expected one of {}",
+                    allowed
+                        .iter()
+                        .map(|a| format!("`{a}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            });
         }
     }
     Ok(())

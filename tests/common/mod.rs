@@ -1,5 +1,6 @@
-//! Shared test helpers: one GPU context per test binary, which must exist when
-//! `GCLS_REQUIRE_GPU=1` (the README's test command sets it), and small stack builders.
+//! Shared test helpers: the GPU-test gate (one GPU context per test binary, which must exist
+//! when `GCLS_REQUIRE_GPU=1`, the README's test command; the `gcls_gpu_tests` cfg of build.rs
+//! decides at build time which GPU-only tests run), and small stack builders.
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
 use std::sync::OnceLock;
@@ -19,6 +20,16 @@ pub fn gpu() -> Option<&'static GpuContext> {
         }
     })
     .as_ref()
+}
+
+/// The devices a CLI test runs `gcls --device` on: `cpu`, and `gpu` where an adapter opens
+/// ([`gpu`], which panics without one under `GCLS_REQUIRE_GPU=1`).
+pub fn devices() -> Vec<&'static str> {
+    if gpu().is_some() {
+        vec!["cpu", "gpu"]
+    } else {
+        vec!["cpu"]
+    }
 }
 
 /// A fresh directory under the system temp dir.

@@ -35,8 +35,11 @@ pub struct GpuMesh {
 /// rgba32uint texels an entry (lo, hi), `tri_v0` one, `tri_edges` two (e1, e2), in rows of
 /// [`TEX_WIDTH`] entries, and the root node for the kernel's parameters.
 pub struct GpuBvh {
+    /// BVH nodes, two texels an entry (lo, hi).
     pub nodes: wgpu::TextureView,
+    /// Triangles' first vertices, one texel each.
     pub tri_v0: wgpu::TextureView,
+    /// Triangles' edges e1, e2, two texels each.
     pub tri_edges: wgpu::TextureView,
     /// The root node (box min, left_first bits; box max, count bits).
     pub root: [[u32; 4]; 2],
@@ -95,11 +98,10 @@ fn entry_texture(
     let width = TEX_WIDTH * n as u32;
     let max_dim = ctx.limits.max_texture_dimension_2d;
     if width > max_dim || rows > max_dim {
-        return Err(Error::param(
+        return Err(Error::limits(
             field,
-            format!(
-                "{count} BVH {name} need {width}x{rows} texels, more than the {max_dim}x{max_dim} textures of this adapter; use --device cpu"
-            ),
+            format!("{count} BVH {name} need {width}x{rows} texels"),
+            format!("the {max_dim}x{max_dim} textures of this adapter; use --device cpu"),
         ));
     }
     let mut data = Vec::with_capacity((rows * TEX_WIDTH) as usize * n * 16);
@@ -123,9 +125,14 @@ impl GpuMesh {
     ) -> Result<GpuMesh> {
         let gpu_bvh = GpuBvh::upload(ctx, bvh, "raycast", "mesh")?;
         if albedo.len() as u64 * 4 > ctx.max_binding_bytes() {
-            return Err(Error::param(
+            return Err(Error::limits(
                 "mesh",
-                "too many triangles for one albedo binding",
+                format!(
+                    "{} triangles need {} bytes of albedo",
+                    albedo.len(),
+                    albedo.len() as u64 * 4
+                ),
+                format!("one storage binding ({} bytes)", ctx.max_binding_bytes()),
             ));
         }
         let albedo_buf = ctx.storage("gcls.raycast.albedo", albedo.len() as u64 * 4);
@@ -133,9 +140,13 @@ impl GpuMesh {
             .write_buffer(&albedo_buf, 0, bytemuck::cast_slice(albedo));
         let tex_data: &[[f32; 4]] = textures.map_or(&[[0.0; 4]], |t| &t.data);
         if tex_data.len() as u64 * 16 > ctx.max_binding_bytes() {
-            return Err(Error::param(
+            return Err(Error::limits(
                 "mesh.texture",
-                "the textures and texture coordinates exceed one storage binding",
+                format!(
+                    "the textures and texture coordinates need {} bytes",
+                    tex_data.len() as u64 * 16
+                ),
+                format!("one storage binding ({} bytes)", ctx.max_binding_bytes()),
             ));
         }
         let tex_buf = ctx.storage("gcls.raycast.textures", tex_data.len() as u64 * 16);

@@ -39,11 +39,12 @@ impl PatternTexture {
         let height = row0 + (rows as u32).div_ceil(tex);
         let max_dim = ctx.limits.max_texture_dimension_2d;
         if tex > max_dim || height > max_dim {
-            return Err(Error::param(
+            return Err(Error::limits(
                 "projector",
                 format!(
-                    "{proj_width}x{proj_height} px needs pattern textures of {tex}x{height} texels, more than this adapter's {max_dim}; use --device cpu"
+                    "{proj_width}x{proj_height} px needs pattern textures of {tex}x{height} texels"
                 ),
+                format!("this adapter's {max_dim}; use --device cpu"),
             ));
         }
         let mut data = vec![[0.0f32; 2]; (tex * height) as usize];
