@@ -287,37 +287,3 @@ pub fn check_f64(field: &str, v: f64, min: f64, max: f64) -> Result<()> {
     }
     Ok(())
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn exceeded_bounds_are_limits_errors() {
-        match check_pixels("camera", 100_000, 100_000) {
-            Err(Error::Limits {
-                field,
-                value,
-                bound,
-            }) => {
-                assert_eq!(field, "camera");
-                assert!(value.contains("100000x100000"), "{value}");
-                assert!(bound.contains("32-bit pixel indices"), "{bound}");
-            }
-            other => panic!("expected a limits error, got {other:?}"),
-        }
-        let e = product("ply element vertex", &[u64::MAX, 24]).unwrap_err();
-        assert!(matches!(e, Error::Limits { .. }), "{e:?}");
-        assert!(e.to_string().contains("overflows 64 bits"), "{e}");
-        let e = check_memory("camera", "the decode", u64::MAX).unwrap_err();
-        assert!(matches!(e, Error::Limits { .. }), "{e:?}");
-        let msg = e.to_string();
-        assert!(msg.starts_with("camera: the decode needs"), "{msg}");
-        assert!(msg.contains("of memory, more than the"), "{msg}");
-        // A bad value is still a parameter error, not an exceeded bound.
-        assert!(matches!(
-            check_pixels("camera", 0, 480),
-            Err(Error::Param { .. })
-        ));
-    }
-}

@@ -259,6 +259,42 @@ fn bomb_projector_and_scene_camera_are_refused() {
     assert!(!out.exists());
 }
 
+/// Exceeded bounds are `Error::Limits` (field, value, bound), bad values `Error::Param`; a
+/// `.gcal` that does not parse is `Error::Calibration`.
+#[test]
+fn exceeded_bounds_are_limits_errors() {
+    use gcls::{limits, Error};
+    match limits::check_pixels("camera", 100_000, 100_000) {
+        Err(Error::Limits {
+            field,
+            value,
+            bound,
+        }) => {
+            assert_eq!(field, "camera");
+            assert!(value.contains("100000x100000"), "{value}");
+            assert!(bound.contains("32-bit pixel indices"), "{bound}");
+        }
+        other => panic!("expected a limits error, got {other:?}"),
+    }
+    let e = limits::product("ply element vertex", &[u64::MAX, 24]).unwrap_err();
+    assert!(matches!(e, Error::Limits { .. }), "{e:?}");
+    assert!(e.to_string().contains("overflows 64 bits"), "{e}");
+    let e = limits::check_memory("camera", "the decode", u64::MAX).unwrap_err();
+    assert!(matches!(e, Error::Limits { .. }), "{e:?}");
+    let msg = e.to_string();
+    assert!(msg.starts_with("camera: the decode needs"), "{msg}");
+    assert!(msg.contains("of memory, more than the"), "{msg}");
+    // A bad value is still a parameter error, not an exceeded bound.
+    assert!(matches!(
+        limits::check_pixels("camera", 0, 480),
+        Err(Error::Param { .. })
+    ));
+    assert!(matches!(
+        gcls::calibrate::Calibration::from_bytes(b"not a calibration file"),
+        Err(Error::Calibration { .. })
+    ));
+}
+
 #[test]
 fn ply_counts_and_values_are_checked() {
     let d = common::tempdir();
