@@ -1,152 +1,14 @@
-//! Per-pixel decoding of GCLS stacks: the projector coordinate of every camera pixel along
-//! each coded axis, its standard uncertainty, the modulation, and a mask saying why a pixel
+//! Per-pixel decoding of GCLS stacks: the projector coordinate (px) of every camera pixel along
+//! each coded axis, its standard uncertainty (px), the modulation, and a mask saying why a pixel
 //! is invalid. The math runs in the `decode` kernel (shaders/decode.wgsl) or its CPU twin
-//! (src/decode/cpu.rs); this module runs them and writes the outputs. The thresholds, the
-//! output maps, the mask reasons and the kernel's parameter block are in [`params`].
+//! ([`cpu`]); this module runs them, then the host passes on either device's output (the
+//! stripe settling of [`settle`], the jump test for mixed pixels of [`flying`], the Gray edge
+//! level of [`edge`]), and writes the outputs. The thresholds, the output maps, the mask
+//! reasons and the kernel's parameter block are in [`params`].
 //!
-//! # The estimator
-//! **Gray code.** Bit `b` is set when `I_b > I_b_inv` (or `> black + e·(white − black)`
-//! without inverses, `e` the edge level below, 0.5 for a linear projector); Gray → binary gives
-//! the stripe `s`. Codes `≥ stripes` are `OUT_OF_RANGE`. A bit
-//! with `|I_b − I_ref| < min_bit_margin` is `AMBIGUOUS`, except the two *boundary bits* of `s`
-//! (the bits that flip at its lower and upper edge): near an edge those are legitimately
-//! ambiguous. The line shift settles the stripe; on a pure Gray axis the refinement below
-//! places the pixel at the edge that both readings of the bit share (with the refinement off,
-//! at either stripe's centre: within one stripe of the truth). (Measured on pure Gray codes without
-//! inverses, `tests/robustness.rs`: dropping weak boundary bits discarded 5–48 % of pixels
-//! that agree with their neighbourhood as the finest stripes blur; exempting them keeps them
-//! without outliers. docs/robustness.md has the table.)
-//!
-//! **Line shift.** With `n` frames the line of frame `k` covers `[k p/n, k p/n + w)` mod `p`.
-//! A pixel at projector coordinate `u` sees `s_k = B + A f(v − k p/n)` with `v = u − w/2` and
-//! `f` the line profile: a box of width `w` blurred by the optics. Writing `f`'s Fourier
-//! coefficients `F_j = sinc_w(j) exp(−β j²)` (`sinc_w(j) = sin(π j w/p)/(π j)`, `β = 2π²σ²/p²`
-//! for a Gaussian blur σ px), bin `m` of the n-point DFT of the samples is
-//! `X_m = nA e^{−i2πmv/p} [F_m + F_{n−m} e^{iψ} + F_{n+m} e^{−iψ}]`, `ψ = 2πnv/p`:
-//! the phase of each harmonic gives `v` modulo `p/m`, biased by aliasing of harmonics `n ∓ m`.
-//! gcls takes harmonics `m = 1..3` (below Nyquist), estimates β per pixel from `|X_2|/|X_1|`
-//! (or `|X_3|/|X_1|` when the second vanishes, as for `w = p/2`), removes each harmonic's alias
-//! phase `arg[...]` exactly, unwraps each harmonic next to the current estimate and averages them
-//! with inverse-variance weights `m²|X_m|²`: one refinement of the first-harmonic estimate (each
-//! harmonic's residual phase taken as its sine, a second pass measured no better). A plain first-harmonic
-//! estimator uses only `m = 1`: for thin lines (`w = 1`, `p = 8`) it wastes most of the signal
-//! and its noise is about twice as large (see `tests/decode_accuracy.rs`).
-//!
-//! **Uncertainty.** `σ_u² = Σ_k σ_k² (∂v/∂s_k)²`, the linearised propagation of the grey-level
-//! noise through the estimator (Gühring), with `σ_k² = read² + 1/12 + gain·s_k` in LSB².
-//!
-//! **Stripe boundaries.** The Gray stripe and the line period share edges. When `u mod p` lies
-//! in the first quarter of the period and the upper boundary bit is weak
-//! (`|d| < switch_ratio · d_full`), the pixel belongs to the next stripe; symmetrically in the
-//! last quarter. In the middle half a weak boundary bit means Gray code and line shift disagree:
-//! `INCONSISTENT`. A move also needs the stripe's other boundary bit, whose edge then lies about
-//! a period away, near full strength (`|d| ≥ switch_far_ratio · d_full`, default 0.95); where
-//! it is weak too, the Gray bits are washed out (light spread over more than a stripe, as under
-//! subsurface scattering) and cannot say which edge the pixel is next to: `INCONSISTENT`.
-//! (Measured in `tests/robustness.rs`, `subsurface_scattering`: with 50–60 % of the light spread
-//! over σ = 2 mm every silent error of 8-px GCLS was such a move, the Gray stripe and the
-//! line-shift phase each right; the far bit of the wrong moves kept 0–0.85 of full, of the right
-//! ones 0.9–1.1 without spread. docs/robustness.md has the table.) And a move needs the pixel
-//! within `switch_reach_sigmas` (default 2) blur σ of the edge, σ the line profile's own
-//! (`σ² = β p² / 2π²`, at least a pixel box's 1/12 px²): a Gray bit read wrong farther from its
-//! edge would have flipped at nearly full strength, so a boundary bit that reads weak there has
-//! lost contrast (the finest bits under spread light), not position, and the pixel is
-//! `INCONSISTENT`. (Measured in `tests/decode.rs`, `washed_out_stack`, with settling: where the
-//! finest bit keeps 35 % of its contrast everywhere and the coarser ones 36–100 %, the rule
-//! without the reach moves pixels next to the coarse bits' edges across the weak finest bit,
-//! 2.45 % of the valid pixels a period off; with the reach and the far bit at 0.85, 0.29 %; at
-//! the default 0.95, none. What the far-bit check masks, the neighbours settle.)
-//!
-//! **Settling.** The kernel leaves an `INCONSISTENT` axis's Gray stripe flagged and its
-//! coordinate that stripe's with the line-shift phase; the host then settles the stripe from the
-//! valid neighbours ([`settle`]: a plane fitted to the 7×7 window's coordinates picks the
-//! candidate a period up, down or neither, or leaves the pixel `INCONSISTENT`), after either
-//! device's kernel. A later axis is decoded where an earlier one is inconsistent, so that the
-//! pixel can settle; a `MIXED` pixel is never settled (mixed outranks inconsistent).
-//!
-//! **Gray edge level.** Without inverse frames a bit is read against a threshold between the
-//! pixel's black and white. A camera pixel centred on a Gray edge sees the mean of the two sides
-//! of the blurred step: half the contrast for a linear projector, less for one with a power-law
-//! response (`0.5^γ` at a point, lifted by the pixel's footprint: about 0.26 at γ = 2.2 for
-//! the paper's rig). Read against half the contrast, every edge moves into the lit side, and
-//! the pixels in between take the neighbouring stripe at nearly full strength, which the rule
-//! above cannot catch (at γ = 2.2, 1.65 % of the pixels of an 8-px GCLS plane a stripe off).
-//! So where a stack has no inverses, a line-shift axis and no level given
-//! (`DecodeConfig::gray_edge_level`, `--gray-edge-level`), the decode measures the level
-//! ([`edge`]): on every `s`-th camera row (`s` = 1 … 64, about 0.26 Mpix), decoded at 0.5 on the
-//! CPU twin,
-//! the median normalised value `(I − black) / (white − black)` of the Gray bit that flips at an
-//! edge, over the valid pixels whose line-shift coordinate lies within 0.25 px of the edge (the
-//! line shift places them whatever stripe the Gray code gave). A measured level more than
-//! [`params::EDGE_LEVEL_TOLERANCE`] (0.1) from 0.5 is used: the threshold becomes
-//! `black + e·contrast`, and the boundary bits' strengths are taken after linearising the level
-//! by the power law that puts the edge at `e` (`v^(ln ½ / ln e)`, the kernel's `linear_diff`),
-//! so that the rule's ratios mean what they mean for a linear projector. In memory the level is
-//! measured first; a streamed decode measures it on the bands as it decodes them at 0.5 and,
-//! where the level is used, reads the stack again (`summary.json` `gray_edge_level`: measured,
-//! samples, used, passes). A stack with no line-shift axis (pure Gray) has no position to
-//! measure against; there the level is the median normalised value of each Gray bit whose
-//! period the decoded coordinates span at least 16 times, over the pixels with signal: such a
-//! bit lights half of those pixels, and its median is the level that splits them at its edges,
-//! footprint and blur included; it is taken only where at least 20 % of the values lie between
-//! 0.1 and 0.9 of the contrast (with edges sharp against the pixels, the median would only say
-//! which side holds a few more pixels). (Measured in `tests/robustness.rs`:
-//! on synthesized planes a linear projector measures 0.50, γ = 1.5 0.38 and γ = 2.2 0.26; a
-//! 40° groove with a linear projector 0.41–0.43, below the tolerance's reach. At γ = 2.2 the
-//! stripe errors go from 1.65 % to 0 and the RMS from 1.02 to 0.154 px, that of the same scan
-//! with inverses. Pure Gray 1-px planes measure 0.48 (linear), 0.36 (γ = 1.5) and 0.25
-//! (γ = 2.2), and their RMS goes from 0.152 and 0.310 px to 0.028 and 0.029 px at γ = 1.5 and
-//! 2.2. docs/robustness.md has the table.)
-//!
-//! **Finer Gray bits.** Scanners often project a Gray code down to one or two projector pixels
-//! beside a line shift of a longer period `p` ("full Gray code + line shift"). When the finest
-//! projected stripe is `p / 2^k`, the Gray bits above the `k` finest are the Gray code of the
-//! period (`gray(s) >> k = gray(s >> k)`) and decode as above; the `k` finer bits continue the
-//! running XOR below the period's raw stripe to the full-resolution stripe `s_f`. They are a
-//! consistency check only, never a reason to move the stripe: where every one of them is strong
-//! (`|d| ≥ min_bit_margin`) and the line-shift coordinate lies more than one fine stripe outside
-//! `s_f`'s interval, the pixel is `INCONSISTENT` (a period bit read wrong at full strength flips
-//! the parity of the fine bits, so the finer code lands on the mirror position in the period);
-//! a weak finer bit, as at every fine edge, skips the check, so the finer bits cannot drop a
-//! pixel the period code keeps for lack of strength. Gray bits that were not projected at all
-//! (`gray_lowest_bit`) just coarsen the unit: bits `L..B` of the Gray code of `floor(c / U)`
-//! are the Gray code of `floor(c / (U << L))`.
-//!
-//! **Mixed pixels.** A camera pixel on a depth edge sees two surfaces, and its line profile is
-//! the blend of two lines at different positions. A single surface's harmonics agree: harmonic
-//! `m`'s phase is `m` times the first's (after the alias correction), within noise. The kernel
-//! keeps the residual phase sines `s_2`, `s_3` of harmonics 2 and 3 against the first-harmonic
-//! estimate and forms `χ² = Σ_m s_m² / (σ_s² (n/2) (1/|X_m|² + m²/|X_1|²))` (the variance of
-//! `φ_m − m φ_1` from the grey-level noise); above `mixed_max_chi2` the pixel is `MIXED`. For
-//! one surface `χ²` follows a χ² law with two degrees of freedom (mean 2; above 30 with
-//! probability 3·10⁻⁷). A blend of two lines whose harmonics keep a common phase (an even mix
-//! of two lines less than `p/6` apart) is not detected, and errs by at most half that distance.
-//! After the kernel and the settling pass, the neighbourhood jump test ([`flying`],
-//! `edge_jump_px`, on by default) masks as `MIXED` a pixel whose row or column neighbours on
-//! each side extrapolate to coordinates a jump apart while it lies on neither.
-//!
-//! **Pure Gray code.** An axis without line shifts decodes to its stripe `s` (unit `U` px), and
-//! its boundary bits place the pixel inside it. Across an edge the camera sees the bit's step
-//! blurred by a Gaussian of σ_e (`gray_edge_blur_px`: projector defocus and the camera pixel's
-//! footprint combined, `σ_e² ≈ σ_defocus² + a²/12` for a footprint of `a` projector px), so the
-//! normalised strength `t = |d| / d_full` (`d_full = white − black` with inverse frames,
-//! `(white − black)/2` without, as for the line shift's boundary rule) at distance `x ≥ 0` into
-//! the stripe is `t = erf(x / (√2 σ_e))`, and `x = √2 σ_e erfinv(t)` (`t ≤ 1 − 10⁻⁶`, `x ≤ U`;
-//! erfinv by Giles' single-precision polynomials). The lower edge gives `u_lo = sU + x_lo`, the
-//! upper one `u_hi = (s+1)U − x_hi`; they and the centre `(s + ½)U` are averaged with
-//! inverse-variance weights: `(dt/dx)² / σ_t² = 2 e^{−x²/σ_e²} / (π σ_e² σ_t²)` per edge (none for
-//! the first and last stripe's outer edge), with `σ_t² = (σ_d² + t² σ_full²) / d_full²` from the
-//! grey-level noise model below, and `12/U²` for the centre (a uniform prior over the stripe). The
-//! result is clamped into the stripe, and `σ_u² = 1 / Σ w ≤ U²/12`. Within about 3 σ_e of an edge
-//! its bit carries the position; farther from both (the middle of a stripe wider than about
-//! 6 σ_e), both bits saturate and the pixel falls back smoothly to the centre. Limits: the model
-//! assumes the lit level equals the white frame's (no interreflection, a linear projector and
-//! camera) and a symmetric blur of the known width (a σ_e 30–40 % off scales `x` by as much: at
-//! `U = 1` the error grows from 0.004 to 0.03–0.09 px, see `tests/decode_accuracy.rs`); it ignores
-//! the boundary bit's next edge (at least one stripe beyond, so `U ≥ 1` px keeps it ≥ 2 σ_e away
-//! at the default σ_e); and the linearised `σ_u` cannot describe a noisy pixel in the middle of a
-//! wide stripe whose two saturated bits disagree (rare errors of up to half a stripe with a small
-//! `σ_u`). `gray_edge_blur_px = 0` turns the refinement off: stripe centres, `σ = U/√12`.
+//! The estimator (Gray code, line shift, stripe boundaries, settling, Gray edge level, finer
+//! Gray bits, mixed pixels, pure Gray code) is derived in docs/algorithms.md, section
+//! "Decoding"; what its rules change is measured in docs/robustness.md.
 
 pub mod cpu;
 pub mod edge;
@@ -174,10 +36,15 @@ pub use params::{
 /// Accuracy of one axis of a decode against the true projector coordinates, over valid pixels.
 #[derive(Clone, Debug, Serialize)]
 pub struct Accuracy {
+    /// The axis.
     pub axis: Axis,
+    /// Valid pixels.
     pub valid_pixels: u64,
+    /// Valid pixels over all pixels.
     pub valid_fraction: f64,
+    /// RMS error over valid pixels (px).
     pub rms_error_px: f64,
+    /// Largest error over valid pixels (px).
     pub max_error_px: f64,
     /// Valid pixels more than 0.5 px off: Gray-code or period errors.
     pub period_errors: u64,
@@ -276,30 +143,45 @@ pub fn decode_view(
 /// The JSON summary written beside the maps.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// The stack directory.
     pub stack: String,
+    /// The device that ran the kernel (`gpu` or `cpu`).
     pub device: String,
+    /// Camera width (px).
     pub width: u32,
+    /// Camera height (px).
     pub height: u32,
+    /// Fraction of the pixels valid.
     pub valid_fraction: f64,
+    /// Pixels per mask reason, by name.
     pub counts: std::collections::BTreeMap<String, u64>,
+    /// Per-axis statistics.
     pub axes: Vec<AxisSummary>,
+    /// The thresholds in force (LSB).
     pub thresholds: Thresholds,
+    /// The configuration decoded with.
     pub config: DecodeConfig,
     /// Without inverse frames: the Gray edge level measured and used (`DecodeConfig::gray_edge_level`).
     pub gray_edge_level: Option<edge::EdgeLevel>,
     /// Pixels the kernel found `inconsistent` that their neighbours settled ([`settle`]); they
     /// are counted as valid.
     pub settled_pixels: u64,
+    /// Wall-clock time per phase (s).
     pub timings_s: Timings,
+    /// The whole decode (s).
     pub total_s: f64,
 }
 
 /// Statistics of one axis over valid pixels.
 #[derive(Clone, Debug, Serialize)]
 pub struct AxisSummary {
+    /// The axis.
     pub axis: Axis,
+    /// Smallest coordinate (projector px).
     pub coord_min_px: f32,
+    /// Largest coordinate (projector px).
     pub coord_max_px: f32,
+    /// Median σ of the coordinate (projector px).
     pub sigma_median_px: f32,
 }
 
