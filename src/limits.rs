@@ -283,3 +283,43 @@ pub fn check_f64(field: &str, v: f64, min: f64, max: f64) -> Result<()> {
     }
     Ok(())
 }
+
+/// Refuses a count `v` of `field` (a CLI flag or config key) outside `min..=max`, naming the
+/// field, the value and the bounds. Counts that drive allocations or run time (samples, scans,
+/// planes, views, repeats) are checked with this before anything is allocated for them.
+pub fn check_count(field: &str, v: u64, min: u64, max: u64) -> Result<()> {
+    if v < min || v > max {
+        return Err(Error::param(
+            field,
+            format!("{v} is not within the bounds {min}..={max}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that `count` items of `bytes_each` bytes (what `what` needs, named by `field`) fit
+/// the memory available ([`check_memory`]), with overflow-checked arithmetic.
+pub fn check_items_memory(field: &str, what: &str, count: u64, bytes_each: u64) -> Result<()> {
+    check_memory(field, what, product(field, &[count, bytes_each])?)
+}
+
+/// The longest line of a parser's message gcls echoes (chars): a config line holding a
+/// megabyte string is cut, not printed whole.
+pub const MAX_ECHOED_LINE_CHARS: usize = 200;
+
+/// `text` with every line longer than [`MAX_ECHOED_LINE_CHARS`] cut, saying how much was left
+/// out.
+pub fn cut_long_lines(text: &str) -> String {
+    text.lines()
+        .map(|line| {
+            let n = line.chars().count();
+            if n <= MAX_ECHOED_LINE_CHARS {
+                line.to_string()
+            } else {
+                let head: String = line.chars().take(MAX_ECHOED_LINE_CHARS).collect();
+                format!("{head}… ({} more characters)", n - MAX_ECHOED_LINE_CHARS)
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}

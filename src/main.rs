@@ -411,8 +411,8 @@ struct BenchHeightArgs {
     /// Camera WIDTHxHEIGHT (px).
     #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
     camera: (u32, u32),
-    /// Repetitions (best of).
-    #[arg(long, default_value_t = 3)]
+    /// Repetitions (best of), 1 to 100.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
     repeat: u32,
     /// Where to write bench JSON.
     #[arg(short, long, default_value = "bench-height.json")]
@@ -430,8 +430,8 @@ struct BenchDecodeArgs {
     /// Skip the Python peers.
     #[arg(long)]
     no_peers: bool,
-    /// Kernel repetitions (best of).
-    #[arg(long, default_value_t = 3)]
+    /// Kernel repetitions (best of), 1 to 100.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
     repeat: u32,
     /// Where to write bench JSON.
     #[arg(short, long, default_value = "bench-decode.json")]
@@ -810,7 +810,18 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if e.use_stderr() => {
+            // A refused flag value is echoed cut, not whole (a 10-MB argument).
+            eprintln!(
+                "{}",
+                gcls::limits::cut_long_lines(e.render().to_string().trim_end())
+            );
+            return ExitCode::from(2);
+        }
+        Err(e) => e.exit(),
+    };
     let result = run(cli);
     gcls::mem::report_peak_rss();
     match result {

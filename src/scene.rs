@@ -513,6 +513,12 @@ pub struct Textures {
     pub texel_base: u32,
 }
 
+/// The most `[[mesh]]` entries of a scene.
+pub const MAX_MESHES: usize = 1024;
+/// Memory per scene triangle (bytes): the merged mesh (about 18), its albedo (4), texture
+/// coordinates (32) and the BVH with its build (about 250).
+pub const SCENE_BYTES_PER_TRIANGLE: u64 = 300;
+
 /// Peak memory (bytes) of synthesizing `pixels` camera pixels with `frames` frames of
 /// `bit_depth` bits: the frames at their sample width (`F·b` per pixel), the truth (XYZ,
 /// normal, projector uv, mask: 33 bytes per pixel) and the height map written with it (4).
@@ -827,6 +833,32 @@ impl Scene {
         if file.mesh.is_empty() {
             return Err(Error::param("mesh", "the scene has no [[mesh]] entry"));
         }
+        crate::limits::check_count("mesh", file.mesh.len() as u64, 1, MAX_MESHES as u64).map_err(
+            |_| {
+                Error::param(
+                    "mesh",
+                    format!(
+                        "{} [[mesh]] entries, more than the {MAX_MESHES} a scene may have",
+                        file.mesh.len()
+                    ),
+                )
+            },
+        )?;
+        // The built-in parts' triangles, before any is built (an OBJ's are bounded by its file).
+        let triangles: u64 = file
+            .mesh
+            .iter()
+            .map(|m| match m.part {
+                Part::Sphere => 20u64 << (2 * m.subdivisions.min(9)),
+                _ => 0,
+            })
+            .sum();
+        crate::limits::check_items_memory(
+            "mesh",
+            &format!("the scene's {triangles} sphere triangles"),
+            triangles,
+            SCENE_BYTES_PER_TRIANGLE,
+        )?;
         let mut mesh = Mesh {
             positions: Vec::new(),
             triangles: Vec::new(),

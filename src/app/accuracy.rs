@@ -561,6 +561,22 @@ pub fn run_study(opts: &AccuracyOptions, gpu: Option<&GpuContext>) -> Result<Acc
             "at least 3 planes, exactly one at 0 mm",
         ));
     }
+    crate::limits::check_count("--supersampling", opts.supersampling as u64, 1, 8)?;
+    crate::limits::check_count("calibration_heights_mm", heights.len() as u64, 3, 16)?;
+    // Each calibration scan is kept (its 8-bit frames, truth and code: about 70 bytes per px)
+    // until the fit; a test scan and its measurement take about 400 bytes per px more.
+    let px = crate::limits::check_pixels("--camera", opts.width, opts.height)?;
+    crate::limits::check_items_memory(
+        "--camera",
+        &format!(
+            "the accuracy study at {}x{} px with {} calibration planes",
+            opts.width,
+            opts.height,
+            heights.len()
+        ),
+        px,
+        70 * heights.len() as u64 + 400,
+    )?;
     let mut cases = Vec::new();
     for (ci, case) in opts.cases.iter().enumerate() {
         let t_case = Instant::now();

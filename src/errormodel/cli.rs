@@ -38,6 +38,41 @@ pub struct ErrormodelArgs {
     pub quick: bool,
 }
 
+/// The flags' own bounds, checked before the config is read; errors name the flag.
+fn check_flags(args: &ErrormodelArgs) -> Result<()> {
+    use crate::limits::{check_count, check_f64};
+    if let Some(n) = args.quantization_samples {
+        check_count(
+            "--quantization-samples",
+            n as u64,
+            1000,
+            super::MAX_SAMPLES as u64,
+        )?;
+    }
+    if let Some(n) = args.scans {
+        if n != 0 {
+            check_count("--scans", n as u64, 2, montecarlo::MAX_SCANS as u64)?;
+        }
+    }
+    if let Some(t) = args.sigma_translation_mm {
+        check_f64(
+            "--sigma-translation-mm",
+            t,
+            0.0,
+            super::params::MAX_SIGMA_TRANSLATION_MM,
+        )?;
+    }
+    if let Some(r) = args.sigma_rotation_rad {
+        check_f64(
+            "--sigma-rotation-rad",
+            r,
+            0.0,
+            super::params::MAX_SIGMA_ROTATION_RAD,
+        )?;
+    }
+    Ok(())
+}
+
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
@@ -49,6 +84,7 @@ fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
 /// `gcls errormodel`: builds the config from the arguments, runs the study, writes the
 /// report directory atomically and prints the summary.
 pub fn run_cli(args: &ErrormodelArgs, gpu: Option<&GpuContext>) -> Result<()> {
+    check_flags(args)?;
     let mut cfg = match &args.config {
         Some(p) => ErrorModelConfig::load(p)?,
         None => ErrorModelConfig::default(),
@@ -88,9 +124,27 @@ pub fn run_cli(args: &ErrormodelArgs, gpu: Option<&GpuContext>) -> Result<()> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    cfg.validate()?;
+    let mut flags = Vec::new();
+    if args.quantization_samples.is_some() {
+        flags.push(("quantization_samples", "--quantization-samples"));
+    }
+    if args.scans.is_some() {
+        flags.push(("synthesis.scans", "--scans"));
+    }
+    if args.camera.is_some() {
+        flags.push(("synthesis.width/height", "--camera"));
+    }
+    if args.sigma_translation_mm.is_some() {
+        flags.push(("pose.translation_mm", "--sigma-translation-mm"));
+    }
+    if args.sigma_rotation_rad.is_some() {
+        flags.push(("pose.rotation_rad", "--sigma-rotation-rad"));
+    }
+    cfg.validate_from(args.config.as_deref(), &flags)?;
+    // The output is checked (and its temporary directory made) before any work.
+    let dir = crate::io::OutputDir::create(&args.out)?;
     let report = run(&cfg, gpu)?;
-    let out = report::write(&report, &args.out)?;
+    let out = report::write_into(&report, dir)?;
     println!("{}", report::summary(&report));
     println!("wrote {}", out.display());
     Ok(())

@@ -23,10 +23,27 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::limits::{check_count, check_items_memory};
 use displacement::{ExactSample, SegmentDisplacement};
 use params::{Acceptance, CameraModel, GridOptions, PoseSigma, SensorSetting};
 use quantization::Quantization2d;
 use stats::GridPdf;
+
+/// The most samples of one Monte-Carlo (`quantization_samples`, `displacement_samples`): 10⁸,
+/// 0.8 GB of samples and tens of seconds per run; the model's checks need 10⁵–10⁶.
+pub const MAX_SAMPLES: usize = 100_000_000;
+/// The most `throughput_evaluations` (each a likelihood of about 0.1 ms of CPU, run twice).
+pub const MAX_THROUGHPUT_EVALUATIONS: usize = 1_000_000;
+/// The most sensor settings (`settings`) one config compares.
+pub const MAX_SETTINGS: usize = 64;
+/// The longest `quantization_min_length_px` (px): longer segments lose the quantization error
+/// (under 1 px) in the f64 rounding of their length.
+pub const MAX_QUANTIZATION_LENGTH_PX: f64 = 1e6;
+/// Memory per quantization sample (bytes): the f64 sample and its share of the collect.
+pub const QUANTIZATION_BYTES_PER_SAMPLE: u64 = 16;
+/// Memory per displacement sample (bytes): four runs of f64 samples alive at once, the last
+/// one's collect.
+pub const DISPLACEMENT_BYTES_PER_SAMPLE: u64 = 40;
 
 /// Everything `gcls errormodel` computes, as a TOML config (`--config`); every field has a
 /// default.
@@ -76,9 +93,35 @@ impl ErrorModelConfig {
     /// errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
         let text = crate::limits::read_config_text(path, "the error-model config")?;
-        toml::from_str(&text).map_err(|e| Error::Manifest {
+        let manifest = |message: String| Error::Manifest {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            message,
+        };
+        let value: toml::Value = toml::from_str(&text)
+            .map_err(|e| manifest(crate::limits::cut_long_lines(&e.to_string())))?;
+        crate::limits::check_finite_toml(&value, path)?;
+        value
+            .try_into()
+            .map_err(|e: toml::de::Error| manifest(crate::limits::cut_long_lines(&e.to_string())))
+    }
+
+    /// [`Self::validate`], an error naming `file` (the config the fields came from) and the
+    /// field; `flags` maps a field to the CLI flag that set it, named instead of the file.
+    pub fn validate_from(&self, file: Option<&Path>, flags: &[(&str, &str)]) -> Result<()> {
+        self.validate().map_err(|e| match e {
+            Error::Param { name, message } => {
+                match flags.iter().find(|(f, _)| name.starts_with(f)) {
+                    Some((_, flag)) => Error::param(flag, format!("{name}: {message}")),
+                    None => match file {
+                        Some(path) => Error::Manifest {
+                            path: path.to_path_buf(),
+                            message: format!("{name}: {message}"),
+                        },
+                        None => Error::Param { name, message },
+                    },
+                }
+            }
+            other => other,
         })
     }
 
@@ -91,27 +134,56 @@ impl ErrorModelConfig {
         if self.settings.is_empty() {
             return Err(Error::param("settings", "at least one sensor setting"));
         }
+        check_count(
+            "settings",
+            self.settings.len() as u64,
+            1,
+            MAX_SETTINGS as u64,
+        )?;
         for (i, s) in self.settings.iter().enumerate() {
             s.validate(&self.camera, i)?;
         }
-        if self.quantization_samples < 1000 {
-            return Err(Error::param(
-                "quantization_samples",
-                format!("at least 1000, got {}", self.quantization_samples),
-            ));
-        }
-        if !(self.quantization_min_length_px >= 2.0) {
+        check_count(
+            "quantization_samples",
+            self.quantization_samples as u64,
+            1000,
+            MAX_SAMPLES as u64,
+        )?;
+        check_items_memory(
+            "quantization_samples",
+            "the quantization Monte-Carlo",
+            self.quantization_samples as u64,
+            QUANTIZATION_BYTES_PER_SAMPLE,
+        )?;
+        if !(self.quantization_min_length_px >= 2.0
+            && self.quantization_min_length_px <= MAX_QUANTIZATION_LENGTH_PX)
+        {
             return Err(Error::param(
                 "quantization_min_length_px",
-                format!("at least 2 px, got {}", self.quantization_min_length_px),
+                format!(
+                    "must be within 2..={MAX_QUANTIZATION_LENGTH_PX} px, got {}",
+                    self.quantization_min_length_px
+                ),
             ));
         }
-        if self.displacement_samples < 1000 {
-            return Err(Error::param(
-                "displacement_samples",
-                format!("at least 1000, got {}", self.displacement_samples),
-            ));
-        }
+        check_count(
+            "displacement_samples",
+            self.displacement_samples as u64,
+            1000,
+            MAX_SAMPLES as u64,
+        )?;
+        check_items_memory(
+            "displacement_samples",
+            "the displacement Monte-Carlo",
+            self.displacement_samples as u64,
+            DISPLACEMENT_BYTES_PER_SAMPLE,
+        )?;
+        check_count(
+            "throughput_evaluations",
+            self.throughput_evaluations as u64,
+            0,
+            MAX_THROUGHPUT_EVALUATIONS as u64,
+        )?;
         if let Some(s) = &self.synthesis {
             s.validate()?;
         }
@@ -356,10 +428,12 @@ pub fn run(cfg: &ErrorModelConfig, gpu: Option<&GpuContext>) -> Result<ErrorMode
     let [rx, ry] = cam.pixel_mm;
     let nq = cfg.quantization_samples;
     let quantization_1d = check_quantization_1d(rx, nq, cfg.seed);
+    crate::interrupt::check()?;
     let quantization_2d = [0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0]
         .iter()
         .enumerate()
         .map(|(k, &g)| {
+            crate::interrupt::check()?;
             check_quantization_2d(
                 g,
                 rx,
@@ -384,6 +458,7 @@ pub fn run(cfg: &ErrorModelConfig, gpu: Option<&GpuContext>) -> Result<ErrorMode
 
     let mut displacement = Vec::new();
     for (k, s) in cfg.settings.iter().enumerate() {
+        crate::interrupt::check()?;
         displacement.push(check_displacement(
             cam,
             &cfg.pose,
@@ -430,6 +505,7 @@ pub fn run(cfg: &ErrorModelConfig, gpu: Option<&GpuContext>) -> Result<ErrorMode
         });
         settings.push(r);
     }
+    crate::interrupt::check()?;
     let var_pose = PoseSigma::paper_as_variances();
     let settings_variance_reading = cfg
         .settings
@@ -444,6 +520,7 @@ pub fn run(cfg: &ErrorModelConfig, gpu: Option<&GpuContext>) -> Result<ErrorMode
         &cfg.grid,
         cfg.throughput_evaluations,
     )?;
+    crate::interrupt::check()?;
     let synthesis = match &cfg.synthesis {
         Some(o) => Some(montecarlo::run(o, cfg.seed, gpu)?),
         None => None,

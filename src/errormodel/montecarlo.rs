@@ -37,6 +37,7 @@ use crate::calibrate::{fit_planes, Calibration, FitPlane};
 use crate::decode::{DecodeConfig, Timings};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::limits::{check_count, check_items_memory};
 use crate::measure::params::HeightTimings;
 use crate::measure::{measure_codes, HeightInputs};
 use crate::pattern::Axis;
@@ -116,12 +117,7 @@ impl SynthesisOptions {
 
     /// Checks every field; errors name it.
     pub fn validate(&self) -> Result<()> {
-        if self.scans < 2 {
-            return Err(Error::param(
-                "synthesis.scans",
-                format!("at least 2, got {}", self.scans),
-            ));
-        }
+        check_count("synthesis.scans", self.scans as u64, 2, MAX_SCANS as u64)?;
         if self.width < 64 || self.height < 48 || self.width > 4096 || self.height > 3072 {
             return Err(Error::param(
                 "synthesis.width/height",
@@ -133,21 +129,71 @@ impl SynthesisOptions {
         }
         self.pose.validate()?;
         let h = &self.calibration_heights_mm;
-        if h.len() < 3 || h.iter().filter(|&&v| v == 0.0).count() != 1 {
+        check_count(
+            "synthesis.calibration_heights_mm",
+            h.len() as u64,
+            3,
+            MAX_CALIBRATION_PLANES as u64,
+        )?;
+        let [lo, hi] = CALIBRATION_HEIGHT_RANGE_MM;
+        for (k, &z) in h.iter().enumerate() {
+            if !(z.is_finite() && (lo..=hi).contains(&z)) {
+                return Err(Error::param(
+                    &format!("synthesis.calibration_heights_mm[{k}]"),
+                    format!(
+                        "{z} mm is not a finite height within {lo}..={hi} mm (the paper rig's view)"
+                    ),
+                ));
+            }
+            if let Some(j) = h[..k].iter().position(|&y| y == z) {
+                return Err(Error::param(
+                    &format!("synthesis.calibration_heights_mm[{k}]"),
+                    format!(
+                        "{z} mm repeats calibration_heights_mm[{j}]: every plane needs its own height"
+                    ),
+                ));
+            }
+        }
+        if h.iter().filter(|&&v| v == 0.0).count() != 1 {
             return Err(Error::param(
                 "synthesis.calibration_heights_mm",
                 format!("at least 3 planes, exactly one at 0 mm, got {h:?}"),
             ));
         }
-        if !(self.tolerance_length_mm > 0.0 && self.tolerance_height_mm > 0.0) {
-            return Err(Error::param(
-                "synthesis.tolerance_length_mm/tolerance_height_mm",
-                "must be positive",
-            ));
+        for (name, v) in [
+            ("tolerance_length_mm", self.tolerance_length_mm),
+            ("tolerance_height_mm", self.tolerance_height_mm),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::param(
+                    &format!("synthesis.{name}"),
+                    format!("must be positive and finite, got {v} mm"),
+                ));
+            }
         }
         if self.settings.is_empty() {
             return Err(Error::param("synthesis.settings", "at least one setting"));
         }
+        check_count(
+            "synthesis.settings",
+            self.settings.len() as u64,
+            1,
+            MAX_SWEEP_SETTINGS as u64,
+        )?;
+        // The calibration keeps each plane's code and truth XYZ (16 bytes per px); a scan
+        // renders, decodes and measures one stack at a time.
+        let px = self.width as u64 * self.height as u64;
+        check_items_memory(
+            "synthesis.width/height",
+            &format!(
+                "the synthesis Monte-Carlo at {}x{} px with {} calibration planes",
+                self.width,
+                self.height,
+                h.len()
+            ),
+            px,
+            16 * h.len() as u64 + SCAN_BYTES_PER_PX,
+        )?;
         for (i, s) in self.settings.iter().enumerate() {
             if !(s.standoff_change_mm.abs() <= 200.0 && s.tilt_deg.abs() <= 30.0) {
                 return Err(Error::param(
@@ -168,6 +214,20 @@ impl SynthesisOptions {
         Ok(())
     }
 }
+
+/// The most scans per setting (`synthesis.scans`): each is a synthesis, a decode and a
+/// measurement, about 0.1–1 s.
+pub const MAX_SCANS: usize = 10_000;
+/// The most calibration planes (`synthesis.calibration_heights_mm`).
+pub const MAX_CALIBRATION_PLANES: usize = 16;
+/// The most settings of the sweep (`synthesis.settings`).
+pub const MAX_SWEEP_SETTINGS: usize = 64;
+/// Calibration plane heights (mm) the paper rig sees whole: the stepped part's 0–20 mm and
+/// room around it, inside the calibrated volume.
+pub const CALIBRATION_HEIGHT_RANGE_MM: [f64; 2] = [-50.0, 100.0];
+/// Memory per camera pixel of one scan (bytes): the synthesized frames and truth, the decoded
+/// maps, the measurement, the calibration.
+pub const SCAN_BYTES_PER_PX: u64 = 400;
 
 /// The stepped part's features measured (the default `SteppedSpec`).
 const STEP: (f64, f64, f64) = (0.0, 20.0, 10.0); // x range (mm) and height above the base top
@@ -717,6 +777,7 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
     // Calibration at the nominal pose.
     let mut planes = Vec::new();
     for (k, &z) in o.calibration_heights_mm.iter().enumerate() {
+        crate::interrupt::check()?;
         bar.set_message(format!("calibration plane {z} mm"));
         let text = base_scene_text(o, seed + 1000 + k as u64, &plane_mesh(z));
         let scene = scene_with(&rig0, &text, &DMat4::IDENTITY)?;

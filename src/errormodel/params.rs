@@ -80,6 +80,12 @@ pub struct PoseSigma {
     pub rotation_rad: [f64; 3],
 }
 
+/// The largest pose σ of a translation (mm): beyond it the first-order model has no meaning
+/// for parts of a few hundred mm.
+pub const MAX_SIGMA_TRANSLATION_MM: f64 = 50.0;
+/// The largest pose σ of a rotation (rad, about 5.7°).
+pub const MAX_SIGMA_ROTATION_RAD: f64 = 0.1;
+
 /// The paper's orientation figure, 0.0003 rad, read as a standard deviation (see
 /// docs/errormodel.md).
 pub const PAPER_ROTATION_RAD: f64 = 0.0003;
@@ -111,21 +117,22 @@ impl PoseSigma {
         [a, b, c, d, e, f]
     }
 
-    /// All σ non-negative and finite.
+    /// All σ non-negative and finite, at most [`MAX_SIGMA_TRANSLATION_MM`] and
+    /// [`MAX_SIGMA_ROTATION_RAD`].
     pub fn validate(&self) -> Result<()> {
         for (k, &s) in self.translation_mm.iter().enumerate() {
-            if !(s >= 0.0 && s.is_finite()) {
+            if !(s >= 0.0 && s <= MAX_SIGMA_TRANSLATION_MM) {
                 return Err(Error::param(
                     &format!("pose.translation_mm[{k}]"),
-                    format!("σ must be non-negative and finite, got {s} mm"),
+                    format!("σ must be within 0..={MAX_SIGMA_TRANSLATION_MM} mm, got {s} mm"),
                 ));
             }
         }
         for (k, &s) in self.rotation_rad.iter().enumerate() {
-            if !(s >= 0.0 && s.is_finite()) {
+            if !(s >= 0.0 && s <= MAX_SIGMA_ROTATION_RAD) {
                 return Err(Error::param(
                     &format!("pose.rotation_rad[{k}]"),
-                    format!("σ must be non-negative and finite, got {s} rad"),
+                    format!("σ must be within 0..={MAX_SIGMA_ROTATION_RAD} rad, got {s} rad"),
                 ));
             }
         }

@@ -273,7 +273,12 @@ pub(crate) fn chunked(
         .into_par_iter()
         .flat_map_iter(|k| {
             let mut rng = rand::rngs::SmallRng::seed_from_u64(seed.wrapping_add(k as u64));
-            let m = CHUNK.min(n - k * CHUNK);
+            // Stopped by a signal: the rest is skipped; the caller's next check returns.
+            let m = if crate::interrupt::check().is_err() {
+                0
+            } else {
+                CHUNK.min(n - k * CHUNK)
+            };
             (0..m).map(|_| draw(&mut rng)).collect::<Vec<_>>()
         })
         .collect()

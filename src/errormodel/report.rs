@@ -67,7 +67,12 @@ fn scaled(c: &Curve, sx: f64, sy: f64) -> Curve {
 
 /// Writes the report directory `out`; returns its path.
 pub fn write(r: &ErrorModelReport, out: &Path) -> Result<PathBuf> {
-    let dir = OutputDir::create(out)?;
+    write_into(r, OutputDir::create(out)?)
+}
+
+/// Writes the report into `dir` (created before the run, so that an output gcls may not
+/// replace is refused before any work) and commits it; returns its path.
+pub fn write_into(r: &ErrorModelReport, dir: OutputDir) -> Result<PathBuf> {
     let fig = dir.subdir("figures")?;
     figure(
         &fig,

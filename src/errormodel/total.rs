@@ -229,6 +229,7 @@ pub fn throughput(
 ) -> Result<Throughput> {
     let n = min_evaluations.max(settings.len());
     let f = |i: usize| {
+        crate::interrupt::check()?;
         likelihood(
             camera,
             pose,

@@ -47,7 +47,46 @@ pub struct InspectOptions {
     pub merge_voxel_mm: f32,
 }
 
+/// The most views of a plan `gcls inspect` scans (each a synthesis, a decode and a
+/// measurement).
+pub const MAX_VIEWS: usize = 10_000;
+/// Memory kept per camera pixel of every view until the merge (bytes): its point.
+pub const INSPECT_BYTES_PER_VIEW_PX: u64 = 12;
+/// The largest pose-error σ of a translation (mm) and of a rotation (degrees).
+pub const MAX_POSE_ERROR_MM: f32 = 50.0;
+pub const MAX_POSE_ERROR_DEG: f32 = 10.0;
+
 impl InspectOptions {
+    /// Checks the options (errors name the flag).
+    pub fn validate(&self) -> Result<()> {
+        crate::limits::check_f64(
+            "--pose-error-mm",
+            self.pose_error_mm as f64,
+            0.0,
+            MAX_POSE_ERROR_MM as f64,
+        )?;
+        crate::limits::check_f64(
+            "--pose-error-deg",
+            self.pose_error_deg as f64,
+            0.0,
+            MAX_POSE_ERROR_DEG as f64,
+        )?;
+        crate::limits::check_count("supersampling", self.supersampling as u64, 1, 8)?;
+        crate::limits::check_count(
+            "calibration_heights_mm",
+            self.calibration_heights_mm.len() as u64,
+            3,
+            16,
+        )?;
+        if !(self.merge_voxel_mm > 0.0 && self.merge_voxel_mm.is_finite()) {
+            return Err(Error::param(
+                "merge_voxel_mm",
+                format!("must be positive and finite, got {}", self.merge_voxel_mm),
+            ));
+        }
+        Ok(())
+    }
+
     /// The defaults with the `gcls inspect` flags laid over them.
     pub fn from_flags(pose_error_mm: f32, pose_error_deg: f32, icp: bool, seed: u64) -> Self {
         InspectOptions {
@@ -267,6 +306,25 @@ pub fn inspect_mesh(
     if plan.views.is_empty() {
         return Err(Error::param("plan.views", "the plan has no views"));
     }
+    opts.validate()?;
+    crate::limits::check_count("plan.views", plan.views.len() as u64, 1, MAX_VIEWS as u64)?;
+    plan.config.validate()?;
+    // Every view's points are kept until they are merged: 12 bytes per camera pixel a view.
+    let cam = &plan.config.rig.camera;
+    crate::limits::check_items_memory(
+        "plan.views",
+        &format!(
+            "the clouds of {} views of {}x{} px",
+            plan.views.len(),
+            cam.width,
+            cam.height
+        ),
+        crate::limits::product(
+            "plan.views",
+            &[plan.views.len() as u64, cam.width as u64, cam.height as u64],
+        )?,
+        INSPECT_BYTES_PER_VIEW_PX,
+    )?;
     let t0 = Instant::now();
     let cal = calibrate_sensor(plan, opts, gpu)?;
     let calibration_s = t0.elapsed().as_secs_f64();

@@ -73,10 +73,39 @@ impl PlanConfig {
     /// not UTF-8 is an error naming the file.
     pub fn load(path: &Path) -> Result<PlanConfig> {
         let text = crate::limits::read_config_text(path, "the plan config")?;
-        toml::from_str(&text).map_err(|e| Error::Manifest {
+        let manifest = |message: String| Error::Manifest {
             path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+            message,
+        };
+        let value: toml::Value = toml::from_str(&text)
+            .map_err(|e| manifest(crate::limits::cut_long_lines(&e.to_string())))?;
+        crate::limits::check_finite_toml(&value, path)?;
+        let cfg: PlanConfig = value.try_into().map_err(|e: toml::de::Error| {
+            manifest(crate::limits::cut_long_lines(&e.to_string()))
+        })?;
+        cfg.validate().map_err(|e| match e {
+            Error::Param { name, message } => manifest(format!("{name}: {message}")),
+            other => other,
+        })?;
+        Ok(cfg)
+    }
+
+    /// Checks every field before any work: the rig, the constraints, the workspace and the
+    /// search (errors name the field and the value).
+    pub fn validate(&self) -> Result<()> {
+        // A number too large for its f32 field became infinite when read.
+        let value = toml::Value::try_from(self)
+            .map_err(|e| Error::param("plan config", format!("cannot check its numbers: {e}")))?;
+        if let Some((field, v)) = crate::limits::first_non_finite(&value) {
+            return Err(Error::param(
+                &field,
+                format!("{v} is not finite (or too large for its 32-bit field)"),
+            ));
+        }
+        Rig::new(&self.rig)?;
+        self.constraints.thresholds()?;
+        self.workspace.validate()?;
+        self.search.validate()
     }
 
     /// The paper rig with a camera of `width × height` px over the same field (focal length
@@ -656,6 +685,42 @@ fn footprint(f: &Facet, v: &ViewDevices, t: &Thresholds) -> f64 {
     (cam.d2 / (f_cam * cam.c)) as f64
 }
 
+/// Memory of the planner per triangle (bytes) besides its visibility jobs: the mesh (18), the
+/// facets (32), the BVH with its build (about 250).
+pub const PLAN_BYTES_PER_TRIANGLE: u64 = 300;
+/// Memory of one visibility job (bytes): the (facet, view) pair and its failure mask.
+pub const PLAN_BYTES_PER_JOB: u64 = 12;
+/// The most grid cells of `car-panel:NXxNY` (NX·NY; two triangles a cell): 2²⁶, 134 M
+/// triangles, beyond what the planner handles in hours.
+pub const MAX_CAR_PANEL_CELLS: u64 = 1 << 26;
+
+/// Checks that planning a part of `triangles` with `rolls` roll angles fits in memory: the
+/// part's own structures and the first search level's `triangles × rolls` jobs.
+pub fn check_plan_memory(triangles: u64, rolls: u64) -> Result<()> {
+    let per = PLAN_BYTES_PER_JOB
+        .checked_mul(rolls)
+        .and_then(|j| j.checked_add(PLAN_BYTES_PER_TRIANGLE))
+        .ok_or_else(|| Error::param("search.rolls_deg", "too many roll angles"))?;
+    crate::limits::check_items_memory(
+        "part",
+        &format!("planning {triangles} triangles with {rolls} roll angles"),
+        triangles,
+        per,
+    )
+}
+
+/// Checks, before they are allocated, that `facets × views` visibility jobs (`what`) fit in
+/// memory.
+fn check_jobs_memory(what: &str, facets: usize, views: usize) -> Result<()> {
+    let jobs = crate::limits::product("part", &[facets as u64, views as u64])?;
+    crate::limits::check_items_memory(
+        "part",
+        &format!("{what}: {facets} facets × {views} views"),
+        jobs,
+        PLAN_BYTES_PER_JOB,
+    )
+}
+
 /// What [`plan_mesh`] returns besides the plan: the part's BVH and facets, for reuse.
 pub struct PlanContext {
     pub bvh: Bvh,
@@ -672,16 +737,15 @@ pub fn plan_mesh(
     gpu_ctx: Option<&GpuContext>,
 ) -> Result<(Plan, PlanContext)> {
     let t_all = Instant::now();
+    cfg.validate()?;
     let rig = Rig::new(&cfg.rig)?;
     let t = cfg.constraints.thresholds()?;
     check_workspace(mesh, &cfg.workspace)?;
     check_feasible(&rig, &cfg.constraints, &cfg.search)?;
-    if cfg.search.rolls_deg.is_empty() {
-        return Err(Error::param(
-            "search.rolls_deg",
-            "needs at least one roll angle",
-        ));
-    }
+    check_plan_memory(
+        mesh.triangles.len() as u64,
+        cfg.search.rolls_deg.len() as u64,
+    )?;
     let facets = facets_of(mesh, "part")?;
     let t0 = Instant::now();
     let bvh = Bvh::build(mesh);
@@ -851,6 +915,7 @@ pub fn plan_mesh(
     // first chosen view that sees it.
     let accepted: Vec<ViewDevices> = views.iter().map(|v| v.1).collect();
     let nv = accepted.len();
+    check_jobs_memory("the accepted views", valid.len(), nv)?;
     let jobs: Vec<[u32; 2]> = valid
         .iter()
         .flat_map(|&f| (0..nv as u32).map(move |v| [f, v]))
@@ -1026,6 +1091,9 @@ fn coverage_of(
     }
 }
 
+/// The most views of the naive grid plan.
+pub const MAX_NAIVE_VIEWS: u64 = 1 << 16;
+
 /// The naive plan: straight-down views on a grid over the part's bounding box, spaced by the
 /// camera's field at the target height less the overlap, the box's mid-height at the target
 /// height.
@@ -1049,6 +1117,16 @@ fn naive_plan(
     let nx = (((hi.x - lo.x) / (fx * keep)).ceil() as u32).max(1);
     let ny = (((hi.y - lo.y) / (fy * keep)).ceil() as u32).max(1);
     let zc = 0.5 * (lo.z + hi.z);
+    let cells = nx as u64 * ny as u64;
+    if cells > MAX_NAIVE_VIEWS {
+        return Err(Error::param(
+            "rig.camera",
+            format!(
+                "the naive grid over the part would need {nx}x{ny} views (the camera's field at the target height is {fx:.3} x {fy:.3} mm), more than {MAX_NAIVE_VIEWS}"
+            ),
+        ));
+    }
+    check_jobs_memory("the naive grid", valid.len(), cells as usize)?;
     let mut views = Vec::new();
     for j in 0..ny {
         for i in 0..nx {
@@ -1130,7 +1208,9 @@ pub fn load_part(path: &Path) -> Result<Mesh> {
             let bad = || {
                 Error::param(
                     "part",
-                    format!("'{name}': expected car-panel:NXxNY (grid cells, at least 2 each)"),
+                    crate::limits::cut_long_lines(&format!(
+                        "'{name}': expected car-panel:NXxNY (grid cells, at least 2 each)"
+                    )),
                 )
             };
             let (a, b) = cells.split_once('x').ok_or_else(bad)?;
@@ -1139,6 +1219,22 @@ pub fn load_part(path: &Path) -> Result<Mesh> {
             if nx < 2 || ny < 2 {
                 return Err(bad());
             }
+            let cells = nx as u64 * ny as u64;
+            if cells > MAX_CAR_PANEL_CELLS {
+                return Err(Error::param(
+                    "part",
+                    format!(
+                        "'{name}': {nx} × {ny} = {cells} grid cells, more than the {MAX_CAR_PANEL_CELLS} the planner takes"
+                    ),
+                ));
+            }
+            // Two triangles a cell, the flanges' rows beside.
+            crate::limits::check_items_memory(
+                "part",
+                &format!("the car panel's {} triangles", 2 * cells),
+                2 * cells,
+                PLAN_BYTES_PER_TRIANGLE,
+            )?;
             spec.cells = [nx, ny];
         } else if !rest.is_empty() {
             return crate::errormap::load_mesh(path);

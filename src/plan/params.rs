@@ -234,6 +234,103 @@ impl Default for SearchConfig {
     }
 }
 
+/// The deepest `search.max_depth`: a split halves a box's facets (or peels off the facets a
+/// view sees), so 64 levels are more than any mesh of 2⁶⁴ facets needs.
+pub const MAX_SEARCH_DEPTH: u32 = 64;
+/// The most roll angles (`search.rolls_deg`) tried per box: every roll is one visibility job
+/// per facet of the box.
+pub const MAX_ROLLS: usize = 360;
+
+impl SearchConfig {
+    /// Checks every field (errors name it and the value, under `search`).
+    pub fn validate(&self) -> Result<()> {
+        if !(self.target_height_mm.is_finite() && self.target_height_mm.abs() <= 1e4) {
+            return Err(Error::param(
+                "search.target_height_mm",
+                format!(
+                    "must be finite, within ±10000 mm, got {} mm",
+                    self.target_height_mm
+                ),
+            ));
+        }
+        crate::limits::check_count(
+            "search.max_depth",
+            self.max_depth as u64,
+            0,
+            MAX_SEARCH_DEPTH as u64,
+        )?;
+        crate::limits::check_count(
+            "search.rolls_deg",
+            self.rolls_deg.len() as u64,
+            1,
+            MAX_ROLLS as u64,
+        )
+        .map_err(|_| {
+            Error::param(
+                "search.rolls_deg",
+                format!(
+                    "needs 1..={MAX_ROLLS} roll angles, got {}",
+                    self.rolls_deg.len()
+                ),
+            )
+        })?;
+        for (k, &r) in self.rolls_deg.iter().enumerate() {
+            if !(r.is_finite() && r.abs() <= 360.0) {
+                return Err(Error::param(
+                    &format!("search.rolls_deg[{k}]"),
+                    format!("must be a finite angle within ±360 degrees, got {r}"),
+                ));
+            }
+        }
+        if !(self.naive_overlap >= 0.0 && self.naive_overlap <= 0.9) {
+            return Err(Error::param(
+                "search.naive_overlap",
+                format!(
+                    "must be a fraction within 0..=0.9 of the field, got {}",
+                    self.naive_overlap
+                ),
+            ));
+        }
+        if !(self.accept_fraction > 0.0 && self.accept_fraction <= 1.0) {
+            return Err(Error::param(
+                "search.accept_fraction",
+                format!(
+                    "must be a fraction within (0, 1], got {}",
+                    self.accept_fraction
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Workspace {
+    /// Every corner finite, `min_mm` below `max_mm` on each axis.
+    pub fn validate(&self) -> Result<()> {
+        for k in 0..3 {
+            let axis = ["x", "y", "z"][k];
+            for (name, v) in [("min_mm", self.min_mm[k]), ("max_mm", self.max_mm[k])] {
+                if !v.is_finite() {
+                    return Err(Error::param(
+                        &format!("workspace.{name}[{k}]"),
+                        format!("must be finite, got {v} mm"),
+                    ));
+                }
+            }
+            if !(self.min_mm[k] < self.max_mm[k]) {
+                return Err(Error::param(
+                    "workspace",
+                    format!(
+                        "min_mm.{axis} ({}) must be below max_mm.{axis} ({})",
+                        self.min_mm[k], self.max_mm[k]
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The validated numbers of [`Constraints`] the kernel compares against.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Thresholds {
@@ -280,10 +377,13 @@ impl Constraints {
                 ),
             ));
         }
-        if !(self.frame_margin_px >= 0.0) {
+        if !(self.frame_margin_px >= 0.0 && self.frame_margin_px.is_finite()) {
             return Err(Error::param(
                 "constraints.frame_margin_px",
-                format!("must be at least 0 px, got {}", self.frame_margin_px),
+                format!(
+                    "must be finite and at least 0 px, got {}",
+                    self.frame_margin_px
+                ),
             ));
         }
         if let Some(pe) = &self.predicted_error {

@@ -59,6 +59,11 @@ impl SynthBenchOptions {
     ) -> Result<Self> {
         let camera = SynthBenchOptions::camera_for(camera, quick);
         let subdivisions = if quick { vec![3, 6] } else { subdivisions };
+        for &s in &subdivisions {
+            // The scene's icosphere bound: 20·4⁹ = 5.2 M triangles.
+            crate::limits::check_count("--subdivisions", s as u64, 0, 9)?;
+        }
+        crate::limits::check_f64("--peers-budget", peers_budget_s, 0.0, 86_400.0)?;
         Ok(SynthBenchOptions {
             width: camera.0,
             height: camera.1,
