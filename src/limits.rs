@@ -307,18 +307,29 @@ pub fn check_items_memory(field: &str, what: &str, count: u64, bytes_each: u64) 
 /// megabyte string is cut, not printed whole.
 pub const MAX_ECHOED_LINE_CHARS: usize = 200;
 
-/// `text` with every line longer than [`MAX_ECHOED_LINE_CHARS`] cut, saying how much was left
-/// out.
+/// `text` with every line longer than [`MAX_ECHOED_LINE_CHARS`] shortened: each word (a run
+/// without spaces) in it longer than 80 characters keeps its first 40 and last 20, saying how
+/// much was left out (a flag's name around its echoed value stays), and a line still too long
+/// keeps its start and end.
 pub fn cut_long_lines(text: &str) -> String {
+    fn cut(s: &str, head: usize, tail: usize) -> String {
+        let n = s.chars().count();
+        if n <= head + tail + 20 {
+            return s.to_string();
+        }
+        let h: String = s.chars().take(head).collect();
+        let t: String = s.chars().skip(n - tail).collect();
+        format!("{h}…({} characters left out)…{t}", n - head - tail)
+    }
     text.lines()
         .map(|line| {
-            let n = line.chars().count();
-            if n <= MAX_ECHOED_LINE_CHARS {
-                line.to_string()
-            } else {
-                let head: String = line.chars().take(MAX_ECHOED_LINE_CHARS).collect();
-                format!("{head}… ({} more characters)", n - MAX_ECHOED_LINE_CHARS)
+            if line.chars().count() <= MAX_ECHOED_LINE_CHARS {
+                return line.to_string();
             }
+            let words: Vec<String> = line.split(' ').map(|w| cut(w, 40, 20)).collect();
+            let line = words.join(" ");
+            let keep = MAX_ECHOED_LINE_CHARS / 2;
+            cut(&line, keep, keep)
         })
         .collect::<Vec<_>>()
         .join("\n")

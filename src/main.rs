@@ -304,10 +304,10 @@ struct ErrormapArgs {
 #[derive(clap::Args)]
 struct AccuracyArgs {
     /// Camera WIDTHxHEIGHT (px), a centred crop of the paper's 1280x960 camera.
-    #[arg(long, default_value = "1280x960", value_parser = parse_size)]
+    #[arg(long, default_value = "1280x960", value_parser = parse_size, allow_hyphen_values = true)]
     camera: (u32, u32),
     /// Samples per pixel along each axis.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_hyphen_values = true)]
     supersampling: u32,
     /// The small configuration of tests/accuracy.rs (320x240, 3 calibration planes).
     #[arg(long)]
@@ -350,7 +350,7 @@ struct PlanArgs {
     config: Option<PathBuf>,
     /// Camera WIDTHxHEIGHT (px) over the paper rig's field (focal length and resolution
     /// constraint scaled); ignored with --config.
-    #[arg(long, value_parser = parse_size)]
+    #[arg(long, value_parser = parse_size, allow_hyphen_values = true)]
     camera: Option<(u32, u32)>,
 }
 
@@ -365,10 +365,10 @@ struct InspectArgs {
     #[arg(short, long, default_value = "gcls-inspect")]
     out: PathBuf,
     /// Robot pose error, translation σ per axis (mm).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pose_error_mm: f32,
     /// Robot pose error, rotation σ per axis (degrees).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pose_error_deg: f32,
     /// Register each view by ICP against the CAD.
     #[arg(long)]
@@ -393,7 +393,7 @@ struct BenchSynthArgs {
     #[arg(long)]
     no_peers: bool,
     /// Time budget of the peers (s).
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, allow_hyphen_values = true)]
     peers_budget: f64,
     /// Icosphere subdivisions of the small and large mesh (about 2 k and 1.3 M triangles).
     #[arg(long, default_value = "3,8", value_delimiter = ',')]
@@ -412,7 +412,7 @@ struct BenchHeightArgs {
     #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
     camera: (u32, u32),
     /// Repetitions (best of), 1 to 100.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100), allow_hyphen_values = true)]
     repeat: u32,
     /// Where to write bench JSON.
     #[arg(short, long, default_value = "bench-height.json")]
@@ -431,7 +431,7 @@ struct BenchDecodeArgs {
     #[arg(long)]
     no_peers: bool,
     /// Kernel repetitions (best of), 1 to 100.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100), allow_hyphen_values = true)]
     repeat: u32,
     /// Where to write bench JSON.
     #[arg(short, long, default_value = "bench-decode.json")]

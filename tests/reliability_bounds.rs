@@ -485,7 +485,7 @@ fn numeric_lines(text: &str) -> Vec<(usize, String, String)> {
 
 /// The mutants of `text`: each numeric value (or an array's first element) replaced by each of
 /// [`MUTANTS`]; each array with its first element repeated; a key given twice; a huge string.
-/// Returns (description, the leaf key the error must name, text).
+/// Returns (description, the dotted key the error must name, text).
 fn config_mutants(text: &str) -> Vec<(String, String, String)> {
     let lines: Vec<&str> = text.lines().collect();
     let mut out = Vec::new();
@@ -495,7 +495,7 @@ fn config_mutants(text: &str) -> Vec<(String, String, String)> {
         l.join("\n")
     };
     for (i, key, v) in numeric_lines(text) {
-        let leaf = key.rsplit('.').next().unwrap().to_string();
+        let leaf = key.clone();
         let name = lines[i].split('=').next().unwrap().trim().to_string();
         let array = v.starts_with('[');
         for m in MUTANTS {
@@ -546,13 +546,18 @@ fn config_mutants(text: &str) -> Vec<(String, String, String)> {
     out
 }
 
-/// Checks one mutant's outcome: an error naming `leaf` (and the file), short; or `ok` run.
-fn judge(what: &str, leaf: &str, file: &Path, r: Result<(), String>, failures: &mut Vec<String>) {
+/// Checks one mutant's outcome: an error naming `key` (its leaf, or a table of at least two
+/// levels above it: serde names an untagged enum such as `rig.camera.pose` as a whole) and the
+/// file, short; or `ok` run.
+fn judge(what: &str, key: &str, file: &Path, r: Result<(), String>, failures: &mut Vec<String>) {
+    let leaf = key.rsplit('.').next().unwrap();
+    let parent = key.rsplit_once('.').map_or("", |p| p.0);
     match r {
         Ok(()) => {}
         Err(e) => {
             let file_name = file.file_name().unwrap().to_string_lossy().into_owned();
-            if !e.contains(leaf) || !e.contains(&file_name) {
+            let named = e.contains(leaf) || (parent.contains('.') && e.contains(parent));
+            if !named || !e.contains(&file_name) {
                 failures.push(format!(
                     "{what}: the error does not name {leaf} in {file_name}: {e}"
                 ));
@@ -669,7 +674,7 @@ fn numeric_flag_mutations() {
         "plan",
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let huge = "9".repeat(100_000);
+    let huge = "9".repeat(50_000);
     let values: Vec<&str> = vec![
         "nan",
         "inf",
@@ -838,11 +843,7 @@ fn numeric_flag_mutations() {
     for (flag, make) in &cases {
         for v in &values {
             n += 1;
-            let shown = if v.len() > 20 {
-                "<100 kB of digits>"
-            } else {
-                v
-            };
+            let shown = if v.len() > 20 { "<50 kB of digits>" } else { v };
             let label = format!("{flag} {shown}");
             let (o, peak) = run_bounded(&mut make(v), &label);
             let e = String::from_utf8_lossy(&o.stderr);

@@ -16,10 +16,10 @@ pub struct ErrormodelArgs {
     #[arg(short, long, default_value = "gcls-errormodel")]
     pub out: PathBuf,
     /// Scans of the stepped part through synthesis (0: skip the synthesis Monte-Carlo).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub scans: Option<usize>,
     /// Camera WIDTHxHEIGHT (px) of the synthesis, over the same field as the paper rig's.
-    #[arg(long, value_parser = parse_size)]
+    #[arg(long, value_parser = parse_size, allow_hyphen_values = true)]
     pub camera: Option<(u32, u32)>,
     /// Pose σ: translation (mm) for all three axes.
     #[arg(long, allow_negative_numbers = true)]
@@ -28,10 +28,10 @@ pub struct ErrormodelArgs {
     #[arg(long, allow_negative_numbers = true)]
     pub sigma_rotation_rad: Option<f64>,
     /// Samples of each quantization Monte-Carlo.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub quantization_samples: Option<usize>,
     /// Seed of every Monte-Carlo.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub seed: Option<u64>,
     /// Small and fast: 10⁵ quantization samples, 4 scans at 200x150.
     #[arg(long)]

@@ -195,13 +195,16 @@ impl SynthesisOptions {
             16 * h.len() as u64 + SCAN_BYTES_PER_PX,
         )?;
         for (i, s) in self.settings.iter().enumerate() {
-            if !(s.standoff_change_mm.abs() <= 200.0 && s.tilt_deg.abs() <= 30.0) {
+            if !(s.standoff_change_mm.abs() <= 200.0) {
                 return Err(Error::param(
-                    &format!("synthesis.settings[{i}]"),
-                    format!(
-                        "standoff change within ±200 mm and tilt within ±30°, got {} mm, {}°",
-                        s.standoff_change_mm, s.tilt_deg
-                    ),
+                    &format!("synthesis.settings[{i}].standoff_change_mm"),
+                    format!("must be within ±200 mm, got {} mm", s.standoff_change_mm),
+                ));
+            }
+            if !(s.tilt_deg.abs() <= 30.0) {
+                return Err(Error::param(
+                    &format!("synthesis.settings[{i}].tilt_deg"),
+                    format!("must be within ±30°, got {}°", s.tilt_deg),
                 ));
             }
         }

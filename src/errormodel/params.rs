@@ -11,6 +11,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// The longest focal length of the model's camera (mm).
+pub const MAX_FOCAL_MM: f64 = 1000.0;
+/// The largest pixel of the model's camera (mm).
+pub const MAX_PIXEL_MM: f64 = 1.0;
+/// The longest segment and the farthest distance of a sensor setting (mm): 100 m.
+pub const MAX_SCENE_MM: f64 = 1e5;
+
 /// The camera of the model.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -35,19 +42,22 @@ impl CameraModel {
         }
     }
 
-    /// Checks the fields (positive, finite).
+    /// Checks the fields (positive, within [`MAX_FOCAL_MM`] and [`MAX_PIXEL_MM`]).
     pub fn validate(&self) -> Result<()> {
-        if !(self.focal_mm > 0.0 && self.focal_mm.is_finite()) {
+        if !(self.focal_mm > 0.0 && self.focal_mm <= MAX_FOCAL_MM) {
             return Err(Error::param(
                 "camera.focal_mm",
-                format!("must be positive and finite, got {}", self.focal_mm),
+                format!(
+                    "must be within (0, {MAX_FOCAL_MM}] mm, got {}",
+                    self.focal_mm
+                ),
             ));
         }
         for (k, &r) in self.pixel_mm.iter().enumerate() {
-            if !(r > 0.0 && r.is_finite()) {
+            if !(r > 0.0 && r <= MAX_PIXEL_MM) {
                 return Err(Error::param(
                     &format!("camera.pixel_mm[{k}]"),
-                    format!("pixel size must be positive and finite, got {r} mm"),
+                    format!("pixel size must be within (0, {MAX_PIXEL_MM}] mm, got {r} mm"),
                 ));
             }
         }
@@ -184,16 +194,22 @@ impl SensorSetting {
     /// inside the image (errors name `settings[index]`).
     pub fn validate(&self, camera: &CameraModel, index: usize) -> Result<()> {
         let field = |f: &str| format!("settings[{index}].{f}");
-        if !(self.length_mm > 0.0 && self.length_mm.is_finite()) {
+        if !(self.length_mm > 0.0 && self.length_mm <= MAX_SCENE_MM) {
             return Err(Error::param(
                 &field("length_mm"),
-                format!("must be positive and finite, got {} mm", self.length_mm),
+                format!(
+                    "must be within (0, {MAX_SCENE_MM}] mm, got {} mm",
+                    self.length_mm
+                ),
             ));
         }
-        if !(self.distance_mm > 0.0 && self.distance_mm.is_finite()) {
+        if !(self.distance_mm > 0.0 && self.distance_mm <= MAX_SCENE_MM) {
             return Err(Error::param(
                 &field("distance_mm"),
-                format!("must be positive and finite, got {} mm", self.distance_mm),
+                format!(
+                    "must be within (0, {MAX_SCENE_MM}] mm, got {} mm",
+                    self.distance_mm
+                ),
             ));
         }
         if !(self.beta_deg > 0.0 && self.beta_deg < 180.0) {
@@ -256,7 +272,7 @@ impl Default for GridOptions {
 }
 
 impl GridOptions {
-    /// At least 16 points, a half-width of at least 4σ.
+    /// 16..=65536 points, a half-width of 4σ..=64σ.
     pub fn validate(&self) -> Result<()> {
         if self.points < 16 || self.points > 1 << 16 {
             return Err(Error::param(
@@ -264,10 +280,10 @@ impl GridOptions {
                 format!("must be within 16..=65536, got {}", self.points),
             ));
         }
-        if !(self.half_width_sigmas >= 4.0 && self.half_width_sigmas.is_finite()) {
+        if !(self.half_width_sigmas >= 4.0 && self.half_width_sigmas <= 64.0) {
             return Err(Error::param(
                 "grid.half_width_sigmas",
-                format!("must be at least 4, got {}", self.half_width_sigmas),
+                format!("must be within 4..=64, got {}", self.half_width_sigmas),
             ));
         }
         Ok(())
