@@ -309,8 +309,7 @@ pub const MAX_ECHOED_LINE_CHARS: usize = 200;
 
 /// `text` with every line longer than [`MAX_ECHOED_LINE_CHARS`] shortened: each word (a run
 /// without spaces) in it longer than 80 characters keeps its first 40 and last 20, saying how
-/// much was left out (a flag's name around its echoed value stays), and a line still too long
-/// keeps its start and end.
+/// much was left out (a flag's name around its echoed value stays).
 pub fn cut_long_lines(text: &str) -> String {
     fn cut(s: &str, head: usize, tail: usize) -> String {
         let n = s.chars().count();
@@ -327,9 +326,7 @@ pub fn cut_long_lines(text: &str) -> String {
                 return line.to_string();
             }
             let words: Vec<String> = line.split(' ').map(|w| cut(w, 40, 20)).collect();
-            let line = words.join(" ");
-            let keep = MAX_ECHOED_LINE_CHARS / 2;
-            cut(&line, keep, keep)
+            words.join(" ")
         })
         .collect::<Vec<_>>()
         .join("\n")
