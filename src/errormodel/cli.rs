@@ -38,9 +38,10 @@ pub struct ErrormodelArgs {
     pub quick: bool,
 }
 
-/// The flags' own bounds, checked before the config is read; errors name the flag.
+/// The count flags' own bounds, checked before the config is read; errors name the flag (the
+/// σ flags are checked with the config, their errors naming the flag and the field they set).
 fn check_flags(args: &ErrormodelArgs) -> Result<()> {
-    use crate::limits::{check_count, check_f64};
+    use crate::limits::check_count;
     if let Some(n) = args.quantization_samples {
         check_count(
             "--quantization-samples",
@@ -53,22 +54,6 @@ fn check_flags(args: &ErrormodelArgs) -> Result<()> {
         if n != 0 {
             check_count("--scans", n as u64, 2, montecarlo::MAX_SCANS as u64)?;
         }
-    }
-    if let Some(t) = args.sigma_translation_mm {
-        check_f64(
-            "--sigma-translation-mm",
-            t,
-            0.0,
-            super::params::MAX_SIGMA_TRANSLATION_MM,
-        )?;
-    }
-    if let Some(r) = args.sigma_rotation_rad {
-        check_f64(
-            "--sigma-rotation-rad",
-            r,
-            0.0,
-            super::params::MAX_SIGMA_ROTATION_RAD,
-        )?;
     }
     Ok(())
 }
