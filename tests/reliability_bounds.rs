@@ -264,10 +264,31 @@ fn errormodel_refuses_its_output_before_any_work() {
     let out = dir.path().join("mine");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("notes.txt"), "keep me").unwrap();
-    // The default study runs for minutes; refused at once, the foreign directory untouched.
-    refused(
-        gcls().args(["errormodel", "-o"]).arg(&out),
-        &["mine", "no .gcls-output marker"],
+    // A study whose quantization Monte-Carlo holds 3·10⁷ samples (240 MB and more) at once:
+    // refused before it runs, the peak resident set stays that of a refused run.
+    let cfg = write(
+        dir.path(),
+        "big.toml",
+        &SMALL_ERRORMODEL.replace(
+            "quantization_samples = 2000",
+            "quantization_samples = 30000000",
+        ),
+    );
+    let mut c = gcls();
+    c.args(["errormodel", "--config"])
+        .arg(&cfg)
+        .arg("-o")
+        .arg(&out);
+    let (o, peak) = run_bounded(&mut c, "errormodel -o mine");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("mine") && e.contains("no .gcls-output marker"),
+        "{e}"
+    );
+    assert!(
+        peak < 150 << 20,
+        "peak RSS {peak} bytes: the study ran before the output was checked"
     );
     assert_eq!(
         std::fs::read_to_string(out.join("notes.txt")).unwrap(),
