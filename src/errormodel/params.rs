@@ -131,7 +131,7 @@ impl PoseSigma {
     /// [`MAX_SIGMA_ROTATION_RAD`].
     pub fn validate(&self) -> Result<()> {
         for (k, &s) in self.translation_mm.iter().enumerate() {
-            if !(s >= 0.0 && s <= MAX_SIGMA_TRANSLATION_MM) {
+            if !(0.0..=MAX_SIGMA_TRANSLATION_MM).contains(&s) {
                 return Err(Error::param(
                     &format!("pose.translation_mm[{k}]"),
                     format!("σ must be within 0..={MAX_SIGMA_TRANSLATION_MM} mm, got {s} mm"),
@@ -139,7 +139,7 @@ impl PoseSigma {
             }
         }
         for (k, &s) in self.rotation_rad.iter().enumerate() {
-            if !(s >= 0.0 && s <= MAX_SIGMA_ROTATION_RAD) {
+            if !(0.0..=MAX_SIGMA_ROTATION_RAD).contains(&s) {
                 return Err(Error::param(
                     &format!("pose.rotation_rad[{k}]"),
                     format!("σ must be within 0..={MAX_SIGMA_ROTATION_RAD} rad, got {s} rad"),
