@@ -287,3 +287,51 @@ pub fn check_f64(field: &str, v: f64, min: f64, max: f64) -> Result<()> {
     }
     Ok(())
 }
+
+/// Refuses a count `v` of `field` (a CLI flag or config key) outside `min..=max`, naming the
+/// field, the value and the bounds. Counts that drive allocations or run time (samples, scans,
+/// planes, views, repeats) are checked with this before anything is allocated for them.
+pub fn check_count(field: &str, v: u64, min: u64, max: u64) -> Result<()> {
+    if v < min || v > max {
+        return Err(Error::param(
+            field,
+            format!("{v} is not within the bounds {min}..={max}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that `count` items of `bytes_each` bytes (what `what` needs, named by `field`) fit
+/// the memory available ([`check_memory`]), with overflow-checked arithmetic.
+pub fn check_items_memory(field: &str, what: &str, count: u64, bytes_each: u64) -> Result<()> {
+    check_memory(field, what, product(field, &[count, bytes_each])?)
+}
+
+/// The longest line of a parser's message gcls echoes (chars): a config line holding a
+/// megabyte string is cut, not printed whole.
+pub const MAX_ECHOED_LINE_CHARS: usize = 200;
+
+/// `text` with every line longer than [`MAX_ECHOED_LINE_CHARS`] shortened: each word (a run
+/// without spaces) in it longer than 80 characters keeps its first 40 and last 20, saying how
+/// much was left out (a flag's name around its echoed value stays).
+pub fn cut_long_lines(text: &str) -> String {
+    fn cut(s: &str, head: usize, tail: usize) -> String {
+        let n = s.chars().count();
+        if n <= head + tail + 20 {
+            return s.to_string();
+        }
+        let h: String = s.chars().take(head).collect();
+        let t: String = s.chars().skip(n - tail).collect();
+        format!("{h}…({} characters left out)…{t}", n - head - tail)
+    }
+    text.lines()
+        .map(|line| {
+            if line.chars().count() <= MAX_ECHOED_LINE_CHARS {
+                return line.to_string();
+            }
+            let words: Vec<String> = line.split(' ').map(|w| cut(w, 40, 20)).collect();
+            words.join(" ")
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}

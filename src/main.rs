@@ -312,10 +312,10 @@ struct ErrormapArgs {
 #[derive(clap::Args)]
 struct AccuracyArgs {
     /// Camera WIDTHxHEIGHT (px), a centred crop of the paper's 1280x960 camera.
-    #[arg(long, default_value = "1280x960", value_parser = parse_size)]
+    #[arg(long, default_value = "1280x960", value_parser = parse_size, allow_hyphen_values = true)]
     camera: (u32, u32),
     /// Samples per pixel along each axis.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_hyphen_values = true)]
     supersampling: u32,
     /// The small configuration of tests/accuracy.rs (320x240, 3 calibration planes).
     #[arg(long)]
@@ -358,7 +358,7 @@ struct PlanArgs {
     config: Option<PathBuf>,
     /// Camera WIDTHxHEIGHT (px) over the paper rig's field (focal length and resolution
     /// constraint scaled); ignored with --config.
-    #[arg(long, value_parser = parse_size)]
+    #[arg(long, value_parser = parse_size, allow_hyphen_values = true)]
     camera: Option<(u32, u32)>,
 }
 
@@ -373,10 +373,10 @@ struct InspectArgs {
     #[arg(short, long, default_value = "gcls-inspect")]
     out: PathBuf,
     /// Robot pose error, translation σ per axis (mm).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pose_error_mm: f32,
     /// Robot pose error, rotation σ per axis (degrees).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pose_error_deg: f32,
     /// Register each view by ICP against the CAD.
     #[arg(long)]
@@ -401,7 +401,7 @@ struct BenchSynthArgs {
     #[arg(long)]
     no_peers: bool,
     /// Time budget of the peers (s).
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, allow_hyphen_values = true)]
     peers_budget: f64,
     /// Icosphere subdivisions of the small and large mesh (about 2 k and 1.3 M triangles).
     #[arg(long, default_value = "3,8", value_delimiter = ',')]
@@ -419,8 +419,8 @@ struct BenchHeightArgs {
     /// Camera WIDTHxHEIGHT (px).
     #[arg(long, default_value = "4096x3000", value_parser = parse_size)]
     camera: (u32, u32),
-    /// Repetitions (best of).
-    #[arg(long, default_value_t = 3)]
+    /// Repetitions (best of), 1 to 100.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100), allow_hyphen_values = true)]
     repeat: u32,
     /// Where to write bench JSON.
     #[arg(short, long, default_value = "bench-height.json")]
@@ -438,8 +438,8 @@ struct BenchDecodeArgs {
     /// Skip the Python peers.
     #[arg(long)]
     no_peers: bool,
-    /// Kernel repetitions (best of).
-    #[arg(long, default_value_t = 3)]
+    /// Kernel repetitions (best of), 1 to 100.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100), allow_hyphen_values = true)]
     repeat: u32,
     /// Where to write bench JSON.
     #[arg(short, long, default_value = "bench-decode.json")]
@@ -798,7 +798,18 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
 
 fn main() -> ExitCode {
     gcls::gpu::quiet_window_system_probe();
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if e.use_stderr() => {
+            // A refused flag value is echoed cut, not whole (a 10-MB argument).
+            eprintln!(
+                "{}",
+                gcls::limits::cut_long_lines(e.render().to_string().trim_end())
+            );
+            return ExitCode::from(2);
+        }
+        Err(e) => e.exit(),
+    };
     let result = run(cli);
     gcls::mem::report_peak_rss();
     match result {

@@ -16,10 +16,10 @@ pub struct ErrormodelArgs {
     #[arg(short, long, default_value = "gcls-errormodel")]
     pub out: PathBuf,
     /// Scans of the stepped part through synthesis (0: skip the synthesis Monte-Carlo).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub scans: Option<usize>,
     /// Camera WIDTHxHEIGHT (px) of the synthesis, over the same field as the paper rig's.
-    #[arg(long, value_parser = parse_size)]
+    #[arg(long, value_parser = parse_size, allow_hyphen_values = true)]
     pub camera: Option<(u32, u32)>,
     /// Pose σ: translation (mm) for all three axes.
     #[arg(long, allow_negative_numbers = true)]
@@ -28,14 +28,34 @@ pub struct ErrormodelArgs {
     #[arg(long, allow_negative_numbers = true)]
     pub sigma_rotation_rad: Option<f64>,
     /// Samples of each quantization Monte-Carlo.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub quantization_samples: Option<usize>,
     /// Seed of every Monte-Carlo.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub seed: Option<u64>,
     /// Small and fast: 10⁵ quantization samples, 4 scans at 200x150.
     #[arg(long)]
     pub quick: bool,
+}
+
+/// The count flags' own bounds, checked before the config is read; errors name the flag (the
+/// σ flags are checked with the config, their errors naming the flag and the field they set).
+fn check_flags(args: &ErrormodelArgs) -> Result<()> {
+    use crate::limits::check_count;
+    if let Some(n) = args.quantization_samples {
+        check_count(
+            "--quantization-samples",
+            n as u64,
+            1000,
+            super::MAX_SAMPLES as u64,
+        )?;
+    }
+    if let Some(n) = args.scans {
+        if n != 0 {
+            check_count("--scans", n as u64, 2, montecarlo::MAX_SCANS as u64)?;
+        }
+    }
+    Ok(())
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -53,6 +73,7 @@ fn parse_size(s: &str) -> Result<(u32, u32)> {
 /// `gcls errormodel`: builds the config from the arguments, runs the study, writes the
 /// report directory atomically and prints the summary.
 pub fn run_cli(args: &ErrormodelArgs, gpu: Option<&GpuContext>) -> Result<()> {
+    check_flags(args)?;
     let mut cfg = match &args.config {
         Some(p) => ErrorModelConfig::load(p)?,
         None => ErrorModelConfig::default(),
@@ -92,9 +113,27 @@ pub fn run_cli(args: &ErrormodelArgs, gpu: Option<&GpuContext>) -> Result<()> {
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    cfg.validate()?;
+    let mut flags = Vec::new();
+    if args.quantization_samples.is_some() {
+        flags.push(("quantization_samples", "--quantization-samples"));
+    }
+    if args.scans.is_some() {
+        flags.push(("synthesis.scans", "--scans"));
+    }
+    if args.camera.is_some() {
+        flags.push(("synthesis.width/height", "--camera"));
+    }
+    if args.sigma_translation_mm.is_some() {
+        flags.push(("pose.translation_mm", "--sigma-translation-mm"));
+    }
+    if args.sigma_rotation_rad.is_some() {
+        flags.push(("pose.rotation_rad", "--sigma-rotation-rad"));
+    }
+    cfg.validate_from(args.config.as_deref(), &flags)?;
+    // The output is checked (and its temporary directory made) before any work.
+    let dir = crate::io::OutputDir::create(&args.out)?;
     let report = run(&cfg, gpu)?;
-    let out = report::write(&report, &args.out)?;
+    let out = report::write_into(&report, dir)?;
     println!("{}", report::summary(&report));
     println!("wrote {}", out.display());
     Ok(())
