@@ -52,8 +52,9 @@ pub struct InspectOptions {
 pub const MAX_VIEWS: usize = 10_000;
 /// Memory kept per camera pixel of every view until the merge (bytes): its point.
 pub const INSPECT_BYTES_PER_VIEW_PX: u64 = 12;
-/// The largest pose-error σ of a translation (mm) and of a rotation (degrees).
+/// The largest pose-error σ of a translation (mm).
 pub const MAX_POSE_ERROR_MM: f32 = 50.0;
+/// The largest pose-error σ of a rotation (degrees).
 pub const MAX_POSE_ERROR_DEG: f32 = 10.0;
 
 impl InspectOptions {
