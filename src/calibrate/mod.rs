@@ -30,6 +30,7 @@
 //! planes with a known XYZ. θ ([`THETA_REASONS`]): 0 valid, 1 no correspondent on any plane.
 
 pub mod cpu;
+pub mod geometry;
 pub mod gpu;
 pub mod params;
 
@@ -651,6 +652,179 @@ fn fnv1a64(data: &[u8]) -> u64 {
     h
 }
 
+/// The planes a calibration file may hold, in the order gcls writes them: (name, dtype,
+/// components).
+pub const KNOWN_PLANES: [(&str, &str, u32); 15] = [
+    ("d", "f32", 1),
+    ("S", "f32", 1),
+    ("code_ref", "f32", 1),
+    ("residual", "f32", 1),
+    ("planes_used", "u8", 1),
+    ("reason", "u8", 1),
+    ("X0", "f32", 3),
+    ("V", "f32", 3),
+    ("xyz_reason", "u8", 1),
+    ("theta", "f32", 1),
+    ("theta_reason", "u8", 1),
+    ("pd_d", "f32", 1),
+    ("pd_S", "f32", 1),
+    ("pd_residual", "f32", 1),
+    ("pd_reason", "u8", 1),
+];
+
+/// `s` cut to 64 characters, for echoing a header's strings.
+fn cut_name(s: &str) -> String {
+    match s.char_indices().nth(64) {
+        Some((i, _)) => format!("{}...", &s[..i]),
+        None => s.to_string(),
+    }
+}
+
+/// Planes that come together or not at all.
+const PLANE_GROUPS: [&[&str]; 3] = [
+    &["X0", "V", "xyz_reason"],
+    &["theta", "theta_reason"],
+    &["pd_d", "pd_S", "pd_residual", "pd_reason"],
+];
+
+/// Checks a calibration header's plane table on its own, whatever the checksums say: every
+/// name known ([`KNOWN_PLANES`]) and listed once, its dtype and components those of its name,
+/// offsets on 8-byte boundaries, no two planes sharing bytes, and the planes of a group
+/// ([`PLANE_GROUPS`]) together. Sizes against the image are checked by the reader.
+fn check_plane_specs(planes: &[PlaneSpec]) -> std::result::Result<(), String> {
+    for (k, p) in planes.iter().enumerate() {
+        let Some(&(_, dtype, comp)) = KNOWN_PLANES.iter().find(|e| e.0 == p.name) else {
+            let known: Vec<&str> = KNOWN_PLANES.iter().map(|e| e.0).collect();
+            return Err(format!(
+                "header planes[{k}]: unknown plane {:?} (known: {})",
+                cut_name(&p.name),
+                known.join(", ")
+            ));
+        };
+        if let Some(j) = planes[..k].iter().position(|q| q.name == p.name) {
+            return Err(format!(
+                "header planes[{k}]: plane {} is listed twice (also planes[{j}])",
+                p.name
+            ));
+        }
+        if p.dtype != dtype || p.components != comp {
+            return Err(format!(
+                "header planes[{k}]: plane {}: {} with {} components, expected {dtype} with {comp}",
+                p.name,
+                cut_name(&p.dtype),
+                p.components
+            ));
+        }
+        if p.offset % 8 != 0 {
+            return Err(format!(
+                "header planes[{k}]: plane {}: offset {} is not a multiple of 8",
+                p.name, p.offset
+            ));
+        }
+    }
+    let mut order: Vec<usize> = (0..planes.len()).collect();
+    order.sort_by_key(|&k| planes[k].offset);
+    for w in order.windows(2) {
+        let (a, b) = (&planes[w[0]], &planes[w[1]]);
+        if a.offset.saturating_add(a.bytes) > b.offset {
+            return Err(format!(
+                "header planes[{}] and planes[{}]: planes {} (bytes {}..{}) and {} (from byte {}) overlap",
+                w[0],
+                w[1],
+                a.name,
+                a.offset,
+                a.offset.saturating_add(a.bytes),
+                b.name,
+                b.offset
+            ));
+        }
+    }
+    for group in PLANE_GROUPS {
+        let present: Vec<&str> = group
+            .iter()
+            .copied()
+            .filter(|g| planes.iter().any(|p| p.name == *g))
+            .collect();
+        if !present.is_empty() && present.len() != group.len() {
+            return Err(format!(
+                "header planes: {} present without {} (these planes come together)",
+                present.join(", "),
+                group
+                    .iter()
+                    .filter(|g| !present.contains(g))
+                    .copied()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A calibration file's bytes being parsed.
+enum FileBytes<'a> {
+    Borrowed(&'a [u8]),
+    Owned(Vec<u8>),
+}
+
+impl FileBytes<'_> {
+    fn as_slice(&self) -> &[u8] {
+        match self {
+            FileBytes::Borrowed(b) => b,
+            FileBytes::Owned(v) => v,
+        }
+    }
+
+    /// Gives the bytes from `start` on back to the allocator (owned bytes only).
+    fn release_from(&mut self, start: usize) {
+        if let FileBytes::Owned(v) = self {
+            v.truncate(start);
+            v.shrink_to_fit();
+        }
+    }
+}
+
+/// [`fnv1a64`] over bytes given in pieces.
+#[derive(Default)]
+struct Fnv1a64 {
+    state: Option<u64>,
+    carry: Vec<u8>,
+}
+
+impl Fnv1a64 {
+    fn word(h: u64, w: &[u8]) -> u64 {
+        (h ^ u64::from_le_bytes(w.try_into().expect("8 bytes"))).wrapping_mul(0x100000001b3)
+    }
+
+    fn update(&mut self, mut bytes: &[u8]) {
+        let mut h = self.state.unwrap_or(0xcbf29ce484222325);
+        if !self.carry.is_empty() {
+            let take = (8 - self.carry.len()).min(bytes.len());
+            self.carry.extend_from_slice(&bytes[..take]);
+            bytes = &bytes[take..];
+            if self.carry.len() == 8 {
+                h = Self::word(h, &self.carry);
+                self.carry.clear();
+            }
+        }
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            h = Self::word(h, c);
+        }
+        self.carry.extend_from_slice(chunks.remainder());
+        self.state = Some(h);
+    }
+
+    fn finish(self) -> u64 {
+        let mut h = self.state.unwrap_or(0xcbf29ce484222325);
+        for &b in &self.carry {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x100000001b3);
+        }
+        h
+    }
+}
+
 enum PlaneData<'a> {
     F32(&'a [f32]),
     U8(&'a [u8]),
@@ -704,18 +878,26 @@ impl Calibration {
     /// header, zero padding to a multiple of 8, the planes at their header offsets, and last the
     /// FNV-1a 64 (u64 LE) of all the bytes before it.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut data: Vec<u8> = Vec::new();
+        // The data section is hashed as it will be laid out, then written once after the
+        // header that holds its checksum: no second copy of the planes.
+        let planes: Vec<(&str, &str, u32, &str, &[u8])> = self
+            .named_planes()
+            .into_iter()
+            .map(|(name, units, components, plane)| match plane {
+                PlaneData::F32(v) => (name, units, components, "f32", bytemuck::cast_slice(v)),
+                PlaneData::U8(v) => (name, units, components, "u8", v),
+            })
+            .collect();
+        let mut data_hash = Fnv1a64::default();
+        let mut data_len = 0u64;
         let mut specs = Vec::new();
-        for (name, units, components, plane) in self.named_planes() {
-            let offset = data.len() as u64;
-            let (dtype, bytes): (&str, &[u8]) = match plane {
-                PlaneData::F32(v) => ("f32", bytemuck::cast_slice(v)),
-                PlaneData::U8(v) => ("u8", v),
-            };
-            data.extend_from_slice(bytes);
-            while data.len() % 8 != 0 {
-                data.push(0);
-            }
+        for &(name, units, components, dtype, bytes) in &planes {
+            let offset = data_len;
+            data_hash.update(bytes);
+            data_len += bytes.len() as u64;
+            let pad = data_len.next_multiple_of(8) - data_len;
+            data_hash.update(&[0u8; 8][..pad as usize]);
+            data_len += pad;
             specs.push(PlaneSpec {
                 name: name.into(),
                 dtype: dtype.into(),
@@ -732,19 +914,22 @@ impl Calibration {
             height: self.height,
             axis: self.axis,
             planes: specs,
-            data_fnv1a64: format!("{:016x}", fnv1a64(&data)),
+            data_fnv1a64: format!("{:016x}", data_hash.finish()),
             meta: self.meta.clone(),
         };
         let mut json = serde_json::to_vec_pretty(&header).expect("header serialises");
         while (20 + json.len()) % 8 != 0 {
             json.push(b' ');
         }
-        let mut out = Vec::with_capacity(20 + json.len() + data.len() + 8);
+        let mut out = Vec::with_capacity(20 + json.len() + data_len as usize + 8);
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(json.len() as u64).to_le_bytes());
         out.extend_from_slice(&json);
-        out.extend_from_slice(&data);
+        for &(_, _, _, _, bytes) in &planes {
+            out.extend_from_slice(bytes);
+            out.resize(out.len().next_multiple_of(8), 0);
+        }
         let sum = fnv1a64(&out);
         out.extend_from_slice(&sum.to_le_bytes());
         out
@@ -766,7 +951,7 @@ impl Calibration {
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
             .map_err(|e| Error::io(path, e))?;
-        Self::from_bytes(&bytes).map_err(|message| Error::Calibration {
+        Self::parse(FileBytes::Owned(bytes)).map_err(|message| Error::Calibration {
             path: path.to_path_buf(),
             message,
         })
@@ -774,6 +959,14 @@ impl Calibration {
 
     /// Parses a calibration file's bytes.
     pub fn from_bytes(bytes: &[u8]) -> std::result::Result<Calibration, String> {
+        Self::parse(FileBytes::Borrowed(bytes))
+    }
+
+    /// [`Self::from_bytes`]; where the bytes are owned, each plane's bytes are released as the
+    /// plane is converted (from the end of the file), so that reading holds little more than
+    /// one copy of the calibration.
+    fn parse(mut src: FileBytes<'_>) -> std::result::Result<Calibration, String> {
+        let bytes = src.as_slice();
         if bytes.len() < 20 || &bytes[..8] != MAGIC {
             return Err("not a gcls calibration file (bad magic; expected GCLSCAL)".into());
         }
@@ -799,6 +992,7 @@ impl Calibration {
         }
         let header: Header = serde_json::from_slice(&bytes[20..20 + hlen as usize])
             .map_err(|e| format!("malformed header: {e}"))?;
+        check_plane_specs(&header.planes)?;
         // The data section ends where the last plane does (padded to 8 bytes); the checksum
         // of everything before it follows.
         let data_start = 20 + hlen;
@@ -848,8 +1042,6 @@ impl Calibration {
         if n == 0 {
             return Err("empty calibration (0 pixels)".into());
         }
-        let mut f32s: BTreeMap<String, Vec<f32>> = BTreeMap::new();
-        let mut u8s: BTreeMap<String, Vec<u8>> = BTreeMap::new();
         for p in &header.planes {
             let size = match p.dtype.as_str() {
                 "f32" => 4,
@@ -904,8 +1096,24 @@ impl Calibration {
                     data.len()
                 ));
             }
-            let raw = &data[p.offset as usize..(p.offset + p.bytes) as usize];
-            if size == 4 {
+        }
+        let sum = format!("{:016x}", fnv1a64(&data[..data_len as usize]));
+        if sum != header.data_fnv1a64 {
+            return Err(format!(
+                "data checksum {sum} does not match the header's {} (corrupt file)",
+                header.data_fnv1a64
+            ));
+        }
+        // The planes do not overlap (check_plane_specs): converted from the last one back,
+        // the bytes after each plane's start can go once it is converted.
+        let mut f32s: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+        let mut u8s: BTreeMap<String, Vec<u8>> = BTreeMap::new();
+        let mut order: Vec<&PlaneSpec> = header.planes.iter().collect();
+        order.sort_by_key(|p| std::cmp::Reverse(p.offset));
+        for p in order {
+            let start = data_start as usize + p.offset as usize;
+            let raw = &src.as_slice()[start..start + p.bytes as usize];
+            if p.dtype == "f32" {
                 let v: Vec<f32> = raw
                     .chunks_exact(4)
                     .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
@@ -914,13 +1122,7 @@ impl Calibration {
             } else {
                 u8s.insert(p.name.clone(), raw.to_vec());
             }
-        }
-        let sum = format!("{:016x}", fnv1a64(&data[..data_len as usize]));
-        if sum != header.data_fnv1a64 {
-            return Err(format!(
-                "data checksum {sum} does not match the header's {} (corrupt file)",
-                header.data_fnv1a64
-            ));
+            src.release_from(start);
         }
         let mut take_f = |name: &str| f32s.remove(name);
         let need =
@@ -1079,6 +1281,39 @@ fn code_map(out: &DecodeOutput, axis: Axis, stack: &Path) -> Result<Vec<f32>> {
         .collect())
 }
 
+/// What `gcls calibrate` keeps of one plane's decode: the codes along the calibration axis and
+/// their σ, the codes along the other axis where it is coded (for θ), all NaN where the decode
+/// masked the pixel, and the number of pixels decoded.
+struct PlaneMaps {
+    code: Vec<f32>,
+    sigma: Vec<f32>,
+    other: Option<Vec<f32>>,
+    decoded: u64,
+}
+
+impl PlaneMaps {
+    fn of(out: &DecodeOutput, axis: Axis, stack: &Path) -> Result<PlaneMaps> {
+        let masked = |v: &[f32]| -> Vec<f32> {
+            (0..out.mask.len())
+                .map(|i| if out.mask[i] == 0 { v[i] } else { f32::NAN })
+                .collect()
+        };
+        let code = code_map(out, axis, stack)?;
+        let sigma = masked(&out.axis(axis).expect("axis checked by code_map").sigma_px);
+        let other_axis = match axis {
+            Axis::Columns => Axis::Rows,
+            Axis::Rows => Axis::Columns,
+        };
+        let other = out.axis(other_axis).map(|m| masked(&m.coord_px));
+        Ok(PlaneMaps {
+            code,
+            sigma,
+            other,
+            decoded: out.counts()[0],
+        })
+    }
+}
+
 /// Options of `gcls calibrate`.
 #[derive(Clone, Debug, Default)]
 pub struct CalibOptions {
@@ -1228,10 +1463,17 @@ pub fn planarity_outliers(code: &[f32], w: u32, h: u32, tol_px: f64) -> Option<(
 
 /// The checks `gcls calibrate` makes before it writes anything, each refusing the plane set
 /// unless `--force` is given (then each finding is returned as a warning):
+/// - the heights fit what the displacements can mean ([`geometry::geometry_findings`]): each
+///   plane's height as the other planes predict it, and the fitted sensor side S beyond
+///   every plane;
 /// - every plane's decoded surface is planar ([`planarity_outliers`]);
 /// - the codes change monotonically with the heights (swapped heights break this);
 /// - the fit residual is not far above the decode σ propagated to height
-///   ([`RESIDUAL_SIGMA_FACTOR`]).
+///   ([`RESIDUAL_SIGMA_FACTOR`]) with the slope between planes adjacent in height
+///   ([`geometry::secant_slope`]), not the fit's own.
+///
+/// A fit with too few valid pixels ([`geometry::valid_pixels_error`]) is refused before these,
+/// `--force` or not.
 pub fn sanity_checks(
     cfg: &CalibConfig,
     codes: &[Vec<f32>],
@@ -1241,7 +1483,7 @@ pub fn sanity_checks(
 ) -> Vec<String> {
     let (w, h) = (cal.width, cal.height);
     let n = cal.pixels();
-    let mut findings = Vec::new();
+    let mut findings = geometry::geometry_findings(cfg, codes, cal, ref_plane);
     for (k, p) in cfg.planes.iter().enumerate() {
         let med_sigma = crate::decode::median_where(&sigmas[k], |i| sigmas[k][i].is_finite());
         let tol = PLANARITY_TOLERANCE_PX.max(10.0 * med_sigma as f64);
@@ -1306,25 +1548,30 @@ pub fn sanity_checks(
             cfg.planes[b].height_mm
         ));
     }
-    // Residual against the decode noise: dh/dL = S d / (d + L)², σ_L² = σ_k² + σ_ref².
+    // Residual against the decode noise, σ_L² = σ_k² + σ_ref² taken to height with dh/dL from
+    // the planes themselves (geometry::secant_slope), not from the fit under test: a wrong
+    // height steepens the fitted model and with it any bound derived from it.
+    let mut hl: Vec<(f64, f64)> = Vec::with_capacity(cfg.planes.len());
     let (mut res2, mut sig2, mut m) = (0f64, 0f64, 0u64);
     for i in 0..n {
         if cal.reason[i] != 0 {
             continue;
         }
-        let (d, s_mm) = (cal.d_px[i] as f64, cal.s_mm[i] as f64);
-        let mut local = 0f64;
+        hl.clear();
+        hl.push((0.0, 0.0));
+        let mut sl2_sum = 0f64;
         let mut used = 0u32;
         for k in 0..cfg.planes.len() {
             if k == ref_plane || !codes[k][i].is_finite() {
                 continue;
             }
             let l = codes[k][i] as f64 - codes[ref_plane][i] as f64;
-            let dh = (s_mm * d / (d + l).powi(2)).abs();
-            let sl2 = (sigmas[k][i] as f64).powi(2) + (sigmas[ref_plane][i] as f64).powi(2);
-            local += dh * dh * sl2;
+            hl.push((cfg.planes[k].height_mm, l));
+            sl2_sum += (sigmas[k][i] as f64).powi(2) + (sigmas[ref_plane][i] as f64).powi(2);
             used += 1;
         }
+        let dh = geometry::secant_slope(&mut hl);
+        let local = dh * dh * sl2_sum;
         if used == 0 || !local.is_finite() {
             continue;
         }
@@ -1369,8 +1616,9 @@ pub fn run_with(
         }
         warnings.push(e.to_string());
     }
-    // Read and decode every plane; sizes must agree.
-    let mut decoded: Vec<DecodeOutput> = Vec::new();
+    // Read and decode every plane; sizes must agree. Of each decode only the maps the fit
+    // and θ read are kept (codes and σ), not the whole output.
+    let mut decoded: Vec<PlaneMaps> = Vec::new();
     let mut size: Option<(u32, u32, PathBuf)> = None;
     let config = DecodeConfig::default();
     for p in &cfg.planes {
@@ -1396,15 +1644,18 @@ pub fn run_with(
         let out = crate::decode::decode(&stack, &config, gpu, &mut Timings::default())?;
         timings.decode_s += t.elapsed().as_secs_f64();
         crate::interrupt::check()?;
-        decoded.push(out);
+        decoded.push(PlaneMaps::of(&out, cfg.axis, &p.stack)?);
     }
     let (w, h, _) = size.expect("at least 3 planes");
     let n = (w * h) as usize;
     let codes: Vec<Vec<f32>> = decoded
-        .iter()
-        .zip(&cfg.planes)
-        .map(|(o, p)| code_map(o, cfg.axis, &p.stack))
-        .collect::<Result<_>>()?;
+        .iter_mut()
+        .map(|m| std::mem::take(&mut m.code))
+        .collect();
+    let sigmas: Vec<Vec<f32>> = decoded
+        .iter_mut()
+        .map(|m| std::mem::take(&mut m.sigma))
+        .collect();
     let t = Instant::now();
     let xyz: Vec<Option<Vec<f32>>> = cfg
         .planes
@@ -1424,24 +1675,17 @@ pub fn run_with(
         .collect();
     let t = Instant::now();
     let (mut cal, bands) = fit_planes(w, h, &fit_in, ref_plane, gpu)?;
+    drop(fit_in);
+    drop(xyz);
     timings.fit_s = t.elapsed().as_secs_f64();
     timings.bands = bands;
     cal.axis = Some(cfg.axis);
-    let sigmas: Vec<Vec<f32>> = decoded
-        .iter()
-        .map(|o| {
-            let m = o.axis(cfg.axis).expect("axis checked by code_map");
-            (0..o.mask.len())
-                .map(|i| {
-                    if o.mask[i] == 0 {
-                        m.sigma_px[i]
-                    } else {
-                        f32::NAN
-                    }
-                })
-                .collect()
-        })
-        .collect();
+    if let Some(message) = geometry::valid_pixels_error(&cal) {
+        return Err(Error::Calibration {
+            path: config_path.to_path_buf(),
+            message,
+        });
+    }
     let findings = sanity_checks(&cfg, &codes, &sigmas, &cal, ref_plane);
     if !findings.is_empty() && !options.force {
         return Err(Error::Calibration {
@@ -1453,28 +1697,24 @@ pub fn run_with(
 
     // θ and the pixel-distance form, where every plane is coded along both axes.
     let t = Instant::now();
-    let both = decoded
-        .iter()
-        .all(|o| o.axis(Axis::Columns).is_some() && o.axis(Axis::Rows).is_some());
+    let both = decoded.iter().all(|m| m.other.is_some());
     let mut theta_summary = None;
     if both {
-        let uv: Vec<(Vec<f32>, Vec<f32>)> = decoded
+        let two: Vec<TwoAxisPlane> = decoded
             .iter()
+            .zip(&codes)
             .zip(&cfg.planes)
-            .map(|(o, p)| {
-                Ok((
-                    code_map(o, Axis::Columns, &p.stack)?,
-                    code_map(o, Axis::Rows, &p.stack)?,
-                ))
-            })
-            .collect::<Result<_>>()?;
-        let two: Vec<TwoAxisPlane> = uv
-            .iter()
-            .zip(&cfg.planes)
-            .map(|((u, v), p)| TwoAxisPlane {
-                height_mm: p.height_mm as f32,
-                u,
-                v,
+            .map(|((m, code), p)| {
+                let other = m.other.as_deref().expect("both axes");
+                let (u, v) = match cfg.axis {
+                    Axis::Columns => (code.as_slice(), other),
+                    Axis::Rows => (other, code.as_slice()),
+                };
+                TwoAxisPlane {
+                    height_mm: p.height_mm as f32,
+                    u,
+                    v,
+                }
             })
             .collect();
         attach_theta(&mut cal, &two, ref_plane);
@@ -1502,6 +1742,11 @@ pub fn run_with(
             .filter(|&i| cal.reason[i] == 0)
             .map(|i| cal.residual_mm[i]),
     );
+    // The maps of the planes are done with; the file is assembled next to the calibration.
+    drop((codes, sigmas));
+    for m in &mut decoded {
+        m.other = None;
+    }
     let device = gpu
         .map(|g| g.describe())
         .unwrap_or_else(|| format!("cpu ({} threads)", rayon::current_num_threads()));
@@ -1518,7 +1763,7 @@ pub fn run_with(
             .map(|(p, o)| PlaneSummary {
                 stack: p.stack.display().to_string(),
                 height_mm: p.height_mm,
-                decoded_fraction: o.counts()[0] as f64 / n as f64,
+                decoded_fraction: o.decoded as f64 / n as f64,
                 xyz: p.xyz.as_ref().map(|x| x.display().to_string()),
             })
             .collect(),

@@ -316,6 +316,15 @@ pub fn run(
             ),
         });
     }
+    // The kernel's packed inputs replace the calibration's planes, which are not needed again:
+    // only one copy of the calibration is held while the stack is decoded.
+    let (cal_width, cal_height) = (cal.width, cal.height);
+    let mut cal = cal;
+    (cal.theta_rad, cal.theta_reason) = (None, None);
+    (cal.pd_d_px, cal.pd_s_mm, cal.pd_residual_mm, cal.pd_reason) = (None, None, None, None);
+    (cal.residual_mm, cal.planes_used) = (Vec::new(), Vec::new());
+    let inputs = HeightInputs::new(&cal);
+    drop(cal);
     let dir = crate::io::OutputDir::create(out_dir)?;
     let t = Instant::now();
     // Streamed: reading the frames overlaps decoding them (its time is in `decode_s`).
@@ -348,15 +357,17 @@ pub fn run(
             }
         })
         .collect();
-    let inputs = HeightInputs::new(&cal);
+    // The decoded maps are done with once the codes are out of them.
+    drop(dec);
     let out = measure_codes(
-        cal.width,
-        cal.height,
+        cal_width,
+        cal_height,
         &inputs,
         &code,
         gpu,
         &mut timings.height,
     )?;
+    drop((code, inputs));
     crate::interrupt::check()?;
 
     let t = Instant::now();
@@ -407,12 +418,17 @@ pub fn run(
                 .collect(),
         ),
     };
+    let valid_count = valid.len();
+    drop(valid);
     use crate::io::*;
     write_tiff_f32(&dir.path("height.tiff"), w, h, &out.height_mm)?;
     write_npy(&dir.path("height.npy"), w, h, &out.height_mm)?;
     write_png_gray16(&dir.path("height.png"), w, h, &png)?;
+    drop(png);
     write_png_gray8(&dir.path("mask.png"), w, h, &out.mask)?;
     write_ply(&dir.path("points.ply"), &points, units)?;
+    let point_count = points.len();
+    drop(points);
     if let Some(xyz) = &out.xyz_mm {
         // The pixel grid of the point cloud (gcls errormap reads it): H×W×3, NaN where no point.
         let grid: Vec<f32> = (0..n)
@@ -449,7 +465,7 @@ pub fn run(
         device,
         width: w,
         height: h,
-        valid_fraction: valid.len() as f64 / n.max(1) as f64,
+        valid_fraction: valid_count as f64 / n.max(1) as f64,
         counts: MEASURE_REASONS
             .iter()
             .map(|&(c, name)| {
@@ -461,8 +477,8 @@ pub fn run(
             .collect(),
         height_min_mm: lo,
         height_max_mm: hi,
-        height_mean_mm: sum / valid.len().max(1) as f64,
-        points: points.len() as u64,
+        height_mean_mm: sum / valid_count.max(1) as f64,
+        points: point_count as u64,
         point_units: units.into(),
         png16: Png16Scale {
             offset_mm: lo,
