@@ -7,12 +7,22 @@
 //! `#[cfg_attr(not(gcls_gpu_tests), ignore = ...)]`. The probe only reads directories; it
 //! opens no device (no wgpu here).
 //!
+//! It resolves every kernel's `#import`s (`src/shaders/preprocess.rs`) and writes the sources
+//! to `OUT_DIR/shaders/<name>.wgsl`, which the registry (`src/shaders.rs`) includes.
+//!
 //! It also records the commit the crate is built from (`GCLS_BUILD_COMMIT`, see
 //! [`build_commit`]), which `gcls --version` and every benchmark report carry.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+#[path = "src/shaders/preprocess.rs"]
+mod preprocess;
+
+/// Builds of a kernel other than its plain one: (output name, kernel stem, defined names).
+const VARIANTS: &[(&str, &str, &[&str])] = &[("decode_16", "decode", &["frames16"])];
 
 fn main() {
+    resolve_kernels();
     println!("cargo::rustc-check-cfg=cfg(gcls_gpu_tests)");
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=GCLS_REQUIRE_GPU");
@@ -67,6 +77,39 @@ fn build_commit() -> String {
     match git(&diff) {
         Some(_) => head,
         None => head + "+local",
+    }
+}
+
+/// Every `shaders/<stem>.wgsl` resolved as `OUT_DIR/shaders/<stem>.wgsl`, and each of
+/// [`VARIANTS`]; a failed import stops the build with the file and line.
+fn resolve_kernels() {
+    println!("cargo:rerun-if-changed=shaders");
+    println!("cargo:rerun-if-changed=src/shaders/preprocess.rs");
+    let out = PathBuf::from(std::env::var_os("OUT_DIR").expect("OUT_DIR")).join("shaders");
+    std::fs::create_dir_all(&out).unwrap_or_else(|e| panic!("{}: {e}", out.display()));
+    let shared = Path::new("shaders/shared");
+    let mut builds: Vec<(String, String, &[&str])> = Vec::new();
+    let mut stems: Vec<String> = std::fs::read_dir("shaders")
+        .expect("shaders/")
+        .map(|e| e.expect("shaders/").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "wgsl"))
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    stems.sort();
+    for stem in stems {
+        builds.push((stem.clone(), stem, &[]));
+    }
+    for &(name, stem, defines) in VARIANTS {
+        builds.push((name.to_string(), stem.to_string(), defines));
+    }
+    for (name, stem, defines) in builds {
+        let kernel = Path::new("shaders").join(format!("{stem}.wgsl"));
+        let (source, _) = preprocess::resolve(&kernel, shared, defines).unwrap_or_else(|e| {
+            eprintln!("error: {e}");
+            std::process::exit(1)
+        });
+        let path = out.join(format!("{name}.wgsl"));
+        std::fs::write(&path, source).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     }
 }
 

@@ -13,7 +13,7 @@ fn bench(c: &mut Criterion) {
         .split_once('x')
         .map(|(w, h)| (w.parse().unwrap(), h.parse().unwrap()))
         .expect("WIDTHxHEIGHT");
-    let (stack, _) = gcls::bench::bench_stack(w, h).expect("bench stack");
+    let (stack, _) = gcls::app::bench::bench_stack(w, h).expect("bench stack");
     let config = DecodeConfig::default();
     let mut group = c.benchmark_group("decode");
     group.sample_size(10);

@@ -4,7 +4,7 @@ fn main() {
         .skip(1)
         .map(|s| s.parse().unwrap())
         .collect();
-    let (stack, truth) = gcls::bench::bench_stack(a[0], a[1]).unwrap();
+    let (stack, truth) = gcls::app::bench::bench_stack(a[0], a[1]).unwrap();
     let out =
         gcls::decode::decode(&stack, &Default::default(), None, &mut Default::default()).unwrap();
     let m = &out.axes[0];

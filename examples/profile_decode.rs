@@ -103,7 +103,11 @@ fn main() {
         // instead of one synthesized here.
         let stack = match std::env::var_os("GCLS_PROFILE_STACK") {
             Some(dir) => gcls::stack::Stack::read(std::path::Path::new(&dir)).unwrap(),
-            None => gcls::bench::bench_stack_depth(w, h, true, bits).unwrap().0,
+            None => {
+                gcls::app::bench::bench_stack_depth(w, h, true, bits)
+                    .unwrap()
+                    .0
+            }
         };
         use gcls::decode::cpu::{decode_view_with, KernelChoice};
         let params =
@@ -136,7 +140,7 @@ fn main() {
         );
         return;
     }
-    let (stack, _) = gcls::bench::bench_stack(w, h).unwrap();
+    let (stack, _) = gcls::app::bench::bench_stack(w, h).unwrap();
     let mut g = stack.clone();
     g.manifest.pattern =
         PatternSet::gray_only(g.manifest.pattern.projector, &[Axis::Columns], 8, true).unwrap();
@@ -148,7 +152,7 @@ fn main() {
     time("cpu gcls", &stack, None);
     time("cpu gray", &g, None);
     // Without inverses the Gray edge level is measured on sampled rows before the decode.
-    let (plain, _) = gcls::bench::bench_stack_with(w, h, false).unwrap();
+    let (plain, _) = gcls::app::bench::bench_stack_with(w, h, false).unwrap();
     time("cpu gcls, no inverses, edge level measured", &plain, None);
     let given = DecodeConfig {
         gray_edge_level: Some(0.5),

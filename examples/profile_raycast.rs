@@ -1,4 +1,4 @@
-//! Times the CPU twin of the geometry pass (`gcls::cpu::raycast::raycast_band`) on the
+//! Times the CPU twin of the geometry pass (`gcls::synth::cpu::raycast::raycast_band`) on the
 //! `gcls bench synth` scene, wall and process CPU time, and counts its rays:
 //! `cargo run --release --example profile_raycast -- 1024x750 [subdivisions] [repeats]`.
 //! `RAYON_NUM_THREADS=1` gives the one-thread rate. Small sizes run under valgrind
@@ -28,10 +28,10 @@ fn main() {
     let (w, h): (u32, u32) = (w.parse().expect("width"), h.parse().expect("height"));
     let sub: u32 = args.get(2).map_or(3, |s| s.parse().expect("subdivisions"));
     let reps: usize = args.get(3).map_or(3, |s| s.parse().expect("repeats"));
-    let scene = gcls::bench::synth::bench_scene(w, h, sub).unwrap();
+    let scene = gcls::app::bench::synth::bench_scene(w, h, sub).unwrap();
     let bvh = Bvh::build(&scene.mesh);
     let cast = RaycastParams::new(&scene.rig, scene.file.supersampling, 0, h);
-    let (_, _, counts) = gcls::cpu::raycast::raycast_band_counted(
+    let (_, _, counts) = gcls::synth::cpu::raycast::raycast_band_counted(
         &cast,
         &bvh,
         &scene.albedo,
@@ -47,8 +47,12 @@ fn main() {
     let rays = (counts.camera + counts.shadow) as f64;
     for rep in 0..reps {
         let (t, c) = (Instant::now(), cpu_seconds());
-        let out =
-            gcls::cpu::raycast::raycast_band(&cast, &bvh, &scene.albedo, scene.textures.as_ref());
+        let out = gcls::synth::cpu::raycast::raycast_band(
+            &cast,
+            &bvh,
+            &scene.albedo,
+            scene.textures.as_ref(),
+        );
         let (wall, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
         std::hint::black_box(out);
         println!(

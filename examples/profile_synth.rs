@@ -10,11 +10,11 @@ use std::time::Instant;
 use gcls::bvh::Bvh;
 use gcls::gpu::GpuContext;
 use gcls::pattern::FrameRole;
-use gcls::render::pattern_profiles;
 use gcls::scene::Scene;
 use gcls::synth::gpu::raycast::{raycast_band, GpuMesh, RaycastParams};
 use gcls::synth::gpu::sensor::{blur_taps, Input, SensorParams, ShadeIn};
 use gcls::synth::gpu::shade::ShadeParams;
+use gcls::synth::pattern_profiles;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -22,7 +22,7 @@ fn main() {
         Some("bench") => {
             let size = args.get(2).map_or("2048x1500", String::as_str);
             let (w, h) = size.split_once('x').expect("WxH");
-            gcls::bench::synth::bench_scene(w.parse().unwrap(), h.parse().unwrap(), 3).unwrap()
+            gcls::app::bench::synth::bench_scene(w.parse().unwrap(), h.parse().unwrap(), 3).unwrap()
         }
         path => Scene::load(std::path::Path::new(
             path.unwrap_or("assets/scenes/gauge.toml"),
@@ -43,7 +43,7 @@ fn main() {
     // fits); the times below are for that band, without camera blur halo.
     let (image_h, h) = (
         h,
-        gcls::render::plan_bands(w, h, ss, 1, 8, 0, 128 << 20)[0].rows,
+        gcls::synth::plan_bands(w, h, ss, 1, 8, 0, 128 << 20)[0].rows,
     );
     if h < image_h {
         println!("timing the first band: rows 0..{h} of {image_h}");
@@ -132,7 +132,7 @@ fn main() {
                 // The best of three sweeps, the first also touching the frames' pages.
                 let (mut best, mut best_cpu) = (f64::MAX, f64::MAX);
                 for _ in 0..3 {
-                    let (t, c) = (Instant::now(), gcls::bench::synth::process_cpu_s());
+                    let (t, c) = (Instant::now(), gcls::app::bench::synth::process_cpu_s());
                     gcls::synth::cpu::sensor::sensor_shaded_on(
                         lanes,
                         &frames,
@@ -141,7 +141,8 @@ fn main() {
                         outs.iter_mut().map(|o| o.as_mut_slice()).collect(),
                     );
                     best = best.min(t.elapsed().as_secs_f64() / n as f64);
-                    best_cpu = best_cpu.min((gcls::bench::synth::process_cpu_s() - c) / n as f64);
+                    best_cpu =
+                        best_cpu.min((gcls::app::bench::synth::process_cpu_s() - c) / n as f64);
                 }
                 println!(
                     "cpu: shade + sensor in one pass, {:?} lanes, {n} frames: {best:.4} s \

@@ -1,3 +1,8 @@
+#ifdef frames16
+#import decode_frames16
+#else
+#import decode_frames8
+#endif
 // Decodes a GCLS camera stack per pixel: Gray code with the boundary-bit rule, line-shift
 // position by an alias-corrected multi-harmonic phase estimator, validity reasons, and the
 // coordinate's standard uncertainty by least-squares error propagation (Guehring).

@@ -1,3 +1,8 @@
+#import bvh
+#import bvh_trace
+#import distort
+#import random
+#import texture
 // Interreflection pass of scan synthesis (`[material] interreflection`), once per pose after
 // the geometry pass: for the pixel-centre surface point X of every camera pixel (the geometry
 // pass's truth: position, camera-facing normal n, albedo ρ_x), `SAMPLES` cosine-weighted rays

@@ -1,3 +1,7 @@
+#import bvh
+#import bvh_trace
+#import distort
+#import texture
 // Geometry pass of scan synthesis, once per pose. One invocation per camera pixel of a band:
 // for each of its ss×ss samples it casts the camera ray (through the lens distortion) into the
 // BVH, and for the hit computes the projector coordinates (through the projector's

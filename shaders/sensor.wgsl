@@ -1,3 +1,5 @@
+#import pattern_lookup
+#import random
 // Sensor pass of scan synthesis, once per pattern frame: camera defocus (a normalised Gaussian
 // over the irradiance, clamped at the image border; separable, with a ROWS_PASS dispatch
 // first), camera vignetting (`VIGNETTING`), colour-filter gains (`GAINS`), photon shot noise and read noise from a

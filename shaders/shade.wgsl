@@ -1,3 +1,4 @@
+#import pattern_lookup
 // Shading pass of scan synthesis, once per pattern frame and cheap: per camera pixel, the
 // mean over its samples of the projector irradiance (the blurred pattern at the sample's
 // projector coordinates, raised to the projector's gamma under `GAMMA`) times the sample's

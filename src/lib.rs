@@ -3,10 +3,10 @@
 //! A projector throws Gray-code and line-shift stripe patterns ([`pattern`]) on a part; a
 //! camera records an image stack ([`stack`]); every camera pixel is decoded to the projector
 //! coordinate that lit it ([`decode`]), on the GPU ([`gpu`]) or on its multi-threaded CPU
-//! twin ([`cpu`]). Every WGSL kernel lives in `shaders/` ([`shaders`]) and has a CPU port with
+//! twin ([`decode::cpu`]). Every WGSL kernel lives in `shaders/` ([`shaders`]) and has a CPU port with
 //! the same stem and math. Outputs are written atomically ([`io`]).
 //!
-//! Scans are synthesized ([`render`]) from scenes ([`scene`]) of triangle meshes ([`mesh`])
+//! Scans are synthesized ([`synth`]) from scenes ([`scene`]) of triangle meshes ([`mesh`])
 //! traced through a bounding-volume hierarchy ([`bvh`]) by a camera and projector ([`rig`]).
 
 pub mod app;
@@ -37,17 +37,3 @@ pub mod synth;
 pub mod synthetic;
 
 pub use error::{Error, Result};
-
-// Paths kept from the layout by backend, for code written against it.
-pub use app::{accuracy, bench, demo, plot};
-/// The synthesis stage under its former name.
-pub use synth as render;
-/// The CPU twins under their former paths (each now lives in its stage: `decode::cpu`, ...).
-pub mod cpu {
-    pub use crate::calibrate::cpu as calibrate;
-    pub use crate::decode::cpu as decode;
-    pub use crate::measure::cpu as height;
-    pub use crate::pattern::cpu as pattern_render;
-    pub use crate::plan::cpu as plan_visibility;
-    pub use crate::synth::cpu::{raycast, sensor, shade};
-}

@@ -649,26 +649,26 @@ fn cmd_synth(a: SynthArgs, device: Option<DeviceChoice>) -> Result<()> {
         scene.patterns.frames().len(),
         scene.mesh.triangles.len()
     ));
-    let rendered = gcls::render::render(&scene, gpu.as_ref(), &mut |done, all| {
+    let rendered = gcls::synth::render(&scene, gpu.as_ref(), &mut |done, all| {
         bar.set_length(all);
         bar.set_position(done);
     });
     bar.finish_and_clear();
     let rendered = rendered?;
     bar.set_message("writing");
-    gcls::render::write(&rendered, &scene, &a.out)?;
+    gcls::synth::write(&rendered, &scene, &a.out)?;
     println!("{rendered} -> {}", shown(&a.out));
     Ok(())
 }
 
 fn cmd_demo(a: DemoArgs, device: Option<DeviceChoice>) -> Result<()> {
     let gpu = open_device(device)?;
-    let opts = gcls::demo::DemoOptions {
+    let opts = gcls::app::demo::DemoOptions {
         out: a.out,
         full: a.full,
         assets: a.assets,
     };
-    let report = gcls::demo::run(&opts, gpu.as_ref())?;
+    let report = gcls::app::demo::run(&opts, gpu.as_ref())?;
     println!("{report}");
     Ok(())
 }
@@ -700,7 +700,7 @@ fn cmd_errormap(a: ErrormapArgs) -> Result<()> {
 }
 
 fn cmd_accuracy(a: AccuracyArgs, device: Option<DeviceChoice>) -> Result<()> {
-    let opts = gcls::accuracy::AccuracyOptions::from_flags(
+    let opts = gcls::app::accuracy::AccuracyOptions::from_flags(
         a.quick,
         a.camera,
         a.supersampling,
@@ -712,7 +712,7 @@ fn cmd_accuracy(a: AccuracyArgs, device: Option<DeviceChoice>) -> Result<()> {
     let md = out.with_extension("md");
     gcls::io::precheck_file(&out, gcls::io::FileKind::Json)?;
     gcls::io::precheck_file(&md, gcls::io::FileKind::Text)?;
-    let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
+    let report = gcls::app::accuracy::run_study(&opts, gpu.as_ref())?;
     let table = report.to_string();
     // The report and its table commit together.
     let mut files = gcls::io::OutputFiles::new();
@@ -739,12 +739,12 @@ fn cmd_bench_suite(
     device: Option<DeviceChoice>,
 ) -> Result<()> {
     let gpu = open_device(device)?;
-    let opts = gcls::bench::suite::SuiteOptions {
+    let opts = gcls::app::bench::suite::SuiteOptions {
         quick,
         peers,
         out: out.clone(),
     };
-    let report = gcls::bench::suite::run(&opts, gpu.as_ref())?;
+    let report = gcls::app::bench::suite::run(&opts, gpu.as_ref())?;
     println!("{report}");
     println!("wrote {}", shown(&out));
     Ok(())
@@ -757,12 +757,12 @@ fn cmd_bench_height(a: BenchHeightArgs, device: Option<DeviceChoice>) -> Result<
 }
 
 fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()> {
-    use gcls::bench::synth::SynthBenchOptions;
+    use gcls::app::bench::synth::SynthBenchOptions;
     if let Some(dir) = a.export {
         let camera = SynthBenchOptions::camera_for(a.camera, a.quick);
         let sub = a.subdivisions.first().copied().unwrap_or(3);
-        let scene = gcls::bench::synth::bench_scene(camera.0, camera.1, sub)?;
-        gcls::bench::synth::export(&scene, &dir)?;
+        let scene = gcls::app::bench::synth::bench_scene(camera.0, camera.1, sub)?;
+        gcls::app::bench::synth::export(&scene, &dir)?;
         println!(
             "wrote the bench scene ({} triangles) to {}",
             scene.mesh.triangles.len(),
@@ -779,15 +779,15 @@ fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()
         !a.no_peers,
         a.peers_budget,
     )?;
-    let report = gcls::bench::synth::synth(&opts, gpu.as_ref())?;
+    let report = gcls::app::bench::synth::synth(&opts, gpu.as_ref())?;
     print_and_write(&a.out, &report)
 }
 
 fn cmd_bench_decode(a: BenchDecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
     let gpu = open_device(device)?;
     let opts =
-        gcls::bench::DecodeBenchOptions::from_flags(a.camera, a.quick, a.repeat, !a.no_peers);
-    let report = gcls::bench::decode(&opts, gpu.as_ref())?;
+        gcls::app::bench::DecodeBenchOptions::from_flags(a.camera, a.quick, a.repeat, !a.no_peers);
+    let report = gcls::app::bench::decode(&opts, gpu.as_ref())?;
     print_and_write(&a.out, &report)
 }
 

@@ -1,7 +1,17 @@
 //! Every WGSL kernel of gcls, loaded in one place. Each kernel `shaders/<stem>.wgsl` has a CPU
-//! twin and a GPU host in its stage folder (`src/decode/cpu.rs`, `src/synth/gpu/raycast.rs`,
-//! ...) whose first line names the shader, with the same math. Functions
-//! two kernels share live in `shaders/shared/` and are prepended to both sources here.
+//! twin and a GPU host in its stage folder (`src/decode/cpu/mod.rs`, `src/synth/gpu/raycast.rs`,
+//! ...) whose first line names the shader, with the same math. Functions several kernels
+//! share live in `shaders/shared/`; a kernel names the ones it uses at its top (`#import
+//! bvh`), and `build.rs` resolves the imports ([`preprocess`]) into the sources included here.
+
+pub mod preprocess;
+
+/// The resolved source of a kernel build, as `build.rs` wrote it.
+macro_rules! kernel_source {
+    ($name:literal) => {
+        include_str!(concat!(env!("OUT_DIR"), "/shaders/", $name, ".wgsl"))
+    };
+}
 
 /// One compute kernel: its stem, WGSL source and workgroup width.
 #[derive(Clone, Copy, Debug)]
@@ -15,9 +25,9 @@ pub struct Kernel {
 }
 
 /// Renders one projector pattern frame, packed four 8-bit pixels per u32.
-pub const PATTERN_RENDER: Kernel = Kernel {
-    name: "pattern_render",
-    source: include_str!("../shaders/pattern_render.wgsl"),
+pub const PATTERN: Kernel = Kernel {
+    name: "pattern",
+    source: kernel_source!("pattern"),
     workgroup_size: 64,
 };
 
@@ -25,20 +35,14 @@ pub const PATTERN_RENDER: Kernel = Kernel {
 /// stacks (frames in an Rgba8Uint storage texture array).
 pub const DECODE: Kernel = Kernel {
     name: "decode",
-    source: concat!(
-        include_str!("../shaders/shared/decode_frames8.wgsl"),
-        include_str!("../shaders/decode.wgsl")
-    ),
+    source: kernel_source!("decode"),
     workgroup_size: 64,
 };
 
 /// [`DECODE`] for stacks of more than 8 bits (frames in an Rgba16Uint storage texture array).
 pub const DECODE_16: Kernel = Kernel {
     name: "decode",
-    source: concat!(
-        include_str!("../shaders/shared/decode_frames16.wgsl"),
-        include_str!("../shaders/decode.wgsl")
-    ),
+    source: kernel_source!("decode_16"),
     workgroup_size: 64,
 };
 
@@ -49,34 +53,21 @@ pub const DECODE_PIXELS_PER_INVOCATION: u32 = 4;
 /// shadow rays, radiometric weights and ground truth.
 pub const RAYCAST: Kernel = Kernel {
     name: "raycast",
-    source: concat!(
-        include_str!("../shaders/shared/bvh.wgsl"),
-        include_str!("../shaders/shared/bvh_trace.wgsl"),
-        include_str!("../shaders/shared/distort.wgsl"),
-        include_str!("../shaders/shared/texture.wgsl"),
-        include_str!("../shaders/raycast.wgsl")
-    ),
+    source: kernel_source!("raycast"),
     workgroup_size: 64,
 };
 
 /// Shading pass of scan synthesis: per-frame irradiance from the samples and the pattern.
 pub const SHADE: Kernel = Kernel {
     name: "shade",
-    source: concat!(
-        include_str!("../shaders/shared/pattern_lookup.wgsl"),
-        include_str!("../shaders/shade.wgsl")
-    ),
+    source: kernel_source!("shade"),
     workgroup_size: 64,
 };
 
 /// Sensor pass of scan synthesis: camera blur, noise, quantization and packing.
 pub const SENSOR: Kernel = Kernel {
     name: "sensor",
-    source: concat!(
-        include_str!("../shaders/shared/pattern_lookup.wgsl"),
-        include_str!("../shaders/shared/random.wgsl"),
-        include_str!("../shaders/sensor.wgsl")
-    ),
+    source: kernel_source!("sensor"),
     workgroup_size: 64,
 };
 
@@ -84,7 +75,7 @@ pub const SENSOR: Kernel = Kernel {
 /// irradiance re-emitted after a Gaussian spread across the surface, rows then columns.
 pub const SUBSURFACE: Kernel = Kernel {
     name: "subsurface",
-    source: include_str!("../shaders/subsurface.wgsl"),
+    source: kernel_source!("subsurface"),
     workgroup_size: 64,
 };
 
@@ -93,47 +84,36 @@ pub const SUBSURFACE: Kernel = Kernel {
 /// coordinates and weight of the lit point each one hits).
 pub const INTERREFLECT: Kernel = Kernel {
     name: "interreflect",
-    source: concat!(
-        include_str!("../shaders/shared/bvh.wgsl"),
-        include_str!("../shaders/shared/bvh_trace.wgsl"),
-        include_str!("../shaders/shared/distort.wgsl"),
-        include_str!("../shaders/shared/random.wgsl"),
-        include_str!("../shaders/shared/texture.wgsl"),
-        include_str!("../shaders/interreflect.wgsl")
-    ),
+    source: kernel_source!("interreflect"),
     workgroup_size: 64,
 };
 
 /// Fits the pixel-to-pixel calibration d(x,y), S(x,y) and the exploding vectors per pixel.
 pub const CALIBRATE: Kernel = Kernel {
     name: "calibrate",
-    source: include_str!("../shaders/calibrate.wgsl"),
+    source: kernel_source!("calibrate"),
     workgroup_size: 64,
 };
 
 /// Measures height h = L·S/(d + L) and the point X0 + h·V per pixel.
-pub const HEIGHT: Kernel = Kernel {
-    name: "height",
-    source: include_str!("../shaders/height.wgsl"),
+pub const MEASURE: Kernel = Kernel {
+    name: "measure",
+    source: kernel_source!("measure"),
     workgroup_size: 64,
 };
 
 /// Sensor planning: whether each facet meets every constraint (visibility by shadow rays
 /// through the BVH, field of view, resolution, point density, focus, incidence) under a
 /// candidate view. CPU twin: src/plan/cpu.rs.
-pub const PLAN_VISIBILITY: Kernel = Kernel {
-    name: "plan_visibility",
-    source: concat!(
-        include_str!("../shaders/shared/bvh.wgsl"),
-        include_str!("../shaders/shared/distort.wgsl"),
-        include_str!("../shaders/plan_visibility.wgsl")
-    ),
+pub const PLAN: Kernel = Kernel {
+    name: "plan",
+    source: kernel_source!("plan"),
     workgroup_size: 64,
 };
 
 /// All kernels, for validation and warm-up.
 pub const ALL: &[Kernel] = &[
-    PATTERN_RENDER,
+    PATTERN,
     DECODE,
     DECODE_16,
     RAYCAST,
@@ -142,6 +122,6 @@ pub const ALL: &[Kernel] = &[
     SUBSURFACE,
     INTERREFLECT,
     CALIBRATE,
-    HEIGHT,
-    PLAN_VISIBILITY,
+    MEASURE,
+    PLAN,
 ];

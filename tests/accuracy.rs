@@ -22,7 +22,7 @@ mod common;
 use std::io::Write;
 use std::path::Path;
 
-use gcls::accuracy::{fit_sphere, run_study, AccuracyOptions};
+use gcls::app::accuracy::{fit_sphere, run_study, AccuracyOptions};
 use gcls::errormap::*;
 use gcls::mesh::Mesh;
 

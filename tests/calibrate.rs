@@ -8,7 +8,7 @@
 //!   `FIT_REL_TOLERANCE` relative. Both sides run the same f32 operations in the same order, but
 //!   the GPU may contract `a + b·c` into a fused multiply-add, which changes the last bit of each
 //!   sum; the Gram–Schmidt solve amplifies that by the system's condition (≈ 1e2 here).
-//! - `height` kernel: masks exact; h and X, Y within `HEIGHT_TOLERANCE_MM` (one division and a
+//! - `measure` kernel: masks exact; h and X, Y within `HEIGHT_TOLERANCE_MM` (one division and a
 //!   few multiply-adds in f32 on values ≤ 1e3: a few ulps).
 
 mod common;

@@ -1011,7 +1011,7 @@ fn washed_out_stack(inverse: bool, axes: &[Axis]) -> (Stack, Vec<f32>) {
     ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
 )]
 fn gpu_and_cpu_kernels_leave_the_same_pixels_to_settle() {
-    use gcls::decode::{params::DecodeParams, settle};
+    use gcls::decode::{params::DecodeParams, passes::settle};
     let Some(ctx) = common::gpu() else { return };
     for (inverse, axes) in [
         (true, &[Axis::Columns][..]),
@@ -1095,11 +1095,11 @@ fn settling_recovers_washed_out_stripes_from_the_neighbours() {
         let mut off_px = [0usize; 2];
         for i in 0..n {
             assert!(
-                !gcls::decode::settle::unsettled(ma.stripe[i]),
+                !gcls::decode::passes::settle::unsettled(ma.stripe[i]),
                 "{what}: flag left at {i}"
             );
             assert!(
-                !gcls::decode::settle::unsettled(mb.stripe[i]),
+                !gcls::decode::passes::settle::unsettled(mb.stripe[i]),
                 "{what}: flag left at {i}"
             );
             for (k, o) in [&raw, &out].into_iter().enumerate() {
@@ -1142,7 +1142,7 @@ fn settling_recovers_washed_out_stripes_from_the_neighbours() {
 #[test]
 fn settling_decides_only_from_a_plane_the_neighbours_agree_on() {
     use gcls::decode::params::{DecodeParams, UNSETTLED_STRIPE};
-    use gcls::decode::{settle, MaskReason};
+    use gcls::decode::{passes::settle, MaskReason};
     let set = PatternSet::gcls(
         Projector {
             width: 400,

@@ -10,8 +10,11 @@
 //!   lower stages (with the cycle rule, a twin or host may name its stage's `mod.rs` only when
 //!   that names neither back).
 //!
-//! The crate root (`lib.rs`) declares every module and holds compatibility aliases; it is not
-//! part of the graph.
+//! The crate root (`lib.rs`) declares every module; it is not part of the graph.
+//!
+//! A second test holds the naming rule of the README's layout section: every kernel
+//! `shaders/<stem>.wgsl` has its CPU twin and GPU host at `src/<stem>/{cpu,gpu}.rs` (or
+//! `{cpu,gpu}/mod.rs`) when it is its stage's one kernel, else at `src/<stage>/{cpu,gpu}/<stem>.rs`.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -53,8 +56,8 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The module a file defines: `src/decode/mod.rs` -> `decode`, `src/decode/cpu.rs` ->
-/// `decode::cpu`; `None` for the crate root and the binary, and for files `include!`d by
+/// The module a file defines: `src/decode/mod.rs` -> `decode`, `src/pattern/cpu.rs` ->
+/// `pattern::cpu`; `None` for the crate root and the binary, and for files `include!`d by
 /// another (they carry no `mod` of their own and are read as part of their includer).
 fn module_of(rel: &Path) -> ModPath {
     let mut parts: Vec<String> = rel
@@ -626,4 +629,108 @@ fn layout_figures() {
     for (m, l) in per {
         eprintln!("layout: {m:>12} {l:>6} lines");
     }
+}
+
+/// The twin or host of kernel `stem` in stage folder `stage` of `src`, by the naming rule: a
+/// stage with one kernel names it `cpu.rs`/`gpu.rs` (or `cpu/mod.rs`, `gpu/mod.rs` where it
+/// spans files); a stage with several files each under `cpu/<kernel>.rs`/`gpu/<kernel>.rs`.
+fn twin_or_host(src: &Path, stage: &str, stem: &str, side: &str) -> Option<PathBuf> {
+    let candidates = if stage == stem {
+        vec![
+            format!("{stage}/{side}.rs"),
+            format!("{stage}/{side}/mod.rs"),
+        ]
+    } else {
+        vec![format!("{stage}/{side}/{stem}.rs")]
+    };
+    candidates
+        .into_iter()
+        .map(|c| src.join(c))
+        .find(|p| p.is_file())
+}
+
+/// Every kernel `shaders/<stem>.wgsl` has its CPU twin and GPU host where the naming rule of
+/// the README's layout section puts them, and each says which shader it follows in its first
+/// line; every registered kernel's name is a shader's stem; a stage folder with `cpu/<x>.rs`
+/// files holds no `cpu.rs`, and each such file (but `mod.rs`) is a kernel's twin.
+#[test]
+fn kernels_twins_and_hosts_share_one_name() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let src = root.join("src");
+    let mut stems: Vec<String> = std::fs::read_dir(root.join("shaders"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "wgsl"))
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    stems.sort();
+    assert!(stems.len() >= 10, "kernels found: {stems:?}");
+    let stages: Vec<String> = std::fs::read_dir(&src)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    let mut problems = Vec::new();
+    for stem in &stems {
+        let stage = if stages.contains(stem) {
+            Some(stem.clone())
+        } else {
+            stages
+                .iter()
+                .find(|s| src.join(s).join("cpu").join(format!("{stem}.rs")).is_file())
+                .cloned()
+        };
+        let Some(stage) = stage else {
+            problems.push(format!(
+                "shaders/{stem}.wgsl: no stage folder src/{stem}/ and no src/<stage>/cpu/{stem}.rs"
+            ));
+            continue;
+        };
+        for (side, first) in [
+            ("cpu", format!("CPU twin of shaders/{stem}.wgsl")),
+            ("gpu", format!("GPU host of the `{stem}` kernel")),
+        ] {
+            match twin_or_host(&src, &stage, stem, side) {
+                None => problems.push(format!(
+                    "shaders/{stem}.wgsl: no {side} module in src/{stage}/ by the naming rule"
+                )),
+                Some(p) => {
+                    let text = std::fs::read_to_string(&p).unwrap();
+                    let line = text.lines().next().unwrap_or("");
+                    if !line.contains(&first) {
+                        problems.push(format!(
+                            "{}: first line does not say \"{first}\": {line:?}",
+                            p.display()
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    for stage in &stages {
+        let dir = src.join(stage).join("cpu");
+        if !dir.is_dir() || dir.join("mod.rs").is_file() && stems.contains(stage) {
+            continue;
+        }
+        if src.join(stage).join("cpu.rs").is_file() {
+            problems.push(format!("src/{stage}/: both cpu.rs and cpu/"));
+        }
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
+            if name != "mod" && !stems.contains(&name) {
+                problems.push(format!("{}: not the twin of a kernel", p.display()));
+            }
+        }
+    }
+    for k in gcls::shaders::ALL {
+        if !stems.iter().any(|s| s == k.name) {
+            problems.push(format!(
+                "registered kernel {:?} has no shaders/{0}.wgsl",
+                k.name
+            ));
+        }
+    }
+    assert!(problems.is_empty(), "{}", problems.join("\n"));
 }

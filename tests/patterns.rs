@@ -219,13 +219,13 @@ fn invalid_pattern_parameters_are_refused_with_the_field_named() {
     assert!(e.contains("gray_bits") && e.contains("240"), "{e}");
 }
 
-/// pattern_render: integer output, so GPU and CPU must agree exactly (tolerance: none).
+/// pattern: integer output, so GPU and CPU must agree exactly (tolerance: none).
 #[test]
 #[cfg_attr(
     not(gcls_gpu_tests),
     ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
 )]
-fn gpu_pattern_render_matches_cpu_exactly() {
+fn gpu_pattern_matches_cpu_exactly() {
     let Some(ctx) = common::gpu() else { return };
     for projector in [
         Projector {
@@ -264,7 +264,7 @@ fn gpu_pattern_render_matches_cpu_exactly() {
     not(gcls_gpu_tests),
     ignore = "no GPU adapter; set GCLS_REQUIRE_GPU=1 to require one"
 )]
-fn gpu_pattern_render_in_bands() {
+fn gpu_pattern_in_bands() {
     let Some(_) = common::gpu() else { return };
     let mut ctx = gcls::gpu::GpuContext::open_required().unwrap();
     ctx.cap_binding_bytes(4096);

@@ -1,4 +1,4 @@
-//! Sensor planning: the plan_visibility kernel against its CPU twin (exact: it is a mask),
+//! Sensor planning: the plan kernel against its CPU twin (exact: it is a mask),
 //! every accepted view checked against its constraints by independent code, bad input, and
 //! the inspection loop (planned coverage against decoded coverage; merged error-map bias).
 

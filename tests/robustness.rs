@@ -227,7 +227,7 @@ fn row_jpeg(name: &str, set: &PatternSet, sc: &AnalyticScene, quality: u8) -> Co
         let gcls::stack::Samples::U8(v) = f else {
             panic!("8-bit")
         };
-        gcls::render::jpeg_roundtrip(v, w, h, quality).unwrap();
+        gcls::synth::jpeg_roundtrip(v, w, h, quality).unwrap();
     }
     let out = decode(
         &stack,
@@ -328,8 +328,8 @@ fn synth_jpeg_quality_is_applied_to_both_twins() {
         devices.push(Some(ctx));
     }
     for gpu in devices {
-        let a = gcls::render::render(&plain, gpu, &mut |_, _| {}).unwrap();
-        let b = gcls::render::render(&jpeg, gpu, &mut |_, _| {}).unwrap();
+        let a = gcls::synth::render(&plain, gpu, &mut |_, _| {}).unwrap();
+        let b = gcls::synth::render(&jpeg, gpu, &mut |_, _| {}).unwrap();
         let cam = a.stack.manifest.camera;
         let mut changed = 0usize;
         for (fa, fb) in a.stack.frames.iter().zip(&b.stack.frames) {
@@ -337,7 +337,7 @@ fn synth_jpeg_quality_is_applied_to_both_twins() {
                 panic!("8-bit")
             };
             let mut expect = va.clone();
-            gcls::render::jpeg_roundtrip(&mut expect, cam.width, cam.height, 80).unwrap();
+            gcls::synth::jpeg_roundtrip(&mut expect, cam.width, cam.height, 80).unwrap();
             assert_eq!(&expect, vb, "gpu {}", gpu.is_some());
             changed += va.iter().zip(vb).filter(|(x, y)| x != y).count();
         }
@@ -352,7 +352,7 @@ fn synth_jpeg_quality_is_applied_to_both_twins() {
 /// With `mixed_max_chi2 = 30`: the recall (mixed pixels masked `mixed`) and precision (masked
 /// `mixed` pixels that are mixed), and the mixed pixels kept more than 0.5 px from both
 /// surfaces with and without the test; then the same for the neighbourhood jump test
-/// (`edge_jump_px = 1`, src/decode/flying.rs) alone: it masks no clean pixel and keeps at
+/// (`edge_jump_px = 1`, src/decode/passes/flying.rs) alone: it masks no clean pixel and keeps at
 /// most a quarter of the bad pixels the plain decode keeps. GPU and CPU masks equal.
 #[test]
 fn mixed_pixels_at_depth_edges() {
@@ -487,7 +487,7 @@ fn synth_row(name: &str, patterns: &str, effect: &str, extra: &str) -> Coverage 
 
 /// The paper's rig on a 160×120 crop at 2×2 samples per pixel with the scene `body` (TOML),
 /// under noise seed `seed`: the parsed scene and its rendering on the CPU twins.
-fn render_crop(seed: u32, body: &str) -> (gcls::scene::Scene, gcls::render::Rendered) {
+fn render_crop(seed: u32, body: &str) -> (gcls::scene::Scene, gcls::synth::Rendered) {
     let text = format!(
         "seed = {seed}\nsupersampling = 2\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = 160\n\
          height = 120\nfocal_px = [2970.85, 2970.85]\n{body}"
@@ -498,7 +498,7 @@ fn render_crop(seed: u32, body: &str) -> (gcls::scene::Scene, gcls::render::Rend
         std::path::Path::new("."),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let r = gcls::render::render(&s, None, &mut |_, _| {}).unwrap();
+    let r = gcls::synth::render(&s, None, &mut |_, _| {}).unwrap();
     (s, r)
 }
 
@@ -571,7 +571,10 @@ fn projector_gamma_and_vignetting() {
 
 /// A synthesized plane without inverse frames under `extra` (TOML), GCLS or (`gray`) pure
 /// Gray with 1-px stripes: its stack and the decode's edge level.
-fn edge_level_of(extra: &str, gray: bool) -> (gcls::stack::Stack, gcls::decode::edge::EdgeLevel) {
+fn edge_level_of(
+    extra: &str,
+    gray: bool,
+) -> (gcls::stack::Stack, gcls::decode::passes::edge::EdgeLevel) {
     let unit = if gray { "gray_only_unit_px = 1\n" } else { "" };
     let (_, r) = render_crop(
         5,
@@ -624,7 +627,7 @@ fn gray_edge_level_is_measured_from_the_line_shifts() {
     let m = gamma.measured.expect("enough edge pixels");
     assert!((0.22..0.32).contains(&m), "{gamma:?}");
     assert_eq!(gamma.used, m);
-    assert!(gamma.samples >= gcls::decode::edge::MIN_SAMPLES);
+    assert!(gamma.samples >= gcls::decode::passes::edge::MIN_SAMPLES);
 
     let whole = decode(
         &stack,
@@ -711,7 +714,7 @@ fn rgb_and_bayer_frames() {
 /// docs/robustness.md. At every strength each stack keeps at least 90 % of the agreeing
 /// pixels with at most 0.1 % outliers (docs/robustness.md's target), and puts no more than 0.1 % of its
 /// valid pixels more than 4 px off: a stripe whose Gray bits are washed out is left
-/// `inconsistent` by the kernel and settled from its neighbours (src/decode/settle.rs), never
+/// `inconsistent` by the kernel and settled from its neighbours (src/decode/passes/settle.rs), never
 /// moved blind.
 #[test]
 fn subsurface_scattering() {

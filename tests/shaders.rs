@@ -49,7 +49,7 @@ fn every_shader_file_is_registered() {
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
         if path.is_dir() {
-            continue; // shaders/shared/: snippets prepended to kernels, not kernels
+            continue; // shaders/shared/: what kernels import, not kernels
         }
         let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
         assert!(
@@ -132,7 +132,7 @@ fn decode_mask_reasons_match_the_wgsl_constants() {
 #[test]
 fn pattern_kinds_match_the_wgsl_constants() {
     use gcls::pattern::params::{KIND_BLACK, KIND_GRAY, KIND_LINE, KIND_WHITE};
-    let wgsl = wgsl_u32_constants("shaders/pattern_render.wgsl");
+    let wgsl = wgsl_u32_constants("shaders/pattern.wgsl");
     for (name, value) in [
         ("KIND_WHITE", KIND_WHITE),
         ("KIND_BLACK", KIND_BLACK),
@@ -142,14 +142,14 @@ fn pattern_kinds_match_the_wgsl_constants() {
         assert_eq!(
             wgsl.get(name),
             Some(&value),
-            "shaders/pattern_render.wgsl const {name}"
+            "shaders/pattern.wgsl const {name}"
         );
     }
 }
 
 #[test]
 fn shared_structs_match_rust_layout() {
-    let (m, _) = module(&gcls::shaders::PATTERN_RENDER);
+    let (m, _) = module(&gcls::shaders::PATTERN);
     assert_eq!(
         struct_size(&m, "Params") as usize,
         std::mem::size_of::<gcls::pattern::gpu::PatternRenderParams>()
@@ -187,7 +187,7 @@ fn shared_structs_match_rust_layout() {
         struct_size(&m, "Params") as usize,
         std::mem::size_of::<gcls::synth::gpu::raycast::RaycastParams>()
     );
-    let (m, _) = module(&gcls::shaders::HEIGHT);
+    let (m, _) = module(&gcls::shaders::MEASURE);
     assert_eq!(
         struct_size(&m, "Params") as usize,
         std::mem::size_of::<gcls::measure::gpu::HeightParams>()

@@ -668,11 +668,11 @@ fn child_peak_rss(args: &[&std::ffi::OsStr], scratch: &Path, must_succeed: bool)
 fn decode_peak_memory_stays_within_its_bound() {
     const SLACK: u64 = 24 << 20;
     let d = common::tempdir();
-    let (stack, _) = gcls::bench::bench_stack(2048, 1536).unwrap();
+    let (stack, _) = gcls::app::bench::bench_stack(2048, 1536).unwrap();
     let png = d.path().join("png");
     stack.write(&png).unwrap();
     let jpeg = d.path().join("jpeg");
-    gcls::bench::files::write_jpeg_stack(&stack, &jpeg, 95).unwrap();
+    gcls::app::bench::files::write_jpeg_stack(&stack, &jpeg, 95).unwrap();
     let frames_bytes: u64 = stack.frames.iter().map(|f| f.as_bytes().len() as u64).sum();
     drop(stack);
     // The program alone: a decode that fails at once on a missing stack.

@@ -16,9 +16,9 @@ mod common;
 
 use std::path::Path;
 
-use gcls::render::{render, Rendered, Truth};
 use gcls::scene::Scene;
 use gcls::stack::Samples;
+use gcls::synth::{render, Rendered, Truth};
 use glam::{DVec3, Vec2};
 
 const UV_TOLERANCE_PX: f32 = 2e-3;
@@ -836,8 +836,8 @@ fn bands_fit_the_bindings_and_the_sample_textures() {
     // Lavapipe (128 MiB bindings) and a large GPU (4 GiB bindings), both with 8192-texel
     // textures: every band's samples, padded to whole rows of the samples texture, fit one
     // binding and one texture, for 1–3 samples per pixel axis and with a camera blur halo.
-    use gcls::render::{band_budget_bytes, plan_bands};
     use gcls::synth::gpu::raycast::TEX_WIDTH;
+    use gcls::synth::{band_budget_bytes, plan_bands};
     for max_binding in [128u64 << 20, 4 << 30] {
         let budget = band_budget_bytes(max_binding, 8192);
         for ss in 1..=3u32 {
@@ -896,7 +896,7 @@ fn pattern_profiles_follow_the_blurred_projector_pixels() {
             .iter()
             .filter(|r| matches!(r, FrameRole::Line { .. }))
         {
-            let profiles = gcls::render::pattern_profiles(set, role, sigma);
+            let profiles = gcls::synth::pattern_profiles(set, role, sigma);
             let mut worst = 0.0f64;
             for i in 0..4000 {
                 let u = 500.0 + i as f64 * 0.00731;
@@ -1000,7 +1000,7 @@ fn the_geometry_pass_of_an_empty_mesh_hits_nothing() {
 /// that does not start at row 0.
 #[test]
 fn packet_geometry_pass_equals_the_single_ray_samples() {
-    use gcls::cpu::raycast::{raycast_band_counted, shade_sample};
+    use gcls::synth::cpu::raycast::{raycast_band_counted, shade_sample};
     use gcls::synth::params::RaycastParams;
     let dir = common::tempdir();
     gcls::io::write_png_gray8(&dir.path().join("tex.png"), 2, 1, &[64, 255]).unwrap();
@@ -1398,7 +1398,7 @@ fn rgb_frames_are_written_as_rgb_pngs() {
         let s = Scene::from_file(file, Path::new(".")).unwrap();
         let out = render_cpu(&s);
         let path = dir.path().join(color);
-        gcls::render::write(&out, &s, &path).unwrap();
+        gcls::synth::write(&out, &s, &path).unwrap();
         let first = path.join(&out.stack.manifest.frames[0].file);
         let img = image::open(&first).unwrap();
         let channels = if color == "rgb" { 3 } else { 1 };

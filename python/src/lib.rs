@@ -1,7 +1,7 @@
 //! `gcls._gcls`: the Rust half of the Python package `gcls` (pyo3 + numpy).
 //!
 //! Every function here is a thin call into the `gcls` library's in-memory entry points
-//! (`decode::decode`, `render::render`, `calibrate::fit_planes`, `measure::measure_stack`,
+//! (`decode::decode`, `synth::render`, `calibrate::fit_planes`, `measure::measure_stack`,
 //! `errormap::signed_distances`) or its file-based commands (`decode::run`'s reader,
 //! `calibrate::run`). The pure-Python package (`python/gcls/`) normalises the inputs (manifests,
 //! scene dicts) and wraps the results; the checks whose messages users see are made here or in
@@ -333,7 +333,7 @@ fn patterns<'py>(
                 .par_chunks_mut(w * h)
                 .zip(roles.par_iter())
                 .for_each(|(dst, &role)| {
-                    dst.copy_from_slice(&gcls::cpu::pattern_render::render(&set, role, 255, 0))
+                    dst.copy_from_slice(&gcls::pattern::cpu::render(&set, role, 255, 0))
                 }),
         }
         Ok(all)
@@ -706,14 +706,14 @@ fn synth<'py>(
     let gpu = device_context(py, device)?;
     let rendered = py
         .detach(|| -> gcls::Result<_> {
-            let r = gcls::render::render(&scene, gpu, &mut |_, _| {})?;
+            let r = gcls::synth::render(&scene, gpu, &mut |_, _| {})?;
             if let Some(dir) = &out {
-                gcls::render::write(&r, &scene, dir)?;
+                gcls::synth::write(&r, &scene, dir)?;
             }
             Ok(r)
         })
         .map_err(to_py)?;
-    let gcls::render::Rendered {
+    let gcls::synth::Rendered {
         stack,
         truth,
         timings,

@@ -1,7 +1,7 @@
-// Shared by shaders/raycast.wgsl, shaders/interreflect.wgsl and shaders/plan_visibility.wgsl
-// (src/shaders.rs prepends it): the BVH's node and triangle layout in storage textures, the
-// traversal stack, and the slab test, as in src/bvh.rs. A kernel that includes it declares the
-// read-only rgba32uint storage textures `nodes`, `tri_v0` and `tri_edges`.
+// `#import bvh` (shaders/raycast.wgsl, shaders/interreflect.wgsl, shaders/plan.wgsl): the
+// BVH's node and triangle layout in storage textures, the traversal stack, and the slab test,
+// as in src/bvh.rs. A kernel that imports it declares the read-only rgba32uint storage
+// textures `nodes`, `tri_v0` and `tri_edges`.
 
 // The BVH lives in read-only rgba32uint storage textures, TEX_WIDTH entries a row, entry i in
 // row i / TEX_WIDTH: `nodes` holds a node as two texels, lo (min, bits of left_first) then hi

@@ -1,6 +1,7 @@
-// Shared by shaders/raycast.wgsl and shaders/interreflect.wgsl (src/shaders.rs prepends it
-// after shaders/shared/bvh.wgsl): the ray-triangle test and the closest-hit / any-hit
-// traversal of `Bvh::intersect` and `Bvh::occluded`. A kernel that includes it declares
+#import bvh
+// Shared by shaders/raycast.wgsl and shaders/interreflect.wgsl (`#import bvh_trace`,
+// which imports shaders/shared/bvh.wgsl): the ray-triangle test and the closest-hit / any-hit
+// traversal of `Bvh::intersect` and `Bvh::occluded`. A kernel that imports it declares
 // `params` with the BVH's root node as `params.root`.
 
 struct Hit {

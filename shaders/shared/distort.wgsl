@@ -1,7 +1,7 @@
-// Shared by shaders/raycast.wgsl, shaders/interreflect.wgsl and shaders/plan_visibility.wgsl
-// (src/shaders.rs prepends it): Brown–Conrady lens distortion of normalised image coordinates;
-// CPU twin `DeviceParams::distort` in src/synth/params.rs. A kernel that includes it declares
-// `Device` with `dist0` (k1, k2, k3, p1) and `dist1` (p2, ...).
+// `#import distort` (shaders/raycast.wgsl, shaders/interreflect.wgsl, shaders/plan.wgsl):
+// Brown–Conrady lens distortion of normalised image coordinates; CPU twin
+// `DeviceParams::distort` in src/synth/params.rs. A kernel that imports it declares `Device`
+// with `dist0` (k1, k2, k3, p1) and `dist1` (p2, ...).
 
 fn distort(d: Device, p: vec2<f32>) -> vec2<f32> {
     let x = p.x;

@@ -1,6 +1,6 @@
-// Shared by shaders/shade.wgsl and the fused path of shaders/sensor.wgsl (src/shaders.rs
-// prepends it to both): the shading parameters, the blurred pattern at projector coordinates
-// and the irradiance of one pixel. A kernel that includes it declares `samples`, a read-only
+// Shared by shaders/shade.wgsl and the fused path of shaders/sensor.wgsl (both
+// `#import pattern_lookup`): the shading parameters, the blurred pattern at projector coordinates
+// and the irradiance of one pixel. A kernel that imports it declares `samples`, a read-only
 // Rgba32Float storage texture of TEX_WIDTH texels a row (per sample: projector u, v (px),
 // direct weight (negative: unlit), ambient weight), and `profiles`, a read-only Rg32Float
 // storage texture of TEX_WIDTH texels a row: the proj_width·K + 1 column pairs from row 0,

@@ -1,4 +1,4 @@
-// Shared by shaders/sensor.wgsl and shaders/interreflect.wgsl (src/shaders.rs prepends it):
+// Shared by shaders/sensor.wgsl and shaders/interreflect.wgsl (`#import random`):
 // the PCG hash, a uniform number in (0, 1) from its top bits, and (cos θ, sin θ) of a hashed
 // angle, the operations of their CPU twins.
 

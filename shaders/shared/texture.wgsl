@@ -1,5 +1,5 @@
 // Albedo textures, shared by shaders/raycast.wgsl (the camera hit) and shaders/interreflect.wgsl
-// (the bounce point). The including kernel declares `texdata` (layout: `Textures` in
+// (the bounce point). The importing kernel declares `texdata` (layout: `Textures` in
 // src/scene.rs: 2 entries per original triangle, its uvs and its texel offset and size, then the
 // gray texels, four per entry) and `params.tex_base` (the index of the first texel entry).
 // CPU twin: `texture_factor` in src/synth/cpu/raycast.rs.

@@ -1,7 +1,7 @@
 //! Per-pixel decoding of GCLS stacks: the projector coordinate of every camera pixel along
 //! each coded axis, its standard uncertainty, the modulation, and a mask saying why a pixel
 //! is invalid. The math runs in the `decode` kernel (shaders/decode.wgsl) or its CPU twin
-//! (src/decode/cpu.rs); this module runs them and writes the outputs. The thresholds, the
+//! (src/decode/cpu/mod.rs); this module runs them and writes the outputs. The thresholds, the
 //! output maps, the mask reasons and the kernel's parameter block are in [`params`].
 //!
 //! # The estimator
@@ -149,11 +149,11 @@
 //! `σ_u`). `gray_edge_blur_px = 0` turns the refinement off: stripe centres, `σ = U/√12`.
 
 pub mod cpu;
-pub mod edge;
-pub mod flying;
 pub mod gpu;
 pub mod params;
-pub mod settle;
+pub mod passes;
+
+use passes::{edge, flying, settle};
 
 use std::path::Path;
 use std::time::Instant;

@@ -347,7 +347,7 @@ pub struct DecodeOutput {
     pub settled_pixels: u64,
 }
 
-/// What the decode measured and used ([`DecodeConfig::gray_edge_level`], measured by `crate::decode::edge`);
+/// What the decode measured and used ([`DecodeConfig::gray_edge_level`], measured by `crate::decode::passes::edge`);
 /// written to `summary.json` as `gray_edge_level`.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct EdgeLevel {

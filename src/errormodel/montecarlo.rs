@@ -321,7 +321,7 @@ fn scan(
     plan: &DMat4,
     gpu: Option<&GpuContext>,
 ) -> Result<Scan> {
-    let rendered = crate::render::render(scene, gpu, &mut |_, _| {})?;
+    let rendered = crate::synth::render(scene, gpu, &mut |_, _| {})?;
     crate::interrupt::check()?;
     let dec = crate::decode::decode(
         &rendered.stack,
@@ -720,7 +720,7 @@ pub fn run(o: &SynthesisOptions, seed: u64, gpu: Option<&GpuContext>) -> Result<
         bar.set_message(format!("calibration plane {z} mm"));
         let text = base_scene_text(o, seed + 1000 + k as u64, &plane_mesh(z));
         let scene = scene_with(&rig0, &text, &DMat4::IDENTITY)?;
-        let r = crate::render::render(&scene, gpu, &mut |_, _| {})?;
+        let r = crate::synth::render(&scene, gpu, &mut |_, _| {})?;
         let dec = crate::decode::decode(
             &r.stack,
             &DecodeConfig::default(),

@@ -1,5 +1,5 @@
 //! The error model's report: `report.md` with its pictures (`figures/*.png`, drawn with
-//! [`crate::plot`]), every figure's data as JSON beside it (`figures/*.json`) and the whole
+//! [`crate::app::plot`]), every figure's data as JSON beside it (`figures/*.json`) and the whole
 //! report as `errormodel.json`, assembled in an [`OutputDir`] so a failed run leaves nothing.
 
 use std::fmt::Write as _;
@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::{Curve, ErrorModelReport};
+use crate::app::plot::{line_chart, Series};
 use crate::error::{Error, Result};
 use crate::io::OutputDir;
-use crate::plot::{line_chart, Series};
 
 #[derive(Serialize)]
 struct Figure<'a> {

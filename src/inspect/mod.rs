@@ -158,7 +158,7 @@ fn scene_file(plan: &Plan, seed: u64, ss: u32) -> Result<SceneFile> {
 }
 
 /// Decoded column codes (projector px), NaN where the decode is invalid.
-fn decode_codes(r: &crate::render::Rendered, gpu: Option<&GpuContext>) -> Result<Vec<f32>> {
+fn decode_codes(r: &crate::synth::Rendered, gpu: Option<&GpuContext>) -> Result<Vec<f32>> {
     let dec = crate::decode::decode(
         &r.stack,
         &crate::decode::DecodeConfig::default(),
@@ -207,7 +207,7 @@ pub fn calibrate_sensor(
         ))
         .map_err(|e| Error::param("mesh", e.to_string()))?;
         let scene = Scene::from_file(file, Path::new("."))?;
-        let r = crate::render::render(&scene, gpu, &mut |_, _| {})?;
+        let r = crate::synth::render(&scene, gpu, &mut |_, _| {})?;
         (w, h) = (r.truth.width, r.truth.height);
         codes.push(decode_codes(&r, gpu)?);
         xyzs.push(r.truth.xyz.iter().flatten().copied().collect::<Vec<f32>>());
@@ -303,7 +303,7 @@ pub fn inspect_mesh(
         scene.mesh = mesh.transformed(to_sensor);
         scene.albedo = vec![0.8; mesh.triangles.len()];
         scene.textures = None;
-        let r = crate::render::render(&scene, gpu, &mut |_, _| {})?;
+        let r = crate::synth::render(&scene, gpu, &mut |_, _| {})?;
         let code = decode_codes(&r, gpu)?;
         let (w, h) = (r.truth.width, r.truth.height);
         let m = crate::measure::measure_codes(w, h, &inputs, &code, gpu, &mut Default::default())?;

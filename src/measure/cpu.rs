@@ -1,4 +1,4 @@
-//! CPU twin of shaders/height.wgsl: h = L·S/(d + L), XYZ = X0 + h·V, pixels in parallel.
+//! CPU twin of shaders/measure.wgsl: h = L·S/(d + L), XYZ = X0 + h·V, pixels in parallel.
 
 use rayon::prelude::*;
 

@@ -1,4 +1,4 @@
-//! GPU host of the `height` kernel: h = L·S/(d + L) and XYZ = X0 + h·V per pixel, in bands of
+//! GPU host of the `measure` kernel: h = L·S/(d + L) and XYZ = X0 + h·V per pixel, in bands of
 //! whole rows whose output binding fits [`GpuContext::max_binding_bytes`]; the inputs go into
 //! read-only storage textures (rows of [`crate::gpu::TEX_WIDTH`] texels), band by band.
 
@@ -22,7 +22,7 @@ pub fn measure(
     timings: &mut HeightTimings,
 ) -> Result<Vec<[f32; 4]>> {
     use std::time::Instant;
-    let kernel = shaders::HEIGHT;
+    let kernel = shaders::MEASURE;
     let pipeline = ctx.pipeline_with(&kernel, &[("HAS_XYZ", f64::from(u8::from(ev.is_some())))])?;
     let pixels = code.len();
     let w = width.max(1) as u64;

@@ -1,7 +1,7 @@
 //! Height measurement with a pixel-to-pixel calibration (paper 002, eq. 2 and Fig. 6): per
 //! camera pixel `L = code − code_ref` (projector px), `h = L·S/(d + L)` (mm) and, where the
 //! calibration has exploding vectors, the world point `X0 + h·V` (mm). The math runs in the
-//! `height` kernel (shaders/height.wgsl) or its CPU twin (src/measure/cpu.rs).
+//! `measure` kernel (shaders/measure.wgsl) or its CPU twin (src/measure/cpu.rs).
 //!
 //! Mask reasons ([`MEASURE_REASONS`]): 0 valid; 1 the decode of this stack masked the pixel
 //! (see `decode::MASK_REASONS` in the decode's own outputs); 2 the calibration is invalid there
@@ -32,7 +32,7 @@ use crate::gpu::GpuContext;
 use crate::measure::params::HeightTimings;
 use crate::stack::BandReader;
 
-/// Measurement mask reasons. Must be kept in sync with shaders/height.wgsl.
+/// Measurement mask reasons. Must be kept in sync with shaders/measure.wgsl.
 pub const MEASURE_REASONS: [(u8, &str); 4] = [
     (0, "valid"),
     (1, "decode_invalid"),

@@ -1,9 +1,9 @@
-//! The parameter block of shaders/height.wgsl (with its layout asserts) and the GPU
+//! The parameter block of shaders/measure.wgsl (with its layout asserts) and the GPU
 //! measurement's timings.
 
 use bytemuck::{Pod, Zeroable};
 
-/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/height.wgsl.
+/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/measure.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct HeightParams {

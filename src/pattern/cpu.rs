@@ -1,4 +1,4 @@
-//! CPU twin of shaders/pattern_render.wgsl: the same integer math, one u32 word of four
+//! CPU twin of shaders/pattern.wgsl: the same integer math, one u32 word of four
 //! pixels at a time, rows in parallel.
 
 use rayon::prelude::*;

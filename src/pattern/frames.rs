@@ -1,5 +1,5 @@
 //! Projector frames on disk: the PNG of every frame of a pattern set and `patterns.json`
-//! beside them, rendered by the CPU twin or the GPU host of `pattern_render`.
+//! beside them, rendered by the CPU twin or the GPU host of the `pattern` kernel.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,4 @@
-//! GPU host of the `pattern_render` kernel: renders projector frames of a [`PatternSet`].
+//! GPU host of the `pattern` kernel: renders projector frames of a [`PatternSet`].
 
 use crate::error::Result;
 use crate::gpu::{dispatch_grid, GpuContext};
@@ -16,7 +16,7 @@ pub fn render(
     level_on: u8,
     level_off: u8,
 ) -> Result<Vec<u8>> {
-    let kernel = shaders::PATTERN_RENDER;
+    let kernel = shaders::PATTERN;
     let pipeline = ctx.pipeline(&kernel)?;
     let (w, h) = (set.projector.width as u64, set.projector.height as u64);
     // Bands of whole rows, a multiple of 4 rows so every band starts on a word.
@@ -31,9 +31,9 @@ pub fn render(
         params.row0 = row0 as u32;
         params.words = words;
         params.grid_width = gx * kernel.workgroup_size;
-        let uniform = ctx.uniform("gcls.pattern_render.params", &params);
-        let out = ctx.storage("gcls.pattern_render.out", words as u64 * 4);
-        let bind = ctx.bind("gcls.pattern_render.bind", &pipeline, &[&uniform, &out]);
+        let uniform = ctx.uniform("gcls.pattern.params", &params);
+        let out = ctx.storage("gcls.pattern.out", words as u64 * 4);
+        let bind = ctx.bind("gcls.pattern.bind", &pipeline, &[&uniform, &out]);
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = encoder.begin_compute_pass(&Default::default());
@@ -43,7 +43,7 @@ pub fn render(
         }
         ctx.queue.submit([encoder.finish()]);
         let bytes = ctx
-            .read_back("pattern_render", &[(&out, words as u64 * 4)])?
+            .read_back("pattern", &[(&out, words as u64 * 4)])?
             .remove(0);
         image.extend_from_slice(&bytes[..(rows * w) as usize]);
         row0 += rows;

@@ -467,7 +467,7 @@ impl PatternSet {
     }
 
     /// Whether projector pixel (x, y) is lit in the frame of `role`. This is the reference
-    /// definition; the pattern_render kernel and its CPU twin implement it with integers.
+    /// definition; the pattern kernel and its CPU twin implement it with integers.
     pub fn is_lit(&self, role: FrameRole, x: u32, y: u32) -> bool {
         match role {
             FrameRole::White => true,

@@ -1,4 +1,4 @@
-//! The parameter block of shaders/pattern_render.wgsl (with its layout asserts) and its frame
+//! The parameter block of shaders/pattern.wgsl (with its layout asserts) and its frame
 //! kinds, shared by the CPU twin ([`super::cpu`]) and the GPU host ([`super::gpu`]).
 
 use bytemuck::{Pod, Zeroable};
@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::pattern::{Axis, FrameRole, PatternSet};
 
 // Frame kinds of `PatternRenderParams::kind`; the same constants are in
-// shaders/pattern_render.wgsl (a test checks them).
+// shaders/pattern.wgsl (a test checks them).
 /// Every pixel lit.
 pub const KIND_WHITE: u32 = 0;
 /// Every pixel unlit.
@@ -16,7 +16,7 @@ pub const KIND_GRAY: u32 = 2;
 /// One line-shift frame.
 pub const KIND_LINE: u32 = 3;
 
-/// Must be kept in sync with `Params` in shaders/pattern_render.wgsl.
+/// Must be kept in sync with `Params` in shaders/pattern.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct PatternRenderParams {

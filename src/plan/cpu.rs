@@ -1,4 +1,4 @@
-//! CPU twin of shaders/plan_visibility.wgsl (the `plan_visibility` kernel): the same tests in
+//! CPU twin of shaders/plan.wgsl (the `plan` kernel): the same tests in
 //! the same order and f32 arithmetic, one job (facet, view) at a time, in parallel with rayon.
 //! The shadow rays use [`Bvh::occluded`], whose any-hit answer is the kernel's.
 

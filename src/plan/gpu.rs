@@ -1,4 +1,4 @@
-//! GPU host of the `plan_visibility` kernel: uploads the part's BVH once ([`GpuPlanMesh`], the
+//! GPU host of the `plan` kernel: uploads the part's BVH once ([`GpuPlanMesh`], the
 //! texture layout of the raycast kernel), then evaluates batches of (facet, view) jobs.
 
 use crate::bvh::Bvh;
@@ -29,11 +29,11 @@ impl GpuPlanMesh {
                 ),
             ));
         }
-        let facet_buf = ctx.storage("gcls.plan_visibility.facets", bytes);
+        let facet_buf = ctx.storage("gcls.plan.facets", bytes);
         ctx.queue
             .write_buffer(&facet_buf, 0, bytemuck::cast_slice(facets));
         Ok(GpuPlanMesh {
-            bvh: GpuBvh::upload(ctx, bvh, "plan_visibility", "part")?,
+            bvh: GpuBvh::upload(ctx, bvh, "plan", "part")?,
             facets: facet_buf,
         })
     }
@@ -51,7 +51,7 @@ pub fn plan_visibility(
     if jobs.is_empty() {
         return Ok(Vec::new());
     }
-    let kernel = shaders::PLAN_VISIBILITY;
+    let kernel = shaders::PLAN;
     let pipeline = ctx.pipeline(&kernel)?;
     let view_bytes = std::mem::size_of_val(views) as u64;
     if view_bytes > ctx.max_binding_bytes() {
@@ -60,25 +60,25 @@ pub fn plan_visibility(
             format!("{} candidate views exceed one storage binding", views.len()),
         ));
     }
-    let view_buf = ctx.storage("gcls.plan_visibility.views", view_bytes);
+    let view_buf = ctx.storage("gcls.plan.views", view_bytes);
     ctx.queue
         .write_buffer(&view_buf, 0, bytemuck::cast_slice(views));
     let chunk = (ctx.max_binding_bytes() / 8).min(1 << 22) as usize;
     let mut out = Vec::with_capacity(jobs.len());
     for part in jobs.chunks(chunk) {
         let n = part.len() as u32;
-        let job_buf = ctx.storage("gcls.plan_visibility.jobs", n as u64 * 8);
+        let job_buf = ctx.storage("gcls.plan.jobs", n as u64 * 8);
         ctx.queue
             .write_buffer(&job_buf, 0, bytemuck::cast_slice(part));
-        let mask_buf = ctx.storage("gcls.plan_visibility.masks", n as u64 * 4);
+        let mask_buf = ctx.storage("gcls.plan.masks", n as u64 * 4);
         let (gx, gy) = dispatch_grid(n, kernel.workgroup_size);
         let mut p = *params;
         p.jobs = n;
         p.grid_width = gx * kernel.workgroup_size;
         p.root = mesh.bvh.root;
-        let uniform = ctx.uniform("gcls.plan_visibility.params", &p);
+        let uniform = ctx.uniform("gcls.plan.params", &p);
         let bind = ctx.bind_resources(
-            "gcls.plan_visibility.bind",
+            "gcls.plan.bind",
             &pipeline,
             &[
                 uniform.as_entire_binding(),
@@ -94,7 +94,7 @@ pub fn plan_visibility(
         let mut encoder = ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("gcls.plan_visibility"),
+                label: Some("gcls.plan"),
             });
         {
             let mut pass = encoder.begin_compute_pass(&Default::default());
@@ -103,7 +103,7 @@ pub fn plan_visibility(
             pass.dispatch_workgroups(gx, gy, 1);
         }
         ctx.queue.submit([encoder.finish()]);
-        let bytes = ctx.read_back("plan_visibility", &[(&mask_buf, n as u64 * 4)])?;
+        let bytes = ctx.read_back("plan", &[(&mask_buf, n as u64 * 4)])?;
         out.extend_from_slice(bytemuck::cast_slice::<u8, u32>(&bytes[0][..n as usize * 4]));
     }
     Ok(out)

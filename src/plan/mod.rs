@@ -6,7 +6,7 @@
 //! above the sensor's reference plane. The candidate is accepted when every facet meets every
 //! constraint ([`Constraints`]: visibility from camera and projector with shadow rays through
 //! the BVH, field of view of both, resolution, point density, focus, incidence), tested by the
-//! `plan_visibility` kernel (GPU, [`gpu`]) or its CPU twin ([`cpu`]). Otherwise the box is
+//! `plan` kernel (GPU, [`gpu`]) or its CPU twin ([`cpu`]). Otherwise the box is
 //! split (along its longest side, or by normal direction when the facets face too many ways
 //! for one view) and both halves are searched, level by level so each level's candidates are
 //! one batch of jobs. A box that may not be split further keeps the facets its best candidate

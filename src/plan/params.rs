@@ -1,5 +1,5 @@
 //! Constraints, workspace and configuration of the sensor planner, and the Pod structs that the
-//! `plan_visibility` kernel (shaders/plan_visibility.wgsl) shares with its CPU twin
+//! `plan` kernel (shaders/plan.wgsl) shares with its CPU twin
 //! (src/plan/cpu.rs) and its host (src/plan/gpu.rs).
 
 use bytemuck::{Pod, Zeroable};
@@ -10,7 +10,7 @@ use crate::errormodel::params::PoseSigma;
 use crate::synth::params::DeviceParams;
 
 /// Failure bits of one facet under one view (0: every constraint met). Must match the
-/// `FAIL_*` constants of shaders/plan_visibility.wgsl.
+/// `FAIL_*` constants of shaders/plan.wgsl.
 pub mod fail {
     /// The facet faces away from the camera (visibility).
     pub const CAMERA_BACKFACING: u32 = 1;
@@ -304,7 +304,7 @@ impl Constraints {
 /// (`synth::params::SHADOW_EPS_MM`): 20× the f32 error of a point 500 mm away.
 pub const SHADOW_EPS_MM: f32 = 1e-3;
 
-/// One facet as the kernel reads it; must match `Facet` in shaders/plan_visibility.wgsl.
+/// One facet as the kernel reads it; must match `Facet` in shaders/plan.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct Facet {
@@ -315,7 +315,7 @@ pub struct Facet {
 }
 
 /// One candidate view: the posed camera and projector; must match `View` in
-/// shaders/plan_visibility.wgsl.
+/// shaders/plan.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct ViewDevices {
@@ -325,7 +325,7 @@ pub struct ViewDevices {
     pub projector: DeviceParams,
 }
 
-/// Uniform parameters; must match `Params` in shaders/plan_visibility.wgsl.
+/// Uniform parameters; must match `Params` in shaders/plan.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct VisParams {

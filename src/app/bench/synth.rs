@@ -123,7 +123,7 @@ fn cpu_geometry_on(
     scene: &Scene,
     bvh: &Bvh,
     threads: usize,
-) -> Result<(ThreadRate, crate::cpu::raycast::RayCounts)> {
+) -> Result<(ThreadRate, crate::synth::cpu::raycast::RayCounts)> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -139,7 +139,7 @@ fn cpu_geometry_on(
     );
     let (t, c) = (Instant::now(), process_cpu_s());
     let counts = pool.install(|| {
-        let (samples, truth, counts) = crate::cpu::raycast::raycast_band_counted(
+        let (samples, truth, counts) = crate::synth::cpu::raycast::raycast_band_counted(
             &cast,
             bvh,
             &scene.albedo,

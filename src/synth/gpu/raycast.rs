@@ -31,7 +31,7 @@ pub struct GpuMesh {
     tex_base: Option<u32>,
 }
 
-/// A BVH on the device, as the `raycast` and `plan_visibility` kernels read it: `nodes` two
+/// A BVH on the device, as the `raycast` and `plan` kernels read it: `nodes` two
 /// rgba32uint texels an entry (lo, hi), `tri_v0` one, `tri_edges` two (e1, e2), in rows of
 /// [`TEX_WIDTH`] entries, and the root node for the kernel's parameters.
 pub struct GpuBvh {

@@ -28,7 +28,7 @@
 
 use rayon::prelude::*;
 
-use super::params::{DecodeConfig, DecodeOutput, DecodeParams, MIXED, VALID};
+use crate::decode::params::{DecodeConfig, DecodeOutput, DecodeParams, MIXED, VALID};
 
 /// The fraction of [`DecodeConfig::edge_jump_px`] by which a flying pixel lies off both sides'
 /// extrapolations.

@@ -1,5 +1,5 @@
 // The per-pixel math of the CPU twin of shaders/decode.wgsl, line for line with the shader.
-// This file is `include!`d by src/decode/cpu.rs into two modules, each with its own lane types
+// This file is `include!`d by src/decode/cpu/mod.rs into two modules, each with its own lane types
 // `F` (L x f32, the shader's `vec4<f32>`), `U` (L x u32) and `B` (L x bool masks) and
 // `select`: a portable one (arrays) and an AVX2 + FMA one (`__m256`). Every function here is
 // `#[inline(always)]` so that it lands in the one entry point of its module, which carries the
@@ -650,7 +650,7 @@ fn decode_axis<T: Sample, const N: u32>(
         inconsistent = inconsistent | (!fine_weak & off.gt(F::splat(fu)));
     }
 
-    // A mixed pixel is not left to be settled (src/decode/settle.rs): mixed outranks inconsistent.
+    // A mixed pixel is not left to be settled (src/decode/passes/settle.rs): mixed outranks inconsistent.
     let mut reason = select(U::splat(VALID), U::splat(INCONSISTENT), inconsistent);
     reason = select(reason, U::splat(MIXED), mixed);
     reason = select(reason, U::splat(LINE_WEAK), line_weak);

@@ -29,7 +29,7 @@
 
 use rayon::prelude::*;
 
-use super::params::{
+use crate::decode::params::{
     DecodeConfig, DecodeOutput, DecodeParams, INCONSISTENT, NO_SIGNAL, NO_STRIPE, OUT_OF_RANGE,
     SATURATED, UNSETTLED_STRIPE, VALID,
 };

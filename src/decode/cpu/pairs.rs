@@ -218,6 +218,6 @@ fn gray_bytes(
 /// The default lanes: also compiled for [`SPECIAL_SHIFTS`] line shifts.
 const SPECIALISED: bool = true;
 
-include!("cpu_kernel.rs");
+include!("kernel.rs");
 
 avx2_entry!(pub(in crate::decode::cpu));

@@ -1,3 +1,5 @@
+#import bvh
+#import distort
 // Sensor planning: does a facet meet every constraint of paper 002 §IV under a candidate view?
 // One invocation per job (facet, view): it tests the facet's centroid and normal against the
 // posed camera and projector (backfacing, occlusion by a shadow ray through the BVH, frame,

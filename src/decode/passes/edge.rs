@@ -27,8 +27,8 @@
 
 use rayon::prelude::*;
 
-pub use super::params::EdgeLevel;
-use super::params::{DecodeConfig, DecodeOutput, DecodeParams, EDGE_LEVEL_TOLERANCE};
+pub use crate::decode::params::EdgeLevel;
+use crate::decode::params::{DecodeConfig, DecodeOutput, DecodeParams, EDGE_LEVEL_TOLERANCE};
 use crate::stack::{Manifest, Samples, SamplesRef, Stack, StackView};
 
 /// Pixels measured at most, about: the camera rows sampled are every `s`-th, `s` the
@@ -238,7 +238,7 @@ impl EdgeStats {
         };
         let params = DecodeParams::new(&sub.manifest, &half);
         let mut out = DecodeOutput::empty(&sub.manifest);
-        super::cpu::decode(&sub, &params, &mut out, 0);
+        crate::decode::cpu::decode(&sub, &params, &mut out, 0);
         self.add_decoded(&sub, &params, &out);
     }
 

@@ -3,11 +3,11 @@
 //!
 //! The shader decodes 4 pixels per invocation as `vec4` lanes with `select` instead of
 //! branches; the twin does the same over [`L`] = 8 pixels at a time. The math lives in
-//! src/decode/cpu_kernel.rs, which is compiled three times: in [`avx2`] over `__m256` lanes
+//! src/decode/cpu/kernel.rs, which is compiled three times: in [`avx2`] over `__m256` lanes
 //! with AVX2 and FMA (picked at run time where the CPU has them), in `avx2::pairs` over two
 //! such registers per value (16 pixels a step, the default: the kernel is one long chain of
 //! dependent operations per pixel, and two independent registers hide each operation's
-//! latency; src/decode/cpu_pairs.rs; compiled a second time for [`SPECIAL_SHIFTS`] line shifts,
+//! latency; src/decode/cpu/pairs.rs; compiled a second time for [`SPECIAL_SHIFTS`] line shifts,
 //! the default period, with the shift count a constant), and in [`portable`] over arrays (any
 //! other CPU). All
 //! evaluate every lane with the same operations in the same order as the shader (`mul_add` is
@@ -182,7 +182,7 @@ struct GrayBytes {
 /// against the pixel's threshold `thr = black + e·(white − black)` for every sample byte `I`:
 /// `I - thr > 0` is `I >= gt` where `gt_en` is 0xff (else never), `|I - thr| < min_bit_margin`
 /// is `lo <= I <= hi` where `weak_en` is 0xff (else never). Computed in the kernel's lanes
-/// (`gray_thresholds` in src/decode/cpu_kernel.rs), from the f32 expressions themselves.
+/// (`gray_thresholds` in src/decode/cpu/kernel.rs), from the f32 expressions themselves.
 #[derive(Clone, Copy, Default)]
 struct GrayThr {
     gt: [u8; G],
@@ -722,7 +722,7 @@ mod portable {
     /// lanes, `avx2::pairs`, do: each copy of the kernel costs compile time).
     const SPECIALISED: bool = false;
 
-    include!("cpu_kernel.rs");
+    include!("kernel.rs");
 
     pub(super) fn run<T: Sample>(
         params: &DecodeParams,
@@ -1178,11 +1178,11 @@ mod avx2 {
     /// As in the portable module.
     const SPECIALISED: bool = false;
 
-    include!("cpu_kernel.rs");
+    include!("kernel.rs");
 
-    /// The same lanes two registers wide (src/decode/cpu_pairs.rs).
+    /// The same lanes two registers wide (src/decode/cpu/pairs.rs).
     pub(super) mod pairs {
-        include!("cpu_pairs.rs");
+        include!("pairs.rs");
     }
 
     avx2_entry!(pub(super));
