@@ -28,7 +28,7 @@ struct Params {
     dn_per_e: f32,        // full_dn / full well (electrons)
     read_noise_e: f32,    // read noise (electrons, σ)
     vignetting: vec4<f32>, // k1, k2, 1/R² (R: principal point to farthest corner, px), 0
-    vignetting_centre: vec4<f32>, // principal point cx, cy (px), 0, 0
+    vignetting_centre_px: vec4<f32>, // principal point cx, cy (px), 0, 0
     gains: vec4<f32>,     // colour-filter gains of the 2×2 cell, index (x & 1) + 2·(y & 1)
     weights: array<vec4<f32>, 4>,   // normalised 1-D blur taps 0..radius (max 15)
 };
@@ -138,8 +138,8 @@ fn blurred(x: u32, y: u32) -> f32 {
 // squared distance of the pixel centre from the principal point over R². Same operations as
 // `vignetting_factor` in src/synth/params.rs.
 fn vignetting_factor(x: u32, y: u32) -> f32 {
-    let dx = f32(x) + 0.5 - params.vignetting_centre.x;
-    let dy = f32(y) + 0.5 - params.vignetting_centre.y;
+    let dx = f32(x) + 0.5 - params.vignetting_centre_px.x;
+    let dy = f32(y) + 0.5 - params.vignetting_centre_px.y;
     let s = (dx * dx + dy * dy) * params.vignetting.z;
     return 1.0 + s * (params.vignetting.x + s * params.vignetting.y);
 }

@@ -61,8 +61,12 @@ pub struct BvhNode {
     /// Triangle count; 0 for an interior node.
     pub count: u32,
 }
-const _: () = assert!(size_of::<BvhNode>() == 32);
-const _: () = assert!(std::mem::offset_of!(BvhNode, max) == 16);
+crate::shaders::wgsl_layout!(BvhNode as "Node", size 32, {
+    min as "lo": 0,
+    left_first as "lo.w": 12,
+    max as "hi": 16,
+    count as "hi.w": 28,
+});
 
 /// A triangle prepared for Möller–Trumbore. Must be kept in sync with `BvhTriangle` in WGSL.
 ///
@@ -78,7 +82,11 @@ pub struct BvhTriangle {
     /// Third vertex minus first (mm); w = 0.
     pub e2: [f32; 4],
 }
-const _: () = assert!(size_of::<BvhTriangle>() == 48);
+crate::shaders::wgsl_layout!(BvhTriangle as "Tri", size 48, {
+    v0: 0,
+    e1: 16,
+    e2: 32,
+});
 
 /// Angle-weighted pseudo-normals (Bærentzen & Aanæs 2005) of one triangle's features, unit
 /// length (w = 0), in the same (leaf) order as [`Bvh::triangles`]. Used for the sign of
@@ -1282,40 +1290,43 @@ impl PacketKernels for Avx2Kernels {
         t_min: &Lanes,
         t_best: &Lanes,
     ) -> (u32, Lanes) {
-        use std::arch::x86_64::*;
-        let mut enter = _mm256_set1_ps(f32::NEG_INFINITY);
-        let mut exit = _mm256_set1_ps(f32::INFINITY);
-        let mut outside = _mm256_setzero_ps();
-        for a in 0..3 {
-            let lo = _mm256_set1_ps(node.min[a]);
-            let hi = _mm256_set1_ps(node.max[a]);
-            let o = _mm256_loadu_ps(slab.origin[a].as_ptr());
-            let inv = _mm256_loadu_ps(slab.inv_dir[a].as_ptr());
-            let t1 = _mm256_mul_ps(_mm256_sub_ps(lo, o), inv);
-            let t2 = _mm256_mul_ps(_mm256_sub_ps(hi, o), inv);
-            let mut mn = _mm256_min_ps(t1, t2);
-            let mut mx = _mm256_max_ps(t1, t2);
-            if slab.any_parallel {
-                let par = _mm256_loadu_ps(slab.parallel_bits[a].as_ptr());
-                let out = _mm256_or_ps(
-                    _mm256_cmp_ps::<_CMP_LT_OQ>(o, lo),
-                    _mm256_cmp_ps::<_CMP_GT_OQ>(o, hi),
-                );
-                outside = _mm256_or_ps(outside, _mm256_and_ps(par, out));
-                mn = _mm256_blendv_ps(mn, _mm256_set1_ps(f32::NEG_INFINITY), par);
-                mx = _mm256_blendv_ps(mx, _mm256_set1_ps(f32::INFINITY), par);
+        // SAFETY: the caller guarantees AVX2 (the trait's contract); the loads read whole `Lanes` arrays.
+        unsafe {
+            use std::arch::x86_64::*;
+            let mut enter = _mm256_set1_ps(f32::NEG_INFINITY);
+            let mut exit = _mm256_set1_ps(f32::INFINITY);
+            let mut outside = _mm256_setzero_ps();
+            for a in 0..3 {
+                let lo = _mm256_set1_ps(node.min[a]);
+                let hi = _mm256_set1_ps(node.max[a]);
+                let o = _mm256_loadu_ps(slab.origin[a].as_ptr());
+                let inv = _mm256_loadu_ps(slab.inv_dir[a].as_ptr());
+                let t1 = _mm256_mul_ps(_mm256_sub_ps(lo, o), inv);
+                let t2 = _mm256_mul_ps(_mm256_sub_ps(hi, o), inv);
+                let mut mn = _mm256_min_ps(t1, t2);
+                let mut mx = _mm256_max_ps(t1, t2);
+                if slab.any_parallel {
+                    let par = _mm256_loadu_ps(slab.parallel_bits[a].as_ptr());
+                    let out = _mm256_or_ps(
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(o, lo),
+                        _mm256_cmp_ps::<_CMP_GT_OQ>(o, hi),
+                    );
+                    outside = _mm256_or_ps(outside, _mm256_and_ps(par, out));
+                    mn = _mm256_blendv_ps(mn, _mm256_set1_ps(f32::NEG_INFINITY), par);
+                    mx = _mm256_blendv_ps(mx, _mm256_set1_ps(f32::INFINITY), par);
+                }
+                enter = _mm256_max_ps(enter, mn);
+                exit = _mm256_min_ps(exit, mx);
             }
-            enter = _mm256_max_ps(enter, mn);
-            exit = _mm256_min_ps(exit, mx);
+            let near = _mm256_max_ps(enter, _mm256_loadu_ps(t_min.as_ptr()));
+            let limit = _mm256_min_ps(exit, _mm256_loadu_ps(t_best.as_ptr()));
+            let abs_limit = _mm256_andnot_ps(_mm256_set1_ps(-0.0), limit);
+            let bound = _mm256_add_ps(limit, _mm256_mul_ps(abs_limit, _mm256_set1_ps(SLAB_SLACK)));
+            let hit = _mm256_andnot_ps(outside, _mm256_cmp_ps::<_CMP_LE_OQ>(near, bound));
+            let mut tnear = [0.0; PACKET_LANES];
+            _mm256_storeu_ps(tnear.as_mut_ptr(), near);
+            (_mm256_movemask_ps(hit) as u32, tnear)
         }
-        let near = _mm256_max_ps(enter, _mm256_loadu_ps(t_min.as_ptr()));
-        let limit = _mm256_min_ps(exit, _mm256_loadu_ps(t_best.as_ptr()));
-        let abs_limit = _mm256_andnot_ps(_mm256_set1_ps(-0.0), limit);
-        let bound = _mm256_add_ps(limit, _mm256_mul_ps(abs_limit, _mm256_set1_ps(SLAB_SLACK)));
-        let hit = _mm256_andnot_ps(outside, _mm256_cmp_ps::<_CMP_LE_OQ>(near, bound));
-        let mut tnear = [0.0; PACKET_LANES];
-        _mm256_storeu_ps(tnear.as_mut_ptr(), near);
-        (_mm256_movemask_ps(hit) as u32, tnear)
     }
 
     #[inline(always)]
@@ -1325,61 +1336,64 @@ impl PacketKernels for Avx2Kernels {
         t_best: &Lanes,
         tie: u32,
     ) -> (u32, Lanes, Lanes, Lanes) {
-        use std::arch::x86_64::*;
-        let ld = |x: &Lanes| _mm256_loadu_ps(x.as_ptr());
-        let s1 = |x: f32| _mm256_set1_ps(x);
-        let (mul, sub, add) = (
-            |a, b| _mm256_mul_ps(a, b),
-            |a, b| _mm256_sub_ps(a, b),
-            |a, b| _mm256_add_ps(a, b),
-        );
-        let (dx, dy, dz) = (ld(&r.dir[0]), ld(&r.dir[1]), ld(&r.dir[2]));
-        let (e1x, e1y, e1z) = (s1(tri.e1[0]), s1(tri.e1[1]), s1(tri.e1[2]));
-        let (e2x, e2y, e2z) = (s1(tri.e2[0]), s1(tri.e2[1]), s1(tri.e2[2]));
-        // p = dir × e2, det = e1 · p
-        let px = sub(mul(dy, e2z), mul(e2y, dz));
-        let py = sub(mul(dz, e2x), mul(e2z, dx));
-        let pz = sub(mul(dx, e2y), mul(e2x, dy));
-        let det = add(add(mul(e1x, px), mul(e1y, py)), mul(e1z, pz));
-        let inv_det = _mm256_div_ps(s1(1.0), det);
-        // s = origin - v0, u = s · p / det
-        let sx = sub(ld(&r.origin[0]), s1(tri.v0[0]));
-        let sy = sub(ld(&r.origin[1]), s1(tri.v0[1]));
-        let sz = sub(ld(&r.origin[2]), s1(tri.v0[2]));
-        let u = mul(add(add(mul(sx, px), mul(sy, py)), mul(sz, pz)), inv_det);
-        // q = s × e1, v = dir · q / det, t = e2 · q / det
-        let qx = sub(mul(sy, e1z), mul(e1y, sz));
-        let qy = sub(mul(sz, e1x), mul(e1z, sx));
-        let qz = sub(mul(sx, e1y), mul(e1x, sy));
-        let v = mul(add(add(mul(dx, qx), mul(dy, qy)), mul(dz, qz)), inv_det);
-        let t = mul(add(add(mul(e2x, qx), mul(e2y, qy)), mul(e2z, qz)), inv_det);
-        let abs_det = _mm256_andnot_ps(s1(-0.0), det);
-        let tb = ld(t_best);
-        let ok = _mm256_and_ps(
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_NLT_UQ>(abs_det, s1(DET_EPSILON)),
+        // SAFETY: the caller guarantees AVX2 (the trait's contract); the loads and stores touch whole `Lanes` arrays.
+        unsafe {
+            use std::arch::x86_64::*;
+            let ld = |x: &Lanes| _mm256_loadu_ps(x.as_ptr());
+            let s1 = |x: f32| _mm256_set1_ps(x);
+            let (mul, sub, add) = (
+                |a, b| _mm256_mul_ps(a, b),
+                |a, b| _mm256_sub_ps(a, b),
+                |a, b| _mm256_add_ps(a, b),
+            );
+            let (dx, dy, dz) = (ld(&r.dir[0]), ld(&r.dir[1]), ld(&r.dir[2]));
+            let (e1x, e1y, e1z) = (s1(tri.e1[0]), s1(tri.e1[1]), s1(tri.e1[2]));
+            let (e2x, e2y, e2z) = (s1(tri.e2[0]), s1(tri.e2[1]), s1(tri.e2[2]));
+            // p = dir × e2, det = e1 · p
+            let px = sub(mul(dy, e2z), mul(e2y, dz));
+            let py = sub(mul(dz, e2x), mul(e2z, dx));
+            let pz = sub(mul(dx, e2y), mul(e2x, dy));
+            let det = add(add(mul(e1x, px), mul(e1y, py)), mul(e1z, pz));
+            let inv_det = _mm256_div_ps(s1(1.0), det);
+            // s = origin - v0, u = s · p / det
+            let sx = sub(ld(&r.origin[0]), s1(tri.v0[0]));
+            let sy = sub(ld(&r.origin[1]), s1(tri.v0[1]));
+            let sz = sub(ld(&r.origin[2]), s1(tri.v0[2]));
+            let u = mul(add(add(mul(sx, px), mul(sy, py)), mul(sz, pz)), inv_det);
+            // q = s × e1, v = dir · q / det, t = e2 · q / det
+            let qx = sub(mul(sy, e1z), mul(e1y, sz));
+            let qy = sub(mul(sz, e1x), mul(e1z, sx));
+            let qz = sub(mul(sx, e1y), mul(e1x, sy));
+            let v = mul(add(add(mul(dx, qx), mul(dy, qy)), mul(dz, qz)), inv_det);
+            let t = mul(add(add(mul(e2x, qx), mul(e2y, qy)), mul(e2z, qz)), inv_det);
+            let abs_det = _mm256_andnot_ps(s1(-0.0), det);
+            let tb = ld(t_best);
+            let ok = _mm256_and_ps(
                 _mm256_and_ps(
-                    _mm256_cmp_ps::<_CMP_GE_OQ>(u, s1(0.0)),
-                    _mm256_cmp_ps::<_CMP_LE_OQ>(u, s1(1.0)),
+                    _mm256_cmp_ps::<_CMP_NLT_UQ>(abs_det, s1(DET_EPSILON)),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GE_OQ>(u, s1(0.0)),
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(u, s1(1.0)),
+                    ),
                 ),
-            ),
-            _mm256_and_ps(
                 _mm256_and_ps(
-                    _mm256_cmp_ps::<_CMP_NLT_UQ>(v, s1(0.0)),
-                    _mm256_cmp_ps::<_CMP_NGT_UQ>(add(u, v), s1(1.0)),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_NLT_UQ>(v, s1(0.0)),
+                        _mm256_cmp_ps::<_CMP_NGT_UQ>(add(u, v), s1(1.0)),
+                    ),
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(t, ld(&r.t_min)),
                 ),
-                _mm256_cmp_ps::<_CMP_GT_OQ>(t, ld(&r.t_min)),
-            ),
-        );
-        let below = _mm256_cmp_ps::<_CMP_LT_OQ>(t, tb);
-        let tied = _mm256_cmp_ps::<_CMP_EQ_OQ>(t, tb);
-        let mask = _mm256_movemask_ps(ok) as u32
-            & (_mm256_movemask_ps(below) as u32 | (tie & _mm256_movemask_ps(tied) as u32));
-        let (mut ts, mut us, mut vs) = ([0.0; 8], [0.0; 8], [0.0; 8]);
-        _mm256_storeu_ps(ts.as_mut_ptr(), t);
-        _mm256_storeu_ps(us.as_mut_ptr(), u);
-        _mm256_storeu_ps(vs.as_mut_ptr(), v);
-        (mask, ts, us, vs)
+            );
+            let below = _mm256_cmp_ps::<_CMP_LT_OQ>(t, tb);
+            let tied = _mm256_cmp_ps::<_CMP_EQ_OQ>(t, tb);
+            let mask = _mm256_movemask_ps(ok) as u32
+                & (_mm256_movemask_ps(below) as u32 | (tie & _mm256_movemask_ps(tied) as u32));
+            let (mut ts, mut us, mut vs) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+            _mm256_storeu_ps(ts.as_mut_ptr(), t);
+            _mm256_storeu_ps(us.as_mut_ptr(), u);
+            _mm256_storeu_ps(vs.as_mut_ptr(), v);
+            (mask, ts, us, vs)
+        }
     }
 }
 
@@ -1418,7 +1432,8 @@ impl Bvh {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
-    trace_packet::<Avx2Kernels>(bvh, rays, any_hit)
+    // SAFETY: this function's target features are the ones `Avx2Kernels` needs.
+    unsafe { trace_packet::<Avx2Kernels>(bvh, rays, any_hit) }
 }
 
 /// The packet traversal: depth first from the root, one stack of (node, lane mask). At an
@@ -1431,98 +1446,101 @@ unsafe fn trace_packet_avx2(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> Packe
 /// The CPU must have the instruction set of `K`.
 #[inline(always)]
 unsafe fn trace_packet<K: PacketKernels>(bvh: &Bvh, rays: &RayPacket, any_hit: bool) -> PacketHits {
-    let mut out = PacketHits {
-        found: 0,
-        t: rays.t_max,
-        u: [0.0; PACKET_LANES],
-        v: [0.0; PACKET_LANES],
-        leaf: [0; PACKET_LANES],
-    };
-    if bvh.nodes.is_empty() || rays.active == 0 {
-        return out;
-    }
-    let slab = PacketSlab::new(rays);
-    let (root_mask, _) = K::entry(&slab, &bvh.nodes[0], &rays.t_min, &out.t);
-    let mut mask = root_mask & rays.active;
-    if mask == 0 {
-        return out;
-    }
-    let mut stack = [(0u32, 0u32); STACK_SIZE];
-    let mut sp = 0usize;
-    let mut node = 0usize;
-    loop {
-        let n = &bvh.nodes[node];
-        if n.count > 0 {
-            for i in n.left_first..n.left_first + n.count {
-                let tri = &bvh.triangles[i as usize];
-                let mut tie = 0u32;
-                for l in 0..PACKET_LANES {
-                    tie |= ((i < out.leaf[l]) as u32) << l;
-                }
-                let (hit, t, u, v) = K::intersect(tri, rays, &out.t, tie & out.found);
-                let hit = hit & mask;
-                if hit != 0 {
-                    for l in 0..PACKET_LANES {
-                        if hit >> l & 1 == 1 {
-                            out.t[l] = t[l];
-                            out.u[l] = u[l];
-                            out.v[l] = v[l];
-                            out.leaf[l] = i;
-                        }
-                    }
-                    out.found |= hit;
-                    if any_hit {
-                        mask &= !hit;
-                        if mask == 0 {
-                            break;
-                        }
-                    }
-                }
-            }
-        } else {
-            let left = n.left_first as usize;
-            let (ml, tl) = K::entry(&slab, &bvh.nodes[left], &rays.t_min, &out.t);
-            let (mr, tr) = K::entry(&slab, &bvh.nodes[left + 1], &rays.t_min, &out.t);
-            let (ml, mr) = (ml & mask, mr & mask);
-            if ml != 0 && mr != 0 {
-                let both = ml & mr;
-                let mut left_first = 0u32;
-                for l in 0..PACKET_LANES {
-                    left_first |= ((tl[l] <= tr[l]) as u32) << l;
-                }
-                let left_near = 2 * (left_first & both).count_ones() >= both.count_ones();
-                let (near, m_near, far, m_far) = if left_near {
-                    (left, ml, left + 1, mr)
-                } else {
-                    (left + 1, mr, left, ml)
-                };
-                stack[sp] = (far as u32, m_far);
-                sp += 1;
-                node = near;
-                mask = m_near;
-                continue;
-            } else if ml != 0 {
-                node = left;
-                mask = ml;
-                continue;
-            } else if mr != 0 {
-                node = left + 1;
-                mask = mr;
-                continue;
-            }
+    // SAFETY: the caller guarantees the instruction set of `K`, the one condition of its kernels.
+    unsafe {
+        let mut out = PacketHits {
+            found: 0,
+            t: rays.t_max,
+            u: [0.0; PACKET_LANES],
+            v: [0.0; PACKET_LANES],
+            leaf: [0; PACKET_LANES],
+        };
+        if bvh.nodes.is_empty() || rays.active == 0 {
+            return out;
         }
-        // Pop the next node that still has lanes (with `any_hit`, lanes that hit are done).
-        let done = if any_hit { out.found } else { 0 };
+        let slab = PacketSlab::new(rays);
+        let (root_mask, _) = K::entry(&slab, &bvh.nodes[0], &rays.t_min, &out.t);
+        let mut mask = root_mask & rays.active;
+        if mask == 0 {
+            return out;
+        }
+        let mut stack = [(0u32, 0u32); STACK_SIZE];
+        let mut sp = 0usize;
+        let mut node = 0usize;
         loop {
-            if sp == 0 {
-                return out;
+            let n = &bvh.nodes[node];
+            if n.count > 0 {
+                for i in n.left_first..n.left_first + n.count {
+                    let tri = &bvh.triangles[i as usize];
+                    let mut tie = 0u32;
+                    for l in 0..PACKET_LANES {
+                        tie |= ((i < out.leaf[l]) as u32) << l;
+                    }
+                    let (hit, t, u, v) = K::intersect(tri, rays, &out.t, tie & out.found);
+                    let hit = hit & mask;
+                    if hit != 0 {
+                        for l in 0..PACKET_LANES {
+                            if hit >> l & 1 == 1 {
+                                out.t[l] = t[l];
+                                out.u[l] = u[l];
+                                out.v[l] = v[l];
+                                out.leaf[l] = i;
+                            }
+                        }
+                        out.found |= hit;
+                        if any_hit {
+                            mask &= !hit;
+                            if mask == 0 {
+                                break;
+                            }
+                        }
+                    }
+                }
+            } else {
+                let left = n.left_first as usize;
+                let (ml, tl) = K::entry(&slab, &bvh.nodes[left], &rays.t_min, &out.t);
+                let (mr, tr) = K::entry(&slab, &bvh.nodes[left + 1], &rays.t_min, &out.t);
+                let (ml, mr) = (ml & mask, mr & mask);
+                if ml != 0 && mr != 0 {
+                    let both = ml & mr;
+                    let mut left_first = 0u32;
+                    for l in 0..PACKET_LANES {
+                        left_first |= ((tl[l] <= tr[l]) as u32) << l;
+                    }
+                    let left_near = 2 * (left_first & both).count_ones() >= both.count_ones();
+                    let (near, m_near, far, m_far) = if left_near {
+                        (left, ml, left + 1, mr)
+                    } else {
+                        (left + 1, mr, left, ml)
+                    };
+                    stack[sp] = (far as u32, m_far);
+                    sp += 1;
+                    node = near;
+                    mask = m_near;
+                    continue;
+                } else if ml != 0 {
+                    node = left;
+                    mask = ml;
+                    continue;
+                } else if mr != 0 {
+                    node = left + 1;
+                    mask = mr;
+                    continue;
+                }
             }
-            sp -= 1;
-            let (next, m) = stack[sp];
-            mask = m & !done;
-            if mask != 0 {
-                node = next as usize;
-                break;
+            // Pop the next node that still has lanes (with `any_hit`, lanes that hit are done).
+            let done = if any_hit { out.found } else { 0 };
+            loop {
+                if sp == 0 {
+                    return out;
+                }
+                sp -= 1;
+                let (next, m) = stack[sp];
+                mask = m & !done;
+                if mask != 0 {
+                    node = next as usize;
+                    break;
+                }
             }
         }
     }

@@ -103,7 +103,7 @@ pub fn false_colour(
 
 /// [`false_colour`] with another stage's mask reasons (code, name) in the legend; codes index
 /// [`REASON_COLOURS`] (at most 7).
-#[allow(
+#[expect(
     clippy::too_many_arguments,
     reason = "a map, its mask, its size, its range and two labels"
 )]

@@ -13,6 +13,54 @@ macro_rules! kernel_source {
     };
 }
 
+/// A `#[repr(C)]` struct whose bytes a kernel reads as a WGSL struct, with the layout
+/// `wgsl_layout!` states (and asserts at compile time) beside it; tests/shaders.rs compares it
+/// with naga's layout of the WGSL struct.
+pub trait WgslStruct {
+    /// The struct's name in the kernels' WGSL.
+    const WGSL: &'static str;
+    /// Its size (bytes).
+    const SIZE: usize;
+    /// Every field: its Rust name, the WGSL member it is (`"lo.w"`: a component of one) and
+    /// its offset (bytes, from `offset_of!`).
+    const FIELDS: &'static [(&'static str, &'static str, usize)];
+}
+
+/// States the layout of a struct shared with WGSL: its size and every field's offset (bytes),
+/// asserted at compile time; every field must be listed (a destructuring pattern checks it).
+/// `field as "member"` names a WGSL member called otherwise. Implements [`WgslStruct`].
+///
+/// ```ignore
+/// wgsl_layout!(HeightParams as "Params", size 16, { band_pixels: 0, grid_width: 4, _pad: 8 });
+/// ```
+macro_rules! wgsl_layout {
+    ($t:ident as $wgsl:literal, size $size:literal, {
+        $($field:ident $(as $member:literal)?: $offset:literal),* $(,)?
+    }) => {
+        const _: () = assert!(::std::mem::size_of::<$t>() == $size);
+        $(const _: () = assert!(::std::mem::offset_of!($t, $field) == $offset);)*
+        const _: fn($t) = |v| {
+            let $t { $($field: _),* } = v;
+        };
+        impl $crate::shaders::WgslStruct for $t {
+            const WGSL: &'static str = $wgsl;
+            const SIZE: usize = ::std::mem::size_of::<$t>();
+            const FIELDS: &'static [(&'static str, &'static str, usize)] = &[$((
+                stringify!($field),
+                $crate::shaders::wgsl_layout!(@member $field $($member)?),
+                ::std::mem::offset_of!($t, $field),
+            )),*];
+        }
+    };
+    (@member $field:ident) => {
+        stringify!($field)
+    };
+    (@member $field:ident $member:literal) => {
+        $member
+    };
+}
+pub(crate) use wgsl_layout;
+
 /// One compute kernel: its stem, WGSL source and workgroup width.
 #[derive(Clone, Copy, Debug)]
 pub struct Kernel {

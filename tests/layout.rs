@@ -24,7 +24,7 @@ type ModPath = Vec<String>;
 
 struct Source {
     module: ModPath,
-    #[allow(dead_code, reason = "kept for messages while debugging the parser")]
+    #[expect(dead_code, reason = "kept for messages while debugging the parser")]
     file: PathBuf,
     /// The code with comments and string literals blanked out.
     code: String,

@@ -5,12 +5,20 @@ use rayon::prelude::*;
 
 use super::params::{CalibrateParams, RawFit};
 
-const VALID: u32 = 0;
-const REF_INVALID: u32 = 1;
-const TOO_FEW_PLANES: u32 = 2;
-const SINGULAR: u32 = 3;
-const NON_FINITE: u32 = 4;
-const XYZ_TOO_FEW: u32 = 1;
+// The reason codes the twin writes, named as in shaders/calibrate.wgsl (tests/shaders.rs
+// compares them with the kernel's and with `CAL_REASONS`, `XYZ_REASONS`).
+/// Reason: a valid fit.
+pub const VALID: u32 = 0;
+/// Reason: the reference plane did not decode the pixel.
+pub const REF_INVALID: u32 = 1;
+/// Reason: fewer valid planes than the fit needs.
+pub const TOO_FEW_PLANES: u32 = 2;
+/// Reason: a singular system.
+pub const SINGULAR: u32 = 3;
+/// Reason: a non-finite d, S or residual.
+pub const NON_FINITE: u32 = 4;
+/// Exploding-vector reason: fewer than 2 planes with a known XYZ.
+pub const XYZ_TOO_FEW: u32 = 1;
 
 fn height(p: &CalibrateParams, k: u32) -> f32 {
     p.heights[(k / 4) as usize][(k % 4) as usize]

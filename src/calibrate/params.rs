@@ -21,13 +21,17 @@ pub struct CalibrateParams {
     /// h_k (mm) at `heights[k / 4][k % 4]`.
     pub heights: [[f32; 4]; 4],
 }
-
-const _: () = assert!(
-    std::mem::size_of::<CalibrateParams>() == 96,
-    "WGSL Params is 96 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(CalibrateParams, singular_ratio) == 24);
-const _: () = assert!(std::mem::offset_of!(CalibrateParams, heights) == 32);
+crate::shaders::wgsl_layout!(CalibrateParams as "Params", size 96, {
+    band_pixels: 0,
+    planes: 4,
+    ref_plane: 8,
+    has_xyz: 12,
+    grid_width: 16,
+    min_planes: 20,
+    singular_ratio: 24,
+    _pad: 28,
+    heights: 32,
+});
 
 impl CalibrateParams {
     /// Parameters for planes at `heights_mm` with the reference at `ref_plane`; band fields are

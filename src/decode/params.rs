@@ -440,6 +440,24 @@ pub struct AxisParams {
     pub _pad: [u32; 2],
     pub box_coef: [[f32; 4]; 3],
 }
+crate::shaders::wgsl_layout!(AxisParams as "AxisParams", size 112, {
+    bits: 0,
+    unit_px: 4,
+    stripes: 8,
+    shifts: 12,
+    period_px: 16,
+    line_width_px: 20,
+    harmonics: 24,
+    beta_harmonic: 28,
+    beta_default: 32,
+    beta_max: 36,
+    gray_frame0: 40,
+    line_frame0: 44,
+    fine_bits: 48,
+    mixed_chi2: 52,
+    _pad: 56,
+    box_coef: 64,
+});
 
 /// The kernel's parameter block. Must be kept in sync with `Params` in shaders/decode.wgsl.
 #[repr(C)]
@@ -482,20 +500,34 @@ pub struct DecodeParams {
     pub axis: [AxisParams; 2],
     pub dft: [[f32; 4]; 32],
 }
-
-const _: () = assert!(
-    std::mem::size_of::<AxisParams>() == 112,
-    "WGSL AxisParams is 112 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(AxisParams, box_coef) == 64);
-const _: () = assert!(
-    std::mem::size_of::<DecodeParams>() == 832,
-    "WGSL Params is 832 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, min_contrast) == 32);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, gray_edge_blur) == 64);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, axis) == 96);
-const _: () = assert!(std::mem::offset_of!(DecodeParams, dft) == 320);
+crate::shaders::wgsl_layout!(DecodeParams as "Params", size 832, {
+    band_pixels: 0,
+    frame_words: 4,
+    bits_per_sample: 8,
+    white: 12,
+    black: 16,
+    has_inverse: 20,
+    grid_width: 24,
+    axes_mask: 28,
+    min_contrast: 32,
+    saturation: 36,
+    min_bit_margin: 40,
+    read_noise_var: 44,
+    shot_noise_gain: 48,
+    switch_ratio: 52,
+    consistency_ratio: 56,
+    min_line_ratio: 60,
+    gray_edge_blur: 64,
+    gray_erfinv_scale: 68,
+    gray_inv_blur2: 72,
+    gray_slope2: 76,
+    switch_far_ratio: 80,
+    gray_edge_level: 84,
+    gray_inv_gamma: 88,
+    switch_reach2: 92,
+    axis: 96,
+    dft: 320,
+});
 
 /// The order in which frames are handed to the kernel (indices into the manifest's frames):
 /// white, black, then per coded axis the projected gray bits from the lowest up, their inverses

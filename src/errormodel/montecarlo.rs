@@ -646,7 +646,10 @@ fn step_or_normal(x: f64, s: f64) -> f64 {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one quantity of the report: its name, values, laws, components and tolerance"
+)]
 fn quantity(
     name: &str,
     nominal: f64,

@@ -2,10 +2,16 @@
 
 use rayon::prelude::*;
 
-const VALID: u32 = 0;
-const DECODE_INVALID: u32 = 1;
-const CALIB_INVALID: u32 = 2;
-const NON_FINITE: u32 = 3;
+// The mask reasons the twin writes, named as in shaders/measure.wgsl (tests/shaders.rs compares
+// them with the kernel's and with `MEASURE_REASONS`).
+/// Reason: a valid measurement.
+pub const VALID: u32 = 0;
+/// Reason: the decode did not give the pixel a code.
+pub const DECODE_INVALID: u32 = 1;
+/// Reason: the calibration is invalid at the pixel.
+pub const CALIB_INVALID: u32 = 2;
+/// Reason: a non-finite height or point.
+pub const NON_FINITE: u32 = 3;
 
 /// One pixel, as the shader computes it: (X, Y, h, reason bits).
 pub fn measure_pixel(code: f32, cal: [f32; 4], ev: Option<[f32; 4]>) -> [f32; 4] {

@@ -11,12 +11,11 @@ pub struct HeightParams {
     pub grid_width: u32,
     pub _pad: [u32; 2],
 }
-
-const _: () = assert!(
-    std::mem::size_of::<HeightParams>() == 16,
-    "WGSL Params is 16 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 4);
+crate::shaders::wgsl_layout!(HeightParams as "Params", size 16, {
+    band_pixels: 0,
+    grid_width: 4,
+    _pad: 8,
+});
 
 /// Timings of one GPU measurement (s).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]

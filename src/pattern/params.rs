@@ -38,13 +38,24 @@ pub struct PatternRenderParams {
     pub grid_width: u32,
     pub _pad: u32,
 }
-
-const _: () = assert!(
-    std::mem::size_of::<PatternRenderParams>() == 64,
-    "WGSL Params is 64 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(PatternRenderParams, offset_px) == 36);
-const _: () = assert!(std::mem::offset_of!(PatternRenderParams, row0) == 48);
+crate::shaders::wgsl_layout!(PatternRenderParams as "Params", size 64, {
+    width: 0,
+    height: 4,
+    kind: 8,
+    axis: 12,
+    bit: 16,
+    inverse: 20,
+    unit_px: 24,
+    period_px: 28,
+    line_width_px: 32,
+    offset_px: 36,
+    level_on: 40,
+    level_off: 44,
+    row0: 48,
+    words: 52,
+    grid_width: 56,
+    _pad: 60,
+});
 
 impl PatternRenderParams {
     /// The parameters of `role` in `set`, lit at `level_on` and unlit at `level_off` (8-bit).

@@ -1029,7 +1029,10 @@ fn coverage_of(
 /// The naive plan: straight-down views on a grid over the part's bounding box, spaced by the
 /// camera's field at the target height less the overlap, the box's mid-height at the target
 /// height.
-#[allow(clippy::too_many_arguments)]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the naive plan reads the part, rig, config, thresholds and the evaluated facets"
+)]
 fn naive_plan(
     mesh: &Mesh,
     rig: &Rig,

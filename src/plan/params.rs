@@ -313,6 +313,10 @@ pub struct Facet {
     /// Unit normal (from the winding, counter-clockwise outside), w: 0.
     pub normal: [f32; 4],
 }
+crate::shaders::wgsl_layout!(Facet as "Facet", size 32, {
+    centroid: 0,
+    normal: 16,
+});
 
 /// One candidate view: the posed camera and projector; must match `View` in
 /// shaders/plan.wgsl.
@@ -324,6 +328,10 @@ pub struct ViewDevices {
     /// The projector in the part frame.
     pub projector: DeviceParams,
 }
+crate::shaders::wgsl_layout!(ViewDevices as "View", size 224, {
+    camera: 0,
+    projector: 112,
+});
 
 /// Uniform parameters; must match `Params` in shaders/plan.wgsl.
 #[repr(C)]
@@ -352,11 +360,19 @@ pub struct VisParams {
     /// The BVH's root node (box min, left_first bits; box max, count bits).
     pub root: [[u32; 4]; 2],
 }
-
-const _: () = assert!(std::mem::size_of::<Facet>() == 32);
-const _: () = assert!(std::mem::size_of::<ViewDevices>() == 224);
-const _: () = assert!(std::mem::size_of::<VisParams>() == 80);
-const _: () = assert!(std::mem::offset_of!(VisParams, root) == 48);
+crate::shaders::wgsl_layout!(VisParams as "Params", size 80, {
+    jobs: 0,
+    grid_width: 4,
+    shadow_eps_mm: 8,
+    cos_max_incidence: 12,
+    max_footprint_mm: 16,
+    min_density_per_mm2: 20,
+    near_mm: 24,
+    far_mm: 28,
+    margin_px: 32,
+    _pad: 36,
+    root: 48,
+});
 
 impl VisParams {
     /// The parameters of `t` for `jobs` jobs (grid width and root set by the host).

@@ -274,7 +274,7 @@ pub fn plan_bands(
 
 /// [`plan_bands`] with `bounces` interreflection samples a pixel (16 B each) in a buffer of
 /// their own.
-#[allow(
+#[expect(
     clippy::too_many_arguments,
     reason = "plan_bands' arguments and one more"
 )]

@@ -44,6 +44,15 @@ pub struct DeviceParams {
     /// Centre of projection (mm).
     pub origin: [f32; 4],
 }
+crate::shaders::wgsl_layout!(DeviceParams as "Device", size 112, {
+    intrinsics: 0,
+    dist0: 16,
+    dist1: 32,
+    axis_x: 48,
+    axis_y: 64,
+    axis_z: 80,
+    origin: 96,
+});
 
 impl DeviceParams {
     /// Brown–Conrady distortion of normalised image coordinates `p` (the `distort` of
@@ -115,10 +124,23 @@ pub struct RaycastParams {
     /// `params.root`; set by [`raycast_band`].
     pub root: [[u32; 4]; 2],
 }
-
-const _: () = assert!(std::mem::size_of::<DeviceParams>() == 112);
-const _: () = assert!(std::mem::size_of::<RaycastParams>() == 304);
-const _: () = assert!(std::mem::offset_of!(RaycastParams, ss) == 240);
+crate::shaders::wgsl_layout!(RaycastParams as "Params", size 304, {
+    camera: 0,
+    projector: 112,
+    width: 224,
+    height: 228,
+    row0: 232,
+    rows: 236,
+    ss: 240,
+    _pad0: 244,
+    _pad2: 248,
+    grid_width: 252,
+    ref_dist_mm: 256,
+    shadow_eps_mm: 260,
+    tex_base: 264,
+    _pad: 268,
+    root: 272,
+});
 
 impl RaycastParams {
     /// Parameters of band `row0 .. row0 + rows` of `rig`'s camera with `ss × ss` samples.
@@ -171,8 +193,19 @@ pub struct ShadeParams {
     /// Padding.
     pub _pad: [u32; 2],
 }
-
-const _: () = assert!(std::mem::size_of::<ShadeParams>() == 48);
+crate::shaders::wgsl_layout!(ShadeParams as "ShadeParams", size 48, {
+    width: 0,
+    rows: 4,
+    samples: 8,
+    grid_width: 12,
+    proj_width: 16,
+    proj_height: 20,
+    white_e: 24,
+    ambient_e: 28,
+    black_level: 32,
+    gamma: 36,
+    _pad: 40,
+});
 
 /// Largest camera blur radius the shader's tap table holds (px).
 pub const MAX_BLUR_RADIUS: u32 = 15;
@@ -228,11 +261,28 @@ pub struct SensorParams {
     /// Normalised 1-D blur taps for offsets 0..=radius.
     pub weights: [[f32; 4]; 4],
 }
-
-const _: () = assert!(std::mem::size_of::<SensorParams>() == 176);
-const _: () = assert!(std::mem::offset_of!(SensorParams, vignetting) == 64);
-const _: () = assert!(std::mem::offset_of!(SensorParams, gains) == 96);
-const _: () = assert!(std::mem::offset_of!(SensorParams, weights) == 112);
+crate::shaders::wgsl_layout!(SensorParams as "Params", size 176, {
+    width: 0,
+    height: 4,
+    row0: 8,
+    rows: 12,
+    irr_row0: 16,
+    irr_rows: 20,
+    radius: 24,
+    bits: 28,
+    key: 32,
+    noise: 36,
+    out_offset: 40,
+    words: 44,
+    grid_width: 48,
+    full_dn: 52,
+    dn_per_e: 56,
+    read_noise_e: 60,
+    vignetting: 64,
+    vignetting_centre_px: 80,
+    gains: 96,
+    weights: 112,
+});
 
 /// The colour-filter gain of camera pixel (x, y) under `p` (the shader's `filter_gain`).
 #[inline(always)]
@@ -353,8 +403,15 @@ pub struct SubsurfaceParams {
     /// Padding.
     pub _pad: [u32; 2],
 }
-
-const _: () = assert!(std::mem::size_of::<SubsurfaceParams>() == 32);
+crate::shaders::wgsl_layout!(SubsurfaceParams as "Params", size 32, {
+    width: 0,
+    rows: 4,
+    reach: 8,
+    grid_width: 12,
+    fraction: 16,
+    inv_two_sigma2: 20,
+    _pad: 24,
+});
 
 impl SubsurfaceParams {
     /// The spread of `spec` for a band of `rows` rows of a `width`-px camera whose nominal
@@ -404,8 +461,18 @@ pub struct InterreflectParams {
     /// The BVH's root node, set by the GPU host.
     pub root: [[u32; 4]; 2],
 }
-
-const _: () = assert!(std::mem::size_of::<InterreflectParams>() == 176);
+crate::shaders::wgsl_layout!(InterreflectParams as "Params", size 176, {
+    projector: 0,
+    width: 112,
+    rows: 116,
+    row0: 120,
+    grid_width: 124,
+    ref_dist_mm: 128,
+    shadow_eps_mm: 132,
+    tex_base: 136,
+    _pad: 140,
+    root: 144,
+});
 
 impl InterreflectParams {
     /// The bounce pass of the band `row0 .. row0 + rows` of `rig`'s camera.

@@ -44,7 +44,7 @@ fn wrap(x: F, p: f32, inv_p: f32) -> F {
 }
 
 /// Same polynomial as the shader's `fast_atan2`, per lane.
-#[allow(
+#[expect(
     clippy::excessive_precision,
     reason = "coefficients as published (Abramowitz & Stegun 4.4.49), as in the shader"
 )]
@@ -76,7 +76,7 @@ fn fast_atan2(y: F, x: F) -> F {
 /// Natural log of positive `x` by exponent and mantissa (the shader's `ln_poly`): the mantissa
 /// is centred on [sqrt(1/2), sqrt(2)) and ln(1 + f) = f P(f) with a degree-6 least-squares P
 /// (|error| < 5e-7). 0 gives about -88, +inf about 89.
-#[allow(
+#[expect(
     clippy::excessive_precision,
     reason = "fitted f32 coefficients, as in the shader"
 )]
@@ -101,7 +101,7 @@ fn ln_poly(x: F) -> F {
 /// e^x (the shader's `exp_poly`): 2^(x log2 e) split into 2^i (exponent bits) and 2^f, f in
 /// [0, 1), by a degree-5 least-squares polynomial (relative error < 2e-7); the exponent is
 /// clamped to [-126, 126].
-#[allow(
+#[expect(
     clippy::excessive_precision,
     reason = "fitted f32 coefficients, as in the shader"
 )]
@@ -121,7 +121,7 @@ fn exp_poly(x: F) -> F {
 /// erfinv(x) for x in [0, 1) (the shader's `erfinv_poly`; Giles 2010, "Approximating the erfinv
 /// function", single precision): w = -ln(1 - x²), erfinv(x) = x P(w - 2.5) for w < 5, else
 /// x Q(sqrt(w) - 3); both branches evaluated and one selected.
-#[allow(
+#[expect(
     clippy::excessive_precision,
     reason = "coefficients as published (Giles 2010), as in the shader"
 )]
@@ -399,7 +399,7 @@ fn gray_refine(
 /// Decodes axis a of the L pixels at i. The line shift is estimated before the Gray code is
 /// read, so that the estimator's state and the Gray code's are not live together. `N`: the
 /// axis's shift count where the kernel is compiled for it ([`SPECIAL_SHIFTS`]), else 0.
-#[allow(
+#[expect(
     clippy::too_many_arguments,
     reason = "the shader's arguments plus the Gray code read on bytes"
 )]

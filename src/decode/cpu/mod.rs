@@ -19,10 +19,6 @@
 //! the pixel's threshold) that give the f32 comparisons for every sample byte. 16-bit stacks
 //! keep the f32 reader. [`KernelChoice`] forces the portable lanes, the AVX2 lanes one register
 //! wide, or the f32 Gray reader, to test and time each.
-#![allow(
-    clippy::needless_range_loop,
-    reason = "keeps the code comparable to the shader"
-)]
 
 use rayon::prelude::*;
 
@@ -35,7 +31,10 @@ pub use super::params::{
 };
 const TAU: f32 = std::f32::consts::TAU;
 /// 1 / (2π²), the shader's `INV_2PI2`: blur σ² = β p² / (2π²).
-#[allow(clippy::excessive_precision)]
+#[expect(
+    clippy::excessive_precision,
+    reason = "the shader's constant, digit for digit"
+)]
 const INV_2PI2: f32 = 0.050_660_591_821_168_89;
 
 /// Pixels decoded together (the shader's vec4, wider).
@@ -1072,7 +1071,7 @@ mod avx2 {
             let mut binary = zero;
             /// Bit b: updates the running XOR; returns (|d| with inverses, else I; weak).
             #[inline(always)]
-            #[allow(
+            #[expect(
                 clippy::too_many_arguments,
                 reason = "the reader's state, passed in registers"
             )]

@@ -166,7 +166,7 @@ fn var_of(s: f32, k: f32) -> f32 {
 /// Whether pixel `i` (valid, with two pixels on each side along `step` inside the map) is
 /// flying in coordinates `c`, σ `s` scaled by the noise factor `k`, along `step` (1: the row,
 /// the width: the column): the cheap test of the jump first, as almost every pixel fails it.
-#[allow(
+#[expect(
     clippy::too_many_arguments,
     reason = "the maps and thresholds, passed in registers"
 )]

@@ -29,7 +29,7 @@ fn unit(h: u32) -> f32 {
 
 /// The bounce sample of ray `(o, d)`: `(u px, v px, weight, 0)`, zero where nothing lit is
 /// hit (the shader's `bounce`).
-#[allow(
+#[expect(
     clippy::too_many_arguments,
     reason = "the shader's inputs: parameters, mesh, albedo and textures, the ray, X's albedo"
 )]

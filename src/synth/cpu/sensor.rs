@@ -381,7 +381,7 @@ struct Shared<'a> {
 /// Fills `blk` for the `pixels` pixels from camera pixel `index0` whose samples are `samples`
 /// (`sp.samples` each); `p` holds the sweep's vignetting, `gains` whether a frame has gains.
 #[inline(always)]
-#[allow(
+#[expect(
     clippy::too_many_arguments,
     reason = "the block's inputs, all read in its one pass"
 )]
