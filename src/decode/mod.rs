@@ -2,8 +2,8 @@
 //! each coded axis, its standard uncertainty (px), the modulation, and a mask saying why a pixel
 //! is invalid. The math runs in the `decode` kernel (shaders/decode.wgsl) or its CPU twin
 //! ([`cpu`]); this module runs them, then the host passes on either device's output (the
-//! stripe settling of [`settle`], the jump test for mixed pixels of [`flying`], the Gray edge
-//! level of [`edge`]), and writes the outputs. The thresholds, the output maps, the mask
+//! stripe settling of [`passes::settle`], the jump test for mixed pixels of [`passes::flying`], the Gray edge
+//! level of [`passes::edge`]), and writes the outputs. The thresholds, the output maps, the mask
 //! reasons and the kernel's parameter block are in [`params`].
 //!
 //! The estimator (Gray code, line shift, stripe boundaries, settling, Gray edge level, finer
@@ -11,11 +11,11 @@
 //! "Decoding"; what its rules change is measured in docs/robustness.md.
 
 pub mod cpu;
-pub mod edge;
-pub mod flying;
 pub mod gpu;
 pub mod params;
-pub mod settle;
+pub mod passes;
+
+use passes::{edge, flying, settle};
 
 use std::path::Path;
 use std::time::Instant;

@@ -1,9 +1,9 @@
-//! The parameter block of shaders/height.wgsl (with its layout asserts) and the GPU
+//! The parameter block of shaders/measure.wgsl (with its layout asserts) and the GPU
 //! measurement's timings.
 
 use bytemuck::{Pod, Zeroable};
 
-/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/height.wgsl.
+/// The kernel's parameter block. Must be kept in sync with `Params` in shaders/measure.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct HeightParams {
@@ -14,12 +14,11 @@ pub struct HeightParams {
     /// Padding to the WGSL layout.
     pub _pad: [u32; 2],
 }
-
-const _: () = assert!(
-    std::mem::size_of::<HeightParams>() == 16,
-    "WGSL Params is 16 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(HeightParams, grid_width) == 4);
+crate::shaders::wgsl_layout!(HeightParams as "Params", size 16, {
+    band_pixels: 0,
+    grid_width: 4,
+    _pad: 8,
+});
 
 /// Timings of one GPU measurement (s).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]

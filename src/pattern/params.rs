@@ -1,4 +1,4 @@
-//! The parameter block of shaders/pattern_render.wgsl (with its layout asserts) and its frame
+//! The parameter block of shaders/pattern.wgsl (with its layout asserts) and its frame
 //! kinds, shared by the CPU twin ([`super::cpu`]) and the GPU host ([`super::gpu`]).
 
 use bytemuck::{Pod, Zeroable};
@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::pattern::{Axis, FrameRole, PatternSet};
 
 // Frame kinds of `PatternRenderParams::kind`; the same constants are in
-// shaders/pattern_render.wgsl (a test checks them).
+// shaders/pattern.wgsl (a test checks them).
 /// Every pixel lit.
 pub const KIND_WHITE: u32 = 0;
 /// Every pixel unlit.
@@ -16,7 +16,7 @@ pub const KIND_GRAY: u32 = 2;
 /// One line-shift frame.
 pub const KIND_LINE: u32 = 3;
 
-/// Must be kept in sync with `Params` in shaders/pattern_render.wgsl.
+/// Must be kept in sync with `Params` in shaders/pattern.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq, Eq)]
 pub struct PatternRenderParams {
@@ -53,13 +53,24 @@ pub struct PatternRenderParams {
     /// Padding to the WGSL layout.
     pub _pad: u32,
 }
-
-const _: () = assert!(
-    std::mem::size_of::<PatternRenderParams>() == 64,
-    "WGSL Params is 64 bytes"
-);
-const _: () = assert!(std::mem::offset_of!(PatternRenderParams, offset_px) == 36);
-const _: () = assert!(std::mem::offset_of!(PatternRenderParams, row0) == 48);
+crate::shaders::wgsl_layout!(PatternRenderParams as "Params", size 64, {
+    width: 0,
+    height: 4,
+    kind: 8,
+    axis: 12,
+    bit: 16,
+    inverse: 20,
+    unit_px: 24,
+    period_px: 28,
+    line_width_px: 32,
+    offset_px: 36,
+    level_on: 40,
+    level_off: 44,
+    row0: 48,
+    words: 52,
+    grid_width: 56,
+    _pad: 60,
+});
 
 impl PatternRenderParams {
     /// The parameters of `role` in `set`, lit at `level_on` and unlit at `level_off` (8-bit).

@@ -1,5 +1,5 @@
 //! Constraints, workspace and configuration of the sensor planner, and the Pod structs that the
-//! `plan_visibility` kernel (shaders/plan_visibility.wgsl) shares with its CPU twin
+//! `plan` kernel (shaders/plan.wgsl) shares with its CPU twin
 //! (src/plan/cpu.rs) and its host (src/plan/gpu.rs).
 
 use bytemuck::{Pod, Zeroable};
@@ -10,7 +10,7 @@ use crate::errormodel::params::PoseSigma;
 use crate::synth::params::DeviceParams;
 
 /// Failure bits of one facet under one view (0: every constraint met). Must match the
-/// `FAIL_*` constants of shaders/plan_visibility.wgsl.
+/// `FAIL_*` constants of shaders/plan.wgsl.
 pub mod fail {
     /// The facet faces away from the camera (visibility).
     pub const CAMERA_BACKFACING: u32 = 1;
@@ -410,7 +410,7 @@ impl Constraints {
 /// (`synth::params::SHADOW_EPS_MM`): 20× the f32 error of a point 500 mm away.
 pub const SHADOW_EPS_MM: f32 = 1e-3;
 
-/// One facet as the kernel reads it; must match `Facet` in shaders/plan_visibility.wgsl.
+/// One facet as the kernel reads it; must match `Facet` in shaders/plan.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct Facet {
@@ -419,9 +419,13 @@ pub struct Facet {
     /// Unit normal (from the winding, counter-clockwise outside), w: 0.
     pub normal: [f32; 4],
 }
+crate::shaders::wgsl_layout!(Facet as "Facet", size 32, {
+    centroid: 0,
+    normal: 16,
+});
 
 /// One candidate view: the posed camera and projector; must match `View` in
-/// shaders/plan_visibility.wgsl.
+/// shaders/plan.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct ViewDevices {
@@ -430,8 +434,12 @@ pub struct ViewDevices {
     /// The projector in the part frame.
     pub projector: DeviceParams,
 }
+crate::shaders::wgsl_layout!(ViewDevices as "View", size 224, {
+    camera: 0,
+    projector: 112,
+});
 
-/// Uniform parameters; must match `Params` in shaders/plan_visibility.wgsl.
+/// Uniform parameters; must match `Params` in shaders/plan.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
 pub struct VisParams {
@@ -458,11 +466,19 @@ pub struct VisParams {
     /// The BVH's root node (box min, left_first bits; box max, count bits).
     pub root: [[u32; 4]; 2],
 }
-
-const _: () = assert!(std::mem::size_of::<Facet>() == 32);
-const _: () = assert!(std::mem::size_of::<ViewDevices>() == 224);
-const _: () = assert!(std::mem::size_of::<VisParams>() == 80);
-const _: () = assert!(std::mem::offset_of!(VisParams, root) == 48);
+crate::shaders::wgsl_layout!(VisParams as "Params", size 80, {
+    jobs: 0,
+    grid_width: 4,
+    shadow_eps_mm: 8,
+    cos_max_incidence: 12,
+    max_footprint_mm: 16,
+    min_density_per_mm2: 20,
+    near_mm: 24,
+    far_mm: 28,
+    margin_px: 32,
+    _pad: 36,
+    root: 48,
+});
 
 impl VisParams {
     /// The parameters of `t` for `jobs` jobs (grid width and root set by the host).
