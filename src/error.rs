@@ -146,7 +146,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            source: crate::io::explain_os_error(source),
         }
     }
 

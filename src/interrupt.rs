@@ -97,6 +97,13 @@ pub fn install() {
         INSTALLED.store(false, Ordering::SeqCst);
         return;
     }
+    // A write past `ulimit -f` then fails with EFBIG, which the writer reports naming its file
+    // ("file size limit exceeded") and cleans up after, instead of the process dying of
+    // SIGXFSZ with its temporary outputs left behind.
+    // SAFETY: setting a signal's disposition to SIG_IGN is always valid.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     for signal in [libc::SIGINT, libc::SIGTERM] {
         // SAFETY: a zeroed sigaction with a plain handler and an empty mask is valid; the
         // handler only calls write(2).
@@ -124,6 +131,7 @@ fn on_interrupt(signal: i32) {
         return;
     }
     STOPPED.store(true, Ordering::SeqCst);
+    stop_children(signal);
     remove_partials();
     eprintln!(
         "gcls: interrupted by {}: stopped before the commit point; no output was written, any earlier output is unchanged",
@@ -155,6 +163,73 @@ fn remove_partials() {
             cleanup(dir);
         }
     }
+}
+
+/// Child processes running now (a benchmark's `gcls decode`, a Python peer).
+static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+
+/// Passes the signal on to every registered child process and waits (up to 0.5 s) for them
+/// to exit, so that none runs on, or writes into a removed temporary directory, once this
+/// process is gone.
+fn stop_children(signal: i32) {
+    let children = CHILDREN.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    for &pid in &children {
+        // SAFETY: signals a child this process spawned and has not reaped (it is unregistered
+        // after `wait`), so the pid is not reused.
+        unsafe { libc::kill(pid as libc::pid_t, signal) };
+    }
+    for _ in 0..50 {
+        let running = children.iter().any(|&pid| {
+            // SAFETY: signal 0 only checks whether the (unreaped) child still runs.
+            let exists = unsafe { libc::kill(pid as libc::pid_t, 0) } == 0;
+            // A zombie has exited.
+            let zombie = std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+                s.rsplit_once(')')
+                    .is_some_and(|(_, r)| r.trim_start().starts_with('Z'))
+            });
+            exists && !zombie
+        });
+        if !running {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
+/// Records a child process, to be passed a SIGINT or SIGTERM this process gets before its
+/// commit point; [`unregister_child`] once it has been waited for.
+pub fn register_child(pid: u32) {
+    CHILDREN.lock().unwrap_or_else(|e| e.into_inner()).push(pid);
+}
+
+/// Forgets a child process registered with [`register_child`] (after waiting for it).
+pub fn unregister_child(pid: u32) {
+    CHILDREN
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .retain(|&p| p != pid);
+}
+
+/// Runs `command` to its end as a child that a signal to this process stops too
+/// ([`register_child`]); fails with [`Error::Interrupted`] once a signal stopped the run.
+pub fn run_child(command: &mut std::process::Command) -> std::io::Result<std::process::ExitStatus> {
+    check().map_err(|_| std::io::Error::from(std::io::ErrorKind::Interrupted))?;
+    let mut child = command.spawn()?;
+    register_child(child.id());
+    let status = child.wait();
+    unregister_child(child.id());
+    status
+}
+
+/// Runs `command` to its end, capturing its output, as [`run_child`] does.
+pub fn run_child_output(command: &mut std::process::Command) -> std::io::Result<std::process::Output> {
+    check().map_err(|_| std::io::Error::from(std::io::ErrorKind::Interrupted))?;
+    let child = command.spawn()?;
+    let pid = child.id();
+    register_child(pid);
+    let output = child.wait_with_output();
+    unregister_child(pid);
+    output
 }
 
 /// Records a temporary output, to be removed if a signal stops the run.

@@ -44,17 +44,73 @@ pub fn shown(path: &Path) -> String {
     escape_controls(&path.to_string_lossy())
 }
 
-/// `text` with every control character escaped (see [`shown`]).
+/// The most characters of a message or value shown whole by [`escape_controls`]; a longer one
+/// keeps its first and last [`SHOWN_KEEP_CHARS`] characters and says how many were left out.
+pub const MAX_SHOWN_CHARS: usize = 2048;
+/// The characters kept at each end of a text cut by [`escape_controls`].
+pub const SHOWN_KEEP_CHARS: usize = 512;
+
+/// `text` with every control character escaped (see [`shown`]), and cut to its first and last
+/// [`SHOWN_KEEP_CHARS`] characters when longer than [`MAX_SHOWN_CHARS`] (a 10-MB value a user
+/// gave is not echoed whole).
 pub fn escape_controls(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        if c.is_control() {
-            out.extend(c.escape_default());
-        } else {
-            out.push(c);
+    let escape = |part: &str, out: &mut String| {
+        for c in part.chars() {
+            if c.is_control() {
+                out.extend(c.escape_default());
+            } else {
+                out.push(c);
+            }
         }
+    };
+    let mut out = String::with_capacity(text.len().min(4 * MAX_SHOWN_CHARS));
+    let count = text.chars().count();
+    if count <= MAX_SHOWN_CHARS {
+        escape(text, &mut out);
+        return out;
     }
+    let head_end = text
+        .char_indices()
+        .nth(SHOWN_KEEP_CHARS)
+        .map_or(text.len(), |(i, _)| i);
+    let tail_start = text
+        .char_indices()
+        .nth(count - SHOWN_KEEP_CHARS)
+        .map_or(text.len(), |(i, _)| i);
+    escape(&text[..head_end], &mut out);
+    out.push_str(&format!(
+        " [... {} characters left out ...] ",
+        count - 2 * SHOWN_KEEP_CHARS
+    ));
+    escape(&text[tail_start..], &mut out);
     out
+}
+
+/// What an existing path that is not a regular file or directory is, for messages: "FIFO
+/// (named pipe)", "character device", "symlink loop (or a chain of more than 40 symlinks)"...
+/// `meta` comes from `symlink_metadata` of a path already resolved with [`resolve`], so a
+/// symlink there is one that does not end.
+fn what_it_is(meta: &fs::Metadata) -> &'static str {
+    if meta.file_type().is_symlink() {
+        "symlink loop (or a chain of more than 40 symlinks)"
+    } else if meta.is_file() {
+        "regular file"
+    } else {
+        crate::limits::file_kind(meta)
+    }
+}
+
+/// The operating system's error, said plainly where its own words mislead: ENOSPC is "disk
+/// full", EFBIG "file size limit exceeded", ELOOP "symlink loop". Used by [`Error::io`].
+pub fn explain_os_error(source: std::io::Error) -> std::io::Error {
+    let why = match source.raw_os_error() {
+        Some(libc::ENOSPC) => "disk full (no space left on the device)",
+        Some(libc::EDQUOT) => "disk quota exceeded (disk full for this user)",
+        Some(libc::EFBIG) => "file size limit exceeded (`ulimit -f`, or the file system's largest file)",
+        Some(libc::ELOOP) => "symlink loop (too many levels of symbolic links)",
+        _ => return source,
+    };
+    std::io::Error::new(source.kind(), why)
 }
 
 // ---- temporary names ---------------------------------------------------------------------
@@ -608,13 +664,28 @@ pub fn write_atomic(
     path: &Path,
     fill: impl FnOnce(&mut BufWriter<fs::File>) -> Result<()>,
 ) -> Result<()> {
-    let (tmp, file) = TempFile::create(path)?;
-    let mut writer = BufWriter::new(file);
-    fill(&mut writer)?;
-    writer.flush().map_err(|e| Error::io(path, e))?;
-    drop(writer);
-    let _guard = interrupt::commit_lock()?;
-    tmp.persist(path)
+    let written = (|| {
+        let (tmp, file) = TempFile::create(path)?;
+        let mut writer = BufWriter::new(file);
+        fill(&mut writer)?;
+        writer.flush().map_err(|e| Error::io(path, e))?;
+        drop(writer);
+        let _guard = interrupt::commit_lock()?;
+        tmp.persist(path)
+    })();
+    written.map_err(as_recorded)
+}
+
+/// An I/O error on a file inside an output directory being assembled names the file where it
+/// would have been once committed ([`recorded_path`]), not its temporary `.partial` place.
+fn as_recorded(e: Error) -> Error {
+    match e {
+        Error::Io { path, source } => Error::Io {
+            path: PathBuf::from(recorded_path(&path)),
+            source,
+        },
+        e => e,
+    }
 }
 
 /// What an existing file must look like for [`OutputFiles`] to replace it: something gcls wrote.
@@ -626,6 +697,12 @@ pub enum FileKind {
     Json,
     /// A text file whose first line is the new one's first line.
     Text,
+    /// A text report that starts with this stable header (the part of its first line that
+    /// holds no figure, timing or date), as the new one does.
+    Header(&'static str),
+    /// A file holding one non-negative decimal integer and a newline (the peak memory file
+    /// [`crate::mem::PEAK_RSS_FILE_ENV`] names).
+    Integer,
     /// Any file: the user asked to replace it (`--force`).
     Forced,
 }
@@ -652,6 +729,11 @@ impl FileKind {
                 let first = |b: &[u8]| b.split(|&c| c == b'\n').next().map(<[u8]>::to_vec);
                 !new.is_empty() && first(old) == first(new)
             }
+            FileKind::Header(h) => old.starts_with(h.as_bytes()) && new.starts_with(h.as_bytes()),
+            FileKind::Integer => {
+                let digits = old.strip_suffix(b"\n").unwrap_or(old);
+                !digits.is_empty() && digits.len() <= 20 && digits.iter().all(u8::is_ascii_digit)
+            }
             FileKind::Forced => true,
         }
     }
@@ -661,6 +743,8 @@ impl FileKind {
             FileKind::Magic(_) => "a file of this kind gcls wrote (its magic bytes differ)",
             FileKind::Json => "a JSON report of this kind gcls wrote",
             FileKind::Text => "a report of this kind gcls wrote",
+            FileKind::Header(_) => "a report of this kind gcls wrote (its first line differs)",
+            FileKind::Integer => "a peak memory figure gcls wrote (one decimal number)",
             FileKind::Forced => "any file",
         }
     }
@@ -684,7 +768,11 @@ fn check_file_target(path: &Path, kind: FileKind, new: Option<&[u8]>) -> Result<
         )),
         Ok(m) if !m.is_file() => Err(Error::param(
             "output",
-            format!("{} exists and is not a regular file", shown(path)),
+            format!(
+                "{} is a {}, not a regular file; gcls writes its output files only as regular files: choose another path",
+                shown(path),
+                what_it_is(&m)
+            ),
         )),
         Ok(_) => {
             let mut head = Vec::new();
@@ -699,6 +787,7 @@ fn check_file_target(path: &Path, kind: FileKind, new: Option<&[u8]>) -> Result<
                     Ok(serde_json::Value::Object(_))
                 ),
                 (FileKind::Text, None) => std::str::from_utf8(&head).is_ok(),
+                (FileKind::Header(h), None) => kind.owns(&head, h.as_bytes()),
                 (_, None) => kind.owns(&head, &[]),
             };
             if owned {
@@ -835,16 +924,7 @@ impl OutputDir {
         let shown_as = target.to_path_buf();
         let target = resolve(target);
         check_not_input(&target, &shown_as)?;
-        let seen = match fs::symlink_metadata(&target) {
-            Ok(m) if m.is_dir() => check_owned(&target, &shown_as)?,
-            Ok(_) => {
-                return Err(Error::param(
-                    "output",
-                    format!("{} is a file, expected a directory", shown(&shown_as)),
-                ))
-            }
-            Err(_) => None,
-        };
+        let seen = check_dir_target(&target, &shown_as)?;
         let parent = target.parent().unwrap_or(Path::new("/")).to_path_buf();
         fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
         clean_stale_partials(&parent);
@@ -945,12 +1025,7 @@ impl OutputDir {
                 }
                 Some(replace_dir(tmp, &self.target).map_err(|e| Error::io(&self.target, e))?)
             }
-            Ok(_) => {
-                return Err(Error::param(
-                    "output",
-                    format!("{} is a file, expected a directory", shown(&self.shown_as)),
-                ))
-            }
+            Ok(m) => return Err(not_a_dir(&self.shown_as, &m)),
         };
         if !nested {
             interrupt::mark_committed();
@@ -967,6 +1042,37 @@ impl OutputDir {
     }
 }
 
+fn not_a_dir(shown_as: &Path, meta: &fs::Metadata) -> Error {
+    Error::param(
+        "output",
+        format!(
+            "{} is a {}, expected a directory",
+            shown(shown_as),
+            what_it_is(meta)
+        ),
+    )
+}
+
+/// The ownership checks of an output directory (`target` resolved): not a file or other
+/// non-directory, and empty or holding only what gcls wrote; returns the marker id found.
+fn check_dir_target(target: &Path, shown_as: &Path) -> Result<Option<String>> {
+    match fs::symlink_metadata(target) {
+        Ok(m) if m.is_dir() => check_owned(target, shown_as),
+        Ok(m) => Err(not_a_dir(shown_as, &m)),
+        Err(_) => Ok(None),
+    }
+}
+
+/// Checks, before any work, that `path` may become an output directory ([`OutputDir::create`]
+/// checks it again when it starts): not a file or other non-directory, not an input of the
+/// command (as far as the inputs are noted by then), and empty or an output gcls wrote.
+pub fn precheck_dir(path: &Path) -> Result<()> {
+    interrupt::check()?;
+    let target = resolve(path);
+    check_not_input(&target, path)?;
+    check_dir_target(&target, path).map(|_| ())
+}
+
 impl Drop for OutputDir {
     fn drop(&mut self) {
         if let Some(tmp) = self.tmp.take() {
@@ -974,6 +1080,81 @@ impl Drop for OutputDir {
             let _ = fs::remove_dir_all(&tmp);
             interrupt::unregister(&tmp);
         }
+    }
+}
+
+// ---- scratch directories -------------------------------------------------------------------
+
+/// The name part that marks a scratch directory's temporary name.
+const SCRATCH_NAME: &str = "gcls-scratch";
+
+/// A temporary working directory (a benchmark's stack and its decodes) in the system's
+/// temporary directory, named like every temporary output
+/// (`.gcls-scratch.gcls<pid>-<start>.<random>.partial`): removed when dropped (on any error),
+/// removed by a signal, and, should the process be killed, found and removed by the next gcls
+/// run that makes one. Outputs written inside it are not the command's output: committing one
+/// does not pass the command's commit point, so a signal still stops the command.
+pub struct Scratch {
+    path: PathBuf,
+}
+
+impl Scratch {
+    /// Creates a scratch directory in [`std::env::temp_dir`], first removing the scratch
+    /// directories of gcls processes that are gone.
+    pub fn new() -> Result<Self> {
+        Self::new_in(&std::env::temp_dir())
+    }
+
+    /// Creates a scratch directory in `parent` (see [`Scratch::new`]).
+    pub fn new_in(parent: &Path) -> Result<Self> {
+        interrupt::check()?;
+        clean_stale_partials(parent);
+        let path = tempfile::Builder::new()
+            .prefix(&temp_prefix(Path::new(SCRATCH_NAME)))
+            .suffix(".partial")
+            .rand_bytes(6)
+            .tempdir_in(parent)
+            .map_err(|e| Error::io(parent, e))?
+            .keep();
+        register_temporary(&path);
+        Ok(Scratch { path })
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = fs::remove_dir_all(&self.path);
+        interrupt::unregister(&self.path);
+    }
+}
+
+/// Checks, before any work, a file that an environment variable names as an output (the
+/// peak memory file [`crate::mem::PEAK_RSS_FILE_ENV`]): the checks of [`precheck_file`], with
+/// the variable named in the error.
+pub fn precheck_env_file(var: &str, path: &Path, kind: FileKind) -> Result<()> {
+    precheck_file(path, kind).map_err(|e| env_error(var, e))
+}
+
+/// Writes `bytes` to the file that the environment variable `var` names, through the same
+/// guard as every output file ([`OutputFiles`]): never over or inside an input, never over a
+/// non-regular file or one gcls did not write as `kind`, atomically.
+pub fn write_env_file(var: &str, path: &Path, kind: FileKind, bytes: &[u8]) -> Result<()> {
+    let mut files = OutputFiles::new();
+    files
+        .add(path, kind, bytes)
+        .and_then(|()| files.commit())
+        .map_err(|e| env_error(var, e))
+}
+
+fn env_error(var: &str, e: Error) -> Error {
+    match e {
+        Error::Param { message, .. } => Error::param(var, message),
+        e => e,
     }
 }
 
@@ -1053,27 +1234,39 @@ fn write_image(
             image::codecs::png::CompressionType::Fast,
             image::codecs::png::FilterType::Adaptive,
         );
-        image::ImageEncoder::write_image(encoder, data, width, height, color).map_err(|e| {
-            Error::Image {
-                path: path.to_path_buf(),
-                message: e.to_string(),
-            }
-        })
+        image::ImageEncoder::write_image(encoder, data, width, height, color)
+            .map_err(|e| encode_error(path, e))
     })
+}
+
+/// An image encoder's failure: a write that failed is an I/O error on `path` (disk full, file
+/// size limit), not an image that cannot be decoded.
+fn encode_error(path: &Path, e: image::ImageError) -> Error {
+    match e {
+        image::ImageError::IoError(io) => Error::io(path, io),
+        e => Error::param(
+            "output",
+            format!("{}: cannot encode the image: {e}", shown(path)),
+        ),
+    }
+}
+
+fn tiff_error(path: &Path, e: tiff::TiffError) -> Error {
+    match e {
+        tiff::TiffError::IoError(io) => Error::io(path, io),
+        e => Error::param(
+            "output",
+            format!("{}: cannot encode the TIFF image: {e}", shown(path)),
+        ),
+    }
 }
 
 /// Writes a 32-bit float grayscale TIFF (NaN allowed).
 pub fn write_tiff_f32(path: &Path, width: u32, height: u32, data: &[f32]) -> Result<()> {
     write_atomic(path, |w| {
-        let mut enc = tiff::encoder::TiffEncoder::new(w).map_err(|e| Error::Image {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let mut enc = tiff::encoder::TiffEncoder::new(w).map_err(|e| tiff_error(path, e))?;
         enc.write_image::<tiff::encoder::colortype::Gray32Float>(width, height, data)
-            .map_err(|e| Error::Image {
-                path: path.to_path_buf(),
-                message: e.to_string(),
-            })
+            .map_err(|e| tiff_error(path, e))
     })
 }
 

@@ -121,10 +121,12 @@ pub fn human_bytes(bytes: u64) -> String {
 
 /// Refuses anything at `path` but a regular file (after following symlinks), before it is
 /// opened: a FIFO, socket or device would block or never end, a directory cannot be read.
-/// `what` names the file's role in errors ("frame 3", "scene file").
+/// `what` names the file's role in errors ("frame 3", "scene file"). The file is noted as an
+/// input of the command ([`crate::io::note_input`]), which no output may then replace.
 pub fn check_regular_file(path: &Path, what: &str) -> Result<()> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if meta.is_file() {
+        crate::io::note_input(path);
         return Ok(());
     }
     let kind = file_kind(&meta);
@@ -137,7 +139,8 @@ pub fn check_regular_file(path: &Path, what: &str) -> Result<()> {
     ))
 }
 
-fn file_kind(meta: &std::fs::Metadata) -> &'static str {
+/// What a path that is not a regular file is: "FIFO (named pipe)", "socket", "directory"...
+pub(crate) fn file_kind(meta: &std::fs::Metadata) -> &'static str {
     #[cfg(unix)]
     {
         use std::os::unix::fs::FileTypeExt;

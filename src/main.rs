@@ -485,6 +485,7 @@ fn run(cli: Cli) -> Result<()> {
     gcls::interrupt::install();
     gcls::io::guard_inputs();
     gcls::gpu::check_gpu_required_env()?;
+    gcls::mem::precheck_peak_rss_file()?;
     gcls::stack::set_allow_outside(cli.allow_outside);
     let device = cli.device;
     match cli.command {
@@ -636,6 +637,7 @@ fn cmd_synth(a: SynthArgs, device: Option<DeviceChoice>) -> Result<()> {
         seed: a.seed,
     };
     let scene = Scene::load_with(&a.scene, &overrides)?;
+    gcls::io::precheck_dir(&a.out)?;
     let gpu = open_device(device)?;
     let bar = indicatif::ProgressBar::new(1);
     bar.set_style(
@@ -711,13 +713,14 @@ fn cmd_accuracy(a: AccuracyArgs, device: Option<DeviceChoice>) -> Result<()> {
     let out = a.out;
     let md = out.with_extension("md");
     gcls::io::precheck_file(&out, gcls::io::FileKind::Json)?;
-    gcls::io::precheck_file(&md, gcls::io::FileKind::Text)?;
+    let md_kind = gcls::io::FileKind::Header(gcls::accuracy::TABLE_HEADER);
+    gcls::io::precheck_file(&md, md_kind)?;
     let report = gcls::accuracy::run_study(&opts, gpu.as_ref())?;
     let table = report.to_string();
     // The report and its table commit together.
     let mut files = gcls::io::OutputFiles::new();
     files.add(&out, gcls::io::FileKind::Json, &json_bytes(&out, &report)?)?;
-    files.add(&md, gcls::io::FileKind::Text, table.as_bytes())?;
+    files.add(&md, md_kind, table.as_bytes())?;
     files.commit()?;
     println!("{table}");
     println!("wrote {} and {}", shown(&out), shown(&md));
@@ -751,6 +754,7 @@ fn cmd_bench_suite(
 }
 
 fn cmd_bench_height(a: BenchHeightArgs, device: Option<DeviceChoice>) -> Result<()> {
+    gcls::io::precheck_file(&a.out, gcls::io::FileKind::Json)?;
     let gpu = open_device(device)?;
     let report = gcls::measure::bench(a.camera.0, a.camera.1, a.repeat, gpu.as_ref())?;
     print_and_write(&a.out, &report)
@@ -770,6 +774,7 @@ fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()
         );
         return Ok(());
     }
+    gcls::io::precheck_file(&a.out, gcls::io::FileKind::Json)?;
     let gpu = open_device(device)?;
     let opts = SynthBenchOptions::from_flags(
         a.camera,
@@ -784,6 +789,7 @@ fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()
 }
 
 fn cmd_bench_decode(a: BenchDecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
+    gcls::io::precheck_file(&a.out, gcls::io::FileKind::Json)?;
     let gpu = open_device(device)?;
     let opts =
         gcls::bench::DecodeBenchOptions::from_flags(a.camera, a.quick, a.repeat, !a.no_peers);
@@ -796,7 +802,7 @@ fn cmd_plan(a: PlanArgs, device: Option<DeviceChoice>) -> Result<()> {
     let config = gcls::plan::PlanConfig::from_flags(a.config.as_deref(), a.camera)?;
     let plan = gcls::plan::run(&a.part, &a.out, &config, gpu.as_ref())?;
     println!("{plan}");
-    println!("wrote {}", a.out.display());
+    println!("wrote {}", shown(&a.out));
     Ok(())
 }
 
@@ -805,14 +811,20 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
     let opts =
         gcls::inspect::InspectOptions::from_flags(a.pose_error_mm, a.pose_error_deg, a.icp, a.seed);
     let report = gcls::inspect::run(&a.part, &a.plan, &a.out, &opts, gpu.as_ref())?;
-    println!("{report} -> {}", a.out.display());
+    println!("{report} -> {}", shown(&a.out));
     Ok(())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = run(cli);
-    gcls::mem::report_peak_rss();
+    let mut result = run(cli);
+    if let Err(e) = gcls::mem::report_peak_rss() {
+        if result.is_ok() {
+            result = Err(e);
+        } else {
+            eprintln!("gcls: error: {}", gcls::io::escape_controls(&e.to_string()));
+        }
+    }
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(Error::Interrupted) => {

@@ -51,14 +51,31 @@ pub fn peak_rss_bytes() -> Option<u64> {
 /// exits: how `gcls bench decode` and the tests measure a decode's peak memory.
 pub const PEAK_RSS_FILE_ENV: &str = "GCLS_PEAK_RSS_FILE";
 
-/// Writes [`peak_rss_bytes`] to the file named by [`PEAK_RSS_FILE_ENV`], if it is set.
-pub fn report_peak_rss() {
-    if let (Some(path), Some(bytes)) = (std::env::var_os(PEAK_RSS_FILE_ENV), peak_rss_bytes()) {
-        if let Err(e) = std::fs::write(&path, format!("{bytes}\n")) {
-            eprintln!(
-                "gcls: cannot write the peak memory to {}: {e}",
-                std::path::Path::new(&path).display()
-            );
-        }
+/// Checks, before any work, the file [`PEAK_RSS_FILE_ENV`] names (if it is set), as every
+/// output file is checked ([`crate::io::precheck_file`]): a regular file gcls wrote (one
+/// decimal number) or none, never an input of the command, a directory or a device.
+pub fn precheck_peak_rss_file() -> crate::Result<()> {
+    match std::env::var_os(PEAK_RSS_FILE_ENV) {
+        Some(path) => crate::io::precheck_env_file(
+            PEAK_RSS_FILE_ENV,
+            std::path::Path::new(&path),
+            crate::io::FileKind::Integer,
+        ),
+        None => Ok(()),
+    }
+}
+
+/// Writes [`peak_rss_bytes`] to the file named by [`PEAK_RSS_FILE_ENV`], if it is set, through
+/// the guarded output ([`crate::io::write_env_file`]: never over an input of the command or a
+/// file gcls did not write).
+pub fn report_peak_rss() -> crate::Result<()> {
+    match (std::env::var_os(PEAK_RSS_FILE_ENV), peak_rss_bytes()) {
+        (Some(path), Some(bytes)) => crate::io::write_env_file(
+            PEAK_RSS_FILE_ENV,
+            std::path::Path::new(&path),
+            crate::io::FileKind::Integer,
+            format!("{bytes}\n").as_bytes(),
+        ),
+        _ => Ok(()),
     }
 }

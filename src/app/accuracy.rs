@@ -248,6 +248,10 @@ fn um(v: f64) -> String {
 }
 
 /// The Markdown table `gcls accuracy` prints ([`AccuracyReport::table`]).
+/// How the study's Markdown table begins, whatever its figures and run time: what tells a
+/// table gcls wrote from another file at the `.md` output ([`crate::io::FileKind::Header`]).
+pub const TABLE_HEADER: &str = "Accuracy study: paper rig,";
+
 impl std::fmt::Display for AccuracyReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.table())
@@ -259,7 +263,7 @@ impl AccuracyReport {
     pub fn table(&self) -> String {
         let o = &self.options;
         let mut s = format!(
-            "Accuracy study: paper rig, camera {}x{} px, supersampling {}, 8-bit, calibration planes {:?} mm, {} ({:.0} s)\n\n",
+            "{TABLE_HEADER} camera {}x{} px, supersampling {}, 8-bit, calibration planes {:?} mm, {} ({:.0} s)\n\n",
             o.width, o.height, o.supersampling, o.calibration_heights_mm, self.device, self.total_s
         );
         s += "| case | object | nominal | measured | error | noise | pixels |\n";

@@ -387,7 +387,7 @@ pub fn decode(opts: &DecodeBenchOptions, gpu: Option<&GpuContext>) -> Result<Dec
         });
     }
 
-    let scratch = tempfile::tempdir().map_err(|e| Error::io(std::env::temp_dir(), e))?;
+    let scratch = crate::io::Scratch::new()?;
     let stack_dir = scratch.path().join("stack");
     eprintln!(
         "gcls bench: writing the stack to {} ...",
@@ -506,11 +506,11 @@ fn run_python(script: &str, args: &[&std::ffi::OsStr], json: &Path) -> Option<se
         eprintln!("gcls bench: {} not found; skipping peers", script.display());
         return None;
     }
-    match std::process::Command::new("python3")
-        .arg(&script)
-        .args(args)
-        .status()
-    {
+    match crate::interrupt::run_child(
+        std::process::Command::new("python3")
+            .arg(&script)
+            .args(args),
+    ) {
         Ok(s) if s.success() => std::fs::read_to_string(json)
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok()),

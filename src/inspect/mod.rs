@@ -622,6 +622,8 @@ pub fn run(
         message: e.to_string(),
     })?;
     let mesh = crate::plan::load_part(part)?;
+    // The output is checked once the inputs are noted, before the scans.
+    crate::io::precheck_dir(out)?;
     let (report, merged, vertex_error) = inspect_mesh(&mesh, &plan, opts, gpu)?;
     let dir = crate::io::OutputDir::create(out)?;
     let limit = crate::errormap::nice_range(

@@ -1148,7 +1148,8 @@ pub fn load_part(path: &Path) -> Result<Mesh> {
     crate::errormap::load_mesh(path)
 }
 
-/// `gcls plan PART -o plan.json`: plans, writes the plan atomically and returns it.
+/// `gcls plan PART -o plan.json`: plans, writes the plan through the guarded output
+/// ([`crate::io::OutputFiles`]: only over a plan gcls wrote, never over an input) and returns it.
 pub fn run(
     part: &Path,
     out: &Path,
@@ -1156,8 +1157,14 @@ pub fn run(
     gpu_ctx: Option<&GpuContext>,
 ) -> Result<Plan> {
     let mesh = load_part(part)?;
+    // The output is checked once the inputs are noted, before the search.
+    crate::io::precheck_file(out, crate::io::FileKind::Json)?;
     let (plan, _) = plan_mesh(&mesh, &part.display().to_string(), cfg, gpu_ctx)?;
-    crate::io::write_json(out, &plan)?;
+    let mut bytes = serde_json::to_vec_pretty(&plan).map_err(|e| Error::io(out, e.into()))?;
+    bytes.push(b'\n');
+    let mut files = crate::io::OutputFiles::new();
+    files.add(out, crate::io::FileKind::Json, &bytes)?;
+    files.commit()?;
     Ok(plan)
 }
 

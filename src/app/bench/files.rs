@@ -111,17 +111,18 @@ pub(super) fn run_child(
     let rss_file = scratch.join("peak-rss.txt");
     let _ = std::fs::remove_file(&rss_file);
     let t = Instant::now();
-    let s = std::process::Command::new(exe)
-        .args(args)
-        .env(crate::mem::PEAK_RSS_FILE_ENV, &rss_file)
-        .stdout(std::process::Stdio::null())
-        .stderr(if must_succeed {
-            std::process::Stdio::inherit()
-        } else {
-            std::process::Stdio::null()
-        })
-        .status()
-        .map_err(|e| Error::io(exe, e))?;
+    let s = crate::interrupt::run_child(
+        std::process::Command::new(exe)
+            .args(args)
+            .env(crate::mem::PEAK_RSS_FILE_ENV, &rss_file)
+            .stdout(std::process::Stdio::null())
+            .stderr(if must_succeed {
+                std::process::Stdio::inherit()
+            } else {
+                std::process::Stdio::null()
+            }),
+    )
+    .map_err(|e| Error::io(exe, e))?;
     let wall = t.elapsed().as_secs_f64();
     if must_succeed && !s.success() {
         return Err(Error::param(

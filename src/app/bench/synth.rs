@@ -306,7 +306,7 @@ fn dir_mb(dir: &Path) -> f64 {
 /// where the benchmark runs from the `gcls` binary, else in this process), writing under a
 /// temporary directory.
 pub fn synth_end_to_end(width: u32, height: u32, subdivisions: u32) -> Result<SynthEndToEnd> {
-    let dir = tempfile::tempdir().map_err(|e| Error::io("temp dir", e))?;
+    let dir = crate::io::Scratch::new()?;
     let scene_path = dir.path().join("scene.toml");
     std::fs::write(&scene_path, bench_scene_text(width, height, subdivisions))
         .map_err(|e| Error::io(&scene_path, e))?;
@@ -512,7 +512,7 @@ pub fn synth(opts: &SynthBenchOptions, gpu: Option<&GpuContext>) -> Result<Synth
         }
         let rate = |t: &RenderTimings| camera_rays as f64 / t.geometry_s / 1e6;
         let peers = if opts.peers {
-            let dir = tempfile::tempdir().map_err(|e| Error::io("temp dir", e))?;
+            let dir = crate::io::Scratch::new()?;
             export(&scene, dir.path())?;
             run_peers(dir.path(), opts.peers_budget_s)
         } else {
