@@ -12,6 +12,10 @@
 //! - after the commit point ([`mark_committed`]), it prints that the output is complete and
 //!   lets the command finish, which then exits 0.
 //!
+//! Child processes registered with [`register_child`] (or run through [`run_child`]) get the
+//! same signal before the watcher cleans up. [`install`] also ignores SIGXFSZ, so that a write
+//! past `ulimit -f` fails with EFBIG and is reported and cleaned up like any failed write.
+//!
 //! Without [`install`] (library use) nothing changes but the flag, which stays unset.
 
 use std::path::{Path, PathBuf};
@@ -222,7 +226,9 @@ pub fn run_child(command: &mut std::process::Command) -> std::io::Result<std::pr
 }
 
 /// Runs `command` to its end, capturing its output, as [`run_child`] does.
-pub fn run_child_output(command: &mut std::process::Command) -> std::io::Result<std::process::Output> {
+pub fn run_child_output(
+    command: &mut std::process::Command,
+) -> std::io::Result<std::process::Output> {
     check().map_err(|_| std::io::Error::from(std::io::ErrorKind::Interrupted))?;
     let child = command.spawn()?;
     let pid = child.id();

@@ -55,20 +55,30 @@ pub const PEAK_RSS_FILE_ENV: &str = "GCLS_PEAK_RSS_FILE";
 /// output file is checked ([`crate::io::precheck_file`]): a regular file gcls wrote (one
 /// decimal number) or none, never an input of the command, a directory or a device.
 pub fn precheck_peak_rss_file() -> crate::Result<()> {
-    match std::env::var_os(PEAK_RSS_FILE_ENV) {
+    let checked = match std::env::var_os(PEAK_RSS_FILE_ENV) {
         Some(path) => crate::io::precheck_env_file(
             PEAK_RSS_FILE_ENV,
             std::path::Path::new(&path),
             crate::io::FileKind::Integer,
         ),
         None => Ok(()),
-    }
+    };
+    PEAK_RSS_FILE_REFUSED.store(checked.is_err(), std::sync::atomic::Ordering::SeqCst);
+    checked
 }
+
+/// Set when [`precheck_peak_rss_file`] refused the file: [`report_peak_rss`] then leaves it
+/// alone (the error was reported already).
+static PEAK_RSS_FILE_REFUSED: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
 
 /// Writes [`peak_rss_bytes`] to the file named by [`PEAK_RSS_FILE_ENV`], if it is set, through
 /// the guarded output ([`crate::io::write_env_file`]: never over an input of the command or a
 /// file gcls did not write).
 pub fn report_peak_rss() -> crate::Result<()> {
+    if PEAK_RSS_FILE_REFUSED.load(std::sync::atomic::Ordering::SeqCst) {
+        return Ok(());
+    }
     match (std::env::var_os(PEAK_RSS_FILE_ENV), peak_rss_bytes()) {
         (Some(path), Some(bytes)) => crate::io::write_env_file(
             PEAK_RSS_FILE_ENV,

@@ -17,8 +17,16 @@ mod common;
 /// allows 3 s because several builds share this machine's cores.
 const EXIT_TOLERANCE: Duration = Duration::from_secs(3);
 
+/// The binary under test: this build's, or the one `GCLS_TEST_BIN` names (to see a case fail
+/// on a build without its fix).
+fn bin() -> PathBuf {
+    std::env::var_os("GCLS_TEST_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_gcls")))
+}
+
 fn gcls() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_gcls"));
+    let mut c = Command::new(bin());
     c.args(["--device", "cpu"]);
     c.env_remove("GCLS_PEAK_RSS_FILE");
     c
@@ -172,7 +180,11 @@ fn mkfifo(p: &Path) {
     use std::os::unix::ffi::OsStrExt;
     let c = std::ffi::CString::new(p.as_os_str().as_bytes()).unwrap();
     // SAFETY: a NUL-terminated path that lives across the call.
-    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0, "mkfifo {p:?}");
+    assert_eq!(
+        unsafe { libc::mkfifo(c.as_ptr(), 0o644) },
+        0,
+        "mkfifo {p:?}"
+    );
 }
 
 /// A character device node like /dev/null (1, 3) at `p`; false where this user may not make one.
@@ -314,7 +326,7 @@ fn a_file_size_limit_is_an_error_naming_the_file() {
     let f = fixture();
     let work = common::tempdir();
     let w = work.path();
-    let bin = env!("CARGO_BIN_EXE_gcls");
+    let bin = bin();
     // bash's `ulimit -f` counts 1024-byte blocks: 20 KiB, less than one 160x120 f32 map.
     let cases: Vec<(&str, Vec<PathBuf>, PathBuf)> = vec![
         (
@@ -333,12 +345,18 @@ fn a_file_size_limit_is_an_error_naming_the_file() {
             .arg("-c")
             .arg("ulimit -f 20; exec \"$@\"")
             .arg("bash")
-            .arg(bin)
+            .arg(&bin)
             .args(["--device", "cpu", cmd])
             .args(&args));
         let e = failed_with(&o, "file size limit exceeded");
-        assert!(e.contains(&w.display().to_string()), "{cmd}: no file named: {e}");
-        assert!(!e.contains(".partial"), "{cmd}: names a temporary file: {e}");
+        assert!(
+            e.contains(&w.display().to_string()),
+            "{cmd}: no file named: {e}"
+        );
+        assert!(
+            !e.contains(".partial"),
+            "{cmd}: names a temporary file: {e}"
+        );
         assert!(!out.exists(), "{cmd}: {out:?} exists");
         assert!(partials(w).is_empty(), "{cmd}: left {:?}", partials(w));
     }
@@ -396,7 +414,10 @@ fn a_full_disk_is_called_disk_full() {
         let o = run(gcls().args(&args));
         let e = failed_with(&o, "disk full");
         assert!(!e.contains("cannot decode image"), "{e}");
-        assert!(e.contains(&disk.display().to_string()), "no file named: {e}");
+        assert!(
+            e.contains(&disk.display().to_string()),
+            "no file named: {e}"
+        );
         assert!(partials(&disk).is_empty(), "left {:?}", partials(&disk));
         assert_eq!(
             std::fs::read_dir(&disk).unwrap().count(),
@@ -415,7 +436,11 @@ fn a_symlink_loop_is_called_a_symlink_loop() {
     std::os::unix::fs::symlink("b", w.join("a")).unwrap();
     std::os::unix::fs::symlink("a", w.join("b")).unwrap();
     for target in [w.join("loop"), w.join("a")] {
-        let o = run(gcls().arg("decode").arg(f.path("part")).arg("-o").arg(&target));
+        let o = run(gcls()
+            .arg("decode")
+            .arg(f.path("part"))
+            .arg("-o")
+            .arg(&target));
         let e = failed_with(&o, "symlink loop");
         assert!(!e.contains("is a file"), "{e}");
         assert!(e.contains(&target.display().to_string()), "{e}");
@@ -463,7 +488,10 @@ fn inspect_and_bench_refuse_their_output_before_any_work() {
     ] {
         let o = run(gcls().args(&args).arg("-o").arg(&notes));
         let e = failed_with(&o, "notes.txt");
-        assert!(!e.contains("gcls bench:"), "{args:?}: the bench ran first: {e}");
+        assert!(
+            !e.contains("gcls bench:"),
+            "{args:?}: the bench ran first: {e}"
+        );
         assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
     }
     let o = run(gcls().args(["bench", "--quick", "-o"]).arg(&foreign));
@@ -476,7 +504,10 @@ fn inspect_and_bench_refuse_their_output_before_any_work() {
         .arg("-o")
         .arg(&foreign));
     failed_with(&o, "did not write: keep.txt");
-    assert_eq!(snapshot(&foreign.join("keep.txt")), "file [109, 105, 110, 101]");
+    assert_eq!(
+        snapshot(&foreign.join("keep.txt")),
+        "file [109, 105, 110, 101]"
+    );
 }
 
 #[test]
@@ -520,13 +551,14 @@ fn scratch_dirs(tmp: &Path) -> Vec<PathBuf> {
         .collect()
 }
 
-/// Waits until a benchmark's scratch directory under `tmp` holds its stack's manifest.
-fn wait_for_scratch_stack(child: &mut Child, tmp: &Path) {
+/// Waits until a benchmark's scratch directory under `tmp` (not one of `old`) holds its
+/// stack's manifest.
+fn wait_for_scratch_stack(child: &mut Child, tmp: &Path, old: &[PathBuf]) {
     let t = Instant::now();
     loop {
         if scratch_dirs(tmp)
             .iter()
-            .any(|d| d.join("stack/stack.json").is_file())
+            .any(|d| !old.contains(d) && d.join("stack/stack.json").is_file())
         {
             return;
         }
@@ -600,30 +632,50 @@ fn signals_stop_benchmarks_and_remove_their_temporary_data() {
     ];
     for (args, out, signal) in cases {
         let mut child = bench(args, &out);
-        wait_for_scratch_stack(&mut child, &tmp);
+        wait_for_scratch_stack(&mut child, &tmp, &[]);
         let (code, took) = signal_and_wait(&mut child, signal);
         let err = read_stderr(&mut child);
         let label = format!("{args:?} signal {signal}");
-        assert!(took < EXIT_TOLERANCE, "{label}: exited {took:?} after: {err}");
+        assert!(
+            took < EXIT_TOLERANCE,
+            "{label}: exited {took:?} after: {err}"
+        );
         assert_eq!(code, 128 + signal, "{label}: {err}");
         assert!(!err.contains("committed"), "{label}: {err}");
         assert!(!out.exists(), "{label}: {out:?} exists");
-        assert!(scratch_dirs(&tmp).is_empty(), "{label}: left {:?}", scratch_dirs(&tmp));
+        assert!(
+            scratch_dirs(&tmp).is_empty(),
+            "{label}: left {:?}",
+            scratch_dirs(&tmp)
+        );
         assert!(partials(w).is_empty(), "{label}: left {:?}", partials(w));
     }
     // SIGKILL leaves the scratch directory; the next bench removes it.
-    let mut child = bench(&["bench", "decode", "--quick", "--no-peers"], &w.join("k.json"));
-    wait_for_scratch_stack(&mut child, &tmp);
+    let mut child = bench(
+        &["bench", "decode", "--quick", "--no-peers"],
+        &w.join("k.json"),
+    );
+    wait_for_scratch_stack(&mut child, &tmp, &[]);
     child.kill().unwrap();
     child.wait().unwrap();
     let stale = scratch_dirs(&tmp);
     assert_eq!(stale.len(), 1, "{stale:?}");
-    let mut child = bench(&["bench", "decode", "--quick", "--no-peers"], &w.join("k.json"));
-    wait_for_scratch_stack(&mut child, &tmp);
-    assert!(!stale[0].exists(), "the stale scratch {stale:?} is still there");
+    let mut child = bench(
+        &["bench", "decode", "--quick", "--no-peers"],
+        &w.join("k.json"),
+    );
+    wait_for_scratch_stack(&mut child, &tmp, &stale);
+    assert!(
+        !stale[0].exists(),
+        "the stale scratch {stale:?} is still there"
+    );
     let (code, _) = signal_and_wait(&mut child, libc::SIGINT);
     assert_eq!(code, 130);
-    assert!(scratch_dirs(&tmp).is_empty(), "left {:?}", scratch_dirs(&tmp));
+    assert!(
+        scratch_dirs(&tmp).is_empty(),
+        "left {:?}",
+        scratch_dirs(&tmp)
+    );
 }
 
 #[test]
@@ -643,7 +695,10 @@ fn signals_stop_the_accuracy_study() {
         std::thread::sleep(Duration::from_millis(300 + 700 * k as u64));
         let (code, took) = signal_and_wait(&mut child, signal);
         let err = read_stderr(&mut child);
-        assert!(took < EXIT_TOLERANCE, "exited {took:?} after signal {signal}: {err}");
+        assert!(
+            took < EXIT_TOLERANCE,
+            "exited {took:?} after signal {signal}: {err}"
+        );
         assert_eq!(code, 128 + signal, "{err}");
         assert!(!out.exists() && !w.join("acc.md").exists(), "{err}");
         assert!(partials(w).is_empty(), "left {:?}", partials(w));
@@ -656,7 +711,10 @@ fn a_long_echoed_value_is_cut() {
     let work = common::tempdir();
     let w = work.path();
     let stack = w.join("S");
-    ok(&run(Command::new("cp").arg("-r").arg(f.path("part")).arg(&stack)));
+    ok(&run(Command::new("cp")
+        .arg("-r")
+        .arg(f.path("part"))
+        .arg(&stack)));
     let manifest = stack.join("stack.json");
     let mut v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&manifest).unwrap()).unwrap();
@@ -665,7 +723,11 @@ fn a_long_echoed_value_is_cut() {
     let o = run(gcls().arg("decode").arg(&stack).arg("-o").arg(w.join("o")));
     let e = failed_with(&o, "format");
     assert!(e.len() < 10_000, "{} bytes of message", e.len());
-    assert!(e.contains("characters left out"), "{}", &e[..e.len().min(3000)]);
+    assert!(
+        e.contains("characters left out"),
+        "{}",
+        &e[..e.len().min(3000)]
+    );
     assert!(e.contains("stack.json"), "{}", &e[..e.len().min(3000)]);
 }
 
@@ -737,7 +799,10 @@ fn mutation_run_over_output_targets() {
     ];
     for (name, args) in [
         ("accuracy", vec!["accuracy", "--quick"]),
-        ("bench decode", vec!["bench", "decode", "--quick", "--no-peers"]),
+        (
+            "bench decode",
+            vec!["bench", "decode", "--quick", "--no-peers"],
+        ),
     ] {
         commands.push(Cmd {
             name,
@@ -803,7 +868,11 @@ fn mutation_run_over_output_targets() {
             );
             assert_eq!(snapshot(&watched), before, "{label}: changed: {e}");
             if !c.no_inputs {
-                assert_eq!(snapshot(&c.input), before_input, "{label}: input changed: {e}");
+                assert_eq!(
+                    snapshot(&c.input),
+                    before_input,
+                    "{label}: input changed: {e}"
+                );
             }
             assert!(partials(w).is_empty(), "{label}: left {:?}", partials(w));
             cases += 1;
