@@ -296,6 +296,13 @@ pub fn check() -> Result<()> {
     }
 }
 
+/// Whether a signal stopped the run (it arrived before the commit point): any error the
+/// command then ends with is a consequence (its temporary data was removed under it), and the
+/// CLI reports the interrupt instead.
+pub fn stopped() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst) && !COMMITTED.load(Ordering::SeqCst)
+}
+
 /// The exit status for [`Error::Interrupted`]: 128 + the signal that arrived (130 if none did).
 pub fn interrupted_status() -> u8 {
     match SIGNAL.load(Ordering::SeqCst) {

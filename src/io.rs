@@ -109,7 +109,9 @@ fn os_error_code(e: &std::io::Error) -> Option<i32> {
     let mut inner: Option<&(dyn std::error::Error + 'static)> =
         e.get_ref().map(|r| r as &(dyn std::error::Error + 'static));
     for _ in 0..8 {
-        let err = inner?;
+        let Some(err) = inner else {
+            break;
+        };
         if let Some(code) = err
             .downcast_ref::<std::io::Error>()
             .and_then(std::io::Error::raw_os_error)
@@ -728,7 +730,8 @@ pub enum FileKind {
     Magic(&'static [u8]),
     /// A JSON object that shares at least half of its top-level keys with the new one.
     Json,
-    /// A text file whose first line is the new one's first line.
+    /// A text file whose first line is the new one's first line (only for a first line that
+    /// holds no figure, time or date; else [`FileKind::Header`]).
     Text,
     /// A text report that starts with this stable header (the part of its first line that
     /// holds no figure, timing or date), as the new one does.

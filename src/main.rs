@@ -818,7 +818,11 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let mut result = run(cli);
-    if let Err(e) = gcls::mem::report_peak_rss() {
+    let peak = match gcls::interrupt::stopped() {
+        true => Ok(()),
+        false => gcls::mem::report_peak_rss(),
+    };
+    if let Err(e) = peak {
         if result.is_ok() {
             result = Err(e);
         } else {
@@ -827,7 +831,9 @@ fn main() -> ExitCode {
     }
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(Error::Interrupted) => {
+        // An error after a signal stopped the run comes from its cleanup (files removed under
+        // a reader): the interrupt is what happened.
+        Err(e) if matches!(e, Error::Interrupted) || gcls::interrupt::stopped() => {
             // The signal watcher removes the partial outputs and exits with 128 + the signal.
             gcls::interrupt::wait_for_watcher();
             eprintln!("gcls: interrupted; no output was written");

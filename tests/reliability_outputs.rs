@@ -476,7 +476,8 @@ fn inspect_and_bench_refuse_their_output_before_any_work() {
         .arg(&plan_path)
         .arg("-o")
         .arg(&foreign));
-    let e = failed_with(&o, "did not write: keep.txt");
+    let e = failed_with(&o, "no .gcls-output marker");
+    assert!(e.contains(&foreign.display().to_string()), "{e}");
     assert!(!e.contains("no views"), "{e}");
     // Bench: refused before the first stage prints.
     let notes = w.join("notes.txt");
@@ -495,7 +496,7 @@ fn inspect_and_bench_refuse_their_output_before_any_work() {
         assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
     }
     let o = run(gcls().args(["bench", "--quick", "-o"]).arg(&foreign));
-    let e = failed_with(&o, "did not write: keep.txt");
+    let e = failed_with(&o, "no .gcls-output marker");
     assert!(!e.contains("gcls bench:"), "the suite ran first: {e}");
     // Synth: refused before the rendering.
     let o = run(gcls()
@@ -503,7 +504,7 @@ fn inspect_and_bench_refuse_their_output_before_any_work() {
         .arg(f.path("part.toml"))
         .arg("-o")
         .arg(&foreign));
-    failed_with(&o, "did not write: keep.txt");
+    failed_with(&o, "no .gcls-output marker");
     assert_eq!(
         snapshot(&foreign.join("keep.txt")),
         "file [109, 105, 110, 101]"
