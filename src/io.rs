@@ -94,7 +94,7 @@ fn what_it_is(meta: &fs::Metadata) -> &'static str {
     if meta.file_type().is_symlink() {
         "symlink loop (or a chain of more than 40 symlinks)"
     } else if meta.is_file() {
-        "regular file"
+        "file"
     } else {
         crate::limits::file_kind(meta)
     }
@@ -368,7 +368,9 @@ fn check_not_input(target: &Path, shown_as: &Path) -> Result<()> {
     if inside_own_partial(target) {
         return Ok(());
     }
-    let inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let mut inputs = INPUTS.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    // The input the target is, before one it contains or lies inside.
+    inputs.sort_by_key(|i| i.as_path() != target);
     for input in inputs.iter().filter(|i| !inside_own_partial(i)) {
         let relation = if target == input {
             "is"
