@@ -494,6 +494,7 @@ fn run(cli: Cli) -> Result<()> {
     gcls::interrupt::install();
     gcls::io::guard_inputs();
     gcls::gpu::check_gpu_required_env()?;
+    gcls::mem::precheck_peak_rss_file()?;
     gcls::stack::set_allow_outside(cli.allow_outside);
     gcls::app::progress_bar::install(cli.quiet);
     let device = cli.device;
@@ -641,6 +642,7 @@ fn cmd_synth(a: SynthArgs, device: Option<DeviceChoice>) -> Result<()> {
         seed: a.seed,
     };
     let scene = Scene::load_with(&a.scene, &overrides)?;
+    gcls::io::precheck_dir(&a.out)?;
     let gpu = open_device(device)?;
     let rendered = gcls::synth::render(&scene, gpu.as_ref(), &mut |_, _| {})?;
     gcls::synth::write(&rendered, &scene, &a.out)?;
@@ -698,13 +700,14 @@ fn cmd_accuracy(a: AccuracyArgs, device: Option<DeviceChoice>) -> Result<()> {
     let out = a.out;
     let md = out.with_extension("md");
     gcls::io::precheck_file(&out, gcls::io::FileKind::Json)?;
-    gcls::io::precheck_file(&md, gcls::io::FileKind::Text)?;
+    let md_kind = gcls::io::FileKind::Header(gcls::app::accuracy::TABLE_HEADER);
+    gcls::io::precheck_file(&md, md_kind)?;
     let report = gcls::app::accuracy::run_study(&opts, gpu.as_ref())?;
     let table = report.to_string();
     // The report and its table commit together.
     let mut files = gcls::io::OutputFiles::new();
     files.add(&out, gcls::io::FileKind::Json, &json_bytes(&out, &report)?)?;
-    files.add(&md, gcls::io::FileKind::Text, table.as_bytes())?;
+    files.add(&md, md_kind, table.as_bytes())?;
     files.commit()?;
     println!("{table}");
     println!("wrote {} and {}", shown(&out), shown(&md));
@@ -738,6 +741,7 @@ fn cmd_bench_suite(
 }
 
 fn cmd_bench_height(a: BenchHeightArgs, device: Option<DeviceChoice>) -> Result<()> {
+    gcls::io::precheck_file(&a.out, gcls::io::FileKind::Json)?;
     let gpu = open_device(device)?;
     let report = gcls::measure::bench(a.camera.0, a.camera.1, a.repeat, gpu.as_ref())?;
     print_and_write(&a.out, &report)
@@ -757,6 +761,7 @@ fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()
         );
         return Ok(());
     }
+    gcls::io::precheck_file(&a.out, gcls::io::FileKind::Json)?;
     let gpu = open_device(device)?;
     let opts = SynthBenchOptions::from_flags(
         a.camera,
@@ -771,6 +776,7 @@ fn cmd_bench_synth(a: BenchSynthArgs, device: Option<DeviceChoice>) -> Result<()
 }
 
 fn cmd_bench_decode(a: BenchDecodeArgs, device: Option<DeviceChoice>) -> Result<()> {
+    gcls::io::precheck_file(&a.out, gcls::io::FileKind::Json)?;
     let gpu = open_device(device)?;
     let opts =
         gcls::app::bench::DecodeBenchOptions::from_flags(a.camera, a.quick, a.repeat, !a.no_peers);
@@ -783,7 +789,7 @@ fn cmd_plan(a: PlanArgs, device: Option<DeviceChoice>) -> Result<()> {
     let config = gcls::plan::PlanConfig::from_flags(a.config.as_deref(), a.camera)?;
     let plan = gcls::plan::run(&a.part, &a.out, &config, gpu.as_ref())?;
     println!("{plan}");
-    println!("wrote {}", a.out.display());
+    println!("wrote {}", shown(&a.out));
     Ok(())
 }
 
@@ -792,7 +798,7 @@ fn cmd_inspect(a: InspectArgs, device: Option<DeviceChoice>) -> Result<()> {
     let opts =
         gcls::inspect::InspectOptions::from_flags(a.pose_error_mm, a.pose_error_deg, a.icp, a.seed);
     let report = gcls::inspect::run(&a.part, &a.plan, &a.out, &opts, gpu.as_ref())?;
-    println!("{report} -> {}", a.out.display());
+    println!("{report} -> {}", shown(&a.out));
     Ok(())
 }
 
@@ -810,11 +816,23 @@ fn main() -> ExitCode {
         }
         Err(e) => e.exit(),
     };
-    let result = run(cli);
-    gcls::mem::report_peak_rss();
+    let mut result = run(cli);
+    let peak = match gcls::interrupt::stopped() {
+        true => Ok(()),
+        false => gcls::mem::report_peak_rss(),
+    };
+    if let Err(e) = peak {
+        if result.is_ok() {
+            result = Err(e);
+        } else {
+            eprintln!("gcls: error: {}", gcls::io::escape_controls(&e.to_string()));
+        }
+    }
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(Error::Interrupted) => {
+        // An error after a signal stopped the run comes from its cleanup (files removed under
+        // a reader): the interrupt is what happened.
+        Err(e) if matches!(e, Error::Interrupted) || gcls::interrupt::stopped() => {
             // The signal watcher removes the partial outputs and exits with 128 + the signal.
             gcls::interrupt::wait_for_watcher();
             eprintln!("gcls: interrupted; no output was written");
