@@ -234,3 +234,22 @@ pub fn wait_for_watcher() {
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
 }
+
+/// For a library caller that handles signals itself (the Python package, between its polls of
+/// the interpreter's signals): makes the work in progress stop at its next [`check`] with
+/// [`Error::Interrupted`], as a signal would before the commit point, without exiting. Temporary
+/// outputs are removed as their owners drop them.
+pub fn request_stop() {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// Starts a library call in a long-lived process (no [`install`]): clears the stop request and
+/// the commit mark an earlier call left, so that [`check`] answers for this call.
+pub fn begin_library_call() {
+    if INSTALLED.load(Ordering::SeqCst) {
+        return;
+    }
+    INTERRUPTED.store(false, Ordering::SeqCst);
+    COMMITTED.store(false, Ordering::SeqCst);
+    SIGNAL.store(0, Ordering::SeqCst);
+}

@@ -1136,3 +1136,57 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
         w.write_all(b"\n").map_err(|e| Error::io(path, e))
     })
 }
+
+// ---- library callers -------------------------------------------------------------------------
+
+/// Checks, before any work, that `target` may become an output directory: the checks of
+/// [`OutputDir::create`] (not a file, not an input of the command, empty or holding only what
+/// gcls wrote there), without creating anything.
+pub fn precheck_dir(target: &Path) -> Result<()> {
+    let resolved = resolve(target);
+    check_not_input(&resolved, target)?;
+    match fs::symlink_metadata(&resolved) {
+        Ok(m) if m.is_dir() => check_owned(&resolved, target).map(|_| ()),
+        Ok(_) => Err(Error::param(
+            "output",
+            format!("{} is a file, expected a directory", shown(target)),
+        )),
+        Err(_) => Ok(()),
+    }
+}
+
+/// Calls in progress of a library caller (see [`guarded_call`]).
+static GUARDED_CALLS: Mutex<usize> = Mutex::new(0);
+
+/// One call of a library caller that reads and writes files in a long-lived process (the Python
+/// package), guarded as a CLI command is: while it lives, inputs are noted ([`note_input`]) and
+/// outputs over, inside or containing them are refused. The inputs noted are forgotten once no
+/// guarded call is in progress, so that one call's inputs do not bind later calls (calls in
+/// progress at the same time share them). The first call of a batch also clears an earlier
+/// call's stop request and commit mark ([`interrupt::begin_library_call`]).
+#[must_use = "the guard lasts as long as the value"]
+pub struct GuardedCall {
+    _private: (),
+}
+
+/// Starts a [`GuardedCall`].
+pub fn guarded_call() -> GuardedCall {
+    let mut calls = GUARDED_CALLS.lock().unwrap_or_else(|e| e.into_inner());
+    if *calls == 0 {
+        INPUTS.lock().unwrap_or_else(|e| e.into_inner()).clear();
+        interrupt::begin_library_call();
+    }
+    *calls += 1;
+    GUARD_INPUTS.store(true, Ordering::SeqCst);
+    GuardedCall { _private: () }
+}
+
+impl Drop for GuardedCall {
+    fn drop(&mut self) {
+        let mut calls = GUARDED_CALLS.lock().unwrap_or_else(|e| e.into_inner());
+        *calls = calls.saturating_sub(1);
+        if *calls == 0 {
+            INPUTS.lock().unwrap_or_else(|e| e.into_inner()).clear();
+        }
+    }
+}

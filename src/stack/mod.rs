@@ -783,6 +783,13 @@ fn check_range(path: &Path, camera: CameraInfo, v: &[u16], row0: u32) -> Result<
     }
 }
 
+/// Checks that the 16-bit samples `v` of frame `name` (a file, or a name such as `frames[3]`
+/// for frames held in memory) stay within `camera.bit_depth`; `row0` is the first row of `v`.
+/// The error names the frame, the pixel and the value, as for a frame file.
+pub fn check_sample_range(name: &Path, camera: CameraInfo, v: &[u16], row0: u32) -> Result<()> {
+    check_range(name, camera, v, row0)
+}
+
 /// Whether frame paths may leave the stack directory (`--allow-outside`); off by default.
 static ALLOW_OUTSIDE: AtomicBool = AtomicBool::new(false);
 
