@@ -51,7 +51,7 @@ rm -rf "$wheels"
 "$venv/bin/maturin" build --release --quiet -m python/Cargo.toml -i "$venv/bin/python" -o "$wheels"
 "$venv/bin/python" -m pip install -q --force-reinstall --no-deps "$wheels"/gcls-*.whl
 
-export GCLS_BIN="$root/target/release/gcls"
+export GCLS_BIN="${CARGO_TARGET_DIR:-$root/target}/release/gcls"
 # From the repository root: python/gcls (sources without the extension) must not shadow the
 # installed package.
 exec "$venv/bin/python" -m pytest -q -p no:cacheprovider python/tests "$@"

@@ -186,10 +186,9 @@ def _manifest_json(spec: Any, frames: np.ndarray, bit_depth: Optional[int]) -> s
                 if (path / name).is_file():
                     path = path / name
                     break
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise OSError(f"{path}: {e.strerror or e}") from e
+        # The CLI's reader: a regular file (a FIFO or a device is refused before it is
+        # opened), at most 16 MiB, UTF-8; OSError or ValueError naming the file.
+        text = _gcls.read_text(os.fspath(path), "the stack manifest")
         try:
             spec = json.loads(text)
         except json.JSONDecodeError as e:
@@ -214,9 +213,18 @@ def _manifest_json(spec: Any, frames: np.ndarray, bit_depth: Optional[int]) -> s
 
 
 def _frames(frames: Any) -> Any:
-    """A C-contiguous view of ``frames`` where it is one already (no copy), else a copy."""
+    """A C-contiguous view of ``frames`` where it is one already (no copy), else a copy, made
+    only when it fits the memory limit (``GCLS_MEMORY_LIMIT_MB``, else what the machine has):
+    a broadcast or strided view of a small array can stand for a copy of many GB."""
     if isinstance(frames, np.ndarray) and frames.ndim == 3 and not frames.flags.c_contiguous:
-        return np.ascontiguousarray(frames)
+        if frames.dtype in (np.uint8, np.uint16):
+            _gcls.check_memory(
+                "frames",
+                f"a C-contiguous copy of the {frames.dtype} frames of shape {tuple(frames.shape)} "
+                "(the array given is a strided or broadcast view)",
+                int(frames.size) * frames.dtype.itemsize,
+            )
+            return np.ascontiguousarray(frames)
     return frames
 
 
@@ -398,16 +406,15 @@ def synth(
     """
     toml_text: Optional[str] = None
     json_text: Optional[str] = None
+    scene_path: Optional[str] = None
     if isinstance(scene, Mapping):
         json_text = json.dumps(scene)
         name = "<scene dict>"
         default_base = Path.cwd()
     elif isinstance(scene, os.PathLike) or (isinstance(scene, str) and "\n" not in scene and scene.endswith(".toml")):
         path = Path(scene)
-        try:
-            toml_text = path.read_text()
-        except OSError as e:
-            raise OSError(f"{path}: {e.strerror or e}") from e
+        # Read by the library as the CLI reads a scene file (a regular file, at most 16 MiB).
+        scene_path = os.fspath(path)
         name = str(path)
         default_base = path.parent
     elif isinstance(scene, str):
@@ -423,6 +430,7 @@ def synth(
         os.fspath(base) if base is not None else os.fspath(default_base),
         device,
         None if out is None else os.fspath(out),
+        scene_path,
     )
     return Synth(
         frames=d["frames"],

@@ -46,9 +46,18 @@ def synth(
     base: str,
     device: str,
     out: Optional[str] = None,
+    scene_path: Optional[str] = None,
 ) -> Dict[str, Any]:
-    """Renders a scene (TOML text or the same document as JSON): frames, manifest (JSON),
-    truth maps, device, timings (JSON)."""
+    """Renders a scene (TOML text, the same document as JSON, or a scene file the library
+    reads): frames, manifest (JSON), truth maps, device, timings (JSON)."""
+
+def read_text(path: str, what: str) -> str:
+    """A text file read through the CLI's checks (a regular file, at most 16 MiB, UTF-8);
+    ``what`` names its role in errors."""
+
+def check_memory(field: str, what: str, bytes: int) -> None:
+    """Raises ValueError when ``bytes`` for ``what`` exceed the memory this process may use
+    (``GCLS_MEMORY_LIMIT_MB``, else what the machine has)."""
 
 class Calibration:
     """A pixel-to-pixel calibration (the planes of a ``.gcal`` file); array properties are

@@ -79,10 +79,10 @@ def load_spec(spec: Union[PathLike, Mapping[str, Any]]) -> Dict[str, Any]:
         d.setdefault("_base", os.getcwd())
     else:
         path = Path(spec)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise OSError(f"{path}: {e.strerror or e}") from e
+        from . import _gcls
+
+        # The CLI's reader: a regular file, at most 16 MiB, UTF-8 (OSError / ValueError).
+        text = _gcls.read_text(os.fspath(path), "the dataset spec")
         try:
             d = _toml_loads(text)
         except Exception as e:  # tomllib.TOMLDecodeError
@@ -204,14 +204,24 @@ def synth_scan(spec: Mapping[str, Any], index: int, out: PathLike, device: Optio
     return result
 
 
+def decode_out(stack: PathLike, out_name: str = "decoded") -> Path:
+    """Where :func:`decode_one` writes the decode of ``stack``: ``PARENT/out_name/NAME`` for
+    the stack directory ``PARENT/NAME`` (beside the stack, never inside it: gcls never writes
+    into an input)."""
+    stack = Path(stack)
+    return stack.parent / out_name / stack.name
+
+
 def decode_one(stack: PathLike, out_name: str = "decoded", device: str = "auto", thresholds: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
-    """Decodes one stack directory into ``stack/out_name`` (skipped when it exists; written
+    """Decodes one stack directory into :func:`decode_out` (skipped when it exists; written
     atomically by the library). Returns ``{"path", "skipped", "summary"}``."""
     import gcls
+    from . import _gcls
 
-    out = Path(stack) / out_name
+    out = decode_out(stack, out_name)
     if (out / "summary.json").is_file():
-        return {"path": str(out), "skipped": True, "summary": json.loads((out / "summary.json").read_text())}
+        summary = json.loads(_gcls.read_text(os.fspath(out / "summary.json"), "the decode summary"))
+        return {"path": str(out), "skipped": True, "summary": summary}
     r = gcls.decode_stack(stack, device=device, out=out, **dict(thresholds or {}))
     return {"path": str(out), "skipped": False, "summary": r.summary}
 
@@ -393,12 +403,13 @@ def decode_many(
     progress: bool = True,
     **thresholds: Optional[float],
 ) -> BatchReport:
-    """Decodes many stack directories, one Ray task each, into ``DIR/out_name`` (the CLI's
-    decode outputs, written atomically); directories already decoded are skipped.
+    """Decodes many stack directories, one Ray task each, into ``PARENT/out_name/NAME`` for
+    each ``PARENT/NAME`` (:func:`decode_out`: the CLI's decode outputs, written atomically,
+    beside the stacks); directories already decoded are skipped.
 
     Args:
         dirs: stack directories.
-        out_name: name of the output directory inside each stack directory.
+        out_name: the directory beside the stacks that holds their decodes.
         address, serial, retries, gpus_per_task, progress: as for :func:`synth_dataset`.
         device: "auto", "gpu" or "cpu".
         **thresholds: as for :func:`gcls.decode`.

@@ -65,6 +65,123 @@ fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
 }
 
+/// Runs `work` as the CLI runs a command: inside a [`gcls::io::guarded_call`] (the files it
+/// reads are its inputs, and an output that is, contains or lies inside one is refused), on a
+/// worker thread while this thread, without the GIL, waits for it and polls the interpreter's
+/// signals every 50 ms. On Ctrl-C (or any signal handler that raises) the work is asked to stop
+/// ([`gcls::interrupt::request_stop`]: it stops at its next band or frame, and its temporary
+/// outputs are removed, any earlier output kept), and the handler's exception
+/// (`KeyboardInterrupt`) is raised once it has.
+fn run_guarded<T: Send>(
+    py: Python<'_>,
+    work: impl FnOnce() -> gcls::Result<T> + Send,
+) -> PyResult<T> {
+    use std::sync::mpsc::{channel, RecvTimeoutError};
+    let _call = gcls::io::guarded_call();
+    // A signal that arrived before the call stops it before it starts.
+    py.check_signals()?;
+    std::thread::scope(|scope| {
+        let (tx, rx) = channel();
+        let worker = std::thread::Builder::new()
+            .name("gcls-call".into())
+            .spawn_scoped(scope, move || {
+                let _ = tx.send(work());
+            })
+            .map_err(|e| PyRuntimeError::new_err(format!("cannot start a worker thread: {e}")))?;
+        let panicked = |worker: std::thread::ScopedJoinHandle<'_, ()>| match worker.join() {
+            Err(p) => PyRuntimeError::new_err(format!(
+                "gcls panicked: {}",
+                p.downcast_ref::<String>()
+                    .map(String::as_str)
+                    .or_else(|| p.downcast_ref::<&str>().copied())
+                    .unwrap_or("?")
+            )),
+            Ok(()) => PyRuntimeError::new_err("gcls: the work ended without a result"),
+        };
+        let mut rx = rx;
+        loop {
+            let (back, got) = py.detach(move || {
+                let got = rx.recv_timeout(std::time::Duration::from_millis(50));
+                (rx, got)
+            });
+            rx = back;
+            match got {
+                Ok(result) => {
+                    let _ = worker.join();
+                    return result.map_err(to_py);
+                }
+                Err(RecvTimeoutError::Disconnected) => return Err(panicked(worker)),
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            if let Err(signalled) = py.check_signals() {
+                gcls::interrupt::request_stop();
+                py.detach(move || {
+                    let _ = rx.recv();
+                });
+                let _ = worker.join();
+                return Err(signalled);
+            }
+        }
+    })
+}
+
+/// Refuses to allocate `bytes` for `what` (named by `field`) past the memory this process may
+/// use (`GCLS_MEMORY_LIMIT_MB`, else what the machine has), as the CLI does.
+fn check_memory(field: &str, what: &str, bytes: u64) -> PyResult<()> {
+    gcls::limits::check_memory(field, what, bytes).map_err(to_py)
+}
+
+/// The memory (bytes) a decode of frames of `manifest` allocates for its maps:
+/// `W·H·(12·A + 10)` for A coded axes (as `Manifest::decode_peak_bytes` counts them).
+fn decode_maps_bytes(manifest: &Manifest) -> PyResult<u64> {
+    let cam = manifest.camera;
+    let px = gcls::limits::check_pixels("camera", cam.width, cam.height).map_err(to_py)?;
+    gcls::limits::product(
+        "camera",
+        &[px, 12 * manifest.pattern.axes.len() as u64 + 10],
+    )
+    .map_err(to_py)
+}
+
+/// Checks that every sample of uint16 frames stays within the manifest's `camera.bit_depth`;
+/// the error names the frame (`frames[i]`), the pixel and the value, as the CLI names a frame
+/// file's.
+fn check_sample_ranges(manifest: &Manifest, view: &FrameView<'_>) -> gcls::Result<()> {
+    let FrameView::U16(all) = view else {
+        return Ok(());
+    };
+    let cam = manifest.camera;
+    let n = (cam.width * cam.height) as usize;
+    let errors: Vec<gcls::Error> = all
+        .par_chunks(n)
+        .enumerate()
+        .filter_map(|(k, frame)| {
+            gcls::stack::check_sample_range(Path::new(&format!("frames[{k}]")), cam, frame, 0).err()
+        })
+        .collect();
+    match errors.into_iter().next() {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// Reads a text file the package needs (a manifest, a scene, a spec) through the CLI's checks:
+/// a regular file (a FIFO, a device or a directory is refused before it is opened), at most
+/// 16 MiB, UTF-8. `what` names its role in errors.
+#[pyfunction]
+#[pyo3(signature = (path, what))]
+fn read_text(py: Python<'_>, path: PathBuf, what: &str) -> PyResult<String> {
+    py.detach(|| gcls::limits::read_config_text(&path, what))
+        .map_err(to_py)
+}
+
+/// `check_memory` for the Python half: refuses `bytes` for `what` past the memory limit.
+#[pyfunction]
+#[pyo3(name = "check_memory", signature = (field, what, bytes))]
+fn py_check_memory(field: &str, what: &str, bytes: u64) -> PyResult<()> {
+    check_memory(field, what, bytes)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Devices.
 
@@ -493,15 +610,19 @@ fn decode<'py>(
     let (shape, borrow) = frames_of("frames", frames)?;
     let view = borrow.view();
     let manifest = manifest_for(manifest_json, shape, &view)?;
+    check_memory(
+        "frames",
+        &format!("the decode's maps of {}x{} px", shape.2, shape.1),
+        decode_maps_bytes(&manifest)?,
+    )?;
     let gpu = device_context(py, device)?;
-    let (out, timings) = py
-        .detach(|| -> gcls::Result<_> {
-            let stack = stack_view(&manifest, &view);
-            let mut timings = gcls::decode::Timings::default();
-            let out = gcls::decode::decode_view(&stack, &config, gpu, &mut timings)?;
-            Ok((out, timings))
-        })
-        .map_err(to_py)?;
+    let (out, timings) = run_guarded(py, || -> gcls::Result<_> {
+        check_sample_ranges(&manifest, &view)?;
+        let stack = stack_view(&manifest, &view);
+        let mut timings = gcls::decode::Timings::default();
+        let out = gcls::decode::decode_view(&stack, &config, gpu, &mut timings)?;
+        Ok((out, timings))
+    })?;
     // The summary (statistics over every map) is left to `decode_summary`, on demand: it
     // costs a good part of a decode, and most callers of the in-memory decode want the maps.
     let edge_level = serde_json::to_string(&out.gray_edge_level).expect("edge level serialises");
@@ -612,29 +733,26 @@ fn decode_stack<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let config = decode_config(thresholds)?;
     let gpu = device_context(py, device)?;
-    let (out, json) = py
-        .detach(|| -> gcls::Result<_> {
-            if let Some(dir) = &out {
-                let (summary, maps) = gcls::decode::run(&path, dir, &config, gpu)?;
-                return Ok((maps, serde_json::to_string(&summary).expect("summary")));
-            }
-            let t0 = std::time::Instant::now();
-            let mut timings = gcls::decode::Timings::default();
-            let reader = gcls::stack::BandReader::open(&path)?;
-            let (manifest, maps) =
-                gcls::decode::decode_streamed(reader, &config, gpu, &mut timings)?;
-            let json = summary_json(
-                &maps,
-                &manifest,
-                &path.display().to_string(),
-                gpu,
-                &config,
-                &timings,
-                t0.elapsed().as_secs_f64(),
-            );
-            Ok((maps, json))
-        })
-        .map_err(to_py)?;
+    let (out, json) = run_guarded(py, || -> gcls::Result<_> {
+        if let Some(dir) = &out {
+            let (summary, maps) = gcls::decode::run(&path, dir, &config, gpu)?;
+            return Ok((maps, serde_json::to_string(&summary).expect("summary")));
+        }
+        let t0 = std::time::Instant::now();
+        let mut timings = gcls::decode::Timings::default();
+        let reader = gcls::stack::BandReader::open(&path)?;
+        let (manifest, maps) = gcls::decode::decode_streamed(reader, &config, gpu, &mut timings)?;
+        let json = summary_json(
+            &maps,
+            &manifest,
+            &path.display().to_string(),
+            gpu,
+            &config,
+            &timings,
+            t0.elapsed().as_secs_f64(),
+        );
+        Ok((maps, json))
+    })?;
     decode_result(py, out, json)
 }
 
@@ -676,7 +794,8 @@ fn _time_library_decode(
 /// frames (F×H×W uint8 or uint16), the stack manifest as JSON, the truth maps. With `out`, also
 /// writes the CLI's stack directory (frames, stack.json, truth/), atomically.
 #[pyfunction]
-#[pyo3(signature = (scene_toml, scene_json, name, base, device, out = None))]
+#[pyo3(signature = (scene_toml, scene_json, name, base, device, out = None, scene_path = None))]
+#[allow(clippy::too_many_arguments)]
 fn synth<'py>(
     py: Python<'py>,
     scene_toml: Option<&str>,
@@ -685,10 +804,20 @@ fn synth<'py>(
     base: PathBuf,
     device: &str,
     out: Option<PathBuf>,
+    scene_path: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let scene = match (scene_toml, scene_json) {
-        (Some(text), None) => gcls::scene::Scene::parse(text, &name, &base).map_err(to_py)?,
-        (None, Some(json)) => {
+    let _call = gcls::io::guarded_call();
+    let scene = match (scene_toml, scene_json, &scene_path) {
+        (None, None, Some(path)) => {
+            // Read as the CLI reads a scene file, and noted as this call's input.
+            gcls::io::note_input(path);
+            let text = py
+                .detach(|| gcls::limits::read_config_text(path, "the scene file"))
+                .map_err(to_py)?;
+            gcls::scene::Scene::parse(&text, path, &base).map_err(to_py)?
+        }
+        (Some(text), None, None) => gcls::scene::Scene::parse(text, &name, &base).map_err(to_py)?,
+        (None, Some(json), None) => {
             // The dict becomes the TOML document it stands for, parsed as a scene file is
             // (presets expanded, unknown keys refused).
             let value: serde_json::Value = serde_json::from_str(json)
@@ -701,18 +830,24 @@ fn synth<'py>(
             })?;
             gcls::scene::Scene::parse(&text, &name, &base).map_err(to_py)?
         }
-        _ => return Err(value_error("give exactly one of scene_toml and scene_json")),
+        _ => {
+            return Err(value_error(
+                "give exactly one of scene_toml, scene_json and scene_path",
+            ))
+        }
     };
     let gpu = device_context(py, device)?;
-    let rendered = py
-        .detach(|| -> gcls::Result<_> {
-            let r = gcls::render::render(&scene, gpu, &mut |_, _| {})?;
-            if let Some(dir) = &out {
-                gcls::render::write(&r, &scene, dir)?;
-            }
-            Ok(r)
-        })
-        .map_err(to_py)?;
+    let rendered = run_guarded(py, || -> gcls::Result<_> {
+        if let Some(dir) = &out {
+            // Before any work, as `gcls synth` checks its output.
+            gcls::io::precheck_dir(dir)?;
+        }
+        let r = gcls::render::render(&scene, gpu, &mut |_, _| {})?;
+        if let Some(dir) = &out {
+            gcls::render::write(&r, &scene, dir)?;
+        }
+        Ok(r)
+    })?;
     let gcls::render::Rendered {
         stack,
         truth,
@@ -796,6 +931,15 @@ impl Calibration {
     /// Reads a `.gcal` file.
     #[staticmethod]
     fn read(py: Python<'_>, path: PathBuf) -> PyResult<Calibration> {
+        if let Ok(m) = std::fs::metadata(&path) {
+            if m.is_file() {
+                check_memory(
+                    "calibration",
+                    &format!("reading {}", gcls::io::shown(&path)),
+                    m.len(),
+                )?;
+            }
+        }
         let inner = py
             .detach(|| gcls::calibrate::Calibration::read(&path))
             .map_err(to_py)?;
@@ -805,9 +949,19 @@ impl Calibration {
         })
     }
 
-    /// Writes the calibration to a `.gcal` file, atomically.
+    /// Writes the calibration to a `.gcal` file as `gcls calibrate` writes its output: under a
+    /// temporary name, then renamed into place; an existing file is replaced only if it is a
+    /// `.gcal` file (a directory, a special file or any other file is refused and left as is).
     fn write(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
-        py.detach(|| self.inner.write(&path)).map_err(to_py)
+        run_guarded(py, || {
+            let mut files = gcls::io::OutputFiles::new();
+            files.add(
+                &path,
+                gcls::io::FileKind::Magic(gcls::calibrate::MAGIC),
+                &self.inner.to_bytes(),
+            )?;
+            files.commit()
+        })
     }
 
     /// Camera width (px).
@@ -917,9 +1071,7 @@ fn calibrate(
     device: &str,
 ) -> PyResult<(Calibration, String)> {
     let gpu = device_context(py, device)?;
-    let (summary, inner) = py
-        .detach(|| gcls::calibrate::run(&config, &out, gpu))
-        .map_err(to_py)?;
+    let (summary, inner) = run_guarded(py, || gcls::calibrate::run(&config, &out, gpu))?;
     Ok((
         Calibration { inner, source: out },
         serde_json::to_string(&summary).expect("summary serialises"),
@@ -963,6 +1115,17 @@ fn calibrate_planes(
     }
     let mut maps = Vec::new();
     let mut size = None;
+    // Every plane's codes (4 bytes a pixel) and XYZ (12) are copied for the fit.
+    if let Ok(first) = codes[0].cast::<PyUntypedArray>() {
+        let px = first.shape().iter().map(|&d| d as u64).product::<u64>();
+        let per_plane = if xyz.is_some() { 16 } else { 4 };
+        check_memory(
+            "codes",
+            &format!("the fit's copies of {} planes of {px} px", codes.len()),
+            px.saturating_mul(per_plane)
+                .saturating_mul(codes.len() as u64),
+        )?;
+    }
     for (k, c) in codes.iter().enumerate() {
         let a = c.cast::<PyArray2<f32>>().map_err(|_| {
             value_error(format!(
@@ -1070,13 +1233,19 @@ fn measure<'py>(
     let (shape, borrow) = frames_of("frames", frames)?;
     let view = borrow.view();
     let manifest = manifest_for(manifest_json, shape, &view)?;
+    // The decode's maps, then height, mask and points (4 + 1 + 12 bytes a pixel).
+    let px = (shape.1 * shape.2) as u64;
+    check_memory(
+        "frames",
+        &format!("the measurement of {}x{} px", shape.2, shape.1),
+        decode_maps_bytes(&manifest)?.saturating_add(px.saturating_mul(17)),
+    )?;
     let gpu = device_context(py, device)?;
-    let (dec, m) = py
-        .detach(|| {
-            let stack = stack_view(&manifest, &view);
-            gcls::measure::measure_stack(&stack, &calibration.inner, &calibration.source, gpu)
-        })
-        .map_err(to_py)?;
+    let (dec, m) = run_guarded(py, || {
+        check_sample_ranges(&manifest, &view)?;
+        let stack = stack_view(&manifest, &view);
+        gcls::measure::measure_stack(&stack, &calibration.inner, &calibration.source, gpu)
+    })?;
     measure_result(py, dec, m, "{}".into())
 }
 
@@ -1092,9 +1261,7 @@ fn measure_stack<'py>(
     device: &str,
 ) -> PyResult<(Bound<'py, PyDict>, String)> {
     let gpu = device_context(py, device)?;
-    let (summary, m) = py
-        .detach(|| gcls::measure::run(&stack, &calib, &out, gpu))
-        .map_err(to_py)?;
+    let (summary, m) = run_guarded(py, || gcls::measure::run(&stack, &calib, &out, gpu))?;
     let d = PyDict::new(py);
     let (w, h) = (m.width, m.height);
     d.set_item("height_mm", vec2(py, h, w, m.height_mm))?;
@@ -1130,20 +1297,25 @@ fn errormap<'py>(
     let flat: &[f32] = match ro.as_slice() {
         Ok(s) => s,
         Err(_) => {
+            // A strided or broadcast view: copied once, within the memory limit.
+            let n = shape.iter().map(|&d| d as u64).product::<u64>();
+            check_memory(
+                "points",
+                &format!("a C-contiguous copy of the points of shape {shape:?} (a strided or broadcast view)"),
+                n.saturating_mul(4),
+            )?;
             owned = ro.as_array().iter().copied().collect::<Vec<f32>>();
             &owned
         }
     };
     let pts: &[[f32; 3]] = bytemuck_cast(flat);
-    let (errors, stats) = py
-        .detach(|| -> gcls::Result<_> {
-            let m = gcls::errormap::load_mesh(&mesh)?;
-            let bvh = gcls::errormap::distance_bvh(&m);
-            let e = gcls::errormap::signed_distances(&bvh, pts);
-            let stats = gcls::errormap::ErrorStats::of(&e);
-            Ok((e, stats))
-        })
-        .map_err(to_py)?;
+    let (errors, stats) = run_guarded(py, || -> gcls::Result<_> {
+        let m = gcls::errormap::load_mesh(&mesh)?;
+        let bvh = gcls::errormap::distance_bvh(&m);
+        let e = gcls::errormap::signed_distances(&bvh, pts);
+        let stats = gcls::errormap::ErrorStats::of(&e);
+        Ok((e, stats))
+    })?;
     let lead = &shape[..shape.len() - 1];
     let arr = PyArray1::from_vec(py, errors).reshape(lead.to_vec())?;
     let mut json = serde_json::to_value(&stats).expect("stats serialise");
@@ -1177,6 +1349,8 @@ fn _gcls(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(measure, m)?)?;
     m.add_function(wrap_pyfunction!(measure_stack, m)?)?;
     m.add_function(wrap_pyfunction!(errormap, m)?)?;
+    m.add_function(wrap_pyfunction!(read_text, m)?)?;
+    m.add_function(wrap_pyfunction!(py_check_memory, m)?)?;
     m.add_class::<Calibration>()?;
     m.add("MASK_REASONS", reasons(&gcls::decode::MASK_REASONS))?;
     m.add("MEASURE_REASONS", reasons(&gcls::measure::MEASURE_REASONS))?;
