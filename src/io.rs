@@ -1372,22 +1372,6 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
 
 // ---- library callers -------------------------------------------------------------------------
 
-/// Checks, before any work, that `target` may become an output directory: the checks of
-/// [`OutputDir::create`] (not a file, not an input of the command, empty or holding only what
-/// gcls wrote there), without creating anything.
-pub fn precheck_dir(target: &Path) -> Result<()> {
-    let resolved = resolve(target);
-    check_not_input(&resolved, target)?;
-    match fs::symlink_metadata(&resolved) {
-        Ok(m) if m.is_dir() => check_owned(&resolved, target).map(|_| ()),
-        Ok(_) => Err(Error::param(
-            "output",
-            format!("{} is a file, expected a directory", shown(target)),
-        )),
-        Err(_) => Ok(()),
-    }
-}
-
 /// Calls in progress of a library caller (see [`guarded_call`]).
 static GUARDED_CALLS: Mutex<usize> = Mutex::new(0);
 
