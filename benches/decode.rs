@@ -2,7 +2,10 @@
 //! present), on the default GCLS column stack of a 1920×1080 projector (26 frames).
 //! `GCLS_BENCH_SIZE=4096x3000` sets the camera (default 1024x750).
 
-#![expect(missing_docs, reason = "criterion_group! generates an undocumented function")]
+#![expect(
+    missing_docs,
+    reason = "criterion_group! generates an undocumented function"
+)]
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 

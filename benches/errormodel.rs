@@ -2,7 +2,10 @@
 //! (eqs. 17–27 of paper 000) for the five experiment-2 settings, one setting at a time on one
 //! thread (`single`) and 1000 settings over rayon (`parallel`). Throughput in settings.
 
-#![expect(missing_docs, reason = "criterion_group! generates an undocumented function")]
+#![expect(
+    missing_docs,
+    reason = "criterion_group! generates an undocumented function"
+)]
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use rayon::prelude::*;

@@ -159,7 +159,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source: crate::io::explain_os_error(source),
+            source: explain_os_error(source),
         }
     }
 
@@ -183,4 +183,52 @@ impl Error {
             bound: bound.into(),
         }
     }
+}
+
+/// The OS error number of `e`, also where an encoder wrapped the OS error in its own error or
+/// kept only its text (the PNG encoder's write errors).
+fn os_error_code(e: &std::io::Error) -> Option<i32> {
+    if let Some(code) = e.raw_os_error() {
+        return Some(code);
+    }
+    let mut inner: Option<&(dyn std::error::Error + 'static)> =
+        e.get_ref().map(|r| r as &(dyn std::error::Error + 'static));
+    for _ in 0..8 {
+        let Some(err) = inner else {
+            break;
+        };
+        if let Some(code) = err
+            .downcast_ref::<std::io::Error>()
+            .and_then(std::io::Error::raw_os_error)
+        {
+            return Some(code);
+        }
+        if let Some(io) = err.downcast_ref::<std::io::Error>() {
+            inner = io
+                .get_ref()
+                .map(|r| r as &(dyn std::error::Error + 'static));
+            continue;
+        }
+        inner = err.source();
+    }
+    // The `png` encoder keeps only the text of the OS error ("No space left on device (os
+    // error 28)"), which ends as std writes every OS error.
+    let text = e.to_string();
+    let code = text.strip_suffix(')')?.rsplit_once("(os error ")?.1;
+    code.parse().ok()
+}
+
+/// The operating system's error, said plainly where its own words mislead: ENOSPC is "disk
+/// full", EFBIG "file size limit exceeded", ELOOP "symlink loop". Used by [`Error::io`].
+pub fn explain_os_error(source: std::io::Error) -> std::io::Error {
+    let why = match os_error_code(&source) {
+        Some(libc::ENOSPC) => "disk full (no space left on the device)",
+        Some(libc::EDQUOT) => "disk quota exceeded (disk full for this user)",
+        Some(libc::EFBIG) => {
+            "file size limit exceeded (`ulimit -f`, or the file system's largest file)"
+        }
+        Some(libc::ELOOP) => "symlink loop (too many levels of symbolic links)",
+        _ => return source,
+    };
+    std::io::Error::new(source.kind(), why)
 }

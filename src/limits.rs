@@ -131,7 +131,7 @@ pub fn check_regular_file(path: &Path, what: &str) -> Result<()> {
         crate::io::note_input(path);
         return Ok(());
     }
-    let kind = file_kind(&meta);
+    let kind = crate::io::file_kind(&meta);
     Err(Error::io(
         path,
         std::io::Error::new(
@@ -139,32 +139,6 @@ pub fn check_regular_file(path: &Path, what: &str) -> Result<()> {
             format!("{what} is a {kind}, not a regular file"),
         ),
     ))
-}
-
-/// What a path that is not a regular file is: "FIFO (named pipe)", "socket", "directory"...
-pub(crate) fn file_kind(meta: &std::fs::Metadata) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        let t = meta.file_type();
-        if t.is_fifo() {
-            return "FIFO (named pipe)";
-        }
-        if t.is_socket() {
-            return "socket";
-        }
-        if t.is_block_device() {
-            return "block device";
-        }
-        if t.is_char_device() {
-            return "character device";
-        }
-    }
-    if meta.is_dir() {
-        "directory"
-    } else {
-        "special file"
-    }
 }
 
 /// Reads a whole regular file (refusing FIFOs, devices and directories first).

@@ -12,7 +12,23 @@
 
 use rayon::prelude::*;
 
-use super::{CalibConfig, Calibration};
+use std::path::Path;
+
+/// A calibration plane as the checks see it: its height (mm) and its stack (named in messages).
+pub struct PlaneAt<'a> {
+    /// The plane's height above the reference (mm).
+    pub height_mm: f64,
+    /// The plane's stack.
+    pub stack: &'a Path,
+}
+
+/// The fit as the checks see it, per camera pixel: its reason (0 = fitted) and S (mm).
+pub struct FitMaps<'a> {
+    /// Why each pixel's fit failed (0: it did not).
+    pub reason: &'a [u8],
+    /// The fitted S (mm).
+    pub s_mm: &'a [f32],
+}
 
 /// A calibration is refused when fewer than this many pixels get a valid fit.
 pub const MIN_VALID_PIXELS: usize = 100;
@@ -35,9 +51,9 @@ const MIN_SAMPLES: usize = 100;
 
 /// Refuses a fit with too few valid pixels ([`MIN_VALID_PIXELS`], [`MIN_VALID_FRACTION`]);
 /// the message says how many pixels fitted and why the others did not.
-pub fn valid_pixels_error(cal: &Calibration) -> Option<String> {
+pub fn valid_pixels_error(cal: &FitMaps) -> Option<String> {
     let mut counts = [0usize; 5];
-    for &r in &cal.reason {
+    for &r in cal.reason {
         counts[(r as usize).min(4)] += 1;
     }
     let valid = counts[0];
@@ -50,7 +66,7 @@ pub fn valid_pixels_error(cal: &Calibration) -> Option<String> {
         "the fit is valid at {valid} of {} pixels ({} decoded on the reference and at least two \
          other planes; {} singular, {} non-finite, e.g. from a height_mm far beyond the scanned \
          volume); at least {MIN_VALID_PIXELS} pixels and {:.0} % of those decoded must fit",
-        cal.pixels(),
+        cal.reason.len(),
         attempted,
         counts[3],
         counts[4],
@@ -106,8 +122,8 @@ fn sample_stride(n: usize) -> usize {
     n.div_ceil(MAX_SAMPLES).max(1)
 }
 
-fn plane_list(cfg: &CalibConfig) -> String {
-    cfg.planes
+fn plane_list(planes: &[PlaneAt]) -> String {
+    planes
         .iter()
         .enumerate()
         .map(|(k, p)| format!("plane {} at {} mm", k + 1, p.height_mm))
@@ -117,29 +133,27 @@ fn plane_list(cfg: &CalibConfig) -> String {
 
 /// The fitted pole S (median over the valid pixels) must lie beyond the highest plane, on the
 /// sensor side (or, for a near-orthographic rig, far below the lowest one).
-pub fn sensor_finding(cfg: &CalibConfig, cal: &Calibration) -> Option<String> {
-    let qs: Vec<f64> = (0..cal.pixels())
-        .step_by(sample_stride(cal.pixels()))
+pub fn sensor_finding(planes: &[PlaneAt], cal: &FitMaps) -> Option<String> {
+    let qs: Vec<f64> = (0..cal.reason.len())
+        .step_by(sample_stride(cal.reason.len()))
         .filter(|&i| cal.reason[i] == 0 && cal.s_mm[i] != 0.0)
         .map(|i| 1.0 / cal.s_mm[i] as f64)
         .filter(|q| q.is_finite())
         .collect();
     let used = qs.len();
     let q = median(qs)?;
-    let lo = cfg
-        .planes
+    let lo = planes
         .iter()
         .map(|p| p.height_mm)
         .fold(f64::INFINITY, f64::min);
-    let hi = cfg
-        .planes
+    let hi = planes
         .iter()
         .map(|p| p.height_mm)
         .fold(f64::NEG_INFINITY, f64::max);
     let problem = pole_problem(q, lo, hi)?;
     Some(format!(
         "the heights do not fit the displacements: with {} the fit puts the sensor (S, the height where the displacement diverges; median over {used} pixels) at {:.1} mm, {problem}, but every plane lies between the reference and the sensor; a wrong height_mm?",
-        plane_list(cfg),
+        plane_list(planes),
         1.0 / q
     ))
 }
@@ -149,16 +163,16 @@ pub fn sensor_finding(cfg: &CalibConfig, cal: &Calibration) -> Option<String> {
 /// the others contradict most, preferring one whose leave-one-out fit puts the sensor beyond
 /// the planes.
 pub fn leave_one_out_finding(
-    cfg: &CalibConfig,
+    planes: &[PlaneAt],
     codes: &[Vec<f32>],
     ref_plane: usize,
 ) -> Option<String> {
-    let others: Vec<usize> = (0..cfg.planes.len()).filter(|&k| k != ref_plane).collect();
+    let others: Vec<usize> = (0..planes.len()).filter(|&k| k != ref_plane).collect();
     if others.len() < 3 {
         return None;
     }
     let n = codes[ref_plane].len();
-    let heights: Vec<f64> = cfg.planes.iter().map(|p| p.height_mm).collect();
+    let heights: Vec<f64> = planes.iter().map(|p| p.height_mm).collect();
     // Per pixel and left-out plane: (predicted height, 1/S of the others' fit).
     let per_pixel: Vec<Vec<Option<(f64, f64)>>> = (0..n)
         .into_par_iter()
@@ -216,7 +230,7 @@ pub fn leave_one_out_finding(
             let msg = format!(
                 "plane {} ({}) at height_mm {h} does not fit the other planes: their fit puts it at {pred:.2} mm (median over {used} pixels; at most {tol:.2} mm off is accepted)",
                 k + 1,
-                cfg.planes[k].stack.display(),
+                planes[k].stack.display(),
             );
             worst = Some((plausible, err, msg));
         }
@@ -227,14 +241,14 @@ pub fn leave_one_out_finding(
 /// The geometry findings of [`super::sanity_checks`]: the leave-one-out prediction first (it
 /// names the plane), then the pole S of the fit.
 pub fn geometry_findings(
-    cfg: &CalibConfig,
+    planes: &[PlaneAt],
     codes: &[Vec<f32>],
-    cal: &Calibration,
+    cal: &FitMaps,
     ref_plane: usize,
 ) -> Vec<String> {
-    leave_one_out_finding(cfg, codes, ref_plane)
+    leave_one_out_finding(planes, codes, ref_plane)
         .into_iter()
-        .chain(sensor_finding(cfg, cal))
+        .chain(sensor_finding(planes, cal))
         .collect()
 }
 

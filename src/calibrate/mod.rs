@@ -1544,7 +1544,19 @@ pub fn sanity_checks(
 ) -> Vec<String> {
     let (w, h) = (cal.width, cal.height);
     let n = cal.pixels();
-    let mut findings = geometry::geometry_findings(cfg, codes, cal, ref_plane);
+    let planes: Vec<geometry::PlaneAt> = cfg
+        .planes
+        .iter()
+        .map(|p| geometry::PlaneAt {
+            height_mm: p.height_mm,
+            stack: &p.stack,
+        })
+        .collect();
+    let maps = geometry::FitMaps {
+        reason: &cal.reason,
+        s_mm: &cal.s_mm,
+    };
+    let mut findings = geometry::geometry_findings(&planes, codes, &maps, ref_plane);
     for (k, p) in cfg.planes.iter().enumerate() {
         let med_sigma = crate::decode::median_where(&sigmas[k], |i| sigmas[k][i].is_finite());
         let tol = PLANARITY_TOLERANCE_PX.max(10.0 * med_sigma as f64);
@@ -1745,7 +1757,10 @@ pub fn run_with(
     timings.fit_s = t.elapsed().as_secs_f64();
     timings.bands = bands;
     cal.axis = Some(cfg.axis);
-    if let Some(message) = geometry::valid_pixels_error(&cal) {
+    if let Some(message) = geometry::valid_pixels_error(&geometry::FitMaps {
+        reason: &cal.reason,
+        s_mm: &cal.s_mm,
+    }) {
         return Err(Error::Calibration {
             path: config_path.to_path_buf(),
             message,

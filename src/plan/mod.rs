@@ -802,11 +802,8 @@ pub fn plan_mesh(
     let mut views: Vec<(Mat4, ViewDevices, u32, Vec<u32>)> = Vec::new();
     // Facets a leaf's best candidate missed, with that candidate's mask.
     let mut missed: Vec<(u32, u32)> = Vec::new();
-    let task = crate::progress::Task::new(
-        "planning",
-        "search levels",
-        cfg.search.max_depth as u64 + 1,
-    );
+    let task =
+        crate::progress::Task::new("planning", "search levels", cfg.search.max_depth as u64 + 1);
     while !level.is_empty() {
         crate::interrupt::check()?;
         task.step(&format!("{} boxes", level.len()));
