@@ -101,10 +101,6 @@ fn ln_poly(x: F) -> F {
 /// e^x (the shader's `exp_poly`): 2^(x log2 e) split into 2^i (exponent bits) and 2^f, f in
 /// [0, 1), by a degree-5 least-squares polynomial (relative error < 2e-7); the exponent is
 /// clamped to [-126, 126].
-#[expect(
-    clippy::excessive_precision,
-    reason = "fitted f32 coefficients, as in the shader"
-)]
 #[inline(always)]
 fn exp_poly(x: F) -> F {
     let y = (x * std::f32::consts::LOG2_E).clamp(-126.0, 126.0);

@@ -32,10 +32,6 @@ fn is_hit(t: Vec4) -> bool {
 /// [-126, 126]. floor(y) comes from rounding by the magic number 1.5·2^23 (exact for
 /// |y| < 2^22), whose bits then hold the integer: vector instructions on any x86-64, where
 /// `floor` and `as i32` would be scalar calls or saturating conversions.
-#[expect(
-    clippy::excessive_precision,
-    reason = "fitted f32 coefficients, as in the shader"
-)]
 #[inline(always)]
 fn exp_spread(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0;
