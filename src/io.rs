@@ -15,6 +15,10 @@
 //! - Renames into place happen under [`crate::interrupt::commit_lock`]; see
 //!   [`crate::interrupt`] for what a signal does.
 //!
+//! - Temporary working data (benchmarks) lives in a [`Scratch`] directory, removed on any exit
+//!   and by the next run after a kill; outputs inside it do not pass the commit point.
+//! - Files an environment variable names go through the same checks ([`write_env_file`]).
+//!
 //! Also the image and array writers gcls uses. `docs/outputs.md` describes all of this for users.
 
 use std::ffi::OsStr;
