@@ -127,6 +127,30 @@ impl ErrorModelConfig {
                     },
                 }
             }
+            // A bound exceeded: named by the flag that set the field, else by the file.
+            Error::Limits {
+                field,
+                value,
+                bound,
+            } => match flags.iter().find(|(f, _)| field.starts_with(f)) {
+                Some((_, flag)) => Error::Limits {
+                    field: flag.to_string(),
+                    value: format!("{field}: {value}"),
+                    bound,
+                },
+                None => match file {
+                    Some(path) => Error::Limits {
+                        field: format!("{}: {field}", path.display()),
+                        value,
+                        bound,
+                    },
+                    None => Error::Limits {
+                        field,
+                        value,
+                        bound,
+                    },
+                },
+            },
             other => other,
         })
     }
