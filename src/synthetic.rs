@@ -252,6 +252,28 @@ pub struct PlaneTruth {
 }
 
 impl PinholeRig {
+    /// The noise-free stack of `set` that this rig's camera records where the projector
+    /// coordinates are `u` and `v` (px, one per camera pixel, NaN where no projector pixel
+    /// lights it): black level 0.05, white 0.8, a 0.5-px blur, `bit_depth`-bit frames.
+    pub fn clean_stack(&self, set: &PatternSet, u: &[f32], v: &[f32], bit_depth: u32) -> Stack {
+        let scene = AnalyticScene {
+            camera: CameraInfo {
+                width: self.camera_width,
+                height: self.camera_height,
+                bit_depth,
+            },
+            u: [0.0; 4],
+            v: [0.0; 4],
+            black: 0.05,
+            white: 0.8,
+            blur_px: 0.5,
+            noise_lsb: 0.0,
+            seed: 1,
+            shadows: vec![],
+        };
+        generate_from_maps(set, &scene, u, v)
+    }
+
     /// A 160×120 camera over a 1024×768 projector, 40 mm baseline at 300 mm standoff.
     pub fn small() -> Self {
         PinholeRig {

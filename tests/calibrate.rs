@@ -522,22 +522,7 @@ fn write_plane_stack(
     dir: &std::path::Path,
 ) {
     let truth = rig.plane(h);
-    let scene = gcls::synthetic::AnalyticScene {
-        camera: gcls::stack::CameraInfo {
-            width: rig.camera_width,
-            height: rig.camera_height,
-            bit_depth: 16,
-        },
-        u: [0.0; 4],
-        v: [0.0; 4],
-        black: 0.05,
-        white: 0.8,
-        blur_px: 0.5,
-        noise_lsb: 0.0,
-        seed: 1,
-        shadows: vec![],
-    };
-    let stack = gcls::synthetic::generate_from_maps(set, &scene, &truth.u, &truth.v);
+    let stack = rig.clean_stack(set, &truth.u, &truth.v, 16);
     stack.write(dir).unwrap();
     std::fs::create_dir_all(dir.join("truth")).unwrap();
     let mut buf = Vec::new();

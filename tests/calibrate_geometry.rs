@@ -18,24 +18,7 @@ fn plane_stack(dir: &Path, h: f64) {
     let rig = gcls::synthetic::PinholeRig::small();
     let set = PatternSet::gcls(rig.projector, &[Axis::Columns], 8, 2, true).unwrap();
     let t = rig.plane(h);
-    let scene = gcls::synthetic::AnalyticScene {
-        camera: CameraInfo {
-            width: rig.camera_width,
-            height: rig.camera_height,
-            bit_depth: 16,
-        },
-        u: [0.0; 4],
-        v: [0.0; 4],
-        black: 0.05,
-        white: 0.8,
-        blur_px: 0.5,
-        noise_lsb: 0.0,
-        seed: 1,
-        shadows: vec![],
-    };
-    gcls::synthetic::generate_from_maps(&set, &scene, &t.u, &t.v)
-        .write(dir)
-        .unwrap();
+    rig.clean_stack(&set, &t.u, &t.v, 16).write(dir).unwrap();
 }
 
 /// A config of the stacks `planes` (directory, height_mm as written in the TOML).

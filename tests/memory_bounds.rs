@@ -32,24 +32,7 @@ fn rig() -> PinholeRig {
 /// An 8-bit stack of `rig` looking at the plane Z = `h`, with truth/xyz.npy.
 fn plane_stack(rig: &PinholeRig, set: &PatternSet, h: f64, dir: &Path) {
     let t = rig.plane(h);
-    let scene = gcls::synthetic::AnalyticScene {
-        camera: CameraInfo {
-            width: rig.camera_width,
-            height: rig.camera_height,
-            bit_depth: 8,
-        },
-        u: [0.0; 4],
-        v: [0.0; 4],
-        black: 0.05,
-        white: 0.8,
-        blur_px: 0.5,
-        noise_lsb: 0.0,
-        seed: 1,
-        shadows: vec![],
-    };
-    gcls::synthetic::generate_from_maps(set, &scene, &t.u, &t.v)
-        .write(dir)
-        .unwrap();
+    rig.clean_stack(set, &t.u, &t.v, 8).write(dir).unwrap();
     gcls::io::write_npy_nd(
         &dir.join("xyz.npy"),
         &[rig.camera_height as u64, rig.camera_width as u64, 3],

@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 mod common;
 
+use common::cli::{failed_with, ok, partials, run, scene_text};
+
 /// How long a process may take to exit after SIGINT/SIGTERM. The promise is 1 s; the test
 /// allows 3 s because up to seven builds share this machine's two cores.
 const EXIT_TOLERANCE: Duration = Duration::from_secs(3);
@@ -18,34 +20,6 @@ fn gcls(device: &str) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_gcls"));
     c.args(["--device", device]);
     c
-}
-
-fn run(c: &mut Command) -> Output {
-    c.output().expect("spawn gcls")
-}
-
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "gcls failed: {}\n{}",
-        String::from_utf8_lossy(&o.stderr),
-        String::from_utf8_lossy(&o.stdout)
-    );
-}
-
-fn failed_with(o: &Output, needle: &str) -> String {
-    let e = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(1), "expected exit 1: {e}");
-    assert!(e.contains(needle), "expected {needle:?} in: {e}");
-    e
-}
-
-/// A plane scene at `z_mm` for a `w`×`h` crop of the paper's camera.
-fn scene_text(w: u32, h: u32, z_mm: f64) -> String {
-    let f = 371.35 * w as f64 / 160.0;
-    format!(
-        "seed = 3\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = {w}\nheight = {h}\nfocal_px = [{f}, {f}]\n[[mesh]]\npart = \"plane\"\nsize_mm = [600.0, 500.0]\ntranslate_mm = [0.0, 0.0, {z_mm}]\n"
-    )
 }
 
 /// Shared inputs, made once per test binary: plane stacks, a calibration, a measure output.
@@ -106,24 +80,6 @@ fn fixture() -> &'static Fixture {
             .arg(root.join("m"))));
         Fixture { _dir: dir, root }
     })
-}
-
-/// Every `.partial` left under `dir` (recursively).
-fn partials(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir(dir) else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let p = e.path();
-        if p.to_string_lossy().ends_with(".partial") {
-            out.push(p.clone());
-        }
-        if e.file_type().map(|t| t.is_dir()).unwrap_or(false) {
-            out.extend(partials(&p));
-        }
-    }
-    out
 }
 
 /// A file's inode: a replaced file gets a new one (the bytes may repeat within a second).

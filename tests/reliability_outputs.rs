@@ -13,6 +13,8 @@ use std::time::{Duration, Instant};
 
 mod common;
 
+use common::cli::{failed_with, ok, partials, run, scene_text};
+
 /// How long a process may take to exit after SIGINT/SIGTERM. The promise is 1 s; the test
 /// allows 3 s because several builds share this machine's cores.
 const EXIT_TOLERANCE: Duration = Duration::from_secs(3);
@@ -32,35 +34,8 @@ fn gcls() -> Command {
     c
 }
 
-fn run(c: &mut Command) -> Output {
-    c.output().expect("spawn gcls")
-}
-
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "gcls failed: {}\n{}",
-        stderr(o),
-        String::from_utf8_lossy(&o.stdout)
-    );
-}
-
-fn failed_with(o: &Output, needle: &str) -> String {
-    let e = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "expected exit 1: {e}");
-    assert!(e.contains(needle), "expected {needle:?} in: {e}");
-    e
-}
-
-fn scene_text(w: u32, h: u32, z_mm: f64) -> String {
-    let f = 371.35 * w as f64 / 160.0;
-    format!(
-        "seed = 3\nsupersampling = 1\n[rig]\npreset = \"paper\"\n[rig.camera]\nwidth = {w}\nheight = {h}\nfocal_px = [{f}, {f}]\n[[mesh]]\npart = \"plane\"\nsize_mm = [600.0, 500.0]\ntranslate_mm = [0.0, 0.0, {z_mm}]\n"
-    )
 }
 
 /// A 100 × 100 mm square (two triangles) as a Wavefront OBJ.
@@ -127,24 +102,6 @@ fn fixture() -> &'static Fixture {
             .arg(root.join("plan.json"))));
         Fixture { _dir: dir, root }
     })
-}
-
-/// Every `.partial` left under `dir` (recursively).
-fn partials(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir(dir) else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let p = e.path();
-        if p.to_string_lossy().ends_with(".partial") {
-            out.push(p.clone());
-        }
-        if e.file_type().map(|t| t.is_dir()).unwrap_or(false) {
-            out.extend(partials(&p));
-        }
-    }
-    out
 }
 
 /// What is at `p`, to compare before and after: the type, a symlink's target, a file's bytes,

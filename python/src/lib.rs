@@ -68,7 +68,7 @@ fn value_error(msg: impl Into<String>) -> PyErr {
 /// Runs `work` as the CLI runs a command: inside a [`gcls::io::guarded_call`] (the files it
 /// reads are its inputs, and an output that is, contains or lies inside one is refused), on a
 /// worker thread while this thread, without the GIL, waits for it and polls the interpreter's
-/// signals every 50 ms. On Ctrl-C (or any signal handler that raises) the work is asked to stop
+/// signals every 10 ms. On Ctrl-C (or any signal handler that raises) the work is asked to stop
 /// ([`gcls::interrupt::request_stop`]: it stops at its next band or frame, and its temporary
 /// outputs are removed, any earlier output kept), and the handler's exception
 /// (`KeyboardInterrupt`) is raised once it has.
@@ -101,7 +101,7 @@ fn run_guarded<T: Send>(
         let mut rx = rx;
         loop {
             let (back, got) = py.detach(move || {
-                let got = rx.recv_timeout(std::time::Duration::from_millis(50));
+                let got = rx.recv_timeout(std::time::Duration::from_millis(10));
                 (rx, got)
             });
             rx = back;

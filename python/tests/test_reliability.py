@@ -140,7 +140,7 @@ def test_calibration_write_replaces_only_a_gcal(cal, stack, tmp_path):
         cal.write(tmp_path)
     fifo = tmp_path / "fifo.gcal"
     os.mkfifo(fifo)
-    with pytest.raises(ValueError, match="fifo.gcal exists and is not a regular file"):
+    with pytest.raises(ValueError, match="fifo.gcal is a FIFO \\(named pipe\\), not a regular file"):
         cal.write(fifo)
     assert foreign.read_text() == "my notes"
     assert snapshot(stack.parent) == manifest_before
@@ -271,7 +271,7 @@ def test_memory_limit_honoured_before_allocating(small, stack, monkeypatch):
     # The decode's maps of 320 x 240 px (22 bytes a pixel) are past 1 MiB.
     big = np.zeros((f, 240, 320), np.uint8)
     manifest = dict(small.manifest, camera=dict(small.manifest["camera"], width=320, height=240))
-    with pytest.raises(ValueError, match=r"invalid parameter frames: the decode's maps of 320x240 px needs .* of memory, but 1.0 MiB"):
+    with pytest.raises(ValueError, match=r"frames: the decode's maps of 320x240 px needs .* of memory, more than the 1.0 MiB"):
         gcls.decode(big, manifest, device="cpu")
     # A broadcast view of one frame: its copy (26 x 320 x 240 bytes) is refused, not made.
     view = np.broadcast_to(big[:1], big.shape)
@@ -284,10 +284,10 @@ def test_memory_limit_honoured_before_allocating(small, stack, monkeypatch):
     with pytest.raises(ValueError, match="memory"):
         gcls.decode_stack(stack, device="cpu")
     pts = np.broadcast_to(np.zeros(3, np.float32), (200_000, 3))
-    with pytest.raises(ValueError, match="invalid parameter points: a C-contiguous copy"):
+    with pytest.raises(ValueError, match="points: a C-contiguous copy"):
         gcls.errormap(pts, stack / "nowhere.obj")
     codes = [np.zeros((240, 320), np.float32)] * 4
-    with pytest.raises(ValueError, match="invalid parameter codes"):
+    with pytest.raises(ValueError, match="codes: "):
         gcls.calibrate_planes(codes, [0, 1, 2, 3], device="cpu")
     monkeypatch.setenv("GCLS_MEMORY_LIMIT_MB", "lots")
     with pytest.raises(ValueError, match="GCLS_MEMORY_LIMIT_MB"):
@@ -334,7 +334,8 @@ def test_array_kinds(small):
 def test_ctrl_c_stops_a_decode_and_leaves_nothing(tmp_path):
     """SIGINT while decode_stack writes its output (sent once its temporary directory exists):
     KeyboardInterrupt, no output, no temporary left, an earlier output kept."""
-    scene = SMALL_RIG.replace("width = 160", "width = 640").replace("height = 120", "height = 480")
+    # Large enough that the decode outlasts the signal's way to the worker on an idle machine.
+    scene = SMALL_RIG.replace("width = 160", "width = 1280").replace("height = 120", "height = 960")
     scene += '[[mesh]]\npart = "plane"\nsize_mm = [400.0, 300.0]\nalbedo = 0.7\n'
     stack = tmp_path / "S"
     gcls.synth(scene, device="cpu", out=stack)

@@ -3,6 +3,8 @@
 //! decides at build time which GPU-only tests run), and small stack builders.
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
+pub mod cli;
+
 use std::sync::OnceLock;
 
 use gcls::gpu::GpuContext;
