@@ -10,7 +10,6 @@ use std::path::{Path, PathBuf};
 
 use gcls::calibrate::{run_with, CalibOptions, Calibration, Header};
 use gcls::pattern::{Axis, PatternSet};
-use gcls::stack::CameraInfo;
 
 /// Writes `dir` as the stack of the small pinhole rig (160×120 px, 300 mm standoff) looking at
 /// the plane Z = `h` mm.

@@ -10,7 +10,7 @@ use std::ffi::OsStr;
 use std::path::Path;
 
 use gcls::pattern::{Axis, PatternSet};
-use gcls::stack::{CameraInfo, Manifest};
+use gcls::stack::Manifest;
 use gcls::synthetic::PinholeRig;
 
 /// What a run may use beyond its formula: the code, thread stacks and allocator arenas it

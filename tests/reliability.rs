@@ -4,7 +4,7 @@
 //! small synthesized stacks; docs/outputs.md states the rules these tests check.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
