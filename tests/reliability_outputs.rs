@@ -644,7 +644,9 @@ fn signals_stop_the_accuracy_study() {
         let out = w.join("acc.json");
         let mut child = gcls()
             .env("TMPDIR", w)
-            .args(["accuracy", "--quick", "-o"])
+            // A study that runs for seconds even on an idle machine (`--quick` ends in half a
+            // second), so that both signals come while it works.
+            .args(["accuracy", "--camera", "2560x1920", "-o"])
             .arg(&out)
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
