@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::cli::{failed_with, ok, partials, run, scene_text};
+use common::cli::{failed_with, ok, partials, plane_scans, run, scene_text, Fixture};
 
 /// How long a process may take to exit after SIGINT/SIGTERM. The promise is 1 s; the test
 /// allows 3 s because up to seven builds share this machine's two cores.
@@ -22,62 +22,18 @@ fn gcls(device: &str) -> Command {
     c
 }
 
-/// Shared inputs, made once per test binary: plane stacks, a calibration, a measure output.
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-}
-
-impl Fixture {
-    fn path(&self, p: &str) -> PathBuf {
-        self.root.join(p)
-    }
-}
-
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let dir = common::tempdir();
         let root = dir.path().to_path_buf();
-        let mut cfg = String::from("axis = \"columns\"\n");
-        for z in [0.0, 10.0, 20.0] {
-            let name = format!("p{z:02}");
-            let scene = root.join(format!("{name}.toml"));
-            std::fs::write(&scene, scene_text(160, 120, z)).unwrap();
-            ok(&run(gcls("cpu")
-                .arg("synth")
-                .arg(&scene)
-                .arg("-o")
-                .arg(root.join(&name))));
-            cfg += &format!(
-                "[[plane]]\nstack = \"{name}\"\nheight_mm = {z:.1}\nxyz = \"{name}/truth/xyz.npy\"\n"
-            );
-        }
-        std::fs::write(root.join("part.toml"), scene_text(160, 120, 7.0)).unwrap();
-        ok(&run(gcls("cpu")
-            .arg("synth")
-            .arg(root.join("part.toml"))
-            .arg("-o")
-            .arg(root.join("part"))));
+        plane_scans(&root, &|| gcls("cpu"));
         std::fs::write(root.join("big.toml"), scene_text(640, 480, 7.0)).unwrap();
         ok(&run(gcls("cpu")
             .arg("synth")
             .arg(root.join("big.toml"))
             .arg("-o")
             .arg(root.join("big"))));
-        std::fs::write(root.join("cal.toml"), cfg).unwrap();
-        ok(&run(gcls("cpu")
-            .arg("calibrate")
-            .arg(root.join("cal.toml"))
-            .arg("-o")
-            .arg(root.join("cal.gcal"))));
-        ok(&run(gcls("cpu")
-            .arg("measure")
-            .arg(root.join("part"))
-            .arg("--calib")
-            .arg(root.join("cal.gcal"))
-            .arg("-o")
-            .arg(root.join("m"))));
         Fixture { _dir: dir, root }
     })
 }

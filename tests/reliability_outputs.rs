@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::cli::{failed_with, ok, partials, run, scene_text};
+use common::cli::{failed_with, ok, partials, plane_scans, run, Fixture};
 
 /// How long a process may take to exit after SIGINT/SIGTERM. The promise is 1 s; the test
 /// allows 3 s because several builds share this machine's cores.
@@ -41,56 +41,12 @@ fn stderr(o: &Output) -> String {
 /// A 100 × 100 mm square (two triangles) as a Wavefront OBJ.
 const SQUARE_OBJ: &str = "v -50 -50 0\nv 50 -50 0\nv 50 50 0\nv -50 50 0\nf 1 2 3\nf 1 3 4\n";
 
-/// Shared inputs: plane stacks, a calibration, a measure output, a part and its plan.
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-}
-
-impl Fixture {
-    fn path(&self, p: &str) -> PathBuf {
-        self.root.join(p)
-    }
-}
-
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let dir = common::tempdir();
         let root = dir.path().to_path_buf();
-        let mut cfg = String::from("axis = \"columns\"\n");
-        for z in [0.0, 10.0, 20.0] {
-            let name = format!("p{z:02}");
-            let scene = root.join(format!("{name}.toml"));
-            std::fs::write(&scene, scene_text(160, 120, z)).unwrap();
-            ok(&run(gcls()
-                .arg("synth")
-                .arg(&scene)
-                .arg("-o")
-                .arg(root.join(&name))));
-            cfg += &format!(
-                "[[plane]]\nstack = \"{name}\"\nheight_mm = {z:.1}\nxyz = \"{name}/truth/xyz.npy\"\n"
-            );
-        }
-        std::fs::write(root.join("part.toml"), scene_text(160, 120, 7.0)).unwrap();
-        ok(&run(gcls()
-            .arg("synth")
-            .arg(root.join("part.toml"))
-            .arg("-o")
-            .arg(root.join("part"))));
-        std::fs::write(root.join("cal.toml"), cfg).unwrap();
-        ok(&run(gcls()
-            .arg("calibrate")
-            .arg(root.join("cal.toml"))
-            .arg("-o")
-            .arg(root.join("cal.gcal"))));
-        ok(&run(gcls()
-            .arg("measure")
-            .arg(root.join("part"))
-            .arg("--calib")
-            .arg(root.join("cal.gcal"))
-            .arg("-o")
-            .arg(root.join("m"))));
+        plane_scans(&root, &gcls);
         std::fs::write(root.join("square.obj"), SQUARE_OBJ).unwrap();
         std::fs::write(root.join("plan.toml"), "[search]\n").unwrap();
         ok(&run(gcls()

@@ -35,6 +35,61 @@ pub fn scene_text(w: u32, h: u32, z_mm: f64) -> String {
     )
 }
 
+/// Inputs made once per test binary in a temporary directory.
+pub struct Fixture {
+    /// Removes the directory when the test binary ends.
+    pub _dir: tempfile::TempDir,
+    /// The directory.
+    pub root: PathBuf,
+}
+
+impl Fixture {
+    /// The path `p` under the fixture's directory.
+    pub fn path(&self, p: &str) -> PathBuf {
+        self.root.join(p)
+    }
+}
+
+/// Writes under `root` the inputs several reliability tests share, with `gcls` making each
+/// command: plane stacks `p00`, `p10`, `p20` (0, 10, 20 mm, with XYZ truth), their calibration
+/// `cal.toml` → `cal.gcal`, a part stack `part` (a plane at 7 mm) and its measurement `m`, all
+/// on a 160×120 crop of the paper's camera.
+pub fn plane_scans(root: &Path, gcls: &dyn Fn() -> Command) {
+    let mut cfg = String::from("axis = \"columns\"\n");
+    for z in [0.0, 10.0, 20.0] {
+        let name = format!("p{z:02}");
+        let scene = root.join(format!("{name}.toml"));
+        std::fs::write(&scene, scene_text(160, 120, z)).unwrap();
+        ok(&run(gcls()
+            .arg("synth")
+            .arg(&scene)
+            .arg("-o")
+            .arg(root.join(&name))));
+        cfg += &format!(
+            "[[plane]]\nstack = \"{name}\"\nheight_mm = {z:.1}\nxyz = \"{name}/truth/xyz.npy\"\n"
+        );
+    }
+    std::fs::write(root.join("part.toml"), scene_text(160, 120, 7.0)).unwrap();
+    ok(&run(gcls()
+        .arg("synth")
+        .arg(root.join("part.toml"))
+        .arg("-o")
+        .arg(root.join("part"))));
+    std::fs::write(root.join("cal.toml"), cfg).unwrap();
+    ok(&run(gcls()
+        .arg("calibrate")
+        .arg(root.join("cal.toml"))
+        .arg("-o")
+        .arg(root.join("cal.gcal"))));
+    ok(&run(gcls()
+        .arg("measure")
+        .arg(root.join("part"))
+        .arg("--calib")
+        .arg(root.join("cal.gcal"))
+        .arg("-o")
+        .arg(root.join("m"))));
+}
+
 /// Every `.partial` left under `dir` (recursively).
 pub fn partials(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
